@@ -1,0 +1,1 @@
+"""Controller process: attitude and position MPCs, mission logic, modes and MAVLink links."""

@@ -1,0 +1,1 @@
+"""Shared airframe model (config, geometry, allocation) and the `foldquad` command."""
