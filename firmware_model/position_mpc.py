@@ -549,6 +549,9 @@ class DaqpBackend:
             raise RuntimeError(f"DAQP setup failed with exit flag {flag}")
         settings = self._model.settings
         settings["iter_limit"] = self._max_iterations
+        # Default primal tolerance is 1e-6; the rate rows are not clipped afterwards, so
+        # ask for 1e-9 (the active set is exact; this only tightens the feasibility test).
+        settings["primal_tol"] = 1e-9
         self._model.settings = settings
 
     def solve(self, gradient: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QpResult:
@@ -673,6 +676,11 @@ class PositionMpc:
         return {"solves": self.solves, "failures": self.failures, "fallbacks": self.fallbacks,
                 "solve_p50_us": float(pct[0]), "solve_p99_us": float(pct[1]),
                 "solve_max_us": float(t.max()) if t.size else float("nan")}
+
+    def last_plan(self) -> np.ndarray | None:
+        """Input plan of the last optimal solve, shape (N, 3): [roll_cmd (rad),
+        pitch_cmd (rad), thrust/mass (m/s^2)] (the fallback shifts along it), or None."""
+        return None if self._plan is None else self._plan.copy()
 
     def last_prediction(self) -> np.ndarray | None:
         """Predicted states of the last optimal solve, world NED, shape (N+1, 8), or None."""
