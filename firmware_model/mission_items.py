@@ -187,7 +187,7 @@ class RawMissionItem:
     x: float = 0.0
     y: float = 0.0
     z: float = 0.0
-    mission_type: int = MissionType.MISSION
+    mission_type: int = 0  # MissionType.MISSION
 
     def params(self) -> tuple[float, float, float, float, float, float, float]:
         """The seven command parameters (param1..4, x, y, z) in MAVLink order."""
