@@ -1,0 +1,349 @@
+"""MAVLink 2 framing and TCP transport: equivalence with pymavlink, resync, counters, speed."""
+
+from __future__ import annotations
+
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from foldquad import hil_codec as hc
+from foldquad.mavlink_stream import (LinkClosedError, MavlinkFramer, MavlinkStream, accept,
+                                     connect_with_retry, hil_port, listen)
+from foldquad.messages import ActuatorCommand, ImuSample, StateEstimate
+from pymavlink.dialects.v20 import common as mavlink2
+
+SCALING = hc.HilLinkScaling((0.5, 0.5, 0.25), 24.0)
+HOME = hc.GeodeticHome(47.397742, 8.545594, 488.0)
+
+
+def sample_messages(time_us: int = 1_000_000) -> list:
+    """One SITL tick's worth of messages plus a reply and a string-bearing message."""
+    imu = ImuSample(time_us, np.array([0.1, 0.2, -9.8]), np.array([0.01, 0.02, 0.03]), 1013.2, 2.0)
+    est = StateEstimate(time_us, np.array([0.1, 0.2, -2.0]), np.array([0.3, 0.0, -0.1]),
+                        np.array([1.0, 0.0, 0.0, 0.0]), np.array([0.0, 0.1, 0.0]))
+    gt = hc.GroundTruth(time_us, est.position_ned_m, est.velocity_ned_m_s, est.quaternion_wxyz,
+                        est.angular_velocity_frd_rad_s, np.array([0.0, 0.0, -9.8]))
+    status = hc.ActuatorStatus(time_us, np.full(4, 2.45), np.full(4, 0.785))
+    cmd = ActuatorCommand(time_us, np.array([0.01, -0.02, 0.0]), 9.8, np.full(4, 0.785))
+    return [hc.encode_heartbeat(), hc.encode_odometry(est), hc.encode_actuator_status(status),
+            hc.encode_ground_truth(gt, HOME), hc.encode_hil_sensor(imu),
+            hc.encode_actuator_controls(cmd, SCALING),
+            mavlink2.MAVLink_statustext_message(mavlink2.MAV_SEVERITY_INFO, b"formation T", 0, 0)]
+
+
+@pytest.fixture
+def tcp_pair():
+    """A real loopback TCP connection: (server-side socket, client-side socket)."""
+    server = listen("127.0.0.1", 0)
+    port = server.getsockname()[1]
+    client = connect_with_retry("127.0.0.1", port, timeout_s=2.0)
+    conn = accept(server, timeout_s=2.0)
+    server.close()
+    yield conn, client
+    conn.close()
+    client.close()
+
+
+# ======================================================================================
+# Framer ≡ pymavlink
+# ======================================================================================
+def test_encode_is_byte_identical_to_pymavlink():
+    framer = MavlinkFramer(src_system=1, src_component=25)
+    mav = mavlink2.MAVLink(None, 1, 25)
+    for msg in sample_messages() * 40:  # > 256 frames: sequence numbers wrap the same way
+        assert framer.encode(msg) == msg.pack(mav), msg.get_type()
+        mav.seq = (mav.seq + 1) % 256
+
+
+def test_decode_matches_pymavlink_parser_field_for_field():
+    mav = mavlink2.MAVLink(None, 7, 42)
+    stream = b"".join(m.pack(mav) for m in sample_messages())
+    ours = MavlinkFramer().feed(stream)
+    ref = mavlink2.MAVLink(None).parse_buffer(stream)
+    assert [m.get_type() for m in ours] == [m.get_type() for m in ref]
+    for a, b in zip(ours, ref):
+        assert a.to_dict() == b.to_dict() or a.get_type() == "ODOMETRY"  # NaN != NaN, below
+        assert (a.get_seq(), a.get_srcSystem(), a.get_srcComponent(), a.get_msgId(), a.get_crc()) == \
+               (b.get_seq(), b.get_srcSystem(), b.get_srcComponent(), b.get_msgId(), b.get_crc())
+        assert bytes(a.get_msgbuf()) == bytes(b.get_msgbuf())
+    odo = next(m for m in ours if m.get_type() == "ODOMETRY")
+    assert np.isnan(odo.pose_covariance[0]) and odo.x == pytest.approx(0.1)
+    assert next(m for m in ours if m.get_type() == "STATUSTEXT").text == "formation T"
+
+
+def test_pymavlink_parses_what_the_framer_encodes():
+    framer = MavlinkFramer(1, 1)
+    stream = framer.encode_many(sample_messages())
+    ref = mavlink2.MAVLink(None).parse_buffer(stream)
+    assert [m.get_type() for m in ref] == [m.get_type() for m in sample_messages()]
+
+
+def test_signed_frames_are_accepted_with_signature_skipped():
+    mav = mavlink2.MAVLink(None, 1, 1)
+    mav.signing.secret_key = bytes(32)
+    mav.signing.sign_outgoing = True
+    frame = hc.encode_heartbeat().pack(mav)
+    framer = MavlinkFramer()
+    out = framer.feed(frame + frame)
+    assert len(out) == 2 and framer.stats().bytes_skipped == 0
+
+
+# ======================================================================================
+# Garbage, corruption, truncation
+# ======================================================================================
+def frames(n: int = 6) -> list[bytes]:
+    framer = MavlinkFramer()
+    msgs = sample_messages()
+    return [framer.encode(msgs[k % 5]) for k in range(n)]
+
+
+def test_random_garbage_is_skipped_and_counted():
+    rng = np.random.default_rng(12345)
+    garbage = bytearray(rng.integers(0, 256, 3000, dtype=np.uint8).tobytes())
+    garbage[::37] = b"\xfd" * len(garbage[::37])  # plenty of false start markers
+    f = frames(4)
+    stream = f[0] + bytes(garbage[:1500]) + f[1] + f[2] + bytes(garbage[1500:]) + f[3]
+    framer = MavlinkFramer()
+    out = framer.feed(stream)
+    assert [m.get_type() for m in out] == [m.get_type() for m in MavlinkFramer().feed(b"".join(f))]
+    assert framer.stats().bytes_skipped == len(garbage)
+    assert framer.stats().messages_received == 4
+
+
+def test_bad_crc_frame_is_counted_and_stream_carries_on():
+    f = frames(3)
+    bad = bytearray(f[1])
+    bad[15] ^= 0x55
+    framer = MavlinkFramer()
+    out = framer.feed(f[0] + bytes(bad) + f[2])
+    s = framer.stats()
+    assert len(out) == 2
+    assert (s.crc_errors, s.truncated, s.bytes_skipped) == (1, 0, len(bad))
+
+
+def test_corrupt_length_byte_does_not_swallow_following_frames():
+    # pymavlink trusts the length byte and eats the next frames; the framer resyncs
+    f = frames(4)
+    bad = bytearray(f[1])
+    bad[1] = min(bad[1] + 40, 255)  # claims a longer payload than was sent
+    stream = f[0] + bytes(bad) + f[2] + f[3]
+    out = MavlinkFramer().feed(stream)
+    assert len(out) == 3
+    ref = mavlink2.MAVLink(None)
+    ref.robust_parsing = True
+    assert sum(m.get_type() != "BAD_DATA" for m in ref.parse_buffer(stream)) < 3
+
+
+def test_truncated_frame_followed_by_good_frame_is_counted_as_truncated(tcp_pair):
+    a, b = tcp_pair
+    f = frames(3)
+    rx = MavlinkStream(b)
+    a.sendall(f[0] + f[1][:20] + f[2])
+    got = collect(rx, 2)
+    s = rx.stats()
+    assert len(got) == 2
+    assert (s.truncated, s.crc_errors, s.bytes_skipped) == (1, 0, 20)
+
+
+def test_incomplete_bad_frame_does_not_hang_lockstep(tcp_pair):
+    # GIVEN a corrupt header claiming more bytes than will ever come, then a complete good
+    # HIL_SENSOR, then silence (the sender waits for the reply, as in lockstep)
+    a, b = tcp_pair
+    framer = MavlinkFramer()
+    odo = bytearray(framer.encode(sample_messages()[1]))
+    sensor = framer.encode(sample_messages()[4])
+    odo[1] = 230  # ODOMETRY's full payload is 233 bytes, so the header looks plausible
+    a.sendall(bytes(odo[:60]) + sensor)
+    rx = MavlinkStream(b)
+    # THEN the HIL_SENSOR is delivered without waiting for more bytes
+    got = rx.recv_messages(1.0)
+    assert [m.get_type() for m in got] == ["HIL_SENSOR"]
+    assert rx.stats().truncated == 1
+
+
+def test_stream_cut_mid_frame_counts_truncated_then_reports_closed(tcp_pair):
+    a, b = tcp_pair
+    f = frames(2)
+    a.sendall(f[0] + f[1][:25])
+    a.close()
+    rx = MavlinkStream(b)
+    got = collect(rx, 1)
+    assert len(got) == 1
+    with pytest.raises(LinkClosedError):
+        rx.recv_messages(1.0)
+    assert rx.stats().truncated == 1 and rx.stats().bytes_skipped == 25
+
+
+def test_byte_by_byte_delivery_decodes_everything(tcp_pair):
+    a, b = tcp_pair
+    stream = b"".join(frames(5))
+    rx = MavlinkStream(b)
+    received = []
+    for k in range(len(stream)):
+        a.send(stream[k:k + 1])
+        received += rx.recv_messages(0.0)
+    received += collect(rx, 5 - len(received))
+    assert len(received) == 5 and rx.stats().bytes_skipped == 0
+
+
+def test_unexpected_types_are_counted_and_dropped(tcp_pair):
+    a, b = tcp_pair
+    tx = MavlinkStream(a)
+    rx = MavlinkStream(b, expected_msg_ids={mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
+    tx.send(*sample_messages())
+    got = collect(rx, 1)
+    time.sleep(0.05)
+    got += rx.recv_messages(0.0)
+    assert [m.get_type() for m in got] == ["HIL_ACTUATOR_CONTROLS"]
+    assert rx.stats().unexpected_type == 6 and rx.stats().messages_received == 7
+
+
+def collect(stream: MavlinkStream, n: int, timeout_s: float = 2.0) -> list:
+    out: list = []
+    deadline = time.monotonic() + timeout_s
+    while len(out) < n and time.monotonic() < deadline:
+        out += stream.recv_messages(0.2)
+    return out
+
+
+# ======================================================================================
+# Transport behaviour
+# ======================================================================================
+class CountingSocket:
+    """Delegates to a real socket and counts ``send`` calls (system calls on the wire)."""
+
+    def __init__(self, sock: socket.socket) -> None:
+        self._sock = sock
+        self.send_calls = 0
+
+    def send(self, data) -> int:
+        self.send_calls += 1
+        return self._sock.send(data)
+
+    def __getattr__(self, name):
+        return getattr(self._sock, name)
+
+
+def test_one_send_call_per_tick_and_nodelay(tcp_pair):
+    a, b = tcp_pair
+    counting = CountingSocket(a)
+    tx = MavlinkStream(counting)
+    assert a.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
+    msgs = sample_messages()[:5]
+    n_bytes = tx.send(*msgs)
+    assert counting.send_calls == 1
+    assert n_bytes == len(MavlinkFramer().encode_many(msgs))
+    got = collect(MavlinkStream(b), 5)
+    assert [m.get_type() for m in got] == [m.get_type() for m in msgs]
+    assert tx.stats().messages_sent == 5 and tx.stats().bytes_sent == n_bytes
+
+
+def test_recv_timeout_returns_empty_list_after_timeout(tcp_pair):
+    _, b = tcp_pair
+    rx = MavlinkStream(b)
+    t0 = time.monotonic()
+    assert rx.recv_messages(0.15) == []
+    # select() may wake a little early or late on a loaded machine
+    assert 0.1 <= time.monotonic() - t0 < 1.0
+
+
+def test_send_to_closed_peer_raises_link_closed(tcp_pair):
+    a, b = tcp_pair
+    tx = MavlinkStream(a, send_timeout_s=1.0)
+    b.close()
+    with pytest.raises(LinkClosedError):
+        for _ in range(200):  # the first sends may still land in the kernel buffer
+            tx.send(hc.encode_heartbeat())
+            time.sleep(0.005)
+
+
+def test_connect_with_retry_waits_for_a_late_server():
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    holder: dict = {}
+
+    def late_server() -> None:
+        time.sleep(0.3)
+        srv = listen("127.0.0.1", port)
+        holder["conn"] = accept(srv, 3.0)
+        srv.close()
+
+    t = threading.Thread(target=late_server)
+    t.start()
+    sock = connect_with_retry("127.0.0.1", port, timeout_s=3.0, retry_interval_s=0.02)
+    t.join()
+    assert sock.getsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY) == 1
+    sock.close()
+    holder["conn"].close()
+
+
+def test_connect_and_accept_timeouts_name_the_address():
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    with pytest.raises(TimeoutError, match=f"127.0.0.1:{port}"):
+        connect_with_retry("127.0.0.1", port, timeout_s=0.2)
+    srv = listen("127.0.0.1", 0)
+    with pytest.raises(TimeoutError, match="127.0.0.1:"):
+        accept(srv, 0.05)
+    with pytest.raises(OSError, match="cannot listen on 127.0.0.1"):
+        listen("127.0.0.1", srv.getsockname()[1])
+    srv.close()
+
+
+def test_hil_port_per_instance():
+    assert (hil_port(0), hil_port(3)) == (4560, 4563)
+    with pytest.raises(ValueError):
+        hil_port(-1)
+
+
+# ======================================================================================
+# Speed
+# ======================================================================================
+def test_encode_and_parse_cost_per_message():
+    # Measured here ≈ 1.5–2 µs encode and 3.5–4.5 µs parse per HIL message (pymavlink:
+    # 5–11 µs and ≈10 µs). The 20 µs bound leaves room for a loaded 2-core machine while
+    # still failing if the fast path is lost (e.g. falling back to a per-byte parser).
+    msgs = sample_messages()[:6]
+    framer = MavlinkFramer()
+    n = 300
+    t0 = time.perf_counter()
+    for _ in range(n):
+        data = framer.encode_many(msgs)
+    t_enc = (time.perf_counter() - t0) / (n * len(msgs))
+    rx = MavlinkFramer()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        rx.feed(data)
+    t_parse = (time.perf_counter() - t0) / (n * len(msgs))
+    assert rx.stats().messages_received == n * len(msgs)
+    assert t_enc < 20e-6 and t_parse < 20e-6, (t_enc, t_parse)
+
+
+def test_lockstep_round_trips_over_loopback_are_fast(tcp_pair):
+    # A tick = 4 SITL messages in one send, one HIL_ACTUATOR_CONTROLS back. Measured
+    # ≈ 7000 ticks/s for the link alone (two processes); one process playing both ends
+    # here. Nagle/delayed-ACK (no TCP_NODELAY) would give ~25 ticks/s; the 1000 ticks/s
+    # floor (10× real time at 100 Hz) catches that without being flaky under load.
+    a, b = tcp_pair
+    sitl = MavlinkStream(a, src_component=25, expected_msg_ids={93})
+    fc = MavlinkStream(b, expected_msg_ids={107, 331, 375, 115})
+    msgs = sample_messages()[1:5]
+    reply = sample_messages()[5]
+    ticks = 300
+    t0 = time.perf_counter()
+    for _ in range(ticks):
+        sitl.send(*msgs)
+        got = 0
+        while got < 4:
+            got += len(fc.recv_messages(1.0))
+        fc.send(reply)
+        assert len(sitl.recv_messages(1.0)) == 1
+    rate = ticks / (time.perf_counter() - t0)
+    assert rate > 1000, rate
