@@ -60,6 +60,16 @@ per step of ``sample_time_s`` (rad, rad, m/s^2) and ``W = 0``. ``P`` is the solu
 the discrete algebraic Riccati equation of ``(A, B, Q, R)`` (``terminal_cost: riccati``,
 as ``mav_control_rw``) or ``Q`` (``terminal_cost: stage``).
 
+Bounds: ``|phi_cmd|, |theta_cmd| <= roll_pitch_command_limit`` (hard, 12 deg) and
+``0 <= a_T <= max_thrust_n / m`` on the vertical thrust per mass. The output collective
+thrust is ``m a_T / (cos(phi) cos(theta))`` of the *measured* angles when
+``tilt_compensation`` is on (as ``mav_control_rw``), then clipped to ``[0, max_thrust_n]``.
+
+Call rate: the rate penalty/limit is per prediction step, and the first move is measured
+against the input returned by the previous call, so call :meth:`PositionMpc.step` once
+per ``sample_time_s`` (10 Hz, as the paper). Calling it faster (``mav_control_rw`` re-solves
+at 100 Hz on a 0.1 s model) works, but then a hard rate limit applies per call.
+
 The QP is built once (Hessian, constraint matrix and a single precomputed gradient map)
 and solved with DAQP (dense active set, exact, warm-started); only the gradient and the
 bounds change online. The solver is set up once; a non-optimal status or a non-finite
@@ -516,7 +526,8 @@ class DaqpBackend:
     """DAQP workspace set up once; each solve updates ``f`` and the bounds only.
 
     DAQP keeps the previous active set between ``update``/``solve`` calls, which is the
-    warm start; exit flag 1 is the only status accepted as optimal.
+    warm start (in the closed-loop bench 98 % of solves take one iteration); exit flag 1
+    is the only status accepted as optimal.
 
     Parameters
     ----------
