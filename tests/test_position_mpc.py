@@ -207,7 +207,7 @@ def test_hard_rate_qp_matches_osqp_reference():
     solver = osqp.OSQP()
     solver.setup(sparse.csc_matrix(np.triu(be.h)), be.f, a, be.lo, be.hi, eps_abs=1e-10,
                  eps_rel=1e-10, polishing=True, max_iter=200000, verbose=False)
-    ref = solver.solve()
+    ref = solver.solve(raise_error=False)
     assert ref.info.status == "solved"
     np.testing.assert_allclose(be.res.solution, ref.x, atol=1e-5)
     # and some rate rows are active (otherwise the comparison tests nothing new)
