@@ -341,18 +341,24 @@ class ReferenceGenerator:
         self._activate(active_index)
 
     def hold_at(self, position_ned_m: np.ndarray | Sequence[float] | None) -> None:
-        """Hold a position (None: the current reference position).
+        """Hold a position, or with None stop: hold where the reference can brake to.
 
-        The reference moves to the position with the same bounded profile, so a hold at
-        the vehicle's position while moving brakes at ``max_acceleration_m_s2`` instead of
-        stepping the velocity reference to zero when the position is ahead.
+        The reference moves to the position with the same bounded profile (its speed
+        along the new direction is kept, then it brakes at ``max_acceleration_m_s2``).
+        ``None`` holds the point ``v^2 / (2 a)`` ahead of the current reference along its
+        motion, i.e. a smooth stop (a pause) without a velocity step.
         """
         self._holding = True
         self._active = None
         self._reached_time = None
         self._finished = False
         if position_ned_m is None:
-            self._hold_target = None if self._ref_pos is None else self._ref_pos.copy()
+            if self._ref_pos is None:
+                self._hold_target = None
+            else:
+                v = float(np.linalg.norm(self._ref_vel))
+                self._hold_target = self._ref_pos + self._ref_vel * (
+                    0.5 * v / self.max_acceleration_m_s2)
         else:
             p = np.asarray(position_ned_m, dtype=float).reshape(3)
             if not np.all(np.isfinite(p)):

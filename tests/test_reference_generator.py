@@ -251,6 +251,22 @@ def test_hold_at_goes_to_position_and_holds():
     assert gen.update(15.2, np.array([2.0, 1.0, -1.0])).newly_reached == (0,)
 
 
+def test_hold_at_none_stops_smoothly_ahead():
+    # GIVEN cruising at 1 m/s north (a = 1 m/s^2), a stop: hold 0.5 m ahead, no velocity step
+    gen = make()
+    gen.set_waypoints([Waypoint((20.0, 0.0, 0.0))])
+    log = follow(gen, 4.0)
+    before = log[-1][1]
+    assert np.linalg.norm(before.velocities_ned_m_s[0]) == pytest.approx(1.0)
+    gen.hold_at(None)
+    log = follow(gen, 8.0, start=before.positions_ned_m[0], t0=4.1)
+    v = np.array([np.linalg.norm(w.velocities_ned_m_s[0]) for _, w in log])
+    assert np.all(np.abs(np.diff(np.concatenate([[1.0], v]))) <= 1.0 * TS + 1e-9)
+    np.testing.assert_allclose(log[-1][1].positions_ned_m[0],
+                               before.positions_ned_m[0] + (0.5, 0.0, 0.0), atol=1e-9)
+    assert log[-1][1].holding
+
+
 def test_idle_generator_holds_first_measured_position():
     gen = make()
     w = gen.update(0.0, np.array([np.nan, 0.0, 0.0]))
