@@ -450,7 +450,8 @@ class MissionProtocol:
         if self._on_mission_accepted is not None:
             self._on_mission_accepted(mission)
 
-    def _finish_upload(self, now_s: float, outcome: Mission | MissionRejection) -> list[Any]:
+    def _finish_upload(self, now_s: float, outcome: Mission | MissionRejection, seq: int) -> list[Any]:
+        """End the upload on item ``seq`` with ``outcome`` and build its MISSION_ACK."""
         up = self._upload
         assert up is not None
         self._upload = None
@@ -462,8 +463,10 @@ class MissionProtocol:
             result = outcome.result
             self.last_rejection = outcome
             self._stats.uploads_rejected += 1
-        self._last_ack = _LastAck(up.partner, up.count, result, up.mission_type,
-                                  now_s + self._config.ack_repeat_window_s)
+        if seq == up.count - 1:
+            # only the last item can be repeated by a GCS that missed the final ACK
+            self._last_ack = _LastAck(up.partner, up.count, result, up.mission_type,
+                                      now_s + self._config.ack_repeat_window_s)
         return [self._ack(up.partner, result, up.mission_type)]
 
     def _cancel_upload_from(self, partner: Partner) -> None:
@@ -527,14 +530,14 @@ class MissionProtocol:
             if up.sequence_errors > self._config.max_retries:
                 return self._finish_upload(now_s, MissionRejection(
                     MissionResult.INVALID_SEQUENCE, seq,
-                    f"expected item {expected}, got {seq} ({up.sequence_errors} times in a row)"))
+                    f"expected item {expected}, got {seq} ({up.sequence_errors} times in a row)"), seq)
             up.deadline_s = now_s + self._config.item_timeout_s
             return [self._request(up)]
         raw = raw_item_from_message(msg)
         checked = validate_item(raw, mission_count=up.count, limits=self._limits, home=self._home,
                                 formation_names=self._formation_names)
         if isinstance(checked, MissionRejection):
-            return self._finish_upload(now_s, checked)
+            return self._finish_upload(now_s, checked, seq)
         up.items.append(raw)
         # progress: the retry budgets are per item
         up.timeout_retries = 0
@@ -543,7 +546,7 @@ class MissionProtocol:
             up.deadline_s = now_s + self._config.item_timeout_s
             return [self._request(up)]
         return self._finish_upload(now_s, validate_mission(up.items, self._limits, self._home,
-                                                           self._formation_names))
+                                                           self._formation_names), seq)
 
     def _on_request_list(self, msg: Any, partner: Partner, now_s: float) -> list[Any]:
         mission_type = int(msg.mission_type)
