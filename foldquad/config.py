@@ -182,7 +182,7 @@ def load_yaml(path: str | Path) -> Section:
 def resolve_config(name_or_path: str | Path, folder: str) -> Path:
     """Find a config by path, or by bare name in ``configs/<folder>/NAME.yaml``."""
     p = Path(name_or_path)
-    if p.suffix in (".yaml", ".yml") or p.exists():
+    if p.suffix in (".yaml", ".yml") or p.is_file():
         return p
     cand = CONFIGS_DIR / folder / f"{name_or_path}.yaml"
     if not cand.is_file():

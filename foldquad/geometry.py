@@ -1,0 +1,150 @@
+"""Airframe geometry as pure functions of the arm angles (paper eqs. 1–6).
+
+Frame convention (project-wide): body FRD — x forward, y right, z down — with its
+origin at the geometric centre (GC) of the body, as in the paper. The paper writes
+the motor positions (eq. 4) in a frame with y to the *left* and the lateral
+component first; mapped to FRD, with servo pivots at (±l, ±w) and the arm
+direction set by the servo angle θ (0 = sideways, π/2 = along the body axis):
+
+=====  ===========  ============================  ============================
+motor  position     x (forward)                   y (right)
+=====  ===========  ============================  ============================
+1      front-right  +(l + a·sin θ1)               +(w + a·cos θ1)
+2      rear-right   −(l + a·sin θ2)               +(w + a·cos θ2)
+3      rear-left    −(l + a·sin θ3)               −(w + a·cos θ3)
+4      front-left   +(l + a·sin θ4)               −(w + a·cos θ4)
+=====  ===========  ============================  ============================
+
+Thrust acts along body −z, so a motor at r (relative to the CoG) with thrust f
+produces the moment r × (0, 0, −f) = (−y·f, x·f, 0): τx = −Σ yᵢfᵢ, τy = Σ xᵢfᵢ.
+Yaw reaction torques keep the paper's sign row (−κ, +κ, −κ, +κ) in FRD (the
+propeller spin directions are defined so that this holds: motors 1 and 3 turn
+one way, 2 and 4 the other).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from foldquad.airframe import Airframe
+
+# Sign pattern of the servo pivots and arm directions, per motor (x sign, y sign).
+_SIGN_X = np.array([1.0, -1.0, -1.0, 1.0])
+_SIGN_Y = np.array([1.0, 1.0, -1.0, -1.0])
+#: Yaw reaction sign per motor (paper eq. 5, bottom row).
+YAW_SIGNS = np.array([-1.0, 1.0, -1.0, 1.0])
+
+
+def arm_pivots_m(airframe: Airframe) -> np.ndarray:
+    """Servo pivot positions relative to the GC, FRD, m, shape (4, 3)."""
+    l, w = airframe.body_half_length_m, airframe.body_half_width_m
+    return np.stack([_SIGN_X * l, _SIGN_Y * w, np.zeros(4)], axis=1)
+
+
+def arm_directions(arm_angles_rad: np.ndarray) -> np.ndarray:
+    """Unit vectors from each pivot towards its motor, FRD, shape (4, 3)."""
+    th = np.asarray(arm_angles_rad, dtype=float)
+    return np.stack([_SIGN_X * np.sin(th), _SIGN_Y * np.cos(th), np.zeros(4)], axis=1)
+
+
+def motor_positions_gc_m(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Motor (thrust point) positions relative to the GC, FRD, m, shape (4, 3)."""
+    pos = arm_pivots_m(airframe) + airframe.arm_length_m * arm_directions(arm_angles_rad)
+    pos[:, 2] = airframe.motor_height_m
+    return pos
+
+
+def cog_offset_m(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """CoG relative to the GC, FRD, m, shape (3,) (paper eq. 3).
+
+    Body mass at the GC, each arm's mass at its mid-point, each motor+propeller
+    at the arm tip.
+    """
+    piv = arm_pivots_m(airframe)
+    d = arm_directions(arm_angles_rad)
+    arm_mid = piv + 0.5 * airframe.arm_length_m * d
+    motors = motor_positions_gc_m(arm_angles_rad, airframe)
+    moment = airframe.mass_arm_kg * arm_mid.sum(axis=0) + airframe.mass_motor_kg * motors.sum(axis=0)
+    return moment / airframe.mass_kg
+
+
+def motor_positions_m(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Motor positions relative to the CoG, FRD, m, shape (4, 3) (paper eq. 4)."""
+    return motor_positions_gc_m(arm_angles_rad, airframe) - cog_offset_m(arm_angles_rad, airframe)
+
+
+def _point_inertia(r: np.ndarray, m: float) -> np.ndarray:
+    """Inertia of point masses ``m`` at rows of ``r`` about the origin, kg·m², (3, 3)."""
+    r = np.atleast_2d(r)
+    return m * (np.sum(r * r) * np.eye(3) - r.T @ r)
+
+
+def inertia_geometry_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Inertia about the CoG from the component model (paper eq. 6), kg·m², (3, 3).
+
+    Body: its own diagonal inertia about the GC plus the parallel-axis term for the
+    GC–CoG offset. Arms: thin rods of length a (own inertia m·a²/12 about their
+    mid-point, perpendicular to the rod). Motors+props: point masses at the tips.
+    Valid for any arm angles.
+    """
+    c = cog_offset_m(arm_angles_rad, airframe)
+    piv = arm_pivots_m(airframe)
+    d = arm_directions(arm_angles_rad)
+    a = airframe.arm_length_m
+    arm_mid = piv + 0.5 * a * d - c
+    motors = motor_positions_gc_m(arm_angles_rad, airframe) - c
+    inertia = np.diag(airframe.body_inertia_kgm2) + _point_inertia(-c, airframe.mass_body_kg)
+    inertia += _point_inertia(arm_mid, airframe.mass_arm_kg)
+    inertia += airframe.mass_arm_kg * a * a / 12.0 * (4.0 * np.eye(3) - d.T @ d)
+    inertia += _point_inertia(motors, airframe.mass_motor_kg)
+    return inertia
+
+
+def inertia_blended_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Inertia used by the plant: the CAD table at the formations, continuous between.
+
+    I(θ) = I_geom(θ) + diag(Σₖ wₖ(θ)·Δₖ), with Δₖ = I_table,k − diag I_geom(θₖ) the
+    model's residual at formation k and inverse-distance weights
+    wₖ ∝ 1/‖θ − θₖ‖² (normalised, distance in rad over the four arm angles).
+    At a formation the weight of that formation is 1, so the table is reproduced
+    exactly; the weights are continuous away from the formations, and since the
+    residuals are within ~2 % the blend never departs far from the geometric model.
+    """
+    theta = np.asarray(arm_angles_rad, dtype=float)
+    geom = inertia_geometry_kgm2(theta, airframe)
+    residuals = []
+    dist2 = []
+    for f in airframe.formations:
+        ang = np.asarray(f.arm_angles_rad)
+        residuals.append(np.asarray(f.inertia_table_kgm2) - np.diag(inertia_geometry_kgm2(ang, airframe)))
+        dist2.append(float(np.sum((theta - ang) ** 2)))
+    dist2_arr = np.asarray(dist2)
+    res = np.asarray(residuals)
+    k = int(np.argmin(dist2_arr))
+    if dist2_arr[k] < 1e-18:
+        corr = res[k]
+    else:
+        w = 1.0 / dist2_arr
+        corr = (w[:, None] * res).sum(axis=0) / w.sum()
+    return geom + np.diag(corr)
+
+
+def allocation_matrix(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Allocation matrix M(θ) of paper eq. 5: [T, τx, τy, τz] = M·f, shape (4, 4).
+
+    Rows: collective thrust (N), roll, pitch and yaw torque about the CoG (FRD, N·m);
+    columns: motor thrusts f1..f4 (N).
+    """
+    r = motor_positions_m(arm_angles_rad, airframe)
+    return np.array([
+        np.ones(4),
+        -r[:, 1],
+        r[:, 0],
+        YAW_SIGNS * airframe.yaw_moment_coefficient_m,
+    ])
+
+
+def hover_thrusts_n(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+    """Motor thrusts that hold hover (T = m·g, zero torque about the CoG), N, shape (4,)."""
+    wrench = np.array([airframe.hover_thrust_n, 0.0, 0.0, 0.0])
+    return np.linalg.solve(allocation_matrix(arm_angles_rad, airframe), wrench)
