@@ -382,6 +382,6 @@ def test_rotation_helpers_are_inverse():
     q = hc._unit_quaternion((0.5, 0.5, -0.5, 0.5))
     v = (0.3, -1.2, 2.0)
     assert hc.rotate_world_to_body(q, hc.rotate_body_to_world(q, v)) == pytest.approx(v, abs=1e-12)
-    # 90° roll (FRD x axis): body z (down) becomes world −y? R_x(90°)·(0,0,1) = (0,−1,0)
+    # +90° roll about FRD x: R_x(90°)·(0, 0, 1) = (0, −1, 0), body down points world west
     qr = (math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0)
     assert hc.rotate_body_to_world(qr, (0.0, 0.0, 1.0)) == pytest.approx((0.0, -1.0, 0.0), abs=1e-12)
