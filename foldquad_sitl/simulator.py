@@ -1,0 +1,331 @@
+"""The SITL plant: rigid body + motors + arm servos + mixer, stepped at the physics rate.
+
+This class holds state and wiring only; the physics lives in pure functions
+(:mod:`foldquad_sitl.rigid_body`, :mod:`foldquad_sitl.actuators`,
+:mod:`foldquad_sitl.mixer`, :mod:`foldquad.geometry`).
+
+Order inside one physics step (dt = 1/physics_rate):
+1. servos advance towards their targets (rate limit + lag);
+2. if the arm angles moved, the geometry (CoG, M(θ), inertia) is recomputed;
+3. the mixer turns the wrench setpoint into motor commands with the *measured*
+   servo angles (cached while neither changes);
+4. motors advance (first-order lag, saturation);
+5. the true wrench from the actual motor thrusts and the true geometry is held
+   over one RK4 step of the rigid body about the CoG;
+6. ground contact (the ground plane is world z = 0 at the geometric centre).
+
+The body frame is reported at the geometric centre (GC), as in the paper: the
+integrated point is the CoG, and p_GC = p_CoG − R·c(θ), v_GC = v_CoG − R·(ω × c).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from foldquad.airframe import GRAVITY_M_S2, Airframe, formation_angles
+from foldquad.geometry import allocation_matrix, cog_offset_m, inertia_blended_kgm2
+from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
+from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
+from foldquad_sitl.mixer import MixerResult, mix
+from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
+
+#: Angle change (rad) below which the geometry is not recomputed (numerical noise only).
+_GEOMETRY_EPS_RAD = 1e-9
+
+
+@dataclass(frozen=True)
+class EstimateNoise:
+    """Standard deviations of the additive noise on the published state estimate.
+
+    Attributes
+    ----------
+    position_m, velocity_m_s, attitude_rad, rate_rad_s : float
+        σ per axis (attitude noise is a small rotation about each body axis).
+    """
+
+    position_m: float = 0.0
+    velocity_m_s: float = 0.0
+    attitude_rad: float = 0.0
+    rate_rad_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    """Rates and environment of the plant.
+
+    Attributes
+    ----------
+    physics_rate_hz : int
+        RK4 rate (default 1 kHz); must be an integer multiple of the control tick.
+    control_rate_hz : int
+        The tick at which commands arrive and estimates are published.
+    wind_ned_m_s : tuple of 3 float
+    estimate_noise : EstimateNoise
+    initial_position_ned_m : tuple of 3 float
+        Geometric-centre start position.
+    initial_yaw_rad : float
+    """
+
+    physics_rate_hz: int = 1000
+    control_rate_hz: int = 100
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    estimate_noise: EstimateNoise = EstimateNoise()
+    initial_position_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    initial_yaw_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.physics_rate_hz <= 0 or self.control_rate_hz <= 0:
+            raise ValueError("physics_rate_hz and control_rate_hz must be positive")
+        if self.physics_rate_hz % self.control_rate_hz:
+            raise ValueError(
+                f"physics_rate_hz ({self.physics_rate_hz}) must be an integer multiple of "
+                f"control_rate_hz ({self.control_rate_hz})")
+
+    @property
+    def steps_per_tick(self) -> int:
+        return self.physics_rate_hz // self.control_rate_hz
+
+
+class Simulator:
+    """Nonlinear plant of the foldable quadrotor at the servo/motor level.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The "true" airframe.
+    config : SimulatorConfig
+    rng : numpy.random.Generator
+        Source of all noise (estimate noise); seeded by the caller.
+    initial_formation : str
+        Formation the arms start in.
+    """
+
+    def __init__(self, airframe: Airframe, config: SimulatorConfig, rng: np.random.Generator,
+                 initial_formation: str = "X") -> None:
+        self.airframe = airframe
+        self.config = config
+        self.rng = rng
+        self.dt_s = 1.0 / config.physics_rate_hz
+        self.step_count = 0
+        self._motor_alpha = lag_factor(self.dt_s, airframe.motor_time_constant_s)
+        self._servo_alpha = lag_factor(self.dt_s, airframe.servo_time_constant_s)
+
+        angles = formation_angles(airframe, initial_formation)
+        self.arm_angles_rad = [float(a) for a in angles]
+        self._servo_setpoint = list(self.arm_angles_rad)
+        self.servo_targets_rad = list(self.arm_angles_rad)
+        self.motor_thrust_n = [0.0] * 4
+        self.armed = False
+        self.wrench_setpoint = np.zeros(4)
+        self._geometry_angles: list[float] | None = None
+        self._update_geometry()
+
+        c = self._cog
+        q = (math.cos(0.5 * config.initial_yaw_rad), 0.0, 0.0, math.sin(0.5 * config.initial_yaw_rad))
+        r = rotation_matrix(*q)
+        p_gc = config.initial_position_ned_m
+        p_cog = tuple(p_gc[i] + r[3 * i] * c[0] + r[3 * i + 1] * c[1] + r[3 * i + 2] * c[2] for i in range(3))
+        self.state: tuple[float, ...] = (*p_cog, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+        self._mix_key: tuple | None = None
+        self._mix_result: MixerResult | None = None
+        self._motor_cmd = [0.0] * 4
+        self.on_ground = True
+        self._last_accel_ned = (0.0, 0.0, 0.0)
+
+    # -- geometry -----------------------------------------------------------
+    def _update_geometry(self) -> None:
+        """Recompute CoG, allocation and inertia for the current (measured = true) angles."""
+        th = np.asarray(self.arm_angles_rad)
+        af = self.airframe
+        self._cog = tuple(float(v) for v in cog_offset_m(th, af))
+        self._cog_norm = math.sqrt(sum(v * v for v in self._cog))
+        self.allocation = allocation_matrix(th, af)
+        self.allocation_inv = np.linalg.inv(self.allocation)
+        self._alloc_rows = tuple(tuple(float(v) for v in row) for row in self.allocation)
+        inertia = inertia_blended_kgm2(th, af)
+        self.inertia_kgm2 = inertia
+        self._body = RigidBodyParams(
+            mass_kg=af.mass_kg,
+            inertia_kgm2=tuple(float(v) for v in inertia.ravel()),
+            inertia_inv=tuple(float(v) for v in np.linalg.inv(inertia).ravel()),
+            drag_n_s_m=af.drag_coefficient_n_s_m,
+            wind_ned_m_s=self.config.wind_ned_m_s,
+            gravity_m_s2=GRAVITY_M_S2,
+        )
+        self._geometry_angles = list(self.arm_angles_rad)
+
+    @property
+    def body_params(self) -> RigidBodyParams:
+        return self._body
+
+    @property
+    def cog_offset_m(self) -> tuple[float, float, float]:
+        return self._cog  # type: ignore[return-value]
+
+    # -- inputs -------------------------------------------------------------
+    def apply(self, command: ActuatorCommand) -> None:
+        """Take a controller command (assumed finite and in range: validated at the link)."""
+        self.armed = bool(command.armed)
+        self.wrench_setpoint = np.array([command.thrust_n, *command.torque_nm], dtype=float)
+        targets = [min(max(float(a), self.airframe.servo_min_rad), self.airframe.servo_max_rad)
+                   for a in command.arm_angle_targets_rad]
+        if targets != self.servo_targets_rad:
+            self.servo_targets_rad = targets
+
+    # -- stepping -----------------------------------------------------------
+    @property
+    def time_s(self) -> float:
+        return self.step_count * self.dt_s
+
+    @property
+    def time_us(self) -> int:
+        return (self.step_count * 1_000_000) // self.config.physics_rate_hz
+
+    def step(self) -> None:
+        """Advance one physics step (see the module docstring for the order)."""
+        af = self.airframe
+        dt = self.dt_s
+        if not (self.arm_angles_rad == self._servo_setpoint == self.servo_targets_rad):
+            # Servos only run while they have somewhere to go (bit-exact settled check).
+            self.arm_angles_rad, self._servo_setpoint = servo_step(
+                self.arm_angles_rad, self._servo_setpoint, self.servo_targets_rad, dt,
+                af.servo_rate_limit_rad_s, self._servo_alpha, af.servo_min_rad, af.servo_max_rad)
+            ga = self._geometry_angles
+            th = self.arm_angles_rad
+            if (abs(th[0] - ga[0]) > _GEOMETRY_EPS_RAD or abs(th[1] - ga[1]) > _GEOMETRY_EPS_RAD
+                    or abs(th[2] - ga[2]) > _GEOMETRY_EPS_RAD or abs(th[3] - ga[3]) > _GEOMETRY_EPS_RAD):
+                self._update_geometry_keep_cog_fixed()
+            elif all(abs(a - t) < 1e-12 for a, t in zip(th, self.servo_targets_rad)):
+                # Arrived: snap to the target so the settled check above holds exactly.
+                self.arm_angles_rad = list(self.servo_targets_rad)
+                self._servo_setpoint = list(self.servo_targets_rad)
+
+        w = self.wrench_setpoint
+        key = (id(w), id(self.allocation))
+        if key != self._mix_key:
+            self._mix_result = mix(w, self.allocation_inv, self.allocation,
+                                   af.motor_thrust_min_n, af.motor_thrust_max_n)
+            self._motor_cmd = [float(v) for v in self._mix_result.thrust_n]
+            self._mix_key = key
+        f = motor_step(self.motor_thrust_n, self._motor_cmd, self._motor_alpha,
+                       af.motor_thrust_min_n, af.motor_thrust_max_n, self.armed)
+        self.motor_thrust_n = f
+        r0, r1, r2, r3 = self._alloc_rows
+        thrust = r0[0] * f[0] + r0[1] * f[1] + r0[2] * f[2] + r0[3] * f[3]
+        tx = r1[0] * f[0] + r1[1] * f[1] + r1[2] * f[2] + r1[3] * f[3]
+        ty = r2[0] * f[0] + r2[1] * f[1] + r2[2] * f[2] + r2[3] * f[3]
+        tz = r3[0] * f[0] + r3[1] * f[1] + r3[2] * f[2] + r3[3] * f[3]
+        old = self.state
+        new = rk4_step(old, dt, thrust, tx, ty, tz, self._body)
+        self._last_accel_ned = ((new[3] - old[3]) / dt, (new[4] - old[4]) / dt, (new[5] - old[5]) / dt)
+        self.state = self._ground_contact(new, thrust)
+        self.step_count += 1
+
+    def _update_geometry_keep_cog_fixed(self) -> None:
+        # Moving arms shift the CoG inside the body, but with no external force the
+        # CoG does not move in the world: the body (GC) moves instead. Keeping the
+        # integrated CoG state unchanged across the geometry update models exactly that.
+        self._update_geometry()
+
+    def _ground_contact(self, s: tuple[float, ...], thrust_n: float) -> tuple[float, ...]:
+        """Keep the GC on or above the ground plane z = 0 (NED).
+
+        On contact the vehicle rests level (yaw kept) with zero velocity and rates
+        until the thrust exceeds its weight.
+        """
+        c = self._cog
+        if s[2] < -self._cog_norm - 1e-3:
+            # Clearly airborne: the GC is at most |c| from the CoG.
+            self.on_ground = False
+            return s
+        r = rotation_matrix(s[6], s[7], s[8], s[9])
+        z_gc = s[2] - (r[6] * c[0] + r[7] * c[1] + r[8] * c[2])
+        weight = self.airframe.mass_kg * GRAVITY_M_S2
+        if z_gc < 0.0 or (thrust_n > weight and s[5] < 0.0):
+            self.on_ground = False
+            return s
+        # Resting: level attitude, yaw kept, CoG above the ground at the GC's x, y.
+        yaw = math.atan2(2.0 * (s[6] * s[9] + s[7] * s[8]), 1.0 - 2.0 * (s[8] * s[8] + s[9] * s[9]))
+        q = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+        rl = rotation_matrix(*q)
+        x_gc = s[0] - (r[0] * c[0] + r[1] * c[1] + r[2] * c[2])
+        y_gc = s[1] - (r[3] * c[0] + r[4] * c[1] + r[5] * c[2])
+        p = (x_gc + rl[0] * c[0] + rl[1] * c[1], y_gc + rl[3] * c[0] + rl[4] * c[1], c[2])
+        self.on_ground = True
+        return (*p, 0.0, 0.0, 0.0, *q, 0.0, 0.0, 0.0)
+
+    def advance(self, n_steps: int) -> None:
+        """Run ``n_steps`` physics steps."""
+        for _ in range(n_steps):
+            self.step()
+
+    # -- outputs ------------------------------------------------------------
+    def truth(self) -> StateEstimate:
+        """True state of the geometric centre (no noise)."""
+        s = self.state
+        c = self._cog
+        r = rotation_matrix(s[6], s[7], s[8], s[9])
+        wx, wy, wz = s[10], s[11], s[12]
+        wc = (wy * c[2] - wz * c[1], wz * c[0] - wx * c[2], wx * c[1] - wy * c[0])
+        rc = [r[3 * i] * c[0] + r[3 * i + 1] * c[1] + r[3 * i + 2] * c[2] for i in range(3)]
+        rwc = [r[3 * i] * wc[0] + r[3 * i + 1] * wc[1] + r[3 * i + 2] * wc[2] for i in range(3)]
+        return StateEstimate(
+            time_us=self.time_us,
+            position_ned_m=np.array([s[0] - rc[0], s[1] - rc[1], s[2] - rc[2]]),
+            velocity_ned_m_s=np.array([s[3] - rwc[0], s[4] - rwc[1], s[5] - rwc[2]]),
+            quaternion_wxyz=np.array(s[6:10]),
+            angular_velocity_frd_rad_s=np.array(s[10:13]),
+        )
+
+    def estimate(self) -> StateEstimate:
+        """The noisy state estimate the controller flies on (additive Gaussian noise)."""
+        t = self.truth()
+        n = self.config.estimate_noise
+        rng = self.rng
+        if n.position_m == n.velocity_m_s == n.attitude_rad == n.rate_rad_s == 0.0:
+            return t
+        e = rng.standard_normal(12)
+        dq = 0.5 * n.attitude_rad * e[6:9]
+        q = t.quaternion_wxyz
+        # q ⊗ (1, δ/2): a small body-frame rotation error.
+        qn = np.array([
+            q[0] - q[1] * dq[0] - q[2] * dq[1] - q[3] * dq[2],
+            q[1] + q[0] * dq[0] + q[2] * dq[2] - q[3] * dq[1],
+            q[2] + q[0] * dq[1] - q[1] * dq[2] + q[3] * dq[0],
+            q[3] + q[0] * dq[2] + q[1] * dq[1] - q[2] * dq[0],
+        ])
+        qn /= np.linalg.norm(qn)
+        return StateEstimate(
+            time_us=t.time_us,
+            position_ned_m=t.position_ned_m + n.position_m * e[0:3],
+            velocity_ned_m_s=t.velocity_ned_m_s + n.velocity_m_s * e[3:6],
+            quaternion_wxyz=qn,
+            angular_velocity_frd_rad_s=t.angular_velocity_frd_rad_s + n.rate_rad_s * e[9:12],
+        )
+
+    def actuator_status(self) -> ActuatorStatus:
+        """Actual motor thrusts and measured servo angles."""
+        return ActuatorStatus(self.time_us, np.array(self.motor_thrust_n), np.array(self.arm_angles_rad))
+
+    def imu(self) -> ImuSample:
+        """Ideal IMU/baro sample at the CoG (noise and bias are added by the HIL sensor model)."""
+        s = self.state
+        r = rotation_matrix(s[6], s[7], s[8], s[9])
+        a = self._last_accel_ned
+        if self.on_ground:
+            a = (0.0, 0.0, 0.0)
+        sf = (a[0], a[1], a[2] - GRAVITY_M_S2)  # specific force, world
+        acc_b = np.array([r[0] * sf[0] + r[3] * sf[1] + r[6] * sf[2],
+                          r[1] * sf[0] + r[4] * sf[1] + r[7] * sf[2],
+                          r[2] * sf[0] + r[5] * sf[1] + r[8] * sf[2]])
+        alt = -self.truth().position_ned_m[2]
+        # ISA troposphere, sea-level home.
+        p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
+        return ImuSample(self.time_us, acc_b, np.array(s[10:13]), float(p_hpa), float(alt))
+
+    @property
+    def last_mix(self) -> MixerResult | None:
+        return self._mix_result
