@@ -23,8 +23,9 @@ MAV_FRAME_GLOBAL_RELATIVE_ALT (3), and PX4 reads it the same way. Frames 5 and 6
 Supported commands and their parameters
 ---------------------------------------
 =============================  ====================================================
-NAV_WAYPOINT (16)              p1 hold time s (≥ 0), p2 acceptance radius m (0/NaN =
-                               default), p4 yaw deg (NaN = keep heading), x y z
+NAV_WAYPOINT (16)              p1 hold time s (≥ 0; NaN = 0), p2 acceptance radius
+                               m (0/NaN = default), p4 yaw deg (NaN = keep
+                               heading), x y z
 NAV_LOITER_TIME (19)           p1 loiter time s (≥ 0, required), x y z
 NAV_RETURN_TO_LAUNCH (20)      no parameters
 NAV_LAND (21)                  x y (both 0 or both NaN = land where you are); z ignored

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from foldquad.config import CONFIGS_DIR, ConfigError, Section, load_yaml, resolve_config
+from foldquad.config import CONFIGS_DIR, ConfigError, load_yaml, resolve_config
 from firmware_model.geo import HomePosition, ned_to_global
 from firmware_model.mavlink.mission_protocol import MissionProtocolConfig
 from firmware_model.mission_items import (

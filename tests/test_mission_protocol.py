@@ -202,20 +202,24 @@ def test_legacy_mission_item_upload(vehicle) -> None:
 
 
 def test_int_item_scaling_local_and_global() -> None:
+    # MISSION_ITEM_INT: degE7 for global frames, m·1e4 for LOCAL_NED (MAVLink spec), the
+    # plain value for MAV_FRAME_MISSION; decoding divides back (within one quantum).
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
     parser = mavlink2.MAVLink(None)
     lat, lon = latlon(4.0, -4.0)
-    for raw, xy_int in [
-        (RawMissionItem(0, 3, 16, x=lat, y=lon, z=2.0), (round(lat * 1e7), round(lon * 1e7))),
-        (RawMissionItem(0, 1, 16, x=4.0, y=-4.0, z=-2.0), (40000, -40000)),  # m·1e4 (spec)
-        (RawMissionItem(0, 2, 31010, param1=2.0), (0, 0)),
+    for raw, xy_int, quantum in [
+        (RawMissionItem(0, 3, 16, x=lat, y=lon, z=2.0), (round(lat * 1e7), round(lon * 1e7)), 1e-7),
+        (RawMissionItem(0, 1, 16, x=4.0, y=-4.0, z=-2.0), (40000, -40000), 1e-4),
+        (RawMissionItem(0, 2, 31010, param1=2.0), (0, 0), 1.0),
     ]:
         msg = parser.parse_buffer(bytearray(item_int_message(mav, raw, 255, 190).pack(mav)))[0]
         assert (msg.x, msg.y) == xy_int
         back = raw_item_from_message(msg)
-        # integer → float → integer is exact; the float side is within one quantum
-        assert (round(back.x * (1e7 if raw.frame == 3 else 1e4 if raw.frame == 1 else 1)),) == (xy_int[0],)
-        assert back.x == pytest.approx(raw.x, abs=1e-7)
+        assert back.x == pytest.approx(raw.x, abs=quantum / 2)
+        assert back.y == pytest.approx(raw.y, abs=quantum / 2)
+        # and the integer survives decode → encode exactly (downloads return what was sent)
+        again = parser.parse_buffer(bytearray(item_int_message(mav, back, 255, 190).pack(mav)))[0]
+        assert (again.x, again.y) == xy_int
 
 
 def test_count_zero_clears(vehicle) -> None:
