@@ -250,6 +250,20 @@ def test_recv_timeout_returns_empty_list_after_timeout(tcp_pair):
     assert 0.1 <= time.monotonic() - t0 < 1.0
 
 
+def test_spinning_receive_gets_data_sent_during_the_spin(tcp_pair):
+    a, b = tcp_pair
+    rx = MavlinkStream(b, spin_s=0.5)
+    timer = threading.Timer(0.05, lambda: a.sendall(frames(1)[0]))
+    timer.start()
+    t0 = time.monotonic()
+    got = rx.recv_messages(2.0)
+    timer.join()
+    assert len(got) == 1 and time.monotonic() - t0 < 0.5  # returned on arrival, not at spin end
+    assert rx.recv_messages(0.05) == []  # a spin shorter than the timeout then sleeps
+    with socket.socket() as unused, pytest.raises(ValueError, match="spin_s"):
+        MavlinkStream(unused, spin_s=-1.0)
+
+
 def test_send_to_closed_peer_raises_link_closed(tcp_pair):
     a, b = tcp_pair
     tx = MavlinkStream(a, send_timeout_s=1.0)
