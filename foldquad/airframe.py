@@ -18,6 +18,10 @@ from foldquad.config import ConfigError, Section, load_yaml, resolve_config
 GRAVITY_M_S2 = 9.81
 
 
+class UnknownFormationError(KeyError):
+    """A formation name that the airframe config does not define."""
+
+
 @dataclass(frozen=True)
 class Formation:
     """A named arm-angle set and the CAD inertia of the paper's table.
@@ -89,7 +93,8 @@ class Airframe:
         for f in self.formations:
             if f.name == name:
                 return f
-        raise KeyError(f"unknown formation {name!r} (known: {', '.join(self.formation_names)})")
+        raise UnknownFormationError(
+            f"{self.file}: formations: unknown formation {name!r} (known: {', '.join(self.formation_names)})")
 
 
 AIRFRAME_KEYS = (

@@ -1,7 +1,196 @@
-"""The `foldquad` console command (subcommands are added by each module)."""
+"""The ``foldquad`` console command.
+
+Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
+closed loop), ``plot`` (figures of a run), ``bench`` (plant, mpc). Every config or
+input error ends in one line on stderr naming the file, key and value, and exit
+code 2 — never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
 import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from foldquad.airframe import UnknownFormationError
+from foldquad.config import ConfigError
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
 
 
-def main(argv=None) -> int:
-    print("foldquad: no subcommands yet", file=sys.stderr)
-    return 2
+def _airframe_report(args: argparse.Namespace) -> int:
+    from foldquad.airframe import load_airframe
+    from foldquad.geometry import (allocation_matrix, cog_offset_m, hover_thrusts_n,
+                                   inertia_geometry_kgm2, motor_positions_m)
+
+    af = load_airframe(args.config)
+    names = af.formation_names
+    if args.formation is not None:
+        if args.formation not in names:
+            print(f"foldquad: {af.file}: formations: unknown formation {args.formation!r} "
+                  f"(known: {', '.join(names)})", file=sys.stderr)
+            return EXIT_USAGE
+        names = (args.formation,)
+    report = {}
+    for name in names:
+        f = af.formation(name)
+        th = np.asarray(f.arm_angles_rad)
+        report[name] = {
+            "arm_angles_deg": [math.degrees(a) for a in f.arm_angles_rad],
+            "cog_m": cog_offset_m(th, af).tolist(),
+            "inertia_geometry_kgm2": np.diag(inertia_geometry_kgm2(th, af)).tolist(),
+            "inertia_table_kgm2": list(f.inertia_table_kgm2),
+            "motor_positions_m": motor_positions_m(th, af).tolist(),
+            "allocation_matrix": allocation_matrix(th, af).tolist(),
+            "hover_thrust_n": hover_thrusts_n(th, af).tolist(),
+        }
+    if args.json:
+        print(json.dumps({"formations": report}, indent=2))
+        return EXIT_OK
+    print(f"airframe {af.file}: mass {af.mass_kg:.4f} kg, arm length {af.arm_length_m} m, "
+          f"hover thrust {af.hover_thrust_n:.3f} N")
+    for name, r in report.items():
+        print(f"\n== formation {name} ==")
+        print("  arm angles (deg)     " + "  ".join(f"{a:7.2f}" for a in r["arm_angles_deg"]))
+        print("  CoG offset (m)       " + "  ".join(f"{v:+.5f}" for v in r["cog_m"]))
+        geo, tab = r["inertia_geometry_kgm2"], r["inertia_table_kgm2"]
+        print("  inertia geom (kg m2) " + "  ".join(f"{v:.6f}" for v in geo))
+        print("  inertia table        " + "  ".join(f"{v:.6f}" for v in tab)
+              + "   (geom-table: " + " ".join(f"{100 * (g - t) / t:+.2f}%" for g, t in zip(geo, tab)) + ")")
+        print("  motor positions about the CoG (m, FRD):")
+        for i, p in enumerate(r["motor_positions_m"], start=1):
+            print(f"    motor {i}: x {p[0]:+.4f}  y {p[1]:+.4f}  z {p[2]:+.4f}")
+        print("  allocation matrix [T, tx, ty, tz] = M f:")
+        for row in r["allocation_matrix"]:
+            print("    " + "  ".join(f"{v:+.5f}" for v in row))
+        print("  hover thrusts (N)    " + "  ".join(f"{v:.3f}" for v in r["hover_thrust_n"]))
+    return EXIT_OK
+
+
+def _airframe_fit(args: argparse.Namespace) -> int:
+    import yaml
+
+    from foldquad.airframe import airframe_from_section
+    from foldquad.airframe_fit import (FIT_PARAMETERS, airframe_to_yaml, fit_airframe,
+                                       read_inertia_table, table_formations)
+    from foldquad.config import load_yaml, resolve_config
+
+    base_path = resolve_config(args.config, "airframes")
+    sec = load_yaml(base_path)
+    base = airframe_from_section(sec)
+    if args.table:
+        base = table_formations(read_inertia_table(args.table), base)
+    fixed = {}
+    for item in args.fix or []:
+        key, _, val = item.partition("=")
+        if key not in FIT_PARAMETERS:
+            print(f"foldquad: --fix {item}: unknown parameter {key!r} "
+                  f"(one of {', '.join(FIT_PARAMETERS)})", file=sys.stderr)
+            return EXIT_USAGE
+        try:
+            fixed[key] = float(val)
+        except ValueError:
+            print(f"foldquad: --fix {item}: value {val!r} is not a number", file=sys.stderr)
+            return EXIT_USAGE
+    result = fit_airframe(base, fixed)
+    for name, errs in result.relative_errors.items():
+        print(f"  {name}: " + "  ".join(f"{100 * e:+.2f}%" for e in errs))
+    print(f"max |error| {100 * result.max_abs_relative_error:.2f}% of the table")
+    text = airframe_to_yaml(result.airframe, yaml.safe_load(Path(base_path).read_text()))
+    if args.out:
+        Path(args.out).write_text("# Fitted by `foldquad airframe fit`\n" + text)
+        print(f"wrote {args.out}")
+    else:
+        print(text)
+    return EXIT_OK
+
+
+def _bench(args: argparse.Namespace) -> int:
+    if args.what == "plant":
+        from foldquad.bench_plant import run_bench
+    elif args.what == "mpc":
+        from foldquad.bench_mpc import run_bench
+    else:
+        from foldquad.bench_run import run_bench
+    run_bench(json_output=args.json)
+    return EXIT_OK
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from foldquad.sim_cli import run_sim_command
+    return run_sim_command(args)
+
+
+def _plot(args: argparse.Namespace) -> int:
+    from foldquad.plots import plot_run
+    written = plot_run(Path(args.dir))
+    for p in written:
+        print(p)
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="foldquad", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("airframe", help="geometry, inertia, allocation and hover thrusts per formation")
+    p.add_argument("--config", default="foldquad", help="airframe name in configs/airframes or a YAML path")
+    p.add_argument("--formation", help="only this formation")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=_airframe_report)
+    asub = p.add_subparsers(dest="airframe_command")
+    pf = asub.add_parser("fit", help="fit masses/dimensions to a table of formation inertias")
+    pf.add_argument("--config", default="foldquad", help="base airframe (its formations are the table)")
+    pf.add_argument("--table", help="CSV: name,theta1_deg..theta4_deg,ixx_kgm2,iyy_kgm2,izz_kgm2")
+    pf.add_argument("--fix", action="append", metavar="PARAM=VALUE", help="hold a parameter fixed")
+    pf.add_argument("--out", help="write the fitted YAML here (default: print it)")
+    pf.set_defaults(func=_airframe_fit)
+
+    p = sub.add_parser("sim", help="in-process closed loop of a scenario (no MAVLink)")
+    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--out", help="output folder (default runs/sim-<scenario>)")
+    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--compare-modes", action="store_true",
+                   help="run switching and LPV on the same seed and print their switch transients")
+    p.add_argument("--no-plot", action="store_true", help="skip the figures")
+    p.set_defaults(func=_sim)
+
+    p = sub.add_parser("plot", help="draw the figures of a run folder")
+    p.add_argument("dir")
+    p.set_defaults(func=_plot)
+
+    p = sub.add_parser("bench", help="benchmarks that print figures")
+    p.add_argument("what", choices=("plant", "mpc", "run"))
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_bench)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args))
+    except ConfigError as exc:
+        print(f"foldquad: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UnknownFormationError as exc:
+        print(f"foldquad: {exc.args[0]}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:
+        return EXIT_OK
+    except KeyboardInterrupt:
+        print("foldquad: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
