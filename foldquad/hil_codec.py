@@ -65,8 +65,13 @@ N_USED_CHANNELS = 8
 #: ACTUATOR_OUTPUT_STATUS.active: outputs 0..7 (four motors, four servos) are in use.
 ACTUATOR_STATUS_ACTIVE_MASK = 0xFF
 
-#: Mean Earth radius used by PX4's local projection (CONSTANTS_RADIUS_OF_EARTH), m.
-EARTH_RADIUS_M = 6_371_000.0
+#: WGS-84 semi-major axis, m, and first eccentricity squared: the flat-earth mapping
+#: below uses the same radii of curvature as firmware_model/geo.py (mission items), so
+#: ground truth and waypoints agree to rounding.
+WGS84_SEMI_MAJOR_AXIS_M = 6_378_137.0
+WGS84_ECCENTRICITY_SQ = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
+#: Largest |home latitude|, deg: cos(lat) → 0 makes the east scale degenerate.
+MAX_HOME_LATITUDE_DEG = 85.0
 #: Standard gravity for the milli-g fields of HIL_STATE_QUATERNION, m/s².
 STANDARD_GRAVITY_M_S2 = 9.80665
 
@@ -153,9 +158,9 @@ class GeodeticHome:
     alt_m: float
 
     def __post_init__(self) -> None:
-        if not (math.isfinite(self.lat_deg) and -89.0 <= self.lat_deg <= 89.0):
-            # the flat-earth east scale 1/cos(lat) is meaningless at the poles
-            raise ValueError(f"lat_deg must be within ±89, got {self.lat_deg!r}")
+        if not (math.isfinite(self.lat_deg) and abs(self.lat_deg) <= MAX_HOME_LATITUDE_DEG):
+            # the flat-earth east scale 1/cos(lat) is meaningless near the poles
+            raise ValueError(f"lat_deg must be within ±{MAX_HOME_LATITUDE_DEG}, got {self.lat_deg!r}")
         if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
             raise ValueError(f"lon_deg must be within ±180, got {self.lon_deg!r}")
         if not math.isfinite(self.alt_m):
@@ -165,7 +170,7 @@ class GeodeticHome:
     def from_section(cls, section: Section) -> "GeodeticHome":
         """Read ``lat_deg``, ``lon_deg``, ``alt_m`` (ConfigError on bad values)."""
         section.check_known(("lat_deg", "lon_deg", "alt_m"))
-        return cls(section.float("lat_deg", min=-89.0, max=89.0),
+        return cls(section.float("lat_deg", min=-MAX_HOME_LATITUDE_DEG, max=MAX_HOME_LATITUDE_DEG),
                    section.float("lon_deg", min=-180.0, max=180.0),
                    section.float("alt_m", min=-1000.0, max=100_000.0))
 
@@ -532,23 +537,40 @@ def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message)
                           arm_angles_rad=np.array(a[4:8]))
 
 
+def home_radii_m(home: GeodeticHome) -> tuple[float, float]:
+    """WGS-84 meridian and prime-vertical radii at the home latitude, plus home altitude, m."""
+    sin_lat = math.sin(math.radians(home.lat_deg))
+    w2 = 1.0 - WGS84_ECCENTRICITY_SQ * sin_lat * sin_lat
+    meridian_m = WGS84_SEMI_MAJOR_AXIS_M * (1.0 - WGS84_ECCENTRICITY_SQ) / (w2 * math.sqrt(w2))
+    prime_vertical_m = WGS84_SEMI_MAJOR_AXIS_M / math.sqrt(w2)
+    return meridian_m + home.alt_m, prime_vertical_m + home.alt_m
+
+
+def _wrap_longitude_deg(lon_deg: float) -> float:
+    return (lon_deg + 180.0) % 360.0 - 180.0
+
+
 def ned_to_geodetic(position_ned_m: Sequence[float], home: GeodeticHome) -> tuple[float, float, float]:
     """Flat-earth mapping of a local NED position to (lat_deg, lon_deg, alt_m).
 
-    North/east are arcs on a sphere of radius :data:`EARTH_RADIUS_M` about the home
-    position (east scaled by 1/cos(home latitude)); altitude = home altitude − down.
-    Accurate to well below a centimetre over the few hundred metres of a flight.
+    Equirectangular about the home position with the WGS-84 radii of curvature at the
+    home latitude (:func:`home_radii_m`), the same mapping as firmware_model/geo.py;
+    altitude = home altitude − down. Accurate to ~1 mm at 100 m from home.
     """
     n, e, d = float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2])
-    lat = home.lat_deg + math.degrees(n / EARTH_RADIUS_M)
-    lon = home.lon_deg + math.degrees(e / (EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))))
+    meridian_m, prime_vertical_m = home_radii_m(home)
+    lat = home.lat_deg + math.degrees(n / meridian_m)
+    lon = _wrap_longitude_deg(
+        home.lon_deg + math.degrees(e / (prime_vertical_m * math.cos(math.radians(home.lat_deg)))))
     return lat, lon, home.alt_m - d
 
 
 def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticHome) -> tuple[float, float, float]:
     """Inverse of :func:`ned_to_geodetic`, m."""
-    n = math.radians(lat_deg - home.lat_deg) * EARTH_RADIUS_M
-    e = math.radians(lon_deg - home.lon_deg) * EARTH_RADIUS_M * math.cos(math.radians(home.lat_deg))
+    meridian_m, prime_vertical_m = home_radii_m(home)
+    n = math.radians(lat_deg - home.lat_deg) * meridian_m
+    e = (math.radians(_wrap_longitude_deg(lon_deg - home.lon_deg)) * prime_vertical_m
+         * math.cos(math.radians(home.lat_deg)))
     return n, e, home.alt_m - alt_m
 
 

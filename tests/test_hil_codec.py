@@ -12,6 +12,7 @@ import math
 import numpy as np
 import pytest
 
+from firmware_model import geo
 from foldquad import hil_codec as hc
 from foldquad.config import ConfigError, Section
 from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
@@ -328,9 +329,13 @@ def ground_truth(pos=(10.0, 20.0, -2.0), vel=(1.5, -0.25, 0.1)) -> hc.GroundTrut
 
 def test_ground_truth_units_degE7_mm_cm_s_mG():
     msg = hc.encode_ground_truth(ground_truth(), HOME)
-    # 10 m north on a 6 371 km sphere; 20 m east shrunk by cos(latitude)
-    dlat = math.degrees(10.0 / hc.EARTH_RADIUS_M)
-    dlon = math.degrees(20.0 / (hc.EARTH_RADIUS_M * math.cos(math.radians(HOME.lat_deg))))
+    # WGS-84 radii at 47.4°, computed by hand: M = a(1−e²)/w³, N = a/w, w² = 1 − e² sin²φ,
+    # both raised by the 488 m home altitude; 20 m east also shrunk by cos(latitude)
+    e2 = 0.00669437999014
+    w = math.sqrt(1 - e2 * math.sin(math.radians(HOME.lat_deg)) ** 2)
+    meridian, prime_vertical = 6378137.0 * (1 - e2) / w ** 3 + 488.0, 6378137.0 / w + 488.0
+    dlat = math.degrees(10.0 / meridian)
+    dlon = math.degrees(20.0 / (prime_vertical * math.cos(math.radians(HOME.lat_deg))))
     assert msg.lat == round((HOME.lat_deg + dlat) * 1e7)
     assert msg.lon == round((HOME.lon_deg + dlon) * 1e7)
     assert msg.alt == 490_000  # 2 m above a 488 m home, mm
@@ -360,10 +365,18 @@ def test_ground_truth_integer_fields_saturate_instead_of_wrapping():
     wire(msg)  # packs without struct.error
 
 
+def test_ground_truth_mapping_agrees_with_the_mission_mapping():
+    # ground truth shown by a GCS and mission waypoints must use one mapping
+    home = geo.HomePosition(HOME.lat_deg, HOME.lon_deg, HOME.alt_m)
+    for ned in [(250.0, -180.0, -5.0), (-3000.0, 4000.0, 10.0), (0.0, 0.0, 0.0)]:
+        assert hc.ned_to_geodetic(ned, HOME) == pytest.approx(geo.ned_to_global(*ned, home), abs=1e-12)
+
+
 def test_ned_geodetic_mapping_inverts():
     lat, lon, alt = hc.ned_to_geodetic((250.0, -180.0, 5.0), HOME)
     assert alt == pytest.approx(483.0)
-    assert hc.geodetic_to_ned(lat, lon, alt, HOME) == pytest.approx((250.0, -180.0, 5.0), abs=1e-9)
+    # longitudes are wrapped at magnitude ~180°, where one double ulp is ~3e-9 m of east
+    assert hc.geodetic_to_ned(lat, lon, alt, HOME) == pytest.approx((250.0, -180.0, 5.0), abs=2e-8)
 
 
 # ======================================================================================
