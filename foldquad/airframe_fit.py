@@ -176,7 +176,14 @@ def read_inertia_table(path: str | Path) -> tuple[Formation, ...]:
         reader = csv.DictReader(fh)
         if reader.fieldnames is None or [c.strip() for c in reader.fieldnames] != list(cols):
             raise ConfigError(str(p), "<header>", reader.fieldnames, f"expected columns {','.join(cols)}")
-        for line, row in enumerate(reader, start=2):
+        for row in reader:
+            # reader.line_num is the file line of this record (blank lines are skipped by
+            # DictReader, so counting records would name the wrong line).
+            line = reader.line_num
+            if None in row:
+                # DictReader files surplus fields under the key None (a list of strings).
+                raise ConfigError(str(p), f"line {line}", ",".join(row[None]),
+                                  f"too many fields (expected {len(cols)})")
             row = {k.strip(): (v or "").strip() for k, v in row.items()}
             vals = []
             for c in cols[1:]:
@@ -184,8 +191,11 @@ def read_inertia_table(path: str | Path) -> tuple[Formation, ...]:
                     v = float(row[c])
                 except ValueError:
                     raise ConfigError(str(p), f"line {line}.{c}", row[c], "expected a number") from None
-                vals.append(check_float(v, str(p), f"line {line}.{c}",
-                                        min=0.0, max=90.0 if c.endswith("deg") else None))
+                is_angle = c.endswith("deg")
+                # Inertias must be > 0: the fit divides by them (relative errors).
+                vals.append(check_float(v, str(p), f"line {line}.{c}", min=0.0,
+                                        max=90.0 if is_angle else None,
+                                        min_exclusive=not is_angle))
             out.append(Formation(row["name"], tuple(math.radians(v) for v in vals[:4]),  # type: ignore[arg-type]
                                  tuple(vals[4:])))  # type: ignore[arg-type]
     if not out:
