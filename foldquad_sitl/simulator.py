@@ -121,6 +121,7 @@ class Simulator:
         self.armed = False
         self.wrench_setpoint = np.zeros(4)
         self._geometry_angles: list[float] | None = None
+        self._geometry_version = 0
         self._update_geometry()
 
         c = self._cog
@@ -156,6 +157,7 @@ class Simulator:
             gravity_m_s2=GRAVITY_M_S2,
         )
         self._geometry_angles = list(self.arm_angles_rad)
+        self._geometry_version += 1
 
     @property
     def body_params(self) -> RigidBodyParams:
@@ -204,7 +206,9 @@ class Simulator:
                 self._servo_setpoint = list(self.servo_targets_rad)
 
         w = self.wrench_setpoint
-        key = (id(w), id(self.allocation))
+        # Cache key by value, not id(): a freed array's id is reused by the next one
+        # (two apply() calls between steps gave a stale mix), and in-place edits keep it.
+        key = (w.tolist(), self._geometry_version)
         if key != self._mix_key:
             self._mix_result = mix(w, self.allocation_inv, self.allocation,
                                    af.motor_thrust_min_n, af.motor_thrust_max_n)
