@@ -144,6 +144,12 @@ class AttitudeMpcTuning:
     osqp_eps_abs, osqp_eps_rel : float
         OSQP tolerances (polishing is always on).
     osqp_max_iterations : int
+    reference_time_constant_s : float
+        Time constant of the reference trajectory x*_k over the horizon, s. 0 = the
+        attitude setpoint held over the horizon with zero rate references (a step). > 0:
+        x*_k follows a first-order path from the measured angles to the setpoint, with the
+        matching Euler-rate references, so Q on the rates damps deviations from that path
+        instead of penalising the motion itself (see the tuning file).
     """
 
     sample_time_s: float = 0.01
@@ -163,6 +169,7 @@ class AttitudeMpcTuning:
     osqp_eps_abs: float = 1e-8
     osqp_eps_rel: float = 1e-8
     osqp_max_iterations: int = 20000
+    reference_time_constant_s: float = 0.0
 
     def __post_init__(self) -> None:
         # Validate programmatic construction exactly like the YAML path.
@@ -176,7 +183,7 @@ _KEYS = ("sample_time_s", "prediction_horizon_steps", "control_horizon_steps",
          "torque_time_constant_s", "state_weights", "input_weights", "torque_limit_nm",
          "torque_rate_limit_nm", "state_bounds", "model_mode", "lpv_inertia_rebuild_tolerance",
          "initial_formation", "backend", "max_solver_iterations", "osqp_eps_abs",
-         "osqp_eps_rel", "osqp_max_iterations")
+         "osqp_eps_rel", "osqp_max_iterations", "reference_time_constant_s")
 
 
 def _tuning_as_mapping(t: AttitudeMpcTuning) -> dict:
@@ -229,6 +236,9 @@ def _validate_section(sec: Section) -> dict:
         "osqp_eps_rel": sec.float("osqp_eps_rel", default("osqp_eps_rel"), min=0.0, max=1e-2),
         "osqp_max_iterations": sec.int("osqp_max_iterations", default("osqp_max_iterations"),
                                        min=1),
+        "reference_time_constant_s": sec.float("reference_time_constant_s",
+                                               default("reference_time_constant_s"), min=0.0,
+                                               max=10.0),
     }
     bounds_sec = sec.section("state_bounds", {})
     if bounds_sec.data is None:
@@ -459,11 +469,22 @@ def build_condensed_attitude_qp(tuning: AttitudeMpcTuning,
     suq = su.T * qdiag                           # Su' Qbar without forming Qbar
     hessian = 2.0 * (suq @ su + np.diag(rdiag))
     hessian = 0.5 * (hessian + hessian.T)
-    # Reference: angles only, held over the horizon -> stacked 9Np x 3 selector.
+    # Reference trajectory X* = E0 x0 + Er r (stacked 9Np). With tau_ref = 0 the angles are
+    # held at r with zero rate references; with tau_ref > 0, eta*_k = r + a^k (eta0 - r) and
+    # d(eta*)/dt_k = a^k (r - eta0) / tau_ref, a = exp(-Ts / tau_ref), k = 1..Np.
     eref = np.zeros((n * hp, 3))
+    e0 = np.zeros((n * hp, n))
+    tau_ref = tuning.reference_time_constant_s
+    decay = math.exp(-tuning.sample_time_s / tau_ref) if tau_ref > 0.0 else 0.0
+    eye3 = np.eye(3)
     for k in range(hp):
-        eref[n * k:n * k + 3] = np.eye(3)
-    gradient_map = np.hstack([2.0 * suq @ sx, -2.0 * suq @ eref])
+        ak = decay ** (k + 1)
+        eref[n * k:n * k + 3] = (1.0 - ak) * eye3
+        e0[n * k:n * k + 3, 0:3] = ak * eye3
+        if tau_ref > 0.0:
+            eref[n * k + 3:n * k + 6] = (ak / tau_ref) * eye3
+            e0[n * k + 3:n * k + 6, 0:3] = -(ak / tau_ref) * eye3
+    gradient_map = np.hstack([2.0 * suq @ (sx - e0), -2.0 * suq @ eref])
     diff = np.eye(nv) - np.eye(nv, k=-m)         # (D U)_k = u_k - u_{k-1}; u_{-1} in bounds
     bounded = [STATE_NAMES.index(name) for name, _, _ in tuning.state_bounds]
     sel = np.array([n * k + i for i in bounded for k in range(hp)], dtype=int)

@@ -38,3 +38,9 @@ attitude_mpc:
   osqp_eps_abs: 1.0e-8             # 1e-7 measured up to 1.8e-6 N·m off on hard states
   osqp_eps_rel: 1.0e-8
   osqp_max_iterations: 20000
+  # Reference trajectory over the horizon (the paper's x*_k is per step but not specified).
+  # 0 = the setpoint held with zero rate references: with the paper's Q (rates weighted 2x
+  # the angles) the optimum then creeps (time constant ~sqrt(80/40) = 1.4 s, measured 2.1 deg
+  # of a 5 deg step after 3 s), too slow for the 10 Hz position loop. 0.1 s: x*_k goes from the
+  # measured angles to the setpoint along a first-order path with matching rate references.
+  reference_time_constant_s: 0.1
