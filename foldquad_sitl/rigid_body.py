@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from foldquad.attitude import euler_to_quaternion, quaternion_to_euler  # noqa: F401 (re-export)
+
 State = tuple[float, ...]
 
 
@@ -113,28 +115,6 @@ def rk4_step(s: State, dt: float, thrust_n: float, tx: float, ty: float, tz: flo
     out[8] = qy * n
     out[9] = qz * n
     return tuple(out)
-
-
-def quaternion_to_euler(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
-    """ZYX (yaw-pitch-roll) Euler angles (roll, pitch, yaw), rad, of a body→world quaternion."""
-    roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-    sp = 2.0 * (qw * qy - qz * qx)
-    pitch = math.asin(max(-1.0, min(1.0, sp)))
-    yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-    return roll, pitch, yaw
-
-
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """Body→world quaternion (w, x, y, z) of ZYX Euler angles, rad."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
 
 
 def angular_momentum_world(s: State, p: RigidBodyParams) -> tuple[float, float, float]:
