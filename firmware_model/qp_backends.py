@@ -19,6 +19,7 @@ to round-off) rather than trusting any solver's status.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import sys
 from collections.abc import Callable
@@ -317,30 +318,38 @@ class ReferenceSolution:
 
 
 def exact_qp_solution(problem: QpProblem, guess: np.ndarray | None = None, *,
-                      primal_tol: float = 1e-11, dual_tol: float = 1e-10,
-                      guess_tol: float = 1e-7, max_iterations: int = 500) -> ReferenceSolution:
-    """Exact solution of a strictly convex QP by a working-set iteration on the KKT system.
+                      primal_tol: float = 1e-12, dual_tol: float = 1e-12,
+                      guess_tol: float = 1e-7, max_iterations: int = 1000) -> ReferenceSolution:
+    """Exact solution of a strictly convex QP, with a KKT certificate.
 
-    Starting from the rows that ``guess`` nearly activates (or none), each iteration
-    solves the equality-constrained KKT system of the working set exactly, then drops the
-    row with the most wrongly signed multiplier, or else adds the most violated row. It
-    stops when neither exists, which *is* the optimality certificate of a convex QP: the
-    point satisfies stationarity, primal feasibility and complementary slackness, and for
-    a positive-definite Hessian that point is unique. The guess only speeds it up; a bad
-    guess can at worst make it run out of iterations (``certified=False``).
+    Two stages, both ending in the same check:
+
+    1. If ``guess`` is given, the rows it nearly activates (within ``guess_tol``) are
+       taken as the working set and its equality-constrained KKT system is solved
+       exactly (dense, with iterative refinement). This is only a fast path.
+    2. Otherwise, or if stage 1 does not certify, the Goldfarb-Idnani dual active-set
+       method (finite for a positive-definite Hessian, needs no feasible start) finds
+       the optimal active set from scratch, and its KKT system is solved the same way.
+
+    The returned point is *certified* when it satisfies the KKT conditions: primal
+    feasibility within ``primal_tol``, multipliers of the right sign within ``dual_tol``
+    (relative to ``max(1, |f|_inf)``) and stationarity by construction. For a
+    positive-definite Hessian that point is the unique optimum, so the result does not
+    depend on the solver that produced ``guess``.
 
     Parameters
     ----------
     problem : QpProblem
     guess : ndarray, shape (n,), optional
-        A solver's solution, used to seed the working set.
+        A solver's solution, used to seed stage 1.
     primal_tol : float
-        Accepted bound violation, row units (N·m for the attitude QP).
+        Accepted bound violation, row units (N·m for the attitude QP's input rows).
     dual_tol : float
-        Accepted wrong-sign multiplier, relative to ``max(1, |f|_inf)``.
+        Accepted wrong-sign multiplier, relative.
     guess_tol : float
         Distance to a bound under which a row of ``guess`` is taken as active.
     max_iterations : int
+        Goldfarb-Idnani iteration limit.
 
     Returns
     -------
@@ -349,49 +358,130 @@ def exact_qp_solution(problem: QpProblem, guess: np.ndarray | None = None, *,
     h = np.asarray(problem.hessian, dtype=float)
     f = np.asarray(problem.gradient, dtype=float)
     n = h.shape[0]
-    rows = np.vstack([np.eye(n), np.asarray(problem.constraint_matrix, dtype=float).reshape(-1, n)])
+    rows = np.vstack([np.eye(n),
+                      np.asarray(problem.constraint_matrix, dtype=float).reshape(-1, n)])
     lo = np.asarray(problem.lower, dtype=float)
     hi = np.asarray(problem.upper, dtype=float)
     dtol = dual_tol * max(1.0, float(np.max(np.abs(f))) if f.size else 1.0)
-    # Working set: row index -> +1 (at upper bound) or -1 (at lower bound).
-    work: dict[int, int] = {}
+    iterations = 0
     if guess is not None and np.all(np.isfinite(guess)):
         v = rows @ np.asarray(guess, dtype=float)
-        for i in range(rows.shape[0]):
-            if hi[i] - v[i] <= guess_tol:
-                work[i] = 1
-            elif v[i] - lo[i] <= guess_tol:
-                work[i] = -1
-    x = np.zeros(n)
-    lam = np.zeros(0)
-    idx: list[int] = []
-    it = 0
-    while True:
-        idx = sorted(work)
-        x, lam = _solve_kkt(h, f, rows, lo, hi, idx, work)
-        # Multiplier sign: lambda >= 0 at an upper bound, <= 0 at a lower bound.
-        wrong = [(-(lam[k] * work[i]), i) for k, i in enumerate(idx) if lam[k] * work[i] < -dtol]
-        v = rows @ x
-        viol_hi = v - hi
-        viol_lo = lo - v
-        viol = np.maximum(viol_hi, viol_lo)
-        worst = int(np.argmax(viol)) if viol.size else -1
-        done = not wrong and (worst < 0 or viol[worst] <= primal_tol)
-        if done or it >= max_iterations:
-            break
-        it += 1
-        if wrong:
-            del work[max(wrong)[1]]
-        else:
-            work[worst] = 1 if viol_hi[worst] >= viol_lo[worst] else -1
+        work = {i: (1 if hi[i] - v[i] <= guess_tol else -1) for i in range(rows.shape[0])
+                if hi[i] - v[i] <= guess_tol or v[i] - lo[i] <= guess_tol}
+        ref = _certify(h, f, rows, lo, hi, work, primal_tol, dtol, 0)
+        if ref.certified:
+            return ref
+    work, iterations, feasible = _goldfarb_idnani(h, f, rows, lo, hi, primal_tol,
+                                                  max_iterations)
+    ref = _certify(h, f, rows, lo, hi, work, primal_tol, dtol, iterations)
+    return ref if feasible else dataclasses.replace(ref, certified=False)
+
+
+def _certify(h: np.ndarray, f: np.ndarray, rows: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+             work: dict[int, int], primal_tol: float, dtol: float, iterations: int
+             ) -> ReferenceSolution:
+    """Solve the KKT system of the working set ``work`` and check the KKT conditions."""
+    idx = sorted(work)
+    x, lam = _solve_kkt(h, f, rows, lo, hi, idx, work)
+    # Multiplier sign: lambda >= 0 at an upper bound, <= 0 at a lower bound.
+    sign_ok = all(lam[k] * work[i] >= -dtol for k, i in enumerate(idx))
     grad = h @ x + f
     if idx:
         grad = grad + rows[idx].T @ lam
     v = rows @ x
-    max_viol = float(max(np.max(v - hi), np.max(lo - v), 0.0))
-    certified = bool(done) and max_viol <= primal_tol
-    return ReferenceSolution(x, certified, tuple(idx), it, max_viol,
-                             float(np.max(np.abs(grad))) if n else 0.0)
+    max_viol = float(max(np.max(v - hi), np.max(lo - v), 0.0)) if v.size else 0.0
+    return ReferenceSolution(x, bool(sign_ok and max_viol <= primal_tol), tuple(idx),
+                             iterations, max_viol,
+                             float(np.max(np.abs(grad))) if x.size else 0.0)
+
+
+def _goldfarb_idnani(h: np.ndarray, f: np.ndarray, rows: np.ndarray, lo: np.ndarray,
+                     hi: np.ndarray, primal_tol: float, max_iterations: int
+                     ) -> tuple[dict[int, int], int, bool]:
+    """Optimal active set by the Goldfarb-Idnani (1983) dual method.
+
+    Each stacked row gives two one-sided constraints ``c' x >= b``: ``row x >= lo`` and
+    ``-row x >= -hi``. Starting from the unconstrained minimum, the most violated
+    constraint is added; partial steps drop constraints whose multiplier would turn
+    negative. Plain dense algebra (inverse of ``H`` once, small solves per step): this is
+    a reference, not a real-time solver.
+
+    Returns
+    -------
+    work : dict
+        Stacked row index -> +1 (upper bound active) or -1 (lower bound active).
+    iterations : int
+    feasible : bool
+        False if the QP is infeasible or the iteration limit was hit.
+    """
+    n = h.shape[0]
+    big = 1e20     # bounds beyond this are treated as absent
+    cols, rhs, tags = [], [], []
+    for i in range(rows.shape[0]):
+        if lo[i] > -big:
+            cols.append(rows[i])
+            rhs.append(lo[i])
+            tags.append((i, -1))
+        if hi[i] < big:
+            cols.append(-rows[i])
+            rhs.append(-hi[i])
+            tags.append((i, 1))
+    c = np.array(cols).T if cols else np.zeros((n, 0))
+    b = np.array(rhs)
+    hinv = np.linalg.inv(h)
+    hinv = 0.5 * (hinv + hinv.T)
+    x = -hinv @ f
+    active: list[int] = []
+    u = np.zeros(0)
+    it = 0
+    while it < max_iterations:
+        s = c.T @ x - b
+        if not s.size or float(np.min(s)) >= -primal_tol:
+            return {tags[j][0]: tags[j][1] for j in active}, it, True
+        p = int(np.argmin(s))
+        up = np.append(u, 0.0)
+        npv = c[:, p]
+        scale_p = float(npv @ hinv @ npv)
+        while True:
+            it += 1
+            if it > max_iterations:
+                return {tags[j][0]: tags[j][1] for j in active}, it, False
+            if active:
+                na = c[:, active]
+                hna = hinv @ na
+                nstar = np.linalg.solve(na.T @ hna, hna.T)   # (q, n)
+                r = nstar @ npv
+                z = hinv @ npv - hna @ r
+            else:
+                r = np.zeros(0)
+                z = hinv @ npv
+            # Partial (dual) step: largest step keeping the active multipliers >= 0.
+            t1, k = np.inf, -1
+            for j, rj in enumerate(r):
+                if rj > 1e-14 and up[j] / rj < t1:
+                    t1, k = up[j] / rj, j
+            zn = float(z @ npv)
+            sp_val = float(npv @ x - b[p])
+            t2 = -sp_val / zn if zn > 1e-12 * max(scale_p, 1e-300) else np.inf
+            if not np.isfinite(t1) and not np.isfinite(t2):
+                return {tags[j][0]: tags[j][1] for j in active}, it, False   # infeasible
+            if not np.isfinite(t2):
+                up[:-1] -= t1 * r
+                up[-1] += t1
+                del active[k]
+                up = np.delete(up, k)
+                continue
+            t = min(t1, t2)
+            x = x + t * z
+            up[:-1] -= t * r
+            up[-1] += t
+            if t2 <= t1:
+                active.append(p)
+                u = up
+                break
+            del active[k]
+            up = np.delete(up, k)
+    return {tags[j][0]: tags[j][1] for j in active}, it, False
 
 
 def _solve_kkt(h: np.ndarray, f: np.ndarray, rows: np.ndarray, lo: np.ndarray,
@@ -411,7 +501,14 @@ def _solve_kkt(h: np.ndarray, f: np.ndarray, rows: np.ndarray, lo: np.ndarray,
     rhs = np.concatenate([-f, b])
     try:
         sol = np.linalg.solve(kkt, rhs)
+        solve = lambda r: np.linalg.solve(kkt, r)  # noqa: E731
     except np.linalg.LinAlgError:
         # Linearly dependent working rows (degenerate vertex): minimum-norm multipliers.
-        sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+        pinv = np.linalg.pinv(kkt)
+        sol = pinv @ rhs
+        solve = lambda r: pinv @ r  # noqa: E731
+    # Iterative refinement: the KKT matrix mixes Hessian entries ~1e3 with unit rows, so
+    # one solve loses a few digits; three corrections recover them.
+    for _ in range(3):
+        sol = sol + solve(rhs - kkt @ sol)
     return sol[:n], sol[n:]
