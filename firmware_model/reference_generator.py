@@ -128,11 +128,14 @@ class ReferenceGeneratorTuning:
     cruise_speed_m_s : float
     max_acceleration_m_s2 : float
     default_acceptance_radius_m : float
+    stop_at_waypoints : bool
+        See :class:`ReferenceGenerator`.
     """
 
     cruise_speed_m_s: float = 1.0
     max_acceleration_m_s2: float = 1.0
     default_acceptance_radius_m: float = 0.1
+    stop_at_waypoints: bool = True
 
 
 def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
@@ -146,13 +149,15 @@ def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
     """
     root = load_yaml(path)
     sec = root.section("reference_generator")
-    sec.check_known(("cruise_speed_m_s", "max_acceleration_m_s2", "default_acceptance_radius_m"))
+    sec.check_known(("cruise_speed_m_s", "max_acceleration_m_s2", "default_acceptance_radius_m",
+                     "stop_at_waypoints"))
     return ReferenceGeneratorTuning(
         cruise_speed_m_s=sec.float("cruise_speed_m_s", 1.0, min=0.0, min_exclusive=True),
         max_acceleration_m_s2=sec.float("max_acceleration_m_s2", 1.0, min=0.0,
                                         min_exclusive=True),
         default_acceptance_radius_m=sec.float("default_acceptance_radius_m", 0.1, min=0.0,
                                               min_exclusive=True),
+        stop_at_waypoints=sec.bool("stop_at_waypoints", True),
     )
 
 
@@ -267,10 +272,17 @@ class ReferenceGenerator:
         MPC prediction step, s.
     max_acceleration_m_s2 : float
         Along-path acceleration bound, m/s^2.
+    stop_at_waypoints : bool
+        True (default): the next segment starts only once the reference has stopped at
+        the waypoint (and the vehicle is within its acceptance radius and has held), so
+        the reference velocity stays continuous through corners. False: advance as soon
+        as the vehicle is within the acceptance radius (cuts corners with a large radius;
+        the reference velocity then turns by the corner angle in one step).
     """
 
     def __init__(self, cruise_speed_m_s: float, horizon_steps: int, sample_time_s: float,
-                 max_acceleration_m_s2: float = 1.0) -> None:
+                 max_acceleration_m_s2: float = 1.0, stop_at_waypoints: bool = True) -> None:
+        self.stop_at_waypoints = bool(stop_at_waypoints)
         for name, val in (("cruise_speed_m_s", cruise_speed_m_s),
                           ("sample_time_s", sample_time_s),
                           ("max_acceleration_m_s2", max_acceleration_m_s2)):
@@ -306,7 +318,7 @@ class ReferenceGenerator:
                     sample_time_s: float) -> "ReferenceGenerator":
         """Build from a :class:`ReferenceGeneratorTuning`."""
         return cls(tuning.cruise_speed_m_s, horizon_steps, sample_time_s,
-                   tuning.max_acceleration_m_s2)
+                   tuning.max_acceleration_m_s2, tuning.stop_at_waypoints)
 
     # -- commands --------------------------------------------------------------------
     @property
@@ -427,7 +439,12 @@ class ReferenceGenerator:
                     newly.append(self._active)
                 else:
                     break
-            if now - self._reached_time >= wp.hold_time_s - _EPS_TIME_S:
+            # Advance only once the reference itself has stopped at the waypoint: a new
+            # segment starting while the reference still moves would turn its velocity
+            # by the corner angle in one step (a 90 deg corner at 0.5 m/s asked the
+            # position MPC for a 12 deg tilt step and saturated the attitude torques).
+            if now - self._reached_time >= wp.hold_time_s - _EPS_TIME_S and (
+                    not self.stop_at_waypoints or self._s >= self._seg_len - 1e-9):
                 if self._active + 1 < len(self._waypoints):
                     self._activate(self._active + 1)
                     continue

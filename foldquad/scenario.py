@@ -77,6 +77,13 @@ def _axes(sec: Section, name: str) -> dict[str, float] | None:
     return {a: s.float(a, min=0.0, min_exclusive=True) for a in AXES}
 
 
+def _start_position(root: Section) -> tuple[float, float, float]:
+    pos = root.floats("start_position_ned_m", 3, (0.0, 0.0, 0.0), min=-1000.0, max=1000.0)
+    if pos[2] > 0.0:
+        raise root.error("start_position_ned_m", list(pos), "z (down) must be <= 0: the ground is at z = 0")
+    return pos  # type: ignore[return-value]
+
+
 def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Scenario:
     """Validate a scenario mapping; formation names are checked against the airframe's."""
     root.check_known(SCENARIO_KEYS)
@@ -102,8 +109,12 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
     for i, raw in enumerate(raw_wps):
         w = Section(raw, root.file, f"waypoints[{i}]")
         w.check_known(("position_ned_m", "hold_time_s", "acceptance_radius_m", "speed_m_s", "formation"))
+        pos = w.floats("position_ned_m", 3, min=-1000.0, max=1000.0)
+        if pos[2] > 0.0:
+            raise Section(raw, root.file, f"waypoints[{i}]").error(
+                "position_ned_m", list(pos), "z (down) must be <= 0: the ground is at z = 0")
         wps.append(ScenarioWaypoint(
-            position_ned_m=w.floats("position_ned_m", 3, min=-1000.0, max=0.0),  # type: ignore[arg-type]
+            position_ned_m=pos,  # type: ignore[arg-type]
             hold_time_s=w.float("hold_time_s", 0.0, min=0.0),
             acceptance_radius_m=w.float("acceptance_radius_m", 0.1, min=0.0, min_exclusive=True),
             speed_m_s=w.float("speed_m_s", min=0.0, max=20.0, min_exclusive=True) if w.has("speed_m_s") else None,
@@ -144,7 +155,7 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
         seed=root.int("seed", 0, min=0),
         airframe=root.str("airframe", "foldquad"),
         initial_formation=formation(root, "initial_formation") if root.has("initial_formation") else formation_names[0],
-        start_position_ned_m=root.floats("start_position_ned_m", 3, (0.0, 0.0, 0.0), max=0.0),  # type: ignore[arg-type]
+        start_position_ned_m=_start_position(root),
         wind_ned_m_s=root.floats("wind_ned_m_s", 3, (0.0, 0.0, 0.0), min=-30.0, max=30.0),  # type: ignore[arg-type]
         estimate_noise=noise,
         settle_time_s=root.float("settle_time_s", 0.0, min=0.0, max=duration),

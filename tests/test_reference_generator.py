@@ -20,8 +20,8 @@ TS = 0.1
 N = 20
 
 
-def make(speed=1.0, acc=1.0) -> ReferenceGenerator:
-    return ReferenceGenerator(speed, N, TS, acc)
+def make(speed=1.0, acc=1.0, stop_at_waypoints=True) -> ReferenceGenerator:
+    return ReferenceGenerator(speed, N, TS, acc, stop_at_waypoints)
 
 
 def run_profile(length, vmax, a, dt, t_end, s0=0.0, v0=0.0):
@@ -172,7 +172,7 @@ def test_hold_time_starts_when_within_acceptance_radius():
 
 
 def test_acceptance_radius_decides_reaching():
-    gen = make()
+    gen = make(stop_at_waypoints=False)   # advance on the acceptance radius alone
     gen.set_waypoints([Waypoint((0.0, 0.0, 0.0), acceptance_radius_m=0.1)])
     gen.update(0.0, np.array([0.15, 0.0, 0.0]))       # anchors the reference at 0.15 m
     w = gen.update(0.1, np.array([0.15, 0.0, 0.0]))
@@ -182,7 +182,7 @@ def test_acceptance_radius_decides_reaching():
 
 
 def test_large_acceptance_radius_advances_early_without_reference_jump():
-    gen = make()
+    gen = make(stop_at_waypoints=False)   # advance on the acceptance radius alone
     gen.set_waypoints([Waypoint((4.0, 0.0, 0.0), acceptance_radius_m=1.5),
                        Waypoint((4.0, 4.0, 0.0))])
     log = follow(gen, 15.0)
@@ -194,7 +194,7 @@ def test_large_acceptance_radius_advances_early_without_reference_jump():
 
 
 def test_several_waypoints_reached_in_one_update():
-    gen = make()
+    gen = make(stop_at_waypoints=False)   # advance on the acceptance radius alone
     gen.set_waypoints([Waypoint((0.0, 0.0, 0.0)), Waypoint((0.05, 0.0, 0.0)),
                        Waypoint((3.0, 0.0, 0.0))])
     w = gen.update(0.0, np.zeros(3))
@@ -311,3 +311,16 @@ def test_tuning_loader(tmp_path):
     p.write_text("reference_generator:\n  cruise_speed_m_s: -2\n")
     with pytest.raises(ConfigError, match="cruise_speed_m_s"):
         load_reference_generator_tuning(p)
+
+
+def test_stop_at_waypoints_keeps_reference_velocity_continuous_at_corners():
+    # GIVEN a 90 deg corner flown at 1 m/s with a 0.5 m acceptance radius
+    gen = make()
+    gen.set_waypoints([Waypoint((4.0, 0.0, 0.0), acceptance_radius_m=0.5),
+                       Waypoint((4.0, 4.0, 0.0))])
+    log = follow(gen, 15.0)
+    vel0 = np.array([w.velocities_ned_m_s[0] for _, w in log])
+    # THEN the reference velocity never jumps by more than a_max * Ts between samples
+    # (1 m/s^2 * 0.1 s; 1e-9 for rounding): it stops at the corner before turning
+    assert np.linalg.norm(np.diff(vel0, axis=0), axis=1).max() <= 1.0 * TS + 1e-9
+    assert log[-1][1].finished

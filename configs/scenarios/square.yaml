@@ -9,11 +9,9 @@ airframe: foldquad
 initial_formation: X
 start_position_ned_m: [0.0, 0.0, 0.0]
 cruise_speed_m_s: 0.5
-estimate_noise:
-  position_m: 0.002
-  velocity_m_s: 0.005
-  attitude_rad: 0.002
-  rate_rad_s: 0.005
+# The paper adds state noise in the hover simulation only; the square is flown on the
+# exact state (set noise here to study both together).
+estimate_noise: {position_m: 0.0, velocity_m_s: 0.0, attitude_rad: 0.0, rate_rad_s: 0.0}
 settle_time_s: 8.0
 waypoints:
   - {position_ned_m: [0.0, 0.0, -2.0], hold_time_s: 2.0, acceptance_radius_m: 0.15}
