@@ -51,6 +51,8 @@ SUMMARY_FILE = "summary.json"
 #: Torque-command bound drawn when summary.json has no ``torque_limit_nm`` (paper |u| ≤ 0.1).
 DEFAULT_TORQUE_LIMIT_NM = 0.1
 DPI = 120
+#: Window of the moving mean drawn over the (noisy) torque commands, s.
+MEAN_WINDOW_S = 0.25
 
 #: Numeric columns the figures need; other columns of the contract (estimates, rates,
 #: velocities, solve times) are read when present but not required.
@@ -117,6 +119,8 @@ class RunData:
         The ``formation`` column, shape (N,), str.
     scenario, mode : str
         From summary.json (``"?"`` when absent).
+    model_mode : str
+        summary.json ``model_mode`` (attitude-MPC model: switching, lpv), ``""`` if absent.
     bands : tuple[FormationBand, ...]
         Formation intervals: summary.json ``formations`` if given, else runs of equal
         values of the ``formation`` column.
@@ -131,6 +135,7 @@ class RunData:
     mode: str
     bands: tuple[FormationBand, ...]
     torque_limit_nm: float
+    model_mode: str = ""
 
     @property
     def t_s(self) -> np.ndarray:
@@ -140,7 +145,8 @@ class RunData:
     @property
     def title(self) -> str:
         """Run name for figure titles."""
-        return f"{self.scenario} · mode {self.mode}"
+        model = f" · {self.model_mode} model" if self.model_mode else ""
+        return f"{self.scenario} · mode {self.mode}{model}"
 
 
 # ---------------------------------------------------------------------------
@@ -302,15 +308,16 @@ def load_run(run_dir: Path) -> RunData:
         raise RunFileError(str(run_dir), "<folder>", str(run_dir), "run folder not found")
     columns, formation = read_timeseries(run_dir / TIMESERIES_FILE)
     summary = read_summary(run_dir / SUMMARY_FILE)
-    scenario, mode, bands, limit = "?", "?", (), DEFAULT_TORQUE_LIMIT_NM
+    scenario, mode, model_mode, bands, limit = "?", "?", "", (), DEFAULT_TORQUE_LIMIT_NM
     if summary is not None:
         scenario = str(summary.raw("scenario", "?"))
         mode = str(summary.raw("mode", "?"))
+        model_mode = str(summary.raw("model_mode", None) or "")
         bands = bands_from_summary(summary)
         limit = summary.float("torque_limit_nm", DEFAULT_TORQUE_LIMIT_NM, min=0.0, min_exclusive=True)
     if not bands:
         bands = bands_from_column(columns["t_s"], formation)
-    return RunData(run_dir, columns, formation, scenario, mode, bands, limit)
+    return RunData(run_dir, columns, formation, scenario, mode, bands, limit, model_mode)
 
 
 # ---------------------------------------------------------------------------
@@ -399,6 +406,21 @@ def yaw_for_display(yaw_rad: np.ndarray, ref_yaw_rad: np.ndarray) -> tuple[np.nd
     ref[ok] = np.unwrap(ref[ok])
     err = np.angle(np.exp(1j * (np.asarray(yaw_rad, dtype=float) - ref)))
     return ref + err, ref
+
+
+def moving_mean(x: np.ndarray, window: int) -> np.ndarray:
+    """Centred moving mean over ``window`` samples, same shape as ``x`` (N,).
+
+    The ends use the samples available (shorter window), so there is no edge droop;
+    a ``nan`` sample makes the windows containing it ``nan`` (a gap, not a fake value).
+    """
+    x = np.asarray(x, dtype=float)
+    if window <= 1 or x.size == 0:
+        return x.copy()
+    kernel = np.ones(window)
+    total = np.convolve(x, kernel, mode="same")
+    count = np.convolve(np.ones_like(x), kernel, mode="same")
+    return total / count
 
 
 def formation_colour(name: str, names_in_order: Sequence[str]) -> str:
@@ -530,6 +552,7 @@ def plot_torques(run: RunData, path: Path) -> Path:
     """Torque commands with the ±limit constraint lines."""
     c = run.columns
     lim = run.torque_limit_nm
+    window = max(1, int(round(MEAN_WINDOW_S / float(np.median(np.diff(run.t_s))))))
     panels = []
     for label, key, colour in (("τx (N·m)", "torque_cmd_x_nm", "tab:blue"),
                                ("τy (N·m)", "torque_cmd_y_nm", "tab:orange"),
@@ -537,7 +560,12 @@ def plot_torques(run: RunData, path: Path) -> Path:
         lo, hi = robust_limits([c[key]], keep=[-1.2 * lim, 1.2 * lim], margin_frac=0.0)
         panels.append({
             "ylabel": label,
-            "lines": [(c[key], {"color": colour, "lw": 0.9, "label": f"{label.split()[0]} command"})],
+            # commands computed from noisy estimates fill a band; the moving mean shows
+            # the part that is not noise (switch transients, a turn's torque)
+            "lines": [(c[key], {"color": colour, "lw": 0.8, "alpha": 0.8,
+                                "label": f"{label.split()[0]} command"}),
+                      (moving_mean(c[key], window), {"color": "black", "lw": 1.0,
+                                                     "label": f"{MEAN_WINDOW_S:g} s moving mean"})],
             "hlines": [(lim, {"color": "tab:red", "ls": "--", "lw": 1.0, "label": f"±{lim:g} N·m limit"}),
                        (-lim, {"color": "tab:red", "ls": "--", "lw": 1.0})],
             "ylim": (lo, hi),
@@ -573,10 +601,9 @@ def plot_arms(run: RunData, path: Path) -> Path:
                "label": f"arm {i} ({MOTOR_POSITIONS[i - 1]})"})
              for i in range(1, 5)]
     lim = robust_limits([v for v, _ in lines], keep=[0.0, 90.0], margin_frac=0.05)
-    out = _time_stack(run, path, "arm (servo) angles  (0° = sideways, 90° = along the body)",
-                      [{"ylabel": "arm angle θ (deg)", "lines": lines, "ylim": lim,
-                        "yticks": np.arange(-90.0, 181.0, 15.0)}])
-    return out
+    return _time_stack(run, path, "arm (servo) angles",
+                       [{"ylabel": "arm angle θ (deg)\n0° sideways · 90° along body", "lines": lines,
+                         "ylim": lim, "yticks": np.arange(-90.0, 181.0, 15.0)}])
 
 
 def _is_point(*coords_m: np.ndarray, tol_m: float = 1e-3) -> bool:
@@ -616,12 +643,19 @@ def plot_path_top(run: RunData, path: Path) -> Path:
     fig = _new_figure(8.5, 7.0)
     ax = fig.add_subplot()
     names = [b.name for b in run.bands]
-    if _is_point(c["ref_x_m"], c["ref_y_m"]):  # a hover: a dashed line of zero length is invisible
+    # a hover is a few-centimetre blob: show at least 10 cm (the paper's hover error bound
+    # is 4 cm) so that millimetre wander is not magnified into a scribble
+    xs = np.concatenate((c["y_m"], c["ref_y_m"]))
+    ys = np.concatenate((c["x_m"], c["ref_x_m"]))
+    xlo, xhi = robust_limits([xs], margin_frac=0.06, min_span=0.1, percentiles=(0.0, 100.0))
+    ylo, yhi = robust_limits([ys], margin_frac=0.06, min_span=0.1, percentiles=(0.0, 100.0))
+    ax.plot(c["ref_y_m"], c["ref_x_m"], color="black", ls="--", lw=1.1, label="reference",
+            zorder=2)
+    # a reference that hardly moves at this scale (a hover) is a dashed line hidden under
+    # the path: mark where it ends so that the target is visible
+    if _is_point(c["ref_x_m"], c["ref_y_m"], tol_m=0.05 * max(xhi - xlo, yhi - ylo)):
         ax.plot(c["ref_y_m"][-1], c["ref_x_m"][-1], marker="+", ms=18, mew=2, color="black",
-                ls="none", label="reference (fixed point)", zorder=6)
-    else:
-        ax.plot(c["ref_y_m"], c["ref_x_m"], color="black", ls="--", lw=1.1, label="reference",
-                zorder=2)
+                ls="none", label="reference end point", zorder=6)
     seen: set[str] = set()
     for b, sl in _segments_by_band(run):
         ax.plot(c["y_m"][sl], c["x_m"][sl], color=formation_colour(b.name, names), lw=1.6,
@@ -634,12 +668,6 @@ def plot_path_top(run: RunData, path: Path) -> Path:
                 color=formation_colour(b.name, names), ls="none",
                 label=f"switch to {b.name} at {b.t_start_s:.1f} s", zorder=5)
     ax.set_aspect("equal", adjustable="box")
-    # a hover is a few-centimetre blob: show at least 10 cm (the paper's hover error bound
-    # is 4 cm) so that millimetre wander is not magnified into a scribble
-    xs = np.concatenate((c["y_m"], c["ref_y_m"]))
-    ys = np.concatenate((c["x_m"], c["ref_x_m"]))
-    xlo, xhi = robust_limits([xs], margin_frac=0.06, min_span=0.1, percentiles=(0.0, 100.0))
-    ylo, yhi = robust_limits([ys], margin_frac=0.06, min_span=0.1, percentiles=(0.0, 100.0))
     ax.set_xlim(xlo, xhi)
     ax.set_ylim(ylo, yhi)
     ax.set_xlabel("east y (m)")
@@ -666,11 +694,10 @@ def plot_path_3d(run: RunData, path: Path) -> Path:
     names = [b.name for b in run.bands]
     east, north, up = c["y_m"], c["x_m"], -c["z_m"]
     r_east, r_north, r_up = c["ref_y_m"], c["ref_x_m"], -c["ref_z_m"]
-    if _is_point(r_east, r_north, r_up):
+    ax.plot(r_east, r_north, r_up, color="black", ls="--", lw=1.2, label="reference")
+    if _is_point(r_east, r_north, r_up, tol_m=0.01):  # a zero-length dashed line is invisible
         ax.scatter([r_east[-1]], [r_north[-1]], [r_up[-1]], marker="+", s=250, linewidths=2,
-                   color="black", label="reference (fixed point)")
-    else:
-        ax.plot(r_east, r_north, r_up, color="black", ls="--", lw=1.2, label="reference")
+                   color="black", label="reference end point")
     seen: set[str] = set()
     for b, sl in _segments_by_band(run):
         ax.plot(east[sl], north[sl], up[sl], color=formation_colour(b.name, names), lw=1.3,

@@ -308,3 +308,36 @@ def test_malformed_summary_names_the_key(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match=r"formations\[1\]\.t_end_s: missing required key"):
         plot_run(run_dir)
     assert not list(run_dir.glob("*.png"))  # nothing written on bad input
+
+
+def test_moving_mean_is_exact_on_a_ramp_and_keeps_the_ends() -> None:
+    from foldquad.plots import moving_mean
+
+    x = np.arange(10.0)
+    m = moving_mean(x, 3)
+    # interior: the mean of a linear ramp over a centred window is the ramp (round-off only)
+    np.testing.assert_allclose(m[1:-1], x[1:-1], atol=1e-12)
+    # ends: mean of the two available samples, no droop towards zero
+    assert m[0] == pytest.approx(0.5) and m[-1] == pytest.approx(8.5)
+
+
+def test_diverged_run_with_nan_and_lpv_only_still_plots(tmp_path: Path) -> None:
+    # GIVEN a run whose state became nan after 1.5 s (a crashed sim), in LPV mode only,
+    # without summary.json WHEN plotted THEN every figure is still written
+    run_dir = write_run(tmp_path / "r", duration_s=2.0, switch_every_s=10.0, summary=False)
+    lines = (run_dir / "timeseries.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    out = [lines[0]]
+    for k, line in enumerate(lines[1:]):
+        cells = line.split(",")
+        cells[header.index("formation")] = "LPV"
+        if k >= 150:
+            for name in ("x_m", "y_m", "z_m", "roll_rad", "torque_cmd_x_nm", "motor_1_n"):
+                cells[header.index(name)] = "nan"
+        out.append(",".join(cells))
+    (run_dir / "timeseries.csv").write_text("\n".join(out) + "\n")
+    run = load_run(run_dir)
+    assert run.bands == (FormationBand("LPV", 0.0, pytest.approx(1.99)),)
+    written = plot_run(run_dir)
+    assert [p.name for p in written] == [name for name, _ in FIGURES]
+    assert all(p.stat().st_size > 20_000 for p in written)
