@@ -477,7 +477,8 @@ def _time_stack(run: RunData, path: Path, title: str,
 
     Each panel: ``ylabel``; ``lines`` = list of (values, kwargs); ``keep`` = values that
     must stay visible; ``min_span``; optional ``hlines`` = list of (y, kwargs);
-    optional ``ylim`` (fixed limits, no headroom logic applied to data).
+    optional ``ylim`` (limits used instead of :func:`robust_limits`; the band-name
+    strip is still added on top); optional ``yticks`` (candidate tick values).
     """
     n = len(panels)
     fig = _new_figure(10.0, max(2.4 * n + 0.9, 5.0))
