@@ -224,6 +224,7 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
         "torque_cmd_rate_max_abs_nm": [round(float(v), 6) for v in
                                        (np.max(np.abs(rate), axis=0) if rate.size else np.zeros(3))],
         "constraint_violations": viol,
+        "torque_limit_nm": torque_limit_nm,
         "solver": {
             "attitude": _pcts(d["att_solve_us"]) | {"failures": int(log.attitude_failures)},
             "position": _pcts(d["pos_solve_us"]) | {"failures": int(log.position_failures)},

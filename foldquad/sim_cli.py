@@ -75,7 +75,8 @@ def compare_modes(scenario: Scenario, seed: int, out_root: Path | None) -> int:
         ea, eb = np.array(a["max_abs_error_m"]) * 1e3, np.array(b["max_abs_error_m"]) * 1e3
         tot["switching"] += float(ea.sum())
         tot["lpv"] += float(eb.sum())
-        print(f"  {'-> ' + a['to'] + f' @{a['t_s']:.1f}s':>12} | {ea[0]:7.2f} {ea[1]:7.2f} {ea[2]:7.2f}  | "
+        label = "-> {} @{:.1f}s".format(a["to"], a["t_s"])
+        print(f"  {label:>12} | {ea[0]:7.2f} {ea[1]:7.2f} {ea[2]:7.2f}  | "
               f"{eb[0]:7.2f} {eb[1]:7.2f} {eb[2]:7.2f}  | {eb.sum() - ea.sum():+.2f}")
     for mode in ("switching", "lpv"):
         s = results[mode][1]

@@ -34,7 +34,7 @@ position_mpc:
 
 reference_generator:
   cruise_speed_m_s: 1.0        # default segment speed (per-waypoint speed overrides it)
-  max_acceleration_m_s2: 1.0   # along-path acceleration/deceleration bound (12 deg tilt ~ 2.1 m/s^2)
+  max_acceleration_m_s2: 0.25  # along-path accel bound; 0.25 m/s^2 = 1.5 deg of tilt (gentle, as the paper's |tau| < 0.02 N m needs)
   default_acceptance_radius_m: 0.1
   # true: the reference stops at every waypoint before the next segment starts, so its
   # velocity is continuous through corners; false: advance once within the acceptance radius.
