@@ -306,7 +306,8 @@ def test_generator_argument_validation():
 
 def test_tuning_loader(tmp_path):
     t = load_reference_generator_tuning()
-    assert t.cruise_speed_m_s == 1.0 and t.max_acceleration_m_s2 == 1.0
+    # the shipped values (configs/tuning/position_mpc.yaml)
+    assert t.cruise_speed_m_s == 1.0 and t.max_acceleration_m_s2 == 0.25 and t.stop_at_waypoints
     p = tmp_path / "bad.yaml"
     p.write_text("reference_generator:\n  cruise_speed_m_s: -2\n")
     with pytest.raises(ConfigError, match="cruise_speed_m_s"):
