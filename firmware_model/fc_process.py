@@ -1,0 +1,276 @@
+"""``foldquad-fc``: the flight controller as a process on the HIL link (TCP client).
+
+It builds the :class:`~firmware_model.flight_controller.FlightController` first, then
+connects (retrying until the SITL is up). Its only clock is the ``time_usec`` of
+HIL_SENSOR ``id`` 0: on each one it runs the tick (position MPC every Nth, attitude MPC
+every tick) on the latest ODOMETRY and ACTUATOR_OUTPUT_STATUS and answers with exactly
+one HIL_ACTUATOR_CONTROLS for that ``time_usec`` (lockstep). In ``--realtime`` it answers
+only the newest HIL_SENSOR of a batch (older ones are stale; counted) and clears the
+lockstep flag.
+
+Until the ground-station interface exists, the scenario (arming at t = 0, waypoints,
+formation changes) is driven from the scenario file by the same
+:class:`~foldquad.closed_loop.ScenarioDriver` as ``foldquad sim``.
+
+With ``--report-compute`` it sends, just before each HIL_ACTUATOR_CONTROLS and in the
+same ``send``, a NAMED_VALUE_FLOAT ``cpu_us`` = its compute time for that tick (µs, from
+the receipt of the tick to the reply), ``time_boot_ms`` = t_k / 1000; the SITL uses it
+for ``--slowdown``.
+
+The run ends when the SITL sends HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF and
+closes the link: the controller writes ``fc_log.npz`` and ``fc_summary.json`` into
+``--out`` and exits 0. A link closed without that marker exits 4 (the SITL vanished).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from foldquad import hil_codec as hc
+from foldquad.airframe import UnknownFormationError, load_airframe
+from foldquad.closed_loop import ScenarioDriver
+from foldquad.config import ConfigError
+from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
+from foldquad.messages import ActuatorCommand
+from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, check_scaling_against,
+                                  load_link_config)
+from foldquad.scenario import load_scenario
+from firmware_model.flight_controller import ControllerTuning, FlightController
+
+mav = hc.mavlink2
+
+#: Columns of ``fc_log.npz["data"]`` (one row per answered tick).
+FC_COLUMNS = (
+    "t_us", "ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s",
+    "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad", "thrust_cmd_n", "torque_cmd_x_nm",
+    "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model_index",
+)
+
+
+class FcProcess:
+    """Wiring of the controller process: link, controller, scenario driver, log.
+
+    Parameters
+    ----------
+    controller : FlightController
+    driver : ScenarioDriver
+    scaling : HilLinkScaling
+    realtime : bool
+    report_compute : bool
+    expected_ticks : int
+        Size hint for the log.
+    """
+
+    def __init__(self, controller: FlightController, driver: ScenarioDriver, scaling: hc.HilLinkScaling,
+                 *, realtime: bool = False, report_compute: bool = False, expected_ticks: int = 0,
+                 tick_us: int = 10_000) -> None:
+        self.ctrl = controller
+        self.driver = driver
+        self.scaling = scaling
+        self.realtime = realtime
+        self.report_compute = report_compute
+        self.tick_us = tick_us
+        self.rows: list[tuple] = []
+        self.models: list[str] = []
+        self._model_index: dict[str, int] = {}
+        self.estimate = None
+        self.actuators = None
+        self.end_seen = False
+        self.errors: list[str] = []
+        self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
+                         "skipped_sensor_msgs": 0}
+        self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
+                          "position_mpc": 0.0, "encode_send": 0.0}
+        self.last_t_us: int | None = None
+
+    def _tick(self, t_us: int, t_batch: float) -> list:
+        """Run the controller for sensor time ``t_us``; return the reply messages."""
+        ctrl = self.ctrl
+        t0 = time.perf_counter()
+        t_s = t_us * 1e-6
+        self.driver.before_tick(t_s)
+        est, act = self.estimate, self.actuators
+        if est is None or act is None:
+            # nothing to fly on yet: answer with the safe command so lockstep goes on
+            self.counters["no_input_ticks"] += 1
+            cmd = hc.initial_command(ctrl.servo_targets_rad, t_us)
+        else:
+            if est.time_us != t_us or act.time_us != t_us:
+                self.counters["stale_inputs"] += 1
+                est = dataclasses.replace(est, time_us=t_us)
+            cmd = ctrl.step(est, act)
+            if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
+                self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
+            self.driver.after_tick(t_s)
+            tel = ctrl.last
+            idx = self._model_index.setdefault(tel.model, len(self._model_index))
+            if idx == len(self.models):
+                self.models.append(tel.model)
+            self.profile_s["attitude_mpc"] += tel.attitude_solve_us * 1e-6
+            if math.isfinite(tel.position_solve_us):
+                self.profile_s["position_mpc"] += tel.position_solve_us * 1e-6
+            compute_us = (time.perf_counter() - t_batch) * 1e6
+            self.rows.append((t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
+                              *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
+                              tel.attitude_solve_us, tel.position_solve_us, compute_us, idx))
+        t1 = time.perf_counter()
+        self.profile_s["control"] += t1 - t0
+        self.counters["ticks"] += 1
+        self.last_t_us = t_us
+        out = []
+        if self.report_compute:
+            out.append(mav.MAVLink_named_value_float_message(
+                (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (t1 - t_batch) * 1e6))
+        cmd = ActuatorCommand(t_us, cmd.torque_nm, cmd.thrust_n, cmd.arm_angle_targets_rad, cmd.armed)
+        out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
+        return out
+
+    def handle(self, msgs: list, t_batch: float) -> list:
+        """Process one received batch; return the replies to send (in order)."""
+        t0 = time.perf_counter()
+        replies: list = []
+        sensors = [i for i, m in enumerate(msgs) if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR]
+        answer = set(sensors[-1:]) if self.realtime else set(sensors)
+        self.counters["skipped_sensor_msgs"] += len(sensors) - len(answer)
+        decode_s = 0.0
+        for i, m in enumerate(msgs):
+            mid = type(m).id   # not m.id: HIL_SENSOR has a field called id
+            try:
+                if mid == mav.MAVLINK_MSG_ID_ODOMETRY:
+                    self.estimate = hc.decode_odometry(m)
+                elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+                    self.actuators = hc.decode_actuator_status(m)
+                elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
+                    if m.system_status == mav.MAV_STATE_POWEROFF:
+                        self.end_seen = True
+                elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
+                    imu = hc.decode_hil_sensor(m)
+                    decode_s += time.perf_counter() - t0
+                    replies.extend(self._tick(imu.time_us, t_batch))
+                    t0 = time.perf_counter()
+            except hc.HilDecodeError as exc:
+                self.counters["decode_errors"] += 1
+                if self.counters["decode_errors"] <= 5:
+                    print(f"foldquad-fc: dropped a message: {exc}", file=sys.stderr)
+        self.profile_s["decode"] += decode_s + time.perf_counter() - t0
+        return replies
+
+    def run(self, stream: MavlinkStream) -> None:
+        """Serve until the link closes (LinkClosedError is swallowed: check ``end_seen``)."""
+        prof = self.profile_s
+        try:
+            while True:
+                t0 = time.perf_counter()
+                msgs = stream.recv_messages(1.0)
+                t1 = time.perf_counter()
+                prof["wait_and_receive"] += t1 - t0
+                if not msgs:
+                    continue
+                replies = self.handle(msgs, t1)
+                if replies:
+                    t2 = time.perf_counter()
+                    stream.send(*replies)
+                    prof["encode_send"] += time.perf_counter() - t2
+        except LinkClosedError:
+            return
+
+    def summary(self, wall_time_s: float) -> dict:
+        ctrl = self.ctrl
+        t_end = 0.0 if self.last_t_us is None else (self.last_t_us + self.tick_us) * 1e-6
+        segments = self.driver.finish(t_end)
+        cu = np.array([r[16] for r in self.rows]) if self.rows else np.zeros(0)
+        return {
+            "ticks": self.counters["ticks"],
+            "end_of_run_seen": self.end_seen,
+            "counters": dict(self.counters),
+            "formation_segments": segments,
+            "waypoints_total": len(self.driver.scenario.waypoints),
+            "waypoints_reached": len(self.driver.reached),
+            "attitude_failures": int(ctrl.attitude_mpc.failures),
+            "position_failures": int(ctrl.position_mpc.stats["failures"]),
+            "errors": self.errors,
+            "models": self.models,
+            "model_mode": ctrl.model_mode,
+            "compute_p50_us": round(float(np.percentile(cu, 50)), 2) if cu.size else None,
+            "compute_p99_us": round(float(np.percentile(cu, 99)), 2) if cu.size else None,
+            "compute_max_us": round(float(cu.max()), 2) if cu.size else None,
+            "wall_time_s": round(wall_time_s, 4),
+            "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
+        }
+
+    def write(self, out_dir: Path, wall_time_s: float) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        data = np.array(self.rows, dtype=float).reshape(-1, len(FC_COLUMNS))
+        np.savez(out_dir / "fc_log.npz", data=data, columns=np.array(FC_COLUMNS),
+                 models=np.array(self.models if self.models else [""]))
+        (out_dir / "fc_summary.json").write_text(json.dumps(self.summary(wall_time_s), indent=2) + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foldquad-fc", description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=str(SITL_CONFIG_FILE), help="link YAML (configs/sitl.yaml)")
+    p.add_argument("--instance", type=int, default=0, help="connect to port 4560 + instance")
+    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
+    p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
+    p.add_argument("--out", default=".", help="folder for fc_log.npz and fc_summary.json")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration (log size only)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        link, _ = load_link_config(args.config)
+        airframe = load_airframe()
+        scenario = load_scenario(args.scenario, airframe.formation_names)
+        if scenario.airframe != "foldquad":
+            airframe = load_airframe(scenario.airframe)
+        if args.duration_s is not None:
+            scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
+        tuning = ControllerTuning.load(model_mode=args.mode)
+        check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
+        ctrl = FlightController(airframe, tuning, link.hil_rate_hz, scenario.initial_formation)
+        driver = ScenarioDriver(scenario, ctrl)
+    except (ConfigError, UnknownFormationError, ValueError) as exc:
+        print(f"foldquad-fc: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
+                   expected_ticks=int(scenario.duration_s * link.hil_rate_hz), tick_us=link.tick_us)
+    port = hil_port(args.instance)
+    try:
+        sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)
+    except TimeoutError as exc:
+        print(f"foldquad-fc: {exc}", file=sys.stderr)
+        return EXIT_PEER_LOST
+    print(f"foldquad-fc: connected to {link.bind_address}:{port}", file=sys.stderr, flush=True)
+    stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=link.spin_s, name="fc",
+                           expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
+                                             mav.MAVLINK_MSG_ID_ODOMETRY,
+                                             mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                                             mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
+    t0 = time.perf_counter()
+    fc.run(stream)
+    wall = time.perf_counter() - t0
+    stream.close()
+    fc.write(Path(args.out), wall)
+    if not fc.end_seen:
+        t = "-" if fc.last_t_us is None else f"{fc.last_t_us * 1e-6:.2f} s"
+        print(f"foldquad-fc: the SITL closed the HIL link without the end-of-run heartbeat "
+              f"(last tick t = {t})", file=sys.stderr)
+        return EXIT_PEER_LOST
+    print(f"foldquad-fc: done, {fc.counters['ticks']} ticks", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

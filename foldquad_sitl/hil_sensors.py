@@ -1,0 +1,132 @@
+"""IMU and barometer errors for HIL_SENSOR: white noise plus a per-run turn-on bias.
+
+The plant gives an ideal sample (:meth:`foldquad_sitl.simulator.Simulator.imu`); this
+module adds what a real MEMS IMU and barometer add. The controller of this project flies
+on ODOMETRY, so these errors only shape what HIL_SENSOR carries (for logs, a future
+estimator and outside tools).
+
+Randomness comes from a ``numpy.random.Generator`` passed in by the caller. The SITL
+gives it a stream of its own (not the estimate-noise stream), so enabling sensor noise
+does not change the noise draws of the state estimate: a MAVLink run stays comparable
+with ``foldquad sim`` of the same seed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from foldquad.config import Section
+from foldquad.messages import ImuSample
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """1-σ errors of the simulated sensors.
+
+    Attributes
+    ----------
+    accel_noise_m_s2 : float
+        White noise per sample and axis, m/s².
+    accel_bias_m_s2 : float
+        σ of the constant turn-on bias per axis (drawn once per run), m/s².
+    gyro_noise_rad_s : float
+        White noise per sample and axis, rad/s.
+    gyro_bias_rad_s : float
+        σ of the turn-on gyro bias per axis, rad/s.
+    baro_noise_hpa : float
+        White noise on the static pressure, hPa (the pressure altitude is derived from
+        the noisy pressure, so both agree).
+    baro_bias_hpa : float
+        σ of the turn-on pressure offset, hPa.
+    temperature_c : float
+        Air temperature reported, °C.
+    """
+
+    accel_noise_m_s2: float = 0.0
+    accel_bias_m_s2: float = 0.0
+    gyro_noise_rad_s: float = 0.0
+    gyro_bias_rad_s: float = 0.0
+    baro_noise_hpa: float = 0.0
+    baro_bias_hpa: float = 0.0
+    temperature_c: float = 15.0
+
+    @classmethod
+    def from_section(cls, sec: Section) -> "SensorNoise":
+        """Read the ``sensors`` section (ConfigError names file, key and value)."""
+        keys = ("accel_noise_m_s2", "accel_bias_m_s2", "gyro_noise_rad_s", "gyro_bias_rad_s",
+                "baro_noise_hpa", "baro_bias_hpa", "temperature_c")
+        sec.check_known(keys)
+        return cls(
+            accel_noise_m_s2=sec.float("accel_noise_m_s2", 0.0, min=0.0, max=10.0),
+            accel_bias_m_s2=sec.float("accel_bias_m_s2", 0.0, min=0.0, max=10.0),
+            gyro_noise_rad_s=sec.float("gyro_noise_rad_s", 0.0, min=0.0, max=1.0),
+            gyro_bias_rad_s=sec.float("gyro_bias_rad_s", 0.0, min=0.0, max=1.0),
+            baro_noise_hpa=sec.float("baro_noise_hpa", 0.0, min=0.0, max=10.0),
+            baro_bias_hpa=sec.float("baro_bias_hpa", 0.0, min=0.0, max=50.0),
+            temperature_c=sec.float("temperature_c", 15.0, min=-60.0, max=60.0),
+        )
+
+
+def pressure_altitude_m(pressure_hpa: float) -> float:
+    """ISA troposphere altitude (up) of a static pressure, m (inverse of the plant's formula)."""
+    return (1.0 - (pressure_hpa / 1013.25) ** (1.0 / 5.25588)) / 2.25577e-5
+
+
+def corrupt_sample(ideal: ImuSample, noise: SensorNoise, accel_bias_m_s2: np.ndarray,
+                   gyro_bias_rad_s: np.ndarray, baro_bias_hpa: float, draws: np.ndarray) -> ImuSample:
+    """Add bias and white noise to an ideal sample (pure).
+
+    Parameters
+    ----------
+    ideal : ImuSample
+        Ideal specific force (FRD, m/s²), rates (FRD, rad/s), pressure (hPa).
+    noise : SensorNoise
+    accel_bias_m_s2, gyro_bias_rad_s : ndarray, shape (3,)
+        Turn-on biases, FRD.
+    baro_bias_hpa : float
+    draws : ndarray, shape (7,)
+        Standard-normal draws: accel x y z, gyro x y z, pressure.
+
+    Returns
+    -------
+    ImuSample
+        Same time stamp; pressure altitude recomputed from the noisy pressure.
+    """
+    acc = ideal.accel_frd_m_s2 + accel_bias_m_s2 + noise.accel_noise_m_s2 * draws[0:3]
+    gyr = ideal.gyro_frd_rad_s + gyro_bias_rad_s + noise.gyro_noise_rad_s * draws[3:6]
+    p = ideal.abs_pressure_hpa + baro_bias_hpa + noise.baro_noise_hpa * float(draws[6])
+    alt = ideal.pressure_alt_m if p == ideal.abs_pressure_hpa else pressure_altitude_m(p)
+    return ImuSample(ideal.time_us, acc, gyr, float(p), float(alt), noise.temperature_c)
+
+
+class HilSensorModel:
+    """Holds the per-run biases and the generator; :meth:`measure` corrupts one sample.
+
+    Parameters
+    ----------
+    noise : SensorNoise
+    rng : numpy.random.Generator
+        Seeded by the caller; the biases are drawn from it at construction.
+    """
+
+    def __init__(self, noise: SensorNoise, rng: np.random.Generator) -> None:
+        self.noise = noise
+        self.rng = rng
+        self.accel_bias_m_s2 = noise.accel_bias_m_s2 * rng.standard_normal(3)
+        self.gyro_bias_rad_s = noise.gyro_bias_rad_s * rng.standard_normal(3)
+        self.baro_bias_hpa = float(noise.baro_bias_hpa * rng.standard_normal())
+        self._silent = (noise.accel_noise_m_s2 == noise.accel_bias_m_s2 == noise.gyro_noise_rad_s
+                        == noise.gyro_bias_rad_s == noise.baro_noise_hpa == noise.baro_bias_hpa == 0.0)
+
+    def measure(self, ideal: ImuSample) -> ImuSample:
+        """The sample HIL_SENSOR carries for this tick."""
+        if self._silent:
+            return ImuSample(ideal.time_us, ideal.accel_frd_m_s2, ideal.gyro_frd_rad_s,
+                             ideal.abs_pressure_hpa, ideal.pressure_alt_m, self.noise.temperature_c)
+        return corrupt_sample(ideal, self.noise, self.accel_bias_m_s2, self.gyro_bias_rad_s,
+                              self.baro_bias_hpa, self.rng.standard_normal(7))
+
+
+__all__ = ["SensorNoise", "HilSensorModel", "corrupt_sample", "pressure_altitude_m"]

@@ -1,0 +1,584 @@
+"""``foldquad-sitl``: the plant as a PX4-style simulator process (TCP server of the HIL link).
+
+Per HIL tick k (time t_k, default 100 Hz) it sends, in one ``send`` call, HEARTBEAT (1 Hz
+of simulation time), ODOMETRY (the noisy estimate), ACTUATOR_OUTPUT_STATUS,
+HIL_STATE_QUATERNION (at ``ground_truth_rate_hz``) and HIL_SENSOR (last: it closes the
+tick); it receives HIL_ACTUATOR_CONTROLS, decoded by the single saturation point
+:func:`foldquad.hil_codec.decode_actuator_controls` (clamps and rejections counted).
+
+Modes (docs/mavlink.md, "Lockstep and real time"):
+
+* **lockstep** (default): physics steps t_k → t_k+1 only after the reply to tick k.
+  Freewheeling start until the first reply; a warning (once, naming the tick) after
+  ``silence_warning_s`` without a reply, then it keeps waiting. ``--speed`` paces it
+  (1 = real time, N, ``max``). Hardware-like timing: ``--slowdown F`` makes each command
+  take effect ``F ×`` the controller's reported compute time after t_k (the physics steps
+  inside that delay keep the previous command); ``--latency-ms`` a fixed delay instead.
+* **real time** (``--realtime``): physics paced to the wall clock; at each tick the
+  latest command that has arrived is applied. Tick jitter and late/missing replies are
+  reported.
+
+At the end it sends a HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF (the
+end-of-run marker the controller waits for), closes the link and writes
+``sitl_log.npz`` (per-tick truth, estimate, actuators, applied command) and
+``sitl_summary.json`` (counters, timing) into ``--out``.
+
+Exit codes: 0 done; 2 config/usage error; 3 no controller connected;
+4 (:data:`foldquad.run_command.EXIT_PEER_LOST`) the controller closed the link mid-run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from foldquad import hil_codec as hc
+from foldquad.airframe import Airframe, UnknownFormationError, load_airframe
+from foldquad.attitude import quaternion_to_euler
+from foldquad.config import ConfigError, Section
+from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
+from foldquad.messages import ActuatorCommand
+from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, LinkConfig,
+                                  check_scaling_against, load_link_config)
+from foldquad.scenario import Scenario, load_scenario
+from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
+from foldquad_sitl.simulator import Simulator, SimulatorConfig
+
+mav = hc.mavlink2
+EXIT_NO_CONTROLLER = 3
+
+#: Columns of ``sitl_log.npz["data"]`` (one row per tick, t_k state before stepping).
+SITL_COLUMNS = (
+    "t_us", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
+    "p_rad_s", "q_rad_s", "r_rad_s", "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad",
+    "est_yaw_rad", "applied_thrust_n", "applied_torque_x_nm", "applied_torque_y_nm", "applied_torque_z_nm",
+    "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n", "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad",
+    "reply_received",
+)
+#: NAMED_VALUE_FLOAT name of the controller's compute-time report (µs), sent just before
+#: the HIL_ACTUATOR_CONTROLS it belongs to (docs/mavlink.md, "Compute-time report").
+COMPUTE_REPORT_NAME = b"cpu_us"
+
+
+@dataclass(frozen=True)
+class SitlConfig:
+    """The ``sitl`` section of ``configs/sitl.yaml``.
+
+    Attributes
+    ----------
+    physics_rate_hz : int
+        RK4 rate; an integer multiple of the HIL tick.
+    ground_truth_rate_hz : int
+        HIL_STATE_QUATERNION rate; divides the HIL tick.
+    speed_factor : float
+        Lockstep pacing (1 = real time); ``math.inf`` = as fast as possible.
+    silence_warning_s : float
+        Lockstep: wall time without a reply before the (single) warning.
+    freewheel_reply_wait_s : float
+        Before the first reply: wall time to wait for the reply to a tick before stepping
+        without it.
+    home : GeodeticHome
+        Origin of the NED frame for HIL_STATE_QUATERNION.
+    sensors : SensorNoise
+    """
+
+    physics_rate_hz: int
+    ground_truth_rate_hz: int
+    speed_factor: float
+    silence_warning_s: float
+    freewheel_reply_wait_s: float
+    home: hc.GeodeticHome
+    sensors: SensorNoise
+
+
+def parse_speed(value: object, where: str = "--speed") -> float:
+    """``1``, ``N`` (> 0) or ``max`` → factor (``math.inf`` for max)."""
+    if isinstance(value, str) and value.strip().lower() == "max":
+        return math.inf
+    try:
+        f = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{where}: expected a number > 0 or 'max', got {value!r}") from None
+    if not (math.isfinite(f) and f > 0.0):
+        raise ValueError(f"{where}: expected a number > 0 or 'max', got {value!r}")
+    return f
+
+
+def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
+    """Read and validate the ``sitl`` section (rates checked against the HIL tick)."""
+    sec = root.section("sitl")
+    sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
+                     "freewheel_reply_wait_s", "home", "sensors"))
+    phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
+    if phys % link.hil_rate_hz:
+        raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
+                                                 f"({link.hil_rate_hz})")
+    gt = sec.int("ground_truth_rate_hz", link.hil_rate_hz, min=1)
+    if link.hil_rate_hz % gt:
+        raise sec.error("ground_truth_rate_hz", gt, f"must divide link.hil_rate_hz ({link.hil_rate_hz})")
+    raw_speed = sec.raw("speed_factor", 1)
+    try:
+        speed = parse_speed(raw_speed, "speed_factor")
+    except ValueError as exc:
+        raise sec.error("speed_factor", raw_speed, str(exc)) from None
+    return SitlConfig(
+        physics_rate_hz=phys, ground_truth_rate_hz=gt, speed_factor=speed,
+        silence_warning_s=sec.float("silence_warning_s", 1.0, min=0.0, min_exclusive=True),
+        freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
+        home=hc.GeodeticHome.from_section(sec.section("home")),
+        sensors=SensorNoise.from_section(sec.section("sensors", {})),
+    )
+
+
+def estimate_noise_std(scenario: Scenario) -> hc.EstimateNoiseStd:
+    n = scenario.estimate_noise
+    return hc.EstimateNoiseStd((n.position_m,) * 3, (n.attitude_rad,) * 3, (n.velocity_m_s,) * 3,
+                               (n.rate_rad_s,) * 3)
+
+
+def percentile_us(values: list[float] | np.ndarray, q: float) -> float | None:
+    v = np.asarray(values, dtype=float)
+    v = v[np.isfinite(v)]
+    return round(float(np.percentile(v, q)), 2) if v.size else None
+
+
+class SitlServer:
+    """State and wiring of one SITL run (physics in :class:`Simulator`, wire in hil_codec).
+
+    Parameters
+    ----------
+    link, config : LinkConfig, SitlConfig
+    scenario : Scenario
+        Start position, wind, estimate noise, initial formation and duration.
+    airframe : Airframe
+        The true airframe.
+    seed : int
+        Estimate noise uses ``default_rng(seed)`` (the same stream as ``foldquad sim``);
+        the sensor model an independent stream ``default_rng([seed, 1])``.
+    realtime : bool
+    speed_factor : float
+        Lockstep pacing (``math.inf`` = max).
+    slowdown : float or None
+        Compute-time multiplier for the actuator delay (lockstep).
+    latency_ms : float or None
+        Fixed actuator delay (lockstep); exclusive with ``slowdown``.
+    log : callable
+        Where progress and warnings go (default: stderr, captured in ``sitl.log``).
+    """
+
+    def __init__(self, link: LinkConfig, config: SitlConfig, scenario: Scenario, airframe: Airframe,
+                 seed: int, *, realtime: bool = False, speed_factor: float = math.inf,
+                 slowdown: float | None = None, latency_ms: float | None = None,
+                 log=None) -> None:
+        if slowdown is not None and latency_ms is not None:
+            raise ValueError("--slowdown and --latency-ms are exclusive")
+        self.link = link
+        self.config = config
+        self.scenario = scenario
+        self.seed = seed
+        self.realtime = realtime
+        self.speed_factor = speed_factor
+        self.slowdown = slowdown
+        self.latency_us = None if latency_ms is None else latency_ms * 1000.0
+        self.log = log or (lambda text: print(f"foldquad-sitl: {text}", file=sys.stderr, flush=True))
+        self.sim = Simulator(airframe, SimulatorConfig(
+            physics_rate_hz=config.physics_rate_hz, control_rate_hz=link.hil_rate_hz,
+            wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
+            initial_position_ned_m=scenario.start_position_ned_m),
+            np.random.default_rng(seed), scenario.initial_formation)
+        self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
+        self.noise_std = estimate_noise_std(scenario)
+        self.n_ticks = int(round(scenario.duration_s * link.hil_rate_hz))
+        self.steps = self.sim.config.steps_per_tick
+        self.tick_us = link.tick_us
+        self.gt_every = link.hil_rate_hz // config.ground_truth_rate_hz
+        self.data = np.full((self.n_ticks, len(SITL_COLUMNS)), np.nan)
+        self.tick_wall_s = np.full(self.n_ticks, np.nan)
+        self.compute_us = np.full(self.n_ticks, np.nan)
+        self.command = hc.initial_command(self.sim.arm_angles_rad)
+        self.sim.apply(self.command)
+        self._pending: list[tuple[int, ActuatorCommand]] = []
+        self._last_compute_us: float | None = None
+        self._reply: hc.DecodedActuators | None = None
+        self._reply_tick = -1
+        self._reply_compute_us: float | None = None
+        self._reply_received_tick = np.full(self.n_ticks, -1, dtype=np.int64)
+        self.tick = 0
+        self.counters = {"replies": 0, "stale_replies": 0, "future_replies": 0, "clamped_channels": 0,
+                         "rejected_channels": 0, "clamped_messages": 0, "rejected_messages": 0,
+                         "compute_reports": 0, "missing_compute_reports": 0, "silence_warnings": 0,
+                         "freewheel_ticks": 0, "deadline_misses": 0, "late_replies": 0,
+                         "missing_replies": 0, "not_lockstep_flagged": 0}
+        self.lockstep_start_tick: int | None = None
+        self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
+                          "decode": 0.0, "logging": 0.0, "pacing": 0.0}
+        self.stream: MavlinkStream | None = None
+        self.wall_time_s = 0.0
+
+    # -- one tick's outgoing messages ------------------------------------------------
+    def _tick_messages(self, k: int) -> list:
+        sim = self.sim
+        est = sim.estimate()            # the one noise draw per tick, as in foldquad sim
+        act = sim.actuator_status()
+        ideal = sim.imu()
+        tru = sim.truth()
+        msgs = []
+        if k % self.link.hil_rate_hz == 0:
+            msgs.append(hc.encode_heartbeat())
+        msgs.append(hc.encode_odometry(est, noise_std=self.noise_std))
+        msgs.append(hc.encode_actuator_status(act))
+        if k % self.gt_every == 0:
+            msgs.append(hc.encode_ground_truth(hc.GroundTruth(
+                tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
+                tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), self.config.home))
+        msgs.append(hc.encode_hil_sensor(self.sensors.measure(ideal)))
+        eul = quaternion_to_euler(*tru.quaternion_wxyz)
+        eeul = quaternion_to_euler(*est.quaternion_wxyz)
+        row = self.data[k]
+        row[0] = tru.time_us
+        row[1:4] = tru.position_ned_m
+        row[4:7] = tru.velocity_ned_m_s
+        row[7:10] = eul
+        row[10:13] = tru.angular_velocity_frd_rad_s
+        row[13:16] = est.position_ned_m
+        row[16:19] = eeul
+        row[23:27] = act.motor_thrust_n
+        row[27:31] = act.arm_angles_rad
+        return msgs
+
+    def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:
+        row = self.data[k]
+        row[19] = cmd.thrust_n if cmd.armed else 0.0
+        row[20:23] = cmd.torque_nm
+        row[31] = 1.0 if received else 0.0
+
+    # -- receiving -------------------------------------------------------------------
+    def _handle(self, msgs: list, now_tick: int) -> None:
+        t0 = time.perf_counter()
+        for m in msgs:
+            mid = type(m).id   # not m.id: HIL_SENSOR has a field called id
+            if mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
+                if m.name == COMPUTE_REPORT_NAME and math.isfinite(m.value) and m.value >= 0.0:
+                    self._last_compute_us = float(m.value)
+                    self.counters["compute_reports"] += 1
+            elif mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                self._on_actuators(m, now_tick)
+        self.profile_s["decode"] += time.perf_counter() - t0
+
+    def _on_actuators(self, m, now_tick: int) -> None:
+        dec = hc.decode_actuator_controls(m, self.link.scaling, self.command if self._reply is None
+                                          else self._reply.command)
+        c = self.counters
+        c["replies"] += 1
+        if dec.clamped:
+            c["clamped_channels"] += dec.clamped
+            c["clamped_messages"] += 1
+        if dec.rejected:
+            c["rejected_channels"] += dec.rejected
+            c["rejected_messages"] += 1
+        if not dec.lockstep and not self.realtime:
+            c["not_lockstep_flagged"] += 1
+        t_us = int(m.time_usec)
+        k = t_us // self.tick_us
+        compute = self._last_compute_us
+        self._last_compute_us = None
+        if 0 <= k < self.n_ticks:
+            self._reply_received_tick[k] = now_tick
+            if compute is not None:
+                self.compute_us[k] = compute
+        if k > now_tick:
+            c["future_replies"] += 1
+            return
+        if not self.realtime and k < now_tick:
+            c["stale_replies"] += 1
+            return
+        if self.realtime and k < self._reply_tick:
+            c["stale_replies"] += 1   # overtaken by a newer reply already applied
+            return
+        self._reply = dec
+        self._reply_tick = k
+        self._reply_compute_us = compute
+
+    # -- physics with the (possibly delayed) command ----------------------------------
+    def _schedule(self, t_us: int, cmd: ActuatorCommand, compute_us: float | None) -> None:
+        delay_us = 0.0
+        if self.slowdown is not None:
+            if compute_us is None:
+                self.counters["missing_compute_reports"] += 1
+            else:
+                delay_us = compute_us * self.slowdown
+        elif self.latency_us is not None:
+            delay_us = self.latency_us
+        if compute_us is not None and compute_us * (self.slowdown or 1.0) > self.tick_us:
+            self.counters["deadline_misses"] += 1
+        if delay_us <= 0.0:
+            self._pending.clear()
+            self.command = cmd
+            self.sim.apply(cmd)
+            return
+        at = t_us + int(math.ceil(delay_us))
+        if self._pending and at < self._pending[-1][0]:
+            at = self._pending[-1][0]   # commands take effect in the order they were computed
+        self._pending.append((at, cmd))
+
+    def _advance(self) -> None:
+        t0 = time.perf_counter()
+        sim = self.sim
+        if not self._pending:
+            sim.advance(self.steps)
+        else:
+            for _ in range(self.steps):
+                while self._pending and self._pending[0][0] <= sim.time_us:
+                    self.command = self._pending.pop(0)[1]
+                    sim.apply(self.command)
+                sim.step()
+        self.profile_s["physics"] += time.perf_counter() - t0
+
+    def _send(self, msgs: list) -> None:
+        t0 = time.perf_counter()
+        self.stream.send(*msgs)
+        self.profile_s["send"] += time.perf_counter() - t0
+
+    # -- the loops -------------------------------------------------------------------
+    def run_lockstep(self) -> None:
+        stream = self.stream
+        wall0 = time.monotonic()
+        period = self.tick_us * 1e-6
+        for k in range(self.n_ticks):
+            self.tick = k
+            # pace: the speed factor in lockstep, real time while freewheeling
+            factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
+            if math.isfinite(factor):
+                t0 = time.perf_counter()
+                delay = wall0 + k * period / factor - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                self.profile_s["pacing"] += time.perf_counter() - t0
+            self.tick_wall_s[k] = time.monotonic() - wall0
+            t0 = time.perf_counter()
+            msgs = self._tick_messages(k)
+            self.profile_s["sensors_encode"] += time.perf_counter() - t0
+            self._send(msgs)
+            t_us = k * self.tick_us
+            got = self._wait_reply(k)
+            if got:
+                if self.lockstep_start_tick is None:
+                    self.lockstep_start_tick = k
+                    self.log(f"lockstep from tick {k} (t = {k * period:.2f} s)")
+                self._schedule(t_us, self._reply.command, self._reply_compute_us)
+            else:
+                self.counters["freewheel_ticks"] += 1
+            t0 = time.perf_counter()
+            self._log_command(k, self._reply.command if got else self.command, got)
+            self.profile_s["logging"] += time.perf_counter() - t0
+            self._advance()
+
+    def _wait_reply(self, k: int) -> bool:
+        """Receive until the reply to tick k (True) or, freewheeling, the wait expires (False)."""
+        t0 = time.perf_counter()
+        stream = self.stream
+        freewheel = self.lockstep_start_tick is None
+        start = time.monotonic()
+        warned = False
+        try:
+            while self._reply_tick != k:
+                waited = time.monotonic() - start
+                if freewheel:
+                    remaining = self.config.freewheel_reply_wait_s - waited
+                    if remaining <= 0.0:
+                        return False
+                else:
+                    remaining = (self.config.silence_warning_s - waited) if not warned else 1.0
+                    if remaining <= 0.0:
+                        warned = True
+                        self.counters["silence_warnings"] += 1
+                        self.log(f"no actuator reply for tick {k} (t = {k * self.tick_us * 1e-6:.2f} s) "
+                                 f"after {waited:.1f} s of wall time; still waiting (lockstep)")
+                        continue
+                msgs = stream.recv_messages(remaining)
+                if msgs:
+                    self._handle(msgs, k)
+            if warned:
+                self.log(f"reply for tick {k} arrived after {time.monotonic() - start:.1f} s")
+            return True
+        finally:
+            self.profile_s["wait_and_receive"] += time.perf_counter() - t0
+
+    def run_realtime(self) -> None:
+        stream = self.stream
+        period = self.tick_us * 1e-6
+        wall0 = time.monotonic()
+        applied_tick = -1
+        for k in range(self.n_ticks):
+            self.tick = k
+            target = wall0 + k * period
+            t0 = time.perf_counter()
+            while True:
+                remaining = target - time.monotonic()
+                if remaining <= 0.0:
+                    break
+                msgs = stream.recv_messages(remaining)
+                if msgs:
+                    self._handle(msgs, k)
+            msgs = stream.recv_messages(0.0)
+            if msgs:
+                self._handle(msgs, k)
+            self.profile_s["wait_and_receive"] += time.perf_counter() - t0
+            self.tick_wall_s[k] = time.monotonic() - wall0
+            got = self._reply is not None and self._reply_tick > applied_tick
+            if got:
+                applied_tick = self._reply_tick
+                self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us)
+                if self.lockstep_start_tick is None:
+                    self.lockstep_start_tick = k
+            t0 = time.perf_counter()
+            out = self._tick_messages(k)
+            self.profile_s["sensors_encode"] += time.perf_counter() - t0
+            self._send(out)
+            self._log_command(k, self.command, got)
+            self._advance()
+        # a reply to tick j is on time if it arrived before tick j + 1 began
+        rec = self._reply_received_tick
+        self.counters["missing_replies"] = int(np.sum(rec < 0))
+        self.counters["late_replies"] = int(np.sum(rec > np.arange(self.n_ticks) + 1))
+
+    def serve(self, server) -> None:
+        """Accept the controller, run all ticks, send the end marker and close."""
+        self.log(f"listening on {self.link.bind_address}:{server.getsockname()[1]}, "
+                 f"{self.n_ticks} ticks of {self.tick_us} us, "
+                 f"mode {'realtime' if self.realtime else 'lockstep'}")
+        sock = accept(server, self.link.accept_timeout_s)
+        server.close()
+        self.stream = MavlinkStream(
+            sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
+            expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                              mav.MAVLINK_MSG_ID_HEARTBEAT})
+        self.log("controller connected")
+        t0 = time.perf_counter()
+        try:
+            if self.realtime:
+                self.run_realtime()
+            else:
+                self.run_lockstep()
+            self.wall_time_s = time.perf_counter() - t0
+            self.stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))
+        finally:
+            self.wall_time_s = self.wall_time_s or (time.perf_counter() - t0)
+            self.stream.close()
+
+    # -- results ---------------------------------------------------------------------
+    def summary(self) -> dict:
+        jitter_us = None
+        if self.realtime or math.isfinite(self.speed_factor):
+            period = self.tick_us * 1e-6
+            factor = 1.0 if self.realtime else self.speed_factor
+            k0 = self.lockstep_start_tick or 0
+            sched = np.arange(self.n_ticks) * period / factor
+            j = (self.tick_wall_s - sched)[k0:] * 1e6
+            jitter_us = j[np.isfinite(j)]
+        st = self.stream.stats() if self.stream is not None else None
+        sim_time = self.n_ticks * self.tick_us * 1e-6
+        return {
+            "mode": "realtime" if self.realtime else "lockstep",
+            "seed": self.seed,
+            "ticks": self.n_ticks,
+            "tick_us": self.tick_us,
+            "physics_rate_hz": self.config.physics_rate_hz,
+            "speed_factor": None if not math.isfinite(self.speed_factor) else self.speed_factor,
+            "slowdown": self.slowdown,
+            "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
+            "lockstep_start_tick": self.lockstep_start_tick,
+            "wall_time_s": round(self.wall_time_s, 4),
+            "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
+            "counters": dict(self.counters),
+            "tick_jitter_p50_us": percentile_us(jitter_us, 50) if jitter_us is not None else None,
+            "tick_jitter_p99_us": percentile_us(jitter_us, 99) if jitter_us is not None else None,
+            "link": None if st is None else {k: int(getattr(st, k)) for k in (
+                "messages_received", "messages_sent", "bytes_received", "bytes_sent", "bytes_skipped",
+                "crc_errors", "truncated", "unexpected_type")},
+            "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
+        }
+
+    def write(self, out_dir: Path) -> None:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        np.savez(out_dir / "sitl_log.npz", data=self.data, columns=np.array(SITL_COLUMNS),
+                 compute_us=self.compute_us, tick_wall_s=self.tick_wall_s)
+        (out_dir / "sitl_summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="foldquad-sitl", description=__doc__.splitlines()[0])
+    p.add_argument("--config", default=str(SITL_CONFIG_FILE), help="link/simulator YAML (configs/sitl.yaml)")
+    p.add_argument("--instance", type=int, default=0, help="TCP port 4560 + instance")
+    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--speed", help="lockstep pacing: 1 (real time), N, or max (default: config speed_factor)")
+    p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
+    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
+    p.add_argument("--out", default=".", help="folder for sitl_log.npz and sitl_summary.json")
+    p.add_argument("--duration-s", type=float, help="override the scenario duration")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--slowdown", type=float, help="actuator delay = controller compute time x F (lockstep)")
+    g.add_argument("--latency-ms", type=float, help="fixed actuator delay (lockstep)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        link, root = load_link_config(args.config)
+        config = load_sitl_config(root, link)
+        airframe = load_airframe()
+        scenario = load_scenario(args.scenario, airframe.formation_names)
+        if scenario.airframe != "foldquad":
+            airframe = load_airframe(scenario.airframe)
+        if args.duration_s is not None:
+            if not (math.isfinite(args.duration_s) and args.duration_s > 0):
+                raise ValueError(f"--duration-s must be > 0, got {args.duration_s}")
+            scenario = replace(scenario, duration_s=args.duration_s)
+        check_scaling_against(link, airframe.max_total_thrust_n, link.scaling.torque_max_nm)
+        speed = config.speed_factor if args.speed is None else parse_speed(args.speed)
+        for name in ("slowdown", "latency_ms"):
+            v = getattr(args, name)
+            if v is not None and not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
+        if args.realtime and (args.slowdown is not None or args.latency_ms is not None):
+            raise ValueError("--slowdown/--latency-ms apply to lockstep only")
+        seed = scenario.seed if args.seed is None else args.seed
+        server_cfg = SitlServer(link, config, scenario, airframe, seed, realtime=args.realtime,
+                                speed_factor=speed, slowdown=args.slowdown, latency_ms=args.latency_ms)
+        server = listen(link.bind_address, hil_port(args.instance))
+    except (ConfigError, UnknownFormationError, ValueError) as exc:
+        print(f"foldquad-sitl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"foldquad-sitl: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    out = Path(args.out)
+    code = 0
+    try:
+        server_cfg.serve(server)
+        s = server_cfg.summary()
+        server_cfg.log(f"done: {server_cfg.n_ticks} ticks in {s['wall_time_s']} s "
+                       f"(x{s['real_time_factor']} real time)")
+    except TimeoutError as exc:
+        server.close()
+        print(f"foldquad-sitl: {exc}", file=sys.stderr)
+        return EXIT_NO_CONTROLLER
+    except LinkClosedError:
+        k = server_cfg.tick
+        print(f"foldquad-sitl: the controller closed the HIL link at tick {k} "
+              f"(t = {k * server_cfg.tick_us * 1e-6:.2f} s) before the end of the run", file=sys.stderr)
+        code = EXIT_PEER_LOST
+    server_cfg.write(out)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
