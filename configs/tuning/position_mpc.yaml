@@ -21,12 +21,13 @@ position_mpc:
   rate_limits_as_hard_constraints: false
   roll_pitch_command_limit_deg: 12.0   # hard |roll_cmd|, |pitch_cmd| bound (paper: 12)
   # First-order closed-loop attitude model: d(angle)/dt = (gain * angle_cmd - angle) / tau.
-  # Placeholders until identified on the closed-loop attitude MPC + plant
-  # (firmware_model.attitude_identification.fit_first_order_step).
-  roll_time_constant_s: 0.2
-  pitch_time_constant_s: 0.2
-  roll_gain: 1.0
-  pitch_gain: 1.0
+  # Identified on the closed-loop attitude MPC + plant by `tools/identify_attitude.py --write`
+  # (5 deg roll/pitch steps held at 10 Hz, every formation, no-delay first-order fit, R^2 ~0.99;
+  # with a dead time the fit is tau 0.10 s + 45 ms delay, K 1.00).
+  roll_time_constant_s: 0.1548
+  pitch_time_constant_s: 0.1466
+  roll_gain: 1.0509
+  pitch_gain: 1.0446
   drag_coefficient_1_s: 0.01   # linear horizontal drag k_D (1/s): dv/dt = -k_D v + ...
   terminal_cost: riccati       # riccati (DARE solution of A, B, Q, R, as mav_control_rw) | stage (Q)
   tilt_compensation: true      # collective thrust = m * a_T / (cos roll * cos pitch), measured angles
