@@ -128,6 +128,11 @@ def _sim(args: argparse.Namespace) -> int:
     return run_sim_command(args)
 
 
+def _run(args: argparse.Namespace) -> int:
+    from foldquad.run_command import run_command
+    return run_command(args)
+
+
 def _plot(args: argparse.Namespace) -> int:
     from foldquad.plots import plot_run
     written = plot_run(Path(args.dir))
@@ -162,6 +167,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run switching and LPV on the same seed and print their switch transients")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
     p.set_defaults(func=_sim)
+
+    p = sub.add_parser("run", help="fly a scenario through foldquad-sitl + foldquad-fc over MAVLink (the main job)")
+    from foldquad.run_command import add_run_arguments
+    add_run_arguments(p)
+    p.set_defaults(func=_run)
 
     p = sub.add_parser("plot", help="draw the figures of a run folder")
     p.add_argument("dir")
