@@ -41,7 +41,7 @@ from foldquad.config import ConfigError
 from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
 from foldquad.messages import ActuatorCommand
 from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, check_scaling_against,
-                                  load_link_config)
+                                  load_link_config, peak_rss_mb)
 from foldquad.scenario import load_scenario
 from firmware_model.flight_controller import ControllerTuning, FlightController
 
@@ -204,6 +204,7 @@ class FcProcess:
             "compute_max_us": round(float(cu.max()), 2) if cu.size else None,
             "wall_time_s": round(wall_time_s, 4),
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
+            "peak_rss_mb": peak_rss_mb(),
         }
 
     def write(self, out_dir: Path, wall_time_s: float) -> None:

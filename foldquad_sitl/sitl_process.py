@@ -46,7 +46,7 @@ from foldquad.config import ConfigError, Section
 from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad.messages import ActuatorCommand
 from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, LinkConfig,
-                                  check_scaling_against, load_link_config)
+                                  check_scaling_against, load_link_config, peak_rss_mb)
 from foldquad.scenario import Scenario, load_scenario
 from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
@@ -348,7 +348,6 @@ class SitlServer:
 
     # -- the loops -------------------------------------------------------------------
     def run_lockstep(self) -> None:
-        stream = self.stream
         wall0 = time.monotonic()
         period = self.tick_us * 1e-6
         for k in range(self.n_ticks):
@@ -504,6 +503,7 @@ class SitlServer:
                 "messages_received", "messages_sent", "bytes_received", "bytes_sent", "bytes_skipped",
                 "crc_errors", "truncated", "unexpected_type")},
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
+            "peak_rss_mb": peak_rss_mb(),
         }
 
     def write(self, out_dir: Path) -> None:
