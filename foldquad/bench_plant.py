@@ -7,7 +7,9 @@ Two realistic cases on the shipped airframe, both at 1 kHz physics / 100 Hz cont
   really re-runs once per tick, as with the attitude MPC;
 * **transition** — the same loop while the arm targets cycle X → H → Y → T every 0.4 s; only
   the steps in which the servos moved (so CoG, M(θ), M⁻¹ and the blended inertia were
-  recomputed) are counted.
+  recomputed) are counted;
+* two whole flights timed end to end: 60 s of hover in X, and the paper's hover with the
+  formation changed X → H → Y → T at 15, 30 and 45 s ("60 s of flight costs X s of physics").
 
 Baselines measured in the same run: the scalar ``rigid_body.rk4_step`` alone, and the same
 RK4 step written with numpy arrays (:func:`numpy_rk4_step`, a straightforward vectorised
