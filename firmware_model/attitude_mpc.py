@@ -166,8 +166,8 @@ class AttitudeMpcTuning:
     initial_formation: str = "X"
     backend: str = "daqp"
     max_solver_iterations: int = 1000
-    osqp_eps_abs: float = 1e-8
-    osqp_eps_rel: float = 1e-8
+    osqp_eps_abs: float = 1e-10
+    osqp_eps_rel: float = 1e-10
     osqp_max_iterations: int = 20000
     reference_time_constant_s: float = 0.0
 
@@ -602,6 +602,18 @@ class AttitudeMpc:
                                       self._sb_lo])
         self._upper = np.concatenate([np.tile(self._limit, hc), np.tile(self._rate, hc),
                                       self._sb_hi])
+        self._rate_list = self._rate.tolist()
+        self._limit_list = self._limit.tolist()
+        self._plan_lower = np.tile(-self._limit, hc)
+        self._plan_upper = np.tile(self._limit, hc)
+        self._sol_shape = (self._nv,)
+        # In-place views of the bounds that change online.
+        nv = self._nv
+        self._lower_first_rate = self._lower[nv:nv + N_INPUTS]
+        self._upper_first_rate = self._upper[nv:nv + N_INPUTS]
+        self._lower_state_rows = self._lower[2 * nv:]
+        self._upper_state_rows = self._upper[2 * nv:]
+        self._lpv = tuning.model_mode == "lpv"
         self._models: dict[str, _ModelQp] = {}
         for name, inertia in formation_inertias_kgm2.items():
             j = _check_inertia(inertia, f"formation_inertias_kgm2.{name}")
@@ -751,8 +763,7 @@ class AttitudeMpc:
             failures (see the module docstring).
         """
         t0 = self._clock()
-        if self._inertia_fn is not None and self.tuning.model_mode == "lpv" \
-                and arm_angles_rad is not None:
+        if self._lpv and arm_angles_rad is not None:
             arms = np.asarray(arm_angles_rad, dtype=float)
             if arms.shape == (4,) and np.all(np.isfinite(arms)):
                 self._schedule(arms)
@@ -760,37 +771,36 @@ class AttitudeMpc:
                 self.lpv_rejects += 1
         z = self._z
         try:
-            eta = np.asarray(euler_rad, dtype=float)
-            rates = np.asarray(euler_rates_rad_s, dtype=float)
-            ref = np.asarray(reference_euler_rad, dtype=float)
+            # len() rejects scalars (which slice assignment would broadcast); a wrong
+            # length or a non-numeric entry raises in the assignment.
+            if len(euler_rad) != 3 or len(euler_rates_rad_s) != 3 \
+                    or len(reference_euler_rad) != 3:
+                return self._fallback("bad_input_shape", t0, None)
+            z[0:3] = euler_rad
+            z[3:6] = euler_rates_rad_s
+            z[9:12] = reference_euler_rad
         except (ValueError, TypeError):
             return self._fallback("bad_input", t0, None)
-        if eta.shape != (3,) or rates.shape != (3,) or ref.shape != (3,):
-            return self._fallback("bad_input_shape", t0, None)
-        z[0:3] = eta
-        z[3:6] = rates
-        z[9:12] = ref
-        # A sum is finite only if every term is (NaN and inf propagate): one reduction.
-        if not math.isfinite(z.sum()):
+        # z.z is finite only if every entry is (NaN/inf propagate; |z| > 1e154 also fails,
+        # which is garbage anyway): one BLAS call instead of isfinite + all.
+        if not math.isfinite(z.dot(z)):
             return self._fallback("non_finite_input", t0, None)
         z[6:9] = self._torque_est
         # Wrap the yaw error: solve towards psi + wrap(psi* - psi).
-        z[11] = z[2] + (z[11] - z[2] + math.pi) % (2.0 * math.pi) - math.pi
+        psi = float(z[2])
+        z[11] = psi + (float(z[11]) - psi + math.pi) % (2.0 * math.pi) - math.pi
         entry = self._active
-        qp = entry.qp
-        f = np.dot(qp.gradient_map, z, out=self._last_gradient)
-        nv = self._nv
-        u_prev = self._u_prev
-        lower, upper = self._lower, self._upper
-        # The first move's rate limit is measured against the input applied last tick.
-        lower[nv:nv + N_INPUTS] = u_prev - self._rate
-        upper[nv:nv + N_INPUTS] = u_prev + self._rate
+        f = np.dot(entry.qp.gradient_map, z, out=self._last_gradient)
+        # The first move's rate limit is measured against the input applied last tick
+        # (views into the stacked bound vectors, written in place).
+        np.subtract(self._u_prev, self._rate, out=self._lower_first_rate)
+        np.add(self._u_prev, self._rate, out=self._upper_first_rate)
         if self._n_sb:
-            shift = qp.state_bound_map @ z[:N_STATES]
-            lower[2 * nv:] = self._sb_lo - shift
-            upper[2 * nv:] = self._sb_hi - shift
+            shift = entry.qp.state_bound_map @ z[:N_STATES]
+            np.subtract(self._sb_lo, shift, out=self._lower_state_rows)
+            np.subtract(self._sb_hi, shift, out=self._upper_state_rows)
         try:
-            res = entry.backend.solve(f, lower, upper)
+            res = entry.backend.solve(f, self._lower, self._upper)
         except Exception as exc:  # noqa: BLE001 — the loop must never raise on a solver bug
             res = QpResult(None, False, f"exception:{type(exc).__name__}")
         self.solves += 1
@@ -798,11 +808,12 @@ class AttitudeMpc:
             self.failures += 1
             return self._fallback(f"solver:{res.status}", t0, res.iterations)
         sol = res.solution
-        if sol is None or sol.shape != (nv,) or not math.isfinite(sol.sum()):
+        if sol is None or sol.shape != self._sol_shape or not math.isfinite(sol.dot(sol)):
             self.failures += 1
             return self._fallback("non_finite_solution", t0, res.iterations)
         # The solver meets the box to its tolerance; clip so it holds exactly.
-        plan = np.minimum(np.maximum(sol.reshape(-1, N_INPUTS), -self._limit), self._limit)
+        plan = np.minimum(np.maximum(sol, self._plan_lower), self._plan_upper)
+        plan = plan.reshape(-1, N_INPUTS)
         self._plan = plan
         self._plan_age = 0
         return self._emit(plan[0], "optimal", t0, False, res.iterations)
@@ -820,15 +831,24 @@ class AttitudeMpc:
 
     def _emit(self, u: np.ndarray, status: str, t0: float, fallback: bool,
               iterations: int | None) -> AttitudeMpcOutput:
-        up = self._u_prev
-        # Enforce rate then box exactly (u_prev is inside the box, so both hold after
-        # this); for an optimal solution this only removes solver round-off (< 1e-9).
-        u = np.minimum(np.maximum(u, up - self._rate), up + self._rate)
-        u = np.minimum(np.maximum(u, -self._limit), self._limit)
-        self._u_prev = u
-        # Propagate the torque estimate through the exact ZOH lag with the applied input.
+        # Three scalars: plain floats are cheaper than six small numpy calls.
+        up = self._u_prev.tolist()
+        cmd = u.tolist()
+        rate, lim = self._rate_list, self._limit_list
         a = self._torque_decay
-        self._torque_est = a * self._torque_est + (1.0 - a) * u
+        est = self._torque_est.tolist()
+        out = [0.0, 0.0, 0.0]
+        for i in range(3):
+            # Enforce rate then box exactly (u_prev is inside the box, so both hold after
+            # this); for an optimal solution this only removes solver round-off.
+            v = min(max(cmd[i], up[i] - rate[i]), up[i] + rate[i])
+            v = min(max(v, -lim[i]), lim[i])
+            out[i] = v
+            # Propagate the torque estimate through the exact ZOH lag with the input.
+            est[i] = a * est[i] + (1.0 - a) * v
+        u = np.array(out)
+        self._u_prev = u
+        self._torque_est = np.array(est)
         dt = self._clock() - t0
         self._times[self._n_times % self._times.size] = dt
         self._n_times += 1

@@ -20,7 +20,7 @@ to round-off) rather than trusting any solver's status.
 from __future__ import annotations
 
 import dataclasses
-import os
+import io
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -133,49 +133,36 @@ class DaqpBackend:
                         int(info.get("iterations", -1)))
 
 
-class _CStdoutSilencer:
-    """Context manager that sends file descriptor 1 to ``/dev/null`` for its duration.
+class _Discard(io.TextIOBase):
+    """A text stream that swallows everything written to it."""
 
-    OSQP 1.1 prints "Polishing not needed - no active set detected at optimal point" from
-    C on every polished solve whose optimum has no active constraint, whatever
-    ``verbose`` says; at 100 Hz that floods the controller's stdout (and would corrupt
-    ``foldquad bench mpc --json``). ``sys.stdout`` redirection cannot reach a C
-    ``printf``, so the descriptor itself is swapped (two ``dup2`` calls, ~2 us) and libc's
-    buffer is flushed before it is restored, so nothing queued inside leaks out later.
-    Output from other threads during the window is lost: acceptable for the non-default
-    OSQP backend, and the reason it is a setting.
+    def write(self, text: str) -> int:
+        return len(text)
+
+
+class _StdoutSilencer:
+    """Context manager that points ``sys.stdout`` at a discarding stream for its duration.
+
+    OSQP 1.1 prints "Polishing not needed - no active set detected at optimal point" on
+    every polished solve whose optimum has no active constraint, whatever ``verbose``
+    says; at 100 Hz that floods the controller's stdout and would corrupt
+    ``foldquad bench mpc --json``. Its Python bindings print through ``sys.stdout``
+    (``PySys_WriteStdout``, measured), so swapping the object is enough (~0.1 us, no
+    system call). Output from other threads during the window is lost: acceptable for
+    the non-default OSQP backend, and the reason it is a setting.
     """
 
     def __init__(self) -> None:
-        import ctypes
-
-        try:
-            fflush = ctypes.CDLL(None).fflush
-            fflush.argtypes = [ctypes.c_void_p]
-            self._fflush: Callable[[Any], int] | None = fflush
-        except (OSError, AttributeError):
-            self._fflush = None
-        self._devnull = os.open(os.devnull, os.O_WRONLY)
-        self._saved = -1
+        self._discard = _Discard()
+        self._saved: Any = None
 
     def __enter__(self) -> None:
-        if sys.stdout is not None:
-            sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(self._devnull, 1)
+        self._saved = sys.stdout
+        sys.stdout = self._discard
 
     def __exit__(self, *exc: object) -> None:
-        if self._fflush is not None:
-            self._fflush(None)
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
-        self._saved = -1
-
-    def __del__(self) -> None:
-        try:
-            os.close(self._devnull)
-        except (OSError, AttributeError):
-            pass
+        sys.stdout = self._saved
+        self._saved = None
 
 
 class OsqpBackend:
@@ -196,15 +183,15 @@ class OsqpBackend:
         ADMM iteration limit (a hit is not optimal).
     polish_refine_iterations : int
         Iterative-refinement steps of the polish.
-    silence_c_output : bool
-        Swallow OSQP's unconditional C-level polish message (see :class:`_CStdoutSilencer`).
+    silence_output : bool
+        Swallow OSQP's unconditional polish message (see :class:`_StdoutSilencer`).
     """
 
     name = "osqp"
 
-    def __init__(self, eps_abs: float = 1e-8, eps_rel: float = 1e-8,
+    def __init__(self, eps_abs: float = 1e-10, eps_rel: float = 1e-10,
                  max_iterations: int = 20000, polish_refine_iterations: int = 5,
-                 silence_c_output: bool = True) -> None:
+                 silence_output: bool = True) -> None:
         import osqp  # lazy, as DaqpBackend
         from scipy import sparse  # osqp's own dependency, only to hand it sparse matrices
 
@@ -216,7 +203,7 @@ class OsqpBackend:
                               warm_starting=True, verbose=False)
         self._solver: Any = None
         self._n = 0
-        self._silencer = _CStdoutSilencer() if silence_c_output else None
+        self._silencer = _StdoutSilencer() if silence_output else None
         self.unpolished = 0
 
     def setup(self, hessian: np.ndarray, constraint_matrix: np.ndarray,
@@ -251,7 +238,7 @@ class OsqpBackend:
 
 
 def make_backend_factory(name: str, *, max_iterations: int = 1000,
-                         osqp_eps_abs: float = 1e-8, osqp_eps_rel: float = 1e-8,
+                         osqp_eps_abs: float = 1e-10, osqp_eps_rel: float = 1e-10,
                          osqp_max_iterations: int = 20000) -> BackendFactory:
     """Factory of a named backend (``"daqp"`` or ``"osqp"``).
 

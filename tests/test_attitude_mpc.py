@@ -510,3 +510,46 @@ def test_paper_hover_scenario_with_switches_and_noise_stays_inside_limits():
 
 def test_state_names_cover_the_state_vector():
     assert len(STATE_NAMES) == 9 and STATE_NAMES[3] == "roll_rate_rad_s"
+
+
+# ---------------------------------------------------------------------------------------
+# Benchmark contract (the lead wires `foldquad bench mpc --json` to run_bench)
+# ---------------------------------------------------------------------------------------
+def test_bench_json_output_is_exactly_the_contract(capsys):
+    from foldquad.bench_mpc import run_bench
+
+    result = run_bench(json_output=True, n_ticks=150, cvxpy_stride=25)
+    printed = json.loads(capsys.readouterr().out)   # stdout is one JSON document, nothing else
+    assert printed == json.loads(json.dumps(result))
+    keys = {"backend", "p50_us", "p99_us", "max_us", "max_abs_err_nm"}
+    assert set(printed) == {"attitude", "attitude_backends", "cvxpy_baseline", "position"}
+    assert set(printed["attitude"]) == keys and printed["attitude"]["backend"] == "daqp"
+    assert set(printed["attitude_backends"]) == {"daqp", "osqp"}
+    assert all(set(v) == keys for v in printed["attitude_backends"].values())
+    assert set(printed["cvxpy_baseline"]) == {"p50_us", "p99_us"}
+    assert set(printed["position"]) == {"p50_us", "p99_us"}
+    # The numbers are measurements: positive, ordered, and the accuracy target holds
+    for v in printed["attitude_backends"].values():
+        assert 0 < v["p50_us"] <= v["p99_us"] <= v["max_us"]
+        assert v["max_abs_err_nm"] <= ACCURACY_NM
+    assert printed["cvxpy_baseline"]["p50_us"] > printed["attitude"]["p50_us"]
+
+
+def test_bench_reports_a_missing_position_bench(monkeypatch, capsys):
+    import sys
+
+    from foldquad.bench_mpc import _position_figures
+
+    monkeypatch.setitem(sys.modules, "foldquad.bench_position", None)   # import fails
+    figures, note = _position_figures()
+    assert figures == {"p50_us": None, "p99_us": None} and "position bench missing" in note
+
+
+def test_osqp_backend_prints_nothing(capsys):
+    # OSQP 1.1 prints a polish message on unconstrained optima unless silenced
+    mpc = make_mpc(backend="osqp")
+    z3 = np.zeros(3)
+    for _ in range(5):
+        out = mpc.step(z3, z3, np.array([0.001, 0.0, 0.0]))   # interior optimum
+        assert out.status == "optimal"
+    assert capsys.readouterr().out == ""

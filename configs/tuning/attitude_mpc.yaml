@@ -35,8 +35,10 @@ attitude_mpc:
   # osqp: ADMM + polishing; needs the tight eps below to be within 1e-6 N·m.
   backend: daqp
   max_solver_iterations: 1000       # DAQP active-set iteration limit (a hit is a failure)
-  osqp_eps_abs: 1.0e-8             # 1e-7 measured up to 1.8e-6 N·m off on hard states
-  osqp_eps_rel: 1.0e-8
+  # Measured worst input error over saturating sequences: eps 1e-7 -> 1.8e-6 N·m,
+  # 1e-8 -> 3.3e-6, 1e-9 -> 9.8e-7, 1e-10 -> 8.8e-8 (polishing on).
+  osqp_eps_abs: 1.0e-10
+  osqp_eps_rel: 1.0e-10
   osqp_max_iterations: 20000
   # Reference trajectory over the horizon (the paper's x*_k is per step but not specified).
   # 0 = the setpoint held with zero rate references: with the paper's Q (rates weighted 2x
