@@ -21,8 +21,13 @@ after the control horizon (``u_k = u_{Nc-1}`` for ``Nc <= k < Np``)::
     J = sum_{k=1}^{Np} (x*_k - x_k)' Q (x*_k - x_k) + sum_{k=0}^{Np-1} u_k' R u_k
 
 so the held last move is weighted ``Np - Nc + 1`` times, as it acts for that many steps.
-The reference ``x*`` is the attitude setpoint ``[phi*, theta*, psi*]`` with zero rates and
-torques, held over the horizon. Constraints::
+The reference ``x*`` has zero torques. With ``reference_time_constant_s = 0`` (the paper
+read literally) it is the attitude setpoint ``[phi*, theta*, psi*]`` held over the horizon
+with zero rates; with the paper's Q (rates weighted twice the angles over 0.4 s) the
+closed loop then creeps (dominant time constant ~5.4 s, measured). With
+``reference_time_constant_s > 0`` (the tuning file: 0.1 s) ``x*_k`` follows a first-order
+path from the measured angles to the setpoint, with matching Euler-rate references, and
+the small-signal loop gets that time constant. Constraints::
 
     |u_k| <= torque_limit_nm                                 k = 0..Nc-1
     |u_k - u_{k-1}| <= torque_rate_limit_nm, u_{-1} = input applied at the previous tick
@@ -34,8 +39,8 @@ as in the paper: if the current state makes them infeasible, the tick uses the f
 **QP.** Condensed into ``0.5 U'HU + f'U``; one QP per formation is built at start-up (the
 constraint matrix is the same for every formation; only ``H`` and the gradient map
 change). Online only vectors change: ``f = F [x0; r]`` with the precomputed 36x12 map
-``F``, the first rate row's bounds (``u_prev +- rate``) and, if state bounds are on,
-their bounds (``x_min - Sx x0``).
+``F`` (which also carries the reference path), the first rate row's bounds
+(``u_prev +- rate``) and, if state bounds are on, their bounds (``x_min - Sx x0``).
 
 **Switching.** :meth:`AttitudeMpc.select_formation` swaps to the formation's prebuilt QP
 (its own solver instance, so each mode keeps its warm start), as the paper's switching
@@ -45,7 +50,9 @@ tick (never mid-solve) the QP is replaced when some principal inertia differs fr
 active model's by more than ``lpv_inertia_rebuild_tolerance`` (relative, default 2 %),
 first by a prebuilt formation QP within that tolerance, otherwise by a freshly built one.
 A 2 % inertia error changes the predicted angular acceleration by 2 %, well inside the
-robustness of the loop, while it bounds the rebuilds to a few per arm motion.
+robustness of the loop; the number of rebuilds per arm motion is about
+``ln(I_end / I_start) / ln(1 + tol)`` for the most-changing axis (~45 for Iyy from X to H),
+i.e. up to one per tick during a fast fold, each ~0.5 ms (condensing + solver setup).
 
 **Torque estimate.** Torque is not measured: the MPC propagates its own applied command
 through the discretised lag, ``tau_{k+1} = a tau_k + (1 - a) u_k`` with
