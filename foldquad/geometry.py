@@ -100,7 +100,15 @@ def inertia_geometry_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.
     return inertia
 
 
-def inertia_blended_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
+def formation_residuals_kgm2(airframe: Airframe) -> np.ndarray:
+    """Δₖ = I_table,k − diag I_geom(θₖ) for every formation, kg·m², shape (n_formations, 3)."""
+    return np.array([np.asarray(f.inertia_table_kgm2)
+                     - np.diag(inertia_geometry_kgm2(np.asarray(f.arm_angles_rad), airframe))
+                     for f in airframe.formations])
+
+
+def inertia_blended_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe,
+                         residuals: np.ndarray | None = None) -> np.ndarray:
     """Inertia used by the plant: the CAD table at the formations, continuous between.
 
     I(θ) = I_geom(θ) + diag(Σₖ wₖ(θ)·Δₖ), with Δₖ = I_table,k − diag I_geom(θₖ) the
@@ -109,17 +117,15 @@ def inertia_blended_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.n
     At a formation the weight of that formation is 1, so the table is reproduced
     exactly; the weights are continuous away from the formations, and since the
     residuals are within ~2 % the blend never departs far from the geometric model.
+
+    ``residuals`` (from :func:`formation_residuals_kgm2`) may be passed in to avoid
+    recomputing them on every call (they depend on the airframe only).
     """
     theta = np.asarray(arm_angles_rad, dtype=float)
     geom = inertia_geometry_kgm2(theta, airframe)
-    residuals = []
-    dist2 = []
-    for f in airframe.formations:
-        ang = np.asarray(f.arm_angles_rad)
-        residuals.append(np.asarray(f.inertia_table_kgm2) - np.diag(inertia_geometry_kgm2(ang, airframe)))
-        dist2.append(float(np.sum((theta - ang) ** 2)))
-    dist2_arr = np.asarray(dist2)
-    res = np.asarray(residuals)
+    res = formation_residuals_kgm2(airframe) if residuals is None else residuals
+    dist2_arr = np.array([float(np.sum((theta - np.asarray(f.arm_angles_rad)) ** 2))
+                          for f in airframe.formations])
     k = int(np.argmin(dist2_arr))
     if dist2_arr[k] < 1e-18:
         corr = res[k]

@@ -26,14 +26,17 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad.airframe import GRAVITY_M_S2, Airframe, formation_angles
-from foldquad.geometry import allocation_matrix, cog_offset_m, inertia_blended_kgm2
+from foldquad.geometry import (allocation_matrix, cog_offset_m, formation_residuals_kgm2,
+                               inertia_blended_kgm2)
 from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.mixer import MixerResult, mix
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
 
-#: Angle change (rad) below which the geometry is not recomputed (numerical noise only).
-_GEOMETRY_EPS_RAD = 1e-9
+#: Angle change (rad) below which the geometry is not recomputed: 1 µrad moves a motor by
+#: 0.15 µm, far below anything the dynamics resolve, and ends the costly refresh tail of
+#: the servo lag early.
+_GEOMETRY_EPS_RAD = 1e-6
 
 
 @dataclass(frozen=True)
@@ -110,6 +113,8 @@ class Simulator:
         self.rng = rng
         self.dt_s = 1.0 / config.physics_rate_hz
         self.step_count = 0
+        self._residuals = formation_residuals_kgm2(airframe)
+        self.rejected_commands = 0
         self._motor_alpha = lag_factor(self.dt_s, airframe.motor_time_constant_s)
         self._servo_alpha = lag_factor(self.dt_s, airframe.servo_time_constant_s)
 
@@ -146,7 +151,7 @@ class Simulator:
         self.allocation = allocation_matrix(th, af)
         self.allocation_inv = np.linalg.inv(self.allocation)
         self._alloc_rows = tuple(tuple(float(v) for v in row) for row in self.allocation)
-        inertia = inertia_blended_kgm2(th, af)
+        inertia = inertia_blended_kgm2(th, af, self._residuals)
         self.inertia_kgm2 = inertia
         self._body = RigidBodyParams(
             mass_kg=af.mass_kg,
@@ -169,11 +174,22 @@ class Simulator:
 
     # -- inputs -------------------------------------------------------------
     def apply(self, command: ActuatorCommand) -> None:
-        """Take a controller command (assumed finite and in range: validated at the link)."""
+        """Take a controller command.
+
+        The link validates and clamps commands; as a last guard, a command with any
+        non-finite value is rejected whole (counted in ``rejected_commands``) and the
+        previous one stays in force, so no NaN ever reaches the mixer or the motors.
+        """
+        wrench = np.array([command.thrust_n, *command.torque_nm], dtype=float)
+        arms = np.asarray(command.arm_angle_targets_rad, dtype=float)
+        if wrench.shape != (4,) or arms.shape != (4,) or not (np.all(np.isfinite(wrench))
+                                                              and np.all(np.isfinite(arms))):
+            self.rejected_commands += 1
+            return
         self.armed = bool(command.armed)
-        self.wrench_setpoint = np.array([command.thrust_n, *command.torque_nm], dtype=float)
+        self.wrench_setpoint = wrench
         targets = [min(max(float(a), self.airframe.servo_min_rad), self.airframe.servo_max_rad)
-                   for a in command.arm_angle_targets_rad]
+                   for a in arms]
         if targets != self.servo_targets_rad:
             self.servo_targets_rad = targets
 
@@ -204,6 +220,8 @@ class Simulator:
                 # Arrived: snap to the target so the settled check above holds exactly.
                 self.arm_angles_rad = list(self.servo_targets_rad)
                 self._servo_setpoint = list(self.servo_targets_rad)
+                # ... and refresh the geometry once, so a formation's geometry is exact.
+                self._update_geometry_keep_cog_fixed()
 
         w = self.wrench_setpoint
         # Cache key by value, not id(): a freed array's id is reused by the next one

@@ -313,3 +313,19 @@ def test_run_bench_reports_every_figure(airframe, capsys):
     assert r["flight_paper"]["geometry_refresh_steps"] > 0 and r["flight_hover"]["geometry_refresh_steps"] == 0
     assert r["numpy_over_scalar_rk4"] == pytest.approx(r["rk4_numpy"]["median_us"] / r["rk4_scalar"]["median_us"])
     assert "s of flight costs" in out and "numpy RK4 / scalar RK4" in out
+
+
+def test_non_finite_command_is_rejected_and_previous_kept(make_sim):
+    # GIVEN a hovering-armed simulator with a valid command applied
+    import math as _m
+    from foldquad.messages import ActuatorCommand as _Cmd
+    sim = make_sim("X", initial_position_ned_m=(0.0, 0.0, -2.0))
+    good = _Cmd(0, np.zeros(3), sim.airframe.hover_thrust_n, np.full(4, _m.radians(45.0)), True)
+    sim.apply(good)
+    # WHEN a command with a NaN torque arrives
+    sim.apply(_Cmd(0, np.array([np.nan, 0.0, 0.0]), 5.0, np.full(4, _m.radians(45.0)), True))
+    sim.advance(50)
+    # THEN it is counted and the previous wrench stays; motors stay finite
+    assert sim.rejected_commands == 1
+    assert sim.wrench_setpoint[0] == pytest.approx(sim.airframe.hover_thrust_n, rel=1e-12)
+    assert np.all(np.isfinite(sim.motor_thrust_n))
