@@ -64,7 +64,7 @@ SITL_COLUMNS = (
 )
 #: NAMED_VALUE_FLOAT name of the controller's compute-time report (µs), sent just before
 #: the HIL_ACTUATOR_CONTROLS it belongs to (docs/mavlink.md, "Compute-time report").
-COMPUTE_REPORT_NAME = b"cpu_us"
+COMPUTE_REPORT_NAME = "cpu_us"
 
 
 @dataclass(frozen=True)
@@ -265,7 +265,9 @@ class SitlServer:
         for m in msgs:
             mid = type(m).id   # not m.id: HIL_SENSOR has a field called id
             if mid == mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT:
-                if m.name == COMPUTE_REPORT_NAME and math.isfinite(m.value) and m.value >= 0.0:
+                # the framer decodes char fields to str, pymavlink's parser may give bytes
+                name = m.name.decode(errors="replace") if isinstance(m.name, bytes) else m.name
+                if name == COMPUTE_REPORT_NAME and math.isfinite(m.value) and m.value >= 0.0:
                     self._last_compute_us = float(m.value)
                     self.counters["compute_reports"] += 1
             elif mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:

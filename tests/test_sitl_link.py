@@ -1,0 +1,236 @@
+"""The two-process HIL link: lockstep runs against `foldquad sim`, determinism, and a live SITL
+fed with garbage, truncated packets and bad control values."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from foldquad import hil_codec as hc
+from foldquad.airframe import load_airframe
+from foldquad.closed_loop import run_closed_loop
+from foldquad.config import CONFIGS_DIR
+from foldquad.mavlink_stream import MavlinkFramer, MavlinkStream, connect_with_retry, hil_port
+from foldquad.process_supervisor import find_free_instance
+from foldquad.run_command import load_link_config, run_mavlink
+from foldquad.scenario import load_scenario
+from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
+from foldquad.messages import ActuatorCommand, ImuSample
+from firmware_model.flight_controller import ControllerTuning
+
+pytestmark = pytest.mark.mavlink
+mav = hc.mavlink2
+
+#: Fields measured on the wall clock: they differ between any two runs.
+WALL_FIELDS = ("wall_time_s", "real_time_factor", "total_wall_time_s", "timing", "processes")
+
+
+def short_scenario(tmp_path: Path, duration_s: float = 4.0, settle_s: float = 2.0) -> Path:
+    """The hover scenario, shortened, with error statistics from ``settle_s`` on."""
+    d = yaml.safe_load((CONFIGS_DIR / "scenarios" / "hover.yaml").read_text())
+    d.update(duration_s=duration_s, settle_time_s=settle_s, formation_schedule=[{"time_s": 2.0, "formation": "H"}])
+    d["name"] = "hover_short"
+    p = tmp_path / "hover_short.yaml"
+    p.write_text(yaml.safe_dump(d))
+    return p
+
+
+def strip_wall(summary: dict) -> dict:
+    s = {k: v for k, v in summary.items() if k not in WALL_FIELDS}
+    # solve times are wall-clock measurements too; failure counts are not
+    s["solver"] = {k: {"failures": v["failures"]} for k, v in s["solver"].items()}
+    s["link"] = {k: v for k, v in s["link"].items() if k != "sitl_stream"}
+    return s
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    rows = list(csv.DictReader(path.open()))
+    return {c: np.array([float(r[c]) for r in rows]) for c in rows[0] if c != "formation"}
+
+
+def test_lockstep_hover_matches_in_process_sim(tmp_path):
+    # GIVEN the hover scenario cut to 10 s (error statistics from 8 s, as in the file)
+    out = tmp_path / "run"
+    res = run_mavlink("hover", out, duration_s=10.0)
+    # THEN both processes finished and the run folder is complete
+    assert res.ok, res.message + res.details
+    for f in ("summary.json", "timeseries.csv", "sitl.log", "fc.log"):
+        assert (out / f).is_file(), f
+    s = json.loads((out / "summary.json").read_text())
+    assert s["mode"] == "lockstep"
+    assert s["sim_time_s"] == pytest.approx(10.0)
+    assert s["link"]["lockstep_start_tick"] == 0          # no freewheeling tick: starts at t = 0
+    assert s["link"]["sitl_counters"]["replies"] == 1000  # exactly one reply per HIL_SENSOR
+    assert s["link"]["sitl_counters"]["stale_replies"] == 0
+    assert s["mission"] == {"items_total": 1, "items_reached": 1}
+    assert set(s["timing"]) >= {"compute_p50_us", "compute_p99_us", "compute_max_us", "deadline_misses",
+                                "tick_jitter_p99_us", "late_actuator_msgs"}
+    assert s["timing"]["compute_p50_us"] > 0
+    # AND the result matches the in-process loop of the same seed
+    af = load_airframe()
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=10.0)
+    ref = run_closed_loop(sc, af, ControllerTuning.load(), seed=sc.seed)
+    ts = read_csv(out / "timeseries.csv")
+    for c in ("x_m", "y_m", "z_m"):
+        # the only difference is float32 on the wire (~1e-7 relative): the trajectories must
+        # agree far below the 2 mm of the issue; 1e-5 m leaves room for chaotic growth
+        assert np.max(np.abs(ts[c] - ref.data[c])) < 1e-5, c
+    e_run = s["position_error_max_m"]
+    e_ref = {a: float(np.max(np.abs(ref.data[f"{a}_m"] - ref.data[f"ref_{a}_m"])[ref.data["t_s"] >= 8.0]))
+             for a in "xyz"}
+    for a in "xyz":
+        # the issue's criterion: within 10 % or 2 mm
+        assert abs(e_run[a] - e_ref[a]) <= max(0.1 * e_ref[a], 0.002), (a, e_run[a], e_ref[a])
+
+
+def test_lockstep_runs_are_deterministic(tmp_path):
+    # GIVEN a 4 s hover with a formation change, run twice with the same seed
+    scen = short_scenario(tmp_path)
+    a = run_mavlink(scen, tmp_path / "a", seed=7)
+    b = run_mavlink(scen, tmp_path / "b", seed=7)
+    assert a.ok and b.ok, (a.message, b.message)
+    sa = json.loads((tmp_path / "a" / "summary.json").read_text())
+    sb = json.loads((tmp_path / "b" / "summary.json").read_text())
+    # THEN everything except the wall-clock fields is identical
+    assert strip_wall(sa) == strip_wall(sb)
+    assert [f["name"] for f in sa["formations"]] == ["X", "H"]
+    # AND so is the whole trajectory, bit for bit
+    ta, tb = read_csv(tmp_path / "a" / "timeseries.csv"), read_csv(tmp_path / "b" / "timeseries.csv")
+    for c in ("x_m", "y_m", "z_m", "thrust_cmd_n", "torque_cmd_x_nm", "est_z_m"):
+        np.testing.assert_array_equal(ta[c], tb[c])
+    # AND a different seed gives a different noise draw (the test can fail)
+    c = run_mavlink(scen, tmp_path / "c", seed=8)
+    assert c.ok
+    tc = read_csv(tmp_path / "c" / "timeseries.csv")
+    assert not np.array_equal(ta["est_z_m"], tc["est_z_m"])
+
+
+def test_slowdown_delays_commands_and_counts_deadline_misses(tmp_path):
+    # GIVEN a lockstep run whose commands take effect after 1000 x the compute time:
+    # compute is >= ~50 us, so the delay is >= 50 ms > the 10 ms tick on every tick
+    scen = short_scenario(tmp_path, duration_s=2.0, settle_s=1.0)
+    res = run_mavlink(scen, tmp_path / "slow", slowdown=1000.0)
+    assert res.ok, res.message + res.details
+    s = res.summary
+    c = s["link"]["sitl_counters"]
+    assert c["compute_reports"] == 200 and c["missing_compute_reports"] == 0
+    # THEN (nearly) every tick is a deadline miss, and the applied thrust lags the command
+    assert s["timing"]["deadline_misses"] >= 190
+    ref = run_mavlink(scen, tmp_path / "fast")
+    assert ref.ok
+    slow_z = read_csv(tmp_path / "slow" / "timeseries.csv")["z_m"]
+    fast_z = read_csv(tmp_path / "fast" / "timeseries.csv")["z_m"]
+    # the delayed vehicle lifts off later: after 1 s it is measurably lower (NED z larger)
+    assert slow_z[100] > fast_z[100] + 1e-3
+
+
+def test_realtime_short_run_reports_jitter(tmp_path):
+    scen = short_scenario(tmp_path, duration_s=2.0, settle_s=1.0)
+    res = run_mavlink(scen, tmp_path / "rt", realtime=True)
+    assert res.ok, res.message + res.details
+    s = res.summary
+    assert s["mode"] == "realtime"
+    # paced to the wall clock: 2 s of flight take about 2 s (loaded 2-core machine: 25 %)
+    assert 1.9 <= s["wall_time_s"] <= 2.5
+    t = s["timing"]
+    assert t["tick_jitter_p99_us"] is not None and t["tick_jitter_p99_us"] >= 0.0
+    # the controller answers in ~0.1-1 ms, far inside the 10 ms tick: almost no late replies
+    assert t["late_actuator_msgs"] <= 20
+    assert s["mission"]["items_reached"] == 1 or s["position_error_max_m"]["z"] is not None
+
+
+# -- a live SITL driven by the test as its controller ------------------------------------
+def _start_sitl(tmp_path: Path, instance: int, duration_s: float) -> subprocess.Popen:
+    scen = short_scenario(tmp_path, duration_s=duration_s, settle_s=0.5)
+    return subprocess.Popen(
+        [sys.executable, "-m", "foldquad_sitl.sitl_process", "--instance", str(instance), "--scenario",
+         str(scen), "--speed", "max", "--out", str(tmp_path)],
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+
+
+def test_garbage_truncated_and_bad_values_are_skipped_and_counted(tmp_path):
+    link, _ = load_link_config()
+    instance = find_free_instance()
+    proc = _start_sitl(tmp_path, instance, duration_s=2.0)
+    try:
+        stream = MavlinkStream(connect_with_retry("127.0.0.1", hil_port(instance), 30.0), name="test-fc")
+        framer = MavlinkFramer()
+        rng = np.random.default_rng(3)
+        sensors = 0
+        end = False
+        while True:
+            try:
+                msgs = stream.recv_messages(10.0)
+            except Exception:   # LinkClosedError: the SITL is done
+                break
+            for m in msgs:
+                if type(m).id == mav.MAVLINK_MSG_ID_HEARTBEAT and m.system_status == mav.MAV_STATE_POWEROFF:
+                    end = True
+                if type(m).id != mav.MAVLINK_MSG_ID_HIL_SENSOR:
+                    continue
+                t_us = m.time_usec
+                cmd = ActuatorCommand(t_us, np.zeros(3), 0.0, np.full(4, np.pi / 4), armed=False)
+                reply = hc.encode_actuator_controls(cmd, link.scaling)
+                if sensors == 20:
+                    # line garbage before the reply
+                    stream._sock.sendall(bytes(rng.integers(0, 256, 300, dtype=np.uint8)))
+                elif sensors == 40:
+                    # a packet cut short, then the good reply
+                    stream._sock.sendall(framer.encode(reply)[:20])
+                elif sensors == 60:
+                    reply.controls[0] = float("nan")   # rejected: the previous torque is kept
+                    reply.controls[3] = 5.0            # clamped to the thrust maximum
+                stream.send(reply)
+                sensors += 1
+        stream.close()
+        rc = proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = proc.stdout.read().decode()
+    assert rc == 0, out
+    assert end, "no end-of-run heartbeat"
+    s = json.loads((tmp_path / "sitl_summary.json").read_text())
+    # THEN every tick was answered and the loop carried on to the end
+    assert sensors == 200
+    assert s["counters"]["replies"] == 200 and s["counters"]["stale_replies"] == 0
+    # AND the bad input was skipped and counted
+    assert s["link"]["bytes_skipped"] >= 300 + 20 - 10   # garbage + the truncated packet (header may resync)
+    assert s["link"]["truncated"] >= 1
+    assert s["counters"]["rejected_channels"] == 1 and s["counters"]["clamped_channels"] == 1
+    log = np.load(tmp_path / "sitl_log.npz")
+    data = log["data"]
+    cols = log["columns"].tolist()
+    assert np.all(np.isfinite(data[:, cols.index("applied_torque_x_nm")]))
+
+
+def test_sensor_model_adds_seeded_bias_and_noise():
+    noise = SensorNoise(accel_noise_m_s2=0.02, accel_bias_m_s2=0.05, gyro_noise_rad_s=0.002,
+                        gyro_bias_rad_s=0.001, baro_noise_hpa=0.01, baro_bias_hpa=0.1)
+    ideal = ImuSample(0, np.array([0.0, 0.0, -9.81]), np.zeros(3), 1013.25 * (1 - 2.25577e-5 * 2.0) ** 5.25588, 2.0)
+    a = HilSensorModel(noise, np.random.default_rng(5))
+    b = HilSensorModel(noise, np.random.default_rng(5))
+    sa = [a.measure(ideal) for _ in range(4000)]
+    sb = [b.measure(ideal) for _ in range(4000)]
+    np.testing.assert_array_equal(sa[10].accel_frd_m_s2, sb[10].accel_frd_m_s2)   # seeded
+    acc = np.array([s.accel_frd_m_s2 for s in sa])
+    # mean offset = the drawn bias (σ of the mean 0.02/√4000 = 3e-4 m/s²: 5σ tolerance)
+    np.testing.assert_allclose(acc.mean(axis=0) - ideal.accel_frd_m_s2, a.accel_bias_m_s2, atol=1.6e-3)
+    # spread = the white noise (sample σ of 4000 draws: ±~2 %, 10 % tolerance)
+    np.testing.assert_allclose(acc.std(axis=0), 0.02, rtol=0.1)
+    # the pressure altitude follows the noisy pressure (about 8.3 m per hPa near sea level)
+    alt = np.array([s.pressure_alt_m for s in sa])
+    p = np.array([s.abs_pressure_hpa for s in sa])
+    assert np.corrcoef(alt, p)[0, 1] < -0.999
+    assert abs(np.mean(alt) - 2.0 + 8.3 * a.baro_bias_hpa) < 0.05
