@@ -243,7 +243,7 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         culprit = primary[0] if primary else outcome.failed
         if culprit is None:
             return MavlinkRunResult(False, outcome.message, out)
-        msg = f"{ROLE.get(culprit.name, culprit.name)} {culprit.reason}"
+        msg = f"{ROLE.get(culprit.name, culprit.name)}: {culprit.reason}"
         return MavlinkRunResult(False, msg, out, failed=culprit.name, details=culprit.describe())
     summary = merge_run(out, scenario, seed, link, realtime=realtime, slowdown=slowdown,
                         model_mode=model_mode)
