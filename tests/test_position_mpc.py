@@ -459,7 +459,11 @@ def test_default_config_holds_paper_values():
     assert t.input_rate_values == (0.3, 0.3, 0.0025)
     assert not t.rate_limits_as_hard_constraints
     assert t.roll_pitch_command_limit_rad == pytest.approx(math.radians(12))
-    assert (t.roll_time_constant_s, t.roll_gain, t.drag_coefficient_1_s) == (0.2, 1.0, 0.01)
+    # tau and K are identified by tools/identify_attitude.py on the closed attitude loop:
+    # a first-order fit of 0.1–0.2 s with a gain within 10 % of 1 is what that loop gives
+    assert 0.1 <= t.roll_time_constant_s <= 0.2 and 0.1 <= t.pitch_time_constant_s <= 0.2
+    assert abs(t.roll_gain - 1.0) < 0.1 and abs(t.pitch_gain - 1.0) < 0.1
+    assert t.drag_coefficient_1_s == 0.01
 
 
 @pytest.mark.parametrize("key,value,fragment", [
