@@ -26,8 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad.airframe import GRAVITY_M_S2, Airframe, formation_angles
-from foldquad.geometry import (allocation_matrix, cog_offset_m, formation_residuals_kgm2,
-                               inertia_blended_kgm2)
+from foldquad.geometry import formation_residuals_kgm2, geometry_snapshot
 from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.mixer import MixerResult, mix
@@ -146,12 +145,11 @@ class Simulator:
         """Recompute CoG, allocation and inertia for the current (measured = true) angles."""
         th = np.asarray(self.arm_angles_rad)
         af = self.airframe
-        self._cog = tuple(float(v) for v in cog_offset_m(th, af))
+        cog, self.allocation, inertia = geometry_snapshot(th, af, self._residuals)
+        self._cog = (float(cog[0]), float(cog[1]), float(cog[2]))
         self._cog_norm = math.sqrt(sum(v * v for v in self._cog))
-        self.allocation = allocation_matrix(th, af)
         self.allocation_inv = np.linalg.inv(self.allocation)
         self._alloc_rows = tuple(tuple(float(v) for v in row) for row in self.allocation)
-        inertia = inertia_blended_kgm2(th, af, self._residuals)
         self.inertia_kgm2 = inertia
         self._body = RigidBodyParams(
             mass_kg=af.mass_kg,
