@@ -14,7 +14,7 @@ link:
     servo_range_deg: [0.0, 90.0]
 sitl:
   physics_rate_hz: 1000
-  ground_truth_rate_hz: 100      # HIL_STATE_QUATERNION; divides hil_rate_hz
+  ground_truth_rate_hz: 25       # HIL_STATE_QUATERNION (ground truth for logs and tools); divides hil_rate_hz
   speed_factor: 1                # lockstep pacing when started by hand: 1 = real time, N, or "max"
   silence_warning_s: 1.0         # lockstep: warn (once per silence) after this long without a reply
   # Freewheeling start: how long the SITL waits for the reply to a tick before stepping

@@ -32,10 +32,12 @@ from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.mixer import MixerResult, mix
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
 
-#: Angle change (rad) below which the geometry is not recomputed: 1 µrad moves a motor by
-#: 0.15 µm, far below anything the dynamics resolve, and ends the costly refresh tail of
-#: the servo lag early.
-_GEOMETRY_EPS_RAD = 1e-6
+#: Arm-angle change (rad) since the last geometry refresh that triggers a new one. 0.5 mrad
+#: moves a motor by at most 0.075 mm (a torque error below 0.3 mN·m at hover thrust,
+#: against commands of 10–100 mN·m) and refreshes about every other step while the arms
+#: ramp between formations (the refresh costs ~10x a physics step); on arrival the
+#: geometry is always refreshed, so every formation's geometry is exact.
+_GEOMETRY_EPS_RAD = 5e-4
 
 
 @dataclass(frozen=True)
@@ -113,6 +115,7 @@ class Simulator:
         self.dt_s = 1.0 / config.physics_rate_hz
         self.step_count = 0
         self._residuals = formation_residuals_kgm2(airframe)
+        self._truth_cache: tuple | None = None
         self.rejected_commands = 0
         self._motor_alpha = lag_factor(self.dt_s, airframe.motor_time_constant_s)
         self._servo_alpha = lag_factor(self.dt_s, airframe.servo_time_constant_s)
@@ -284,7 +287,15 @@ class Simulator:
 
     # -- outputs ------------------------------------------------------------
     def truth(self) -> StateEstimate:
-        """True state of the geometric centre (no noise)."""
+        """True state of the geometric centre (no noise); computed once per physics step."""
+        cached = self._truth_cache
+        if cached is not None and cached[0] == self.step_count and cached[1] is self.state:
+            return cached[2]
+        t = self._compute_truth()
+        self._truth_cache = (self.step_count, self.state, t)
+        return t
+
+    def _compute_truth(self) -> StateEstimate:
         s = self.state
         c = self._cog
         r = rotation_matrix(s[6], s[7], s[8], s[9])

@@ -203,12 +203,20 @@ def test_simulator_mixes_with_the_measured_angles_during_a_transition(airframe, 
         sim.step()
         if sim.arm_angles_rad != before:
             moved += 1
-        # THEN each step's motor command is the mix for the angles the servos report now
-        m = allocation_matrix(np.asarray(sim.arm_angles_rad), airframe)
+        # THEN each step's motor command is exactly the mix for the measured angles of the
+        # latest geometry refresh ...
+        ga = np.asarray(sim._geometry_angles)
+        m = allocation_matrix(ga, airframe)
         expected = mix(sim.wrench_setpoint, np.linalg.inv(m), m, airframe.motor_thrust_min_n,
                        airframe.motor_thrust_max_n).thrust_n
-        # (geometry is refreshed when an angle moved > 1e-9 rad: thrust differences ≲ 1e-7 N)
-        np.testing.assert_allclose(sim.last_mix.thrust_n, expected, atol=1e-7)
+        np.testing.assert_allclose(sim.last_mix.thrust_n, expected, atol=1e-12)
+        # ... which is refreshed once an arm moved more than 0.5 mrad, so it lags the servos
+        # by less than that, and the mix for the instantaneous angles differs by < 2 mN
+        assert np.max(np.abs(np.asarray(sim.arm_angles_rad) - ga)) <= 5e-4
+        m_now = allocation_matrix(np.asarray(sim.arm_angles_rad), airframe)
+        now = mix(sim.wrench_setpoint, np.linalg.inv(m_now), m_now, airframe.motor_thrust_min_n,
+                  airframe.motor_thrust_max_n).thrust_n
+        np.testing.assert_allclose(sim.last_mix.thrust_n, now, atol=2e-3)
     assert moved > 200  # the servos really moved during the check
 
 
