@@ -1,0 +1,79 @@
+# Ground-station interface of the controller process (foldquad-fc): MAVLink links,
+# telemetry stream rates, commander behaviour and failsafes. Read by
+# firmware_model.mavlink.gcs_link.load_gcs_link_config (links, identity, streams, commands)
+# and firmware_model.commander.load_commander_config (commander, failsafe).
+# Every timer in this file that faces a ground station counts WALL time.
+
+# PX4's default UDP links, so QGroundControl, MAVProxy, MAVSDK and pymavlink connect with
+# no configuration. The vehicle sends from local_port_base + instance to
+# remote_host:remote_port_base (+ instance if remote_port_per_instance), and answers
+# whoever talks to it on that socket (the last sender's address is remembered).
+links:
+  bind_host: 127.0.0.1            # loopback by default; 0.0.0.0 to accept other machines
+  gcs:                            # ground stations (QGroundControl, MAVProxy)
+    local_port_base: 18570
+    remote_host: 127.0.0.1
+    remote_port_base: 14550
+    remote_port_per_instance: false
+  api:                            # APIs / companion scripts (MAVSDK, pymavlink)
+    local_port_base: 14580
+    remote_host: 127.0.0.1
+    remote_port_base: 14540
+    remote_port_per_instance: true
+
+identity:
+  system_id: 1
+  component_id: 1                 # MAV_COMP_ID_AUTOPILOT1 (MAVSDK needs it)
+
+# Telemetry: default rate of each stream in Hz (0 = off until requested). A ground
+# station changes them with MAV_CMD_SET_MESSAGE_INTERVAL; MAV_CMD_REQUEST_MESSAGE sends
+# one at once. Streams are scheduled on wall time, so a lockstep run at --speed max does
+# not flood the socket; no stream may exceed max_stream_rate_hz.
+streams:
+  heartbeat_hz: 1.0
+  sys_status_hz: 1.0
+  extended_sys_state_hz: 2.0
+  attitude_hz: 20.0
+  attitude_quaternion_hz: 10.0
+  local_position_ned_hz: 10.0
+  global_position_int_hz: 10.0
+  vfr_hud_hz: 4.0
+  actuator_output_status_hz: 5.0
+  mission_current_hz: 1.0
+  home_position_hz: 0.5
+  max_stream_rate_hz: 50.0
+  # Cap on datagrams sent per poll and on received datagrams read per poll: a burst
+  # (a PARAM_REQUEST_LIST, many STATUSTEXT) is spread over polls instead of overflowing
+  # the peer's socket buffer.
+  max_sends_per_poll: 64
+  max_receives_per_poll: 64
+
+commands:
+  # A resend (higher confirmation) of a command executed within this time is answered
+  # again with the same result instead of being executed twice.
+  dedupe_window_s: 5.0
+  # Long operations (formation change, DO_SET_ACTUATOR) send COMMAND_ACK IN_PROGRESS with
+  # the progress at most this often.
+  progress_interval_s: 0.25
+
+failsafe:
+  offboard_loss_timeout_s: 1.0    # COM_OF_LOSS_T: OFFBOARD without setpoints -> hold
+  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no ground-station heartbeat -> data link lost
+  datalink_loss_action: none      # none (PX4 default: carry on) | hold | rtl | land
+
+commander:
+  takeoff_altitude_m: 2.0         # MIS_TAKEOFF_ALT: NAV_TAKEOFF with NaN altitude
+  max_altitude_m: 50.0            # commands may not ask for more (above home)
+  max_speed_m_s: 5.0              # DO_CHANGE_SPEED / DO_REPOSITION limit
+  max_transition_time_s: 30.0     # largest formation-change time limit (param2)
+  default_acceptance_radius_m: 0.1
+  takeoff_speed_m_s: 0.7
+  land_speed_m_s: 0.5
+  # The landing reference ends this far below the ground so that after touch-down the
+  # position MPC keeps the thrust below the weight until the land detector disarms.
+  land_target_below_ground_m: 0.3
+  rtl_altitude_m: 2.0             # RTL returns at max(current altitude, this)
+  landed_altitude_m: 0.1          # land detector: below this altitude above home ...
+  landed_speed_m_s: 0.15          # ... and slower than this ...
+  landed_time_s: 1.0              # ... for this long = landed
+  formation_margin_s: 1.0         # a formation change fails this long after its time limit
