@@ -97,7 +97,154 @@ def rk4_step(s: State, dt: float, thrust_n: float, tx: float, ty: float, tz: flo
 
     The quaternion is renormalised after the step (an RK4 step does not preserve
     its norm exactly; the drift per step is O(dt⁵) and renormalising removes it).
+
+    This is :func:`rk4_step_reference` (four :func:`derivative` calls) with the
+    derivative written out inline for each stage: the same floating-point operations
+    in the same order, so the result is bit-identical (tested), at about half the cost —
+    it runs 1000 times per simulated second, and the calls, the zips and the stage
+    lists were half of its time.
     """
+    m = p.mass_kg
+    cd = p.drag_n_s_m
+    wn, we, wd = p.wind_ned_m_s
+    g = p.gravity_m_s2
+    i0, i1, i2, i3, i4, i5, i6, i7, i8 = p.inertia_kgm2
+    j0, j1, j2, j3, j4, j5, j6, j7, j8 = p.inertia_inv
+    h = 0.5 * dt
+    x0, y0, z0, vx0, vy0, vz0, qw0, qx0, qy0, qz0, wx0, wy0, wz0 = s
+    r02 = 2.0 * (qx0 * qz0 + qw0 * qy0)
+    r12 = 2.0 * (qy0 * qz0 - qw0 * qx0)
+    r22 = 1.0 - 2.0 * (qx0 * qx0 + qy0 * qy0)
+    ax1 = (-thrust_n * r02 - cd * (vx0 - wn)) / m
+    ay1 = (-thrust_n * r12 - cd * (vy0 - we)) / m
+    az1 = (-thrust_n * r22 - cd * (vz0 - wd)) / m + g
+    hx = i0 * wx0 + i1 * wy0 + i2 * wz0
+    hy = i3 * wx0 + i4 * wy0 + i5 * wz0
+    hz = i6 * wx0 + i7 * wy0 + i8 * wz0
+    mx = tx - (wy0 * hz - wz0 * hy)
+    my = ty - (wz0 * hx - wx0 * hz)
+    mz = tz - (wx0 * hy - wy0 * hx)
+    dqw1 = 0.5 * (-qx0 * wx0 - qy0 * wy0 - qz0 * wz0)
+    dqx1 = 0.5 * (qw0 * wx0 + qy0 * wz0 - qz0 * wy0)
+    dqy1 = 0.5 * (qw0 * wy0 - qx0 * wz0 + qz0 * wx0)
+    dqz1 = 0.5 * (qw0 * wz0 + qx0 * wy0 - qy0 * wx0)
+    dwx1 = j0 * mx + j1 * my + j2 * mz
+    dwy1 = j3 * mx + j4 * my + j5 * mz
+    dwz1 = j6 * mx + j7 * my + j8 * mz
+    # stage 2
+    vx2 = vx0 + h * ax1
+    vy2 = vy0 + h * ay1
+    vz2 = vz0 + h * az1
+    qw2 = qw0 + h * dqw1
+    qx2 = qx0 + h * dqx1
+    qy2 = qy0 + h * dqy1
+    qz2 = qz0 + h * dqz1
+    wx2 = wx0 + h * dwx1
+    wy2 = wy0 + h * dwy1
+    wz2 = wz0 + h * dwz1
+    r02 = 2.0 * (qx2 * qz2 + qw2 * qy2)
+    r12 = 2.0 * (qy2 * qz2 - qw2 * qx2)
+    r22 = 1.0 - 2.0 * (qx2 * qx2 + qy2 * qy2)
+    ax2 = (-thrust_n * r02 - cd * (vx2 - wn)) / m
+    ay2 = (-thrust_n * r12 - cd * (vy2 - we)) / m
+    az2 = (-thrust_n * r22 - cd * (vz2 - wd)) / m + g
+    hx = i0 * wx2 + i1 * wy2 + i2 * wz2
+    hy = i3 * wx2 + i4 * wy2 + i5 * wz2
+    hz = i6 * wx2 + i7 * wy2 + i8 * wz2
+    mx = tx - (wy2 * hz - wz2 * hy)
+    my = ty - (wz2 * hx - wx2 * hz)
+    mz = tz - (wx2 * hy - wy2 * hx)
+    dqw2 = 0.5 * (-qx2 * wx2 - qy2 * wy2 - qz2 * wz2)
+    dqx2 = 0.5 * (qw2 * wx2 + qy2 * wz2 - qz2 * wy2)
+    dqy2 = 0.5 * (qw2 * wy2 - qx2 * wz2 + qz2 * wx2)
+    dqz2 = 0.5 * (qw2 * wz2 + qx2 * wy2 - qy2 * wx2)
+    dwx2 = j0 * mx + j1 * my + j2 * mz
+    dwy2 = j3 * mx + j4 * my + j5 * mz
+    dwz2 = j6 * mx + j7 * my + j8 * mz
+    # stage 3
+    vx3 = vx0 + h * ax2
+    vy3 = vy0 + h * ay2
+    vz3 = vz0 + h * az2
+    qw3 = qw0 + h * dqw2
+    qx3 = qx0 + h * dqx2
+    qy3 = qy0 + h * dqy2
+    qz3 = qz0 + h * dqz2
+    wx3 = wx0 + h * dwx2
+    wy3 = wy0 + h * dwy2
+    wz3 = wz0 + h * dwz2
+    r02 = 2.0 * (qx3 * qz3 + qw3 * qy3)
+    r12 = 2.0 * (qy3 * qz3 - qw3 * qx3)
+    r22 = 1.0 - 2.0 * (qx3 * qx3 + qy3 * qy3)
+    ax3 = (-thrust_n * r02 - cd * (vx3 - wn)) / m
+    ay3 = (-thrust_n * r12 - cd * (vy3 - we)) / m
+    az3 = (-thrust_n * r22 - cd * (vz3 - wd)) / m + g
+    hx = i0 * wx3 + i1 * wy3 + i2 * wz3
+    hy = i3 * wx3 + i4 * wy3 + i5 * wz3
+    hz = i6 * wx3 + i7 * wy3 + i8 * wz3
+    mx = tx - (wy3 * hz - wz3 * hy)
+    my = ty - (wz3 * hx - wx3 * hz)
+    mz = tz - (wx3 * hy - wy3 * hx)
+    dqw3 = 0.5 * (-qx3 * wx3 - qy3 * wy3 - qz3 * wz3)
+    dqx3 = 0.5 * (qw3 * wx3 + qy3 * wz3 - qz3 * wy3)
+    dqy3 = 0.5 * (qw3 * wy3 - qx3 * wz3 + qz3 * wx3)
+    dqz3 = 0.5 * (qw3 * wz3 + qx3 * wy3 - qy3 * wx3)
+    dwx3 = j0 * mx + j1 * my + j2 * mz
+    dwy3 = j3 * mx + j4 * my + j5 * mz
+    dwz3 = j6 * mx + j7 * my + j8 * mz
+    # stage 4
+    vx4 = vx0 + dt * ax3
+    vy4 = vy0 + dt * ay3
+    vz4 = vz0 + dt * az3
+    qw4 = qw0 + dt * dqw3
+    qx4 = qx0 + dt * dqx3
+    qy4 = qy0 + dt * dqy3
+    qz4 = qz0 + dt * dqz3
+    wx4 = wx0 + dt * dwx3
+    wy4 = wy0 + dt * dwy3
+    wz4 = wz0 + dt * dwz3
+    r02 = 2.0 * (qx4 * qz4 + qw4 * qy4)
+    r12 = 2.0 * (qy4 * qz4 - qw4 * qx4)
+    r22 = 1.0 - 2.0 * (qx4 * qx4 + qy4 * qy4)
+    ax4 = (-thrust_n * r02 - cd * (vx4 - wn)) / m
+    ay4 = (-thrust_n * r12 - cd * (vy4 - we)) / m
+    az4 = (-thrust_n * r22 - cd * (vz4 - wd)) / m + g
+    hx = i0 * wx4 + i1 * wy4 + i2 * wz4
+    hy = i3 * wx4 + i4 * wy4 + i5 * wz4
+    hz = i6 * wx4 + i7 * wy4 + i8 * wz4
+    mx = tx - (wy4 * hz - wz4 * hy)
+    my = ty - (wz4 * hx - wx4 * hz)
+    mz = tz - (wx4 * hy - wy4 * hx)
+    dqw4 = 0.5 * (-qx4 * wx4 - qy4 * wy4 - qz4 * wz4)
+    dqx4 = 0.5 * (qw4 * wx4 + qy4 * wz4 - qz4 * wy4)
+    dqy4 = 0.5 * (qw4 * wy4 - qx4 * wz4 + qz4 * wx4)
+    dqz4 = 0.5 * (qw4 * wz4 + qx4 * wy4 - qy4 * wx4)
+    dwx4 = j0 * mx + j1 * my + j2 * mz
+    dwy4 = j3 * mx + j4 * my + j5 * mz
+    dwz4 = j6 * mx + j7 * my + j8 * mz
+
+    d6 = dt / 6.0
+    qw = qw0 + d6 * (dqw1 + dqw4 + 2.0 * (dqw2 + dqw3))
+    qx = qx0 + d6 * (dqx1 + dqx4 + 2.0 * (dqx2 + dqx3))
+    qy = qy0 + d6 * (dqy1 + dqy4 + 2.0 * (dqy2 + dqy3))
+    qz = qz0 + d6 * (dqz1 + dqz4 + 2.0 * (dqz2 + dqz3))
+    n = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    return (
+        x0 + d6 * (vx0 + vx4 + 2.0 * (vx2 + vx3)),
+        y0 + d6 * (vy0 + vy4 + 2.0 * (vy2 + vy3)),
+        z0 + d6 * (vz0 + vz4 + 2.0 * (vz2 + vz3)),
+        vx0 + d6 * (ax1 + ax4 + 2.0 * (ax2 + ax3)),
+        vy0 + d6 * (ay1 + ay4 + 2.0 * (ay2 + ay3)),
+        vz0 + d6 * (az1 + az4 + 2.0 * (az2 + az3)),
+        qw * n, qx * n, qy * n, qz * n,
+        wx0 + d6 * (dwx1 + dwx4 + 2.0 * (dwx2 + dwx3)),
+        wy0 + d6 * (dwy1 + dwy4 + 2.0 * (dwy2 + dwy3)),
+        wz0 + d6 * (dwz1 + dwz4 + 2.0 * (dwz2 + dwz3)),
+    )
+
+
+def rk4_step_reference(s: State, dt: float, thrust_n: float, tx: float, ty: float, tz: float,
+                       p: RigidBodyParams) -> State:
+    """:func:`rk4_step` written with four :func:`derivative` calls (the readable form)."""
     k1 = derivative(s, thrust_n, tx, ty, tz, p)
     h = 0.5 * dt
     s2 = [a + h * b for a, b in zip(s, k1)]
