@@ -1105,7 +1105,7 @@ def _do_monitor(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int
         # one complete picture: wait (bounded) for position and actuator status after the heartbeat
         deadline = time.monotonic() + args.wait
         while time.monotonic() < deadline and (tel.position_ned_m is None or tel.arm_angles_rad is None
-                                               or tel.mission_seq is None):
+                                               or tel.mission_seq is None or tel.landed_state is None):
             link.recv(deadline - time.monotonic())
         print(tel.describe(formations), file=out, flush=True)
         return EXIT_OK
@@ -1178,8 +1178,12 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def run(args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
-    """Execute one parsed command; returns the exit code (raises :class:`GcsError`)."""
+def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
+    """Execute one parsed command; returns the exit code (raises :class:`GcsError`).
+
+    ``out`` defaults to the current ``sys.stdout`` (looked up at call time).
+    """
+    out = sys.stdout if out is None else out
     timing = LinkTiming(heartbeat_timeout_s=args.heartbeat_timeout)
     with VehicleLink(args.url, target_system=args.target_system, target_component=args.target_component,
                      source_system=args.source_system, timing=timing,
