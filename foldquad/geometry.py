@@ -24,6 +24,10 @@ one way, 2 and 4 the other).
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
 import numpy as np
 
 from foldquad.airframe import Airframe
@@ -206,3 +210,178 @@ def geometry_snapshot(arm_angles_rad: np.ndarray, airframe: Airframe,
     inertia[1, 1] += corr[1]
     inertia[2, 2] += corr[2]
     return cog, alloc, inertia
+
+
+# ======================================================================================
+# Scalar fast path of geometry_snapshot (the plant's refresh while the arms move)
+# ======================================================================================
+@dataclass(frozen=True)
+class GeometryConstants:
+    """Airframe numbers :func:`geometry_snapshot_scalar` needs, as plain floats.
+
+    Built once per airframe (:meth:`from_airframe`): reading them from the airframe
+    dataclass and its formations on every refresh would cost as much as the arithmetic.
+
+    Attributes
+    ----------
+    arm_length_m, body_half_length_m, body_half_width_m, motor_height_m : float
+    mass_body_kg, mass_arm_kg, mass_motor_kg, mass_kg : float
+    body_inertia_kgm2 : tuple of 3 float
+        Diagonal of the body's own inertia about the GC, kg·m².
+    yaw_moment_coefficient_m : float
+    formation_angles_rad : tuple of 4-tuples of float
+        Arm angles of each formation, rad (airframe order).
+    residuals_kgm2 : tuple of 3-tuples of float
+        :func:`formation_residuals_kgm2`, per formation.
+    """
+
+    arm_length_m: float
+    body_half_length_m: float
+    body_half_width_m: float
+    motor_height_m: float
+    mass_body_kg: float
+    mass_arm_kg: float
+    mass_motor_kg: float
+    mass_kg: float
+    body_inertia_kgm2: tuple[float, float, float]
+    yaw_moment_coefficient_m: float
+    formation_angles_rad: tuple[tuple[float, float, float, float], ...]
+    residuals_kgm2: tuple[tuple[float, float, float], ...]
+
+    @classmethod
+    def from_airframe(cls, airframe: Airframe, residuals: np.ndarray | None = None) -> "GeometryConstants":
+        res = formation_residuals_kgm2(airframe) if residuals is None else residuals
+        af = airframe
+        return cls(
+            float(af.arm_length_m), float(af.body_half_length_m), float(af.body_half_width_m),
+            float(af.motor_height_m), float(af.mass_body_kg), float(af.mass_arm_kg),
+            float(af.mass_motor_kg), float(af.mass_kg),
+            tuple(float(v) for v in af.body_inertia_kgm2),  # type: ignore[arg-type]
+            float(af.yaw_moment_coefficient_m),
+            tuple(tuple(float(v) for v in f.arm_angles_rad) for f in af.formations),  # type: ignore[misc]
+            tuple(tuple(float(v) for v in r) for r in np.asarray(res)),  # type: ignore[misc]
+        )
+
+
+def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants,
+                             ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
+    """:func:`geometry_snapshot` in scalar Python floats (same model, ~4x cheaper).
+
+    Parameters
+    ----------
+    arm_angles_rad : sequence of 4 float
+        θ1..θ4, rad.
+    k : GeometryConstants
+
+    Returns
+    -------
+    cog : tuple of 3 float
+        CoG relative to the GC, FRD, m.
+    allocation : tuple of 16 float
+        M(θ), row-major (rows T, τx, τy, τz; columns f1..f4).
+    inertia : tuple of 9 float
+        Blended inertia about the CoG, row-major, kg·m².
+
+    Notes
+    -----
+    Equal to :func:`geometry_snapshot` up to the summation order of the 4-element dot
+    products (tested to 1e-15 relative): numpy on 4-element arrays spends its time in
+    per-call overhead, not arithmetic.
+    """
+    t0, t1, t2, t3 = (float(arm_angles_rad[0]), float(arm_angles_rad[1]), float(arm_angles_rad[2]),
+                      float(arm_angles_rad[3]))
+    a = k.arm_length_m
+    ha = 0.5 * a
+    ll, ww = k.body_half_length_m, k.body_half_width_m
+    # arm directions (sign pattern as _SIGN_X / _SIGN_Y)
+    dx0, dx1, dx2, dx3 = math.sin(t0), -math.sin(t1), -math.sin(t2), math.sin(t3)
+    dy0, dy1, dy2, dy3 = math.cos(t0), math.cos(t1), -math.cos(t2), -math.cos(t3)
+    px0, px1, px2, px3 = ll, -ll, -ll, ll
+    py0, py1, py2, py3 = ww, ww, -ww, -ww
+    mx0, mx1, mx2, mx3 = px0 + a * dx0, px1 + a * dx1, px2 + a * dx2, px3 + a * dx3
+    my0, my1, my2, my3 = py0 + a * dy0, py1 + a * dy1, py2 + a * dy2, py3 + a * dy3
+    hx0, hx1, hx2, hx3 = px0 + ha * dx0, px1 + ha * dx1, px2 + ha * dx2, px3 + ha * dx3
+    hy0, hy1, hy2, hy3 = py0 + ha * dy0, py1 + ha * dy1, py2 + ha * dy2, py3 + ha * dy3
+    m_arm, m_mot, m_tot = k.mass_arm_kg, k.mass_motor_kg, k.mass_kg
+    zc = k.motor_height_m
+    cx = (m_arm * (hx0 + hx1 + hx2 + hx3) + m_mot * (mx0 + mx1 + mx2 + mx3)) / m_tot
+    cy = (m_arm * (hy0 + hy1 + hy2 + hy3) + m_mot * (my0 + my1 + my2 + my3)) / m_tot
+    cz = 4.0 * m_mot * zc / m_tot
+    rx0, rx1, rx2, rx3 = mx0 - cx, mx1 - cx, mx2 - cx, mx3 - cx
+    ry0, ry1, ry2, ry3 = my0 - cy, my1 - cy, my2 - cy, my3 - cy
+    rz = zc - cz
+    kap = k.yaw_moment_coefficient_m
+    alloc = (1.0, 1.0, 1.0, 1.0,
+             -ry0, -ry1, -ry2, -ry3,
+             rx0, rx1, rx2, rx3,
+             -kap, kap, -kap, kap)   # YAW_SIGNS · κ
+    ax0, ax1, ax2, ax3 = hx0 - cx, hx1 - cx, hx2 - cx, hx3 - cx
+    ay0, ay1, ay2, ay3 = hy0 - cy, hy1 - cy, hy2 - cy, hy3 - cy
+    az = -cz
+    # point-mass sums: body (one point at -cog), arm mid-points, motors
+    mb = k.mass_body_kg
+    ixx = mb * (cy * cy + cz * cz)
+    iyy = mb * (cx * cx + cz * cz)
+    izz = mb * (cx * cx + cy * cy)
+    ixy = -mb * (cx * cy)
+    ixz = -mb * (cx * cz)
+    iyz = -mb * (cy * cz)
+    xx = ax0 * ax0 + ax1 * ax1 + ax2 * ax2 + ax3 * ax3
+    yy = ay0 * ay0 + ay1 * ay1 + ay2 * ay2 + ay3 * ay3
+    zz = 4.0 * az * az
+    xy = ax0 * ay0 + ax1 * ay1 + ax2 * ay2 + ax3 * ay3
+    xz = (ax0 + ax1 + ax2 + ax3) * az
+    yz = (ay0 + ay1 + ay2 + ay3) * az
+    ixx += m_arm * (yy + zz)
+    iyy += m_arm * (xx + zz)
+    izz += m_arm * (xx + yy)
+    ixy -= m_arm * xy
+    ixz -= m_arm * xz
+    iyz -= m_arm * yz
+    xx = rx0 * rx0 + rx1 * rx1 + rx2 * rx2 + rx3 * rx3
+    yy = ry0 * ry0 + ry1 * ry1 + ry2 * ry2 + ry3 * ry3
+    zz = 4.0 * rz * rz
+    xy = rx0 * ry0 + rx1 * ry1 + rx2 * ry2 + rx3 * ry3
+    xz = (rx0 + rx1 + rx2 + rx3) * rz
+    yz = (ry0 + ry1 + ry2 + ry3) * rz
+    ixx += m_mot * (yy + zz)
+    iyy += m_mot * (xx + zz)
+    izz += m_mot * (xx + yy)
+    ixy -= m_mot * xy
+    ixz -= m_mot * xz
+    iyz -= m_mot * yz
+    rod = m_arm * a * a / 12.0
+    ixx += rod * (4.0 - (dx0 * dx0 + dx1 * dx1 + dx2 * dx2 + dx3 * dx3))
+    iyy += rod * (4.0 - (dy0 * dy0 + dy1 * dy1 + dy2 * dy2 + dy3 * dy3))
+    izz += rod * 4.0
+    ixy -= rod * (dx0 * dy0 + dx1 * dy1 + dx2 * dy2 + dx3 * dy3)
+    bi = k.body_inertia_kgm2
+    ixx += bi[0]
+    iyy += bi[1]
+    izz += bi[2]
+    # residual blend (inertia_blended_kgm2): exact at a formation, inverse-distance between
+    best = -1
+    best_d2 = math.inf
+    d2s = []
+    for n, (f0, f1, f2, f3) in enumerate(k.formation_angles_rad):
+        d2 = (f0 - t0) ** 2 + (f1 - t1) ** 2 + (f2 - t2) ** 2 + (f3 - t3) ** 2
+        d2s.append(d2)
+        if d2 < best_d2:
+            best, best_d2 = n, d2
+    res = k.residuals_kgm2
+    if best_d2 < 1e-18:
+        c0, c1, c2 = res[best]
+    else:
+        ws = c0 = c1 = c2 = 0.0
+        for d2, (r0, r1, r2) in zip(d2s, res):
+            wgt = 1.0 / d2
+            ws += wgt
+            c0 += wgt * r0
+            c1 += wgt * r1
+            c2 += wgt * r2
+        c0, c1, c2 = c0 / ws, c1 / ws, c2 / ws
+    ixx += c0
+    iyy += c1
+    izz += c2
+    inertia = (ixx, ixy, ixz, ixy, iyy, iyz, ixz, iyz, izz)
+    return (cx, cy, cz), alloc, inertia

@@ -57,6 +57,39 @@ def _thrust_interval(k_rp: float, a: np.ndarray, b: np.ndarray, f_min: float, f_
     return lo, hi
 
 
+def mix_unsaturated(wrench: tuple[float, float, float, float], allocation_inv: tuple[float, ...],
+                    f_min: float, f_max: float) -> tuple[float, float, float, float] | None:
+    """Fast path of :func:`mix` in scalar floats: the motor thrusts if no channel saturates.
+
+    Parameters
+    ----------
+    wrench : tuple of 4 float
+        [T (N), τx, τy, τz (N·m)].
+    allocation_inv : tuple of 16 float
+        M(θ_measured)⁻¹, row-major.
+    f_min, f_max : float
+        Motor thrust bounds, N.
+
+    Returns
+    -------
+    tuple of 4 float or None
+        ``mix(...).thrust_n`` when the unsaturated allocation fits the bounds (the
+        usual case in flight; same sums in the same order), else None: the caller runs
+        :func:`mix` for the saturation logic. A non-finite wrench also gives None.
+    """
+    w0, w1, w2, w3 = wrench
+    out = []
+    lo, hi = f_min - 1e-12, f_max + 1e-12
+    for i in (0, 4, 8, 12):
+        # (thrust part + roll/pitch part) + yaw part, the grouping of mix()
+        f = (allocation_inv[i] * w0 + (allocation_inv[i + 1] * w1 + allocation_inv[i + 2] * w2)
+             + allocation_inv[i + 3] * w3)
+        if not (lo <= f <= hi):
+            return None
+        out.append(f_min if f < f_min else (f_max if f > f_max else f))
+    return (out[0], out[1], out[2], out[3])
+
+
 def mix(wrench: np.ndarray, allocation_inv: np.ndarray, allocation: np.ndarray,
         f_min: float, f_max: float) -> MixerResult:
     """Allocate a wrench setpoint [T (N), τx, τy, τz (N·m)] to four motor thrusts.

@@ -26,11 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad.airframe import GRAVITY_M_S2, Airframe, formation_angles
-from foldquad.geometry import formation_residuals_kgm2, geometry_snapshot
+from foldquad.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
 from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
-from foldquad_sitl.mixer import MixerResult, mix
+from foldquad_sitl.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
+from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
 
 #: Arm-angle change (rad) since the last geometry refresh that triggers a new one. 0.5 mrad
 #: moves a motor by at most 0.075 mm (a torque error below 0.3 mN·m at hover thrust,
@@ -115,6 +116,8 @@ class Simulator:
         self.dt_s = 1.0 / config.physics_rate_hz
         self.step_count = 0
         self._residuals = formation_residuals_kgm2(airframe)
+        self._geometry_constants = GeometryConstants.from_airframe(airframe, self._residuals)
+        self._arrays: dict[str, np.ndarray] = {}
         self._truth_cache: tuple | None = None
         self.rejected_commands = 0
         self._motor_alpha = lag_factor(self.dt_s, airframe.motor_time_constant_s)
@@ -146,24 +149,48 @@ class Simulator:
     # -- geometry -----------------------------------------------------------
     def _update_geometry(self) -> None:
         """Recompute CoG, allocation and inertia for the current (measured = true) angles."""
-        th = np.asarray(self.arm_angles_rad)
+        # Scalar geometry and closed-form inverses (~10 us in all, against ~100 us with
+        # numpy on 4-element arrays): this runs every other step while the arms move.
         af = self.airframe
-        cog, self.allocation, inertia = geometry_snapshot(th, af, self._residuals)
-        self._cog = (float(cog[0]), float(cog[1]), float(cog[2]))
-        self._cog_norm = math.sqrt(sum(v * v for v in self._cog))
-        self.allocation_inv = np.linalg.inv(self.allocation)
-        self._alloc_rows = tuple(tuple(float(v) for v in row) for row in self.allocation)
-        self.inertia_kgm2 = inertia
+        cog, alloc, inertia = geometry_snapshot_scalar(self.arm_angles_rad, self._geometry_constants)
+        self._cog = cog
+        self._cog_norm = math.sqrt(cog[0] * cog[0] + cog[1] * cog[1] + cog[2] * cog[2])
+        self._alloc_flat = alloc
+        self._alloc_inv_flat = inverse_4x4(alloc)
+        self._alloc_rows = (alloc[0:4], alloc[4:8], alloc[8:12], alloc[12:16])
+        self._inertia_flat = inertia
+        self._arrays = {}   # numpy views for callers, built on first access
         self._body = RigidBodyParams(
             mass_kg=af.mass_kg,
-            inertia_kgm2=tuple(float(v) for v in inertia.ravel()),
-            inertia_inv=tuple(float(v) for v in np.linalg.inv(inertia).ravel()),
+            inertia_kgm2=inertia,
+            inertia_inv=inverse_3x3(inertia),
             drag_n_s_m=af.drag_coefficient_n_s_m,
             wind_ned_m_s=self.config.wind_ned_m_s,
             gravity_m_s2=GRAVITY_M_S2,
         )
         self._geometry_angles = list(self.arm_angles_rad)
         self._geometry_version += 1
+
+    def _array(self, name: str, flat: tuple[float, ...], n: int) -> np.ndarray:
+        arr = self._arrays.get(name)
+        if arr is None:
+            arr = self._arrays[name] = np.array(flat).reshape(n, n)
+        return arr
+
+    @property
+    def allocation(self) -> np.ndarray:
+        """M(θ) of the current geometry, shape (4, 4) (a new array after each refresh)."""
+        return self._array("allocation", self._alloc_flat, 4)
+
+    @property
+    def allocation_inv(self) -> np.ndarray:
+        """M(θ)⁻¹, shape (4, 4)."""
+        return self._array("allocation_inv", self._alloc_inv_flat, 4)
+
+    @property
+    def inertia_kgm2(self) -> np.ndarray:
+        """Inertia about the CoG, body FRD, kg·m², shape (3, 3)."""
+        return self._array("inertia", self._inertia_flat, 3)
 
     @property
     def body_params(self) -> RigidBodyParams:
@@ -229,9 +256,15 @@ class Simulator:
         # (two apply() calls between steps gave a stale mix), and in-place edits keep it.
         key = (w.tolist(), self._geometry_version)
         if key != self._mix_key:
-            self._mix_result = mix(w, self.allocation_inv, self.allocation,
-                                   af.motor_thrust_min_n, af.motor_thrust_max_n)
-            self._motor_cmd = [float(v) for v in self._mix_result.thrust_n]
+            fast = mix_unsaturated(key[0], self._alloc_inv_flat, af.motor_thrust_min_n,
+                                   af.motor_thrust_max_n)
+            if fast is None:   # saturation: the full priority logic
+                self._mix_result = mix(w, self.allocation_inv, self.allocation,
+                                       af.motor_thrust_min_n, af.motor_thrust_max_n)
+                self._motor_cmd = [float(v) for v in self._mix_result.thrust_n]
+            else:
+                self._mix_result = None   # built on demand by last_mix
+                self._motor_cmd = list(fast)
             self._mix_key = key
         f = motor_step(self.motor_thrust_n, self._motor_cmd, self._motor_alpha,
                        af.motor_thrust_min_n, af.motor_thrust_max_n, self.armed)
@@ -359,4 +392,7 @@ class Simulator:
 
     @property
     def last_mix(self) -> MixerResult | None:
+        """The mixer's last result (None before the first step)."""
+        if self._mix_result is None and self._mix_key is not None:
+            self._mix_result = MixerResult(np.array(self._motor_cmd), np.zeros(4), False)
         return self._mix_result

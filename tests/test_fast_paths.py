@@ -35,3 +35,78 @@ def test_fused_rk4_is_bit_identical_to_the_reference():
                 rng.uniform(-0.1, 0.1), p)
         # THEN the fused step does the same float operations: exactly equal, no tolerance
         assert rk4_step(*args) == rk4_step_reference(*args)
+
+
+@pytest.fixture(scope="module")
+def airframe():
+    from foldquad.airframe import load_airframe
+    return load_airframe()
+
+
+def _angle_samples(airframe, n: int = 300) -> list[np.ndarray]:
+    rng = np.random.default_rng(3)
+    return ([np.asarray(f.arm_angles_rad, dtype=float) for f in airframe.formations]
+            + [rng.uniform(airframe.servo_min_rad, airframe.servo_max_rad, 4) for _ in range(n)])
+
+
+def test_scalar_geometry_snapshot_equals_the_numpy_one(airframe):
+    from foldquad.geometry import (GeometryConstants, formation_residuals_kgm2, geometry_snapshot,
+                                   geometry_snapshot_scalar)
+    res = formation_residuals_kgm2(airframe)
+    k = GeometryConstants.from_airframe(airframe, res)
+    for th in _angle_samples(airframe):
+        cog, alloc, inertia = geometry_snapshot(th, airframe, res)
+        c2, m2, i2 = geometry_snapshot_scalar(th.tolist(), k)
+        # only the summation order of 4-element dot products differs: a few ulp of the
+        # largest entry (1e-15 relative)
+        np.testing.assert_allclose(c2, cog, rtol=0, atol=1e-15 * max(1.0, np.max(np.abs(cog))))
+        np.testing.assert_allclose(np.reshape(m2, (4, 4)), alloc, rtol=0, atol=1e-15 * np.max(np.abs(alloc)))
+        np.testing.assert_allclose(np.reshape(i2, (3, 3)), inertia, rtol=0, atol=1e-15 * np.max(np.abs(inertia)))
+    # at a formation the table inertia is reproduced (the blend weight branch)
+    f = airframe.formations[-1]
+    _, _, i_f = geometry_snapshot_scalar(list(f.arm_angles_rad), k)
+    np.testing.assert_allclose(np.diag(np.reshape(i_f, (3, 3))), f.inertia_table_kgm2, rtol=1e-12)
+
+
+def test_closed_form_inverses_equal_numpy(airframe):
+    from foldquad.geometry import allocation_matrix, inertia_blended_kgm2
+    from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
+    for th in _angle_samples(airframe):
+        m = allocation_matrix(th, airframe)
+        i = inertia_blended_kgm2(th, airframe)
+        ref4, ref3 = np.linalg.inv(m), np.linalg.inv(i)
+        # cond(M) ~ 60, cond(I) < 10: cofactors lose < 100 ulp of the largest entry
+        np.testing.assert_allclose(np.reshape(inverse_4x4(m.ravel().tolist()), (4, 4)), ref4,
+                                   rtol=0, atol=1e-13 * np.max(np.abs(ref4)))
+        np.testing.assert_allclose(np.reshape(inverse_3x3(i.ravel().tolist()), (3, 3)), ref3,
+                                   rtol=0, atol=1e-13 * np.max(np.abs(ref3)))
+    with pytest.raises(np.linalg.LinAlgError):
+        inverse_4x4((1.0,) * 16)
+    with pytest.raises(np.linalg.LinAlgError):
+        inverse_3x3((0.0,) * 9)
+
+
+def test_unsaturated_mixer_fast_path_equals_mix(airframe):
+    from foldquad.geometry import allocation_matrix
+    from foldquad_sitl.mixer import mix, mix_unsaturated
+    rng = np.random.default_rng(5)
+    f_min, f_max = airframe.motor_thrust_min_n, airframe.motor_thrust_max_n
+    n_fast = n_sat = 0
+    for th in _angle_samples(airframe, 100):
+        m = allocation_matrix(th, airframe)
+        inv = np.linalg.inv(m)
+        for _ in range(10):
+            w = np.array([rng.uniform(0.0, 4.0 * f_max), *rng.normal(0.0, 0.1, 2), rng.normal(0.0, 0.02)])
+            ref = mix(w, inv, m, f_min, f_max)
+            fast = mix_unsaturated(tuple(w.tolist()), tuple(inv.ravel().tolist()), f_min, f_max)
+            if ref.saturated:
+                # the fast path must hand every saturated case to mix()
+                assert fast is None
+                n_sat += 1
+            else:
+                assert fast is not None
+                # same products and grouping; numpy's 2-element matmul may round once differently
+                np.testing.assert_allclose(fast, ref.thrust_n, rtol=0, atol=1e-14)
+                n_fast += 1
+    assert n_fast > 100 and n_sat > 100   # both branches exercised
+    assert mix_unsaturated((math.nan, 0.0, 0.0, 0.0), tuple(np.eye(4).ravel().tolist()), f_min, f_max) is None
