@@ -828,6 +828,12 @@ class Commander:
             self._emit(statustext("data link regained"))
 
     # -- bookkeeping ---------------------------------------------------------------------
+    def update_config(self, config: CommanderConfig) -> None:
+        """Replace the configuration (parameter changes); tasks started later use it."""
+        self.config = config
+        self.detector.config = config.tasks
+        self.executor.config = config.tasks
+
     def _ok(self) -> CommandResult:
         self.counters["commands_accepted"] += 1
         return ACCEPTED
