@@ -323,52 +323,72 @@ class Simulator:
         """True state of the geometric centre (no noise); computed once per physics step."""
         cached = self._truth_cache
         if cached is not None and cached[0] == self.step_count and cached[1] is self.state:
-            return cached[2]
-        t = self._compute_truth()
-        self._truth_cache = (self.step_count, self.state, t)
-        return t
+            if cached[3] is None:
+                t_us, p, v, q, w = cached[2]
+                cached[3] = StateEstimate(time_us=t_us, position_ned_m=np.array(p), velocity_ned_m_s=np.array(v),
+                                          quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=np.array(w))
+            return cached[3]
+        self.truth_tuple()
+        return self.truth()
 
-    def _compute_truth(self) -> StateEstimate:
+    def truth_tuple(self) -> tuple:
+        """:meth:`truth` as plain floats: (time_us, position (3), velocity (3), q wxyz (4), rates (3)).
+
+        Cached per physics step like :meth:`truth` (the SITL encodes from floats; building
+        the arrays of the typed message is left to callers that want it).
+        """
+        cached = self._truth_cache
+        if cached is not None and cached[0] == self.step_count and cached[1] is self.state:
+            return cached[2]
         s = self.state
-        c = self._cog
+        c0, c1, c2 = self._cog
         r = rotation_matrix(s[6], s[7], s[8], s[9])
         wx, wy, wz = s[10], s[11], s[12]
-        wc = (wy * c[2] - wz * c[1], wz * c[0] - wx * c[2], wx * c[1] - wy * c[0])
-        rc = [r[3 * i] * c[0] + r[3 * i + 1] * c[1] + r[3 * i + 2] * c[2] for i in range(3)]
-        rwc = [r[3 * i] * wc[0] + r[3 * i + 1] * wc[1] + r[3 * i + 2] * wc[2] for i in range(3)]
-        return StateEstimate(
-            time_us=self.time_us,
-            position_ned_m=np.array([s[0] - rc[0], s[1] - rc[1], s[2] - rc[2]]),
-            velocity_ned_m_s=np.array([s[3] - rwc[0], s[4] - rwc[1], s[5] - rwc[2]]),
-            quaternion_wxyz=np.array(s[6:10]),
-            angular_velocity_frd_rad_s=np.array(s[10:13]),
-        )
+        wc0, wc1, wc2 = wy * c2 - wz * c1, wz * c0 - wx * c2, wx * c1 - wy * c0
+        t = (self.time_us,
+             (s[0] - (r[0] * c0 + r[1] * c1 + r[2] * c2), s[1] - (r[3] * c0 + r[4] * c1 + r[5] * c2),
+              s[2] - (r[6] * c0 + r[7] * c1 + r[8] * c2)),
+             (s[3] - (r[0] * wc0 + r[1] * wc1 + r[2] * wc2), s[4] - (r[3] * wc0 + r[4] * wc1 + r[5] * wc2),
+              s[5] - (r[6] * wc0 + r[7] * wc1 + r[8] * wc2)),
+             (s[6], s[7], s[8], s[9]), (wx, wy, wz))
+        self._truth_cache = [self.step_count, self.state, t, None]
+        return t
 
     def estimate(self) -> StateEstimate:
         """The noisy state estimate the controller flies on (additive Gaussian noise)."""
-        t = self.truth()
         n = self.config.estimate_noise
-        rng = self.rng
         if n.position_m == n.velocity_m_s == n.attitude_rad == n.rate_rad_s == 0.0:
-            return t
-        e = rng.standard_normal(12)
-        dq = 0.5 * n.attitude_rad * e[6:9]
-        q = t.quaternion_wxyz
+            return self.truth()
+        t_us, p, v, q, w = self.estimate_tuple()
+        return StateEstimate(time_us=t_us, position_ned_m=np.array(p), velocity_ned_m_s=np.array(v),
+                             quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=np.array(w))
+
+    def estimate_tuple(self) -> tuple:
+        """:meth:`estimate` as plain floats (same layout as :meth:`truth_tuple`); one noise draw.
+
+        Scalar arithmetic, element for element the operations of the array form, so the
+        noise stream and the values are those of ``foldquad sim`` (which calls
+        :meth:`estimate`, i.e. this).
+        """
+        t_us, p, v, q, w = self.truth_tuple()
+        n = self.config.estimate_noise
+        if n.position_m == n.velocity_m_s == n.attitude_rad == n.rate_rad_s == 0.0:
+            return t_us, p, v, q, w
+        e = self.rng.standard_normal(12).tolist()
+        ha = 0.5 * n.attitude_rad
+        d0, d1, d2 = ha * e[6], ha * e[7], ha * e[8]
+        q0, q1, q2, q3 = q
         # q ⊗ (1, δ/2): a small body-frame rotation error.
-        qn = np.array([
-            q[0] - q[1] * dq[0] - q[2] * dq[1] - q[3] * dq[2],
-            q[1] + q[0] * dq[0] + q[2] * dq[2] - q[3] * dq[1],
-            q[2] + q[0] * dq[1] - q[1] * dq[2] + q[3] * dq[0],
-            q[3] + q[0] * dq[2] + q[1] * dq[1] - q[2] * dq[0],
-        ])
-        qn /= np.linalg.norm(qn)
-        return StateEstimate(
-            time_us=t.time_us,
-            position_ned_m=t.position_ned_m + n.position_m * e[0:3],
-            velocity_ned_m_s=t.velocity_ned_m_s + n.velocity_m_s * e[3:6],
-            quaternion_wxyz=qn,
-            angular_velocity_frd_rad_s=t.angular_velocity_frd_rad_s + n.rate_rad_s * e[9:12],
-        )
+        a0 = q0 - q1 * d0 - q2 * d1 - q3 * d2
+        a1 = q1 + q0 * d0 + q2 * d2 - q3 * d1
+        a2 = q2 + q0 * d1 - q1 * d2 + q3 * d0
+        a3 = q3 + q0 * d2 + q1 * d1 - q2 * d0
+        nq = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2 + a3 * a3)
+        sp, sv, sw = n.position_m, n.velocity_m_s, n.rate_rad_s
+        return (t_us, (p[0] + sp * e[0], p[1] + sp * e[1], p[2] + sp * e[2]),
+                (v[0] + sv * e[3], v[1] + sv * e[4], v[2] + sv * e[5]),
+                (a0 / nq, a1 / nq, a2 / nq, a3 / nq),
+                (w[0] + sw * e[9], w[1] + sw * e[10], w[2] + sw * e[11]))
 
     def actuator_status(self) -> ActuatorStatus:
         """Actual motor thrusts and measured servo angles."""
@@ -385,7 +405,7 @@ class Simulator:
         acc_b = np.array([r[0] * sf[0] + r[3] * sf[1] + r[6] * sf[2],
                           r[1] * sf[0] + r[4] * sf[1] + r[7] * sf[2],
                           r[2] * sf[0] + r[5] * sf[1] + r[8] * sf[2]])
-        alt = -self.truth().position_ned_m[2]
+        alt = -self.truth_tuple()[1][2]
         # ISA troposphere, sea-level home.
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         return ImuSample(self.time_us, acc_b, np.array(s[10:13]), float(p_hpa), float(alt))
