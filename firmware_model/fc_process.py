@@ -8,9 +8,12 @@ one HIL_ACTUATOR_CONTROLS for that ``time_usec`` (lockstep). In ``--realtime`` i
 only the newest HIL_SENSOR of a batch (older ones are stale; counted) and clears the
 lockstep flag.
 
-Until the ground-station interface exists, the scenario (arming at t = 0, waypoints,
-formation changes) is driven from the scenario file by the same
-:class:`~foldquad.closed_loop.ScenarioDriver` as ``foldquad sim``.
+With ``--scenario`` the scenario (arming at t = 0, waypoints, formation changes) is
+driven from the scenario file by the same :class:`~foldquad.closed_loop.ScenarioDriver`
+as ``foldquad sim``. Without it the vehicle is flown from a ground station: the
+:class:`~firmware_model.commander.Commander` takes the driver's place and the
+:class:`~firmware_model.mavlink.gcs_link.GcsLink` (PX4's UDP ports, configs/gcs.yaml) is
+polled, without blocking, after every tick and while waiting for HIL input.
 
 With ``--report-compute`` it sends, just before each HIL_ACTUATOR_CONTROLS and in the
 same ``send``, a NAMED_VALUE_FLOAT ``cpu_us`` = its compute time for that tick (µs, from
@@ -45,6 +48,9 @@ from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, 
 from foldquad.scenario import load_scenario
 from firmware_model.flight_controller import ControllerTuning, FlightController
 
+#: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
+GCS_POLL_WAIT_S = 0.02
+
 mav = hc.mavlink2
 
 #: Columns of ``fc_log.npz["data"]`` (one row per answered tick).
@@ -71,9 +77,10 @@ class FcProcess:
 
     def __init__(self, controller: FlightController, driver: ScenarioDriver, scaling: hc.HilLinkScaling,
                  *, realtime: bool = False, report_compute: bool = False, expected_ticks: int = 0,
-                 tick_us: int = 10_000) -> None:
+                 tick_us: int = 10_000, gcs=None) -> None:
         self.ctrl = controller
         self.driver = driver
+        self.gcs = gcs
         self.scaling = scaling
         self.realtime = realtime
         self.report_compute = report_compute
@@ -96,6 +103,9 @@ class FcProcess:
         ctrl = self.ctrl
         t0 = time.perf_counter()
         t_s = t_us * 1e-6
+        observe = getattr(self.driver, "observe", None)   # the Commander needs the inputs; ScenarioDriver not
+        if observe is not None:
+            observe(self.estimate, self.actuators)
         self.driver.before_tick(t_s)
         est, act = self.estimate, self.actuators
         if est is None or act is None:
@@ -169,16 +179,23 @@ class FcProcess:
         try:
             while True:
                 t0 = time.perf_counter()
-                msgs = stream.recv_messages(1.0)
+                msgs = stream.recv_messages(1.0 if self.gcs is None else GCS_POLL_WAIT_S)
                 t1 = time.perf_counter()
                 prof["wait_and_receive"] += t1 - t0
                 if not msgs:
+                    if self.gcs is not None:
+                        self.gcs.poll()
                     continue
                 replies = self.handle(msgs, t1)
                 if replies:
                     t2 = time.perf_counter()
                     stream.send(*replies)
                     prof["encode_send"] += time.perf_counter() - t2
+                if self.gcs is not None:
+                    # after the reply, so the ground station never delays the lockstep answer
+                    t3 = time.perf_counter()
+                    self.gcs.poll()
+                    prof["gcs_link"] = prof.get("gcs_link", 0.0) + time.perf_counter() - t3
         except LinkClosedError:
             return
 
@@ -192,7 +209,8 @@ class FcProcess:
             "end_of_run_seen": self.end_seen,
             "counters": dict(self.counters),
             "formation_segments": segments,
-            "waypoints_total": len(self.driver.scenario.waypoints),
+            "waypoints_total": (len(self.driver.scenario.waypoints) if hasattr(self.driver, "scenario")
+                                else self.driver.executor.mission.count if self.driver.executor.mission else 0),
             "waypoints_reached": len(self.driver.reached),
             "attitude_failures": int(ctrl.attitude_mpc.failures),
             "position_failures": int(ctrl.position_mpc.stats["failures"]),
@@ -219,7 +237,10 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="foldquad-fc", description=__doc__.splitlines()[0])
     p.add_argument("--config", default=str(SITL_CONFIG_FILE), help="link YAML (configs/sitl.yaml)")
     p.add_argument("--instance", type=int, default=0, help="connect to port 4560 + instance")
-    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--scenario", default=None,
+                   help="scenario name in configs/scenarios or a YAML path (default: none, fly from a "
+                        "ground station over MAVLink UDP, configs/gcs.yaml)")
+    p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
     p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
@@ -228,25 +249,56 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
+    """Commander + GcsLink + parameter registry for a run without a scenario."""
+    from foldquad.mission_files import load_mission_settings
+    from firmware_model.commander import GCS_CONFIG_FILE, Commander, load_commander_config
+    from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
+    from firmware_model.parameters import build_registry
+
+    path = args.gcs_config or GCS_CONFIG_FILE
+    settings = load_mission_settings()
+    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names)
+    gcs = GcsLink(commander, None, load_gcs_link_config(path), instance=args.instance,
+                  limits=settings.limits, protocol_config=settings.protocol)
+    gcs.registry = build_registry(ctrl, commander, gcs)
+    return commander, gcs
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         link, _ = load_link_config(args.config)
         airframe = load_airframe()
-        scenario = load_scenario(args.scenario, airframe.formation_names)
-        if scenario.airframe != "foldquad":
-            airframe = load_airframe(scenario.airframe)
-        if args.duration_s is not None:
-            scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
+        gcs = None
         tuning = ControllerTuning.load(model_mode=args.mode)
-        check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-        ctrl = FlightController(airframe, tuning, link.hil_rate_hz, scenario.initial_formation)
-        driver = ScenarioDriver(scenario, ctrl)
+        if args.scenario is not None:
+            scenario = load_scenario(args.scenario, airframe.formation_names)
+            if scenario.airframe != "foldquad":
+                airframe = load_airframe(scenario.airframe)
+            if args.duration_s is not None:
+                scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
+            check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
+            ctrl = FlightController(airframe, tuning, link.hil_rate_hz, scenario.initial_formation)
+            driver = ScenarioDriver(scenario, ctrl)
+            expected_ticks = int(scenario.duration_s * link.hil_rate_hz)
+        else:
+            check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
+            ctrl = FlightController(airframe, tuning, link.hil_rate_hz, airframe.formation_names[0])
+            driver, gcs = _ground_station(ctrl, airframe, args)
+            expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
     except (ConfigError, UnknownFormationError, ValueError) as exc:
         print(f"foldquad-fc: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except OSError as exc:   # a GCS port already taken
+        print(f"foldquad-fc: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
-                   expected_ticks=int(scenario.duration_s * link.hil_rate_hz), tick_us=link.tick_us)
+                   expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs)
+    if gcs is not None:
+        ports = gcs.local_ports
+        print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1)", file=sys.stderr,
+              flush=True)
     port = hil_port(args.instance)
     try:
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)
@@ -260,7 +312,11 @@ def main(argv: list[str] | None = None) -> int:
                                              mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
                                              mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
     t0 = time.perf_counter()
-    fc.run(stream)
+    try:
+        fc.run(stream)
+    finally:
+        if gcs is not None:
+            gcs.close()
     wall = time.perf_counter() - t0
     stream.close()
     fc.write(Path(args.out), wall)
