@@ -296,6 +296,7 @@ class Commander:
         self._of_velocity: np.ndarray | None = None
         self._of_applied: tuple | None = None
         self.datalink_lost = False
+        self.segments: list[dict] = [{"name": controller.formation, "t_start_s": 0.0}]
         self.counters = {"commands_accepted": 0, "commands_rejected": 0, "failsafes": 0,
                          "offboard_setpoints": 0, "events_dropped": 0}
 
@@ -321,6 +322,9 @@ class Commander:
         if est is None or act is None:
             return
         self.detector.update(t_s, est)
+        if self.ctrl.formation != self.segments[-1]["name"]:
+            self.segments[-1]["t_end_s"] = t_s
+            self.segments.append({"name": self.ctrl.formation, "t_start_s": t_s})
         if self._task is not None and self.ctrl.armed:
             st = self._task.update(t_s, est, act)
             if st is TaskStatus.DONE:
@@ -337,6 +341,16 @@ class Commander:
             self.executor.pause()
         if self._formation is not None:
             self._update_formation(t_s, est, act)
+
+    def finish(self, t_s: float) -> list[dict]:
+        """Close the formation segments (same contract as ``ScenarioDriver.finish``)."""
+        self.segments[-1]["t_end_s"] = t_s
+        return self.segments
+
+    @property
+    def reached(self) -> set[int]:
+        """Mission items reached so far (ScenarioDriver has the same attribute)."""
+        return set(self.executor.reached_log)
 
     def drain_events(self) -> list[Event]:
         """Events since the last call (oldest first)."""
