@@ -81,6 +81,8 @@ _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 # Diagonal positions of a 6×6 symmetric matrix stored as its row-major upper triangle
 # (21 floats, the layout of ODOMETRY.pose_covariance / velocity_covariance).
 _COV_DIAGONAL_INDEX = (0, 6, 11, 15, 18, 20)
+# ACTUATOR_OUTPUT_STATUS.actuator[8..31] (immutable: concatenated, never changed)
+_ZEROS_24 = (0.0,) * 24
 
 
 class HilDecodeError(ValueError):
@@ -355,8 +357,25 @@ def encode_hil_sensor(imu: ImuSample, *, sensor_id: int = 0,
         A non-finite input value.
     """
     a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
-    values = (float(a[0]), float(a[1]), float(a[2]), float(g[0]), float(g[1]), float(g[2]),
-              float(imu.abs_pressure_hpa), float(imu.pressure_alt_m), float(imu.temperature_c))
+    return hil_sensor_message(int(imu.time_us), (float(a[0]), float(a[1]), float(a[2])),
+                              (float(g[0]), float(g[1]), float(g[2])), float(imu.abs_pressure_hpa),
+                              float(imu.pressure_alt_m), float(imu.temperature_c),
+                              sensor_id=sensor_id, mag_frd_gauss=mag_frd_gauss)
+
+
+def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
+                       gyro_frd_rad_s: tuple[float, float, float], abs_pressure_hpa: float,
+                       pressure_alt_m: float, temperature_c: float, *, sensor_id: int = 0,
+                       mag_frd_gauss: Sequence[float] | None = None) -> mavlink2.MAVLink_hil_sensor_message:
+    """:func:`encode_hil_sensor` from plain floats (the SITL's per-tick path; same message).
+
+    Raises
+    ------
+    ValueError
+        A non-finite input value.
+    """
+    a, g = accel_frd_m_s2, gyro_frd_rad_s
+    values = (a[0], a[1], a[2], g[0], g[1], g[2], abs_pressure_hpa, pressure_alt_m, temperature_c)
     _require_finite("ImuSample", values)
     fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_BARO
     mx = my = mz = 0.0
@@ -365,7 +384,7 @@ def encode_hil_sensor(imu: ImuSample, *, sensor_id: int = 0,
         _require_finite("mag_frd_gauss", (mx, my, mz))
         fields |= FIELDS_MAG
     return mavlink2.MAVLink_hil_sensor_message(
-        int(imu.time_us), values[0], values[1], values[2], values[3], values[4], values[5],
+        time_us, values[0], values[1], values[2], values[3], values[4], values[5],
         mx, my, mz, values[6], 0.0, values[7], values[8], fields, int(sensor_id))
 
 
@@ -437,17 +456,52 @@ def encode_odometry(est: StateEstimate, *, noise_std: EstimateNoiseStd | None = 
         Non-finite input or a quaternion far from unit length.
     """
     p, v, w = est.position_ned_m, est.velocity_ned_m_s, est.angular_velocity_frd_rad_s
-    pos = (float(p[0]), float(p[1]), float(p[2]))
-    vel = (float(v[0]), float(v[1]), float(v[2]))
-    rate = (float(w[0]), float(w[1]), float(w[2]))
+    q = est.quaternion_wxyz
+    pose_cov, twist_cov = odometry_covariances(noise_std)
+    return odometry_message(int(est.time_us), (float(p[0]), float(p[1]), float(p[2])),
+                            (float(v[0]), float(v[1]), float(v[2])),
+                            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                            (float(w[0]), float(w[1]), float(w[2])), pose_cov, twist_cov,
+                            reset_counter=reset_counter, quality_percent=quality_percent,
+                            estimator_type=estimator_type)
+
+
+def odometry_covariances(noise_std: EstimateNoiseStd | None) -> tuple[list[float], list[float]]:
+    """ODOMETRY ``pose_covariance`` and ``velocity_covariance`` (21 floats each) for a noise.
+
+    ``None`` gives the spec's "unknown" marker (first element NaN). A sender with a fixed
+    noise computes these once and passes them to :func:`odometry_message`.
+    """
+    return (_covariance(None if noise_std is None else noise_std.pose_variances()),
+            _covariance(None if noise_std is None else noise_std.twist_variances()))
+
+
+def odometry_message(time_us: int, position_ned_m: tuple[float, float, float],
+                     velocity_ned_m_s: tuple[float, float, float],
+                     quaternion_wxyz: tuple[float, float, float, float],
+                     rates_frd_rad_s: tuple[float, float, float], pose_covariance: list[float],
+                     velocity_covariance: list[float], *, reset_counter: int = 0,
+                     quality_percent: int = 100,
+                     estimator_type: int = mavlink2.MAV_ESTIMATOR_TYPE_MOCAP,
+                     ) -> mavlink2.MAVLink_odometry_message:
+    """:func:`encode_odometry` from plain floats and precomputed covariances (same message).
+
+    The covariance lists are referenced by the message, not copied: do not change them
+    while it is alive.
+
+    Raises
+    ------
+    ValueError
+        Non-finite input or a quaternion far from unit length.
+    """
+    pos, vel, rate = position_ned_m, velocity_ned_m_s, rates_frd_rad_s
     _require_finite("StateEstimate", pos + vel + rate)
-    q = _unit_quaternion(est.quaternion_wxyz)
+    q = _unit_quaternion(quaternion_wxyz)
     vb = rotate_world_to_body(q, vel)
     return mavlink2.MAVLink_odometry_message(
-        int(est.time_us), mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+        time_us, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
         pos[0], pos[1], pos[2], list(q), vb[0], vb[1], vb[2], rate[0], rate[1], rate[2],
-        _covariance(None if noise_std is None else noise_std.pose_variances()),
-        _covariance(None if noise_std is None else noise_std.twist_variances()),
+        pose_covariance, velocity_covariance,
         int(reset_counter) & 0xFF, int(estimator_type), int(quality_percent))
 
 
@@ -511,12 +565,25 @@ def encode_actuator_status(status: ActuatorStatus) -> mavlink2.MAVLink_actuator_
     ValueError
         A non-finite thrust or angle (the message must never carry NaN).
     """
-    values = [float(x) for x in status.motor_thrust_n] + [float(x) for x in status.arm_angles_rad]
+    return actuator_status_message(int(status.time_us), [float(x) for x in status.motor_thrust_n],
+                                   [float(x) for x in status.arm_angles_rad])
+
+
+def actuator_status_message(time_us: int, motor_thrust_n: Sequence[float], arm_angles_rad: Sequence[float],
+                            ) -> mavlink2.MAVLink_actuator_output_status_message:
+    """:func:`encode_actuator_status` from plain floats (4 thrusts, 4 angles; same message).
+
+    Raises
+    ------
+    ValueError
+        Not 4 + 4 values, or a non-finite one.
+    """
+    values = [*motor_thrust_n, *arm_angles_rad]
     if len(values) != 8:
         raise ValueError(f"ActuatorStatus needs 4 thrusts and 4 angles, got {len(values)} values")
     _require_finite("ActuatorStatus", values)
-    return mavlink2.MAVLink_actuator_output_status_message(
-        int(status.time_us), ACTUATOR_STATUS_ACTIVE_MASK, values + [0.0] * 24)
+    values += _ZEROS_24
+    return mavlink2.MAVLink_actuator_output_status_message(time_us, ACTUATOR_STATUS_ACTIVE_MASK, values)
 
 
 def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message) -> ActuatorStatus:
@@ -589,17 +656,29 @@ def encode_ground_truth(gt: GroundTruth, home: GeodeticHome) -> mavlink2.MAVLink
     """
     p, v = gt.position_ned_m, gt.velocity_ned_m_s
     w, f = gt.angular_velocity_frd_rad_s, gt.specific_force_frd_m_s2
-    vel = (float(v[0]), float(v[1]), float(v[2]))
-    rates = (float(w[0]), float(w[1]), float(w[2]))
-    force = (float(f[0]), float(f[1]), float(f[2]))
-    pos = (float(p[0]), float(p[1]), float(p[2]))
+    q = gt.quaternion_wxyz
+    return ground_truth_message(int(gt.time_us), (float(p[0]), float(p[1]), float(p[2])),
+                                (float(v[0]), float(v[1]), float(v[2])),
+                                (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                                (float(w[0]), float(w[1]), float(w[2])),
+                                (float(f[0]), float(f[1]), float(f[2])), home)
+
+
+def ground_truth_message(time_us: int, position_ned_m: tuple[float, float, float],
+                         velocity_ned_m_s: tuple[float, float, float],
+                         quaternion_wxyz: tuple[float, float, float, float],
+                         rates_frd_rad_s: tuple[float, float, float],
+                         specific_force_frd_m_s2: tuple[float, float, float], home: GeodeticHome,
+                         ) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """:func:`encode_ground_truth` from plain floats (same message, same errors)."""
+    pos, vel, rates, force = position_ned_m, velocity_ned_m_s, rates_frd_rad_s, specific_force_frd_m_s2
     _require_finite("GroundTruth", pos + vel + rates + force)
-    q = _unit_quaternion(gt.quaternion_wxyz)
+    q = _unit_quaternion(quaternion_wxyz)
     lat, lon, alt = ned_to_geodetic(pos, home)
     speed_cm_s = _clip_int(100.0 * math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2), 0, _UINT16_MAX)
     mg = 1000.0 / STANDARD_GRAVITY_M_S2
     return mavlink2.MAVLink_hil_state_quaternion_message(
-        int(gt.time_us), list(q), rates[0], rates[1], rates[2],
+        time_us, list(q), rates[0], rates[1], rates[2],
         _clip_int(lat * 1e7, _INT32_MIN, _INT32_MAX), _clip_int(lon * 1e7, _INT32_MIN, _INT32_MAX),
         _clip_int(alt * 1000.0, _INT32_MIN, _INT32_MAX),
         _clip_int(vel[0] * 100.0, _INT16_MIN, _INT16_MAX),

@@ -117,6 +117,7 @@ class HilSensorModel:
         self.accel_bias_m_s2 = noise.accel_bias_m_s2 * rng.standard_normal(3)
         self.gyro_bias_rad_s = noise.gyro_bias_rad_s * rng.standard_normal(3)
         self.baro_bias_hpa = float(noise.baro_bias_hpa * rng.standard_normal())
+        self._bias_floats = (tuple(self.accel_bias_m_s2.tolist()), tuple(self.gyro_bias_rad_s.tolist()))
         self._silent = (noise.accel_noise_m_s2 == noise.accel_bias_m_s2 == noise.gyro_noise_rad_s
                         == noise.gyro_bias_rad_s == noise.baro_noise_hpa == noise.baro_bias_hpa == 0.0)
 
@@ -127,6 +128,31 @@ class HilSensorModel:
                              ideal.abs_pressure_hpa, ideal.pressure_alt_m, self.noise.temperature_c)
         return corrupt_sample(ideal, self.noise, self.accel_bias_m_s2, self.gyro_bias_rad_s,
                               self.baro_bias_hpa, self.rng.standard_normal(7))
+
+    def measure_floats(self, accel_frd_m_s2: tuple[float, float, float],
+                       gyro_frd_rad_s: tuple[float, float, float], abs_pressure_hpa: float,
+                       pressure_alt_m: float) -> tuple:
+        """:meth:`measure` on plain floats (the SITL's per-tick path).
+
+        The same draws and the same float operations as :func:`corrupt_sample` (tested
+        equal), without the 3-element arrays.
+
+        Returns
+        -------
+        (accel (3), gyro (3), abs_pressure_hpa, pressure_alt_m, temperature_c)
+        """
+        nz = self.noise
+        if self._silent:
+            return accel_frd_m_s2, gyro_frd_rad_s, abs_pressure_hpa, pressure_alt_m, nz.temperature_c
+        d = self.rng.standard_normal(7).tolist()
+        ab, gb = self._bias_floats
+        sa, sg = nz.accel_noise_m_s2, nz.gyro_noise_rad_s
+        a, g = accel_frd_m_s2, gyro_frd_rad_s
+        acc = (a[0] + ab[0] + sa * d[0], a[1] + ab[1] + sa * d[1], a[2] + ab[2] + sa * d[2])
+        gyr = (g[0] + gb[0] + sg * d[3], g[1] + gb[1] + sg * d[4], g[2] + gb[2] + sg * d[5])
+        p = abs_pressure_hpa + self.baro_bias_hpa + nz.baro_noise_hpa * d[6]
+        alt = pressure_alt_m if p == abs_pressure_hpa else pressure_altitude_m(p)
+        return acc, gyr, p, alt, nz.temperature_c
 
 
 __all__ = ["SensorNoise", "HilSensorModel", "corrupt_sample", "pressure_altitude_m"]

@@ -396,19 +396,24 @@ class Simulator:
 
     def imu(self) -> ImuSample:
         """Ideal IMU/baro sample at the CoG (noise and bias are added by the HIL sensor model)."""
+        t_us, acc_b, gyro, p_hpa, alt = self.imu_tuple()
+        return ImuSample(t_us, np.array(acc_b), np.array(gyro), p_hpa, alt)
+
+    def imu_tuple(self) -> tuple:
+        """:meth:`imu` as plain floats: (time_us, specific force FRD (3), rates FRD (3), hPa, m)."""
         s = self.state
         r = rotation_matrix(s[6], s[7], s[8], s[9])
         a = self._last_accel_ned
         if self.on_ground:
             a = (0.0, 0.0, 0.0)
         sf = (a[0], a[1], a[2] - GRAVITY_M_S2)  # specific force, world
-        acc_b = np.array([r[0] * sf[0] + r[3] * sf[1] + r[6] * sf[2],
-                          r[1] * sf[0] + r[4] * sf[1] + r[7] * sf[2],
-                          r[2] * sf[0] + r[5] * sf[1] + r[8] * sf[2]])
+        acc_b = (r[0] * sf[0] + r[3] * sf[1] + r[6] * sf[2],
+                 r[1] * sf[0] + r[4] * sf[1] + r[7] * sf[2],
+                 r[2] * sf[0] + r[5] * sf[1] + r[8] * sf[2])
         alt = -self.truth_tuple()[1][2]
         # ISA troposphere, sea-level home.
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
-        return ImuSample(self.time_us, acc_b, np.array(s[10:13]), float(p_hpa), float(alt))
+        return self.time_us, acc_b, (s[10], s[11], s[12]), float(p_hpa), float(alt)
 
     @property
     def last_mix(self) -> MixerResult | None:

@@ -195,6 +195,7 @@ class SitlServer:
             np.random.default_rng(seed), scenario.initial_formation)
         self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
         self.noise_std = estimate_noise_std(scenario)
+        self._odometry_covariances = hc.odometry_covariances(self.noise_std)
         self.n_ticks = int(round(scenario.duration_s * link.hil_rate_hz))
         self.steps = self.sim.config.steps_per_tick
         self.tick_us = link.tick_us
@@ -224,33 +225,26 @@ class SitlServer:
 
     # -- one tick's outgoing messages ------------------------------------------------
     def _tick_messages(self, k: int) -> list:
+        # Built from the plant's float tuples (the *_message builders of hil_codec are
+        # what the typed encoders call too): no 3-element arrays on the per-tick path.
         sim = self.sim
-        est = sim.estimate()            # the one noise draw per tick, as in foldquad sim
-        act = sim.actuator_status()
-        ideal = sim.imu()
-        tru = sim.truth()
+        t_us, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
+        _, tp, tv, tq, tw = sim.truth_tuple()
+        _, acc, gyro, p_hpa, alt = sim.imu_tuple()
+        motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
-        msgs.append(hc.encode_odometry(est, noise_std=self.noise_std))
-        msgs.append(hc.encode_actuator_status(act))
+        msgs.append(hc.odometry_message(t_us, ep, ev, eq, ew, *self._odometry_covariances))
+        msgs.append(hc.actuator_status_message(t_us, motors, arms))
         if k % self.gt_every == 0:
-            msgs.append(hc.encode_ground_truth(hc.GroundTruth(
-                tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
-                tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), self.config.home))
-        msgs.append(hc.encode_hil_sensor(self.sensors.measure(ideal)))
-        eul = quaternion_to_euler(*tru.quaternion_wxyz)
-        eeul = quaternion_to_euler(*est.quaternion_wxyz)
-        row = self.data[k]
-        row[0] = tru.time_us
-        row[1:4] = tru.position_ned_m
-        row[4:7] = tru.velocity_ned_m_s
-        row[7:10] = eul
-        row[10:13] = tru.angular_velocity_frd_rad_s
-        row[13:16] = est.position_ned_m
-        row[16:19] = eeul
-        row[23:27] = act.motor_thrust_n
-        row[27:31] = act.arm_angles_rad
+            msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
+        m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
+        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp))
+        # one row assignment instead of nine slice assignments
+        self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
+                              *quaternion_to_euler(*eq))
+        self.data[k, 23:31] = (*motors, *arms)
         return msgs
 
     def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:

@@ -110,3 +110,43 @@ def test_unsaturated_mixer_fast_path_equals_mix(airframe):
                 n_fast += 1
     assert n_fast > 100 and n_sat > 100   # both branches exercised
     assert mix_unsaturated((math.nan, 0.0, 0.0, 0.0), tuple(np.eye(4).ravel().tolist()), f_min, f_max) is None
+
+
+def _sitl_server(seed: int = 4):
+    from foldquad.airframe import load_airframe
+    from foldquad.run_command import SITL_CONFIG_FILE, load_link_config
+    from foldquad.scenario import load_scenario
+    from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
+    import dataclasses
+    link, root = load_link_config(SITL_CONFIG_FILE)
+    cfg = load_sitl_config(root, link)
+    af = load_airframe()
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=0.5)
+    return SitlServer(link, cfg, sc, af, seed, log=lambda text: None)
+
+
+def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
+    # GIVEN two SITL servers with the same seed (same noise streams), the plant moving
+    from foldquad import hil_codec as hc
+    from foldquad.mavlink_stream import MavlinkFramer
+    from foldquad.messages import ActuatorCommand
+    fast, ref = _sitl_server(), _sitl_server()
+    cmd = ActuatorCommand(0, np.array([0.01, -0.02, 0.005]), 12.0, np.array([0.2, 0.4, 0.6, 0.8]), True)
+    fa, fb = MavlinkFramer(1, 25), MavlinkFramer(1, 25)
+    for k in range(12):
+        # WHEN tick k is built by the float path and by the typed encoders
+        got = fa.encode_many(fast._tick_messages(k))
+        sim = ref.sim
+        est, tru, ideal = sim.estimate(), sim.truth(), sim.imu()
+        msgs = [hc.encode_heartbeat()] if k % ref.link.hil_rate_hz == 0 else []
+        msgs += [hc.encode_odometry(est, noise_std=ref.noise_std), hc.encode_actuator_status(sim.actuator_status())]
+        if k % ref.gt_every == 0:
+            msgs.append(hc.encode_ground_truth(hc.GroundTruth(
+                tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
+                tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), ref.config.home))
+        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal)))
+        # THEN the frames are the same bytes (same values, same noise draws)
+        assert got == fb.encode_many(msgs), k
+        for s in (fast, ref):
+            s.sim.apply(cmd)
+            s.sim.advance(s.steps)
