@@ -304,6 +304,12 @@ class Telemetry:
     home_lat_lon_deg: tuple[float, float] | None = None
     capabilities: int | None = None
     statustexts: list[tuple[int, str]] = field(default_factory=list)
+    #: Vehicle time of the newest time-stamped message (time_boot_ms / time_usec), s. On
+    #: this vehicle it is the simulation time, so events can be placed in the run's log.
+    vehicle_time_s: float | None = None
+    #: Vehicle time at which each MISSION_ITEM_REACHED arrived (the newest stamp seen
+    #: before it: a lower bound, late telemetry only makes it earlier), s.
+    reached_vehicle_time_s: dict[int, float] = field(default_factory=dict)
 
     @property
     def armed(self) -> bool:
@@ -316,6 +322,10 @@ class Telemetry:
     def observe(self, msg: Any) -> None:
         """Update from one received message (ignores the ones it does not track)."""
         t = msg.get_type()
+        if t in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
+            self.vehicle_time_s = msg.time_boot_ms * 1e-3
+        elif t == "ACTUATOR_OUTPUT_STATUS" and msg.time_usec:
+            self.vehicle_time_s = msg.time_usec * 1e-6
         if t == "HEARTBEAT":
             self.heartbeats += 1
             self.custom_mode = int(msg.custom_mode)
@@ -336,6 +346,8 @@ class Telemetry:
             self.mission_state = int(getattr(msg, "mission_state", 0) or 0)
         elif t == "MISSION_ITEM_REACHED":
             self.reached.append(int(msg.seq))
+            if self.vehicle_time_s is not None:
+                self.reached_vehicle_time_s.setdefault(int(msg.seq), self.vehicle_time_s)
         elif t == "EXTENDED_SYS_STATE":
             self.landed_state = int(msg.landed_state)
         elif t == "HOME_POSITION":
@@ -529,6 +541,22 @@ class VehicleLink:
         except Exception as exc:  # pymavlink raises plain Exceptions for malformed URLs
             raise GcsError(f"cannot open {url}: {exc}", EXIT_USAGE) from None
         self.mav = self.conn.mav
+        self._next_heartbeat_s = 0.0
+        #: Vehicle time when :func:`fly_mission` got the arm ACK, s (None before).
+        self.armed_vehicle_time_s: float | None = None
+
+    def send_heartbeat(self) -> None:
+        """Send this ground station's HEARTBEAT (MAV_TYPE_GCS), as QGroundControl does at 1 Hz.
+
+        The vehicle's data-link watchdog counts these, and on a ``udpout:`` link the first
+        one tells the vehicle where to answer.
+        """
+        try:
+            self.mav.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID,
+                                                    0, 0, mavlink2.MAV_STATE_ACTIVE))
+        except OSError:
+            pass  # udpin before the vehicle has spoken: no address to send to yet
+        self._next_heartbeat_s = time.monotonic() + 1.0
 
     def close(self) -> None:
         self.conn.close()
@@ -546,10 +574,13 @@ class VehicleLink:
     def recv(self, timeout_s: float) -> Any | None:
         """Next message from the vehicle within ``timeout_s`` (wall clock), or None.
 
-        Updates :attr:`telemetry` and logs STATUSTEXT.
+        Updates :attr:`telemetry`, logs STATUSTEXT and keeps sending this station's
+        1 Hz HEARTBEAT.
         """
         deadline = time.monotonic() + max(0.0, timeout_s)
         while True:
+            if time.monotonic() >= self._next_heartbeat_s:
+                self.send_heartbeat()
             left = deadline - time.monotonic()
             msg = self.conn.recv_match(blocking=True, timeout=max(0.0, min(left, 0.1)))
             if msg is not None and msg.get_type() != "BAD_DATA" and self._from_vehicle(msg):
@@ -805,7 +836,8 @@ class VehicleLink:
         raise GcsError("mission clear: no MISSION_ACK from the vehicle", EXIT_NO_ANSWER)
 
     def follow_mission(self, last_seq: int, *, timeout_s: float, end_on_hold: bool = True,
-                       on_event: Callable[[str], None] | None = None) -> MissionFlight:
+                       on_event: Callable[[str], None] | None = None,
+                       stop: Callable[[], bool] | None = None) -> MissionFlight:
         """Follow a running mission until item ``last_seq`` is reached and the vehicle is
         on the ground (or holding, with ``end_on_hold``).
 
@@ -821,6 +853,8 @@ class VehicleLink:
             Wall-clock limit, s.
         on_event : callable, optional
             Called with a line for each item reached and each mode change.
+        stop : callable, optional
+            Polled about every 0.2 s; True ends the wait early (e.g. the vehicle process ended).
         """
         tel = self.telemetry
         t0 = time.monotonic()
@@ -830,7 +864,7 @@ class VehicleLink:
         say = on_event if on_event is not None else self.log
         hold_modes = {px4_custom_mode(*PX4_MODE_AUTO_LOITER), px4_custom_mode(*PX4_MODE_POSCTL)}
         done = False
-        while time.monotonic() - t0 < timeout_s:
+        while time.monotonic() - t0 < timeout_s and not (stop is not None and stop()):
             msg = self.recv(0.2)
             if msg is None:
                 continue
@@ -1065,8 +1099,12 @@ def _do_fly(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int:
 
 
 def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s: float,
-                force_arm: bool = False, log: Callable[[str], None] = print) -> MissionFlight:
+                force_arm: bool = False, log: Callable[[str], None] = print,
+                stop: Callable[[], bool] | None = None) -> MissionFlight:
     """Upload ``items``, arm, switch to AUTO.MISSION and follow the mission to its end.
+
+    ``link.telemetry.vehicle_time_s`` when the arm ACK arrived is kept in
+    ``link.armed_vehicle_time_s`` (a lower bound of the vehicle time of arming).
 
     Raises
     ------
@@ -1079,6 +1117,7 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
     if res != MissionResult.ACCEPTED:
         raise GcsError(f"mission upload refused: {mission_result_name(res)}", EXIT_REJECTED)
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
+    link.armed_vehicle_time_s = link.telemetry.vehicle_time_s
     log(f"arm: {arm.result_name}")
     if not arm.accepted:
         raise GcsError(f"arming refused: {arm.result_name}", EXIT_REJECTED)
@@ -1086,7 +1125,7 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
     log(f"mode AUTO.MISSION: {mode.result_name}")
     if not mode.accepted:
         raise GcsError(f"mission start refused: {mode.result_name}", EXIT_REJECTED)
-    flight = link.follow_mission(len(items) - 1, timeout_s=timeout_s, on_event=log)
+    flight = link.follow_mission(len(items) - 1, timeout_s=timeout_s, on_event=log, stop=stop)
     end = "landed" if flight.landed else "holding" if flight.holding else "still flying"
     pos = flight.final_position_ned_m
     where = f" at NED ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m" if pos else ""
