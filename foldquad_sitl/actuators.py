@@ -30,16 +30,18 @@ def motor_step(thrust_n: list[float], command_n: list[float], alpha: float,
     alpha : float
         :func:`lag_factor` for the step and the motor time constant.
     """
-    out = []
-    for f, c in zip(thrust_n, command_n):
-        if not armed:
-            c = 0.0
-        elif c < thrust_min_n:
-            c = thrust_min_n
-        elif c > thrust_max_n:
-            c = thrust_max_n
-        out.append(f + alpha * (c - f))
-    return out
+    f0, f1, f2, f3 = thrust_n
+    if not armed:
+        return [f0 + alpha * (0.0 - f0), f1 + alpha * (0.0 - f1), f2 + alpha * (0.0 - f2),
+                f3 + alpha * (0.0 - f3)]
+    lo, hi = thrust_min_n, thrust_max_n
+    c0, c1, c2, c3 = command_n
+    # unrolled (1 kHz hot path): min/max calls and the loop cost more than the arithmetic
+    c0 = lo if c0 < lo else (hi if c0 > hi else c0)
+    c1 = lo if c1 < lo else (hi if c1 > hi else c1)
+    c2 = lo if c2 < lo else (hi if c2 > hi else c2)
+    c3 = lo if c3 < lo else (hi if c3 > hi else c3)
+    return [f0 + alpha * (c0 - f0), f1 + alpha * (c1 - f1), f2 + alpha * (c2 - f2), f3 + alpha * (c3 - f3)]
 
 
 def servo_step(angle_rad: list[float], setpoint_rad: list[float], target_rad: list[float],

@@ -144,7 +144,7 @@ class Simulator:
         self._mix_result: MixerResult | None = None
         self._motor_cmd = [0.0] * 4
         self.on_ground = True
-        self._last_accel_ned = (0.0, 0.0, 0.0)
+        self._accel_states: tuple | None = None
 
     # -- geometry -----------------------------------------------------------
     def _update_geometry(self) -> None:
@@ -157,7 +157,6 @@ class Simulator:
         self._cog_norm = math.sqrt(cog[0] * cog[0] + cog[1] * cog[1] + cog[2] * cog[2])
         self._alloc_flat = alloc
         self._alloc_inv_flat = inverse_4x4(alloc)
-        self._alloc_rows = (alloc[0:4], alloc[4:8], alloc[8:12], alloc[12:16])
         self._inertia_flat = inertia
         self._arrays = {}   # numpy views for callers, built on first access
         self._body = RigidBodyParams(
@@ -269,16 +268,27 @@ class Simulator:
         f = motor_step(self.motor_thrust_n, self._motor_cmd, self._motor_alpha,
                        af.motor_thrust_min_n, af.motor_thrust_max_n, self.armed)
         self.motor_thrust_n = f
-        r0, r1, r2, r3 = self._alloc_rows
-        thrust = r0[0] * f[0] + r0[1] * f[1] + r0[2] * f[2] + r0[3] * f[3]
-        tx = r1[0] * f[0] + r1[1] * f[1] + r1[2] * f[2] + r1[3] * f[3]
-        ty = r2[0] * f[0] + r2[1] * f[1] + r2[2] * f[2] + r2[3] * f[3]
-        tz = r3[0] * f[0] + r3[1] * f[1] + r3[2] * f[2] + r3[3] * f[3]
+        f0, f1, f2, f3 = f
+        # M·f; row 0 of M is exactly 1.0, so 1.0·fᵢ is fᵢ (bit-exact)
+        _, _, _, _, a10, a11, a12, a13, a20, a21, a22, a23, a30, a31, a32, a33 = self._alloc_flat
+        thrust = f0 + f1 + f2 + f3
+        tx = a10 * f0 + a11 * f1 + a12 * f2 + a13 * f3
+        ty = a20 * f0 + a21 * f1 + a22 * f2 + a23 * f3
+        tz = a30 * f0 + a31 * f1 + a32 * f2 + a33 * f3
         old = self.state
         new = rk4_step(old, dt, thrust, tx, ty, tz, self._body)
-        self._last_accel_ned = ((new[3] - old[3]) / dt, (new[4] - old[4]) / dt, (new[5] - old[5]) / dt)
+        self._accel_states = (old, new)   # the IMU's acceleration, differenced when asked
         self.state = self._ground_contact(new, thrust)
         self.step_count += 1
+
+    @property
+    def _last_accel_ned(self) -> tuple[float, float, float]:
+        """CoG acceleration over the last step (before ground contact), world NED, m/s²."""
+        if self._accel_states is None:
+            return (0.0, 0.0, 0.0)
+        old, new = self._accel_states
+        dt = self.dt_s
+        return ((new[3] - old[3]) / dt, (new[4] - old[4]) / dt, (new[5] - old[5]) / dt)
 
     def _update_geometry_keep_cog_fixed(self) -> None:
         # Moving arms shift the CoG inside the body, but with no external force the
