@@ -10,7 +10,8 @@ the wall time went, from the counters both processes keep while they run:
   sending the reply (controller);
 * MPCs — attitude and position solves (the controllers' own solve timers);
 * controller other — the rest of the controller tick (scenario driver, references, Euler);
-* waiting — the SITL waiting for replies (= controller work + link latency).
+* waiting — the SITL waiting for replies (= controller work + link latency; the SITL's
+  reply decoding also runs inside this window).
 
 The in-process ``foldquad sim`` of the same flight is timed too, as the reference.
 """
@@ -62,8 +63,11 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
         "sitl_logging_pacing_s": round(sp["logging"] + sp["pacing"], 4),
     }
     ticks = s["link"]["sitl_counters"]["replies"]
-    # what the round trip costs beyond the controller's own work: latency of the link
-    latency = sp["wait_and_receive"] - (fp["control"] + fp["decode"] + fp["encode_send"])
+    # What the round trip costs beyond the controller's own work: the link latency. The
+    # SITL's reply decoding (sp["decode"]) runs inside its wait window, so it is taken out
+    # here; both ends' framer parsing (~20 us/tick at the controller, ~4 at the SITL) runs
+    # inside recv and stays in this figure.
+    latency = sp["wait_and_receive"] - sp["decode"] - (fp["control"] + fp["decode"] + fp["encode_send"])
     out = {
         "duration_s": duration_s,
         "wall_time_s": wall,
