@@ -11,7 +11,10 @@ import dataclasses
 import math
 import os
 import socket
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"   # before pymavlink.mavutil is imported (NOTES §3)
 
@@ -306,3 +309,62 @@ def test_statustext_chunks():
     c = statustext_chunks("x" * 120)
     assert [len(x) for x in c] == [50, 50, 20]
     assert [len(x) for x in statustext_chunks("y" * 100)] == [50, 50, 0]
+
+
+@pytest.mark.mavlink
+@pytest.mark.slow
+def test_foldquad_fc_without_scenario_flies_a_mission_from_pymavlink(tmp_path):
+    """foldquad-sitl + foldquad-fc (no --scenario) as processes; a pymavlink script on the API port."""
+    instance = 23                                 # unusual, so parallel runs on the default ports do not clash
+    bindir = Path(sys.executable).parent
+    sitl = subprocess.Popen([str(bindir / "foldquad-sitl"), "--instance", str(instance), "--scenario", "hover",
+                             "--speed", "4", "--duration-s", "40", "--out", str(tmp_path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    fc = subprocess.Popen([str(bindir / "foldquad-fc"), "--instance", str(instance), "--out", str(tmp_path)],
+                          stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    c = mavutil.mavlink_connection(f"udpin:127.0.0.1:{14540 + instance}", source_system=245)
+    try:
+        hb = c.recv_match(type="HEARTBEAT", blocking=True, timeout=30)
+        assert hb is not None and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+        c.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        lat, lon = 473977420, 85455940          # home, configs/missions/settings.yaml
+        items = [(mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 22, 0, 0, lat, lon, 2.0),
+                 (mav.MAV_FRAME_MISSION, 31010, 3, 0, 0, 0, 0.0),
+                 (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, 1, 0, lat + 90, lon, 2.0),   # ~1 m north
+                 (mav.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 21, 0, 0, 0, 0, 0.0)]
+        c.mav.mission_count_send(1, 1, len(items), 0)
+        while True:
+            m = c.recv_match(type=["MISSION_REQUEST_INT", "MISSION_ACK"], blocking=True, timeout=5)
+            assert m is not None
+            if m.get_type() == "MISSION_ACK":
+                assert m.type == mav.MAV_MISSION_ACCEPTED
+                break
+            f, cmd, p1, p2, x, y, z = items[m.seq]
+            c.mav.mission_item_int_send(1, 1, m.seq, f, cmd, 0, 1, p1, p2, 0, math.nan, x, y, z, 0)
+        for _ in range(20):                     # the land detector needs 1 s of sim time after start
+            c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+            a = c.recv_match(type="COMMAND_ACK", blocking=True, timeout=2)
+            if a is not None and a.result == mav.MAV_RESULT_ACCEPTED:
+                break
+            time.sleep(0.3)
+        assert a.result == mav.MAV_RESULT_ACCEPTED
+        c.mav.command_long_send(1, 1, 300, 0, 0, 0, 0, 0, 0, 0, 0)
+        reached, t_end = [], time.monotonic() + 30
+        while time.monotonic() < t_end and reached[-1:] != [3]:
+            m = c.recv_match(type="MISSION_ITEM_REACHED", blocking=True, timeout=5)
+            if m is not None:
+                reached.append(m.seq)
+        assert reached == [0, 1, 2, 3]
+        lp = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=5)
+        assert lp.x == pytest.approx(1.0, abs=0.15) and abs(lp.z) < 0.05   # landed 1 m north of home
+        act = c.recv_match(type="ACTUATOR_OUTPUT_STATUS", blocking=True, timeout=5)
+        assert act.actuator[4:8] == pytest.approx([0, math.pi / 2, math.pi / 2, 0], abs=0.02)   # arms in T
+    finally:
+        c.close()
+        for p in (fc, sitl):
+            try:
+                p.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+    assert fc.returncode == 0, fc.stderr.read().decode()[-2000:]

@@ -141,7 +141,6 @@ def test_formation_commander_and_link_parameters_apply():
 
 def test_doc_lists_every_parameter():
     _, _, reg = _registry()
-    from firmware_model.mavlink.gcs_link import GcsLink  # noqa: F401 - the link's stream names below
     from firmware_model.parameters import STREAM_PARAM_NAMES
     text = DOC.read_text()
     names = set(reg.names()) | set(STREAM_PARAM_NAMES.values())
