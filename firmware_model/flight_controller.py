@@ -27,6 +27,7 @@ from foldquad.geometry import inertia_blended_kgm2
 from foldquad.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
 from firmware_model.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
+from firmware_model.reference_smoother import ReferenceSmoother
 from firmware_model.reference_generator import (ReferenceGenerator, ReferenceGeneratorTuning,
                                                 ReferenceWindow, Waypoint,
                                                 load_reference_generator_tuning)
@@ -140,6 +141,8 @@ class FlightController:
         self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
         self.reference = ReferenceGenerator.from_tuning(
             tuning.reference, tuning.position.horizon_steps, tuning.position.sample_time_s)
+        self.smoother = ReferenceSmoother(tuning.reference.smoothing_time_constant_s,
+                                          tuning.position.sample_time_s)
         self.formation = initial_formation
         self.servo_targets_rad = formation_angles(airframe, initial_formation)
         self.final_servo_targets_rad = self.servo_targets_rad.copy()
@@ -223,6 +226,8 @@ class FlightController:
         newly: tuple[int, ...] = ()
         if self.tick % self.position_ratio == 0:
             win = self.reference.update(t_s, estimate.position_ned_m)
+            ref_p, ref_v = self.smoother.filter(win.positions_ned_m, win.velocities_ned_m_s)
+            win = dataclasses.replace(win, positions_ned_m=ref_p, velocities_ned_m_s=ref_v)
             self._window = win
             newly = tuple(win.newly_reached)
             state8 = np.concatenate([estimate.position_ned_m, estimate.velocity_ned_m_s, eul[:2]])

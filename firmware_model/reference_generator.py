@@ -130,12 +130,16 @@ class ReferenceGeneratorTuning:
     default_acceptance_radius_m : float
     stop_at_waypoints : bool
         See :class:`ReferenceGenerator`.
+    smoothing_time_constant_s : float
+        Time constant of the second-order prefilter applied to the windows
+        (:mod:`firmware_model.reference_smoother`); 0 = off.
     """
 
     cruise_speed_m_s: float = 1.0
     max_acceleration_m_s2: float = 1.0
     default_acceptance_radius_m: float = 0.1
     stop_at_waypoints: bool = True
+    smoothing_time_constant_s: float = 0.0
 
 
 def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
@@ -150,7 +154,7 @@ def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
     root = load_yaml(path)
     sec = root.section("reference_generator")
     sec.check_known(("cruise_speed_m_s", "max_acceleration_m_s2", "default_acceptance_radius_m",
-                     "stop_at_waypoints"))
+                     "stop_at_waypoints", "smoothing_time_constant_s"))
     return ReferenceGeneratorTuning(
         cruise_speed_m_s=sec.float("cruise_speed_m_s", 1.0, min=0.0, min_exclusive=True),
         max_acceleration_m_s2=sec.float("max_acceleration_m_s2", 1.0, min=0.0,
@@ -158,6 +162,7 @@ def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
         default_acceptance_radius_m=sec.float("default_acceptance_radius_m", 0.1, min=0.0,
                                               min_exclusive=True),
         stop_at_waypoints=sec.bool("stop_at_waypoints", True),
+        smoothing_time_constant_s=sec.float("smoothing_time_constant_s", 0.0, min=0.0, max=10.0),
     )
 
 

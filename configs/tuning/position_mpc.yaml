@@ -40,3 +40,7 @@ reference_generator:
   # true: the reference stops at every waypoint before the next segment starts, so its
   # velocity is continuous through corners; false: advance once within the acceptance radius.
   stop_at_waypoints: true
+  # Second-order prefilter (1/omega, s) on the reference windows (firmware_model/reference_smoother.py):
+  # the trapezoid's acceleration steps become ramps, so the position MPC does not answer them
+  # with roll/pitch command steps. 0 = off. Square, 0 -> 0.5 s: |tau_x| max 0.085 -> 0.010 N m.
+  smoothing_time_constant_s: 0.5
