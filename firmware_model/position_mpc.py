@@ -89,6 +89,8 @@ from typing import Protocol
 
 import numpy as np
 
+from firmware_model.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
+
 from foldquad.config import CONFIGS_DIR, ConfigError, Section, load_yaml
 
 #: Default tuning file.
@@ -245,38 +247,6 @@ def load_position_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> Position
 # ---------------------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------------------
-def matrix_exponential(m: np.ndarray) -> np.ndarray:
-    """Matrix exponential by scaling and squaring of a Taylor series (numpy only).
-
-    Parameters
-    ----------
-    m : ndarray, shape (n, n)
-
-    Returns
-    -------
-    ndarray, shape (n, n)
-
-    Notes
-    -----
-    The matrix is scaled by ``2**-s`` so that its 1-norm is below 0.5, where 20 Taylor
-    terms are accurate to far below double precision (0.5**21 / 21! ~ 1e-26), then squared
-    ``s`` times. That is ample for the small, well-scaled model matrices here (scipy is not
-    a dependency).
-    """
-    m = np.asarray(m, dtype=float)
-    norm = float(np.max(np.sum(np.abs(m), axis=0))) if m.size else 0.0
-    s = max(0, int(math.ceil(math.log2(norm / 0.5)))) if norm > 0.5 else 0
-    a = m / (2.0 ** s)
-    result = np.eye(m.shape[0])
-    term = np.eye(m.shape[0])
-    for k in range(1, 21):
-        term = term @ a / k
-        result = result + term
-    for _ in range(s):
-        result = result @ result
-    return result
-
-
 def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous-time model ``dx/dt = Ac x + Bc u + dc`` (signs in the module docstring).

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from firmware_model.attitude_mpc import matrix_exponential
+from firmware_model.matrix_exponential import matrix_exponential
 
 
 class ReferenceSmoother:
