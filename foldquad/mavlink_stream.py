@@ -480,8 +480,13 @@ class MavlinkStream:
         if self.spin_s > 0.0:
             # Busy-poll briefly before sleeping: waking a sleeping process on an idle
             # (virtual) CPU costs tens of µs per message in lockstep (docs/mavlink.md).
+            # Each turn yields the CPU: on an idle core sched_yield returns at once (the fast
+            # wake-up stays), but when another process is runnable on this core — the peer,
+            # or a third process on a busy machine — it runs instead of being starved by
+            # the spin (measured: a pure spin fell to x3-x10 real time under one extra load).
             spin_end = min(deadline, now + self.spin_s)
             while time.monotonic() < spin_end:
+                os.sched_yield()
                 out = self._drain()
                 if out:
                     return out
