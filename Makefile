@@ -24,6 +24,8 @@ test-fast: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/foldquad bench plant
+	$(BIN)/foldquad bench mpc
+	$(BIN)/foldquad bench run
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -75,12 +75,16 @@ def test_square_reaches_every_waypoint_and_tracks_attitude(square_run):
     assert check_acceptance(s, sc) == []
     # altitude held within 1 cm along the whole square (no noise in this scenario)
     assert s["position_error_max_m"]["z"] < 0.01
-    # horizontal tracking of the moving reference within 10 cm (measured ~5 cm)
+    # horizontal tracking of the moving reference within 10 cm (measured 4.5 cm)
     assert s["position_error_max_m"]["x"] < 0.1 and s["position_error_max_m"]["y"] < 0.1
-    # roll/pitch follow their references: RMS below 2 deg (measured ~1.3 deg)
-    assert s["attitude_tracking_rms_deg"]["roll"] < 2.0
-    assert s["attitude_tracking_rms_deg"]["pitch"] < 2.0
-    # yaw torque ~ 0: nothing but noise-free coupling asks for yaw (measured ~0.02 N m)
-    assert s["torque_cmd_max_abs_nm"][2] < 0.03
+    # roll/pitch follow their references: RMS below 0.5 deg (measured 0.05 / 0.17 deg)
+    assert s["attitude_tracking_rms_deg"]["roll"] < 0.5
+    assert s["attitude_tracking_rms_deg"]["pitch"] < 0.5
+    # the paper's |tau_x| < 0.02 N m holds (measured 0.010 N m); tau_y does not (0.050 N m at
+    # the Y -> T change next to a turn, README "Known gaps"), so only its constraint is checked
+    assert s["torque_cmd_max_abs_nm"][0] < 0.02
+    assert s["torque_cmd_max_abs_nm"][1] <= 0.1 + 1e-9
+    # yaw torque ~ 0 (measured 2e-4 N m): nothing on the square asks for yaw
+    assert s["torque_cmd_max_abs_nm"][2] < 0.005
     # a formation change happens at each corner and one 0.5 m before a turn
     assert [f["name"] for f in s["formations"]] == ["X", "H", "Y", "T", "X"]
