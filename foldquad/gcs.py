@@ -447,6 +447,8 @@ class MissionFlight:
     duration_s : float
         Wall time followed, s.
     final_position_ned_m : tuple or None
+    link_lost : bool
+        The vehicle went silent (no message for ``LinkTiming.link_lost_s``) before the end.
     """
 
     reached: tuple[int, ...]
@@ -455,6 +457,7 @@ class MissionFlight:
     holding: bool
     duration_s: float
     final_position_ned_m: tuple[float, float, float] | None
+    link_lost: bool = False
 
 
 # ======================================================================================
@@ -484,6 +487,8 @@ class LinkTiming:
     param_timeout_s : float
         PARAM_REQUEST_READ / PARAM_SET resend period.
     param_retries : int
+    link_lost_s : float
+        Following a mission: no message at all for this long = link lost (clients use 3–5 s).
     """
 
     heartbeat_timeout_s: float = 10.0
@@ -495,6 +500,7 @@ class LinkTiming:
     progress_stall_s: float = 5.0
     param_timeout_s: float = 1.0
     param_retries: int = 3
+    link_lost_s: float = 5.0
 
 
 class VehicleLink:
@@ -544,6 +550,8 @@ class VehicleLink:
         self._next_heartbeat_s = 0.0
         #: Vehicle time when :func:`fly_mission` got the arm ACK, s (None before).
         self.armed_vehicle_time_s: float | None = None
+        #: Vehicle time when :func:`fly_mission` got the AUTO.MISSION ACK, s (None before).
+        self.mission_start_vehicle_time_s: float | None = None
 
     def send_heartbeat(self) -> None:
         """Send this ground station's HEARTBEAT (MAV_TYPE_GCS), as QGroundControl does at 1 Hz.
@@ -692,6 +700,16 @@ class VehicleLink:
         if not res.accepted:
             return None
         return self.wait_for(lambda m: m.get_type() == msg_type, timeout_s)
+
+    def set_message_interval(self, message_id: int, rate_hz: float) -> CommandResult:
+        """MAV_CMD_SET_MESSAGE_INTERVAL (param2 = interval in µs)."""
+        return self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, [message_id, 1e6 / rate_hz])
+
+    def request_message_nowait(self, message_id: int) -> None:
+        """MAV_CMD_REQUEST_MESSAGE without waiting for the ACK (the message updates telemetry)."""
+        self.mav.send(self.mav.command_long_encode(self.target_system, self.target_component,
+                                                   mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, float(message_id),
+                                                   0, 0, 0, 0, 0, 0))
 
     def home_amsl_m(self) -> float | None:
         """Home altitude AMSL, m, from HOME_POSITION (requested if not seen yet)."""
@@ -864,10 +882,25 @@ class VehicleLink:
         say = on_event if on_event is not None else self.log
         hold_modes = {px4_custom_mode(*PX4_MODE_AUTO_LOITER), px4_custom_mode(*PX4_MODE_POSCTL)}
         done = False
+        last_msg_s = time.monotonic()
+        next_request_s = 0.0
         while time.monotonic() - t0 < timeout_s and not (stop is not None and stop()):
+            now = time.monotonic()
+            if done and now >= next_request_s:
+                # Streams are paced on wall time; on a faster-than-real-time vehicle the end
+                # state (landed, mode, position) is asked for instead of waited for.
+                self.request_message_nowait(mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+                self.request_message_nowait(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+                self.request_message_nowait(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+                next_request_s = now + 0.5
             msg = self.recv(0.2)
             if msg is None:
+                if time.monotonic() - last_msg_s > self.timing.link_lost_s:
+                    say(f"link lost: nothing from the vehicle for {self.timing.link_lost_s:g} s")
+                    return MissionFlight(tuple(tel.reached[start_reached:]), done, False, False,
+                                         time.monotonic() - t0, tel.position_ned_m, link_lost=True)
                 continue
+            last_msg_s = time.monotonic()
             t = msg.get_type()
             if t == "MISSION_ITEM_REACHED":
                 say(f"item {int(msg.seq)} reached" + (f" at NED ({tel.position_ned_m[0]:+.2f}, "
@@ -1118,15 +1151,18 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
         raise GcsError(f"mission upload refused: {mission_result_name(res)}", EXIT_REJECTED)
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
     link.armed_vehicle_time_s = link.telemetry.vehicle_time_s
-    log(f"arm: {arm.result_name}")
+    vt = link.armed_vehicle_time_s
+    log(f"arm: {arm.result_name}" + (f" (vehicle time {vt:.2f} s)" if vt is not None else ""))
     if not arm.accepted:
         raise GcsError(f"arming refused: {arm.result_name}", EXIT_REJECTED)
     mode = link.set_mode(*PX4_MODE_AUTO_MISSION)
+    link.mission_start_vehicle_time_s = link.telemetry.vehicle_time_s
     log(f"mode AUTO.MISSION: {mode.result_name}")
     if not mode.accepted:
         raise GcsError(f"mission start refused: {mode.result_name}", EXIT_REJECTED)
     flight = link.follow_mission(len(items) - 1, timeout_s=timeout_s, on_event=log, stop=stop)
-    end = "landed" if flight.landed else "holding" if flight.holding else "still flying"
+    end = ("landed" if flight.landed else "holding" if flight.holding
+           else "link lost" if flight.link_lost else "still flying")
     pos = flight.final_position_ned_m
     where = f" at NED ({pos[0]:+.2f}, {pos[1]:+.2f}, {pos[2]:+.2f}) m" if pos else ""
     if flight.last_item_reached and (flight.landed or flight.holding):

@@ -8,6 +8,20 @@ Flow of a run: find a free instance, start ``foldquad-sitl`` and ``foldquad-fc``
 SITL's per-tick log (truth, estimate, actuators) with the controller's (references,
 commands, solve and compute times) by tick into ``timeseries.csv`` and build
 ``summary.json`` with :func:`foldquad.closed_loop.summarize` plus ``mode`` and ``timing``.
+
+Ground-station step. A scenario with a ``mission:`` file (e.g. ``configs/scenarios/
+hover_mission.yaml``) is flown *through the ground-station interface*: the controller is
+started without ``--scenario`` (so it serves MAVLink on PX4's UDP ports), and while both
+processes run, :func:`ground_station_step` (a thread of this process, on
+:mod:`foldquad.gcs`) connects to the vehicle's API port (14540 + instance), uploads the
+mission, arms, switches to AUTO.MISSION and follows MISSION_ITEM_REACHED until the last
+item is reached and the vehicle has landed or holds. The SITL still runs the scenario's
+``duration_s`` (plant, noise, start position), so the duration must leave room for the
+ground station's own latency (at ``--speed max`` a wall-clock second is ~25 s of
+simulation). The statistics of ``summary.json`` are taken from ``settle_time_s`` after
+the mission start (AUTO.MISSION accepted) until the final landing begins (the item before
+a closing NAV_LAND / RTL is reached), both as vehicle (= simulation) times seen in the
+telemetry; ``summary["ground_station"]`` records the flight as the ground station saw it.
 """
 
 from __future__ import annotations
@@ -15,8 +29,9 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +134,126 @@ def peak_rss_mb(pid: int | str = "self") -> float | None:
 
 
 # ======================================================================================
+# The ground-station step
+# ======================================================================================
+#: MAV_CMD values that close a mission with a descent (its statistics end where they begin).
+_LANDING_COMMANDS = (20, 21)  # NAV_RETURN_TO_LAUNCH, NAV_LAND
+#: Wall-clock wait for the controller's first heartbeat (it builds its QPs first), s.
+GCS_HEARTBEAT_TIMEOUT_S = 60.0
+
+
+def resolve_mission_file(scenario) -> Path:
+    """The scenario's ``mission:`` path: absolute, else under ``configs/``, else beside the scenario.
+
+    Raises
+    ------
+    ConfigError
+        Naming the scenario file and ``mission`` when no such file exists.
+    """
+    p = Path(scenario.mission)
+    candidates = [p] if p.is_absolute() else [CONFIGS_DIR / p, Path(scenario.file).parent / p]
+    for c in candidates:
+        if c.is_file():
+            return c
+    raise ConfigError(scenario.file, "mission", scenario.mission,
+                      "mission file not found (looked in " + ", ".join(str(c) for c in candidates) + ")")
+
+
+@dataclass
+class GroundStationOutcome:
+    """What :func:`ground_station_step` did and saw (``summary["ground_station"]``).
+
+    Vehicle times are simulation times (the vehicle stamps its telemetry with them); each
+    is the newest stamp seen *before* the event's message arrived, so a lower bound.
+    """
+
+    ok: bool = False
+    message: str = "not started"
+    mission_file: str = ""
+    items_total: int = 0
+    items_reached: list[int] = field(default_factory=list)
+    landed: bool = False
+    holding: bool = False
+    mission_start_vehicle_time_s: float | None = None
+    landing_start_vehicle_time_s: float | None = None
+    reached_vehicle_time_s: dict[int, float] = field(default_factory=dict)
+    final_position_ned_m: list[float] | None = None
+    wall_time_s: float = 0.0
+
+    def as_dict(self) -> dict:
+        return {"ok": self.ok, "message": self.message, "mission_file": self.mission_file,
+                "items_total": self.items_total, "items_reached": self.items_reached,
+                "landed": self.landed, "holding": self.holding,
+                "mission_start_vehicle_time_s": self.mission_start_vehicle_time_s,
+                "landing_start_vehicle_time_s": self.landing_start_vehicle_time_s,
+                "reached_vehicle_time_s": {str(k): round(v, 3) for k, v in self.reached_vehicle_time_s.items()},
+                "final_position_ned_m": self.final_position_ned_m, "wall_time_s": round(self.wall_time_s, 3)}
+
+
+def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutcome, *, timeout_s: float,
+                        log_path: Path, stop: threading.Event) -> None:
+    """Fly ``mission_path`` through the vehicle's ground-station link; fills ``outcome``.
+
+    Runs in a thread of ``foldquad run`` (it starts no process). Its lines go to
+    ``log_path`` (``gcs.log`` in the run folder). ``stop`` ends the wait early (the
+    processes have finished).
+    """
+    from foldquad.gcs import GcsError, VehicleLink, fly_mission
+    from foldquad.mission_files import read_mission_file
+
+    t0 = time.monotonic()
+    with open(log_path, "w", encoding="utf-8") as logf:
+        def log(line: str) -> None:
+            logf.write(f"{time.monotonic() - t0:8.3f} {line}\n")
+            logf.flush()
+
+        outcome.mission_file = str(mission_path)
+        try:
+            items = list(read_mission_file(mission_path).items)
+            outcome.items_total = len(items)
+            with VehicleLink(url, log=log) as link:
+                log(f"waiting for the vehicle on {url}")
+                link.wait_heartbeat(GCS_HEARTBEAT_TIMEOUT_S)
+                # finer vehicle-time stamps of events: ATTITUDE carries time_boot_ms
+                link.set_message_interval(30, 50.0)  # ATTITUDE
+                flight = fly_mission(link, items, timeout_s=timeout_s, log=log, stop=stop.is_set)
+                tel = link.telemetry
+                outcome.items_reached = list(flight.reached)
+                outcome.landed, outcome.holding = flight.landed, flight.holding
+                outcome.mission_start_vehicle_time_s = link.mission_start_vehicle_time_s
+                outcome.reached_vehicle_time_s = dict(tel.reached_vehicle_time_s)
+                if len(items) >= 2 and items[-1].command in _LANDING_COMMANDS:
+                    outcome.landing_start_vehicle_time_s = tel.reached_vehicle_time_s.get(len(items) - 2)
+                if flight.final_position_ned_m is not None:
+                    outcome.final_position_ned_m = [round(v, 4) for v in flight.final_position_ned_m]
+                outcome.ok = flight.last_item_reached and (flight.landed or flight.holding)
+                if outcome.ok:
+                    outcome.message = (f"mission complete: {len(flight.reached)}/{len(items)} items reached, "
+                                       f"{'landed' if flight.landed else 'holding'}")
+                else:
+                    outcome.message = (f"mission not complete: items reached {list(flight.reached)} of "
+                                       f"0..{len(items) - 1}" + (", link lost (the simulation ended? raise "
+                                                                   "duration_s)" if flight.link_lost else ""))
+        except (GcsError, ConfigError) as exc:
+            outcome.message = f"ground station: {exc}"
+            log(outcome.message)
+        except Exception as exc:  # the thread must always report, never die silently
+            outcome.message = f"ground station: unexpected {type(exc).__name__}: {exc}"
+            log(outcome.message)
+        outcome.wall_time_s = time.monotonic() - t0
+        log(outcome.message)
+
+
+def _api_url(instance: int) -> str:
+    """``udpin:`` URL of the port the vehicle sends API traffic to (configs/gcs.yaml ``links.api``)."""
+    from firmware_model.mavlink.gcs_link import load_gcs_link_config
+    cfg = load_gcs_link_config()
+    api = next((lk for lk in cfg.links if lk.name == "api"), cfg.links[-1])
+    host, port = api.remote(instance)
+    return f"udpin:{host}:{port}"
+
+
+# ======================================================================================
 # Running both processes
 # ======================================================================================
 @dataclass
@@ -146,6 +281,7 @@ class MavlinkRunResult:
     summary: dict | None = None
     failed: str | None = None
     details: str = ""
+    ground_station: GroundStationOutcome | None = None
 
 
 ROLE = {"sitl": "the simulator (foldquad-sitl)", "fc": "the controller (foldquad-fc)"}
@@ -200,16 +336,22 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         from dataclasses import replace
         scenario = replace(scenario, duration_s=float(duration_s))
     seed = scenario.seed if seed is None else int(seed)
+    mission_path = None
+    if scenario.mission is not None:
+        from foldquad.mission_files import read_mission_file
+        mission_path = resolve_mission_file(scenario)
+        read_mission_file(mission_path)  # a bad file is a config error before anything starts
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"run-{scenario.name}"
     out.mkdir(parents=True, exist_ok=True)
     for stale in ("summary.json", "timeseries.csv", "sitl_log.npz", "fc_log.npz", "sitl_summary.json",
-                  "fc_summary.json"):
+                  "fc_summary.json", "gcs.log"):
         (out / stale).unlink(missing_ok=True)
     instance = find_free_instance(link.bind_address)
-    common = ["--config", str(config), "--instance", str(instance), "--scenario", str(scenario.file),
+    common = ["--config", str(config), "--instance", str(instance),
               "--out", str(out), "--duration-s", repr(scenario.duration_s)]
-    sitl_args = [*common, "--seed", str(seed)]
-    fc_args = list(common)
+    sitl_args = [*common, "--scenario", str(scenario.file), "--seed", str(seed)]
+    # with a mission the controller runs without --scenario: it is flown from the ground station
+    fc_args = list(common) if mission_path is not None else [*common, "--scenario", str(scenario.file)]
     if realtime:
         sitl_args.append("--realtime")
         fc_args.append("--realtime")
@@ -225,13 +367,28 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     if timeout_s is None:
         timeout_s = 120.0 + (2.0 if realtime else 10.0) * scenario.duration_s
     t0 = time.perf_counter()
-    with Supervisor(out, log_tail_lines=8) as sup:
-        pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl_args)),
-                "fc": sup.start("fc", child_argv("fc", fc_args))}
-        (out / "processes.json").write_text(json.dumps({"instance": instance, "pids": pids}) + "\n")
-        if on_started is not None:
-            on_started(pids)
-        outcome = sup.run(timeout_s=timeout_s, linger_s=5.0, grace_s=1.0)
+    gcs_outcome: GroundStationOutcome | None = None
+    gcs_thread: threading.Thread | None = None
+    gcs_stop = threading.Event()
+    try:
+        with Supervisor(out, log_tail_lines=8) as sup:
+            pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl_args)),
+                    "fc": sup.start("fc", child_argv("fc", fc_args))}
+            (out / "processes.json").write_text(json.dumps({"instance": instance, "pids": pids}) + "\n")
+            if mission_path is not None:
+                gcs_outcome = GroundStationOutcome()
+                gcs_thread = threading.Thread(
+                    target=ground_station_step, name="ground-station", daemon=True,
+                    args=(_api_url(instance), mission_path, gcs_outcome),
+                    kwargs={"timeout_s": timeout_s, "log_path": out / "gcs.log", "stop": gcs_stop})
+                gcs_thread.start()
+            if on_started is not None:
+                on_started(pids)
+            outcome = sup.run(timeout_s=timeout_s, linger_s=5.0, grace_s=1.0)
+    finally:
+        gcs_stop.set()
+        if gcs_thread is not None:
+            gcs_thread.join(10.0)
     total_wall = time.perf_counter() - t0
     if not outcome.ok:
         # The process that died first is the culprit; its peer then exits with
@@ -242,17 +399,37 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         if culprit is None:
             return MavlinkRunResult(False, outcome.message, out)
         msg = f"{ROLE.get(culprit.name, culprit.name)}: {culprit.reason}"
-        return MavlinkRunResult(False, msg, out, failed=culprit.name, details=culprit.describe())
+        return MavlinkRunResult(False, msg, out, failed=culprit.name, details=culprit.describe(),
+                                ground_station=gcs_outcome)
+    window = None
+    if gcs_outcome is not None and gcs_outcome.mission_start_vehicle_time_s is not None:
+        window = (gcs_outcome.mission_start_vehicle_time_s + scenario.settle_time_s,
+                  gcs_outcome.landing_start_vehicle_time_s)
     summary = merge_run(out, scenario, seed, link, realtime=realtime, slowdown=slowdown,
-                        model_mode=model_mode)
+                        model_mode=model_mode, evaluation_window_s=window)
     summary["total_wall_time_s"] = round(total_wall, 3)
+    if gcs_outcome is not None:
+        summary["ground_station"] = gcs_outcome.as_dict()
+        if not gcs_outcome.ok:
+            summary["errors"].append(gcs_outcome.message)
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    return MavlinkRunResult(True, "both processes finished normally", out, summary)
+    if gcs_outcome is not None and not gcs_outcome.ok:
+        return MavlinkRunResult(False, gcs_outcome.message, out, summary, failed="gcs",
+                                details=f"see {out / 'gcs.log'}", ground_station=gcs_outcome)
+    return MavlinkRunResult(True, "both processes finished normally", out, summary,
+                            ground_station=gcs_outcome)
 
 
 def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: bool,
-              slowdown: float | None, model_mode: str | None) -> dict:
-    """Merge ``sitl_log.npz`` and ``fc_log.npz`` by tick; write timeseries.csv; return the summary."""
+              slowdown: float | None, model_mode: str | None,
+              evaluation_window_s: tuple[float, float | None] | None = None) -> dict:
+    """Merge ``sitl_log.npz`` and ``fc_log.npz`` by tick; write timeseries.csv; return the summary.
+
+    ``evaluation_window_s`` = (start, end or None), simulation s: the statistics use the
+    samples from ``start`` (instead of the scenario's ``settle_time_s``) up to ``end``
+    (ground-station runs: from settling after the mission start until the final landing);
+    timeseries.csv keeps every sample.
+    """
     from foldquad.closed_loop import _NUMERIC, RunLog, summarize, write_run
     from firmware_model.flight_controller import ControllerTuning
 
@@ -311,10 +488,27 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
                  fc_sum["waypoints_reached"], fc_sum["attitude_failures"], fc_sum["position_failures"],
                  errors)
     tuning = ControllerTuning.load(model_mode=model_mode)
-    summary = summarize(log, scenario, mode="realtime" if realtime else "lockstep",
+    stats_log, stats_scenario = log, scenario
+    if evaluation_window_s is not None:
+        from dataclasses import replace
+        start_s, end_s = evaluation_window_s
+        k_end = n if end_s is None else int(np.searchsorted(cols["t_s"], end_s, side="left"))
+        stats_log = RunLog({c: v[:k_end] for c, v in cols.items()}, formation[:k_end],
+                           fc_sum["formation_segments"], fc_sum["waypoints_total"], fc_sum["waypoints_reached"],
+                           fc_sum["attitude_failures"], fc_sum["position_failures"], errors)
+        stats_scenario = replace(scenario, settle_time_s=float(start_s))
+    summary = summarize(stats_log, stats_scenario, mode="realtime" if realtime else "lockstep",
                         model_mode=fc_sum["model_mode"], wall_time_s=sitl_sum["wall_time_s"], seed=seed,
                         torque_limit_nm=float(max(tuning.attitude.torque_limit_nm)),
                         torque_rate_limit_nm=float(max(tuning.attitude.torque_rate_limit_nm)))
+    if evaluation_window_s is not None:
+        summary["evaluated_until_s"] = None if evaluation_window_s[1] is None else round(evaluation_window_s[1], 3)
+        # the run's length is the whole log's, not the evaluated part's
+        t = cols["t_s"]
+        sim_time = float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0
+        summary["sim_time_s"] = round(sim_time, 6)
+        wall = sitl_sum["wall_time_s"]
+        summary["real_time_factor"] = round(sim_time / wall, 2) if wall > 0 else None
     write_run(out, log, summary)
     cu = fd[:, f_cols["compute_us"]] if fd.size else np.zeros(0)
     factor = 1.0 if slowdown is None else float(slowdown)
@@ -356,10 +550,15 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
         if res.details:
             print(res.details, file=sys.stderr)
-        print(f"foldquad run: logs in {res.out_dir}/ (sitl.log, fc.log)", file=sys.stderr)
+        print(f"foldquad run: logs in {res.out_dir}/ (sitl.log, fc.log"
+              + (", gcs.log)" if res.ground_station is not None else ")"), file=sys.stderr)
         return 1
     s = res.summary
     print_summary(s, None)
+    if res.ground_station is not None:
+        g = res.ground_station
+        print(f"  ground station: {g.message} ({g.mission_file}); statistics from t = "
+              f"{s['settled_after_s']} s to {s.get('evaluated_until_s') or 'the end'} (simulation time)")
     t = s["timing"]
     print(f"  timing ({s['mode']}): controller compute p50 {t['compute_p50_us']} p99 {t['compute_p99_us']} "
           f"max {t['compute_max_us']} us, deadline misses {t['deadline_misses']}, tick jitter p99 "
