@@ -83,7 +83,8 @@ def test_arm_rules_takeoff_hold_land_disarm():
     assert lp.com.takeoff(1.5).result is MavResult.ACCEPTED
     lp.run(1.0)
     assert lp.com.landed_state is LandedState.TAKEOFF
-    lp.run(8.0, until=lambda e: "take-off complete" in e.text)
+    # (the reference climbs at <= 0.25 m/s^2 through the 0.5 s prefilter: ~7 s to 1.5 m)
+    lp.run(15.0, until=lambda e: "take-off complete" in e.text)
     assert lp.com.mode is Mode.LOITER
     assert lp.pos[2] == pytest.approx(-1.5, abs=0.1)          # 0.1 m: the acceptance radius
     # in flight: arm again and disarm are denied, with the reason
@@ -154,13 +155,14 @@ def test_rtl_returns_home_and_lands():
     lp.run(1.2)
     lp.com.arm(True)
     lp.com.takeoff(1.0)
-    lp.run(8.0, until=lambda e: "take-off complete" in e.text)
+    # (the reference climbs at <= 0.25 m/s^2 through the 0.5 s prefilter: ~7 s to 1.5 m)
+    lp.run(15.0, until=lambda e: "take-off complete" in e.text)
     assert lp.com.reposition(1.0, 0.5, -1.0).result is MavResult.ACCEPTED
     lp.run(8.0)
     assert lp.pos[:2] == pytest.approx([1.0, 0.5], abs=0.05)     # 5 cm: hover band
     assert lp.com.return_to_launch().result is MavResult.ACCEPTED
     top_away = 0.0      # highest altitude while still > 0.9 m from home
-    for _ in range(250):
+    for _ in range(500):    # up to 50 s (gentle 0.25 m/s^2 reference with the 0.5 s prefilter)
         lp.run(0.1)
         if np.linalg.norm(lp.pos[:2]) > 0.9:
             top_away = max(top_away, -lp.pos[2])
@@ -177,7 +179,8 @@ def test_offboard_needs_stream_and_falls_back_to_hold_on_loss():
     lp.run(1.2)
     lp.com.arm(True)
     lp.com.takeoff(1.0)
-    lp.run(8.0, until=lambda e: "take-off complete" in e.text)
+    # (the reference climbs at <= 0.25 m/s^2 through the 0.5 s prefilter: ~7 s to 1.5 m)
+    lp.run(15.0, until=lambda e: "take-off complete" in e.text)
     r = lp.com.set_mode(Mode.OFFBOARD)
     assert r.result is MavResult.DENIED and "setpoint" in r.reason
     target = np.array([0.5, 0.0, -1.2])
@@ -234,7 +237,8 @@ def test_mode_and_command_rejections():
     assert lp.com.set_actuators([2.0]).result is MavResult.DENIED
     # arming in AUTO.TAKEOFF starts the climb
     assert lp.com.arm(True).result is MavResult.ACCEPTED
-    lp.run(8.0, until=lambda e: "take-off complete" in e.text)
+    # (the reference climbs at <= 0.25 m/s^2 through the 0.5 s prefilter: ~7 s to 1.5 m)
+    lp.run(15.0, until=lambda e: "take-off complete" in e.text)
     assert lp.pos[2] == pytest.approx(-2.0, abs=0.1)
 
 

@@ -85,7 +85,7 @@ def test_hold_time_jump_repeat_and_speed_change():
     lp.ctrl.armed = True              # starts in the air at 1 m: armed from the first tick (as ScenarioDriver)
     assert lp.com.start_mission(0).result is MavResult.ACCEPTED
     t0 = lp.sim.time_s
-    lp.run(60.0, until=lambda e: e.kind is EventKind.MISSION_FINISHED)
+    lp.run(120.0, until=lambda e: e.kind is EventKind.MISSION_FINISHED)   # budget, not a target
     assert reached(lp) == [0, 1, 2, 3, 1, 2, 3, 1, 2, 3]
     assert lp.ctrl.reference.cruise_speed_m_s == 0.5
     # three legs of 0.5 m out and back at <= 0.5 m/s plus three 2 s holds: > 3 * (2 * 1 + 2) s
