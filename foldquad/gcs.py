@@ -1264,73 +1264,84 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                      source_system=args.source_system, timing=timing,
                      log=lambda line: print(line, file=out, flush=True)) as link:
         link.wait_heartbeat()
-        c = args.cmd
-        if c == "upload":
-            return _do_upload(link, args.file, out)
-        if c == "download":
-            return _do_download(link, args.file, out)
-        if c == "clear":
-            res = link.clear_mission()
-            print(f"clear: {mission_result_name(res)}", file=out)
-            return EXIT_OK if res == MissionResult.ACCEPTED else EXIT_REJECTED
-        if c == "fly":
-            return _do_fly(link, args, out)
-        if c == "formation":
-            return _do_formation(link, args, out)
-        if c == "arms":
-            try:
-                norm = [arm_angle_to_normalised(a) for a in args.angles]
-            except ValueError as exc:
-                raise GcsError(str(exc), EXIT_USAGE) from None
-            # param5/6 (actuators 5, 6) NaN = leave them; param7 = actuator set index 0
-            res = link.command(mavlink2.MAV_CMD_DO_SET_ACTUATOR, [*norm, math.nan, math.nan, 0.0])
-            label = "arms " + "/".join(f"{a:g}" for a in args.angles) + " deg"
-            return _print_command(label, res, out)
-        if c == "arm":
-            res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                               [1.0, FORCE_ARM_MAGIC if args.force else 0.0])
-            code = _print_command("arm" + (" (forced)" if args.force else ""), res, out)
-            if res.accepted and not link.wait_armed(True):
-                print("  warning: accepted, but the heartbeat does not show the vehicle armed", file=out)
-            return code
-        if c == "disarm":
-            res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
-            return _print_command("disarm", res, out)
-        if c == "takeoff":
-            if not (math.isfinite(args.alt) and args.alt > 0.0):
-                raise GcsError(f"takeoff altitude {args.alt!r} m must be > 0", EXIT_USAGE)
-            home = link.home_amsl_m()
-            if home is None:
-                raise GcsError("takeoff: the vehicle sent no HOME_POSITION, so the AMSL altitude that "
-                               "MAV_CMD_NAV_TAKEOFF carries cannot be computed", EXIT_REJECTED)
-            # COMMAND_LONG location commands carry AMSL altitude (MAV_FRAME_GLOBAL); NaN lat/lon =
-            # take off where the vehicle is, NaN yaw = keep heading
-            res = link.command(mavlink2.MAV_CMD_NAV_TAKEOFF,
-                               [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, home + args.alt])
-            return _print_command(f"takeoff to {args.alt:g} m above home ({home + args.alt:.2f} m AMSL)", res, out)
-        if c == "start":
-            return _mode_command(link, "start mission (AUTO.MISSION)", PX4_MODE_AUTO_MISSION, out)
-        if c == "hold":
-            return _mode_command(link, "hold (AUTO.LOITER)", PX4_MODE_AUTO_LOITER, out)
-        if c == "land":
-            res = link.command(mavlink2.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan])
-            return _print_command("land", res, out)
-        if c == "rtl":
-            res = link.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-            return _print_command("return to launch", res, out)
-        if c == "param":
-            if args.param_cmd == "get":
-                print(link.param_get(args.name), file=out)
-                return EXIT_OK
-            if args.param_cmd == "set":
-                before, after = link.param_set(args.name, args.value)
-                print(f"{after} (was {before.value!r})", file=out)
-                return EXIT_OK
-            for pv in link.param_list():
-                print(pv, file=out)
+        code = _dispatch(link, args, out)
+        if code == EXIT_REJECTED:
+            # the vehicle says why in a STATUSTEXT that may follow the ACK: show it
+            end = time.monotonic() + 0.5
+            while time.monotonic() < end:
+                link.recv(end - time.monotonic())
+        return code
+
+
+def _dispatch(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int:
+    """Run the subcommand ``args.cmd`` on a connected link; returns the exit code."""
+    c = args.cmd
+    if c == "upload":
+        return _do_upload(link, args.file, out)
+    if c == "download":
+        return _do_download(link, args.file, out)
+    if c == "clear":
+        res = link.clear_mission()
+        print(f"clear: {mission_result_name(res)}", file=out)
+        return EXIT_OK if res == MissionResult.ACCEPTED else EXIT_REJECTED
+    if c == "fly":
+        return _do_fly(link, args, out)
+    if c == "formation":
+        return _do_formation(link, args, out)
+    if c == "arms":
+        try:
+            norm = [arm_angle_to_normalised(a) for a in args.angles]
+        except ValueError as exc:
+            raise GcsError(str(exc), EXIT_USAGE) from None
+        # param5/6 (actuators 5, 6) NaN = leave them; param7 = actuator set index 0
+        res = link.command(mavlink2.MAV_CMD_DO_SET_ACTUATOR, [*norm, math.nan, math.nan, 0.0])
+        label = "arms " + "/".join(f"{a:g}" for a in args.angles) + " deg"
+        return _print_command(label, res, out)
+    if c == "arm":
+        res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+                           [1.0, FORCE_ARM_MAGIC if args.force else 0.0])
+        code = _print_command("arm" + (" (forced)" if args.force else ""), res, out)
+        if res.accepted and not link.wait_armed(True):
+            print("  warning: accepted, but the heartbeat does not show the vehicle armed", file=out)
+        return code
+    if c == "disarm":
+        res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
+        return _print_command("disarm", res, out)
+    if c == "takeoff":
+        if not (math.isfinite(args.alt) and args.alt > 0.0):
+            raise GcsError(f"takeoff altitude {args.alt!r} m must be > 0", EXIT_USAGE)
+        home = link.home_amsl_m()
+        if home is None:
+            raise GcsError("takeoff: the vehicle sent no HOME_POSITION, so the AMSL altitude that "
+                           "MAV_CMD_NAV_TAKEOFF carries cannot be computed", EXIT_REJECTED)
+        # COMMAND_LONG location commands carry AMSL altitude (MAV_FRAME_GLOBAL); NaN lat/lon =
+        # take off where the vehicle is, NaN yaw = keep heading
+        res = link.command(mavlink2.MAV_CMD_NAV_TAKEOFF,
+                           [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, home + args.alt])
+        return _print_command(f"takeoff to {args.alt:g} m above home ({home + args.alt:.2f} m AMSL)", res, out)
+    if c == "start":
+        return _mode_command(link, "start mission (AUTO.MISSION)", PX4_MODE_AUTO_MISSION, out)
+    if c == "hold":
+        return _mode_command(link, "hold (AUTO.LOITER)", PX4_MODE_AUTO_LOITER, out)
+    if c == "land":
+        res = link.command(mavlink2.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan])
+        return _print_command("land", res, out)
+    if c == "rtl":
+        res = link.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+        return _print_command("return to launch", res, out)
+    if c == "param":
+        if args.param_cmd == "get":
+            print(link.param_get(args.name), file=out)
             return EXIT_OK
-        if c == "monitor":
-            return _do_monitor(link, args, out)
+        if args.param_cmd == "set":
+            before, after = link.param_set(args.name, args.value)
+            print(f"{after} (was {before.value!r})", file=out)
+            return EXIT_OK
+        for pv in link.param_list():
+            print(pv, file=out)
+        return EXIT_OK
+    if c == "monitor":
+        return _do_monitor(link, args, out)
     raise AssertionError(f"unhandled command {c!r}")  # argparse restricts the choices
 
 

@@ -604,3 +604,65 @@ def test_console_script_exit_code(port):
                         "--heartbeat-timeout", "0.3", "clear"], capture_output=True, text=True, timeout=60)
     assert r.returncode == gcs.EXIT_NO_ANSWER, r.stderr
     assert "foldquad-gcs: no heartbeat" in r.stderr
+
+
+# ======================================================================================
+# The real vehicle (foldquad-sitl + foldquad-fc without a scenario)
+# ======================================================================================
+from test_clients import vehicle  # noqa: E402,F401  (fixture: real vehicle + observer on a free port)
+
+
+@pytest.mark.mavlink
+def test_tool_commands_on_the_real_vehicle(vehicle, capsys):
+    # GIVEN the running vehicle; the tool talks on its API port (what the vehicle sends to)
+    url = f"udpin:127.0.0.1:{vehicle.api_remote_port}"
+
+    def tool(*argv: str) -> tuple[int, str, str]:
+        code = gcs.main(["--url", url, "--heartbeat-timeout", "30", *argv])
+        c = capsys.readouterr()
+        return code, c.out, c.err
+
+    code, out, _ = tool("formation", "T", "--time-limit", "1")
+    assert code == gcs.EXIT_OK, out
+    lines = out.strip().splitlines()
+    assert lines[-1] == "formation T: MAV_RESULT_ACCEPTED" and "MAV_RESULT_IN_PROGRESS" in out
+    code, out, _ = tool("monitor", "--once")
+    assert code == gcs.EXIT_OK and "formation T, arms 0/90/90/0 deg" in out and "disarmed" in out, out
+    code, out, _ = tool("formation", "9")
+    assert code == gcs.EXIT_USAGE                     # not a formation index of this airframe
+    # arbitrary arm angles need the LPV model; this vehicle runs the switching MPC, so the
+    # command is denied and the vehicle's reason is shown
+    code, out, _ = tool("arms", "30", "60", "60", "30")
+    assert code == gcs.EXIT_REJECTED and "MAV_RESULT_DENIED" in out and "LPV" in out, out
+    code, out, _ = tool("param", "get", "MPC_ATT_TAU_MAX")
+    assert code == gcs.EXIT_OK and out.startswith("MPC_ATT_TAU_MAX = 0.1 (REAL32)"), out
+    code, _, err = tool("param", "set", "MPC_ATT_TAU_MAX", "5")
+    assert code == gcs.EXIT_REJECTED and "kept 0.1" in err   # above its maximum (1.0): old value echoed
+    code, out, _ = tool("start")
+    assert code == gcs.EXIT_REJECTED and "MAV_RESULT_DENIED" in out   # no mission uploaded
+
+
+@pytest.mark.mavlink
+def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_path):
+    # WHEN the main job runs a mission scenario; THEN the mission went over MAVLink (gcs.log,
+    # summary.ground_station) and the paper's square acceptance holds
+    from foldquad.closed_loop import check_acceptance
+    from foldquad.airframe import load_airframe
+    from foldquad.run_command import run_mavlink
+    from foldquad.scenario import load_scenario
+
+    res = run_mavlink("square_mission", tmp_path / "run")
+    assert res.ok, (res.message, res.details)
+    s = res.summary
+    g = s["ground_station"]
+    assert g["ok"] and g["landed"] and g["items_reached"] == list(range(14)), g
+    assert s["mission"] == {"items_total": 14, "items_reached": 14}
+    log = (tmp_path / "run" / "gcs.log").read_text()
+    assert "upload: 14 items: MAV_MISSION_ACCEPTED" in log and "mode AUTO.MISSION: MAV_RESULT_ACCEPTED" in log
+    # the statistics window: settling after the mission start, up to the final landing
+    assert s["settled_after_s"] == pytest.approx(g["mission_start_vehicle_time_s"] + 8.0, abs=1e-9)
+    assert s["evaluated_until_s"] == pytest.approx(g["landing_start_vehicle_time_s"], abs=1e-3)
+    assert s["sim_time_s"] == pytest.approx(140.0, abs=0.02)
+    assert [f["name"] for f in s["formations"]] == ["X", "H", "Y", "T", "X"]
+    scenario = load_scenario("square_mission", load_airframe().formation_names)
+    assert check_acceptance(s, scenario) == []
