@@ -576,7 +576,7 @@ def run_command(args: argparse.Namespace) -> int:
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The options of ``foldquad run`` (registered by foldquad/cli.py)."""
-    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--scenario", default="hover_mission", help="scenario name in configs/scenarios or a YAML path")
     p.add_argument("--out", help="output folder (default runs/run-<scenario>)")
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
