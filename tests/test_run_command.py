@@ -104,7 +104,8 @@ def test_unknown_scenario_is_a_config_error(tmp_path):
 
 def test_run_prints_where_results_are(tmp_path):
     out = tmp_path / "short"
-    r = subprocess.run([sys.executable, "-m", "foldquad.cli", "run", "--out", str(out), "--duration-s", "9"],
+    r = subprocess.run([sys.executable, "-m", "foldquad.cli", "run", "--scenario", "hover", "--out", str(out),
+                        "--duration-s", "9"],
                        capture_output=True, text=True, timeout=120)
     # 9 s of hover: settled from 8 s, inside the paper's bounds, no T segment to check
     assert r.returncode == 0, r.stdout + r.stderr
