@@ -23,7 +23,7 @@ import numpy as np
 from foldquad.attitude import quaternion_to_euler
 from foldquad.airframe import Airframe, UnknownFormationError, formation_angles
 from foldquad.config import CONFIGS_DIR, load_yaml
-from foldquad.geometry import inertia_blended_kgm2
+from foldquad.geometry import GeometryConstants, geometry_snapshot_scalar
 from foldquad.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
 from firmware_model.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
@@ -135,9 +135,13 @@ class FlightController:
         self.control_rate_hz = control_rate_hz
         inertias = {f.name: f.inertia_table_kgm2 for f in airframe.formations}
         att_tuning = dataclasses.replace(tuning.attitude, initial_formation=initial_formation)
-        self.attitude_mpc = AttitudeMpc(
-            att_tuning, inertias,
-            inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)))
+        geo = GeometryConstants.from_airframe(airframe)   # airframe-only numbers, once
+
+        def lpv_inertia(th: np.ndarray) -> np.ndarray:
+            inertia = geometry_snapshot_scalar(th.tolist(), geo)[2]
+            return np.array((inertia[0], inertia[4], inertia[8]))
+
+        self.attitude_mpc = AttitudeMpc(att_tuning, inertias, inertia_fn=lpv_inertia)
         self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
         self.reference = ReferenceGenerator.from_tuning(
             tuning.reference, tuning.position.horizon_steps, tuning.position.sample_time_s)
