@@ -621,6 +621,61 @@ class AttitudeMpc:
         self.lpv_rejects = 0
         self._n_times = 0
 
+    def carry_state_from(self, other: "AttitudeMpc") -> None:
+        """Take over the loop state of ``other`` (a rebuild with new weights/limits between ticks).
+
+        Copies what :meth:`step` treats as "the previous tick": the torque estimate
+        (shape (3,), N·m), the input applied last tick (N·m), the input plan and its age
+        (for the fallback), the active model and the counters (a rebuild is not a restart).
+        Without it the first move after a rebuild would be measured against zero input and
+        zero torque, and the torque could step by the whole rate limit.
+
+        * Active model: the same prebuilt formation; a scheduled LPV model of ``other`` is
+          rebuilt here, on this tuning, from the same inertia (so the first tick does not
+          predict with a formation model the arms are not in).
+        * The previous input and the plan are clipped into this tuning's torque limit: a
+          lowered limit applies at once (the box is a hard bound and wins over the rate
+          bound, and the first QP stays feasible). A plan of another control horizon is
+          dropped. The torque *estimate* is a physical quantity and is kept as it is.
+        * Solve-time statistics start afresh (they describe this MPC's QPs).
+
+        Parameters
+        ----------
+        other : AttitudeMpc
+            The MPC being replaced; it is not modified.
+
+        Raises
+        ------
+        ValueError
+            If ``other``'s active formation has no prebuilt model here, or ``other`` runs a
+            scheduled LPV model and this MPC is not in LPV mode (a wiring error).
+        """
+        name = other.formation
+        if other._active is other._models.get(name):
+            if name not in self._models:
+                raise ValueError(f"formation {name!r} of the replaced MPC has no model here "
+                                 f"(known: {', '.join(self._models)})")
+            self._active = self._models[name]
+        else:
+            if not self._lpv:
+                raise ValueError("the replaced MPC runs a scheduled LPV model; this one is not in LPV mode")
+            self._active = self._build(name, np.array(other._active.qp.inertia_kgm2, dtype=float))
+        self._torque_est = np.array(other._torque_est, dtype=float)
+        self._u_prev = np.clip(other._u_prev, -self._limit, self._limit)
+        plan = other._plan
+        if plan is not None and plan.shape == (self.tuning.control_horizon_steps, N_INPUTS):
+            self._plan = np.clip(plan, -self._limit, self._limit)
+            self._plan_age = other._plan_age
+        else:
+            self._plan = None
+            self._plan_age = 0
+        self.solves = other.solves
+        self.failures = other.failures
+        self.fallbacks = other.fallbacks
+        self.model_rebuilds = other.model_rebuilds
+        self.formation_switches = other.formation_switches
+        self.lpv_rejects = other.lpv_rejects
+
     @property
     def formation(self) -> str:
         """Name of the active model: a formation name, or ``"lpv"`` for a scheduled model."""

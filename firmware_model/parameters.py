@@ -211,15 +211,10 @@ def rebuild_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> N
     new_tuning = dataclasses.replace(tuning, initial_formation=start)
     airframe = ctrl.airframe
     new = AttitudeMpc(new_tuning, inertias, inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)))
-    # Carry the loop state over (AttitudeMpc offers no public hand-over yet; these are the
-    # fields its step() reads as "previous tick"): without them the first move after the
-    # rebuild would be measured against zero and the torque could step by the rate limit.
-    new._torque_est = old._torque_est.copy()
-    new._u_prev = old._u_prev.copy()
-    new._plan = None if old._plan is None else old._plan.copy()
-    new._plan_age = old._plan_age
-    for counter in ("solves", "failures", "fallbacks", "model_rebuilds", "formation_switches", "lpv_rejects"):
-        setattr(new, counter, getattr(old, counter))
+    # Carry the loop state over (torque estimate, last input, plan, active model, counters):
+    # without it the first move after the rebuild would be measured against zero and the
+    # torque could step by the rate limit.
+    new.carry_state_from(old)
     ctrl.attitude_mpc = new
     ctrl.tuning = dataclasses.replace(ctrl.tuning, attitude=tuning)
 
@@ -229,13 +224,7 @@ def rebuild_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> N
     old = ctrl.position_mpc
     new = PositionMpc(tuning, old.mass_kg, old.max_thrust_n, old.gravity_m_s2)
     # Same hand-over as above: previous input (rate penalty), plan (fallback), last state.
-    new._u_prev = old._u_prev.copy()
-    new._plan = None if old._plan is None else old._plan.copy()
-    new._plan_age = old._plan_age
-    new._last_x0 = None if old._last_x0 is None else old._last_x0.copy()
-    new._last_yaw = old._last_yaw
-    for counter in ("solves", "failures", "fallbacks"):
-        setattr(new, counter, getattr(old, counter))
+    new.carry_state_from(old)
     ctrl.position_mpc = new
     ctrl.tuning = dataclasses.replace(ctrl.tuning, position=tuning)
 

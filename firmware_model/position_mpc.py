@@ -649,6 +649,37 @@ class PositionMpc:
         self.fallbacks = 0
         self._n_times = 0
 
+    def carry_state_from(self, other: "PositionMpc") -> None:
+        """Take over the loop state of ``other`` (a rebuild with new weights/limits between ticks).
+
+        Copies the input applied last call ``[roll_cmd (rad), pitch_cmd (rad), thrust/mass
+        (m/s^2)]`` (the rate penalty/limit of the first move is measured against it), the
+        plan and its age (for the fallback), the state and yaw of the last solve (for
+        :meth:`last_prediction`) and the counters. Without it the first move would be
+        measured against the hover input. The previous input and the plan are clipped into
+        this tuning's input bounds (a lowered tilt limit applies at once); a plan of another
+        horizon is dropped. Solve-time statistics start afresh.
+
+        Parameters
+        ----------
+        other : PositionMpc
+            The MPC being replaced; it is not modified.
+        """
+        self._u_prev = np.clip(other._u_prev, self.input_lower, self.input_upper)
+        plan = other._plan
+        if plan is not None and plan.shape == (self.tuning.horizon_steps, N_INPUTS):
+            self._plan = np.clip(plan, self.input_lower, self.input_upper)
+            self._plan_age = other._plan_age
+            self._last_x0 = None if other._last_x0 is None else other._last_x0.copy()
+        else:
+            self._plan = None
+            self._plan_age = 0
+            self._last_x0 = None
+        self._last_yaw = other._last_yaw
+        self.solves = other.solves
+        self.failures = other.failures
+        self.fallbacks = other.fallbacks
+
     @property
     def stats(self) -> dict:
         """Counters and solve-time percentiles (µs) over the last 4096 calls."""

@@ -146,3 +146,137 @@ def test_doc_lists_every_parameter():
     names = set(reg.names()) | set(STREAM_PARAM_NAMES.values())
     missing = sorted(n for n in names if f"`{n}`" not in text)
     assert not missing, missing
+
+
+# --------------------------------------------------------------------------------------
+# The MPCs' public hand-over (carry_state_from), used by the rebuilds
+# --------------------------------------------------------------------------------------
+def _att_mpc(**changes):
+    import dataclasses
+    from firmware_model.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2, AttitudeMpc, load_attitude_mpc_tuning
+    t = dataclasses.replace(load_attitude_mpc_tuning(), **changes)
+    return AttitudeMpc(t, PAPER_FORMATION_INERTIAS_KGM2, inertia_fn=_blend_inertia)
+
+
+def _blend_inertia(arm_angles_rad):
+    """Stand-in airframe: X at 45 deg, H at 0 deg, linear between (as test_attitude_mpc)."""
+    from firmware_model.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2
+    s = float(np.mean(arm_angles_rad)) / (math.pi / 4)
+    x, h = (np.asarray(PAPER_FORMATION_INERTIAS_KGM2[k]) for k in ("X", "H"))
+    return h + s * (x - h)
+
+
+Z3 = np.zeros(3)
+ROLL_STEP = np.array([0.3, 0.0, 0.0])   # rad: saturates the roll torque within a few ticks
+
+
+def test_attitude_hand_over_carries_estimate_input_plan_formation_counters():
+    # GIVEN an MPC in formation T that has been pushing a roll step for 10 ticks
+    old = _att_mpc()
+    old.select_formation("T")
+    for _ in range(10):
+        last = old.step(Z3, Z3, ROLL_STEP)
+    assert abs(last.torque_nm[0]) > 0.05               # far from the zero a fresh MPC starts at
+    # WHEN a new MPC with other input weights (starting in X) takes over
+    new = _att_mpc(input_weights=(60.0, 80.0, 120.0))
+    new.carry_state_from(old)
+    # THEN it continues where the old one stopped (bit-identical copies)
+    assert new.formation == "T"
+    np.testing.assert_array_equal(new.torque_estimate_nm, old.torque_estimate_nm)
+    np.testing.assert_array_equal(new.last_plan(), old.last_plan())
+    keys = ("solves", "failures", "fallbacks", "model_rebuilds", "formation_switches", "lpv_rejects")
+    assert {k: new.stats[k] for k in keys} == {k: old.stats[k] for k in keys}
+    # and its first move is within the rate limit of the old last input (a fresh MPC would
+    # be limited to 0.03 N m from zero: a jump of > 0.02 N m here)
+    out = new.step(Z3, Z3, ROLL_STEP)
+    assert out.status == "optimal"
+    assert np.max(np.abs(out.torque_nm - last.torque_nm)) <= 0.03 + 1e-12   # exact clip, round-off only
+    # the old MPC is untouched
+    assert old.formation == "T" and old.stats["solves"] == 10
+
+
+def test_attitude_hand_over_into_a_lower_torque_limit_stays_feasible():
+    # GIVEN the roll torque saturated at 0.1 N m
+    old = _att_mpc()
+    for _ in range(20):
+        last = old.step(Z3, Z3, ROLL_STEP)
+    assert last.torque_nm[0] == pytest.approx(0.1, abs=1e-9)
+    # WHEN the limit drops to 0.05 N m (MPC_ATT_TAU_MAX): the old input is outside the new
+    # box by more than one rate step (0.1 - 0.03 > 0.05), so copying it raw would make the
+    # first QP infeasible
+    new = _att_mpc(torque_limit_nm=(0.05, 0.05, 0.05))
+    new.carry_state_from(old)
+    out = new.step(Z3, Z3, ROLL_STEP)
+    # THEN the new limit applies at once and the QP solves
+    assert out.status == "optimal" and new.failures == 0
+    assert np.max(np.abs(out.torque_nm)) <= 0.05 + 1e-12
+    assert np.max(np.abs(new.last_plan())) <= 0.05 + 1e-12
+
+
+def test_attitude_hand_over_in_lpv_mode_keeps_the_scheduled_model():
+    # GIVEN an LPV MPC scheduled on arms at 30 deg (between X and H: a built "lpv" model)
+    arms = np.full(4, math.radians(30.0))
+    old = _att_mpc(model_mode="lpv")
+    for _ in range(5):
+        old.step(Z3, Z3, ROLL_STEP, arms)
+    assert old.formation == "lpv" and old.stats["model_rebuilds"] == 1
+    # WHEN a new LPV MPC with other weights takes over
+    new = _att_mpc(model_mode="lpv", input_weights=(60.0, 80.0, 120.0))
+    new.carry_state_from(old)
+    # THEN it predicts with the same inertia at once, on its own (new) weights
+    assert new.formation == "lpv"
+    np.testing.assert_array_equal(new.active_qp.inertia_kgm2, old.active_qp.inertia_kgm2)
+    assert not np.array_equal(new.active_qp.hessian, old.active_qp.hessian)
+    assert new.stats["model_rebuilds"] == 1
+    new.step(Z3, Z3, ROLL_STEP, arms)                  # the same arms: no further rebuild
+    assert new.formation == "lpv" and new.stats["model_rebuilds"] == 1
+    # a switching MPC cannot take over a scheduled model
+    with pytest.raises(ValueError, match="LPV"):
+        _att_mpc().carry_state_from(old)
+
+
+def test_position_hand_over_carries_input_plan_prediction_counters():
+    import dataclasses
+    from firmware_model.position_mpc import PositionMpc, load_position_mpc_tuning
+    tuning = load_position_mpc_tuning()
+    hz = tuning.horizon_steps
+    refs = np.tile([1.0, 0.5, -2.0], (hz + 1, 1)), np.zeros((hz + 1, 3))
+    state = np.array([0.0, 0.0, -2.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    # GIVEN a position MPC that has solved towards a point 1 m away
+    old = PositionMpc(tuning, 1.0, 24.0)
+    for _ in range(3):
+        old.step(state, *refs, yaw_rad=0.3)
+    # WHEN one with another Q and a lower tilt limit (5 deg) takes over
+    low = math.radians(5.0)
+    new = PositionMpc(dataclasses.replace(tuning, state_weights=(40.0, 40.0, 80.0, 80.0, 80.0, 80.0, 0.1, 0.1),
+                                          roll_pitch_command_limit_rad=low), 1.0, 24.0)
+    new.carry_state_from(old)
+    # THEN the plan (clipped into the new tilt limit), the last solve's state and the
+    # counters carry over
+    np.testing.assert_array_equal(new.last_plan(), np.clip(old.last_plan(), new.input_lower, new.input_upper))
+    assert np.max(np.abs(old.last_plan()[:, :2])) > low          # the clip did something
+    assert new.last_prediction() is not None
+    assert new.stats["solves"] == old.stats["solves"] == 3
+    out = new.step(state, *refs, yaw_rad=0.3)
+    assert out.status == "optimal" and abs(out.roll_rad) <= low + 1e-12 and abs(out.pitch_rad) <= low + 1e-12
+
+
+def test_registry_rebuild_in_lpv_mode_keeps_the_scheduled_model():
+    # GIVEN the controller in LPV mode with the arms commanded to 30 deg (DO_SET_ACTUATOR)
+    lp = Loop(mode="lpv")
+    reg = build_registry(lp.ctrl, lp.com, _FakeLink())
+    n30 = -1.0 + 2.0 * 30.0 / 90.0
+    assert lp.com.set_actuators([n30] * 4).result == 5   # MAV_RESULT_IN_PROGRESS: the arms move
+    lp.run(2.0)
+    old = lp.ctrl.attitude_mpc
+    assert old.formation == "lpv"
+    # WHEN an attitude weight is set (the QPs are rebuilt between ticks)
+    assert reg.set("MPC_ATT_R_YAW", 100.0).accepted
+    new = lp.ctrl.attitude_mpc
+    # THEN the new MPC runs the scheduled model of the same arms, on the new weights
+    assert new is not old and new.formation == "lpv"
+    np.testing.assert_array_equal(new.active_qp.inertia_kgm2, old.active_qp.inertia_kgm2)
+    assert new.tuning.input_weights[2] == 100.0
+    np.testing.assert_array_equal(new.torque_estimate_nm, old.torque_estimate_nm)
+    lp.run(0.5)
+    assert new.failures == 0 and new.stats["model_rebuilds"] == old.stats["model_rebuilds"]
