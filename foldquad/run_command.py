@@ -21,7 +21,9 @@ ground station's own latency (at ``--speed max`` a wall-clock second is ~25 s of
 simulation). The statistics of ``summary.json`` are taken from ``settle_time_s`` after
 the mission start (AUTO.MISSION accepted) until the final landing begins (the item before
 a closing NAV_LAND / RTL is reached), both as vehicle (= simulation) times seen in the
-telemetry; ``summary["ground_station"]`` records the flight as the ground station saw it.
+telemetry; the formation segments (``summary["formations"]``, also printed) end there
+too (:func:`clip_formation_segments`); ``summary["ground_station"]`` records the flight as
+the ground station saw it.
 """
 
 from __future__ import annotations
@@ -242,6 +244,32 @@ def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutc
             log(outcome.message)
         outcome.wall_time_s = time.monotonic() - t0
         log(outcome.message)
+
+
+def clip_formation_segments(segments: list[dict], end_s: float | None) -> list[dict]:
+    """The formation segments of a run cut at the end of its evaluation window.
+
+    A ground-station run's statistics stop where the final landing begins, but the
+    controller records its segments to the end of the simulation; ``summary.json`` and the
+    printout must show the segments of the window the numbers come from.
+
+    Parameters
+    ----------
+    segments : list of dict
+        ``{"name", "t_start_s", "t_end_s"}``, simulation s, in time order.
+    end_s : float or None
+        End of the window, simulation s (None: the run's end, segments unchanged).
+
+    Returns
+    -------
+    list of dict
+        New dicts: segments that start before ``end_s``, each ending at
+        ``min(t_end_s, end_s)``.
+    """
+    if end_s is None:
+        return [dict(seg) for seg in segments]
+    return [dict(seg, t_end_s=min(float(seg["t_end_s"]), float(end_s)))
+            for seg in segments if float(seg["t_start_s"]) < end_s]
 
 
 def _api_url(instance: int) -> str:
@@ -494,7 +522,8 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         start_s, end_s = evaluation_window_s
         k_end = n if end_s is None else int(np.searchsorted(cols["t_s"], end_s, side="left"))
         stats_log = RunLog({c: v[:k_end] for c, v in cols.items()}, formation[:k_end],
-                           fc_sum["formation_segments"], fc_sum["waypoints_total"], fc_sum["waypoints_reached"],
+                           clip_formation_segments(fc_sum["formation_segments"], end_s),
+                           fc_sum["waypoints_total"], fc_sum["waypoints_reached"],
                            fc_sum["attitude_failures"], fc_sum["position_failures"], errors)
         stats_scenario = replace(scenario, settle_time_s=float(start_s))
     summary = summarize(stats_log, stats_scenario, mode="realtime" if realtime else "lockstep",

@@ -664,5 +664,21 @@ def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_pa
     assert s["evaluated_until_s"] == pytest.approx(g["landing_start_vehicle_time_s"], abs=1e-3)
     assert s["sim_time_s"] == pytest.approx(140.0, abs=0.02)
     assert [f["name"] for f in s["formations"]] == ["X", "H", "Y", "T", "X"]
+    # the formation segments end with the statistics (the landing), not at the run's end
+    assert s["formations"][-1]["t_end_s"] == pytest.approx(s["evaluated_until_s"], abs=1e-3)
+    assert all(f["t_end_s"] <= s["evaluated_until_s"] + 1e-3 for f in s["formations"])
     scenario = load_scenario("square_mission", load_airframe().formation_names)
     assert check_acceptance(s, scenario) == []
+
+
+def test_formation_segments_are_cut_at_the_evaluation_window():
+    from foldquad.run_command import clip_formation_segments
+    segs = [{"name": "X", "t_start_s": 0.0, "t_end_s": 20.0}, {"name": "T", "t_start_s": 20.0, "t_end_s": 150.0},
+            {"name": "X", "t_start_s": 140.0, "t_end_s": 150.0}]
+    # GIVEN statistics that stop at the landing (70.5 s): T ends there, the later X is dropped
+    assert clip_formation_segments(segs, 70.5) == [{"name": "X", "t_start_s": 0.0, "t_end_s": 20.0},
+                                                   {"name": "T", "t_start_s": 20.0, "t_end_s": 70.5}]
+    # no window end: unchanged (as new dicts: the controller's list is not modified)
+    out = clip_formation_segments(segs, None)
+    assert out == segs and out[0] is not segs[0]
+    assert segs[1]["t_end_s"] == 150.0
