@@ -48,7 +48,7 @@ def test_declarations_px4_style():
         assert s.description and s.type in ("REAL32", "INT32")
     # values come from the configuration files
     assert reg.get("MPC_ATT_Q_ROLL") == 40.0 and reg.get("MPC_ATT_R_YAW") == 120.0
-    assert reg.get("MPC_POS_Q_Z") == 60.0 and reg.get("FRM_TRANS_T") == 2.0
+    assert reg.get("MPC_POS_Q_Z") == 60.0 and reg.get("FRM_TRANS_T") == 3.0   # formation.yaml
     assert reg.get("COM_OF_LOSS_T") == 1.0 and reg.get("MAV_SR_ATT") == 20.0
 
 

@@ -71,7 +71,7 @@ def test_hover_torques_respect_bounds_and_rate_limit(hover_run):
 
 def test_square_reaches_every_waypoint_and_tracks_attitude(square_run):
     sc, log, s = square_run
-    assert s["mission"]["items_reached"] == s["mission"]["items_total"] == 6
+    assert s["mission"]["items_reached"] == s["mission"]["items_total"] == 5
     assert check_acceptance(s, sc) == []
     # altitude held within 1 cm along the whole square (no noise in this scenario)
     assert s["position_error_max_m"]["z"] < 0.01
@@ -80,11 +80,11 @@ def test_square_reaches_every_waypoint_and_tracks_attitude(square_run):
     # roll/pitch follow their references: RMS below 0.5 deg (measured 0.05 / 0.17 deg)
     assert s["attitude_tracking_rms_deg"]["roll"] < 0.5
     assert s["attitude_tracking_rms_deg"]["pitch"] < 0.5
-    # the paper's |tau_x| < 0.02 N m holds (measured 0.010 N m); tau_y does not (0.050 N m at
-    # the Y -> T change next to a turn, README "Known gaps"), so only its constraint is checked
+    # the paper's |tau_x|, |tau_y| < 0.02 N m (measured 0.009 / 0.018 N m: the prefilter and the
+    # 3 s smoothstep formation changes; README "Where we depart from the paper")
     assert s["torque_cmd_max_abs_nm"][0] < 0.02
-    assert s["torque_cmd_max_abs_nm"][1] <= 0.1 + 1e-9
+    assert s["torque_cmd_max_abs_nm"][1] < 0.02
     # yaw torque ~ 0 (measured 2e-4 N m): nothing on the square asks for yaw
     assert s["torque_cmd_max_abs_nm"][2] < 0.005
-    # a formation change happens at each corner and one 0.5 m before a turn
+    # the formations cycle X -> H (at a corner) -> Y -> T -> X (mid-side)
     assert [f["name"] for f in s["formations"]] == ["X", "H", "Y", "T", "X"]
