@@ -71,6 +71,9 @@ CAPABILITIES = (mav_.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav_.MAV_PROTOCOL_CAP
 FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
 #: SYS_STATUS sensor bits this vehicle has (all simulated and healthy) + PREARM_CHECK.
+#: No 3D_MAG: the HIL sensor set (HIL_SENSOR: accel, gyro, baro) has no magnetometer, so
+#: none is claimed; MAVSDK's is_magnetometer_calibration_ok (read only when MAG is present)
+#: therefore stays false and its health_all_ok() with it (docs/ground-station.md).
 _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav_.MAV_SYS_STATUS_SENSOR_GPS
             | mav_.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
