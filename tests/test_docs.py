@@ -25,3 +25,13 @@ def test_mavsdk_health_flags_are_all_explained():
     missing = [f for f in flags if f"`{f}`" not in sec]
     assert not missing, missing
     assert "health_all_ok()" in sec and "no magnetometer" in sec
+
+
+def test_mavproxy_scripted_use_gives_the_invocation_that_works():
+    # --cmd runs before any packet arrived: with udpin: the first commands go nowhere, so
+    # the doc must say so and give udpout: to the vehicle's socket, as the client test does
+    sec = _section(DOC.read_text(), "### MAVProxy scripted")
+    assert "before any packet" in sec and "udpin:" in sec
+    assert "--master=udpout:127.0.0.1:14580" in sec and "--mav20" in sec and "--cmd" in sec
+    client_test = (DOC.parents[1] / "tests" / "test_clients.py").read_text()
+    assert 'f"--master=udpout:127.0.0.1:{v.api_local_port}"' in client_test
