@@ -8,11 +8,17 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "ground-station.md"
 
 
 def _section(text: str, heading: str) -> str:
-    """The text of one ``#``-heading's section (up to the next heading of any level)."""
-    start = text.index(heading)
-    rest = text[start + len(heading):]
-    ends = [i for i in (rest.find("\n#"),) if i >= 0]
-    return rest[:min(ends)] if ends else rest
+    """The text of one heading's section, up to the next heading (``#`` lines inside code
+    fences are not headings)."""
+    lines = text[text.index(heading):].splitlines()[1:]
+    out, fenced = [], False
+    for line in lines:
+        if line.startswith("```"):
+            fenced = not fenced
+        elif line.startswith("#") and not fenced:
+            break
+        out.append(line)
+    return "\n".join(out)
 
 
 def test_mavsdk_health_flags_are_all_explained():
