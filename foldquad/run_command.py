@@ -413,10 +413,16 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
             if on_started is not None:
                 on_started(pids)
             outcome = sup.run(timeout_s=timeout_s, linger_s=5.0, grace_s=1.0)
-    finally:
+    except BaseException:
+        # Ctrl-C / SIGTERM: both processes are already stopped by the supervisor; the
+        # ground-station thread (a daemon) gets a short grace, not its full wait.
         gcs_stop.set()
         if gcs_thread is not None:
-            gcs_thread.join(10.0)
+            gcs_thread.join(0.5)
+        raise
+    gcs_stop.set()
+    if gcs_thread is not None:
+        gcs_thread.join(10.0)
     total_wall = time.perf_counter() - t0
     if not outcome.ok:
         # The process that died first is the culprit; its peer then exits with
