@@ -267,9 +267,10 @@ def test_registry_rebuild_in_lpv_mode_keeps_the_scheduled_model():
     reg = build_registry(lp.ctrl, lp.com, _FakeLink())
     n30 = -1.0 + 2.0 * 30.0 / 90.0
     assert lp.com.set_actuators([n30] * 4).result == 5   # MAV_RESULT_IN_PROGRESS: the arms move
-    lp.run(2.0)
+    lp.run(5.0)   # the arms ramp there (3 s smoothstep) and stop: checked below
     old = lp.ctrl.attitude_mpc
     assert old.formation == "lpv"
+    assert np.allclose(np.degrees(lp.sim.actuator_status().arm_angles_rad), 30.0, atol=0.5)
     # WHEN an attitude weight is set (the QPs are rebuilt between ticks)
     assert reg.set("MPC_ATT_R_YAW", 100.0).accepted
     new = lp.ctrl.attitude_mpc
