@@ -41,3 +41,62 @@ def test_mavproxy_scripted_use_gives_the_invocation_that_works():
     assert "--master=udpout:127.0.0.1:14580" in sec and "--mav20" in sec and "--cmd" in sec
     client_test = (DOC.parents[1] / "tests" / "test_clients.py").read_text()
     assert 'f"--master=udpout:127.0.0.1:{v.api_local_port}"' in client_test
+
+
+def _subcommands():
+    """``{"upload": parser, ..., "param get": parser, ...}`` from foldquad-gcs's own parser."""
+    import argparse
+    from foldquad.gcs import build_parser
+
+    def subs(p):
+        act = next((a for a in p._actions if isinstance(a, argparse._SubParsersAction)), None)
+        return {} if act is None else dict(act.choices)
+    out = {}
+    for name, p in subs(build_parser()).items():
+        inner = subs(p)
+        if inner:
+            out.update({f"{name} {n}": q for n, q in inner.items()})
+        else:
+            out[name] = p
+    return out
+
+
+def test_every_gcs_subcommand_and_option_is_documented():
+    sec = _section(DOC.read_text(), "## `foldquad-gcs`")
+    cmds = _subcommands()
+    assert {"upload", "download", "clear", "fly", "formation", "arms", "arm", "disarm", "takeoff", "start",
+            "hold", "land", "rtl", "param get", "param set", "param list", "monitor"} <= set(cmds)
+    missing = [c for c in cmds if f"`foldquad-gcs {c}" not in sec]
+    assert not missing, missing
+    # each subcommand's options, and the common ones
+    from foldquad.gcs import build_parser
+    opts = {o for p in [*cmds.values(), build_parser()] for a in p._actions for o in a.option_strings
+            if o.startswith("--") and o != "--help"}
+    undocumented = sorted(o for o in opts if o not in sec)
+    assert not undocumented, undocumented
+
+
+def test_exit_codes_table_matches_the_tool():
+    from foldquad import gcs
+    sec = _section(DOC.read_text(), "## `foldquad-gcs`")
+    for name in ("EXIT_OK", "EXIT_REJECTED", "EXIT_USAGE", "EXIT_NO_ANSWER", "EXIT_LINK"):
+        assert f"| {getattr(gcs, name)} | `{name}` |" in sec, name
+
+
+def test_mission_scenarios_and_client_tests_are_documented():
+    import yaml
+    text = DOC.read_text()
+    sec = _section(text, "## Mission scenarios")
+    scen_dir = DOC.parents[1] / "configs" / "scenarios"
+    with_mission = sorted(p.stem for p in scen_dir.glob("*.yaml") if "mission" in yaml.safe_load(p.read_text()))
+    assert with_mission == ["hover_mission", "square_mission"]
+    for name in with_mission:
+        mission = yaml.safe_load((scen_dir / f"{name}.yaml").read_text())["mission"]
+        assert f"`{name}`" in sec and f"configs/{mission}" in sec, name
+    assert "foldquad run --scenario square_mission" in sec
+    tests = _section(text, "## Tests with real ground stations")
+    assert "pytest -q -m clients" in tests
+    pyproject = (DOC.parents[1] / "pyproject.toml").read_text()
+    for pin in ("mavsdk==", "MAVProxy=="):        # the versions the doc names are the pinned ones
+        version = pyproject.split(pin, 1)[1].split('"', 1)[0]
+        assert version in tests, (pin, version)
