@@ -74,6 +74,9 @@ FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 #: No 3D_MAG: the HIL sensor set (HIL_SENSOR: accel, gyro, baro) has no magnetometer, so
 #: none is claimed; MAVSDK's is_magnetometer_calibration_ok (read only when MAG is present)
 #: therefore stays false and its health_all_ok() with it (docs/ground-station.md).
+#: GPS stands for the SITL's absolute position source: the controller flies on ODOMETRY (a
+#: noisy estimate of the true state, as a fused GNSS/INS would give); no raw GNSS messages
+#: (HIL_GPS, GPS_RAW_INT) are simulated. Ground stations need the bit to accept missions.
 _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav_.MAV_SYS_STATUS_SENSOR_GPS
             | mav_.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
