@@ -304,6 +304,8 @@ class Telemetry:
     home_lat_lon_deg: tuple[float, float] | None = None
     capabilities: int | None = None
     statustexts: list[tuple[int, str]] = field(default_factory=list)
+    #: Chunks of multi-part STATUSTEXTs (MAVLink 2 ``id`` != 0) still being received.
+    _statustext_parts: dict[int, tuple[int, list[str]]] = field(default_factory=dict)
     #: Vehicle time of the newest time-stamped message (time_boot_ms / time_usec), s. On
     #: this vehicle it is the simulation time, so events can be placed in the run's log.
     vehicle_time_s: float | None = None
@@ -319,8 +321,13 @@ class Telemetry:
     def mode(self) -> str:
         return "?" if self.custom_mode is None else px4_mode_name(self.custom_mode)
 
-    def observe(self, msg: Any) -> None:
-        """Update from one received message (ignores the ones it does not track)."""
+    def observe(self, msg: Any) -> tuple[int, str] | None:
+        """Update from one received message (ignores the ones it does not track).
+
+        Returns a completed STATUSTEXT as ``(severity, text)`` — a long text arrives as
+        several 50-character chunks with the same ``id`` and is joined, ending with the
+        first chunk shorter than 50 characters — else None.
+        """
         t = msg.get_type()
         if t in ("ATTITUDE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT"):
             self.vehicle_time_s = msg.time_boot_ms * 1e-3
@@ -356,7 +363,24 @@ class Telemetry:
         elif t == "AUTOPILOT_VERSION":
             self.capabilities = int(msg.capabilities)
         elif t == "STATUSTEXT":
-            self.statustexts.append((int(msg.severity), str(msg.text)))
+            return self._statustext(msg)
+        return None
+
+    def _statustext(self, msg: Any) -> tuple[int, str] | None:
+        text = str(msg.text).rstrip("\x00")
+        sid = int(getattr(msg, "id", 0) or 0)
+        if sid == 0:
+            done = (int(msg.severity), text)
+        else:
+            sev, parts = self._statustext_parts.get(sid, (int(msg.severity), []))
+            parts.append(text)
+            if len(text) >= 50:
+                self._statustext_parts[sid] = (sev, parts)
+                return None
+            self._statustext_parts.pop(sid, None)
+            done = (sev, "".join(parts))
+        self.statustexts.append(done)
+        return done
 
     def describe(self, formations: dict[str, Sequence[float]]) -> str:
         """One line: mode, armed, landed state, position, formation, arms, thrusts, mission item."""
@@ -592,9 +616,9 @@ class VehicleLink:
             left = deadline - time.monotonic()
             msg = self.conn.recv_match(blocking=True, timeout=max(0.0, min(left, 0.1)))
             if msg is not None and msg.get_type() != "BAD_DATA" and self._from_vehicle(msg):
-                self.telemetry.observe(msg)
-                if msg.get_type() == "STATUSTEXT":
-                    self.log(f"[vehicle] {SEVERITIES.get(msg.severity, msg.severity)}: {msg.text}")
+                text = self.telemetry.observe(msg)
+                if text is not None:
+                    self.log(f"[vehicle] {SEVERITIES.get(text[0], text[0])}: {text[1]}")
                 return msg
             if time.monotonic() >= deadline:
                 return None

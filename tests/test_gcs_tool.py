@@ -682,3 +682,20 @@ def test_formation_segments_are_cut_at_the_evaluation_window():
     out = clip_formation_segments(segs, None)
     assert out == segs and out[0] is not segs[0]
     assert segs[1]["t_end_s"] == 150.0
+
+
+def test_long_statustext_chunks_are_joined():
+    # GIVEN the vehicle's chunking of a 120-character text (id 7, chunks of 50)
+    from firmware_model.mavlink.gcs_link import statustext_chunks
+    text = "formation change to T failed: arms did not arrive within 3.0 s + 1.0 s margin; holding"
+    text = (text + " " + "x" * 120)[:120]
+    tel = gcs.Telemetry()
+    out = []
+    for i, chunk in enumerate(statustext_chunks(text)):
+        msg = m2.MAVLink_statustext_message(4, chunk, 7, i)
+        out.append(tel.observe(msg))
+    # THEN only the last chunk completes it, with the whole text; a one-part text (id 0) at once
+    assert out[:-1] == [None] * (len(out) - 1)
+    assert out[-1] == (4, text)
+    assert tel.observe(m2.MAVLink_statustext_message(6, b"short", 0, 0)) == (6, "short")
+    assert tel.statustexts == [(4, text), (6, "short")]
