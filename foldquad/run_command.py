@@ -598,7 +598,15 @@ def run_command(args: argparse.Namespace) -> int:
     print(f"  timing ({s['mode']}): controller compute p50 {t['compute_p50_us']} p99 {t['compute_p99_us']} "
           f"max {t['compute_max_us']} us, deadline misses {t['deadline_misses']}, tick jitter p99 "
           f"{t['tick_jitter_p99_us']} us, late/missing actuator messages {t['late_actuator_msgs']}")
-    print(f"results in {res.out_dir}/ (summary.json, timeseries.csv, sitl.log, fc.log)")
+    figures = ""
+    if not args.no_plot:
+        from foldquad.plots import plot_run
+        try:
+            plot_run(Path(res.out_dir))
+            figures = ", figures"
+        except ValueError as exc:   # the flight's results are written; say why there are no figures
+            print(f"foldquad run: no figures: {exc}", file=sys.stderr)
+    print(f"results in {res.out_dir}/ (summary.json, timeseries.csv, sitl.log, fc.log{figures})")
     airframe = load_airframe()
     scenario = load_scenario(args.scenario, airframe.formation_names)
     fails = check_acceptance(s, scenario)
@@ -620,3 +628,4 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--speed", default="max", help="lockstep speed factor: 1, N or max (default max)")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
     p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--no-plot", action="store_true", help="skip the figures (foldquad plot DIR draws them later)")
