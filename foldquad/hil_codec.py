@@ -37,7 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad.config import Section
-from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
+from foldquad.messages import (ActuatorCommand, ActuatorStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
+                               ImuSample, StateEstimate)
 
 # pymavlink's mavutil reads MAVLINK20 at import time; set it before any pymavlink import so
 # that a mavutil imported later in this process also speaks MAVLink 2 from the first packet.
@@ -218,34 +219,6 @@ class EstimateNoiseStd:
 # ======================================================================================
 # Extra typed payloads of the link
 # ======================================================================================
-@dataclass(frozen=True)
-class GroundTruth:
-    """SITL → outside: true vehicle state (HIL_STATE_QUATERNION).
-
-    Attributes
-    ----------
-    time_us : int
-        Simulation time, µs.
-    position_ned_m : ndarray, shape (3,)
-        Position, world NED, m.
-    velocity_ned_m_s : ndarray, shape (3,)
-        Velocity, world NED, m/s.
-    quaternion_wxyz : ndarray, shape (4,)
-        Attitude, body FRD → world NED, Hamilton, scalar first.
-    angular_velocity_frd_rad_s : ndarray, shape (3,)
-        Body rates, FRD, rad/s.
-    specific_force_frd_m_s2 : ndarray, shape (3,)
-        What an ideal accelerometer reads, body FRD, m/s² (hover: (0, 0, −g)).
-    """
-
-    time_us: int
-    position_ned_m: np.ndarray
-    velocity_ned_m_s: np.ndarray
-    quaternion_wxyz: np.ndarray
-    angular_velocity_frd_rad_s: np.ndarray
-    specific_force_frd_m_s2: np.ndarray
-
-
 @dataclass(frozen=True)
 class DecodedActuators:
     """Result of :func:`decode_actuator_controls`.

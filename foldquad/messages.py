@@ -107,3 +107,31 @@ class ImuSample:
     abs_pressure_hpa: float
     pressure_alt_m: float
     temperature_c: float = 15.0
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """SITL → outside: true vehicle state (HIL_STATE_QUATERNION), for logs and tools.
+
+    Attributes
+    ----------
+    time_us : int
+        Simulation time, µs.
+    position_ned_m : ndarray, shape (3,)
+        Position, world NED, m.
+    velocity_ned_m_s : ndarray, shape (3,)
+        Velocity, world NED, m/s.
+    quaternion_wxyz : ndarray, shape (4,)
+        Attitude, body FRD → world NED, Hamilton, scalar first.
+    angular_velocity_frd_rad_s : ndarray, shape (3,)
+        Body rates, FRD, rad/s.
+    specific_force_frd_m_s2 : ndarray, shape (3,)
+        What an ideal accelerometer reads, body FRD, m/s² (hover: (0, 0, −g)).
+    """
+
+    time_us: int
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    quaternion_wxyz: np.ndarray
+    angular_velocity_frd_rad_s: np.ndarray
+    specific_force_frd_m_s2: np.ndarray

@@ -18,21 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from foldquad.closed_loop import COLUMNS
 from foldquad.config import ConfigError
 from foldquad.plots import (FIGURES, FormationBand, RunFileError, bands_from_column, load_run,
                             plot_run, robust_limits, yaw_for_display)
 
-COLUMNS = (
-    "t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
-    "p_rad_s", "q_rad_s", "r_rad_s",
-    "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad", "est_yaw_rad",
-    "ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s",
-    "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad",
-    "thrust_cmd_n", "torque_cmd_x_nm", "torque_cmd_y_nm", "torque_cmd_z_nm",
-    "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n",
-    "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad",
-    "formation", "att_solve_us", "pos_solve_us",
-)
+#: The logger's column contract (foldquad/closed_loop.py), which the figures read.
 #: Arm angles (deg) and hover motor thrusts (N) per formation (NOTES.md table; T from the paper).
 FORMATIONS = {
     "X": ((45, 45, 45, 45), (2.45, 2.45, 2.45, 2.45)),
