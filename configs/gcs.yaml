@@ -1,7 +1,7 @@
 # Ground-station interface of the controller process (foldquad-fc): MAVLink links,
 # telemetry stream rates, commander behaviour and failsafes. Read by
 # firmware_model.mavlink.gcs_link.load_gcs_link_config (links, identity, streams, commands)
-# and firmware_model.commander.load_commander_config (commander, failsafe).
+# and firmware_model.mission.commander.load_commander_config (commander, failsafe).
 # Every timer in this file that faces a ground station counts WALL time.
 
 # PX4's default UDP links, so QGroundControl, MAVProxy, MAVSDK and pymavlink connect with

@@ -1,6 +1,6 @@
 """``foldquad-fc``: the flight controller as a process on the HIL link (TCP client).
 
-It builds the :class:`~firmware_model.flight_controller.FlightController` first, then
+It builds the :class:`~firmware_model.control.flight_controller.FlightController` first, then
 connects (retrying until the SITL is up). Its only clock is the ``time_usec`` of
 HIL_SENSOR ``id`` 0: on each one it runs the tick (position MPC every Nth, attitude MPC
 every tick) on the latest ODOMETRY and ACTUATOR_OUTPUT_STATUS and answers with exactly
@@ -9,9 +9,9 @@ only the newest HIL_SENSOR of a batch (older ones are stale; counted) and clears
 lockstep flag.
 
 With ``--scenario`` the scenario (arming at t = 0, waypoints, formation changes) is
-driven from the scenario file by the same :class:`~foldquad.closed_loop.ScenarioDriver`
+driven from the scenario file by the same :class:`~foldquad.sim.closed_loop.ScenarioDriver`
 as ``foldquad sim``. Without it the vehicle is flown from a ground station: the
-:class:`~firmware_model.commander.Commander` takes the driver's place and the
+:class:`~firmware_model.mission.commander.Commander` takes the driver's place and the
 :class:`~firmware_model.mavlink.gcs_link.GcsLink` (PX4's UDP ports, configs/gcs.yaml) is
 polled, without blocking, after every tick and while waiting for HIL input.
 
@@ -37,16 +37,17 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad import hil_codec as hc
-from foldquad.airframe import UnknownFormationError, load_airframe
-from foldquad.closed_loop import ScenarioDriver
-from foldquad.config import ConfigError
-from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
-from foldquad.messages import ActuatorCommand
-from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, check_scaling_against,
-                                  load_link_config, peak_rss_mb)
-from foldquad.scenario import load_scenario
-from firmware_model.flight_controller import ControllerTuning, FlightController
+from foldquad_core.hil import codec as hc
+from foldquad_core.airframe import UnknownFormationError, load_airframe
+from firmware_model.mission.scenario_driver import ScenarioDriver
+from foldquad_core.config import ConfigError
+from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
+from foldquad_core.messages import ActuatorCommand
+from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
+from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
+from foldquad_core.process_stats import peak_rss_mb
+from foldquad_core.scenario import load_scenario
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
@@ -251,8 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     """Commander + GcsLink + parameter registry for a run without a scenario."""
-    from foldquad.mission_files import load_mission_settings
-    from firmware_model.commander import GCS_CONFIG_FILE, Commander, load_commander_config
+    from firmware_model.mission.settings import load_mission_settings
+    from firmware_model.mission.commander import GCS_CONFIG_FILE, Commander, load_commander_config
     from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
     from firmware_model.parameters import build_registry
 

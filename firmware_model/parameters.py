@@ -8,7 +8,7 @@ integer for INT32, inside [min, max]) and only then applies; a rejected value le
 the old one in place and the caller echoes the old value (PARAM_VALUE), as PX4 does.
 
 Setting an MPC weight or limit rebuilds the affected QPs: a new
-:class:`~firmware_model.attitude_mpc.AttitudeMpc` / :class:`~firmware_model.position_mpc.PositionMpc`
+:class:`~firmware_model.control.attitude_mpc.AttitudeMpc` / :class:`~firmware_model.control.position_mpc.PositionMpc`
 is built from ``dataclasses.replace`` of the tuning (the tuning dataclasses re-validate
 themselves), and the loop state that makes the next tick continuous — torque estimate,
 last applied input, plan, active formation model, counters — is carried over, so the
@@ -29,11 +29,11 @@ from typing import Protocol
 
 import numpy as np
 
-from foldquad.geometry import inertia_blended_kgm2
-from firmware_model.attitude_mpc import AttitudeMpc, AttitudeMpcTuning
-from firmware_model.commander import Commander
-from firmware_model.flight_controller import FlightController
-from firmware_model.position_mpc import PositionMpc, PositionMpcTuning
+from foldquad_core.geometry import inertia_blended_kgm2
+from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning
+from firmware_model.mission.commander import Commander
+from firmware_model.control.flight_controller import FlightController
+from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning
 
 MAX_NAME_LENGTH = 16
 

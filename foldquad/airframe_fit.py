@@ -1,6 +1,6 @@
 """Fit the component mass/geometry model to a table of formation inertias.
 
-The paper's inertias come from CAD; the geometric model (:mod:`foldquad.geometry`)
+The paper's inertias come from CAD; the geometric model (:mod:`foldquad_core.geometry`)
 needs component masses, body dimensions and the body's own inertia. This module
 finds the set that reproduces the table (relative least squares on every diagonal
 entry, Levenberg–Marquardt with a finite-difference Jacobian, multi-start) with
@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from foldquad.airframe import Airframe, Formation
-from foldquad.config import ConfigError, check_float
-from foldquad.geometry import inertia_geometry_kgm2
+from foldquad_core.airframe import Airframe, Formation
+from foldquad_core.config import ConfigError, check_float
+from foldquad_core.geometry import inertia_geometry_kgm2
 
 #: Parameters the fit may move, in the order of the parameter vector.
 FIT_PARAMETERS = (

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad.airframe import UnknownFormationError
-from foldquad.config import ConfigError
+from foldquad_core.airframe import UnknownFormationError
+from foldquad_core.config import ConfigError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -26,8 +26,8 @@ EXIT_USAGE = 2
 
 
 def _airframe_report(args: argparse.Namespace) -> int:
-    from foldquad.airframe import load_airframe
-    from foldquad.geometry import (allocation_matrix, cog_offset_m, hover_thrusts_n,
+    from foldquad_core.airframe import load_airframe
+    from foldquad_core.geometry import (allocation_matrix, cog_offset_m, hover_thrusts_n,
                                    inertia_geometry_kgm2, motor_positions_m)
 
     af = load_airframe(args.config)
@@ -77,10 +77,10 @@ def _airframe_report(args: argparse.Namespace) -> int:
 def _airframe_fit(args: argparse.Namespace) -> int:
     import yaml
 
-    from foldquad.airframe import airframe_from_section
+    from foldquad_core.airframe import airframe_from_section
     from foldquad.airframe_fit import (FIT_PARAMETERS, airframe_to_yaml, fit_airframe,
                                        read_inertia_table, table_formations)
-    from foldquad.config import load_yaml, resolve_config
+    from foldquad_core.config import load_yaml, resolve_config
 
     base_path = resolve_config(args.config, "airframes")
     sec = load_yaml(base_path)
@@ -114,22 +114,22 @@ def _airframe_fit(args: argparse.Namespace) -> int:
 
 def _bench(args: argparse.Namespace) -> int:
     if args.what == "plant":
-        from foldquad.bench_plant import run_bench
+        from foldquad.bench.plant import run_bench
     elif args.what == "mpc":
-        from foldquad.bench_mpc import run_bench
+        from foldquad.bench.mpc import run_bench
     else:
-        from foldquad.bench_run import run_bench
+        from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
     return EXIT_OK
 
 
 def _sim(args: argparse.Namespace) -> int:
-    from foldquad.sim_cli import run_sim_command
+    from foldquad.sim.cli import run_sim_command
     return run_sim_command(args)
 
 
 def _run(args: argparse.Namespace) -> int:
-    from foldquad.run_command import run_command
+    from foldquad.run.orchestrator import run_command
     return run_command(args)
 
 
@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_sim)
 
     p = sub.add_parser("run", help="fly a scenario through foldquad-sitl + foldquad-fc over MAVLink (the main job)")
-    from foldquad.run_command import add_run_arguments
+    from foldquad.run.orchestrator import add_run_arguments
     add_run_arguments(p)
     p.set_defaults(func=_run)
 

@@ -24,7 +24,7 @@ environment selects (no display needed, ``MPLBACKEND`` ignored) and leaves no gl
 figure state behind in a caller's process.
 
 A missing or malformed input raises :class:`RunFileError` — a
-:class:`~foldquad.config.ConfigError`, hence a :class:`ValueError` — naming the file,
+:class:`~foldquad_core.config.ConfigError`, hence a :class:`ValueError` — naming the file,
 the column, line or key, and the bad value, so the CLI prints it in one line.
 """
 
@@ -40,7 +40,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from foldquad.config import ConfigError, Section
+from foldquad_core.config import ConfigError, Section
 
 if TYPE_CHECKING:  # matplotlib is imported lazily: `foldquad --help` must stay fast
     from matplotlib.axes import Axes
@@ -83,7 +83,7 @@ _LABEL_HEADROOM = 0.16
 class RunFileError(ConfigError):
     """A run-folder file (timeseries.csv, summary.json) is missing or malformed.
 
-    A :class:`~foldquad.config.ConfigError` (so a :class:`ValueError`): ``file`` is the
+    A :class:`~foldquad_core.config.ConfigError` (so a :class:`ValueError`): ``file`` is the
     path, ``key`` the column / line / JSON key, ``value`` the offending value.
     """
 
@@ -231,7 +231,7 @@ def read_timeseries(path: Path) -> tuple[dict[str, np.ndarray], np.ndarray]:
 
 
 def read_summary(path: Path) -> Section | None:
-    """Parse summary.json into a :class:`~foldquad.config.Section`, or ``None`` if absent.
+    """Parse summary.json into a :class:`~foldquad_core.config.Section`, or ``None`` if absent.
 
     Raises
     ------

@@ -17,8 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foldquad.config import Section
-from foldquad.messages import ImuSample
+from foldquad_core.config import Section
+from foldquad_core.messages import ImuSample
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """Motor mixer of the airframe's low-level board: wrench setpoint → motor thrusts.
 
-Uses M(θ_measured)⁻¹ from :func:`foldquad.geometry.allocation_matrix` with the
+Uses M(θ_measured)⁻¹ from :func:`foldquad_core.geometry.allocation_matrix` with the
 *measured* servo angles. Saturation priority (PX4-style, documented in the README):
 
 1. roll/pitch torque — kept in full whenever some collective thrust makes it fit;

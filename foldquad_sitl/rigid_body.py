@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from foldquad.attitude import euler_to_quaternion, quaternion_to_euler  # noqa: F401 (re-export)
+from foldquad_core.attitude import euler_to_quaternion, quaternion_to_euler  # noqa: F401 (re-export)
 
 State = tuple[float, ...]
 

@@ -2,7 +2,7 @@
 
 This class holds state and wiring only; the physics lives in pure functions
 (:mod:`foldquad_sitl.rigid_body`, :mod:`foldquad_sitl.actuators`,
-:mod:`foldquad_sitl.mixer`, :mod:`foldquad.geometry`).
+:mod:`foldquad_sitl.mixer`, :mod:`foldquad_core.geometry`).
 
 Order inside one physics step (dt = 1/physics_rate):
 1. servos advance towards their targets (rate limit + lag);
@@ -25,9 +25,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foldquad.airframe import GRAVITY_M_S2, Airframe, formation_angles
-from foldquad.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
-from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
+from foldquad_core.airframe import GRAVITY_M_S2, Airframe, formation_angles
+from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.scenario import EstimateNoise  # noqa: F401 (re-export)
+from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
@@ -39,22 +40,6 @@ from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
 #: ramp between formations (the refresh costs ~10x a physics step); on arrival the
 #: geometry is always refreshed, so every formation's geometry is exact.
 _GEOMETRY_EPS_RAD = 5e-4
-
-
-@dataclass(frozen=True)
-class EstimateNoise:
-    """Standard deviations of the additive noise on the published state estimate.
-
-    Attributes
-    ----------
-    position_m, velocity_m_s, attitude_rad, rate_rad_s : float
-        σ per axis (attitude noise is a small rotation about each body axis).
-    """
-
-    position_m: float = 0.0
-    velocity_m_s: float = 0.0
-    attitude_rad: float = 0.0
-    rate_rad_s: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ Per HIL tick k (time t_k, default 100 Hz) it sends, in one ``send`` call, HEARTB
 of simulation time), ODOMETRY (the noisy estimate), ACTUATOR_OUTPUT_STATUS,
 HIL_STATE_QUATERNION (at ``ground_truth_rate_hz``) and HIL_SENSOR (last: it closes the
 tick); it receives HIL_ACTUATOR_CONTROLS, decoded by the single saturation point
-:func:`foldquad.hil_codec.decode_actuator_controls` (clamps and rejections counted).
+:func:`foldquad_core.hil.codec.decode_actuator_controls` (clamps and rejections counted).
 
 Modes (docs/mavlink.md, "Lockstep and real time"):
 
@@ -24,7 +24,7 @@ end-of-run marker the controller waits for), closes the link and writes
 ``sitl_summary.json`` (counters, timing) into ``--out``.
 
 Exit codes: 0 done; 2 config/usage error; 3 no controller connected;
-4 (:data:`foldquad.run_command.EXIT_PEER_LOST`) the controller closed the link mid-run.
+4 (:data:`foldquad_core.hil.exit_codes.EXIT_PEER_LOST`) the controller closed the link mid-run.
 """
 
 from __future__ import annotations
@@ -39,15 +39,16 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad import hil_codec as hc
-from foldquad.airframe import Airframe, UnknownFormationError, load_airframe
-from foldquad.attitude import quaternion_to_euler
-from foldquad.config import ConfigError, Section
-from foldquad.mavlink_stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
-from foldquad.messages import ActuatorCommand
-from foldquad.run_command import (EXIT_PEER_LOST, EXIT_USAGE, SITL_CONFIG_FILE, LinkConfig,
-                                  check_scaling_against, load_link_config, peak_rss_mb)
-from foldquad.scenario import Scenario, load_scenario
+from foldquad_core.hil import codec as hc
+from foldquad_core.airframe import Airframe, UnknownFormationError, load_airframe
+from foldquad_core.attitude import quaternion_to_euler
+from foldquad_core.config import ConfigError, Section
+from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
+from foldquad_core.messages import ActuatorCommand
+from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
+from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
+from foldquad_core.process_stats import peak_rss_mb
+from foldquad_core.scenario import Scenario, load_scenario
 from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 

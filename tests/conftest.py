@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import yaml
 
-from foldquad.airframe import Airframe, load_airframe
-from foldquad.config import CONFIGS_DIR
+from foldquad_core.airframe import Airframe, load_airframe
+from foldquad_core.config import CONFIGS_DIR
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
 #: The airframe file shipped with the repository (the SITL's "true" airframe).

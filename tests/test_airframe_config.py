@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import yaml
 
-from foldquad.airframe import GRAVITY_M_S2, airframe_from_section, load_airframe
+from foldquad_core.airframe import GRAVITY_M_S2, airframe_from_section, load_airframe
 from foldquad.airframe_fit import (
     airframe_to_yaml,
     fit_airframe,
@@ -17,8 +17,8 @@ from foldquad.airframe_fit import (
     relative_errors,
     table_formations,
 )
-from foldquad.config import ConfigError, load_yaml
-from foldquad.geometry import inertia_geometry_kgm2
+from foldquad_core.config import ConfigError, load_yaml
+from foldquad_core.geometry import inertia_geometry_kgm2
 
 PAPER_TABLE = {  # NOTES.md §1: the paper's CAD inertia table, kg·m²
     "X": (0.004233, 0.004380, 0.007834),

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model.attitude_identification import fit_first_order_step, simulate_first_order
+from firmware_model.control.attitude_identification import fit_first_order_step, simulate_first_order
 
 
 def euler_record(t, command_fn, tau, gain, delay, dt=1e-4):

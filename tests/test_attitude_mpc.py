@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model.attitude_mpc import (
+from firmware_model.control.attitude_mpc import (
     PAPER_FORMATION_INERTIAS_KGM2,
     STATE_NAMES,
     AttitudeMpc,
@@ -21,13 +21,13 @@ from firmware_model.attitude_mpc import (
     matrix_exponential,
     wrap_angle,
 )
-from firmware_model.qp_backends import (
+from firmware_model.control.qp_backends import (
     DaqpBackend,
     QpProblem,
     QpResult,
     exact_qp_solution,
 )
-from foldquad.config import ConfigError
+from foldquad_core.config import ConfigError
 
 FORMATIONS = tuple(PAPER_FORMATION_INERTIAS_KGM2)
 BACKENDS = ("daqp", "osqp")
@@ -516,7 +516,7 @@ def test_state_names_cover_the_state_vector():
 # Benchmark contract (the lead wires `foldquad bench mpc --json` to run_bench)
 # ---------------------------------------------------------------------------------------
 def test_bench_json_output_is_exactly_the_contract(capsys):
-    from foldquad.bench_mpc import run_bench
+    from foldquad.bench.mpc import run_bench
 
     result = run_bench(json_output=True, n_ticks=150, cvxpy_stride=25)
     printed = json.loads(capsys.readouterr().out)   # stdout is one JSON document, nothing else
@@ -538,9 +538,9 @@ def test_bench_json_output_is_exactly_the_contract(capsys):
 def test_bench_reports_a_missing_position_bench(monkeypatch, capsys):
     import sys
 
-    from foldquad.bench_mpc import _position_figures
+    from foldquad.bench.mpc import _position_figures
 
-    monkeypatch.setitem(sys.modules, "foldquad.bench_position", None)   # import fails
+    monkeypatch.setitem(sys.modules, "foldquad.bench.position", None)   # import fails
     figures, note = _position_figures()
     assert figures == {"p50_us": None, "p99_us": None} and "position bench missing" in note
 

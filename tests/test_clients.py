@@ -37,10 +37,10 @@ import pytest
 import yaml
 
 from foldquad import gcs
-from foldquad.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file
-from foldquad.process_supervisor import Supervisor, find_free_instance
-from foldquad.run_command import child_argv
-from firmware_model.geo import global_to_ne
+from foldquad.gcs.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file
+from foldquad.run.supervisor import Supervisor, find_free_instance
+from foldquad.run.orchestrator import child_argv
+from foldquad_core.geo import global_to_ne
 
 pytestmark = [pytest.mark.clients, pytest.mark.mavlink]
 

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
-from foldquad.airframe import load_airframe
-from foldquad.mission_files import load_mission_settings
+from foldquad_core.airframe import load_airframe
+from foldquad.gcs.mission_files import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
-from firmware_model.commander import (Commander, CommanderConfig, LandedState, MavResult, Mode,
+from firmware_model.mission.commander import (Commander, CommanderConfig, LandedState, MavResult, Mode,
                                       load_commander_config, mode_from_custom_mode, mode_from_px4)
-from firmware_model.flight_controller import ControllerTuning, FlightController
-from firmware_model.mission_executor import EventKind
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.mission.executor import EventKind
 
 
 class FakeClock:
@@ -256,7 +256,7 @@ def test_set_actuators_in_lpv_mode_moves_the_arms():
 
 
 def test_config_file_errors_name_the_key(tmp_path):
-    from foldquad.config import ConfigError
+    from foldquad_core.config import ConfigError
     p = tmp_path / "gcs.yaml"
     text = (load_commander_config.__globals__["GCS_CONFIG_FILE"]).read_text()
     p.write_text(text.replace("land_speed_m_s: 0.5", "land_speed_m_s: -1"))

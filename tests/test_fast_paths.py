@@ -39,7 +39,7 @@ def test_fused_rk4_is_bit_identical_to_the_reference():
 
 @pytest.fixture(scope="module")
 def airframe():
-    from foldquad.airframe import load_airframe
+    from foldquad_core.airframe import load_airframe
     return load_airframe()
 
 
@@ -50,7 +50,7 @@ def _angle_samples(airframe, n: int = 300) -> list[np.ndarray]:
 
 
 def test_scalar_geometry_snapshot_equals_the_numpy_one(airframe):
-    from foldquad.geometry import (GeometryConstants, formation_residuals_kgm2, geometry_snapshot,
+    from foldquad_core.geometry import (GeometryConstants, formation_residuals_kgm2, geometry_snapshot,
                                    geometry_snapshot_scalar)
     res = formation_residuals_kgm2(airframe)
     k = GeometryConstants.from_airframe(airframe, res)
@@ -69,7 +69,7 @@ def test_scalar_geometry_snapshot_equals_the_numpy_one(airframe):
 
 
 def test_closed_form_inverses_equal_numpy(airframe):
-    from foldquad.geometry import allocation_matrix, inertia_blended_kgm2
+    from foldquad_core.geometry import allocation_matrix, inertia_blended_kgm2
     from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
     for th in _angle_samples(airframe):
         m = allocation_matrix(th, airframe)
@@ -87,7 +87,7 @@ def test_closed_form_inverses_equal_numpy(airframe):
 
 
 def test_unsaturated_mixer_fast_path_equals_mix(airframe):
-    from foldquad.geometry import allocation_matrix
+    from foldquad_core.geometry import allocation_matrix
     from foldquad_sitl.mixer import mix, mix_unsaturated
     rng = np.random.default_rng(5)
     f_min, f_max = airframe.motor_thrust_min_n, airframe.motor_thrust_max_n
@@ -113,9 +113,9 @@ def test_unsaturated_mixer_fast_path_equals_mix(airframe):
 
 
 def _sitl_server(seed: int = 4):
-    from foldquad.airframe import load_airframe
-    from foldquad.run_command import SITL_CONFIG_FILE, load_link_config
-    from foldquad.scenario import load_scenario
+    from foldquad_core.airframe import load_airframe
+    from foldquad_core.hil.link_config import SITL_CONFIG_FILE, load_link_config
+    from foldquad_core.scenario import load_scenario
     from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
     import dataclasses
     link, root = load_link_config(SITL_CONFIG_FILE)
@@ -127,9 +127,9 @@ def _sitl_server(seed: int = 4):
 
 def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
     # GIVEN two SITL servers with the same seed (same noise streams), the plant moving
-    from foldquad import hil_codec as hc
-    from foldquad.mavlink_stream import MavlinkFramer
-    from foldquad.messages import ActuatorCommand
+    from foldquad_core.hil import codec as hc
+    from foldquad_core.hil.stream import MavlinkFramer
+    from foldquad_core.messages import ActuatorCommand
     fast, ref = _sitl_server(), _sitl_server()
     cmd = ActuatorCommand(0, np.array([0.01, -0.02, 0.005]), 12.0, np.array([0.2, 0.4, 0.6, 0.8]), True)
     fa, fb = MavlinkFramer(1, 25), MavlinkFramer(1, 25)

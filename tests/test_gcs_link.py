@@ -9,24 +9,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"   # before pymavlink.mavutil is imported (NOTES §3)
 
 import numpy as np
 import pytest
-from pymavlink import mavutil
+from foldquad_core.mavlink2 import mavutil
 
-from foldquad.airframe import load_airframe
-from foldquad.mission_files import load_mission_settings
+from foldquad_core.airframe import load_airframe
+from foldquad.gcs.mission_files import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
-from firmware_model.commander import Commander, load_commander_config
-from firmware_model.flight_controller import ControllerTuning, FlightController
+from firmware_model.mission.commander import Commander, load_commander_config
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.mavlink.gcs_link import (CAPABILITIES, GcsLink, UdpLinkConfig, load_gcs_link_config,
                                              statustext_chunks)
 from firmware_model.parameters import build_registry

@@ -11,7 +11,6 @@ tests check the printed words, the exit codes, and what arrived at the vehicle.
 from __future__ import annotations
 
 import math
-import os
 import socket
 import struct
 import subprocess
@@ -23,15 +22,14 @@ from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.dialects.v20 import common as m2  # noqa: E402
+from foldquad_core.mavlink2 import mavutil
+from foldquad_core.mavlink2 import mavlink2 as m2
 
 from foldquad import gcs  # noqa: E402
-from foldquad.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file  # noqa: E402
-from firmware_model.geo import global_to_ne  # noqa: E402
+from foldquad.gcs.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file  # noqa: E402
+from foldquad_core.geo import global_to_ne  # noqa: E402
 from firmware_model.mavlink.mission_protocol import MissionProtocol  # noqa: E402
-from firmware_model.mission_items import MavCmd, RawMissionItem  # noqa: E402
+from firmware_model.mission.items import MavCmd  # noqa: E402
 
 REPO = Path(__file__).resolve().parent.parent
 SETTINGS = load_mission_settings()
@@ -646,10 +644,10 @@ def test_tool_commands_on_the_real_vehicle(vehicle, capsys):
 def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_path):
     # WHEN the main job runs a mission scenario; THEN the mission went over MAVLink (gcs.log,
     # summary.ground_station) and the paper's square acceptance holds
-    from foldquad.closed_loop import check_acceptance
-    from foldquad.airframe import load_airframe
-    from foldquad.run_command import run_mavlink
-    from foldquad.scenario import load_scenario
+    from foldquad.sim.closed_loop import check_acceptance
+    from foldquad_core.airframe import load_airframe
+    from foldquad.run.orchestrator import run_mavlink
+    from foldquad_core.scenario import load_scenario
 
     res = run_mavlink("square_mission", tmp_path / "run")
     assert res.ok, (res.message, res.details)
@@ -672,7 +670,7 @@ def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_pa
 
 
 def test_formation_segments_are_cut_at_the_evaluation_window():
-    from foldquad.run_command import clip_formation_segments
+    from foldquad.run.orchestrator import clip_formation_segments
     segs = [{"name": "X", "t_start_s": 0.0, "t_end_s": 20.0}, {"name": "T", "t_start_s": 20.0, "t_end_s": 150.0},
             {"name": "X", "t_start_s": 140.0, "t_end_s": 150.0}]
     # GIVEN statistics that stop at the landing (70.5 s): T ends there, the later X is dropped

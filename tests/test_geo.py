@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from firmware_model.geo import (
+from foldquad_core.geo import (
     WGS84_ECCENTRICITY_SQ,
     WGS84_SEMI_MAJOR_AXIS_M,
     HomePosition,
@@ -82,7 +82,7 @@ def test_known_degree_lengths() -> None:
 
 
 @pytest.mark.parametrize("lat0, dist_m, tol_m", [
-    # tolerances: the documented table in firmware_model/geo.py, with ~10 % margin
+    # tolerances: the documented table in foldquad_core/geo.py, with ~10 % margin
     (0.0, 1000.0, 1e-5),
     (47.397742, 100.0, 0.0011),
     (47.397742, 1000.0, 0.105),

@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from foldquad.airframe import GRAVITY_M_S2, formation_angles
-from foldquad.geometry import (
+from foldquad_core.airframe import GRAVITY_M_S2, formation_angles
+from foldquad_core.geometry import (
     YAW_SIGNS,
     allocation_matrix,
     arm_directions,
@@ -256,7 +256,7 @@ def test_geometry_snapshot_equals_the_separate_functions(airframe, motor_height_
     # The plant's fused fast path must give the same numbers as the reference functions
     # (1e-15: the same arithmetic in another order) for random arm angles.
     import dataclasses as _dc
-    from foldquad.geometry import (allocation_matrix, cog_offset_m, formation_residuals_kgm2,
+    from foldquad_core.geometry import (allocation_matrix, cog_offset_m, formation_residuals_kgm2,
                                    geometry_snapshot, inertia_blended_kgm2)
     af = _dc.replace(airframe, motor_height_m=motor_height_m)
     rng = np.random.default_rng(3)

@@ -12,11 +12,11 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model import geo
-from foldquad import hil_codec as hc
-from foldquad.config import ConfigError, Section
-from foldquad.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
-from pymavlink.dialects.v20 import common as mavlink2
+from foldquad_core import geo
+from foldquad_core.hil import codec as hc
+from foldquad_core.config import ConfigError, Section
+from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
+from foldquad_core.mavlink2 import mavlink2
 
 # float32 has a 24-bit mantissa: relative rounding error ≤ 2^-24 ≈ 6e-8 per value;
 # a few operations (normalise, rotate, de-normalise) stay well below 1e-6.

@@ -9,11 +9,11 @@ import time
 import numpy as np
 import pytest
 
-from foldquad import hil_codec as hc
-from foldquad.mavlink_stream import (LinkClosedError, MavlinkFramer, MavlinkStream, accept,
+from foldquad_core.hil import codec as hc
+from foldquad_core.hil.stream import (LinkClosedError, MavlinkFramer, MavlinkStream, accept,
                                      connect_with_retry, hil_port, listen)
-from foldquad.messages import ActuatorCommand, ImuSample, StateEstimate
-from pymavlink.dialects.v20 import common as mavlink2
+from foldquad_core.messages import ActuatorCommand, ImuSample, StateEstimate
+from foldquad_core.mavlink2 import mavlink2
 
 SCALING = hc.HilLinkScaling((0.5, 0.5, 0.25), 24.0)
 HOME = hc.GeodeticHome(47.397742, 8.545594, 488.0)

@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model.commander import MavResult, Mode
-from firmware_model.mission_executor import EventKind, FlightTaskConfig, LandDetector
-from firmware_model.mission_items import MissionLimits, MissionState, RawMissionItem, validate_mission
-from foldquad.messages import StateEstimate
+from firmware_model.mission.commander import MavResult, Mode
+from firmware_model.mission.executor import EventKind, FlightTaskConfig, LandDetector
+from firmware_model.mission.items import MissionLimits, MissionState, RawMissionItem, validate_mission
+from foldquad_core.messages import StateEstimate
 
 from test_commander import Loop
 

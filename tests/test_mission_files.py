@@ -5,17 +5,15 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 from pathlib import Path
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
 from pymavlink import mavwp  # noqa: E402
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2
 
-from foldquad.config import ConfigError  # noqa: E402
-from foldquad.mission_files import (  # noqa: E402
+from foldquad_core.config import ConfigError  # noqa: E402
+from foldquad.gcs.mission_files import (  # noqa: E402
     MISSIONS_DIR,
     MissionFileError,
     example_missions,
@@ -27,9 +25,9 @@ from foldquad.mission_files import (  # noqa: E402
     read_mission_file,
     write_mission_file,
 )
-from firmware_model.geo import HomePosition  # noqa: E402
+from foldquad_core.geo import HomePosition  # noqa: E402
 from firmware_model.mavlink.mission_protocol import MissionProtocol  # noqa: E402
-from firmware_model.mission_items import (  # noqa: E402
+from firmware_model.mission.items import (  # noqa: E402
     ChangeFormation,
     ChangeSpeed,
     Land,
@@ -257,7 +255,7 @@ def test_example_files_are_current_and_agree(name: str) -> None:
     wpl = read_mission_file(MISSIONS_DIR / f"{name}.txt")
     plan = read_mission_file(MISSIONS_DIR / f"{name}.plan")
     generated = example_missions(HOME)[name]
-    assert same_items(wpl.items, generated), "regenerate with: python -m foldquad.mission_files"
+    assert same_items(wpl.items, generated), "regenerate with: python -m foldquad.gcs.mission_files"
     assert same_items(plan.items, generated)
     assert plan.planned_home == HOME
     assert isinstance(validate_mission(wpl.items, SETTINGS.limits, HOME), Mission)

@@ -4,17 +4,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 import subprocess
 import sys
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2
 
-from firmware_model.geo import HomePosition, global_to_ned, ned_to_global  # noqa: E402
-from firmware_model.mission_items import (  # noqa: E402
+from foldquad_core.geo import HomePosition, global_to_ned, ned_to_global  # noqa: E402
+from firmware_model.mission.items import (  # noqa: E402
     ChangeFormation,
     ChangeSpeed,
     Jump,
@@ -69,7 +67,7 @@ def test_enums_equal_pymavlink_constants(enum, prefix: str) -> None:
 
 
 def test_pure_modules_do_not_import_pymavlink() -> None:
-    code = ("import sys, firmware_model.mission_items, firmware_model.geo; "
+    code = ("import sys, firmware_model.mission.items, foldquad_core.geo; "
             "sys.exit(any(m.startswith('pymavlink') for m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 

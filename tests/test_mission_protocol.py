@@ -8,14 +8,12 @@ carry the right source/target ids.
 from __future__ import annotations
 
 import math
-import os
 
 import pytest
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2
 
-from firmware_model.geo import HomePosition, ned_to_global  # noqa: E402
+from foldquad_core.geo import HomePosition, ned_to_global  # noqa: E402
 from firmware_model.mavlink.mission_protocol import (  # noqa: E402
     TOTAL_NO_MISSION,
     MissionProtocol,
@@ -24,7 +22,7 @@ from firmware_model.mavlink.mission_protocol import (  # noqa: E402
     item_int_message,
     raw_item_from_message,
 )
-from firmware_model.mission_items import (  # noqa: E402
+from firmware_model.mission.items import (  # noqa: E402
     ChangeFormation,
     Mission,
     MissionLimits,

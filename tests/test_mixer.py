@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 from scipy.optimize import linprog  # osqp's dependency; an independent LP for the priority checks
 
-from foldquad.airframe import formation_angles
-from foldquad.geometry import allocation_matrix, hover_thrusts_n
-from foldquad.messages import ActuatorCommand
+from foldquad_core.airframe import formation_angles
+from foldquad_core.geometry import allocation_matrix, hover_thrusts_n
+from foldquad_core.messages import ActuatorCommand
 from foldquad_sitl.mixer import mix
 
 FORMATIONS = ("X", "H", "Y", "T")

@@ -153,14 +153,14 @@ def test_doc_lists_every_parameter():
 # --------------------------------------------------------------------------------------
 def _att_mpc(**changes):
     import dataclasses
-    from firmware_model.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2, AttitudeMpc, load_attitude_mpc_tuning
+    from firmware_model.control.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2, AttitudeMpc, load_attitude_mpc_tuning
     t = dataclasses.replace(load_attitude_mpc_tuning(), **changes)
     return AttitudeMpc(t, PAPER_FORMATION_INERTIAS_KGM2, inertia_fn=_blend_inertia)
 
 
 def _blend_inertia(arm_angles_rad):
     """Stand-in airframe: X at 45 deg, H at 0 deg, linear between (as test_attitude_mpc)."""
-    from firmware_model.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2
+    from firmware_model.control.attitude_mpc import PAPER_FORMATION_INERTIAS_KGM2
     s = float(np.mean(arm_angles_rad)) / (math.pi / 4)
     x, h = (np.asarray(PAPER_FORMATION_INERTIAS_KGM2[k]) for k in ("X", "H"))
     return h + s * (x - h)
@@ -237,7 +237,7 @@ def test_attitude_hand_over_in_lpv_mode_keeps_the_scheduled_model():
 
 def test_position_hand_over_carries_input_plan_prediction_counters():
     import dataclasses
-    from firmware_model.position_mpc import PositionMpc, load_position_mpc_tuning
+    from firmware_model.control.position_mpc import PositionMpc, load_position_mpc_tuning
     tuning = load_position_mpc_tuning()
     hz = tuning.horizon_steps
     refs = np.tile([1.0, 0.5, -2.0], (hz + 1, 1)), np.zeros((hz + 1, 3))

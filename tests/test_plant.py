@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp  # osqp's dependency; an independent ODE solver for lift-off
 
-from foldquad.airframe import GRAVITY_M_S2, formation_angles
-from foldquad.bench_plant import NumpyBody, numpy_rk4_step, run_bench
-from foldquad.geometry import hover_thrusts_n, inertia_blended_kgm2
-from foldquad.messages import ActuatorCommand
+from foldquad_core.airframe import GRAVITY_M_S2, formation_angles
+from foldquad.bench.plant import NumpyBody, numpy_rk4_step, run_bench
+from foldquad_core.geometry import hover_thrusts_n, inertia_blended_kgm2
+from foldquad_core.messages import ActuatorCommand
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.rigid_body import (
     RigidBodyParams,
@@ -318,7 +318,7 @@ def test_run_bench_reports_every_figure(airframe, capsys):
 def test_non_finite_command_is_rejected_and_previous_kept(make_sim):
     # GIVEN a hovering-armed simulator with a valid command applied
     import math as _m
-    from foldquad.messages import ActuatorCommand as _Cmd
+    from foldquad_core.messages import ActuatorCommand as _Cmd
     sim = make_sim("X", initial_position_ned_m=(0.0, 0.0, -2.0))
     good = _Cmd(0, np.zeros(3), sim.airframe.hover_thrust_n, np.full(4, _m.radians(45.0)), True)
     sim.apply(good)

@@ -18,12 +18,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from foldquad.closed_loop import COLUMNS
-from foldquad.config import ConfigError
+from foldquad.sim.closed_loop import COLUMNS
+from foldquad_core.config import ConfigError
 from foldquad.plots import (FIGURES, FormationBand, RunFileError, bands_from_column, load_run,
                             plot_run, robust_limits, yaw_for_display)
 
-#: The logger's column contract (foldquad/closed_loop.py), which the figures read.
+#: The logger's column contract (foldquad/sim/closed_loop.py), which the figures read.
 #: Arm angles (deg) and hover motor thrusts (N) per formation (NOTES.md table; T from the paper).
 FORMATIONS = {
     "X": ((45, 45, 45, 45), (2.45, 2.45, 2.45, 2.45)),

@@ -10,7 +10,7 @@ import osqp
 import pytest
 from scipy import sparse  # osqp's own dependency; used only to hand matrices to OSQP
 
-from firmware_model.position_mpc import (
+from firmware_model.control.position_mpc import (
     DaqpBackend,
     PositionMpc,
     PositionMpcTuning,
@@ -22,8 +22,8 @@ from firmware_model.position_mpc import (
     matrix_exponential,
     steady_state_references,
 )
-from foldquad.bench_position import PointMassParams, bench_position_mpc, simulate_point_mass
-from foldquad.config import ConfigError
+from foldquad.bench.position import PointMassParams, bench_position_mpc, simulate_point_mass
+from foldquad_core.config import ConfigError
 
 G = 9.81
 LIM = math.radians(12.0)

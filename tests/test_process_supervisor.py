@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from foldquad.process_supervisor import (Supervisor, TerminationRequested, find_free_instance,
+from foldquad.run.supervisor import (Supervisor, TerminationRequested, find_free_instance,
                                          port_is_free)
 
 PY = sys.executable
@@ -201,7 +201,7 @@ def test_stop_all_kills_the_whole_process_group(tmp_path):
 
 PARENT = """
     import sys, time
-    from foldquad.process_supervisor import Supervisor, TerminationRequested
+    from foldquad.run.supervisor import Supervisor, TerminationRequested
     run_dir = sys.argv[1]
     try:
         with Supervisor(run_dir) as sup:

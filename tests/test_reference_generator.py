@@ -7,14 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from firmware_model.reference_generator import (
+from firmware_model.control.reference_generator import (
     ReferenceGenerator,
     Waypoint,
     advance_profile,
     load_reference_generator_tuning,
     profile_preview,
 )
-from foldquad.config import ConfigError
+from foldquad_core.config import ConfigError
 
 TS = 0.1
 N = 20

@@ -1,11 +1,11 @@
-"""Second-order reference prefilter (firmware_model/reference_smoother.py)."""
+"""Second-order reference prefilter (firmware_model/control/reference_smoother.py)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from firmware_model.reference_smoother import ReferenceSmoother
+from firmware_model.control.reference_smoother import ReferenceSmoother
 
 TS = 0.1
 N = 20

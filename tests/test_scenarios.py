@@ -9,10 +9,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from foldquad.airframe import load_airframe
-from foldquad.closed_loop import check_acceptance, timed_run
-from foldquad.scenario import load_scenario
-from firmware_model.flight_controller import ControllerTuning
+from foldquad_core.airframe import load_airframe
+from foldquad.sim.closed_loop import check_acceptance, timed_run
+from foldquad_core.scenario import load_scenario
+from firmware_model.control.flight_controller import ControllerTuning
 
 pytestmark = pytest.mark.slow
 

@@ -14,17 +14,18 @@ import numpy as np
 import pytest
 import yaml
 
-from foldquad import hil_codec as hc
-from foldquad.airframe import load_airframe
-from foldquad.closed_loop import run_closed_loop
-from foldquad.config import CONFIGS_DIR
-from foldquad.mavlink_stream import MavlinkFramer, MavlinkStream, connect_with_retry, hil_port
-from foldquad.process_supervisor import find_free_instance
-from foldquad.run_command import load_link_config, run_mavlink
-from foldquad.scenario import load_scenario
+from foldquad_core.hil import codec as hc
+from foldquad_core.airframe import load_airframe
+from foldquad.sim.closed_loop import run_closed_loop
+from foldquad_core.config import CONFIGS_DIR
+from foldquad_core.hil.stream import MavlinkFramer, MavlinkStream, connect_with_retry, hil_port
+from foldquad.run.supervisor import find_free_instance
+from foldquad.run.orchestrator import run_mavlink
+from foldquad_core.hil.link_config import load_link_config
+from foldquad_core.scenario import load_scenario
 from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
-from foldquad.messages import ActuatorCommand, ImuSample
-from firmware_model.flight_controller import ControllerTuning
+from foldquad_core.messages import ActuatorCommand, ImuSample
+from firmware_model.control.flight_controller import ControllerTuning
 
 pytestmark = pytest.mark.mavlink
 mav = hc.mavlink2

@@ -3,7 +3,7 @@
 Runs the closed-loop attitude MPC on the nonlinear plant (hovering, motors and mixer in the
 loop, no noise), applies roll and pitch steps as the position MPC would (a new reference every
 0.1 s, held in between), records the response and fits d(angle)/dt = (K·cmd − angle)/tau with
-:func:`firmware_model.attitude_identification.fit_first_order_step` — per formation, then
+:func:`firmware_model.control.attitude_identification.fit_first_order_step` — per formation, then
 averaged. With ``--write`` the result goes into ``configs/tuning/position_mpc.yaml``.
 
     .venv/bin/python tools/identify_attitude.py [--step-deg 5] [--write]
@@ -19,13 +19,13 @@ import sys
 
 import numpy as np
 
-from foldquad.airframe import formation_angles, load_airframe
-from foldquad.attitude import quaternion_to_euler
-from foldquad.messages import ActuatorCommand
+from foldquad_core.airframe import formation_angles, load_airframe
+from foldquad_core.attitude import quaternion_to_euler
+from foldquad_core.messages import ActuatorCommand
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
-from firmware_model.attitude_identification import fit_first_order_step
-from firmware_model.attitude_mpc import AttitudeMpc
-from firmware_model.flight_controller import TUNING_FILE_POSITION, ControllerTuning, euler_rates
+from firmware_model.control.attitude_identification import fit_first_order_step
+from firmware_model.control.attitude_mpc import AttitudeMpc
+from firmware_model.control.flight_controller import TUNING_FILE_POSITION, ControllerTuning, euler_rates
 
 
 def step_response(formation: str, axis: int, step_rad: float, duration_s: float = 1.5):

@@ -1,7 +1,7 @@
 # Foldable quadrotor of the paper (Papadimitriou & Nikolakopoulos): 1 kg, 0.15 m arms.
 # Motor numbering as the paper: 1 front-right, 2 rear-right, 3 rear-left, 4 front-left.
 # Frame: body FRD with origin at the geometric centre; arm angle 0 deg = arm sideways,
-# 90 deg = arm along the body axis (see foldquad/geometry.py).
+# 90 deg = arm along the body axis (see foldquad_core/geometry.py).
 # The component masses, body half-dimensions and body inertia below are FITTED to the
 # paper's CAD inertia table with `foldquad airframe fit --fix mass_arm_kg=0.02` (arm tube +
 # servo horn held at 20 g; every table entry within 1 %, T hover 3.51/1.39 N). Refit with your own table.

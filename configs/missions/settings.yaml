@@ -1,4 +1,4 @@
-# Vehicle-side mission settings, read by foldquad.mission_files.load_mission_settings().
+# Vehicle-side mission settings, read by foldquad.gcs.mission_files.load_mission_settings().
 #
 # home: the NED origin of the controller and the planned home of the example missions
 # (square_4m.*, hover_formations.*). It is PX4 SITL's default home (Zurich), so

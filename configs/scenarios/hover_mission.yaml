@@ -2,7 +2,7 @@
 # INTERFACE: `foldquad run --scenario hover_mission` starts foldquad-sitl with this file
 # (plant, start position, state noise, duration) and foldquad-fc without a scenario, then
 # uploads `mission` over MAVLink, arms, sets AUTO.MISSION and follows it to the landing
-# (foldquad/run_command.py, ground_station_step). The mission (configs/missions/
+# (foldquad/run/orchestrator.py, ground_station_step). The mission (configs/missions/
 # hover_formations.plan): take off to 2 m, X, hold, then loiter 15 s / change formation
 # (H, Y, T), loiter 15 s, land.
 #
@@ -10,7 +10,7 @@
 # at --speed max the ground station's wall-clock latency before arming can cost ~10-25 s of
 # simulation, so the duration leaves that room after the ~80 s mission.
 # settle_time_s counts from the mission start (AUTO.MISSION accepted); the statistics end
-# where the final landing begins (foldquad/run_command.py docstring).
+# where the final landing begins (foldquad/run/orchestrator.py docstring).
 # `waypoints` and `formation_schedule` are the same flight for the in-process `foldquad
 # sim` (which does not use the mission); the MAVLink run ignores them.
 name: hover_mission

@@ -1,6 +1,6 @@
 # Switching attitude MPC — paper values (Sec. "Simulation Results": Np = 40, Nc = 12,
 # Ts = 0.01 s, Q, R, |du| <= 0.03, |u| <= 0.1). Read by
-# firmware_model.attitude_mpc.load_attitude_mpc_tuning (section `attitude_mpc`).
+# firmware_model.control.attitude_mpc.load_attitude_mpc_tuning (section `attitude_mpc`).
 # States [roll, pitch, yaw, roll/pitch/yaw Euler rates, torque x/y/z] (body FRD, ZYX Euler);
 # input: body torque demand. The input is read in N·m (not normalised): the limits
 # below are physical torques and R weighs (N·m)^2.

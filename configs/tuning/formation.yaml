@@ -1,4 +1,4 @@
-# Formation manager of the controller (firmware_model/flight_controller.py).
+# Formation manager of the controller (firmware_model/control/flight_controller.py).
 formation_manager:
   # Default duration of a formation change: the servo targets are ramped (ramp_profile) from the
   # current arm angles to the new formation's over this time (a MAVLink formation command's

@@ -1,7 +1,7 @@
 # Position (trajectory-tracking) MPC — paper values (Sec. "Trajectory Tracking Simulation")
 # on the linear model of Kamel et al. 2017 (ETH mav_control_rw). Read by
-# firmware_model.position_mpc.load_position_mpc_tuning (section `position_mpc`) and
-# firmware_model.reference_generator.load_reference_generator_tuning (section `reference_generator`).
+# firmware_model.control.position_mpc.load_position_mpc_tuning (section `position_mpc`) and
+# firmware_model.control.reference_generator.load_reference_generator_tuning (section `reference_generator`).
 # Frames: world NED, body FRD. The thrust channel of the QP is collective thrust per unit
 # mass (m/s^2), as in mav_control_rw, so its weights do not change with the vehicle mass.
 
@@ -40,7 +40,7 @@ reference_generator:
   # true: the reference stops at every waypoint before the next segment starts, so its
   # velocity is continuous through corners; false: advance once within the acceptance radius.
   stop_at_waypoints: true
-  # Second-order prefilter (1/omega, s) on the reference windows (firmware_model/reference_smoother.py):
+  # Second-order prefilter (1/omega, s) on the reference windows (firmware_model/control/reference_smoother.py):
   # the trapezoid's acceleration steps become ramps, so the position MPC does not answer them
   # with roll/pitch command steps. 0 = off. Square, 0 -> 0.5 s: |tau_x| max 0.085 -> 0.010 N m.
   smoothing_time_constant_s: 0.5

@@ -48,14 +48,14 @@ from typing import Any
 
 import numpy as np
 
-from foldquad.attitude import quaternion_to_euler
-from foldquad.config import load_yaml
-from firmware_model.commander import (GCS_CONFIG_FILE, CommandResult, Commander, MavResult, Mode,
+from foldquad_core.attitude import quaternion_to_euler
+from foldquad_core.config import load_yaml
+from firmware_model.mission.commander import (GCS_CONFIG_FILE, CommandResult, Commander, MavResult, Mode,
                                       FORCE_ARM_MAGIC)
-from firmware_model.geo import global_to_ne, ned_to_global
+from foldquad_core.geo import global_to_ne, ned_to_global
 from firmware_model.mavlink.mission_protocol import MissionProtocol, MissionProtocolConfig, mavlink2
-from firmware_model.mission_executor import Event, EventKind, Severity
-from firmware_model.mission_items import (DEFAULT_FORMATION_NAMES, GLOBAL_COORDINATE_FRAMES, MissionLimits,
+from firmware_model.mission.executor import Event, EventKind, Severity
+from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, GLOBAL_COORDINATE_FRAMES, MissionLimits,
                                           MissionState)
 from firmware_model.parameters import ParameterRegistry
 

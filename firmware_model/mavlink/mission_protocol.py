@@ -12,7 +12,7 @@ leaves a choice):
 
 * Upload: MISSION_COUNT → MISSION_REQUEST_INT(seq) for each item → MISSION_ITEM_INT
   (legacy MISSION_ITEM accepted too) → MISSION_ACK. Each item is validated on arrival
-  (:func:`~firmware_model.mission_items.validate_item`); the first bad one ends the
+  (:func:`~firmware_model.mission.items.validate_item`); the first bad one ends the
   transfer with its MAV_MISSION_RESULT. Only a complete, valid upload replaces the
   stored mission, in one assignment, then ``on_mission_accepted(mission)`` is called;
   a rejected, cancelled or abandoned upload leaves the previous mission untouched.
@@ -47,13 +47,12 @@ another system or component are ignored; component 0 (broadcast) and 190
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from firmware_model.geo import HomePosition
-from firmware_model.mission_items import (
+from foldquad_core.geo import HomePosition
+from firmware_model.mission.items import (
     DEFAULT_FORMATION_NAMES,
     GLOBAL_COORDINATE_FRAMES,
     LOCAL_COORDINATE_FRAMES,
@@ -68,9 +67,7 @@ from firmware_model.mission_items import (
     validate_mission,
 )
 
-# pymavlink reads MAVLINK20 at import time; set it before the first pymavlink import.
-os.environ["MAVLINK20"] = "1"
-from pymavlink.dialects.v20 import common as mavlink2  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2
 
 #: MISSION_CURRENT.total when the vehicle holds no mission (MAVLink: UINT16_MAX).
 TOTAL_NO_MISSION = 65535

@@ -1,0 +1,283 @@
+"""The controller core: position MPC (10 Hz) → switching attitude MPC (100 Hz) → command.
+
+Both the in-process closed loop (``foldquad sim``) and the MAVLink controller
+process run exactly this class, so their results can be compared tick for tick.
+It never reads the wall clock for control: its only clock is the ``time_us`` of
+the estimate it is given (in lockstep, HIL_SENSOR's simulation time).
+
+The formation manager commands the arm servos and switches the attitude-MPC
+model. In ``switching`` mode the model is swapped when the formation command is
+issued (the paper's switching signal t_f); in ``lpv`` mode the attitude MPC
+schedules its model on the measured arm angles every tick.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from foldquad_core.attitude import quaternion_to_euler
+from foldquad_core.airframe import Airframe, UnknownFormationError, formation_angles
+from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
+from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
+from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
+from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
+from firmware_model.control.reference_smoother import ReferenceSmoother
+from firmware_model.control.reference_generator import (ReferenceGenerator, ReferenceGeneratorTuning,
+                                                ReferenceWindow, Waypoint,
+                                                load_reference_generator_tuning)
+
+TUNING_FILE_ATTITUDE = CONFIGS_DIR / "tuning" / "attitude_mpc.yaml"
+TUNING_FILE_POSITION = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
+TUNING_FILE_FORMATION = CONFIGS_DIR / "tuning" / "formation.yaml"
+RAMP_PROFILES = ("smoothstep", "linear")
+
+
+def ramp_fraction(progress: float, profile: str) -> float:
+    """Fraction of a formation change done at ``progress`` ∈ [0, 1] of its duration.
+
+    ``linear``: constant servo speed. ``smoothstep``: 3p² − 2p³, zero speed at both ends,
+    so the hover-thrust redistribution between the motors starts and ends gradually
+    (the 25 ms motor lag then leaves a pitch-torque deficit that grows smoothly instead
+    of stepping in; square, Y → T: |τy| peak 0.032 → 0.018 N·m at 3 s).
+    """
+    p = min(1.0, max(0.0, progress))
+    return p * p * (3.0 - 2.0 * p) if profile == "smoothstep" else p
+
+
+@dataclass(frozen=True)
+class FormationManagerTuning:
+    """Formation changes: default ramp time of the servo targets and the arrival tolerance."""
+
+    transition_time_s: float = 3.0
+    arrival_tolerance_rad: float = math.radians(1.0)
+    ramp_profile: str = "smoothstep"
+
+
+def load_formation_tuning(path: str | Path = TUNING_FILE_FORMATION) -> FormationManagerTuning:
+    sec = load_yaml(path).section("formation_manager")
+    sec.check_known(("transition_time_s", "arrival_tolerance_deg", "ramp_profile"))
+    return FormationManagerTuning(
+        transition_time_s=sec.float("transition_time_s", 3.0, min=0.0, max=60.0),
+        arrival_tolerance_rad=math.radians(sec.float("arrival_tolerance_deg", 1.0, min=0.01, max=10.0)),
+        ramp_profile=sec.str("ramp_profile", "smoothstep", choices=RAMP_PROFILES))
+
+
+@dataclass(frozen=True)
+class ControllerTuning:
+    """Everything the controller is tuned with (loaded once, validated)."""
+
+    attitude: AttitudeMpcTuning
+    position: PositionMpcTuning
+    reference: ReferenceGeneratorTuning
+    formation: FormationManagerTuning = FormationManagerTuning()
+
+    @staticmethod
+    def load(attitude_path: str | Path = TUNING_FILE_ATTITUDE,
+             position_path: str | Path = TUNING_FILE_POSITION,
+             model_mode: str | None = None,
+             formation_path: str | Path = TUNING_FILE_FORMATION) -> "ControllerTuning":
+        att = load_attitude_mpc_tuning(attitude_path)
+        if model_mode is not None:
+            if model_mode not in ("switching", "lpv"):
+                raise ValueError(f"model_mode must be switching or lpv, got {model_mode!r}")
+            att = dataclasses.replace(att, model_mode=model_mode)
+        return ControllerTuning(att, load_position_mpc_tuning(position_path),
+                                load_reference_generator_tuning(position_path),
+                                load_formation_tuning(formation_path))
+
+
+@dataclass(frozen=True)
+class ControllerTelemetry:
+    """What the controller did on one tick (for logs, plots and the ground station)."""
+
+    time_us: int
+    reference_position_ned_m: np.ndarray
+    reference_velocity_ned_m_s: np.ndarray
+    reference_euler_rad: np.ndarray
+    thrust_cmd_n: float
+    torque_cmd_nm: np.ndarray
+    model: str
+    attitude_solve_us: float
+    position_solve_us: float   # NaN on ticks where the position MPC did not run
+    attitude_fallback: bool
+    position_fallback: bool
+    newly_reached: tuple[int, ...]
+
+
+def euler_rates(euler_rad: tuple[float, float, float], rates_frd: np.ndarray) -> np.ndarray:
+    """ZYX Euler-angle rates from body rates: η̇ = W(η)⁻¹·ω, rad/s, shape (3,)."""
+    phi, theta, _ = euler_rad
+    p, q, r = float(rates_frd[0]), float(rates_frd[1]), float(rates_frd[2])
+    sp, cp = math.sin(phi), math.cos(phi)
+    ct = math.cos(theta)
+    ct = ct if abs(ct) > 1e-6 else math.copysign(1e-6, ct)
+    tt = math.sin(theta) / ct
+    return np.array([p + sp * tt * q + cp * tt * r, cp * q - sp * r, (sp * q + cp * r) / ct])
+
+
+class FlightController:
+    """Cascaded MPC controller with a formation manager.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The *nominal* airframe (formations, mass, servo range, LPV inertia model).
+    tuning : ControllerTuning
+    control_rate_hz : int
+        Attitude-MPC tick (must match ``tuning.attitude.sample_time_s``).
+    initial_formation : str
+    """
+
+    def __init__(self, airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int = 100,
+                 initial_formation: str = "X") -> None:
+        self.airframe = airframe
+        self.tuning = tuning
+        ts_att = tuning.attitude.sample_time_s
+        if abs(ts_att * control_rate_hz - 1.0) > 1e-9:
+            raise ValueError(f"attitude_mpc.sample_time_s ({ts_att}) must be 1/control_rate_hz "
+                             f"(1/{control_rate_hz})")
+        ratio = tuning.position.sample_time_s * control_rate_hz
+        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+            raise ValueError(f"position_mpc.sample_time_s ({tuning.position.sample_time_s}) must be an "
+                             f"integer multiple of the control period (1/{control_rate_hz} s)")
+        self.position_ratio = int(round(ratio))
+        self.control_rate_hz = control_rate_hz
+        inertias = {f.name: f.inertia_table_kgm2 for f in airframe.formations}
+        att_tuning = dataclasses.replace(tuning.attitude, initial_formation=initial_formation)
+        geo = GeometryConstants.from_airframe(airframe)   # airframe-only numbers, once
+
+        def lpv_inertia(th: np.ndarray) -> np.ndarray:
+            inertia = geometry_snapshot_scalar(th.tolist(), geo)[2]
+            return np.array((inertia[0], inertia[4], inertia[8]))
+
+        self.attitude_mpc = AttitudeMpc(att_tuning, inertias, inertia_fn=lpv_inertia)
+        self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
+        self.reference = ReferenceGenerator.from_tuning(
+            tuning.reference, tuning.position.horizon_steps, tuning.position.sample_time_s)
+        self.smoother = ReferenceSmoother(tuning.reference.smoothing_time_constant_s,
+                                          tuning.position.sample_time_s)
+        self.formation = initial_formation
+        self.servo_targets_rad = formation_angles(airframe, initial_formation)
+        self.final_servo_targets_rad = self.servo_targets_rad.copy()
+        self._ramp: tuple | None = None
+        self.armed = False
+        self.tick = 0
+        self._att_ref = np.zeros(3)
+        self._thrust_n = 0.0
+        self._window: ReferenceWindow | None = None
+        self.last: ControllerTelemetry | None = None
+
+    # -- formation manager -------------------------------------------------------
+    @property
+    def model_mode(self) -> str:
+        return self.tuning.attitude.model_mode
+
+    def command_formation(self, name: str, transition_time_s: float | None = None) -> None:
+        """Move the arms to formation ``name`` and switch the model (switching mode).
+
+        The servo targets ramp linearly from the current targets to the formation's angles
+        over ``transition_time_s`` (None or 0: the configured default), starting at the
+        next tick.
+        """
+        angles = formation_angles(self.airframe, name)  # raises UnknownFormationError
+        duration = transition_time_s or self.tuning.formation.transition_time_s
+        if not (math.isfinite(duration) and duration >= 0.0):
+            raise ValueError(f"transition_time_s must be finite and >= 0, got {transition_time_s!r}")
+        self._ramp = (self.servo_targets_rad.copy(), angles, None, duration)
+        self.final_servo_targets_rad = angles
+        self.formation = name
+        if self.model_mode == "switching":
+            self.attitude_mpc.select_formation(name)
+
+    def _ramp_targets(self, t_s: float) -> None:
+        if self._ramp is None:
+            return
+        start, end, t0, duration = self._ramp
+        if t0 is None:
+            t0 = t_s
+            self._ramp = (start, end, t0, duration)
+        progress = 1.0 if duration <= 0.0 else min(1.0, (t_s - t0) / duration)
+        self.servo_targets_rad = start + ramp_fraction(progress, self.tuning.formation.ramp_profile) * (end - start)
+        if progress >= 1.0:
+            self._ramp = None
+
+    def command_arm_angles(self, angles_rad: np.ndarray) -> None:
+        """Command an arbitrary morphology (flown with the LPV model)."""
+        a = np.asarray(angles_rad, dtype=float)
+        if a.shape != (4,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"arm angles must be 4 finite values, got {angles_rad!r}")
+        lo, hi = self.airframe.servo_min_rad, self.airframe.servo_max_rad
+        if np.any(a < lo) or np.any(a > hi):
+            raise ValueError(f"arm angles {np.degrees(a).round(2).tolist()} deg outside the servo range "
+                             f"[{math.degrees(lo):.0f}, {math.degrees(hi):.0f}] deg")
+        self._ramp = (self.servo_targets_rad.copy(), a, None, self.tuning.formation.transition_time_s)
+        self.final_servo_targets_rad = a
+        self.formation = "custom"
+
+    def formation_reached(self, measured_arm_angles_rad: np.ndarray) -> bool:
+        """True once the ramp is over and every arm is within the arrival tolerance."""
+        tol = self.tuning.formation.arrival_tolerance_rad
+        return self._ramp is None and bool(
+            np.all(np.abs(np.asarray(measured_arm_angles_rad) - self.final_servo_targets_rad) <= tol))
+
+    # -- mission interface (used by the scenario runner and the mission logic) -----
+    def set_waypoints(self, waypoints: list[Waypoint]) -> None:
+        self.reference.set_waypoints(waypoints)
+
+    def hold_at(self, position_ned_m: np.ndarray | None) -> None:
+        self.reference.hold_at(position_ned_m)
+
+    # -- the tick ------------------------------------------------------------------
+    def step(self, estimate: StateEstimate, actuators: ActuatorStatus) -> ActuatorCommand:
+        """One 100 Hz tick: (every Nth tick) position MPC, then attitude MPC."""
+        t_s = estimate.time_us * 1e-6
+        self._ramp_targets(t_s)
+        q = estimate.quaternion_wxyz
+        eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        pos_us = math.nan
+        pos_fallback = False
+        newly: tuple[int, ...] = ()
+        if self.tick % self.position_ratio == 0:
+            win = self.reference.update(t_s, estimate.position_ned_m)
+            ref_p, ref_v = self.smoother.filter(win.positions_ned_m, win.velocities_ned_m_s)
+            win = dataclasses.replace(win, positions_ned_m=ref_p, velocities_ned_m_s=ref_v)
+            self._window = win
+            newly = tuple(win.newly_reached)
+            state8 = np.concatenate([estimate.position_ned_m, estimate.velocity_ned_m_s, eul[:2]])
+            out = self.position_mpc.step(state8, win.positions_ned_m, win.velocities_ned_m_s,
+                                         yaw_rad=eul[2], yaw_reference_rad=0.0)
+            self._att_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
+            self._thrust_n = float(out.thrust_n)
+            pos_us = out.solve_time_s * 1e6
+            pos_fallback = out.fallback
+        rates = euler_rates(eul, estimate.angular_velocity_frd_rad_s)
+        att = self.attitude_mpc.step(np.array(eul), rates, self._att_ref, actuators.arm_angles_rad)
+        self.tick += 1
+        win = self._window
+        self.last = ControllerTelemetry(
+            time_us=estimate.time_us,
+            reference_position_ned_m=win.positions_ned_m[0] if win is not None else np.full(3, math.nan),
+            reference_velocity_ned_m_s=win.velocities_ned_m_s[0] if win is not None else np.full(3, math.nan),
+            reference_euler_rad=self._att_ref,
+            thrust_cmd_n=self._thrust_n,
+            torque_cmd_nm=att.torque_nm,
+            model=self.attitude_mpc.formation if self.model_mode == "switching" else "LPV",
+            attitude_solve_us=att.solve_time_s * 1e6,
+            position_solve_us=pos_us,
+            attitude_fallback=att.fallback,
+            position_fallback=pos_fallback,
+            newly_reached=newly,
+        )
+        thrust = self._thrust_n if self.armed else 0.0
+        return ActuatorCommand(estimate.time_us, np.asarray(att.torque_nm, dtype=float), thrust,
+                               self.servo_targets_rad.copy(), self.armed)
+
+
+__all__ = ["ControllerTuning", "ControllerTelemetry", "FlightController", "UnknownFormationError",
+           "euler_rates"]

@@ -1,0 +1,865 @@
+"""The commander: flight modes, arming, take-off/land/RTL, missions, formation changes.
+
+It is the vehicle-side logic behind the ground-station interface and is pure: no
+sockets, no pymavlink. The MAVLink link (:mod:`firmware_model.mavlink.gcs_link`)
+decodes a command, calls one entry point here and sends back the
+:class:`CommandResult` it returns (a MAV_RESULT plus, for DENIED /
+TEMPORARILY_REJECTED / FAILED, the reason it sends as STATUSTEXT). Things that happen
+later (a formation change completing, a mission item reached, a failsafe) are queued
+as :class:`~firmware_model.mission.executor.Event` objects that the link drains.
+
+Wiring in the control loop (the same place as :class:`~foldquad.sim.closed_loop.ScenarioDriver`)::
+
+    commander.observe(estimate, actuators)   # latest SITL inputs
+    commander.before_tick(t_s)
+    command = controller.step(estimate, actuators)
+    commander.after_tick(t_s)
+
+Clocks: flight logic runs on the controller's simulation time ``t_s``. The offboard
+setpoint-stream timeout faces a companion computer on the other end of a socket and
+counts *wall* time (``wall_clock``, default ``time.monotonic``, injected for tests).
+
+Modes (PX4 custom modes, ``custom_mode = main << 16 | sub << 24``)
+------------------------------------------------------------------
+=================  ==========  ===================================================
+mode               main/sub    behaviour
+=================  ==========  ===================================================
+POSCTL             3 / 0       hold the current position (there is no RC input)
+AUTO.LOITER        4 / 3       hold (the default mode after boot, take-off, mission)
+AUTO.TAKEOFF       4 / 2       climb vertically to the take-off altitude, then hold
+AUTO.MISSION       4 / 4       run the uploaded mission from the current item
+AUTO.RTL           4 / 5       climb to the RTL altitude, fly above home, land
+AUTO.LAND          4 / 6       descend where the vehicle is, land, disarm
+OFFBOARD           6 / 0       follow SET_POSITION_TARGET_LOCAL_NED setpoints
+=================  ==========  ===================================================
+
+A mode can be selected while disarmed (TAKEOFF and MISSION then start when the vehicle
+is armed), as in PX4.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from enum import Enum, IntEnum
+from pathlib import Path
+
+import numpy as np
+
+from foldquad_core.airframe import formation_angles
+from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.messages import ActuatorStatus, StateEstimate
+from firmware_model.control.flight_controller import FlightController
+from foldquad_core.geo import HomePosition
+from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
+                                             LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
+                                             TaskStatus, arm_targets_from_normalised, statustext)
+from firmware_model.mission.items import DEFAULT_FORMATION_NAMES, Mission, MissionState, Takeoff
+from firmware_model.control.reference_generator import Waypoint as RefWaypoint
+
+GCS_CONFIG_FILE = CONFIGS_DIR / "gcs.yaml"
+
+#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming.
+FORCE_ARM_MAGIC = 21196.0
+#: MAV_CMD values of the long-running commands the commander reports on.
+CMD_FORMATION_CHANGE = 31010
+CMD_DO_SET_ACTUATOR = 187
+
+
+class MavResult(IntEnum):
+    """MAV_RESULT of a COMMAND_ACK."""
+
+    ACCEPTED = 0
+    TEMPORARILY_REJECTED = 1
+    DENIED = 2
+    UNSUPPORTED = 3
+    FAILED = 4
+    IN_PROGRESS = 5
+
+
+class LandedState(IntEnum):
+    """MAV_LANDED_STATE of EXTENDED_SYS_STATE."""
+
+    UNDEFINED = 0
+    ON_GROUND = 1
+    IN_AIR = 2
+    TAKEOFF = 3
+    LANDING = 4
+
+
+class Mode(Enum):
+    """Flight modes, valued by their PX4 (main, sub) mode numbers."""
+
+    POSCTL = (3, 0)
+    LOITER = (4, 3)
+    TAKEOFF = (4, 2)
+    MISSION = (4, 4)
+    RTL = (4, 5)
+    LAND = (4, 6)
+    OFFBOARD = (6, 0)
+
+    @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT ``custom_mode``: main << 16 | sub << 24."""
+        main, sub = self.value
+        return (main << 16) | (sub << 24)
+
+    @property
+    def label(self) -> str:
+        return {"LOITER": "AUTO.LOITER", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
+                "RTL": "AUTO.RTL", "LAND": "AUTO.LAND"}.get(self.name, self.name)
+
+
+def mode_from_px4(main_mode: int, sub_mode: int = 0) -> Mode | None:
+    """The mode for PX4 main/sub mode numbers (DO_SET_MODE param2/param3), or None."""
+    for m in Mode:
+        main, sub = m.value
+        if main == main_mode and (sub == sub_mode or (main != 4 and sub_mode == 0)):
+            return m
+    return None
+
+
+def mode_from_custom_mode(custom_mode: int) -> Mode | None:
+    """The mode of a HEARTBEAT ``custom_mode`` value, or None."""
+    return mode_from_px4((int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF)
+
+
+@dataclass(frozen=True)
+class CommandResult:
+    """Answer of a command entry point.
+
+    Attributes
+    ----------
+    result : MavResult
+    reason : str
+        Why (for DENIED, TEMPORARILY_REJECTED, FAILED, UNSUPPORTED); "" otherwise.
+    """
+
+    result: MavResult
+    reason: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.result in (MavResult.ACCEPTED, MavResult.IN_PROGRESS)
+
+
+ACCEPTED = CommandResult(MavResult.ACCEPTED)
+
+
+def _denied(reason: str) -> CommandResult:
+    return CommandResult(MavResult.DENIED, reason)
+
+
+def _busy(reason: str) -> CommandResult:
+    return CommandResult(MavResult.TEMPORARILY_REJECTED, reason)
+
+
+# --------------------------------------------------------------------------------------
+# Configuration
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CommanderConfig:
+    """Commander settings (``configs/gcs.yaml``: sections ``commander`` and ``failsafe``).
+
+    Attributes
+    ----------
+    tasks : FlightTaskConfig
+        How take-off, landing, RTL and formation changes fly.
+    takeoff_altitude_m : float
+        Take-off altitude above home when the command gives none (NaN), m.
+    max_altitude_m : float
+        Highest altitude a command may ask for, m above home.
+    max_speed_m_s : float
+        Largest speed DO_CHANGE_SPEED / DO_REPOSITION may set, m/s.
+    max_transition_time_s : float
+        Largest formation-change time limit a command may ask for, s.
+    offboard_loss_timeout_s : float
+        OFFBOARD without a setpoint for this long (wall time) falls back to hold, s.
+    datalink_loss_action : str
+        What to do when the ground station's heartbeat stops: ``none`` (PX4's default:
+        carry on), ``hold``, ``rtl`` or ``land``.
+    """
+
+    tasks: FlightTaskConfig = field(default_factory=FlightTaskConfig)
+    takeoff_altitude_m: float = 2.0
+    max_altitude_m: float = 50.0
+    max_speed_m_s: float = 5.0
+    max_transition_time_s: float = 30.0
+    offboard_loss_timeout_s: float = 1.0
+    datalink_loss_action: str = "none"
+
+    def __post_init__(self) -> None:
+        for name in ("takeoff_altitude_m", "max_altitude_m", "max_speed_m_s", "max_transition_time_s",
+                     "offboard_loss_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"CommanderConfig.{name} must be a finite number > 0 (got {v!r})")
+        if self.takeoff_altitude_m > self.max_altitude_m:
+            raise ValueError(f"CommanderConfig.takeoff_altitude_m ({self.takeoff_altitude_m}) exceeds "
+                             f"max_altitude_m ({self.max_altitude_m})")
+        if self.datalink_loss_action not in ("none", "hold", "rtl", "land"):
+            raise ValueError(f"CommanderConfig.datalink_loss_action must be none, hold, rtl or land "
+                             f"(got {self.datalink_loss_action!r})")
+
+
+def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig:
+    """Read the ``commander`` and ``failsafe`` sections of ``configs/gcs.yaml``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, key and bad value.
+    """
+    root = load_yaml(path)
+    c = root.section("commander")
+    keys_tasks = ("default_acceptance_radius_m", "takeoff_speed_m_s", "land_speed_m_s",
+                  "land_target_below_ground_m", "rtl_altitude_m", "landed_altitude_m", "landed_speed_m_s",
+                  "landed_time_s", "formation_margin_s")
+    c.check_known(keys_tasks + ("takeoff_altitude_m", "max_altitude_m", "max_speed_m_s",
+                                "max_transition_time_s"))
+    d = FlightTaskConfig()
+    pos = {k: c.float(k, getattr(d, k), min=0.0, min_exclusive=True, max=1000.0)
+           for k in keys_tasks if k not in ("land_target_below_ground_m", "formation_margin_s")}
+    pos["land_target_below_ground_m"] = c.float("land_target_below_ground_m", d.land_target_below_ground_m,
+                                                min=0.0, max=5.0)
+    pos["formation_margin_s"] = c.float("formation_margin_s", d.formation_margin_s, min=0.0, max=60.0)
+    tasks = FlightTaskConfig(**pos)
+    dc = CommanderConfig()
+    max_alt = c.float("max_altitude_m", dc.max_altitude_m, min=0.0, min_exclusive=True, max=10000.0)
+    takeoff = c.float("takeoff_altitude_m", dc.takeoff_altitude_m, min=0.0, min_exclusive=True)
+    if takeoff > max_alt:
+        raise c.error("takeoff_altitude_m", takeoff, f"must not exceed max_altitude_m ({max_alt})")
+    f = root.section("failsafe")
+    f.check_known(("offboard_loss_timeout_s", "datalink_loss_timeout_s", "datalink_loss_action"))
+    f.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0)  # the link's
+    return CommanderConfig(
+        tasks=tasks, takeoff_altitude_m=takeoff, max_altitude_m=max_alt,
+        max_speed_m_s=c.float("max_speed_m_s", dc.max_speed_m_s, min=0.0, min_exclusive=True, max=50.0),
+        max_transition_time_s=c.float("max_transition_time_s", dc.max_transition_time_s, min=0.0,
+                                      min_exclusive=True, max=600.0),
+        offboard_loss_timeout_s=f.float("offboard_loss_timeout_s", dc.offboard_loss_timeout_s, min=0.0,
+                                        min_exclusive=True, max=60.0),
+        datalink_loss_action=f.str("datalink_loss_action", dc.datalink_loss_action,
+                                   choices=("none", "hold", "rtl", "land")))
+
+
+def _finite(v: float | None) -> bool:
+    return v is not None and isinstance(v, (int, float)) and math.isfinite(v)
+
+
+# --------------------------------------------------------------------------------------
+# The commander
+# --------------------------------------------------------------------------------------
+class Commander:
+    """Modes, arming and command handling around a :class:`FlightController`.
+
+    Parameters
+    ----------
+    controller : FlightController
+    home : HomePosition
+        NED origin (reported as HOME_POSITION; RTL returns above it).
+    config : CommanderConfig
+    formation_names : sequence of str
+        The formation list in the index order of the formation command (param1).
+    wall_clock : callable
+        Wall-clock seconds for the offboard stream timeout (default ``time.monotonic``).
+    """
+
+    def __init__(self, controller: FlightController, home: HomePosition,
+                 config: CommanderConfig = CommanderConfig(),
+                 formation_names: Sequence[str] = DEFAULT_FORMATION_NAMES,
+                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+        self.ctrl = controller
+        self.home = home
+        self.config = config
+        self.formation_names = tuple(formation_names)
+        self._wall = wall_clock
+        self.detector = LandDetector(config.tasks)
+        self.executor = MissionExecutor(controller, config.tasks, self.detector,
+                                        controller.tuning.reference.cruise_speed_m_s)
+        self.mode = Mode.LOITER
+        self.estimate: StateEstimate | None = None
+        self.actuators: ActuatorStatus | None = None
+        self.t_s = 0.0
+        self._task: GotoTask | LandTask | RtlTask | None = None
+        self._task_is_takeoff = False
+        self._takeoff_down_m = -config.takeoff_altitude_m
+        self._formation: FormationTask | None = None
+        self._formation_command = CMD_FORMATION_CHANGE
+        self._formation_progress = -1
+        self._events: deque[Event] = deque(maxlen=256)
+        self._of_wall_s: float | None = None
+        self._of_position: np.ndarray | None = None
+        self._of_velocity: np.ndarray | None = None
+        self._of_applied: tuple | None = None
+        self.datalink_lost = False
+        self.segments: list[dict] = [{"name": controller.formation, "t_start_s": 0.0}]
+        self.counters = {"commands_accepted": 0, "commands_rejected": 0, "failsafes": 0,
+                         "offboard_setpoints": 0, "events_dropped": 0}
+
+    # -- wiring ----------------------------------------------------------------------
+    def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None) -> None:
+        """Give the commander the latest state estimate and actuator status."""
+        self.estimate = estimate
+        self.actuators = actuators
+
+    def before_tick(self, t_s: float) -> None:
+        """Before ``FlightController.step``: failsafes that run on wall time."""
+        self.t_s = t_s
+        if self.mode is Mode.OFFBOARD and self._offboard_stale():
+            self.counters["failsafes"] += 1
+            self._emit(statustext(f"offboard setpoints lost for {self.config.offboard_loss_timeout_s:.1f} s: "
+                                  f"holding position", Severity.WARNING))
+            self._enter_hold()
+
+    def after_tick(self, t_s: float) -> None:
+        """After ``FlightController.step``: land detector, mode tasks, mission, formation change."""
+        self.t_s = t_s
+        est, act = self.estimate, self.actuators
+        if est is None or act is None:
+            return
+        self.detector.update(t_s, est)
+        if self.ctrl.formation != self.segments[-1]["name"]:
+            self.segments[-1]["t_end_s"] = t_s
+            self.segments.append({"name": self.ctrl.formation, "t_start_s": t_s})
+        if self._task is not None and self.ctrl.armed:
+            st = self._task.update(t_s, est, act)
+            if st is TaskStatus.DONE:
+                self._task_done()
+        if self.mode is Mode.MISSION and self.ctrl.armed:
+            for ev in self.executor.update(t_s, est, act):
+                self._emit(ev)
+                if ev.kind is EventKind.MISSION_FINISHED:
+                    self._mission_over(landed=not self.ctrl.armed)
+                elif ev.kind is EventKind.MISSION_FAILED:
+                    self._mission_over(landed=not self.ctrl.armed)
+        elif self.mode is Mode.MISSION and not self.ctrl.armed and self.executor.active:
+            # disarmed by a mission landing
+            self.executor.pause()
+        if self._formation is not None:
+            self._update_formation(t_s, est, act)
+
+    def finish(self, t_s: float) -> list[dict]:
+        """Close the formation segments (same contract as ``ScenarioDriver.finish``)."""
+        self.segments[-1]["t_end_s"] = t_s
+        return self.segments
+
+    @property
+    def reached(self) -> set[int]:
+        """Mission items reached so far (ScenarioDriver has the same attribute)."""
+        return set(self.executor.reached_log)
+
+    def drain_events(self) -> list[Event]:
+        """Events since the last call (oldest first)."""
+        out = list(self._events)
+        self._events.clear()
+        return out
+
+    def _emit(self, ev: Event) -> None:
+        if len(self._events) == self._events.maxlen:
+            self.counters["events_dropped"] += 1
+        self._events.append(ev)
+
+    # -- telemetry -------------------------------------------------------------------
+    @property
+    def armed(self) -> bool:
+        return bool(self.ctrl.armed)
+
+    @property
+    def custom_mode(self) -> int:
+        return self.mode.custom_mode
+
+    @property
+    def landed_state(self) -> LandedState:
+        """MAV_LANDED_STATE from the land detector and the running task."""
+        if self.estimate is None:
+            return LandedState.UNDEFINED
+        landing = isinstance(self._active_task(), LandTask) or (
+            isinstance(self._active_task(), RtlTask) and self._active_task().landing)
+        if self.armed and landing and not self.detector.landed:
+            return LandedState.LANDING
+        if self.armed and self._takeoff_running():
+            return LandedState.TAKEOFF
+        return LandedState.ON_GROUND if self.detector.landed else LandedState.IN_AIR
+
+    @property
+    def mission_seq(self) -> int:
+        return self.executor.current_seq
+
+    @property
+    def mission_state(self) -> MissionState:
+        return self.executor.state
+
+    @property
+    def formation(self) -> str:
+        """Commanded formation name (``"custom"`` after DO_SET_ACTUATOR)."""
+        return self.ctrl.formation
+
+    @property
+    def arm_angles_rad(self) -> np.ndarray:
+        if self.actuators is None:
+            return np.asarray(self.ctrl.servo_targets_rad, dtype=float)
+        return np.asarray(self.actuators.arm_angles_rad, dtype=float)
+
+    @property
+    def motor_thrusts_n(self) -> np.ndarray:
+        if self.actuators is None:
+            return np.zeros(4)
+        return np.asarray(self.actuators.motor_thrust_n, dtype=float)
+
+    @property
+    def formation_change_running(self) -> bool:
+        return self._formation is not None or self.executor.formation_busy
+
+    def prearm_check(self) -> tuple[bool, str]:
+        """(ok, reason of the first failing check)."""
+        est, act = self.estimate, self.actuators
+        if est is None or act is None:
+            return False, "no state estimate yet"
+        fields = (est.position_ned_m, est.velocity_ned_m_s, est.quaternion_wxyz, est.angular_velocity_frd_rad_s)
+        if not all(np.all(np.isfinite(np.asarray(f, dtype=float))) for f in fields):
+            return False, "state estimate is not finite"
+        if not self.detector.landed:
+            return False, "vehicle is not on the ground"
+        if self.formation_change_running or not self.ctrl.formation_reached(act.arm_angles_rad):
+            return False, "arms are not at a formation (servos moving)"
+        return True, ""
+
+    # -- arming ------------------------------------------------------------------------
+    def arm(self, arm: bool, force: bool = False) -> CommandResult:
+        """MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1 arm / 0 disarm, param2 = 21196 force)."""
+        if arm:
+            if self.armed:
+                if self.detector.landed:
+                    return self._ok()
+                return self._reject(_denied("already armed and flying"))
+            if self.mode in (Mode.LAND, Mode.RTL) and not force:
+                return self._reject(_denied(f"arming is not allowed in {self.mode.label}"))
+            if self.mode is Mode.MISSION and (self.executor.mission is None
+                                              or self.executor.mission.count == 0):
+                return self._reject(_denied("AUTO.MISSION selected but no mission is uploaded"))
+            if self.mode is Mode.OFFBOARD and self._offboard_stale():
+                return self._reject(_denied("OFFBOARD selected but no setpoint stream"))
+            if not force:
+                ok, why = self.prearm_check()
+                if not ok:
+                    return self._reject(_denied(f"pre-arm check failed: {why}"))
+            self.ctrl.armed = True
+            self._emit(statustext("armed" + (" (forced)" if force else "")))
+            self._start_mode_after_arming()
+            return self._ok()
+        if not self.armed:
+            return self._ok()
+        if not self.detector.landed and not force:
+            return self._reject(_denied("in flight: land first (or force with param2 = 21196)"))
+        self._disarm("disarmed" + (" (forced)" if force else ""))
+        return self._ok()
+
+    def _disarm(self, text: str) -> None:
+        self.ctrl.armed = False
+        self._task = None
+        self.executor.pause()
+        self._emit(statustext(text))
+
+    def _start_mode_after_arming(self) -> None:
+        if self.mode is Mode.TAKEOFF:
+            self._start_takeoff()
+        elif self.mode is Mode.MISSION:
+            self.executor.start(None)
+            self._emit(statustext(f"mission started at item {self.executor.current_seq}"))
+        elif self.mode is Mode.OFFBOARD:
+            self._of_applied = None
+            self._apply_offboard()
+        else:
+            self._hold_here()
+
+    # -- modes ---------------------------------------------------------------------------
+    def set_mode(self, mode: Mode) -> CommandResult:
+        """Switch flight mode (DO_SET_MODE, or the mode part of another command)."""
+        if mode is Mode.MISSION and (self.executor.mission is None or self.executor.mission.count == 0):
+            return self._reject(_denied("no mission uploaded"))
+        if mode is Mode.OFFBOARD and self._offboard_stale():
+            return self._reject(_denied("no offboard setpoint stream (send SET_POSITION_TARGET_LOCAL_NED first)"))
+        if mode is Mode.RTL and self.armed and self.detector.landed:
+            return self._reject(_denied("RTL: already on the ground"))
+        if mode is self.mode and mode is not Mode.TAKEOFF:
+            return self._ok()
+        prev = self.mode
+        if prev is Mode.MISSION:
+            self.executor.pause()
+        self._task = None
+        self.mode = mode
+        self._emit(statustext(f"mode {mode.label}"))
+        if not self.armed:
+            return self._ok()
+        if mode in (Mode.LOITER, Mode.POSCTL):
+            self._hold_here()
+        elif mode is Mode.TAKEOFF:
+            self._start_takeoff()
+        elif mode is Mode.LAND:
+            if not self.detector.landed:
+                self._task = LandTask(self.ctrl, self.config.tasks, self.detector, self._estimate_or_home())
+        elif mode is Mode.RTL:
+            self._task = RtlTask(self.ctrl, self.config.tasks, self.detector, self._estimate_or_home())
+        elif mode is Mode.MISSION:
+            self.executor.start(None)
+            self._emit(statustext(f"mission started at item {self.executor.current_seq}"))
+        elif mode is Mode.OFFBOARD:
+            self._of_applied = None
+            self._apply_offboard()
+        return self._ok()
+
+    def set_px4_mode(self, base_mode: float, main_mode: float, sub_mode: float) -> CommandResult:
+        """MAV_CMD_DO_SET_MODE: param1 base mode (custom bit 1 required), param2 main, param3 sub."""
+        if not all(_finite(v) for v in (base_mode, main_mode)):
+            return self._reject(_denied("DO_SET_MODE: base and main mode must be finite"))
+        sub = 0.0 if not _finite(sub_mode) else sub_mode
+        if not int(base_mode) & 1:
+            return self._reject(_denied("DO_SET_MODE: only PX4 custom modes are supported "
+                                        "(base_mode bit MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)"))
+        mode = mode_from_px4(int(main_mode), int(sub))
+        if mode is None:
+            return self._reject(_denied(f"mode main {int(main_mode)} sub {int(sub)} is not supported "
+                                        "(POSCTL, AUTO.LOITER/TAKEOFF/MISSION/RTL/LAND, OFFBOARD)"))
+        return self.set_mode(mode)
+
+    def hold(self) -> CommandResult:
+        return self.set_mode(Mode.LOITER)
+
+    def takeoff(self, altitude_above_home_m: float | None = None) -> CommandResult:
+        """MAV_CMD_NAV_TAKEOFF: climb to ``altitude_above_home_m`` (None: the configured one)."""
+        alt = self.config.takeoff_altitude_m if altitude_above_home_m is None else altitude_above_home_m
+        if not _finite(alt) or not 0.0 < alt <= self.config.max_altitude_m:
+            return self._reject(_denied(f"take-off altitude {alt!r} m must be in (0, "
+                                        f"{self.config.max_altitude_m}] m above home"))
+        self._takeoff_down_m = -float(alt)
+        return self.set_mode(Mode.TAKEOFF)
+
+    def land(self) -> CommandResult:
+        return self.set_mode(Mode.LAND)
+
+    def return_to_launch(self) -> CommandResult:
+        return self.set_mode(Mode.RTL)
+
+    def _start_takeoff(self) -> None:
+        est = self._estimate_or_home()
+        p = np.asarray(est.position_ned_m, dtype=float)
+        down = min(self._takeoff_down_m, float(p[2]))   # never a "take-off" downwards
+        self.detector.reset_airborne()
+        self._task = GotoTask(self.ctrl, (float(p[0]), float(p[1]), down),
+                              acceptance_radius_m=self.config.tasks.default_acceptance_radius_m,
+                              speed_m_s=self.config.tasks.takeoff_speed_m_s)
+        self._task_is_takeoff = True
+
+    def _task_done(self) -> None:
+        task = self._task
+        self._task = None
+        if isinstance(task, (LandTask, RtlTask)):
+            self._emit(statustext("landed, disarmed"))
+            self.mode = Mode.LOITER
+            self._hold_here()
+        elif self._task_is_takeoff:
+            self._emit(statustext("take-off complete: holding"))
+            self.mode = Mode.LOITER
+        self._task_is_takeoff = False
+
+    def _takeoff_running(self) -> bool:
+        if self._task is not None and self._task_is_takeoff:
+            return True
+        m = self.executor.mission
+        return (self.mode is Mode.MISSION and self.executor.active and self.executor.task is not None
+                and m is not None and self.executor.current_seq < m.count
+                and isinstance(m.items[self.executor.current_seq], Takeoff))
+
+    def _active_task(self):
+        if self._task is not None:
+            return self._task
+        if self.mode is Mode.MISSION and self.executor.active:
+            return self.executor.task
+        return None
+
+    def _mission_over(self, landed: bool) -> None:
+        self.mode = Mode.LOITER
+        self._emit(statustext("mode AUTO.LOITER"))
+        self._hold_here()
+
+    def _estimate_or_home(self) -> StateEstimate:
+        if self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+            return self.estimate
+        z = np.zeros(3)
+        return StateEstimate(0, z, z, np.array([1.0, 0.0, 0.0, 0.0]), z)
+
+    def _hold_here(self) -> None:
+        """Hold: brake to a stop in the air; on the ground keep the thrust below the weight."""
+        if self.detector.landed and self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+            p = self.estimate.position_ned_m
+            self.ctrl.hold_at(np.array([p[0], p[1], self.config.tasks.land_target_below_ground_m]))
+        else:
+            self.ctrl.hold_at(None)
+
+    def _enter_hold(self) -> None:
+        if self.mode is Mode.MISSION:
+            self.executor.pause()
+        self._task = None
+        self.mode = Mode.LOITER
+        if self.armed:
+            self._hold_here()
+
+    # -- missions ------------------------------------------------------------------------
+    def set_mission(self, mission: Mission) -> None:
+        """A new mission was accepted (MissionProtocol ``on_mission_accepted``)."""
+        running = self.mode is Mode.MISSION and self.executor.active
+        self.executor.load(mission)
+        if running:
+            self._emit(statustext("mission replaced while flying it: holding", Severity.WARNING))
+            self._enter_hold()
+
+    def set_mission_current(self, seq: int) -> CommandResult:
+        """MISSION_SET_CURRENT / DO_SET_MISSION_CURRENT (MissionProtocol ``on_current_changed``)."""
+        try:
+            self.executor.set_current(int(seq))
+        except ValueError as exc:
+            return self._reject(_denied(str(exc)))
+        return self._ok()
+
+    def start_mission(self, first_seq: float | None = None) -> CommandResult:
+        """MAV_CMD_MISSION_START (param1 first item; 0/NaN = the current item)."""
+        m = self.executor.mission
+        if m is None or m.count == 0:
+            return self._reject(_denied("no mission uploaded"))
+        if _finite(first_seq) and first_seq != 0:
+            if first_seq != int(first_seq) or not 0 <= first_seq < m.count:
+                return self._reject(_denied(f"first item {first_seq!r} is not in the mission (0..{m.count - 1})"))
+            self.executor.set_current(int(first_seq))
+        elif _finite(first_seq) and first_seq == 0 and self.executor.state is not MissionState.PAUSED:
+            self.executor.set_current(0)
+        if self.mode is Mode.MISSION and self.armed:
+            self.executor.start(None)
+            self._emit(statustext(f"mission started at item {self.executor.current_seq}"))
+            return self._ok()
+        return self.set_mode(Mode.MISSION)
+
+    # -- navigation ----------------------------------------------------------------------
+    def reposition(self, north_m: float, east_m: float, down_m: float,
+                   speed_m_s: float | None = None) -> CommandResult:
+        """MAV_CMD_DO_REPOSITION: fly to a point and hold there (NaN coordinate = keep)."""
+        if not self.armed or self.detector.landed:
+            return self._reject(_denied("reposition: the vehicle is not flying"))
+        p = self._estimate_or_home().position_ned_m
+        target = np.array([v if _finite(v) else float(p[i]) for i, v in enumerate((north_m, east_m, down_m))])
+        if -target[2] > self.config.max_altitude_m or -target[2] <= 0.0:
+            return self._reject(_denied(f"reposition altitude {-target[2]:.2f} m must be in (0, "
+                                        f"{self.config.max_altitude_m}] m above home"))
+        if _finite(speed_m_s) and speed_m_s > 0:
+            if speed_m_s > self.config.max_speed_m_s:
+                return self._reject(_denied(f"speed {speed_m_s} m/s exceeds {self.config.max_speed_m_s} m/s"))
+            self.ctrl.reference.set_cruise_speed(float(speed_m_s))
+        if self.mode is Mode.MISSION:
+            self.executor.pause()
+        self._task = None
+        if self.mode is not Mode.LOITER:
+            self.mode = Mode.LOITER
+            self._emit(statustext("mode AUTO.LOITER"))
+        self.ctrl.hold_at(target)
+        return self._ok()
+
+    def change_speed(self, speed_m_s: float) -> CommandResult:
+        """MAV_CMD_DO_CHANGE_SPEED param2: m/s; -1 or -2 = back to the default."""
+        if not _finite(speed_m_s):
+            return self._reject(_denied("speed must be finite (-1/-2 = default)"))
+        if speed_m_s in (-1.0, -2.0):
+            self.ctrl.reference.set_cruise_speed(self.ctrl.tuning.reference.cruise_speed_m_s)
+            return self._ok()
+        if not 0.0 < speed_m_s <= self.config.max_speed_m_s:
+            return self._reject(_denied(f"speed {speed_m_s} m/s must be in (0, {self.config.max_speed_m_s}] m/s"))
+        self.ctrl.reference.set_cruise_speed(float(speed_m_s))
+        return self._ok()
+
+    # -- formations ----------------------------------------------------------------------
+    def change_formation(self, index: float, time_limit_s: float | None = None) -> CommandResult:
+        """MAV_CMD_USER_1 (31010): param1 formation index, param2 time limit (0/NaN = default).
+
+        Returns IN_PROGRESS and reports progress / completion as events, or ACCEPTED at once
+        when the arms already are in that formation.
+        """
+        if not _finite(index) or index != int(index) or not 0 <= index < len(self.formation_names):
+            return self._reject(_denied(f"formation index {index!r} must be 0..{len(self.formation_names) - 1} "
+                                        f"({', '.join(self.formation_names)})"))
+        limit = None if time_limit_s is None or math.isnan(time_limit_s) or time_limit_s == 0 else time_limit_s
+        if limit is not None and (not math.isfinite(limit) or not 0 < limit <= self.config.max_transition_time_s):
+            return self._reject(_denied(f"transition time limit {time_limit_s!r} s must be in (0, "
+                                        f"{self.config.max_transition_time_s}] s (0 = servo default)"))
+        busy = self._formation_busy_reason()
+        if busy:
+            return self._reject(_busy(busy))
+        name = self.formation_names[int(index)]
+        if (name == self.ctrl.formation and self.actuators is not None
+                and self.ctrl.formation_reached(self.actuators.arm_angles_rad)):
+            return self._ok()
+        try:
+            self._formation = FormationTask(self.ctrl, self.t_s, self.config.tasks.formation_margin_s,
+                                            name=name, transition_time_s=limit)
+        except (KeyError, ValueError) as exc:
+            return self._reject(_denied(f"formation {name}: {exc}"))
+        self._formation_command = CMD_FORMATION_CHANGE
+        self._formation_progress = -1
+        self._emit(statustext(f"formation change to {name} ({self._formation.duration_s:.1f} s)"))
+        self.counters["commands_accepted"] += 1
+        return CommandResult(MavResult.IN_PROGRESS)
+
+    def set_actuators(self, normalised: Sequence[float]) -> CommandResult:
+        """MAV_CMD_DO_SET_ACTUATOR: param1..4 arm angles in [-1, 1] (NaN = leave), param5..6
+        unused (NaN/0), param7 index 0."""
+        vals = list(normalised) + [math.nan] * (7 - len(normalised))
+        arms: list[float | None] = []
+        for i, v in enumerate(vals[:4]):
+            if v is None or (isinstance(v, float) and math.isnan(v)):
+                arms.append(None)
+            elif _finite(v) and -1.0 <= v <= 1.0:
+                arms.append(float(v))
+            else:
+                return self._reject(_denied(f"param{i + 1} = {v!r}: normalised arm angle must be in [-1, 1] "
+                                            "(NaN = leave)"))
+        for i in (4, 5):
+            if _finite(vals[i]) and vals[i] != 0.0 or (vals[i] is not None and math.isinf(vals[i])):
+                return self._reject(_denied(f"param{i + 1}: this vehicle has only four arm servos"))
+        if _finite(vals[6]) and vals[6] != 0.0:
+            return self._reject(_denied("param7: actuator set index must be 0"))
+        if all(a is None for a in arms):
+            return self._ok()
+        if self.ctrl.model_mode == "switching":
+            return self._reject(_denied("arbitrary arm angles need the LPV attitude model "
+                                        "(start foldquad-fc with --mode lpv)"))
+        busy = self._formation_busy_reason()
+        if busy:
+            return self._reject(_busy(busy))
+        targets = arm_targets_from_normalised(self.ctrl.final_servo_targets_rad, tuple(arms))
+        try:
+            self._formation = FormationTask(self.ctrl, self.t_s, self.config.tasks.formation_margin_s,
+                                            angles_rad=targets)
+        except ValueError as exc:
+            return self._reject(_denied(str(exc)))
+        self._formation_command = CMD_DO_SET_ACTUATOR
+        self._formation_progress = -1
+        self._emit(statustext(f"set actuators: {self._formation.label} deg"))
+        self.counters["commands_accepted"] += 1
+        return CommandResult(MavResult.IN_PROGRESS)
+
+    def _formation_busy_reason(self) -> str:
+        if self._formation is not None:
+            return f"a formation change ({self._formation.label}) is in progress"
+        if self.executor.formation_busy:
+            return "the mission is changing formation"
+        return ""
+
+    def _update_formation(self, t_s: float, est: StateEstimate, act: ActuatorStatus) -> None:
+        task = self._formation
+        st = task.update(t_s, est, act)
+        cmd = self._formation_command
+        if st is TaskStatus.RUNNING:
+            if task.progress != self._formation_progress:
+                self._formation_progress = task.progress
+                self._emit(Event(EventKind.COMMAND_PROGRESS, command=cmd, progress=task.progress))
+            return
+        self._formation = None
+        if st is TaskStatus.DONE:
+            self._emit(Event(EventKind.COMMAND_DONE, command=cmd, result=int(MavResult.ACCEPTED),
+                             text=f"formation {task.label} reached"))
+            self._emit(statustext(f"formation {task.label} reached, model {self.ctrl.attitude_mpc.formation}"))
+        else:
+            self.counters["failsafes"] += 1
+            self._emit(Event(EventKind.COMMAND_DONE, command=cmd, result=int(MavResult.FAILED), text=task.reason))
+            self._emit(statustext(task.reason, Severity.ERROR))
+
+    # -- offboard ------------------------------------------------------------------------
+    def offboard_setpoint(self, position_ned_m: np.ndarray | None, velocity_ned_m_s: np.ndarray | None) -> None:
+        """SET_POSITION_TARGET_LOCAL_NED: a position and/or velocity setpoint (None = ignored field).
+
+        A position is held with the reference generator's bounded profile; a velocity-only
+        setpoint flies in that direction at that speed (the reference accelerates to it);
+        a zero velocity stops smoothly.
+        """
+        pos = None if position_ned_m is None else np.asarray(position_ned_m, dtype=float)
+        vel = None if velocity_ned_m_s is None else np.asarray(velocity_ned_m_s, dtype=float)
+        if pos is not None and not np.all(np.isfinite(pos)):
+            pos = None
+        if vel is not None and not np.all(np.isfinite(vel)):
+            vel = None
+        if pos is None and vel is None:
+            return
+        self.counters["offboard_setpoints"] += 1
+        self._of_wall_s = self._wall()
+        self._of_position, self._of_velocity = pos, vel
+        if self.mode is Mode.OFFBOARD and self.armed:
+            self._apply_offboard()
+
+    def _offboard_stale(self) -> bool:
+        return self._of_wall_s is None or self._wall() - self._of_wall_s > self.config.offboard_loss_timeout_s
+
+    def _apply_offboard(self) -> None:
+        pos, vel = self._of_position, self._of_velocity
+        if pos is not None:
+            pos = pos.copy()
+            pos[2] = min(pos[2], self.config.tasks.land_target_below_ground_m)
+            if self._of_applied and self._of_applied[0] == "p" and np.allclose(self._of_applied[1], pos, atol=1e-3):
+                return
+            self.ctrl.hold_at(pos)
+            self._of_applied = ("p", pos)
+        elif vel is not None:
+            if self._of_applied and self._of_applied[0] == "v" and np.allclose(self._of_applied[1], vel, atol=0.02):
+                return
+            speed = float(np.linalg.norm(vel))
+            if speed < 1e-3:
+                self.ctrl.hold_at(None)
+            else:
+                speed = min(speed, self.config.max_speed_m_s)
+                here = self._estimate_or_home().position_ned_m
+                # A far point along the velocity: the reference accelerates to |v| and keeps it.
+                far = np.asarray(here, dtype=float) + vel / np.linalg.norm(vel) * 1000.0
+                self.ctrl.set_waypoints([RefWaypoint(tuple(far), speed_m_s=speed, acceptance_radius_m=0.1)])
+            self._of_applied = ("v", vel.copy())
+
+    # -- data link -----------------------------------------------------------------------
+    def on_datalink_lost(self, silent_s: float) -> None:
+        """The ground station's heartbeat stopped (the link measures it on wall time)."""
+        if self.datalink_lost:
+            return
+        self.datalink_lost = True
+        act = self.config.datalink_loss_action
+        self._emit(statustext(f"data link lost ({silent_s:.1f} s without a ground-station heartbeat)"
+                              + ("" if act == "none" else f": {act}"), Severity.WARNING))
+        if act == "none" or not self.armed or self.detector.landed:
+            return
+        self.counters["failsafes"] += 1
+        {"hold": self.hold, "rtl": self.return_to_launch, "land": self.land}[act]()
+
+    def on_datalink_regained(self) -> None:
+        if self.datalink_lost:
+            self.datalink_lost = False
+            self._emit(statustext("data link regained"))
+
+    # -- bookkeeping ---------------------------------------------------------------------
+    def update_config(self, config: CommanderConfig) -> None:
+        """Replace the configuration (parameter changes); tasks started later use it."""
+        self.config = config
+        self.detector.config = config.tasks
+        self.executor.config = config.tasks
+
+    def _ok(self) -> CommandResult:
+        self.counters["commands_accepted"] += 1
+        return ACCEPTED
+
+    def _reject(self, r: CommandResult) -> CommandResult:
+        self.counters["commands_rejected"] += 1
+        return r
+
+    def formation_angles_rad(self, name: str) -> np.ndarray:
+        return formation_angles(self.ctrl.airframe, name)
+
+
+__all__ = ["ACCEPTED", "CMD_DO_SET_ACTUATOR", "CMD_FORMATION_CHANGE", "CommandResult", "Commander",
+           "CommanderConfig", "FORCE_ARM_MAGIC", "GCS_CONFIG_FILE", "LandedState", "MavResult", "Mode",
+           "load_commander_config", "mode_from_custom_mode", "mode_from_px4"]

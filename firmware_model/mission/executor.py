@@ -1,0 +1,606 @@
+"""Mission execution on the FlightController, and the flight tasks it shares with the commander.
+
+A *flight task* is one thing the vehicle is doing in simulation time: fly to a point
+and hold (:class:`GotoTask`), descend and land (:class:`LandTask`), return home
+(:class:`RtlTask`), move the arms (:class:`FormationTask`). Each is started on the
+:class:`~firmware_model.control.flight_controller.FlightController` and then updated once per
+controller tick, after ``FlightController.step``, with the tick's state estimate; it
+answers RUNNING, DONE or FAILED (with a reason). The commander runs the same tasks for
+its modes (AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL, the formation command), so a mission item
+and the equivalent command behave identically.
+
+:class:`MissionExecutor` runs a validated :class:`~firmware_model.mission.items.Mission`
+(typed items in local NED about home) item by item and reports progress as
+:class:`Event` objects (current item changed, item reached, mission finished or
+failed) that the ground-station link turns into MISSION_CURRENT, MISSION_ITEM_REACHED
+and STATUSTEXT.
+
+Nothing here reads a clock: every time is the controller's simulation time ``t_s``.
+Nothing here imports pymavlink.
+
+How each item is flown
+----------------------
+=====================  ==============================================================
+NAV_WAYPOINT           reference generator to the point (item speed = cruise speed);
+                       reached when within the acceptance radius (item or
+                       ``default_acceptance_radius_m``); done once the hold time has
+                       elapsed *and* the reference has stopped on the point
+NAV_LOITER_TIME        as a waypoint whose hold time is the loiter time
+NAV_TAKEOFF            vertical climb from the current horizontal position to the
+                       item's altitude at ``takeoff_speed_m_s``
+NAV_LAND               (optional) fly to the landing point at the current altitude,
+                       then descend at ``land_speed_m_s`` towards a point
+                       ``land_target_below_ground_m`` below the ground (so the
+                       position MPC keeps pushing down after touch-down); done when
+                       the land detector reports landed: the motors are disarmed
+NAV_RETURN_TO_LAUNCH   climb to max(current altitude, ``rtl_altitude_m``), fly above
+                       home, land as NAV_LAND
+DO_CHANGE_SPEED        cruise speed of the reference generator (None: the tuning's)
+DO_JUMP                to ``target_seq`` ``repeat_count`` times, then passed over
+formation change       ``FlightController.command_formation``; done when the arms are
+                       within tolerance and the MPC runs the new model; FAILED if the
+                       arms are not there by transition time + ``formation_margin_s``
+DO_SET_ACTUATOR        ``FlightController.command_arm_angles`` (NaN = keep that arm);
+                       needs the LPV attitude model (switching mode fails the item)
+=====================  ==============================================================
+
+A failed item pauses the mission (the vehicle holds where it is) and reports why.
+An item with ``autocontinue`` = 0 pauses the mission after it completes; starting the
+mission again continues with the next item.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+
+import numpy as np
+
+from foldquad_core.messages import ActuatorStatus, StateEstimate
+from firmware_model.control.flight_controller import FlightController
+from firmware_model.mission.items import (ChangeFormation, ChangeSpeed, Jump, Land, LoiterTime,
+                                          Mission, MissionItem, MissionState, ReturnToLaunch,
+                                          SetArmActuators, Takeoff, Waypoint,
+                                          normalised_to_arm_angle_rad)
+from firmware_model.control.reference_generator import Waypoint as RefWaypoint
+
+#: A reference that has stopped on its target: speed and distance below these (m/s, m).
+_REF_STOPPED_M_S = 1e-6
+_REF_ON_TARGET_M = 1e-6
+#: Hold-time comparisons tolerate this much round-off of tick times, s.
+_EPS_TIME_S = 1e-9
+
+
+# --------------------------------------------------------------------------------------
+# Events
+# --------------------------------------------------------------------------------------
+class Severity(IntEnum):
+    """MAV_SEVERITY of a STATUSTEXT."""
+
+    EMERGENCY = 0
+    ALERT = 1
+    CRITICAL = 2
+    ERROR = 3
+    WARNING = 4
+    NOTICE = 5
+    INFO = 6
+    DEBUG = 7
+
+
+class EventKind(Enum):
+    """What an :class:`Event` reports."""
+
+    STATUSTEXT = "statustext"              # text, severity
+    CURRENT_CHANGED = "current_changed"    # seq
+    ITEM_REACHED = "item_reached"          # seq
+    MISSION_FINISHED = "mission_finished"  # text
+    MISSION_FAILED = "mission_failed"      # seq, text
+    COMMAND_PROGRESS = "command_progress"  # command, progress (0..100)
+    COMMAND_DONE = "command_done"          # command, result (MAV_RESULT), text
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the ground station should hear about.
+
+    Attributes
+    ----------
+    kind : EventKind
+    text : str
+        Human-readable message ("" if none); sent as STATUSTEXT where it matters.
+    severity : Severity
+    seq : int or None
+        Mission item, for CURRENT_CHANGED, ITEM_REACHED, MISSION_FAILED.
+    command : int or None
+        MAV_CMD of a long-running command, for COMMAND_PROGRESS / COMMAND_DONE.
+    result : int or None
+        MAV_RESULT for COMMAND_DONE.
+    progress : int or None
+        Percent 0..100 for COMMAND_PROGRESS.
+    """
+
+    kind: EventKind
+    text: str = ""
+    severity: Severity = Severity.INFO
+    seq: int | None = None
+    command: int | None = None
+    result: int | None = None
+    progress: int | None = None
+
+
+def statustext(text: str, severity: Severity = Severity.INFO) -> Event:
+    """Shorthand for a STATUSTEXT event."""
+    return Event(EventKind.STATUSTEXT, text=text, severity=severity)
+
+
+# --------------------------------------------------------------------------------------
+# Configuration, land detector
+# --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FlightTaskConfig:
+    """How the flight tasks fly (loaded from ``configs/gcs.yaml``, section ``commander``).
+
+    Attributes
+    ----------
+    default_acceptance_radius_m : float
+        Waypoint acceptance radius when an item gives none, m (> 0).
+    takeoff_speed_m_s : float
+        Climb speed of a take-off, m/s (> 0).
+    land_speed_m_s : float
+        Descent speed of a landing, m/s (> 0).
+    land_target_below_ground_m : float
+        The landing reference ends this far below the ground, m (≥ 0), so the position
+        MPC keeps the thrust below the weight after touch-down.
+    rtl_altitude_m : float
+        Lowest altitude above home of the return leg of RTL, m (> 0).
+    landed_altitude_m : float
+        Land detector: altitude above the ground (home level) below which the vehicle
+        may be landed, m.
+    landed_speed_m_s : float
+        Land detector: largest speed of a landed vehicle, m/s.
+    landed_time_s : float
+        Land detector: both conditions must hold this long, s.
+    formation_margin_s : float
+        A formation change fails if the arms are not within tolerance this long after
+        the end of the transition time, s.
+    """
+
+    default_acceptance_radius_m: float = 0.1
+    takeoff_speed_m_s: float = 0.7
+    land_speed_m_s: float = 0.5
+    land_target_below_ground_m: float = 0.3
+    rtl_altitude_m: float = 2.0
+    landed_altitude_m: float = 0.1
+    landed_speed_m_s: float = 0.15
+    landed_time_s: float = 1.0
+    formation_margin_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("default_acceptance_radius_m", "takeoff_speed_m_s", "land_speed_m_s",
+                     "rtl_altitude_m", "landed_altitude_m", "landed_speed_m_s", "landed_time_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+                raise ValueError(f"FlightTaskConfig.{name} must be a finite number > 0 (got {v!r})")
+        for name in ("land_target_below_ground_m", "formation_margin_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"FlightTaskConfig.{name} must be a finite number >= 0 (got {v!r})")
+
+
+class LandDetector:
+    """Landed = near the ground (home level, NED z = 0) and slow, for a while.
+
+    Parameters
+    ----------
+    config : FlightTaskConfig
+    """
+
+    def __init__(self, config: FlightTaskConfig) -> None:
+        self.config = config
+        self.landed = True   # the vehicle starts on the ground unless the first estimate says not
+        self._since_s: float | None = None
+
+    def update(self, t_s: float, estimate: StateEstimate) -> bool:
+        """Feed one estimate at simulation time ``t_s``; return the landed flag."""
+        p, v = estimate.position_ned_m, estimate.velocity_ned_m_s
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            return self.landed   # no information: keep the last verdict
+        c = self.config
+        low_and_slow = -float(p[2]) < c.landed_altitude_m and float(np.linalg.norm(v)) < c.landed_speed_m_s
+        if not low_and_slow:
+            self._since_s = None
+            self.landed = False
+        else:
+            if self._since_s is None:
+                self._since_s = t_s
+            if t_s - self._since_s >= c.landed_time_s - _EPS_TIME_S:
+                self.landed = True
+        return self.landed
+
+    def reset_airborne(self) -> None:
+        """Forget the landed verdict (a take-off is starting)."""
+        self.landed = False
+        self._since_s = None
+
+
+# --------------------------------------------------------------------------------------
+# Flight tasks
+# --------------------------------------------------------------------------------------
+class TaskStatus(Enum):
+    RUNNING = "running"
+    DONE = "done"
+    FAILED = "failed"
+
+
+class GotoTask:
+    """Fly to a point, then hold it for ``hold_time_s``.
+
+    ``reached`` turns True on the tick the vehicle enters the acceptance radius.
+    """
+
+    def __init__(self, ctrl: FlightController, target_ned_m: tuple[float, float, float],
+                 hold_time_s: float = 0.0, acceptance_radius_m: float = 0.1,
+                 speed_m_s: float | None = None) -> None:
+        self.ctrl = ctrl
+        self.target = np.asarray(target_ned_m, dtype=float)
+        self.hold_time_s = float(hold_time_s)
+        ctrl.set_waypoints([RefWaypoint(tuple(self.target), hold_time_s=self.hold_time_s,
+                                        acceptance_radius_m=acceptance_radius_m, speed_m_s=speed_m_s)])
+        self.reached = False
+        self._reached_t: float | None = None
+        self.reason = ""
+
+    def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
+        tel = self.ctrl.last
+        if tel is None:
+            return TaskStatus.RUNNING
+        if not self.reached and 0 in tel.newly_reached:
+            self.reached = True
+            self._reached_t = t_s
+        if not self.reached:
+            return TaskStatus.RUNNING
+        # Done only once the reference itself has stopped on the point, as the reference
+        # generator does between waypoints: the next leg then starts without a velocity step.
+        ref_p, ref_v = tel.reference_position_ned_m, tel.reference_velocity_ned_m_s
+        stopped = (float(np.linalg.norm(ref_v)) < _REF_STOPPED_M_S
+                   and float(np.linalg.norm(ref_p - self.target)) < _REF_ON_TARGET_M)
+        if stopped and t_s - self._reached_t >= self.hold_time_s - _EPS_TIME_S:
+            return TaskStatus.DONE
+        return TaskStatus.RUNNING
+
+
+class LandTask:
+    """Optionally fly to a landing point at the current altitude, then descend and land.
+
+    On landing the controller is disarmed (``ctrl.armed = False``).
+    """
+
+    def __init__(self, ctrl: FlightController, config: FlightTaskConfig, detector: LandDetector,
+                 estimate: StateEstimate, horizontal_ned_m: tuple[float, float] | None = None) -> None:
+        self.ctrl = ctrl
+        self.config = config
+        self.detector = detector
+        p = np.asarray(estimate.position_ned_m, dtype=float)
+        if not np.all(np.isfinite(p)):
+            p = np.zeros(3)
+        self._north_east = (float(p[0]), float(p[1])) if horizontal_ned_m is None else \
+            (float(horizontal_ned_m[0]), float(horizontal_ned_m[1]))
+        self._goto: GotoTask | None = None
+        if horizontal_ned_m is not None and math.hypot(p[0] - self._north_east[0], p[1] - self._north_east[1]) \
+                > config.default_acceptance_radius_m:
+            self._goto = GotoTask(ctrl, (*self._north_east, float(p[2])),
+                                  acceptance_radius_m=config.default_acceptance_radius_m)
+        else:
+            self._descend()
+        self.reason = ""
+
+    def _descend(self) -> None:
+        self._goto = None
+        c = self.config
+        # The target is underground on purpose: it is never "reached"; the land detector ends the task.
+        self.ctrl.set_waypoints([RefWaypoint((*self._north_east, c.land_target_below_ground_m),
+                                             acceptance_radius_m=c.default_acceptance_radius_m,
+                                             speed_m_s=c.land_speed_m_s)])
+        self.detector.reset_airborne()
+
+    def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
+        if self._goto is not None:
+            if self._goto.update(t_s, estimate, actuators) is TaskStatus.DONE:
+                self._descend()
+            return TaskStatus.RUNNING
+        if self.detector.landed:
+            self.ctrl.armed = False
+            return TaskStatus.DONE
+        return TaskStatus.RUNNING
+
+
+class RtlTask:
+    """Climb to the return altitude, fly above home (NED origin), land."""
+
+    def __init__(self, ctrl: FlightController, config: FlightTaskConfig, detector: LandDetector,
+                 estimate: StateEstimate) -> None:
+        self.ctrl, self.config, self.detector = ctrl, config, detector
+        p = np.asarray(estimate.position_ned_m, dtype=float)
+        if not np.all(np.isfinite(p)):
+            p = np.zeros(3)
+        self._down = min(float(p[2]), -config.rtl_altitude_m)
+        self._legs = [(float(p[0]), float(p[1]), self._down), (0.0, 0.0, self._down)]
+        self._task: GotoTask | LandTask = GotoTask(ctrl, self._legs.pop(0),
+                                                   acceptance_radius_m=config.default_acceptance_radius_m)
+        self.reason = ""
+
+    def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
+        st = self._task.update(t_s, estimate, actuators)
+        if st is not TaskStatus.DONE or isinstance(self._task, LandTask):
+            return st
+        if self._legs:
+            self._task = GotoTask(self.ctrl, self._legs.pop(0),
+                                  acceptance_radius_m=self.config.default_acceptance_radius_m)
+        else:
+            self._task = LandTask(self.ctrl, self.config, self.detector, estimate)
+        return TaskStatus.RUNNING
+
+    @property
+    def landing(self) -> bool:
+        """True once the final descent has begun."""
+        return isinstance(self._task, LandTask)
+
+
+class FormationTask:
+    """Move the arms to a formation (by name) or to arbitrary angles, and watch them arrive.
+
+    Parameters
+    ----------
+    ctrl : FlightController
+    t_s : float
+        Start time (simulation), s.
+    margin_s : float
+        Grace time after the transition time before the change counts as failed, s.
+    name : str, optional
+        Target formation.
+    angles_rad : ndarray, shape (4,), optional
+        Target arm angles (instead of ``name``); flown with the LPV model.
+    transition_time_s : float, optional
+        Ramp time of the servo targets, s; None = the formation manager's default.
+
+    Raises
+    ------
+    ValueError, UnknownFormationError
+        From the controller, for a bad target.
+    """
+
+    def __init__(self, ctrl: FlightController, t_s: float, margin_s: float, *, name: str | None = None,
+                 angles_rad: np.ndarray | None = None, transition_time_s: float | None = None) -> None:
+        self.ctrl = ctrl
+        self.start_rad = np.asarray(ctrl.servo_targets_rad, dtype=float).copy()
+        duration = transition_time_s if transition_time_s else ctrl.tuning.formation.transition_time_s
+        if name is not None:
+            ctrl.command_formation(name, duration)
+            self.label = name
+        else:
+            ctrl.command_arm_angles(np.asarray(angles_rad, dtype=float))
+            duration = ctrl.tuning.formation.transition_time_s
+            self.label = "arms " + "/".join(f"{math.degrees(a):.0f}" for a in ctrl.final_servo_targets_rad)
+        self.name = name
+        self.target_rad = np.asarray(ctrl.final_servo_targets_rad, dtype=float).copy()
+        self.duration_s = float(duration)
+        self.margin_s = float(margin_s)
+        self.deadline_s = t_s + self.duration_s + self.margin_s
+        self.progress = 0
+        self.reason = ""
+
+    def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
+        measured = np.asarray(actuators.arm_angles_rad, dtype=float)
+        span = float(np.max(np.abs(self.target_rad - self.start_rad)))
+        err = float(np.max(np.abs(self.target_rad - measured))) if np.all(np.isfinite(measured)) else math.inf
+        self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
+        model_ok = (self.name is None or self.ctrl.model_mode != "switching"
+                    or self.ctrl.attitude_mpc.formation == self.name)
+        if self.ctrl.formation_reached(measured) and model_ok:
+            self.progress = 100
+            return TaskStatus.DONE
+        if t_s > self.deadline_s + _EPS_TIME_S:
+            self.reason = (f"formation {self.label}: arms not within tolerance "
+                           f"{self.duration_s + self.margin_s:.1f} s after the command "
+                           f"(worst arm {math.degrees(err):.1f} deg off)")
+            return TaskStatus.FAILED
+        return TaskStatus.RUNNING
+
+
+FlightTask = GotoTask | LandTask | RtlTask | FormationTask
+
+
+def arm_targets_from_normalised(current_rad: np.ndarray,
+                                normalised: tuple[float | None, ...]) -> np.ndarray:
+    """DO_SET_ACTUATOR values → arm angle targets, rad, shape (4,); None keeps ``current_rad[i]``."""
+    out = np.asarray(current_rad, dtype=float).copy()
+    for i, v in enumerate(normalised[:4]):
+        if v is not None:
+            out[i] = normalised_to_arm_angle_rad(float(v))
+    return out
+
+
+# --------------------------------------------------------------------------------------
+# The executor
+# --------------------------------------------------------------------------------------
+class MissionExecutor:
+    """Runs a :class:`Mission` on the controller, one item at a time.
+
+    Parameters
+    ----------
+    ctrl : FlightController
+    config : FlightTaskConfig
+    detector : LandDetector
+        Shared with the commander, which updates it every tick.
+    default_cruise_speed_m_s : float
+        What DO_CHANGE_SPEED "default" (-2) restores, m/s.
+    """
+
+    def __init__(self, ctrl: FlightController, config: FlightTaskConfig, detector: LandDetector,
+                 default_cruise_speed_m_s: float) -> None:
+        self.ctrl = ctrl
+        self.config = config
+        self.detector = detector
+        self.default_cruise_speed_m_s = float(default_cruise_speed_m_s)
+        self.mission: Mission | None = None
+        self.current_seq = 0
+        self.state = MissionState.NO_MISSION
+        self.task: FlightTask | None = None
+        self._jumps_taken: dict[int, int] = {}
+        self._reported_reached: int | None = None
+        self.reached_log: list[int] = []
+        self.last_failure = ""
+
+    # -- control ---------------------------------------------------------------------
+    def load(self, mission: Mission) -> None:
+        """A new mission was accepted: it replaces the old one, not started."""
+        self.mission = mission
+        self.current_seq = 0
+        self.task = None
+        self._jumps_taken.clear()
+        self.state = MissionState.NO_MISSION if mission.count == 0 else MissionState.NOT_STARTED
+
+    @property
+    def active(self) -> bool:
+        return self.state is MissionState.ACTIVE
+
+    @property
+    def formation_busy(self) -> bool:
+        """A formation item is moving the arms."""
+        return self.active and isinstance(self.task, FormationTask)
+
+    def start(self, seq: int | None = None) -> None:
+        """Run from ``seq`` (default: the current item; from 0 after completion)."""
+        if self.mission is None or self.mission.count == 0:
+            raise ValueError("no mission")
+        if seq is None:
+            seq = 0 if self.state is MissionState.COMPLETE else self.current_seq
+        if not 0 <= seq < self.mission.count:
+            raise ValueError(f"item {seq} is not in the mission (0..{self.mission.count - 1})")
+        if seq == 0:
+            self._jumps_taken.clear()
+        self.current_seq = seq
+        self.task = None
+        self.state = MissionState.ACTIVE
+
+    def set_current(self, seq: int) -> None:
+        """Make ``seq`` current; if running, the item is (re)started."""
+        if self.mission is None or not 0 <= seq < self.mission.count:
+            raise ValueError(f"item {seq} is not in the mission")
+        self.current_seq = seq
+        self.task = None
+
+    def pause(self) -> None:
+        """Stop executing (the mode's own hold takes over); the current item is kept."""
+        if self.state is MissionState.ACTIVE:
+            self.state = MissionState.PAUSED
+        self.task = None
+
+    # -- loop ------------------------------------------------------------------------
+    def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> list[Event]:
+        """Advance the mission after a controller tick; return the events of this tick."""
+        events: list[Event] = []
+        if self.state is not MissionState.ACTIVE or self.mission is None:
+            return events
+        items = self.mission.items
+        # Bounded: instantaneous items (speed, jump) may chain, but a jump loop without a
+        # nav item in it must not hang the tick.
+        for _ in range(2 * len(items) + 2):
+            if self.current_seq >= len(items):
+                self.state = MissionState.COMPLETE
+                self.task = None
+                events.append(Event(EventKind.MISSION_FINISHED, text="mission complete"))
+                return events
+            item = items[self.current_seq]
+            if self.task is None:
+                outcome = self._start_item(item, t_s, estimate, events)
+                if outcome is None:            # a task was started: continue next tick
+                    return events
+            else:
+                outcome = self.task.update(t_s, estimate, actuators)
+                if outcome is TaskStatus.RUNNING:
+                    return events
+            if outcome is TaskStatus.FAILED:
+                reason = getattr(self.task, "reason", "") or "item failed"
+                self.last_failure = reason
+                self.task = None
+                self.state = MissionState.PAUSED
+                self.ctrl.hold_at(None)
+                events.append(Event(EventKind.MISSION_FAILED, seq=item.seq,
+                                    text=f"mission item {item.seq} failed: {reason}",
+                                    severity=Severity.ERROR))
+                return events
+            # DONE
+            self.task = None
+            self.reached_log.append(item.seq)
+            events.append(Event(EventKind.ITEM_REACHED, seq=item.seq))
+            nxt = self._next_seq(item)
+            if nxt != self.current_seq:
+                self.current_seq = nxt
+                if nxt < len(items):
+                    events.append(Event(EventKind.CURRENT_CHANGED, seq=nxt))
+            if not item.autocontinue and self.current_seq < len(items):
+                self.state = MissionState.PAUSED
+                events.append(statustext(f"mission paused after item {item.seq} (autocontinue 0)"))
+                return events
+        return events
+
+    def _next_seq(self, item: MissionItem) -> int:
+        if isinstance(item, Jump):
+            taken = self._jumps_taken.get(item.seq, 0)
+            if taken < item.repeat_count:
+                self._jumps_taken[item.seq] = taken + 1
+                return item.target_seq
+        return item.seq + 1
+
+    def _start_item(self, item: MissionItem, t_s: float, estimate: StateEstimate,
+                    events: list[Event]) -> TaskStatus | None:
+        """Start ``item``: None if a task now runs, else the outcome of an instant item."""
+        c = self.config
+        ctrl = self.ctrl
+        p = np.asarray(estimate.position_ned_m, dtype=float)
+        if isinstance(item, Waypoint):
+            self.task = GotoTask(ctrl, item.position_ned_m, item.hold_time_s,
+                                 item.acceptance_radius_m or c.default_acceptance_radius_m)
+        elif isinstance(item, LoiterTime):
+            self.task = GotoTask(ctrl, item.position_ned_m, item.loiter_time_s, c.default_acceptance_radius_m)
+        elif isinstance(item, Takeoff):
+            self.detector.reset_airborne()
+            self.task = GotoTask(ctrl, (float(p[0]), float(p[1]), item.down_m),
+                                 acceptance_radius_m=c.default_acceptance_radius_m,
+                                 speed_m_s=c.takeoff_speed_m_s)
+        elif isinstance(item, Land):
+            self.task = LandTask(ctrl, c, self.detector, estimate, item.horizontal_ned_m)
+        elif isinstance(item, ReturnToLaunch):
+            self.task = RtlTask(ctrl, c, self.detector, estimate)
+        elif isinstance(item, ChangeSpeed):
+            ctrl.reference.set_cruise_speed(item.speed_m_s or self.default_cruise_speed_m_s)
+            return TaskStatus.DONE
+        elif isinstance(item, Jump):
+            return TaskStatus.DONE
+        elif isinstance(item, ChangeFormation):
+            self.task = FormationTask(ctrl, t_s, c.formation_margin_s, name=item.formation_name,
+                                      transition_time_s=item.transition_time_limit_s)
+            events.append(statustext(f"formation change to {item.formation_name} (mission item {item.seq})"))
+        elif isinstance(item, SetArmActuators):
+            if ctrl.model_mode == "switching":
+                self.task = None
+                self.last_failure = ("DO_SET_ACTUATOR needs the LPV attitude model "
+                                     "(start foldquad-fc with --mode lpv)")
+                events.append(Event(EventKind.MISSION_FAILED, seq=item.seq,
+                                    text=f"mission item {item.seq} failed: {self.last_failure}",
+                                    severity=Severity.ERROR))
+                self.state = MissionState.PAUSED
+                ctrl.hold_at(None)
+                return None
+            targets = arm_targets_from_normalised(ctrl.final_servo_targets_rad, item.normalised_angles)
+            self.task = FormationTask(ctrl, t_s, c.formation_margin_s, angles_rad=targets)
+        else:  # pragma: no cover - validate_item produces only the types above
+            raise TypeError(f"unknown mission item {item!r}")
+        return None
+
+
+__all__ = ["Event", "EventKind", "FlightTaskConfig", "FormationTask", "GotoTask", "LandDetector",
+           "LandTask", "MissionExecutor", "RtlTask", "Severity", "TaskStatus",
+           "arm_targets_from_normalised", "statustext"]

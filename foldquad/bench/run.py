@@ -1,0 +1,131 @@
+"""``foldquad bench run``: the 60 s hover in lockstep over loopback, two processes.
+
+Prints the real-time factor (target ≥ 25 on the 2-core VM), the peak RSS of each process
+(VmHWM from /proc, reported by each process itself at exit; target ≤ 150 MB) and where
+the wall time went, from the counters both processes keep while they run:
+
+* physics — the SITL's RK4/mixer/servo steps;
+* sensors + encode — building the tick's payloads (estimate, IMU, truth) and encoding them;
+* MAVLink — framing/sending (SITL), decoding replies (SITL), decoding inputs and encoding/
+  sending the reply (controller);
+* MPCs — attitude and position solves (the controllers' own solve timers);
+* controller other — the rest of the controller tick (scenario driver, references, Euler);
+* waiting — the SITL waiting for replies (= controller work + link latency; the SITL's
+  reply decoding also runs inside this window).
+
+The in-process ``foldquad sim`` of the same flight is timed too, as the reference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import tempfile
+import time
+from pathlib import Path
+
+#: Flight length of the benchmark, s (the hover scenario, cut to the issue's 60 s).
+BENCH_DURATION_S = 60.0
+RTF_TARGET = 25.0
+RSS_TARGET_MB = 150.0
+
+
+def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None = None,
+              in_process: bool = True) -> dict:
+    """Run the benchmark; return its figures (see the module docstring)."""
+    from foldquad.run.orchestrator import run_mavlink
+
+    tmp = None
+    if out_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="foldquad-bench-")
+        out_dir = tmp.name
+    try:
+        res = run_mavlink("hover", out_dir, duration_s=duration_s, speed="max")
+        if not res.ok:
+            raise RuntimeError(f"benchmark run failed: {res.message}\n{res.details}")
+        s = res.summary
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    sp = s["processes"]["sitl"]["profile_s"]
+    fp = s["processes"]["fc"]["profile_s"]
+    wall = s["wall_time_s"]
+    mpc = fp["attitude_mpc"] + fp["position_mpc"]
+    breakdown = {
+        "physics_s": sp["physics"],
+        "sensors_and_encode_s": sp["sensors_encode"],
+        "mavlink_sitl_send_decode_s": round(sp["send"] + sp["decode"], 4),
+        "mavlink_fc_decode_encode_send_s": round(fp["decode"] + fp["encode_send"], 4),
+        "mpcs_s": round(mpc, 4),
+        "controller_other_s": round(fp["control"] - mpc, 4),
+        "sitl_waiting_s": sp["wait_and_receive"],
+        "fc_waiting_s": fp["wait_and_receive"],
+        "sitl_logging_pacing_s": round(sp["logging"] + sp["pacing"], 4),
+    }
+    ticks = s["link"]["sitl_counters"]["replies"]
+    # What the round trip costs beyond the controller's own work: the link latency. The
+    # SITL's reply decoding (sp["decode"]) runs inside its wait window, so it is taken out
+    # here; both ends' framer parsing (~20 us/tick at the controller, ~4 at the SITL) runs
+    # inside recv and stays in this figure.
+    latency = sp["wait_and_receive"] - sp["decode"] - (fp["control"] + fp["decode"] + fp["encode_send"])
+    out = {
+        "duration_s": duration_s,
+        "wall_time_s": wall,
+        "total_wall_time_s": s["total_wall_time_s"],
+        "real_time_factor": s["real_time_factor"],
+        "real_time_factor_target": RTF_TARGET,
+        "us_per_tick": round(wall / max(1, ticks) * 1e6, 1),
+        "peak_rss_mb": {"sitl": s["processes"]["sitl"]["peak_rss_mb"], "fc": s["processes"]["fc"]["peak_rss_mb"]},
+        "peak_rss_target_mb": RSS_TARGET_MB,
+        "breakdown_s": breakdown,
+        "link_latency_s": round(latency, 4),
+        "timing": s["timing"],
+        "position_error_max_m": s["position_error_max_m"],
+    }
+    if in_process:
+        from foldquad_core.airframe import load_airframe
+        from foldquad.sim.closed_loop import run_closed_loop
+        from foldquad_core.scenario import load_scenario
+        from firmware_model.control.flight_controller import ControllerTuning
+
+        af = load_airframe()
+        sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
+        tuning = ControllerTuning.load()
+        t0 = time.perf_counter()
+        run_closed_loop(sc, af, tuning)
+        w = time.perf_counter() - t0
+        out["in_process_wall_time_s"] = round(w, 3)
+        out["in_process_real_time_factor"] = round(duration_s / w, 2)
+    return out
+
+
+def run_bench(json_output: bool = False) -> dict:
+    """Entry point of ``foldquad bench run``: print the figures (text or one JSON object)."""
+    r = bench_run()
+    if json_output:
+        print(json.dumps(r, indent=2))
+        return r
+    ok_rtf = r["real_time_factor"] is not None and r["real_time_factor"] >= RTF_TARGET
+    rss = r["peak_rss_mb"]
+    ok_rss = all(v is not None and v <= RSS_TARGET_MB for v in rss.values())
+    print(f"foldquad bench run: {r['duration_s']:.0f} s hover, lockstep, two processes over loopback TCP")
+    print(f"  wall {r['wall_time_s']:.2f} s (+ start-up: {r['total_wall_time_s']:.2f} s in all), "
+          f"{r['us_per_tick']:.0f} us/tick, real-time factor x{r['real_time_factor']} "
+          f"(target >= {RTF_TARGET:.0f}: {'met' if ok_rtf else 'NOT met'})")
+    if "in_process_real_time_factor" in r:
+        print(f"  in-process foldquad sim of the same flight: {r['in_process_wall_time_s']:.2f} s, "
+              f"x{r['in_process_real_time_factor']}")
+    print(f"  peak RSS: sitl {rss['sitl']} MB, fc {rss['fc']} MB (target <= {RSS_TARGET_MB:.0f} MB: "
+          f"{'met' if ok_rss else 'NOT met'})")
+    print("  breakdown (s of wall time; the two processes alternate in lockstep):")
+    for k, v in r["breakdown_s"].items():
+        print(f"    {k:34s} {v:8.3f}")
+    print(f"    {'link latency (sitl wait - fc work)':34s} {r['link_latency_s']:8.3f}")
+    t = r["timing"]
+    print(f"  controller compute per tick p50 {t['compute_p50_us']} p99 {t['compute_p99_us']} "
+          f"max {t['compute_max_us']} us, deadline misses {t['deadline_misses']}")
+    return r
+
+
+if __name__ == "__main__":
+    run_bench()

@@ -1,0 +1,111 @@
+"""Ground-station client API and the ``foldquad-gcs`` command.
+
+A script connects with :class:`VehicleLink` and drives the vehicle with its methods
+(upload/download a mission, arm, takeoff, start, formation, arms, params, monitor);
+``foldquad-gcs`` (:mod:`foldquad.gcs.cli`) is the command line on top of it and
+:mod:`foldquad.gcs.mission_files` reads and writes WPL and ``.plan`` files.
+"""
+
+from __future__ import annotations
+
+from foldquad.gcs.protocol import (
+    GcsError,
+    mav_result_name,
+    mission_result_name,
+    px4_custom_mode,
+    px4_mode_name,
+    arm_angle_to_normalised,
+    normalised_to_arm_angle,
+    formation_index,
+    formation_from_angles,
+    encode_param_value,
+    decode_param_value,
+    EXIT_OK,
+    EXIT_REJECTED,
+    EXIT_USAGE,
+    EXIT_NO_ANSWER,
+    EXIT_LINK,
+    DEFAULT_URL,
+    MAV_CMD_FORMATION,
+    FORCE_ARM_MAGIC,
+    MAV_LANDED_STATE_ON_GROUND,
+    PX4_MODE_POSCTL,
+    PX4_MODE_AUTO_TAKEOFF,
+    PX4_MODE_AUTO_LOITER,
+    PX4_MODE_AUTO_MISSION,
+    PX4_MODE_AUTO_RTL,
+    PX4_MODE_AUTO_LAND,
+    PX4_MODE_OFFBOARD,
+    LANDED_STATES,
+    MISSION_STATES,
+    SEVERITIES,
+    ARM_ANGLE_MAX_DEG,
+    MSG_ID_HOME_POSITION,
+    MSG_ID_AUTOPILOT_VERSION,
+    PX4_MAIN_MODES,
+    PX4_AUTO_SUB_MODES,
+)
+from foldquad.gcs.telemetry import (
+    Telemetry,
+)
+from foldquad.gcs.client import (
+    VehicleLink,
+    LinkTiming,
+    CommandResult,
+    ParamValue,
+    MissionFlight,
+    fly_mission,
+)
+from foldquad.gcs.cli import (
+    main,
+    build_parser,
+    run,
+)
+
+__all__ = [
+    "VehicleLink",
+    "LinkTiming",
+    "Telemetry",
+    "CommandResult",
+    "ParamValue",
+    "MissionFlight",
+    "GcsError",
+    "fly_mission",
+    "main",
+    "build_parser",
+    "run",
+    "mav_result_name",
+    "mission_result_name",
+    "px4_custom_mode",
+    "px4_mode_name",
+    "arm_angle_to_normalised",
+    "normalised_to_arm_angle",
+    "formation_index",
+    "formation_from_angles",
+    "encode_param_value",
+    "decode_param_value",
+    "EXIT_OK",
+    "EXIT_REJECTED",
+    "EXIT_USAGE",
+    "EXIT_NO_ANSWER",
+    "EXIT_LINK",
+    "DEFAULT_URL",
+    "MAV_CMD_FORMATION",
+    "FORCE_ARM_MAGIC",
+    "MAV_LANDED_STATE_ON_GROUND",
+    "PX4_MODE_POSCTL",
+    "PX4_MODE_AUTO_TAKEOFF",
+    "PX4_MODE_AUTO_LOITER",
+    "PX4_MODE_AUTO_MISSION",
+    "PX4_MODE_AUTO_RTL",
+    "PX4_MODE_AUTO_LAND",
+    "PX4_MODE_OFFBOARD",
+    "LANDED_STATES",
+    "MISSION_STATES",
+    "SEVERITIES",
+    "ARM_ANGLE_MAX_DEG",
+    "MSG_ID_HOME_POSITION",
+    "MSG_ID_AUTOPILOT_VERSION",
+    "PX4_MAIN_MODES",
+    "PX4_AUTO_SUB_MODES",
+]

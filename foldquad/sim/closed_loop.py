@@ -1,0 +1,242 @@
+"""In-process closed loop: plant + mixer + both MPCs at their rates, no MAVLink.
+
+This is the reference that the MAVLink loop must match, and the fast path for tests
+and campaigns. Physics runs at the simulator's rate (1 kHz), the attitude MPC at the
+control tick (100 Hz), the position MPC every 10th tick (10 Hz); the controller flies
+on the noisy state estimate.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from foldquad_core.airframe import Airframe
+from foldquad_core.attitude import quaternion_to_euler
+from foldquad_core.scenario import Scenario
+from foldquad_sitl.simulator import Simulator, SimulatorConfig
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.mission.scenario_driver import ScenarioDriver, scenario_waypoints  # noqa: F401
+
+COLUMNS = (
+    "t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
+    "p_rad_s", "q_rad_s", "r_rad_s",
+    "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad", "est_yaw_rad",
+    "ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s",
+    "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad",
+    "thrust_cmd_n", "torque_cmd_x_nm", "torque_cmd_y_nm", "torque_cmd_z_nm",
+    "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n",
+    "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad",
+    "formation", "att_solve_us", "pos_solve_us",
+)
+_NUMERIC = COLUMNS[:40] + COLUMNS[41:]
+
+
+@dataclass
+class RunLog:
+    """Per-tick arrays of a run (numeric columns) plus the formation/model name column."""
+
+    data: dict[str, np.ndarray]
+    formation: list[str]
+    formation_segments: list[dict]
+    waypoints_total: int
+    waypoints_reached: int
+    attitude_failures: int
+    position_failures: int
+    errors: list[str]
+
+    def column(self, name: str) -> np.ndarray:
+        return self.data[name]
+
+
+def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning,
+                    seed: int | None = None, control_rate_hz: int = 100,
+                    physics_rate_hz: int = 1000,
+                    nominal_airframe: Airframe | None = None) -> RunLog:
+    """Fly ``scenario`` in process and return the per-tick log.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The true airframe (plant and mixer).
+    nominal_airframe : Airframe, optional
+        What the controller believes (default: the same file).
+    seed : int, optional
+        Noise seed (default: the scenario's).
+    """
+    rng = np.random.default_rng(scenario.seed if seed is None else seed)
+    sim = Simulator(airframe, SimulatorConfig(
+        physics_rate_hz=physics_rate_hz, control_rate_hz=control_rate_hz,
+        wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
+        initial_position_ned_m=scenario.start_position_ned_m), rng, scenario.initial_formation)
+    ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
+                            scenario.initial_formation)
+    driver = ScenarioDriver(scenario, ctrl)
+    n_ticks = int(round(scenario.duration_s * control_rate_hz))
+    steps = sim.config.steps_per_tick
+    cols = {c: np.empty(n_ticks) for c in _NUMERIC}
+    formation: list[str] = []
+    errors: list[str] = []
+    for k in range(n_ticks):
+        t_s = sim.time_s
+        driver.before_tick(t_s)
+        est = sim.estimate()
+        act = sim.actuator_status()
+        cmd = ctrl.step(est, act)
+        if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
+            errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
+        sim.apply(cmd)
+        driver.after_tick(t_s)
+        tel = ctrl.last
+        tru = sim.truth()
+        eul = quaternion_to_euler(*tru.quaternion_wxyz)
+        eeul = quaternion_to_euler(*est.quaternion_wxyz)
+        row = (t_s, *tru.position_ned_m, *tru.velocity_ned_m_s, *eul, *tru.angular_velocity_frd_rad_s,
+               *est.position_ned_m, *eeul, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
+               *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm, *act.motor_thrust_n,
+               *act.arm_angles_rad, tel.attitude_solve_us, tel.position_solve_us)
+        for c, v in zip(_NUMERIC, row):
+            cols[c][k] = v
+        formation.append(tel.model)
+        sim.advance(steps)
+    segments = driver.finish(sim.time_s)
+    return RunLog(cols, formation, segments, len(scenario.waypoints), len(driver.reached),
+                  ctrl.attitude_mpc.failures, ctrl.position_mpc.stats["failures"], errors)
+
+
+# -- summary -------------------------------------------------------------------------
+def _pcts(us: np.ndarray) -> dict:
+    us = us[np.isfinite(us)]
+    if us.size == 0:
+        return {"p50_us": None, "p99_us": None, "max_us": None}
+    return {"p50_us": round(float(np.percentile(us, 50)), 2), "p99_us": round(float(np.percentile(us, 99)), 2),
+            "max_us": round(float(us.max()), 2)}
+
+
+def _axes(e: np.ndarray, fn) -> dict:
+    return {a: (round(float(fn(e[:, i])), 6) if e.shape[0] else None) for i, a in enumerate("xyz")}
+
+
+def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wall_time_s: float, seed: int,
+              torque_limit_nm: float = 0.1, torque_rate_limit_nm: float = 0.03) -> dict:
+    """Build the ``summary.json`` contract (issue 3) from a run log."""
+    d = log.data
+    t = d["t_s"]
+    sim_time = float(t[-1] + (t[1] - t[0])) if t.size > 1 else 0.0
+    pos = np.stack([d["x_m"], d["y_m"], d["z_m"]], axis=1)
+    ref = np.stack([d["ref_x_m"], d["ref_y_m"], d["ref_z_m"]], axis=1)
+    err = pos - ref
+    settled = (t >= scenario.settle_time_s) & np.all(np.isfinite(err), axis=1)
+    es = err[settled]
+    torque = np.stack([d["torque_cmd_x_nm"], d["torque_cmd_y_nm"], d["torque_cmd_z_nm"]], axis=1)
+    rate = np.diff(torque, axis=0) if torque.shape[0] > 1 else np.zeros((0, 3))
+    viol = int(np.sum(np.any(np.abs(torque) > torque_limit_nm + 1e-9, axis=1))
+               + np.sum(np.any(np.abs(rate) > torque_rate_limit_nm + 1e-9, axis=1)))
+    motors = np.stack([d[f"motor_{i}_n"] for i in range(1, 5)], axis=1)
+    formations = []
+    for seg in log.formation_segments:
+        # Mean thrust over the segment once the arms have settled (2 s after the change).
+        t0, t1 = seg["t_start_s"], seg["t_end_s"]
+        in_seg = (t >= t0) & (t < t1)
+        steady = in_seg & (t >= t0 + 2.0)
+        mask = steady if np.any(steady) else in_seg
+        seg_err = err[in_seg & settled]
+        formations.append({
+            "name": seg["name"], "t_start_s": round(t0, 3), "t_end_s": round(t1, 3),
+            "motor_thrust_mean_n": [round(float(v), 4) for v in motors[mask].mean(axis=0)] if np.any(mask) else None,
+            "position_error_max_m": _axes(seg_err, lambda x: np.max(np.abs(x))),
+        })
+    rp_err = np.stack([d["roll_rad"] - d["ref_roll_rad"], d["pitch_rad"] - d["ref_pitch_rad"]], axis=1)[settled]
+    return {
+        "scenario": scenario.name,
+        "seed": seed,
+        "mode": mode,
+        "model_mode": model_mode,
+        "sim_time_s": round(sim_time, 6),
+        "wall_time_s": round(wall_time_s, 3),
+        "real_time_factor": round(sim_time / wall_time_s, 2) if wall_time_s > 0 else None,
+        "settled_after_s": scenario.settle_time_s,
+        "position_error_max_m": _axes(es, lambda x: np.max(np.abs(x))),
+        "position_error_rms_m": _axes(es, lambda x: np.sqrt(np.mean(x * x))),
+        "attitude_tracking_rms_deg": {"roll": round(float(np.degrees(np.sqrt(np.mean(rp_err[:, 0] ** 2)))), 4)
+                                      if rp_err.size else None,
+                                      "pitch": round(float(np.degrees(np.sqrt(np.mean(rp_err[:, 1] ** 2)))), 4)
+                                      if rp_err.size else None},
+        "formations": formations,
+        "torque_cmd_max_abs_nm": [round(float(v), 6) for v in np.max(np.abs(torque), axis=0)],
+        "torque_cmd_rate_max_abs_nm": [round(float(v), 6) for v in
+                                       (np.max(np.abs(rate), axis=0) if rate.size else np.zeros(3))],
+        "constraint_violations": viol,
+        "torque_limit_nm": torque_limit_nm,
+        "solver": {
+            "attitude": _pcts(d["att_solve_us"]) | {"failures": int(log.attitude_failures)},
+            "position": _pcts(d["pos_solve_us"]) | {"failures": int(log.position_failures)},
+        },
+        "mission": {"items_total": log.waypoints_total, "items_reached": log.waypoints_reached},
+        "errors": list(log.errors),
+    }
+
+
+def check_acceptance(summary: dict, scenario: Scenario) -> list[str]:
+    """The scenario's acceptance bounds that the run violates (empty = pass)."""
+    acc = scenario.acceptance
+    out = []
+    if acc.position_error_max_m:
+        for a, bound in acc.position_error_max_m.items():
+            v = summary["position_error_max_m"][a]
+            if v is None or v >= bound:
+                out.append(f"position error max {a} = {v} m (bound < {bound} m)")
+    if acc.torque_max_abs_nm:
+        for i, bound in enumerate(acc.torque_max_abs_nm):
+            v = summary["torque_cmd_max_abs_nm"][i]
+            if v > bound:
+                out.append(f"|torque {'xyz'[i]}| max = {v} N·m (bound {bound} N·m)")
+    for seg in summary["formations"]:
+        want = acc.motor_thrust_mean_n.get(seg["name"])
+        if want is not None and seg["motor_thrust_mean_n"] is not None:
+            for i, (v, w) in enumerate(zip(seg["motor_thrust_mean_n"], want)):
+                if abs(v - w) > acc.motor_thrust_tolerance_n:
+                    out.append(f"formation {seg['name']} motor {i + 1} mean thrust {v} N "
+                               f"(expected {w} ± {acc.motor_thrust_tolerance_n} N)")
+    if acc.all_waypoints_reached and summary["mission"]["items_reached"] < summary["mission"]["items_total"]:
+        out.append(f"waypoints reached {summary['mission']['items_reached']}/{summary['mission']['items_total']}")
+    if summary["constraint_violations"] > acc.max_constraint_violations:
+        out.append(f"constraint violations {summary['constraint_violations']}")
+    if summary["errors"]:
+        out.append(f"{len(summary['errors'])} run errors (first: {summary['errors'][0]})")
+    return out
+
+
+def write_run(out_dir: Path, log: RunLog, summary: dict) -> None:
+    """Write ``summary.json`` and ``timeseries.csv`` into ``out_dir``."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    d = log.data
+    with (out_dir / "timeseries.csv").open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(COLUMNS)
+        n = d["t_s"].size
+        num_before = [d[c] for c in COLUMNS[:40]]
+        num_after = [d[c] for c in COLUMNS[41:]]
+        for k in range(n):
+            w.writerow([f"{a[k]:.7g}" for a in num_before] + [log.formation[k]]
+                       + [f"{a[k]:.7g}" for a in num_after])
+
+
+def timed_run(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning, seed: int | None = None):
+    """Run and summarise; returns (log, summary)."""
+    s = scenario.seed if seed is None else seed
+    t0 = time.perf_counter()
+    log = run_closed_loop(scenario, airframe, tuning, seed=s)
+    wall = time.perf_counter() - t0
+    summary = summarize(log, scenario, mode="in-process", model_mode=tuning.attitude.model_mode,
+                        wall_time_s=wall, seed=s,
+                        torque_limit_nm=float(max(tuning.attitude.torque_limit_nm)),
+                        torque_rate_limit_nm=float(max(tuning.attitude.torque_rate_limit_nm)))
+    return log, summary

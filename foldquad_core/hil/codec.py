@@ -1,0 +1,826 @@
+"""Typed payloads ↔ MAVLink HIL messages: the only place that knows the wire mapping.
+
+Everything here is a pure function: typed payload (``foldquad_core.messages``) in, pymavlink
+message object out, or the reverse. Framing, sequence numbers and sockets live in
+:mod:`foldquad_core.hil.stream`; the field-by-field contract is written up in
+``docs/mavlink.md``.
+
+SITL → FC (PX4 simulator conventions):
+
+=======================  ====  ==========================================================
+message                  id    payload
+=======================  ====  ==========================================================
+HIL_SENSOR               107   :class:`~foldquad_core.messages.ImuSample`; ``time_usec`` is sim
+                               time; sensor ``id`` 0 drives the controller clock
+ODOMETRY                 331   :class:`~foldquad_core.messages.StateEstimate`; pose in
+                               LOCAL_NED, twist in BODY_FRD (the spec puts the velocity in
+                               ``child_frame_id``, so the NED velocity is rotated here)
+ACTUATOR_OUTPUT_STATUS   375   :class:`~foldquad_core.messages.ActuatorStatus`; ``actuator[0..3]``
+                               motor thrusts N, ``[4..7]`` arm angles rad, rest 0.0
+HIL_STATE_QUATERNION     115   :class:`GroundTruth`, flat-earth lat/lon/alt about a
+                               :class:`GeodeticHome`
+HEARTBEAT                0     :func:`encode_heartbeat`
+=======================  ====  ==========================================================
+
+FC → SITL: HIL_ACTUATOR_CONTROLS (93), :class:`~foldquad_core.messages.ActuatorCommand`
+normalised with :class:`HilLinkScaling`; :func:`decode_actuator_controls` is the single
+saturation point and never produces a non-finite command.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from foldquad_core.config import Section
+from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
+                               ImuSample, StateEstimate)
+
+from foldquad_core.mavlink2 import mavlink2
+
+# --- HIL_SENSOR.fields_updated bits (HIL_SENSOR_UPDATED_FLAGS in common.xml) -------------
+#: xacc | yacc | zacc (bits 0..2).
+FIELDS_ACCEL = 0x7
+#: xgyro | ygyro | zgyro (bits 3..5).
+FIELDS_GYRO = 0x38
+#: xmag | ymag | zmag (bits 6..8): set only when a magnetometer value is filled.
+FIELDS_MAG = 0x1C0
+#: abs_pressure (0x200) | pressure_alt (0x800) | temperature (0x1000); diff_pressure
+#: (0x400, airspeed) is not simulated and its bit stays clear.
+FIELDS_BARO = 0x1A00
+
+#: HIL_ACTUATOR_CONTROLS channel layout.
+CH_TORQUE = (0, 1, 2)
+CH_THRUST = 3
+CH_SERVO = (4, 5, 6, 7)
+#: Channels 0..7 carry data; 8..15 are sent as 0.0.
+N_USED_CHANNELS = 8
+
+#: ACTUATOR_OUTPUT_STATUS.active: outputs 0..7 (four motors, four servos) are in use.
+ACTUATOR_STATUS_ACTIVE_MASK = 0xFF
+
+#: WGS-84 semi-major axis, m, and first eccentricity squared: the flat-earth mapping
+#: below uses the same radii of curvature as foldquad_core/geo.py (mission items), so
+#: ground truth and waypoints agree to rounding.
+WGS84_SEMI_MAJOR_AXIS_M = 6_378_137.0
+WGS84_ECCENTRICITY_SQ = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
+#: Largest |home latitude|, deg: cos(lat) → 0 makes the east scale degenerate.
+MAX_HOME_LATITUDE_DEG = 85.0
+#: Standard gravity for the milli-g fields of HIL_STATE_QUATERNION, m/s².
+STANDARD_GRAVITY_M_S2 = 9.80665
+
+_INT16_MIN, _INT16_MAX = -32768, 32767
+_UINT16_MAX = 65535
+_INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
+# Diagonal positions of a 6×6 symmetric matrix stored as its row-major upper triangle
+# (21 floats, the layout of ODOMETRY.pose_covariance / velocity_covariance).
+_COV_DIAGONAL_INDEX = (0, 6, 11, 15, 18, 20)
+# ACTUATOR_OUTPUT_STATUS.actuator[8..31] (immutable: concatenated, never changed)
+_ZEROS_24 = (0.0,) * 24
+
+
+class HilDecodeError(ValueError):
+    """A received HIL message cannot be turned into a typed payload.
+
+    Raised for non-finite values, wrong frames or missing ``fields_updated`` bits. The
+    caller counts it and drops the message; nothing half-decoded is returned.
+    """
+
+
+# ======================================================================================
+# Parameters
+# ======================================================================================
+@dataclass(frozen=True)
+class HilLinkScaling:
+    """Normalisation of HIL_ACTUATOR_CONTROLS (both ends must use the same values).
+
+    Attributes
+    ----------
+    torque_max_nm : tuple of 3 float
+        Per-axis torque that maps to ±1.0 (roll, pitch, yaw, FRD), N·m, > 0.
+    thrust_max_n : float
+        Collective thrust that maps to 1.0, N, > 0.
+    servo_min_rad, servo_max_rad : float
+        Arm angles that map to −1.0 and +1.0, rad (default 0 and π/2: −1 ↔ 0°, +1 ↔ 90°).
+    """
+
+    torque_max_nm: tuple[float, float, float]
+    thrust_max_n: float
+    servo_min_rad: float = 0.0
+    servo_max_rad: float = math.pi / 2
+
+    def __post_init__(self) -> None:
+        tq = tuple(float(x) for x in self.torque_max_nm)
+        if len(tq) != 3 or not all(math.isfinite(x) and x > 0.0 for x in tq):
+            raise ValueError(f"torque_max_nm must be 3 finite values > 0, got {self.torque_max_nm!r}")
+        object.__setattr__(self, "torque_max_nm", tq)
+        if not (math.isfinite(self.thrust_max_n) and self.thrust_max_n > 0.0):
+            raise ValueError(f"thrust_max_n must be finite and > 0, got {self.thrust_max_n!r}")
+        if not (math.isfinite(self.servo_min_rad) and math.isfinite(self.servo_max_rad)
+                and self.servo_max_rad > self.servo_min_rad):
+            raise ValueError("servo range must be finite with servo_max_rad > servo_min_rad, got "
+                             f"{self.servo_min_rad!r}..{self.servo_max_rad!r}")
+
+    @classmethod
+    def from_section(cls, section: Section) -> "HilLinkScaling":
+        """Read ``torque_max_nm: [x, y, z]``, ``thrust_max_n`` and ``servo_range_deg: [lo, hi]``.
+
+        ``servo_range_deg`` is optional (default ``[0, 90]``). Errors are
+        :class:`~foldquad_core.config.ConfigError` naming the file and key.
+        """
+        section.check_known(("torque_max_nm", "thrust_max_n", "servo_range_deg"))
+        torque = section.floats("torque_max_nm", 3, min=0.0, min_exclusive=True)
+        thrust = section.float("thrust_max_n", min=0.0, min_exclusive=True)
+        lo, hi = section.floats("servo_range_deg", 2, [0.0, 90.0], min=-360.0, max=360.0)
+        if hi <= lo:
+            raise section.error("servo_range_deg", [lo, hi], "upper end must exceed lower end")
+        return cls((torque[0], torque[1], torque[2]), thrust, math.radians(lo), math.radians(hi))
+
+
+@dataclass(frozen=True)
+class GeodeticHome:
+    """Geodetic origin of the local NED frame for HIL_STATE_QUATERNION.
+
+    Attributes
+    ----------
+    lat_deg, lon_deg : float
+        WGS-84 latitude / longitude of the NED origin, degrees.
+    alt_m : float
+        Altitude (AMSL) of the NED origin, m (up).
+    """
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lat_deg) and abs(self.lat_deg) <= MAX_HOME_LATITUDE_DEG):
+            # the flat-earth east scale 1/cos(lat) is meaningless near the poles
+            raise ValueError(f"lat_deg must be within ±{MAX_HOME_LATITUDE_DEG}, got {self.lat_deg!r}")
+        if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
+            raise ValueError(f"lon_deg must be within ±180, got {self.lon_deg!r}")
+        if not math.isfinite(self.alt_m):
+            raise ValueError(f"alt_m must be finite, got {self.alt_m!r}")
+
+    @classmethod
+    def from_section(cls, section: Section) -> "GeodeticHome":
+        """Read ``lat_deg``, ``lon_deg``, ``alt_m`` (ConfigError on bad values)."""
+        section.check_known(("lat_deg", "lon_deg", "alt_m"))
+        return cls(section.float("lat_deg", min=-MAX_HOME_LATITUDE_DEG, max=MAX_HOME_LATITUDE_DEG),
+                   section.float("lon_deg", min=-180.0, max=180.0),
+                   section.float("alt_m", min=-1000.0, max=100_000.0))
+
+
+@dataclass(frozen=True)
+class EstimateNoiseStd:
+    """1-σ noise of the state estimate, written as variances into ODOMETRY covariances.
+
+    Attributes
+    ----------
+    position_m : tuple of 3 float
+        x, y, z (NED), m.
+    attitude_rad : tuple of 3 float
+        roll, pitch, yaw, rad.
+    velocity_m_s : tuple of 3 float
+        vx, vy, vz, m/s. Written unrotated into the BODY_FRD twist covariance: exact for
+        equal σ on the three axes, a diagonal approximation otherwise.
+    angular_velocity_rad_s : tuple of 3 float
+        Body rates, rad/s.
+    """
+
+    position_m: tuple[float, float, float]
+    attitude_rad: tuple[float, float, float]
+    velocity_m_s: tuple[float, float, float]
+    angular_velocity_rad_s: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        for name in ("position_m", "attitude_rad", "velocity_m_s", "angular_velocity_rad_s"):
+            v = tuple(float(x) for x in getattr(self, name))
+            if len(v) != 3 or not all(math.isfinite(x) and x >= 0.0 for x in v):
+                raise ValueError(f"{name} must be 3 finite values >= 0, got {getattr(self, name)!r}")
+            object.__setattr__(self, name, v)
+
+    def pose_variances(self) -> tuple[float, ...]:
+        """Diagonal of the pose covariance (x, y, z, roll, pitch, yaw), m² and rad²."""
+        return tuple(s * s for s in self.position_m + self.attitude_rad)
+
+    def twist_variances(self) -> tuple[float, ...]:
+        """Diagonal of the twist covariance (vx, vy, vz, p, q, r), m²/s² and rad²/s²."""
+        return tuple(s * s for s in self.velocity_m_s + self.angular_velocity_rad_s)
+
+
+# ======================================================================================
+# Extra typed payloads of the link
+# ======================================================================================
+@dataclass(frozen=True)
+class DecodedActuators:
+    """Result of :func:`decode_actuator_controls`.
+
+    Attributes
+    ----------
+    command : ActuatorCommand
+        Finite, saturated command, SI units.
+    clamped : int
+        Number of channels 0..7 that were outside their range and were saturated.
+    rejected : int
+        Number of channels 0..7 that were non-finite and were replaced by the previous
+        command's value.
+    clamped_mask, rejected_mask : int
+        Same information per channel: bit i set ↔ ``controls[i]`` clamped / rejected.
+    lockstep : bool
+        ``flags`` bit 0 (HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP).
+    """
+
+    command: ActuatorCommand
+    clamped: int
+    rejected: int
+    clamped_mask: int
+    rejected_mask: int
+    lockstep: bool
+
+
+# ======================================================================================
+# Small frame helpers (pure, float math: these run several times per tick)
+# ======================================================================================
+def _unit_quaternion(q: Sequence[float]) -> tuple[float, float, float, float]:
+    w, x, y, z = (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 0.5):
+        # a quaternion this far from unit length is a bug upstream, not noise
+        raise ValueError(f"quaternion norm {n!r} is not close to 1: {tuple(q)!r}")
+    return (w / n, x / n, y / n, z / n)
+
+
+def rotate_body_to_world(q_wxyz: Sequence[float], v_body: Sequence[float]) -> tuple[float, float, float]:
+    """Rotate a body-FRD vector into world NED: ``v_n = R(q) · v_b``.
+
+    Parameters
+    ----------
+    q_wxyz : sequence of 4 float
+        Unit quaternion body FRD → world NED, scalar first.
+    v_body : sequence of 3 float
+        Vector in body FRD.
+
+    Returns
+    -------
+    tuple of 3 float
+        The vector in world NED.
+    """
+    w, x, y, z = q_wxyz
+    vx, vy, vz = float(v_body[0]), float(v_body[1]), float(v_body[2])
+    # v' = v + 2w(u×v) + 2u×(u×v), u = (x, y, z): cheaper than building R
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (vx + w * tx + (y * tz - z * ty),
+            vy + w * ty + (z * tx - x * tz),
+            vz + w * tz + (x * ty - y * tx))
+
+
+def rotate_world_to_body(q_wxyz: Sequence[float], v_world: Sequence[float]) -> tuple[float, float, float]:
+    """Rotate a world-NED vector into body FRD: ``v_b = R(q)ᵀ · v_n`` (shapes as above)."""
+    w, x, y, z = q_wxyz
+    return rotate_body_to_world((w, -x, -y, -z), v_world)
+
+
+def _finite(*values: float) -> bool:
+    # one C-level sum is ~5x cheaper than a per-value isfinite loop; NaN/inf anywhere makes
+    # the sum non-finite, and only then is each value checked (a sum can also overflow)
+    if math.isfinite(sum(values)):
+        return True
+    return all(math.isfinite(v) for v in values)
+
+
+def _require_finite(what: str, values: Sequence[float]) -> None:
+    if not _finite(*values):
+        raise ValueError(f"{what} must be finite, got {tuple(values)!r}")
+
+
+def _clip_int(v: float, lo: int, hi: int) -> int:
+    return max(lo, min(hi, int(round(v))))
+
+
+# ======================================================================================
+# SITL → FC
+# ======================================================================================
+def encode_hil_sensor(imu: ImuSample, *, sensor_id: int = 0,
+                      mag_frd_gauss: Sequence[float] | None = None) -> mavlink2.MAVLink_hil_sensor_message:
+    """ImuSample → HIL_SENSOR (107).
+
+    Parameters
+    ----------
+    imu : ImuSample
+        Sim-time stamped IMU and baro sample (must be finite).
+    sensor_id : int
+        HIL_SENSOR ``id``; only 0 drives the controller clock.
+    mag_frd_gauss : sequence of 3 float, optional
+        Magnetic field, body FRD, gauss. When given, the mag fields are filled and
+        ``FIELDS_MAG`` is set; otherwise they are 0.0 and their bits stay clear.
+
+    Raises
+    ------
+    ValueError
+        A non-finite input value.
+    """
+    a, g = imu.accel_frd_m_s2, imu.gyro_frd_rad_s
+    return hil_sensor_message(int(imu.time_us), (float(a[0]), float(a[1]), float(a[2])),
+                              (float(g[0]), float(g[1]), float(g[2])), float(imu.abs_pressure_hpa),
+                              float(imu.pressure_alt_m), float(imu.temperature_c),
+                              sensor_id=sensor_id, mag_frd_gauss=mag_frd_gauss)
+
+
+def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
+                       gyro_frd_rad_s: tuple[float, float, float], abs_pressure_hpa: float,
+                       pressure_alt_m: float, temperature_c: float, *, sensor_id: int = 0,
+                       mag_frd_gauss: Sequence[float] | None = None) -> mavlink2.MAVLink_hil_sensor_message:
+    """:func:`encode_hil_sensor` from plain floats (the SITL's per-tick path; same message).
+
+    Raises
+    ------
+    ValueError
+        A non-finite input value.
+    """
+    a, g = accel_frd_m_s2, gyro_frd_rad_s
+    values = (a[0], a[1], a[2], g[0], g[1], g[2], abs_pressure_hpa, pressure_alt_m, temperature_c)
+    _require_finite("ImuSample", values)
+    fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_BARO
+    mx = my = mz = 0.0
+    if mag_frd_gauss is not None:
+        mx, my, mz = (float(mag_frd_gauss[0]), float(mag_frd_gauss[1]), float(mag_frd_gauss[2]))
+        _require_finite("mag_frd_gauss", (mx, my, mz))
+        fields |= FIELDS_MAG
+    return mavlink2.MAVLink_hil_sensor_message(
+        time_us, values[0], values[1], values[2], values[3], values[4], values[5],
+        mx, my, mz, values[6], 0.0, values[7], values[8], fields, int(sensor_id))
+
+
+def decode_hil_sensor(msg: mavlink2.MAVLink_hil_sensor_message, *, expected_sensor_id: int = 0) -> ImuSample:
+    """HIL_SENSOR → ImuSample.
+
+    Raises
+    ------
+    HilDecodeError
+        Sensor id other than ``expected_sensor_id``, accel/gyro bits missing from
+        ``fields_updated``, or a non-finite accel, gyro or baro value.
+    """
+    if msg.id != expected_sensor_id:
+        raise HilDecodeError(f"HIL_SENSOR id {msg.id} (expected {expected_sensor_id})")
+    need = FIELDS_ACCEL | FIELDS_GYRO
+    if msg.fields_updated & need != need:
+        raise HilDecodeError(f"HIL_SENSOR fields_updated 0x{msg.fields_updated:x} lacks accel/gyro")
+    if not _finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro,
+                   msg.abs_pressure, msg.pressure_alt, msg.temperature):
+        raise HilDecodeError("HIL_SENSOR carries a non-finite value")
+    return ImuSample(
+        time_us=int(msg.time_usec),
+        accel_frd_m_s2=np.array((msg.xacc, msg.yacc, msg.zacc)),
+        gyro_frd_rad_s=np.array((msg.xgyro, msg.ygyro, msg.zgyro)),
+        abs_pressure_hpa=float(msg.abs_pressure),
+        pressure_alt_m=float(msg.pressure_alt),
+        temperature_c=float(msg.temperature),
+    )
+
+
+def _covariance(diagonal: Sequence[float] | None) -> list[float]:
+    cov = [0.0] * 21
+    if diagonal is None:
+        cov[0] = math.nan  # the spec's "unknown" marker
+        return cov
+    for k, v in zip(_COV_DIAGONAL_INDEX, diagonal):
+        cov[k] = float(v)
+    return cov
+
+
+def encode_odometry(est: StateEstimate, *, noise_std: EstimateNoiseStd | None = None,
+                    reset_counter: int = 0, quality_percent: int = 100,
+                    estimator_type: int = mavlink2.MAV_ESTIMATOR_TYPE_MOCAP,
+                    ) -> mavlink2.MAVLink_odometry_message:
+    """StateEstimate → ODOMETRY (331).
+
+    Pose in ``frame_id`` = MAV_FRAME_LOCAL_NED; twist in ``child_frame_id`` =
+    MAV_FRAME_BODY_FRD, so the NED velocity is rotated into the body with the message's
+    own (normalised) quaternion; body rates are FRD already.
+
+    Parameters
+    ----------
+    est : StateEstimate
+        Estimate to send (must be finite; the quaternion is normalised).
+    noise_std : EstimateNoiseStd, optional
+        Configured noise; its variances fill the covariance diagonals. ``None`` sends
+        "unknown" (first element NaN, as the spec says).
+    reset_counter : int
+        Incremented by the caller whenever the estimate jumps (0..255).
+    quality_percent : int
+        1..100 (0 = unknown, −1 = failed).
+    estimator_type : int
+        MAV_ESTIMATOR_TYPE; default MOCAP (6): truth plus configured noise behaves like
+        an external motion-capture system.
+
+    Raises
+    ------
+    ValueError
+        Non-finite input or a quaternion far from unit length.
+    """
+    p, v, w = est.position_ned_m, est.velocity_ned_m_s, est.angular_velocity_frd_rad_s
+    q = est.quaternion_wxyz
+    pose_cov, twist_cov = odometry_covariances(noise_std)
+    return odometry_message(int(est.time_us), (float(p[0]), float(p[1]), float(p[2])),
+                            (float(v[0]), float(v[1]), float(v[2])),
+                            (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                            (float(w[0]), float(w[1]), float(w[2])), pose_cov, twist_cov,
+                            reset_counter=reset_counter, quality_percent=quality_percent,
+                            estimator_type=estimator_type)
+
+
+def odometry_covariances(noise_std: EstimateNoiseStd | None) -> tuple[list[float], list[float]]:
+    """ODOMETRY ``pose_covariance`` and ``velocity_covariance`` (21 floats each) for a noise.
+
+    ``None`` gives the spec's "unknown" marker (first element NaN). A sender with a fixed
+    noise computes these once and passes them to :func:`odometry_message`.
+    """
+    return (_covariance(None if noise_std is None else noise_std.pose_variances()),
+            _covariance(None if noise_std is None else noise_std.twist_variances()))
+
+
+def odometry_message(time_us: int, position_ned_m: tuple[float, float, float],
+                     velocity_ned_m_s: tuple[float, float, float],
+                     quaternion_wxyz: tuple[float, float, float, float],
+                     rates_frd_rad_s: tuple[float, float, float], pose_covariance: list[float],
+                     velocity_covariance: list[float], *, reset_counter: int = 0,
+                     quality_percent: int = 100,
+                     estimator_type: int = mavlink2.MAV_ESTIMATOR_TYPE_MOCAP,
+                     ) -> mavlink2.MAVLink_odometry_message:
+    """:func:`encode_odometry` from plain floats and precomputed covariances (same message).
+
+    The covariance lists are referenced by the message, not copied: do not change them
+    while it is alive.
+
+    Raises
+    ------
+    ValueError
+        Non-finite input or a quaternion far from unit length.
+    """
+    pos, vel, rate = position_ned_m, velocity_ned_m_s, rates_frd_rad_s
+    _require_finite("StateEstimate", pos + vel + rate)
+    q = _unit_quaternion(quaternion_wxyz)
+    vb = rotate_world_to_body(q, vel)
+    return mavlink2.MAVLink_odometry_message(
+        time_us, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
+        pos[0], pos[1], pos[2], list(q), vb[0], vb[1], vb[2], rate[0], rate[1], rate[2],
+        pose_covariance, velocity_covariance,
+        int(reset_counter) & 0xFF, int(estimator_type), int(quality_percent))
+
+
+def decode_odometry(msg: mavlink2.MAVLink_odometry_message) -> StateEstimate:
+    """ODOMETRY → StateEstimate (velocity back in world NED).
+
+    Accepts ``frame_id`` LOCAL_NED with ``child_frame_id`` BODY_FRD (rotated with the
+    message quaternion) or LOCAL_NED (taken as is).
+
+    Raises
+    ------
+    HilDecodeError
+        Other frames, non-finite values, or a quaternion far from unit length.
+    """
+    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise HilDecodeError(f"ODOMETRY frame_id {msg.frame_id} (expected MAV_FRAME_LOCAL_NED=1)")
+    if msg.child_frame_id not in (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_LOCAL_NED):
+        raise HilDecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} "
+                             "(expected MAV_FRAME_BODY_FRD=12 or MAV_FRAME_LOCAL_NED=1)")
+    if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz,
+                   msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+        raise HilDecodeError("ODOMETRY carries a non-finite value")
+    try:
+        q = _unit_quaternion(msg.q)
+    except ValueError as exc:
+        raise HilDecodeError(f"ODOMETRY {exc}") from None
+    vel = (msg.vx, msg.vy, msg.vz)
+    if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+        vel = rotate_body_to_world(q, vel)
+    return StateEstimate(
+        time_us=int(msg.time_usec),
+        position_ned_m=np.array((msg.x, msg.y, msg.z)),
+        velocity_ned_m_s=np.array(vel),
+        quaternion_wxyz=np.array(q),
+        angular_velocity_frd_rad_s=np.array((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
+    )
+
+
+def odometry_variances(msg: mavlink2.MAVLink_odometry_message) -> tuple[np.ndarray, np.ndarray] | None:
+    """Diagonals of ODOMETRY's pose and twist covariances, or None if marked unknown.
+
+    Returns
+    -------
+    (pose_var, twist_var) : pair of ndarray, shape (6,)
+        (x, y, z, roll, pitch, yaw) in m², rad² and (vx, vy, vz, p, q, r) in m²/s², rad²/s².
+    """
+    if not (math.isfinite(msg.pose_covariance[0]) and math.isfinite(msg.velocity_covariance[0])):
+        return None
+    return (np.array([msg.pose_covariance[k] for k in _COV_DIAGONAL_INDEX]),
+            np.array([msg.velocity_covariance[k] for k in _COV_DIAGONAL_INDEX]))
+
+
+def encode_actuator_status(status: ActuatorStatus) -> mavlink2.MAVLink_actuator_output_status_message:
+    """ActuatorStatus → ACTUATOR_OUTPUT_STATUS (375).
+
+    ``actuator[0..3]`` = motor thrusts 1..4, N; ``actuator[4..7]`` = measured arm angles
+    1..4, rad; ``actuator[8..31]`` = 0.0; ``active`` = 0xFF.
+
+    Raises
+    ------
+    ValueError
+        A non-finite thrust or angle (the message must never carry NaN).
+    """
+    return actuator_status_message(int(status.time_us), [float(x) for x in status.motor_thrust_n],
+                                   [float(x) for x in status.arm_angles_rad])
+
+
+def actuator_status_message(time_us: int, motor_thrust_n: Sequence[float], arm_angles_rad: Sequence[float],
+                            ) -> mavlink2.MAVLink_actuator_output_status_message:
+    """:func:`encode_actuator_status` from plain floats (4 thrusts, 4 angles; same message).
+
+    Raises
+    ------
+    ValueError
+        Not 4 + 4 values, or a non-finite one.
+    """
+    values = [*motor_thrust_n, *arm_angles_rad]
+    if len(values) != 8:
+        raise ValueError(f"ActuatorStatus needs 4 thrusts and 4 angles, got {len(values)} values")
+    _require_finite("ActuatorStatus", values)
+    values += _ZEROS_24
+    return mavlink2.MAVLink_actuator_output_status_message(time_us, ACTUATOR_STATUS_ACTIVE_MASK, values)
+
+
+def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message) -> ActuatorStatus:
+    """ACTUATOR_OUTPUT_STATUS → ActuatorStatus.
+
+    Raises
+    ------
+    HilDecodeError
+        Outputs 0..7 not all marked active, or a non-finite value among them.
+    """
+    if msg.active & ACTUATOR_STATUS_ACTIVE_MASK != ACTUATOR_STATUS_ACTIVE_MASK:
+        raise HilDecodeError(f"ACTUATOR_OUTPUT_STATUS active 0x{msg.active:x} lacks outputs 0..7")
+    a = msg.actuator
+    if not _finite(*a[:8]):
+        raise HilDecodeError("ACTUATOR_OUTPUT_STATUS carries a non-finite value")
+    return ActuatorStatus(time_us=int(msg.time_usec),
+                          motor_thrust_n=np.array(a[0:4]),
+                          arm_angles_rad=np.array(a[4:8]))
+
+
+def home_radii_m(home: GeodeticHome) -> tuple[float, float]:
+    """WGS-84 meridian and prime-vertical radii at the home latitude, plus home altitude, m."""
+    sin_lat = math.sin(math.radians(home.lat_deg))
+    w2 = 1.0 - WGS84_ECCENTRICITY_SQ * sin_lat * sin_lat
+    meridian_m = WGS84_SEMI_MAJOR_AXIS_M * (1.0 - WGS84_ECCENTRICITY_SQ) / (w2 * math.sqrt(w2))
+    prime_vertical_m = WGS84_SEMI_MAJOR_AXIS_M / math.sqrt(w2)
+    return meridian_m + home.alt_m, prime_vertical_m + home.alt_m
+
+
+def _wrap_longitude_deg(lon_deg: float) -> float:
+    return (lon_deg + 180.0) % 360.0 - 180.0
+
+
+def ned_to_geodetic(position_ned_m: Sequence[float], home: GeodeticHome) -> tuple[float, float, float]:
+    """Flat-earth mapping of a local NED position to (lat_deg, lon_deg, alt_m).
+
+    Equirectangular about the home position with the WGS-84 radii of curvature at the
+    home latitude (:func:`home_radii_m`), the same mapping as foldquad_core/geo.py;
+    altitude = home altitude − down. Accurate to ~1 mm at 100 m from home.
+    """
+    n, e, d = float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2])
+    meridian_m, prime_vertical_m = home_radii_m(home)
+    lat = home.lat_deg + math.degrees(n / meridian_m)
+    lon = _wrap_longitude_deg(
+        home.lon_deg + math.degrees(e / (prime_vertical_m * math.cos(math.radians(home.lat_deg)))))
+    return lat, lon, home.alt_m - d
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticHome) -> tuple[float, float, float]:
+    """Inverse of :func:`ned_to_geodetic`, m."""
+    meridian_m, prime_vertical_m = home_radii_m(home)
+    n = math.radians(lat_deg - home.lat_deg) * meridian_m
+    e = (math.radians(_wrap_longitude_deg(lon_deg - home.lon_deg)) * prime_vertical_m
+         * math.cos(math.radians(home.lat_deg)))
+    return n, e, home.alt_m - alt_m
+
+
+def encode_ground_truth(gt: GroundTruth, home: GeodeticHome) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """GroundTruth → HIL_STATE_QUATERNION (115).
+
+    Units of the message: lat/lon degE7, alt mm (AMSL, up), vx/vy/vz cm/s NED (as PX4's
+    simulators fill it), xacc/yacc/zacc mG of specific force FRD (1 mG = g0/1000),
+    ind_airspeed = true_airspeed = ground speed in cm/s (no wind model). Integer fields
+    saturate at their type limits (±327 m/s, ±32.7 g) instead of wrapping.
+
+    Raises
+    ------
+    ValueError
+        A non-finite input (integers cannot carry NaN) or a non-unit quaternion.
+    """
+    p, v = gt.position_ned_m, gt.velocity_ned_m_s
+    w, f = gt.angular_velocity_frd_rad_s, gt.specific_force_frd_m_s2
+    q = gt.quaternion_wxyz
+    return ground_truth_message(int(gt.time_us), (float(p[0]), float(p[1]), float(p[2])),
+                                (float(v[0]), float(v[1]), float(v[2])),
+                                (float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                                (float(w[0]), float(w[1]), float(w[2])),
+                                (float(f[0]), float(f[1]), float(f[2])), home)
+
+
+def ground_truth_message(time_us: int, position_ned_m: tuple[float, float, float],
+                         velocity_ned_m_s: tuple[float, float, float],
+                         quaternion_wxyz: tuple[float, float, float, float],
+                         rates_frd_rad_s: tuple[float, float, float],
+                         specific_force_frd_m_s2: tuple[float, float, float], home: GeodeticHome,
+                         ) -> mavlink2.MAVLink_hil_state_quaternion_message:
+    """:func:`encode_ground_truth` from plain floats (same message, same errors)."""
+    pos, vel, rates, force = position_ned_m, velocity_ned_m_s, rates_frd_rad_s, specific_force_frd_m_s2
+    _require_finite("GroundTruth", pos + vel + rates + force)
+    q = _unit_quaternion(quaternion_wxyz)
+    lat, lon, alt = ned_to_geodetic(pos, home)
+    speed_cm_s = _clip_int(100.0 * math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2), 0, _UINT16_MAX)
+    mg = 1000.0 / STANDARD_GRAVITY_M_S2
+    return mavlink2.MAVLink_hil_state_quaternion_message(
+        time_us, list(q), rates[0], rates[1], rates[2],
+        _clip_int(lat * 1e7, _INT32_MIN, _INT32_MAX), _clip_int(lon * 1e7, _INT32_MIN, _INT32_MAX),
+        _clip_int(alt * 1000.0, _INT32_MIN, _INT32_MAX),
+        _clip_int(vel[0] * 100.0, _INT16_MIN, _INT16_MAX),
+        _clip_int(vel[1] * 100.0, _INT16_MIN, _INT16_MAX),
+        _clip_int(vel[2] * 100.0, _INT16_MIN, _INT16_MAX),
+        speed_cm_s, speed_cm_s,
+        _clip_int(force[0] * mg, _INT16_MIN, _INT16_MAX),
+        _clip_int(force[1] * mg, _INT16_MIN, _INT16_MAX),
+        _clip_int(force[2] * mg, _INT16_MIN, _INT16_MAX))
+
+
+def decode_ground_truth(msg: mavlink2.MAVLink_hil_state_quaternion_message, home: GeodeticHome) -> GroundTruth:
+    """HIL_STATE_QUATERNION → GroundTruth (SI units, NED/FRD).
+
+    Resolution of the wire format: ≈1.1 cm in latitude (1e-7°), 1 mm in altitude,
+    1 cm/s, 1 mG ≈ 0.0098 m/s².
+
+    Raises
+    ------
+    HilDecodeError
+        Non-finite rates or a quaternion far from unit length.
+    """
+    if not _finite(msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+        raise HilDecodeError("HIL_STATE_QUATERNION carries a non-finite rate")
+    try:
+        q = _unit_quaternion(msg.attitude_quaternion)
+    except ValueError as exc:
+        raise HilDecodeError(f"HIL_STATE_QUATERNION {exc}") from None
+    pos = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, home)
+    g = STANDARD_GRAVITY_M_S2 / 1000.0
+    return GroundTruth(
+        time_us=int(msg.time_usec),
+        position_ned_m=np.array(pos),
+        velocity_ned_m_s=np.array((msg.vx * 0.01, msg.vy * 0.01, msg.vz * 0.01)),
+        quaternion_wxyz=np.array(q),
+        angular_velocity_frd_rad_s=np.array((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
+        specific_force_frd_m_s2=np.array((msg.xacc * g, msg.yacc * g, msg.zacc * g)),
+    )
+
+
+def encode_heartbeat(*, mav_type: int = mavlink2.MAV_TYPE_QUADROTOR,
+                     autopilot: int = mavlink2.MAV_AUTOPILOT_INVALID, base_mode: int = 0,
+                     custom_mode: int = 0, system_status: int = mavlink2.MAV_STATE_ACTIVE,
+                     ) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT (0), 1 Hz on each link. Defaults describe the simulator (not an autopilot)."""
+    return mavlink2.MAVLink_heartbeat_message(int(mav_type), int(autopilot), int(base_mode),
+                                              int(custom_mode), int(system_status), 3)
+
+
+# ======================================================================================
+# FC → SITL
+# ======================================================================================
+def normalise_actuator_command(cmd: ActuatorCommand, scaling: HilLinkScaling) -> list[float]:
+    """ActuatorCommand → the 16 HIL_ACTUATOR_CONTROLS channels (no clamping).
+
+    ``[0..2]`` torque / ``torque_max_nm``; ``[3]`` thrust / ``thrust_max_n``;
+    ``[4..7]`` servo targets mapped ``servo_min_rad..servo_max_rad`` → −1..+1;
+    ``[8..15]`` 0.0. Out-of-range values are sent as they are so that the SITL, the one
+    saturation point, sees and counts them.
+    """
+    t = cmd.torque_nm
+    a = cmd.arm_angle_targets_rad
+    tq = scaling.torque_max_nm
+    lo = scaling.servo_min_rad
+    span = scaling.servo_max_rad - lo
+    return [float(t[0]) / tq[0], float(t[1]) / tq[1], float(t[2]) / tq[2],
+            float(cmd.thrust_n) / scaling.thrust_max_n,
+            2.0 * (float(a[0]) - lo) / span - 1.0, 2.0 * (float(a[1]) - lo) / span - 1.0,
+            2.0 * (float(a[2]) - lo) / span - 1.0, 2.0 * (float(a[3]) - lo) / span - 1.0,
+            0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+
+
+def encode_actuator_controls(cmd: ActuatorCommand, scaling: HilLinkScaling, *, lockstep: bool = True,
+                             ) -> mavlink2.MAVLink_hil_actuator_controls_message:
+    """ActuatorCommand → HIL_ACTUATOR_CONTROLS (93).
+
+    ``time_usec`` = ``cmd.time_us`` (the sensor tick answered); ``mode`` =
+    MAV_MODE_FLAG_SAFETY_ARMED (128) when armed, else 0; ``flags`` bit 0 = lockstep.
+    Channels as in :func:`normalise_actuator_command`.
+    """
+    mode = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED if cmd.armed else 0
+    flags = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
+    return mavlink2.MAVLink_hil_actuator_controls_message(
+        int(cmd.time_us), normalise_actuator_command(cmd, scaling), mode, flags)
+
+
+def initial_command(arm_angle_targets_rad: Sequence[float], time_us: int = 0) -> ActuatorCommand:
+    """The safe command the SITL holds before the first reply: zero wrench, disarmed.
+
+    Pass it as ``previous`` to the first :func:`decode_actuator_controls` call, with the
+    plant's current arm angles so that a rejected servo channel holds the arms still.
+    """
+    angles = [float(x) for x in arm_angle_targets_rad]
+    if len(angles) != 4:
+        raise ValueError(f"need 4 arm angles, got {len(angles)}")
+    _require_finite("arm_angle_targets_rad", angles)
+    return ActuatorCommand(time_us=int(time_us), torque_nm=np.zeros(3), thrust_n=0.0,
+                           arm_angle_targets_rad=np.array(angles), armed=False)
+
+
+def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message,
+                             scaling: HilLinkScaling, previous: ActuatorCommand) -> DecodedActuators:
+    """HIL_ACTUATOR_CONTROLS → finite, saturated ActuatorCommand plus counts.
+
+    Rules, per channel 0..7:
+
+    * non-finite (NaN/±inf) → *rejected*: the channel keeps ``previous``'s value for it
+      (torque axis, thrust, or that arm's servo target). Seed ``previous`` with
+      :func:`initial_command` so that the first fallback is zero torque, zero thrust and
+      the current arm angles;
+    * outside its range → *clamped*: torque to [−1, 1]·``torque_max_nm``, thrust to
+      [0, 1]·``thrust_max_n`` (a rotor cannot push), servo to the servo range;
+    * channels 8..15 are ignored.
+
+    The result never contains NaN or inf: should ``previous`` itself hold a non-finite
+    value (a caller bug), the last-resort fallback is 0 torque, 0 thrust, ``servo_min_rad``.
+    """
+    c = msg.controls
+    prev_t = previous.torque_nm
+    prev_a = previous.arm_angle_targets_rad
+    tq = scaling.torque_max_nm
+    lo = scaling.servo_min_rad
+    span = scaling.servo_max_rad - lo
+    clamped_mask = 0
+    rejected_mask = 0
+
+    torque = [0.0, 0.0, 0.0]
+    for i in range(3):
+        u = c[i]
+        if not math.isfinite(u):
+            rejected_mask |= 1 << i
+            p = float(prev_t[i])
+            torque[i] = p if math.isfinite(p) else 0.0
+            continue
+        if u > 1.0 or u < -1.0:
+            clamped_mask |= 1 << i
+            u = 1.0 if u > 0.0 else -1.0
+        torque[i] = u * tq[i]
+
+    u = c[CH_THRUST]
+    if not math.isfinite(u):
+        rejected_mask |= 1 << CH_THRUST
+        thrust = float(previous.thrust_n)
+        if not math.isfinite(thrust):
+            thrust = 0.0
+    else:
+        if u > 1.0 or u < 0.0:
+            clamped_mask |= 1 << CH_THRUST
+            u = 1.0 if u > 1.0 else 0.0
+        thrust = u * scaling.thrust_max_n
+
+    servo = [0.0, 0.0, 0.0, 0.0]
+    for i in range(4):
+        ch = CH_SERVO[i]
+        u = c[ch]
+        if not math.isfinite(u):
+            rejected_mask |= 1 << ch
+            p = float(prev_a[i])
+            servo[i] = p if math.isfinite(p) else lo
+            continue
+        if u > 1.0 or u < -1.0:
+            clamped_mask |= 1 << ch
+            u = 1.0 if u > 0.0 else -1.0
+        servo[i] = lo + 0.5 * (u + 1.0) * span
+
+    cmd = ActuatorCommand(
+        time_us=int(msg.time_usec),
+        torque_nm=np.array(torque),
+        thrust_n=thrust,
+        arm_angle_targets_rad=np.array(servo),
+        armed=bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+    )
+    return DecodedActuators(command=cmd, clamped=bin(clamped_mask).count("1"),
+                            rejected=bin(rejected_mask).count("1"), clamped_mask=clamped_mask,
+                            rejected_mask=rejected_mask,
+                            lockstep=bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))

@@ -1,0 +1,739 @@
+"""Fast MAVLink 2 framing over a TCP socket, with counters for everything dropped.
+
+Two layers:
+
+* :class:`MavlinkFramer` — bytes ↔ pymavlink message objects, no I/O. Own framing
+  (``bytearray.find`` of the 0xFD start marker, CRC-16/MCRF4XX with ``fastcrc``) and
+  an encode/decode that uses pymavlink's per-message ``struct`` layouts directly. It
+  produces the same bytes and the same message objects as pymavlink's
+  ``MAVLink.send``/``parse_buffer`` at about a third of the cost (measured in
+  ``docs/mavlink.md``), and — unlike pymavlink — re-synchronises one byte after a bad
+  frame, so a corrupt length byte cannot swallow the good packets behind it.
+* :class:`MavlinkStream` — a framer on a non-blocking TCP socket: ``send(*msgs)`` in one
+  ``send`` call, ``recv_messages(timeout_s)`` select-based. Plus the connection helpers
+  :func:`listen`, :func:`accept` and :func:`connect_with_retry`.
+
+Only MAVLink 2 is spoken (0xFE v1 frames are skipped as garbage). Signed frames are
+accepted with their signature skipped unverified: the HIL link is loopback-only.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import select
+import socket
+import struct
+import time
+from collections.abc import Callable, Collection, Iterable
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Any
+
+import fastcrc
+
+from foldquad_core.mavlink2 import mavlink2
+
+#: TCP port of instance 0 of the HIL link (PX4 simulator convention: 4560 + instance).
+HIL_BASE_PORT = 4560
+
+_STX_V2 = 0xFD
+_HEADER_LEN = 10  # STX len incompat compat seq sysid compid msgid[3]
+_CRC_LEN = 2
+_SIGNATURE_LEN = 13
+_IFLAG_SIGNED = 0x01
+_HEADER = struct.Struct("<BBBBBBBHB")
+_crc16 = fastcrc.crc16.mcrf4xx
+_CRC_INIT = 0xFFFF
+
+
+def hil_port(instance: int) -> int:
+    """TCP port of the HIL link of simulator ``instance`` (4560 + instance)."""
+    if instance < 0:
+        raise ValueError(f"instance must be >= 0, got {instance}")
+    return HIL_BASE_PORT + instance
+
+
+class LinkClosedError(ConnectionError):
+    """The peer closed the connection (or it broke) and no message is left to return."""
+
+
+@dataclass(frozen=True)
+class _MsgSpec:
+    """Wire layout of one message id, precomputed from pymavlink's generated class."""
+
+    cls: type
+    crc_extra: bytes          # one byte, fed to the CRC after the payload
+    size: int                 # full (untruncated) payload length, bytes
+    unpacker: struct.Struct
+    # unpacked wire tuple -> constructor arguments (fieldnames order, arrays as lists)
+    to_args: Callable[[tuple], tuple]
+    # message -> flat wire-order values; None for messages with char[] fields, which
+    # are packed by pymavlink itself (it keeps the raw bytes of strings privately)
+    to_wire: Callable[[Any], tuple] | None
+
+
+def _build_specs() -> MappingProxyType:
+    # Like pymavlink, generate one small accessor per message from its field lists: a
+    # generic per-field loop costs about 3x more per message (measured, docs/mavlink.md).
+    specs: dict[int, _MsgSpec] = {}
+    for msg_id, cls in mavlink2.mavlink_map.items():
+        start: dict[str, tuple[int, int]] = {}
+        pos = 0
+        for name, length in zip(cls.ordered_fieldnames, cls.lengths):
+            start[name] = (pos, length)
+            pos += length
+        has_char = any(t == "char" for t in cls.fieldtypes)
+        args = []
+        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+            k, length = start[name]
+            if ftype == "char":
+                args.append(f"t[{k}].rstrip(b'\\x00')")
+            elif length > 1:
+                args.append(f"list(t[{k}:{k + length}])")
+            else:
+                args.append(f"t[{k}]")
+        to_args = eval(f"lambda t: ({', '.join(args)},)")  # noqa: S307 (names from the dialect)
+        to_wire = None
+        if not has_char:
+            wire = [f"*m.{n}" if length > 1 else f"m.{n}"
+                    for n, length in zip(cls.ordered_fieldnames, cls.lengths)]
+            to_wire = eval(f"lambda m: ({', '.join(wire)},)")  # noqa: S307
+        specs[msg_id] = _MsgSpec(cls=cls, crc_extra=bytes((cls.crc_extra,)),
+                                 size=cls.unpacker.size, unpacker=cls.unpacker,
+                                 to_args=to_args, to_wire=to_wire)
+    return MappingProxyType(specs)
+
+
+#: Read-only table msg id → layout for every message of the common dialect.
+_SPECS = _build_specs()
+
+
+@dataclass(frozen=True)
+class LinkStats:
+    """Counters of one link (snapshot).
+
+    Attributes
+    ----------
+    messages_received, messages_sent : int
+        Good frames decoded (including ``unexpected_type`` ones) / frames encoded.
+    bytes_received, bytes_sent : int
+        Raw byte counts.
+    bytes_skipped : int
+        Bytes that were not part of a good frame: line garbage, bad frames, truncated
+        frames, MAVLink 1 frames.
+    crc_errors : int
+        Frames with a plausible header whose CRC failed (and that were not truncated).
+    truncated : int
+        Frames cut short: a good frame starts inside their claimed length, or the stream
+        ended in the middle of one.
+    unexpected_type : int
+        Good frames of a message id outside ``expected_msg_ids``; dropped.
+    """
+
+    messages_received: int = 0
+    messages_sent: int = 0
+    bytes_received: int = 0
+    bytes_sent: int = 0
+    bytes_skipped: int = 0
+    crc_errors: int = 0
+    truncated: int = 0
+    unexpected_type: int = 0
+
+
+class MavlinkFramer:
+    """MAVLink 2 encoder/decoder for one byte stream (no I/O, not thread-safe).
+
+    Parameters
+    ----------
+    src_system, src_component : int
+        Ids written into every encoded frame.
+    expected_msg_ids : collection of int, optional
+        If given, decoded messages of other ids are counted as ``unexpected_type`` and
+        dropped.
+    """
+
+    def __init__(self, src_system: int = 1, src_component: int = 1,
+                 expected_msg_ids: Collection[int] | None = None) -> None:
+        if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
+            raise ValueError(f"system/component ids must be 0..255, got {src_system}/{src_component}")
+        self.src_system = src_system
+        self.src_component = src_component
+        self.expected_msg_ids = None if expected_msg_ids is None else frozenset(expected_msg_ids)
+        self._seq = 0
+        # pymavlink's own packer, only for messages with char[] fields (never on the HIL link)
+        self._pymav = mavlink2.MAVLink(None, src_system, src_component)
+        self._buf = bytearray()
+        self._offset = 0                  # stream offset of self._buf[0]
+        self._pending_bad_end: int | None = None  # stream offset where a failed frame claimed to end
+        self.messages_received = 0
+        self.messages_sent = 0
+        self.bytes_received = 0
+        self.bytes_sent = 0
+        self.bytes_skipped = 0
+        self.crc_errors = 0
+        self.truncated = 0
+        self.unexpected_type = 0
+
+    # -- encoding --------------------------------------------------------------------
+    def encode(self, msg: Any) -> bytes:
+        """One pymavlink message → one MAVLink 2 frame (next sequence number).
+
+        Byte-identical to pymavlink's ``msg.pack(mav)`` (trailing zero bytes of the
+        payload stripped, as MAVLink 2 allows).
+        """
+        # type(msg).id, not msg.id: HIL_SENSOR has a payload field called ``id``
+        spec = _SPECS.get(getattr(type(msg), "id", None))
+        if spec is None or type(msg) is not spec.cls:
+            raise TypeError(f"not a message of the common dialect: {msg!r}")
+        if spec.to_wire is None:
+            self._pymav.seq = self._seq
+            frame = msg.pack(self._pymav)
+            self._seq = (self._seq + 1) & 0xFF
+            self.messages_sent += 1
+            self.bytes_sent += len(frame)
+            return frame
+        payload = spec.unpacker.pack(*spec.to_wire(msg)).rstrip(b"\x00") or b"\x00"
+        msg_id = spec.cls.id
+        header = _HEADER.pack(_STX_V2, len(payload), 0, 0, self._seq, self.src_system,
+                              self.src_component, msg_id & 0xFFFF, msg_id >> 16)
+        crc = _crc16(spec.crc_extra, _crc16(payload, _crc16(memoryview(header)[1:], _CRC_INIT)))
+        self._seq = (self._seq + 1) & 0xFF
+        self.messages_sent += 1
+        frame = header + payload + bytes((crc & 0xFF, crc >> 8))
+        self.bytes_sent += len(frame)
+        return frame
+
+    def encode_many(self, msgs: Iterable[Any]) -> bytes:
+        """Concatenated frames of ``msgs`` (for one ``send`` per tick)."""
+        return b"".join([self.encode(m) for m in msgs])
+
+    # -- decoding --------------------------------------------------------------------
+    def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
+        """Append received bytes; return every complete good message, in order.
+
+        Garbage, bad-CRC and truncated frames are skipped and counted; an incomplete
+        frame at the end waits for more bytes.
+        """
+        self.bytes_received += len(data)
+        self._buf += data
+        return self._parse()
+
+    def finish(self) -> None:
+        """The stream ended: count what is left in the buffer and clear it."""
+        buf = self._buf
+        if buf:
+            if buf[0] == _STX_V2 and self._plausible_length(buf, 0) is not None:
+                # a frame was being received when the stream stopped
+                self.truncated += 1
+            self.bytes_skipped += len(buf)
+            self._offset += len(buf)
+            buf.clear()
+        if self._pending_bad_end is not None:
+            self.crc_errors += 1
+            self._pending_bad_end = None
+
+    def stats(self) -> LinkStats:
+        """Snapshot of the counters."""
+        return LinkStats(self.messages_received, self.messages_sent, self.bytes_received,
+                         self.bytes_sent, self.bytes_skipped, self.crc_errors, self.truncated,
+                         self.unexpected_type)
+
+    @staticmethod
+    def _plausible_length(buf: bytearray, i: int) -> int | None:
+        """Frame length if the header at ``buf[i]`` (≥ 10 bytes present) can be real."""
+        if len(buf) - i < _HEADER_LEN:
+            return _HEADER_LEN + _CRC_LEN  # too short to judge: treat as plausible
+        plen = buf[i + 1]
+        incompat = buf[i + 2]
+        spec = _SPECS.get(buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16))
+        # MAVLink 2 strips trailing zeros but keeps >= 1 byte, and never exceeds the
+        # message's full payload: both rule out most random 0xFD bytes at once
+        if spec is None or incompat & ~_IFLAG_SIGNED or plen == 0 or plen > spec.size:
+            return None
+        return _HEADER_LEN + plen + _CRC_LEN + (_SIGNATURE_LEN if incompat & _IFLAG_SIGNED else 0)
+
+    @staticmethod
+    def _crc_ok(buf: bytearray, i: int, plen: int) -> bool:
+        spec = _SPECS[buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)]
+        end = i + _HEADER_LEN + plen
+        crc = _crc16(spec.crc_extra, _crc16(memoryview(buf)[i + 1:end], _CRC_INIT))
+        return crc == buf[end] | (buf[end + 1] << 8)
+
+    def _valid_frame_at(self, buf: bytearray, i: int) -> bool:
+        flen = self._plausible_length(buf, i)
+        return (flen is not None and len(buf) - i >= max(flen, _HEADER_LEN)
+                and self._crc_ok(buf, i, buf[i + 1]))
+
+    def _bad_frame(self, abs_start: int, flen: int) -> None:
+        # A plausible header whose frame failed. Whether it was truncated or corrupted is
+        # known only when the next good frame is found (inside or after its claimed span).
+        pend = self._pending_bad_end
+        if pend is not None and abs_start < pend:
+            return  # a false start inside a frame already counted
+        if pend is not None:
+            self.crc_errors += 1
+        self._pending_bad_end = abs_start + flen
+
+    def _good_frame(self, abs_start: int) -> None:
+        pend = self._pending_bad_end
+        if pend is not None:
+            if abs_start < pend:
+                self.truncated += 1
+            else:
+                self.crc_errors += 1
+            self._pending_bad_end = None
+
+    def _parse(self) -> list[Any]:
+        buf = self._buf
+        n = len(buf)
+        out: list[Any] = []
+        specs_get = _SPECS.get
+        crc16 = _crc16
+        view = memoryview(buf)
+        expected = self.expected_msg_ids
+        i = 0
+        try:
+            while i < n:
+                j = buf.find(_STX_V2, i)
+                if j < 0:
+                    self.bytes_skipped += n - i
+                    i = n
+                    break
+                if j > i:
+                    self.bytes_skipped += j - i
+                    i = j
+                if n - i < _HEADER_LEN:
+                    break  # wait for the rest of the header
+                plen = buf[i + 1]
+                incompat = buf[i + 2]
+                msg_id = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
+                spec = specs_get(msg_id)
+                # MAVLink 2 strips trailing zeros but keeps >= 1 byte and never exceeds
+                # the message's full payload: this rules out most random 0xFD bytes
+                if spec is None or incompat & ~_IFLAG_SIGNED or plen == 0 or plen > spec.size:
+                    self.bytes_skipped += 1
+                    i += 1
+                    continue
+                flen = _HEADER_LEN + plen + _CRC_LEN + (_SIGNATURE_LEN if incompat else 0)
+                if n - i < flen:
+                    # Incomplete: either still arriving, or a corrupt length hides good
+                    # frames already buffered behind it. In lockstep the sender waits for
+                    # our reply, so waiting for bytes that never come would hang: look ahead.
+                    k = buf.find(_STX_V2, i + 1)
+                    while k >= 0 and not self._valid_frame_at(buf, k):
+                        k = buf.find(_STX_V2, k + 1)
+                    if k < 0:
+                        break
+                    self._bad_frame(self._offset + i, flen)
+                    self.bytes_skipped += k - i
+                    i = k
+                    continue
+                end = i + _HEADER_LEN + plen
+                if crc16(spec.crc_extra, crc16(view[i + 1:end], _CRC_INIT)) != buf[end] | (buf[end + 1] << 8):
+                    self._bad_frame(self._offset + i, flen)
+                    self.bytes_skipped += 1
+                    i += 1
+                    continue
+                if self._pending_bad_end is not None:
+                    self._good_frame(self._offset + i)
+                msg = self._decode(buf, i, plen, flen, spec, msg_id)
+                i += flen
+                self.messages_received += 1
+                if expected is not None and msg_id not in expected:
+                    self.unexpected_type += 1
+                    continue
+                out.append(msg)
+        finally:
+            view.release()  # a live export would forbid resizing the bytearray
+        if i:
+            del buf[:i]
+            self._offset += i
+        return out
+
+    @staticmethod
+    def _decode(buf: bytearray, i: int, plen: int, flen: int, spec: _MsgSpec, msg_id: int) -> Any:
+        payload = bytes(buf[i + _HEADER_LEN:i + _HEADER_LEN + plen])
+        padded = payload + bytes(spec.size - plen) if plen < spec.size else payload
+        msg = spec.cls(*spec.to_args(spec.unpacker.unpack(padded)))
+        # the same bookkeeping pymavlink's MAVLink.decode leaves on a message
+        msg._header = mavlink2.MAVLink_header(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4],
+                                              buf[i + 5], buf[i + 6])
+        msg._msgbuf = bytearray(buf[i:i + flen])
+        msg._payload = payload
+        crc_at = i + _HEADER_LEN + plen
+        msg._crc = buf[crc_at] | (buf[crc_at + 1] << 8)
+        return msg
+
+
+class MavlinkStream:
+    """A :class:`MavlinkFramer` on a connected TCP socket (made non-blocking).
+
+    Parameters
+    ----------
+    sock : socket.socket
+        Connected stream socket; the stream owns it from now on.
+    src_system, src_component : int
+        Ids of this end.
+    expected_msg_ids : collection of int, optional
+        Message ids this end wants; others are counted and dropped.
+    send_timeout_s : float
+        How long :meth:`send` may wait for a full socket buffer before giving up
+        (the peer has stopped reading): raises :class:`LinkClosedError`.
+    spin_s : float
+        :meth:`recv_messages` busy-polls this long before sleeping in ``select``. 0 (the
+        default) never spins. In lockstep a spin longer than the peer's work per tick
+        avoids the cross-CPU wake-up latency at the price of a busy CPU while waiting.
+    name : str
+        Used in error messages.
+    """
+
+    def __init__(self, sock: socket.socket, *, src_system: int = 1, src_component: int = 1,
+                 expected_msg_ids: Collection[int] | None = None, send_timeout_s: float = 10.0,
+                 spin_s: float = 0.0, name: str = "mavlink") -> None:
+        self._sock = sock
+        self.name = name
+        self.send_timeout_s = float(send_timeout_s)
+        if not spin_s >= 0.0:
+            raise ValueError(f"spin_s must be >= 0, got {spin_s!r}")
+        self.spin_s = float(spin_s)
+        self.framer = MavlinkFramer(src_system, src_component, expected_msg_ids)
+        self.closed = False
+        self._eof = False
+        sock.setblocking(False)
+        if sock.family in (socket.AF_INET, socket.AF_INET6):
+            set_tcp_nodelay(sock)
+
+    # -- sending ---------------------------------------------------------------------
+    def send(self, *msgs: Any) -> int:
+        """Encode ``msgs`` and write them with one ``send`` call (normally). Returns bytes.
+
+        Raises
+        ------
+        LinkClosedError
+            The peer is gone, or did not read for ``send_timeout_s``.
+        """
+        data = memoryview(self.framer.encode_many(msgs))
+        total = len(data)
+        deadline: float | None = None
+        while data:
+            try:
+                sent = self._sock.send(data)
+                data = data[sent:]
+                continue
+            except BlockingIOError:
+                pass
+            except OSError as exc:  # EPIPE, ECONNRESET, EBADF …
+                raise LinkClosedError(f"{self.name}: send failed: {exc}") from None
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + self.send_timeout_s
+            if now >= deadline:
+                raise LinkClosedError(f"{self.name}: peer did not read for {self.send_timeout_s} s")
+            select.select([], [self._sock], [], deadline - now)
+        return total
+
+    # -- receiving -------------------------------------------------------------------
+    def _drain(self) -> list[Any]:
+        out: list[Any] = []
+        while not self._eof:
+            try:
+                data = self._sock.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                if exc.errno not in (errno.ECONNRESET, errno.ENOTCONN, errno.EPIPE, errno.EBADF):
+                    raise
+                data = b""
+            if not data:
+                self._eof = True
+                self.framer.finish()
+                break
+            out.extend(self.framer.feed(data))
+            if len(data) < 65536:
+                break  # the kernel buffer is empty: save the EAGAIN round trip
+        return out
+
+    def recv_messages(self, timeout_s: float) -> list[Any]:
+        """Messages received so far, waiting up to ``timeout_s`` (wall time) for at least one.
+
+        Returns an empty list on timeout.
+
+        Raises
+        ------
+        LinkClosedError
+            The peer closed the connection and nothing is left to return.
+        """
+        if self._eof:
+            raise LinkClosedError(f"{self.name}: connection closed by peer")
+        out = self._drain()
+        if out:
+            return out
+        if self._eof:
+            raise LinkClosedError(f"{self.name}: connection closed by peer")
+        if timeout_s <= 0.0:
+            return out
+        now = time.monotonic()
+        deadline = now + timeout_s
+        if self.spin_s > 0.0:
+            # Busy-poll briefly before sleeping: waking a sleeping process on an idle
+            # (virtual) CPU costs tens of µs per message in lockstep (docs/mavlink.md).
+            # Each turn yields the CPU: on an idle core sched_yield returns at once (the fast
+            # wake-up stays), but when another process is runnable on this core — the peer,
+            # or a third process on a busy machine — it runs instead of being starved by
+            # the spin (measured: a pure spin fell to x3-x10 real time under one extra load).
+            spin_end = min(deadline, now + self.spin_s)
+            while time.monotonic() < spin_end:
+                os.sched_yield()
+                out = self._drain()
+                if out:
+                    return out
+                if self._eof:
+                    raise LinkClosedError(f"{self.name}: connection closed by peer")
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return out
+            readable, _, _ = select.select([self._sock], [], [], remaining)
+            if not readable:
+                return out
+            out = self._drain()
+            if out:
+                return out
+            if self._eof:
+                raise LinkClosedError(f"{self.name}: connection closed by peer")
+
+    # -- misc ------------------------------------------------------------------------
+    def stats(self) -> LinkStats:
+        """Snapshot of the link counters."""
+        return self.framer.stats()
+
+    def fileno(self) -> int:
+        return self._sock.fileno()
+
+    def close(self) -> None:
+        if not self.closed:
+            self.closed = True
+            try:
+                self._sock.close()
+            except OSError:
+                pass
+
+    def __enter__(self) -> "MavlinkStream":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+# ======================================================================================
+# Connection helpers
+# ======================================================================================
+def set_tcp_nodelay(sock: socket.socket) -> None:
+    """Disable Nagle: a tick's burst must leave now, not after the peer's delayed ACK."""
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+
+
+def listen(host: str, port: int, backlog: int = 1) -> socket.socket:
+    """A listening TCP socket on ``host:port`` (SO_REUSEADDR, so a restart does not wait).
+
+    Raises
+    ------
+    OSError
+        The port is in use (message names host and port).
+    """
+    server = socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        server.bind((host, port))
+        server.listen(backlog)
+    except OSError as exc:
+        server.close()
+        raise OSError(exc.errno, f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    return server
+
+
+def accept(server: socket.socket, timeout_s: float) -> socket.socket:
+    """Wait up to ``timeout_s`` for one client; return its socket (TCP_NODELAY set).
+
+    Raises
+    ------
+    TimeoutError
+        Nobody connected in time (message names the address).
+    """
+    readable, _, _ = select.select([server], [], [], max(0.0, timeout_s))
+    if not readable:
+        host, port = server.getsockname()[:2]
+        raise TimeoutError(f"no client connected to {host}:{port} within {timeout_s} s")
+    conn, _ = server.accept()
+    conn.setblocking(True)
+    set_tcp_nodelay(conn)
+    return conn
+
+
+def connect_with_retry(host: str, port: int, timeout_s: float, retry_interval_s: float = 0.05) -> socket.socket:
+    """Connect to ``host:port``, retrying until ``timeout_s`` (the server may start later).
+
+    Raises
+    ------
+    TimeoutError
+        Still refused after ``timeout_s``; the message names the address and last error.
+    """
+    deadline = time.monotonic() + timeout_s
+    last: OSError | None = None
+    while True:
+        remaining = deadline - time.monotonic()
+        if remaining <= 0.0:
+            raise TimeoutError(f"could not connect to {host}:{port} within {timeout_s} s "
+                               f"(last error: {last})")
+        try:
+            sock = socket.create_connection((host, port), timeout=min(1.0, max(remaining, 0.01)))
+        except OSError as exc:
+            last = exc
+            time.sleep(min(retry_interval_s, max(0.0, deadline - time.monotonic())))
+            continue
+        sock.settimeout(None)
+        set_tcp_nodelay(sock)
+        return sock
+
+
+# ======================================================================================
+# Benchmark: `python -m foldquad_core.hil.stream [ticks]`
+# ======================================================================================
+def benchmark(ticks: int = 3000, spin_s: float = 0.0) -> dict[str, float]:
+    """Measure per-message costs and lockstep round trips over loopback TCP.
+
+    A tick is what the SITL sends at 100 Hz (ODOMETRY, ACTUATOR_OUTPUT_STATUS,
+    HIL_STATE_QUATERNION, HIL_SENSOR in one ``send``; HEARTBEAT every 100th) and the
+    controller's HIL_ACTUATOR_CONTROLS reply, with the codec work of both ends; the
+    controller end runs in a forked process, as in ``foldquad run``. No physics or
+    control: this is the cost the link adds to each tick. ``spin_s`` is passed to both
+    ends' :class:`MavlinkStream`.
+
+    Returns
+    -------
+    dict
+        ``*_us`` per-message or per-tick costs, µs, and ``lockstep_ticks_per_s``.
+    """
+    import numpy as np
+
+    from foldquad_core.hil import codec as hc
+    from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
+
+    scaling = hc.HilLinkScaling((0.5, 0.5, 0.25), 24.0)
+    home = hc.GeodeticHome(47.397742, 8.545594, 488.0)
+    noise = hc.EstimateNoiseStd((0.01,) * 3, (0.001,) * 3, (0.01,) * 3, (0.001,) * 3)
+    imu = ImuSample(0, np.array([0.0, 0.0, -9.8]), np.array([0.01, 0.02, 0.03]), 1013.25, 2.0)
+    est = StateEstimate(0, np.array([0.1, 0.2, -2.0]), np.array([0.1, 0.0, 0.0]),
+                        np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+    status = ActuatorStatus(0, np.full(4, 2.45), np.full(4, 0.785))
+    truth = hc.GroundTruth(0, est.position_ned_m, est.velocity_ned_m_s, est.quaternion_wxyz,
+                           est.angular_velocity_frd_rad_s, np.array([0.0, 0.0, -9.8]))
+    cmd = ActuatorCommand(0, np.array([0.01, 0.0, 0.0]), 9.8, np.full(4, 0.785))
+
+    def tick_messages(time_us: int) -> list[Any]:
+        return [hc.encode_odometry(est, noise_std=noise), hc.encode_actuator_status(status),
+                hc.encode_ground_truth(truth, home),
+                hc.encode_hil_sensor(ImuSample(time_us, imu.accel_frd_m_s2, imu.gyro_frd_rad_s,
+                                               imu.abs_pressure_hpa, imu.pressure_alt_m))]
+
+    result: dict[str, float] = {}
+    n = max(200, ticks // 2)
+    msgs = tick_messages(0) + [hc.encode_heartbeat(), hc.encode_actuator_controls(cmd, scaling)]
+    framer = MavlinkFramer()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        data = framer.encode_many(msgs)
+    result["framer_encode_us_per_msg"] = (time.perf_counter() - t0) / (n * len(msgs)) * 1e6
+    mav = mavlink2.MAVLink(None, 1, 1)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        b"".join([m.pack(mav) for m in msgs])
+    result["pymavlink_pack_us_per_msg"] = (time.perf_counter() - t0) / (n * len(msgs)) * 1e6
+    rx = MavlinkFramer()
+    t0 = time.perf_counter()
+    for _ in range(n):
+        rx.feed(data)
+    result["framer_parse_us_per_msg"] = (time.perf_counter() - t0) / (n * len(msgs)) * 1e6
+    ref = mavlink2.MAVLink(None)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        ref.parse_buffer(data)
+    result["pymavlink_parse_buffer_us_per_msg"] = (time.perf_counter() - t0) / (n * len(msgs)) * 1e6
+    t0 = time.perf_counter()
+    for k in range(n):
+        tick_messages(k)
+    result["codec_encode_us_per_tick"] = (time.perf_counter() - t0) / n * 1e6
+    decoded = rx.feed(framer.encode_many(tick_messages(0)))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        hc.decode_odometry(decoded[0])
+        hc.decode_actuator_status(decoded[1])
+        hc.decode_ground_truth(decoded[2], home)
+        hc.decode_hil_sensor(decoded[3])
+    result["codec_decode_us_per_tick"] = (time.perf_counter() - t0) / n * 1e6
+
+    server = listen("127.0.0.1", 0)
+    port = server.getsockname()[1]
+    pid = os.fork()
+    if pid == 0:  # the controller end
+        code = 0
+        try:
+            server.close()
+            fc = MavlinkStream(connect_with_retry("127.0.0.1", port, 5.0), spin_s=spin_s,
+                               expected_msg_ids={0, 107, 115, 331, 375})
+            while True:
+                for m in fc.recv_messages(5.0):
+                    kind = type(m).id
+                    if kind == mavlink2.MAVLINK_MSG_ID_HIL_SENSOR:
+                        t_us = hc.decode_hil_sensor(m).time_us
+                        fc.send(hc.encode_actuator_controls(
+                            ActuatorCommand(t_us, cmd.torque_nm, cmd.thrust_n, cmd.arm_angle_targets_rad),
+                            scaling))
+                    elif kind == mavlink2.MAVLINK_MSG_ID_ODOMETRY:
+                        hc.decode_odometry(m)
+                    elif kind == mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
+                        hc.decode_actuator_status(m)
+                    elif kind == mavlink2.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                        hc.decode_ground_truth(m, home)
+        except LinkClosedError:
+            pass
+        except BaseException:  # noqa: BLE001 (a forked child must never return into the caller)
+            code = 1
+        os._exit(code)
+    try:
+        sitl = MavlinkStream(accept(server, 10.0), src_component=25, spin_s=spin_s,
+                             expected_msg_ids={mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
+        server.close()
+        previous = hc.initial_command(cmd.arm_angle_targets_rad)
+        t0 = time.perf_counter()
+        for k in range(ticks):
+            t_us = k * 10_000
+            out = tick_messages(t_us)
+            if k % 100 == 0:
+                out.insert(0, hc.encode_heartbeat())
+            sitl.send(*out)
+            while True:
+                replies = sitl.recv_messages(5.0)
+                if not replies:
+                    raise TimeoutError("benchmark: no reply within 5 s")
+                previous = hc.decode_actuator_controls(replies[-1], scaling, previous).command
+                if previous.time_us == t_us:
+                    break
+        elapsed = time.perf_counter() - t0
+        sitl.close()
+    finally:
+        os.waitpid(pid, 0)
+    result["lockstep_ticks_per_s"] = ticks / elapsed
+    result["lockstep_us_per_tick"] = elapsed / ticks * 1e6
+    return result
+
+
+if __name__ == "__main__":
+    import sys
+
+    n_ticks = int(sys.argv[1]) if len(sys.argv) > 1 else 3000
+    spin = float(sys.argv[2]) if len(sys.argv) > 2 else 0.0
+    print(f"MAVLink HIL link benchmark: {n_ticks} lockstep ticks, spin_s = {spin}")
+    for key, value in benchmark(n_ticks, spin).items():
+        print(f"{key:36s} {value:10.2f}")
