@@ -129,7 +129,7 @@ def _sim(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from foldquad.run.orchestrator import run_command
+    from foldquad.run.cli import run_command
     return run_command(args)
 
 
@@ -169,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_sim)
 
     p = sub.add_parser("run", help="fly a scenario through foldquad-sitl + foldquad-fc over MAVLink (the main job)")
-    from foldquad.run.orchestrator import add_run_arguments
+    from foldquad.run.cli import add_run_arguments
     add_run_arguments(p)
     p.set_defaults(func=_run)
 

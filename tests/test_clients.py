@@ -37,6 +37,7 @@ import pytest
 import yaml
 
 from foldquad import gcs
+from foldquad_core.mavlink2 import mavlink2
 from foldquad.gcs.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file
 from foldquad.run.supervisor import Supervisor, find_free_instance
 from foldquad.run.orchestrator import child_argv
@@ -321,7 +322,7 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
     assert {k for k, ok in h.items() if not ok} == {"is_magnetometer_calibration_ok"}, h
     assert res["health_all_ok"] is False
     ss = v.observer.request_message(1, "SYS_STATUS", timeout_s=3.0)
-    assert ss is not None and not ss.onboard_control_sensors_present & gcs.mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    assert ss is not None and not ss.onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
     assert res["items"] == len(items) and res["downloaded"] == len(items)
     assert res["finished"], res
     # the observer saw every item reached, in order

@@ -670,7 +670,7 @@ def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_pa
 
 
 def test_formation_segments_are_cut_at_the_evaluation_window():
-    from foldquad.run.orchestrator import clip_formation_segments
+    from foldquad.run.ground_station import clip_formation_segments
     segs = [{"name": "X", "t_start_s": 0.0, "t_end_s": 20.0}, {"name": "T", "t_start_s": 20.0, "t_end_s": 150.0},
             {"name": "X", "t_start_s": 140.0, "t_end_s": 150.0}]
     # GIVEN statistics that stop at the landing (70.5 s): T ends there, the later X is dropped
