@@ -10,6 +10,8 @@
 # whoever talks to it on that socket (the last sender's address is remembered).
 links:
   bind_host: 127.0.0.1            # loopback by default; 0.0.0.0 to accept other machines
+                                  # (foldquad-fc then needs --signing-passphrase-file or --insecure)
+  max_peers_per_link: 16          # senders with their own parser per link (least recently heard forgotten)
   gcs:                            # ground stations (QGroundControl, MAVProxy)
     local_port_base: 18570
     remote_host: 127.0.0.1
@@ -47,6 +49,10 @@ streams:
   # the peer's socket buffer.
   max_sends_per_poll: 64
   max_receives_per_poll: 64
+  # Replies waiting to be sent (beyond: dropped, counted as queue_dropped) and PARAM_VALUEs
+  # of a PARAM_REQUEST_LIST queued per poll: a flood of requests costs bounded memory.
+  max_queue: 256
+  param_values_per_poll: 16
 
 commands:
   # A resend (higher confirmation) of a command executed within this time is answered
@@ -55,6 +61,10 @@ commands:
   # Long operations (formation change, DO_SET_ACTUATOR) send COMMAND_ACK IN_PROGRESS with
   # the progress at most this often.
   progress_interval_s: 0.25
+  max_dedupe_entries: 256         # commands remembered for retransmission answers
+  # PARAM_SETs that rebuild an MPC's QPs are applied between ticks, at most one per this
+  # wall time (the latest value of each wins), so a flood never makes a tick late.
+  rebuild_min_interval_s: 0.2
 
 failsafe:
   offboard_loss_timeout_s: 1.0    # COM_OF_LOSS_T: OFFBOARD without setpoints -> hold

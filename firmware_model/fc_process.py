@@ -47,6 +47,7 @@ from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
+from foldquad_core.signing import SigningError, SigningState, is_loopback_host
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
@@ -185,7 +186,8 @@ class FcProcess:
                 prof["wait_and_receive"] += t1 - t0
                 if not msgs:
                     if self.gcs is not None:
-                        self.gcs.poll()
+                        # waiting for HIL input: the next tick may be due any moment, no rebuilds now
+                        self.gcs.poll(deferred_work=False)
                     continue
                 replies = self.handle(msgs, t1)
                 if replies:
@@ -224,6 +226,9 @@ class FcProcess:
             "wall_time_s": round(wall_time_s, 4),
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
+            # exceptions counted (not raised) per ground-station message type / poll step
+            "handler_errors": {} if self.gcs is None else dict(self.gcs.handler_errors),
+            **({} if self.gcs is None else {"gcs_link": self.gcs.summary()}),
         }
 
     def write(self, out_dir: Path, wall_time_s: float) -> None:
@@ -247,6 +252,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
     p.add_argument("--out", default=".", help="folder for fc_log.npz and fc_summary.json")
     p.add_argument("--duration-s", type=float, help="override the scenario duration (log size only)")
+    p.add_argument("--signing-passphrase-file", metavar="FILE",
+                   help="MAVLink 2 signing on the ground-station links: key = SHA-256 of the file's first line "
+                        "(as MAVProxy's 'signing key PASSPHRASE'); timestamps persist in FILE.signing-state.json")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow a non-loopback links.bind_host without --signing-passphrase-file")
     return p
 
 
@@ -260,8 +270,17 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     path = args.gcs_config or GCS_CONFIG_FILE
     settings = load_mission_settings()
     commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names)
-    gcs = GcsLink(commander, None, load_gcs_link_config(path), instance=args.instance,
-                  limits=settings.limits, protocol_config=settings.protocol)
+    link_config = load_gcs_link_config(path)
+    signing = None
+    if args.signing_passphrase_file is not None:
+        signing = SigningState.from_passphrase_file(args.signing_passphrase_file)
+        if signing.load_error:
+            print(f"foldquad-fc: signing state {signing.load_error}", file=sys.stderr)
+    elif not is_loopback_host(link_config.bind_host) and not args.insecure:
+        raise ValueError(f"links.bind_host = {link_config.bind_host} is not a loopback address: anyone on the "
+                         "network could command the vehicle; give --signing-passphrase-file FILE (or --insecure)")
+    gcs = GcsLink(commander, None, link_config, instance=args.instance,
+                  limits=settings.limits, protocol_config=settings.protocol, signing=signing)
     gcs.registry = build_registry(ctrl, commander, gcs)
     return commander, gcs
 
@@ -288,7 +307,7 @@ def main(argv: list[str] | None = None) -> int:
             ctrl = FlightController(airframe, tuning, link.hil_rate_hz, airframe.formation_names[0])
             driver, gcs = _ground_station(ctrl, airframe, args)
             expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
-    except (ConfigError, UnknownFormationError, ValueError) as exc:
+    except (ConfigError, UnknownFormationError, SigningError, ValueError) as exc:
         print(f"foldquad-fc: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:   # a GCS port already taken
@@ -298,8 +317,8 @@ def main(argv: list[str] | None = None) -> int:
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs)
     if gcs is not None:
         ports = gcs.local_ports
-        print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1)", file=sys.stderr,
-              flush=True)
+        print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
+              + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)
     port = hil_port(args.instance)
     try:
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)

@@ -14,7 +14,8 @@ themselves), and the loop state that makes the next tick continuous — torque e
 last applied input, plan, active formation model, counters — is carried over, so the
 commanded torque does not jump and the rate limit holds across the rebuild. The link
 calls ``set`` between two controller ticks (same thread), which is the only moment it
-is safe to swap a solver. Rebuild cost is measured by ``tests/test_parameters.py``.
+is safe to swap a solver; it validates with :meth:`ParameterRegistry.check` at once and
+applies solver-rebuilding sets right after a tick, rate-limited (``rebuild_min_interval_s``). Rebuild cost is measured by ``tests/test_parameters.py``.
 
 No pymavlink here: the link encodes PARAM_VALUE.
 """
@@ -151,6 +152,23 @@ class ParameterRegistry:
             raise KeyError(name)
         return float(s.get())
 
+    def check(self, name: str, value: float) -> str:
+        """Why ``value`` would be rejected for ``name`` without applying it ("" = in range).
+
+        An applier may still refuse a value that passes (the tuning re-validates itself).
+        """
+        s = self.spec(name)
+        if s is None:
+            raise KeyError(name)
+        v = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+        if not math.isfinite(v):
+            return f"{name}: {value!r} is not a finite number"
+        if s.type == "INT32" and v != math.floor(v):
+            return f"{name}: {value!r} is not an integer"
+        if not (s.min <= v <= s.max):
+            return f"{name}: {value!r} outside [{s.min:g}, {s.max:g}] {s.unit}".rstrip()
+        return ""
+
     def set(self, name: str, value: float) -> ParamSetResult:
         """Validate and apply; on rejection nothing changes.
 
@@ -163,14 +181,8 @@ class ParameterRegistry:
         if s is None:
             raise KeyError(name)
         old = float(s.get())
-        reason = ""
-        v = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
-        if not math.isfinite(v):
-            reason = f"{name}: {value!r} is not a finite number"
-        elif s.type == "INT32" and v != math.floor(v):
-            reason = f"{name}: {value!r} is not an integer"
-        elif not (s.min <= v <= s.max):
-            reason = f"{name}: {value!r} outside [{s.min:g}, {s.max:g}] {s.unit}".rstrip()
+        reason = self.check(name, value)
+        v = float(value) if not reason else math.nan
         if not reason:
             try:
                 s.apply(v)

@@ -43,7 +43,7 @@ def _free_udp_port() -> int:
 class Harness:
     """Vehicle in process + a pymavlink client on the GCS link."""
 
-    def __init__(self, mode: str = "switching", clock=time.monotonic) -> None:
+    def __init__(self, mode: str = "switching", clock=time.monotonic, signing=None, **config_changes) -> None:
         af = load_airframe()
         tuning = ControllerTuning.load(model_mode=mode)
         self.sim = Simulator(af, SimulatorConfig(), np.random.default_rng(3), "X")
@@ -54,13 +54,13 @@ class Harness:
         base = load_gcs_link_config()
         cfg = dataclasses.replace(base, links=(
             UdpLinkConfig("gcs", 0, "127.0.0.1", gcs_port, False),
-            UdpLinkConfig("api", 0, "127.0.0.1", api_port, False)))
+            UdpLinkConfig("api", 0, "127.0.0.1", api_port, False)), **config_changes)
         self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
                                                  source_component=190)
         self.api_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.api_sock.bind(("127.0.0.1", api_port))
         self.link = GcsLink(self.com, None, cfg, limits=settings.limits, protocol_config=settings.protocol,
-                            clock=clock)
+                            clock=clock, signing=signing)
         self.link.registry = build_registry(self.ctrl, self.com, self.link)
         self.received: list = []
 

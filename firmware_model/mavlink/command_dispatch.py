@@ -21,7 +21,7 @@ from typing import Any
 from foldquad_core.geo import global_to_ne
 from firmware_model.mission.commander import CommandResult, Commander, FORCE_ARM_MAGIC, MavResult
 from firmware_model.mission.executor import Event, Severity
-from firmware_model.mission.items import GLOBAL_COORDINATE_FRAMES
+from firmware_model.mission.items import GLOBAL_COORDINATE_FRAMES, MissionLimits
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
 from firmware_model.mavlink.mission_protocol import MissionProtocol, mavlink2
 from firmware_model.mavlink.telemetry_streams import STREAM_BY_ID, TelemetryStreams
@@ -63,12 +63,16 @@ class CommandDispatcher:
         ``statustext(endpoint, text, severity)`` queues a STATUSTEXT.
     clock : callable
         Wall clock, s.
+    limits : MissionLimits
+        DO_REPOSITION's horizontal distance limit.
     """
 
     def __init__(self, commander: Commander, protocol: MissionProtocol, telemetry: TelemetryStreams, mav: Any,
                  config: GcsLinkConfig, counters: dict, send: Callable[[Any, Any], None],
-                 statustext: Callable[[Any, str, Severity], None], clock: Callable[[], float]) -> None:
+                 statustext: Callable[[Any, str, Severity], None], clock: Callable[[], float],
+                 limits: MissionLimits = MissionLimits()) -> None:
         self.commander = commander
+        self.limits = limits
         self.protocol = protocol
         self.telemetry = telemetry
         self.mav = mav
@@ -102,8 +106,8 @@ class CommandDispatcher:
             self.counters["commands_deduplicated"] += 1
             self._send(ep, self.ack(cmd, prev.result, partner, prev.progress))
             return
-        res = self._dispatch(ep, cmd, params, is_int)
-        self._executed[key] = _Executed(params, int(res.result), now)
+        res = self._checked_dispatch(ep, cmd, params, is_int)
+        self._remember(key, _Executed(params, int(res.result), now))
         if res.result is MavResult.IN_PROGRESS:
             self._long_ops[cmd] = (ep, partner[0], partner[1], now)
         self._send(ep, self.ack(cmd, int(res.result), partner, 0))
@@ -112,6 +116,34 @@ class CommandDispatcher:
         if res.reason and res.result not in (MavResult.ACCEPTED, MavResult.IN_PROGRESS):
             sev = Severity.WARNING if res.result is not MavResult.UNSUPPORTED else Severity.INFO
             self._statustext(ep, res.reason, sev)
+
+    @property
+    def dedupe_entries(self) -> int:
+        return len(self._executed)
+
+    def _remember(self, key: tuple[int, int, int], entry: _Executed) -> None:
+        """Bounded dedupe table: entries older than the window go first, then the oldest."""
+        ex = self._executed
+        ex.pop(key, None)
+        ex[key] = entry
+        if len(ex) > self.config.max_dedupe_entries:
+            horizon = entry.wall_s - self.config.dedupe_window_s
+            for k in [k for k, v in ex.items() if v.wall_s < horizon and k not in self._long_op_keys()]:
+                del ex[k]
+            while len(ex) > self.config.max_dedupe_entries:
+                del ex[next(iter(ex))]
+
+    def _long_op_keys(self) -> set:
+        return {(s, c, cmd) for cmd, (_, s, c, _) in self._long_ops.items()}
+
+    def _checked_dispatch(self, ep: Any, cmd: int, params: tuple, is_int: bool) -> CommandResult:
+        """±inf in any parameter is DENIED before a command sees it (NaN is "unset" in MAVLink
+        commands, infinity never is)."""
+        for i, v in enumerate(params):
+            if isinstance(v, float) and math.isinf(v):
+                name = ("x", "y", "z")[i - 4] if is_int and 4 <= i <= 6 else f"param{i + 1}"
+                return CommandResult(MavResult.DENIED, f"command {cmd}: {name} = {v} (must be finite or NaN)")
+        return self._dispatch(ep, cmd, params, is_int)
 
     def ack(self, cmd: int, result: int, partner: tuple[int, int], progress: int) -> Any:
         return self.mav.command_ack_encode(cmd, int(result), int(progress) & 0xFF, 0, partner[0], partner[1])
@@ -204,6 +236,9 @@ class CommandDispatcher:
                 n, e, alt = self._position_params(p, is_int)
             except ValueError as exc:
                 return deny(f"REPOSITION: {exc}")
+            if math.isfinite(n) and math.isfinite(e) and math.hypot(n, e) > self.limits.max_distance_from_home_m:
+                return deny(f"REPOSITION: {math.hypot(n, e):.0f} m from home is farther than "
+                            f"{self.limits.max_distance_from_home_m} m")
             speed = p[0] if math.isfinite(p[0]) and p[0] > 0 else None
             return com.reposition(n, e, -alt if alt is not None else math.nan, speed)
         if cmd == mav_.MAV_CMD_DO_CHANGE_SPEED:

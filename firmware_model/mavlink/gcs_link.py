@@ -43,13 +43,14 @@ from __future__ import annotations
 import math
 import socket
 import time
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from foldquad_core.signing import CheckedMAVLink, SigningState
 from firmware_model.mission.commander import Commander
 from firmware_model.mavlink.command_dispatch import CommandDispatcher
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig, UdpLinkConfig, load_gcs_link_config
@@ -66,6 +67,14 @@ _MISSION_MESSAGES = frozenset({"MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITE
                                "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",
                                "MISSION_SET_CURRENT"})
 _STATUSTEXT_LEN = 50
+#: Parameter groups whose change rebuilds a solver: applied between ticks, rate-limited.
+DEFERRED_PARAM_GROUPS = frozenset({"attitude_mpc", "position_mpc"})
+#: What is counted per sender (``summary()["senders"]``).
+SENDER_COUNTERS = ("datagrams", "accepted", "bad_data", "bad_crc", "signature_rejected", "unknown_id",
+                   "mavlink1", "not_for_us")
+_MAX_SENDER_STATS = 64      # more senders are counted together under "other"
+_MAX_ERROR_KINDS = 64       # more kinds of handler error are counted under "other"
+_MAX_PARAM_LISTS = 8        # PARAM_REQUEST_LIST transfers in progress (the oldest is dropped)
 
 
 # --------------------------------------------------------------------------------------
@@ -82,16 +91,56 @@ def statustext_chunks(text: str) -> list[bytes]:
     return chunks
 
 
+def setpoint_violation(pos: np.ndarray | None, vel: np.ndarray | None, limits: MissionLimits) -> str:
+    """Why a SET_POSITION_TARGET_LOCAL_NED position/velocity is refused ("" = within the limits).
+
+    Non-finite values in a used field (NaN or ±inf: the spec has no "unset" here, the
+    type_mask says what is ignored), a position farther than ``max_distance_from_home_m``
+    horizontally or higher than ``max_altitude_m`` above home, a speed above ``max_speed_m_s``.
+    """
+    if pos is not None:
+        if not np.all(np.isfinite(pos)):
+            return f"position {pos.tolist()} is not finite"
+        if math.hypot(pos[0], pos[1]) > limits.max_distance_from_home_m:
+            return (f"position {math.hypot(pos[0], pos[1]):.1f} m from home is farther than "
+                    f"{limits.max_distance_from_home_m} m")
+        if -pos[2] > limits.max_altitude_m:
+            return f"altitude {-pos[2]:.1f} m above home is higher than {limits.max_altitude_m} m"
+    if vel is not None:
+        if not np.all(np.isfinite(vel)):
+            return f"velocity {vel.tolist()} is not finite"
+        if float(np.linalg.norm(vel)) > limits.max_speed_m_s:
+            return f"speed {float(np.linalg.norm(vel)):.1f} m/s is above {limits.max_speed_m_s} m/s"
+    return ""
+
+
+@dataclass
+class _Peer:
+    """One remote address of a link: its own parser (one sender's broken frame cannot eat another's)."""
+
+    parser: Any
+    last_wall_s: float = 0.0
+
+
 @dataclass
 class _Endpoint:
     name: str
     sock: socket.socket
-    mav: Any
+    mav: Any                      # the encoder of this link (sequence counter, signing)
     default_remote: tuple[str, int]
     peer: tuple[str, int] | None = None
+    peers: OrderedDict = field(default_factory=OrderedDict)   # addr -> _Peer, least recently heard first
     sent: int = 0
     received: int = 0
     send_errors: int = 0
+
+
+@dataclass(frozen=True)
+class _Reply:
+    """Where a reply goes: the link and the address that asked."""
+
+    ep: _Endpoint
+    addr: tuple[str, int]
 
 
 # --------------------------------------------------------------------------------------
@@ -117,8 +166,10 @@ class GcsLink:
     def __init__(self, commander: Commander, registry: ParameterRegistry | None, config: GcsLinkConfig,
                  *, instance: int = 0, limits: MissionLimits = MissionLimits(),
                  protocol_config: MissionProtocolConfig = MissionProtocolConfig(),
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, signing: SigningState | None = None) -> None:
         self.commander = commander
+        self.signing = signing
+        self.limits = limits
         self.registry = registry
         self.config = config
         self.instance = instance
@@ -142,22 +193,33 @@ class GcsLink:
                 raise OSError(f"GCS link {lc.name}: cannot bind {config.bind_host}:{lc.local_port(instance)} "
                               f"({exc}); is another foldquad-fc (or PX4) running with instance {instance}?") from exc
             m = mav_.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
-            m.robust_parsing = True
+            if signing is not None:
+                signing.attach(m, link_id=len(self.endpoints))   # everything the vehicle sends is signed
             self.endpoints.append(_Endpoint(lc.name, sock, m, lc.remote(instance)))
         self.counters = {"received": 0, "sent": 0, "bad_data": 0, "commands": 0, "commands_deduplicated": 0,
                          "unsupported_commands": 0, "send_errors": 0, "queue_peak": 0, "polls": 0,
-                         "ignored_not_for_us": 0, "param_sets": 0}
+                         "ignored_not_for_us": 0, "param_sets": 0, "bad_crc": 0, "signature_rejected": 0,
+                         "unknown_id": 0, "mavlink1": 0, "peers_evicted": 0, "queue_dropped": 0,
+                         "deferred_param_sets": 0, "setpoints_rejected": 0, "setup_signing_accepted": 0,
+                         "setup_signing_refused": 0}
+        #: exceptions caught per message type (or poll step), see :meth:`_guarded`
+        self.handler_errors: dict[str, int] = {}
+        self.senders: dict[str, dict] = {}
         self.telemetry = TelemetryStreams(self.mav, commander, self.protocol, instance=instance,
                                           rates_hz=config.stream_rates_hz, max_rate_hz=config.max_stream_rate_hz,
                                           now_s=clock())
         self.streams = self.telemetry.streams
         self._queue: deque[tuple[_Endpoint | None, Any]] = deque()
         self.commands = CommandDispatcher(commander, self.protocol, self.telemetry, self.mav, config, self.counters,
-                                          send=lambda ep, m: self._queue.append((ep, m)),
-                                          statustext=self._queue_statustext, clock=clock)
+                                          send=self._enqueue,
+                                          statustext=self._queue_statustext, clock=clock,
+                                          limits=limits)
         self._mission_ep: _Endpoint | None = None
         self._last_gcs_heartbeat_s: float | None = None
         self._statustext_id = 0
+        self._param_lists: OrderedDict = OrderedDict()      # (link, addr) -> [reply, next index]
+        self._pending_sets: dict[str, tuple[float, _Reply]] = {}
+        self._last_rebuild_s = -math.inf
 
     # -- lifecycle ---------------------------------------------------------------------
     @property
@@ -166,6 +228,11 @@ class GcsLink:
         return {ep.name: ep.sock.getsockname()[1] for ep in self.endpoints}
 
     def close(self) -> None:
+        if self.signing is not None:
+            try:
+                self.signing.save()
+            except OSError:
+                pass
         for ep in self.endpoints:
             ep.sock.close()
         self.endpoints = []
@@ -185,8 +252,14 @@ class GcsLink:
         s.next_due_s = self._clock()
 
     # -- the poll ------------------------------------------------------------------------
-    def poll(self) -> None:
-        """Receive, handle, run timers, send what is due. Never blocks."""
+    def poll(self, *, deferred_work: bool = True) -> None:
+        """Receive, handle, run timers, send what is due. Never blocks, never raises.
+
+        ``deferred_work``: also apply one pending solver-rebuilding PARAM_SET if the rate
+        limit allows (the controller process passes True right after a tick's reply, the
+        moment with the most time before the next tick, and False while it waits for HIL
+        input).
+        """
         now = self._clock()
         self.counters["polls"] += 1
         for ep in self.endpoints:
@@ -199,38 +272,144 @@ class GcsLink:
                     # ICMP port unreachable from an earlier send (Linux reports it on the next call)
                     ep.send_errors += 1
                     continue
-                ep.peer = addr
-                try:
-                    msgs = ep.mav.parse_buffer(data) or []
-                except Exception:  # noqa: BLE001 - garbage from the network must not stop the vehicle
-                    self.counters["bad_data"] += 1
-                    continue
-                for msg in msgs:
-                    if msg.get_type() == "BAD_DATA":
-                        self.counters["bad_data"] += 1
-                        continue
-                    ep.received += 1
-                    self.counters["received"] += 1
-                    self._handle(ep, msg, now)
+                self._receive(ep, data, addr, now)
+        self._guarded("poll:mission_protocol", self._poll_protocol, now)
+        self._guarded("poll:events", self._poll_events, now)
+        self._guarded("poll:datalink_watchdog", self._datalink_watchdog, now)
+        self._guarded("poll:param_lists", self._send_param_lists)
+        if deferred_work:
+            self._guarded("poll:deferred_param_sets", self._apply_deferred_param_set, now)
+        self._guarded("poll:streams", self._poll_streams, now)
+        self._guarded("poll:flush", self._flush)
+        if self.signing is not None:
+            self._guarded("poll:signing_state", self.signing.maybe_save, now)
+
+    def _poll_protocol(self, now: float) -> None:
         for reply in self.protocol.poll(now):
-            self._queue.append((self._mission_ep, reply))
+            self._enqueue(self._mission_ep, reply)
+
+    def _poll_events(self, now: float) -> None:
         for ev in self.commander.drain_events():
             self._on_event(ev, now)
-        self._datalink_watchdog(now)
+
+    def _poll_streams(self, now: float) -> None:
         for m in self.telemetry.due(now):
             self._queue.append((None, m))
-        self._flush()
+
+    def _guarded(self, where: str, fn: Callable, *args: Any) -> None:
+        """Run one step; an exception is counted under ``where`` (once reported) instead of ending the link."""
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - one bad message or step must not stop the vehicle
+            self._handler_error(where, exc)
+
+    def _handler_error(self, where: str, exc: BaseException) -> None:
+        n = self.handler_errors.get(where, 0)
+        if n == 0 and len(self.handler_errors) >= _MAX_ERROR_KINDS:
+            where = "other"
+            n = self.handler_errors.get(where, 0)
+        self.handler_errors[where] = n + 1
+        if n == 0:
+            # once per kind: a flood of one bad message must not become a flood of STATUSTEXTs
+            try:
+                self._queue_statustext(None, f"handler error in {where}: {type(exc).__name__}: {exc}",
+                                       Severity.DEBUG)
+            except Exception:  # noqa: BLE001
+                pass
 
     # -- receive -----------------------------------------------------------------------
+    def _peer_for(self, ep: _Endpoint, addr: tuple[str, int], now: float) -> _Peer:
+        peer = ep.peers.get(addr)
+        if peer is None:
+            if len(ep.peers) >= self.config.max_peers_per_link:
+                ep.peers.popitem(last=False)       # forget the least recently heard sender
+                self.counters["peers_evicted"] += 1
+            parser = (CheckedMAVLink if self.signing is not None else mav_.MAVLink)(
+                None, srcSystem=self.config.system_id, srcComponent=self.config.component_id)
+            parser.robust_parsing = True
+            if self.signing is not None:
+                self.signing.attach(parser, sign_outgoing=False)
+            peer = _Peer(parser)
+            ep.peers[addr] = peer
+        else:
+            ep.peers.move_to_end(addr)
+        peer.last_wall_s = now
+        return peer
+
+    def _sender_stats(self, ep: _Endpoint, addr: tuple[str, int]) -> dict:
+        key = f"{ep.name} {addr[0]}:{addr[1]}"
+        st = self.senders.get(key)
+        if st is None:
+            if len(self.senders) >= _MAX_SENDER_STATS:
+                key = "other"
+                st = self.senders.get(key)
+            if st is None:
+                st = dict.fromkeys(SENDER_COUNTERS, 0)
+                self.senders[key] = st
+        return st
+
+    def _receive(self, ep: _Endpoint, data: bytes, addr: tuple[str, int], now: float) -> None:
+        peer = self._peer_for(ep, addr, now)
+        st = self._sender_stats(ep, addr)
+        st["datagrams"] += 1
+        try:
+            msgs = peer.parser.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - garbage from the network must not stop the vehicle
+            st["bad_data"] += 1
+            self.counters["bad_data"] += 1
+            return
+        for msg in msgs:
+            kind = self._classify(msg)
+            if kind is not None:
+                st[kind] += 1
+                self.counters[kind if kind in self.counters else "bad_data"] += 1
+                continue
+            if msg.get_srcSystem() == self.config.system_id and msg.get_srcComponent() == self.config.component_id:
+                continue   # our own echo (e.g. a loopback test)
+            if not self._for_us(msg):
+                st["not_for_us"] += 1
+                self.counters["ignored_not_for_us"] += 1
+                continue
+            v1 = msg.get_msgbuf()[0] == mav_.PROTOCOL_MARKER_V1
+            if v1:
+                st["mavlink1"] += 1
+                self.counters["mavlink1"] += 1
+            if getattr(msg, "_signed", False):
+                self.signing.counters.accepted_signed += 1
+            st["accepted"] += 1
+            ep.received += 1
+            self.counters["received"] += 1
+            # Telemetry follows the last sender of a valid packet for us: MAVLink 2, or MAVLink 1
+            # on an unsigned link (MAVProxy's first heartbeats are MAVLink 1 until it hears us).
+            if not v1 or self.signing is None:
+                ep.peer = addr
+            reply_to = _Reply(ep, addr)
+            try:
+                self._handle(reply_to, msg, now)
+            except Exception as exc:  # noqa: BLE001 - counted per message type, the link goes on
+                self._handler_error(msg.get_type(), exc)
+
+    def _classify(self, msg: Any) -> str | None:
+        """Why a parsed packet is dropped (a SENDER_COUNTERS key), or None to handle it."""
+        t = msg.get_type()
+        if t == "BAD_DATA":
+            reason = str(getattr(msg, "reason", ""))
+            if "CRC" in reason:
+                return "bad_crc"
+            if "signature" in reason:
+                return "signature_rejected"
+            return "bad_data"
+        if t.startswith("UNKNOWN"):
+            return "unknown_id"
+        return None
+
     def _for_us(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)
         tc = getattr(msg, "target_component", 0)
         return ts in (0, self.config.system_id) and tc in (0, self.config.component_id)
 
-    def _handle(self, ep: _Endpoint, msg: Any, now: float) -> None:
+    def _handle(self, ep: _Reply, msg: Any, now: float) -> None:
         t = msg.get_type()
-        if msg.get_srcSystem() == self.config.system_id and msg.get_srcComponent() == self.config.component_id:
-            return   # our own echo (e.g. a loopback test)
         if t == "HEARTBEAT":
             if msg.type == mav_.MAV_TYPE_GCS or msg.autopilot == mav_.MAV_AUTOPILOT_INVALID:
                 self._last_gcs_heartbeat_s = now
@@ -240,30 +419,48 @@ class GcsLink:
         if t in _MISSION_MESSAGES:
             self._mission_ep = ep
             for reply in self.protocol.handle_message(msg, now):
-                self._queue.append((ep, reply))
+                self._enqueue(ep, reply)
             return
         if t in ("COMMAND_LONG", "COMMAND_INT"):
-            if not self._for_us(msg):
-                self.counters["ignored_not_for_us"] += 1
-                return
             self.commands.on_command(ep, msg, now)
         elif t == "PARAM_REQUEST_LIST":
-            if self._for_us(msg) and self.registry is not None:
-                for i in range(len(self.registry)):
-                    self._queue.append((ep, self._param_value(i)))
+            if self.registry is not None:
+                key = (ep.ep.name, ep.addr)
+                self._param_lists.pop(key, None)
+                if len(self._param_lists) >= _MAX_PARAM_LISTS:
+                    self._param_lists.popitem(last=False)
+                self._param_lists[key] = [ep, 0]      # sent over the next polls (bounded)
         elif t == "PARAM_REQUEST_READ":
-            if self._for_us(msg) and self.registry is not None:
+            if self.registry is not None:
                 i = msg.param_index
                 if i < 0:
                     i = self.registry.index(_param_id(msg.param_id))
                 if i is not None and 0 <= i < len(self.registry):
-                    self._queue.append((ep, self._param_value(i)))
+                    self._enqueue(ep, self._param_value(i))
         elif t == "PARAM_SET":
-            if self._for_us(msg) and self.registry is not None:
+            if self.registry is not None:
                 self._on_param_set(ep, msg)
         elif t == "SET_POSITION_TARGET_LOCAL_NED":
-            if self._for_us(msg):
-                self._on_setpoint(msg)
+            self._on_setpoint(msg)
+        elif t == "SETUP_SIGNING":
+            self._on_setup_signing(ep, msg)
+
+    def _on_setup_signing(self, ep: _Reply, msg: Any) -> None:
+        # Reaching here with a key means the packet passed the signature check with the current key.
+        if self.signing is None or not getattr(msg, "_signed", False):
+            self.counters["setup_signing_refused"] += 1
+            self._queue_statustext(ep, "SETUP_SIGNING refused: signing is not enabled on this vehicle "
+                                       "(start foldquad-fc with --signing-passphrase-file)", Severity.WARNING)
+            return
+        key = bytes(msg.secret_key)
+        if not any(key):
+            self.counters["setup_signing_refused"] += 1
+            self._queue_statustext(ep, "SETUP_SIGNING refused: signing cannot be switched off over the link",
+                                   Severity.WARNING)
+            return
+        self.signing.change_key(key, int(msg.initial_timestamp))
+        self.counters["setup_signing_accepted"] += 1
+        self._queue_statustext(None, "signing key changed (SETUP_SIGNING)", Severity.NOTICE)
 
     # -- parameters --------------------------------------------------------------------
     def _param_value(self, index: int) -> Any:
@@ -272,18 +469,55 @@ class GcsLink:
         ptype = mav_.MAV_PARAM_TYPE_REAL32 if spec.type == "REAL32" else mav_.MAV_PARAM_TYPE_INT32
         return self.mav.param_value_encode(spec.name.encode(), float(spec.get()), ptype, len(reg), index)
 
-    def _on_param_set(self, ep: _Endpoint, msg: Any) -> None:
+    def _on_param_set(self, ep: _Reply, msg: Any) -> None:
         name = _param_id(msg.param_id)
         i = self.registry.index(name)
         if i is None:
             self._queue_statustext(ep, f"param {name!r}: no such parameter", Severity.WARNING)
             return
         self.counters["param_sets"] += 1
-        res = self.registry.set(name, float(msg.param_value))
+        value = float(msg.param_value)
+        spec = self.registry.spec(i)
+        if spec.group in DEFERRED_PARAM_GROUPS:
+            reason = self.registry.check(name, value)
+            if not reason:
+                # A QP rebuild: done between ticks, at most one per rebuild_min_interval_s (the
+                # latest value of each parameter wins); the echo follows once it is applied.
+                self._pending_sets.pop(name, None)
+                self._pending_sets[name] = (value, ep)
+                return
+        self._apply_param_set(ep, name, i, value)
+
+    def _apply_param_set(self, ep: _Reply, name: str, index: int, value: float) -> None:
+        res = self.registry.set(name, value)
         if not res.accepted:
             self._queue_statustext(None, f"param rejected: {res.reason}", Severity.WARNING)
         # The echo carries the value in force: the new one, or the old one after a rejection.
-        self._queue.append((ep, self._param_value(i)))
+        self._enqueue(ep, self._param_value(index))
+
+    def _apply_deferred_param_set(self, now: float) -> None:
+        if not self._pending_sets or now - self._last_rebuild_s < self.config.rebuild_min_interval_s:
+            return
+        name = next(iter(self._pending_sets))
+        value, ep = self._pending_sets.pop(name)
+        self._last_rebuild_s = now
+        self.counters["deferred_param_sets"] += 1
+        self._apply_param_set(ep, name, self.registry.index(name), value)
+
+    def _send_param_lists(self) -> None:
+        budget = self.config.param_values_per_poll
+        while self._param_lists and budget > 0:
+            key, entry = next(iter(self._param_lists.items()))
+            ep, i = entry
+            n = len(self.registry)
+            while i < n and budget > 0:
+                self._enqueue(ep, self._param_value(i))
+                i += 1
+                budget -= 1
+            if i >= n:
+                del self._param_lists[key]
+            else:
+                entry[1] = i
 
     # -- offboard ----------------------------------------------------------------------
     def _on_setpoint(self, msg: Any) -> None:
@@ -294,6 +528,12 @@ class GcsLink:
         mask = int(msg.type_mask)
         pos = None if mask & 0b111 else np.array([msg.x, msg.y, msg.z], dtype=float)
         vel = None if mask & 0b111000 else np.array([msg.vx, msg.vy, msg.vz], dtype=float)
+        why = setpoint_violation(pos, vel, self.limits)
+        if why:
+            self.counters["setpoints_rejected"] += 1
+            if self.counters["setpoints_rejected"] == 1 or self.counters["setpoints_rejected"] % 100 == 0:
+                self._queue_statustext(None, f"SET_POSITION_TARGET_LOCAL_NED rejected: {why}", Severity.WARNING)
+            return
         self.commander.offboard_setpoint(pos, vel)
 
     # -- events ------------------------------------------------------------------------
@@ -317,11 +557,11 @@ class GcsLink:
     def _queue_statustext(self, ep: _Endpoint | None, text: str, severity: Severity) -> None:
         chunks = statustext_chunks(text)
         if len(chunks) == 1:
-            self._queue.append((ep, self.mav.statustext_encode(int(severity), chunks[0], 0, 0)))
+            self._enqueue(ep, self.mav.statustext_encode(int(severity), chunks[0], 0, 0))
             return
         self._statustext_id = self._statustext_id % 65535 + 1
         for i, c in enumerate(chunks):
-            self._queue.append((ep, self.mav.statustext_encode(int(severity), c, self._statustext_id, i)))
+            self._enqueue(ep, self.mav.statustext_encode(int(severity), c, self._statustext_id, i))
 
     # -- watchdog ----------------------------------------------------------------------
     def _datalink_watchdog(self, now: float) -> None:
@@ -330,19 +570,34 @@ class GcsLink:
             self.commander.on_datalink_lost(now - last)
 
     # -- send ---------------------------------------------------------------------------
+    def _enqueue(self, target: "_Reply | None", msg: Any) -> None:
+        """Queue a message: ``target`` None = every link (to its telemetry peer), else a reply to the asker.
+
+        The queue is bounded (``max_queue``): beyond it, messages are dropped and counted, so
+        a flood of requests costs a bounded amount of memory and never delays the streams
+        by more than ``max_queue / max_sends_per_poll`` polls.
+        """
+        if len(self._queue) >= self.config.max_queue:
+            self.counters["queue_dropped"] += 1
+            return
+        self._queue.append((target, msg))
+
     def _flush(self) -> None:
         q = self._queue
         self.counters["queue_peak"] = max(self.counters["queue_peak"], len(q))
         for _ in range(min(len(q), self.config.max_sends_per_poll)):
-            ep, msg = q.popleft()
-            for target in (self.endpoints if ep is None else (ep,)):
-                self._send(target, msg)
+            target, msg = q.popleft()
+            if target is None:
+                for ep in self.endpoints:
+                    self._send(ep, msg, ep.peer or ep.default_remote)
+            elif target.ep in self.endpoints:
+                self._send(target.ep, msg, target.addr)
 
-    def _send(self, ep: _Endpoint, msg: Any) -> None:
+    def _send(self, ep: _Endpoint, msg: Any, addr: tuple[str, int]) -> None:
         buf = msg.pack(ep.mav)
         ep.mav.seq = (ep.mav.seq + 1) % 256
         try:
-            ep.sock.sendto(buf, ep.peer or ep.default_remote)
+            ep.sock.sendto(buf, addr)
         except OSError:
             # nobody listening (ICMP unreachable) or a full buffer: telemetry is best effort
             ep.send_errors += 1
@@ -354,6 +609,15 @@ class GcsLink:
     def send_now(self, msg: Any) -> None:
         """Queue a message for every link (used by the process, e.g. a final heartbeat)."""
         self._queue.append((None, msg))
+
+    def summary(self) -> dict:
+        """What the link saw, for ``fc_summary.json`` (``foldquad run`` merges it into summary.json)."""
+        out = {"counters": dict(self.counters), "handler_errors": dict(self.handler_errors),
+               "senders": {k: dict(v) for k, v in self.senders.items()},
+               "signing": None if self.signing is None else self.signing.counters.as_dict(),
+               "queue_len": len(self._queue), "dedupe_entries": self.commands.dedupe_entries,
+               "pending_param_sets": len(self._pending_sets)}
+        return out
 
 
 def _param_id(raw: Any) -> str:

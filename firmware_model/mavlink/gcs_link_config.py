@@ -57,12 +57,22 @@ class GcsLinkConfig:
         Stream key (see :data:`STREAM_MESSAGE_IDS`) → default rate, Hz.
     max_stream_rate_hz : float
     max_sends_per_poll, max_receives_per_poll : int
+    max_queue : int
+        Most replies waiting to be sent; beyond it replies are dropped (counted).
+    param_values_per_poll : int
+        PARAM_VALUEs of a PARAM_REQUEST_LIST queued per poll.
+    max_peers_per_link : int
+        Remote addresses with their own parser per link (the least recently heard is forgotten).
     dedupe_window_s : float
         Wall time within which a resent command is answered without executing again, s.
     progress_interval_s : float
         Shortest wall time between two IN_PROGRESS acks of one command, s.
     datalink_loss_timeout_s : float
         No ground-station heartbeat for this long (wall time) = data link lost, s.
+    max_dedupe_entries : int
+        Commands remembered for retransmission answers (the oldest is forgotten).
+    rebuild_min_interval_s : float
+        Shortest wall time between two solver-rebuilding PARAM_SETs, s.
     """
 
     links: tuple[UdpLinkConfig, ...]
@@ -76,6 +86,11 @@ class GcsLinkConfig:
     dedupe_window_s: float = 5.0
     progress_interval_s: float = 0.25
     datalink_loss_timeout_s: float = 10.0
+    max_queue: int = 256
+    param_values_per_poll: int = 16
+    max_peers_per_link: int = 16
+    max_dedupe_entries: int = 256
+    rebuild_min_interval_s: float = 0.2
 
 
 def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
@@ -89,7 +104,7 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
     root = load_yaml(path)
     root.check_known(("links", "identity", "streams", "commands", "failsafe", "commander"))
     ls = root.section("links")
-    ls.check_known(("bind_host", "gcs", "api"))
+    ls.check_known(("bind_host", "gcs", "api", "max_peers_per_link"))
     links = []
     for name in ("gcs", "api"):
         s = ls.section(name)
@@ -101,14 +116,15 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
     ident.check_known(("system_id", "component_id"))
     st = root.section("streams")
     keys = tuple(f"{k}_hz" for k in STREAM_MESSAGE_IDS)
-    st.check_known(keys + ("max_stream_rate_hz", "max_sends_per_poll", "max_receives_per_poll"))
+    st.check_known(keys + ("max_stream_rate_hz", "max_sends_per_poll", "max_receives_per_poll", "max_queue",
+                           "param_values_per_poll"))
     max_rate = st.float("max_stream_rate_hz", 50.0, min=1.0, max=1000.0)
     rates = {k: st.float(f"{k}_hz", 1.0 if k == "heartbeat" else 0.0, min=0.0, max=max_rate)
              for k in STREAM_MESSAGE_IDS}
     if rates["heartbeat"] <= 0.0:
         raise st.error("heartbeat_hz", rates["heartbeat"], "must be > 0 (clients treat silence as link loss)")
     cm = root.section("commands")
-    cm.check_known(("dedupe_window_s", "progress_interval_s"))
+    cm.check_known(("dedupe_window_s", "progress_interval_s", "max_dedupe_entries", "rebuild_min_interval_s"))
     fs = root.section("failsafe")
     return GcsLinkConfig(
         links=tuple(links), bind_host=ls.str("bind_host", "127.0.0.1"),
@@ -118,7 +134,12 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
         max_receives_per_poll=st.int("max_receives_per_poll", 64, min=1, max=10000),
         dedupe_window_s=cm.float("dedupe_window_s", 5.0, min=0.0, min_exclusive=True, max=600.0),
         progress_interval_s=cm.float("progress_interval_s", 0.25, min=0.0, max=60.0),
-        datalink_loss_timeout_s=fs.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0))
+        datalink_loss_timeout_s=fs.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0),
+        max_queue=st.int("max_queue", 256, min=16, max=100000),
+        param_values_per_poll=st.int("param_values_per_poll", 16, min=1, max=10000),
+        max_peers_per_link=ls.int("max_peers_per_link", 16, min=1, max=4096),
+        max_dedupe_entries=cm.int("max_dedupe_entries", 256, min=1, max=100000),
+        rebuild_min_interval_s=cm.float("rebuild_min_interval_s", 0.2, min=0.0, max=60.0))
 
 
 __all__ = ["GcsLinkConfig", "UdpLinkConfig", "load_gcs_link_config"]

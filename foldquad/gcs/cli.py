@@ -36,6 +36,7 @@ from foldquad.gcs.protocol import (
 )
 from foldquad_core.config import ConfigError  # noqa: E402
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.signing import SigningError, SigningState, is_loopback_host
 
 
 # ======================================================================================
@@ -168,6 +169,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--source-system", type=int, default=255)
     p.add_argument("--heartbeat-timeout", type=float, default=10.0, metavar="S",
                    help="wait this long for the vehicle's heartbeat, s (default 10)")
+    p.add_argument("--signing-passphrase-file", metavar="FILE",
+                   help="MAVLink 2 signing: key = SHA-256 of the file's first line (as MAVProxy's 'signing key "
+                        "PASSPHRASE'); timestamps persist in FILE.signing-state.json")
+    p.add_argument("--insecure", action="store_true",
+                   help="allow binding a non-loopback address (udpin:0.0.0.0:...) without a signing key")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     s = sub.add_parser("upload", help="upload a mission file (.txt/.waypoints WPL 110 or .plan)")
     s.add_argument("file")
@@ -210,6 +216,15 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def bind_host_of_url(url: str) -> str | None:
+    """The local address a pymavlink URL binds (``udpin:``/``udp:``/``tcpin:`` HOST:PORT), else None."""
+    scheme, sep, rest = url.partition(":")
+    if not sep or scheme not in ("udpin", "udp", "tcpin"):
+        return None
+    host = rest.rpartition(":")[0]
+    return host or "0.0.0.0"
+
+
 def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """Execute one parsed command; returns the exit code (raises :class:`GcsError`).
 
@@ -217,9 +232,21 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     """
     out = sys.stdout if out is None else out
     timing = LinkTiming(heartbeat_timeout_s=args.heartbeat_timeout)
+    signing = None
+    if args.signing_passphrase_file is not None:
+        try:
+            signing = SigningState.from_passphrase_file(args.signing_passphrase_file)
+        except SigningError as exc:
+            raise GcsError(str(exc), EXIT_USAGE) from None
+    else:
+        host = bind_host_of_url(args.url)
+        if host is not None and not is_loopback_host(host) and not args.insecure:
+            raise GcsError(f"--url {args.url} binds {host}, not a loopback address: anyone on the network could "
+                           "talk to this ground station; give --signing-passphrase-file FILE (or --insecure)",
+                           EXIT_USAGE)
     with VehicleLink(args.url, target_system=args.target_system, target_component=args.target_component,
                      source_system=args.source_system, timing=timing,
-                     log=lambda line: print(line, file=out, flush=True)) as link:
+                     log=lambda line: print(line, file=out, flush=True), signing=signing) as link:
         link.wait_heartbeat()
         code = _dispatch(link, args, out)
         if code == EXIT_REJECTED:

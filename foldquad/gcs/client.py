@@ -83,6 +83,7 @@ from foldquad.gcs.protocol import (
 from foldquad.gcs.telemetry import Telemetry
 from foldquad_core.mavlink2 import mavutil
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.signing import SigningState
 
 
 # ======================================================================================
@@ -230,8 +231,10 @@ class VehicleLink:
 
     def __init__(self, url: str = DEFAULT_URL, *, target_system: int = 1, target_component: int = 1,
                  source_system: int = 255, source_component: int = mavlink2.MAV_COMP_ID_MISSIONPLANNER,
-                 timing: LinkTiming = LinkTiming(), log: Callable[[str], None] | None = None) -> None:
+                 timing: LinkTiming = LinkTiming(), log: Callable[[str], None] | None = None,
+                 signing: SigningState | None = None) -> None:
         self.url = url
+        self.signing = signing
         self.target_system = target_system
         self.target_component = target_component
         self.timing = timing
@@ -248,6 +251,10 @@ class VehicleLink:
         except Exception as exc:  # pymavlink raises plain Exceptions for malformed URLs
             raise GcsError(f"cannot open {url}: {exc}", EXIT_USAGE) from None
         self.mav = self.conn.mav
+        if signing is not None:
+            # MAVLink 2 signing: everything sent is signed, unsigned / wrongly signed / replayed
+            # packets from the vehicle are dropped (foldquad_core/signing.py)
+            signing.attach(self.mav, link_id=0)
         self._next_heartbeat_s = 0.0
         #: Vehicle time when :func:`fly_mission` got the arm ACK, s (None before).
         self.armed_vehicle_time_s: float | None = None
@@ -268,6 +275,11 @@ class VehicleLink:
         self._next_heartbeat_s = time.monotonic() + 1.0
 
     def close(self) -> None:
+        if self.signing is not None:
+            try:
+                self.signing.save()
+            except OSError:
+                pass
         self.conn.close()
 
     def __enter__(self) -> "VehicleLink":

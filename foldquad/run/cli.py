@@ -26,7 +26,7 @@ def run_command(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, slowdown=args.slowdown,
                       latency_ms=args.latency_ms, duration_s=args.duration_s, speed=args.speed,
-                      model_mode=args.mode)
+                      model_mode=args.mode, signing=not args.no_signing)
     if not res.ok:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
         if res.details:
@@ -75,3 +75,6 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
     p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--no-plot", action="store_true", help="skip the figures (foldquad plot DIR draws them later)")
+    p.add_argument("--no-signing", action="store_true",
+                   help="do not sign the ground-station links (default: a fresh random key per run, "
+                        "in <out>/signing.passphrase)")

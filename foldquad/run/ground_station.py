@@ -69,12 +69,13 @@ class GroundStationOutcome:
 
 
 def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutcome, *, timeout_s: float,
-                        log_path: Path, stop: threading.Event) -> None:
+                        log_path: Path, stop: threading.Event, signing_passphrase_file: Path | None = None) -> None:
     """Fly ``mission_path`` through the vehicle's ground-station link; fills ``outcome``.
 
     Runs in a thread of ``foldquad run`` (it starts no process). Its lines go to
     ``log_path`` (``gcs.log`` in the run folder). ``stop`` ends the wait early (the
-    processes have finished).
+    processes have finished). ``signing_passphrase_file``: sign the link with that key (the
+    vehicle's), timestamps kept in memory only.
     """
     from foldquad.gcs import GcsError, VehicleLink, fly_mission
     from foldquad.gcs.mission_files import read_mission_file
@@ -89,7 +90,11 @@ def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutc
         try:
             items = list(read_mission_file(mission_path).items)
             outcome.items_total = len(items)
-            with VehicleLink(url, log=log) as link:
+            signing = None
+            if signing_passphrase_file is not None:
+                from foldquad_core.signing import SigningState
+                signing = SigningState.from_passphrase_file(signing_passphrase_file, persist=False)
+            with VehicleLink(url, log=log, signing=signing) as link:
                 log(f"waiting for the vehicle on {url}")
                 link.wait_heartbeat(GCS_HEARTBEAT_TIMEOUT_S)
                 # finer vehicle-time stamps of events: ATTITUDE carries time_boot_ms

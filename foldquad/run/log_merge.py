@@ -116,6 +116,12 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
     }
     summary["link"] = {"sitl_counters": c, "sitl_stream": sitl_sum["link"], "fc_counters": fc_sum["counters"],
                        "lockstep_start_tick": sitl_sum["lockstep_start_tick"]}
+    # the ground-station link (runs without --scenario): per-sender counts, signing rejections,
+    # and the exceptions its catch-all counted per message type (0 in a clean run)
+    gcs_link = fc_sum.get("gcs_link")
+    if gcs_link is not None:
+        summary["gcs_link"] = gcs_link
+    summary["handler_errors"] = dict(fc_sum.get("handler_errors", {}))
     summary["processes"] = {"sitl": {"peak_rss_mb": sitl_sum.get("peak_rss_mb"),
                                      "profile_s": sitl_sum["profile_s"]},
                             "fc": {"peak_rss_mb": fc_sum.get("peak_rss_mb"), "profile_s": fc_sum["profile_s"]}}

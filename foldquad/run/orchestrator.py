@@ -78,11 +78,24 @@ def child_argv(name: str, args: list[str]) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
+def write_run_passphrase(out: Path) -> Path:
+    """A fresh random passphrase (256 bits, URL-safe text) in ``out/signing.passphrase`` (mode 0600)."""
+    import os
+    import secrets
+    path = out / "signing.passphrase"
+    for stale in (path, path.with_name(path.name + ".signing-state.json")):
+        stale.unlink(missing_ok=True)
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(secrets.token_urlsafe(32) + "\n")
+    return path
+
+
 def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None = None, *,
                 seed: int | None = None, realtime: bool = False, slowdown: float | None = None,
                 latency_ms: float | None = None, duration_s: float | None = None, speed: str = "max",
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
-                timeout_s: float | None = None, on_started=None) -> MavlinkRunResult:
+                timeout_s: float | None = None, on_started=None, signing: bool = True) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
 
     Parameters
@@ -104,6 +117,10 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         Wall-time limit for the whole run (default: generous, from the duration).
     on_started : callable, optional
         Called with ``{name: pid}`` once both are running (tests use it to kill one).
+    signing : bool
+        With a mission: sign the ground-station links with a fresh random key (written to
+        ``signing.passphrase`` in the run folder, mode 0600, so MAVProxy can join the run with
+        ``signing key <that line>``). False: unsigned, as before.
 
     Raises
     ------
@@ -137,6 +154,10 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     sitl_args = [*common, "--scenario", str(scenario.file), "--seed", str(seed)]
     # with a mission the controller runs without --scenario: it is flown from the ground station
     fc_args = list(common) if mission_path is not None else [*common, "--scenario", str(scenario.file)]
+    passphrase_file = None
+    if mission_path is not None and signing:
+        passphrase_file = write_run_passphrase(out)
+        fc_args += ["--signing-passphrase-file", str(passphrase_file)]
     if realtime:
         sitl_args.append("--realtime")
         fc_args.append("--realtime")
@@ -165,7 +186,8 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
                 gcs_thread = threading.Thread(
                     target=ground_station_step, name="ground-station", daemon=True,
                     args=(api_url(instance), mission_path, gcs_outcome),
-                    kwargs={"timeout_s": timeout_s, "log_path": out / "gcs.log", "stop": gcs_stop})
+                    kwargs={"timeout_s": timeout_s, "log_path": out / "gcs.log", "stop": gcs_stop,
+                            "signing_passphrase_file": passphrase_file})
                 gcs_thread.start()
             if on_started is not None:
                 on_started(pids)
