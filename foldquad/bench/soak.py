@@ -1,0 +1,383 @@
+"""``foldquad bench soak``: the vehicle hovering in real time under a flood of ground-station traffic.
+
+Both processes run ``--realtime`` (the SITL paces 100 Hz ticks on the wall clock, the
+controller answers the newest HIL_SENSOR), the controller serves its ground-station
+links **signed** with a fresh key, and :func:`running_vehicle` connects a legitimate
+ground station (pymavlink, signed) that uploads a mission, arms, takes off to 2 m and
+holds. Then, for ``flood_s`` of wall time, :func:`flood` sends ``rate_hz`` messages/s
+across both UDP ports: half from a *signed* sender (PARAM_REQUEST_LIST, harmless random
+COMMAND_LONGs, PARAM_SETs that write MPC_ATT_Q_ROLL's value back — a real QP rebuild
+each, rate-limited by the vehicle), half from an *unsigned* one (random implemented
+commands with NaN/±inf/extreme parameters, incl. force-disarm, random PARAM_SETs) that
+the signature check must drop. Before the flood the same length of undisturbed hover is
+measured as the baseline.
+
+Figures, each for the baseline and the flood window (same run, same machine):
+
+* position: max |true position − (0, 0, −2 m)| per axis (SITL log, ground truth), against
+  the paper's hover bounds 0.04 / 0.04 / 0.02 m;
+* deadline misses: ticks whose controller compute time exceeded the 10 ms tick
+  (``fc_log.npz``); late actuator messages: ticks at which the SITL applied no fresh
+  HIL_ACTUATOR_CONTROLS (``sitl_log.npz`` ``reply_received`` = 0);
+* heartbeat gaps: the longest wall time between two vehicle HEARTBEATs at the ground station;
+* RSS of ``foldquad-fc`` (``/proc/<pid>/status`` VmRSS) at the flood's start and end;
+* what the vehicle counted: packets accepted and rejected (unsigned, bad signature,
+  replay), handler errors, queue drops, deferred PARAM_SETs.
+
+Link impairment (10 % loss, 50 ms latency) is branch ``impair``'s feature; this soak runs
+on a perfect loopback link until that lands (the report says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import socket
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from foldquad_core.mavlink2 import mavlink2 as m2
+from foldquad_core.signing import SigningState, key_from_passphrase, read_passphrase_file
+from foldquad.bench.hostile import flood_packets, hostile_packets
+
+REPO = Path(__file__).resolve().parent.parent.parent
+#: The paper's hover bounds, m (x, y, z).
+HOVER_BOUNDS_M = (0.04, 0.04, 0.02)
+HOVER_ALTITUDE_M = 2.0
+TICK_US = 10_000
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rss_mb(pid: int) -> float | None:
+    """Resident set size of a process, MB (None if it is gone)."""
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+@dataclass
+class RunningVehicle:
+    """A vehicle (foldquad-sitl + foldquad-fc) and the legitimate ground station's link."""
+
+    instance: int
+    run_dir: Path
+    link: object                   # foldquad.gcs.VehicleLink on the GCS port
+    supervisor: object
+    pids: dict
+    passphrase_file: Path | None
+    heartbeat_wall_s: list = field(default_factory=list)
+
+    @property
+    def ports(self) -> tuple[int, int]:
+        """The vehicle's local UDP ports: (GCS link, API link)."""
+        return 18570 + self.instance, 14580 + self.instance
+
+    def pump(self, seconds: float) -> None:
+        """Receive for ``seconds`` (wall), recording HEARTBEAT arrival times."""
+        end = time.monotonic() + seconds
+        while True:
+            left = end - time.monotonic()
+            if left <= 0:
+                return
+            m = self.link.recv(min(left, 0.1))
+            if m is not None and m.get_type() == "HEARTBEAT":
+                self.heartbeat_wall_s.append(time.monotonic())
+
+
+@contextlib.contextmanager
+def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, signed: bool = True,
+                    speed: str = "1") -> Iterator[RunningVehicle]:
+    """Start both processes on a free instance; yield once the ground station hears the vehicle.
+
+    The ground-station link's default remote is moved to a free port (where the legitimate
+    ground station listens), so runs of other engineers on 14550 are not disturbed.
+    """
+    from foldquad import gcs
+    from foldquad.run.orchestrator import child_argv, write_run_passphrase
+    from foldquad.run.supervisor import Supervisor, find_free_instance
+
+    run_dir.mkdir(parents=True, exist_ok=True)
+    instance = find_free_instance("127.0.0.1")
+    gcs_port = free_udp_port()
+    cfg = yaml.safe_load((REPO / "configs" / "gcs.yaml").read_text())
+    cfg["links"]["gcs"]["remote_port_base"] = gcs_port
+    gcs_yaml = run_dir / "gcs.yaml"
+    gcs_yaml.write_text(yaml.safe_dump(cfg))
+    passphrase = write_run_passphrase(run_dir) if signed else None
+    common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir)]
+    sitl = [*common, "--scenario", "hover"] + (["--realtime"] if realtime else ["--speed", speed])
+    fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
+    if passphrase is not None:
+        fc += ["--signing-passphrase-file", str(passphrase)]
+    with Supervisor(run_dir, log_tail_lines=20) as sup:
+        pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl)), "fc": sup.start("fc", child_argv("fc", fc))}
+        signing = None if passphrase is None else SigningState.from_passphrase_file(passphrase, persist=False)
+        with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=signing) as link:
+            try:
+                link.wait_heartbeat(60.0)
+            except gcs.GcsError as exc:
+                raise RuntimeError("vehicle did not come up: " + str(exc) + "\n"
+                                   + "\n".join(e.describe() for e in sup.poll())) from None
+            yield RunningVehicle(instance, run_dir, link, sup, pids, passphrase)
+
+
+def take_off_and_hold(v: RunningVehicle, mission_items: Sequence, timeout_s: float = 40.0) -> None:
+    """Upload ``mission_items`` (not flown: kept to check it stays intact), arm, take off to 2 m, hold.
+
+    Raises
+    ------
+    RuntimeError
+        A step was refused or the vehicle did not reach the hover.
+    """
+    link = v.link
+    link.upload_mission(list(mission_items))
+    home = link.home_amsl_m()
+    if home is None:
+        raise RuntimeError("no HOME_POSITION from the vehicle")
+    t_end = time.monotonic() + timeout_s
+    while True:        # pre-arm checks pass once the estimate has arrived and the arms are in place
+        res = link.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0])
+        if res.accepted:
+            break
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"arming refused: {res.result_name}")
+        v.pump(0.5)
+    res = link.command(m2.MAV_CMD_NAV_TAKEOFF, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan,
+                                                home + HOVER_ALTITUDE_M])
+    if not res.accepted:
+        raise RuntimeError(f"take-off refused: {res.result_name}")
+    while time.monotonic() < t_end:
+        v.pump(0.5)
+        p = link.telemetry.position_ned_m
+        if (p is not None and abs(p[2] + HOVER_ALTITUDE_M) < 0.05
+                and any("take-off complete" in t for _, t in link.telemetry.statustexts)):
+            return
+    raise RuntimeError(f"no hover at {HOVER_ALTITUDE_M} m within {timeout_s} s (position {link.telemetry.position_ned_m})")
+
+
+@dataclass
+class FloodStats:
+    sent: int = 0
+    signed_sent: int = 0
+    unsigned_sent: int = 0
+    send_errors: int = 0
+
+
+def flood(ports: Sequence[int], rate_hz: float, seconds: float, stop: threading.Event, stats: FloodStats, *,
+          key: bytes | None, rebuild_param: tuple[bytes, float], unsigned_packets: Sequence[bytes],
+          seed: int = 0) -> None:
+    """Send ``rate_hz`` messages/s for ``seconds`` (see the module docstring).
+
+    ``ports`` = (GCS link, API link). The unsigned half (``unsigned_packets``, generated
+    beforehand, cycled) goes to both ports from four source addresses. The signed half is
+    signed as it is sent (fresh timestamps) from one socket to the API port only: a valid
+    sender becomes the telemetry peer of the socket it talks to (as on PX4), so a signed
+    flood on the GCS port would take the legitimate ground station's telemetry.
+    """
+    rng = np.random.default_rng(seed)
+    socks = [socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(5)]
+    for s in socks:
+        s.bind(("127.0.0.1", 0))
+    signed_mav = m2.MAVLink(None, srcSystem=245, srcComponent=190)
+    if key is not None:
+        SigningState.from_key(key).attach(signed_mav)
+    signed = flood_packets(rng, signed_mav, 1 << 62, harmless_commands=True, rebuild_param=rebuild_param)
+    n_unsigned = len(unsigned_packets)
+    per_batch = max(1, int(round(rate_hz * 0.01)))
+    t0 = time.monotonic()
+    k = 0
+    try:
+        while not stop.is_set() and time.monotonic() - t0 < seconds:
+            for j in range(k, k + per_batch):
+                if j % 2 == 0:
+                    buf, sock, port = next(signed), socks[4], ports[1]
+                    stats.signed_sent += 1
+                else:
+                    buf, sock, port = unsigned_packets[(j // 2) % n_unsigned], socks[j % 4], ports[(j // 2) % 2]
+                    stats.unsigned_sent += 1
+                try:
+                    sock.sendto(buf, ("127.0.0.1", port))
+                    stats.sent += 1
+                except OSError:
+                    stats.send_errors += 1
+            k += per_batch
+            # paced on the wall clock: message k is due at t0 + k / rate
+            delay = t0 + k / rate_hz - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _window_figures(run_dir: Path, t0_s: float, t1_s: float) -> dict:
+    """Position, deadline misses and late actuator messages between simulation times t0, t1."""
+    sitl = np.load(run_dir / "sitl_log.npz")
+    cols = [str(c) for c in sitl["columns"]]
+    d = sitl["data"]
+    t = d[:, cols.index("t_us")] * 1e-6
+    sel = (t >= t0_s) & (t < t1_s) & np.isfinite(t)
+    pos = d[sel][:, [cols.index("x_m"), cols.index("y_m"), cols.index("z_m")]]
+    err = np.abs(pos - np.array([0.0, 0.0, -HOVER_ALTITUDE_M]))
+    late = int(np.sum(d[sel][:, cols.index("reply_received")] < 0.5))
+    fc = np.load(run_dir / "fc_log.npz")
+    fcols = [str(c) for c in fc["columns"]]
+    fd = fc["data"]
+    ft = fd[:, fcols.index("t_us")] * 1e-6
+    fsel = (ft >= t0_s) & (ft < t1_s)
+    cu = fd[fsel][:, fcols.index("compute_us")]
+    return {"ticks": int(sel.sum()),
+            "max_abs_error_m": [round(float(v), 4) for v in (err.max(axis=0) if err.size else [math.nan] * 3)],
+            "inside_hover_bounds": bool(err.size and np.all(err.max(axis=0) <= HOVER_BOUNDS_M)),
+            "deadline_misses": int(np.sum(cu > TICK_US)),
+            "compute_p99_us": round(float(np.percentile(cu, 99)), 1) if cu.size else None,
+            "late_actuator_msgs": late}
+
+
+def _max_gap(times: list[float], t0: float, t1: float) -> float:
+    ts = [t for t in times if t0 <= t <= t1]
+    edges = [t0, *ts, t1]
+    return round(max(b - a for a, b in zip(edges, edges[1:])), 3)
+
+
+def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None = None, rate_hz: float = 1000.0,
+             seed: int = 0) -> dict:
+    """Fly, measure a baseline, flood, measure; returns the figures (see the module docstring)."""
+    from foldquad.gcs.mission_files import MISSIONS_DIR, read_mission_file
+
+    baseline_s = min(flood_s, 60.0) if baseline_s is None else baseline_s
+    items = list(read_mission_file(MISSIONS_DIR / "square_4m.txt").items)
+    # take-off and hold ~15 s, baseline, flood, checks ~5 s, margin for a loaded machine
+    duration = 30.0 + baseline_s + flood_s + 20.0
+    report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz, "impairment": None,
+                    "impairment_note": "none: link impairment (loss/latency) is branch impair's; not on main yet"}
+    # the unsigned half of the flood, made before the vehicle starts (on 2 shared cores, CPU
+    # taken from a hovering real-time vehicle shows up as a stall): cycled during the flood
+    unsigned = hostile_packets(min(int(rate_hz * flood_s / 2) + 1, 50_000), seed + 1)
+    with running_vehicle(out_dir, duration_s=duration) as v:
+        take_off_and_hold(v, items)
+        link = v.link
+        att_q_roll = link.param_get("MPC_ATT_Q_ROLL").value
+        key = key_from_passphrase(read_passphrase_file(v.passphrase_file))
+        v.pump(3.0)
+        tb0_wall, tb0_sim = time.monotonic(), link.telemetry.vehicle_time_s
+        v.pump(baseline_s)
+        tf0_wall, tf0_sim = time.monotonic(), link.telemetry.vehicle_time_s
+        rss0 = rss_mb(v.pids["fc"])
+        stats, stop = FloodStats(), threading.Event()
+        th = threading.Thread(target=flood, args=(v.ports, rate_hz, flood_s, stop, stats),
+                              kwargs={"key": key, "rebuild_param": (b"MPC_ATT_Q_ROLL", float(att_q_roll)),
+                                      "unsigned_packets": unsigned, "seed": seed}, daemon=True)
+        th.start()
+        rss_samples = [rss0]
+        last_rss = time.monotonic()
+        while th.is_alive():
+            v.pump(0.5)
+            if time.monotonic() - last_rss >= 5.0:
+                rss_samples.append(rss_mb(v.pids["fc"]))
+                last_rss = time.monotonic()
+        th.join()
+        tf1_wall, tf1_sim = time.monotonic(), link.telemetry.vehicle_time_s
+        rss1 = rss_mb(v.pids["fc"])
+        # afterwards: the legitimate station still gets a heartbeat and a command answer within 1 s
+        t = time.monotonic()
+        link.send_heartbeat()
+        hb = link.wait_for(lambda m: m.get_type() == "HEARTBEAT", 1.0)
+        hb_s = time.monotonic() - t
+        t = time.monotonic()
+        ack = link.command(m2.MAV_CMD_REQUEST_MESSAGE, [float(m2.MAVLINK_MSG_ID_AUTOPILOT_VERSION)],
+                           final_timeout_s=1.0)
+        cmd_s = time.monotonic() - t
+        down = link.download_mission()
+        mission_intact = [(i.command, i.x, i.y, i.z) for i in down] == [(i.command, i.x, i.y, i.z) for i in items]
+        report["after_flood"] = {"heartbeat_s": round(hb_s, 3) if hb is not None else None,
+                                 "command_ack_s": round(cmd_s, 3), "command_result": ack.result_name,
+                                 "mission_intact": mission_intact, "armed": link.telemetry.armed}
+        report["flood"] = {"sent": stats.sent, "signed": stats.signed_sent, "unsigned": stats.unsigned_sent,
+                           "send_errors": stats.send_errors, "achieved_rate_hz": round(stats.sent / (tf1_wall - tf0_wall), 1)}
+        report["heartbeat_gap_max_s"] = {"baseline": _max_gap(v.heartbeat_wall_s, tb0_wall, tf0_wall),
+                                         "flood": _max_gap(v.heartbeat_wall_s, tf0_wall, tf1_wall)}
+        report["fc_rss_mb"] = {"flood_start": rss0, "flood_end": rss1,
+                               "max": max(r for r in rss_samples if r is not None),
+                               "growth": round(rss1 - rss0, 2) if rss0 and rss1 else None}
+        # let the run end normally (the SITL's duration), so both logs are written
+        outcome = v.supervisor.run(timeout_s=duration + 60.0, linger_s=5.0, grace_s=1.0)
+        report["processes_ok"] = outcome.ok
+        if not outcome.ok:
+            report["processes_message"] = outcome.message
+            return report
+    report["baseline"] = _window_figures(out_dir, tb0_sim, tf0_sim)
+    report["during_flood"] = _window_figures(out_dir, tf0_sim, tf1_sim)
+    fc_sum = json.loads((out_dir / "fc_summary.json").read_text())
+    g = fc_sum.get("gcs_link", {})
+    report["vehicle_counted"] = {"signing": g.get("signing"), "handler_errors": fc_sum.get("handler_errors"),
+                                 **{k: g.get("counters", {}).get(k) for k in (
+                                     "received", "commands", "param_sets", "deferred_param_sets", "queue_dropped",
+                                     "queue_peak", "bad_data", "signature_rejected")},
+                                 "dedupe_entries": g.get("dedupe_entries")}
+    return report
+
+
+def format_report(r: dict) -> str:
+    if not r.get("processes_ok", False):
+        return f"soak FAILED: {r.get('processes_message')}\n" + json.dumps(r, indent=2)
+    b, f = r["baseline"], r["during_flood"]
+    rss = r["fc_rss_mb"]
+    a = r["after_flood"]
+    c = r["vehicle_counted"]
+    s = c["signing"] or {}
+    lines = [
+        f"soak: {r['flood_s']:.0f} s real-time hover under {r['flood']['achieved_rate_hz']} msg/s "
+        f"({r['flood']['sent']} sent: {r['flood']['signed']} signed, {r['flood']['unsigned']} unsigned); "
+        f"baseline {r['baseline_s']:.0f} s before it; impairment: {r['impairment_note']}",
+        "                        baseline      flood",
+        f"  max |err| x y z m    {b['max_abs_error_m']}  {f['max_abs_error_m']}  (bounds {list(HOVER_BOUNDS_M)}; "
+        f"inside: {b['inside_hover_bounds']} / {f['inside_hover_bounds']})",
+        f"  deadline misses      {b['deadline_misses']:<13} {f['deadline_misses']}  (of {b['ticks']} / {f['ticks']} ticks; "
+        f"compute p99 {b['compute_p99_us']} / {f['compute_p99_us']} us)",
+        f"  late actuator msgs   {b['late_actuator_msgs']:<13} {f['late_actuator_msgs']}",
+        f"  heartbeat gap max s  {r['heartbeat_gap_max_s']['baseline']:<13} {r['heartbeat_gap_max_s']['flood']}  (target <= 1.5)",
+        f"  fc RSS MB            start {rss['flood_start']:.1f}  end {rss['flood_end']:.1f}  max {rss['max']:.1f}  "
+        f"growth {rss['growth']} (target <= 20)",
+        f"  after the flood: heartbeat in {a['heartbeat_s']} s, command {a['command_result']} in "
+        f"{a['command_ack_s']} s, mission intact {a['mission_intact']}, armed {a['armed']}",
+        f"  vehicle counted: {c['received']} accepted, {c['commands']} commands, {c['param_sets']} PARAM_SETs "
+        f"({c['deferred_param_sets']} rebuilds applied), signing rejected unsigned {s.get('unsigned')} / "
+        f"bad signature {s.get('bad_signature')} / replay {s.get('replay')}, queue peak {c['queue_peak']} "
+        f"dropped {c['queue_dropped']}, dedupe entries {c['dedupe_entries']}, handler errors {c['handler_errors']}",
+    ]
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="foldquad bench soak", description=__doc__.splitlines()[0])
+    p.add_argument("--minutes", type=float, default=10.0, help="flood duration, min (default 10)")
+    p.add_argument("--rate", type=float, default=1000.0, help="flood rate, msg/s (default 1000)")
+    p.add_argument("--out", default="runs/bench-soak", help="run folder")
+    p.add_argument("--json", action="store_true")
+    a = p.parse_args(argv)
+    r = run_soak(Path(a.out), flood_s=a.minutes * 60.0, rate_hz=a.rate)
+    print(json.dumps(r, indent=2) if a.json else format_report(r))
+    return 0 if r.get("processes_ok") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
