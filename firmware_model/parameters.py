@@ -64,6 +64,10 @@ class ParamSpec:
         Reads the live value.
     apply : callable
         Sets the value (may raise ValueError: the change is then rejected).
+    prepare : callable or None
+        For a change that rebuilds a solver: ``prepare(value)`` does the expensive part
+        (builds the new MPC; may run on a worker thread, touches no live state) and returns
+        ``commit()``, which swaps it in (cheap; call it between two ticks). None: ``apply``.
     """
 
     name: str
@@ -76,6 +80,7 @@ class ParamSpec:
     group: str
     get: Callable[[], float]
     apply: Callable[[float], None]
+    prepare: Callable[[float], Callable[[], None]] | None = None
 
     def __post_init__(self) -> None:
         if not (0 < len(self.name) <= MAX_NAME_LENGTH) or self.name != self.name.upper():
@@ -196,6 +201,35 @@ class ParameterRegistry:
             self._on_change(name, v)
         return ParamSetResult(True, float(s.get()))
 
+    def prepare_set(self, name: str, value: float) -> "PreparedSet":
+        """Validate and build a solver-rebuilding change without applying it (see ``ParamSpec.prepare``).
+
+        Safe to call on a worker thread. The returned :class:`PreparedSet`'s ``commit()``
+        (on the control thread, between ticks) applies it and returns the
+        :class:`ParamSetResult`; a rejection (range, or the new tuning failed to build) is
+        returned by ``commit()`` too, with nothing changed.
+        """
+        s = self.spec(name)
+        if s is None:
+            raise KeyError(name)
+        reason = self.check(name, value)
+        swap = None
+        if not reason:
+            try:
+                swap = s.prepare(float(value)) if s.prepare is not None else (lambda: s.apply(float(value)))
+            except ValueError as exc:
+                reason = f"{name}: {exc}"
+        return PreparedSet(self, s, float(value), reason, swap)
+
+    def _finish(self, s: ParamSpec, value: float, reason: str) -> ParamSetResult:
+        if reason:
+            self.sets_rejected += 1
+            return ParamSetResult(False, float(s.get()), reason)
+        self.sets_accepted += 1
+        if self._on_change is not None:
+            self._on_change(s.name, value)
+        return ParamSetResult(True, float(s.get()))
+
     def markdown_table(self) -> str:
         """The parameter table for docs/ground-station.md."""
         rows = ["| name | type | default | min | max | unit | description |",
@@ -206,9 +240,68 @@ class ParameterRegistry:
         return "\n".join(rows)
 
 
+@dataclass
+class PreparedSet:
+    """A validated, pre-built parameter change (:meth:`ParameterRegistry.prepare_set`)."""
+
+    registry: ParameterRegistry
+    spec: ParamSpec
+    value: float
+    reason: str
+    swap: Callable[[], None] | None
+
+    def commit(self) -> ParamSetResult:
+        """Apply (cheap: swaps a solver built beforehand); on the control thread, between ticks."""
+        reason = self.reason
+        if not reason and self.swap is not None:
+            try:
+                self.swap()
+            except ValueError as exc:
+                reason = f"{self.spec.name}: {exc}"
+        return self.registry._finish(self.spec, self.value, reason)
+
+
 # --------------------------------------------------------------------------------------
 # QP rebuilds
 # --------------------------------------------------------------------------------------
+def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> Callable[[], None]:
+    """Build an attitude MPC on ``tuning`` (the expensive part, no live state changed); return
+    the swap that puts it in place keeping the loop state (call it between ticks).
+
+    Raises
+    ------
+    ValueError, ConfigError
+        If the tuning cannot be built (nothing changes).
+    """
+    inertias = {f.name: f.inertia_table_kgm2 for f in ctrl.airframe.formations}
+    start = ctrl.formation if ctrl.formation in inertias else ctrl.attitude_mpc.tuning.initial_formation
+    new_tuning = dataclasses.replace(tuning, initial_formation=start)
+    airframe = ctrl.airframe
+    new = AttitudeMpc(new_tuning, inertias, inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)))
+
+    def swap() -> None:
+        # Carry the loop state over (torque estimate, last input, plan, active model, counters)
+        # from the MPC in place *now*: without it the first move after the rebuild would be
+        # measured against zero and the torque could step by the rate limit.
+        new.carry_state_from(ctrl.attitude_mpc)
+        ctrl.attitude_mpc = new
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, attitude=tuning)
+    return swap
+
+
+def prepare_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> Callable[[], None]:
+    """As :func:`prepare_attitude_mpc`, for the position MPC."""
+    old = ctrl.position_mpc
+    new = PositionMpc(tuning, old.mass_kg, old.max_thrust_n, old.gravity_m_s2)
+
+    def swap() -> None:
+        # Same hand-over: previous input (rate penalty), plan (fallback), last state.
+        new.carry_state_from(ctrl.position_mpc)
+        ctrl.position_mpc = new
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, position=tuning)
+    return swap
+
+
 def rebuild_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> None:
     """Replace the controller's attitude MPC by one built on ``tuning``, keeping its loop state.
 
@@ -217,28 +310,12 @@ def rebuild_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> N
     ValueError, ConfigError
         If the tuning cannot be built (the old MPC then stays in place).
     """
-    old = ctrl.attitude_mpc
-    inertias = {f.name: f.inertia_table_kgm2 for f in ctrl.airframe.formations}
-    start = ctrl.formation if ctrl.formation in inertias else old.tuning.initial_formation
-    new_tuning = dataclasses.replace(tuning, initial_formation=start)
-    airframe = ctrl.airframe
-    new = AttitudeMpc(new_tuning, inertias, inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)))
-    # Carry the loop state over (torque estimate, last input, plan, active model, counters):
-    # without it the first move after the rebuild would be measured against zero and the
-    # torque could step by the rate limit.
-    new.carry_state_from(old)
-    ctrl.attitude_mpc = new
-    ctrl.tuning = dataclasses.replace(ctrl.tuning, attitude=tuning)
+    prepare_attitude_mpc(ctrl, tuning)()
 
 
 def rebuild_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> None:
     """Replace the controller's position MPC by one built on ``tuning``, keeping its loop state."""
-    old = ctrl.position_mpc
-    new = PositionMpc(tuning, old.mass_kg, old.max_thrust_n, old.gravity_m_s2)
-    # Same hand-over as above: previous input (rate penalty), plan (fallback), last state.
-    new.carry_state_from(old)
-    ctrl.position_mpc = new
-    ctrl.tuning = dataclasses.replace(ctrl.tuning, position=tuning)
+    prepare_position_mpc(ctrl, tuning)()
 
 
 # --------------------------------------------------------------------------------------
@@ -266,16 +343,17 @@ STREAM_PARAM_NAMES = {
 
 
 def _vector_param(get_tuple: Callable[[], tuple], indices: Sequence[int],
-                  replace_with: Callable[[tuple], None]) -> tuple[Callable[[], float], Callable[[float], None]]:
-    """Getter/applier for one value written to ``indices`` of a tuning tuple."""
+                  replace_with: Callable[[tuple], object]) -> tuple[Callable[[], float], Callable[[float], object]]:
+    """Getter/applier for one value written to ``indices`` of a tuning tuple (the applier returns
+    what ``replace_with`` returns: a swap when it prepares)."""
     def get() -> float:
         return float(get_tuple()[indices[0]])
 
-    def apply(v: float) -> None:
+    def apply(v: float) -> object:
         t = list(get_tuple())
         for i in indices:
             t[i] = v
-        replace_with(tuple(t))
+        return replace_with(tuple(t))
     return get, apply
 
 
@@ -294,12 +372,18 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
     specs: list[ParamSpec] = []
 
     def add(name: str, unit: str, lo: float, hi: float, desc: str, group: str,
-            get: Callable[[], float], apply: Callable[[float], None], type_: str = "REAL32") -> None:
-        specs.append(ParamSpec(name, type_, float(get()), lo, hi, unit, desc, group, get, apply))
+            get: Callable[[], float], apply: Callable[[float], None], type_: str = "REAL32",
+            prepare: Callable[[float], Callable[[], None]] | None = None) -> None:
+        specs.append(ParamSpec(name, type_, float(get()), lo, hi, unit, desc, group, get, apply, prepare))
+
+    def add_mpc(name: str, unit: str, lo: float, hi: float, desc: str, group: str, get: Callable[[], float],
+                prepare: Callable[[float], Callable[[], None]]) -> None:
+        """A parameter whose change rebuilds an MPC: ``prepare`` builds, its result swaps."""
+        add(name, unit, lo, hi, desc, group, get, lambda v: prepare(v)(), prepare=prepare)
 
     # attitude MPC ----------------------------------------------------------------
-    def att_replace(**kw) -> None:
-        rebuild_attitude_mpc(ctrl, dataclasses.replace(ctrl.tuning.attitude, **kw))
+    def att_replace(**kw) -> Callable[[], None]:
+        return prepare_attitude_mpc(ctrl, dataclasses.replace(ctrl.tuning.attitude, **kw))
 
     for name, idx, unit, desc in (
             ("MPC_ATT_Q_ROLL", (0,), "1/rad^2", "attitude MPC weight Q on roll"),
@@ -311,29 +395,29 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
             ("MPC_ATT_Q_TAU", (6, 7, 8), "1/(N m)^2", "attitude MPC weight Q on the torque states (3 axes)")):
         g, a = _vector_param(lambda: ctrl.tuning.attitude.state_weights, idx,
                              lambda t: att_replace(state_weights=t))
-        add(name, unit, 0.0, 1e5, desc, "attitude_mpc", g, a)
+        add_mpc(name, unit, 0.0, 1e5, desc, "attitude_mpc", g, a)
     for name, idx, desc in (("MPC_ATT_R_ROLL", (0,), "attitude MPC weight R on the roll torque"),
                             ("MPC_ATT_R_PITCH", (1,), "attitude MPC weight R on the pitch torque"),
                             ("MPC_ATT_R_YAW", (2,), "attitude MPC weight R on the yaw torque")):
         g, a = _vector_param(lambda: ctrl.tuning.attitude.input_weights, idx,
                              lambda t: att_replace(input_weights=t))
-        add(name, "1/(N m)^2", 1e-3, 1e5, desc, "attitude_mpc", g, a)
+        add_mpc(name, "1/(N m)^2", 1e-3, 1e5, desc, "attitude_mpc", g, a)
     g, a = _vector_param(lambda: ctrl.tuning.attitude.torque_limit_nm, (0, 1, 2),
                          lambda t: att_replace(torque_limit_nm=t))
-    add("MPC_ATT_TAU_MAX", "N m", 0.005, 1.0, "attitude MPC torque limit |u| (3 axes)", "attitude_mpc", g, a)
+    add_mpc("MPC_ATT_TAU_MAX", "N m", 0.005, 1.0, "attitude MPC torque limit |u| (3 axes)", "attitude_mpc", g, a)
     g, a = _vector_param(lambda: ctrl.tuning.attitude.torque_rate_limit_nm, (0, 1, 2),
                          lambda t: att_replace(torque_rate_limit_nm=t))
-    add("MPC_ATT_DTAU_MAX", "N m", 0.001, 1.0, "attitude MPC torque change limit per 0.01 s step (3 axes)",
+    add_mpc("MPC_ATT_DTAU_MAX", "N m", 0.001, 1.0, "attitude MPC torque change limit per 0.01 s step (3 axes)",
         "attitude_mpc", g, a)
-    add("MPC_ATT_TAU_T", "s", 0.005, 0.5, "attitude MPC torque lag time constant tau_alpha", "attitude_mpc",
+    add_mpc("MPC_ATT_TAU_T", "s", 0.005, 0.5, "attitude MPC torque lag time constant tau_alpha", "attitude_mpc",
         lambda: ctrl.tuning.attitude.torque_time_constant_s, lambda v: att_replace(torque_time_constant_s=v))
-    add("MPC_ATT_REF_T", "s", 0.0, 2.0, "attitude MPC reference path time constant (0 = step)",
+    add_mpc("MPC_ATT_REF_T", "s", 0.0, 2.0, "attitude MPC reference path time constant (0 = step)",
         "attitude_mpc", lambda: ctrl.tuning.attitude.reference_time_constant_s,
         lambda v: att_replace(reference_time_constant_s=v))
 
     # position MPC ----------------------------------------------------------------
-    def pos_replace(**kw) -> None:
-        rebuild_position_mpc(ctrl, dataclasses.replace(ctrl.tuning.position, **kw))
+    def pos_replace(**kw) -> Callable[[], None]:
+        return prepare_position_mpc(ctrl, dataclasses.replace(ctrl.tuning.position, **kw))
 
     for name, idx, unit, desc in (
             ("MPC_POS_Q_X", (0,), "1/m^2", "position MPC weight Q on north position"),
@@ -345,21 +429,21 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
             ("MPC_POS_Q_ATT", (6, 7), "1/rad^2", "position MPC weight Q on roll and pitch")):
         g, a = _vector_param(lambda: ctrl.tuning.position.state_weights, idx,
                              lambda t: pos_replace(state_weights=t))
-        add(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
+        add_mpc(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
     for name, idx, unit, desc in (
             ("MPC_POS_R_ROLL", (0,), "1/rad^2", "position MPC weight R on the roll command"),
             ("MPC_POS_R_PITCH", (1,), "1/rad^2", "position MPC weight R on the pitch command"),
             ("MPC_POS_R_THR", (2,), "s^4/m^2", "position MPC weight R on thrust per mass")):
         g, a = _vector_param(lambda: ctrl.tuning.position.input_weights, idx,
                              lambda t: pos_replace(input_weights=t))
-        add(name, unit, 1e-3, 1e5, desc, "position_mpc", g, a)
+        add_mpc(name, unit, 1e-3, 1e5, desc, "position_mpc", g, a)
     for name, idx, unit, desc in (
             ("MPC_POS_DR_RP", (0, 1), "1/rad^2", "position MPC roll/pitch command change weight (or limit)"),
             ("MPC_POS_DR_THR", (2,), "s^4/m^2", "position MPC thrust change weight (or limit)")):
         g, a = _vector_param(lambda: ctrl.tuning.position.input_rate_values, idx,
                              lambda t: pos_replace(input_rate_values=t))
-        add(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
-    add("MPC_POS_TILT", "deg", 1.0, 45.0, "position MPC roll/pitch command limit", "position_mpc",
+        add_mpc(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
+    add_mpc("MPC_POS_TILT", "deg", 1.0, 45.0, "position MPC roll/pitch command limit", "position_mpc",
         lambda: math.degrees(ctrl.tuning.position.roll_pitch_command_limit_rad),
         lambda v: pos_replace(roll_pitch_command_limit_rad=math.radians(v)))
 
@@ -433,5 +517,6 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
     return ParameterRegistry(specs)
 
 
-__all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "STREAM_PARAM_NAMES",
-           "build_registry", "rebuild_attitude_mpc", "rebuild_position_mpc"]
+__all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "PreparedSet", "STREAM_PARAM_NAMES",
+           "build_registry", "prepare_attitude_mpc", "prepare_position_mpc", "rebuild_attitude_mpc",
+           "rebuild_position_mpc"]

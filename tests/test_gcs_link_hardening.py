@@ -252,13 +252,20 @@ def test_solver_rebuilding_param_sets_are_deferred_and_rate_limited(api):
         time.sleep(0.05)
         hh.link.poll(deferred_work=False)             # received, validated, nothing rebuilt
         assert hh.ctrl.attitude_mpc is att0 and len(hh.link._pending_sets) == 2
-        hh.link.poll()                                # one rebuild now: the latest value of the first one
+        hh.link.poll()                                # one rebuild starts: the latest value of the first one
+        assert hh.ctrl.attitude_mpc is att0           # built on a worker thread, not here
+        assert hh.link.wait_deferred_work()
+        hh.link.poll(deferred_work=False)
+        assert hh.ctrl.attitude_mpc is att0           # swapped only where deferred work is allowed
+        hh.link.poll()
         assert hh.ctrl.attitude_mpc is not att0 and hh.ctrl.tuning.attitude.state_weights[0] == 30.0
         pos0 = hh.ctrl.position_mpc
         clock.t += 0.1
         hh.link.poll()                                # 0.1 s < rebuild_min_interval_s (0.2 s): nothing
-        assert hh.ctrl.position_mpc is pos0
+        assert hh.link._rebuild is None and hh.ctrl.position_mpc is pos0
         clock.t += 0.15
+        hh.link.poll()
+        assert hh.link.wait_deferred_work()
         hh.link.poll()
         assert hh.ctrl.position_mpc is not pos0 and hh.ctrl.tuning.position.state_weights[0] == 5.0
         assert hh.link.counters["deferred_param_sets"] == 2

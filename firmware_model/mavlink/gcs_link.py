@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import socket
+import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
@@ -135,6 +136,18 @@ class _Endpoint:
     send_errors: int = 0
 
 
+@dataclass
+class _RebuildJob:
+    """A solver-rebuilding PARAM_SET being built on a worker thread."""
+
+    name: str
+    index: int
+    reply_to: "_Reply"
+    thread: Any = None
+    prepared: Any = None
+    error: BaseException | None = None
+
+
 @dataclass(frozen=True)
 class _Reply:
     """Where a reply goes: the link and the address that asked."""
@@ -220,6 +233,7 @@ class GcsLink:
         self._param_lists: OrderedDict = OrderedDict()      # (link, addr) -> [reply, next index]
         self._pending_sets: dict[str, tuple[float, _Reply]] = {}
         self._last_rebuild_s = -math.inf
+        self._rebuild: _RebuildJob | None = None
 
     # -- lifecycle ---------------------------------------------------------------------
     @property
@@ -496,13 +510,49 @@ class GcsLink:
         self._enqueue(ep, self._param_value(index))
 
     def _apply_deferred_param_set(self, now: float) -> None:
+        """One solver rebuild at a time: built on a worker thread, swapped in here (between ticks).
+
+        Building an MPC takes longer than a 10 ms tick (tests/test_parameters.py prints it), so
+        building it on the control thread would make ticks late; only the swap (carry the loop
+        state over, assign) runs here.
+        """
+        job = self._rebuild
+        if job is not None:
+            if job.thread.is_alive():
+                return
+            self._rebuild = None
+            if job.error is not None:
+                raise job.error                      # counted by the catch-all; the old MPC stays
+            res = job.prepared.commit()
+            self.counters["deferred_param_sets"] += 1
+            if not res.accepted:
+                self._queue_statustext(None, f"param rejected: {res.reason}", Severity.WARNING)
+            self._enqueue(job.reply_to, self._param_value(job.index))
+            return
         if not self._pending_sets or now - self._last_rebuild_s < self.config.rebuild_min_interval_s:
             return
         name = next(iter(self._pending_sets))
         value, ep = self._pending_sets.pop(name)
         self._last_rebuild_s = now
-        self.counters["deferred_param_sets"] += 1
-        self._apply_param_set(ep, name, self.registry.index(name), value)
+        job = _RebuildJob(name, self.registry.index(name), ep)
+        registry = self.registry
+
+        def build() -> None:
+            try:
+                job.prepared = registry.prepare_set(name, value)
+            except Exception as exc:  # noqa: BLE001 - reported on the control thread
+                job.error = exc
+        job.thread = threading.Thread(target=build, name=f"rebuild-{name}", daemon=True)
+        self._rebuild = job
+        job.thread.start()
+
+    def wait_deferred_work(self, timeout_s: float = 10.0) -> bool:
+        """Block until a running solver build has finished (tests; the vehicle never waits)."""
+        job = self._rebuild
+        if job is not None:
+            job.thread.join(timeout_s)
+            return not job.thread.is_alive()
+        return True
 
     def _send_param_lists(self) -> None:
         budget = self.config.param_values_per_poll

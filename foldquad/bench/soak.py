@@ -104,39 +104,55 @@ class RunningVehicle:
 
 @contextlib.contextmanager
 def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, signed: bool = True,
-                    speed: str = "1") -> Iterator[RunningVehicle]:
+                    speed: str = "1", attempts: int = 4) -> Iterator[RunningVehicle]:
     """Start both processes on a free instance; yield once the ground station hears the vehicle.
 
     The ground-station link's default remote is moved to a free port (where the legitimate
-    ground station listens), so runs of other engineers on 14550 are not disturbed.
+    ground station listens), so runs of other engineers on 14550 are not disturbed. Other
+    engineers start vehicles on this machine too: an instance taken between the check and
+    the bind (exit 2, "Address already in use") is retried on the next free one.
     """
     from foldquad import gcs
     from foldquad.run.orchestrator import child_argv, write_run_passphrase
     from foldquad.run.supervisor import Supervisor, find_free_instance
 
     run_dir.mkdir(parents=True, exist_ok=True)
-    instance = find_free_instance("127.0.0.1")
-    gcs_port = free_udp_port()
-    cfg = yaml.safe_load((REPO / "configs" / "gcs.yaml").read_text())
-    cfg["links"]["gcs"]["remote_port_base"] = gcs_port
-    gcs_yaml = run_dir / "gcs.yaml"
-    gcs_yaml.write_text(yaml.safe_dump(cfg))
-    passphrase = write_run_passphrase(run_dir) if signed else None
-    common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir)]
-    sitl = [*common, "--scenario", "hover"] + (["--realtime"] if realtime else ["--speed", speed])
-    fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
-    if passphrase is not None:
-        fc += ["--signing-passphrase-file", str(passphrase)]
-    with Supervisor(run_dir, log_tail_lines=20) as sup:
-        pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl)), "fc": sup.start("fc", child_argv("fc", fc))}
-        signing = None if passphrase is None else SigningState.from_passphrase_file(passphrase, persist=False)
-        with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=signing) as link:
-            try:
-                link.wait_heartbeat(60.0)
-            except gcs.GcsError as exc:
-                raise RuntimeError("vehicle did not come up: " + str(exc) + "\n"
-                                   + "\n".join(e.describe() for e in sup.poll())) from None
-            yield RunningVehicle(instance, run_dir, link, sup, pids, passphrase)
+    first = 0
+    for attempt in range(attempts):
+        instance = find_free_instance("127.0.0.1", first=first)
+        gcs_port = free_udp_port()
+        cfg = yaml.safe_load((REPO / "configs" / "gcs.yaml").read_text())
+        cfg["links"]["gcs"]["remote_port_base"] = gcs_port
+        gcs_yaml = run_dir / "gcs.yaml"
+        gcs_yaml.write_text(yaml.safe_dump(cfg))
+        passphrase = write_run_passphrase(run_dir) if signed else None
+        common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir)]
+        sitl = [*common, "--scenario", "hover"] + (["--realtime"] if realtime else ["--speed", speed])
+        fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
+        if passphrase is not None:
+            fc += ["--signing-passphrase-file", str(passphrase)]
+        with Supervisor(run_dir, log_tail_lines=20) as sup:
+            pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl)),
+                    "fc": sup.start("fc", child_argv("fc", fc))}
+            signing = None if passphrase is None else SigningState.from_passphrase_file(passphrase, persist=False)
+            with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=signing) as link:
+                exits, t_end = [], time.monotonic() + 60.0
+                while time.monotonic() < t_end and not exits:
+                    try:
+                        link.wait_heartbeat(1.0)
+                        break
+                    except gcs.GcsError:
+                        exits = sup.poll()
+                else:
+                    if not exits:
+                        raise RuntimeError("vehicle did not come up within 60 s")
+                if not exits:
+                    yield RunningVehicle(instance, run_dir, link, sup, pids, passphrase)
+                    return
+        logs = "\n".join(e.describe() for e in exits)
+        if "Address already in use" not in logs or attempt == attempts - 1:
+            raise RuntimeError("vehicle did not come up:\n" + logs)
+        first = instance + 1
 
 
 def take_off_and_hold(v: RunningVehicle, mission_items: Sequence, timeout_s: float = 40.0) -> None:
