@@ -64,7 +64,7 @@ commands:
   max_dedupe_entries: 256         # commands remembered for retransmission answers
   # PARAM_SETs that rebuild an MPC's QPs are applied between ticks, at most one per this
   # wall time (the latest value of each wins), so a flood never makes a tick late.
-  rebuild_min_interval_s: 0.2
+  rebuild_min_interval_s: 0.5
 
 failsafe:
   offboard_loss_timeout_s: 1.0    # COM_OF_LOSS_T: OFFBOARD without setpoints -> hold

@@ -260,10 +260,11 @@ def test_solver_rebuilding_param_sets_are_deferred_and_rate_limited(api):
         hh.link.poll()
         assert hh.ctrl.attitude_mpc is not att0 and hh.ctrl.tuning.attitude.state_weights[0] == 30.0
         pos0 = hh.ctrl.position_mpc
-        clock.t += 0.1
-        hh.link.poll()                                # 0.1 s < rebuild_min_interval_s (0.2 s): nothing
+        interval = hh.link.config.rebuild_min_interval_s
+        clock.t += 0.5 * interval
+        hh.link.poll()                                # within rebuild_min_interval_s of the last one: nothing
         assert hh.link._rebuild is None and hh.ctrl.position_mpc is pos0
-        clock.t += 0.15
+        clock.t += 0.6 * interval
         hh.link.poll()
         assert hh.link.wait_deferred_work()
         hh.link.poll()

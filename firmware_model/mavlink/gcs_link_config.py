@@ -90,7 +90,7 @@ class GcsLinkConfig:
     param_values_per_poll: int = 16
     max_peers_per_link: int = 16
     max_dedupe_entries: int = 256
-    rebuild_min_interval_s: float = 0.2
+    rebuild_min_interval_s: float = 0.5
 
 
 def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
@@ -139,7 +139,7 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
         param_values_per_poll=st.int("param_values_per_poll", 16, min=1, max=10000),
         max_peers_per_link=ls.int("max_peers_per_link", 16, min=1, max=4096),
         max_dedupe_entries=cm.int("max_dedupe_entries", 256, min=1, max=100000),
-        rebuild_min_interval_s=cm.float("rebuild_min_interval_s", 0.2, min=0.0, max=60.0))
+        rebuild_min_interval_s=cm.float("rebuild_min_interval_s", 0.5, min=0.0, max=60.0))
 
 
 __all__ = ["GcsLinkConfig", "UdpLinkConfig", "load_gcs_link_config"]
