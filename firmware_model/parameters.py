@@ -1,11 +1,15 @@
 """Parameter registry of the controller process (the MAVLink PARAM protocol's back end).
 
-Each parameter is declared once, PX4 style: a name of at most 16 characters, a type
-(REAL32 or INT32), its default (the value the configuration files gave at start-up),
-min, max, unit and a one-line description, plus a getter that reads the live value
-and an ``apply`` that changes it. :meth:`ParameterRegistry.set` validates (finite,
-integer for INT32, inside [min, max]) and only then applies; a rejected value leaves
+Every parameter is declared once, on the field of the settings dataclass it sets
+(:func:`foldquad_core.tunables.tunable` with ``param=``: name of at most 16 characters,
+bounds, unit, one-line description); :func:`build_registry` turns each declaration into
+a :class:`ParamSpec` (type REAL32 or INT32, default = the value the configuration files
+gave at start-up, a getter that reads the live value and an ``apply`` that changes it).
+:meth:`ParameterRegistry.set` validates with :func:`foldquad_core.config.check_number`
+— the validator the config files use — and only then applies; a rejected value leaves
 the old one in place and the caller echoes the old value (PARAM_VALUE), as PX4 does.
+The parameter table of ``docs/ground-station.md`` is printed by ``python -m
+firmware_model.parameters`` (:func:`default_parameter_table`; a test compares them).
 
 Setting an MPC weight or limit rebuilds the affected QPs: a new
 :class:`~firmware_model.control.attitude_mpc.AttitudeMpc` / :class:`~firmware_model.control.position_mpc.PositionMpc`
@@ -29,11 +33,16 @@ from typing import Protocol
 
 import numpy as np
 
+from foldquad_core.config import check_number
 from foldquad_core.geometry import inertia_blended_kgm2
+from foldquad_core.tunables import Tunable, param_bindings
+from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning
-from firmware_model.mission.commander import Commander
-from firmware_model.control.flight_controller import FlightController
+from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning
+from firmware_model.control.reference_generator import ReferenceGeneratorTuning
+from firmware_model.mission.commander import Commander, CommanderConfig
+from firmware_model.mission.executor import FlightTaskConfig
 
 MAX_NAME_LENGTH = 16
 
@@ -63,6 +72,8 @@ class ParamSpec:
         Reads the live value.
     apply : callable
         Sets the value (may raise ValueError: the change is then rejected).
+    min_exclusive : bool
+        The value must be strictly above ``min``.
     """
 
     name: str
@@ -75,14 +86,21 @@ class ParamSpec:
     group: str
     get: Callable[[], float]
     apply: Callable[[float], None]
+    min_exclusive: bool = False
 
     def __post_init__(self) -> None:
         if not (0 < len(self.name) <= MAX_NAME_LENGTH) or self.name != self.name.upper():
             raise ValueError(f"parameter name {self.name!r} must be 1..16 upper-case characters")
         if self.type not in ("REAL32", "INT32"):
             raise ValueError(f"parameter {self.name}: type must be REAL32 or INT32")
-        if not (self.min <= self.default <= self.max):
-            raise ValueError(f"parameter {self.name}: default {self.default} outside [{self.min}, {self.max}]")
+        why = self.check(self.default)
+        if why:
+            raise ValueError(f"parameter {self.name}: default {self.default}: {why}")
+
+    def check(self, value: object) -> str:
+        """Why ``value`` may not be set, or ``""`` (:func:`~foldquad_core.config.check_number`)."""
+        return check_number(value, min=self.min, max=self.max, min_exclusive=self.min_exclusive,
+                            integer=self.type == "INT32")
 
 
 @dataclass(frozen=True)
@@ -163,14 +181,9 @@ class ParameterRegistry:
         if s is None:
             raise KeyError(name)
         old = float(s.get())
-        reason = ""
-        v = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
-        if not math.isfinite(v):
-            reason = f"{name}: {value!r} is not a finite number"
-        elif s.type == "INT32" and v != math.floor(v):
-            reason = f"{name}: {value!r} is not an integer"
-        elif not (s.min <= v <= s.max):
-            reason = f"{name}: {value!r} outside [{s.min:g}, {s.max:g}] {s.unit}".rstrip()
+        why = s.check(value)
+        reason = f"{name}: {value!r} {why} {s.unit}".rstrip() if why else ""
+        v = float(value) if not why else math.nan
         if not reason:
             try:
                 s.apply(v)
@@ -189,7 +202,8 @@ class ParameterRegistry:
         rows = ["| name | type | default | min | max | unit | description |",
                 "|---|---|---|---|---|---|---|"]
         for s in self._specs:
-            rows.append(f"| `{s.name}` | {s.type} | {s.default:g} | {s.min:g} | {s.max:g} | {s.unit} | "
+            lo = f"> {s.min:g}" if s.min_exclusive else f"{s.min:g}"
+            rows.append(f"| `{s.name}` | {s.type} | {s.default:g} | {lo} | {s.max:g} | {s.unit} | "
                         f"{s.description} |")
         return "\n".join(rows)
 
@@ -253,23 +267,32 @@ STREAM_PARAM_NAMES = {
 }
 
 
-def _vector_param(get_tuple: Callable[[], tuple], indices: Sequence[int],
-                  replace_with: Callable[[tuple], None]) -> tuple[Callable[[], float], Callable[[float], None]]:
-    """Getter/applier for one value written to ``indices`` of a tuning tuple."""
-    def get() -> float:
-        return float(get_tuple()[indices[0]])
+#: The default rate of a telemetry stream (the link's ``stream_rates_hz`` dict, so not a
+#: dataclass field); the link itself also refuses more than its ``max_stream_rate_hz``.
+STREAM_RATE = Tunable(unit="Hz", description="default rate of the {stream} stream (0 = off)", min=0.0, max=50.0)
 
-    def apply(v: float) -> None:
-        t = list(get_tuple())
-        for i in indices:
-            t[i] = v
-        replace_with(tuple(t))
-    return get, apply
+
+def _specs_of(settings_cls: type, group: str, get: Callable[[], object],
+              replace_with: Callable[[object], None]) -> list[ParamSpec]:
+    """The :class:`ParamSpec` of every parameter declared on ``settings_cls``'s fields.
+
+    ``get`` returns the live settings instance, ``replace_with`` installs a changed copy
+    (``dataclasses.replace``, which re-validates the whole instance).
+    """
+    out = []
+    for b in param_bindings(settings_cls):
+        out.append(ParamSpec(b.name, b.type, b.read(get()), b.min, b.max, b.unit, b.description, group,
+                             lambda b=b: b.read(get()), lambda v, b=b: replace_with(b.write(get(), v)),
+                             b.min_exclusive))
+    return out
 
 
 def build_registry(ctrl: FlightController, commander: Commander | None = None,
                    link: LinkParameters | None = None) -> ParameterRegistry:
     """All parameters of the controller process, with their live getters and appliers.
+
+    The parameters are those declared on the fields of the settings dataclasses below
+    (:mod:`foldquad_core.tunables`), in this order.
 
     Parameters
     ----------
@@ -280,146 +303,85 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         Adds the stream rates and the data-link loss timeout.
     """
     specs: list[ParamSpec] = []
+    specs += _specs_of(AttitudeMpcTuning, "attitude_mpc", lambda: ctrl.tuning.attitude,
+                       lambda t: rebuild_attitude_mpc(ctrl, t))
+    specs += _specs_of(PositionMpcTuning, "position_mpc", lambda: ctrl.tuning.position,
+                       lambda t: rebuild_position_mpc(ctrl, t))
 
-    def add(name: str, unit: str, lo: float, hi: float, desc: str, group: str,
-            get: Callable[[], float], apply: Callable[[float], None], type_: str = "REAL32") -> None:
-        specs.append(ParamSpec(name, type_, float(get()), lo, hi, unit, desc, group, get, apply))
+    def set_reference(t: ReferenceGeneratorTuning) -> None:
+        old = ctrl.tuning.reference
+        if t.cruise_speed_m_s != old.cruise_speed_m_s:
+            ctrl.reference.set_cruise_speed(t.cruise_speed_m_s)
+            if commander is not None:
+                commander.executor.default_cruise_speed_m_s = t.cruise_speed_m_s
+        ctrl.reference.max_acceleration_m_s2 = t.max_acceleration_m_s2
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, reference=t)
 
-    # attitude MPC ----------------------------------------------------------------
-    def att_replace(**kw) -> None:
-        rebuild_attitude_mpc(ctrl, dataclasses.replace(ctrl.tuning.attitude, **kw))
+    specs += _specs_of(ReferenceGeneratorTuning, "reference", lambda: ctrl.tuning.reference, set_reference)
 
-    for name, idx, unit, desc in (
-            ("MPC_ATT_Q_ROLL", (0,), "1/rad^2", "attitude MPC weight Q on roll"),
-            ("MPC_ATT_Q_PITCH", (1,), "1/rad^2", "attitude MPC weight Q on pitch"),
-            ("MPC_ATT_Q_YAW", (2,), "1/rad^2", "attitude MPC weight Q on yaw"),
-            ("MPC_ATT_Q_ROLLR", (3,), "s^2/rad^2", "attitude MPC weight Q on the roll rate"),
-            ("MPC_ATT_Q_PITCHR", (4,), "s^2/rad^2", "attitude MPC weight Q on the pitch rate"),
-            ("MPC_ATT_Q_YAWR", (5,), "s^2/rad^2", "attitude MPC weight Q on the yaw rate"),
-            ("MPC_ATT_Q_TAU", (6, 7, 8), "1/(N m)^2", "attitude MPC weight Q on the torque states (3 axes)")):
-        g, a = _vector_param(lambda: ctrl.tuning.attitude.state_weights, idx,
-                             lambda t: att_replace(state_weights=t))
-        add(name, unit, 0.0, 1e5, desc, "attitude_mpc", g, a)
-    for name, idx, desc in (("MPC_ATT_R_ROLL", (0,), "attitude MPC weight R on the roll torque"),
-                            ("MPC_ATT_R_PITCH", (1,), "attitude MPC weight R on the pitch torque"),
-                            ("MPC_ATT_R_YAW", (2,), "attitude MPC weight R on the yaw torque")):
-        g, a = _vector_param(lambda: ctrl.tuning.attitude.input_weights, idx,
-                             lambda t: att_replace(input_weights=t))
-        add(name, "1/(N m)^2", 1e-3, 1e5, desc, "attitude_mpc", g, a)
-    g, a = _vector_param(lambda: ctrl.tuning.attitude.torque_limit_nm, (0, 1, 2),
-                         lambda t: att_replace(torque_limit_nm=t))
-    add("MPC_ATT_TAU_MAX", "N m", 0.005, 1.0, "attitude MPC torque limit |u| (3 axes)", "attitude_mpc", g, a)
-    g, a = _vector_param(lambda: ctrl.tuning.attitude.torque_rate_limit_nm, (0, 1, 2),
-                         lambda t: att_replace(torque_rate_limit_nm=t))
-    add("MPC_ATT_DTAU_MAX", "N m", 0.001, 1.0, "attitude MPC torque change limit per 0.01 s step (3 axes)",
-        "attitude_mpc", g, a)
-    add("MPC_ATT_TAU_T", "s", 0.005, 0.5, "attitude MPC torque lag time constant tau_alpha", "attitude_mpc",
-        lambda: ctrl.tuning.attitude.torque_time_constant_s, lambda v: att_replace(torque_time_constant_s=v))
-    add("MPC_ATT_REF_T", "s", 0.0, 2.0, "attitude MPC reference path time constant (0 = step)",
-        "attitude_mpc", lambda: ctrl.tuning.attitude.reference_time_constant_s,
-        lambda v: att_replace(reference_time_constant_s=v))
+    def set_formation(t: FormationManagerTuning) -> None:
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, formation=t)
 
-    # position MPC ----------------------------------------------------------------
-    def pos_replace(**kw) -> None:
-        rebuild_position_mpc(ctrl, dataclasses.replace(ctrl.tuning.position, **kw))
+    specs += _specs_of(FormationManagerTuning, "formation", lambda: ctrl.tuning.formation, set_formation)
 
-    for name, idx, unit, desc in (
-            ("MPC_POS_Q_X", (0,), "1/m^2", "position MPC weight Q on north position"),
-            ("MPC_POS_Q_Y", (1,), "1/m^2", "position MPC weight Q on east position"),
-            ("MPC_POS_Q_Z", (2,), "1/m^2", "position MPC weight Q on down position"),
-            ("MPC_POS_Q_VX", (3,), "s^2/m^2", "position MPC weight Q on north velocity"),
-            ("MPC_POS_Q_VY", (4,), "s^2/m^2", "position MPC weight Q on east velocity"),
-            ("MPC_POS_Q_VZ", (5,), "s^2/m^2", "position MPC weight Q on down velocity"),
-            ("MPC_POS_Q_ATT", (6, 7), "1/rad^2", "position MPC weight Q on roll and pitch")):
-        g, a = _vector_param(lambda: ctrl.tuning.position.state_weights, idx,
-                             lambda t: pos_replace(state_weights=t))
-        add(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
-    for name, idx, unit, desc in (
-            ("MPC_POS_R_ROLL", (0,), "1/rad^2", "position MPC weight R on the roll command"),
-            ("MPC_POS_R_PITCH", (1,), "1/rad^2", "position MPC weight R on the pitch command"),
-            ("MPC_POS_R_THR", (2,), "s^4/m^2", "position MPC weight R on thrust per mass")):
-        g, a = _vector_param(lambda: ctrl.tuning.position.input_weights, idx,
-                             lambda t: pos_replace(input_weights=t))
-        add(name, unit, 1e-3, 1e5, desc, "position_mpc", g, a)
-    for name, idx, unit, desc in (
-            ("MPC_POS_DR_RP", (0, 1), "1/rad^2", "position MPC roll/pitch command change weight (or limit)"),
-            ("MPC_POS_DR_THR", (2,), "s^4/m^2", "position MPC thrust change weight (or limit)")):
-        g, a = _vector_param(lambda: ctrl.tuning.position.input_rate_values, idx,
-                             lambda t: pos_replace(input_rate_values=t))
-        add(name, unit, 0.0, 1e5, desc, "position_mpc", g, a)
-    add("MPC_POS_TILT", "deg", 1.0, 45.0, "position MPC roll/pitch command limit", "position_mpc",
-        lambda: math.degrees(ctrl.tuning.position.roll_pitch_command_limit_rad),
-        lambda v: pos_replace(roll_pitch_command_limit_rad=math.radians(v)))
-
-    # reference generator -----------------------------------------------------------
-    def set_cruise(v: float) -> None:
-        ctrl.reference.set_cruise_speed(v)
-        ctrl.tuning = dataclasses.replace(ctrl.tuning, reference=dataclasses.replace(
-            ctrl.tuning.reference, cruise_speed_m_s=v))
-        if commander is not None:
-            commander.executor.default_cruise_speed_m_s = v
-
-    def set_acc(v: float) -> None:
-        ctrl.reference.max_acceleration_m_s2 = v
-        ctrl.tuning = dataclasses.replace(ctrl.tuning, reference=dataclasses.replace(
-            ctrl.tuning.reference, max_acceleration_m_s2=v))
-
-    add("MPC_XY_CRUISE", "m/s", 0.05, 5.0, "cruise speed of the reference (missions, DO_CHANGE_SPEED -1)",
-        "reference", lambda: ctrl.tuning.reference.cruise_speed_m_s, set_cruise)
-    add("MPC_ACC_MAX", "m/s^2", 0.05, 5.0, "reference acceleration bound along the path", "reference",
-        lambda: ctrl.reference.max_acceleration_m_s2, set_acc)
-
-    # formation manager ------------------------------------------------------------------
-    def frm_replace(**kw) -> None:
-        ctrl.tuning = dataclasses.replace(ctrl.tuning, formation=dataclasses.replace(ctrl.tuning.formation, **kw))
-
-    add("FRM_TRANS_T", "s", 0.05, 60.0, "default formation transition time (31010 param2 = 0)", "formation",
-        lambda: ctrl.tuning.formation.transition_time_s, lambda v: frm_replace(transition_time_s=v))
-    add("FRM_TOL", "deg", 0.01, 10.0, "formation reached when every arm is within this", "formation",
-        lambda: math.degrees(ctrl.tuning.formation.arrival_tolerance_rad),
-        lambda v: frm_replace(arrival_tolerance_rad=math.radians(v)))
-
-    # commander ----------------------------------------------------------------------
     if commander is not None:
-        def com_replace(**kw) -> None:
-            commander.update_config(dataclasses.replace(commander.config, **kw))
+        specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)
+        specs += _specs_of(FlightTaskConfig, "commander", lambda: commander.config.tasks,
+                           lambda t: commander.update_config(dataclasses.replace(commander.config, tasks=t)))
 
-        def task_replace(**kw) -> None:
-            commander.update_config(dataclasses.replace(
-                commander.config, tasks=dataclasses.replace(commander.config.tasks, **kw)))
-
-        cfg = lambda: commander.config  # noqa: E731 - read live, the config is replaced on set
-        add("MIS_TAKEOFF_ALT", "m", 0.2, 50.0, "take-off altitude when NAV_TAKEOFF gives none", "commander",
-            lambda: cfg().takeoff_altitude_m, lambda v: com_replace(takeoff_altitude_m=v))
-        add("MPC_TKO_SPEED", "m/s", 0.1, 3.0, "take-off climb speed", "commander",
-            lambda: cfg().tasks.takeoff_speed_m_s, lambda v: task_replace(takeoff_speed_m_s=v))
-        add("MPC_LAND_SPEED", "m/s", 0.1, 2.0, "landing descent speed", "commander",
-            lambda: cfg().tasks.land_speed_m_s, lambda v: task_replace(land_speed_m_s=v))
-        add("RTL_RETURN_ALT", "m", 0.5, 50.0, "lowest altitude of the RTL return leg", "commander",
-            lambda: cfg().tasks.rtl_altitude_m, lambda v: task_replace(rtl_altitude_m=v))
-        add("NAV_ACC_RAD", "m", 0.02, 10.0, "default waypoint acceptance radius", "commander",
-            lambda: cfg().tasks.default_acceptance_radius_m,
-            lambda v: task_replace(default_acceptance_radius_m=v))
-        add("FRM_MARGIN_T", "s", 0.0, 60.0, "a formation change fails this long after its time limit",
-            "commander", lambda: cfg().tasks.formation_margin_s, lambda v: task_replace(formation_margin_s=v))
-        add("COM_OF_LOSS_T", "s", 0.1, 60.0, "OFFBOARD setpoint loss timeout (wall time), then hold",
-            "commander", lambda: cfg().offboard_loss_timeout_s, lambda v: com_replace(offboard_loss_timeout_s=v))
-
-    # link ------------------------------------------------------------------------------
     if link is not None:
+        b = next(b for b in param_bindings(GcsLinkConfig) if b.field == "datalink_loss_timeout_s")
+
         def set_dl(v: float) -> None:
             link.datalink_loss_timeout_s = v
 
-        add("COM_DL_LOSS_T", "s", 1.0, 600.0, "data link loss: no ground-station heartbeat for this long "
-            "(wall time)", "link", lambda: link.datalink_loss_timeout_s, set_dl)
+        specs.append(ParamSpec(b.name, b.type, float(link.datalink_loss_timeout_s), b.min, b.max, b.unit,
+                               b.description, "link", lambda: float(link.datalink_loss_timeout_s), set_dl,
+                               b.min_exclusive))
         for key in link.stream_names():
             pname = STREAM_PARAM_NAMES.get(key)
             if pname is None:
                 continue
-            add(pname, "Hz", 0.0, 50.0, f"default rate of the {key.upper()} stream (0 = off)", "link",
-                lambda k=key: link.get_stream_rate_hz(k), lambda v, k=key: link.set_stream_rate_hz(k, v))
+            specs.append(ParamSpec(
+                pname, "REAL32", float(link.get_stream_rate_hz(key)), float(STREAM_RATE.min),
+                float(STREAM_RATE.max), STREAM_RATE.unit, STREAM_RATE.description.format(stream=key.upper()),
+                "link", lambda k=key: link.get_stream_rate_hz(k), lambda v, k=key: link.set_stream_rate_hz(k, v)))
     return ParameterRegistry(specs)
 
 
-__all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "STREAM_PARAM_NAMES",
-           "build_registry", "rebuild_attitude_mpc", "rebuild_position_mpc"]
+class _ConfigLink:
+    """The link's parameters as configured (for the docs table, without sockets)."""
+
+    def __init__(self, config: GcsLinkConfig) -> None:
+        self.datalink_loss_timeout_s = config.datalink_loss_timeout_s
+        self._rates = {k: v for k, v in config.stream_rates_hz.items() if k != "heartbeat"}
+
+    def stream_names(self) -> tuple[str, ...]:
+        return tuple(self._rates)
+
+    def get_stream_rate_hz(self, name: str) -> float:
+        return self._rates[name]
+
+    def set_stream_rate_hz(self, name: str, rate_hz: float) -> None:
+        self._rates[name] = rate_hz
+
+
+def default_parameter_table() -> str:
+    """The Markdown parameter table of the controller as the default configuration files build it."""
+    from foldquad_core.airframe import load_airframe
+    from foldquad_core.geo import HomePosition
+    from firmware_model.control.flight_controller import ControllerTuning
+    from firmware_model.mavlink.gcs_link_config import load_gcs_link_config
+    from firmware_model.mission.commander import load_commander_config
+
+    ctrl = FlightController(load_airframe(), ControllerTuning.load())
+    commander = Commander(ctrl, HomePosition(0.0, 0.0, 0.0), config=load_commander_config())
+    return build_registry(ctrl, commander, _ConfigLink(load_gcs_link_config())).markdown_table()
+
+
+if __name__ == "__main__":
+    print(default_parameter_table())
+
+
+__all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "STREAM_PARAM_NAMES", "STREAM_RATE",
+           "build_registry", "default_parameter_table", "rebuild_attitude_mpc", "rebuild_position_mpc"]

@@ -149,19 +149,36 @@ class Section:
         )
 
 
+def check_number(value: Any, *, min: float | None = None, max: float | None = None,
+                 min_exclusive: bool = False, integer: bool = False) -> str:
+    """Why ``value`` is not an acceptable number, or ``""`` if it is.
+
+    The one numeric check of the project: config files (:func:`check_float`, the
+    declared tunables of :mod:`foldquad_core.tunables`), command-line values and MAVLink
+    PARAM_SET all call it, so a bound means the same everywhere. ``bool`` is not a number
+    (YAML ``true`` for a mass).
+    """
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return "expected an integer" if integer else "expected a number"
+    f = float(value)
+    if not math.isfinite(f):
+        return "must be finite"
+    if integer and f != math.floor(f):
+        return "expected an integer"
+    if min is not None and (f <= min if min_exclusive else f < min):
+        return f"must be {'>' if min_exclusive else '>='} {min:g}"
+    if max is not None and f > max:
+        return f"must be <= {max:g}"
+    return ""
+
+
 def check_float(v: Any, file: str, key: str, *, min: float | None = None, max: float | None = None,
                 min_exclusive: bool = False) -> float:
-    """Validate one finite real number, with optional bounds."""
-    if isinstance(v, bool) or not isinstance(v, (int, float)):
-        raise ConfigError(file, key, v, "expected a number")
-    f = float(v)
-    if not math.isfinite(f):
-        raise ConfigError(file, key, v, "must be finite")
-    if min is not None and (f <= min if min_exclusive else f < min):
-        raise ConfigError(file, key, v, f"must be {'>' if min_exclusive else '>='} {min}")
-    if max is not None and f > max:
-        raise ConfigError(file, key, v, f"must be <= {max}")
-    return f
+    """Validate one finite real number, with optional bounds (:func:`check_number`)."""
+    why = check_number(v, min=min, max=max, min_exclusive=min_exclusive)
+    if why:
+        raise ConfigError(file, key, v, why)
+    return float(v)
 
 
 def load_yaml(path: str | Path) -> Section:

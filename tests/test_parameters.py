@@ -52,8 +52,9 @@ def test_declarations_px4_style():
     assert reg.get("COM_OF_LOSS_T") == 1.0 and reg.get("MAV_SR_ATT") == 20.0
 
 
-@pytest.mark.parametrize("value, why", [(math.nan, "finite"), (math.inf, "finite"), (-1.0, "outside"),
-                                        (2e5, "outside"), ("12", "finite")])
+@pytest.mark.parametrize("value, why", [(math.nan, "must be finite"), (math.inf, "must be finite"),
+                                        (-1.0, "must be >= 0"), (2e5, "must be <= 100000"),
+                                        ("12", "expected a number")])
 def test_rejections_keep_the_old_value(value, why):
     lp, _, reg = _registry()
     before = lp.ctrl.attitude_mpc
@@ -141,11 +142,13 @@ def test_formation_commander_and_link_parameters_apply():
 
 def test_doc_lists_every_parameter():
     _, _, reg = _registry()
-    from firmware_model.parameters import STREAM_PARAM_NAMES
+    from firmware_model.parameters import STREAM_PARAM_NAMES, default_parameter_table
     text = DOC.read_text()
     names = set(reg.names()) | set(STREAM_PARAM_NAMES.values())
     missing = sorted(n for n in names if f"`{n}`" not in text)
     assert not missing, missing
+    # the table is the generated one, row for row (python -m firmware_model.parameters)
+    assert default_parameter_table() in text
 
 
 # --------------------------------------------------------------------------------------

@@ -89,6 +89,7 @@ from firmware_model.control.qp_backends import (
     make_backend_factory,
 )
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
+from foldquad_core.tunables import Param, read_section, tunable, validate
 
 #: Default tuning file.
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "attitude_mpc.yaml"
@@ -160,112 +161,104 @@ class AttitudeMpcTuning:
         instead of penalising the motion itself (see the tuning file).
     """
 
-    sample_time_s: float = 0.01
-    prediction_horizon_steps: int = 40
-    control_horizon_steps: int = 12
-    torque_time_constant_s: float = 0.025
-    state_weights: tuple[float, ...] = (40.0, 40.0, 40.0, 80.0, 80.0, 80.0, 0.1, 0.1, 0.1)
-    input_weights: tuple[float, ...] = (80.0, 80.0, 120.0)
-    torque_limit_nm: tuple[float, ...] = (0.1, 0.1, 0.1)
-    torque_rate_limit_nm: tuple[float, ...] = (0.03, 0.03, 0.03)
+    sample_time_s: float = tunable(0.01, unit="s", min=0.0, min_exclusive=True, max=1.0,
+                                   description="attitude MPC step Ts")
+    prediction_horizon_steps: int = tunable(40, unit="", min=1, max=500,
+                                            description="attitude MPC prediction horizon Np")
+    control_horizon_steps: int = tunable(12, unit="", min=1, max=500,
+                                         description="attitude MPC control horizon Nc (<= Np)")
+    torque_time_constant_s: float = tunable(
+        0.025, unit="s", min=0.005, max=0.5, param="MPC_ATT_TAU_T",
+        description="attitude MPC torque lag time constant tau_alpha")
+    state_weights: tuple[float, ...] = tunable(
+        (40.0, 40.0, 40.0, 80.0, 80.0, 80.0, 0.1, 0.1, 0.1), length=N_STATES, min=0.0, max=1e5,
+        unit="1/rad^2, s^2/rad^2, 1/(N m)^2", description="attitude MPC diagonal of Q",
+        param=(Param("MPC_ATT_Q_ROLL", (0,), "1/rad^2", "attitude MPC weight Q on roll"),
+               Param("MPC_ATT_Q_PITCH", (1,), "1/rad^2", "attitude MPC weight Q on pitch"),
+               Param("MPC_ATT_Q_YAW", (2,), "1/rad^2", "attitude MPC weight Q on yaw"),
+               Param("MPC_ATT_Q_ROLLR", (3,), "s^2/rad^2", "attitude MPC weight Q on the roll rate"),
+               Param("MPC_ATT_Q_PITCHR", (4,), "s^2/rad^2", "attitude MPC weight Q on the pitch rate"),
+               Param("MPC_ATT_Q_YAWR", (5,), "s^2/rad^2", "attitude MPC weight Q on the yaw rate"),
+               Param("MPC_ATT_Q_TAU", (6, 7, 8), "1/(N m)^2",
+                     "attitude MPC weight Q on the torque states (3 axes)")))
+    input_weights: tuple[float, ...] = tunable(
+        (80.0, 80.0, 120.0), length=N_INPUTS, min=1e-3, max=1e5, unit="1/(N m)^2",
+        description="attitude MPC diagonal of R",
+        param=(Param("MPC_ATT_R_ROLL", (0,), description="attitude MPC weight R on the roll torque"),
+               Param("MPC_ATT_R_PITCH", (1,), description="attitude MPC weight R on the pitch torque"),
+               Param("MPC_ATT_R_YAW", (2,), description="attitude MPC weight R on the yaw torque")))
+    torque_limit_nm: tuple[float, ...] = tunable(
+        (0.1, 0.1, 0.1), length=N_INPUTS, min=0.005, max=1.0, unit="N m",
+        description="attitude MPC torque limit |u| (3 axes)",
+        param=Param("MPC_ATT_TAU_MAX", (0, 1, 2)))
+    torque_rate_limit_nm: tuple[float, ...] = tunable(
+        (0.03, 0.03, 0.03), length=N_INPUTS, min=0.001, max=1.0, unit="N m",
+        description="attitude MPC torque change limit per 0.01 s step (3 axes)",
+        param=Param("MPC_ATT_DTAU_MAX", (0, 1, 2)))
     state_bounds: tuple[tuple[str, float, float], ...] = ()
-    model_mode: str = "switching"
-    lpv_inertia_rebuild_tolerance: float = 0.02
-    initial_formation: str = "X"
-    backend: str = "daqp"
-    max_solver_iterations: int = 1000
-    osqp_eps_abs: float = 1e-10
-    osqp_eps_rel: float = 1e-10
-    osqp_max_iterations: int = 20000
-    reference_time_constant_s: float = 0.0
+    model_mode: str = tunable("switching", unit="", choices=("switching", "lpv"),
+                              description="attitude MPC model: formation models by name, or scheduled "
+                                          "on the measured arm angles")
+    lpv_inertia_rebuild_tolerance: float = tunable(
+        0.02, unit="", min=0.0, min_exclusive=True, max=0.5,
+        description="relative inertia change that rebuilds the LPV model")
+    initial_formation: str = tunable("X", unit="", description="formation active after construction")
+    backend: str = tunable("daqp", unit="", choices=("daqp", "osqp"), description="attitude MPC QP solver")
+    max_solver_iterations: int = tunable(1000, unit="", min=1, max=1_000_000,
+                                         description="DAQP active-set iteration limit")
+    osqp_eps_abs: float = tunable(1e-10, unit="", min=0.0, min_exclusive=True, max=1e-2,
+                                  description="OSQP absolute tolerance")
+    osqp_eps_rel: float = tunable(1e-10, unit="", min=0.0, max=1e-2, description="OSQP relative tolerance")
+    osqp_max_iterations: int = tunable(20000, unit="", min=1, max=10_000_000,
+                                       description="OSQP iteration limit")
+    reference_time_constant_s: float = tunable(
+        0.0, unit="s", min=0.0, max=2.0, param="MPC_ATT_REF_T",
+        description="attitude MPC reference path time constant (0 = step)")
 
     def __post_init__(self) -> None:
-        # Validate programmatic construction exactly like the YAML path.
-        sec = Section(_tuning_as_mapping(self), "<AttitudeMpcTuning>")
-        values = _validate_section(sec)
-        for name, value in values.items():
-            object.__setattr__(self, name, value)
+        # Programmatic construction and dataclasses.replace are checked like the YAML path.
+        validate(self)
+        if self.control_horizon_steps > self.prediction_horizon_steps:
+            raise ConfigError("<AttitudeMpcTuning>", "control_horizon_steps", self.control_horizon_steps,
+                              f"must be <= prediction_horizon_steps ({self.prediction_horizon_steps})")
+        object.__setattr__(self, "state_bounds",
+                           _check_state_bounds(self.state_bounds, "<AttitudeMpcTuning>", "state_bounds"))
 
 
-_KEYS = ("sample_time_s", "prediction_horizon_steps", "control_horizon_steps",
-         "torque_time_constant_s", "state_weights", "input_weights", "torque_limit_nm",
-         "torque_rate_limit_nm", "state_bounds", "model_mode", "lpv_inertia_rebuild_tolerance",
-         "initial_formation", "backend", "max_solver_iterations", "osqp_eps_abs",
-         "osqp_eps_rel", "osqp_max_iterations", "reference_time_constant_s")
-
-
-def _tuning_as_mapping(t: AttitudeMpcTuning) -> dict:
-    d = {k: getattr(t, k) for k in _KEYS}
-    for k in ("state_weights", "input_weights", "torque_limit_nm", "torque_rate_limit_nm"):
-        d[k] = list(d[k])
-    d["state_bounds"] = {name: [lo, hi] for name, lo, hi in t.state_bounds}
-    return d
-
-
-def _validate_section(sec: Section) -> dict:
-    """Check every key of an ``attitude_mpc`` section; return the typed values."""
-    sec.check_known(_KEYS)
-    d = AttitudeMpcTuning.__dataclass_fields__
-
-    def default(name: str):
-        v = d[name].default
-        return list(v) if isinstance(v, tuple) else v
-
-    np_steps = sec.int("prediction_horizon_steps", default("prediction_horizon_steps"), min=1,
-                       max=500)
-    v = {
-        "sample_time_s": sec.float("sample_time_s", default("sample_time_s"), min=0.0,
-                                   min_exclusive=True, max=1.0),
-        "prediction_horizon_steps": np_steps,
-        "control_horizon_steps": sec.int("control_horizon_steps",
-                                         default("control_horizon_steps"), min=1, max=np_steps),
-        "torque_time_constant_s": sec.float("torque_time_constant_s",
-                                            default("torque_time_constant_s"), min=0.0,
-                                            min_exclusive=True, max=10.0),
-        "state_weights": sec.floats("state_weights", N_STATES, default("state_weights"),
-                                    min=0.0),
-        "input_weights": sec.floats("input_weights", N_INPUTS, default("input_weights"),
-                                    min=0.0, min_exclusive=True),
-        "torque_limit_nm": sec.floats("torque_limit_nm", N_INPUTS, default("torque_limit_nm"),
-                                      min=0.0, min_exclusive=True),
-        "torque_rate_limit_nm": sec.floats("torque_rate_limit_nm", N_INPUTS,
-                                           default("torque_rate_limit_nm"), min=0.0,
-                                           min_exclusive=True),
-        "model_mode": sec.str("model_mode", default("model_mode"), choices=("switching", "lpv")),
-        "lpv_inertia_rebuild_tolerance": sec.float("lpv_inertia_rebuild_tolerance",
-                                                   default("lpv_inertia_rebuild_tolerance"),
-                                                   min=0.0, min_exclusive=True, max=0.5),
-        "initial_formation": sec.str("initial_formation", default("initial_formation")),
-        "backend": sec.str("backend", default("backend"), choices=("daqp", "osqp")),
-        "max_solver_iterations": sec.int("max_solver_iterations",
-                                         default("max_solver_iterations"), min=1),
-        "osqp_eps_abs": sec.float("osqp_eps_abs", default("osqp_eps_abs"), min=0.0,
-                                  min_exclusive=True, max=1e-2),
-        "osqp_eps_rel": sec.float("osqp_eps_rel", default("osqp_eps_rel"), min=0.0, max=1e-2),
-        "osqp_max_iterations": sec.int("osqp_max_iterations", default("osqp_max_iterations"),
-                                       min=1),
-        "reference_time_constant_s": sec.float("reference_time_constant_s",
-                                               default("reference_time_constant_s"), min=0.0,
-                                               max=10.0),
-    }
-    bounds_sec = sec.section("state_bounds", {})
-    if bounds_sec.data is None:
-        bounds_sec = Section({}, sec.file, sec.key("state_bounds"))
-    bounds_sec.check_known(STATE_NAMES)
-    bounds = []
+def _check_state_bounds(bounds: object, file: str, key: str) -> tuple[tuple[str, float, float], ...]:
+    """``((state_name, lower, upper), ...)`` in state order, each finite with lower < upper."""
+    if isinstance(bounds, dict):
+        items = [(k, v) for k, v in bounds.items()]
+    elif isinstance(bounds, Sequence) and not isinstance(bounds, (str, bytes)):
+        items = []
+        for b in bounds:
+            if isinstance(b, (str, bytes)) or not isinstance(b, Sequence) or len(b) != 3:
+                raise ConfigError(file, key, b, "expected (state_name, lower, upper)")
+            items.append((b[0], [b[1], b[2]]))
+    else:
+        raise ConfigError(file, key, bounds, "expected a mapping state_name: [lower, upper]")
+    sec = Section({k: v for k, v in items}, file, key)
+    sec.check_known(STATE_NAMES)
+    out = []
     for name in STATE_NAMES:      # state order, so the QP rows do not depend on YAML order
-        if bounds_sec.has(name):
-            lo, hi = bounds_sec.floats(name, 2)
+        if sec.has(name):
+            lo, hi = sec.floats(name, 2)
             if not lo < hi:
-                raise bounds_sec.error(name, [lo, hi], "lower bound must be < upper bound")
-            bounds.append((name, lo, hi))
-    v["state_bounds"] = tuple(bounds)
-    return v
+                raise sec.error(name, [lo, hi], "lower bound must be < upper bound")
+            out.append((name, lo, hi))
+    return tuple(out)
 
 
 def tuning_from_section(sec: Section) -> AttitudeMpcTuning:
     """Build an :class:`AttitudeMpcTuning` from an ``attitude_mpc`` config section."""
-    return AttitudeMpcTuning(**_validate_section(sec))
+    values = read_section(AttitudeMpcTuning, sec, extra_keys=("state_bounds",))
+    raw_bounds = sec.raw("state_bounds", {})
+    values["state_bounds"] = _check_state_bounds({} if raw_bounds is None else raw_bounds, sec.file,
+                                                 sec.key("state_bounds"))
+    if values["control_horizon_steps"] > values["prediction_horizon_steps"]:
+        raise sec.error("control_horizon_steps", values["control_horizon_steps"],
+                        f"must be <= {values['prediction_horizon_steps']}")
+    return AttitudeMpcTuning(**values)
 
 
 def load_attitude_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> AttitudeMpcTuning:

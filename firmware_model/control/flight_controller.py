@@ -23,6 +23,7 @@ import numpy as np
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.airframe import Airframe, UnknownFormationError, formation_angles
 from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.tunables import read_section, tunable, validate
 from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
@@ -54,18 +55,21 @@ def ramp_fraction(progress: float, profile: str) -> float:
 class FormationManagerTuning:
     """Formation changes: default ramp time of the servo targets and the arrival tolerance."""
 
-    transition_time_s: float = 3.0
-    arrival_tolerance_rad: float = math.radians(1.0)
-    ramp_profile: str = "smoothstep"
+    transition_time_s: float = tunable(3.0, unit="s", min=0.05, max=60.0, param="FRM_TRANS_T",
+                                       description="default formation transition time (31010 param2 = 0)")
+    arrival_tolerance_rad: float = tunable(math.radians(1.0), unit="deg", degrees=True, min=0.01, max=10.0,
+                                           param="FRM_TOL",
+                                           description="formation reached when every arm is within this")
+    ramp_profile: str = tunable("smoothstep", unit="", choices=RAMP_PROFILES,
+                                description="servo target ramp of a formation change")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def load_formation_tuning(path: str | Path = TUNING_FILE_FORMATION) -> FormationManagerTuning:
-    sec = load_yaml(path).section("formation_manager")
-    sec.check_known(("transition_time_s", "arrival_tolerance_deg", "ramp_profile"))
-    return FormationManagerTuning(
-        transition_time_s=sec.float("transition_time_s", 3.0, min=0.0, max=60.0),
-        arrival_tolerance_rad=math.radians(sec.float("arrival_tolerance_deg", 1.0, min=0.01, max=10.0)),
-        ramp_profile=sec.str("ramp_profile", "smoothstep", choices=RAMP_PROFILES))
+    return FormationManagerTuning(**read_section(FormationManagerTuning,
+                                                 load_yaml(path).section("formation_manager")))
 
 
 @dataclass(frozen=True)
@@ -84,9 +88,7 @@ class ControllerTuning:
              formation_path: str | Path = TUNING_FILE_FORMATION) -> "ControllerTuning":
         att = load_attitude_mpc_tuning(attitude_path)
         if model_mode is not None:
-            if model_mode not in ("switching", "lpv"):
-                raise ValueError(f"model_mode must be switching or lpv, got {model_mode!r}")
-            att = dataclasses.replace(att, model_mode=model_mode)
+            att = dataclasses.replace(att, model_mode=model_mode)   # validated by the tuning
         return ControllerTuning(att, load_position_mpc_tuning(position_path),
                                 load_reference_generator_tuning(position_path),
                                 load_formation_tuning(formation_path))

@@ -92,6 +92,7 @@ import numpy as np
 from firmware_model.control.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
+from foldquad_core.tunables import Param, read_section, tunable, validate
 
 #: Default tuning file.
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
@@ -142,93 +143,69 @@ class PositionMpcTuning:
         DAQP iteration limit.
     """
 
-    sample_time_s: float = 0.1
-    horizon_steps: int = 20
-    state_weights: tuple[float, ...] = (40.0, 40.0, 60.0, 80.0, 80.0, 80.0, 0.1, 0.1)
-    input_weights: tuple[float, ...] = (25.0, 25.0, 8.0)
-    input_rate_values: tuple[float, ...] = (0.3, 0.3, 0.0025)
-    rate_limits_as_hard_constraints: bool = False
-    roll_pitch_command_limit_rad: float = math.radians(12.0)
-    roll_time_constant_s: float = 0.2
-    pitch_time_constant_s: float = 0.2
-    roll_gain: float = 1.0
-    pitch_gain: float = 1.0
-    drag_coefficient_1_s: float = 0.01
-    terminal_cost: str = "riccati"
-    tilt_compensation: bool = True
-    max_solver_iterations: int = 500
+    sample_time_s: float = tunable(0.1, unit="s", min=0.0, min_exclusive=True, max=1.0,
+                                   description="position MPC prediction step")
+    horizon_steps: int = tunable(20, unit="", min=1, max=200, description="position MPC horizon N")
+    state_weights: tuple[float, ...] = tunable(
+        (40.0, 40.0, 60.0, 80.0, 80.0, 80.0, 0.1, 0.1), length=N_STATES, min=0.0, max=1e5,
+        unit="1/m^2, s^2/m^2, 1/rad^2", description="position MPC diagonal of Q",
+        param=(Param("MPC_POS_Q_X", (0,), "1/m^2", "position MPC weight Q on north position"),
+               Param("MPC_POS_Q_Y", (1,), "1/m^2", "position MPC weight Q on east position"),
+               Param("MPC_POS_Q_Z", (2,), "1/m^2", "position MPC weight Q on down position"),
+               Param("MPC_POS_Q_VX", (3,), "s^2/m^2", "position MPC weight Q on north velocity"),
+               Param("MPC_POS_Q_VY", (4,), "s^2/m^2", "position MPC weight Q on east velocity"),
+               Param("MPC_POS_Q_VZ", (5,), "s^2/m^2", "position MPC weight Q on down velocity"),
+               Param("MPC_POS_Q_ATT", (6, 7), "1/rad^2", "position MPC weight Q on roll and pitch")))
+    input_weights: tuple[float, ...] = tunable(
+        (25.0, 25.0, 8.0), length=N_INPUTS, min=1e-3, max=1e5, unit="1/rad^2, s^4/m^2",
+        description="position MPC diagonal of R",
+        param=(Param("MPC_POS_R_ROLL", (0,), "1/rad^2", "position MPC weight R on the roll command"),
+               Param("MPC_POS_R_PITCH", (1,), "1/rad^2", "position MPC weight R on the pitch command"),
+               Param("MPC_POS_R_THR", (2,), "s^4/m^2", "position MPC weight R on thrust per mass")))
+    input_rate_values: tuple[float, ...] = tunable(
+        (0.3, 0.3, 0.0025), length=N_INPUTS, min=0.0, max=1e5, unit="1/rad^2, s^4/m^2 (or rad, m/s^2)",
+        description="position MPC input change weights (or hard per-step limits)",
+        param=(Param("MPC_POS_DR_RP", (0, 1), "1/rad^2",
+                     "position MPC roll/pitch command change weight (or limit)"),
+               Param("MPC_POS_DR_THR", (2,), "s^4/m^2", "position MPC thrust change weight (or limit)")))
+    rate_limits_as_hard_constraints: bool = tunable(
+        False, unit="", description="input_rate_values are hard limits instead of weights")
+    roll_pitch_command_limit_rad: float = tunable(
+        math.radians(12.0), unit="deg", degrees=True, min=1.0, max=45.0, param="MPC_POS_TILT",
+        description="position MPC roll/pitch command limit")
+    roll_time_constant_s: float = tunable(0.2, unit="s", min=0.0, min_exclusive=True, max=10.0,
+                                          description="first-order roll time constant")
+    pitch_time_constant_s: float = tunable(0.2, unit="s", min=0.0, min_exclusive=True, max=10.0,
+                                           description="first-order pitch time constant")
+    roll_gain: float = tunable(1.0, unit="", min=0.0, min_exclusive=True, max=10.0,
+                               description="first-order roll DC gain")
+    pitch_gain: float = tunable(1.0, unit="", min=0.0, min_exclusive=True, max=10.0,
+                                description="first-order pitch DC gain")
+    drag_coefficient_1_s: float = tunable(0.01, unit="1/s", min=0.0, max=10.0,
+                                          description="horizontal linear drag k_D")
+    terminal_cost: str = tunable("riccati", unit="", choices=("riccati", "stage"),
+                                 description="terminal weight: DARE solution or the stage Q")
+    tilt_compensation: bool = tunable(True, unit="",
+                                      description="divide the thrust by cos(roll) cos(pitch)")
+    max_solver_iterations: int = tunable(500, unit="", min=1, max=1_000_000,
+                                         description="DAQP active-set iteration limit")
 
     def __post_init__(self) -> None:
-        # Validate programmatic construction the same way as the YAML path, so a tuning
-        # built in a test or a script cannot carry a negative weight into the QP.
-        sec = Section({
-            "sample_time_s": self.sample_time_s,
-            "horizon_steps": self.horizon_steps,
-            "state_weights": list(self.state_weights),
-            "input_weights": list(self.input_weights),
-            "input_rate_values": list(self.input_rate_values),
-            "rate_limits_as_hard_constraints": self.rate_limits_as_hard_constraints,
-            "roll_pitch_command_limit_deg": math.degrees(self.roll_pitch_command_limit_rad),
-            "roll_time_constant_s": self.roll_time_constant_s,
-            "pitch_time_constant_s": self.pitch_time_constant_s,
-            "roll_gain": self.roll_gain,
-            "pitch_gain": self.pitch_gain,
-            "drag_coefficient_1_s": self.drag_coefficient_1_s,
-            "terminal_cost": self.terminal_cost,
-            "tilt_compensation": self.tilt_compensation,
-            "max_solver_iterations": self.max_solver_iterations,
-        }, "<PositionMpcTuning>")
-        _validate_section(sec)
-        for name in ("state_weights", "input_weights", "input_rate_values"):
-            object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
-
-
-_KEYS = (
-    "sample_time_s", "horizon_steps", "state_weights", "input_weights", "input_rate_values",
-    "rate_limits_as_hard_constraints", "roll_pitch_command_limit_deg", "roll_time_constant_s",
-    "pitch_time_constant_s", "roll_gain", "pitch_gain", "drag_coefficient_1_s", "terminal_cost",
-    "tilt_compensation", "max_solver_iterations",
-)
-
-
-def _validate_section(sec: Section) -> dict:
-    """Check every key of a ``position_mpc`` section; return the typed values."""
-    sec.check_known(_KEYS)
-    d = PositionMpcTuning.__dataclass_fields__
-    v = {
-        "sample_time_s": sec.float("sample_time_s", d["sample_time_s"].default, min=0.0,
-                                   min_exclusive=True, max=1.0),
-        "horizon_steps": sec.int("horizon_steps", d["horizon_steps"].default, min=1, max=200),
-        "state_weights": sec.floats("state_weights", N_STATES, list(d["state_weights"].default),
-                                    min=0.0),
-        "input_weights": sec.floats("input_weights", N_INPUTS, list(d["input_weights"].default),
-                                    min=0.0, min_exclusive=True),
-        "input_rate_values": sec.floats("input_rate_values", N_INPUTS,
-                                        list(d["input_rate_values"].default), min=0.0),
-        "rate_limits_as_hard_constraints": sec.bool("rate_limits_as_hard_constraints", False),
-        "roll_pitch_command_limit_rad": math.radians(
-            sec.float("roll_pitch_command_limit_deg", 12.0, min=0.0, min_exclusive=True,
-                      max=60.0)),
-        "roll_time_constant_s": sec.float("roll_time_constant_s", 0.2, min=0.0,
-                                          min_exclusive=True),
-        "pitch_time_constant_s": sec.float("pitch_time_constant_s", 0.2, min=0.0,
-                                           min_exclusive=True),
-        "roll_gain": sec.float("roll_gain", 1.0, min=0.0, min_exclusive=True),
-        "pitch_gain": sec.float("pitch_gain", 1.0, min=0.0, min_exclusive=True),
-        "drag_coefficient_1_s": sec.float("drag_coefficient_1_s", 0.01, min=0.0),
-        "terminal_cost": sec.str("terminal_cost", "riccati", choices=("riccati", "stage")),
-        "tilt_compensation": sec.bool("tilt_compensation", True),
-        "max_solver_iterations": sec.int("max_solver_iterations", 500, min=1),
-    }
-    if v["rate_limits_as_hard_constraints"] and min(v["input_rate_values"]) <= 0.0:
-        raise sec.error("input_rate_values", list(v["input_rate_values"]),
-                        "hard rate limits must all be > 0")
-    return v
+        # Programmatic construction is checked like the YAML path, so a tuning built in a
+        # test or a script cannot carry a negative weight into the QP.
+        validate(self)
+        if self.rate_limits_as_hard_constraints and min(self.input_rate_values) <= 0.0:
+            raise ConfigError("<PositionMpcTuning>", "input_rate_values", list(self.input_rate_values),
+                              "hard rate limits must all be > 0")
 
 
 def tuning_from_section(sec: Section) -> PositionMpcTuning:
     """Build a :class:`PositionMpcTuning` from a ``position_mpc`` config section."""
-    return PositionMpcTuning(**_validate_section(sec))
+    values = read_section(PositionMpcTuning, sec)
+    if values["rate_limits_as_hard_constraints"] and min(values["input_rate_values"]) <= 0.0:
+        raise sec.error("input_rate_values", list(values["input_rate_values"]),
+                        "hard rate limits must all be > 0")
+    return PositionMpcTuning(**values)
 
 
 def load_position_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> PositionMpcTuning:

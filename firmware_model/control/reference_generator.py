@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
+from foldquad_core.tunables import read_section, tunable, validate
 
 #: Default tuning file (section ``reference_generator``).
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
@@ -135,11 +136,20 @@ class ReferenceGeneratorTuning:
         (:mod:`firmware_model.control.reference_smoother`); 0 = off.
     """
 
-    cruise_speed_m_s: float = 1.0
-    max_acceleration_m_s2: float = 1.0
-    default_acceptance_radius_m: float = 0.1
-    stop_at_waypoints: bool = True
-    smoothing_time_constant_s: float = 0.0
+    cruise_speed_m_s: float = tunable(1.0, unit="m/s", min=0.05, max=5.0, param="MPC_XY_CRUISE",
+                                      description="cruise speed of the reference (missions, "
+                                                  "DO_CHANGE_SPEED -1)")
+    max_acceleration_m_s2: float = tunable(1.0, unit="m/s^2", min=0.05, max=5.0, param="MPC_ACC_MAX",
+                                           description="reference acceleration bound along the path")
+    default_acceptance_radius_m: float = tunable(0.1, unit="m", min=0.02, max=10.0,
+                                                 description="reference: waypoint acceptance radius "
+                                                             "when a waypoint gives none")
+    stop_at_waypoints: bool = tunable(True, unit="", description="reference stops at every waypoint")
+    smoothing_time_constant_s: float = tunable(0.0, unit="s", min=0.0, max=10.0,
+                                               description="reference prefilter time constant (0 = off)")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
@@ -152,18 +162,7 @@ def load_reference_generator_tuning(path: str | Path = DEFAULT_TUNING_PATH
         Naming the file, key and bad value.
     """
     root = load_yaml(path)
-    sec = root.section("reference_generator")
-    sec.check_known(("cruise_speed_m_s", "max_acceleration_m_s2", "default_acceptance_radius_m",
-                     "stop_at_waypoints", "smoothing_time_constant_s"))
-    return ReferenceGeneratorTuning(
-        cruise_speed_m_s=sec.float("cruise_speed_m_s", 1.0, min=0.0, min_exclusive=True),
-        max_acceleration_m_s2=sec.float("max_acceleration_m_s2", 1.0, min=0.0,
-                                        min_exclusive=True),
-        default_acceptance_radius_m=sec.float("default_acceptance_radius_m", 0.1, min=0.0,
-                                              min_exclusive=True),
-        stop_at_waypoints=sec.bool("stop_at_waypoints", True),
-        smoothing_time_constant_s=sec.float("smoothing_time_constant_s", 0.0, min=0.0, max=10.0),
-    )
+    return ReferenceGeneratorTuning(**read_section(ReferenceGeneratorTuning, root.section("reference_generator")))
 
 
 # ---------------------------------------------------------------------------------------

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from foldquad_core.config import load_yaml
+from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.mission.commander import GCS_CONFIG_FILE
 from firmware_model.mavlink.telemetry_streams import STREAM_MESSAGE_IDS
 
@@ -75,7 +76,12 @@ class GcsLinkConfig:
     max_receives_per_poll: int = 64
     dedupe_window_s: float = 5.0
     progress_interval_s: float = 0.25
-    datalink_loss_timeout_s: float = 10.0
+    datalink_loss_timeout_s: float = tunable(10.0, unit="s", min=1.0, max=600.0, param="COM_DL_LOSS_T",
+                                             description="data link loss: no ground-station heartbeat for "
+                                                         "this long (wall time)")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
@@ -118,7 +124,7 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
         max_receives_per_poll=st.int("max_receives_per_poll", 64, min=1, max=10000),
         dedupe_window_s=cm.float("dedupe_window_s", 5.0, min=0.0, min_exclusive=True, max=600.0),
         progress_interval_s=cm.float("progress_interval_s", 0.25, min=0.0, max=60.0),
-        datalink_loss_timeout_s=fs.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0))
+        datalink_loss_timeout_s=read_section(GcsLinkConfig, fs, check_unknown=False)["datalink_loss_timeout_s"])
 
 
 __all__ = ["GcsLinkConfig", "UdpLinkConfig", "load_gcs_link_config"]

@@ -50,7 +50,8 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.airframe import formation_angles
-from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
+from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from firmware_model.control.flight_controller import FlightController
 from foldquad_core.geo import HomePosition
@@ -184,29 +185,32 @@ class CommanderConfig:
     """
 
     tasks: FlightTaskConfig = field(default_factory=FlightTaskConfig)
-    takeoff_altitude_m: float = 2.0
-    max_altitude_m: float = 50.0
-    max_speed_m_s: float = 5.0
-    max_transition_time_s: float = 30.0
-    offboard_loss_timeout_s: float = 1.0
-    datalink_loss_action: str = "none"
+    takeoff_altitude_m: float = tunable(2.0, unit="m", min=0.2, max=50.0, param="MIS_TAKEOFF_ALT",
+                                        description="take-off altitude when NAV_TAKEOFF gives none")
+    max_altitude_m: float = tunable(50.0, unit="m", min=0.0, min_exclusive=True, max=10000.0,
+                                    description="highest altitude above home a command may ask for")
+    max_speed_m_s: float = tunable(5.0, unit="m/s", min=0.0, min_exclusive=True, max=50.0,
+                                   description="DO_CHANGE_SPEED / DO_REPOSITION speed limit")
+    max_transition_time_s: float = tunable(30.0, unit="s", min=0.0, min_exclusive=True, max=600.0,
+                                           description="largest formation-change time limit (param2)")
+    offboard_loss_timeout_s: float = tunable(1.0, unit="s", min=0.1, max=60.0, param="COM_OF_LOSS_T",
+                                             description="OFFBOARD setpoint loss timeout (wall time), then hold")
+    datalink_loss_action: str = tunable("none", unit="", choices=("none", "hold", "rtl", "land"),
+                                        description="what the vehicle does when the data link is lost")
 
     def __post_init__(self) -> None:
-        for name in ("takeoff_altitude_m", "max_altitude_m", "max_speed_m_s", "max_transition_time_s",
-                     "offboard_loss_timeout_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"CommanderConfig.{name} must be a finite number > 0 (got {v!r})")
+        validate(self)
         if self.takeoff_altitude_m > self.max_altitude_m:
-            raise ValueError(f"CommanderConfig.takeoff_altitude_m ({self.takeoff_altitude_m}) exceeds "
-                             f"max_altitude_m ({self.max_altitude_m})")
-        if self.datalink_loss_action not in ("none", "hold", "rtl", "land"):
-            raise ValueError(f"CommanderConfig.datalink_loss_action must be none, hold, rtl or land "
-                             f"(got {self.datalink_loss_action!r})")
+            raise ConfigError("<CommanderConfig>", "takeoff_altitude_m", self.takeoff_altitude_m,
+                              f"must not exceed max_altitude_m ({self.max_altitude_m})")
 
 
 def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig:
     """Read the ``commander`` and ``failsafe`` sections of ``configs/gcs.yaml``.
+
+    The ``commander`` section holds the :class:`FlightTaskConfig` fields and the
+    commander's limits; ``failsafe`` the loss timeouts and actions (the data-link timeout
+    is the link's, read by ``load_gcs_link_config``).
 
     Raises
     ------
@@ -215,35 +219,19 @@ def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig
     """
     root = load_yaml(path)
     c = root.section("commander")
-    keys_tasks = ("default_acceptance_radius_m", "takeoff_speed_m_s", "land_speed_m_s",
-                  "land_target_below_ground_m", "rtl_altitude_m", "landed_altitude_m", "landed_speed_m_s",
-                  "landed_time_s", "formation_margin_s")
-    c.check_known(keys_tasks + ("takeoff_altitude_m", "max_altitude_m", "max_speed_m_s",
-                                "max_transition_time_s"))
-    d = FlightTaskConfig()
-    pos = {k: c.float(k, getattr(d, k), min=0.0, min_exclusive=True, max=1000.0)
-           for k in keys_tasks if k not in ("land_target_below_ground_m", "formation_margin_s")}
-    pos["land_target_below_ground_m"] = c.float("land_target_below_ground_m", d.land_target_below_ground_m,
-                                                min=0.0, max=5.0)
-    pos["formation_margin_s"] = c.float("formation_margin_s", d.formation_margin_s, min=0.0, max=60.0)
-    tasks = FlightTaskConfig(**pos)
-    dc = CommanderConfig()
-    max_alt = c.float("max_altitude_m", dc.max_altitude_m, min=0.0, min_exclusive=True, max=10000.0)
-    takeoff = c.float("takeoff_altitude_m", dc.takeoff_altitude_m, min=0.0, min_exclusive=True)
-    if takeoff > max_alt:
-        raise c.error("takeoff_altitude_m", takeoff, f"must not exceed max_altitude_m ({max_alt})")
     f = root.section("failsafe")
-    f.check_known(("offboard_loss_timeout_s", "datalink_loss_timeout_s", "datalink_loss_action"))
-    f.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0)  # the link's
-    return CommanderConfig(
-        tasks=tasks, takeoff_altitude_m=takeoff, max_altitude_m=max_alt,
-        max_speed_m_s=c.float("max_speed_m_s", dc.max_speed_m_s, min=0.0, min_exclusive=True, max=50.0),
-        max_transition_time_s=c.float("max_transition_time_s", dc.max_transition_time_s, min=0.0,
-                                      min_exclusive=True, max=600.0),
-        offboard_loss_timeout_s=f.float("offboard_loss_timeout_s", dc.offboard_loss_timeout_s, min=0.0,
-                                        min_exclusive=True, max=60.0),
-        datalink_loss_action=f.str("datalink_loss_action", dc.datalink_loss_action,
-                                   choices=("none", "hold", "rtl", "land")))
+    failsafe_keys = ("offboard_loss_timeout_s", "datalink_loss_action")
+    own = [k for k in config_keys(CommanderConfig) if k not in failsafe_keys]
+    c.check_known(config_keys(FlightTaskConfig) + tuple(own))
+    f.check_known(failsafe_keys + ("datalink_loss_timeout_s",))
+    tasks = FlightTaskConfig(**read_section(FlightTaskConfig, c, check_unknown=False))
+    values = read_section(CommanderConfig, c, check_unknown=False)
+    values.update({k: v for k, v in read_section(CommanderConfig, f, check_unknown=False).items()
+                   if k in failsafe_keys})
+    if values["takeoff_altitude_m"] > values["max_altitude_m"]:
+        raise c.error("takeoff_altitude_m", values["takeoff_altitude_m"],
+                      f"must not exceed max_altitude_m ({values['max_altitude_m']})")
+    return CommanderConfig(tasks=tasks, **values)
 
 
 def _finite(v: float | None) -> bool:

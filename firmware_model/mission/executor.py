@@ -58,6 +58,7 @@ from enum import Enum, IntEnum
 import numpy as np
 
 from foldquad_core.messages import ActuatorStatus, StateEstimate
+from foldquad_core.tunables import tunable, validate
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.mission.items import (ChangeFormation, ChangeSpeed, Jump, Land, LoiterTime,
                                           Mission, MissionItem, MissionState, ReturnToLaunch,
@@ -166,26 +167,28 @@ class FlightTaskConfig:
         the end of the transition time, s.
     """
 
-    default_acceptance_radius_m: float = 0.1
-    takeoff_speed_m_s: float = 0.7
-    land_speed_m_s: float = 0.5
-    land_target_below_ground_m: float = 0.3
-    rtl_altitude_m: float = 2.0
-    landed_altitude_m: float = 0.1
-    landed_speed_m_s: float = 0.15
-    landed_time_s: float = 1.0
-    formation_margin_s: float = 1.0
+    default_acceptance_radius_m: float = tunable(0.1, unit="m", min=0.02, max=10.0, param="NAV_ACC_RAD",
+                                                 description="default waypoint acceptance radius")
+    takeoff_speed_m_s: float = tunable(0.7, unit="m/s", min=0.1, max=3.0, param="MPC_TKO_SPEED",
+                                       description="take-off climb speed")
+    land_speed_m_s: float = tunable(0.5, unit="m/s", min=0.1, max=2.0, param="MPC_LAND_SPEED",
+                                    description="landing descent speed")
+    land_target_below_ground_m: float = tunable(0.3, unit="m", min=0.0, max=5.0,
+                                                description="the landing reference ends this far below "
+                                                            "the ground")
+    rtl_altitude_m: float = tunable(2.0, unit="m", min=0.5, max=50.0, param="RTL_RETURN_ALT",
+                                    description="lowest altitude of the RTL return leg")
+    landed_altitude_m: float = tunable(0.1, unit="m", min=0.0, min_exclusive=True, max=1000.0,
+                                       description="land detector: below this altitude above home")
+    landed_speed_m_s: float = tunable(0.15, unit="m/s", min=0.0, min_exclusive=True, max=1000.0,
+                                      description="land detector: slower than this")
+    landed_time_s: float = tunable(1.0, unit="s", min=0.0, min_exclusive=True, max=1000.0,
+                                   description="land detector: both for this long")
+    formation_margin_s: float = tunable(1.0, unit="s", min=0.0, max=60.0, param="FRM_MARGIN_T",
+                                        description="a formation change fails this long after its time limit")
 
     def __post_init__(self) -> None:
-        for name in ("default_acceptance_radius_m", "takeoff_speed_m_s", "land_speed_m_s",
-                     "rtl_altitude_m", "landed_altitude_m", "landed_speed_m_s", "landed_time_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
-                raise ValueError(f"FlightTaskConfig.{name} must be a finite number > 0 (got {v!r})")
-        for name in ("land_target_below_ground_m", "formation_margin_s"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"FlightTaskConfig.{name} must be a finite number >= 0 (got {v!r})")
+        validate(self)
 
 
 class LandDetector:
