@@ -31,3 +31,12 @@ sitl:
     baro_noise_hpa: 0.01
     baro_bias_hpa: 0.1
     temperature_c: 15.0
+  # HIL_SENSOR xmag/ymag/zmag: the earth's field at home rotated into the body, plus a turn-on
+  # bias and white noise (its own random stream, so the IMU/baro draws above are unchanged).
+  magnetometer:
+    earth_field_ned_gauss: [0.2131, 0.0112, 0.4299]   # WMM 2025 at home (Zurich): decl. +3 deg, incl. 63.6 deg, 0.48 G
+    noise_gauss: 0.002
+    bias_gauss: 0.005
+  # Injected faults (MAV_CMD_INJECT_FAILURE, scenario faults:), docs/failsafes.md
+  faults:
+    servo_slow_fraction: 0.05      # a SLOW servo moves at this fraction of servo_rate_limit (450 deg/s -> 22.5 deg/s)

@@ -99,6 +99,11 @@ class ImuSample:
         Barometric altitude, m (up).
     temperature_c : float
         Temperature, °C.
+    mag_frd_gauss : ndarray, shape (3,), or None
+        Magnetic field, body FRD, gauss; None when the sample carries none.
+    fields_updated : int or None
+        HIL_SENSOR ``fields_updated`` bits of a decoded sample (a sensor that is off has
+        its bits clear and NaN values); None for a sample built in process (all valid).
     """
 
     time_us: int
@@ -107,6 +112,8 @@ class ImuSample:
     abs_pressure_hpa: float
     pressure_alt_m: float
     temperature_c: float = 15.0
+    mag_frd_gauss: np.ndarray | None = None
+    fields_updated: int | None = None
 
 
 @dataclass(frozen=True)

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from foldquad_core.config import ConfigError, Section, load_yaml, resolve_config
+from foldquad_core.faults import Fault, FailureUnit, FaultRefused, fault_from_names
 
 AXES = ("x", "y", "z")
 
@@ -48,6 +49,14 @@ class FormationChange:
 
 
 @dataclass(frozen=True)
+class ScheduledFault:
+    """A ``faults:`` entry: inject ``fault`` at simulation time ``time_s`` (applied by the SITL)."""
+
+    time_s: float
+    fault: Fault
+
+
+@dataclass(frozen=True)
 class Acceptance:
     """Bounds checked after ``settle_time_s`` (None = not checked)."""
 
@@ -77,11 +86,12 @@ class Scenario:
     formation_schedule: tuple[FormationChange, ...]
     acceptance: Acceptance
     mission: str | None = None   # mission file for the MAVLink ground-station step
+    faults: tuple[ScheduledFault, ...] = ()   # failure injections by time (the SITL applies them)
 
 
 SCENARIO_KEYS = ("name", "description", "duration_s", "seed", "airframe", "initial_formation",
                  "start_position_ned_m", "wind_ned_m_s", "estimate_noise", "settle_time_s",
-                 "cruise_speed_m_s", "waypoints", "formation_schedule", "acceptance", "mission")
+                 "cruise_speed_m_s", "waypoints", "formation_schedule", "acceptance", "mission", "faults")
 
 
 def _axes(sec: Section, name: str) -> dict[str, float] | None:
@@ -144,6 +154,7 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
         s = Section(raw, root.file, f"formation_schedule[{i}]")
         s.check_known(("time_s", "formation"))
         sched.append(FormationChange(s.float("time_s", min=0.0, max=duration), formation(s, "formation")))
+    faults = _faults(root, duration)
     a = root.section("acceptance", {})
     a.check_known(("position_error_max_m", "torque_max_abs_nm", "motor_thrust_mean_n",
                    "motor_thrust_tolerance_n", "all_waypoints_reached", "max_constraint_violations"))
@@ -180,7 +191,33 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
         formation_schedule=tuple(sorted(sched, key=lambda c: c.time_s)),
         acceptance=acceptance,
         mission=root.str("mission") if root.has("mission") else None,
+        faults=faults,
     )
+
+
+def _faults(root: Section, duration_s: float) -> tuple[ScheduledFault, ...]:
+    """``faults: [{time_s, unit, type, instance}]`` (unit/type names of foldquad_core.faults)."""
+    raw = root.raw("faults", [])
+    if not isinstance(raw, list):
+        raise root.error("faults", raw, "expected a list of {time_s, unit, type, instance}")
+    out = []
+    for i, item in enumerate(raw):
+        f = Section(item, root.file, f"faults[{i}]")
+        f.check_known(("time_s", "unit", "type", "instance"))
+        t = f.float("time_s", min=0.0, max=duration_s)
+        unit = f.str("unit")
+        ftype = f.str("type")
+        instance = f.int("instance", 0, min=0, max=16)
+        try:
+            fault = fault_from_names(unit, ftype, instance)
+        except FaultRefused as exc:
+            raise f.error(exc.field, {"unit": unit, "type": ftype, "instance": instance}[exc.field],
+                          str(exc)) from None
+        if fault.unit is FailureUnit.SYSTEM_MAVLINK_SIGNAL:
+            raise f.error("unit", unit, "the ground-station link is the controller's: inject it with "
+                                        "MAV_CMD_INJECT_FAILURE (the SITL applies plant and sensor faults)")
+        out.append(ScheduledFault(t, fault))
+    return tuple(sorted(out, key=lambda s: s.time_s))
 
 
 def load_scenario(name_or_path: str | Path, formation_names: tuple[str, ...]) -> Scenario:
@@ -188,5 +225,5 @@ def load_scenario(name_or_path: str | Path, formation_names: tuple[str, ...]) ->
     return scenario_from_section(load_yaml(resolve_config(name_or_path, "scenarios")), formation_names)
 
 
-__all__ = ["Scenario", "ScenarioWaypoint", "FormationChange", "Acceptance", "load_scenario",
+__all__ = ["Scenario", "ScenarioWaypoint", "FormationChange", "Acceptance", "ScheduledFault", "load_scenario",
            "scenario_from_section", "ConfigError"]

@@ -130,6 +130,12 @@ class Simulator:
         self._motor_cmd = [0.0] * 4
         self.on_ground = True
         self._accel_states: tuple | None = None
+        # Injected actuator faults (foldquad_sitl.fault_injection sets them); all off by default.
+        self.motor_failed = [False] * 4
+        self.servo_stuck_rad: list[float | None] = [None] * 4
+        self.servo_rate_scale = [1.0] * 4
+        self._motor_faults = False
+        self._servo_faults = False
 
     # -- geometry -----------------------------------------------------------
     def _update_geometry(self) -> None:
@@ -205,6 +211,48 @@ class Simulator:
         if targets != self.servo_targets_rad:
             self.servo_targets_rad = targets
 
+    # -- injected faults ----------------------------------------------------
+    def set_motor_failed(self, index: int, failed: bool) -> None:
+        """Motor ``index`` (0-based) stops producing thrust (its ESC is off); it spins down with
+        the motor lag and ignores every command until cleared."""
+        self.motor_failed[index] = bool(failed)
+        self._motor_faults = any(self.motor_failed)
+
+    def set_servo_stuck(self, index: int, stuck: bool) -> None:
+        """Arm ``index`` (0-based) keeps the angle it has now, whatever it is commanded."""
+        if stuck:
+            a = self.arm_angles_rad[index]
+            self.servo_stuck_rad[index] = a
+            sp = list(self._servo_setpoint)
+            sp[index] = a   # no lag tail either: the arm stops where it is
+            self._servo_setpoint = sp
+        else:
+            self.servo_stuck_rad[index] = None
+        self._servo_faults = any(x is not None for x in self.servo_stuck_rad) or self.servo_rate_scale != [1.0] * 4
+
+    def set_servo_rate_scale(self, index: int, scale: float) -> None:
+        """Arm ``index`` (0-based) moves at ``scale`` × the servo rate limit (SLOW; 1 = healthy)."""
+        if not (math.isfinite(scale) and 0.0 < scale <= 1.0):
+            raise ValueError(f"servo rate scale must be in (0, 1], got {scale!r}")
+        self.servo_rate_scale[index] = float(scale)
+        self._servo_faults = any(x is not None for x in self.servo_stuck_rad) or self.servo_rate_scale != [1.0] * 4
+
+    def _servo_targets_in_force(self) -> list[float]:
+        if not self._servo_faults:
+            return self.servo_targets_rad
+        return [t if s is None else s for t, s in zip(self.servo_targets_rad, self.servo_stuck_rad)]
+
+    def _servo_step_faulted(self, targets: list[float], dt: float) -> tuple[list[float], list[float]]:
+        af = self.airframe
+        angles, sps = [], []
+        for i in range(4):
+            a, sp = servo_step([self.arm_angles_rad[i]], [self._servo_setpoint[i]], [targets[i]], dt,
+                               af.servo_rate_limit_rad_s * self.servo_rate_scale[i], self._servo_alpha,
+                               af.servo_min_rad, af.servo_max_rad)
+            angles.append(a[0])
+            sps.append(sp[0])
+        return angles, sps
+
     # -- stepping -----------------------------------------------------------
     @property
     def time_s(self) -> float:
@@ -218,20 +266,24 @@ class Simulator:
         """Advance one physics step (see the module docstring for the order)."""
         af = self.airframe
         dt = self.dt_s
-        if not (self.arm_angles_rad == self._servo_setpoint == self.servo_targets_rad):
+        targets = self._servo_targets_in_force()
+        if not (self.arm_angles_rad == self._servo_setpoint == targets):
             # Servos only run while they have somewhere to go (bit-exact settled check).
-            self.arm_angles_rad, self._servo_setpoint = servo_step(
-                self.arm_angles_rad, self._servo_setpoint, self.servo_targets_rad, dt,
-                af.servo_rate_limit_rad_s, self._servo_alpha, af.servo_min_rad, af.servo_max_rad)
+            if self._servo_faults:
+                self.arm_angles_rad, self._servo_setpoint = self._servo_step_faulted(targets, dt)
+            else:
+                self.arm_angles_rad, self._servo_setpoint = servo_step(
+                    self.arm_angles_rad, self._servo_setpoint, targets, dt,
+                    af.servo_rate_limit_rad_s, self._servo_alpha, af.servo_min_rad, af.servo_max_rad)
             ga = self._geometry_angles
             th = self.arm_angles_rad
             if (abs(th[0] - ga[0]) > _GEOMETRY_EPS_RAD or abs(th[1] - ga[1]) > _GEOMETRY_EPS_RAD
                     or abs(th[2] - ga[2]) > _GEOMETRY_EPS_RAD or abs(th[3] - ga[3]) > _GEOMETRY_EPS_RAD):
                 self._update_geometry_keep_cog_fixed()
-            elif all(abs(a - t) < 1e-12 for a, t in zip(th, self.servo_targets_rad)):
+            elif all(abs(a - t) < 1e-12 for a, t in zip(th, targets)):
                 # Arrived: snap to the target so the settled check above holds exactly.
-                self.arm_angles_rad = list(self.servo_targets_rad)
-                self._servo_setpoint = list(self.servo_targets_rad)
+                self.arm_angles_rad = list(targets)
+                self._servo_setpoint = list(targets)
                 # ... and refresh the geometry once, so a formation's geometry is exact.
                 self._update_geometry_keep_cog_fixed()
 
@@ -252,6 +304,10 @@ class Simulator:
             self._mix_key = key
         f = motor_step(self.motor_thrust_n, self._motor_cmd, self._motor_alpha,
                        af.motor_thrust_min_n, af.motor_thrust_max_n, self.armed)
+        if self._motor_faults:
+            # a failed motor spins down with its lag whatever it is commanded
+            al = self._motor_alpha
+            f = [self.motor_thrust_n[i] * (1.0 - al) if self.motor_failed[i] else f[i] for i in range(4)]
         self.motor_thrust_n = f
         f0, f1, f2, f3 = f
         # M·f; row 0 of M is exactly 1.0, so 1.0·fᵢ is fᵢ (bit-exact)

@@ -49,7 +49,9 @@ from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import Scenario, load_scenario
-from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
+from foldquad_core.faults import FaultRefused, make_fault
+from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
+from foldquad_sitl.hil_sensors import HilSensorModel, MagnetometerConfig, MagnetometerModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
 mav = hc.mavlink2
@@ -88,6 +90,8 @@ class SitlConfig:
     home : GeodeticHome
         Origin of the NED frame for HIL_STATE_QUATERNION.
     sensors : SensorNoise
+    magnetometer : MagnetometerConfig
+    faults : FaultConfig
     """
 
     physics_rate_hz: int
@@ -97,6 +101,8 @@ class SitlConfig:
     freewheel_reply_wait_s: float
     home: hc.GeodeticHome
     sensors: SensorNoise
+    magnetometer: MagnetometerConfig = MagnetometerConfig()
+    faults: FaultConfig = FaultConfig()
 
 
 def parse_speed(value: object, where: str = "--speed") -> float:
@@ -116,7 +122,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     """Read and validate the ``sitl`` section (rates checked against the HIL tick)."""
     sec = root.section("sitl")
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
-                     "freewheel_reply_wait_s", "home", "sensors"))
+                     "freewheel_reply_wait_s", "home", "sensors", "magnetometer", "faults"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
         raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
@@ -135,7 +141,15 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
         home=hc.GeodeticHome.from_section(sec.section("home")),
         sensors=SensorNoise.from_section(sec.section("sensors", {})),
+        magnetometer=MagnetometerConfig.from_section(sec.section("magnetometer", {})),
+        faults=_fault_config(sec.section("faults", {})),
     )
+
+
+def _fault_config(sec: Section) -> FaultConfig:
+    sec.check_known(("servo_slow_fraction",))
+    return FaultConfig(servo_slow_fraction=sec.float("servo_slow_fraction", FaultConfig.servo_slow_fraction,
+                                                     min=0.0, max=1.0, min_exclusive=True))
 
 
 def estimate_noise_std(scenario: Scenario) -> hc.EstimateNoiseStd:
@@ -162,7 +176,8 @@ class SitlServer:
         The true airframe.
     seed : int
         Estimate noise uses ``default_rng(seed)`` (the same stream as ``foldquad sim``);
-        the sensor model an independent stream ``default_rng([seed, 1])``.
+        the IMU/baro model an independent stream ``default_rng([seed, 1])``, the
+        magnetometer ``[seed, 2]`` and GARBAGE sensor faults ``[seed, 3]``.
     realtime : bool
     speed_factor : float
         Lockstep pacing (``math.inf`` = max).
@@ -195,6 +210,9 @@ class SitlServer:
             initial_position_ned_m=scenario.start_position_ned_m),
             np.random.default_rng(seed), scenario.initial_formation)
         self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
+        self.mag = MagnetometerModel(config.magnetometer, np.random.default_rng([seed, 2]))
+        self.faults = SitlFaults(self.sim, config.faults, scenario.faults, np.random.default_rng([seed, 3]),
+                                 self.log)
         self.noise_std = estimate_noise_std(scenario)
         self._odometry_covariances = hc.odometry_covariances(self.noise_std)
         self.n_ticks = int(round(scenario.duration_s * link.hil_rate_hz))
@@ -217,7 +235,8 @@ class SitlServer:
                          "rejected_channels": 0, "clamped_messages": 0, "rejected_messages": 0,
                          "compute_reports": 0, "missing_compute_reports": 0, "silence_warnings": 0,
                          "freewheel_ticks": 0, "deadline_misses": 0, "late_replies": 0,
-                         "missing_replies": 0, "not_lockstep_flagged": 0}
+                         "missing_replies": 0, "not_lockstep_flagged": 0, "fault_commands": 0,
+                         "fault_commands_refused": 0}
         self.lockstep_start_tick: int | None = None
         self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
@@ -229,6 +248,8 @@ class SitlServer:
         # Built from the plant's float tuples (the *_message builders of hil_codec are
         # what the typed encoders call too): no 3-element arrays on the per-tick path.
         sim = self.sim
+        if self.faults.schedule:
+            self.faults.due(k * self.tick_us * 1e-6)
         t_us, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
         _, tp, tv, tq, tw = sim.truth_tuple()
         _, acc, gyro, p_hpa, alt = sim.imu_tuple()
@@ -241,7 +262,16 @@ class SitlServer:
         if k % self.gt_every == 0:
             msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
         m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
-        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp))
+        m_mag = self.mag.measure(tq)
+        omit = 0
+        if self.faults.sensors.active:
+            f_acc, f_gyro, f_mag, f_baro = self.faults.sensors.apply(m_acc, m_gyro, m_mag, (m_p, m_alt))
+            omit = ((hc.FIELDS_ACCEL if f_acc is None else 0) | (hc.FIELDS_GYRO if f_gyro is None else 0)
+                    | (hc.FIELDS_MAG if f_mag is None else 0) | (hc.FIELDS_BARO if f_baro is None else 0))
+            m_acc, m_gyro, m_mag = f_acc or m_acc, f_gyro or m_gyro, f_mag or m_mag
+            m_p, m_alt = f_baro or (m_p, m_alt)
+        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp, mag_frd_gauss=m_mag,
+                                          omit=omit))
         # one row assignment instead of nine slice assignments
         self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
                               *quaternion_to_euler(*eq))
@@ -267,7 +297,25 @@ class SitlServer:
                     self.counters["compute_reports"] += 1
             elif mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                 self._on_actuators(m, now_tick)
+            elif mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
+                self._on_command(m)
         self.profile_s["decode"] += time.perf_counter() - t0
+
+    def _on_command(self, m) -> None:
+        """COMMAND_LONG on the HIL link: MAV_CMD_INJECT_FAILURE forwarded by the controller
+        (docs/mavlink.md, "Failure injection"); applied before the next physics step."""
+        if m.command != mav.MAV_CMD_INJECT_FAILURE:
+            self.counters["fault_commands_refused"] += 1
+            self.log(f"HIL COMMAND_LONG {m.command} ignored (only {mav.MAV_CMD_INJECT_FAILURE} is handled)")
+            return
+        try:
+            fault = make_fault(m.param1, m.param2, m.param3)
+        except FaultRefused as exc:
+            self.counters["fault_commands_refused"] += 1
+            self.log(f"fault command refused: {exc}")
+            return
+        self.counters["fault_commands"] += 1
+        self.faults.inject(fault, self.sim.time_s, "controller")
 
     def _on_actuators(self, m, now_tick: int) -> None:
         dec = hc.decode_actuator_controls(m, self.link.scaling, self.command if self._reply is None
@@ -455,7 +503,7 @@ class SitlServer:
         self.stream = MavlinkStream(
             sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
             expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
-                              mav.MAVLINK_MSG_ID_HEARTBEAT})
+                              mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
         self.log("controller connected")
         t0 = time.perf_counter()
         try:
@@ -494,6 +542,7 @@ class SitlServer:
             "wall_time_s": round(self.wall_time_s, 4),
             "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
             "counters": dict(self.counters),
+            "faults": list(self.faults.events),
             "tick_jitter_p50_us": percentile_us(jitter_us, 50) if jitter_us is not None else None,
             "tick_jitter_p99_us": percentile_us(jitter_us, 99) if jitter_us is not None else None,
             "link": None if st is None else {k: int(getattr(st, k)) for k in (

@@ -4,9 +4,8 @@
   of a QGC WPL 110 file, a numeric ``long 31010 3`` formation change, ``arm throttle`` and
   ``long MISSION_START``.
 * MAVSDK-Python 4.1.0 (its native mavsdk_server ships in the wheel; works offline):
-  connect, wait for every health flag (home position included) except the magnetometer's
-  (this vehicle has none: see docs/ground-station.md, "MAVSDK health"), import a
-  QGroundControl ``.plan``, upload, arm, start, follow the mission progress to the end.
+  connect, wait for ``health_all_ok()`` (every flag, home position and magnetometer
+  included: docs/ground-station.md, "MAVSDK health"), import a QGroundControl ``.plan``, upload, arm, start, follow the mission progress to the end.
 
 Each test asserts the flight: items reached in order, positions from telemetry at the
 waypoints, the arm angles of the commanded formation, the landing. The vehicle runs
@@ -254,11 +253,9 @@ MAVSDK_CLIENT = textwrap.dedent('''
     def healthy():
         h = tel.health()
         return {k: bool(getattr(h, k)) for k in dir(h) if k.startswith("is_")}
-    # every flag but the magnetometer's: this vehicle has none, and MAVSDK keeps that flag
-    # false unless SYS_STATUS reports a magnetometer present (docs/ground-station.md,
-    # "MAVSDK health"), so health_all_ok() is never true here
-    not_applicable = ("is_magnetometer_calibration_ok",)
-    while not all(v for k, v in healthy().items() if k not in not_applicable):
+    # the first check most MAVSDK scripts make: every flag, the magnetometer's included
+    # (the SITL simulates one and SYS_STATUS claims it; docs/ground-station.md, "MAVSDK health")
+    while not tel.health_all_ok():
         assert time.monotonic() - t0 < 30, f"health never ok: {healthy()}"
         time.sleep(0.05)
     out["health_s"] = round(time.monotonic() - t0, 2)
@@ -312,17 +309,16 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
     lines = [ln for ln in text.splitlines() if ln.startswith("RESULT ")]
     assert p.returncode == 0 and lines, text[-4000:]
     res = json.loads(lines[-1][len("RESULT "):])
-    # MAVSDK's health: every flag true (home included) except the magnetometer's, which is
-    # false because the vehicle reports no magnetometer (none exists in the HIL sensor set);
-    # so health_all_ok() is false for that reason alone
+    # MAVSDK's health: every flag true, home and magnetometer included, so health_all_ok()
     h = res["health"]
     assert set(h) == {"is_gyrometer_calibration_ok", "is_accelerometer_calibration_ok",
                       "is_magnetometer_calibration_ok", "is_local_position_ok", "is_global_position_ok",
                       "is_home_position_ok", "is_armable"}, h   # a new MAVSDK flag must be looked at
-    assert {k for k, ok in h.items() if not ok} == {"is_magnetometer_calibration_ok"}, h
-    assert res["health_all_ok"] is False
+    assert all(h.values()), h
+    assert res["health_all_ok"] is True
     ss = v.observer.request_message(1, "SYS_STATUS", timeout_s=3.0)
-    assert ss is not None and not ss.onboard_control_sensors_present & mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    mag = mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG
+    assert ss is not None and ss.onboard_control_sensors_present & mag and ss.onboard_control_sensors_health & mag
     assert res["items"] == len(items) and res["downloaded"] == len(items)
     assert res["finished"], res
     # the observer saw every item reached, in order

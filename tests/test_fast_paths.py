@@ -144,7 +144,8 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
             msgs.append(hc.encode_ground_truth(hc.GroundTruth(
                 tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
                 tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), ref.config.home))
-        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal)))
+        q = tuple(float(x) for x in tru.quaternion_wxyz)
+        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal), mag_frd_gauss=ref.mag.measure(q)))
         # THEN the frames are the same bytes (same values, same noise draws)
         assert got == fb.encode_many(msgs), k
         for s in (fast, ref):

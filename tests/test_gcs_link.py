@@ -175,14 +175,14 @@ def test_autopilot_version_sys_status_home(h):
     assert ss.onboard_control_sensors_present & mav.MAV_SYS_STATUS_PREARM_CHECK
     assert ss.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK
     # what MAVSDK's health flags read (docs/ground-station.md, "MAVSDK health"): gyro,
-    # accel and GPS present and healthy; every present sensor enabled and healthy; no
-    # magnetometer claimed, since the HIL sensor set has none
+    # accel, magnetometer and GPS present and healthy; every present sensor enabled and
+    # healthy (the magnetometer is the one MAVSDK's health_all_ok() waited for in vain
+    # before the SITL simulated one)
     present, health = ss.onboard_control_sensors_present, ss.onboard_control_sensors_health
     for bit in (mav.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-                mav.MAV_SYS_STATUS_SENSOR_GPS):
+                mav.MAV_SYS_STATUS_SENSOR_3D_MAG, mav.MAV_SYS_STATUS_SENSOR_GPS):
         assert present & bit and health & bit, bit
     assert ss.onboard_control_sensors_enabled == present and health == present
-    assert not present & mav.MAV_SYS_STATUS_SENSOR_3D_MAG
     ack = h.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION)
     assert ack.result == mav.MAV_RESULT_ACCEPTED
     hp = h.seen_or_wait(lambda m: m.get_type() == "HOME_POSITION")

@@ -210,14 +210,34 @@ def test_hil_sensor_decode_rejects_bad_messages():
     good = hc.encode_hil_sensor(imu_sample())
     with pytest.raises(hc.HilDecodeError, match="id 1"):
         hc.decode_hil_sensor(hc.encode_hil_sensor(imu_sample(), sensor_id=1))
-    no_gyro = wire(good)
-    no_gyro.fields_updated = 0x7
-    with pytest.raises(hc.HilDecodeError, match="accel/gyro"):
-        hc.decode_hil_sensor(no_gyro)
     nan = wire(good)
     nan.ygyro = math.nan
     with pytest.raises(hc.HilDecodeError, match="non-finite"):
         hc.decode_hil_sensor(nan)
+
+
+def test_hil_sensor_absent_groups_decode_as_nan_and_still_drive_the_clock():
+    # GIVEN a sample whose gyro and baro are off (an injected fault: bits clear, zeros sent)
+    msg = hc.encode_hil_sensor(imu_sample(), mag_frd_gauss=(0.21, 0.01, 0.43))
+    off = hc.hil_sensor_message(2_500_000, (0.12, -0.3, -9.79), (0.01, -0.02, 0.5), 1013.01, 2.05, 21.5,
+                                mag_frd_gauss=(0.21, 0.01, 0.43), omit=hc.FIELDS_GYRO | hc.FIELDS_BARO)
+    # THEN the wire carries zeros with the bits clear ...
+    assert off.fields_updated == msg.fields_updated & ~(0x38 | 0x1A00) == 0x1C7
+    assert (off.xgyro, off.ygyro, off.zgyro, off.abs_pressure) == (0.0, 0.0, 0.0, 0.0)
+    # ... and the decoder returns the time, the present groups, and NaN for the absent ones
+    back = hc.decode_hil_sensor(wire(off))
+    assert back.time_us == 2_500_000 and back.fields_updated == 0x1C7
+    assert np.all(np.isnan(back.gyro_frd_rad_s)) and math.isnan(back.abs_pressure_hpa)
+    assert back.accel_frd_m_s2 == pytest.approx([0.12, -0.3, -9.79], rel=F32_REL)
+    assert back.mag_frd_gauss == pytest.approx([0.21, 0.01, 0.43], rel=F32_REL)
+    # a NaN in a field that is *not* flagged updated is not an error (it is not read)
+    m = wire(off)
+    m.xgyro = math.nan
+    assert hc.decode_hil_sensor(m).fields_updated == 0x1C7
+    # mag omitted: no bits, decoded as None
+    no_mag = hc.hil_sensor_message(0, (0.0, 0.0, -9.8), (0.0, 0.0, 0.0), 1013.0, 0.0, 15.0,
+                                   mag_frd_gauss=(0.2, 0.0, 0.4), omit=hc.FIELDS_MAG)
+    assert no_mag.fields_updated == 0x1A3F and hc.decode_hil_sensor(wire(no_mag)).mag_frd_gauss is None
 
 
 def test_hil_sensor_encode_refuses_nan():

@@ -36,15 +36,15 @@ CAPABILITIES = (mav_.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav_.MAV_PROTOCOL_CAP
 #: the behaviour level this interface follows (custom modes, mission/command protocols).
 FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 
-#: SYS_STATUS sensor bits this vehicle has (all simulated and healthy) + PREARM_CHECK.
-#: No 3D_MAG: the HIL sensor set (HIL_SENSOR: accel, gyro, baro) has no magnetometer, so
-#: none is claimed; MAVSDK's is_magnetometer_calibration_ok (read only when MAG is present)
-#: therefore stays false and its health_all_ok() with it (docs/ground-station.md).
+#: SYS_STATUS sensor bits this vehicle has (all simulated) + PREARM_CHECK. The HIL sensor
+#: set is accel, gyro, magnetometer and baro (HIL_SENSOR); MAVSDK reads its
+#: is_magnetometer_calibration_ok from 3D_MAG, so claiming it makes health_all_ok() true on
+#: a vehicle ready to arm (docs/ground-station.md, "MAVSDK health").
 #: GPS stands for the SITL's absolute position source: the controller flies on ODOMETRY (a
 #: noisy estimate of the true state, as a fused GNSS/INS would give); no raw GNSS messages
 #: (HIL_GPS, GPS_RAW_INT) are simulated. Ground stations need the bit to accept missions.
 _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav_.MAV_SYS_STATUS_SENSOR_GPS
+            | mav_.MAV_SYS_STATUS_SENSOR_3D_MAG | mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav_.MAV_SYS_STATUS_SENSOR_GPS
             | mav_.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
             | mav_.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mav_.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav_.MAV_SYS_STATUS_AHRS)

@@ -335,8 +335,12 @@ def encode_hil_sensor(imu: ImuSample, *, sensor_id: int = 0,
 def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
                        gyro_frd_rad_s: tuple[float, float, float], abs_pressure_hpa: float,
                        pressure_alt_m: float, temperature_c: float, *, sensor_id: int = 0,
-                       mag_frd_gauss: Sequence[float] | None = None) -> mavlink2.MAVLink_hil_sensor_message:
+                       mag_frd_gauss: Sequence[float] | None = None,
+                       omit: int = 0) -> mavlink2.MAVLink_hil_sensor_message:
     """:func:`encode_hil_sensor` from plain floats (the SITL's per-tick path; same message).
+
+    ``omit`` = ``FIELDS_*`` bits of sensors that are off (an injected fault): their
+    fields are sent as 0.0 with their ``fields_updated`` bits clear.
 
     Raises
     ------
@@ -344,9 +348,17 @@ def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
         A non-finite input value.
     """
     a, g = accel_frd_m_s2, gyro_frd_rad_s
+    if omit:
+        z3 = (0.0, 0.0, 0.0)
+        a = z3 if omit & FIELDS_ACCEL else a
+        g = z3 if omit & FIELDS_GYRO else g
+        if omit & FIELDS_BARO:
+            abs_pressure_hpa = pressure_alt_m = temperature_c = 0.0
+        if omit & FIELDS_MAG:
+            mag_frd_gauss = None
     values = (a[0], a[1], a[2], g[0], g[1], g[2], abs_pressure_hpa, pressure_alt_m, temperature_c)
     _require_finite("ImuSample", values)
-    fields = FIELDS_ACCEL | FIELDS_GYRO | FIELDS_BARO
+    fields = (FIELDS_ACCEL | FIELDS_GYRO | FIELDS_BARO) & ~omit
     mx = my = mz = 0.0
     if mag_frd_gauss is not None:
         mx, my, mz = (float(mag_frd_gauss[0]), float(mag_frd_gauss[1]), float(mag_frd_gauss[2]))
@@ -360,27 +372,38 @@ def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
 def decode_hil_sensor(msg: mavlink2.MAVLink_hil_sensor_message, *, expected_sensor_id: int = 0) -> ImuSample:
     """HIL_SENSOR → ImuSample.
 
+    A sensor group whose ``fields_updated`` bits are not all set (accel, gyro, mag, baro)
+    is *absent* from the sample: NaN values (``mag_frd_gauss`` None), so that a sensor
+    that failed off still lets the sample drive the clock and shows in ``fields_updated``.
+
     Raises
     ------
     HilDecodeError
-        Sensor id other than ``expected_sensor_id``, accel/gyro bits missing from
-        ``fields_updated``, or a non-finite accel, gyro or baro value.
+        Sensor id other than ``expected_sensor_id``, or a non-finite value in a field
+        flagged as updated.
     """
     if msg.id != expected_sensor_id:
         raise HilDecodeError(f"HIL_SENSOR id {msg.id} (expected {expected_sensor_id})")
-    need = FIELDS_ACCEL | FIELDS_GYRO
-    if msg.fields_updated & need != need:
-        raise HilDecodeError(f"HIL_SENSOR fields_updated 0x{msg.fields_updated:x} lacks accel/gyro")
-    if not _finite(msg.xacc, msg.yacc, msg.zacc, msg.xgyro, msg.ygyro, msg.zgyro,
-                   msg.abs_pressure, msg.pressure_alt, msg.temperature):
-        raise HilDecodeError("HIL_SENSOR carries a non-finite value")
+    f = int(msg.fields_updated)
+    nan3 = (math.nan, math.nan, math.nan)
+    acc = (msg.xacc, msg.yacc, msg.zacc) if f & FIELDS_ACCEL == FIELDS_ACCEL else nan3
+    gyr = (msg.xgyro, msg.ygyro, msg.zgyro) if f & FIELDS_GYRO == FIELDS_GYRO else nan3
+    has_baro = f & FIELDS_BARO == FIELDS_BARO
+    baro = (msg.abs_pressure, msg.pressure_alt, msg.temperature) if has_baro else (math.nan,) * 3
+    mag = (msg.xmag, msg.ymag, msg.zmag) if f & FIELDS_MAG == FIELDS_MAG else None
+    if ((f & FIELDS_ACCEL == FIELDS_ACCEL and not _finite(*acc))
+            or (f & FIELDS_GYRO == FIELDS_GYRO and not _finite(*gyr))
+            or (has_baro and not _finite(*baro)) or (mag is not None and not _finite(*mag))):
+        raise HilDecodeError("HIL_SENSOR carries a non-finite value in an updated field")
     return ImuSample(
         time_us=int(msg.time_usec),
-        accel_frd_m_s2=np.array((msg.xacc, msg.yacc, msg.zacc)),
-        gyro_frd_rad_s=np.array((msg.xgyro, msg.ygyro, msg.zgyro)),
-        abs_pressure_hpa=float(msg.abs_pressure),
-        pressure_alt_m=float(msg.pressure_alt),
-        temperature_c=float(msg.temperature),
+        accel_frd_m_s2=np.array(acc),
+        gyro_frd_rad_s=np.array(gyr),
+        abs_pressure_hpa=float(baro[0]),
+        pressure_alt_m=float(baro[1]),
+        temperature_c=float(baro[2]),
+        mag_frd_gauss=None if mag is None else np.array(mag),
+        fields_updated=f,
     )
 
 
