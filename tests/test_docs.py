@@ -22,15 +22,15 @@ def _section(text: str, heading: str) -> str:
 
 
 def test_mavsdk_health_flags_are_all_explained():
-    # every flag of MAVSDK's Telemetry.Health is in the table, and the magnetometer's
-    # (never true here) says why
+    # every flag of MAVSDK's Telemetry.Health is in the table, and the magnetometer's says
+    # where the field comes from (the SITL's simulated magnetometer, configs/sitl.yaml)
     from mavsdk.plugins.telemetry import Health   # the pinned client (test extra)
     flags = sorted(k for k in dir(Health()) if k.startswith("is_"))
     assert len(flags) == 7, flags
     sec = _section(DOC.read_text(), "### MAVSDK health")
     missing = [f for f in flags if f"`{f}`" not in sec]
     assert not missing, missing
-    assert "health_all_ok()" in sec and "no magnetometer" in sec
+    assert "health_all_ok()" in sec and "sitl.magnetometer" in sec and "no magnetometer" not in sec
 
 
 def test_mavproxy_scripted_use_gives_the_invocation_that_works():
