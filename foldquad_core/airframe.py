@@ -14,8 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.config import ConfigError, Section, load_yaml, resolve_config
-
-GRAVITY_M_S2 = 9.81
+from foldquad_core.constants import GRAVITY_M_S2
 
 
 class UnknownFormationError(KeyError):

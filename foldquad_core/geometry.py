@@ -160,60 +160,8 @@ def hover_thrusts_n(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarra
     return np.linalg.solve(allocation_matrix(arm_angles_rad, airframe), wrench)
 
 
-def geometry_snapshot(arm_angles_rad: np.ndarray, airframe: Airframe,
-                      residuals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """CoG offset (3,), allocation matrix (4, 4) and blended inertia (3, 3) in one pass.
-
-    The same results as :func:`cog_offset_m`, :func:`allocation_matrix` and
-    :func:`inertia_blended_kgm2` (tested to 1e-15), computed from one evaluation of the
-    pivots and arm directions: the plant refreshes its geometry every physics step while
-    the arms move, and the separate functions recompute the same quantities many times.
-    """
-    th = np.asarray(arm_angles_rad, dtype=float)
-    af = airframe
-    a = af.arm_length_m
-    s, c = np.sin(th), np.cos(th)
-    dx, dy = _SIGN_X * s, _SIGN_Y * c
-    px, py = _SIGN_X * af.body_half_length_m, _SIGN_Y * af.body_half_width_m
-    mx, my = px + a * dx, py + a * dy                    # motor positions about the GC
-    hx, hy = px + 0.5 * a * dx, py + 0.5 * a * dy        # arm mid-points
-    m_arm, m_mot, m_tot = af.mass_arm_kg, af.mass_motor_kg, af.mass_kg
-    zc = af.motor_height_m
-    cog = np.array([(m_arm * hx.sum() + m_mot * mx.sum()) / m_tot,
-                    (m_arm * hy.sum() + m_mot * my.sum()) / m_tot,
-                    4.0 * m_mot * zc / m_tot])
-    rx, ry, rz = mx - cog[0], my - cog[1], np.full(4, zc - cog[2])
-    alloc = np.array([np.ones(4), -ry, rx, YAW_SIGNS * af.yaw_moment_coefficient_m])
-    ax, ay, az = hx - cog[0], hy - cog[1], np.full(4, -cog[2])
-
-    def point_sum(x: np.ndarray, y: np.ndarray, z: np.ndarray, m: float) -> np.ndarray:
-        xx, yy, zz = float(x @ x), float(y @ y), float(z @ z)
-        xy, xz, yz = float(x @ y), float(x @ z), float(y @ z)
-        return m * np.array([[yy + zz, -xy, -xz], [-xy, xx + zz, -yz], [-xz, -yz, xx + yy]])
-
-    inertia = np.diag(af.body_inertia_kgm2) + point_sum(-cog[:1], -cog[1:2], -cog[2:], af.mass_body_kg)
-    inertia += point_sum(ax, ay, az, m_arm) + point_sum(rx, ry, rz, m_mot)
-    rod = m_arm * a * a / 12.0
-    inertia += rod * np.array([[4.0 - dx @ dx, -(dx @ dy), 0.0],
-                               [-(dx @ dy), 4.0 - dy @ dy, 0.0],
-                               [0.0, 0.0, 4.0]])
-    res = formation_residuals_kgm2(af) if residuals is None else residuals
-    ang = np.array([f.arm_angles_rad for f in af.formations])
-    dist2 = np.sum((ang - th) ** 2, axis=1)
-    k = int(np.argmin(dist2))
-    if dist2[k] < 1e-18:
-        corr = res[k]
-    else:
-        w = 1.0 / dist2
-        corr = (w[:, None] * res).sum(axis=0) / w.sum()
-    inertia[0, 0] += corr[0]
-    inertia[1, 1] += corr[1]
-    inertia[2, 2] += corr[2]
-    return cog, alloc, inertia
-
-
 # ======================================================================================
-# Scalar fast path of geometry_snapshot (the plant's refresh while the arms move)
+# Scalar fast path: CoG, allocation and inertia in one pass (the plant's refresh while the arms move)
 # ======================================================================================
 @dataclass(frozen=True)
 class GeometryConstants:
@@ -265,7 +213,14 @@ class GeometryConstants:
 
 def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants,
                              ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
-    """:func:`geometry_snapshot` in scalar Python floats (same model, ~4x cheaper).
+    """CoG offset, allocation matrix and blended inertia in one pass, in scalar Python floats.
+
+    The same model as :func:`cog_offset_m`, :func:`allocation_matrix` and
+    :func:`inertia_blended_kgm2` (the references; ``tests/test_fast_paths.py`` compares),
+    computed from one evaluation of the pivots and arm directions: the plant refreshes
+    its geometry every physics step while the arms move, where the separate functions
+    would recompute the same quantities many times and numpy on 4-element arrays spends
+    its time in per-call overhead.
 
     Parameters
     ----------
@@ -284,9 +239,8 @@ def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstan
 
     Notes
     -----
-    Equal to :func:`geometry_snapshot` up to the summation order of the 4-element dot
-    products (tested to 1e-15 relative): numpy on 4-element arrays spends its time in
-    per-call overhead, not arithmetic.
+    Equal to the reference functions up to the order of the arithmetic (tested to a few
+    ulp of the largest entry).
     """
     t0, t1, t2, t3 = (float(arm_angles_rad[0]), float(arm_angles_rad[1]), float(arm_angles_rad[2]),
                       float(arm_angles_rad[3]))

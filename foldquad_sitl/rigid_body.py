@@ -13,6 +13,7 @@ import math
 from dataclasses import dataclass
 
 from foldquad_core.attitude import euler_to_quaternion, quaternion_to_euler  # noqa: F401 (re-export)
+from foldquad_core.constants import GRAVITY_M_S2
 
 State = tuple[float, ...]
 
@@ -40,7 +41,7 @@ class RigidBodyParams:
     inertia_inv: tuple[float, ...]
     drag_n_s_m: float = 0.0
     wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gravity_m_s2: float = 9.81
+    gravity_m_s2: float = GRAVITY_M_S2
 
 
 def rotation_matrix(qw: float, qx: float, qy: float, qz: float) -> tuple[float, ...]:

@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foldquad_core.airframe import GRAVITY_M_S2, Airframe, formation_angles
+from foldquad_core.airframe import Airframe, formation_angles
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
 from foldquad_core.scenario import EstimateNoise  # noqa: F401 (re-export)
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate

@@ -43,6 +43,7 @@ from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, UnknownFormationError, load_airframe
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.config import ConfigError, Section
+from foldquad_core.geo import HomePosition
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
@@ -87,7 +88,7 @@ class SitlConfig:
     freewheel_reply_wait_s : float
         Before the first reply: wall time to wait for the reply to a tick before stepping
         without it.
-    home : GeodeticHome
+    home : HomePosition
         Origin of the NED frame for HIL_STATE_QUATERNION.
     sensors : SensorNoise
     magnetometer : MagnetometerConfig
@@ -99,7 +100,7 @@ class SitlConfig:
     speed_factor: float
     silence_warning_s: float
     freewheel_reply_wait_s: float
-    home: hc.GeodeticHome
+    home: HomePosition
     sensors: SensorNoise
     magnetometer: MagnetometerConfig = MagnetometerConfig()
     faults: FaultConfig = FaultConfig()
@@ -139,7 +140,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         physics_rate_hz=phys, ground_truth_rate_hz=gt, speed_factor=speed,
         silence_warning_s=sec.float("silence_warning_s", 1.0, min=0.0, min_exclusive=True),
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
-        home=hc.GeodeticHome.from_section(sec.section("home")),
+        home=hc.home_from_section(sec.section("home")),
         sensors=SensorNoise.from_section(sec.section("sensors", {})),
         magnetometer=MagnetometerConfig.from_section(sec.section("magnetometer", {})),
         faults=_fault_config(sec.section("faults", {})),

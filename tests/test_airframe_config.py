@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import yaml
 
-from foldquad_core.airframe import GRAVITY_M_S2, airframe_from_section, load_airframe
+from foldquad_core.airframe import airframe_from_section, load_airframe
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad.airframe_fit import (
     airframe_to_yaml,
     fit_airframe,

@@ -49,16 +49,20 @@ def _angle_samples(airframe, n: int = 300) -> list[np.ndarray]:
             + [rng.uniform(airframe.servo_min_rad, airframe.servo_max_rad, 4) for _ in range(n)])
 
 
-def test_scalar_geometry_snapshot_equals_the_numpy_one(airframe):
-    from foldquad_core.geometry import (GeometryConstants, formation_residuals_kgm2, geometry_snapshot,
-                                   geometry_snapshot_scalar)
+@pytest.mark.parametrize("motor_height_m", [0.0, 0.02])
+def test_scalar_geometry_snapshot_equals_the_reference_functions(airframe, motor_height_m):
+    import dataclasses
+    from foldquad_core.geometry import (GeometryConstants, allocation_matrix, cog_offset_m,
+                                        formation_residuals_kgm2, geometry_snapshot_scalar, inertia_blended_kgm2)
+    airframe = dataclasses.replace(airframe, motor_height_m=motor_height_m)
     res = formation_residuals_kgm2(airframe)
     k = GeometryConstants.from_airframe(airframe, res)
     for th in _angle_samples(airframe):
-        cog, alloc, inertia = geometry_snapshot(th, airframe, res)
+        cog, alloc, inertia = cog_offset_m(th, airframe), allocation_matrix(th, airframe), \
+            inertia_blended_kgm2(th, airframe)
         c2, m2, i2 = geometry_snapshot_scalar(th.tolist(), k)
-        # only the summation order of 4-element dot products differs: a few ulp of the
-        # largest entry (1e-15 relative)
+        # the same model with the arithmetic in another order: a few ulp of the largest
+        # entry (1e-15 relative)
         np.testing.assert_allclose(c2, cog, rtol=0, atol=1e-15 * max(1.0, np.max(np.abs(cog))))
         np.testing.assert_allclose(np.reshape(m2, (4, 4)), alloc, rtol=0, atol=1e-15 * np.max(np.abs(alloc)))
         np.testing.assert_allclose(np.reshape(i2, (3, 3)), inertia, rtol=0, atol=1e-15 * np.max(np.abs(inertia)))

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from foldquad_core.airframe import GRAVITY_M_S2, formation_angles
+from foldquad_core.airframe import formation_angles
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import (
     YAW_SIGNS,
     allocation_matrix,
@@ -249,20 +250,3 @@ def test_geometry_responds_to_the_airframe_parameters(airframe):
                                   mass_body_kg=airframe.mass_body_kg - 0.04)
     d = np.diag(inertia_geometry_kgm2(th, heavier) - inertia_geometry_kgm2(th, airframe))
     assert np.all(d > 0)
-
-
-@pytest.mark.parametrize("motor_height_m", [0.0, 0.02])
-def test_geometry_snapshot_equals_the_separate_functions(airframe, motor_height_m):
-    # The plant's fused fast path must give the same numbers as the reference functions
-    # (1e-15: the same arithmetic in another order) for random arm angles.
-    import dataclasses as _dc
-    from foldquad_core.geometry import (allocation_matrix, cog_offset_m, formation_residuals_kgm2,
-                                   geometry_snapshot, inertia_blended_kgm2)
-    af = _dc.replace(airframe, motor_height_m=motor_height_m)
-    rng = np.random.default_rng(3)
-    res = formation_residuals_kgm2(af)
-    for th in [*(np.asarray(f.arm_angles_rad) for f in af.formations), *rng.uniform(0, np.pi / 2, (100, 4))]:
-        c, m, i = geometry_snapshot(th, af, res)
-        np.testing.assert_allclose(c, cog_offset_m(th, af), rtol=0, atol=1e-15)
-        np.testing.assert_allclose(m, allocation_matrix(th, af), rtol=0, atol=1e-15)
-        np.testing.assert_allclose(i, inertia_blended_kgm2(th, af), rtol=0, atol=1e-15)

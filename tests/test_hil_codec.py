@@ -23,7 +23,7 @@ from foldquad_core.mavlink2 import mavlink2
 F32_REL = 1e-6
 
 SCALING = hc.HilLinkScaling(torque_max_nm=(0.5, 0.5, 0.25), thrust_max_n=24.0)
-HOME = hc.GeodeticHome(lat_deg=47.397742, lon_deg=8.545594, alt_m=488.0)
+HOME = geo.HomePosition(latitude_deg=47.397742, longitude_deg=8.545594, altitude_amsl_m=488.0)
 
 
 def wire(msg):
@@ -173,7 +173,7 @@ def test_scaling_rejects_bad_values(kwargs):
 
 def test_home_from_section_rejects_pole():
     with pytest.raises(ConfigError, match="home.lat_deg"):
-        hc.GeodeticHome.from_section(Section({"lat_deg": 90.0, "lon_deg": 0, "alt_m": 0}, "s.yaml", "home"))
+        hc.home_from_section(Section({"lat_deg": 90.0, "lon_deg": 0, "alt_m": 0}, "s.yaml", "home"))
 
 
 # ======================================================================================
@@ -352,12 +352,12 @@ def test_ground_truth_units_degE7_mm_cm_s_mG():
     # WGS-84 radii at 47.4°, computed by hand: M = a(1−e²)/w³, N = a/w, w² = 1 − e² sin²φ,
     # both raised by the 488 m home altitude; 20 m east also shrunk by cos(latitude)
     e2 = 0.00669437999014
-    w = math.sqrt(1 - e2 * math.sin(math.radians(HOME.lat_deg)) ** 2)
+    w = math.sqrt(1 - e2 * math.sin(math.radians(HOME.latitude_deg)) ** 2)
     meridian, prime_vertical = 6378137.0 * (1 - e2) / w ** 3 + 488.0, 6378137.0 / w + 488.0
     dlat = math.degrees(10.0 / meridian)
-    dlon = math.degrees(20.0 / (prime_vertical * math.cos(math.radians(HOME.lat_deg))))
-    assert msg.lat == round((HOME.lat_deg + dlat) * 1e7)
-    assert msg.lon == round((HOME.lon_deg + dlon) * 1e7)
+    dlon = math.degrees(20.0 / (prime_vertical * math.cos(math.radians(HOME.latitude_deg))))
+    assert msg.lat == round((HOME.latitude_deg + dlat) * 1e7)
+    assert msg.lon == round((HOME.longitude_deg + dlon) * 1e7)
     assert msg.alt == 490_000  # 2 m above a 488 m home, mm
     assert (msg.vx, msg.vy, msg.vz) == (150, -25, 10)  # NED, cm/s
     assert (msg.xacc, msg.yacc, msg.zacc) == (0, 51, -1000)  # mG: 0.5 m/s² = 51 mG, −g = −1000 mG
@@ -385,18 +385,21 @@ def test_ground_truth_integer_fields_saturate_instead_of_wrapping():
     wire(msg)  # packs without struct.error
 
 
-def test_ground_truth_mapping_agrees_with_the_mission_mapping():
-    # ground truth shown by a GCS and mission waypoints must use one mapping
-    home = geo.HomePosition(HOME.lat_deg, HOME.lon_deg, HOME.alt_m)
+def test_ground_truth_uses_the_mission_mapping():
+    # ground truth shown by a GCS and mission waypoints use one mapping (foldquad_core.geo):
+    # the degE7 / mm fields are the geo module's lat/lon/alt, rounded
     for ned in [(250.0, -180.0, -5.0), (-3000.0, 4000.0, 10.0), (0.0, 0.0, 0.0)]:
-        assert hc.ned_to_geodetic(ned, HOME) == pytest.approx(geo.ned_to_global(*ned, home), abs=1e-12)
+        msg = hc.encode_ground_truth(ground_truth(pos=ned), HOME)
+        lat, lon, alt = geo.ned_to_global(*ned, HOME)
+        assert (msg.lat, msg.lon, msg.alt) == (round(lat * 1e7), round(lon * 1e7), round(alt * 1000.0))
+        # decoding goes back through geo.global_to_ned: 1e-7 deg ~ 1.1 cm, 1 mm of altitude
+        back = hc.decode_ground_truth(wire(msg), HOME).position_ned_m
+        np.testing.assert_allclose(back, ned, atol=0.012)
 
 
-def test_ned_geodetic_mapping_inverts():
-    lat, lon, alt = hc.ned_to_geodetic((250.0, -180.0, 5.0), HOME)
-    assert alt == pytest.approx(483.0)
-    # longitudes are wrapped at magnitude ~180°, where one double ulp is ~3e-9 m of east
-    assert hc.geodetic_to_ned(lat, lon, alt, HOME) == pytest.approx((250.0, -180.0, 5.0), abs=2e-8)
+def test_home_from_section_reads_the_sitl_keys():
+    home = hc.home_from_section(Section({"lat_deg": 47.0, "lon_deg": 8.5, "alt_m": 400.0}, "s.yaml", "home"))
+    assert home == geo.HomePosition(47.0, 8.5, 400.0)
 
 
 # ======================================================================================

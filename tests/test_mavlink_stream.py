@@ -12,11 +12,12 @@ import pytest
 from foldquad_core.hil import codec as hc
 from foldquad_core.hil.stream import (LinkClosedError, MavlinkFramer, MavlinkStream, accept,
                                      connect_with_retry, hil_port, listen)
+from foldquad_core.geo import HomePosition
 from foldquad_core.messages import ActuatorCommand, ImuSample, StateEstimate
 from foldquad_core.mavlink2 import mavlink2
 
 SCALING = hc.HilLinkScaling((0.5, 0.5, 0.25), 24.0)
-HOME = hc.GeodeticHome(47.397742, 8.545594, 488.0)
+HOME = HomePosition(47.397742, 8.545594, 488.0)
 
 
 def sample_messages(time_us: int = 1_000_000) -> list:

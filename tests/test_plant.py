@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp  # osqp's dependency; an independent ODE solver for lift-off
 
-from foldquad_core.airframe import GRAVITY_M_S2, formation_angles
+from foldquad_core.airframe import formation_angles
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad.bench.plant import NumpyBody, numpy_rk4_step, run_bench
 from foldquad_core.geometry import hover_thrusts_n, inertia_blended_kgm2
 from foldquad_core.messages import ActuatorCommand

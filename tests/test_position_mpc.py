@@ -10,11 +10,10 @@ import osqp
 import pytest
 from scipy import sparse  # osqp's own dependency; used only to hand matrices to OSQP
 
+from firmware_model.control.qp_backends import DaqpBackend, QpResult
 from firmware_model.control.position_mpc import (
-    DaqpBackend,
     PositionMpc,
     PositionMpcTuning,
-    QpResult,
     build_condensed_qp,
     continuous_position_model,
     discretise_position_model,

@@ -85,13 +85,14 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
 
 from firmware_model.control.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
+from firmware_model.control.qp_backends import DaqpBackend, QpBackend, QpResult
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.tunables import Param, read_section, tunable, validate
 
 #: Default tuning file.
@@ -100,6 +101,11 @@ DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
 #: Number of model states and inputs.
 N_STATES = 8
 N_INPUTS = 3
+
+#: DAQP's accepted constraint violation for this QP (m/s^2 and rad rows): DAQP's default is
+#: 1e-6; the rate rows are not clipped afterwards, so 1e-9 (the active set is exact; this only
+#: tightens the feasibility test).
+PRIMAL_TOLERANCE = 1e-9
 
 #: Floor of cos(roll) cos(pitch) used by the tilt compensation (60 deg total tilt); it only
 #: matters for angles far outside the 12 deg command box, where it stops thrust blow-up.
@@ -224,7 +230,7 @@ def load_position_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> Position
 # ---------------------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------------------
-def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous-time model ``dx/dt = Ac x + Bc u + dc`` (signs in the module docstring).
 
@@ -254,7 +260,7 @@ def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9
     return ac, bc, dc
 
 
-def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation at ``tuning.sample_time_s``.
 
@@ -305,7 +311,7 @@ def solve_discrete_riccati(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.nd
 
 
 def steady_state_references(ref_positions_m: np.ndarray, ref_velocities_m_s: np.ndarray,
-                            tuning: PositionMpcTuning, gravity_m_s2: float = 9.81,
+                            tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2,
                             ) -> tuple[np.ndarray, np.ndarray]:
     """State references and steady-state inputs over the horizon (heading frame).
 
@@ -383,7 +389,7 @@ class CondensedPositionQp:
     terminal_weight: np.ndarray
 
 
-def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                        ) -> CondensedPositionQp:
     """Condense the horizon into one dense QP (see :class:`CondensedPositionQp`)."""
     a, b, d = discretise_position_model(tuning, gravity_m_s2)
@@ -430,95 +436,6 @@ def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
     gradient_offset = 2.0 * suq @ sd
     return CondensedPositionQp(hessian, np.ascontiguousarray(gradient_map), gradient_offset,
                                constraint, sx, su, sd, p)
-
-
-# ---------------------------------------------------------------------------------------
-# QP backend
-# ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QpResult:
-    """One backend solve.
-
-    Attributes
-    ----------
-    solution : ndarray, shape (3N,) or None
-    optimal : bool
-        The solver proved optimality.
-    status : str
-        Solver status text.
-    iterations : int or None
-    """
-
-    solution: np.ndarray | None
-    optimal: bool
-    status: str
-    iterations: int | None = None
-
-
-class QpBackend(Protocol):
-    """What :class:`PositionMpc` needs from a solver (lets tests inject failures).
-
-    ``setup`` is called once with the fixed matrices; ``solve`` per step with the bounds in
-    DAQP's convention: the first ``n`` entries of ``lower``/``upper`` bound the variables,
-    the rest bound the rows of the constraint matrix.
-    """
-
-    def setup(self, hessian: np.ndarray, constraint_matrix: np.ndarray,
-              lower: np.ndarray, upper: np.ndarray) -> None: ...
-
-    def solve(self, gradient: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QpResult: ...
-
-
-class DaqpBackend:
-    """DAQP workspace set up once; each solve updates ``f`` and the bounds only.
-
-    DAQP keeps the previous active set between ``update``/``solve`` calls, which is the
-    warm start (in the closed-loop bench 98 % of solves take one iteration); exit flag 1
-    is the only status accepted as optimal.
-
-    Parameters
-    ----------
-    max_iterations : int
-        Active-set iteration limit.
-    """
-
-    _FLAGS = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling",
-              -3: "unbounded", -4: "iteration_limit", -5: "nonconvex",
-              -6: "overdetermined_initial_active_set"}
-
-    def __init__(self, max_iterations: int = 500) -> None:
-        import daqp  # imported here so the module imports without the solver for docs
-
-        self._daqp = daqp
-        self._max_iterations = max_iterations
-        self._model = None
-
-    def setup(self, hessian: np.ndarray, constraint_matrix: np.ndarray,
-              lower: np.ndarray, upper: np.ndarray) -> None:
-        n = hessian.shape[0]
-        self._model = self._daqp.Model()
-        f0 = np.zeros(n)
-        sense = np.zeros(lower.shape[0], dtype=np.int32)
-        flag, _ = self._model.setup(np.ascontiguousarray(hessian), f0,
-                                    np.ascontiguousarray(constraint_matrix),
-                                    np.ascontiguousarray(upper), np.ascontiguousarray(lower),
-                                    sense)
-        if flag < 0:
-            raise RuntimeError(f"DAQP setup failed with exit flag {flag}")
-        settings = self._model.settings
-        settings["iter_limit"] = self._max_iterations
-        # Default primal tolerance is 1e-6; the rate rows are not clipped afterwards, so
-        # ask for 1e-9 (the active set is exact; this only tightens the feasibility test).
-        settings["primal_tol"] = 1e-9
-        self._model.settings = settings
-
-    def solve(self, gradient: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QpResult:
-        assert self._model is not None, "setup() first"
-        self._model.update(f=gradient, bupper=upper, blower=lower)
-        x, _, flag, info = self._model.solve()
-        status = self._FLAGS.get(int(flag), f"exit_flag_{int(flag)}")
-        return QpResult(np.asarray(x, dtype=float), int(flag) == 1, status,
-                        int(info.get("iterations", -1)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -575,7 +492,7 @@ class PositionMpc:
     """
 
     def __init__(self, tuning: PositionMpcTuning, mass_kg: float, max_thrust_n: float,
-                 gravity_m_s2: float = 9.81, backend: QpBackend | None = None,
+                 gravity_m_s2: float = GRAVITY_M_S2, backend: QpBackend | None = None,
                  clock: Callable[[], float] = time.perf_counter) -> None:
         if not (math.isfinite(mass_kg) and mass_kg > 0):
             raise ConfigError("<PositionMpc>", "mass_kg", mass_kg, "must be > 0")
@@ -603,7 +520,7 @@ class PositionMpc:
             self._upper[self._n_var:] = rate
         self._rate = np.asarray(tuning.input_rate_values)
         self._backend: QpBackend = backend if backend is not None else DaqpBackend(
-            tuning.max_solver_iterations)
+            tuning.max_solver_iterations, primal_tolerance=PRIMAL_TOLERANCE)
         self._backend.setup(self.qp.hessian, self.qp.constraint_matrix, self._lower, self._upper)
         # Gradient-map input vector, filled in place each step.
         self._z = np.zeros(self.qp.gradient_map.shape[1])

@@ -107,13 +107,14 @@ class DaqpBackend:
               lower: np.ndarray, upper: np.ndarray) -> None:
         n = hessian.shape[0]
         self._model = self._daqp.Model()
-        # DAQP needs writable buffers and may keep pointers into them: hand it private
-        # copies and keep them alive as long as the workspace.
-        self._buffers = (np.array(hessian, dtype=float, order="C"), np.zeros(n),
-                         np.array(constraint_matrix, dtype=float, order="C"),
-                         np.array(upper, dtype=float), np.array(lower, dtype=float),
-                         np.zeros(lower.shape[0], dtype=np.int32))
-        flag, _ = self._model.setup(*self._buffers)
+        # DAQP's interface takes writable, C-ordered float64 buffers: hand it private copies
+        # (the caller's arrays may be read-only views). It holds its own references to them
+        # and copies the data it solves with at setup/update, so neither they nor the caller's
+        # arrays need to outlive this call (tests/test_qp_backends.py shows both).
+        flag, _ = self._model.setup(np.array(hessian, dtype=float, order="C"), np.zeros(n),
+                                    np.array(constraint_matrix, dtype=float, order="C"),
+                                    np.array(upper, dtype=float), np.array(lower, dtype=float),
+                                    np.zeros(lower.shape[0], dtype=np.int32))
         if flag < 0:
             # Build time only (start-up or an LPV rebuild outside the solve).
             raise RuntimeError(f"DAQP setup failed with exit flag {flag}")

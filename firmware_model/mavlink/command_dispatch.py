@@ -19,7 +19,8 @@ from dataclasses import dataclass
 from typing import Any
 
 from foldquad_core.geo import global_to_ne
-from firmware_model.mission.commander import CommandResult, Commander, FORCE_ARM_MAGIC, MavResult
+from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
+from firmware_model.mission.commander import CommandResult, Commander, MavResult
 from firmware_model.mission.executor import Event, Severity
 from firmware_model.mission.items import GLOBAL_COORDINATE_FRAMES
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
@@ -215,7 +216,7 @@ class CommandDispatcher:
         if cmd == mav_.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send(ep, self.telemetry.autopilot_version())
             return CommandResult(MavResult.ACCEPTED)
-        if cmd == 31010:
+        if cmd == MAV_CMD_FORMATION:
             return com.change_formation(p[0], p[1])
         if cmd == mav_.MAV_CMD_DO_SET_ACTUATOR:
             vals = list(p[:7]) if not is_int else list(p[:4]) + [float(p[4]), float(p[5]), p[6]]

@@ -51,6 +51,7 @@ import numpy as np
 
 from foldquad_core.airframe import formation_angles
 from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
+from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from firmware_model.control.flight_controller import FlightController
@@ -63,10 +64,8 @@ from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 
 GCS_CONFIG_FILE = CONFIGS_DIR / "gcs.yaml"
 
-#: MAV_CMD_COMPONENT_ARM_DISARM param2 magic that forces arming/disarming.
-FORCE_ARM_MAGIC = 21196.0
-#: MAV_CMD values of the long-running commands the commander reports on.
-CMD_FORMATION_CHANGE = 31010
+#: MAV_CMD value of DO_SET_ACTUATOR, a long-running command the commander reports on (the
+#: other is the formation change, foldquad_core.constants.MAV_CMD_FORMATION).
 CMD_DO_SET_ACTUATOR = 187
 
 
@@ -276,7 +275,7 @@ class Commander:
         self._task_is_takeoff = False
         self._takeoff_down_m = -config.takeoff_altitude_m
         self._formation: FormationTask | None = None
-        self._formation_command = CMD_FORMATION_CHANGE
+        self._formation_command = MAV_CMD_FORMATION
         self._formation_progress = -1
         self._events: deque[Event] = deque(maxlen=256)
         self._of_wall_s: float | None = None
@@ -442,7 +441,7 @@ class Commander:
         if not self.armed:
             return self._ok()
         if not self.detector.landed and not force:
-            return self._reject(_denied("in flight: land first (or force with param2 = 21196)"))
+            return self._reject(_denied(f"in flight: land first (or force with param2 = {FORCE_ARM_MAGIC:g})"))
         self._disarm("disarmed" + (" (forced)" if force else ""))
         return self._ok()
 
@@ -692,7 +691,7 @@ class Commander:
                                             name=name, transition_time_s=limit)
         except (KeyError, ValueError) as exc:
             return self._reject(_denied(f"formation {name}: {exc}"))
-        self._formation_command = CMD_FORMATION_CHANGE
+        self._formation_command = MAV_CMD_FORMATION
         self._formation_progress = -1
         self._emit(statustext(f"formation change to {name} ({self._formation.duration_s:.1f} s)"))
         self.counters["commands_accepted"] += 1
@@ -848,6 +847,6 @@ class Commander:
         return formation_angles(self.ctrl.airframe, name)
 
 
-__all__ = ["ACCEPTED", "CMD_DO_SET_ACTUATOR", "CMD_FORMATION_CHANGE", "CommandResult", "Commander",
-           "CommanderConfig", "FORCE_ARM_MAGIC", "GCS_CONFIG_FILE", "LandedState", "MavResult", "Mode",
+__all__ = ["ACCEPTED", "CMD_DO_SET_ACTUATOR", "CommandResult", "Commander",
+           "CommanderConfig", "GCS_CONFIG_FILE", "LandedState", "MavResult", "Mode",
            "load_commander_config", "mode_from_custom_mode", "mode_from_px4"]

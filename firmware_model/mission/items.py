@@ -55,6 +55,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Union
 
+from foldquad_core.constants import MAV_CMD_FORMATION
 from foldquad_core.geo import HomePosition, amsl_to_down, global_to_ne, relative_alt_to_down
 
 #: Formation names in index order, as param1 of the formation-change command counts them.
@@ -97,7 +98,7 @@ class MavCmd(IntEnum):
     DO_CHANGE_SPEED = 178
     DO_SET_ACTUATOR = 187
     #: Formation change (MAV_CMD_USER_1: free for vehicle use, no location).
-    USER_1 = 31010
+    USER_1 = MAV_CMD_FORMATION
 
 
 #: The command that changes formation (alias, so call sites read as what they do).

@@ -35,7 +35,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from foldquad_core.airframe import GRAVITY_M_S2, Airframe, formation_angles, load_airframe
+from foldquad_core.airframe import Airframe, formation_angles, load_airframe
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import hover_thrusts_n
 from foldquad_core.messages import ActuatorCommand
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from foldquad_core.constants import GRAVITY_M_S2
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
 from firmware_model.control.reference_generator import ReferenceGenerator, Waypoint
 
@@ -41,7 +42,7 @@ class PointMassParams:
     """
 
     mass_kg: float = 1.0
-    gravity_m_s2: float = 9.81
+    gravity_m_s2: float = GRAVITY_M_S2
     roll_time_constant_s: float = 0.2
     pitch_time_constant_s: float = 0.2
     roll_gain: float = 1.0

@@ -51,7 +51,7 @@ from foldquad.gcs.telemetry import (
 from foldquad.gcs.client import (
     VehicleLink,
     LinkTiming,
-    CommandResult,
+    CommandAck,
     ParamValue,
     MissionFlight,
     fly_mission,
@@ -66,7 +66,7 @@ __all__ = [
     "VehicleLink",
     "LinkTiming",
     "Telemetry",
-    "CommandResult",
+    "CommandAck",
     "ParamValue",
     "MissionFlight",
     "GcsError",

@@ -17,7 +17,7 @@ from firmware_model.mission.items import (  # noqa: E402
     MissionResult,
     RawMissionItem,
 )
-from foldquad.gcs.client import CommandResult, LinkTiming, VehicleLink, fly_mission
+from foldquad.gcs.client import CommandAck, LinkTiming, VehicleLink, fly_mission
 from foldquad.gcs.protocol import (
     DEFAULT_URL,
     EXIT_OK,
@@ -51,7 +51,7 @@ def _formations_rad() -> tuple[tuple[str, ...], dict[str, tuple[float, ...]]]:
     return af.formation_names, {n: tuple(af.formation(n).arm_angles_rad) for n in af.formation_names}
 
 
-def _print_command(label: str, res: CommandResult, out: TextIO) -> int:
+def _print_command(label: str, res: CommandAck, out: TextIO) -> int:
     extra = f" after {res.attempts} attempts" if res.attempts > 1 else ""
     print(f"{label}: {res.result_name}{extra}", file=out)
     return EXIT_OK if res.accepted else EXIT_REJECTED
@@ -185,7 +185,7 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("arms", help="set the four arm angles, deg (MAV_CMD_DO_SET_ACTUATOR)")
     s.add_argument("angles", nargs=4, type=float, metavar="A", help="arm 1..4 angle, 0 (sideways) .. 90 deg")
     s = sub.add_parser("arm", help="arm the motors")
-    s.add_argument("--force", action="store_true", help="skip the pre-arm checks (param2 21196)")
+    s.add_argument("--force", action="store_true", help=f"skip the pre-arm checks (param2 {FORCE_ARM_MAGIC:g})")
     sub.add_parser("disarm", help="disarm the motors")
     s = sub.add_parser("takeoff", help="take off (MAV_CMD_NAV_TAKEOFF)")
     s.add_argument("--alt", type=float, default=2.0, metavar="M", help="altitude above home, m (default 2)")

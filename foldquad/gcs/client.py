@@ -89,8 +89,9 @@ from foldquad_core.mavlink2 import mavlink2
 # Results
 # ======================================================================================
 @dataclass(frozen=True)
-class CommandResult:
-    """Final answer to a command.
+class CommandAck:
+    """The final COMMAND_ACK of a command, as the client received it (the vehicle-side answer
+    is ``firmware_model.mission.commander.CommandResult``: a MAV_RESULT and its reason).
 
     Attributes
     ----------
@@ -330,7 +331,7 @@ class VehicleLink:
 
     # ------------------------------------------------------------------ commands
     def command(self, command: int, params: Sequence[float] = (), *, final_timeout_s: float | None = None,
-                on_progress: Callable[[int], None] | None = None) -> CommandResult:
+                on_progress: Callable[[int], None] | None = None) -> CommandAck:
         """Send COMMAND_LONG and wait for its final COMMAND_ACK.
 
         Without any ACK the command is resent after ``timing.command_timeout_s`` with
@@ -384,10 +385,10 @@ class VehicleLink:
                         on_progress(progress)
                 in_progress = True
                 continue
-            return CommandResult(int(command), int(ack.result),
+            return CommandAck(int(command), int(ack.result),
                                  int(getattr(ack, "progress", 0) or 0) if in_progress else progress, attempts)
 
-    def set_mode(self, main_mode: int, sub_mode: int = 0) -> CommandResult:
+    def set_mode(self, main_mode: int, sub_mode: int = 0) -> CommandAck:
         """MAV_CMD_DO_SET_MODE with a PX4 custom mode (how QGroundControl and MAVSDK switch)."""
         return self.command(mavlink2.MAV_CMD_DO_SET_MODE,
                             [mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main_mode, sub_mode])
@@ -402,7 +403,7 @@ class VehicleLink:
             return None
         return self.wait_for(lambda m: m.get_type() == msg_type, timeout_s)
 
-    def set_message_interval(self, message_id: int, rate_hz: float) -> CommandResult:
+    def set_message_interval(self, message_id: int, rate_hz: float) -> CommandAck:
         """MAV_CMD_SET_MESSAGE_INTERVAL (param2 = interval in µs)."""
         return self.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, [message_id, 1e6 / rate_hz])
 

@@ -8,6 +8,7 @@ import math
 import struct
 from collections.abc import Sequence
 
+from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION  # noqa: F401 (part of the client API)
 from foldquad_core.mavlink2 import mavlink2
 
 EXIT_OK = 0
@@ -18,10 +19,6 @@ EXIT_LINK = 4
 
 #: Default connection: the port a PX4-style vehicle sends ground-station traffic to.
 DEFAULT_URL = "udpin:127.0.0.1:14550"
-#: MAV_CMD_USER_1: the vehicle's formation-change command (param1 index, param2 time limit s).
-MAV_CMD_FORMATION = 31010
-#: COMPONENT_ARM_DISARM param2 magic value that skips the pre-arm checks.
-FORCE_ARM_MAGIC = 21196.0
 #: HOME_POSITION message id (for MAV_CMD_REQUEST_MESSAGE).
 MSG_ID_HOME_POSITION = 242
 MSG_ID_AUTOPILOT_VERSION = 148

@@ -17,8 +17,8 @@ ODOMETRY                 331   :class:`~foldquad_core.messages.StateEstimate`; p
                                ``child_frame_id``, so the NED velocity is rotated here)
 ACTUATOR_OUTPUT_STATUS   375   :class:`~foldquad_core.messages.ActuatorStatus`; ``actuator[0..3]``
                                motor thrusts N, ``[4..7]`` arm angles rad, rest 0.0
-HIL_STATE_QUATERNION     115   :class:`GroundTruth`, flat-earth lat/lon/alt about a
-                               :class:`GeodeticHome`
+HIL_STATE_QUATERNION     115   :class:`GroundTruth`, lat/lon/alt about a
+                               :class:`~foldquad_core.geo.HomePosition` (foldquad_core.geo)
 HEARTBEAT                0     :func:`encode_heartbeat`
 =======================  ====  ==========================================================
 
@@ -36,6 +36,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad_core.config import Section
+from foldquad_core.constants import STANDARD_GRAVITY_M_S2
+from foldquad_core.geo import MAX_HOME_LATITUDE_DEG, HomePosition, global_to_ned, ned_to_global
 from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
                                ImuSample, StateEstimate)
 
@@ -62,15 +64,6 @@ N_USED_CHANNELS = 8
 #: ACTUATOR_OUTPUT_STATUS.active: outputs 0..7 (four motors, four servos) are in use.
 ACTUATOR_STATUS_ACTIVE_MASK = 0xFF
 
-#: WGS-84 semi-major axis, m, and first eccentricity squared: the flat-earth mapping
-#: below uses the same radii of curvature as foldquad_core/geo.py (mission items), so
-#: ground truth and waypoints agree to rounding.
-WGS84_SEMI_MAJOR_AXIS_M = 6_378_137.0
-WGS84_ECCENTRICITY_SQ = (1.0 / 298.257223563) * (2.0 - 1.0 / 298.257223563)
-#: Largest |home latitude|, deg: cos(lat) → 0 makes the east scale degenerate.
-MAX_HOME_LATITUDE_DEG = 85.0
-#: Standard gravity for the milli-g fields of HIL_STATE_QUATERNION, m/s².
-STANDARD_GRAVITY_M_S2 = 9.80665
 
 _INT16_MIN, _INT16_MAX = -32768, 32767
 _UINT16_MAX = 65535
@@ -140,38 +133,13 @@ class HilLinkScaling:
         return cls((torque[0], torque[1], torque[2]), thrust, math.radians(lo), math.radians(hi))
 
 
-@dataclass(frozen=True)
-class GeodeticHome:
-    """Geodetic origin of the local NED frame for HIL_STATE_QUATERNION.
-
-    Attributes
-    ----------
-    lat_deg, lon_deg : float
-        WGS-84 latitude / longitude of the NED origin, degrees.
-    alt_m : float
-        Altitude (AMSL) of the NED origin, m (up).
-    """
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-    def __post_init__(self) -> None:
-        if not (math.isfinite(self.lat_deg) and abs(self.lat_deg) <= MAX_HOME_LATITUDE_DEG):
-            # the flat-earth east scale 1/cos(lat) is meaningless near the poles
-            raise ValueError(f"lat_deg must be within ±{MAX_HOME_LATITUDE_DEG}, got {self.lat_deg!r}")
-        if not (math.isfinite(self.lon_deg) and -180.0 <= self.lon_deg <= 180.0):
-            raise ValueError(f"lon_deg must be within ±180, got {self.lon_deg!r}")
-        if not math.isfinite(self.alt_m):
-            raise ValueError(f"alt_m must be finite, got {self.alt_m!r}")
-
-    @classmethod
-    def from_section(cls, section: Section) -> "GeodeticHome":
-        """Read ``lat_deg``, ``lon_deg``, ``alt_m`` (ConfigError on bad values)."""
-        section.check_known(("lat_deg", "lon_deg", "alt_m"))
-        return cls(section.float("lat_deg", min=-MAX_HOME_LATITUDE_DEG, max=MAX_HOME_LATITUDE_DEG),
-                   section.float("lon_deg", min=-180.0, max=180.0),
-                   section.float("alt_m", min=-1000.0, max=100_000.0))
+def home_from_section(section: Section) -> HomePosition:
+    """The NED origin of HIL_STATE_QUATERNION from a ``home`` section (``lat_deg``, ``lon_deg``,
+    ``alt_m`` AMSL): a :class:`~foldquad_core.geo.HomePosition` (ConfigError on bad values)."""
+    section.check_known(("lat_deg", "lon_deg", "alt_m"))
+    return HomePosition(section.float("lat_deg", min=-MAX_HOME_LATITUDE_DEG, max=MAX_HOME_LATITUDE_DEG),
+                        section.float("lon_deg", min=-180.0, max=180.0),
+                        section.float("alt_m", min=-1000.0, max=100_000.0))
 
 
 @dataclass(frozen=True)
@@ -596,44 +564,7 @@ def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message)
                           arm_angles_rad=np.array(a[4:8]))
 
 
-def home_radii_m(home: GeodeticHome) -> tuple[float, float]:
-    """WGS-84 meridian and prime-vertical radii at the home latitude, plus home altitude, m."""
-    sin_lat = math.sin(math.radians(home.lat_deg))
-    w2 = 1.0 - WGS84_ECCENTRICITY_SQ * sin_lat * sin_lat
-    meridian_m = WGS84_SEMI_MAJOR_AXIS_M * (1.0 - WGS84_ECCENTRICITY_SQ) / (w2 * math.sqrt(w2))
-    prime_vertical_m = WGS84_SEMI_MAJOR_AXIS_M / math.sqrt(w2)
-    return meridian_m + home.alt_m, prime_vertical_m + home.alt_m
-
-
-def _wrap_longitude_deg(lon_deg: float) -> float:
-    return (lon_deg + 180.0) % 360.0 - 180.0
-
-
-def ned_to_geodetic(position_ned_m: Sequence[float], home: GeodeticHome) -> tuple[float, float, float]:
-    """Flat-earth mapping of a local NED position to (lat_deg, lon_deg, alt_m).
-
-    Equirectangular about the home position with the WGS-84 radii of curvature at the
-    home latitude (:func:`home_radii_m`), the same mapping as foldquad_core/geo.py;
-    altitude = home altitude − down. Accurate to ~1 mm at 100 m from home.
-    """
-    n, e, d = float(position_ned_m[0]), float(position_ned_m[1]), float(position_ned_m[2])
-    meridian_m, prime_vertical_m = home_radii_m(home)
-    lat = home.lat_deg + math.degrees(n / meridian_m)
-    lon = _wrap_longitude_deg(
-        home.lon_deg + math.degrees(e / (prime_vertical_m * math.cos(math.radians(home.lat_deg)))))
-    return lat, lon, home.alt_m - d
-
-
-def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, home: GeodeticHome) -> tuple[float, float, float]:
-    """Inverse of :func:`ned_to_geodetic`, m."""
-    meridian_m, prime_vertical_m = home_radii_m(home)
-    n = math.radians(lat_deg - home.lat_deg) * meridian_m
-    e = (math.radians(_wrap_longitude_deg(lon_deg - home.lon_deg)) * prime_vertical_m
-         * math.cos(math.radians(home.lat_deg)))
-    return n, e, home.alt_m - alt_m
-
-
-def encode_ground_truth(gt: GroundTruth, home: GeodeticHome) -> mavlink2.MAVLink_hil_state_quaternion_message:
+def encode_ground_truth(gt: GroundTruth, home: HomePosition) -> mavlink2.MAVLink_hil_state_quaternion_message:
     """GroundTruth → HIL_STATE_QUATERNION (115).
 
     Units of the message: lat/lon degE7, alt mm (AMSL, up), vx/vy/vz cm/s NED (as PX4's
@@ -660,13 +591,13 @@ def ground_truth_message(time_us: int, position_ned_m: tuple[float, float, float
                          velocity_ned_m_s: tuple[float, float, float],
                          quaternion_wxyz: tuple[float, float, float, float],
                          rates_frd_rad_s: tuple[float, float, float],
-                         specific_force_frd_m_s2: tuple[float, float, float], home: GeodeticHome,
+                         specific_force_frd_m_s2: tuple[float, float, float], home: HomePosition,
                          ) -> mavlink2.MAVLink_hil_state_quaternion_message:
     """:func:`encode_ground_truth` from plain floats (same message, same errors)."""
     pos, vel, rates, force = position_ned_m, velocity_ned_m_s, rates_frd_rad_s, specific_force_frd_m_s2
     _require_finite("GroundTruth", pos + vel + rates + force)
     q = _unit_quaternion(quaternion_wxyz)
-    lat, lon, alt = ned_to_geodetic(pos, home)
+    lat, lon, alt = ned_to_global(pos[0], pos[1], pos[2], home)
     speed_cm_s = _clip_int(100.0 * math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2), 0, _UINT16_MAX)
     mg = 1000.0 / STANDARD_GRAVITY_M_S2
     return mavlink2.MAVLink_hil_state_quaternion_message(
@@ -682,7 +613,7 @@ def ground_truth_message(time_us: int, position_ned_m: tuple[float, float, float
         _clip_int(force[2] * mg, _INT16_MIN, _INT16_MAX))
 
 
-def decode_ground_truth(msg: mavlink2.MAVLink_hil_state_quaternion_message, home: GeodeticHome) -> GroundTruth:
+def decode_ground_truth(msg: mavlink2.MAVLink_hil_state_quaternion_message, home: HomePosition) -> GroundTruth:
     """HIL_STATE_QUATERNION → GroundTruth (SI units, NED/FRD).
 
     Resolution of the wire format: ≈1.1 cm in latitude (1e-7°), 1 mm in altitude,
@@ -699,7 +630,7 @@ def decode_ground_truth(msg: mavlink2.MAVLink_hil_state_quaternion_message, home
         q = _unit_quaternion(msg.attitude_quaternion)
     except ValueError as exc:
         raise HilDecodeError(f"HIL_STATE_QUATERNION {exc}") from None
-    pos = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, home)
+    pos = global_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3, home)
     g = STANDARD_GRAVITY_M_S2 / 1000.0
     return GroundTruth(
         time_us=int(msg.time_usec),

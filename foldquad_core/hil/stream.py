@@ -617,11 +617,12 @@ def benchmark(ticks: int = 3000, spin_s: float = 0.0) -> dict[str, float]:
     """
     import numpy as np
 
+    from foldquad_core.geo import HomePosition
     from foldquad_core.hil import codec as hc
     from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 
     scaling = hc.HilLinkScaling((0.5, 0.5, 0.25), 24.0)
-    home = hc.GeodeticHome(47.397742, 8.545594, 488.0)
+    home = HomePosition(47.397742, 8.545594, 488.0)
     noise = hc.EstimateNoiseStd((0.01,) * 3, (0.001,) * 3, (0.01,) * 3, (0.001,) * 3)
     imu = ImuSample(0, np.array([0.0, 0.0, -9.8]), np.array([0.01, 0.02, 0.03]), 1013.25, 2.0)
     est = StateEstimate(0, np.array([0.1, 0.2, -2.0]), np.array([0.1, 0.0, 0.0]),
