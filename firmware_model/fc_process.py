@@ -47,6 +47,7 @@ from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
+from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
@@ -78,7 +79,7 @@ class FcProcess:
 
     def __init__(self, controller: FlightController, driver: ScenarioDriver, scaling: hc.HilLinkScaling,
                  *, realtime: bool = False, report_compute: bool = False, expected_ticks: int = 0,
-                 tick_us: int = 10_000, gcs=None) -> None:
+                 tick_us: int = 10_000, gcs=None, control_every: int = 1) -> None:
         self.ctrl = controller
         self.driver = driver
         self.gcs = gcs
@@ -86,6 +87,9 @@ class FcProcess:
         self.realtime = realtime
         self.report_compute = report_compute
         self.tick_us = tick_us
+        # a target's slower loop: compute on every Nth HIL tick, answer the others with the held command
+        self.control_every = control_every
+        self._held: ActuatorCommand | None = None
         self.rows: list[tuple] = []
         self.models: list[str] = []
         self._model_index: dict[str, int] = {}
@@ -94,7 +98,7 @@ class FcProcess:
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
-                         "skipped_sensor_msgs": 0}
+                         "skipped_sensor_msgs": 0, "held_ticks": 0}
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
@@ -104,6 +108,8 @@ class FcProcess:
         ctrl = self.ctrl
         t0 = time.perf_counter()
         t_s = t_us * 1e-6
+        if self.control_every > 1 and self._held is not None and (t_us // self.tick_us) % self.control_every:
+            return self._hold(t_us, t_batch)
         observe = getattr(self.driver, "observe", None)   # the Commander needs the inputs; ScenarioDriver not
         if observe is not None:
             observe(self.estimate, self.actuators)
@@ -141,6 +147,26 @@ class FcProcess:
             out.append(mav.MAVLink_named_value_float_message(
                 (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (t1 - t_batch) * 1e6))
         cmd = ActuatorCommand(t_us, cmd.torque_nm, cmd.thrust_n, cmd.arm_angle_targets_rad, cmd.armed)
+        if est is not None and act is not None:
+            self._held = cmd
+        out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
+        return out
+
+    def _hold(self, t_us: int, t_batch: float) -> list:
+        """A tick between two control steps of a slower loop: the held command, re-stamped."""
+        h = self._held
+        self.counters["ticks"] += 1
+        self.counters["held_ticks"] += 1
+        self.last_t_us = t_us
+        out = []
+        if self.report_compute:
+            out.append(mav.MAVLink_named_value_float_message(
+                (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (time.perf_counter() - t_batch) * 1e6))
+        cmd = ActuatorCommand(t_us, h.torque_nm, h.thrust_n, h.arm_angle_targets_rad, h.armed)
+        if self.rows:
+            # the log says what was commanded at this tick: the held command, no solve, no compute time
+            prev = self.rows[-1]
+            self.rows.append((t_us, *prev[1:14], math.nan, math.nan, math.nan, prev[17]))
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
@@ -205,6 +231,7 @@ class FcProcess:
         t_end = 0.0 if self.last_t_us is None else (self.last_t_us + self.tick_us) * 1e-6
         segments = self.driver.finish(t_end)
         cu = np.array([r[16] for r in self.rows]) if self.rows else np.zeros(0)
+        cu = cu[np.isfinite(cu)]   # held ticks of a slower loop computed nothing
         return {
             "ticks": self.counters["ticks"],
             "end_of_run_seen": self.end_seen,
@@ -247,7 +274,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
     p.add_argument("--out", default=".", help="folder for fc_log.npz and fc_summary.json")
     p.add_argument("--duration-s", type=float, help="override the scenario duration (log size only)")
+    p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml): the controller "
+                                    "runs at its loop_rate_hz; give the SITL the same --target for its delays")
+    p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
     return p
+
+
+def _tuning_for_loop(tuning: ControllerTuning, loop_rate_hz: int) -> ControllerTuning:
+    """The attitude MPC rebuilt for a slower loop: its step is 1/loop rate (horizons and per-step
+    limits as tuned)."""
+    return dataclasses.replace(tuning, attitude=dataclasses.replace(tuning.attitude,
+                                                                   sample_time_s=1.0 / loop_rate_hz))
 
 
 def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
@@ -273,6 +310,15 @@ def main(argv: list[str] | None = None) -> int:
         airframe = load_airframe()
         gcs = None
         tuning = ControllerTuning.load(model_mode=args.mode)
+        control_every, loop_rate = 1, link.hil_rate_hz
+        if args.target is not None:
+            target = select_target(args.target, args.targets_file)
+            control_every = check_loop_rate(target, link.hil_rate_hz, args.targets_file)
+            loop_rate = target.loop_rate_hz
+            if control_every > 1:
+                tuning = _tuning_for_loop(tuning, loop_rate)
+            if target.compute_time_scale > 0:
+                args.report_compute = True   # the SITL delays each command by the scaled compute time
         if args.scenario is not None:
             scenario = load_scenario(args.scenario, airframe.formation_names)
             if scenario.airframe != "foldquad":
@@ -280,12 +326,12 @@ def main(argv: list[str] | None = None) -> int:
             if args.duration_s is not None:
                 scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, link.hil_rate_hz, scenario.initial_formation)
+            ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation)
             driver = ScenarioDriver(scenario, ctrl)
             expected_ticks = int(scenario.duration_s * link.hil_rate_hz)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, link.hil_rate_hz, airframe.formation_names[0])
+            ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0])
             driver, gcs = _ground_station(ctrl, airframe, args)
             expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
     except (ConfigError, UnknownFormationError, ValueError) as exc:
@@ -295,7 +341,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foldquad-fc: {exc}", file=sys.stderr)
         return EXIT_USAGE
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
-                   expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs)
+                   expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
     if gcs is not None:
         ports = gcs.local_ports
         print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1)", file=sys.stderr,

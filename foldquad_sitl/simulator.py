@@ -422,7 +422,11 @@ class Simulator:
         noise stream and the values are those of ``foldquad sim`` (which calls
         :meth:`estimate`, i.e. this).
         """
-        t_us, p, v, q, w = self.truth_tuple()
+        return self.add_estimate_noise(self.truth_tuple())
+
+    def add_estimate_noise(self, truth: tuple) -> tuple:
+        """One noise draw added to a :meth:`truth_tuple` (the current one, or a delayed one)."""
+        t_us, p, v, q, w = truth
         n = self.config.estimate_noise
         if n.position_m == n.velocity_m_s == n.attitude_rad == n.rate_rad_s == 0.0:
             return t_us, p, v, q, w

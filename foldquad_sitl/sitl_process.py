@@ -13,7 +13,10 @@ Modes (docs/mavlink.md, "Lockstep and real time"):
   ``silence_warning_s`` without a reply, then it keeps waiting. ``--speed`` paces it
   (1 = real time, N, ``max``). Hardware-like timing: ``--slowdown F`` makes each command
   take effect ``F ×`` the controller's reported compute time after t_k (the physics steps
-  inside that delay keep the previous command); ``--latency-ms`` a fixed delay instead.
+  inside that delay keep the previous command); ``--latency-ms`` ± ``--actuator-jitter-ms`` adds a
+  controller-to-actuator latency, ``--sensor-latency-ms`` ± ``--sensor-jitter-ms`` sends the
+  controller the plant's state of that long ago, ``--target NAME`` takes them from a profile of
+  ``configs/targets.yaml`` (``foldquad_sitl.hil_latency``).
 * **real time** (``--realtime``): physics paced to the wall clock; at each tick the
   latest command that has arrived is applied. Tick jitter and late/missing replies are
   reported.
@@ -51,7 +54,9 @@ from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_sc
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import Scenario, load_scenario
 from foldquad_core.faults import FaultRefused, make_fault
+from foldquad_core.targets import TARGETS_FILE, LatencySpec, select_target
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
+from foldquad_sitl.hil_latency import ActuatorDelay, SensorDelayLine
 from foldquad_sitl.hil_sensors import HilSensorModel, MagnetometerConfig, MagnetometerModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
@@ -185,7 +190,16 @@ class SitlServer:
     slowdown : float or None
         Compute-time multiplier for the actuator delay (lockstep).
     latency_ms : float or None
-        Fixed actuator delay (lockstep); exclusive with ``slowdown``.
+        Controller → actuator latency, mean (lockstep), ms; added to the compute-time delay.
+    actuator_jitter_ms : float
+        ± uniform spread of that latency, ms (≤ ``latency_ms``).
+    compute_jitter_ms : float
+        With ``slowdown``: + U(0, this) ms of compute time per command.
+    sensor_latency : LatencySpec
+        Sensor → controller latency (lockstep): the estimate and actuator feedback sent at
+        a tick are the plant's ``mean ± jitter`` earlier (:mod:`foldquad_sitl.hil_latency`).
+    target : str or None
+        Name of the target profile these came from (for the summary).
     log : callable
         Where progress and warnings go (default: stderr, captured in ``sitl.log``).
     """
@@ -193,9 +207,11 @@ class SitlServer:
     def __init__(self, link: LinkConfig, config: SitlConfig, scenario: Scenario, airframe: Airframe,
                  seed: int, *, realtime: bool = False, speed_factor: float = math.inf,
                  slowdown: float | None = None, latency_ms: float | None = None,
+                 actuator_jitter_ms: float = 0.0, compute_jitter_ms: float = 0.0,
+                 sensor_latency: LatencySpec = LatencySpec(), target: str | None = None,
                  log=None) -> None:
-        if slowdown is not None and latency_ms is not None:
-            raise ValueError("--slowdown and --latency-ms are exclusive")
+        if realtime and (slowdown is not None or latency_ms is not None or sensor_latency.active):
+            raise ValueError("--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         self.link = link
         self.config = config
         self.scenario = scenario
@@ -204,6 +220,13 @@ class SitlServer:
         self.speed_factor = speed_factor
         self.slowdown = slowdown
         self.latency_us = None if latency_ms is None else latency_ms * 1000.0
+        self.target = target
+        # own streams: the estimate noise (default_rng(seed)) stays the stream of foldquad sim
+        self.actuator_delay = ActuatorDelay(LatencySpec(latency_ms or 0.0, actuator_jitter_ms),
+                                            np.random.default_rng([seed, 5]),
+                                            compute_time_scale=slowdown or 0.0, compute_jitter_ms=compute_jitter_ms)
+        self.sensor_delay = (SensorDelayLine(sensor_latency, np.random.default_rng([seed, 4]))
+                             if sensor_latency.active else None)
         self.log = log or (lambda text: print(f"foldquad-sitl: {text}", file=sys.stderr, flush=True))
         self.sim = Simulator(airframe, SimulatorConfig(
             physics_rate_hz=config.physics_rate_hz, control_rate_hz=link.hil_rate_hz,
@@ -225,6 +248,9 @@ class SitlServer:
         self.compute_us = np.full(self.n_ticks, np.nan)
         self.command = hc.initial_command(self.sim.arm_angles_rad)
         self.sim.apply(self.command)
+        if self.sensor_delay is not None:
+            self._record_sample()
+        self.actuator_delays_us: list[float] = []
         self._pending: list[tuple[int, ActuatorCommand]] = []
         self._last_compute_us: float | None = None
         self._reply: hc.DecodedActuators | None = None
@@ -251,15 +277,22 @@ class SitlServer:
         sim = self.sim
         if self.faults.schedule:
             self.faults.due(k * self.tick_us * 1e-6)
-        t_us, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
+        t_us = sim.time_us
+        if self.sensor_delay is None:
+            _, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
+            motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
+            sample_us = t_us
+        else:
+            # the controller's view is the plant's sample of sensor latency ago (same noise draw count)
+            sample_us, (truth, motors, arms) = self.sensor_delay.sample_at(t_us)
+            _, ep, ev, eq, ew = sim.add_estimate_noise(truth)
         _, tp, tv, tq, tw = sim.truth_tuple()
         _, acc, gyro, p_hpa, alt = sim.imu_tuple()
-        motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
-        msgs.append(hc.odometry_message(t_us, ep, ev, eq, ew, *self._odometry_covariances))
-        msgs.append(hc.actuator_status_message(t_us, motors, arms))
+        msgs.append(hc.odometry_message(sample_us, ep, ev, eq, ew, *self._odometry_covariances))
+        msgs.append(hc.actuator_status_message(sample_us, motors, arms))
         if k % self.gt_every == 0:
             msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
         m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
@@ -276,8 +309,14 @@ class SitlServer:
         # one row assignment instead of nine slice assignments
         self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
                               *quaternion_to_euler(*eq))
-        self.data[k, 23:31] = (*motors, *arms)
+        self.data[k, 23:31] = (*sim.motor_thrust_n, *sim.arm_angles_rad)
         return msgs
+
+    def _record_sample(self) -> None:
+        """The plant's sample after a physics step, for the sensor delay line."""
+        sim = self.sim
+        self.sensor_delay.record(sim.time_us, (sim.truth_tuple(), tuple(sim.motor_thrust_n),
+                                               tuple(sim.arm_angles_rad)))
 
     def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:
         row = self.data[k]
@@ -355,15 +394,15 @@ class SitlServer:
     # -- physics with the (possibly delayed) command ----------------------------------
     def _schedule(self, t_us: int, cmd: ActuatorCommand, compute_us: float | None) -> None:
         delay_us = 0.0
-        if self.slowdown is not None:
-            if compute_us is None:
-                self.counters["missing_compute_reports"] += 1
-            else:
-                delay_us = compute_us * self.slowdown
-        elif self.latency_us is not None:
-            delay_us = self.latency_us
-        if compute_us is not None and compute_us * (self.slowdown or 1.0) > self.tick_us:
-            self.counters["deadline_misses"] += 1
+        if self.slowdown is not None and compute_us is None:
+            self.counters["missing_compute_reports"] += 1
+        if self.actuator_delay.active:
+            delay_us, emulated_us = self.actuator_delay.delay_us(compute_us)
+            self.actuator_delays_us.append(delay_us)
+        if compute_us is not None:
+            emulated = emulated_us if self.slowdown else compute_us
+            if emulated > self.tick_us:
+                self.counters["deadline_misses"] += 1
         if delay_us <= 0.0:
             self._pending.clear()
             self.command = cmd
@@ -377,7 +416,7 @@ class SitlServer:
     def _advance(self) -> None:
         t0 = time.perf_counter()
         sim = self.sim
-        if not self._pending:
+        if not self._pending and self.sensor_delay is None:
             sim.advance(self.steps)
         else:
             for _ in range(self.steps):
@@ -385,6 +424,8 @@ class SitlServer:
                     self.command = self._pending.pop(0)[1]
                     sim.apply(self.command)
                 sim.step()
+                if self.sensor_delay is not None:
+                    self._record_sample()
         self.profile_s["physics"] += time.perf_counter() - t0
 
     def _send(self, msgs: list) -> None:
@@ -539,6 +580,7 @@ class SitlServer:
             "speed_factor": None if not math.isfinite(self.speed_factor) else self.speed_factor,
             "slowdown": self.slowdown,
             "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
+            "hil_latency": self._latency_summary(),
             "lockstep_start_tick": self.lockstep_start_tick,
             "wall_time_s": round(self.wall_time_s, 4),
             "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
@@ -552,6 +594,25 @@ class SitlServer:
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
         }
+
+    def _latency_summary(self) -> dict:
+        """The HIL-link delays asked for and those that happened (ms)."""
+        ad, sd = self.actuator_delay, self.sensor_delay
+
+        def stats(v: list[float]) -> dict | None:
+            if not v:
+                return None
+            a = np.asarray(v, dtype=float) * 1e-3
+            return {"mean_ms": round(float(a.mean()), 4), "min_ms": round(float(a.min()), 4),
+                    "max_ms": round(float(a.max()), 4)}
+
+        return {"target": self.target,
+                "sensor_latency_ms": None if sd is None else sd.spec.mean_ms,
+                "sensor_jitter_ms": None if sd is None else sd.spec.jitter_ms,
+                "actuator_latency_ms": ad.latency.mean_ms, "actuator_jitter_ms": ad.latency.jitter_ms,
+                "compute_time_scale": ad.compute_time_scale, "compute_jitter_ms": ad.compute_jitter_us / 1000.0,
+                "sensor_age": None if sd is None else stats(sd.delays_us),
+                "actuator_delay": stats(self.actuator_delays_us)}
 
     def write(self, out_dir: Path) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -570,10 +631,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     p.add_argument("--out", default=".", help="folder for sitl_log.npz and sitl_summary.json")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--slowdown", type=float, help="actuator delay = controller compute time x F (lockstep)")
-    g.add_argument("--latency-ms", type=float, help="fixed actuator delay (lockstep)")
+    add_timing_arguments(p)
     return p
+
+
+def add_timing_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the HIL timing emulation (lockstep; also those of ``foldquad run``)."""
+    p.add_argument("--target", help="flight-computer target profile in the targets file (configs/targets.yaml)")
+    p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
+    p.add_argument("--slowdown", type=float, help="actuator delay += controller compute time x F (lockstep)")
+    p.add_argument("--compute-jitter-ms", type=float, help="with a compute-time scale: + U(0, this) ms per command")
+    p.add_argument("--latency-ms", type=float, help="controller-to-actuator latency, mean, ms (lockstep)")
+    p.add_argument("--actuator-jitter-ms", type=float, help="± uniform spread of --latency-ms, ms")
+    p.add_argument("--sensor-latency-ms", type=float, help="sensor-to-controller latency, mean, ms (lockstep)")
+    p.add_argument("--sensor-jitter-ms", type=float, help="± uniform spread of --sensor-latency-ms, ms")
+
+
+def timing_from_args(args: argparse.Namespace):
+    """:class:`~foldquad_core.targets.HilTiming` from the options (ConfigError / ValueError naming one)."""
+    from foldquad_core.targets import resolve_hil_timing
+
+    for name in ("slowdown", "latency_ms", "compute_jitter_ms", "actuator_jitter_ms", "sensor_latency_ms",
+                 "sensor_jitter_ms"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
+    return resolve_hil_timing(args.target, args.targets_file, slowdown=args.slowdown,
+                              compute_jitter_ms=args.compute_jitter_ms, sensor_latency_ms=args.sensor_latency_ms,
+                              sensor_jitter_ms=args.sensor_jitter_ms, actuator_latency_ms=args.latency_ms,
+                              actuator_jitter_ms=args.actuator_jitter_ms)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -591,15 +677,16 @@ def main(argv: list[str] | None = None) -> int:
             scenario = replace(scenario, duration_s=args.duration_s)
         check_scaling_against(link, airframe.max_total_thrust_n, link.scaling.torque_max_nm)
         speed = config.speed_factor if args.speed is None else parse_speed(args.speed)
-        for name in ("slowdown", "latency_ms"):
-            v = getattr(args, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
-        if args.realtime and (args.slowdown is not None or args.latency_ms is not None):
-            raise ValueError("--slowdown/--latency-ms apply to lockstep only")
+        timing = timing_from_args(args)
+        if args.realtime and timing.active:
+            raise ValueError("--target/--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         seed = scenario.seed if args.seed is None else args.seed
+        act = timing.actuator_latency
         server_cfg = SitlServer(link, config, scenario, airframe, seed, realtime=args.realtime,
-                                speed_factor=speed, slowdown=args.slowdown, latency_ms=args.latency_ms)
+                                speed_factor=speed, slowdown=timing.slowdown,
+                                latency_ms=act.mean_ms if act.active else None, actuator_jitter_ms=act.jitter_ms,
+                                compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
+                                target=timing.target)
         server = listen(link.bind_address, hil_port(args.instance))
     except (ConfigError, UnknownFormationError, ValueError) as exc:
         print(f"foldquad-sitl: {exc}", file=sys.stderr)

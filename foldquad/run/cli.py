@@ -9,6 +9,22 @@ from pathlib import Path
 
 from foldquad_core.hil.exit_codes import EXIT_USAGE
 from foldquad.run.orchestrator import run_mavlink
+from foldquad_core.targets import TARGETS_FILE, HilTiming, resolve_hil_timing
+
+
+def timing_from_args(args: argparse.Namespace) -> HilTiming:
+    """The run's timing emulation from its options (ValueError / ConfigError naming the option or key)."""
+    import math
+
+    for name in ("slowdown", "latency_ms", "compute_jitter_ms", "actuator_jitter_ms", "sensor_latency_ms",
+                 "sensor_jitter_ms"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
+    return resolve_hil_timing(args.target, args.targets_file, slowdown=args.slowdown,
+                              compute_jitter_ms=args.compute_jitter_ms, sensor_latency_ms=args.sensor_latency_ms,
+                              sensor_jitter_ms=args.sensor_jitter_ms, actuator_latency_ms=args.latency_ms,
+                              actuator_jitter_ms=args.actuator_jitter_ms)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -18,14 +34,17 @@ def run_command(args: argparse.Namespace) -> int:
     from foldquad_core.airframe import load_airframe
     from foldquad.sim.cli import print_summary
 
-    if args.slowdown is not None and args.latency_ms is not None:
-        print("foldquad run: --slowdown and --latency-ms are exclusive", file=sys.stderr)
+    try:
+        timing = timing_from_args(args)
+    except ValueError as exc:   # ConfigError included: one line naming the file/key or the option
+        print(f"foldquad run: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    if args.realtime and (args.slowdown is not None or args.latency_ms is not None):
-        print("foldquad run: --slowdown/--latency-ms apply to lockstep only", file=sys.stderr)
+    if args.realtime and timing.active:
+        print("foldquad run: --target/--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only",
+              file=sys.stderr)
         return EXIT_USAGE
-    res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, slowdown=args.slowdown,
-                      latency_ms=args.latency_ms, duration_s=args.duration_s, speed=args.speed,
+    res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, timing=timing,
+                      targets_file=args.targets_file, duration_s=args.duration_s, speed=args.speed,
                       model_mode=args.mode)
     if not res.ok:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
@@ -69,8 +88,15 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", help="output folder (default runs/run-<scenario>)")
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     p.add_argument("--realtime", action="store_true", help="real time instead of lockstep")
-    p.add_argument("--slowdown", type=float, help="actuator delay = controller compute time x F (lockstep)")
-    p.add_argument("--latency-ms", type=float, help="fixed actuator delay, ms (lockstep)")
+    p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml), passed to both "
+                                    "processes (lockstep)")
+    p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
+    p.add_argument("--slowdown", type=float, help="actuator delay += controller compute time x F (lockstep)")
+    p.add_argument("--compute-jitter-ms", type=float, help="with a compute-time scale: + U(0, this) ms per command")
+    p.add_argument("--latency-ms", type=float, help="controller-to-actuator latency, mean, ms (lockstep)")
+    p.add_argument("--actuator-jitter-ms", type=float, help="± uniform spread of --latency-ms, ms")
+    p.add_argument("--sensor-latency-ms", type=float, help="sensor-to-controller latency, mean, ms (lockstep)")
+    p.add_argument("--sensor-jitter-ms", type=float, help="± uniform spread of --sensor-latency-ms, ms")
     p.add_argument("--speed", default="max", help="lockstep speed factor: 1, N or max (default max)")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
     p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")

@@ -113,6 +113,7 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         "tick_jitter_p99_us": sitl_sum["tick_jitter_p99_us"],
         "late_actuator_msgs": int(late),
         "slowdown": slowdown,
+        "hil_latency": sitl_sum.get("hil_latency"),
     }
     summary["link"] = {"sitl_counters": c, "sitl_stream": sitl_sum["link"], "fc_counters": fc_sum["counters"],
                        "lockstep_start_tick": sitl_sum["lockstep_start_tick"]}

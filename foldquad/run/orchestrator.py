@@ -35,6 +35,7 @@ from pathlib import Path
 
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, load_link_config
+from foldquad_core.targets import TARGETS_FILE, HilTiming, resolve_hil_timing
 from foldquad.run.ground_station import GroundStationOutcome, api_url, ground_station_step, resolve_mission_file
 from foldquad.run.log_merge import merge_run
 
@@ -78,9 +79,25 @@ def child_argv(name: str, args: list[str]) -> list[str]:
     return [sys.executable, "-m", module, *args]
 
 
+def timing_arguments(timing: HilTiming, targets_file: str | Path = TARGETS_FILE) -> list[str]:
+    """``foldquad-sitl`` options that reproduce ``timing`` exactly (the target plus every resolved value)."""
+    out: list[str] = []
+    if timing.target is not None:
+        out += ["--target", timing.target, "--targets-file", str(targets_file)]
+    if timing.slowdown is not None:
+        out += ["--slowdown", repr(float(timing.slowdown)), "--compute-jitter-ms", repr(timing.compute_jitter_ms)]
+    a, s = timing.actuator_latency, timing.sensor_latency
+    if a.active:
+        out += ["--latency-ms", repr(a.mean_ms), "--actuator-jitter-ms", repr(a.jitter_ms)]
+    if s.active:
+        out += ["--sensor-latency-ms", repr(s.mean_ms), "--sensor-jitter-ms", repr(s.jitter_ms)]
+    return out
+
+
 def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None = None, *,
                 seed: int | None = None, realtime: bool = False, slowdown: float | None = None,
-                latency_ms: float | None = None, duration_s: float | None = None, speed: str = "max",
+                latency_ms: float | None = None, timing: HilTiming | None = None,
+                targets_file: str | Path = TARGETS_FILE, duration_s: float | None = None, speed: str = "max",
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
                 timeout_s: float | None = None, on_started=None) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
@@ -95,7 +112,12 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     realtime : bool
         Real-time mode instead of lockstep.
     slowdown, latency_ms : float, optional
-        Hardware-like actuator delay in lockstep (exclusive).
+        Hardware-like actuator delay in lockstep (compute time × slowdown + latency).
+    timing : HilTiming, optional
+        The whole timing emulation (target, latencies, jitters); its slowdown and actuator
+        latency replace ``slowdown`` / ``latency_ms``.
+    targets_file : path
+        Where ``timing.target`` is defined (passed to both processes).
     duration_s : float, optional
         Override the scenario duration (tests).
     speed : str
@@ -142,11 +164,14 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         fc_args.append("--realtime")
     else:
         sitl_args += ["--speed", str(speed)]
+    if timing is None:
+        timing = resolve_hil_timing(slowdown=slowdown, actuator_latency_ms=latency_ms)
+    slowdown = timing.slowdown
+    sitl_args += timing_arguments(timing, targets_file)
+    if timing.target is not None:
+        fc_args += ["--target", timing.target, "--targets-file", str(targets_file)]
     if slowdown is not None:
-        sitl_args += ["--slowdown", repr(float(slowdown))]
         fc_args.append("--report-compute")
-    if latency_ms is not None:
-        sitl_args += ["--latency-ms", repr(float(latency_ms))]
     if model_mode is not None:
         fc_args += ["--mode", model_mode]
     if timeout_s is None:
