@@ -117,6 +117,21 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.plant import run_bench
     elif args.what == "mpc":
         from foldquad.bench.mpc import run_bench
+    elif args.what == "latency":
+        from foldquad.bench.latency import run_bench as run_latency
+        try:
+            lat = tuple(float(x) for x in args.latencies_ms.split(","))
+        except ValueError:
+            print(f"foldquad bench latency: --latencies-ms {args.latencies_ms!r}: expected numbers separated by "
+                  f"commas", file=sys.stderr)
+            return EXIT_USAGE
+        if not all(0.0 <= x <= 1000.0 for x in lat) or not 0.0 <= args.jitter_fraction <= 1.0:
+            print("foldquad bench latency: latencies must be in [0, 1000] ms and --jitter-fraction in [0, 1]",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        run_latency(json_output=args.json, latencies_ms=lat, buses=tuple(args.buses.split(",")),
+                    scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction)
+        return EXIT_OK
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
@@ -178,8 +193,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_plot)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency"))
     p.add_argument("--json", action="store_true")
+    p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
+    p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
+                                                                   "actuator,sensor"), help="latency: which buses")
+    p.add_argument("--scenarios", default="hover,square", help="latency: scenarios (comma-separated)")
+    p.add_argument("--jitter-fraction", type=float, default=0.0, help="latency: jitter = this x latency")
     p.set_defaults(func=_bench)
     return parser
 

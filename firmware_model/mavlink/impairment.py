@@ -228,7 +228,7 @@ class LinkImpairment:
         self.rng = rng
         self._bps = spec.bytes_per_s
         self._tx_free_at = -math.inf      # the serialiser is idle from this time on
-        self._heap: list[tuple[float, int, int, bytes, float]] = []   # (due, order, push seq, data, pushed at)
+        self._heap: list[tuple[float, int, int, bytes, float, object]] = []   # (due, order, seq, data, pushed, meta)
         self._order = 0
         self._seq = 0
         self._max_delivered_seq = -1
@@ -254,8 +254,12 @@ class LinkImpairment:
         s = self.spec
         return (s.latency_ms + s.jitter_ms * (2.0 * u - 1.0)) * 1e-3
 
-    def push(self, data: bytes, now_s: float) -> None:
-        """Offer one datagram at time ``now_s`` (s)."""
+    def push(self, data: bytes, now_s: float, meta: object = None) -> bool:
+        """Offer one datagram at time ``now_s`` (s); ``meta`` travels with it (e.g. the address).
+
+        Returns False if the transmit queue dropped it (the sender may count it), else True
+        (it may still be lost on the way).
+        """
         c = self.counters
         spec = self.spec
         n = len(data)
@@ -268,29 +272,34 @@ class LinkImpairment:
         if self._bps is not None:
             if self.backlog_bytes(now_s) + n > spec.queue_bytes:
                 c["dropped_queue"] += 1
-                return
+                return False
             start = max(now_s, self._tx_free_at)
             sent_at = start + n / self._bps
             self._tx_free_at = sent_at
         if u_loss < spec.loss:
             c["dropped_loss"] += 1
-            return
+            return True
         delay = 0.0 if u_reorder < spec.reorder else self._delay_s(u_delay)
-        self._schedule(sent_at + delay, seq, data, now_s)
+        self._schedule(sent_at + delay, seq, data, now_s, meta)
         if u_dup < spec.dup:
             c["duplicated"] += 1
-            self._schedule(sent_at + self._delay_s(u_dup_delay), seq, data, now_s)
+            self._schedule(sent_at + self._delay_s(u_dup_delay), seq, data, now_s, meta)
+        return True
 
-    def _schedule(self, due_s: float, seq: int, data: bytes, pushed_s: float) -> None:
-        heapq.heappush(self._heap, (due_s, self._order, seq, data, pushed_s))
+    def _schedule(self, due_s: float, seq: int, data: bytes, pushed_s: float, meta: object) -> None:
+        heapq.heappush(self._heap, (due_s, self._order, seq, data, pushed_s, meta))
         self._order += 1
 
     def pop_due(self, now_s: float) -> list[bytes]:
         """The datagrams that have arrived by ``now_s``, in arrival order."""
-        out: list[bytes] = []
+        return [d for d, _ in self.pop_due_with_meta(now_s)]
+
+    def pop_due_with_meta(self, now_s: float) -> list[tuple[bytes, object]]:
+        """As :meth:`pop_due`, each with the ``meta`` it was pushed with."""
+        out: list[tuple[bytes, object]] = []
         heap, c = self._heap, self.counters
         while heap and heap[0][0] <= now_s:
-            due, _, seq, data, pushed = heapq.heappop(heap)
+            due, _, seq, data, pushed, meta = heapq.heappop(heap)
             if seq < self._max_delivered_seq:
                 c["reordered"] += 1
             self._max_delivered_seq = max(self._max_delivered_seq, seq)
@@ -298,7 +307,7 @@ class LinkImpairment:
                 c["delayed"] += 1
             c["delivered"] += 1
             c["bytes_delivered"] += len(data)
-            out.append(data)
+            out.append((data, meta))
         return out
 
 
