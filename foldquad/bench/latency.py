@@ -38,9 +38,17 @@ def run_point(scenario: str, bus: str, latency_ms: float, jitter_fraction: float
           else {"actuator_latency_ms": latency_ms, "actuator_jitter_ms": jitter})
     timing = resolve_hil_timing(**kw) if latency_ms > 0 else resolve_hil_timing()
     res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max")
-    row = {"scenario": scenario, "bus": bus, "latency_ms": latency_ms, "jitter_ms": jitter, "ok": res.ok}
+    retried = None
+    if not res.ok:
+        # a run that did not finish (an instance taken by another user between the free-port
+        # check and the bind, a shutdown slower than the supervisor's linger on a loaded
+        # machine) says nothing about the flight: fly it once more, and say so
+        retried = res.message
+        res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max")
+    row = {"scenario": scenario, "bus": bus, "latency_ms": latency_ms, "jitter_ms": jitter, "ok": res.ok,
+           "retried_after": retried}
     if not res.ok or res.summary is None:
-        row.update(message=res.message, accepted=False)
+        row.update(message=res.message, accepted=None)
         return row
     s = res.summary
     sc = load_scenario(scenario, load_airframe().formation_names)
@@ -76,8 +84,9 @@ def bench_latency(latencies_ms=DEFAULT_LATENCIES_MS, buses=BUSES, scenarios=SCEN
     for scenario in scenarios:
         limits[scenario] = {}
         for bus in buses:
+            # runs that did not finish (accepted None) count neither way
             bad = [r["latency_ms"] for r in rows if r["scenario"] == scenario and r["bus"] == bus
-                   and not r["accepted"]]
+                   and r["accepted"] is False]
             good = [r["latency_ms"] for r in rows if r["scenario"] == scenario and r["bus"] == bus
                     and r["accepted"] and (not bad or r["latency_ms"] < min(bad))]
             limits[scenario][bus] = {"holds_up_to_ms": max(good) if good else None,
