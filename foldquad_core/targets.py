@@ -17,8 +17,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from types import SimpleNamespace
 
-from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
+from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
+from foldquad_core.tunables import read_section, tunable, validate
 
 #: Default target-profile file.
 TARGETS_FILE = CONFIGS_DIR / "targets.yaml"
@@ -38,17 +40,15 @@ class LatencySpec:
         Half-width of the uniform spread, ms; at most ``mean_ms`` (delays are never negative).
     """
 
-    mean_ms: float = 0.0
-    jitter_ms: float = 0.0
+    mean_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS, description="mean delay")
+    jitter_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                               description="half-width of the uniform spread (<= mean_ms)")
 
     def __post_init__(self) -> None:
-        for name in ("mean_ms", "jitter_ms"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0.0 <= v <= MAX_LATENCY_MS:
-                raise ValueError(f"{name} = {v!r} must be a number in [0, {MAX_LATENCY_MS:g}] ms")
+        validate(self)
         if self.jitter_ms > self.mean_ms:
-            raise ValueError(f"jitter_ms = {self.jitter_ms} must be <= mean_ms = {self.mean_ms} "
-                             f"(delays are mean ± jitter, never negative)")
+            raise ConfigError("<LatencySpec>", "jitter_ms", self.jitter_ms,
+                              f"must be <= mean_ms ({self.mean_ms:g}): delays are mean ± jitter, never negative")
 
     @property
     def active(self) -> bool:
@@ -65,7 +65,7 @@ class LatencySpec:
 
 @dataclass(frozen=True)
 class TargetProfile:
-    """A flight computer to emulate (one entry of ``configs/targets.yaml``).
+    """A flight computer to emulate (one entry of ``configs/targets.yaml``; the keys are the fields).
 
     Attributes
     ----------
@@ -80,33 +80,54 @@ class TargetProfile:
     loop_rate_hz : int
         Control-loop (attitude MPC) rate, Hz; must divide the HIL rate. Below it the
         controller answers the ticks in between with the command it holds.
-    sensor_latency : LatencySpec
+    sensor_latency_ms, sensor_jitter_ms : float
         Sensor → controller: the estimate and actuator feedback of a tick are the plant's
-        ``mean ± jitter`` earlier.
-    actuator_latency : LatencySpec
-        Controller → actuators: added to the compute-time delay of every command.
+        ``mean ± jitter`` earlier (:attr:`sensor_latency`).
+    actuator_latency_ms, actuator_jitter_ms : float
+        Controller → actuators: added to the compute-time delay of every command
+        (:attr:`actuator_latency`).
     """
 
-    name: str
-    description: str = ""
-    compute_time_scale: float = 0.0
-    compute_jitter_ms: float = 0.0
-    loop_rate_hz: int = 100
-    sensor_latency: LatencySpec = LatencySpec()
-    actuator_latency: LatencySpec = LatencySpec()
+    name: str = "none"
+    description: str = tunable("", unit="", description="what this target stands for")
+    compute_time_scale: float = tunable(0.0, unit="", min=0.0, max=1000.0,
+                                        description="command delay = this x the measured compute time (0 = off)")
+    compute_jitter_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                                       description="+ U(0, this) of compute time per command")
+    loop_rate_hz: int = tunable(100, unit="Hz", min=1, max=10_000, description="control-loop rate (divides the HIL rate)")
+    sensor_latency_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                                       description="sensor-to-controller latency, mean")
+    sensor_jitter_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                                      description="sensor-to-controller latency, uniform half-width")
+    actuator_latency_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                                         description="controller-to-actuator latency, mean")
+    actuator_jitter_ms: float = tunable(0.0, unit="ms", min=0.0, max=MAX_LATENCY_MS,
+                                        description="controller-to-actuator latency, uniform half-width")
+
+    def __post_init__(self) -> None:
+        validate(self)
+        why = _profile_rule(self)
+        if why:
+            raise ConfigError(f"<TargetProfile {self.name}>", why[0], getattr(self, why[0]), why[1])
+
+    @property
+    def sensor_latency(self) -> LatencySpec:
+        return LatencySpec(self.sensor_latency_ms, self.sensor_jitter_ms)
+
+    @property
+    def actuator_latency(self) -> LatencySpec:
+        return LatencySpec(self.actuator_latency_ms, self.actuator_jitter_ms)
 
 
-_KEYS = ("description", "compute_time_scale", "compute_jitter_ms", "loop_rate_hz", "sensor_latency_ms",
-         "sensor_jitter_ms", "actuator_latency_ms", "actuator_jitter_ms")
-
-
-def _latency(sec: Section, prefix: str) -> LatencySpec:
-    mean = sec.float(f"{prefix}_latency_ms", 0.0, min=0.0, max=MAX_LATENCY_MS)
-    jitter = sec.float(f"{prefix}_jitter_ms", 0.0, min=0.0, max=MAX_LATENCY_MS)
-    if jitter > mean:
-        raise sec.error(f"{prefix}_jitter_ms", jitter, f"must be <= {prefix}_latency_ms ({mean:g}): "
-                                                        f"delays are mean ± jitter, never negative")
-    return LatencySpec(mean, jitter)
+def _profile_rule(p) -> tuple[str, str] | None:
+    """(key, reason) of the first rule between fields that a profile breaks, else None."""
+    for bus in ("sensor", "actuator"):
+        mean, jit = getattr(p, f"{bus}_latency_ms"), getattr(p, f"{bus}_jitter_ms")
+        if jit > mean:
+            return f"{bus}_jitter_ms", f"must be <= {bus}_latency_ms ({mean:g}): delays are mean ± jitter, never negative"
+    if p.compute_jitter_ms > 0 and p.compute_time_scale == 0:
+        return "compute_jitter_ms", "needs compute_time_scale > 0 (it jitters the compute time)"
+    return None
 
 
 def load_targets(path: str | Path = TARGETS_FILE) -> dict[str, TargetProfile]:
@@ -127,15 +148,11 @@ def load_targets(path: str | Path = TARGETS_FILE) -> dict[str, TargetProfile]:
         if not isinstance(name, str) or not name.replace("_", "").replace("-", "").isalnum():
             raise sec.error(str(name), name, "a target name is letters, digits, '-' and '_'")
         t = sec.section(name)
-        t.check_known(_KEYS)
-        scale = t.float("compute_time_scale", 0.0, min=0.0, max=1000.0)
-        cj = t.float("compute_jitter_ms", 0.0, min=0.0, max=MAX_LATENCY_MS)
-        if cj > 0 and scale == 0:
-            raise t.error("compute_jitter_ms", cj, "needs compute_time_scale > 0 (it jitters the compute time)")
-        out[name] = TargetProfile(
-            name=name, description=t.str("description", ""), compute_time_scale=scale, compute_jitter_ms=cj,
-            loop_rate_hz=t.int("loop_rate_hz", 100, min=1, max=10_000),
-            sensor_latency=_latency(t, "sensor"), actuator_latency=_latency(t, "actuator"))
+        values = read_section(TargetProfile, t)
+        why = _profile_rule(SimpleNamespace(**values))
+        if why:
+            raise t.error(why[0], values[why[0]], why[1])
+        out[name] = TargetProfile(name=name, **values)
     return out
 
 

@@ -14,7 +14,7 @@ Two delays, each ``mean ± jitter`` (uniform, :class:`foldquad_core.targets.Late
   tick (the SITL's pending-command queue keeps commands in the order they were computed).
 
 Both draw from their own ``numpy.random.Generator`` (the SITL seeds them
-``[seed, 2]`` and ``[seed, 3]``), one draw per tick or command whatever the values, so the
+``[seed, 4]`` and ``[seed, 5]``; 1, 2 and 3 are the IMU, magnetometer and fault streams), one draw per tick or command whatever the values, so the
 estimate-noise stream and thus a run without latency are unchanged.
 """
 

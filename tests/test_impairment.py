@@ -182,5 +182,5 @@ def test_yaml_section_errors_name_the_key():
         impairment_from_section(Section({"latency_ms": 1, "jitter_ms": 2}, "gcs.yaml", "x"))
     with pytest.raises(ConfigError, match=r"x.lost: unknown key"):
         impairment_from_section(Section({"lost": 0.2}, "gcs.yaml", "x"))
-    with pytest.raises(ConfigError, match=r"x.loss: must be <= 1.0"):
+    with pytest.raises(ConfigError, match=r"x.loss: must be <= 1 \(got 2\)"):
         impairment_from_section(Section({"loss": 2}, "gcs.yaml", "x"))

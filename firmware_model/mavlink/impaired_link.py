@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from foldquad_core.config import Section
+from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.mavlink.impairment import (ImpairmentSpec, LinkImpairment, LinkImpairmentConfig,
                                                impairment_from_section)
 
@@ -56,9 +57,16 @@ class TelemetryBudget:
         Lowest stream-rate multiplier, (0, 1] (streams slow down, never stop).
     """
 
-    telemetry_share: float = 0.5
-    telemetry_backlog_ms: float = 50.0
-    min_rate_mult: float = 0.02
+    telemetry_share: float = tunable(0.5, unit="", min=0.0, min_exclusive=True, max=1.0,
+                                     description="share of a capped link's data rate the telemetry streams may use")
+    telemetry_backlog_ms: float = tunable(50.0, unit="ms", min=0.0, min_exclusive=True, max=10_000.0,
+                                          description="telemetry enters a capped radio only below this much queued "
+                                                      "air time")
+    min_rate_mult: float = tunable(0.02, unit="", min=0.0, min_exclusive=True, max=1.0,
+                                   description="lowest stream-rate multiplier on a capped link")
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def telemetry_rate_mult(budget_bytes_s: float, constant_bytes_s: float, scalable_bytes_s: float,
@@ -237,11 +245,7 @@ def _link_impairment(sec: Section) -> LinkImpairmentConfig:
 def impairment_config_from_root(root: Section, link_names: tuple[str, ...]) -> GcsImpairmentConfig:
     """Read the optional ``impairment`` section of configs/gcs.yaml (ConfigError naming the key)."""
     sec = root.section("impairment", {})
-    sec.check_known(("telemetry_share", "telemetry_backlog_ms", "min_rate_mult", *link_names))
-    budget = TelemetryBudget(
-        telemetry_share=sec.float("telemetry_share", 0.5, min=0.0, min_exclusive=True, max=1.0),
-        telemetry_backlog_ms=sec.float("telemetry_backlog_ms", 50.0, min=0.0, min_exclusive=True, max=10_000.0),
-        min_rate_mult=sec.float("min_rate_mult", 0.02, min=0.0, min_exclusive=True, max=1.0))
+    budget = TelemetryBudget(**read_section(TelemetryBudget, sec, extra_keys=link_names))
     links = {name: _link_impairment(sec.section(name, {})) for name in link_names}
     return GcsImpairmentConfig(links, budget)
 

@@ -29,13 +29,15 @@ Spec strings (``--gcs-impairment``) are ``key=value`` pairs separated by commas,
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 from dataclasses import dataclass, fields
 
 import numpy as np
 
-from foldquad_core.config import Section
+from foldquad_core.config import ConfigError, Section
+from foldquad_core.tunables import config_keys, declaration, read_section, tunable, validate
 
 #: Bits on the wire per byte of a serial radio link (start + 8 data + stop).
 BITS_PER_BYTE = 10
@@ -51,7 +53,7 @@ class ImpairmentSpecError(ValueError):
 
 @dataclass(frozen=True)
 class ImpairmentSpec:
-    """Impairment of one link direction (all zero = a perfect link).
+    """Impairment of one link direction (all zero = a perfect link); each field a tunable.
 
     Attributes
     ----------
@@ -66,21 +68,28 @@ class ImpairmentSpec:
     reorder : float
         Probability that a datagram skips the latency, [0, 1]; needs ``latency_ms`` > 0.
     baud : float
-        Data-rate cap, bit/s (0 = none), at 10 bits per byte.
+        Data-rate cap, bit/s (0 = none, else >= 300), at 10 bits per byte.
     queue_bytes : int
         Transmit queue of the capped link, bytes (tail drop beyond).
     """
 
-    loss: float = 0.0
-    latency_ms: float = 0.0
-    jitter_ms: float = 0.0
-    dup: float = 0.0
-    reorder: float = 0.0
-    baud: float = 0.0
-    queue_bytes: int = 4096
+    loss: float = tunable(0.0, unit="", min=0.0, max=1.0, description="probability a datagram is lost")
+    latency_ms: float = tunable(0.0, unit="ms", min=0.0, max=10_000.0, description="mean one-way delay")
+    jitter_ms: float = tunable(0.0, unit="ms", min=0.0, max=10_000.0,
+                               description="half-width of the uniform delay spread (<= latency_ms)")
+    dup: float = tunable(0.0, unit="", min=0.0, max=1.0, description="probability a datagram arrives twice")
+    reorder: float = tunable(0.0, unit="", min=0.0, max=1.0,
+                             description="probability a datagram skips the latency (needs latency_ms > 0)")
+    baud: float = tunable(0.0, unit="bit/s", min=0.0, max=1e9, description="data-rate cap, 10 bits per byte (0 = none)")
+    queue_bytes: int = tunable(4096, unit="B", min=64, max=16 * 1024 * 1024,
+                               description="transmit queue of a capped link (tail drop beyond)")
 
     def __post_init__(self) -> None:
-        check_spec(self, "impairment")
+        validate(self)
+        why = cross_check(self)
+        if why:
+            key, reason = why
+            raise ConfigError(f"<{type(self).__name__}>", key, getattr(self, key), reason)
 
     @property
     def active(self) -> bool:
@@ -94,40 +103,30 @@ class ImpairmentSpec:
 
     def describe(self) -> str:
         """The spec as a ``key=value,...`` string (only the non-default keys; ``none`` for a perfect link)."""
-        default = ImpairmentSpec()
         parts = [f"{f.name}={getattr(self, f.name):g}" for f in fields(self)
-                 if getattr(self, f.name) != getattr(default, f.name)]
+                 if getattr(self, f.name) != f.default]
         return ",".join(parts) if parts else "none"
 
 
-#: key → (type, min, max) of a spec value.
-_LIMITS: dict[str, tuple[type, float, float]] = {
-    "loss": (float, 0.0, 1.0), "latency_ms": (float, 0.0, 10_000.0), "jitter_ms": (float, 0.0, 10_000.0),
-    "dup": (float, 0.0, 1.0), "reorder": (float, 0.0, 1.0), "baud": (float, 0.0, 1e9),
-    "queue_bytes": (int, 64, 16 * 1024 * 1024),
-}
-
-
-def check_spec(spec: ImpairmentSpec, where: str) -> None:
-    """Validate every field; raises :class:`ImpairmentSpecError` naming the first bad key."""
-    for key, (typ, lo, hi) in _LIMITS.items():
-        v = getattr(spec, key)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or (typ is int and not float(v).is_integer()):
-            raise ImpairmentSpecError(where, key, v, f"expected {'an integer' if typ is int else 'a number'}")
-        if not math.isfinite(v) or not lo <= v <= hi:
-            raise ImpairmentSpecError(where, key, v, f"must be in [{lo:g}, {hi:g}]")
+def cross_check(spec: ImpairmentSpec) -> tuple[str, str] | None:
+    """(key, reason) of the first rule between fields that ``spec`` breaks, else None."""
     if spec.jitter_ms > spec.latency_ms:
-        raise ImpairmentSpecError(where, "jitter_ms", spec.jitter_ms,
-                                  f"must be <= latency_ms ({spec.latency_ms:g}): delays are latency ± jitter")
+        return "jitter_ms", f"must be <= latency_ms ({spec.latency_ms:g}): delays are latency ± jitter"
     if spec.reorder > 0 and spec.latency_ms == 0:
-        raise ImpairmentSpecError(where, "reorder", spec.reorder,
-                                  "needs latency_ms > 0 (a reordered datagram skips the latency)")
+        return "reorder", "needs latency_ms > 0 (a reordered datagram skips the latency)"
     if 0 < spec.baud < 300:
-        raise ImpairmentSpecError(where, "baud", spec.baud, "must be 0 (no cap) or >= 300 bit/s")
+        return "baud", "must be 0 (no cap) or >= 300 bit/s"
+    return None
+
+
+_KEYS = config_keys(ImpairmentSpec)
 
 
 def parse_impairment_spec(text: str, where: str = "--gcs-impairment") -> ImpairmentSpec:
     """``loss=0.1,latency_ms=50,...`` → :class:`ImpairmentSpec` (``none`` or ``""`` = perfect link).
+
+    Every value is checked against the field's declaration (:func:`foldquad_core.config.check_number`,
+    as the YAML keys are).
 
     Raises
     ------
@@ -145,39 +144,43 @@ def parse_impairment_spec(text: str, where: str = "--gcs-impairment") -> Impairm
         key, raw = key.strip(), raw.strip()
         if not sep or not key:
             raise ImpairmentSpecError(where, key or part, raw, "expected key=value")
-        if key not in _LIMITS:
-            raise ImpairmentSpecError(where, key, raw, f"unknown key (known: {', '.join(_LIMITS)})")
+        if key not in _KEYS:
+            raise ImpairmentSpecError(where, key, raw, f"unknown key (known: {', '.join(_KEYS)})")
         if key in values:
             raise ImpairmentSpecError(where, key, raw, "given twice")
-        typ = _LIMITS[key][0]
         try:
-            v = float(raw)
+            v: float | int = float(raw)
         except ValueError:
             raise ImpairmentSpecError(where, key, raw, "not a number") from None
-        if typ is int:
-            if not (math.isfinite(v) and v.is_integer()):
-                raise ImpairmentSpecError(where, key, raw, "expected an integer")
-            v = int(v)
-        values[key] = v
-    spec = ImpairmentSpec.__new__(ImpairmentSpec)
-    for f in fields(ImpairmentSpec):
-        object.__setattr__(spec, f.name, values.get(f.name, f.default))
-    check_spec(spec, where)
-    return spec
+        is_int = isinstance(ImpairmentSpec.__dataclass_fields__[key].default, int)
+        why = declaration(ImpairmentSpec, key).reason(v, int if is_int else float)
+        if why:
+            raise ImpairmentSpecError(where, key, raw, why)
+        values[key] = int(v) if is_int else v
+    probe = dataclasses.replace(_UNCHECKED, **values)
+    why2 = cross_check(probe)
+    if why2:
+        raise ImpairmentSpecError(where, why2[0], values.get(why2[0], getattr(probe, why2[0])), why2[1])
+    return ImpairmentSpec(**values)
 
 
 def impairment_from_section(sec: Section) -> ImpairmentSpec:
     """Read a YAML mapping with the spec's keys (all optional); raises ConfigError naming the key."""
-    sec.check_known(tuple(_LIMITS))
-    values: dict[str, float | int] = {}
-    for key, (typ, lo, hi) in _LIMITS.items():
-        default = getattr(ImpairmentSpec, key)
-        values[key] = (sec.int(key, default, min=int(lo), max=int(hi)) if typ is int
-                       else sec.float(key, default, min=lo, max=hi))
-    try:
-        return ImpairmentSpec(**values)
-    except ImpairmentSpecError as exc:
-        raise sec.error(exc.key, values[exc.key], str(exc).split(": ", 2)[-1]) from None
+    values = read_section(ImpairmentSpec, sec)
+    why = cross_check(dataclasses.replace(_UNCHECKED, **values))
+    if why:
+        raise sec.error(why[0], values[why[0]], why[1])
+    return ImpairmentSpec(**values)
+
+
+class _Unchecked(ImpairmentSpec):
+    """The fields without the checks (to test a combination before building the real spec)."""
+
+    def __post_init__(self) -> None:
+        pass
+
+
+_UNCHECKED = _Unchecked()
 
 
 @dataclass(frozen=True)
@@ -312,4 +315,4 @@ class LinkImpairment:
 
 
 __all__ = ["BITS_PER_BYTE", "COUNTERS", "ImpairmentSpec", "ImpairmentSpecError", "LinkImpairment",
-           "LinkImpairmentConfig", "check_spec", "impairment_from_section", "parse_impairment_spec"]
+           "LinkImpairmentConfig", "cross_check", "impairment_from_section", "parse_impairment_spec"]
