@@ -1,7 +1,8 @@
 """The ``foldquad`` console command.
 
 Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
-closed loop), ``plot`` (figures of a run), ``bench`` (plant, mpc). Every config or
+closed loop), ``run`` (two processes over MAVLink), ``campaign`` (many runs on Dask),
+``plot`` (figures of a run), ``bench`` (plant, mpc, run, campaign). Every config or
 input error ends in one line on stderr naming the file, key and value, and exit
 code 2 — never a traceback.
 """
@@ -132,6 +133,8 @@ def _bench(args: argparse.Namespace) -> int:
         run_latency(json_output=args.json, latencies_ms=lat, buses=tuple(args.buses.split(",")),
                     scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction)
         return EXIT_OK
+    elif args.what == "campaign":
+        from foldquad.bench.campaign import run_bench
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
@@ -146,6 +149,11 @@ def _sim(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from foldquad.run.cli import run_command
     return run_command(args)
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from foldquad.campaign.cli import campaign_command
+    return campaign_command(args)
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -188,12 +196,17 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(func=_run)
 
+    p = sub.add_parser("campaign", help="a Monte Carlo / grid campaign of runs on Dask, with results and a report")
+    from foldquad.campaign.cli import add_campaign_arguments
+    add_campaign_arguments(p)
+    p.set_defaults(func=_campaign)
+
     p = sub.add_parser("plot", help="draw the figures of a run folder")
     p.add_argument("dir")
     p.set_defaults(func=_plot)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run", "latency"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "campaign"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",

@@ -38,6 +38,10 @@ COLUMNS = (
 _NUMERIC = COLUMNS[:40] + COLUMNS[41:]
 
 
+class RunTimeout(RuntimeError):
+    """A run took longer (wall clock) than its ``wall_timeout_s``."""
+
+
 @dataclass
 class RunLog:
     """Per-tick arrays of a run (numeric columns) plus the formation/model name column."""
@@ -58,7 +62,9 @@ class RunLog:
 def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning,
                     seed: int | None = None, control_rate_hz: int = 100,
                     physics_rate_hz: int = 1000,
-                    nominal_airframe: Airframe | None = None) -> RunLog:
+                    nominal_airframe: Airframe | None = None,
+                    controller_latency_ms: float | None = None,
+                    wall_timeout_s: float | None = None) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -69,7 +75,28 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         What the controller believes (default: the same file).
     seed : int, optional
         Noise seed (default: the scenario's).
+    controller_latency_ms : float, optional
+        Fixed delay between the estimate a command was computed on and the moment the
+        plant applies it (a flight computer that needs this long), simulation time, ms.
+        As the SITL's ``--latency-ms``: the command takes effect at the first physics
+        step at or after ``t + latency`` and the previous one holds until then. None or
+        0: applied at once (the default loop, unchanged).
+    wall_timeout_s : float, optional
+        Stop with :class:`RunTimeout` once the run has taken this much wall time
+        (campaigns; the check reads the wall clock every 100 ticks and never feeds
+        back into the flight).
+
+    Raises
+    ------
+    RunTimeout
+        ``wall_timeout_s`` exceeded.
     """
+    if controller_latency_ms is not None and not (math.isfinite(controller_latency_ms)
+                                                  and controller_latency_ms >= 0.0):
+        raise ValueError(f"controller_latency_ms must be finite and >= 0, got {controller_latency_ms!r}")
+    latency_us = 0 if not controller_latency_ms else int(math.ceil(controller_latency_ms * 1000.0))
+    pending: list[tuple[int, object]] = []
+    wall_deadline = None if wall_timeout_s is None else time.perf_counter() + wall_timeout_s
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     sim = Simulator(airframe, SimulatorConfig(
         physics_rate_hz=physics_rate_hz, control_rate_hz=control_rate_hz,
@@ -91,7 +118,11 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         cmd = ctrl.step(est, act)
         if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
             errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
-        sim.apply(cmd)
+        if latency_us:
+            at = est.time_us + latency_us
+            pending.append((at, cmd))
+        else:
+            sim.apply(cmd)
         driver.after_tick(t_s)
         tel = ctrl.last
         tru = sim.truth()
@@ -104,7 +135,16 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         for c, v in zip(_NUMERIC, row):
             cols[c][k] = v
         formation.append(tel.model)
-        sim.advance(steps)
+        if not pending:
+            sim.advance(steps)
+        else:
+            for _ in range(steps):
+                while pending and pending[0][0] <= sim.time_us:
+                    sim.apply(pending.pop(0)[1])
+                sim.step()
+        if wall_deadline is not None and k % 100 == 99 and time.perf_counter() > wall_deadline:
+            raise RunTimeout(f"run stopped after {wall_timeout_s:g} s of wall time at t = {sim.time_s:.2f} s "
+                             f"of {scenario.duration_s:g} s")
     segments = driver.finish(sim.time_s)
     return RunLog(cols, formation, segments, len(scenario.waypoints), len(driver.reached),
                   ctrl.attitude_mpc.failures, ctrl.position_mpc.stats["failures"], errors)
