@@ -24,7 +24,7 @@ import numpy as np
 from foldquad.campaign.spec import FACTORS, CampaignSpec
 
 #: A factor with more distinct values than this is binned (quantiles) in the figures.
-MAX_LEVELS = 8
+MAX_LEVELS = 12
 N_BINS = 4
 WORST_RUNS = 10
 CONFIDENCE = 0.95
@@ -92,12 +92,15 @@ def acceptance_figure(spec: CampaignSpec, rows: list[dict], path: Path) -> Path 
     for ax, factor in zip(axes.flat, factors):
         lv, labels = _levels([r.get(factor) for r in flown])
         gl, groups = _groups(spec, flown, factor)
-        for g in groups:
+        for gi, g in enumerate(groups):
             rate = []
             for lab in labels:
                 sel = [r for r, l, gg in zip(flown, lv, gl) if l == lab and gg == g]
                 rate.append(100.0 * sum(bool(r.get("accepted")) for r in sel) / len(sel) if sel else np.nan)
-            ax.plot(range(len(labels)), rate, marker="o", label=g)
+            # groups that coincide stay visible: a small offset, alternating markers and dashes
+            off = (gi - (len(groups) - 1) / 2) * 0.06
+            ax.plot(np.arange(len(labels)) + off, rate, marker="os^vD"[gi % 5], ls=("-", "--")[gi % 2],
+                    label=g, alpha=0.85)
         ax.set_xticks(range(len(labels)))
         ax.set_xticklabels(labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
         ax.set_ylim(-5, 105)
@@ -145,6 +148,11 @@ def metric_figure(spec: CampaignSpec, rows: list[dict], metric: tuple, path: Pat
                 ax.plot([], [], color=color, lw=6, alpha=0.5, label=g)
         ax.set_xticks(range(len(labels)))
         ax.set_xticklabels(labels, rotation=30 if len(labels) > 4 else 0, fontsize=8)
+        if col == "bound_ratio":
+            ax.axhline(1.0, color="k", lw=0.8, ls=":")     # < 1: every bound kept
+            vals = [r[col] for r in flown if r[col] > 0]
+            if vals and max(vals) / min(vals) > 20:
+                ax.set_yscale("log")
         ax.set_xlabel(factor)
         ax.set_ylabel(f"{label} ({unit})" if unit else label)
         ax.grid(alpha=0.3)

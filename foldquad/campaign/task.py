@@ -40,6 +40,7 @@ def run_task(task: dict, runner: str, timeout_s: float, keep_dir: str | None = N
         Folder of this run's files (summary.json, timeseries.csv; the mavlink runner's logs).
     """
     t0 = time.perf_counter()
+    c0 = time.process_time()
     row: dict[str, Any] = {"run_index": task["index"], "run_id": task["run_id"], "runner": runner,
                            "status": "error", "error": None}
     row.update(_param_columns(task["params"]))
@@ -62,6 +63,7 @@ def run_task(task: dict, runner: str, timeout_s: float, keep_dir: str | None = N
             where = f" (at {Path(tb[-1].filename).name}:{tb[-1].lineno})" if tb else ""
             row["error"] = f"{type(exc).__name__}: {exc}{where}"[:ERROR_CHARS]
     row["timing_task_s"] = round(time.perf_counter() - t0, 4)
+    row["timing_task_cpu_s"] = round(time.process_time() - c0, 4)   # this process's CPU (not the mavlink children)
     row["timing_worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
 

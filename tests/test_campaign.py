@@ -1,0 +1,360 @@
+"""foldquad campaign: file validation, expansion, model mismatch, latency, Dask execution
+(LocalCluster and a real scheduler + two workers on loopback), resume, error rows, Ctrl-C.
+
+Kept short: smoke-sized campaigns of 2-20 s flights (each well under a second of CPU).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from foldquad.campaign.build import build_run, wind_ned_m_s
+from foldquad.campaign.executor import execute, open_client
+from foldquad.campaign.mismatch import true_airframe
+from foldquad.campaign.results import identity_columns, read_rows
+from foldquad.campaign.spec import FACTORS, load_campaign
+from foldquad.campaign.task import run_task
+from foldquad.cli import main
+from foldquad.sim.closed_loop import run_closed_loop
+from foldquad_core.airframe import load_airframe
+from foldquad_core.config import CONFIGS_DIR, ConfigError
+from foldquad_core.scenario import load_scenario
+from firmware_model.control.flight_controller import ControllerTuning
+
+SMOKE = CONFIGS_DIR / "campaigns" / "smoke.yaml"
+DASK = Path(sys.executable).with_name("dask")
+
+
+def write_campaign(tmp_path: Path, data: dict | str, name: str = "c.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(data if isinstance(data, str) else yaml.safe_dump(data, sort_keys=False))
+    return p
+
+
+def identity(rows: list[dict]) -> list[dict]:
+    cols = identity_columns(list(rows[0]))
+    return [{c: r.get(c) for c in cols} for r in sorted(rows, key=lambda r: r["run_index"])]
+
+
+# -- the campaign file ------------------------------------------------------------------
+BAD_FILES = [
+    ({"base": {"scenario": "hover"}, "grids": {}}, "grids", "unknown key"),
+    ({"base": {"scenario": "hover"}, "grid": {"wind_sped_m_s": [1.0]}}, "grid.wind_sped_m_s", "unknown factor"),
+    ({"base": {"scenario": "hover", "mass_error": 0.9}}, "base.mass_error", "must be <= 0.5"),
+    ({"runner": "mavlink", "base": {"scenario": "hover", "mass_error": 0.05}}, "base.mass_error",
+     "not supported by the mavlink runner"),
+    ({"runner": "sim", "base": {"scenario": "hover", "controller_slowdown": 2.0}}, "base.controller_slowdown",
+     "not supported by the sim runner"),
+    ({"base": {"seed": 1}}, "base", "missing required factor scenario"),
+    ({"base": {"scenario": "no_such_scenario"}}, "base.scenario", "bad scenario"),
+    ({"base": {"scenario": "hover", "seed": 1}, "grid": {"seed": [1, 2]}}, "grid.seed", "also set in base"),
+    ({"base": {"scenario": "hover"}, "grid": {"seed": []}}, "grid.seed", "non-empty list"),
+    ({"base": {"scenario": "hover"}, "grid": {"model_mode": ["switching", "mpc"]}}, "grid.model_mode[1]",
+     "must be one of"),
+    ({"base": {"scenario": "hover"}, "samples": {"count": 3, "seed": 1, "factors": {"seed": {"uniform": [0, 5]}}}},
+     "samples.factors.seed.uniform", "need a float factor"),
+    ({"base": {"scenario": "hover"}, "samples": {"count": 3, "seed": 1,
+                                                 "factors": {"wind_speed_m_s": {"uniform": [2.0, 1.0]}}}},
+     "samples.factors.wind_speed_m_s.uniform[1]", "must be >= low"),
+    ({"base": {"scenario": "hover"}, "samples": {"count": 0, "seed": 1,
+                                                 "factors": {"seed": {"integers": [0, 5]}}}},
+     "samples.count", "must be >= 1"),
+    ({"base": {"scenario": "hover", "change_times_s": [10.0, 5.0]}}, "base.change_times_s[1]", "must increase"),
+    ({"base": {"scenario": "hover", "duration_s": 20.0, "change_times_s": [10.0, 30.0, 40.0]}}, "runs[0]",
+     "must be <= 20"),
+    ({"base": {"scenario": "hover", "formation_sequence": ["H", "Q", "T"]}}, "runs[0]", "unknown formation"),
+    ({"base": {"scenario": "hover", "formation_sequence": ["T"]}}, "runs[0]", "formation_sequence has 1 entries"),
+    ({"base": {"scenario": "hover"}, "grid": {"seed": [1, 1]}}, "grid", "same parameters"),
+    ({"base": {"scenario": "hover"}, "timeout_s": 0}, "timeout_s", "must be > 0"),
+]
+
+
+@pytest.mark.parametrize("data,key,reason", BAD_FILES, ids=[b[1] + ":" + b[2][:12] for b in BAD_FILES])
+def test_bad_campaign_file_names_the_key(tmp_path, capsys, data, key, reason):
+    path = write_campaign(tmp_path, data)
+    with pytest.raises(ConfigError) as exc:
+        load_campaign(path)
+    assert exc.value.key == key and reason in str(exc.value)
+    # the command: one line on stderr naming file and key, exit 2, nothing run (no results folder)
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and key in err[0] and str(path) in err[0]
+    assert not out.exists()
+
+
+def test_bad_options_and_missing_file(tmp_path, capsys):
+    assert main(["campaign", str(SMOKE), "--workers", "0", "--out", str(tmp_path / "o")]) == 2
+    assert "--workers" in capsys.readouterr().err
+    assert main(["campaign", str(tmp_path / "nope.yaml")]) == 2
+    assert "file not found" in capsys.readouterr().err
+
+
+def test_every_factor_is_documented():
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "campaigns.md").read_text()
+    for name in FACTORS:
+        assert f"`{name}`" in doc, name
+
+
+def test_grid_times_samples_expansion_and_seeded_draws(tmp_path):
+    data = {"base": {"scenario": "hover", "duration_s": 10.0, "change_times_s": [2.0, 3.0, 4.0]},
+            "grid": {"model_mode": ["switching", "lpv"], "wind_speed_m_s": [0.0, 1.0, 2.0]},
+            "samples": {"count": 4, "seed": 5, "factors": {"seed": {"integers": [10, 20]},
+                                                          "mass_error": {"uniform": [-0.1, 0.1]},
+                                                          "ramp_profile": {"choice": ["linear", "smoothstep"]}}}}
+    a = load_campaign(write_campaign(tmp_path, data))
+    b = load_campaign(write_campaign(tmp_path, data, "same.yaml"))
+    assert len(a.runs) == 2 * 3 * 4
+    assert [r.params for r in a.runs] == [r.params for r in b.runs]      # same seed, same draws
+    assert [r.run_id for r in a.runs] == [r.run_id for r in b.runs]      # id = parameters, not the file
+    draws = [r.params for r in a.runs[:4]]
+    assert all(10 <= d["seed"] <= 20 and -0.1 <= d["mass_error"] <= 0.1 for d in draws)
+    # the same 4 samples at every grid point (paired comparisons need that)
+    assert [(r.params["seed"], r.params["mass_error"]) for r in a.runs[4:8]] == [(d["seed"], d["mass_error"])
+                                                                                  for d in draws]
+    data["samples"]["seed"] = 6
+    c = load_campaign(write_campaign(tmp_path, data, "other.yaml"))
+    assert [r.params["mass_error"] for r in c.runs[:4]] != [d["mass_error"] for d in draws]
+    assert a.varied == ("seed", "wind_speed_m_s", "mass_error", "ramp_profile", "model_mode")
+
+
+def test_run_build_applies_every_factor(tmp_path):
+    data = {"base": {"scenario": "hover", "duration_s": 30.0, "wind_speed_m_s": 2.0, "wind_direction_deg": 90.0,
+                     "estimate_noise_scale": 3.0, "mass_error": 0.1, "inertia_error": -0.2,
+                     "formation_sequence": ["H", "T"], "change_times_s": [10.0, 20.0], "ramp_time_s": 0.5,
+                     "ramp_profile": "linear", "model_mode": "lpv", "controller_latency_ms": 20.0, "seed": 9}}
+    spec = load_campaign(write_campaign(tmp_path, data))
+    b = build_run(spec.runs[0].as_task(), "sim")
+    base = load_scenario("hover", b.nominal_airframe.formation_names)
+    assert b.scenario.duration_s == 30.0 and b.seed == 9
+    np.testing.assert_allclose(b.scenario.wind_ned_m_s, (0.0, -2.0, 0.0), atol=1e-12)   # from the east
+    assert b.scenario.estimate_noise.position_m == pytest.approx(3 * base.estimate_noise.position_m)
+    assert [(c.time_s, c.formation) for c in b.scenario.formation_schedule] == [(10.0, "H"), (20.0, "T")]
+    assert b.true_airframe.mass_kg == pytest.approx(1.1 * b.nominal_airframe.mass_kg, rel=1e-12)
+    assert b.tuning.formation.transition_time_s == 0.5 and b.tuning.formation.ramp_profile == "linear"
+    assert b.tuning.attitude.model_mode == "lpv" and b.controller_latency_ms == 20.0
+    assert b.effective["wind_direction_deg"] == 90.0 and b.effective["formation_sequence"] == "H,T"
+
+
+def test_wind_direction_is_where_it_blows_from():
+    np.testing.assert_allclose(wind_ned_m_s(3.0, 0.0), (-3.0, 0.0, 0.0), atol=1e-12)    # from north: blows south
+    np.testing.assert_allclose(wind_ned_m_s(3.0, 270.0), (0.0, 3.0, 0.0), atol=1e-12)   # from west: blows east
+
+
+def test_true_airframe_mass_and_inertia_errors(airframe):
+    t = true_airframe(airframe, 0.1, 0.2)
+    assert t.mass_kg == pytest.approx(1.1 * airframe.mass_kg, rel=1e-12)
+    for f, g in zip(airframe.formations, t.formations):
+        np.testing.assert_allclose(g.inertia_table_kgm2, 1.2 * np.asarray(f.inertia_table_kgm2), rtol=1e-12)
+    from foldquad_core.geometry import inertia_blended_kgm2
+    # the plant's inertia at every formation is exactly (1 + e) x nominal
+    for f in airframe.formations:
+        th = np.asarray(f.arm_angles_rad)
+        np.testing.assert_allclose(np.diag(inertia_blended_kgm2(th, t)), 1.2 * np.diag(
+            inertia_blended_kgm2(th, airframe)), rtol=1e-9)
+    assert true_airframe(airframe, 0.0, 0.0) is airframe
+    with pytest.raises(ValueError, match="mass_error"):
+        true_airframe(airframe, 0.7, 0.0)
+
+
+def test_in_process_controller_latency_delays_commands_exactly(airframe):
+    """Before lift-off the commands hardly depend on the plant (it sits on the ground), so with
+    a fixed latency the motor thrusts of the first ticks are the undelayed ones shifted by
+    latency / tick (5 ticks for 50 ms); 0 ms is the default loop bit for bit."""
+    scen = dataclasses.replace(load_scenario("hover", airframe.formation_names), duration_s=0.6)
+    tuning = ControllerTuning.load()
+    ref = run_closed_loop(scen, airframe, tuning)
+    zero = run_closed_loop(scen, airframe, tuning, controller_latency_ms=0.0)
+    late = run_closed_loop(scen, airframe, tuning, controller_latency_ms=50.0)
+    for c in ("motor_1_n", "z_m", "torque_cmd_x_nm"):
+        np.testing.assert_array_equal(ref.column(c), zero.column(c))
+    m_ref, m_late = ref.column("motor_1_n"), late.column("motor_1_n")
+    lift = int(np.argmax(ref.column("z_m") < -1e-6))          # first tick off the ground
+    assert lift > 10
+    # 1 mN: on the ground the body still tilts a little under the (noise-driven) torque
+    # commands, so the estimates of the two runs differ slightly; the thrust rises ~0.5 N per
+    # tick here, so a shift of 4 or 6 ticks is off by far more than that
+    np.testing.assert_allclose(m_late[5:lift], m_ref[:lift - 5], rtol=0, atol=1e-3)
+    for wrong in (4, 6):
+        assert np.max(np.abs(m_late[wrong:lift] - m_ref[:lift - wrong])) > 0.05
+    assert np.all(m_late[:5] == 0.0) and m_ref[1] > 0.0
+
+
+# -- running ----------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def smoke_local(tmp_path_factory):
+    """The smoke campaign on a LocalCluster of 2 workers (shared by the tests below)."""
+    out = tmp_path_factory.mktemp("smoke_local")
+    spec = load_campaign(SMOKE)
+    with open_client(2) as client:
+        outcome = execute(spec, out, client)
+    return spec, out, outcome
+
+
+def test_smoke_campaign_on_a_local_cluster(smoke_local):
+    spec, out, outcome = smoke_local
+    rows = read_rows(out / "results.parquet")
+    assert len(rows) == len(spec.runs) == 8 and outcome.workers == 2 and outcome.failed == 0
+    assert [r["run_index"] for r in rows] == list(range(8))
+    assert all(r["status"] == "ok" and r["accepted"] for r in rows)
+    # the paper's hover bounds hold in every smoke run (what the smoke file is for)
+    assert max(r["pos_err_max_x_m"] for r in rows) < 0.04 and max(r["pos_err_max_z_m"] for r in rows) < 0.02
+    # T segment: the paper's motor split (3.5 / 1.4 N, +-0.2 N as the scenario's acceptance)
+    for r in rows:
+        assert r["seg1_formation"] == "T" and abs(r["seg1_motor_1_n"] - 3.5) < 0.2 and abs(r["seg1_motor_2_n"] - 1.4) < 0.2
+    # every parameter is a column, with its effective value
+    assert {r["model_mode"] for r in rows} == {"switching", "lpv"} and {r["wind_speed_m_s"] for r in rows} == {0.0, 2.0}
+    # the workers' rows are what the same run gives in this process (a row depends only on its parameters)
+    mine = run_task(spec.runs[5].as_task(), spec.runner, 300.0)
+    assert identity([mine]) == identity([rows[5]])
+
+
+def test_report_of_the_smoke_campaign(smoke_local):
+    from foldquad.campaign.report import paired_mode_stats, write_report
+    spec, out, outcome = smoke_local
+    html = write_report(spec, outcome.rows, out).read_text()
+    assert "8/8 flown runs (100.0 %) keep" in html
+    for png in ("acceptance.png", "paired_modes.png", "metric_pos_err_max_x_m.png", "metric_bound_ratio.png"):
+        assert (out / "figures" / png).stat().st_size > 5000 and f"figures/{png}" in html
+    stats = paired_mode_stats(outcome.rows)
+    x = next(s for s in stats if s["metric"] == "pos_err_max_x_m")
+    assert x["pairs"] == 4 and x["ci_low"] <= x["diff_mean"] <= x["ci_high"]
+    by = {(r["seed"], r["wind_speed_m_s"], r["model_mode"]): r["pos_err_max_x_m"] for r in outcome.rows}
+    diffs = [by[(s, w, "lpv")] - by[(s, w, "switching")] for s in (1, 2) for w in (0.0, 2.0)]
+    assert x["diff_mean"] == pytest.approx(np.mean(diffs), abs=1e-12)
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_same_rows_through_a_real_scheduler_and_two_workers(smoke_local, tmp_path):
+    """`dask scheduler` + 2 `dask worker` processes on loopback; the campaign through --scheduler."""
+    spec, _, local = smoke_local
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    procs = []
+    logs = []
+    try:
+        def start(args, name):
+            log = (tmp_path / f"{name}.log").open("w")
+            logs.append(log)
+            procs.append(subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
+                                          start_new_session=True))
+
+        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], "scheduler")
+        for i in range(2):
+            start(["worker", addr, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
+                   "--name", f"w{i}"], f"worker{i}")
+        from distributed import Client
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with Client(addr, timeout="5s") as c:
+                    c.wait_for_workers(2, timeout=max(1.0, deadline - time.monotonic()))
+                break
+            except OSError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        out = tmp_path / "cluster"
+        assert main(["campaign", str(SMOKE), "--scheduler", addr, "--out", str(out), "--no-report"]) == 0
+        rows = read_rows(out / "results.parquet")
+        assert identity(rows) == identity(local.rows)
+        assert len({r["timing_worker"] for r in rows}) == 2      # both workers flew runs
+    finally:
+        for p in procs[::-1]:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in procs:
+            try:
+                p.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+        for log in logs:
+            log.close()
+    assert all(p.poll() is not None for p in procs)
+
+
+def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsys):
+    data = {"name": "resume", "base": {"scenario": "hover", "duration_s": 10.0, "formation_sequence": ["H"],
+                                             "change_times_s": [9.0]},
+            "grid": {"seed": [1, 2, 3]}}
+    path = write_campaign(tmp_path, data)
+    out = tmp_path / "out"
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-report"]) == 0
+    first = read_rows(out / "results.parquet")
+    assert len(first) == 3
+    # drop run 1 as if the campaign had been stopped before it finished
+    table = pq.read_table(out / "results.parquet")
+    pq.write_table(table.take([0, 2]), out / "results.parquet")
+    # without --resume an existing results file is not overwritten
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1"]) == 2
+    assert "--resume" in capsys.readouterr().err
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--resume", "--no-report"]) == 0
+    printed = capsys.readouterr().out
+    assert "(1 new in" in printed and "2 kept from before" in printed
+    again = read_rows(out / "results.parquet")
+    assert len(again) == 3
+    assert again[0] == first[0] and again[2] == first[2]       # kept as they were, timing columns included
+    assert identity([again[1]]) == identity([first[1]])         # the re-flown run gives the same row
+    other = write_campaign(tmp_path, {**data, "grid": {"seed": [7]}}, "other.yaml")
+    assert main(["campaign", str(other), "--out", str(out), "--resume"]) == 2
+    assert "not runs of campaign" in capsys.readouterr().err
+
+
+def test_a_run_over_its_time_limit_is_an_error_row_and_the_campaign_goes_on(tmp_path, capsys):
+    # 3000 s of flight cannot finish in 6 s of wall time; 10 s of flight takes ~0.3 s (x40 real
+    # time when the machine is quiet; the limit leaves room for x8 slower under load)
+    data = {"timeout_s": 6.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
+            "grid": {"duration_s": [10.0, 3000.0, 11.0]}}
+    out = tmp_path / "out"
+    assert main(["campaign", str(write_campaign(tmp_path, data)), "--out", str(out), "--workers", "1"]) == 1
+    rows = read_rows(out / "results.parquet")
+    assert [r["status"] for r in rows] == ["ok", "error", "ok"]
+    assert rows[1]["error"].startswith("timed out: run stopped after 6 s") and rows[1]["pos_err_max_x_m"] is None
+    assert rows[1]["duration_s"] == 3000.0                     # the parameters are in the error row too
+    assert "timed out" in capsys.readouterr().err
+    html = (out / "report.html").read_text()
+    assert "Error rows" in html and "2/2 flown runs" in html
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(tmp_path):
+    data = {"name": "interrupt", "base": {"scenario": "hover", "duration_s": 12.0,
+                                                     "formation_sequence": ["T"], "change_times_s": [10.0]}, "grid": {"seed": list(range(40))}}
+    path = write_campaign(tmp_path, data)
+    out = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "foldquad.cli", "campaign", str(path), "--out", str(out),
+                             "--workers", "1", "--no-report"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 90
+        while not (out / "results.parquet").exists() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.2)
+        assert (out / "results.parquet").exists()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
+    assert proc.returncode == 130, err
+    assert "interrupted" in err
+    rows = read_rows(out / "results.parquet")
+    assert 1 <= len(rows) < 40 and all(r["status"] == "ok" for r in rows)
+    # and --resume flies exactly the rest (checked on the counts, not re-run here: see the resume test)
