@@ -3,8 +3,9 @@
 The paper's inertias come from CAD; the geometric model (:mod:`foldquad_core.geometry`)
 needs component masses, body dimensions and the body's own inertia. This module
 finds the set that reproduces the table (relative least squares on every diagonal
-entry, Levenberg–Marquardt with a finite-difference Jacobian, multi-start) with
-the total mass and arm length held fixed. Masses and inertias are kept positive
+entry, ``scipy.optimize.least_squares`` — MINPACK's Levenberg–Marquardt with a
+finite-difference Jacobian — from several starts) with the total mass and arm length
+held fixed. Masses and inertias are kept positive
 by fitting their logarithms. Used by ``foldquad airframe fit``.
 """
 
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+from scipy.optimize import least_squares
 
 from foldquad_core.airframe import Airframe, Formation
 from foldquad_core.config import ConfigError, check_float
@@ -100,7 +102,8 @@ def fit_airframe(base: Airframe, fixed: Mapping[str, float] | None = None,
     fixed : mapping, optional
         Parameter name (one of :data:`FIT_PARAMETERS`) → value to hold fixed.
     iterations : int
-        Levenberg–Marquardt iterations per start.
+        Levenberg–Marquardt iterations per start (each costs one Jacobian, i.e. one
+        residual per free parameter, plus the trial point).
     """
     fixed = dict(fixed or {})
     for k in fixed:
@@ -114,10 +117,16 @@ def fit_airframe(base: Airframe, fixed: Mapping[str, float] | None = None,
             vals[name] = float(math.exp(v)) if name in _LOG_PARAMS else float(v)
         return vals
 
+    n_res = 3 * len(base.formations)
+
     def residual(z: np.ndarray) -> np.ndarray:
+        # a trial step far out in log space (exp overflows) or a body mass <= 0 lands on a
+        # flat, large residual: the solver rejects that step and shortens the next one
+        if not np.all(np.isfinite(z)) or any(v > 50.0 for name, v in zip(free, z) if name in _LOG_PARAMS):
+            return np.full(n_res, 1e3)
         vals = unpack(z)
         if base.mass_kg - 4.0 * (vals["mass_arm_kg"] + vals["mass_motor_kg"]) <= 0.0:
-            return np.full(3 * len(base.formations), 1e3)
+            return np.full(n_res, 1e3)
         af = _with_params(base, vals)
         return np.concatenate([np.asarray(e) for e in relative_errors(af).values()])
 
@@ -136,29 +145,16 @@ def fit_airframe(base: Airframe, fixed: Mapping[str, float] | None = None,
                                       "body_inertia_zz_kgm2": 1e-3}
                 starts.append(start(s | fixed))
     best_z, best_cost = None, math.inf
-    for z in starts:
-        lam = 1e-2
-        r = residual(z)
-        cost = float(r @ r)
-        for _ in range(iterations):
-            jac = np.empty((r.size, z.size))
-            for j in range(z.size):
-                dz = np.zeros_like(z)
-                dz[j] = 1e-7
-                jac[:, j] = (residual(z + dz) - r) / 1e-7
-            a = jac.T @ jac
-            step = np.linalg.solve(a + lam * np.diag(np.diag(a) + 1e-12), -jac.T @ r)
-            r_new = residual(z + step)
-            c_new = float(r_new @ r_new)
-            if c_new < cost:
-                z, r, cost, lam = z + step, r_new, c_new, lam * 0.3
-            else:
-                lam *= 10.0
-            if lam > 1e12:
-                break
+    for z0 in starts:
+        # tolerances at 1e-15: a model-generated table is matched to rounding (the
+        # tests hold the fit to 1e-9 there); 'lm' counts the Jacobian's evaluations too
+        sol = least_squares(residual, z0, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                            max_nfev=max(1, iterations) * (z0.size + 1))
+        cost = float(sol.fun @ sol.fun)
         if cost < best_cost:
-            best_z, best_cost = z, cost
-    assert best_z is not None
+            best_z, best_cost = sol.x, cost
+    if best_z is None:
+        raise ValueError("the airframe fit found no finite solution from any start")
     af = _with_params(base, unpack(best_z))
     errs = relative_errors(af)
     return FitResult(af, errs, max(abs(e) for v in errs.values() for e in v))

@@ -18,7 +18,6 @@ from firmware_model.control.attitude_mpc import (
     continuous_attitude_model,
     discretise_attitude_model,
     load_attitude_mpc_tuning,
-    matrix_exponential,
     wrap_angle,
 )
 from firmware_model.control.qp_backends import (
@@ -65,26 +64,6 @@ def closed_loop(mpc: AttitudeMpc, x0, ref, n_steps: int, rng=None, noise=0.0):
 # ---------------------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------------------
-def test_matrix_exponential_matches_closed_forms():
-    # GIVEN matrices with known exponentials, including a norm that needs squaring
-    w, t = 3.0, 2.5
-    rot = np.array([[0.0, -w], [w, 0.0]]) * t
-    expected_rot = np.array([[math.cos(w * t), -math.sin(w * t)],
-                             [math.sin(w * t), math.cos(w * t)]])
-    jordan = np.array([[0.0, 7.0, 0.0], [0.0, 0.0, 7.0], [0.0, 0.0, 0.0]])
-    expected_jordan = np.array([[1.0, 7.0, 24.5], [0.0, 1.0, 7.0], [0.0, 0.0, 1.0]])
-    rng = np.random.default_rng(1)
-    s = rng.standard_normal((4, 4)) + 4 * np.eye(4)
-    d = np.array([-30.0, -2.0, 0.5, 3.0])
-    diag = s @ np.diag(d) @ np.linalg.inv(s)
-    expected_diag = s @ np.diag(np.exp(d)) @ np.linalg.inv(s)
-    # THEN they agree to near machine precision (relative 1e-12; cond(s) costs a little)
-    np.testing.assert_allclose(matrix_exponential(rot), expected_rot, atol=1e-12)
-    np.testing.assert_allclose(matrix_exponential(jordan), expected_jordan, rtol=1e-14)
-    np.testing.assert_allclose(matrix_exponential(diag), expected_diag, rtol=1e-10,
-                               atol=1e-10 * np.abs(expected_diag).max())
-
-
 @pytest.mark.parametrize("formation", FORMATIONS)
 def test_zoh_discretisation_matches_closed_form(formation):
     # GIVEN one axis: eta' = w, w' = tau / J, tau' = (u - tau) / ta, u held over Ts
@@ -463,7 +442,8 @@ def test_yaw_error_is_wrapped():
     b = make_mpc().step(z3, z3, np.array([0.0, 0.0, -0.02]))
     # THEN the torque is the one of a -0.02 rad yaw step (not of a 6.26 rad one)
     np.testing.assert_allclose(a.torque_nm, b.torque_nm, atol=1e-12)
-    assert -DU_MAX < a.torque_nm[2] < 0.0
+    # (the first move of a 0.02 rad step is on the rate limit: -DU_MAX to round-off, 1e-12)
+    assert -DU_MAX - 1e-12 <= a.torque_nm[2] < 0.0
     # AND a reference 2 pi away from the measurement asks for no torque
     c = make_mpc().step(np.array([0.0, 0.0, 1.0]), z3, np.array([0.0, 0.0, 1.0 + 2 * math.pi]))
     np.testing.assert_allclose(c.torque_nm, 0.0, atol=1e-12)

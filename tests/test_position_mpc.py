@@ -18,7 +18,6 @@ from firmware_model.control.position_mpc import (
     continuous_position_model,
     discretise_position_model,
     load_position_mpc_tuning,
-    matrix_exponential,
     steady_state_references,
 )
 from foldquad.bench.position import PointMassParams, bench_position_mpc, simulate_point_mass
@@ -61,15 +60,6 @@ def run_linear(mpc: PositionMpc, x0, target, n_steps: int):
 # ---------------------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------------------
-def test_matrix_exponential_matches_rotation_closed_form():
-    # GIVEN the generator of a rotation at 3 rad/s for 1.7 s (norm > 0.5: squaring is used)
-    w, t = 3.0, 1.7
-    m = np.array([[0.0, -w], [w, 0.0]]) * t
-    # THEN exp is the rotation matrix (tolerance: double precision after ~4 squarings)
-    expected = np.array([[math.cos(w * t), -math.sin(w * t)], [math.sin(w * t), math.cos(w * t)]])
-    np.testing.assert_allclose(matrix_exponential(m), expected, atol=1e-13)
-
-
 def test_continuous_model_signs_ned_frd():
     # GIVEN hover (psi = 0): positive roll (right wing down) must accelerate east, negative
     # pitch (nose down) north, more thrust up (-D).
@@ -492,7 +482,9 @@ def test_riccati_terminal_weight_is_a_fixed_point():
     a, b, _ = discretise_position_model(tun, G)
     q, r, p = np.diag(tun.state_weights), np.diag(tun.input_weights), qp.terminal_weight
     rhs = q + a.T @ p @ a - a.T @ p @ b @ np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a)
-    np.testing.assert_allclose(p, rhs, rtol=1e-8)
+    # round-off of entries up to ~900: 1e-12 of the largest (near-zero entries have no
+    # meaningful relative error)
+    np.testing.assert_allclose(p, rhs, rtol=0, atol=1e-12 * np.abs(p).max())
 
 
 def test_bench_returns_finite_percentiles():

@@ -79,8 +79,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import expm   # build time only: discretisation
 
-from firmware_model.control.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
 from firmware_model.control.qp_backends import (
     BackendFactory,
     QpBackend,
@@ -344,7 +344,7 @@ def discretise_attitude_model(inertia_kgm2: Sequence[float] | np.ndarray,
     aug = np.zeros((n + m, n + m))
     aug[:n, :n] = ac
     aug[:n, n:] = bc
-    e = matrix_exponential(aug * sample_time_s)
+    e = expm(aug * sample_time_s)
     return e[:n, :n].copy(), e[:n, n:].copy()
 
 

@@ -87,8 +87,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.linalg import expm, solve_discrete_are   # build time only
 
-from firmware_model.control.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
 from firmware_model.control.qp_backends import DaqpBackend, QpBackend, QpResult
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
@@ -281,33 +281,8 @@ def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = G
     aug[:n, :n] = ac
     aug[:n, n:n + m] = bc
     aug[:n, n + m] = dc
-    e = matrix_exponential(aug * tuning.sample_time_s)
+    e = expm(aug * tuning.sample_time_s)
     return e[:n, :n].copy(), e[:n, n:n + m].copy(), e[:n, n + m].copy()
-
-
-def solve_discrete_riccati(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
-                           tol: float = 1e-10, max_iter: int = 100_000) -> np.ndarray:
-    """Stabilising solution of the discrete algebraic Riccati equation by iteration.
-
-    ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``, iterated from ``P = Q`` until the relative
-    change is below ``tol`` (the position model is stabilisable and Q > 0 on every state
-    used here, so the iteration converges).
-
-    Raises
-    ------
-    ValueError
-        If it does not converge (build time only, never in the loop).
-    """
-    p = q.copy()
-    for _ in range(max_iter):
-        bp = b.T @ p
-        k = np.linalg.solve(r + bp @ b, bp @ a)
-        p_next = q + a.T @ p @ a - a.T @ p @ b @ k
-        p_next = 0.5 * (p_next + p_next.T)
-        if np.max(np.abs(p_next - p)) <= tol * max(1.0, float(np.max(np.abs(p_next)))):
-            return p_next
-        p = p_next
-    raise ValueError("discrete Riccati iteration did not converge")
 
 
 def steady_state_references(ref_positions_m: np.ndarray, ref_velocities_m_s: np.ndarray,
@@ -397,7 +372,11 @@ def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_
     q = np.diag(tuning.state_weights)
     r = np.diag(tuning.input_weights)
     if tuning.terminal_cost == "riccati":
-        p = solve_discrete_riccati(a, b, q, r)
+        # stabilising DARE solution P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA (the model is
+        # stabilisable and Q > 0 on every state used, so it exists); symmetrised so the
+        # condensed Hessian stays exactly symmetric
+        p = solve_discrete_are(a, b, q, r)
+        p = 0.5 * (p + p.T)
     else:
         p = q
     sx = np.zeros((n * hz, n))

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from firmware_model.control.matrix_exponential import matrix_exponential
+from scipy.linalg import expm   # built once per smoother
 
 
 class ReferenceSmoother:
@@ -55,7 +55,7 @@ class ReferenceSmoother:
             aug[0, 1] = 1.0
             aug[1, 0], aug[1, 1], aug[1, 2] = -w * w, -2.0 * w, w * w
             aug[2, 3] = 1.0
-            e = matrix_exponential(aug * h)
+            e = expm(aug * h)
             self._a = e[:2, :2]
             self._b0 = e[:2, 2]              # gain on r_k
             self._b1 = e[:2, 3] / h          # gain on (r_{k+1} - r_k)

@@ -1,0 +1,67 @@
+"""The build-time numerics moved to scipy give the results the hand-written versions gave.
+
+``tests/data/offline_numerics_golden.json`` holds what the removed Padé(13) matrix
+exponential and the Riccati fixed-point iteration produced for the shipped tuning files
+(recorded before they were removed). The discretised models and the terminal weight built
+with ``scipy.linalg.expm`` / ``solve_discrete_are`` must equal them within the stated
+tolerances; the airframe fit on ``scipy.optimize.least_squares`` is held to the shipped
+parameters by ``tests/test_airframe_config.py``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from foldquad_core.constants import GRAVITY_M_S2
+from firmware_model.control.attitude_mpc import (PAPER_FORMATION_INERTIAS_KGM2, discretise_attitude_model,
+                                                 load_attitude_mpc_tuning)
+from firmware_model.control.position_mpc import build_condensed_qp, discretise_position_model, load_position_mpc_tuning
+from firmware_model.control.reference_smoother import ReferenceSmoother
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "offline_numerics_golden.json").read_text())
+
+#: Two double-precision exponentials of the same matrix (norm < 1, no squaring needed for
+#: these step sizes) differ by round-off: 1e-13 of the largest entry.
+EXPM_ATOL_REL = 1e-13
+#: The removed iteration stopped at a relative change of 1e-10 per step; its error is a
+#: small multiple of that (the closed loop contracts by ~0.9 per step), scipy's DARE solver
+#: is accurate to round-off: 1e-8 relative to the largest entry covers the gap.
+RICCATI_RTOL = 1e-8
+
+
+def _close(actual, expected, rel):
+    expected = np.asarray(expected)
+    np.testing.assert_allclose(actual, expected, rtol=0, atol=rel * max(1.0, np.abs(expected).max()))
+
+
+def test_position_model_discretisation_and_terminal_weight():
+    tun = load_position_mpc_tuning()
+    a, b, d = discretise_position_model(tun, GRAVITY_M_S2)
+    g = GOLDEN["position"]
+    _close(a, g["a"], EXPM_ATOL_REL)
+    _close(b, g["b"], EXPM_ATOL_REL)
+    _close(d, g["d"], EXPM_ATOL_REL)
+    p = build_condensed_qp(tun, GRAVITY_M_S2).terminal_weight
+    _close(p, g["riccati_p"], RICCATI_RTOL)
+    np.testing.assert_array_equal(p, p.T)      # symmetric exactly: the Hessian built on it is
+
+
+@pytest.mark.parametrize("formation", sorted(PAPER_FORMATION_INERTIAS_KGM2))
+def test_attitude_model_discretisation(formation):
+    tun = load_attitude_mpc_tuning()
+    a, b = discretise_attitude_model(PAPER_FORMATION_INERTIAS_KGM2[formation], tun.torque_time_constant_s,
+                                     tun.sample_time_s)
+    _close(a, GOLDEN["attitude"][formation]["a"], EXPM_ATOL_REL)
+    _close(b, GOLDEN["attitude"][formation]["b"], EXPM_ATOL_REL)
+
+
+def test_reference_smoother_coefficients():
+    sm = ReferenceSmoother(0.5, load_position_mpc_tuning().sample_time_s)
+    g = GOLDEN["smoother_0.5s"]
+    _close(sm._a, g["a"], EXPM_ATOL_REL)
+    _close(sm._b0, g["b0"], EXPM_ATOL_REL)
+    _close(sm._b1, g["b1"], EXPM_ATOL_REL)
