@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/foldquad bench plant
 	$(BIN)/foldquad bench mpc
 	$(BIN)/foldquad bench run
+	$(BIN)/foldquad bench hotpaths
 
 clean:
 	rm -rf $(VENV) build *.egg-info

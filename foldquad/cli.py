@@ -118,6 +118,10 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.plant import run_bench
     elif args.what == "mpc":
         from foldquad.bench.mpc import run_bench
+    elif args.what == "hotpaths":
+        from foldquad.bench.hotpaths import run_bench
+        # a guard: exit 1 when a hand-written path is no longer cheaper than its library version
+        return EXIT_OK if run_bench(json_output=args.json)["all_faster"] else 1
     elif args.what == "latency":
         from foldquad.bench.latency import run_bench as run_latency
         try:
@@ -206,7 +210,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_plot)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "campaign"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "campaign", "hotpaths"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",

@@ -155,3 +155,19 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
         for s in (fast, ref):
             s.sim.apply(cmd)
             s.sim.advance(s.steps)
+
+
+def test_hotpaths_bench_short_version_checks_agreement_and_reports_ratios(airframe):
+    # the short version of `foldquad bench hotpaths`: every hand-written path agrees with its
+    # library version (the bench raises otherwise) and a ratio is reported for each; the
+    # ratios themselves are benchmark figures, not asserted here (shared 2-core machine)
+    from foldquad.bench.hotpaths import format_report, run_bench
+    r = run_bench(calls=20, rounds=1, airframe=airframe, quiet=True)
+    names = [c["name"] for c in r["cases"]]
+    assert names == ["rigid-body RK4 step", "3x3 inverse (inertia)", "4x4 inverse (allocation)",
+                     "MAVLink 2 encode (per message)", "MAVLink 2 parse (per message)"]
+    for c in r["cases"]:
+        assert c["hand_us"] > 0 and c["library_us"] > 0
+        assert c["ratio"] == pytest.approx(c["library_us"] / c["hand_us"], rel=1e-12)
+    assert r["all_faster"] == all(c["ratio"] > 1 for c in r["cases"])
+    assert "library/hand" in format_report(r)

@@ -1,4 +1,10 @@
-"""MAVLink 2 framing and TCP transport: equivalence with pymavlink, resync, counters, speed."""
+"""MAVLink 2 framing and TCP transport: equivalence with pymavlink, resync, counters.
+
+The framer's own behaviour (what a plain pymavlink parser would not pass: counted and
+classified garbage, resync inside a corrupt frame's claimed span, partial frames at any
+split point, CRC_EXTRA checked per message) is tested below; its speed against
+pymavlink's pack/parse is a benchmark (``foldquad bench hotpaths``), not a timed test.
+"""
 
 from __future__ import annotations
 
@@ -319,28 +325,79 @@ def test_hil_port_per_instance():
 
 
 # ======================================================================================
-# Speed
+# The framer's own behaviour
 # ======================================================================================
-def test_encode_and_parse_cost_per_message():
-    # Measured here ≈ 1.5–2 µs encode and 3.5–4.5 µs parse per HIL message (pymavlink:
-    # 5–11 µs and ≈10 µs). The 20 µs bound leaves room for a loaded 2-core machine while
-    # still failing if the fast path is lost (e.g. falling back to a per-byte parser).
-    msgs = sample_messages()[:6]
+def test_partial_frames_at_every_split_point_decode_once_and_in_order():
+    # GIVEN two frames, WHEN the stream is cut at every byte offset into two feeds,
+    # THEN nothing is returned before a frame is complete, each frame exactly once,
+    # and no byte is counted as skipped
+    f = frames(2)
+    stream = f[0] + f[1]
+    for cut in range(1, len(stream)):
+        framer = MavlinkFramer()
+        first = framer.feed(stream[:cut])
+        assert len(first) == (1 if cut >= len(f[0]) else 0) + (1 if cut == len(stream) else 0), cut
+        second = framer.feed(stream[cut:])
+        assert [m.get_msgbuf() for m in first + second] == [bytes(x) for x in f], cut
+        s = framer.stats()
+        assert (s.messages_received, s.bytes_skipped, s.crc_errors, s.truncated) == (2, 0, 0, 0), cut
+
+
+def test_crc_extra_is_checked_per_message():
+    # GIVEN a frame whose X.25 CRC is right over header + payload but computed without the
+    # message's CRC_EXTRA byte (a peer with another dialect definition)
+    from foldquad_core.hil.stream import _CRC_INIT, _crc16
+    good = bytearray(frames(1)[0])
+    plen = good[1]
+    crc = _crc16(bytes(good[1:10 + plen]), _CRC_INIT)
+    bad = bytes(good[:10 + plen]) + bytes((crc & 0xFF, crc >> 8))
     framer = MavlinkFramer()
-    n = 300
-    t0 = time.perf_counter()
-    for _ in range(n):
-        data = framer.encode_many(msgs)
-    t_enc = (time.perf_counter() - t0) / (n * len(msgs))
-    rx = MavlinkFramer()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        rx.feed(data)
-    t_parse = (time.perf_counter() - t0) / (n * len(msgs))
-    assert rx.stats().messages_received == n * len(msgs)
-    assert t_enc < 20e-6 and t_parse < 20e-6, (t_enc, t_parse)
+    # THEN it is rejected and counted as a CRC error, and the good copy after it passes
+    out = framer.feed(bad + bytes(good))
+    s = framer.stats()
+    assert [m.get_msgbuf() for m in out] == [bytes(good)]
+    assert (s.crc_errors, s.truncated, s.bytes_skipped) == (1, 0, len(bad))
 
 
+def test_false_start_marker_right_before_a_frame_resyncs_without_losing_it():
+    # GIVEN a stray 0xFD whose "header" would swallow the next real frame (plausible
+    # length byte and id: a HIL_SENSOR header with a payload length of 40)
+    f = frames(5)
+    sensor = MavlinkFramer().encode(sample_messages()[4])
+    stray = sensor[:10]                         # a header, and no payload
+    stream = f[0] + stray + f[1] + f[2]
+    framer = MavlinkFramer()
+    out = framer.feed(stream)
+    # THEN the frames after it are all delivered; the 10 stray bytes are skipped and counted
+    # as one truncated frame (a good frame starts inside its claimed length)
+    assert [m.get_msgbuf() for m in out] == [bytes(x) for x in (f[0], f[1], f[2])]
+    s = framer.stats()
+    assert (s.bytes_skipped, s.truncated, s.crc_errors) == (10, 1, 0)
+
+
+def test_finish_counts_an_incomplete_frame_at_the_end():
+    f = frames(2)
+    framer = MavlinkFramer()
+    assert len(framer.feed(f[0] + f[1][:15])) == 1
+    framer.finish()
+    s = framer.stats()
+    assert (s.truncated, s.bytes_skipped, s.messages_received) == (1, 15, 1)
+
+
+def test_sequence_numbers_and_ids_are_the_framers_own():
+    # the framer numbers its frames itself (0..255, wrapping) with its own system/component
+    framer = MavlinkFramer(src_system=42, src_component=7)
+    msgs = sample_messages()[:6]
+    decoded = MavlinkFramer().feed(b"".join(framer.encode(msgs[k % 6]) for k in range(300)))
+    assert [m.get_seq() for m in decoded] == [k % 256 for k in range(300)]
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in decoded} == {(42, 7)}
+    with pytest.raises(TypeError, match="not a message of the common dialect"):
+        framer.encode(object())
+
+
+# ======================================================================================
+# Transport speed (a TCP_NODELAY regression is a 280x slowdown, not a benchmark figure)
+# ======================================================================================
 def test_lockstep_round_trips_over_loopback_are_fast(tcp_pair):
     # A tick = 4 SITL messages in one send, one HIL_ACTUATOR_CONTROLS back. Measured
     # ≈ 7000 ticks/s for the link alone (two processes); one process playing both ends
