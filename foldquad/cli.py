@@ -1,7 +1,8 @@
 """The ``foldquad`` console command.
 
 Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
-closed loop), ``plot`` (figures of a run), ``bench`` (plant, mpc). Every config or
+closed loop), ``run`` (two processes over MAVLink), ``campaign`` (many runs on Dask),
+``plot`` (figures of a run), ``bench`` (plant, mpc, run, campaign). Every config or
 input error ends in one line on stderr naming the file, key and value, and exit
 code 2 — never a traceback.
 """
@@ -117,6 +118,27 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.plant import run_bench
     elif args.what == "mpc":
         from foldquad.bench.mpc import run_bench
+    elif args.what == "hotpaths":
+        from foldquad.bench.hotpaths import run_bench
+        # a guard: exit 1 when a hand-written path is no longer cheaper than its library version
+        return EXIT_OK if run_bench(json_output=args.json)["all_faster"] else 1
+    elif args.what == "latency":
+        from foldquad.bench.latency import run_bench as run_latency
+        try:
+            lat = tuple(float(x) for x in args.latencies_ms.split(","))
+        except ValueError:
+            print(f"foldquad bench latency: --latencies-ms {args.latencies_ms!r}: expected numbers separated by "
+                  f"commas", file=sys.stderr)
+            return EXIT_USAGE
+        if not all(0.0 <= x <= 1000.0 for x in lat) or not 0.0 <= args.jitter_fraction <= 1.0:
+            print("foldquad bench latency: latencies must be in [0, 1000] ms and --jitter-fraction in [0, 1]",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        run_latency(json_output=args.json, latencies_ms=lat, buses=tuple(args.buses.split(",")),
+                    scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction)
+        return EXIT_OK
+    elif args.what == "campaign":
+        from foldquad.bench.campaign import run_bench
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
@@ -131,6 +153,11 @@ def _sim(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from foldquad.run.cli import run_command
     return run_command(args)
+
+
+def _campaign(args: argparse.Namespace) -> int:
+    from foldquad.campaign.cli import campaign_command
+    return campaign_command(args)
 
 
 def _plot(args: argparse.Namespace) -> int:
@@ -173,13 +200,23 @@ def build_parser() -> argparse.ArgumentParser:
     add_run_arguments(p)
     p.set_defaults(func=_run)
 
+    p = sub.add_parser("campaign", help="a Monte Carlo / grid campaign of runs on Dask, with results and a report")
+    from foldquad.campaign.cli import add_campaign_arguments
+    add_campaign_arguments(p)
+    p.set_defaults(func=_campaign)
+
     p = sub.add_parser("plot", help="draw the figures of a run folder")
     p.add_argument("dir")
     p.set_defaults(func=_plot)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "campaign", "hotpaths"))
     p.add_argument("--json", action="store_true")
+    p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
+    p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
+                                                                   "actuator,sensor"), help="latency: which buses")
+    p.add_argument("--scenarios", default="hover,square", help="latency: scenarios (comma-separated)")
+    p.add_argument("--jitter-fraction", type=float, default=0.0, help="latency: jitter = this x latency")
     p.set_defaults(func=_bench)
     return parser
 

@@ -49,16 +49,20 @@ def _angle_samples(airframe, n: int = 300) -> list[np.ndarray]:
             + [rng.uniform(airframe.servo_min_rad, airframe.servo_max_rad, 4) for _ in range(n)])
 
 
-def test_scalar_geometry_snapshot_equals_the_numpy_one(airframe):
-    from foldquad_core.geometry import (GeometryConstants, formation_residuals_kgm2, geometry_snapshot,
-                                   geometry_snapshot_scalar)
+@pytest.mark.parametrize("motor_height_m", [0.0, 0.02])
+def test_scalar_geometry_snapshot_equals_the_reference_functions(airframe, motor_height_m):
+    import dataclasses
+    from foldquad_core.geometry import (GeometryConstants, allocation_matrix, cog_offset_m,
+                                        formation_residuals_kgm2, geometry_snapshot_scalar, inertia_blended_kgm2)
+    airframe = dataclasses.replace(airframe, motor_height_m=motor_height_m)
     res = formation_residuals_kgm2(airframe)
     k = GeometryConstants.from_airframe(airframe, res)
     for th in _angle_samples(airframe):
-        cog, alloc, inertia = geometry_snapshot(th, airframe, res)
+        cog, alloc, inertia = cog_offset_m(th, airframe), allocation_matrix(th, airframe), \
+            inertia_blended_kgm2(th, airframe)
         c2, m2, i2 = geometry_snapshot_scalar(th.tolist(), k)
-        # only the summation order of 4-element dot products differs: a few ulp of the
-        # largest entry (1e-15 relative)
+        # the same model with the arithmetic in another order: a few ulp of the largest
+        # entry (1e-15 relative)
         np.testing.assert_allclose(c2, cog, rtol=0, atol=1e-15 * max(1.0, np.max(np.abs(cog))))
         np.testing.assert_allclose(np.reshape(m2, (4, 4)), alloc, rtol=0, atol=1e-15 * np.max(np.abs(alloc)))
         np.testing.assert_allclose(np.reshape(i2, (3, 3)), inertia, rtol=0, atol=1e-15 * np.max(np.abs(inertia)))
@@ -144,9 +148,26 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
             msgs.append(hc.encode_ground_truth(hc.GroundTruth(
                 tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
                 tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), ref.config.home))
-        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal)))
+        q = tuple(float(x) for x in tru.quaternion_wxyz)
+        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal), mag_frd_gauss=ref.mag.measure(q)))
         # THEN the frames are the same bytes (same values, same noise draws)
         assert got == fb.encode_many(msgs), k
         for s in (fast, ref):
             s.sim.apply(cmd)
             s.sim.advance(s.steps)
+
+
+def test_hotpaths_bench_short_version_checks_agreement_and_reports_ratios(airframe):
+    # the short version of `foldquad bench hotpaths`: every hand-written path agrees with its
+    # library version (the bench raises otherwise) and a ratio is reported for each; the
+    # ratios themselves are benchmark figures, not asserted here (shared 2-core machine)
+    from foldquad.bench.hotpaths import format_report, run_bench
+    r = run_bench(calls=20, rounds=1, airframe=airframe, quiet=True)
+    names = [c["name"] for c in r["cases"]]
+    assert names == ["rigid-body RK4 step", "3x3 inverse (inertia)", "4x4 inverse (allocation)",
+                     "MAVLink 2 encode (per message)", "MAVLink 2 parse (per message)"]
+    for c in r["cases"]:
+        assert c["hand_us"] > 0 and c["library_us"] > 0
+        assert c["ratio"] == pytest.approx(c["library_us"] / c["hand_us"], rel=1e-12)
+    assert r["all_faster"] == all(c["ratio"] > 1 for c in r["cases"])
+    assert "library/hand" in format_report(r)

@@ -85,13 +85,15 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
 
 import numpy as np
+from scipy.linalg import expm, solve_discrete_are   # build time only
 
-from firmware_model.control.matrix_exponential import matrix_exponential  # noqa: F401 (re-export)
+from firmware_model.control.qp_backends import DaqpBackend, QpBackend, QpResult
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
+from foldquad_core.constants import GRAVITY_M_S2
+from foldquad_core.tunables import Param, read_section, tunable, validate
 
 #: Default tuning file.
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
@@ -99,6 +101,11 @@ DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
 #: Number of model states and inputs.
 N_STATES = 8
 N_INPUTS = 3
+
+#: DAQP's accepted constraint violation for this QP (m/s^2 and rad rows): DAQP's default is
+#: 1e-6; the rate rows are not clipped afterwards, so 1e-9 (the active set is exact; this only
+#: tightens the feasibility test).
+PRIMAL_TOLERANCE = 1e-9
 
 #: Floor of cos(roll) cos(pitch) used by the tilt compensation (60 deg total tilt); it only
 #: matters for angles far outside the 12 deg command box, where it stops thrust blow-up.
@@ -142,93 +149,69 @@ class PositionMpcTuning:
         DAQP iteration limit.
     """
 
-    sample_time_s: float = 0.1
-    horizon_steps: int = 20
-    state_weights: tuple[float, ...] = (40.0, 40.0, 60.0, 80.0, 80.0, 80.0, 0.1, 0.1)
-    input_weights: tuple[float, ...] = (25.0, 25.0, 8.0)
-    input_rate_values: tuple[float, ...] = (0.3, 0.3, 0.0025)
-    rate_limits_as_hard_constraints: bool = False
-    roll_pitch_command_limit_rad: float = math.radians(12.0)
-    roll_time_constant_s: float = 0.2
-    pitch_time_constant_s: float = 0.2
-    roll_gain: float = 1.0
-    pitch_gain: float = 1.0
-    drag_coefficient_1_s: float = 0.01
-    terminal_cost: str = "riccati"
-    tilt_compensation: bool = True
-    max_solver_iterations: int = 500
+    sample_time_s: float = tunable(0.1, unit="s", min=0.0, min_exclusive=True, max=1.0,
+                                   description="position MPC prediction step")
+    horizon_steps: int = tunable(20, unit="", min=1, max=200, description="position MPC horizon N")
+    state_weights: tuple[float, ...] = tunable(
+        (40.0, 40.0, 60.0, 80.0, 80.0, 80.0, 0.1, 0.1), length=N_STATES, min=0.0, max=1e5,
+        unit="1/m^2, s^2/m^2, 1/rad^2", description="position MPC diagonal of Q",
+        param=(Param("MPC_POS_Q_X", (0,), "1/m^2", "position MPC weight Q on north position"),
+               Param("MPC_POS_Q_Y", (1,), "1/m^2", "position MPC weight Q on east position"),
+               Param("MPC_POS_Q_Z", (2,), "1/m^2", "position MPC weight Q on down position"),
+               Param("MPC_POS_Q_VX", (3,), "s^2/m^2", "position MPC weight Q on north velocity"),
+               Param("MPC_POS_Q_VY", (4,), "s^2/m^2", "position MPC weight Q on east velocity"),
+               Param("MPC_POS_Q_VZ", (5,), "s^2/m^2", "position MPC weight Q on down velocity"),
+               Param("MPC_POS_Q_ATT", (6, 7), "1/rad^2", "position MPC weight Q on roll and pitch")))
+    input_weights: tuple[float, ...] = tunable(
+        (25.0, 25.0, 8.0), length=N_INPUTS, min=1e-3, max=1e5, unit="1/rad^2, s^4/m^2",
+        description="position MPC diagonal of R",
+        param=(Param("MPC_POS_R_ROLL", (0,), "1/rad^2", "position MPC weight R on the roll command"),
+               Param("MPC_POS_R_PITCH", (1,), "1/rad^2", "position MPC weight R on the pitch command"),
+               Param("MPC_POS_R_THR", (2,), "s^4/m^2", "position MPC weight R on thrust per mass")))
+    input_rate_values: tuple[float, ...] = tunable(
+        (0.3, 0.3, 0.0025), length=N_INPUTS, min=0.0, max=1e5, unit="1/rad^2, s^4/m^2 (or rad, m/s^2)",
+        description="position MPC input change weights (or hard per-step limits)",
+        param=(Param("MPC_POS_DR_RP", (0, 1), "1/rad^2",
+                     "position MPC roll/pitch command change weight (or limit)"),
+               Param("MPC_POS_DR_THR", (2,), "s^4/m^2", "position MPC thrust change weight (or limit)")))
+    rate_limits_as_hard_constraints: bool = tunable(
+        False, unit="", description="input_rate_values are hard limits instead of weights")
+    roll_pitch_command_limit_rad: float = tunable(
+        math.radians(12.0), unit="deg", degrees=True, min=1.0, max=45.0, param="MPC_POS_TILT",
+        description="position MPC roll/pitch command limit")
+    roll_time_constant_s: float = tunable(0.2, unit="s", min=0.0, min_exclusive=True, max=10.0,
+                                          description="first-order roll time constant")
+    pitch_time_constant_s: float = tunable(0.2, unit="s", min=0.0, min_exclusive=True, max=10.0,
+                                           description="first-order pitch time constant")
+    roll_gain: float = tunable(1.0, unit="", min=0.0, min_exclusive=True, max=10.0,
+                               description="first-order roll DC gain")
+    pitch_gain: float = tunable(1.0, unit="", min=0.0, min_exclusive=True, max=10.0,
+                                description="first-order pitch DC gain")
+    drag_coefficient_1_s: float = tunable(0.01, unit="1/s", min=0.0, max=10.0,
+                                          description="horizontal linear drag k_D")
+    terminal_cost: str = tunable("riccati", unit="", choices=("riccati", "stage"),
+                                 description="terminal weight: DARE solution or the stage Q")
+    tilt_compensation: bool = tunable(True, unit="",
+                                      description="divide the thrust by cos(roll) cos(pitch)")
+    max_solver_iterations: int = tunable(500, unit="", min=1, max=1_000_000,
+                                         description="DAQP active-set iteration limit")
 
     def __post_init__(self) -> None:
-        # Validate programmatic construction the same way as the YAML path, so a tuning
-        # built in a test or a script cannot carry a negative weight into the QP.
-        sec = Section({
-            "sample_time_s": self.sample_time_s,
-            "horizon_steps": self.horizon_steps,
-            "state_weights": list(self.state_weights),
-            "input_weights": list(self.input_weights),
-            "input_rate_values": list(self.input_rate_values),
-            "rate_limits_as_hard_constraints": self.rate_limits_as_hard_constraints,
-            "roll_pitch_command_limit_deg": math.degrees(self.roll_pitch_command_limit_rad),
-            "roll_time_constant_s": self.roll_time_constant_s,
-            "pitch_time_constant_s": self.pitch_time_constant_s,
-            "roll_gain": self.roll_gain,
-            "pitch_gain": self.pitch_gain,
-            "drag_coefficient_1_s": self.drag_coefficient_1_s,
-            "terminal_cost": self.terminal_cost,
-            "tilt_compensation": self.tilt_compensation,
-            "max_solver_iterations": self.max_solver_iterations,
-        }, "<PositionMpcTuning>")
-        _validate_section(sec)
-        for name in ("state_weights", "input_weights", "input_rate_values"):
-            object.__setattr__(self, name, tuple(float(x) for x in getattr(self, name)))
-
-
-_KEYS = (
-    "sample_time_s", "horizon_steps", "state_weights", "input_weights", "input_rate_values",
-    "rate_limits_as_hard_constraints", "roll_pitch_command_limit_deg", "roll_time_constant_s",
-    "pitch_time_constant_s", "roll_gain", "pitch_gain", "drag_coefficient_1_s", "terminal_cost",
-    "tilt_compensation", "max_solver_iterations",
-)
-
-
-def _validate_section(sec: Section) -> dict:
-    """Check every key of a ``position_mpc`` section; return the typed values."""
-    sec.check_known(_KEYS)
-    d = PositionMpcTuning.__dataclass_fields__
-    v = {
-        "sample_time_s": sec.float("sample_time_s", d["sample_time_s"].default, min=0.0,
-                                   min_exclusive=True, max=1.0),
-        "horizon_steps": sec.int("horizon_steps", d["horizon_steps"].default, min=1, max=200),
-        "state_weights": sec.floats("state_weights", N_STATES, list(d["state_weights"].default),
-                                    min=0.0),
-        "input_weights": sec.floats("input_weights", N_INPUTS, list(d["input_weights"].default),
-                                    min=0.0, min_exclusive=True),
-        "input_rate_values": sec.floats("input_rate_values", N_INPUTS,
-                                        list(d["input_rate_values"].default), min=0.0),
-        "rate_limits_as_hard_constraints": sec.bool("rate_limits_as_hard_constraints", False),
-        "roll_pitch_command_limit_rad": math.radians(
-            sec.float("roll_pitch_command_limit_deg", 12.0, min=0.0, min_exclusive=True,
-                      max=60.0)),
-        "roll_time_constant_s": sec.float("roll_time_constant_s", 0.2, min=0.0,
-                                          min_exclusive=True),
-        "pitch_time_constant_s": sec.float("pitch_time_constant_s", 0.2, min=0.0,
-                                           min_exclusive=True),
-        "roll_gain": sec.float("roll_gain", 1.0, min=0.0, min_exclusive=True),
-        "pitch_gain": sec.float("pitch_gain", 1.0, min=0.0, min_exclusive=True),
-        "drag_coefficient_1_s": sec.float("drag_coefficient_1_s", 0.01, min=0.0),
-        "terminal_cost": sec.str("terminal_cost", "riccati", choices=("riccati", "stage")),
-        "tilt_compensation": sec.bool("tilt_compensation", True),
-        "max_solver_iterations": sec.int("max_solver_iterations", 500, min=1),
-    }
-    if v["rate_limits_as_hard_constraints"] and min(v["input_rate_values"]) <= 0.0:
-        raise sec.error("input_rate_values", list(v["input_rate_values"]),
-                        "hard rate limits must all be > 0")
-    return v
+        # Programmatic construction is checked like the YAML path, so a tuning built in a
+        # test or a script cannot carry a negative weight into the QP.
+        validate(self)
+        if self.rate_limits_as_hard_constraints and min(self.input_rate_values) <= 0.0:
+            raise ConfigError("<PositionMpcTuning>", "input_rate_values", list(self.input_rate_values),
+                              "hard rate limits must all be > 0")
 
 
 def tuning_from_section(sec: Section) -> PositionMpcTuning:
     """Build a :class:`PositionMpcTuning` from a ``position_mpc`` config section."""
-    return PositionMpcTuning(**_validate_section(sec))
+    values = read_section(PositionMpcTuning, sec)
+    if values["rate_limits_as_hard_constraints"] and min(values["input_rate_values"]) <= 0.0:
+        raise sec.error("input_rate_values", list(values["input_rate_values"]),
+                        "hard rate limits must all be > 0")
+    return PositionMpcTuning(**values)
 
 
 def load_position_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> PositionMpcTuning:
@@ -247,7 +230,7 @@ def load_position_mpc_tuning(path: str | Path = DEFAULT_TUNING_PATH) -> Position
 # ---------------------------------------------------------------------------------------
 # Model
 # ---------------------------------------------------------------------------------------
-def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Continuous-time model ``dx/dt = Ac x + Bc u + dc`` (signs in the module docstring).
 
@@ -277,7 +260,7 @@ def continuous_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9
     return ac, bc, dc
 
 
-def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                               ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Exact zero-order-hold discretisation at ``tuning.sample_time_s``.
 
@@ -298,37 +281,12 @@ def discretise_position_model(tuning: PositionMpcTuning, gravity_m_s2: float = 9
     aug[:n, :n] = ac
     aug[:n, n:n + m] = bc
     aug[:n, n + m] = dc
-    e = matrix_exponential(aug * tuning.sample_time_s)
+    e = expm(aug * tuning.sample_time_s)
     return e[:n, :n].copy(), e[:n, n:n + m].copy(), e[:n, n + m].copy()
 
 
-def solve_discrete_riccati(a: np.ndarray, b: np.ndarray, q: np.ndarray, r: np.ndarray,
-                           tol: float = 1e-10, max_iter: int = 100_000) -> np.ndarray:
-    """Stabilising solution of the discrete algebraic Riccati equation by iteration.
-
-    ``P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA``, iterated from ``P = Q`` until the relative
-    change is below ``tol`` (the position model is stabilisable and Q > 0 on every state
-    used here, so the iteration converges).
-
-    Raises
-    ------
-    ValueError
-        If it does not converge (build time only, never in the loop).
-    """
-    p = q.copy()
-    for _ in range(max_iter):
-        bp = b.T @ p
-        k = np.linalg.solve(r + bp @ b, bp @ a)
-        p_next = q + a.T @ p @ a - a.T @ p @ b @ k
-        p_next = 0.5 * (p_next + p_next.T)
-        if np.max(np.abs(p_next - p)) <= tol * max(1.0, float(np.max(np.abs(p_next)))):
-            return p_next
-        p = p_next
-    raise ValueError("discrete Riccati iteration did not converge")
-
-
 def steady_state_references(ref_positions_m: np.ndarray, ref_velocities_m_s: np.ndarray,
-                            tuning: PositionMpcTuning, gravity_m_s2: float = 9.81,
+                            tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2,
                             ) -> tuple[np.ndarray, np.ndarray]:
     """State references and steady-state inputs over the horizon (heading frame).
 
@@ -406,7 +364,7 @@ class CondensedPositionQp:
     terminal_weight: np.ndarray
 
 
-def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
+def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = GRAVITY_M_S2
                        ) -> CondensedPositionQp:
     """Condense the horizon into one dense QP (see :class:`CondensedPositionQp`)."""
     a, b, d = discretise_position_model(tuning, gravity_m_s2)
@@ -414,7 +372,11 @@ def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
     q = np.diag(tuning.state_weights)
     r = np.diag(tuning.input_weights)
     if tuning.terminal_cost == "riccati":
-        p = solve_discrete_riccati(a, b, q, r)
+        # stabilising DARE solution P = Q + A'PA - A'PB (R + B'PB)^-1 B'PA (the model is
+        # stabilisable and Q > 0 on every state used, so it exists); symmetrised so the
+        # condensed Hessian stays exactly symmetric
+        p = solve_discrete_are(a, b, q, r)
+        p = 0.5 * (p + p.T)
     else:
         p = q
     sx = np.zeros((n * hz, n))
@@ -453,95 +415,6 @@ def build_condensed_qp(tuning: PositionMpcTuning, gravity_m_s2: float = 9.81
     gradient_offset = 2.0 * suq @ sd
     return CondensedPositionQp(hessian, np.ascontiguousarray(gradient_map), gradient_offset,
                                constraint, sx, su, sd, p)
-
-
-# ---------------------------------------------------------------------------------------
-# QP backend
-# ---------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class QpResult:
-    """One backend solve.
-
-    Attributes
-    ----------
-    solution : ndarray, shape (3N,) or None
-    optimal : bool
-        The solver proved optimality.
-    status : str
-        Solver status text.
-    iterations : int or None
-    """
-
-    solution: np.ndarray | None
-    optimal: bool
-    status: str
-    iterations: int | None = None
-
-
-class QpBackend(Protocol):
-    """What :class:`PositionMpc` needs from a solver (lets tests inject failures).
-
-    ``setup`` is called once with the fixed matrices; ``solve`` per step with the bounds in
-    DAQP's convention: the first ``n`` entries of ``lower``/``upper`` bound the variables,
-    the rest bound the rows of the constraint matrix.
-    """
-
-    def setup(self, hessian: np.ndarray, constraint_matrix: np.ndarray,
-              lower: np.ndarray, upper: np.ndarray) -> None: ...
-
-    def solve(self, gradient: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QpResult: ...
-
-
-class DaqpBackend:
-    """DAQP workspace set up once; each solve updates ``f`` and the bounds only.
-
-    DAQP keeps the previous active set between ``update``/``solve`` calls, which is the
-    warm start (in the closed-loop bench 98 % of solves take one iteration); exit flag 1
-    is the only status accepted as optimal.
-
-    Parameters
-    ----------
-    max_iterations : int
-        Active-set iteration limit.
-    """
-
-    _FLAGS = {1: "optimal", 2: "soft_optimal", -1: "infeasible", -2: "cycling",
-              -3: "unbounded", -4: "iteration_limit", -5: "nonconvex",
-              -6: "overdetermined_initial_active_set"}
-
-    def __init__(self, max_iterations: int = 500) -> None:
-        import daqp  # imported here so the module imports without the solver for docs
-
-        self._daqp = daqp
-        self._max_iterations = max_iterations
-        self._model = None
-
-    def setup(self, hessian: np.ndarray, constraint_matrix: np.ndarray,
-              lower: np.ndarray, upper: np.ndarray) -> None:
-        n = hessian.shape[0]
-        self._model = self._daqp.Model()
-        f0 = np.zeros(n)
-        sense = np.zeros(lower.shape[0], dtype=np.int32)
-        flag, _ = self._model.setup(np.ascontiguousarray(hessian), f0,
-                                    np.ascontiguousarray(constraint_matrix),
-                                    np.ascontiguousarray(upper), np.ascontiguousarray(lower),
-                                    sense)
-        if flag < 0:
-            raise RuntimeError(f"DAQP setup failed with exit flag {flag}")
-        settings = self._model.settings
-        settings["iter_limit"] = self._max_iterations
-        # Default primal tolerance is 1e-6; the rate rows are not clipped afterwards, so
-        # ask for 1e-9 (the active set is exact; this only tightens the feasibility test).
-        settings["primal_tol"] = 1e-9
-        self._model.settings = settings
-
-    def solve(self, gradient: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> QpResult:
-        assert self._model is not None, "setup() first"
-        self._model.update(f=gradient, bupper=upper, blower=lower)
-        x, _, flag, info = self._model.solve()
-        status = self._FLAGS.get(int(flag), f"exit_flag_{int(flag)}")
-        return QpResult(np.asarray(x, dtype=float), int(flag) == 1, status,
-                        int(info.get("iterations", -1)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -598,7 +471,7 @@ class PositionMpc:
     """
 
     def __init__(self, tuning: PositionMpcTuning, mass_kg: float, max_thrust_n: float,
-                 gravity_m_s2: float = 9.81, backend: QpBackend | None = None,
+                 gravity_m_s2: float = GRAVITY_M_S2, backend: QpBackend | None = None,
                  clock: Callable[[], float] = time.perf_counter) -> None:
         if not (math.isfinite(mass_kg) and mass_kg > 0):
             raise ConfigError("<PositionMpc>", "mass_kg", mass_kg, "must be > 0")
@@ -626,7 +499,7 @@ class PositionMpc:
             self._upper[self._n_var:] = rate
         self._rate = np.asarray(tuning.input_rate_values)
         self._backend: QpBackend = backend if backend is not None else DaqpBackend(
-            tuning.max_solver_iterations)
+            tuning.max_solver_iterations, primal_tolerance=PRIMAL_TOLERANCE)
         self._backend.setup(self.qp.hessian, self.qp.constraint_matrix, self._lower, self._upper)
         # Gradient-map input vector, filled in place each step.
         self._z = np.zeros(self.qp.gradient_map.shape[1])

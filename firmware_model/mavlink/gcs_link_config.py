@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from foldquad_core.config import load_yaml
+from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.mission.commander import GCS_CONFIG_FILE
 from firmware_model.mavlink.telemetry_streams import STREAM_MESSAGE_IDS
 
@@ -85,12 +86,17 @@ class GcsLinkConfig:
     max_receives_per_poll: int = 64
     dedupe_window_s: float = 5.0
     progress_interval_s: float = 0.25
-    datalink_loss_timeout_s: float = 10.0
+    datalink_loss_timeout_s: float = tunable(10.0, unit="s", min=1.0, max=600.0, param="COM_DL_LOSS_T",
+                                             description="data link loss: no ground-station heartbeat for "
+                                                         "this long (wall time)")
     max_queue: int = 256
     param_values_per_poll: int = 16
     max_peers_per_link: int = 16
     max_dedupe_entries: int = 256
     rebuild_min_interval_s: float = 0.5
+
+    def __post_init__(self) -> None:
+        validate(self)
 
 
 def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
@@ -134,7 +140,7 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
         max_receives_per_poll=st.int("max_receives_per_poll", 64, min=1, max=10000),
         dedupe_window_s=cm.float("dedupe_window_s", 5.0, min=0.0, min_exclusive=True, max=600.0),
         progress_interval_s=cm.float("progress_interval_s", 0.25, min=0.0, max=60.0),
-        datalink_loss_timeout_s=fs.float("datalink_loss_timeout_s", 10.0, min=0.0, min_exclusive=True, max=600.0),
+        datalink_loss_timeout_s=read_section(GcsLinkConfig, fs, check_unknown=False)["datalink_loss_timeout_s"],
         max_queue=st.int("max_queue", 256, min=16, max=100000),
         param_values_per_poll=st.int("param_values_per_poll", 16, min=1, max=10000),
         max_peers_per_link=ls.int("max_peers_per_link", 16, min=1, max=4096),
