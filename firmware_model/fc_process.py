@@ -51,6 +51,11 @@ from foldquad_core.signing import SigningError, SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 
+#: GIL switch interval of the controller process, s. The only other thread is the ground-station
+#: link's solver build for a PARAM_SET (firmware_model/mavlink/gcs_link.py); with Python's
+#: default 5 ms it can hold the control thread off for half a tick, with 0.5 ms for a tenth of
+#: one (tests/test_fuzz_vehicle.py, the soak's deadline misses).
+GIL_SWITCH_INTERVAL_S = 0.0005
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
 
@@ -324,6 +329,7 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
     try:
         link, _ = load_link_config(args.config)
         airframe = load_airframe()

@@ -21,15 +21,16 @@ from collections.abc import Iterator
 
 import numpy as np
 
+from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.mavlink2 import mavlink2 as m2
 
 #: Commands the vehicle implements (arm, takeoff, land, RTL, set mode, mission start, set current,
 #: reposition, change speed, set interval, request message, capabilities, formation, set actuator).
-IMPLEMENTED_COMMANDS = (400, 22, 21, 20, 176, 300, 224, 192, 178, 511, 512, 520, 31010, 187)
+IMPLEMENTED_COMMANDS = (400, 22, 21, 20, 176, 300, 224, 192, 178, 511, 512, 520, MAV_CMD_FORMATION, 187)
 #: Real parameter names (a PARAM_SET that reaches the registry).
 PARAM_NAMES = (b"MPC_ATT_Q_ROLL", b"MPC_ATT_R_YAW", b"MPC_POS_Q_X", b"MPC_POS_TILT", b"MPC_XY_CRUISE",
                b"MIS_TAKEOFF_ALT", b"COM_DL_LOSS_T", b"MAV_SR_ATT", b"FRM_TRANS_T")
-_EXTREMES = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, -1.0, 1.0, 21196.0, 1e-45)
+_EXTREMES = (math.nan, math.inf, -math.inf, 1e38, -1e38, 0.0, -1.0, 1.0, FORCE_ARM_MAGIC, 1e-45)
 
 
 def _value(rng: np.random.Generator) -> float:
@@ -46,7 +47,7 @@ def _pool(rng: np.random.Generator, mav: m2.MAVLink, target: int) -> list[bytes]
     """Real, CRC-valid frames addressed to ``target`` (the material the mutations start from)."""
     msgs = [
         mav.heartbeat_encode(m2.MAV_TYPE_GCS, m2.MAV_AUTOPILOT_INVALID, 0, 0, 0),
-        mav.command_long_encode(target, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),           # force disarm
+        mav.command_long_encode(target, 1, 400, 0, 0, FORCE_ARM_MAGIC, 0, 0, 0, 0, 0),  # force disarm
         mav.command_long_encode(target, 1, 21, 0, 0, 0, 0, 0, 0, 0, 0),                 # land
         mav.command_long_encode(target, 1, 176, 0, 1, 4, 6, 0, 0, 0, 0),                # mode
         mav.command_int_encode(target, 1, 6, 192, 0, 0, -1, 0, 0, 0, 473977465, 85455939, 30.0),

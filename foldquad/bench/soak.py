@@ -275,8 +275,13 @@ def _max_gap(times: list[float], t0: float, t1: float) -> float:
 
 
 def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None = None, rate_hz: float = 1000.0,
-             seed: int = 0) -> dict:
-    """Fly, measure a baseline, flood, measure; returns the figures (see the module docstring)."""
+             seed: int = 0, realtime: bool = True) -> dict:
+    """Fly, measure a baseline, flood, measure; returns the figures (see the module docstring).
+
+    ``realtime`` False: lockstep at ``--speed 1`` instead (the simulation waits for the
+    controller): what is left is the link's effect, without this machine's scheduling —
+    the in-suite short version, on 2 cores shared by several engineers.
+    """
     from foldquad.gcs.mission_files import MISSIONS_DIR, read_mission_file
 
     baseline_s = min(flood_s, 60.0) if baseline_s is None else baseline_s
@@ -284,11 +289,12 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     # take-off and hold ~15 s, baseline, flood, checks ~5 s, margin for a loaded machine
     duration = 30.0 + baseline_s + flood_s + 20.0
     report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz, "impairment": None,
+                    "mode": "realtime" if realtime else "lockstep --speed 1",
                     "impairment_note": "none: link impairment (loss/latency) is branch impair's; not on main yet"}
     # the unsigned half of the flood, made before the vehicle starts (on 2 shared cores, CPU
     # taken from a hovering real-time vehicle shows up as a stall): cycled during the flood
     unsigned = hostile_packets(min(int(rate_hz * flood_s / 2) + 1, 50_000), seed + 1)
-    with running_vehicle(out_dir, duration_s=duration) as v:
+    with running_vehicle(out_dir, duration_s=duration, realtime=realtime) as v:
         take_off_and_hold(v, items)
         link = v.link
         att_q_roll = link.param_get("MPC_ATT_Q_ROLL").value
@@ -361,7 +367,7 @@ def format_report(r: dict) -> str:
     c = r["vehicle_counted"]
     s = c["signing"] or {}
     lines = [
-        f"soak: {r['flood_s']:.0f} s real-time hover under {r['flood']['achieved_rate_hz']} msg/s "
+        f"soak ({r['mode']}): {r['flood_s']:.0f} s hover under {r['flood']['achieved_rate_hz']} msg/s "
         f"({r['flood']['sent']} sent: {r['flood']['signed']} signed, {r['flood']['unsigned']} unsigned); "
         f"baseline {r['baseline_s']:.0f} s before it; impairment: {r['impairment_note']}",
         "                        baseline      flood",
