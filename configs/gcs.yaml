@@ -56,10 +56,30 @@ commands:
   # the progress at most this often.
   progress_interval_s: 0.25
 
+# Failsafes (docs/failsafes.md has the table: PX4 equivalent, what happens, the test).
+# Each is also a parameter over MAVLink (PX4 name in the comment). Each failsafe event is
+# one "failsafe: NAME at t=... s" line on stderr (fc.log) and a STATUSTEXT.
 failsafe:
   offboard_loss_timeout_s: 1.0    # COM_OF_LOSS_T: OFFBOARD without setpoints -> hold
-  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no ground-station heartbeat -> data link lost
-  datalink_loss_action: none      # none (PX4 default: carry on) | hold | rtl | land
+  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no ground-station heartbeat (wall time) -> data link lost
+  # NAV_DLL_ACT: 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm. 2 (return) where
+  # PX4 ships 0: this vehicle has no RC link to fall back on, so carrying on would fly until
+  # the battery is empty; armed only once a ground-station heartbeat was seen.
+  nav_dll_act: 2
+  # Geofence, a cylinder about home (0 = that limit off; PX4 ships both 0). GF_ACTION:
+  # 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 default 2).
+  gf_max_hor_dist_m: 100.0        # GF_MAX_HOR_DIST
+  gf_max_ver_dist_m: 50.0         # GF_MAX_VER_DIST (height above home)
+  gf_action: 2                    # GF_ACTION
+  # Battery warning levels (remaining charge, fractions; PX4 defaults) and the action:
+  # COM_LOW_BAT_ACT 0 warning, 2 land at critical, 3 return at critical / land at
+  # emergency (3 where PX4 ships 0: a vehicle left hovering must not fly to the cut-off).
+  bat_low_thr: 0.15               # BAT_LOW_THR
+  bat_crit_thr: 0.07              # BAT_CRIT_THR
+  bat_emergen_thr: 0.05           # BAT_EMERGEN_THR
+  com_low_bat_act: 3              # COM_LOW_BAT_ACT
+  sensor_timeout_ms: 200.0        # FQ_SENS_TOUT (no PX4 equivalent): no fresh state estimate -> blind descent, disarm on touchdown
+  com_disarm_land_s: 2.0          # COM_DISARM_LAND: disarm this long after landing (0 = off)
 
 commander:
   takeoff_altitude_m: 2.0         # MIS_TAKEOFF_ALT: NAV_TAKEOFF with NaN altitude

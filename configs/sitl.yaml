@@ -17,6 +17,12 @@ sitl:
   ground_truth_rate_hz: 25       # HIL_STATE_QUATERNION (ground truth for logs and tools); divides hil_rate_hz
   speed_factor: 1                # lockstep pacing when started by hand: 1 = real time, N, or "max"
   silence_warning_s: 1.0         # lockstep: warn (once per silence) after this long without a reply
+  # Failsafes (docs/failsafes.md). Lockstep: no reply to a tick for this long (wall time)
+  # and the SITL gives up: one line, exit code 5. Real time: no actuator message for
+  # esc_timeout_ms (wall time) and the ESCs stop the motors, as real ESCs do without a
+  # signal (they follow again on the next message).
+  lockstep_timeout_s: 10.0
+  esc_timeout_ms: 100.0
   # Freewheeling start: how long the SITL waits for the reply to a tick before stepping
   # without one, until the first reply arrives. The controller connects only once it is
   # built, so it normally answers tick 0 well inside this and lockstep starts at t = 0
@@ -31,3 +37,19 @@ sitl:
     baro_noise_hpa: 0.01
     baro_bias_hpa: 0.1
     temperature_c: 15.0
+  # The flight battery (foldquad_sitl/battery.py): a 3S 2200 mAh LiPo, the usual pack of a
+  # 1 kg quadrotor. Power per rotor by momentum theory, P = T^1.5 / (FM sqrt(2 rho pi r^2)),
+  # through the motor/ESC efficiency; terminal voltage = OCV(charge) - I R. Depleted (charge
+  # 0 or loaded voltage under the cut-off) = the ESCs cut the motors. Sent to the controller
+  # as BATTERY_STATUS at status_rate_hz (divides link.hil_rate_hz).
+  battery:
+    cells: 3
+    capacity_mah: 2200.0
+    internal_resistance_ohm: 0.045   # pack + leads (3 x ~12 mOhm cells, 10 mOhm wiring)
+    initial_charge: 1.0              # fraction at start-up
+    cutoff_v_per_cell: 3.0           # ESC low-voltage cut-off, V per cell under load
+    rotor_radius_m: 0.0635           # 5-inch propellers (fits the 0.15 m arms)
+    figure_of_merit: 0.65
+    drive_efficiency: 0.8            # motor x ESC, mechanical / electrical power
+    avionics_power_w: 2.0            # flight computer, receiver, servos at rest
+    status_rate_hz: 10

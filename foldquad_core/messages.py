@@ -135,3 +135,34 @@ class GroundTruth:
     quaternion_wxyz: np.ndarray
     angular_velocity_frd_rad_s: np.ndarray
     specific_force_frd_m_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class BatteryStatus:
+    """SITL → controller: what the battery monitor measures (BATTERY_STATUS on the HIL link).
+
+    Attributes
+    ----------
+    time_us : int
+        Simulation time, µs.
+    voltage_v : float
+        Terminal (loaded) pack voltage, V.
+    current_a : float
+        Pack current, A (≥ 0 while discharging).
+    consumed_mah : float
+        Charge drawn since start-up, mAh.
+    energy_consumed_j : float
+        Energy drawn since start-up, J.
+    remaining : float
+        State of charge, fraction in [0, 1].
+    cells : int
+        Cells in series.
+    """
+
+    time_us: int
+    voltage_v: float
+    current_a: float
+    consumed_mah: float
+    energy_consumed_j: float
+    remaining: float
+    cells: int

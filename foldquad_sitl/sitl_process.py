@@ -23,8 +23,17 @@ end-of-run marker the controller waits for), closes the link and writes
 ``sitl_log.npz`` (per-tick truth, estimate, actuators, applied command) and
 ``sitl_summary.json`` (counters, timing) into ``--out``.
 
+Failsafes (docs/failsafes.md): in real time the ESCs stop the motors after
+``esc_timeout_ms`` without an actuator message; in lockstep the SITL gives up after
+``lockstep_timeout_s`` without a reply; a depleted battery (:mod:`foldquad_sitl.battery`)
+cuts the motors. Each is one ``failsafe: NAME at t=… s`` line on stderr and a record in
+``sitl_summary.json`` ``failsafe_events``. BATTERY_STATUS goes to the controller at
+``battery.status_rate_hz``.
+
 Exit codes: 0 done; 2 config/usage error; 3 no controller connected;
-4 (:data:`foldquad_core.hil.exit_codes.EXIT_PEER_LOST`) the controller closed the link mid-run.
+4 (:data:`foldquad_core.hil.exit_codes.EXIT_PEER_LOST`) the controller closed the link mid-run;
+5 (:data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`) lockstep: no reply for
+``lockstep_timeout_s``.
 """
 
 from __future__ import annotations
@@ -45,10 +54,11 @@ from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.config import ConfigError, Section
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad_core.messages import ActuatorCommand
-from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
+from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import Scenario, load_scenario
+from foldquad_sitl.battery import Battery, BatteryConfig
 from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
@@ -61,7 +71,7 @@ SITL_COLUMNS = (
     "p_rad_s", "q_rad_s", "r_rad_s", "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad",
     "est_yaw_rad", "applied_thrust_n", "applied_torque_x_nm", "applied_torque_y_nm", "applied_torque_z_nm",
     "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n", "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad",
-    "reply_received",
+    "reply_received", "battery_v", "battery_a", "battery_remaining", "motors_cut",
 )
 #: NAMED_VALUE_FLOAT name of the controller's compute-time report (µs), sent just before
 #: the HIL_ACTUATOR_CONTROLS it belongs to (docs/mavlink.md, "Compute-time report").
@@ -88,6 +98,13 @@ class SitlConfig:
     home : GeodeticHome
         Origin of the NED frame for HIL_STATE_QUATERNION.
     sensors : SensorNoise
+    esc_timeout_ms : float
+        Real time: no actuator message for this long (wall time) and the ESCs stop the
+        motors, as real ESCs do without a signal; they follow again on the next message.
+    lockstep_timeout_s : float
+        Lockstep: give up after this long (wall time) without the reply to a tick and exit
+        with :data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`.
+    battery : BatteryConfig
     """
 
     physics_rate_hz: int
@@ -97,6 +114,9 @@ class SitlConfig:
     freewheel_reply_wait_s: float
     home: hc.GeodeticHome
     sensors: SensorNoise
+    esc_timeout_ms: float = 100.0
+    lockstep_timeout_s: float = 10.0
+    battery: BatteryConfig = BatteryConfig()
 
 
 def parse_speed(value: object, where: str = "--speed") -> float:
@@ -116,7 +136,8 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     """Read and validate the ``sitl`` section (rates checked against the HIL tick)."""
     sec = root.section("sitl")
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
-                     "freewheel_reply_wait_s", "home", "sensors"))
+                     "freewheel_reply_wait_s", "home", "sensors", "esc_timeout_ms", "lockstep_timeout_s",
+                     "battery"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
         raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
@@ -129,9 +150,20 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         speed = parse_speed(raw_speed, "speed_factor")
     except ValueError as exc:
         raise sec.error("speed_factor", raw_speed, str(exc)) from None
+    silence = sec.float("silence_warning_s", 1.0, min=0.0, min_exclusive=True)
+    lockstep_timeout = sec.float("lockstep_timeout_s", 10.0, min=0.0, min_exclusive=True, max=3600.0)
+    if lockstep_timeout <= silence:
+        raise sec.error("lockstep_timeout_s", lockstep_timeout,
+                        f"must exceed silence_warning_s ({silence} s): the warning comes first")
+    battery = BatteryConfig.from_section(sec.section("battery", {}))
+    if link.hil_rate_hz % battery.status_rate_hz:
+        raise sec.error("battery.status_rate_hz", battery.status_rate_hz,
+                        f"must divide link.hil_rate_hz ({link.hil_rate_hz})")
     return SitlConfig(
         physics_rate_hz=phys, ground_truth_rate_hz=gt, speed_factor=speed,
-        silence_warning_s=sec.float("silence_warning_s", 1.0, min=0.0, min_exclusive=True),
+        silence_warning_s=silence,
+        esc_timeout_ms=sec.float("esc_timeout_ms", 100.0, min=1.0, max=10_000.0),
+        lockstep_timeout_s=lockstep_timeout, battery=battery,
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
         home=hc.GeodeticHome.from_section(sec.section("home")),
         sensors=SensorNoise.from_section(sec.section("sensors", {})),
@@ -142,6 +174,15 @@ def estimate_noise_std(scenario: Scenario) -> hc.EstimateNoiseStd:
     n = scenario.estimate_noise
     return hc.EstimateNoiseStd((n.position_m,) * 3, (n.attitude_rad,) * 3, (n.velocity_m_s,) * 3,
                                (n.rate_rad_s,) * 3)
+
+
+class LockstepTimeout(RuntimeError):
+    """Lockstep: the controller did not answer a tick within ``lockstep_timeout_s`` (wall time)."""
+
+    def __init__(self, tick: int, t_s: float, waited_s: float) -> None:
+        super().__init__(f"no actuator reply for tick {tick} (t = {t_s:.2f} s) after {waited_s:.1f} s of wall "
+                         f"time (lockstep_timeout_s): giving up")
+        self.tick, self.t_s, self.waited_s = tick, t_s, waited_s
 
 
 def percentile_us(values: list[float] | np.ndarray, q: float) -> float | None:
@@ -195,6 +236,12 @@ class SitlServer:
             initial_position_ned_m=scenario.start_position_ned_m),
             np.random.default_rng(seed), scenario.initial_formation)
         self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
+        self.battery = Battery(config.battery)
+        self.battery_every = link.hil_rate_hz // config.battery.status_rate_hz
+        #: Failsafe state of the ESCs: no signal (real time) and no power (battery depleted).
+        self.esc_signal_lost = False
+        self._last_actuator_wall_s: float | None = None
+        self.failsafe_events: list[dict] = []
         self.noise_std = estimate_noise_std(scenario)
         self._odometry_covariances = hc.odometry_covariances(self.noise_std)
         self.n_ticks = int(round(scenario.duration_s * link.hil_rate_hz))
@@ -205,7 +252,7 @@ class SitlServer:
         self.tick_wall_s = np.full(self.n_ticks, np.nan)
         self.compute_us = np.full(self.n_ticks, np.nan)
         self.command = hc.initial_command(self.sim.arm_angles_rad)
-        self.sim.apply(self.command)
+        self._apply(self.command)
         self._pending: list[tuple[int, ActuatorCommand]] = []
         self._last_compute_us: float | None = None
         self._reply: hc.DecodedActuators | None = None
@@ -217,7 +264,7 @@ class SitlServer:
                          "rejected_channels": 0, "clamped_messages": 0, "rejected_messages": 0,
                          "compute_reports": 0, "missing_compute_reports": 0, "silence_warnings": 0,
                          "freewheel_ticks": 0, "deadline_misses": 0, "late_replies": 0,
-                         "missing_replies": 0, "not_lockstep_flagged": 0}
+                         "missing_replies": 0, "not_lockstep_flagged": 0, "esc_signal_losses": 0}
         self.lockstep_start_tick: int | None = None
         self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
@@ -233,6 +280,13 @@ class SitlServer:
         _, tp, tv, tq, tw = sim.truth_tuple()
         _, acc, gyro, p_hpa, alt = sim.imu_tuple()
         motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
+        bat = self.battery
+        was_depleted = bat.depleted
+        bat.update(motors, sim.armed, self.tick_us * 1e-6)   # the draw over [t_k, t_k+1)
+        if bat.depleted and not was_depleted:
+            self._failsafe("battery_depleted", t_us, f"{bat.voltage_v:.2f} V, {100 * bat.state_of_charge:.1f} %: "
+                                                     "the ESCs cut the motors")
+            self._apply(self.command)
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
@@ -240,13 +294,52 @@ class SitlServer:
         msgs.append(hc.actuator_status_message(t_us, motors, arms))
         if k % self.gt_every == 0:
             msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
+        if k % self.battery_every == 0:
+            msgs.append(hc.encode_battery_status(bat.reading(t_us)))
         m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
         msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp))
         # one row assignment instead of nine slice assignments
         self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
                               *quaternion_to_euler(*eq))
         self.data[k, 23:31] = (*motors, *arms)
+        self.data[k, 32:36] = (bat.voltage_v, bat.current_a, bat.state_of_charge, 1.0 if self.motors_cut else 0.0)
         return msgs
+
+    # -- ESC failsafes ---------------------------------------------------------------
+    @property
+    def motors_cut(self) -> bool:
+        """True while the ESCs hold the motors off: no signal (real time) or no power."""
+        return self.esc_signal_lost or self.battery.depleted
+
+    def _apply(self, cmd: ActuatorCommand) -> None:
+        """Hand a command to the plant through the ESCs (disarmed while they are cut)."""
+        if self.motors_cut and cmd.armed:
+            cmd = replace(cmd, armed=False)   # the motors spin down through their own lag
+        self.sim.apply(cmd)
+
+    def _failsafe(self, event: str, t_us: int, detail: str = "") -> None:
+        """One line on stderr (``failsafe: NAME at t=… s``) and a record in the summary."""
+        t_s = t_us * 1e-6
+        self.failsafe_events.append({"event": event, "t_s": round(t_s, 4), "detail": detail})
+        self.log(f"failsafe: {event} at t={t_s:.2f} s" + (f" ({detail})" if detail else ""))
+
+    def _check_esc_signal(self, k: int) -> None:
+        """Real time: motors off after ``esc_timeout_ms`` without an actuator message, back on the next."""
+        last = self._last_actuator_wall_s
+        if last is None:
+            return   # never had a signal: the initial command is disarmed anyway
+        silent_ms = (time.monotonic() - last) * 1000.0
+        if not self.esc_signal_lost and silent_ms > self.config.esc_timeout_ms:
+            self.esc_signal_lost = True
+            self.counters["esc_signal_losses"] += 1
+            self._failsafe("esc_signal_lost", k * self.tick_us,
+                           f"no actuator message for {silent_ms:.0f} ms > esc_timeout_ms "
+                           f"{self.config.esc_timeout_ms:g}: motors stopped")
+            self._apply(self.command)
+        elif self.esc_signal_lost and silent_ms <= self.config.esc_timeout_ms:
+            self.esc_signal_lost = False
+            self._failsafe("esc_signal_regained", k * self.tick_us)
+            self._apply(self.command)
 
     def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:
         row = self.data[k]
@@ -272,6 +365,7 @@ class SitlServer:
     def _on_actuators(self, m, now_tick: int) -> None:
         dec = hc.decode_actuator_controls(m, self.link.scaling, self.command if self._reply is None
                                           else self._reply.command)
+        self._last_actuator_wall_s = time.monotonic()
         c = self.counters
         c["replies"] += 1
         if dec.clamped:
@@ -318,7 +412,7 @@ class SitlServer:
         if delay_us <= 0.0:
             self._pending.clear()
             self.command = cmd
-            self.sim.apply(cmd)
+            self._apply(cmd)
             return
         at = t_us + int(math.ceil(delay_us))
         if self._pending and at < self._pending[-1][0]:
@@ -334,7 +428,7 @@ class SitlServer:
             for _ in range(self.steps):
                 while self._pending and self._pending[0][0] <= sim.time_us:
                     self.command = self._pending.pop(0)[1]
-                    sim.apply(self.command)
+                    self._apply(self.command)
                 sim.step()
         self.profile_s["physics"] += time.perf_counter() - t0
 
@@ -391,12 +485,18 @@ class SitlServer:
                     if remaining <= 0.0:
                         return False
                 else:
-                    remaining = (self.config.silence_warning_s - waited) if not warned else 1.0
+                    if waited >= self.config.lockstep_timeout_s:
+                        t_us = k * self.tick_us
+                        self._failsafe("lockstep_timeout", t_us, f"no reply for {waited:.1f} s of wall time")
+                        raise LockstepTimeout(k, t_us * 1e-6, waited)
+                    remaining = ((self.config.silence_warning_s if not warned else self.config.lockstep_timeout_s)
+                                 - waited)
                     if remaining <= 0.0:
                         warned = True
                         self.counters["silence_warnings"] += 1
                         self.log(f"no actuator reply for tick {k} (t = {k * self.tick_us * 1e-6:.2f} s) "
-                                 f"after {waited:.1f} s of wall time; still waiting (lockstep)")
+                                 f"after {waited:.1f} s of wall time; still waiting (lockstep, giving up "
+                                 f"after lockstep_timeout_s = {self.config.lockstep_timeout_s:g} s)")
                         continue
                 msgs = stream.recv_messages(remaining)
                 if msgs:
@@ -429,6 +529,7 @@ class SitlServer:
             self.profile_s["wait_and_receive"] += time.perf_counter() - t0
             self.tick_wall_s[k] = time.monotonic() - wall0
             got = self._reply is not None and self._reply_tick > applied_tick
+            self._check_esc_signal(k)
             if got:
                 applied_tick = self._reply_tick
                 self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us)
@@ -494,6 +595,10 @@ class SitlServer:
             "wall_time_s": round(self.wall_time_s, 4),
             "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
             "counters": dict(self.counters),
+            "failsafe_events": list(self.failsafe_events),
+            "battery": {"consumed_mah": round(self.battery.reading(0).consumed_mah, 3),
+                        "remaining": round(self.battery.state_of_charge, 5),
+                        "voltage_v": round(self.battery.voltage_v, 4), "depleted": self.battery.depleted},
             "tick_jitter_p50_us": percentile_us(jitter_us, 50) if jitter_us is not None else None,
             "tick_jitter_p99_us": percentile_us(jitter_us, 99) if jitter_us is not None else None,
             "link": None if st is None else {k: int(getattr(st, k)) for k in (
@@ -568,6 +673,9 @@ def main(argv: list[str] | None = None) -> int:
         server.close()
         print(f"foldquad-sitl: {exc}", file=sys.stderr)
         return EXIT_NO_CONTROLLER
+    except LockstepTimeout as exc:
+        print(f"foldquad-sitl: {exc}; exit {EXIT_LOCKSTEP_TIMEOUT}", file=sys.stderr)
+        code = EXIT_LOCKSTEP_TIMEOUT
     except LinkClosedError:
         k = server_cfg.tick
         print(f"foldquad-sitl: the controller closed the HIL link at tick {k} "

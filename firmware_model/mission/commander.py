@@ -40,6 +40,7 @@ is armed), as in PX4.
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -58,7 +59,13 @@ from foldquad_core.geo import HomePosition
 from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
                                              LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
                                              TaskStatus, arm_targets_from_normalised, statustext)
-from firmware_model.mission.items import DEFAULT_FORMATION_NAMES, Mission, MissionState, Takeoff
+from firmware_model.mission.failsafe import (COM_LOW_BAT_ACT_VALUES, GF_ACTION_ACTIONS, NAV_DLL_ACT_ACTIONS,
+                                             BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
+                                             GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
+                                             geofence_violation, low_battery_action)
+from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Land, LoiterTime, Mission, MissionRejection,
+                                          MissionResult, MissionState, Takeoff, Waypoint)
+from foldquad_core.messages import BatteryStatus
 from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 
 GCS_CONFIG_FILE = CONFIGS_DIR / "gcs.yaml"
@@ -179,9 +186,9 @@ class CommanderConfig:
         Largest formation-change time limit a command may ask for, s.
     offboard_loss_timeout_s : float
         OFFBOARD without a setpoint for this long (wall time) falls back to hold, s.
-    datalink_loss_action : str
-        What to do when the ground station's heartbeat stops: ``none`` (PX4's default:
-        carry on), ``hold``, ``rtl`` or ``land``.
+    failsafe : FailsafeConfig
+        Data-link loss, geofence, battery, stale-sensor and auto-disarm parameters
+        (:mod:`firmware_model.mission.failsafe`, docs/failsafes.md).
     """
 
     tasks: FlightTaskConfig = field(default_factory=FlightTaskConfig)
@@ -195,14 +202,15 @@ class CommanderConfig:
                                            description="largest formation-change time limit (param2)")
     offboard_loss_timeout_s: float = tunable(1.0, unit="s", min=0.1, max=60.0, param="COM_OF_LOSS_T",
                                              description="OFFBOARD setpoint loss timeout (wall time), then hold")
-    datalink_loss_action: str = tunable("none", unit="", choices=("none", "hold", "rtl", "land"),
-                                        description="what the vehicle does when the data link is lost")
+    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
 
     def __post_init__(self) -> None:
         validate(self)
         if self.takeoff_altitude_m > self.max_altitude_m:
             raise ConfigError("<CommanderConfig>", "takeoff_altitude_m", self.takeoff_altitude_m,
                               f"must not exceed max_altitude_m ({self.max_altitude_m})")
+        if not isinstance(self.failsafe, FailsafeConfig):
+            raise ConfigError("<CommanderConfig>", "failsafe", self.failsafe, "must be a FailsafeConfig")
 
 
 def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig:
@@ -220,10 +228,10 @@ def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig
     root = load_yaml(path)
     c = root.section("commander")
     f = root.section("failsafe")
-    failsafe_keys = ("offboard_loss_timeout_s", "datalink_loss_action")
+    failsafe_keys = ("offboard_loss_timeout_s",)
     own = [k for k in config_keys(CommanderConfig) if k not in failsafe_keys]
     c.check_known(config_keys(FlightTaskConfig) + tuple(own))
-    f.check_known(failsafe_keys + ("datalink_loss_timeout_s",))
+    f.check_known(failsafe_keys + ("datalink_loss_timeout_s",) + config_keys(FailsafeConfig))
     tasks = FlightTaskConfig(**read_section(FlightTaskConfig, c, check_unknown=False))
     values = read_section(CommanderConfig, c, check_unknown=False)
     values.update({k: v for k, v in read_section(CommanderConfig, f, check_unknown=False).items()
@@ -231,7 +239,12 @@ def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig
     if values["takeoff_altitude_m"] > values["max_altitude_m"]:
         raise c.error("takeoff_altitude_m", values["takeoff_altitude_m"],
                       f"must not exceed max_altitude_m ({values['max_altitude_m']})")
-    return CommanderConfig(tasks=tasks, **values)
+    fs = read_section(FailsafeConfig, f, check_unknown=False)
+    try:
+        failsafe = FailsafeConfig(**fs)
+    except ConfigError as exc:        # a cross-field rule: name the file and the key
+        raise f.error(exc.key, fs.get(exc.key), exc.reason) from None
+    return CommanderConfig(tasks=tasks, failsafe=failsafe, **values)
 
 
 def _finite(v: float | None) -> bool:
@@ -254,12 +267,15 @@ class Commander:
         The formation list in the index order of the formation command (param1).
     wall_clock : callable
         Wall-clock seconds for the offboard stream timeout (default ``time.monotonic``).
+    log : callable
+        Where the one-line failsafe records go (default: stderr, ``foldquad-fc: failsafe: …``).
     """
 
     def __init__(self, controller: FlightController, home: HomePosition,
                  config: CommanderConfig = CommanderConfig(),
                  formation_names: Sequence[str] = DEFAULT_FORMATION_NAMES,
-                 wall_clock: Callable[[], float] = time.monotonic) -> None:
+                 wall_clock: Callable[[], float] = time.monotonic,
+                 log: Callable[[str], None] | None = None) -> None:
         self.ctrl = controller
         self.home = home
         self.config = config
@@ -284,6 +300,21 @@ class Commander:
         self._of_velocity: np.ndarray | None = None
         self._of_applied: tuple | None = None
         self.datalink_lost = False
+        self._log = log or (lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True))
+        self.battery: BatteryStatus | None = None
+        self.battery_monitor = BatteryMonitor()
+        self.geofence_monitor = GeofenceMonitor()
+        self.sensor_watchdog = SensorWatchdog()
+        #: The failsafe action in force and the mode it put the vehicle in (a mode change by
+        #: the ground station ends it); a later failsafe only replaces it by a worse action.
+        self._failsafe_action = FailsafeAction.NONE
+        self._failsafe_mode: Mode | None = None
+        self.terminated = False
+        self.blind_descent = False
+        self._airborne_since_arming = False
+        self._landed_since_s: float | None = None
+        #: Every failsafe event: {"event", "t_s", "action", "detail"} (fc_summary.json).
+        self.failsafe_events: list[dict] = []
         self.segments: list[dict] = [{"name": controller.formation, "t_start_s": 0.0}]
         self.counters = {"commands_accepted": 0, "commands_rejected": 0, "failsafes": 0,
                          "offboard_setpoints": 0, "events_dropped": 0}
@@ -294,9 +325,36 @@ class Commander:
         self.estimate = estimate
         self.actuators = actuators
 
+    def observe_battery(self, status: BatteryStatus | None) -> None:
+        """Give the commander the latest battery measurement (BATTERY_STATUS of the HIL link)."""
+        self.battery = status
+
     def before_tick(self, t_s: float) -> None:
-        """Before ``FlightController.step``: failsafes that run on wall time."""
+        """Before ``FlightController.step``: the stale-sensor watchdog, failsafes on wall time."""
         self.t_s = t_s
+        est = self.estimate
+        finite = est is not None and bool(np.all(np.isfinite(est.position_ned_m))
+                                          and np.all(np.isfinite(est.quaternion_wxyz)))
+        change = self.sensor_watchdog.update(int(round(t_s * 1e6)), None if est is None else int(est.time_us),
+                                             finite, self.config.failsafe)
+        if change == "lost":
+            if self.armed and not self.detector.landed:
+                self.blind_descent = True
+                self._failsafe("sensors_stale", FailsafeAction.NONE,
+                               f"no fresh state estimate for {self.config.failsafe.sensor_timeout_ms:g} ms: "
+                               "blind descent, disarm on touchdown", Severity.CRITICAL)
+                self._task = None
+                if self.mode is Mode.MISSION:
+                    self.executor.pause()
+                self.mode = Mode.LAND
+                self._failsafe_action, self._failsafe_mode = FailsafeAction.LAND, Mode.LAND
+            else:
+                self._failsafe("sensors_stale", FailsafeAction.NONE,
+                               f"no fresh state estimate for {self.config.failsafe.sensor_timeout_ms:g} ms",
+                               Severity.CRITICAL)
+        elif change == "regained":
+            self._failsafe("sensors_regained", FailsafeAction.NONE, "state estimate fresh again"
+                           + (": blind descent continues to the ground" if self.blind_descent else ""))
         if self.mode is Mode.OFFBOARD and self._offboard_stale():
             self.counters["failsafes"] += 1
             self._emit(statustext(f"offboard setpoints lost for {self.config.offboard_loss_timeout_s:.1f} s: "
@@ -309,7 +367,12 @@ class Commander:
         est, act = self.estimate, self.actuators
         if est is None or act is None:
             return
+        if self.blind_descent:
+            return   # flown by the blind descent until touchdown (no estimate to act on)
         self.detector.update(t_s, est)
+        self._check_battery()
+        self._check_geofence(est)
+        self._check_auto_disarm(t_s)
         if self.ctrl.formation != self.segments[-1]["name"]:
             self.segments[-1]["t_end_s"] = t_s
             self.segments.append({"name": self.ctrl.formation, "t_start_s": t_s})
@@ -412,6 +475,11 @@ class Commander:
             return False, "state estimate is not finite"
         if not self.detector.landed:
             return False, "vehicle is not on the ground"
+        if self.sensor_watchdog.stale:
+            return False, "state estimate is stale"
+        if self.battery is not None and battery_level(self.battery.remaining, self.config.failsafe) \
+                >= BatteryLevel.CRITICAL:
+            return False, f"battery {100 * self.battery.remaining:.0f} % is at or below BAT_CRIT_THR"
         if self.formation_change_running or not self.ctrl.formation_reached(act.arm_angles_rad):
             return False, "arms are not at a formation (servos moving)"
         return True, ""
@@ -420,6 +488,8 @@ class Commander:
     def arm(self, arm: bool, force: bool = False) -> CommandResult:
         """MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1 arm / 0 disarm, param2 = 21196 force)."""
         if arm:
+            if self.terminated:
+                return self._reject(_denied("flight terminated: restart foldquad-fc to fly again"))
             if self.armed:
                 if self.detector.landed:
                     return self._ok()
@@ -450,6 +520,10 @@ class Commander:
         self.ctrl.armed = False
         self._task = None
         self.executor.pause()
+        self._failsafe_action, self._failsafe_mode = FailsafeAction.NONE, None
+        self._airborne_since_arming = False
+        self._landed_since_s = None
+        self.blind_descent = False
         self._emit(statustext(text))
 
     def _start_mode_after_arming(self) -> None:
@@ -469,6 +543,13 @@ class Commander:
         """Switch flight mode (DO_SET_MODE, or the mode part of another command)."""
         if mode is Mode.MISSION and (self.executor.mission is None or self.executor.mission.count == 0):
             return self._reject(_denied("no mission uploaded"))
+        if mode is Mode.MISSION and mode is not self.mode:
+            # the fence may have shrunk since the upload
+            bad = self.check_mission_geofence(self.executor.mission)
+            if bad is not None:
+                return self._reject(_denied(f"mission refused: {bad.reason}"))
+        if self.blind_descent and mode is not Mode.LAND:
+            return self._reject(_denied("blind descent (stale state estimate): only LAND until touchdown"))
         if mode is Mode.OFFBOARD and self._offboard_stale():
             return self._reject(_denied("no offboard setpoint stream (send SET_POSITION_TARGET_LOCAL_NED first)"))
         if mode is Mode.RTL and self.armed and self.detector.landed:
@@ -523,6 +604,9 @@ class Commander:
         if not _finite(alt) or not 0.0 < alt <= self.config.max_altitude_m:
             return self._reject(_denied(f"take-off altitude {alt!r} m must be in (0, "
                                         f"{self.config.max_altitude_m}] m above home"))
+        fence = self.geofence_reason((0.0, 0.0, -float(alt)))
+        if fence:
+            return self._reject(_denied(f"take-off refused, outside the geofence: {fence}"))
         self._takeoff_down_m = -float(alt)
         return self.set_mode(Mode.TAKEOFF)
 
@@ -641,6 +725,9 @@ class Commander:
         if -target[2] > self.config.max_altitude_m or -target[2] <= 0.0:
             return self._reject(_denied(f"reposition altitude {-target[2]:.2f} m must be in (0, "
                                         f"{self.config.max_altitude_m}] m above home"))
+        fence = self.geofence_reason(target)
+        if fence:
+            return self._reject(_denied(f"reposition refused, outside the geofence: {fence}"))
         if _finite(speed_m_s) and speed_m_s > 0:
             if speed_m_s > self.config.max_speed_m_s:
                 return self._reject(_denied(f"speed {speed_m_s} m/s exceeds {self.config.max_speed_m_s} m/s"))
@@ -792,6 +879,14 @@ class Commander:
         if pos is not None:
             pos = pos.copy()
             pos[2] = min(pos[2], self.config.tasks.land_target_below_ground_m)
+            fenced, moved = clamp_to_geofence(pos, self.config.failsafe)
+            if moved:
+                if not (self._of_applied and self._of_applied[0] == "p"
+                        and np.allclose(self._of_applied[1], fenced, atol=1e-3)):
+                    self._emit(statustext(f"offboard setpoint {np.round(pos, 2).tolist()} outside the geofence "
+                                          f"({self.geofence_reason(pos)}): clamped to "
+                                          f"{np.round(fenced, 2).tolist()}", Severity.WARNING))
+                pos = np.array(fenced)
             if self._of_applied and self._of_applied[0] == "p" and np.allclose(self._of_applied[1], pos, atol=1e-3):
                 return
             self.ctrl.hold_at(pos)
@@ -807,27 +902,146 @@ class Commander:
                 here = self._estimate_or_home().position_ned_m
                 # A far point along the velocity: the reference accelerates to |v| and keeps it.
                 far = np.asarray(here, dtype=float) + vel / np.linalg.norm(vel) * 1000.0
+                # ... but no further than the geofence: the reference stops at its edge
+                far = np.array(clamp_to_geofence(far, self.config.failsafe)[0])
                 self.ctrl.set_waypoints([RefWaypoint(tuple(far), speed_m_s=speed, acceptance_radius_m=0.1)])
             self._of_applied = ("v", vel.copy())
 
+    # -- failsafes ----------------------------------------------------------------------
+    def _failsafe(self, event: str, action: FailsafeAction, detail: str,
+                  severity: Severity = Severity.WARNING) -> None:
+        """Record a failsafe event (log line, STATUSTEXT, summary) and apply its action."""
+        t = self.t_s
+        act = "" if action is FailsafeAction.NONE else action.name.lower()
+        self.failsafe_events.append({"event": event, "t_s": round(t, 4), "action": act, "detail": detail})
+        self._log(f"failsafe: {event} at t={t:.2f} s" + (f" ({detail})" if detail else "")
+                  + (f" -> {act}" if act else ""))
+        self._emit(statustext(f"failsafe: {event.replace('_', ' ')}: {detail}" + (f" -> {act}" if act else ""),
+                              severity))
+        if action > FailsafeAction.WARN:
+            self.counters["failsafes"] += 1
+            self._apply_failsafe_action(action)
+
+    @property
+    def failsafe_action(self) -> FailsafeAction:
+        """The failsafe action in force (NONE once the ground station changed the mode)."""
+        return self._failsafe_action if self.mode is self._failsafe_mode else FailsafeAction.NONE
+
+    def _apply_failsafe_action(self, action: FailsafeAction) -> None:
+        if not self.armed or action <= self.failsafe_action:
+            return   # nothing flies, or something at least as severe is already under way
+        if action in (FailsafeAction.HOLD, FailsafeAction.RTL, FailsafeAction.LAND) and self.detector.landed:
+            return   # on the ground: auto-disarm takes care of it
+        if action is FailsafeAction.HOLD:
+            prev = self.mode
+            self._enter_hold()
+            if prev is not Mode.LOITER:
+                self._emit(statustext("mode AUTO.LOITER"))
+        elif action is FailsafeAction.RTL:
+            if not self.set_mode(Mode.RTL).ok:
+                self.set_mode(Mode.LAND)
+        elif action is FailsafeAction.LAND:
+            self.set_mode(Mode.LAND)
+        elif action is FailsafeAction.DISARM:
+            self._disarm("disarmed by failsafe")
+            return
+        elif action is FailsafeAction.TERMINATE:
+            self._terminate()
+            return
+        self._failsafe_action, self._failsafe_mode = action, self.mode
+
+    def _terminate(self) -> None:
+        """Flight termination (PX4): motors off at once, no re-arming until a restart."""
+        self._disarm("flight terminated: motors off")
+        self.terminated = True
+
+    def _check_battery(self) -> None:
+        b = self.battery
+        if b is None:
+            return
+        level = self.battery_monitor.update(b.remaining, self.config.failsafe)
+        if level is None:
+            return
+        action = low_battery_action(level, self.config.failsafe.com_low_bat_act)
+        sev = Severity.WARNING if level is BatteryLevel.LOW else Severity.CRITICAL
+        self._failsafe(f"battery_{level.name.lower()}", action,
+                       f"{100 * b.remaining:.0f} % remaining, {b.voltage_v:.2f} V", sev)
+
+    def _check_geofence(self, est: StateEstimate) -> None:
+        why = self.geofence_monitor.update(est.position_ned_m, self.config.failsafe)
+        if why and self.armed:
+            self._failsafe("geofence_breach", self.config.failsafe.geofence_action, why, Severity.CRITICAL)
+
+    def _check_auto_disarm(self, t_s: float) -> None:
+        """COM_DISARM_LAND: disarm this long after the land detector says landed (after a flight)."""
+        if not self.armed:
+            return
+        if not self.detector.landed:
+            self._airborne_since_arming = True
+            self._landed_since_s = None
+            return
+        delay = self.config.failsafe.com_disarm_land_s
+        if delay <= 0.0 or not self._airborne_since_arming:
+            return
+        if self._landed_since_s is None:
+            self._landed_since_s = t_s
+        elif t_s - self._landed_since_s >= delay - 1e-9:
+            self._failsafe("auto_disarm", FailsafeAction.NONE,
+                           f"landed for {delay:g} s (COM_DISARM_LAND)", Severity.INFO)
+            self._disarm("landed, disarmed")
+            self.mode = Mode.LOITER
+            self._hold_here()
+
+    def on_blind_touchdown(self) -> None:
+        """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
+        if self.blind_descent:
+            self._failsafe("blind_touchdown", FailsafeAction.NONE, "touchdown sensed by the IMU and baro: disarmed",
+                           Severity.CRITICAL)
+            self._disarm("landed (blind), disarmed")
+            self.detector.landed = True
+
+    # -- geofence on setpoints -------------------------------------------------------------
+    def geofence_reason(self, position_ned_m) -> str:
+        """Why a setpoint is outside the geofence ("" if it is inside or the fence is off)."""
+        return geofence_violation(position_ned_m, self.config.failsafe)
+
+    def check_mission_geofence(self, mission: Mission) -> MissionRejection | None:
+        """The first mission item whose target is outside the geofence, as a MISSION_ACK rejection.
+
+        MAV_MISSION_INVALID_PARAM5_X/6_Y (horizontal) or 7 (altitude) names the coordinate.
+        """
+        fs = self.config.failsafe
+        for item in mission.items:
+            if isinstance(item, (Waypoint, LoiterTime)):
+                p = item.position_ned_m
+            elif isinstance(item, Takeoff):
+                p = (0.0, 0.0, item.down_m)
+            elif isinstance(item, Land) and item.horizontal_ned_m is not None:
+                p = (*item.horizontal_ned_m, 0.0)
+            else:
+                continue
+            why = geofence_violation(p, fs)
+            if why:
+                if "GF_MAX_VER_DIST" in why:
+                    result = MissionResult.INVALID_PARAM7
+                else:
+                    result = MissionResult.INVALID_PARAM5_X if abs(p[0]) >= abs(p[1]) else MissionResult.INVALID_PARAM6_Y
+                return MissionRejection(result, item.seq, f"geofence: item {item.seq} is {why}")
+        return None
+
     # -- data link -----------------------------------------------------------------------
     def on_datalink_lost(self, silent_s: float) -> None:
-        """The ground station's heartbeat stopped (the link measures it on wall time)."""
+        """The ground station's heartbeat stopped (the link measures it on wall time): NAV_DLL_ACT."""
         if self.datalink_lost:
             return
         self.datalink_lost = True
-        act = self.config.datalink_loss_action
-        self._emit(statustext(f"data link lost ({silent_s:.1f} s without a ground-station heartbeat)"
-                              + ("" if act == "none" else f": {act}"), Severity.WARNING))
-        if act == "none" or not self.armed or self.detector.landed:
-            return
-        self.counters["failsafes"] += 1
-        {"hold": self.hold, "rtl": self.return_to_launch, "land": self.land}[act]()
+        self._failsafe("datalink_lost", self.config.failsafe.datalink_action,
+                       f"{silent_s:.1f} s without a ground-station heartbeat", Severity.CRITICAL)
 
     def on_datalink_regained(self) -> None:
         if self.datalink_lost:
             self.datalink_lost = False
-            self._emit(statustext("data link regained"))
+            self._failsafe("datalink_regained", FailsafeAction.NONE, "ground-station heartbeat back", Severity.INFO)
 
     # -- bookkeeping ---------------------------------------------------------------------
     def update_config(self, config: CommanderConfig) -> None:

@@ -20,6 +20,8 @@ ACTUATOR_OUTPUT_STATUS   375   :class:`~foldquad_core.messages.ActuatorStatus`; 
 HIL_STATE_QUATERNION     115   :class:`GroundTruth`, flat-earth lat/lon/alt about a
                                :class:`GeodeticHome`
 HEARTBEAT                0     :func:`encode_heartbeat`
+BATTERY_STATUS           147   :class:`~foldquad_core.messages.BatteryStatus` (the SITL's
+                               battery monitor, ``sitl.battery.status_rate_hz``)
 =======================  ====  ==========================================================
 
 FC → SITL: HIL_ACTUATOR_CONTROLS (93), :class:`~foldquad_core.messages.ActuatorCommand`
@@ -36,7 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad_core.config import Section
-from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
+from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, BatteryStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
                                ImuSample, StateEstimate)
 
 from foldquad_core.mavlink2 import mavlink2
@@ -571,6 +573,64 @@ def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message)
     return ActuatorStatus(time_us=int(msg.time_usec),
                           motor_thrust_n=np.array(a[0:4]),
                           arm_angles_rad=np.array(a[4:8]))
+
+
+#: BATTERY_STATUS: per-cell voltages in ``voltages[0..9]`` and ``voltages_ext[0..3]`` (mV);
+#: an unused ``voltages`` slot is UINT16_MAX, an unused ``voltages_ext`` slot 0 (common.xml).
+MAX_BATTERY_CELLS = 14
+_BATTERY_UNUSED_CELL = 65535
+
+
+def encode_battery_status(status: BatteryStatus, *, battery_id: int = 0,
+                          charge_state: int = mavlink2.MAV_BATTERY_CHARGE_STATE_OK,
+                          time_remaining_s: float | None = None) -> mavlink2.MAVLink_battery_status_message:
+    """BatteryStatus → BATTERY_STATUS (147), the message PX4 sends (and ground stations show).
+
+    Units on the wire: cell voltages mV (the pack voltage split equally over
+    ``status.cells``), current cA, consumed mAh, energy hJ, remaining % (0..100),
+    time_remaining s (0 = unknown). Temperature is unknown (INT16_MAX).
+
+    Raises
+    ------
+    ValueError
+        Non-finite values, or a cell count outside 1..14.
+    """
+    _require_finite("BatteryStatus", (status.voltage_v, status.current_a, status.consumed_mah,
+                                      status.energy_consumed_j, status.remaining))
+    n = int(status.cells)
+    if not 1 <= n <= MAX_BATTERY_CELLS:
+        raise ValueError(f"BatteryStatus.cells must be 1..{MAX_BATTERY_CELLS}, got {status.cells!r}")
+    cell_mv = _clip_int(1000.0 * status.voltage_v / n, 0, _UINT16_MAX - 1)
+    cells = [cell_mv if i < n else _BATTERY_UNUSED_CELL for i in range(10)]
+    ext = [cell_mv if 10 + i < n else 0 for i in range(4)]
+    remaining = _clip_int(100.0 * status.remaining, 0, 100)
+    t_rem = 0 if time_remaining_s is None or not math.isfinite(time_remaining_s) else \
+        _clip_int(time_remaining_s, 0, _INT32_MAX)
+    return mavlink2.MAVLink_battery_status_message(
+        int(battery_id), mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, _INT16_MAX, cells,
+        _clip_int(100.0 * status.current_a, -1, _INT16_MAX), _clip_int(status.consumed_mah, 0, _INT32_MAX),
+        _clip_int(status.energy_consumed_j / 100.0, 0, _INT32_MAX), remaining, t_rem, int(charge_state), ext,
+        mavlink2.MAV_BATTERY_MODE_UNKNOWN, 0)
+
+
+def decode_battery_status(msg: mavlink2.MAVLink_battery_status_message, time_us: int) -> BatteryStatus:
+    """BATTERY_STATUS → BatteryStatus stamped ``time_us`` (the message has no time field).
+
+    Raises
+    ------
+    HilDecodeError
+        No cell voltage, unknown current or remaining (-1), or a remaining outside 0..100.
+    """
+    cells = [v for v in msg.voltages if v != _BATTERY_UNUSED_CELL]
+    cells += [v for v in getattr(msg, "voltages_ext", ()) if v != 0]
+    if not cells:
+        raise HilDecodeError("BATTERY_STATUS carries no cell voltage")
+    if msg.current_battery < 0 or not 0 <= msg.battery_remaining <= 100:
+        raise HilDecodeError(f"BATTERY_STATUS current {msg.current_battery} cA / remaining "
+                             f"{msg.battery_remaining} % unknown or out of range")
+    return BatteryStatus(time_us=int(time_us), voltage_v=sum(cells) * 1e-3, current_a=msg.current_battery * 0.01,
+                         consumed_mah=float(msg.current_consumed), energy_consumed_j=msg.energy_consumed * 100.0,
+                         remaining=msg.battery_remaining * 0.01, cells=len(cells))
 
 
 def home_radii_m(home: GeodeticHome) -> tuple[float, float]:
