@@ -47,7 +47,8 @@ from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
-from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
+from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
@@ -91,15 +92,54 @@ class FcProcess:
         self._model_index: dict[str, int] = {}
         self.estimate = None
         self.actuators = None
+        self.battery = None
+        self._blind: BlindDescent | None = None
+        #: Attitude propagated with the gyro since the last fresh estimate (q, t_us), as an
+        #: estimator's IMU prediction: a stale estimate is flown with it, not frozen.
+        self._coast: tuple[tuple[float, float, float, float], int] | None = None
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
-                         "skipped_sensor_msgs": 0}
+                         "skipped_sensor_msgs": 0, "blind_ticks": 0}
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
 
-    def _tick(self, t_us: int, t_batch: float) -> list:
+    def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
+        """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
+        ctrl = self.ctrl
+        if self._blind is None:
+            est = self.estimate
+            q = est.quaternion_wxyz if self._coast is None else self._coast[0]
+            self._blind = BlindDescent(q, float(est.velocity_ned_m_s[2]), imu.pressure_alt_m)
+        b = self._blind
+        b.update(t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, imu.pressure_alt_m)
+        if b.touchdown:
+            self.driver.on_blind_touchdown()
+        eul, ref = b.attitude()
+        att = ctrl.attitude_mpc.step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
+        thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
+        return ActuatorCommand(t_us, np.asarray(att.torque_nm, dtype=float), thrust, ctrl.servo_targets_rad.copy(),
+                               ctrl.armed)
+
+    def _coasted(self, est, t_us: int, imu):
+        """A stale estimate restamped ``t_us``, its attitude and rates from the gyro since it was fresh.
+
+        Position and velocity are held (nothing measures them); the attitude is propagated
+        (q ⊗ exp(½ ω dt)) so that the attitude MPC does not fly on a frozen attitude while the
+        stale-sensor watchdog counts down (without it the body rolled 3° in 200 ms).
+        """
+        if imu is None or est.time_us >= t_us:
+            return dataclasses.replace(est, time_us=t_us)
+        if self._coast is None or self._coast[1] < est.time_us:
+            self._coast = (tuple(float(v) for v in est.quaternion_wxyz), int(est.time_us))
+        q, t_prev = self._coast
+        q = propagate_quaternion(q, imu.gyro_frd_rad_s, (t_us - t_prev) * 1e-6)
+        self._coast = (q, t_us)
+        return dataclasses.replace(est, time_us=t_us, quaternion_wxyz=np.array(q),
+                                   angular_velocity_frd_rad_s=np.asarray(imu.gyro_frd_rad_s, dtype=float))
+
+    def _tick(self, t_us: int, t_batch: float, imu=None) -> list:
         """Run the controller for sensor time ``t_us``; return the reply messages."""
         ctrl = self.ctrl
         t0 = time.perf_counter()
@@ -107,16 +147,29 @@ class FcProcess:
         observe = getattr(self.driver, "observe", None)   # the Commander needs the inputs; ScenarioDriver not
         if observe is not None:
             observe(self.estimate, self.actuators)
+            self.driver.observe_battery(self.battery)
         self.driver.before_tick(t_s)
         est, act = self.estimate, self.actuators
-        if est is None or act is None:
+        blind = getattr(self.driver, "blind_descent", False)
+        if not blind:
+            self._blind = None
+        if blind and imu is not None and est is not None and act is not None:
+            cmd = self._blind_step(t_us, imu, act)
+            self.counters["blind_ticks"] += 1
+            idx = self._model_index.setdefault("blind", len(self._model_index))
+            if idx == len(self.models):
+                self.models.append("blind")
+            nan3 = (math.nan,) * 3
+            self.rows.append((t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
+                              math.nan, math.nan, (time.perf_counter() - t_batch) * 1e6, idx))
+        elif est is None or act is None:
             # nothing to fly on yet: answer with the safe command so lockstep goes on
             self.counters["no_input_ticks"] += 1
             cmd = hc.initial_command(ctrl.servo_targets_rad, t_us)
         else:
             if est.time_us != t_us or act.time_us != t_us:
                 self.counters["stale_inputs"] += 1
-                est = dataclasses.replace(est, time_us=t_us)
+                est = self._coasted(est, t_us, imu)
             cmd = ctrl.step(est, act)
             if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
@@ -159,13 +212,16 @@ class FcProcess:
                     self.estimate = hc.decode_odometry(m)
                 elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
                     self.actuators = hc.decode_actuator_status(m)
+                elif mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
+                    self.battery = hc.decode_battery_status(
+                        m, 0 if self.estimate is None else int(self.estimate.time_us))
                 elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
                     if m.system_status == mav.MAV_STATE_POWEROFF:
                         self.end_seen = True
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
                     decode_s += time.perf_counter() - t0
-                    replies.extend(self._tick(imu.time_us, t_batch))
+                    replies.extend(self._tick(imu.time_us, t_batch, imu))
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
@@ -216,6 +272,10 @@ class FcProcess:
             "attitude_failures": int(ctrl.attitude_mpc.failures),
             "position_failures": int(ctrl.position_mpc.stats["failures"]),
             "errors": self.errors,
+            "failsafe_events": list(getattr(self.driver, "failsafe_events", [])),
+            "battery": None if self.battery is None else {
+                "voltage_v": round(self.battery.voltage_v, 3), "current_a": round(self.battery.current_a, 3),
+                "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
             "models": self.models,
             "model_mode": ctrl.model_mode,
             "compute_p50_us": round(float(np.percentile(cu, 50)), 2) if cu.size else None,
@@ -311,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
                            expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                              mav.MAVLINK_MSG_ID_ODOMETRY,
                                              mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                                             mav.MAVLINK_MSG_ID_BATTERY_STATUS,
                                              mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
     t0 = time.perf_counter()
     try:

@@ -329,6 +329,12 @@ class RtlTask:
             p = np.zeros(3)
         self._down = min(float(p[2]), -config.rtl_altitude_m)
         self._legs = [(float(p[0]), float(p[1]), self._down), (0.0, 0.0, self._down)]
+        if float(p[2]) <= self._down + config.default_acceptance_radius_m:
+            # Already at the return altitude (within the acceptance radius): no climb leg.
+            # Holding the current point first would wait ~7 s for the reference to settle
+            # on it (GotoTask: 1e-6 m), time a low-battery return cannot spare; the home leg
+            # flies at the return altitude anyway.
+            self._legs.pop(0)
         self._task: GotoTask | LandTask = GotoTask(ctrl, self._legs.pop(0),
                                                    acceptance_radius_m=config.default_acceptance_radius_m)
         self.reason = ""

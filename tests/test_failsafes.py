@@ -1,0 +1,458 @@
+"""Failsafes (docs/failsafes.md): the battery model, the failsafe state machines, and the
+reactions flown in process on the real SITL and controller classes (no sockets).
+
+The in-process vehicle (:class:`InProcessVehicle`) runs :class:`SitlServer` (plant, battery,
+ESCs, HIL messages) and :class:`FcProcess` with a :class:`Commander` (the controller process
+without its ground-station link) in lockstep, passing each tick's HIL messages by hand, so a
+test can drop a message type (a stale estimate) or change a parameter between ticks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+import pytest
+
+from foldquad_core.airframe import GRAVITY_M_S2, formation_angles, load_airframe
+from foldquad_core.geometry import hover_thrusts_n
+from foldquad_core.hil import codec as hc
+from foldquad_core.hil.link_config import load_link_config
+from foldquad_core.messages import BatteryStatus
+from foldquad_core.scenario import load_scenario
+from foldquad_sitl.battery import (Battery, BatteryConfig, electrical_power_w, hover_endurance_s,
+                                   open_circuit_voltage_v, pack_current_a, rotor_induced_power_w)
+from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
+from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.fc_process import FcProcess
+from firmware_model.mission.commander import Commander, CommanderConfig, MavResult, Mode
+from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
+                                             GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
+                                             geofence_violation, low_battery_action)
+from firmware_model.mission.settings import load_mission_settings
+
+mav = hc.mavlink2
+
+
+# ======================================================================================
+# Battery physics
+# ======================================================================================
+def test_rotor_power_is_momentum_theory_by_hand():
+    # GIVEN a 5-inch rotor (r = 0.0635 m), FM 0.65, 2.45 N of thrust
+    # THEN P = T^1.5 / (FM sqrt(2 rho pi r^2)) = 3.835 / (0.65 * 0.17619) = 33.49 W
+    p = rotor_induced_power_w(2.45, 0.0635, 0.65)
+    assert p == pytest.approx(2.45 ** 1.5 / (0.65 * math.sqrt(2 * 1.225 * math.pi * 0.0635 ** 2)), rel=1e-12)
+    assert p == pytest.approx(33.49, abs=0.01)
+    assert rotor_induced_power_w(0.0, 0.0635, 0.65) == 0.0
+    assert rotor_induced_power_w(-1.0, 0.0635, 0.65) == 0.0   # a rotor cannot push: no power either
+
+
+def test_t_formation_split_costs_more_than_x_at_equal_weight():
+    c = BatteryConfig()
+    x = electrical_power_w([2.45] * 4, c)
+    t = electrical_power_w([3.5, 1.4, 1.4, 3.5], c)
+    mech_ratio = (2 * 3.5 ** 1.5 + 2 * 1.4 ** 1.5) / (4 * 2.45 ** 1.5)
+    assert mech_ratio == pytest.approx(1.0697, abs=1e-4)           # NOTES.md: "7 % higher"
+    # the avionics' 2 W are the same in both: the rotor part carries the whole ratio
+    assert (t - c.avionics_power_w) / (x - c.avionics_power_w) == pytest.approx(mech_ratio, rel=1e-12)
+    assert hover_endurance_s([3.5, 1.4, 1.4, 3.5], c) < hover_endurance_s([2.45] * 4, c)
+
+
+def test_pack_current_solves_v_i_equals_p():
+    e, r, p = 12.0, 0.05, 170.0
+    i = pack_current_a(p, e, r)
+    assert (e - i * r) * i == pytest.approx(p, rel=1e-12)
+    assert i == pytest.approx(15.12, abs=0.01)   # (12 - sqrt(144 - 4 * 0.05 * 170)) / 0.1
+    assert pack_current_a(p, e, 0.0) == pytest.approx(p / e)
+    assert pack_current_a(e * e / (4 * r) + 1.0, e, r) is None       # more than the pack can give
+
+
+def test_open_circuit_voltage_curve_ends_and_clamps():
+    assert open_circuit_voltage_v(1.0, 3) == pytest.approx(12.6)
+    assert open_circuit_voltage_v(0.0, 3) == pytest.approx(9.81)
+    assert open_circuit_voltage_v(1.5, 3) == open_circuit_voltage_v(1.0, 3)
+    assert open_circuit_voltage_v(-1.0, 3) == open_circuit_voltage_v(0.0, 3)
+    socs = np.linspace(0, 1, 101)
+    assert np.all(np.diff([open_circuit_voltage_v(s, 3) for s in socs]) > 0)   # monotonic
+
+
+def test_battery_counts_charge_and_depletes_at_the_cut_off():
+    c = BatteryConfig(capacity_mah=100.0)
+    b = Battery(c)
+    b.update([2.45] * 4, True, 1.0)
+    # 169 W at ~12.5 V loaded: ~13.6 A for 1 s = 3.77 mAh
+    assert b.current_a == pytest.approx(electrical_power_w([2.45] * 4, c) / b.voltage_v, rel=1e-9)
+    assert b.consumed_mah == pytest.approx(b.current_a / 3.6, rel=1e-9)
+    assert b.voltage_v == pytest.approx(open_circuit_voltage_v(1.0, 3) - b.current_a * c.internal_resistance_ohm)
+    n = 1
+    while not b.depleted:
+        b.update([2.45] * 4, True, 1.0)
+        n += 1
+    # 45 mOhm: the loaded voltage stays above the 9.0 V cut-off down to 0 % (9.81 V - 0.7 V)
+    assert b.state_of_charge == 0.0 and b.voltage_v > 9.0
+    assert 22 <= n <= 27      # 100 mAh at 13.6..15.8 A (the current rises as the voltage falls)
+    b.update([2.45] * 4, True, 1.0)
+    assert b.current_a == 0.0  # depleted: nothing more is drawn
+    # a tired pack (0.15 Ohm) reaches the cut-off first, with charge left
+    b = Battery(dataclasses.replace(c, internal_resistance_ohm=0.15))
+    while not b.depleted:
+        b.update([2.45] * 4, True, 1.0)
+    assert b.state_of_charge > 0.05 and b.voltage_v < 9.0
+
+
+def test_disarmed_draws_only_the_avionics():
+    c = BatteryConfig()
+    assert electrical_power_w([3.0] * 4, c, armed=False) == c.avionics_power_w
+
+
+@pytest.mark.parametrize("field,value", [("cells", 0), ("capacity_mah", 0.0), ("figure_of_merit", 1.5),
+                                         ("initial_charge", 0.0), ("drive_efficiency", float("nan"))])
+def test_battery_config_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        BatteryConfig(**{field: value})
+
+
+def test_battery_status_round_trip_on_the_hil_link():
+    s = BatteryStatus(1_230_000, 11.87, 14.26, 123.4, 5400.0, 0.8765, 3)
+    m = hc.encode_battery_status(s, charge_state=mav.MAV_BATTERY_CHARGE_STATE_LOW, time_remaining_s=412.0)
+    assert list(m.voltages[:3]) == [3957, 3957, 3957] and m.voltages[3] == 65535
+    assert m.current_battery == 1426 and m.current_consumed == 123 and m.battery_remaining == 88
+    assert m.time_remaining == 412 and m.charge_state == mav.MAV_BATTERY_CHARGE_STATE_LOW
+    buf = m.pack(mav.MAVLink(None, 1, 25))
+    back = mav.MAVLink(None).parse_char(buf)
+    d = hc.decode_battery_status(back, 1_230_000)
+    assert d.cells == 3
+    assert d.voltage_v == pytest.approx(11.871, abs=1e-9)   # 3 x 3957 mV: 1 mV per cell resolution
+    assert d.current_a == pytest.approx(14.26) and d.remaining == pytest.approx(0.88)
+
+
+def test_battery_status_bad_input():
+    with pytest.raises(ValueError, match="finite"):
+        hc.encode_battery_status(BatteryStatus(0, float("nan"), 1.0, 0.0, 0.0, 0.5, 3))
+    with pytest.raises(ValueError, match="cells"):
+        hc.encode_battery_status(BatteryStatus(0, 12.0, 1.0, 0.0, 0.0, 0.5, 15))
+    m = hc.encode_battery_status(BatteryStatus(0, 12.0, 1.0, 0.0, 0.0, 0.5, 3))
+    m.voltages = [65535] * 10
+    with pytest.raises(hc.HilDecodeError, match="no cell voltage"):
+        hc.decode_battery_status(m, 0)
+    m = hc.encode_battery_status(BatteryStatus(0, 12.0, 1.0, 0.0, 0.0, 0.5, 3))
+    m.battery_remaining = -1
+    with pytest.raises(hc.HilDecodeError, match="remaining"):
+        hc.decode_battery_status(m, 0)
+
+
+# ======================================================================================
+# Failsafe state machines
+# ======================================================================================
+def test_battery_levels_and_px4_low_battery_actions():
+    c = FailsafeConfig()
+    assert [battery_level(r, c) for r in (0.5, 0.15, 0.07, 0.05, 0.0, math.nan)] == [
+        BatteryLevel.OK, BatteryLevel.LOW, BatteryLevel.CRITICAL, BatteryLevel.EMERGENCY, BatteryLevel.EMERGENCY,
+        BatteryLevel.OK]
+    A = FailsafeAction
+    assert [low_battery_action(lv, 0) for lv in BatteryLevel] == [A.NONE, A.WARN, A.WARN, A.WARN]
+    assert [low_battery_action(lv, 2) for lv in BatteryLevel] == [A.NONE, A.WARN, A.LAND, A.LAND]
+    assert [low_battery_action(lv, 3) for lv in BatteryLevel] == [A.NONE, A.WARN, A.RTL, A.LAND]
+    mon = BatteryMonitor()
+    assert [mon.update(r, c) for r in (0.5, 0.14, 0.2, 0.14, 0.06, 0.04, 0.9)] == [
+        None, BatteryLevel.LOW, None, None, BatteryLevel.CRITICAL, BatteryLevel.EMERGENCY, None]   # latched
+
+
+@pytest.mark.parametrize("kw,match", [({"nav_dll_act": 4}, "NAV_DLL_ACT"), ({"gf_action": 6}, "GF_ACTION"),
+                                      ({"com_low_bat_act": 1}, "COM_LOW_BAT_ACT"),
+                                      ({"bat_crit_thr": 0.2}, "BAT_LOW_THR > BAT_CRIT_THR"),
+                                      ({"gf_max_hor_dist_m": -1.0}, "gf_max_hor_dist_m"),
+                                      ({"sensor_timeout_ms": float("inf")}, "sensor_timeout_ms")])
+def test_failsafe_config_rejects_non_px4_values(kw, match):
+    with pytest.raises(ValueError, match=match):
+        FailsafeConfig(**kw)
+
+
+def test_geofence_cylinder_violation_clamp_and_monitor():
+    c = FailsafeConfig(gf_max_hor_dist_m=10.0, gf_max_ver_dist_m=5.0)
+    assert geofence_violation((6.0, 8.0, -5.0), c) == ""                     # exactly on the edge: inside
+    assert "GF_MAX_HOR_DIST" in geofence_violation((6.0, 8.01, -1.0), c)
+    assert "GF_MAX_VER_DIST" in geofence_violation((0.0, 0.0, -5.01), c)
+    assert geofence_violation((1e5, 0.0, -1e5), FailsafeConfig(gf_max_hor_dist_m=0.0, gf_max_ver_dist_m=0.0)) == ""
+    p, moved = clamp_to_geofence((30.0, 40.0, -7.0), c)
+    assert moved and p == pytest.approx((6.0, 8.0, -5.0))
+    assert clamp_to_geofence((1.0, 2.0, -3.0), c) == ((1.0, 2.0, -3.0), False)
+    mon = GeofenceMonitor()
+    seq = [(0, 0, -1), (11, 0, -1), (12, 0, -1), (9, 0, -1), (0, 0, -6), (math.nan, 0, 0)]
+    out = [bool(mon.update(p, c)) for p in seq]
+    assert out == [False, True, False, False, True, False]   # once per breach, re-armed inside
+
+
+def test_sensor_watchdog_times_out_on_simulation_time():
+    c = FailsafeConfig(sensor_timeout_ms=200.0)
+    w = SensorWatchdog()
+    assert w.update(0, None, False, c) == ""                  # never had one: nothing flies on it
+    assert w.update(10_000, 10_000, True, c) == ""
+    # the estimate stays at 10 ms; 200 ms of silence is tolerated, 210 ms is not
+    assert [w.update(t, 10_000, True, c) for t in (20_000, 210_000, 220_000, 230_000)] == ["", "", "lost", ""]
+    assert w.stale
+    assert w.update(240_000, 240_000, True, c) == "regained" and not w.stale
+    assert w.update(250_000, 250_000, False, c) == ""         # a non-finite estimate is not fresh ...
+    assert w.update(460_000, 250_000, False, c) == "lost"     # ... and times out the same way
+
+
+def test_quaternion_propagation_integrates_a_constant_rate():
+    q = (1.0, 0.0, 0.0, 0.0)
+    for _ in range(100):
+        q = propagate_quaternion(q, (0.5, 0.0, 0.0), 0.01)   # 0.5 rad/s roll for 1 s
+    assert 2 * math.atan2(q[1], q[0]) == pytest.approx(0.5, abs=1e-12)
+
+
+def test_descent_thrust_tracks_the_descent_speed():
+    from firmware_model.control.blind_descent import BlindDescentTuning
+    t = BlindDescentTuning()
+    w = 1.0 * GRAVITY_M_S2
+    assert descent_thrust_n(1.0, t.descent_speed_m_s, 0.0, 0.0, t, 24.0) == pytest.approx(w)   # on speed: weight
+    assert descent_thrust_n(1.0, 0.0, 0.0, 0.0, t, 24.0) == pytest.approx(w - 1.0)            # too slow: less
+    assert descent_thrust_n(1.0, 5.0, 0.0, 0.0, t, 24.0) == pytest.approx(w + 2.0)            # bounded at 2 m/s^2
+    assert descent_thrust_n(1.0, 0.5, 0.3, 0.0, t, 24.0) == pytest.approx(w / math.cos(0.3))
+
+
+def test_blind_descent_touchdown_needs_a_descent_first():
+    b = BlindDescent((1.0, 0.0, 0.0, 0.0), 0.0, 2.0)
+    g = GRAVITY_M_S2
+    # resting level for 3 s at 2 m: never descending, so no touchdown
+    for k in range(300):
+        b.update(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -g), 2.0)
+    assert not b.touchdown
+    # descend at 0.5 m/s for 2 s, then stop on the ground
+    alt = 2.0
+    for k in range(300, 500):
+        alt -= 0.005
+        b.update(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -g), alt)
+    assert b.descending and not b.touchdown
+    for k in range(500, 900):
+        b.update(k * 10_000, (0.0, 0.0, 0.0), (0.0, 0.0, -g), alt)
+        if b.touchdown:
+            break
+    # the filter needs ~0.8 s to see the stop, then 1 s under 0.1 m/s
+    assert 1.0 <= (k - 500) * 0.01 <= 2.5
+
+
+# ======================================================================================
+# In process: the SITL and the controller process classes, ticked by hand
+# ======================================================================================
+class InProcessVehicle:
+    """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
+
+    def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
+                 seed: int = 7) -> None:
+        link, root = load_link_config()
+        cfg = load_sitl_config(root, link)
+        if battery:
+            cfg = dataclasses.replace(cfg, battery=dataclasses.replace(cfg.battery, **battery))
+        af = load_airframe()
+        scenario = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
+        self.sitl_log: list[str] = []
+        self.fc_log: list[str] = []
+        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append)
+        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0])
+        cc = CommanderConfig()
+        if failsafe:
+            cc = dataclasses.replace(cc, failsafe=dataclasses.replace(cc.failsafe, **failsafe))
+        self.com = Commander(ctrl, load_mission_settings().home, cc, af.formation_names, log=self.fc_log.append)
+        self.fc = FcProcess(ctrl, self.com, link.scaling, tick_us=link.tick_us)
+        self.k = 0
+        self.drop: set[int] = set()
+        self.texts: list[str] = []
+
+    @property
+    def t(self) -> float:
+        return self.k * self.sitl.tick_us * 1e-6
+
+    def step(self) -> None:
+        s, k = self.sitl, self.k
+        s.tick = k
+        msgs = [m for m in s._tick_messages(k) if type(m).id not in self.drop]
+        s._handle(self.fc.handle(msgs, time.perf_counter()), k)
+        got = s._reply is not None and s._reply_tick == k
+        if got:
+            s._schedule(k * s.tick_us, s._reply.command, None)
+        s._log_command(k, s.command, got)
+        s._advance()
+        self.texts += [e.text for e in self.com.drain_events() if e.text]
+        self.k += 1
+
+    def run_until(self, t_s: float, cond=None) -> bool:
+        while self.t < t_s - 1e-9:
+            self.step()
+            if cond is not None and cond():
+                return True
+        return False
+
+    def take_off(self, altitude_m: float = 2.0, until_s: float = 8.0) -> None:
+        self.run_until(0.5)
+        assert self.com.takeoff(altitude_m).ok and self.com.arm(True).ok
+        self.run_until(until_s)
+        assert abs(self.position[2] + altitude_m) < 0.05
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self.sitl.sim.truth_tuple()[1])
+
+    @property
+    def velocity(self) -> np.ndarray:
+        return np.array(self.sitl.sim.truth_tuple()[2])
+
+    def events(self, name: str) -> list[dict]:
+        return [e for e in self.com.failsafe_events if e["event"] == name]
+
+
+def test_stale_estimate_blind_descent_lands_and_disarms():
+    v = InProcessVehicle(30.0)
+    v.take_off(2.0)
+    # WHEN the state estimate (ODOMETRY) stops arriving, IMU and baro still do
+    v.drop.add(mav.MAVLINK_MSG_ID_ODOMETRY)
+    t_loss = v.t
+    vz_max = 0.0
+    drift = 0.0
+    touchdown_speed = None
+    while v.t < t_loss + 15.0 and v.com.armed:
+        vz_before = v.velocity[2]
+        v.step()
+        vz_max = max(vz_max, v.velocity[2])
+        drift = max(drift, float(np.hypot(*v.position[:2])))
+        if touchdown_speed is None and v.sitl.sim.on_ground:
+            touchdown_speed = vz_before
+    # THEN: the failsafe fires after sensor_timeout_ms (200 ms, +1 tick of detection)
+    (ev,) = v.events("sensors_stale")
+    assert ev["t_s"] - t_loss == pytest.approx(0.2, abs=0.011)
+    assert any("failsafe: sensors stale" in t for t in v.texts)
+    assert any(line.startswith("failsafe: sensors_stale at t=") for line in v.fc_log)
+    # ... it descends at the blind descent speed (0.5 m/s; overshoot of the speed loop < 0.15 m/s) ...
+    assert 0.4 < vz_max < 0.65
+    # ... lands within 0.3 m of where it was (the gyro-only attitude drifts by the gyro bias) ...
+    assert drift < 0.3
+    # ... touches down slower than 0.65 m/s and disarms on touchdown, within 8 s of the loss
+    assert not v.com.armed and v.sitl.sim.on_ground
+    (td,) = v.events("blind_touchdown")
+    assert td["t_s"] - t_loss < 8.0
+    assert v.fc.counters["blind_ticks"] > 300
+    assert touchdown_speed is not None and touchdown_speed < 0.65
+
+
+def _fly_on_low_battery(failsafe: dict | None = None) -> InProcessVehicle:
+    # GIVEN a pack at 12 % (under BAT_LOW_THR 15 %, above BAT_CRIT_THR 7 %), COM_LOW_BAT_ACT = 3,
+    # and the vehicle hovering 3 m from home
+    v = InProcessVehicle(70.0, battery={"initial_charge": 0.12}, failsafe=failsafe)
+    v.run_until(0.5)
+    assert v.com.battery is not None and v.com.battery.remaining == pytest.approx(0.12, abs=0.006)
+    (low,) = v.events("battery_low")          # a warning on the ground, no action
+    assert low["action"] == "warn" and low["t_s"] < 0.2
+    v.take_off(2.0, until_s=8.0)
+    assert v.com.reposition(3.0, 0.0, -2.0).ok
+    v.run_until(65.0, lambda: not v.com.armed)
+    (crit,) = v.events("battery_critical")
+    assert crit["t_s"] > 15.0     # 12 % -> 7 % at ~15.5 A: ~25 s of flight
+    # it landed and disarmed before the ESC cut-off
+    assert not v.com.armed and v.sitl.sim.on_ground
+    assert not v.sitl.battery.depleted and not v.sitl.failsafe_events
+    return v
+
+
+def test_low_battery_returns_home_at_critical_and_lands():
+    v = _fly_on_low_battery()
+    (crit,) = v.events("battery_critical")
+    assert crit["action"] == "rtl"
+    assert float(np.hypot(*v.position[:2])) < 0.2             # returned home and landed there
+    # PX4's 7 % -> 5 % is ~10 s of hover on this 2200 mAh pack; the return took less, the
+    # emergency level (if reached during the descent) only confirms the landing
+    for e in v.events("battery_emergency"):
+        assert e["action"] == "land" and e["t_s"] - crit["t_s"] > 8.0
+    assert v.sitl.battery.state_of_charge > 0.03
+
+
+def test_low_battery_action_2_lands_where_it_is_at_critical():
+    v = _fly_on_low_battery({"com_low_bat_act": 2})
+    (crit,) = v.events("battery_critical")
+    assert crit["action"] == "land"
+    assert float(np.hypot(*v.position[:2])) == pytest.approx(3.0, abs=0.15)   # landed below the hover point
+
+
+def test_depleted_battery_cuts_the_motors_in_the_sitl():
+    # GIVEN warnings only (COM_LOW_BAT_ACT 0) and a pack at 8 % (armable): the vehicle hovers on
+    v = InProcessVehicle(70.0, battery={"initial_charge": 0.08}, failsafe={"com_low_bat_act": 0})
+    v.take_off(2.0, until_s=8.0)
+    v.run_until(65.0, lambda: bool(v.sitl.failsafe_events))
+    (ev,) = v.sitl.failsafe_events
+    assert ev["event"] == "battery_depleted"
+    assert any(line.startswith("failsafe: battery_depleted at t=") for line in v.sitl_log)
+    t_cut = v.t
+    v.run_until(t_cut + 0.2)
+    # the ESCs hold the motors off: 0.2 s = 8 motor time constants, thrust < 0.1 % of hover
+    assert max(v.sitl.sim.motor_thrust_n) < 2.45 * 1e-3
+    assert v.sitl.data[v.k - 1, 35] == 1.0   # motors_cut column
+
+
+def test_geofence_breach_of_the_flown_position_triggers_gf_action_within_a_tick():
+    v = InProcessVehicle(60.0, failsafe={"gf_action": 3})   # 3 = return
+    v.take_off(2.0)
+    assert v.com.reposition(3.0, 0.0, -2.0).ok
+    v.run_until(16.0)
+    # a target outside the fence is refused
+    c = dataclasses.replace(v.com.config, failsafe=dataclasses.replace(v.com.config.failsafe, gf_max_hor_dist_m=5.0))
+    v.com.update_config(c)
+    r = v.com.reposition(6.0, 0.0, -2.0)
+    assert r.result is MavResult.DENIED and "geofence" in r.reason
+    # WHEN the fence shrinks under the vehicle (2 m), the flown position is outside
+    c = dataclasses.replace(v.com.config, failsafe=dataclasses.replace(v.com.config.failsafe, gf_max_hor_dist_m=2.0))
+    v.com.update_config(c)
+    t_change = v.t
+    v.run_until(60.0, lambda: not v.com.armed)
+    (ev,) = v.events("geofence_breach")
+    assert ev["t_s"] - t_change <= 0.011          # the next tick: well inside the 1 s asked for
+    assert ev["action"] == "rtl" and "GF_MAX_HOR_DIST" in ev["detail"]
+    assert not v.com.armed and float(np.hypot(*v.position[:2])) < 0.2   # returned and landed
+
+
+def test_offboard_setpoint_outside_the_fence_is_clamped_with_a_statustext():
+    v = InProcessVehicle(30.0, failsafe={"gf_max_hor_dist_m": 3.0})
+    v.take_off(2.0)
+    v.com.offboard_setpoint(np.array([10.0, 0.0, -2.0]), None)
+    assert v.com.set_mode(Mode.OFFBOARD).ok
+    for _ in range(800):                      # the stream goes on (offboard loss timeout is wall time)
+        v.com.offboard_setpoint(np.array([10.0, 0.0, -2.0]), None)
+        v.step()
+    assert v.position[0] == pytest.approx(3.0, abs=0.1)    # stopped at the fence
+    assert sum("outside the geofence" in t and "clamped" in t for t in v.texts) == 1   # once, not per setpoint
+    assert not v.events("geofence_breach")
+
+
+def test_auto_disarm_after_landing_and_disarm_in_flight_needs_force():
+    v = InProcessVehicle(40.0)
+    v.take_off(2.0)
+    r = v.com.arm(False)
+    assert r.result is MavResult.DENIED and "21196" in r.reason and v.com.armed
+    # a reposition to the ground is not a LAND: COM_DISARM_LAND disarms 2 s after the detector says landed
+    v.com.offboard_setpoint(np.array([0.0, 0.0, 0.3]), None)
+    assert v.com.set_mode(Mode.OFFBOARD).ok
+    t0 = v.t
+    landed_at = None
+    while v.t < t0 + 20 and v.com.armed:
+        v.com.offboard_setpoint(np.array([0.0, 0.0, 0.3]), None)
+        v.step()
+        if landed_at is None and v.com.detector.landed:
+            landed_at = v.t
+    (ev,) = v.events("auto_disarm")
+    assert not v.com.armed
+    assert ev["t_s"] - landed_at == pytest.approx(2.0, abs=0.011)
+    assert v.com.arm(True).ok       # a landed, disarmed vehicle arms again
+
+
+def test_formation_hover_thrusts_give_the_endurance_order():
+    af = load_airframe()
+    c = BatteryConfig()
+    e = {f.name: hover_endurance_s(hover_thrusts_n(formation_angles(af, f.name), af), c, 1.0)
+         for f in af.formations}
+    assert e["T"] < e["X"]
+    # the airframe's T split is 3.51 / 1.39 N (README): a little more unequal than the paper's
+    # 3.5 / 1.4 N (Sigma T^1.5 +7.0 %), and the power ratio maps to endurance through the pack curve
+    assert e["X"] / e["T"] == pytest.approx(1.077, abs=0.005)
