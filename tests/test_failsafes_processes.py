@@ -1,0 +1,132 @@
+"""Failsafes between the two processes: a controller stopped with SIGSTOP.
+
+* real time (``--realtime``): the SITL's ESCs stop the motors ``esc_timeout_ms`` after the
+  last actuator message, in flight;
+* lockstep: the SITL gives up after ``lockstep_timeout_s`` with exit code 5
+  (:data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`) and one line saying why; the
+  controller, continued, finds the link closed and exits 4.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from foldquad_core.config import CONFIGS_DIR
+from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
+from foldquad.run.supervisor import find_free_instance
+from foldquad_sitl.sitl_process import SITL_COLUMNS
+
+pytestmark = pytest.mark.mavlink
+
+
+def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", module, *args], stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+
+
+def _wait_line(path: Path, text: str, timeout_s: float) -> float:
+    """Wall time when ``text`` appeared in the file (fails after ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return time.monotonic()
+        time.sleep(0.02)
+    raise AssertionError(f"{text!r} not in {path.name} within {timeout_s} s:\n{path.read_text()}")
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        os.kill(p.pid, signal.SIGCONT)
+        p.kill()
+    p.wait(5)
+
+
+def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path):
+    inst = find_free_instance(first=37)
+    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
+    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                 "--duration-s", "7", "--out", str(tmp_path / "sitl")], sitl_log)
+    fc = None
+    try:
+        _wait_line(sitl_log, "listening", 20.0)
+        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                  "--out", str(tmp_path / "fc")], fc_log)
+        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
+        # the hover scenario arms at t = 0 and climbs to 2 m; stop the controller in the climb
+        time.sleep(max(0.0, t_conn + 3.0 - time.monotonic()))
+        os.kill(fc.pid, signal.SIGSTOP)
+        assert sitl.wait(30) == 0      # the SITL flies on to its 7 s without a controller
+    finally:
+        _stop(sitl)
+        if fc is not None:
+            _stop(fc)
+    summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+    (ev,) = [e for e in summary["failsafe_events"] if e["event"] == "esc_signal_lost"]
+    assert "failsafe: esc_signal_lost at t=" in sitl_log.read_text()
+    npz = np.load(tmp_path / "sitl" / "sitl_log.npz")
+    d, col = npz["data"], {c: i for i, c in enumerate(SITL_COLUMNS)}
+    t = d[:, col["t_us"]] * 1e-6
+    got = d[:, col["reply_received"]] == 1.0
+    k_cut = int(np.argmax(d[:, col["motors_cut"]] == 1.0))
+    t_last_reply = float(t[:k_cut][got[:k_cut]][-1])
+    # no actuator message for esc_timeout_ms = 100 ms, checked at each 10 ms tick: the cut
+    # comes 0.10..0.12 s after the last reply; 0.2 s allows for the load of a shared machine
+    assert 0.09 <= t[k_cut] - t_last_reply <= 0.2, (t_last_reply, t[k_cut])
+    assert t[k_cut] == pytest.approx(ev["t_s"], abs=0.011)
+    # it happened in flight, and the motors spun down through their 25 ms lag: < 1 % of hover thrust
+    # 0.15 s later (6 time constants: e^-6 = 0.25 %)
+    assert d[k_cut, col["z_m"]] < -0.3
+    k_after = k_cut + 15
+    assert np.max(d[k_after, col["motor_1_n"]:col["motor_4_n"] + 1]) < 0.0245
+    # ... and the vehicle fell: no thrust from then on, it reached the ground before the end
+    assert np.all(d[k_after:, col["motors_cut"]] == 1.0)
+    assert d[-1, col["z_m"]] > -0.01
+
+
+def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
+    cfg = yaml.safe_load((CONFIGS_DIR / "sitl.yaml").read_text())
+    cfg["sitl"].update(lockstep_timeout_s=1.5, silence_warning_s=0.5, speed_factor=1)
+    cfg_path = tmp_path / "sitl.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    inst = find_free_instance(first=41)
+    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
+    sitl = _start("foldquad_sitl.sitl_process", ["--config", str(cfg_path), "--instance", str(inst), "--scenario",
+                                                 "hover", "--duration-s", "60", "--out", str(tmp_path / "sitl")],
+                  sitl_log)
+    fc = None
+    try:
+        _wait_line(sitl_log, "listening", 20.0)
+        fc = _start("firmware_model.fc_process", ["--config", str(cfg_path), "--instance", str(inst), "--scenario",
+                                                  "hover", "--out", str(tmp_path / "fc")], fc_log)
+        t_lock = _wait_line(sitl_log, "lockstep from tick", 30.0)
+        time.sleep(max(0.0, t_lock + 1.0 - time.monotonic()))
+        os.kill(fc.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        code = sitl.wait(15)
+        waited = time.monotonic() - t_stop
+        assert code == EXIT_LOCKSTEP_TIMEOUT
+        # 1.5 s of silence, plus the tick in flight and process exit (writing the log): < 1.5 + 2 s
+        assert 1.4 <= waited <= 3.5, waited
+        text = sitl_log.read_text()
+        assert "failsafe: lockstep_timeout at t=" in text
+        assert "lockstep_timeout_s): giving up; exit 5" in text
+        assert "still waiting (lockstep, giving up after lockstep_timeout_s = 1.5 s)" in text
+        summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+        assert [e["event"] for e in summary["failsafe_events"]] == ["lockstep_timeout"]
+        # the controller, continued, finds the link closed without the end-of-run marker
+        os.kill(fc.pid, signal.SIGCONT)
+        assert fc.wait(10) == EXIT_PEER_LOST
+    finally:
+        _stop(sitl)
+        if fc is not None:
+            _stop(fc)
