@@ -43,6 +43,7 @@ from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning
 from firmware_model.control.reference_generator import ReferenceGeneratorTuning
 from firmware_model.mission.commander import Commander, CommanderConfig
 from firmware_model.mission.executor import FlightTaskConfig
+from firmware_model.mission.failsafe import FailsafeConfig
 
 MAX_NAME_LENGTH = 16
 
@@ -264,6 +265,7 @@ STREAM_PARAM_NAMES = {
     "attitude_quaternion": "MAV_SR_ATT_Q", "local_position_ned": "MAV_SR_LPOS",
     "global_position_int": "MAV_SR_GPOS", "vfr_hud": "MAV_SR_VFR_HUD", "actuator_output_status": "MAV_SR_ACT_OUT",
     "mission_current": "MAV_SR_MIS_CUR", "home_position": "MAV_SR_HOME",
+    "battery_status": "MAV_SR_BATTERY",
 }
 
 
@@ -328,6 +330,8 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)
         specs += _specs_of(FlightTaskConfig, "commander", lambda: commander.config.tasks,
                            lambda t: commander.update_config(dataclasses.replace(commander.config, tasks=t)))
+        specs += _specs_of(FailsafeConfig, "failsafe", lambda: commander.config.failsafe,
+                           lambda f: commander.update_config(dataclasses.replace(commander.config, failsafe=f)))
 
     if link is not None:
         b = next(b for b in param_bindings(GcsLinkConfig) if b.field == "datalink_loss_timeout_s")

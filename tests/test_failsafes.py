@@ -163,11 +163,11 @@ def test_battery_levels_and_px4_low_battery_actions():
 
 @pytest.mark.parametrize("kw,match", [({"nav_dll_act": 4}, "NAV_DLL_ACT"), ({"gf_action": 6}, "GF_ACTION"),
                                       ({"com_low_bat_act": 1}, "COM_LOW_BAT_ACT"),
-                                      ({"bat_crit_thr": 0.2}, "BAT_LOW_THR > BAT_CRIT_THR"),
+                                      ({"bat_crit_thr": 0.2}, r"BAT_LOW_THR > BAT_CRIT_THR"),
                                       ({"gf_max_hor_dist_m": -1.0}, "gf_max_hor_dist_m"),
                                       ({"sensor_timeout_ms": float("inf")}, "sensor_timeout_ms")])
 def test_failsafe_config_rejects_non_px4_values(kw, match):
-    with pytest.raises(ValueError, match=match):
+    with pytest.raises(ValueError, match="(?i)" + match):   # a ConfigError naming the field
         FailsafeConfig(**kw)
 
 

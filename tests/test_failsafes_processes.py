@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -130,3 +131,100 @@ def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
         _stop(sitl)
         if fc is not None:
             _stop(fc)
+
+
+# ======================================================================================
+# On the running vehicle (foldquad-sitl + foldquad-fc) through its ground-station link
+# ======================================================================================
+from test_clients import vehicle  # noqa: E402,F401  (fixture: real vehicle + observer on a free port)
+
+from foldquad.gcs import client as gcs_client  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2 as m2  # noqa: E402
+from firmware_model.mission.items import RawMissionItem  # noqa: E402
+
+
+def _texts(obs) -> list[str]:
+    return [t for _, t in obs.telemetry.statustexts]
+
+
+def _wait(vehicle, cond, timeout_s: float) -> float | None:
+    """Pump the observer until ``cond()``; the wall time it took, or None."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        vehicle.observer.recv(0.1)
+        if cond():
+            return time.monotonic() - t0
+    return None
+
+
+def _take_off(vehicle, altitude_m: float = 2.0) -> None:
+    obs = vehicle.observer
+    home = obs.home_amsl_m()
+    assert home is not None
+    r = obs.command(m2.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan, home + altitude_m])
+    assert r.accepted, r
+    assert obs.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, [1]).accepted
+    assert _wait(vehicle, lambda: any("take-off complete" in t for t in _texts(obs)), 30.0) is not None
+
+
+@pytest.mark.mavlink
+def test_datalink_loss_returns_and_lands_then_the_regained_link_is_reported(vehicle):
+    obs = vehicle.observer
+    # GIVEN COM_DL_LOSS_T = 2 s (the observer is the ground station whose heartbeats count)
+    old, new = obs.param_set("COM_DL_LOSS_T", 2.0)
+    assert new.value == pytest.approx(2.0)
+    assert obs.param_get("NAV_DLL_ACT").value == 2          # the default: return
+    _take_off(vehicle)
+    assert obs.telemetry.armed
+    # WHEN the ground station stops sending its heartbeat (it keeps listening)
+    beat = obs.send_heartbeat
+    obs.send_heartbeat = lambda: None
+    t_silent = time.monotonic()
+    try:
+        took = _wait(vehicle, lambda: any("failsafe: datalink lost" in t for t in _texts(obs)), 10.0)
+        # THEN after COM_DL_LOSS_T of wall time (+ up to 1 s: the last heartbeat went out <= 1 s before)
+        assert took is not None and 1.5 <= took <= 4.0, took
+        text = next(t for t in _texts(obs) if "failsafe: datalink lost" in t)
+        assert text.endswith("-> rtl")
+        assert _wait(vehicle, lambda: obs.telemetry.mode == "AUTO.RTL", 5.0) is not None
+        assert _wait(vehicle, lambda: obs.telemetry.system_status == m2.MAV_STATE_CRITICAL, 5.0) is not None
+        # ... and the return ends on the ground, disarmed
+        assert _wait(vehicle, lambda: not obs.telemetry.armed, 60.0) is not None
+        assert any("landed, disarmed" in t for t in _texts(obs))
+        p = obs.telemetry.position_ned_m
+        assert p is not None and math.hypot(p[0], p[1]) < 0.3 and p[2] > -0.2
+    finally:
+        obs.send_heartbeat = beat
+    # the heartbeat back: "regained" is reported
+    assert _wait(vehicle, lambda: any("datalink regained" in t for t in _texts(obs)), 5.0) is not None
+    assert time.monotonic() - t_silent < 90.0
+    fc_log = (vehicle.run_dir / "fc.log").read_text()
+    assert "failsafe: datalink_lost at t=" in fc_log and "failsafe: datalink_regained at t=" in fc_log
+
+
+@pytest.mark.mavlink
+def test_geofence_refuses_a_reposition_and_a_mission_outside(vehicle):
+    obs = vehicle.observer
+    _, new = obs.param_set("GF_MAX_HOR_DIST", 5.0)
+    assert new.value == pytest.approx(5.0)
+    with pytest.raises(gcs_client.GcsError, match="kept 2"):   # 4 is not a PX4 value: refused, old one echoed
+        obs.param_set("NAV_DLL_ACT", 4.0)
+    assert any("NAV_DLL_ACT must be one of [0, 1, 2, 3, 5, 6]" in t for t in _texts(obs))
+    _take_off(vehicle)
+    home = obs.home_amsl_m()
+    lat, lon = obs.telemetry.home_lat_lon_deg
+    # 10 m north (1e-5 deg of latitude is ~1.11 m): outside the 5 m fence
+    r = obs.command(m2.MAV_CMD_DO_REPOSITION, [-1, 1, 0, math.nan, lat + 9e-5, lon, home + 2.0])
+    assert r.result == m2.MAV_RESULT_DENIED, r
+    assert _wait(vehicle, lambda: any("outside the geofence" in t for t in _texts(obs)), 5.0) is not None
+    items = [RawMissionItem(0, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, math.nan,
+                            lat, lon, 2.0),
+             RawMissionItem(1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0.1, 0,
+                            math.nan, lat + 9e-5, lon, 2.0)]
+    assert obs.upload_mission(items) == m2.MAV_MISSION_INVALID_PARAM5_X
+    inside = [items[0], RawMissionItem(1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0.1,
+                                       0, math.nan, lat + 3e-5, lon, 2.0)]
+    assert obs.upload_mission(inside) == m2.MAV_MISSION_ACCEPTED
+    # the vehicle is still holding where it was: nothing outside was flown
+    p = obs.telemetry.position_ned_m
+    assert p is not None and math.hypot(p[0], p[1]) < 0.2

@@ -129,7 +129,8 @@ class GcsLink:
             self.mav, home=commander.home, limits=limits,
             formation_names=commander.formation_names or DEFAULT_FORMATION_NAMES, config=protocol_config,
             on_mission_accepted=commander.set_mission,
-            on_current_changed=lambda seq: commander.set_mission_current(seq))
+            on_current_changed=lambda seq: commander.set_mission_current(seq),
+            mission_check=commander.check_mission_geofence)
         self.endpoints: list[_Endpoint] = []
         for lc in config.links:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

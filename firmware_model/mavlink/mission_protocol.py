@@ -270,6 +270,10 @@ class MissionProtocol:
         Called with the new :class:`Mission` after an upload, a COUNT 0 or a clear.
     on_current_changed : callable, optional
         Called with the new current seq after a (GCS-requested) set-current.
+    mission_check : callable, optional
+        Called with a complete, valid upload before it is accepted; a returned
+        :class:`MissionRejection` refuses it (the geofence: the commander's
+        ``check_mission_geofence``), None accepts it.
     mission : Mission, optional
         Initial mission (default: empty).
     """
@@ -280,6 +284,7 @@ class MissionProtocol:
                  config: MissionProtocolConfig = MissionProtocolConfig(),
                  on_mission_accepted: Callable[[Mission], None] | None = None,
                  on_current_changed: Callable[[int], None] | None = None,
+                 mission_check: Callable[[Mission], MissionRejection | None] | None = None,
                  mission: Mission | None = None) -> None:
         self._mav = mav
         self._home = home
@@ -288,6 +293,7 @@ class MissionProtocol:
         self._config = config
         self._on_mission_accepted = on_mission_accepted
         self._on_current_changed = on_current_changed
+        self._mission_check = mission_check
         self._mission = mission if mission is not None else Mission.empty(home)
         self._current_seq = 0
         self._upload: _Upload | None = None
@@ -542,8 +548,10 @@ class MissionProtocol:
         if len(up.items) < up.count:
             up.deadline_s = now_s + self._config.item_timeout_s
             return [self._request(up)]
-        return self._finish_upload(now_s, validate_mission(up.items, self._limits, self._home,
-                                                           self._formation_names), seq)
+        outcome = validate_mission(up.items, self._limits, self._home, self._formation_names)
+        if isinstance(outcome, Mission) and self._mission_check is not None:
+            outcome = self._mission_check(outcome) or outcome
+        return self._finish_upload(now_s, outcome, seq)
 
     def _on_request_list(self, msg: Any, partner: Partner, now_s: float) -> list[Any]:
         mission_type = int(msg.mission_type)

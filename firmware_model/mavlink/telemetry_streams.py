@@ -2,13 +2,24 @@
 
 :class:`TelemetryStreams` builds each message the vehicle sends on a clock (HEARTBEAT,
 SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, VFR_HUD, ACTUATOR_OUTPUT_STATUS, MISSION_CURRENT, HOME_POSITION) and
+GLOBAL_POSITION_INT, VFR_HUD, ACTUATOR_OUTPUT_STATUS, MISSION_CURRENT, HOME_POSITION,
+BATTERY_STATUS) and
 AUTOPILOT_VERSION on request, from the commander's state, and keeps one rate per stream
 (:meth:`TelemetryStreams.due` returns what is due at a wall time). It owns no socket:
 :class:`~firmware_model.mavlink.gcs_link.GcsLink` queues and sends what it returns.
 
 ACTUATOR_OUTPUT_STATUS: ``actuator[0:4]`` motor thrusts in N, ``actuator[4:8]`` arm angles
 in rad, ``active`` = 8.
+
+Battery (the SITL's BATTERY_STATUS, docs/failsafes.md): BATTERY_STATUS as PX4 fills it
+(cell voltages, current, consumed mAh and energy, remaining %, ``charge_state`` = the
+commander's latched warning level OK/LOW/CRITICAL/EMERGENCY); SYS_STATUS carries
+``voltage_battery`` (mV), ``current_battery`` (cA), ``battery_remaining`` (%) and the
+BATTERY sensor bit, healthy below the critical level. Before the first measurement the
+battery fields say "unknown" (UINT16_MAX, -1, -1) and no BATTERY_STATUS is sent.
+HEARTBEAT ``system_status``: CRITICAL while a failsafe is in force (data link lost, a
+failsafe action, a blind descent, battery critical), EMERGENCY at the battery emergency
+level or after a flight termination.
 """
 
 from __future__ import annotations
@@ -21,6 +32,8 @@ import numpy as np
 
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.geo import ned_to_global
+from foldquad_core.hil.codec import encode_battery_status
+from firmware_model.mission.failsafe import BatteryLevel, FailsafeAction
 from firmware_model.mission.commander import Commander, Mode
 from firmware_model.mavlink.mission_protocol import MissionProtocol, mavlink2
 from firmware_model.mission.items import MissionState
@@ -63,6 +76,7 @@ STREAM_MESSAGE_IDS = {
     "actuator_output_status": mav_.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
     "mission_current": mav_.MAVLINK_MSG_ID_MISSION_CURRENT,
     "home_position": mav_.MAVLINK_MSG_ID_HOME_POSITION,
+    "battery_status": mav_.MAVLINK_MSG_ID_BATTERY_STATUS,
 }
 #: MAVLink message id → stream key.
 STREAM_BY_ID = {v: k for k, v in STREAM_MESSAGE_IDS.items()}
@@ -135,6 +149,11 @@ class TelemetryStreams:
             return self.heartbeat()
         if key == "sys_status":
             return self.sys_status()
+        if key == "battery_status":
+            b = com.battery
+            if b is None:
+                return None
+            return encode_battery_status(b, charge_state=int(com.battery_monitor.level))
         if key == "extended_sys_state":
             return self.mav.extended_sys_state_encode(mav_.MAV_VTOL_STATE_UNDEFINED, int(com.landed_state))
         if key == "mission_current":
@@ -193,17 +212,32 @@ class TelemetryStreams:
         else:
             base |= mav_.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         status = mav_.MAV_STATE_STANDBY
+        level = com.battery_monitor.level
         if com.armed:
-            status = mav_.MAV_STATE_CRITICAL if com.datalink_lost else mav_.MAV_STATE_ACTIVE
+            critical = (com.datalink_lost or com.blind_descent or com.failsafe_action > FailsafeAction.WARN
+                        or level >= BatteryLevel.CRITICAL)
+            status = mav_.MAV_STATE_CRITICAL if critical else mav_.MAV_STATE_ACTIVE
+        if com.terminated or level is BatteryLevel.EMERGENCY:
+            status = mav_.MAV_STATE_EMERGENCY
         return self.mav.heartbeat_encode(mav_.MAV_TYPE_QUADROTOR, mav_.MAV_AUTOPILOT_PX4, base,
                                          com.custom_mode, status)
 
     def sys_status(self) -> Any:
-        ok, _ = self.commander.prearm_check()
+        com = self.commander
+        ok, _ = com.prearm_check()
         present = _SENSORS | PREARM_BIT
         health = _SENSORS | (PREARM_BIT if ok else 0)
-        # battery unknown: voltage UINT16_MAX, current -1, remaining -1
-        return self.mav.sys_status_encode(present, present, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+        b = com.battery
+        if b is None:
+            # battery unknown: voltage UINT16_MAX, current -1, remaining -1
+            return self.mav.sys_status_encode(present, present, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+        bit = mav_.MAV_SYS_STATUS_SENSOR_BATTERY
+        present |= bit
+        if com.battery_monitor.level < BatteryLevel.CRITICAL:
+            health |= bit
+        return self.mav.sys_status_encode(
+            present, present, health, 0, int(np.clip(round(b.voltage_v * 1000.0), 0, 65534)),
+            _i16(b.current_a * 100.0), int(np.clip(round(b.remaining * 100.0), 0, 100)), 0, 0, 0, 0, 0, 0)
 
     def mission_current(self) -> Any:
         com = self.commander
