@@ -1,7 +1,8 @@
 """The ``foldquad`` console command.
 
 Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
-closed loop), ``plot`` (figures of a run), ``bench`` (plant, mpc). Every config or
+closed loop), ``plot`` (figures of a run), ``bench`` (plant, mpc), ``endurance`` (hover
+time per formation on the SITL's battery). Every config or
 input error ends in one line on stderr naming the file, key and value, and exit
 code 2 — never a traceback.
 """
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.airframe import UnknownFormationError
-from foldquad_core.config import ConfigError
+from foldquad_core.config import CONFIGS_DIR, ConfigError
 
 EXIT_OK = 0
 EXIT_FAILED = 1
@@ -141,6 +142,26 @@ def _plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _endurance(args: argparse.Namespace) -> int:
+    from foldquad_core.airframe import load_airframe
+    from foldquad_core.hil.link_config import load_link_config
+    from foldquad_sitl.sitl_process import load_sitl_config
+    from foldquad.endurance import formation_endurance, report
+
+    link, root = load_link_config(args.config)
+    battery = load_sitl_config(root, link).battery
+    if not 0.0 <= args.threshold < battery.initial_charge:
+        print(f"foldquad: --threshold {args.threshold} must be in [0, initial_charge "
+              f"{battery.initial_charge})", file=sys.stderr)
+        return EXIT_USAGE
+    rows = formation_endurance(load_airframe(args.airframe), battery, threshold=args.threshold)
+    if args.json:
+        print(json.dumps({"formations": [r.__dict__ for r in rows]}, indent=2))
+    else:
+        print(report(rows, battery, args.threshold))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="foldquad", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -176,6 +197,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="draw the figures of a run folder")
     p.add_argument("dir")
     p.set_defaults(func=_plot)
+
+    p = sub.add_parser("endurance", help="hover endurance per formation on the SITL's battery (configs/sitl.yaml)")
+    p.add_argument("--config", default=str(CONFIGS_DIR / "sitl.yaml"), help="SITL config with the battery section")
+    p.add_argument("--airframe", default="foldquad", help="airframe name in configs/airframes or a YAML path")
+    p.add_argument("--threshold", type=float, default=0.07,
+                   help="also report the time to this remaining charge (default 0.07 = BAT_CRIT_THR)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_endurance)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run"))

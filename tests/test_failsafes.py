@@ -320,7 +320,7 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
         v.step()
         vz_max = max(vz_max, v.velocity[2])
         drift = max(drift, float(np.hypot(*v.position[:2])))
-        if touchdown_speed is None and v.sitl.sim.on_ground:
+        if touchdown_speed is None and vz_before > 0.1 and v.position[2] > -1e-6:   # the descent hit the ground
             touchdown_speed = vz_before
     # THEN: the failsafe fires after sensor_timeout_ms (200 ms, +1 tick of detection)
     (ev,) = v.events("sensors_stale")
@@ -337,6 +337,8 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
     assert td["t_s"] - t_loss < 8.0
     assert v.fc.counters["blind_ticks"] > 300
     assert touchdown_speed is not None and touchdown_speed < 0.65
+    print(f"blind descent: failsafe {ev['t_s'] - t_loss:.3f} s after the loss, max descent {vz_max:.3f} m/s, "
+          f"drift {drift:.3f} m, touchdown {touchdown_speed:.3f} m/s, disarmed {td['t_s'] - t_loss:.2f} s after")
 
 
 def _fly_on_low_battery(failsafe: dict | None = None) -> InProcessVehicle:
@@ -456,3 +458,83 @@ def test_formation_hover_thrusts_give_the_endurance_order():
     # the airframe's T split is 3.51 / 1.39 N (README): a little more unequal than the paper's
     # 3.5 / 1.4 N (Sigma T^1.5 +7.0 %), and the power ratio maps to endurance through the pack curve
     assert e["X"] / e["T"] == pytest.approx(1.077, abs=0.005)
+
+
+# ======================================================================================
+# Parameters and docs
+# ======================================================================================
+def test_failsafe_parameters_over_mavlink_are_validated_as_px4_values():
+    from firmware_model.parameters import build_registry
+    v = InProcessVehicle(1.0)
+    reg = build_registry(v.com.ctrl, v.com)
+    for name, default in (("NAV_DLL_ACT", 2), ("GF_ACTION", 2), ("GF_MAX_HOR_DIST", 100.0), ("GF_MAX_VER_DIST", 50.0),
+                          ("BAT_LOW_THR", 0.15), ("BAT_CRIT_THR", 0.07), ("BAT_EMERGEN_THR", 0.05),
+                          ("COM_LOW_BAT_ACT", 3), ("FQ_SENS_TOUT", 200.0), ("COM_DISARM_LAND", 2.0)):
+        assert reg.get(name) == pytest.approx(default), name
+    assert reg.spec("NAV_DLL_ACT").type == "INT32" and reg.spec("GF_MAX_HOR_DIST").unit == "m"
+    r = reg.set("NAV_DLL_ACT", 4)               # inside [0, 6] but not a PX4 value
+    assert not r.accepted and r.value == 2 and "must be one of [0, 1, 2, 3, 5, 6]" in r.reason
+    assert not reg.set("BAT_CRIT_THR", 0.2).accepted          # would exceed BAT_LOW_THR
+    assert not reg.set("GF_MAX_HOR_DIST", -1.0).accepted
+    assert reg.set("NAV_DLL_ACT", 3).accepted and v.com.config.failsafe.nav_dll_act == 3
+    assert reg.set("GF_MAX_HOR_DIST", 7.5).accepted and v.com.config.failsafe.gf_max_hor_dist_m == 7.5
+
+
+def test_failsafe_config_file_errors_name_the_key(tmp_path):
+    import yaml
+    from foldquad_core.config import CONFIGS_DIR, ConfigError
+    from firmware_model.mission.commander import load_commander_config
+    for key, value, match in (("nav_dll_act", 4, "failsafe.nav_dll_act"), ("bat_crit_thr", 0.5, "failsafe.bat_crit_thr"),
+                              ("gf_max_ver_dist_m", "high", "failsafe.gf_max_ver_dist_m"),
+                              ("gf_actoin", 2, "failsafe.gf_actoin: unknown key")):
+        d = yaml.safe_load((CONFIGS_DIR / "gcs.yaml").read_text())
+        d["failsafe"][key] = value
+        p = tmp_path / "gcs.yaml"
+        p.write_text(yaml.safe_dump(d))
+        with pytest.raises(ConfigError, match=match):
+            load_commander_config(p)
+
+
+def test_sitl_failsafe_config_errors_name_the_key(tmp_path):
+    import yaml
+    from foldquad_core.config import CONFIGS_DIR, ConfigError
+    for key, value, match in (("lockstep_timeout_s", 0.5, "sitl.lockstep_timeout_s"),
+                              ("esc_timeout_ms", 0.0, "sitl.esc_timeout_ms"),
+                              ("battery", {"cells": 0}, "sitl.battery.cells"),
+                              ("battery", {"status_rate_hz": 7}, "battery.status_rate_hz"),
+                              ("battery", {"capacity": 1}, "unknown key")):
+        d = yaml.safe_load((CONFIGS_DIR / "sitl.yaml").read_text())
+        d["sitl"][key] = value
+        p = tmp_path / "sitl.yaml"
+        p.write_text(yaml.safe_dump(d))
+        link, root = load_link_config(p)
+        with pytest.raises(ConfigError, match=match):
+            load_sitl_config(root, link)
+
+
+def test_failsafes_doc_table_names_every_parameter_and_existing_tests():
+    import re
+    from pathlib import Path
+    from foldquad_core.tunables import param_bindings
+    root = Path(__file__).resolve().parents[1]
+    doc = (root / "docs" / "failsafes.md").read_text()
+    for b in param_bindings(FailsafeConfig):
+        assert f"`{b.name}`" in doc, b.name
+    for name in ("esc_timeout_ms", "lockstep_timeout_s", "COM_DL_LOSS_T", "21196"):
+        assert name in doc
+    refs = re.findall(r"`(?:tests/(test_\w+)\.py::)?(test_\w+)`", doc)
+    assert len(refs) >= 12
+    sources = {p.stem: p.read_text() for p in (root / "tests").glob("test_*.py")}
+    for f, t in refs:          # a qualified name must be in its file, a bare one in some test file
+        where = [sources[f]] if f else list(sources.values())
+        assert any(re.search(rf"^def {t}\(", text, re.M) for text in where), (f, t)
+
+
+def test_endurance_command_prints_t_below_x(capsys):
+    from foldquad.cli import main
+    assert main(["endurance"]) == 0
+    out = capsys.readouterr().out
+    rows = {line.split()[0]: line for line in out.splitlines()[2:]}
+    assert set(rows) == {"X", "H", "Y", "T"}
+    assert rows["T"].rstrip().endswith("-7.2 %")       # the docs' and README's figure
+    assert main(["endurance", "--threshold", "1.5"]) == 2

@@ -92,6 +92,8 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
     # ... and the vehicle fell: no thrust from then on, it reached the ground before the end
     assert np.all(d[k_after:, col["motors_cut"]] == 1.0)
     assert d[-1, col["z_m"]] > -0.01
+    print(f"esc timeout: cut {t[k_cut] - t_last_reply:.3f} s after the last reply at z = {d[k_cut, col['z_m']]:.2f} m, "
+          f"max motor {np.max(d[k_after, col['motor_1_n']:col['motor_4_n'] + 1]):.2e} N 0.15 s later")
 
 
 def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
@@ -118,6 +120,7 @@ def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
         assert code == EXIT_LOCKSTEP_TIMEOUT
         # 1.5 s of silence, plus the tick in flight and process exit (writing the log): < 1.5 + 2 s
         assert 1.4 <= waited <= 3.5, waited
+        print(f"lockstep timeout: exit {code} {waited:.2f} s after SIGSTOP (lockstep_timeout_s 1.5)")
         text = sitl_log.read_text()
         assert "failsafe: lockstep_timeout at t=" in text
         assert "lockstep_timeout_s): giving up; exit 5" in text
@@ -180,10 +183,15 @@ def test_datalink_loss_returns_and_lands_then_the_regained_link_is_reported(vehi
     beat = obs.send_heartbeat
     obs.send_heartbeat = lambda: None
     t_silent = time.monotonic()
+    t_last_beat = obs._next_heartbeat_s - 1.0     # send_heartbeat schedules the next one 1 s on
     try:
         took = _wait(vehicle, lambda: any("failsafe: datalink lost" in t for t in _texts(obs)), 10.0)
-        # THEN after COM_DL_LOSS_T of wall time (+ up to 1 s: the last heartbeat went out <= 1 s before)
-        assert took is not None and 1.5 <= took <= 4.0, took
+        # THEN COM_DL_LOSS_T (2 s of wall time) after the last heartbeat; + 1 s for the vehicle's poll,
+        # the STATUSTEXT's trip and this pump
+        assert took is not None
+        since_beat = t_silent + took - t_last_beat
+        assert 1.95 <= since_beat <= 3.0, since_beat
+        print(f"datalink loss: failsafe STATUSTEXT {since_beat:.2f} s after the last heartbeat (COM_DL_LOSS_T 2 s)")
         text = next(t for t in _texts(obs) if "failsafe: datalink lost" in t)
         assert text.endswith("-> rtl")
         assert _wait(vehicle, lambda: obs.telemetry.mode == "AUTO.RTL", 5.0) is not None

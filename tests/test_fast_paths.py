@@ -144,6 +144,9 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
             msgs.append(hc.encode_ground_truth(hc.GroundTruth(
                 tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
                 tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), ref.config.home))
+        ref.battery.update(sim.motor_thrust_n, sim.armed, ref.tick_us * 1e-6)
+        if k % ref.battery_every == 0:
+            msgs.append(hc.encode_battery_status(ref.battery.reading(tru.time_us)))
         msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal)))
         # THEN the frames are the same bytes (same values, same noise draws)
         assert got == fb.encode_many(msgs), k
