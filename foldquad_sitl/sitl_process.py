@@ -13,7 +13,10 @@ Modes (docs/mavlink.md, "Lockstep and real time"):
   ``silence_warning_s`` without a reply, then it keeps waiting. ``--speed`` paces it
   (1 = real time, N, ``max``). Hardware-like timing: ``--slowdown F`` makes each command
   take effect ``F ×`` the controller's reported compute time after t_k (the physics steps
-  inside that delay keep the previous command); ``--latency-ms`` a fixed delay instead.
+  inside that delay keep the previous command); ``--latency-ms`` ± ``--actuator-jitter-ms`` adds a
+  controller-to-actuator latency, ``--sensor-latency-ms`` ± ``--sensor-jitter-ms`` sends the
+  controller the plant's state of that long ago, ``--target NAME`` takes them from a profile of
+  ``configs/targets.yaml`` (``foldquad_sitl.hil_latency``).
 * **real time** (``--realtime``): physics paced to the wall clock; at each tick the
   latest command that has arrived is applied. Tick jitter and late/missing replies are
   reported.
@@ -52,14 +55,19 @@ from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, UnknownFormationError, load_airframe
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.config import ConfigError, Section
+from foldquad_core.geo import HomePosition
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST, EXIT_USAGE
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import Scenario, load_scenario
+from foldquad_core.faults import FaultRefused, make_fault
+from foldquad_core.targets import TARGETS_FILE, LatencySpec, select_target
 from foldquad_sitl.battery import Battery, BatteryConfig
-from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
+from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
+from foldquad_sitl.hil_latency import ActuatorDelay, SensorDelayLine
+from foldquad_sitl.hil_sensors import HilSensorModel, MagnetometerConfig, MagnetometerModel, SensorNoise
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
 mav = hc.mavlink2
@@ -95,9 +103,11 @@ class SitlConfig:
     freewheel_reply_wait_s : float
         Before the first reply: wall time to wait for the reply to a tick before stepping
         without it.
-    home : GeodeticHome
+    home : HomePosition
         Origin of the NED frame for HIL_STATE_QUATERNION.
     sensors : SensorNoise
+    magnetometer : MagnetometerConfig
+    faults : FaultConfig
     esc_timeout_ms : float
         Real time: no actuator message for this long (wall time) and the ESCs stop the
         motors, as real ESCs do without a signal; they follow again on the next message.
@@ -112,8 +122,10 @@ class SitlConfig:
     speed_factor: float
     silence_warning_s: float
     freewheel_reply_wait_s: float
-    home: hc.GeodeticHome
+    home: HomePosition
     sensors: SensorNoise
+    magnetometer: MagnetometerConfig = MagnetometerConfig()
+    faults: FaultConfig = FaultConfig()
     esc_timeout_ms: float = 100.0
     lockstep_timeout_s: float = 10.0
     battery: BatteryConfig = BatteryConfig()
@@ -136,8 +148,8 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     """Read and validate the ``sitl`` section (rates checked against the HIL tick)."""
     sec = root.section("sitl")
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
-                     "freewheel_reply_wait_s", "home", "sensors", "esc_timeout_ms", "lockstep_timeout_s",
-                     "battery"))
+                     "freewheel_reply_wait_s", "home", "sensors", "magnetometer", "faults", "esc_timeout_ms",
+                     "lockstep_timeout_s", "battery"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
         raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
@@ -165,9 +177,17 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         esc_timeout_ms=sec.float("esc_timeout_ms", 100.0, min=1.0, max=10_000.0),
         lockstep_timeout_s=lockstep_timeout, battery=battery,
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
-        home=hc.GeodeticHome.from_section(sec.section("home")),
+        home=hc.home_from_section(sec.section("home")),
         sensors=SensorNoise.from_section(sec.section("sensors", {})),
+        magnetometer=MagnetometerConfig.from_section(sec.section("magnetometer", {})),
+        faults=_fault_config(sec.section("faults", {})),
     )
+
+
+def _fault_config(sec: Section) -> FaultConfig:
+    sec.check_known(("servo_slow_fraction",))
+    return FaultConfig(servo_slow_fraction=sec.float("servo_slow_fraction", FaultConfig.servo_slow_fraction,
+                                                     min=0.0, max=1.0, min_exclusive=True))
 
 
 def estimate_noise_std(scenario: Scenario) -> hc.EstimateNoiseStd:
@@ -203,14 +223,24 @@ class SitlServer:
         The true airframe.
     seed : int
         Estimate noise uses ``default_rng(seed)`` (the same stream as ``foldquad sim``);
-        the sensor model an independent stream ``default_rng([seed, 1])``.
+        the IMU/baro model an independent stream ``default_rng([seed, 1])``, the
+        magnetometer ``[seed, 2]`` and GARBAGE sensor faults ``[seed, 3]``.
     realtime : bool
     speed_factor : float
         Lockstep pacing (``math.inf`` = max).
     slowdown : float or None
         Compute-time multiplier for the actuator delay (lockstep).
     latency_ms : float or None
-        Fixed actuator delay (lockstep); exclusive with ``slowdown``.
+        Controller → actuator latency, mean (lockstep), ms; added to the compute-time delay.
+    actuator_jitter_ms : float
+        ± uniform spread of that latency, ms (≤ ``latency_ms``).
+    compute_jitter_ms : float
+        With ``slowdown``: + U(0, this) ms of compute time per command.
+    sensor_latency : LatencySpec
+        Sensor → controller latency (lockstep): the estimate and actuator feedback sent at
+        a tick are the plant's ``mean ± jitter`` earlier (:mod:`foldquad_sitl.hil_latency`).
+    target : str or None
+        Name of the target profile these came from (for the summary).
     log : callable
         Where progress and warnings go (default: stderr, captured in ``sitl.log``).
     """
@@ -218,9 +248,11 @@ class SitlServer:
     def __init__(self, link: LinkConfig, config: SitlConfig, scenario: Scenario, airframe: Airframe,
                  seed: int, *, realtime: bool = False, speed_factor: float = math.inf,
                  slowdown: float | None = None, latency_ms: float | None = None,
+                 actuator_jitter_ms: float = 0.0, compute_jitter_ms: float = 0.0,
+                 sensor_latency: LatencySpec = LatencySpec(), target: str | None = None,
                  log=None) -> None:
-        if slowdown is not None and latency_ms is not None:
-            raise ValueError("--slowdown and --latency-ms are exclusive")
+        if realtime and (slowdown is not None or latency_ms is not None or sensor_latency.active):
+            raise ValueError("--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         self.link = link
         self.config = config
         self.scenario = scenario
@@ -229,6 +261,13 @@ class SitlServer:
         self.speed_factor = speed_factor
         self.slowdown = slowdown
         self.latency_us = None if latency_ms is None else latency_ms * 1000.0
+        self.target = target
+        # own streams: the estimate noise (default_rng(seed)) stays the stream of foldquad sim
+        self.actuator_delay = ActuatorDelay(LatencySpec(latency_ms or 0.0, actuator_jitter_ms),
+                                            np.random.default_rng([seed, 5]),
+                                            compute_time_scale=slowdown or 0.0, compute_jitter_ms=compute_jitter_ms)
+        self.sensor_delay = (SensorDelayLine(sensor_latency, np.random.default_rng([seed, 4]))
+                             if sensor_latency.active else None)
         self.log = log or (lambda text: print(f"foldquad-sitl: {text}", file=sys.stderr, flush=True))
         self.sim = Simulator(airframe, SimulatorConfig(
             physics_rate_hz=config.physics_rate_hz, control_rate_hz=link.hil_rate_hz,
@@ -236,6 +275,9 @@ class SitlServer:
             initial_position_ned_m=scenario.start_position_ned_m),
             np.random.default_rng(seed), scenario.initial_formation)
         self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
+        self.mag = MagnetometerModel(config.magnetometer, np.random.default_rng([seed, 2]))
+        self.faults = SitlFaults(self.sim, config.faults, scenario.faults, np.random.default_rng([seed, 3]),
+                                 self.log)
         self.battery = Battery(config.battery)
         self.battery_every = link.hil_rate_hz // config.battery.status_rate_hz
         #: Failsafe state of the ESCs: no signal (real time) and no power (battery depleted).
@@ -253,6 +295,9 @@ class SitlServer:
         self.compute_us = np.full(self.n_ticks, np.nan)
         self.command = hc.initial_command(self.sim.arm_angles_rad)
         self._apply(self.command)
+        if self.sensor_delay is not None:
+            self._record_sample()
+        self.actuator_delays_us: list[float] = []
         self._pending: list[tuple[int, ActuatorCommand]] = []
         self._last_compute_us: float | None = None
         self._reply: hc.DecodedActuators | None = None
@@ -264,7 +309,8 @@ class SitlServer:
                          "rejected_channels": 0, "clamped_messages": 0, "rejected_messages": 0,
                          "compute_reports": 0, "missing_compute_reports": 0, "silence_warnings": 0,
                          "freewheel_ticks": 0, "deadline_misses": 0, "late_replies": 0,
-                         "missing_replies": 0, "not_lockstep_flagged": 0, "esc_signal_losses": 0}
+                         "missing_replies": 0, "not_lockstep_flagged": 0, "fault_commands": 0,
+                         "fault_commands_refused": 0, "esc_signal_losses": 0}
         self.lockstep_start_tick: int | None = None
         self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
@@ -276,13 +322,22 @@ class SitlServer:
         # Built from the plant's float tuples (the *_message builders of hil_codec are
         # what the typed encoders call too): no 3-element arrays on the per-tick path.
         sim = self.sim
-        t_us, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
+        if self.faults.schedule:
+            self.faults.due(k * self.tick_us * 1e-6)
+        t_us = sim.time_us
+        if self.sensor_delay is None:
+            _, ep, ev, eq, ew = sim.estimate_tuple()   # the one noise draw per tick, as in foldquad sim
+            motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
+            sample_us = t_us
+        else:
+            # the controller's view is the plant's sample of sensor latency ago (same noise draw count)
+            sample_us, (truth, motors, arms) = self.sensor_delay.sample_at(t_us)
+            _, ep, ev, eq, ew = sim.add_estimate_noise(truth)
         _, tp, tv, tq, tw = sim.truth_tuple()
         _, acc, gyro, p_hpa, alt = sim.imu_tuple()
-        motors, arms = sim.motor_thrust_n, sim.arm_angles_rad
         bat = self.battery
         was_depleted = bat.depleted
-        bat.update(motors, sim.armed, self.tick_us * 1e-6)   # the draw over [t_k, t_k+1)
+        bat.update(sim.motor_thrust_n, sim.armed, self.tick_us * 1e-6)   # the draw over [t_k, t_k+1)
         if bat.depleted and not was_depleted:
             self._failsafe("battery_depleted", t_us, f"{bat.voltage_v:.2f} V, {100 * bat.state_of_charge:.1f} %: "
                                                      "the ESCs cut the motors")
@@ -290,18 +345,27 @@ class SitlServer:
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
-        msgs.append(hc.odometry_message(t_us, ep, ev, eq, ew, *self._odometry_covariances))
-        msgs.append(hc.actuator_status_message(t_us, motors, arms))
+        msgs.append(hc.odometry_message(sample_us, ep, ev, eq, ew, *self._odometry_covariances))
+        msgs.append(hc.actuator_status_message(sample_us, motors, arms))
         if k % self.gt_every == 0:
             msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
         if k % self.battery_every == 0:
             msgs.append(hc.encode_battery_status(bat.reading(t_us)))
         m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
-        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp))
+        m_mag = self.mag.measure(tq)
+        omit = 0
+        if self.faults.sensors.active:
+            f_acc, f_gyro, f_mag, f_baro = self.faults.sensors.apply(m_acc, m_gyro, m_mag, (m_p, m_alt))
+            omit = ((hc.FIELDS_ACCEL if f_acc is None else 0) | (hc.FIELDS_GYRO if f_gyro is None else 0)
+                    | (hc.FIELDS_MAG if f_mag is None else 0) | (hc.FIELDS_BARO if f_baro is None else 0))
+            m_acc, m_gyro, m_mag = f_acc or m_acc, f_gyro or m_gyro, f_mag or m_mag
+            m_p, m_alt = f_baro or (m_p, m_alt)
+        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp, mag_frd_gauss=m_mag,
+                                          omit=omit))
         # one row assignment instead of nine slice assignments
         self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
                               *quaternion_to_euler(*eq))
-        self.data[k, 23:31] = (*motors, *arms)
+        self.data[k, 23:31] = (*sim.motor_thrust_n, *sim.arm_angles_rad)
         self.data[k, 32:36] = (bat.voltage_v, bat.current_a, bat.state_of_charge, 1.0 if self.motors_cut else 0.0)
         return msgs
 
@@ -341,6 +405,12 @@ class SitlServer:
             self._failsafe("esc_signal_regained", k * self.tick_us)
             self._apply(self.command)
 
+    def _record_sample(self) -> None:
+        """The plant's sample after a physics step, for the sensor delay line."""
+        sim = self.sim
+        self.sensor_delay.record(sim.time_us, (sim.truth_tuple(), tuple(sim.motor_thrust_n),
+                                               tuple(sim.arm_angles_rad)))
+
     def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:
         row = self.data[k]
         row[19] = cmd.thrust_n if cmd.armed else 0.0
@@ -360,7 +430,25 @@ class SitlServer:
                     self.counters["compute_reports"] += 1
             elif mid == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
                 self._on_actuators(m, now_tick)
+            elif mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
+                self._on_command(m)
         self.profile_s["decode"] += time.perf_counter() - t0
+
+    def _on_command(self, m) -> None:
+        """COMMAND_LONG on the HIL link: MAV_CMD_INJECT_FAILURE forwarded by the controller
+        (docs/mavlink.md, "Failure injection"); applied before the next physics step."""
+        if m.command != mav.MAV_CMD_INJECT_FAILURE:
+            self.counters["fault_commands_refused"] += 1
+            self.log(f"HIL COMMAND_LONG {m.command} ignored (only {mav.MAV_CMD_INJECT_FAILURE} is handled)")
+            return
+        try:
+            fault = make_fault(m.param1, m.param2, m.param3)
+        except FaultRefused as exc:
+            self.counters["fault_commands_refused"] += 1
+            self.log(f"fault command refused: {exc}")
+            return
+        self.counters["fault_commands"] += 1
+        self.faults.inject(fault, self.sim.time_s, "controller")
 
     def _on_actuators(self, m, now_tick: int) -> None:
         dec = hc.decode_actuator_controls(m, self.link.scaling, self.command if self._reply is None
@@ -400,15 +488,15 @@ class SitlServer:
     # -- physics with the (possibly delayed) command ----------------------------------
     def _schedule(self, t_us: int, cmd: ActuatorCommand, compute_us: float | None) -> None:
         delay_us = 0.0
-        if self.slowdown is not None:
-            if compute_us is None:
-                self.counters["missing_compute_reports"] += 1
-            else:
-                delay_us = compute_us * self.slowdown
-        elif self.latency_us is not None:
-            delay_us = self.latency_us
-        if compute_us is not None and compute_us * (self.slowdown or 1.0) > self.tick_us:
-            self.counters["deadline_misses"] += 1
+        if self.slowdown is not None and compute_us is None:
+            self.counters["missing_compute_reports"] += 1
+        if self.actuator_delay.active:
+            delay_us, emulated_us = self.actuator_delay.delay_us(compute_us)
+            self.actuator_delays_us.append(delay_us)
+        if compute_us is not None:
+            emulated = emulated_us if self.slowdown else compute_us
+            if emulated > self.tick_us:
+                self.counters["deadline_misses"] += 1
         if delay_us <= 0.0:
             self._pending.clear()
             self.command = cmd
@@ -422,7 +510,7 @@ class SitlServer:
     def _advance(self) -> None:
         t0 = time.perf_counter()
         sim = self.sim
-        if not self._pending:
+        if not self._pending and self.sensor_delay is None:
             sim.advance(self.steps)
         else:
             for _ in range(self.steps):
@@ -430,6 +518,8 @@ class SitlServer:
                     self.command = self._pending.pop(0)[1]
                     self._apply(self.command)
                 sim.step()
+                if self.sensor_delay is not None:
+                    self._record_sample()
         self.profile_s["physics"] += time.perf_counter() - t0
 
     def _send(self, msgs: list) -> None:
@@ -556,7 +646,7 @@ class SitlServer:
         self.stream = MavlinkStream(
             sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
             expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
-                              mav.MAVLINK_MSG_ID_HEARTBEAT})
+                              mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
         self.log("controller connected")
         t0 = time.perf_counter()
         try:
@@ -591,6 +681,7 @@ class SitlServer:
             "speed_factor": None if not math.isfinite(self.speed_factor) else self.speed_factor,
             "slowdown": self.slowdown,
             "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
+            "hil_latency": self._latency_summary(),
             "lockstep_start_tick": self.lockstep_start_tick,
             "wall_time_s": round(self.wall_time_s, 4),
             "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
@@ -599,6 +690,7 @@ class SitlServer:
             "battery": {"consumed_mah": round(self.battery.reading(0).consumed_mah, 3),
                         "remaining": round(self.battery.state_of_charge, 5),
                         "voltage_v": round(self.battery.voltage_v, 4), "depleted": self.battery.depleted},
+            "faults": list(self.faults.events),
             "tick_jitter_p50_us": percentile_us(jitter_us, 50) if jitter_us is not None else None,
             "tick_jitter_p99_us": percentile_us(jitter_us, 99) if jitter_us is not None else None,
             "link": None if st is None else {k: int(getattr(st, k)) for k in (
@@ -607,6 +699,25 @@ class SitlServer:
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
         }
+
+    def _latency_summary(self) -> dict:
+        """The HIL-link delays asked for and those that happened (ms)."""
+        ad, sd = self.actuator_delay, self.sensor_delay
+
+        def stats(v: list[float]) -> dict | None:
+            if not v:
+                return None
+            a = np.asarray(v, dtype=float) * 1e-3
+            return {"mean_ms": round(float(a.mean()), 4), "min_ms": round(float(a.min()), 4),
+                    "max_ms": round(float(a.max()), 4)}
+
+        return {"target": self.target,
+                "sensor_latency_ms": None if sd is None else sd.spec.mean_ms,
+                "sensor_jitter_ms": None if sd is None else sd.spec.jitter_ms,
+                "actuator_latency_ms": ad.latency.mean_ms, "actuator_jitter_ms": ad.latency.jitter_ms,
+                "compute_time_scale": ad.compute_time_scale, "compute_jitter_ms": ad.compute_jitter_us / 1000.0,
+                "sensor_age": None if sd is None else stats(sd.delays_us),
+                "actuator_delay": stats(self.actuator_delays_us)}
 
     def write(self, out_dir: Path) -> None:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -625,10 +736,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
     p.add_argument("--out", default=".", help="folder for sitl_log.npz and sitl_summary.json")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--slowdown", type=float, help="actuator delay = controller compute time x F (lockstep)")
-    g.add_argument("--latency-ms", type=float, help="fixed actuator delay (lockstep)")
+    add_timing_arguments(p)
     return p
+
+
+def add_timing_arguments(p: argparse.ArgumentParser) -> None:
+    """Options of the HIL timing emulation (lockstep; also those of ``foldquad run``)."""
+    p.add_argument("--target", help="flight-computer target profile in the targets file (configs/targets.yaml)")
+    p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
+    p.add_argument("--slowdown", type=float, help="actuator delay += controller compute time x F (lockstep)")
+    p.add_argument("--compute-jitter-ms", type=float, help="with a compute-time scale: + U(0, this) ms per command")
+    p.add_argument("--latency-ms", type=float, help="controller-to-actuator latency, mean, ms (lockstep)")
+    p.add_argument("--actuator-jitter-ms", type=float, help="± uniform spread of --latency-ms, ms")
+    p.add_argument("--sensor-latency-ms", type=float, help="sensor-to-controller latency, mean, ms (lockstep)")
+    p.add_argument("--sensor-jitter-ms", type=float, help="± uniform spread of --sensor-latency-ms, ms")
+
+
+def timing_from_args(args: argparse.Namespace):
+    """:class:`~foldquad_core.targets.HilTiming` from the options (ConfigError / ValueError naming one)."""
+    from foldquad_core.targets import resolve_hil_timing
+
+    for name in ("slowdown", "latency_ms", "compute_jitter_ms", "actuator_jitter_ms", "sensor_latency_ms",
+                 "sensor_jitter_ms"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v >= 0):
+            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
+    return resolve_hil_timing(args.target, args.targets_file, slowdown=args.slowdown,
+                              compute_jitter_ms=args.compute_jitter_ms, sensor_latency_ms=args.sensor_latency_ms,
+                              sensor_jitter_ms=args.sensor_jitter_ms, actuator_latency_ms=args.latency_ms,
+                              actuator_jitter_ms=args.actuator_jitter_ms)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -646,15 +782,16 @@ def main(argv: list[str] | None = None) -> int:
             scenario = replace(scenario, duration_s=args.duration_s)
         check_scaling_against(link, airframe.max_total_thrust_n, link.scaling.torque_max_nm)
         speed = config.speed_factor if args.speed is None else parse_speed(args.speed)
-        for name in ("slowdown", "latency_ms"):
-            v = getattr(args, name)
-            if v is not None and not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
-        if args.realtime and (args.slowdown is not None or args.latency_ms is not None):
-            raise ValueError("--slowdown/--latency-ms apply to lockstep only")
+        timing = timing_from_args(args)
+        if args.realtime and timing.active:
+            raise ValueError("--target/--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         seed = scenario.seed if args.seed is None else args.seed
+        act = timing.actuator_latency
         server_cfg = SitlServer(link, config, scenario, airframe, seed, realtime=args.realtime,
-                                speed_factor=speed, slowdown=args.slowdown, latency_ms=args.latency_ms)
+                                speed_factor=speed, slowdown=timing.slowdown,
+                                latency_ms=act.mean_ms if act.active else None, actuator_jitter_ms=act.jitter_ms,
+                                compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
+                                target=timing.target)
         server = listen(link.bind_address, hil_port(args.instance))
     except (ConfigError, UnknownFormationError, ValueError) as exc:
         print(f"foldquad-sitl: {exc}", file=sys.stderr)

@@ -74,8 +74,8 @@ def propagate_quaternion(q: tuple[float, float, float, float], gyro_frd_rad_s, d
     """q ⊗ exp(½ ω dt), renormalised (body FRD → NED, scalar first)."""
     wx, wy, wz = (float(gyro_frd_rad_s[0]), float(gyro_frd_rad_s[1]), float(gyro_frd_rad_s[2]))
     angle = math.sqrt(wx * wx + wy * wy + wz * wz) * dt_s
-    if angle < 1e-12:
-        return q
+    if not math.isfinite(angle) or angle < 1e-12:
+        return q   # no gyro (a sensor OFF arrives as NaN): hold the attitude
     s = math.sin(0.5 * angle) / (angle / dt_s)
     d0, d1, d2, d3 = math.cos(0.5 * angle), wx * s, wy * s, wz * s
     q0, q1, q2, q3 = q
@@ -139,6 +139,8 @@ class BlindDescent:
             return
         self.q = propagate_quaternion(self.q, gyro_frd_rad_s, dt)
         a_down = vertical_specific_force_down(self.q, accel_frd_m_s2) + GRAVITY_M_S2
+        if not math.isfinite(a_down):
+            a_down = 0.0   # no accelerometer: the baro alone corrects the speed
         # complementary filter: predict with the accelerometer, correct with the baro
         w = 1.0 / self.tuning.baro_time_constant_s
         self.v_down_m_s += a_down * dt
