@@ -89,6 +89,7 @@ class FcProcess:
         self.tick_us = tick_us
         # a target's slower loop: compute on every Nth HIL tick, answer the others with the held command
         self.control_every = control_every
+        self.sim_clock = None   # the ground-station radios' clock in lockstep (set in main)
         self._held: ActuatorCommand | None = None
         self.rows: list[tuple] = []
         self.models: list[str] = []
@@ -142,6 +143,8 @@ class FcProcess:
         self.profile_s["control"] += t1 - t0
         self.counters["ticks"] += 1
         self.last_t_us = t_us
+        if self.sim_clock is not None:
+            self.sim_clock.t_us = t_us
         out = []
         if self.report_compute:
             out.append(mav.MAVLink_named_value_float_message(
@@ -158,6 +161,8 @@ class FcProcess:
         self.counters["ticks"] += 1
         self.counters["held_ticks"] += 1
         self.last_t_us = t_us
+        if self.sim_clock is not None:
+            self.sim_clock.t_us = t_us
         out = []
         if self.report_compute:
             out.append(mav.MAVLink_named_value_float_message(
@@ -251,6 +256,8 @@ class FcProcess:
             "wall_time_s": round(wall_time_s, 4),
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
+            # emulated ground-station radios: per link and direction what was dropped, delayed, duplicated
+            "gcs_impairment": self.gcs.impairment_summary() if self.gcs is not None else None,
         }
 
     def write(self, out_dir: Path, wall_time_s: float) -> None:
@@ -277,6 +284,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml): the controller "
                                     "runs at its loop_rate_hz; give the SITL the same --target for its delays")
     p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
+    p.add_argument("--gcs-impairment", metavar="SPEC",
+                   help="emulate a radio on both directions of every ground-station link, e.g. "
+                        "loss=0.1,latency_ms=50,jitter_ms=20,dup=0.01,reorder=0.05,baud=57600 (replaces the "
+                        "impairment section of configs/gcs.yaml; 'none' = perfect links)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the ground-station link impairment (default 0)")
     return p
 
 
@@ -287,6 +299,16 @@ def _tuning_for_loop(tuning: ControllerTuning, loop_rate_hz: int) -> ControllerT
                                                                    sample_time_s=1.0 / loop_rate_hz))
 
 
+class _SimClock:
+    """Simulation time, s: the newest HIL tick the controller answered (set by the process)."""
+
+    def __init__(self) -> None:
+        self.t_us = 0
+
+    def __call__(self) -> float:
+        return self.t_us * 1e-6
+
+
 def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     """Commander + GcsLink + parameter registry for a run without a scenario."""
     from firmware_model.mission.settings import load_mission_settings
@@ -294,11 +316,23 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
     from firmware_model.parameters import build_registry
 
+    from firmware_model.mavlink.impaired_link import load_gcs_impairment, with_cli_spec
+    from firmware_model.mavlink.impairment import parse_impairment_spec
+
     path = args.gcs_config or GCS_CONFIG_FILE
     settings = load_mission_settings()
     commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names)
-    gcs = GcsLink(commander, None, load_gcs_link_config(path), instance=args.instance,
-                  limits=settings.limits, protocol_config=settings.protocol)
+    link_config = load_gcs_link_config(path)
+    impairment = load_gcs_impairment(path, tuple(lc.name for lc in link_config.links))
+    if args.gcs_impairment is not None:
+        impairment = with_cli_spec(impairment, parse_impairment_spec(args.gcs_impairment))
+    # the radios count simulation time in lockstep (the HIL_SENSOR clock), wall time in real time
+    sim_clock = _SimClock()
+    gcs = GcsLink(commander, None, link_config, instance=args.instance,
+                  limits=settings.limits, protocol_config=settings.protocol,
+                  impairment=impairment if impairment.active else None,
+                  impairment_clock=None if args.realtime else sim_clock, seed=args.seed)
+    gcs.sim_clock = sim_clock
     gcs.registry = build_registry(ctrl, commander, gcs)
     return commander, gcs
 
@@ -319,6 +353,8 @@ def main(argv: list[str] | None = None) -> int:
                 tuning = _tuning_for_loop(tuning, loop_rate)
             if target.compute_time_scale > 0:
                 args.report_compute = True   # the SITL delays each command by the scaled compute time
+        if args.scenario is not None and args.gcs_impairment is not None:
+            raise ValueError("--gcs-impairment: a --scenario run has no ground-station links")
         if args.scenario is not None:
             scenario = load_scenario(args.scenario, airframe.formation_names)
             if scenario.airframe != "foldquad":
@@ -343,6 +379,7 @@ def main(argv: list[str] | None = None) -> int:
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
     if gcs is not None:
+        fc.sim_clock = getattr(gcs, "sim_clock", None)
         ports = gcs.local_ports
         print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1)", file=sys.stderr,
               flush=True)

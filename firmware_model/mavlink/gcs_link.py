@@ -53,6 +53,7 @@ import numpy as np
 from firmware_model.mission.commander import Commander
 from firmware_model.mavlink.command_dispatch import CommandDispatcher
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig, UdpLinkConfig, load_gcs_link_config
+from firmware_model.mavlink.impaired_link import ClockRatio, GcsImpairmentConfig, ImpairedEndpoint
 from firmware_model.mavlink.mission_protocol import MissionProtocol, MissionProtocolConfig, mavlink2
 from firmware_model.mavlink.telemetry_streams import (CAPABILITIES, FLIGHT_SW_VERSION, STREAM_MESSAGE_IDS,
                                                       TelemetryStreams)
@@ -92,6 +93,7 @@ class _Endpoint:
     sent: int = 0
     received: int = 0
     send_errors: int = 0
+    impaired: ImpairedEndpoint | None = None   # the emulated radio around the socket (None: perfect link)
 
 
 # --------------------------------------------------------------------------------------
@@ -112,12 +114,21 @@ class GcsLink:
     protocol_config : MissionProtocolConfig
     clock : callable
         Wall clock, s (default ``time.monotonic``).
+    impairment : GcsImpairmentConfig, optional
+        Emulated radios per link (:mod:`~firmware_model.mavlink.impaired_link`); None or all
+        off = perfect links (the code path of an unimpaired link is unchanged).
+    impairment_clock : callable, optional
+        The radios' clock, s: simulation time in lockstep (``foldquad-fc`` passes the
+        HIL_SENSOR time), so runs repeat for a seed; default ``clock``.
+    seed : int
+        Seed of the radios' random streams (``default_rng([seed, link index, direction])``).
     """
 
     def __init__(self, commander: Commander, registry: ParameterRegistry | None, config: GcsLinkConfig,
                  *, instance: int = 0, limits: MissionLimits = MissionLimits(),
                  protocol_config: MissionProtocolConfig = MissionProtocolConfig(),
-                 clock: Callable[[], float] = time.monotonic) -> None:
+                 clock: Callable[[], float] = time.monotonic, impairment: GcsImpairmentConfig | None = None,
+                 impairment_clock: Callable[[], float] | None = None, seed: int = 0) -> None:
         self.commander = commander
         self.registry = registry
         self.config = config
@@ -143,7 +154,16 @@ class GcsLink:
                               f"({exc}); is another foldquad-fc (or PX4) running with instance {instance}?") from exc
             m = mav_.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
             m.robust_parsing = True
-            self.endpoints.append(_Endpoint(lc.name, sock, m, lc.remote(instance)))
+            ep = _Endpoint(lc.name, sock, m, lc.remote(instance))
+            lic = impairment.links.get(lc.name) if impairment is not None else None
+            if lic is not None and lic.active:
+                i = len(self.endpoints)
+                ep.impaired = ImpairedEndpoint(lic, impairment.budget, np.random.default_rng([seed, i, 0]),
+                                               np.random.default_rng([seed, i, 1]),
+                                               exempt_ids=frozenset({mav_.MAVLINK_MSG_ID_HEARTBEAT}))
+            self.endpoints.append(ep)
+        self.impairment_clock = impairment_clock or clock
+        self._clock_ratio = ClockRatio()
         self.counters = {"received": 0, "sent": 0, "bad_data": 0, "commands": 0, "commands_deduplicated": 0,
                          "unsupported_commands": 0, "send_errors": 0, "queue_peak": 0, "polls": 0,
                          "ignored_not_for_us": 0, "param_sets": 0}
@@ -152,6 +172,7 @@ class GcsLink:
                                           now_s=clock())
         self.streams = self.telemetry.streams
         self._queue: deque[tuple[_Endpoint | None, Any]] = deque()
+        self._telemetry_queue: deque[Any] = deque()   # stream messages: sent after the replies
         self.commands = CommandDispatcher(commander, self.protocol, self.telemetry, self.mav, config, self.counters,
                                           send=lambda ep, m: self._queue.append((ep, m)),
                                           statustext=self._queue_statustext, clock=clock)
@@ -188,6 +209,7 @@ class GcsLink:
     def poll(self) -> None:
         """Receive, handle, run timers, send what is due. Never blocks."""
         now = self._clock()
+        imp_now = self.impairment_clock() if self._impaired else 0.0
         self.counters["polls"] += 1
         for ep in self.endpoints:
             for _ in range(self.config.max_receives_per_poll):
@@ -199,27 +221,69 @@ class GcsLink:
                     # ICMP port unreachable from an earlier send (Linux reports it on the next call)
                     ep.send_errors += 1
                     continue
-                ep.peer = addr
-                try:
-                    msgs = ep.mav.parse_buffer(data) or []
-                except Exception:  # noqa: BLE001 - garbage from the network must not stop the vehicle
-                    self.counters["bad_data"] += 1
+                if ep.impaired is not None:
+                    ep.impaired.receive(data, addr, imp_now)   # handled when it has crossed the radio
                     continue
-                for msg in msgs:
-                    if msg.get_type() == "BAD_DATA":
-                        self.counters["bad_data"] += 1
-                        continue
-                    ep.received += 1
-                    self.counters["received"] += 1
-                    self._handle(ep, msg, now)
+                self._on_datagram(ep, data, addr, now)
+            if ep.impaired is not None:
+                for data, addr in ep.impaired.due_in(imp_now):
+                    self._on_datagram(ep, data, addr, now)
         for reply in self.protocol.poll(now):
             self._queue.append((self._mission_ep, reply))
         for ev in self.commander.drain_events():
             self._on_event(ev, now)
         self._datalink_watchdog(now)
+        if self._impaired:
+            ratio = self._clock_ratio.update(now, imp_now)
+            rates = {STREAM_MESSAGE_IDS[k]: min(s.rate_hz, self.config.max_stream_rate_hz)
+                     for k, s in self.streams.items() if s.rate_hz > 0}
+            for ep in self.endpoints:
+                if ep.impaired is not None:
+                    ep.impaired.update_rate_mult(rates, ratio)
         for m in self.telemetry.due(now):
-            self._queue.append((None, m))
+            self._telemetry_queue.append(m)
         self._flush()
+        if self._impaired:
+            self._pump_radios(imp_now)
+
+    def _on_datagram(self, ep: _Endpoint, data: bytes, addr: tuple[str, int], now: float) -> None:
+        ep.peer = addr
+        try:
+            msgs = ep.mav.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - garbage from the network must not stop the vehicle
+            self.counters["bad_data"] += 1
+            return
+        for msg in msgs:
+            if msg.get_type() == "BAD_DATA":
+                self.counters["bad_data"] += 1
+                continue
+            ep.received += 1
+            self.counters["received"] += 1
+            self._handle(ep, msg, now)
+
+    @property
+    def _impaired(self) -> bool:
+        return any(ep.impaired is not None for ep in self.endpoints)
+
+    def _pump_radios(self, imp_now: float) -> None:
+        """Deferred telemetry that now fits, then every datagram that has crossed a radio, to its socket."""
+        for ep in self.endpoints:
+            r = ep.impaired
+            if r is None:
+                continue
+            while (d := r.next_deferred(imp_now)) is not None:
+                self._send(ep, d[1], telemetry=True, admitted=True)
+            for buf, dest in r.due_out(imp_now):
+                try:
+                    ep.sock.sendto(buf, dest)
+                except OSError:
+                    ep.send_errors += 1
+                    self.counters["send_errors"] += 1
+
+    def impairment_summary(self) -> dict | None:
+        """Per impaired link: the spec and counters of each direction and the telemetry fitting (None: none)."""
+        out = {ep.name: ep.impaired.summary() for ep in self.endpoints if ep.impaired is not None}
+        return out or None
 
     # -- receive -----------------------------------------------------------------------
     def _for_us(self, msg: Any) -> bool:
@@ -331,14 +395,34 @@ class GcsLink:
 
     # -- send ---------------------------------------------------------------------------
     def _flush(self) -> None:
-        q = self._queue
-        self.counters["queue_peak"] = max(self.counters["queue_peak"], len(q))
-        for _ in range(min(len(q), self.config.max_sends_per_poll)):
+        """Replies first, then telemetry, at most ``max_sends_per_poll`` messages per poll."""
+        q, tq = self._queue, self._telemetry_queue
+        self.counters["queue_peak"] = max(self.counters["queue_peak"], len(q) + len(tq))
+        budget = self.config.max_sends_per_poll
+        for _ in range(min(len(q), budget)):
             ep, msg = q.popleft()
+            budget -= 1
             for target in (self.endpoints if ep is None else (ep,)):
                 self._send(target, msg)
+        for _ in range(min(len(tq), budget)):
+            msg = tq.popleft()
+            for target in self.endpoints:
+                self._send(target, msg, telemetry=True)
 
-    def _send(self, ep: _Endpoint, msg: Any) -> None:
+    def _send(self, ep: _Endpoint, msg: Any, *, telemetry: bool = False, admitted: bool = False) -> None:
+        r = ep.impaired
+        if r is not None:
+            now = self.impairment_clock()
+            mid = type(msg).id
+            # decided before packing: a message that does not go spends no sequence number
+            if telemetry and not admitted and not r.admit_telemetry(mid, msg, now):
+                return
+            buf = msg.pack(ep.mav)
+            ep.mav.seq = (ep.mav.seq + 1) % 256
+            r.send(buf, ep.peer or ep.default_remote, now, msg_id=mid, telemetry=telemetry)
+            ep.sent += 1
+            self.counters["sent"] += 1
+            return
         buf = msg.pack(ep.mav)
         ep.mav.seq = (ep.mav.seq + 1) % 256
         try:

@@ -93,7 +93,8 @@ def load_gcs_link_config(path: str | Path = GCS_CONFIG_FILE) -> GcsLinkConfig:
         Naming the file, key and bad value.
     """
     root = load_yaml(path)
-    root.check_known(("links", "identity", "streams", "commands", "failsafe", "commander"))
+    # "impairment" (emulated radios) is read by firmware_model.mavlink.impaired_link.load_gcs_impairment
+    root.check_known(("links", "identity", "streams", "commands", "failsafe", "commander", "impairment"))
     ls = root.section("links")
     ls.check_known(("bind_host", "gcs", "api"))
     links = []

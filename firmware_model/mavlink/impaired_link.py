@@ -250,6 +250,13 @@ def impairment_config_from_root(root: Section, link_names: tuple[str, ...]) -> G
     return GcsImpairmentConfig(links, budget)
 
 
+def load_gcs_impairment(path, link_names: tuple[str, ...] = ("gcs", "api")) -> GcsImpairmentConfig:
+    """The ``impairment`` section of a configs/gcs.yaml file (absent: every link perfect)."""
+    from foldquad_core.config import load_yaml
+
+    return impairment_config_from_root(load_yaml(path), link_names)
+
+
 def with_cli_spec(cfg: GcsImpairmentConfig, spec: ImpairmentSpec | None) -> GcsImpairmentConfig:
     """``--gcs-impairment``: the same spec on both directions of every link (replaces the YAML's)."""
     if spec is None:
@@ -257,5 +264,5 @@ def with_cli_spec(cfg: GcsImpairmentConfig, spec: ImpairmentSpec | None) -> GcsI
     return GcsImpairmentConfig({name: LinkImpairmentConfig(spec, spec) for name in cfg.links}, cfg.budget)
 
 
-__all__ = ["ClockRatio", "GcsImpairmentConfig", "ImpairedEndpoint", "TelemetryBudget", "impairment_config_from_root",
+__all__ = ["ClockRatio", "GcsImpairmentConfig", "ImpairedEndpoint", "TelemetryBudget", "impairment_config_from_root", "load_gcs_impairment",
            "telemetry_rate_mult", "with_cli_spec"]

@@ -138,6 +138,7 @@ def parse_impairment_spec(text: str, where: str = "--gcs-impairment") -> Impairm
     if text in ("", "none"):
         return ImpairmentSpec()
     values: dict[str, float | int] = {}
+    raws: dict[str, str] = {}
     for part in text.split(","):
         part = part.strip()
         key, sep, raw = part.partition("=")
@@ -157,10 +158,11 @@ def parse_impairment_spec(text: str, where: str = "--gcs-impairment") -> Impairm
         if why:
             raise ImpairmentSpecError(where, key, raw, why)
         values[key] = int(v) if is_int else v
+        raws[key] = raw
     probe = dataclasses.replace(_UNCHECKED, **values)
     why2 = cross_check(probe)
     if why2:
-        raise ImpairmentSpecError(where, why2[0], values.get(why2[0], getattr(probe, why2[0])), why2[1])
+        raise ImpairmentSpecError(where, why2[0], raws.get(why2[0], getattr(probe, why2[0])), why2[1])
     return ImpairmentSpec(**values)
 
 

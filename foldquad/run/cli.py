@@ -39,13 +39,20 @@ def run_command(args: argparse.Namespace) -> int:
     except ValueError as exc:   # ConfigError included: one line naming the file/key or the option
         print(f"foldquad run: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    if args.gcs_impairment is not None:
+        from firmware_model.mavlink.impairment import parse_impairment_spec
+        try:
+            parse_impairment_spec(args.gcs_impairment)
+        except ValueError as exc:
+            print(f"foldquad run: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     if args.realtime and timing.active:
         print("foldquad run: --target/--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only",
               file=sys.stderr)
         return EXIT_USAGE
     res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, timing=timing,
                       targets_file=args.targets_file, duration_s=args.duration_s, speed=args.speed,
-                      model_mode=args.mode)
+                      model_mode=args.mode, gcs_impairment=args.gcs_impairment)
     if not res.ok:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
         if res.details:
@@ -97,6 +104,9 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--actuator-jitter-ms", type=float, help="± uniform spread of --latency-ms, ms")
     p.add_argument("--sensor-latency-ms", type=float, help="sensor-to-controller latency, mean, ms (lockstep)")
     p.add_argument("--sensor-jitter-ms", type=float, help="± uniform spread of --sensor-latency-ms, ms")
+    p.add_argument("--gcs-impairment", metavar="SPEC",
+                   help="emulated radio on the vehicle's ground-station links (passed to foldquad-fc), e.g. "
+                        "loss=0.1,latency_ms=50,jitter_ms=20,dup=0.01,baud=57600; seeded with --seed")
     p.add_argument("--speed", default="max", help="lockstep speed factor: 1, N or max (default max)")
     p.add_argument("--duration-s", type=float, help="override the scenario duration")
     p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")

@@ -115,6 +115,7 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         "slowdown": slowdown,
         "hil_latency": sitl_sum.get("hil_latency"),
     }
+    summary["gcs_impairment"] = fc_sum.get("gcs_impairment")
     summary["link"] = {"sitl_counters": c, "sitl_stream": sitl_sum["link"], "fc_counters": fc_sum["counters"],
                        "lockstep_start_tick": sitl_sum["lockstep_start_tick"]}
     summary["processes"] = {"sitl": {"peak_rss_mb": sitl_sum.get("peak_rss_mb"),

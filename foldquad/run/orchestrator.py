@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 
+from foldquad_core.config import ConfigError
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, load_link_config
 from foldquad_core.targets import TARGETS_FILE, HilTiming, resolve_hil_timing
@@ -99,6 +100,7 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
                 latency_ms: float | None = None, timing: HilTiming | None = None,
                 targets_file: str | Path = TARGETS_FILE, duration_s: float | None = None, speed: str = "max",
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
+                gcs_impairment: str | None = None,
                 timeout_s: float | None = None, on_started=None) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
 
@@ -122,6 +124,10 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         Override the scenario duration (tests).
     speed : str
         Lockstep speed factor (``max`` for batch runs).
+    gcs_impairment : str, optional
+        ``--gcs-impairment`` spec for the controller's ground-station links (mission
+        scenarios only), seeded with the run's seed; its counters land in
+        ``summary["gcs_impairment"]``.
     timeout_s : float, optional
         Wall-time limit for the whole run (default: generous, from the duration).
     on_started : callable, optional
@@ -174,6 +180,12 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         fc_args.append("--report-compute")
     if model_mode is not None:
         fc_args += ["--mode", model_mode]
+    if gcs_impairment is not None:
+        if mission_path is None:
+            raise ConfigError(str(scenario.file), "mission", None,
+                              "--gcs-impairment needs a scenario flown through the ground station "
+                              "(hover_mission, square_mission): this one has no mission, so no link to impair")
+        fc_args += ["--gcs-impairment", gcs_impairment, "--seed", str(seed)]
     if timeout_s is None:
         timeout_s = 120.0 + (2.0 if realtime else 10.0) * scenario.duration_s
     t0 = time.perf_counter()

@@ -1,0 +1,225 @@
+"""The emulated radio wired into GcsLink: missions through a lossy, slow, capped link; counters; determinism.
+
+The vehicle runs in this process (Simulator + FlightController + Commander, the link polled
+after every 10 ms tick, paced to the wall clock) and the ground station is the project's
+pymavlink client (foldquad.gcs.VehicleLink) in a thread, on the GCS link's default remote.
+The radios count wall time here (as foldquad-fc --realtime does), so 50 ms of latency is
+50 ms for the client's timeouts too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from foldquad.gcs import VehicleLink
+from foldquad.gcs.mission_files import load_mission_settings
+from foldquad_core.airframe import load_airframe
+from foldquad_sitl.simulator import Simulator, SimulatorConfig
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.mavlink.gcs_link import GcsLink, UdpLinkConfig, load_gcs_link_config
+from firmware_model.mavlink.impaired_link import GcsImpairmentConfig, TelemetryBudget
+from firmware_model.mavlink.impairment import LinkImpairmentConfig, parse_impairment_spec
+from firmware_model.mission.commander import Commander, load_commander_config
+from firmware_model.mission.items import RawMissionItem
+from firmware_model.parameters import build_registry
+
+LOCAL_NED, TAKEOFF, WAYPOINT, LAND = 1, 22, 16, 21
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+def twenty_items() -> list[RawMissionItem]:
+    items = [RawMissionItem(0, LOCAL_NED, TAKEOFF, z=-2.0)]
+    for i in range(1, 19):
+        a = 2.0 * math.pi * i / 18.0
+        items.append(RawMissionItem(i, LOCAL_NED, WAYPOINT, param2=0.15, param4=math.nan,
+                                    x=round(3.0 * math.cos(a), 3), y=round(3.0 * math.sin(a), 3), z=-2.0))
+    # LOCAL_NED x/y travel as int32 (m x 1e4): no NaN "here"; land at the origin
+    items.append(RawMissionItem(19, LOCAL_NED, LAND, param4=math.nan, x=0.0, y=0.0))
+    return items
+
+
+def same_items(a: list[RawMissionItem], b: list[RawMissionItem]) -> bool:
+    # float32 on the wire: compare to 1e-6 relative, NaN = NaN
+    def eq(x: float, y: float) -> bool:
+        return (math.isnan(x) and math.isnan(y)) or math.isclose(x, y, rel_tol=1e-6, abs_tol=1e-6)
+    return len(a) == len(b) and all(
+        p.seq == q.seq and p.frame == q.frame and p.command == q.command and p.autocontinue == q.autocontinue
+        and all(eq(x, y) for x, y in zip(p.params(), q.params())) for p, q in zip(a, b))
+
+
+class Vehicle:
+    """The vehicle in process with impaired GCS links; ``gcs_port`` is where it sends."""
+
+    def __init__(self, spec: str, *, budget: TelemetryBudget = TelemetryBudget(), seed: int = 0,
+                 clock=time.monotonic, impairment_clock=None) -> None:
+        af = load_airframe()
+        self.sim = Simulator(af, SimulatorConfig(), np.random.default_rng(3), "X")
+        self.ctrl = FlightController(af, ControllerTuning.load(), 100, "X")
+        settings = load_mission_settings()
+        self.com = Commander(self.ctrl, settings.home, load_commander_config(), af.formation_names)
+        self.gcs_port, self.api_port = _free_udp_port(), _free_udp_port()
+        cfg = dataclasses.replace(load_gcs_link_config(), links=(
+            UdpLinkConfig("gcs", 0, "127.0.0.1", self.gcs_port, False),
+            UdpLinkConfig("api", 0, "127.0.0.1", self.api_port, False)))
+        s = parse_impairment_spec(spec)
+        imp = GcsImpairmentConfig({"gcs": LinkImpairmentConfig(s, s), "api": LinkImpairmentConfig()}, budget)
+        self.link = GcsLink(self.com, None, cfg, limits=settings.limits, protocol_config=settings.protocol,
+                            clock=clock, impairment=imp, impairment_clock=impairment_clock, seed=seed)
+        self.link.registry = build_registry(self.ctrl, self.com, self.link)
+
+    def tick(self) -> None:
+        sim, com, ctrl = self.sim, self.com, self.ctrl
+        t = sim.time_s
+        est, act = sim.estimate(), sim.actuator_status()
+        com.observe(est, act)
+        com.before_tick(t)
+        sim.apply(ctrl.step(est, act))
+        com.after_tick(t)
+        sim.advance(sim.config.steps_per_tick)
+        self.link.poll()
+
+    def serve(self, done: threading.Event, timeout_s: float) -> None:
+        """Tick at 100 Hz of wall time until ``done`` or the timeout."""
+        t_end = time.monotonic() + timeout_s
+        while not done.is_set() and time.monotonic() < t_end:
+            t0 = time.monotonic()
+            self.tick()
+            time.sleep(max(0.0, 0.01 - (time.monotonic() - t0)))
+
+    def close(self) -> None:
+        self.link.close()
+
+
+def transfer(vehicle: Vehicle, items: list[RawMissionItem], timeout_s: float = 60.0) -> dict:
+    """Upload then download ``items`` with VehicleLink while the vehicle runs; timings and results."""
+    out: dict = {}
+    done = threading.Event()
+
+    def client() -> None:
+        try:
+            with VehicleLink(f"udpin:127.0.0.1:{vehicle.gcs_port}", log=lambda line: None) as gcs:
+                gcs.wait_heartbeat(10.0)
+                t0 = time.monotonic()
+                out["upload_result"] = gcs.upload_mission(items)
+                out["upload_s"] = time.monotonic() - t0
+                t1 = time.monotonic()
+                out["downloaded"] = gcs.download_mission()
+                out["download_s"] = time.monotonic() - t1
+        except Exception as exc:  # noqa: BLE001 - reported by the test
+            out["error"] = repr(exc)
+        finally:
+            done.set()
+
+    th = threading.Thread(target=client, daemon=True)
+    th.start()
+    vehicle.serve(done, timeout_s)
+    th.join(5.0)
+    return out
+
+
+@pytest.mark.mavlink
+def test_twenty_item_mission_uploads_and_downloads_intact_through_a_lossy_capped_link():
+    # GIVEN the GCS link as a 57 600-baud radio losing 10 % each way with 50 ms latency
+    v = Vehicle("baud=57600,loss=0.1,latency_ms=50", seed=1)
+    items = twenty_items()
+    try:
+        res = transfer(v, items)
+        summary = v.link.impairment_summary()
+    finally:
+        v.close()
+    assert "error" not in res, res.get("error")
+    # THEN the vehicle accepted it and gives back the same 20 items
+    assert res["upload_result"] == 0
+    assert same_items(res["downloaded"], items)
+    assert v.com.executor.mission is not None and v.com.executor.mission.count == 20
+    s = summary["gcs"]
+    # the radio really lost and delayed: 10 % of some hundreds of datagrams each way
+    for d in ("to_gcs", "from_gcs"):
+        c = s[d]
+        assert c["offered"] > 40 and c["dropped_loss"] > 0 and c["delayed"] == c["delivered"]
+        assert abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"])
+    assert "api" not in summary   # the API link stays perfect
+
+
+@pytest.mark.mavlink
+def test_capped_link_scales_telemetry_and_replies_go_first():
+    # GIVEN a 9600-baud radio: 960 B/s, of which telemetry may use half (480 B/s) while the
+    # configured streams need ~3 kB/s WHEN a 20-item mission is uploaded and downloaded
+    v = Vehicle("baud=9600", seed=2)
+    items = twenty_items()
+    try:
+        res = transfer(v, items)
+        tel = v.link.impairment_summary()["gcs"]["telemetry"]
+        out = v.link.impairment_summary()["gcs"]["to_gcs"]
+    finally:
+        v.close()
+    assert "error" not in res, res.get("error")
+    assert res["upload_result"] == 0 and same_items(res["downloaded"], items)
+    # THEN the streams were scaled (PX4's multiplier) instead of flooding the radio: the default
+    # streams are ~1.3 kB/s (ATTITUDE 20 Hz, ACTUATOR_OUTPUT_STATUS 5 Hz, ...), so (480 - heartbeat)
+    # / 1300 ~ 0.35; bounds 0.1 .. 0.6 leave room for the message sizes MAVLink 2 trims ...
+    assert 0.1 < tel["rate_mult"] < 0.6 and tel["telemetry_scaled_out"] > 0
+    assert tel["replies_queue_dropped"] == 0 and out["dropped_queue"] == 0
+    # ... and the mission went first: 40 round trips of ~40 + ~50 B (94 ms of air time) plus at most
+    # 50 ms of telemetry queued ahead each, i.e. <= ~0.15 s per round trip; 2x margin for a loaded machine
+    assert res["upload_s"] < 20 * 0.3 and res["download_s"] < 20 * 0.3
+
+
+@pytest.mark.mavlink
+def test_without_replies_first_the_same_cap_slows_the_mission():
+    # the comparison that shows why: telemetry allowed to fill the radio's 4 kB queue (4.3 s at 9600 baud)
+    # and every stream at its full rate -> each reply waits behind seconds of telemetry
+    greedy = TelemetryBudget(telemetry_share=1.0, telemetry_backlog_ms=10_000.0, min_rate_mult=1.0)
+    v = Vehicle("baud=9600", budget=greedy, seed=2)
+    items = twenty_items()[:3]
+    try:
+        res = transfer(v, items, timeout_s=60.0)
+    finally:
+        v.close()
+    # it either fails outright or takes far longer than the 3 round trips need (< 1 s with priority)
+    assert "error" in res or res["upload_s"] > 3.0
+
+
+def test_lockstep_counters_repeat_exactly_for_a_seed():
+    # GIVEN both clocks driven by simulation time (nothing read from the wall) WHEN the same 5 s
+    # of telemetry pass twice THEN the radios' counters are identical; another seed differs
+    def run(seed: int) -> dict:
+        t = {"s": 0.0}
+        v = Vehicle("loss=0.2,latency_ms=30,jitter_ms=20,dup=0.05,baud=57600", seed=seed,
+                    clock=lambda: t["s"], impairment_clock=lambda: t["s"])
+        try:
+            for _ in range(500):
+                v.tick()
+                t["s"] += 0.01
+            return v.link.impairment_summary()
+        finally:
+            v.close()
+
+    a, b, c = run(5), run(5), run(6)
+    assert a == b
+    assert a["gcs"]["to_gcs"]["offered"] > 100 and a["gcs"]["to_gcs"]["dropped_loss"] > 0
+    assert a["gcs"]["to_gcs"]["duplicated"] > 0
+    assert a != c
+
+
+def test_perfect_links_take_the_old_path():
+    v = Vehicle("none")
+    try:
+        assert all(ep.impaired is None for ep in v.link.endpoints)
+        assert v.link.impairment_summary() is None
+    finally:
+        v.close()
