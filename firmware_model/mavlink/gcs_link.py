@@ -187,6 +187,8 @@ class GcsLink:
         return {ep.name: ep.sock.getsockname()[1] for ep in self.endpoints}
 
     def close(self) -> None:
+        if self.endpoints:
+            self._impairment_final = self.impairment_summary()   # what the radios did, kept for the summary
         for ep in self.endpoints:
             ep.sock.close()
         self.endpoints = []
@@ -282,6 +284,8 @@ class GcsLink:
 
     def impairment_summary(self) -> dict | None:
         """Per impaired link: the spec and counters of each direction and the telemetry fitting (None: none)."""
+        if not self.endpoints:
+            return getattr(self, "_impairment_final", None)
         out = {ep.name: ep.impaired.summary() for ep in self.endpoints if ep.impaired is not None}
         return out or None
 
