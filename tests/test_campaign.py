@@ -7,6 +7,7 @@ Kept short: smoke-sized campaigns of 2-20 s flights (each well under a second of
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import signal
 import socket
@@ -78,6 +79,14 @@ BAD_FILES = [
     ({"base": {"scenario": "hover", "formation_sequence": ["T"]}}, "runs[0]", "formation_sequence has 1 entries"),
     ({"base": {"scenario": "hover"}, "grid": {"seed": [1, 1]}}, "grid", "same parameters"),
     ({"base": {"scenario": "hover"}, "timeout_s": 0}, "timeout_s", "must be > 0"),
+    ({"base": {"scenario": "hover", "faults": [{"time_s": 5.0, "unit": "gyro", "type": "off"}]}},
+     "base.faults[0].unit", "use runner: mavlink"),
+    ({"base": {"scenario": "hover"}, "grid": {"faults": [[], [{"time_s": 5.0, "unit": "rotor", "type": "off"}]]}},
+     "grid.faults[1][0].unit", "is not one of"),
+    ({"base": {"scenario": "hover", "faults": [{"time_s": 5.0, "unit": "motor", "type": "stuck", "instance": 1}]}},
+     "base.faults[0].type", "not simulated for SYSTEM_MOTOR"),
+    ({"base": {"scenario": "hover", "faults": [{"time_s": 500.0, "unit": "motor", "type": "off"}]}},
+     "runs[0]", "must be <= 65"),
 ]
 
 
@@ -146,6 +155,11 @@ def test_run_build_applies_every_factor(tmp_path):
     assert b.tuning.formation.transition_time_s == 0.5 and b.tuning.formation.ramp_profile == "linear"
     assert b.tuning.attitude.model_mode == "lpv" and b.controller_latency_ms == 20.0
     assert b.effective["wind_direction_deg"] == 90.0 and b.effective["formation_sequence"] == "H,T"
+    assert b.effective["faults"] == ""
+    data["base"]["faults"] = [{"time_s": 15.0, "unit": "servo", "type": "stuck", "instance": 2}]
+    b = build_run(load_campaign(write_campaign(tmp_path, data, "f.yaml")).runs[0].as_task(), "sim")
+    assert [(f.time_s, f.fault.describe()) for f in b.scenario.faults] == [(15.0, "servo 2 stuck")]
+    assert b.effective["faults"] == "15s servo 2 stuck"
 
 
 def test_wind_direction_is_where_it_blows_from():
@@ -190,6 +204,25 @@ def test_in_process_controller_latency_delays_commands_exactly(airframe):
     for wrong in (4, 6):
         assert np.max(np.abs(m_late[wrong:lift] - m_ref[:lift - wrong])) > 0.05
     assert np.all(m_late[:5] == 0.0) and m_ref[1] > 0.0
+
+
+def test_in_process_faults_are_the_sitls_and_only_when_asked(airframe):
+    """Motor 1 OFF at 6 s: with apply_faults its thrust decays with the motor lag (25 ms) to
+    0 and stays there; without, the flight is the scenario's without faults, bit for bit."""
+    from foldquad_core.faults import fault_from_names
+    from foldquad_core.scenario import ScheduledFault
+    base = dataclasses.replace(load_scenario("hover", airframe.formation_names), duration_s=7.0)
+    faulty = dataclasses.replace(base, faults=(ScheduledFault(6.0, fault_from_names("motor", "off", 1)),))
+    tuning = ControllerTuning.load()
+    ref = run_closed_loop(base, airframe, tuning)
+    ignored = run_closed_loop(faulty, airframe, tuning)
+    hit = run_closed_loop(faulty, airframe, tuning, apply_faults=True)
+    np.testing.assert_array_equal(ignored.column("motor_1_n"), ref.column("motor_1_n"))
+    t, m1 = hit.column("t_s"), hit.column("motor_1_n")
+    np.testing.assert_array_equal(m1[t < 6.0], ref.column("motor_1_n")[t < 6.0])
+    assert ref.column("motor_1_n")[t > 6.2].min() > 2.0          # healthy: ~2.45 N in X hover
+    # exp(-0.2 s / 25 ms) = 3e-4 of the ~2.45 N left 0.2 s after the failure
+    assert np.all(m1[t > 6.2] < 2.45 * math.exp(-0.2 / 0.025) * 1.5)
 
 
 # -- running ----------------------------------------------------------------------------
@@ -256,10 +289,11 @@ def test_same_rows_through_a_real_scheduler_and_two_workers(smoke_local, tmp_pat
             procs.append(subprocess.Popen([str(DASK), *args], stdout=log, stderr=subprocess.STDOUT,
                                           start_new_session=True))
 
-        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"], "scheduler")
+        start(["scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard",
+               "--dashboard-address", "127.0.0.1:0"], "scheduler")
         for i in range(2):
             start(["worker", addr, "--host", "127.0.0.1", "--nthreads", "1", "--no-nanny", "--no-dashboard",
-                   "--name", f"w{i}"], f"worker{i}")
+                   "--dashboard-address", "127.0.0.1:0", "--name", f"w{i}"], f"worker{i}")
         from distributed import Client
         deadline = time.monotonic() + 60
         while True:
@@ -358,3 +392,32 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(tmp_path):
     rows = read_rows(out / "results.parquet")
     assert 1 <= len(rows) < 40 and all(r["status"] == "ok" for r in rows)
     # and --resume flies exactly the rest (checked on the counts, not re-run here: see the resume test)
+
+
+@pytest.mark.mavlink
+def test_mavlink_runner_gives_the_in_process_rows(tmp_path):
+    """runner: mavlink (foldquad-sitl + foldquad-fc per run, each on a free instance) against
+    runner: sim, with and without a 20 ms controller latency (SITL --latency-ms vs the
+    in-process emulation)."""
+    base = {"timeout_s": 120.0, "base": {"scenario": "hover", "duration_s": 12.0, "formation_sequence": ["T"],
+                                         "change_times_s": [10.0]},
+            "grid": {"controller_latency_ms": [0.0, 20.0]}}
+    rows = {}
+    for runner in ("sim", "mavlink"):
+        path = write_campaign(tmp_path, {**base, "runner": runner}, f"{runner}.yaml")
+        out = tmp_path / runner
+        assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-report"]) == 0
+        rows[runner] = read_rows(out / "results.parquet")
+    for s, m in zip(rows["sim"], rows["mavlink"]):
+        assert s["status"] == m["status"] == "ok" and m["runner"] == "mavlink"
+        assert m["timing_deadline_misses"] is not None      # the processes' own timing is in the row
+        for c in identity_columns(list(s)):
+            if c in ("run_id", "runner"):
+                continue
+            if isinstance(s[c], float):
+                # the HIL link carries float32: the two loops agree to its rounding (the summary
+                # keeps 6 decimals), 1e-5 in metres / N m / N is far below any bound
+                assert m[c] == pytest.approx(s[c], abs=1e-5), c
+            else:
+                assert m[c] == s[c], c
+    assert rows["sim"][1]["torque_max_x_nm"] > rows["sim"][0]["torque_max_x_nm"] + 0.01   # the latency matters

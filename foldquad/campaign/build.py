@@ -70,6 +70,8 @@ def scenario_mapping(base: dict, params: dict) -> dict:
                              f"{'(the scenario schedule) ' if other not in params else ''}has "
                              f"{len(times) if which == 'formation_sequence' else len(names)}")
         data["formation_schedule"] = [{"time_s": t, "formation": n} for t, n in zip(times, names)]
+    if "faults" in params:
+        data["faults"] = [dict(f) for f in params["faults"]]
     return data
 
 
@@ -114,6 +116,7 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "model_mode": tuning.attitude.model_mode,
         "controller_latency_ms": latency,
         "controller_slowdown": slowdown,
+        "faults": "; ".join(f"{f.time_s:g}s {f.fault.describe()}" for f in scenario.faults),
     }
     return BuiltRun(scenario, data, nominal, true, tuning, int(seed), latency, slowdown, effective)
 

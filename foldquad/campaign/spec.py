@@ -97,6 +97,8 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            choices=("switching", "lpv")),
     Factor("controller_latency_ms", "float", "fixed delay before the plant applies each command, ms",
            lo=0.0, hi=1000.0),
+    Factor("faults", "faults", "failure injections [{time_s, unit, type, instance}] (replace the scenario's "
+           "faults:); [] = none. sim runner: motor and servo faults; sensor faults need the mavlink runner"),
     Factor("controller_slowdown", "float", "command delay = the controller's measured compute time x F "
            "(mavlink runner only: it depends on the wall clock)", lo=0.0, hi=1000.0, lo_exclusive=True,
            runners=("mavlink",)),
@@ -119,6 +121,8 @@ def check_value(f: Factor, v: Any, file: str, key: str) -> Any:
         if f.choices is not None and v not in f.choices:
             raise ConfigError(file, key, v, f"must be one of {', '.join(f.choices)}")
         return v
+    if f.kind == "faults":
+        return _check_faults(v, file, key)
     if not isinstance(v, list) or not v:
         raise ConfigError(file, key, v, "expected a non-empty list")
     if f.kind == "names":
@@ -131,6 +135,36 @@ def check_value(f: Factor, v: Any, file: str, key: str) -> Any:
         if times[i] <= times[i - 1]:
             raise ConfigError(file, f"{key}[{i}]", v[i], f"change times must increase (after {times[i - 1]})")
     return times
+
+
+FAULT_KEYS = ("time_s", "unit", "type", "instance")
+
+
+def _check_faults(v: Any, file: str, key: str) -> tuple:
+    """A list of faults as the scenario's ``faults:`` (unit/type names of foldquad_core.faults)."""
+    from foldquad_core.faults import FaultRefused, fault_from_names
+
+    if not isinstance(v, list):
+        raise ConfigError(file, key, v, "expected a list of {time_s, unit, type, instance} ([] = no faults)")
+    out = []
+    for i, item in enumerate(v):
+        s = Section(item, file, f"{key}[{i}]")
+        s.check_known(FAULT_KEYS)
+        t = s.float("time_s", min=0.0, max=36000.0)
+        unit, ftype, inst = s.str("unit"), s.str("type"), s.int("instance", 0, min=0, max=16)
+        try:
+            fault_from_names(unit, ftype, inst)
+        except FaultRefused as exc:
+            raise s.error(exc.field, {"unit": unit, "type": ftype, "instance": inst}[exc.field], str(exc)) from None
+        out.append({"time_s": t, "unit": unit, "type": ftype, "instance": inst})
+    return tuple(out)
+
+
+def faults_text(faults: Any) -> str:
+    """A faults value as one results cell: ``20s servo 2 stuck; 30s motor 1 off`` ('' = none)."""
+    from foldquad_core.faults import fault_from_names
+    return "; ".join(f"{f['time_s']:g}s {fault_from_names(f['unit'], f['type'], f['instance']).describe()}"
+                     for f in faults or ())
 
 
 @dataclass(frozen=True)
@@ -212,6 +246,17 @@ def run_id(params: Mapping[str, Any], runner: str) -> str:
     return hashlib.sha1(canon.encode()).hexdigest()[:12]
 
 
+def _check_runner_value(f: Factor, v: Any, runner: str, file: str, key: str) -> None:
+    """Values a runner cannot fly (the factor itself is allowed)."""
+    if f.name == "faults" and runner == "sim":
+        from foldquad_core.faults import SENSOR_UNITS, fault_from_names
+        for i, item in enumerate(v):
+            if fault_from_names(item["unit"], item["type"], item["instance"]).unit in SENSOR_UNITS:
+                raise ConfigError(file, f"{key}[{i}].unit", item["unit"],
+                                  "sensor faults act on the SITL's HIL_SENSOR stream, which the in-process loop "
+                                  "does not have: use runner: mavlink")
+
+
 def _check_factor_name(sec: Section, name: Any, runner: str) -> Factor:
     if name not in FACTORS:
         raise sec.error(str(name), None, f"unknown factor (known: {', '.join(FACTORS)})")
@@ -233,7 +278,8 @@ def _distribution(sec: Section, name: str, f: Factor) -> Distribution:
     if kind == "choice":
         if not isinstance(args, list) or not args:
             raise ConfigError(d.file, key, args, "expected a non-empty list of values")
-        return Distribution("choice", tuple(check_value(f, v, d.file, f"{key}[{i}]") for i, v in enumerate(args)))
+        vals = tuple(check_value(f, v, d.file, f"{key}[{i}]") for i, v in enumerate(args))
+        return Distribution("choice", vals)
     if not isinstance(args, list) or len(args) != 2:
         raise ConfigError(d.file, key, args, "expected [low, high]")
     if kind == "integers":
@@ -283,6 +329,7 @@ def load_campaign(path: str | Path) -> CampaignSpec:
     for k in bsec.data:
         f = _check_factor_name(bsec, k, runner)
         base[f.name] = check_value(f, bsec.data[k], file, bsec.key(f.name))
+        _check_runner_value(f, base[f.name], runner, file, bsec.key(f.name))
 
     grid: dict[str, list] = {}
     if root.has("grid"):
@@ -295,6 +342,8 @@ def load_campaign(path: str | Path) -> CampaignSpec:
             if not isinstance(vals, list) or not vals:
                 raise gsec.error(f.name, vals, "expected a non-empty list of values")
             grid[f.name] = [check_value(f, v, file, f"{gsec.key(f.name)}[{i}]") for i, v in enumerate(vals)]
+            for i, v in enumerate(grid[f.name]):
+                _check_runner_value(f, v, runner, file, f"{gsec.key(f.name)}[{i}]")
 
     samples = None
     if root.has("samples"):

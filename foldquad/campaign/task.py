@@ -23,8 +23,10 @@ ERROR_CHARS = 500
 
 
 def _param_columns(params: dict) -> dict[str, Any]:
-    return {k: (",".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v)
-                if isinstance(v, (tuple, list)) else v) for k, v in params.items()}
+    from foldquad.campaign.spec import faults_text
+    return {k: faults_text(v) if k == "faults" else
+            (",".join(f"{x:g}" if isinstance(x, float) else str(x) for x in v) if isinstance(v, (tuple, list)) else v)
+            for k, v in params.items()}
 
 
 def run_task(task: dict, runner: str, timeout_s: float, keep_dir: str | None = None) -> dict:
@@ -76,7 +78,7 @@ def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     log = run_closed_loop(built.scenario, built.true_airframe, built.tuning, seed=built.seed,
                           nominal_airframe=built.nominal_airframe,
                           controller_latency_ms=built.controller_latency_ms or None,
-                          wall_timeout_s=timeout_s)
+                          wall_timeout_s=timeout_s, apply_faults=True)
     wall = time.perf_counter() - t0
     att = built.tuning.attitude
     summary = summarize(log, built.scenario, mode="in-process", model_mode=att.model_mode, wall_time_s=wall,

@@ -64,7 +64,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                     physics_rate_hz: int = 1000,
                     nominal_airframe: Airframe | None = None,
                     controller_latency_ms: float | None = None,
-                    wall_timeout_s: float | None = None) -> RunLog:
+                    wall_timeout_s: float | None = None,
+                    apply_faults: bool = False) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -81,6 +82,12 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         As the SITL's ``--latency-ms``: the command takes effect at the first physics
         step at or after ``t + latency`` and the previous one holds until then. None or
         0: applied at once (the default loop, unchanged).
+    apply_faults : bool
+        Inject the scenario's ``faults:`` in the plant at their times, as the SITL does
+        (:class:`foldquad_sitl.fault_injection.SitlFaults`: motor OFF, servo STUCK / SLOW).
+        Sensor faults change only the SITL's HIL_SENSOR stream, which this loop does not
+        have (the controller flies on the state estimate), so here they change nothing.
+        Default False: ``foldquad sim`` flies as before (campaigns pass True).
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -102,6 +109,12 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         physics_rate_hz=physics_rate_hz, control_rate_hz=control_rate_hz,
         wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
         initial_position_ned_m=scenario.start_position_ned_m), rng, scenario.initial_formation)
+    injector = None
+    if apply_faults and scenario.faults:
+        from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
+        run_seed = scenario.seed if seed is None else seed
+        injector = SitlFaults(sim, FaultConfig(), scenario.faults, np.random.default_rng([run_seed, 3]),
+                              log=lambda _line: None)
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation)
     driver = ScenarioDriver(scenario, ctrl)
@@ -112,6 +125,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     errors: list[str] = []
     for k in range(n_ticks):
         t_s = sim.time_s
+        if injector is not None and injector.schedule:
+            injector.due(t_s)
         driver.before_tick(t_s)
         est = sim.estimate()
         act = sim.actuator_status()
