@@ -538,3 +538,69 @@ def test_endurance_command_prints_t_below_x(capsys):
     assert set(rows) == {"X", "H", "Y", "T"}
     assert rows["T"].rstrip().endswith("-7.2 %")       # the docs' and README's figure
     assert main(["endurance", "--threshold", "1.5"]) == 2
+
+
+@pytest.mark.parametrize("nav_dll_act,mode,armed", [(1, Mode.LOITER, True), (3, Mode.LAND, True),
+                                                    (6, None, False), (5, None, False)])
+def test_datalink_loss_actions_hold_land_disarm_terminate(nav_dll_act, mode, armed):
+    v = InProcessVehicle(20.0, failsafe={"nav_dll_act": nav_dll_act})
+    v.take_off(2.0)
+    mode_before = v.com.mode
+    v.com.on_datalink_lost(10.5)           # the link's watchdog calls this after COM_DL_LOSS_T
+    v.run_until(v.t + 2.0)
+    mode = mode_before if mode is None else mode     # disarm / terminate leave the mode as it was
+    (ev,) = v.events("datalink_lost")
+    assert ev["action"] == {1: "hold", 3: "land", 5: "terminate", 6: "disarm"}[nav_dll_act]
+    assert v.com.mode is mode and v.com.armed is armed
+    if nav_dll_act == 3:
+        assert v.velocity[2] > 0.2          # descending where it was (MPC_LAND_SPEED 0.5 m/s)
+    if not armed:
+        assert max(v.sitl.sim.motor_thrust_n) < 1e-6   # motors off 2 s: the vehicle fell
+        assert v.sitl.sim.on_ground
+    if nav_dll_act == 5:
+        r = v.com.arm(True)
+        assert r.result is MavResult.DENIED and "terminated" in r.reason   # no re-arming until a restart
+    v.com.on_datalink_regained()
+    assert [e["event"] for e in v.com.failsafe_events][-1] == "datalink_regained"
+    assert v.com.mode is mode            # regaining the link reports, it does not undo the action
+
+
+def test_datalink_loss_action_off_only_reports():
+    v = InProcessVehicle(15.0, failsafe={"nav_dll_act": 0})
+    v.take_off(2.0)
+    mode = v.com.mode
+    v.com.on_datalink_lost(10.5)
+    v.run_until(v.t + 1.0)
+    (ev,) = v.events("datalink_lost")
+    assert ev["action"] == "" and v.com.mode is mode and v.com.armed and v.position[2] < -1.9
+
+
+def test_more_severe_failsafe_replaces_a_running_one_not_the_reverse():
+    v = InProcessVehicle(20.0)
+    v.take_off(2.0)
+    v.com._failsafe("geofence_breach", FailsafeAction.LAND, "test")
+    assert v.com.mode is Mode.LAND
+    v.com.on_datalink_lost(10.5)                  # NAV_DLL_ACT 2 = return: less severe than land
+    assert v.com.mode is Mode.LAND and v.com.failsafe_action is FailsafeAction.LAND
+
+
+def test_takeoff_and_mission_start_outside_the_fence_are_refused():
+    from firmware_model.mission.items import MissionLimits, validate_mission
+    from firmware_model.mission.items import RawMissionItem
+    v = InProcessVehicle(5.0, failsafe={"gf_max_ver_dist_m": 3.0, "gf_max_hor_dist_m": 10.0})
+    v.run_until(0.3)
+    r = v.com.takeoff(4.0)
+    assert r.result is MavResult.DENIED and "GF_MAX_VER_DIST" in r.reason
+    home = v.com.home
+    items = [RawMissionItem(0, mav.MAV_FRAME_LOCAL_NED, mav.MAV_CMD_NAV_TAKEOFF, z=-2.0),
+             RawMissionItem(1, mav.MAV_FRAME_LOCAL_NED, mav.MAV_CMD_NAV_WAYPOINT, param2=0.1, x=8.0, z=-2.0)]
+    mission = validate_mission(items, MissionLimits(), home)
+    assert v.com.check_mission_geofence(mission) is None
+    v.com.set_mission(mission)
+    # the fence shrinks after the upload: starting the mission is refused, naming the item
+    c = dataclasses.replace(v.com.config, failsafe=dataclasses.replace(v.com.config.failsafe, gf_max_hor_dist_m=5.0))
+    v.com.update_config(c)
+    bad = v.com.check_mission_geofence(mission)
+    assert bad.seq == 1 and int(bad.result) == mav.MAV_MISSION_INVALID_PARAM5_X
+    r = v.com.start_mission(0)
+    assert r.result is MavResult.DENIED and "item 1" in r.reason

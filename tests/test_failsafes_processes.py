@@ -66,33 +66,48 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
         # the hover scenario arms at t = 0 and climbs to 2 m; stop the controller in the climb
         time.sleep(max(0.0, t_conn + 3.0 - time.monotonic()))
         os.kill(fc.pid, signal.SIGSTOP)
-        assert sitl.wait(30) == 0      # the SITL flies on to its 7 s without a controller
+        time.sleep(1.0)
+        os.kill(fc.pid, signal.SIGCONT)   # the controller answers again: the ESCs follow again
+        assert sitl.wait(30) == 0      # the SITL flies on to its 7 s
     finally:
         _stop(sitl)
         if fc is not None:
             _stop(fc)
     summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
-    (ev,) = [e for e in summary["failsafe_events"] if e["event"] == "esc_signal_lost"]
+    evs = summary["failsafe_events"]
+    names = [e["event"] for e in evs]
+    assert names[0::2] == ["esc_signal_lost"] * len(names[0::2]), names        # lost and regained alternate
+    assert names[1::2] == ["esc_signal_regained"] * len(names[1::2]), names
+    # the SIGSTOP is the longest loss (on a loaded machine a controller starved of CPU for
+    # more than 100 ms can lose the signal briefly too: real ESCs would cut then as well)
+    ev, back = max(zip(evs[0::2], evs[1::2]), key=lambda p: p[1]["t_s"] - p[0]["t_s"])
+    assert 0.8 <= back["t_s"] - ev["t_s"] <= 1.6      # SIGSTOP for 1.0 s of wall time ~ 1 s of real-time simulation
     assert "failsafe: esc_signal_lost at t=" in sitl_log.read_text()
     npz = np.load(tmp_path / "sitl" / "sitl_log.npz")
     d, col = npz["data"], {c: i for i, c in enumerate(SITL_COLUMNS)}
     t = d[:, col["t_us"]] * 1e-6
     got = d[:, col["reply_received"]] == 1.0
-    k_cut = int(np.argmax(d[:, col["motors_cut"]] == 1.0))
+    k_cut = int(np.argmax(t >= ev["t_s"] - 1e-9))
     t_last_reply = float(t[:k_cut][got[:k_cut]][-1])
-    # no actuator message for esc_timeout_ms = 100 ms, checked at each 10 ms tick: the cut
-    # comes 0.10..0.12 s after the last reply; 0.2 s allows for the load of a shared machine
-    assert 0.09 <= t[k_cut] - t_last_reply <= 0.2, (t_last_reply, t[k_cut])
-    assert t[k_cut] == pytest.approx(ev["t_s"], abs=0.011)
+    # no actuator message for esc_timeout_ms = 100 ms of wall time, checked at each 10 ms tick;
+    # the reply to tick k arrives during tick k (its label is t_k), so in tick labels the cut
+    # comes 0.09..0.11 s after the last reply; 0.2 s allows for the load of a shared machine
+    assert 0.085 <= t[k_cut] - t_last_reply <= 0.2, (t_last_reply, t[k_cut])
+    assert d[k_cut, col["motors_cut"]] == 1.0 and d[k_cut - 1, col["motors_cut"]] == 0.0
     # it happened in flight, and the motors spun down through their 25 ms lag: < 1 % of hover thrust
     # 0.15 s later (6 time constants: e^-6 = 0.25 %)
     assert d[k_cut, col["z_m"]] < -0.3
     k_after = k_cut + 15
     assert np.max(d[k_after, col["motor_1_n"]:col["motor_4_n"] + 1]) < 0.0245
-    # ... and the vehicle fell: no thrust from then on, it reached the ground before the end
-    assert np.all(d[k_after:, col["motors_cut"]] == 1.0)
-    assert d[-1, col["z_m"]] > -0.01
-    print(f"esc timeout: cut {t[k_cut] - t_last_reply:.3f} s after the last reply at z = {d[k_cut, col['z_m']]:.2f} m, "
+    # ... and the vehicle fell to the ground while the signal was lost
+    k_back = int(np.argmax(t >= back["t_s"] - 1e-9))
+    assert np.all(d[k_after:k_back, col["motors_cut"]] == 1.0)
+    assert d[k_back - 1, col["z_m"]] > -0.01
+    # with the signal back the motors follow the commands again (the hover scenario climbs again)
+    assert d[k_back, col["motors_cut"]] == 0.0 and np.all(d[k_back:, col["motors_cut"]] == 0.0)
+    assert np.max(d[k_back + 20:, col["motor_1_n"]]) > 1.0
+    print(f"esc timeout: {len(evs) // 2} loss(es); SIGSTOP loss {back['t_s'] - ev['t_s']:.2f} s; "
+          f"cut {t[k_cut] - t_last_reply:.3f} s after the last reply at z = {d[k_cut, col['z_m']]:.2f} m, "
           f"max motor {np.max(d[k_after, col['motor_1_n']:col['motor_4_n'] + 1]):.2e} N 0.15 s later")
 
 
