@@ -139,13 +139,36 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     assert res.ok, res.message + res.details
     s = res.summary
     assert s["mode"] == "realtime"
-    # paced to the wall clock: 2 s of flight take about 2 s (loaded 2-core machine: 25 %)
-    assert 1.9 <= s["wall_time_s"] <= 2.5
+    # every one of the 200 ticks (2 s at 100 Hz) was run by both processes: simulated time and
+    # tick counters are exact, whatever the load on the machine
+    assert s["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
+    assert s["link"]["fc_counters"]["ticks"] == 200
+    c = s["link"]["sitl_counters"]
+    # each tick either got its reply or is counted missing (the reply to the last tick
+    # arrives after the run ended); nothing is applied out of order
+    assert c["replies"] + c["missing_replies"] == 200 and c["missing_replies"] >= 1
+    assert c["stale_replies"] == 0 and c["future_replies"] == 0
+    # paced to the wall clock: tick k starts no earlier than k x 10 ms after the first, so
+    # the run can never be faster than real time (0.01: the rounding of the factor to two
+    # decimals and the one tick the loop does not wait for). A loaded machine only makes
+    # it slower, so no upper bound on the wall time is asserted
+    assert s["real_time_factor"] <= 1.01
     t = s["timing"]
-    assert t["tick_jitter_p99_us"] is not None and t["tick_jitter_p99_us"] >= 0.0
+    # jitter = wall start of each tick minus its schedule, measured from the first
+    # answered tick; 100 ms (ten ticks) bounds a pacer that keeps real time even on this
+    # shared machine (measured 0.7 ms p99 idle)
+    assert s["link"]["lockstep_start_tick"] is not None
+    assert 0.0 <= t["tick_jitter_p50_us"] <= t["tick_jitter_p99_us"] < 100_000.0
     # the controller answers in ~0.1-1 ms, far inside the 10 ms tick: almost no late replies
     assert t["late_actuator_msgs"] <= 20
-    assert s["mission"]["items_reached"] == 1 or s["position_error_max_m"]["z"] is not None
+    # AND it flew: the first 2 s of the take-off to the 2 m hover (the 60 s hover item is
+    # not reached yet), tracking the climbing reference from the 1 s settle time on within
+    # the paper's horizontal hover bounds (0.04 m) and 0.05 m vertically (measured 0.002 /
+    # 0.005 / 0.021 m; a late reply on a loaded machine holds a command one tick longer)
+    assert s["mission"] == {"items_total": 1, "items_reached": 0}
+    e = s["position_error_max_m"]
+    assert e["x"] < 0.04 and e["y"] < 0.04 and e["z"] < 0.05, e
+    assert s["constraint_violations"] == 0
 
 
 # -- a live SITL driven by the test as its controller ------------------------------------
