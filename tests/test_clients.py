@@ -22,6 +22,7 @@ vehicle answers, and run one short MAVProxy invocation per step.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -30,6 +31,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -80,8 +82,11 @@ class Vehicle:
             self.observer.recv(end - time.monotonic())
 
 
-@pytest.fixture
-def vehicle(tmp_path):
+@contextlib.contextmanager
+def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = ()) -> Iterator[Vehicle]:
+    """foldquad-sitl (hover scenario: on the ground at home) + foldquad-fc (no scenario: flown
+    from a ground station, extra options ``fc_args``) lockstep at ``--speed max`` on a free
+    instance, the ground-station link moved to a free port where the observer listens."""
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     instance = find_free_instance("127.0.0.1")
@@ -94,7 +99,7 @@ def vehicle(tmp_path):
     common = ["--instance", str(instance), "--duration-s", "600", "--out", str(run_dir)]
     with Supervisor(run_dir, log_tail_lines=20) as sup:
         sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", "max"]))
-        sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml)]))
+        sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
         with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None) as obs:
             try:
                 obs.wait_heartbeat(60.0)
@@ -102,6 +107,12 @@ def vehicle(tmp_path):
                 pytest.fail("vehicle did not come up:\n" + "\n".join(e.describe() for e in sup.poll())
                             + (run_dir / "fc.log").read_text()[-2000:])
             yield Vehicle(instance, obs, run_dir)
+
+
+@pytest.fixture
+def vehicle(tmp_path):
+    with running_vehicle(tmp_path) as v:
+        yield v
 
 
 def item_positions_ne(items) -> dict[int, tuple[float, float, float]]:

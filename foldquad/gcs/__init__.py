@@ -1,7 +1,10 @@
 """Ground-station client API and the ``foldquad-gcs`` command.
 
-A script connects with :class:`VehicleLink` and drives the vehicle with its methods
-(upload/download a mission, arm, takeoff, start, formation, arms, params, monitor);
+A script connects with :func:`connect` (a :class:`VehicleLink` once the vehicle's heartbeat
+came) and drives the vehicle with its methods (upload/download a mission, arm, takeoff,
+goto, start, formation, arm angles, land, params, and waits on position, landing, vehicle
+time and actuator samples); :mod:`foldquad.gcs.script` gives scripts their ``--url`` option
+and exit codes (the scripts in ``tools/`` are written on exactly this API);
 ``foldquad-gcs`` (:mod:`foldquad.gcs.cli`) is the command line on top of it and
 :mod:`foldquad.gcs.mission_files` reads and writes WPL and ``.plan`` files.
 """
@@ -49,12 +52,22 @@ from foldquad.gcs.telemetry import (
     Telemetry,
 )
 from foldquad.gcs.client import (
+    ActuatorSample,
     VehicleLink,
+    airframe_formations,
+    connect,
     LinkTiming,
     CommandAck,
     ParamValue,
     MissionFlight,
     fly_mission,
+)
+from foldquad.gcs.script import (
+    EXIT_CODES_HELP,
+    non_negative_float,
+    positive_float,
+    run_script,
+    script_parser,
 )
 from foldquad.gcs.cli import (
     main,
@@ -63,7 +76,15 @@ from foldquad.gcs.cli import (
 )
 
 __all__ = [
+    "ActuatorSample",
+    "EXIT_CODES_HELP",
     "VehicleLink",
+    "airframe_formations",
+    "connect",
+    "non_negative_float",
+    "positive_float",
+    "run_script",
+    "script_parser",
     "LinkTiming",
     "Telemetry",
     "CommandAck",

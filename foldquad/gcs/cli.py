@@ -5,7 +5,6 @@ the subcommands, exit codes and timing).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from collections.abc import Sequence
@@ -17,25 +16,23 @@ from firmware_model.mission.items import (  # noqa: E402
     MissionResult,
     RawMissionItem,
 )
-from foldquad.gcs.client import CommandAck, LinkTiming, VehicleLink, fly_mission
+from foldquad.gcs.script import run_script
+from foldquad.gcs.client import CommandAck, LinkTiming, VehicleLink, airframe_formations, fly_mission
 from foldquad.gcs.protocol import (
     DEFAULT_URL,
     EXIT_OK,
     EXIT_REJECTED,
     EXIT_USAGE,
     FORCE_ARM_MAGIC,
-    MAV_CMD_FORMATION,
     PX4_MODE_AUTO_LOITER,
     PX4_MODE_AUTO_MISSION,
     GcsError,
-    arm_angle_to_normalised,
     formation_index,
     mission_result_name,
     px4_custom_mode,
     px4_mode_name,
 )
 from foldquad_core.config import ConfigError  # noqa: E402
-from foldquad_core.mavlink2 import mavlink2
 
 
 # ======================================================================================
@@ -43,12 +40,11 @@ from foldquad_core.mavlink2 import mavlink2
 # ======================================================================================
 def _formations_rad() -> tuple[tuple[str, ...], dict[str, tuple[float, ...]]]:
     """Formation names (index order of the formation command) and arm angles from the airframe."""
-    from foldquad_core.airframe import load_airframe
     try:
-        af = load_airframe()
+        forms = airframe_formations()
     except ConfigError:
         return DEFAULT_FORMATION_NAMES, {}
-    return af.formation_names, {n: tuple(af.formation(n).arm_angles_rad) for n in af.formation_names}
+    return tuple(forms), dict(forms)
 
 
 def _print_command(label: str, res: CommandAck, out: TextIO) -> int:
@@ -115,9 +111,7 @@ def _do_formation(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> i
         print(f"{label}: MAV_RESULT_IN_PROGRESS " + ("(progress unknown)" if p == 255 else f"{p} %"),
               file=out, flush=True)
 
-    res = link.command(MAV_CMD_FORMATION, [idx, limit],
-                       final_timeout_s=(limit if limit > 0 else 0.0) + link.timing.progress_stall_s,
-                       on_progress=progress)
+    res = link.set_formation(idx, time_limit_s=limit, formation_names=names, on_progress=progress)
     return _print_command(label, res, out)
 
 
@@ -246,46 +240,29 @@ def _dispatch(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int:
     if c == "formation":
         return _do_formation(link, args, out)
     if c == "arms":
-        try:
-            norm = [arm_angle_to_normalised(a) for a in args.angles]
-        except ValueError as exc:
-            raise GcsError(str(exc), EXIT_USAGE) from None
-        # param5/6 (actuators 5, 6) NaN = leave them; param7 = actuator set index 0
-        res = link.command(mavlink2.MAV_CMD_DO_SET_ACTUATOR, [*norm, math.nan, math.nan, 0.0])
+        res = link.set_arm_angles(args.angles)
         label = "arms " + "/".join(f"{a:g}" for a in args.angles) + " deg"
         return _print_command(label, res, out)
     if c == "arm":
-        res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
-                           [1.0, FORCE_ARM_MAGIC if args.force else 0.0])
+        res = link.arm(force=args.force)
         code = _print_command("arm" + (" (forced)" if args.force else ""), res, out)
-        if res.accepted and not link.wait_armed(True):
+        if res.accepted and not link.telemetry.armed:
             print("  warning: accepted, but the heartbeat does not show the vehicle armed", file=out)
         return code
     if c == "disarm":
-        res = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, 0.0])
-        return _print_command("disarm", res, out)
+        return _print_command("disarm", link.disarm(), out)
     if c == "takeoff":
-        if not (math.isfinite(args.alt) and args.alt > 0.0):
-            raise GcsError(f"takeoff altitude {args.alt!r} m must be > 0", EXIT_USAGE)
-        home = link.home_amsl_m()
-        if home is None:
-            raise GcsError("takeoff: the vehicle sent no HOME_POSITION, so the AMSL altitude that "
-                           "MAV_CMD_NAV_TAKEOFF carries cannot be computed", EXIT_REJECTED)
-        # COMMAND_LONG location commands carry AMSL altitude (MAV_FRAME_GLOBAL); NaN lat/lon =
-        # take off where the vehicle is, NaN yaw = keep heading
-        res = link.command(mavlink2.MAV_CMD_NAV_TAKEOFF,
-                           [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, home + args.alt])
+        res = link.takeoff(args.alt)
+        home = link.telemetry.home_amsl_m
         return _print_command(f"takeoff to {args.alt:g} m above home ({home + args.alt:.2f} m AMSL)", res, out)
     if c == "start":
         return _mode_command(link, "start mission (AUTO.MISSION)", PX4_MODE_AUTO_MISSION, out)
     if c == "hold":
         return _mode_command(link, "hold (AUTO.LOITER)", PX4_MODE_AUTO_LOITER, out)
     if c == "land":
-        res = link.command(mavlink2.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan])
-        return _print_command("land", res, out)
+        return _print_command("land", link.land(), out)
     if c == "rtl":
-        res = link.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-        return _print_command("return to launch", res, out)
+        return _print_command("return to launch", link.return_to_launch(), out)
     if c == "param":
         if args.param_cmd == "get":
             print(link.param_get(args.name), file=out)
@@ -306,18 +283,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``foldquad-gcs``; returns the exit code (see the module docstring)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return run(args)
-    except GcsError as exc:
-        print(f"foldquad-gcs: {exc}", file=sys.stderr)
-        return exc.exit_code
-    except ConfigError as exc:  # mission files: names file, line/key and value
-        print(f"foldquad-gcs: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print("foldquad-gcs: interrupted", file=sys.stderr)
-        return 130
-
+    return run_script("foldquad-gcs", lambda: run(args))
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -48,10 +48,12 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from firmware_model.mavlink.mission_protocol import item_int_message, raw_item_from_message  # noqa: E402
 from firmware_model.mission.items import (  # noqa: E402
+    DEFAULT_FORMATION_NAMES,
     MissionResult,
     RawMissionItem,
 )
@@ -63,6 +65,7 @@ from foldquad.gcs.protocol import (
     EXIT_REJECTED,
     EXIT_USAGE,
     FORCE_ARM_MAGIC,
+    MAV_CMD_FORMATION,
     MAV_LANDED_STATE_ON_GROUND,
     MSG_ID_AUTOPILOT_VERSION,
     MSG_ID_HOME_POSITION,
@@ -73,14 +76,18 @@ from foldquad.gcs.protocol import (
     SEVERITIES,
     GcsError,
     _f32,
+    arm_angle_to_normalised,
     command_name,
     decode_param_value,
     encode_param_value,
+    formation_index,
     mav_result_name,
     mission_result_name,
     px4_custom_mode,
 )
 from foldquad.gcs.telemetry import Telemetry
+from foldquad_core.config import ConfigError
+from foldquad_core.geo import HomePosition, ne_to_global
 from foldquad_core.mavlink2 import mavutil
 from foldquad_core.mavlink2 import mavlink2
 
@@ -160,6 +167,25 @@ class MissionFlight:
     duration_s: float
     final_position_ned_m: tuple[float, float, float] | None
     link_lost: bool = False
+
+
+@dataclass(frozen=True)
+class ActuatorSample:
+    """One ACTUATOR_OUTPUT_STATUS as the vehicle sent it (:meth:`VehicleLink.record_actuators`).
+
+    Attributes
+    ----------
+    vehicle_time_s : float
+        The message's ``time_usec``: the vehicle's (here: simulation) time, s.
+    motor_thrusts_n : tuple of 4 float
+        Motor thrusts 1..4 (paper numbering), N (``actuator[0:4]``).
+    arm_angles_rad : tuple of 4 float
+        Measured arm angles 1..4, rad (``actuator[4:8]``).
+    """
+
+    vehicle_time_s: float
+    motor_thrusts_n: tuple[float, float, float, float]
+    arm_angles_rad: tuple[float, float, float, float]
 
 
 # ======================================================================================
@@ -356,6 +382,14 @@ class VehicleLink:
             :data:`EXIT_NO_ANSWER` when no ACK came (or a long command went silent).
         """
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        return self._command_until_final(
+            command, lambda attempt: self.mav.command_long_encode(self.target_system, self.target_component,
+                                                                  int(command), attempt, *p),
+            final_timeout_s, on_progress)
+
+    def _command_until_final(self, command: int, encode: Callable[[int], Any], final_timeout_s: float | None,
+                             on_progress: Callable[[int], None] | None) -> CommandAck:
+        """Send ``encode(attempt)`` until an ACK, then follow IN_PROGRESS to the final ACK."""
         stall = self.timing.progress_stall_s if final_timeout_s is None else final_timeout_s
         attempts, progress, in_progress = 0, 0, False
 
@@ -368,8 +402,7 @@ class VehicleLink:
                 if attempts > self.timing.command_retries:
                     raise GcsError(f"{command_name(command)}: no COMMAND_ACK after {attempts} attempts "
                                    f"({self.timing.command_timeout_s:g} s each)", EXIT_NO_ANSWER)
-                self.mav.send(self.mav.command_long_encode(self.target_system, self.target_component,
-                                                           int(command), attempts, *p))
+                self.mav.send(encode(attempts))
                 attempts += 1
             ack = self.wait_for(is_ack, stall if in_progress else self.timing.command_timeout_s)
             if ack is None:
@@ -387,6 +420,32 @@ class VehicleLink:
                 continue
             return CommandAck(int(command), int(ack.result),
                                  int(getattr(ack, "progress", 0) or 0) if in_progress else progress, attempts)
+
+    def command_int(self, command: int, frame: int, params: Sequence[float], x: int, y: int, z: float, *,
+                    final_timeout_s: float | None = None,
+                    on_progress: Callable[[int], None] | None = None) -> CommandAck:
+        """Send COMMAND_INT (position as integers in ``frame``) and wait for its final COMMAND_ACK.
+
+        Resends, IN_PROGRESS and time-outs as :meth:`command` (COMMAND_INT has no
+        ``confirmation`` field: a resend is the same message).
+
+        Parameters
+        ----------
+        command : int
+            MAV_CMD.
+        frame : int
+            MAV_FRAME of x, y, z (e.g. MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: x, y degE7, z m).
+        params : sequence of float
+            param1..param4 (missing ones are 0).
+        x, y : int
+        z : float
+        """
+        p = [float(v) for v in params] + [0.0] * (4 - len(params))
+        return self._command_until_final(
+            command, lambda attempt: self.mav.command_int_encode(self.target_system, self.target_component,
+                                                                 int(frame), int(command), 0, 0, *p[:4],
+                                                                 int(x), int(y), float(z)),
+            final_timeout_s, on_progress)
 
     def set_mode(self, main_mode: int, sub_mode: int = 0) -> CommandAck:
         """MAV_CMD_DO_SET_MODE with a PX4 custom mode (how QGroundControl and MAVSDK switch)."""
@@ -434,6 +493,273 @@ class VehicleLink:
             return True
         return self.wait_for(lambda m: m.get_type() == "HEARTBEAT" and bool(m.base_mode & flag) == armed,
                              timeout_s) is not None
+
+    # ------------------------------------------------------------------ vehicle actions
+    def require(self, result: CommandAck, what: str) -> CommandAck:
+        """Return ``result`` if the vehicle accepted it, else raise with the vehicle's reason.
+
+        The vehicle explains a refusal in a STATUSTEXT that may follow the COMMAND_ACK, so
+        up to 0.5 s (wall) is waited for one before raising.
+
+        Raises
+        ------
+        GcsError
+            :data:`EXIT_REJECTED`: ``"<what>: MAV_RESULT_<name> (<vehicle's reason>)"``.
+        """
+        if result.accepted:
+            return result
+        seen = len(self.telemetry.statustexts)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end and len(self.telemetry.statustexts) == seen:
+            self.recv(end - time.monotonic())
+        texts = self.telemetry.statustexts[seen:]
+        reason = f" ({texts[-1][1]})" if texts else ""
+        raise GcsError(f"{what}: {result.result_name}{reason}", EXIT_REJECTED)
+
+    def arm(self, *, force: bool = False) -> CommandAck:
+        """COMPONENT_ARM_DISARM(1) (``force``: param2 21196, skip the pre-arm checks); when
+        accepted, waits (3 s) for a heartbeat with the armed bit, so that
+        :attr:`Telemetry.armed` is true on return."""
+        res = self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force else 0.0])
+        if res.accepted:
+            self.wait_armed(True)
+        return res
+
+    def disarm(self, *, force: bool = False) -> CommandAck:
+        """COMPONENT_ARM_DISARM(0) (``force``: also in flight, param2 21196)."""
+        return self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [0.0, FORCE_ARM_MAGIC if force else 0.0])
+
+    def takeoff(self, altitude_m: float) -> CommandAck:
+        """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home, here.
+
+        COMMAND_LONG location commands carry the altitude AMSL (MAV_FRAME_GLOBAL, as PX4),
+        so home is taken from HOME_POSITION (requested when not seen yet); NaN
+        latitude/longitude = take off where the vehicle is, NaN yaw = keep the heading.
+
+        Raises
+        ------
+        GcsError
+            :data:`EXIT_USAGE` for an altitude that is not a finite number > 0;
+            :data:`EXIT_REJECTED` when the vehicle sends no HOME_POSITION.
+        """
+        alt = float(altitude_m)
+        if not (math.isfinite(alt) and alt > 0.0):
+            raise GcsError(f"takeoff altitude {altitude_m!r} m must be > 0", EXIT_USAGE)
+        home = self.home_amsl_m()
+        if home is None:
+            raise GcsError("takeoff: the vehicle sent no HOME_POSITION, so the AMSL altitude that "
+                           "MAV_CMD_NAV_TAKEOFF carries cannot be computed", EXIT_REJECTED)
+        return self.command(mavlink2.MAV_CMD_NAV_TAKEOFF,
+                            [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, home + alt])
+
+    def land(self) -> CommandAck:
+        """MAV_CMD_NAV_LAND here (NaN position and yaw = where the vehicle is)."""
+        return self.command(mavlink2.MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, math.nan, math.nan, math.nan, math.nan])
+
+    def return_to_launch(self) -> CommandAck:
+        """MAV_CMD_NAV_RETURN_TO_LAUNCH."""
+        return self.command(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH)
+
+    def start_mission(self) -> CommandAck:
+        """Mode AUTO.MISSION (DO_SET_MODE, as QGroundControl and MAVSDK start a mission)."""
+        return self.set_mode(*PX4_MODE_AUTO_MISSION)
+
+    def hold(self) -> CommandAck:
+        """Mode AUTO.LOITER: hold where the vehicle is."""
+        return self.set_mode(*PX4_MODE_AUTO_LOITER)
+
+    def goto(self, north_m: float, east_m: float, altitude_m: float, *,
+             speed_m_s: float | None = None) -> CommandAck:
+        """Fly to a point and hold there: MAV_CMD_DO_REPOSITION as COMMAND_INT.
+
+        The point is given in the vehicle's local frame, metres north/east of home and
+        ``altitude_m`` above home; it is sent as latitude/longitude (degE7) in
+        MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, as QGroundControl does (COMMAND_LONG would carry
+        latitude/longitude as float32: ~0.4 m steps). Home comes from HOME_POSITION.
+
+        Parameters
+        ----------
+        north_m, east_m : float
+            Target relative to home, m.
+        altitude_m : float
+            Target altitude above home, m.
+        speed_m_s : float, optional
+            Ground speed for the leg (param1; default: the vehicle's cruise speed).
+
+        Raises
+        ------
+        GcsError
+            :data:`EXIT_USAGE` for a coordinate that is not finite; :data:`EXIT_REJECTED`
+            when the vehicle sends no HOME_POSITION; :data:`EXIT_NO_ANSWER` without an ACK.
+        """
+        vals = (float(north_m), float(east_m), float(altitude_m))
+        if not all(math.isfinite(v) for v in vals):
+            raise GcsError(f"goto: north/east/altitude {vals} m must be finite", EXIT_USAGE)
+        self.home_amsl_m()
+        tel = self.telemetry
+        if tel.home_lat_lon_deg is None or tel.home_amsl_m is None:
+            raise GcsError("goto: the vehicle sent no HOME_POSITION, so the target cannot be placed",
+                           EXIT_REJECTED)
+        home = HomePosition(tel.home_lat_lon_deg[0], tel.home_lat_lon_deg[1], tel.home_amsl_m)
+        lat, lon = ne_to_global(vals[0], vals[1], home)
+        speed = -1.0 if speed_m_s is None else float(speed_m_s)
+        return self.command_int(mavlink2.MAV_CMD_DO_REPOSITION, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                                [speed, mavlink2.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, math.nan],
+                                int(round(lat * 1e7)), int(round(lon * 1e7)), vals[2])
+
+    def set_formation(self, formation: str | int, *, time_limit_s: float = 0.0,
+                      formation_names: Sequence[str] | None = None,
+                      on_progress: Callable[[int], None] | None = None) -> CommandAck:
+        """Change formation: MAV_CMD_USER_1 (31010), followed through IN_PROGRESS to the end.
+
+        Parameters
+        ----------
+        formation : str or int
+            A formation name (case-insensitive) or its index in the vehicle's list.
+        time_limit_s : float
+            Transition time limit, s (param2; 0 = the vehicle's ``FRM_TRANS_T``).
+        formation_names : sequence of str, optional
+            The vehicle's formation list (index order); default the local airframe's
+            (:func:`airframe_formations`; X, H, Y, T if it cannot be read).
+        on_progress : callable, optional
+            Called with each progress value (0..100 %, 255 unknown).
+
+        Returns
+        -------
+        CommandAck
+            ACCEPTED once every arm is in the formation and the attitude MPC runs its model;
+            FAILED (the arms did not get there in time), DENIED, TEMPORARILY_REJECTED.
+
+        Raises
+        ------
+        GcsError
+            :data:`EXIT_USAGE` for an unknown name or index or a bad time limit;
+            :data:`EXIT_NO_ANSWER` when the vehicle stops answering.
+        """
+        if formation_names is None:
+            try:
+                formation_names = tuple(airframe_formations())
+            except ConfigError:
+                formation_names = DEFAULT_FORMATION_NAMES   # the vehicle's default list
+        names = tuple(formation_names)
+        try:
+            idx = formation_index(str(formation), names)
+        except ValueError as exc:
+            raise GcsError(str(exc), EXIT_USAGE) from None
+        limit = float(time_limit_s)
+        if not (math.isfinite(limit) and limit >= 0.0):
+            raise GcsError(f"formation time limit {time_limit_s!r} s must be >= 0 (0 = vehicle default)",
+                           EXIT_USAGE)
+        return self.command(MAV_CMD_FORMATION, [idx, limit], final_timeout_s=limit + self.timing.progress_stall_s,
+                            on_progress=on_progress)
+
+    def set_arm_angles(self, angles_deg: Sequence[float | None], *,
+                       on_progress: Callable[[int], None] | None = None) -> CommandAck:
+        """Set the four arm angles: MAV_CMD_DO_SET_ACTUATOR, followed through IN_PROGRESS.
+
+        Angles are in degrees, 0 (arm sideways) … 90 (along the body); None or NaN leaves
+        an arm where it is. This vehicle takes arbitrary arm angles only with the LPV
+        attitude model (``foldquad-fc --mode lpv``) and answers DENIED otherwise.
+
+        Raises
+        ------
+        GcsError
+            :data:`EXIT_USAGE` for an angle outside 0 … 90 deg or not four values;
+            :data:`EXIT_NO_ANSWER` when the vehicle stops answering.
+        """
+        if len(angles_deg) != 4:
+            raise GcsError(f"arm angles: 4 values expected, got {len(angles_deg)}", EXIT_USAGE)
+        norm = []
+        for a in angles_deg:
+            if a is None or (isinstance(a, float) and math.isnan(a)):
+                norm.append(math.nan)
+                continue
+            try:
+                norm.append(arm_angle_to_normalised(a))
+            except ValueError as exc:
+                raise GcsError(str(exc), EXIT_USAGE) from None
+        # param5/6 (actuators 5, 6) NaN = leave them; param7 = actuator set index 0
+        return self.command(mavlink2.MAV_CMD_DO_SET_ACTUATOR, [*norm, math.nan, math.nan, 0.0],
+                            on_progress=on_progress)
+
+    # ------------------------------------------------------------------ waiting on the vehicle
+    def wait_landed(self, timeout_s: float) -> bool:
+        """Wait (wall clock) until EXTENDED_SYS_STATE says ON_GROUND; True if it did.
+
+        The landed state is requested every 0.3 s (its stream is paced on wall time, slow
+        next to a vehicle running faster than real time).
+        """
+        end = time.monotonic() + timeout_s
+        while True:
+            if self.telemetry.landed_state == MAV_LANDED_STATE_ON_GROUND:
+                return True
+            if time.monotonic() >= end:
+                return False
+            self.request_message_nowait(mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
+            self.request_message_nowait(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+            self.wait_for(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
+                          and int(m.landed_state) == MAV_LANDED_STATE_ON_GROUND,
+                          min(0.3, max(0.0, end - time.monotonic())))
+
+    def wait_position(self, north_m: float, east_m: float, down_m: float, *, radius_m: float,
+                      timeout_s: float, speed_below_m_s: float = 0.1) -> bool:
+        """Wait (wall clock) until LOCAL_POSITION_NED is within ``radius_m`` of the point and
+        slower than ``speed_below_m_s``; True if it was.
+
+        Positions are NED about home, m (down = −altitude).
+        """
+        target = (float(north_m), float(east_m), float(down_m))
+
+        def there() -> bool:
+            tel = self.telemetry
+            if tel.position_ned_m is None or tel.velocity_ned_m_s is None:
+                return False
+            return (math.dist(tel.position_ned_m, target) <= radius_m
+                    and math.hypot(*tel.velocity_ned_m_s) < speed_below_m_s)
+
+        end = time.monotonic() + timeout_s
+        while not there():
+            if time.monotonic() >= end:
+                return False
+            self.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED", end - time.monotonic())
+        return True
+
+    def wait_vehicle_time(self, duration_s: float, *, timeout_s: float) -> bool:
+        """Let ``duration_s`` of the vehicle's own time pass (its message time stamps; on
+        this vehicle simulation time, which runs faster than the wall clock at
+        ``--speed max``); gives up after ``timeout_s`` of wall time. True if it passed."""
+        end = time.monotonic() + timeout_s
+        while self.telemetry.vehicle_time_s is None:
+            if time.monotonic() >= end:
+                return False
+            self.recv(end - time.monotonic())
+        until = self.telemetry.vehicle_time_s + float(duration_s)
+        while self.telemetry.vehicle_time_s < until:
+            if time.monotonic() >= end:
+                return False
+            self.recv(end - time.monotonic())
+        return True
+
+    def record_actuators(self, duration_s: float, *, timeout_s: float) -> list[ActuatorSample]:
+        """Every ACTUATOR_OUTPUT_STATUS over the next ``duration_s`` of vehicle time.
+
+        The window starts at the first sample received and is measured on the samples'
+        own ``time_usec``; the stream's rate is the vehicle's (raise it with
+        :meth:`set_message_interval` for more samples). Stops after ``timeout_s`` of wall
+        time with what it has.
+        """
+        samples: list[ActuatorSample] = []
+        end = time.monotonic() + timeout_s
+        while time.monotonic() < end:
+            m = self.wait_for(lambda m: m.get_type() == "ACTUATOR_OUTPUT_STATUS", end - time.monotonic())
+            if m is None:
+                break
+            a = [float(v) for v in m.actuator]
+            s = ActuatorSample(m.time_usec * 1e-6, (a[0], a[1], a[2], a[3]), (a[4], a[5], a[6], a[7]))
+            if samples and s.vehicle_time_s - samples[0].vehicle_time_s > duration_s:
+                break
+            samples.append(s)
+        return samples
 
     # ------------------------------------------------------------------ missions
     def _mission_ack_from_vehicle(self, m: Any, mission_type: int) -> bool:
@@ -739,6 +1065,54 @@ class VehicleLink:
                 self.mav.send(self.mav.param_request_read_encode(self.target_system, self.target_component,
                                                                  b"", i))
         return [got[i] for i in sorted(got)]
+
+
+def connect(url: str = DEFAULT_URL, *, timeout_s: float | None = None, **options: Any) -> VehicleLink:
+    """Open a :class:`VehicleLink` and wait for the vehicle's heartbeat.
+
+    ``with connect("udpin:127.0.0.1:14540") as link: ...`` is how a script starts.
+
+    Parameters
+    ----------
+    url : str
+        pymavlink connection URL (default :data:`DEFAULT_URL`, PX4's ground-station port 14550).
+    timeout_s : float, optional
+        Heartbeat wait, s (default ``LinkTiming.heartbeat_timeout_s``).
+    **options
+        Passed to :class:`VehicleLink` (``target_system``, ``timing``, ``log``, …).
+
+    Raises
+    ------
+    GcsError
+        :data:`EXIT_LINK` / :data:`EXIT_USAGE` if the URL cannot be opened,
+        :data:`EXIT_NO_ANSWER` without a heartbeat (the link is closed again).
+    """
+    link = VehicleLink(url, **options)
+    try:
+        link.wait_heartbeat(timeout_s)
+    except BaseException:
+        link.close()
+        raise
+    return link
+
+
+def airframe_formations(airframe: str | Path = "foldquad") -> dict[str, tuple[float, float, float, float]]:
+    """The formations of a local airframe file: name → arm angles 1..4 in rad, in the order
+    of the vehicle's list (the position of a name is param1 of the formation command).
+
+    Parameters
+    ----------
+    airframe : str or Path
+        ``configs/airframes/<name>.yaml`` or a path (the vehicle's: default ``foldquad``).
+
+    Raises
+    ------
+    foldquad_core.config.ConfigError
+        The file is missing or invalid (the message names the file, key and value).
+    """
+    from foldquad_core.airframe import load_airframe
+    af = load_airframe(airframe)
+    return {n: tuple(float(a) for a in af.formation(n).arm_angles_rad) for n in af.formation_names}
 
 
 def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s: float,
