@@ -129,8 +129,14 @@ def test_slowdown_delays_commands_and_counts_deadline_misses(tmp_path):
     assert ref.ok
     slow_z = read_csv(tmp_path / "slow" / "timeseries.csv")["z_m"]
     fast_z = read_csv(tmp_path / "fast" / "timeseries.csv")["z_m"]
-    # the delayed vehicle lifts off later: after 1 s it is measurably lower (NED z larger)
-    assert slow_z[100] > fast_z[100] + 1e-3
+    # the delayed vehicle lifts off later: 1 s after the lockstep began it is measurably
+    # lower (NED z larger). Each run is compared from its own first answered tick: until
+    # the controller's first reply the SITL freewheels on the ground at real time, and on a
+    # loaded machine that start-up can take a few ticks longer in one run than the other
+    k_slow = s["link"]["lockstep_start_tick"] + 100
+    k_fast = ref.summary["link"]["lockstep_start_tick"] + 100
+    assert max(k_slow, k_fast) < 200, (k_slow, k_fast)   # both started within the first second
+    assert slow_z[k_slow] > fast_z[k_fast] + 1e-3, (slow_z[k_slow], fast_z[k_fast])
 
 
 def test_realtime_short_run_reports_jitter(tmp_path):
@@ -139,10 +145,13 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     assert res.ok, res.message + res.details
     s = res.summary
     assert s["mode"] == "realtime"
-    # every one of the 200 ticks (2 s at 100 Hz) was run by both processes: simulated time and
-    # tick counters are exact, whatever the load on the machine
+    # all 200 ticks (2 s at 100 Hz) were run: simulated time and the tick accounting are
+    # exact whatever the load on the machine. In real time the controller answers only the
+    # newest of the HIL_SENSORs that queued up while it was descheduled, so its ticks plus
+    # the skipped ones make 200; at most 5 % skipped (measured 0 idle, 1 at load 7.5)
     assert s["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
-    assert s["link"]["fc_counters"]["ticks"] == 200
+    f = s["link"]["fc_counters"]
+    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["ticks"] >= 190, f
     c = s["link"]["sitl_counters"]
     # each tick either got its reply or is counted missing (the reply to the last tick
     # arrives after the run ended); nothing is applied out of order
