@@ -27,6 +27,9 @@ from foldquad_core.tunables import read_section, tunable, validate
 from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
+from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE,
+                                                     FailureDetectorConfig, MotorFailure, MotorFailureDetector,
+                                                     arms_off_target, nearest_formation)
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
 from firmware_model.control.reference_smoother import ReferenceSmoother
 from firmware_model.control.reference_generator import (ReferenceGenerator, ReferenceGeneratorTuning,
@@ -134,10 +137,12 @@ class FlightController:
     control_rate_hz : int
         Attitude-MPC tick (must match ``tuning.attitude.sample_time_s``).
     initial_formation : str
+    failure_config : FailureDetectorConfig, optional
+        Motor and servo failure detection (defaults: configs/tuning/failure_detector.yaml's).
     """
 
     def __init__(self, airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int = 100,
-                 initial_formation: str = "X") -> None:
+                 initial_formation: str = "X", failure_config: FailureDetectorConfig | None = None) -> None:
         self.airframe = airframe
         self.tuning = tuning
         ts_att = tuning.attitude.sample_time_s
@@ -174,6 +179,15 @@ class FlightController:
         self._thrust_n = 0.0
         self._window: ReferenceWindow | None = None
         self.last: ControllerTelemetry | None = None
+        # Failure detection on measured actuator states (failure_detector.py).
+        self.failure_config = failure_config or FailureDetectorConfig()
+        self.motor_detector = MotorFailureDetector(airframe, self.failure_config)
+        self.failed_arms: tuple[int, ...] = ()
+        self._arms_off_since_s: float | None = None
+        self._last_wrench: tuple[float, tuple[float, float, float]] | None = None
+        #: (t_s, text) of every failure the controller detected, in order (append only:
+        #: the commander turns them into STATUSTEXTs, the process prints them).
+        self.failure_notices: list[tuple[float, str]] = []
 
     # -- formation manager -------------------------------------------------------
     @property
@@ -222,6 +236,57 @@ class FlightController:
         self.final_servo_targets_rad = a
         self.formation = "custom"
 
+    def _check_arms(self, t_s: float, measured: np.ndarray) -> None:
+        """Servo monitor: after a ramp, an arm still off target for servo_detect_time_s has failed."""
+        if self._ramp is not None or self.failed_arms:
+            self._arms_off_since_s = None
+            return
+        off = arms_off_target(measured, self.final_servo_targets_rad, self.tuning.formation.arrival_tolerance_rad)
+        if not off:
+            self._arms_off_since_s = None
+            return
+        if self._arms_off_since_s is None:
+            self._arms_off_since_s = t_s
+        if t_s - self._arms_off_since_s < self.failure_config.servo_detect_time_s - 1e-9:
+            return
+        self.failed_arms = off
+        what = ", ".join(f"arm {i} at {math.degrees(measured[i - 1]):.1f} deg "
+                         f"(target {math.degrees(self.final_servo_targets_rad[i - 1]):.1f})" for i in off)
+        # Fly on what the arms do: hold every servo where it is measured, and in switching
+        # mode take the model of the nearest formation (the LPV model follows the measured
+        # angles anyway; the SITL mixer always uses them).
+        self._ramp = None
+        self.servo_targets_rad = np.asarray(measured, dtype=float).copy()
+        self.final_servo_targets_rad = self.servo_targets_rad.copy()
+        self.formation = "custom"
+        model = "LPV"
+        if self.model_mode == "switching":
+            model = nearest_formation(measured, {f.name: formation_angles(self.airframe, f.name)
+                                                 for f in self.airframe.formations})
+            self.attitude_mpc.select_formation(model)
+        self.failure_notices.append((t_s, f"servo failure: {what} not following; flying on the measured "
+                                          f"arm angles, model {model}"))
+
+    def _check_motors(self, t_s: float, actuators: ActuatorStatus) -> list[MotorFailure]:
+        last = self._last_wrench
+        if last is None:
+            return []
+        new = self.motor_detector.update(t_s, self.armed, last[0], last[1], actuators.motor_thrust_n,
+                                         actuators.arm_angles_rad)
+        action = self.failure_config.motor_action
+        for f in new:
+            self.failure_notices.append((t_s, f"motor {f.motor} failure detected: {f.measured_n:.2f} N measured, "
+                                              f"{f.expected_n:.2f} N expected; action: "
+                                              f"{MOTOR_ACTION_NAMES[action]}"))
+        if new and action == MOTOR_ACTION_TERMINATE and self.armed:
+            self.armed = False   # flight termination: every motor stops (PX4's failure-detector action)
+        return new
+
+    @property
+    def failed_motors(self) -> tuple[int, ...]:
+        """1-based numbers of the motors detected as failed."""
+        return tuple(sorted(self.motor_detector.failed))
+
     def formation_reached(self, measured_arm_angles_rad: np.ndarray) -> bool:
         """True once the ramp is over and every arm is within the arrival tolerance."""
         tol = self.tuning.formation.arrival_tolerance_rad
@@ -239,7 +304,9 @@ class FlightController:
     def step(self, estimate: StateEstimate, actuators: ActuatorStatus) -> ActuatorCommand:
         """One 100 Hz tick: (every Nth tick) position MPC, then attitude MPC."""
         t_s = estimate.time_us * 1e-6
+        self._check_motors(t_s, actuators)
         self._ramp_targets(t_s)
+        self._check_arms(t_s, np.asarray(actuators.arm_angles_rad, dtype=float))
         q = estimate.quaternion_wxyz
         eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         pos_us = math.nan
@@ -277,6 +344,8 @@ class FlightController:
             newly_reached=newly,
         )
         thrust = self._thrust_n if self.armed else 0.0
+        tq = att.torque_nm
+        self._last_wrench = (thrust, (float(tq[0]), float(tq[1]), float(tq[2])))
         return ActuatorCommand(estimate.time_us, np.asarray(att.torque_nm, dtype=float), thrust,
                                self.servo_targets_rad.copy(), self.armed)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -87,7 +88,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         (:class:`foldquad_sitl.fault_injection.SitlFaults`: motor OFF, servo STUCK / SLOW).
         Sensor faults change only the SITL's HIL_SENSOR stream, which this loop does not
         have (the controller flies on the state estimate), so here they change nothing.
-        Default False: ``foldquad sim`` flies as before (campaigns pass True).
+        Default False (library callers); ``foldquad sim`` and campaigns pass True (a
+        scenario without ``faults:`` flies exactly as before either way).
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -114,10 +116,11 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
         run_seed = scenario.seed if seed is None else seed
         injector = SitlFaults(sim, FaultConfig(), scenario.faults, np.random.default_rng([run_seed, 3]),
-                              log=lambda _line: None)
+                              log=lambda line: print(f"foldquad sim: {line}", file=sys.stderr, flush=True))
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation)
     driver = ScenarioDriver(scenario, ctrl)
+    n_notices = 0
     n_ticks = int(round(scenario.duration_s * control_rate_hz))
     steps = sim.config.steps_per_tick
     cols = {c: np.empty(n_ticks) for c in _NUMERIC}
@@ -150,6 +153,10 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         for c, v in zip(_NUMERIC, row):
             cols[c][k] = v
         formation.append(tel.model)
+        while n_notices < len(ctrl.failure_notices):
+            t_n, text = ctrl.failure_notices[n_notices]
+            print(f"foldquad sim: {text} at t={t_n:.2f} s", file=sys.stderr, flush=True)
+            n_notices += 1
         if not pending:
             sim.advance(steps)
         else:
@@ -288,7 +295,7 @@ def timed_run(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning, 
     """Run and summarise; returns (log, summary)."""
     s = scenario.seed if seed is None else seed
     t0 = time.perf_counter()
-    log = run_closed_loop(scenario, airframe, tuning, seed=s)
+    log = run_closed_loop(scenario, airframe, tuning, seed=s, apply_faults=True)
     wall = time.perf_counter() - t0
     summary = summarize(log, scenario, mode="in-process", model_mode=tuning.attitude.model_mode,
                         wall_time_s=wall, seed=s,

@@ -1,0 +1,16 @@
+# Failure detector of the controller (firmware_model/control/failure_detector.py, docs/failsafes.md).
+# It judges only what the controller measures: ACTUATOR_OUTPUT_STATUS motor thrusts and arm
+# angles against its own commands.
+failure_detector:
+  motor_check_enabled: 1        # FD_ACT_EN: 1 = detect motor failures (as PX4's FD_ACT_EN)
+  motor_action: 2               # FD_MOT_ACT: 0 warning only, 1 land, 2 terminate (disarm: PX4's action)
+  # A motor has failed when its measured thrust stays below motor_thrust_ratio x the thrust the
+  # command asks of it (M(theta)^-1 wrench, clipped, through the 25 ms motor lag) for
+  # motor_detect_time_s, while that expectation is above motor_min_expected_n. A healthy motor
+  # tracks its expectation to a few percent; an OFF one falls below 20 % within 40 ms (ln 5 x 25 ms).
+  motor_thrust_ratio: 0.2
+  motor_min_expected_n: 0.5
+  motor_detect_time_s: 0.1      # FD_MOT_TOUT: detection ~0.14 s after the motor stops (< 0.5 s)
+  # An arm still off its formation target (by more than the arrival tolerance) this long after
+  # the servo ramp ended does not follow its servo: the controller flies on the measured angles.
+  servo_detect_time_s: 1.0      # FD_SRV_TOUT

@@ -1,0 +1,190 @@
+"""Actuator failure detection from what the controller measures (never from an injected flag).
+
+Two monitors, both fed with the controller's own command and ACTUATOR_OUTPUT_STATUS
+(measured motor thrusts and arm angles), as real firmware would be fed by ESC
+telemetry and servo feedback:
+
+* **motors** (:class:`MotorFailureDetector`): the thrust each motor should give is the
+  commanded wrench through M(θ_measured)⁻¹ (the same allocation the mixer inverts),
+  clipped to the motor range and passed through the nominal motor lag. A motor whose
+  measured thrust stays below ``motor_thrust_ratio`` × that expectation, while the
+  expectation is above ``motor_min_expected_n``, for ``motor_detect_time_s`` has failed.
+  PX4's failure detector (``FD_ACT_EN``) compares ESC current with the commanded
+  throttle in the same way.
+* **arm servos** (:func:`arms_off_target`): after a formation ramp has ended, an arm
+  still more than the arrival tolerance from its target after ``servo_detect_time_s``
+  does not follow its servo (stuck or slow).
+
+Pure functions carry the arithmetic; the classes hold the timers.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from foldquad_core.airframe import Airframe
+from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
+from foldquad_core.tunables import read_section, tunable, validate
+
+FAILURE_DETECTOR_FILE = CONFIGS_DIR / "tuning" / "failure_detector.yaml"
+#: FD_MOT_ACT values.
+MOTOR_ACTION_WARN, MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE = 0, 1, 2
+MOTOR_ACTION_NAMES = {MOTOR_ACTION_WARN: "warning only", MOTOR_ACTION_LAND: "land",
+                      MOTOR_ACTION_TERMINATE: "terminate"}
+
+
+@dataclass(frozen=True)
+class FailureDetectorConfig:
+    """Settings of the failure detector (``configs/tuning/failure_detector.yaml``)."""
+
+    motor_check_enabled: int = tunable(1, unit="", min=0, max=1, param="FD_ACT_EN",
+                                       description="motor failure detection (1 on, 0 off), as PX4")
+    motor_action: int = tunable(MOTOR_ACTION_TERMINATE, unit="", min=0, max=2, param="FD_MOT_ACT",
+                                description="on a motor failure: 0 warn, 1 land, 2 terminate (disarm)")
+    motor_thrust_ratio: float = tunable(0.2, unit="", min=0.0, min_exclusive=True, max=0.9,
+                                        description="failed: measured below this x expected thrust")
+    motor_min_expected_n: float = tunable(0.5, unit="N", min=0.0, min_exclusive=True, max=10.0,
+                                          description="expected thrust below this is not judged")
+    motor_detect_time_s: float = tunable(0.1, unit="s", min=0.01, max=5.0, param="FD_MOT_TOUT",
+                                         description="motor failure: residual persistence before detection")
+    servo_detect_time_s: float = tunable(1.0, unit="s", min=0.05, max=30.0, param="FD_SRV_TOUT",
+                                         description="arm off its target this long after a ramp = failed")
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def load_failure_detector_config(path: str | Path = FAILURE_DETECTOR_FILE) -> FailureDetectorConfig:
+    """Read the ``failure_detector`` section (ConfigError names file, key and value)."""
+    return FailureDetectorConfig(**read_section(FailureDetectorConfig, load_yaml(path).section("failure_detector")))
+
+
+def allocation_inverse(arm_angles_rad: Sequence[float], geometry: GeometryConstants) -> np.ndarray:
+    """M(θ)⁻¹, shape (4, 4): wrench [T, τx, τy, τz] → motor thrusts (pure)."""
+    alloc = np.array(geometry_snapshot_scalar([float(a) for a in arm_angles_rad], geometry)[1]).reshape(4, 4)
+    return np.linalg.inv(alloc)
+
+
+def expected_motor_thrusts_n(thrust_n: float, torque_nm: Sequence[float], allocation_inv: np.ndarray,
+                             thrust_min_n: float, thrust_max_n: float) -> np.ndarray:
+    """Per-motor thrust the commanded wrench asks for, N, shape (4,) (pure).
+
+    f = M(θ)⁻¹ [T, τx, τy, τz], clipped to [thrust_min_n, thrust_max_n]: the unsaturated
+    mixer on the measured arm angles (under saturation the SITL mixer redistributes, which
+    only lowers motors that the clip already put at a bound).
+    """
+    wrench = np.array([thrust_n, float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])])
+    return np.clip(allocation_inv @ wrench, thrust_min_n, thrust_max_n)
+
+
+def arms_off_target(measured_rad: Sequence[float], target_rad: Sequence[float], tolerance_rad: float
+                    ) -> tuple[int, ...]:
+    """1-based numbers of the arms further than ``tolerance_rad`` from their targets (pure)."""
+    return tuple(i + 1 for i, (m, t) in enumerate(zip(measured_rad, target_rad))
+                 if not (math.isfinite(m) and abs(m - t) <= tolerance_rad))
+
+
+def nearest_formation(measured_rad: Sequence[float], formations: dict[str, np.ndarray]) -> str:
+    """The formation whose arm angles are closest to ``measured_rad`` (Euclidean distance of
+    the four angles; ties go to the first listed)."""
+    m = np.asarray(measured_rad, dtype=float)
+    return min(formations, key=lambda name: float(np.sum((formations[name] - m) ** 2)))
+
+
+@dataclass(frozen=True)
+class MotorFailure:
+    """A detected motor failure.
+
+    Attributes
+    ----------
+    motor : int
+        1-based, the paper's numbering.
+    t_s : float
+        Simulation time of the detection, s.
+    measured_n, expected_n : float
+        Thrusts at detection, N.
+    """
+
+    motor: int
+    t_s: float
+    measured_n: float
+    expected_n: float
+
+
+class MotorFailureDetector:
+    """Residual between expected and measured motor thrusts, with a persistence timer.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The nominal airframe (allocation, motor lag and range).
+    config : FailureDetectorConfig
+    """
+
+    def __init__(self, airframe: Airframe, config: FailureDetectorConfig) -> None:
+        self.config = config
+        self._geometry = GeometryConstants.from_airframe(airframe)
+        self._tau_s = airframe.motor_time_constant_s
+        self._range = (airframe.motor_thrust_min_n, airframe.motor_thrust_max_n)
+        self._expected = np.zeros(4)
+        self._since: list[float | None] = [None] * 4
+        self._t_prev: float | None = None
+        self._inv_key: tuple | None = None
+        self._inv = np.eye(4)
+        self.failed: dict[int, MotorFailure] = {}
+
+    def reset(self) -> None:
+        """Forget timers and expectations (on disarm: the motors are stopped on purpose)."""
+        self._expected = np.zeros(4)
+        self._since = [None] * 4
+        self._t_prev = None
+
+    def update(self, t_s: float, armed: bool, thrust_cmd_n: float, torque_cmd_nm: Sequence[float],
+               measured_thrust_n: Sequence[float], arm_angles_rad: Sequence[float]) -> list[MotorFailure]:
+        """One tick: the command just sent, the thrusts and arm angles just measured.
+
+        Returns the motors newly detected as failed (each is reported once).
+        """
+        if not self.config.motor_check_enabled or not armed:
+            self.reset()
+            return []
+        meas = np.asarray(measured_thrust_n, dtype=float)
+        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(arm_angles_rad))
+                and math.isfinite(thrust_cmd_n) and np.all(np.isfinite(torque_cmd_nm))):
+            return []
+        key = tuple(float(a) for a in arm_angles_rad)
+        if key != self._inv_key:   # the arms rarely move: one inverse per geometry
+            self._inv = allocation_inverse(key, self._geometry)
+            self._inv_key = key
+        target = expected_motor_thrusts_n(thrust_cmd_n, torque_cmd_nm, self._inv, *self._range)
+        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
+        self._t_prev = t_s
+        # the motors follow their command through the lag: so must the expectation
+        a = 1.0 if self._tau_s <= 0.0 else 1.0 - math.exp(-dt / self._tau_s)
+        self._expected = self._expected + a * (target - self._expected)
+        c = self.config
+        new = []
+        for i in range(4):
+            e = float(self._expected[i])
+            if i + 1 in self.failed or e < c.motor_min_expected_n or meas[i] >= c.motor_thrust_ratio * e:
+                if i + 1 not in self.failed:
+                    self._since[i] = None
+                continue
+            if self._since[i] is None:
+                self._since[i] = t_s
+            if t_s - self._since[i] >= c.motor_detect_time_s - 1e-9:
+                f = MotorFailure(i + 1, t_s, float(meas[i]), e)
+                self.failed[i + 1] = f
+                new.append(f)
+        return new
+
+
+__all__ = ["FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
+           "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
+           "allocation_inverse", "arms_off_target", "expected_motor_thrusts_n", "load_failure_detector_config", "nearest_formation"]
