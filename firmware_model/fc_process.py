@@ -49,6 +49,7 @@ from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
+from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
@@ -109,6 +110,19 @@ class FcProcess:
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
+        #: MAV_CMD_INJECT_FAILURE handler of the ground-station link (None with --scenario).
+        self.failure_injector = None
+        self._notices_printed = 0
+
+    def _print_failure_notices(self) -> None:
+        # With a ground station the commander logs them (and sends STATUSTEXTs); a scripted
+        # scenario has no commander, so the process prints them itself.
+        notices = self.ctrl.failure_notices
+        while self._notices_printed < len(notices):
+            t_n, text = notices[self._notices_printed]
+            if self.gcs is None:
+                print(f"foldquad-fc: {text} at t={t_n:.2f} s", file=sys.stderr, flush=True)
+            self._notices_printed += 1
 
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
         """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
@@ -201,6 +215,12 @@ class FcProcess:
         if self.sim_clock is not None:
             self.sim_clock.t_us = t_us
         out = []
+        self._print_failure_notices()
+        if self.failure_injector is not None:
+            # accepted MAV_CMD_INJECT_FAILUREs go to the SITL before this tick's reply, so
+            # they apply from the next physics step (docs/mavlink.md, "Failure injection")
+            for f in self.failure_injector.drain():
+                out.append(hc.encode_inject_failure(int(f.unit), int(f.type), f.instance))
         if self.report_compute:
             out.append(mav.MAVLink_named_value_float_message(
                 (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (t1 - t_batch) * 1e6))
@@ -310,6 +330,9 @@ class FcProcess:
             "battery": None if self.battery is None else {
                 "voltage_v": round(self.battery.voltage_v, 3), "current_a": round(self.battery.current_a, 3),
                 "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
+            "failures_detected": [{"t_s": round(t, 6), "text": x} for t, x in ctrl.failure_notices],
+            "faults_injected": ([] if self.failure_injector is None else
+                                [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,
             "model_mode": ctrl.model_mode,
             "compute_p50_us": round(float(np.percentile(cu, 50)), 2) if cu.size else None,
@@ -378,12 +401,17 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
     from firmware_model.parameters import build_registry
 
+    from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
     from firmware_model.mavlink.impaired_link import load_gcs_impairment, with_cli_spec
     from firmware_model.mavlink.impairment import parse_impairment_spec
+    from firmware_model.mission.executor import Severity
+
+    def log(text: str) -> None:
+        print(f"foldquad-fc: {text}", file=sys.stderr, flush=True)
 
     path = args.gcs_config or GCS_CONFIG_FILE
     settings = load_mission_settings()
-    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names)
+    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names, log=log)
     link_config = load_gcs_link_config(path)
     impairment = load_gcs_impairment(path, tuple(lc.name for lc in link_config.links))
     if args.gcs_impairment is not None:
@@ -395,7 +423,10 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
                   impairment=impairment if impairment.active else None,
                   impairment_clock=None if args.realtime else sim_clock, seed=args.seed)
     gcs.sim_clock = sim_clock
-    gcs.registry = build_registry(ctrl, commander, gcs)
+    injector = FailureInjector(FailureInjectionConfig(), lambda text: commander.report(text, Severity.WARNING),
+                               lambda: commander.t_s)
+    gcs.failure_injector = injector
+    gcs.registry = build_registry(ctrl, commander, gcs, injector)
     return commander, gcs
 
 
@@ -424,12 +455,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.duration_s is not None:
                 scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation)
+            ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation,
+                                    failure_config=load_failure_detector_config())
             driver = ScenarioDriver(scenario, ctrl)
             expected_ticks = int(scenario.duration_s * link.hil_rate_hz)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0])
+            ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],
+                                    failure_config=load_failure_detector_config())
             driver, gcs = _ground_station(ctrl, airframe, args)
             expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
     except (ConfigError, UnknownFormationError, ValueError) as exc:
@@ -442,6 +475,7 @@ def main(argv: list[str] | None = None) -> int:
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
     if gcs is not None:
         fc.sim_clock = getattr(gcs, "sim_clock", None)
+        fc.failure_injector = gcs.failure_injector
         ports = gcs.local_ports
         print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1)", file=sys.stderr,
               flush=True)

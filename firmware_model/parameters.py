@@ -38,7 +38,9 @@ from foldquad_core.geometry import inertia_blended_kgm2
 from foldquad_core.tunables import Tunable, param_bindings
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning
+from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
+from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning
 from firmware_model.control.reference_generator import ReferenceGeneratorTuning
 from firmware_model.mission.commander import Commander, CommanderConfig
@@ -290,7 +292,8 @@ def _specs_of(settings_cls: type, group: str, get: Callable[[], object],
 
 
 def build_registry(ctrl: FlightController, commander: Commander | None = None,
-                   link: LinkParameters | None = None) -> ParameterRegistry:
+                   link: LinkParameters | None = None,
+                   failure_injector: FailureInjector | None = None) -> ParameterRegistry:
     """All parameters of the controller process, with their live getters and appliers.
 
     The parameters are those declared on the fields of the settings dataclasses below
@@ -303,6 +306,8 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         Adds the take-off/landing/failsafe parameters.
     link : LinkParameters, optional
         Adds the stream rates and the data-link loss timeout.
+    failure_injector : FailureInjector, optional
+        Adds SYS_FAILURE_EN (the failure detector's FD_* parameters come with the commander).
     """
     specs: list[ParamSpec] = []
     specs += _specs_of(AttitudeMpcTuning, "attitude_mpc", lambda: ctrl.tuning.attitude,
@@ -328,6 +333,12 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
 
     if commander is not None:
         specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)
+
+        def set_detector(t: FailureDetectorConfig) -> None:
+            ctrl.failure_config = t
+            ctrl.motor_detector.config = t
+
+        specs += _specs_of(FailureDetectorConfig, "commander", lambda: ctrl.failure_config, set_detector)
         specs += _specs_of(FlightTaskConfig, "commander", lambda: commander.config.tasks,
                            lambda t: commander.update_config(dataclasses.replace(commander.config, tasks=t)))
         specs += _specs_of(FailsafeConfig, "failsafe", lambda: commander.config.failsafe,
@@ -350,6 +361,11 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
                 pname, "REAL32", float(link.get_stream_rate_hz(key)), float(STREAM_RATE.min),
                 float(STREAM_RATE.max), STREAM_RATE.unit, STREAM_RATE.description.format(stream=key.upper()),
                 "link", lambda k=key: link.get_stream_rate_hz(k), lambda v, k=key: link.set_stream_rate_hz(k, v)))
+    if failure_injector is not None:
+        def set_injection(t: FailureInjectionConfig) -> None:
+            failure_injector.config = t
+
+        specs += _specs_of(FailureInjectionConfig, "commander", lambda: failure_injector.config, set_injection)
     return ParameterRegistry(specs)
 
 
@@ -378,9 +394,12 @@ def default_parameter_table() -> str:
     from firmware_model.mavlink.gcs_link_config import load_gcs_link_config
     from firmware_model.mission.commander import load_commander_config
 
-    ctrl = FlightController(load_airframe(), ControllerTuning.load())
+    from firmware_model.control.failure_detector import load_failure_detector_config
+
+    ctrl = FlightController(load_airframe(), ControllerTuning.load(), failure_config=load_failure_detector_config())
     commander = Commander(ctrl, HomePosition(0.0, 0.0, 0.0), config=load_commander_config())
-    return build_registry(ctrl, commander, _ConfigLink(load_gcs_link_config())).markdown_table()
+    injector = FailureInjector(FailureInjectionConfig(), lambda text: None, lambda: 0.0)
+    return build_registry(ctrl, commander, _ConfigLink(load_gcs_link_config()), injector).markdown_table()
 
 
 if __name__ == "__main__":

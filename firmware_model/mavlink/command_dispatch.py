@@ -5,7 +5,7 @@
 with the earlier result instead of executing again, runs the command (arm/disarm,
 takeoff, land, RTL, set mode, mission start / set current, reposition, change speed,
 set message interval, request message, autopilot capabilities, formation change 31010,
-set actuator), and acks it: IN_PROGRESS acks of a long command at most every
+set actuator, inject failure 420 when a failure injector is attached), and acks it: IN_PROGRESS acks of a long command at most every
 ``progress_interval_s`` and its final ack come from the commander's events
 (:meth:`on_progress`, :meth:`on_done`). It owns no socket: replies go to the ``send``
 callback with the endpoint that asked.
@@ -80,6 +80,9 @@ class CommandDispatcher:
         self._clock = clock
         self._executed: dict[tuple[int, int, int], _Executed] = {}
         self._long_ops: dict[int, tuple[Any, int, int, float]] = {}   # cmd -> (ep, sys, comp, last wall)
+        #: MAV_CMD_INJECT_FAILURE handler (firmware_model.failure_injection.FailureInjector);
+        #: None: the command is UNSUPPORTED.
+        self.failure_injector: Any = None
 
     # -- a received command -------------------------------------------------------------
     def on_command(self, ep: Any, msg: Any, now: float) -> None:
@@ -221,6 +224,10 @@ class CommandDispatcher:
         if cmd == mav_.MAV_CMD_DO_SET_ACTUATOR:
             vals = list(p[:7]) if not is_int else list(p[:4]) + [float(p[4]), float(p[5]), p[6]]
             return com.set_actuators(vals)
+        if cmd == mav_.MAV_CMD_INJECT_FAILURE:
+            if self.failure_injector is None:
+                return CommandResult(MavResult.UNSUPPORTED, "failure injection is not available on this link")
+            return self.failure_injector.inject(p[0], p[1], p[2])
         return CommandResult(MavResult.UNSUPPORTED, f"command {cmd} is not supported")
 
     def _set_interval(self, msg_id: float, interval_us: float) -> CommandResult:

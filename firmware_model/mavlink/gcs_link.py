@@ -167,7 +167,7 @@ class GcsLink:
         self._clock_ratio = ClockRatio()
         self.counters = {"received": 0, "sent": 0, "bad_data": 0, "commands": 0, "commands_deduplicated": 0,
                          "unsupported_commands": 0, "send_errors": 0, "queue_peak": 0, "polls": 0,
-                         "ignored_not_for_us": 0, "param_sets": 0}
+                         "ignored_not_for_us": 0, "param_sets": 0, "dropped_signal_lost": 0}
         self.telemetry = TelemetryStreams(self.mav, commander, self.protocol, instance=instance,
                                           rates_hz=config.stream_rates_hz, max_rate_hz=config.max_stream_rate_hz,
                                           now_s=clock())
@@ -180,6 +180,20 @@ class GcsLink:
         self._mission_ep: _Endpoint | None = None
         self._last_gcs_heartbeat_s: float | None = None
         self._statustext_id = 0
+
+    # -- failure injection ---------------------------------------------------------------
+    @property
+    def failure_injector(self) -> Any:
+        """The MAV_CMD_INJECT_FAILURE handler (firmware_model.failure_injection), or None."""
+        return self.commands.failure_injector
+
+    @failure_injector.setter
+    def failure_injector(self, injector: Any) -> None:
+        self.commands.failure_injector = injector
+
+    def _signal_lost(self) -> bool:
+        fi = self.commands.failure_injector
+        return fi is not None and fi.gcs_signal_lost
 
     # -- lifecycle ---------------------------------------------------------------------
     @property
@@ -259,6 +273,11 @@ class GcsLink:
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
                 self.counters["bad_data"] += 1
+                continue
+            if self._signal_lost() and not _is_inject_failure(msg):
+                # injected SYSTEM_MAVLINK_SIGNAL OFF: the radio hears nothing
+                # (except the failure injector's own command, so OK can end it)
+                self.counters["dropped_signal_lost"] += 1
                 continue
             ep.received += 1
             self.counters["received"] += 1
@@ -454,3 +473,7 @@ def _param_id(raw: Any) -> str:
 #: Re-exported (their homes: gcs_link_config, telemetry_streams) so ``from ...gcs_link import`` keeps working.
 __all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "GcsLink", "GcsLinkConfig", "STREAM_MESSAGE_IDS", "UdpLinkConfig",
            "load_gcs_link_config", "statustext_chunks"]
+
+
+def _is_inject_failure(msg: Any) -> bool:
+    return msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and int(msg.command) == mav_.MAV_CMD_INJECT_FAILURE

@@ -55,6 +55,7 @@ from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
+from firmware_model.control.failure_detector import MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE
 from firmware_model.control.flight_controller import FlightController
 from foldquad_core.geo import HomePosition
 from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
@@ -267,7 +268,7 @@ class Commander:
     wall_clock : callable
         Wall-clock seconds for the offboard stream timeout (default ``time.monotonic``).
     log : callable
-        Where the one-line failsafe records go (default: stderr, ``foldquad-fc: failsafe: …``).
+        Where the one-line failsafe and failure records go (default: stderr, ``foldquad-fc: failsafe: …``).
     """
 
     def __init__(self, controller: FlightController, home: HomePosition,
@@ -276,6 +277,7 @@ class Commander:
                  wall_clock: Callable[[], float] = time.monotonic,
                  log: Callable[[str], None] | None = None) -> None:
         self.ctrl = controller
+        self._notices_seen = len(controller.failure_notices)
         self.home = home
         self.config = config
         self.formation_names = tuple(formation_names)
@@ -391,6 +393,28 @@ class Commander:
             self.executor.pause()
         if self._formation is not None:
             self._update_formation(t_s, est, act)
+        if len(self.ctrl.failure_notices) > self._notices_seen:
+            self._on_failures()
+
+    def _on_failures(self) -> None:
+        """What the controller's failure detector found: report it, and take the motor action."""
+        new = self.ctrl.failure_notices[self._notices_seen:]
+        self._notices_seen = len(self.ctrl.failure_notices)
+        for t_n, text in new:
+            self.counters["failsafes"] += 1
+            self.report(f"{text} at t={t_n:.2f} s", Severity.CRITICAL)
+        if any(text.startswith("motor ") for _, text in new):
+            action = self.ctrl.failure_config.motor_action
+            if action == MOTOR_ACTION_TERMINATE:
+                # the controller already stopped the motors; end the flight's tasks too
+                self._disarm("flight terminated (motor failure)")
+            elif action == MOTOR_ACTION_LAND and self.armed and not self.detector.landed:
+                self.land()
+
+    def report(self, text: str, severity: Severity = Severity.INFO) -> None:
+        """A STATUSTEXT for ground stations and a line for the process log."""
+        self._emit(statustext(text, severity))
+        self._log(text)
 
     def finish(self, t_s: float) -> list[dict]:
         """Close the formation segments (same contract as ``ScenarioDriver.finish``)."""
@@ -766,6 +790,9 @@ class Commander:
         if limit is not None and (not math.isfinite(limit) or not 0 < limit <= self.config.max_transition_time_s):
             return self._reject(_denied(f"transition time limit {time_limit_s!r} s must be in (0, "
                                         f"{self.config.max_transition_time_s}] s (0 = servo default)"))
+        failed = self._arms_failed_reason()
+        if failed:
+            return self._reject(_denied(failed))
         busy = self._formation_busy_reason()
         if busy:
             return self._reject(_busy(busy))
@@ -807,6 +834,9 @@ class Commander:
         if self.ctrl.model_mode == "switching":
             return self._reject(_denied("arbitrary arm angles need the LPV attitude model "
                                         "(start foldquad-fc with --mode lpv)"))
+        failed = self._arms_failed_reason()
+        if failed:
+            return self._reject(_denied(failed))
         busy = self._formation_busy_reason()
         if busy:
             return self._reject(_busy(busy))
@@ -821,6 +851,12 @@ class Commander:
         self._emit(statustext(f"set actuators: {self._formation.label} deg"))
         self.counters["commands_accepted"] += 1
         return CommandResult(MavResult.IN_PROGRESS)
+
+    def _arms_failed_reason(self) -> str:
+        if not self.ctrl.failed_arms:
+            return ""
+        arms = ", ".join(str(i) for i in self.ctrl.failed_arms)
+        return f"arm {arms} failed (servo not following): formation changes are refused"
 
     def _formation_busy_reason(self) -> str:
         if self._formation is not None:

@@ -406,13 +406,18 @@ class FormationTask:
         self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
         model_ok = (self.name is None or self.ctrl.model_mode != "switching"
                     or self.ctrl.attitude_mpc.formation == self.name)
-        if self.ctrl.formation_reached(measured) and model_ok:
+        failed_arms = self.ctrl.failed_arms
+        if not failed_arms and self.ctrl.formation_reached(measured) and model_ok:
             self.progress = 100
             return TaskStatus.DONE
-        if t_s > self.deadline_s + _EPS_TIME_S:
-            self.reason = (f"formation {self.label}: arms not within tolerance "
-                           f"{self.duration_s + self.margin_s:.1f} s after the command "
-                           f"(worst arm {math.degrees(err):.1f} deg off)")
+        if failed_arms or t_s > self.deadline_s + _EPS_TIME_S:
+            tol = self.ctrl.tuning.formation.arrival_tolerance_rad
+            off = failed_arms or tuple(i + 1 for i in range(4) if not abs(measured[i] - self.target_rad[i]) <= tol)
+            arms = ", ".join(f"arm {i} at {math.degrees(measured[i - 1]):.1f} deg (target "
+                             f"{math.degrees(self.target_rad[i - 1]):.1f})" for i in off)
+            why = "not following its servo" if failed_arms else "not within tolerance"
+            self.reason = (f"formation {self.label} failed: {arms or 'arms'} {why} "
+                           f"{t_s - (self.deadline_s - self.duration_s - self.margin_s):.1f} s after the command")
             return TaskStatus.FAILED
         return TaskStatus.RUNNING
 

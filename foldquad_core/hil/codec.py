@@ -748,6 +748,24 @@ def encode_actuator_controls(cmd: ActuatorCommand, scaling: HilLinkScaling, *, l
         int(cmd.time_us), normalise_actuator_command(cmd, scaling), mode, flags)
 
 
+#: Component id of the SITL on the HIL link (MAV_COMP_ID_USER1; docs/mavlink.md section 1).
+SITL_COMPONENT_ID = 25
+
+
+def encode_inject_failure(unit: int, failure_type: int, instance: int) -> mavlink2.MAVLink_command_long_message:
+    """A fault for the SITL: COMMAND_LONG MAV_CMD_INJECT_FAILURE (420) on the HIL link.
+
+    The controller forwards a ground station's accepted MAV_CMD_INJECT_FAILURE this way
+    (docs/mavlink.md, "Failure injection"): target system 1, component
+    :data:`SITL_COMPONENT_ID`; ``param1`` FAILURE_UNIT, ``param2`` FAILURE_TYPE,
+    ``param3`` instance (0 = all), ``param4..7`` 0; ``confirmation`` 0. The SITL applies it
+    before its next physics step and sends no acknowledgement (TCP delivers it, in order).
+    """
+    return mavlink2.MAVLink_command_long_message(1, SITL_COMPONENT_ID, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
+                                                 float(unit), float(failure_type), float(instance),
+                                                 0.0, 0.0, 0.0, 0.0)
+
+
 def initial_command(arm_angle_targets_rad: Sequence[float], time_us: int = 0) -> ActuatorCommand:
     """The safe command the SITL holds before the first reply: zero wrench, disarmed.
 

@@ -1,0 +1,120 @@
+"""MAV_CMD_INJECT_FAILURE on the running vehicle (foldquad-sitl + foldquad-fc), over pymavlink.
+
+The ground station talks to the controller; the controller forwards the fault to the SITL
+on the HIL link; the controller's logic sees only what it measures. Each test flies the
+real vehicle in lockstep at ``--speed max``.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+import time
+
+import pytest
+
+from foldquad_core.mavlink2 import mavlink2 as mav
+
+from test_clients import vehicle  # noqa: F401  (fixture: real vehicle + observer on a free port)
+
+pytestmark = pytest.mark.mavlink
+
+INJECT = mav.MAV_CMD_INJECT_FAILURE
+MOTOR, SERVO, GYRO, LINK = (mav.FAILURE_UNIT_SYSTEM_MOTOR, mav.FAILURE_UNIT_SYSTEM_SERVO,
+                            mav.FAILURE_UNIT_SENSOR_GYRO, mav.FAILURE_UNIT_SYSTEM_MAVLINK_SIGNAL)
+OK, OFF, STUCK = mav.FAILURE_TYPE_OK, mav.FAILURE_TYPE_OFF, mav.FAILURE_TYPE_STUCK
+
+
+def texts(v) -> list[str]:
+    return [t for _, t in v.observer.telemetry.statustexts]
+
+
+def wait_text(v, pattern: str, timeout_s: float = 20.0) -> re.Match:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        for t in texts(v):
+            m = re.search(pattern, t)
+            if m:
+                return m
+        v.observer.recv(0.1)
+    pytest.fail(f"no STATUSTEXT matching {pattern!r}; got {texts(v)[-15:]}")
+
+
+def take_off(v, alt_m: float = 2.0) -> None:
+    obs = v.observer
+    # the pre-arm check passes once the land detector agreed (1 s of simulated time)
+    end = time.monotonic() + 20.0
+    while not obs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1]).accepted:
+        assert time.monotonic() < end, texts(v)[-5:]
+        v.pump(0.2)
+    assert obs.command(mav.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan,
+                                                  obs.home_amsl_m() + alt_m]).accepted
+    wait_text(v, "take-off complete", 60.0)
+
+
+def test_gate_and_refusals(vehicle):
+    v = vehicle
+    obs = v.observer
+    # GIVEN SYS_FAILURE_EN = 0 (PX4's default) THEN the command is DENIED with the reason
+    r = obs.command(INJECT, [MOTOR, OFF, 1])
+    assert r.result == mav.MAV_RESULT_DENIED
+    wait_text(v, "SYS_FAILURE_EN")
+    _, now = obs.param_set("SYS_FAILURE_EN", 1)
+    assert now.value == 1.0
+    # a unit the SITL cannot fail: UNSUPPORTED; a bad instance or value: DENIED
+    assert obs.command(INJECT, [mav.FAILURE_UNIT_SENSOR_GPS, OFF, 0]).result == mav.MAV_RESULT_UNSUPPORTED
+    assert obs.command(INJECT, [MOTOR, STUCK, 1]).result == mav.MAV_RESULT_UNSUPPORTED
+    assert obs.command(INJECT, [MOTOR, OFF, 5]).result == mav.MAV_RESULT_DENIED
+    assert obs.command(INJECT, [MOTOR, OFF, math.nan]).result == mav.MAV_RESULT_DENIED
+    # SYSTEM_MAVLINK_SIGNAL OFF: the vehicle stops hearing the ground station ...
+    assert obs.command(INJECT, [LINK, OFF, 0]).accepted
+    wait_text(v, r"fault: mavlink_signal off at t=")
+    obs.request_message_nowait(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert obs.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION", 1.5) is None
+    # ... except the failure injector itself: OK restores the link
+    assert obs.command(INJECT, [LINK, OK, 0]).accepted
+    obs.request_message_nowait(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert obs.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION", 3.0) is not None
+
+
+def test_stuck_servo_fails_the_formation_change_and_the_vehicle_flies_on(vehicle):
+    v = vehicle
+    obs = v.observer
+    obs.param_set("SYS_FAILURE_EN", 1)
+    take_off(v)
+    # GIVEN arm 2 stuck at the X formation's 45 deg
+    assert obs.command(INJECT, [SERVO, STUCK, 2]).accepted
+    wait_text(v, r"fault: servo 2 stuck at t=")
+    # WHEN the ground station asks for T (0/90/90/0)
+    r = obs.command(31010, [3], final_timeout_s=20.0)
+    # THEN the change ends FAILED, and the STATUSTEXT names arm 2 and its angle
+    assert r.result == mav.MAV_RESULT_FAILED, r
+    wait_text(v, r"formation T failed: arm 2 at 45\.0 deg \(target 90\.0\)")
+    wait_text(v, r"servo failure: arm 2 at 45\.0 deg .* model T")
+    # and the vehicle holds its hover on the measured arms: (0, 45, 90, 0) deg
+    v.pump(3.0)
+    tel = obs.telemetry
+    assert [round(math.degrees(a), 1) for a in tel.arm_angles_rad] == [0.0, 45.0, 90.0, 0.0]
+    n, e, d = tel.position_ned_m
+    # 5 cm: the nominal hover holds a few mm; the formation's thrust split changes smoothly
+    assert math.hypot(n, e) < 0.05 and d == pytest.approx(-2.0, abs=0.05)
+    assert tel.armed
+    # further formation changes are refused with the reason
+    assert obs.command(31010, [1]).result == mav.MAV_RESULT_DENIED
+    wait_text(v, "arm 2 failed")
+
+
+def test_motor_off_is_detected_within_half_a_second_and_terminates(vehicle):
+    v = vehicle
+    obs = v.observer
+    obs.param_set("SYS_FAILURE_EN", 1)
+    take_off(v)
+    assert obs.command(INJECT, [MOTOR, OFF, 3]).accepted
+    inj = wait_text(v, r"fault: motor 3 off at t=([0-9.]+) s")
+    det = wait_text(v, r"motor 3 failure detected: .* action: terminate at t=([0-9.]+) s")
+    dt = float(det.group(1)) - float(inj.group(1))
+    # the issue's bound: detected within 0.5 s of simulated time from what the controller measures
+    assert 0.0 < dt <= 0.5, dt
+    assert obs.wait_armed(False, 5.0)
+    wait_text(v, "flight terminated")
+    print(f"motor 3 off -> detected after {dt * 1000:.0f} ms of simulated time")
