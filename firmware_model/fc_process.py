@@ -56,6 +56,8 @@ from firmware_model.control.flight_controller import ControllerTuning, FlightCon
 GCS_POLL_WAIT_S = 0.02
 
 mav = hc.mavlink2
+#: HIL_SENSOR groups the blind descent reads (gyro, accel, baro).
+_IMU_BARO_FIELDS = hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
 
 #: Columns of ``fc_log.npz["data"]`` (one row per answered tick).
 FC_COLUMNS = (
@@ -274,7 +276,11 @@ class FcProcess:
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
                     decode_s += time.perf_counter() - t0
-                    replies.extend(self._tick(imu.time_us, t_batch, imu))
+                    # a sample with a sensor off (injected fault: its fields NaN) still drives
+                    # the clock, but the blind descent flies only on complete IMU/baro samples
+                    complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
+                                == _IMU_BARO_FIELDS)
+                    replies.extend(self._tick(imu.time_us, t_batch, imu if complete else None))
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
