@@ -98,3 +98,20 @@ commander:
   landed_speed_m_s: 0.15          # ... and slower than this ...
   landed_time_s: 1.0              # ... for this long = landed
   formation_margin_s: 1.0         # a formation change fails this long after its time limit
+
+# Emulated radios on the links (firmware_model/mavlink/impaired_link.py, impairment.py); off
+# by default. Per link: one spec for both directions ({loss: 0.1, latency_ms: 50}) or the two
+# apart ({to_gcs: {...}, from_gcs: {...}}); keys loss, latency_ms, jitter_ms (uniform ±,
+# <= latency_ms), dup, reorder (skips the latency), baud (cap, 10 bits/byte), queue_bytes.
+# foldquad-fc --gcs-impairment SPEC replaces every link's spec; --seed seeds the radios. The
+# radios count simulation time in lockstep (so a run repeats for a seed), wall time in real time.
+impairment:
+  # On a capped link the streams are scaled (PX4's rate multiplier) to this share of its data
+  # rate (PX4's MAV_x_RATE default is half the serial rate); HEARTBEAT is never scaled.
+  telemetry_share: 0.5
+  # Telemetry enters a capped radio only while less than this much air time is queued in it:
+  # mission, command and parameter replies never wait behind more.
+  telemetry_backlog_ms: 50.0
+  min_rate_mult: 0.02             # streams slow down on a capped link, never stop
+  gcs: {}                         # e.g. {to_gcs: {baud: 57600, loss: 0.05}, from_gcs: {baud: 57600}}
+  api: {}

@@ -123,6 +123,10 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.hotpaths import run_bench
         # a guard: exit 1 when a hand-written path is no longer cheaper than its library version
         return EXIT_OK if run_bench(json_output=args.json)["all_faster"] else 1
+    elif args.what == "gcs-link":
+        from foldquad.bench.gcs_link import run_bench as run_gcs_link
+        run_gcs_link(json_output=args.json)
+        return EXIT_OK
     elif args.what == "latency":
         from foldquad.bench.latency import run_bench as run_latency
         try:
@@ -239,7 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_endurance)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "campaign", "hotpaths"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
