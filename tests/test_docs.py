@@ -100,3 +100,119 @@ def test_mission_scenarios_and_client_tests_are_documented():
     for pin in ("mavsdk==", "MAVProxy=="):        # the versions the doc names are the pinned ones
         version = pyproject.split(pin, 1)[1].split('"', 1)[0]
         assert version in tests, (pin, version)
+
+
+# -- README's Layout table and docs/architecture.md match the tree ------------------------
+REPO = DOC.parents[1]
+PACKAGES = ("foldquad_core", "foldquad_sitl", "firmware_model", "foldquad")
+TOP_LEVEL_DIRS = ("tools/", "configs/", "docs/", "tests/")
+
+
+def _layout_rows() -> dict[str, str]:
+    """``{"foldquad_core/": "what ...", ...}`` from the table of README's ``## Layout``."""
+    import re
+    sec = _section((REPO / "README.md").read_text(), "## Layout")
+    rows = {}
+    for line in sec.splitlines():
+        m = re.match(r"^\|\s*`([^`]+)`\s*\|(.*)\|\s*$", line)
+        if m:
+            rows[m.group(1)] = m.group(2)
+    return rows
+
+
+def _package_dirs() -> set[str]:
+    """Every package and subpackage directory of the four packages, as ``a/b/``."""
+    out = set()
+    for pkg in PACKAGES:
+        for init in (REPO / pkg).rglob("__init__.py"):
+            out.add(init.parent.relative_to(REPO).as_posix() + "/")
+    return out
+
+
+def _named_files(what: str) -> list[str]:
+    """Backticked file names in a Layout row's text (``a.py``, ``dir/``, ``x/{a,b}.yaml``),
+    brace lists expanded; commands and other code (anything with a space) are skipped."""
+    import re
+    names = []
+    for tok in re.findall(r"`([^`\s]+)`", what):
+        if not re.fullmatch(r"[\w{][\w./{},-]*", tok) or not (tok.endswith("/") or re.search(r"\.(py|ya?ml|md|plan|txt)$", tok)):
+            continue
+        m = re.search(r"\{([^}]*)\}", tok)
+        names.extend([tok[:m.start()] + alt + tok[m.end():] for alt in m.group(1).split(",")] if m else [tok])
+    return names
+
+
+def _layout_problems(rows: dict[str, str]) -> list[str]:
+    """What is wrong with a Layout table: package directories it lacks, paths it names that
+    do not exist."""
+    problems = [f"lacks {d}" for d in sorted((_package_dirs() | set(TOP_LEVEL_DIRS)) - set(rows))]
+    for path, what in rows.items():
+        if not (REPO / path).exists():
+            problems.append(f"names {path}, which does not exist")
+            continue
+        for name in _named_files(what):
+            # a file named in a row lives in that row's directory (or is a repo path: tools/...)
+            here, top = REPO / path / name, REPO / name
+            if not (here.exists() or (name.split("/")[0] + "/" in TOP_LEVEL_DIRS and top.exists())):
+                problems.append(f"row {path}: {name} does not exist")
+    return problems
+
+
+def test_layout_table_matches_the_tree():
+    # every package directory (and tools/, configs/, docs/, tests/) is a row, and every
+    # path the table names exists
+    rows = _layout_rows()
+    assert len(rows) >= len(_package_dirs()) + len(TOP_LEVEL_DIRS)
+    assert _layout_problems(rows) == []
+    # the table links the architecture document, which exists
+    assert "docs/architecture.md" in (REPO / "README.md").read_text()
+    assert (REPO / "docs" / "architecture.md").is_file()
+
+
+def test_layout_check_catches_a_missing_row_and_a_stale_name():
+    rows = _layout_rows()
+    del rows["foldquad_sitl/"]
+    rows["foldquad_core/"] += " `no_such_module.py`, `x/{a,b}.yaml`, `foldquad run`"
+    rows["foldquad/old_package/"] = "gone"
+    assert _layout_problems(rows) == ["lacks foldquad_sitl/", "row foldquad_core/: no_such_module.py does not exist",
+                                      "row foldquad_core/: x/a.yaml does not exist",
+                                      "row foldquad_core/: x/b.yaml does not exist",
+                                      "names foldquad/old_package/, which does not exist"]
+
+
+def _defined_names(path: Path) -> set[str]:
+    """Top-level functions/classes of a module and ``Class.method`` / bare method names."""
+    import ast
+    out = set()
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.ClassDef)):
+            out.add(node.name)
+        if isinstance(node, ast.ClassDef):
+            for sub in node.body:
+                if isinstance(sub, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                    out.update({f"{node.name}.{sub.name}", sub.name})
+    return out
+
+
+def test_architecture_data_flow_names_real_files_and_functions():
+    # every step of the two data-flow tables names files that exist and functions/classes
+    # defined in those files (so a rename or move shows up here)
+    import re
+    text = (REPO / "docs" / "architecture.md").read_text()
+    checked = 0
+    for heading in ("## One control tick", "## One ground-station command"):
+        rows = [ln for ln in _section(text, heading).splitlines() if re.match(r"^\| \d+ \|", ln)]
+        assert len(rows) >= 9, heading
+        for row in rows:
+            _, num, _, files_col, names_col, _ = [c.strip() for c in row.split("|")]
+            files = re.findall(r"`([\w/]+\.py)`", files_col)
+            paths = []
+            for f in files:
+                p = REPO / f if "/" in f else (REPO / files[0]).parent / f   # bare name: beside the first
+                assert p.is_file(), f"{heading} step {num}: {f} does not exist"
+                paths.append(p)
+            defined = set().union(*(_defined_names(p) for p in paths))
+            for name in re.findall(r"`([A-Za-z_][\w.]*)`", names_col):
+                assert name in defined, f"{heading} step {num}: {name} is not defined in {files}"
+                checked += 1
+    assert checked >= 50, checked
