@@ -43,6 +43,7 @@ streams:
   actuator_output_status_hz: 5.0
   mission_current_hz: 1.0
   home_position_hz: 0.5
+  battery_status_hz: 1.0          # BATTERY_STATUS (the SITL's battery, once it has reported)
   max_stream_rate_hz: 50.0
   # Cap on datagrams sent per poll and on received datagrams read per poll: a burst
   # (a PARAM_REQUEST_LIST, many STATUSTEXT) is spread over polls instead of overflowing
@@ -66,10 +67,30 @@ commands:
   # wall time (the latest value of each wins), so a flood never makes a tick late.
   rebuild_min_interval_s: 0.5
 
+# Failsafes (docs/failsafes.md has the table: PX4 equivalent, what happens, the test).
+# Each is also a parameter over MAVLink (PX4 name in the comment). Each failsafe event is
+# one "failsafe: NAME at t=... s" line on stderr (fc.log) and a STATUSTEXT.
 failsafe:
   offboard_loss_timeout_s: 1.0    # COM_OF_LOSS_T: OFFBOARD without setpoints -> hold
-  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no ground-station heartbeat -> data link lost
-  datalink_loss_action: none      # none (PX4 default: carry on) | hold | rtl | land
+  datalink_loss_timeout_s: 10.0   # COM_DL_LOSS_T: no ground-station heartbeat (wall time) -> data link lost
+  # NAV_DLL_ACT: 0 off, 1 hold, 2 return, 3 land, 5 terminate, 6 disarm. 2 (return) where
+  # PX4 ships 0: this vehicle has no RC link to fall back on, so carrying on would fly until
+  # the battery is empty; armed only once a ground-station heartbeat was seen.
+  nav_dll_act: 2
+  # Geofence, a cylinder about home (0 = that limit off; PX4 ships both 0). GF_ACTION:
+  # 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land (PX4 default 2).
+  gf_max_hor_dist_m: 100.0        # GF_MAX_HOR_DIST
+  gf_max_ver_dist_m: 50.0         # GF_MAX_VER_DIST (height above home)
+  gf_action: 2                    # GF_ACTION
+  # Battery warning levels (remaining charge, fractions; PX4 defaults) and the action:
+  # COM_LOW_BAT_ACT 0 warning, 2 land at critical, 3 return at critical / land at
+  # emergency (3 where PX4 ships 0: a vehicle left hovering must not fly to the cut-off).
+  bat_low_thr: 0.15               # BAT_LOW_THR
+  bat_crit_thr: 0.07              # BAT_CRIT_THR
+  bat_emergen_thr: 0.05           # BAT_EMERGEN_THR
+  com_low_bat_act: 3              # COM_LOW_BAT_ACT
+  sensor_timeout_ms: 200.0        # FQ_SENS_TOUT (no PX4 equivalent): no fresh state estimate -> blind descent, disarm on touchdown
+  com_disarm_land_s: 2.0          # COM_DISARM_LAND: disarm this long after landing (0 = off)
 
 commander:
   takeoff_altitude_m: 2.0         # MIS_TAKEOFF_ALT: NAV_TAKEOFF with NaN altitude
@@ -87,3 +108,20 @@ commander:
   landed_speed_m_s: 0.15          # ... and slower than this ...
   landed_time_s: 1.0              # ... for this long = landed
   formation_margin_s: 1.0         # a formation change fails this long after its time limit
+
+# Emulated radios on the links (firmware_model/mavlink/impaired_link.py, impairment.py); off
+# by default. Per link: one spec for both directions ({loss: 0.1, latency_ms: 50}) or the two
+# apart ({to_gcs: {...}, from_gcs: {...}}); keys loss, latency_ms, jitter_ms (uniform ±,
+# <= latency_ms), dup, reorder (skips the latency), baud (cap, 10 bits/byte), queue_bytes.
+# foldquad-fc --gcs-impairment SPEC replaces every link's spec; --seed seeds the radios. The
+# radios count simulation time in lockstep (so a run repeats for a seed), wall time in real time.
+impairment:
+  # On a capped link the streams are scaled (PX4's rate multiplier) to this share of its data
+  # rate (PX4's MAV_x_RATE default is half the serial rate); HEARTBEAT is never scaled.
+  telemetry_share: 0.5
+  # Telemetry enters a capped radio only while less than this much air time is queued in it:
+  # mission, command and parameter replies never wait behind more.
+  telemetry_backlog_ms: 50.0
+  min_rate_mult: 0.02             # streams slow down on a capped link, never stop
+  gcs: {}                         # e.g. {to_gcs: {baud: 57600, loss: 0.05}, from_gcs: {baud: 57600}}
+  api: {}

@@ -49,7 +49,9 @@ from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
 from foldquad_core.signing import SigningError, SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
-from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
+from firmware_model.control.failure_detector import load_failure_detector_config
+from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
 #: GIL switch interval of the controller process, s. The only other thread is the ground-station
 #: link's solver build for a PARAM_SET (firmware_model/mavlink/gcs_link.py); with Python's
@@ -60,6 +62,8 @@ GIL_SWITCH_INTERVAL_S = 0.0005
 GCS_POLL_WAIT_S = 0.02
 
 mav = hc.mavlink2
+#: HIL_SENSOR groups the blind descent reads (gyro, accel, baro).
+_IMU_BARO_FIELDS = hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
 
 #: Columns of ``fc_log.npz["data"]`` (one row per answered tick).
 FC_COLUMNS = (
@@ -95,21 +99,76 @@ class FcProcess:
         self.tick_us = tick_us
         # a target's slower loop: compute on every Nth HIL tick, answer the others with the held command
         self.control_every = control_every
+        self.sim_clock = None   # the ground-station radios' clock in lockstep (set in main)
         self._held: ActuatorCommand | None = None
         self.rows: list[tuple] = []
         self.models: list[str] = []
         self._model_index: dict[str, int] = {}
         self.estimate = None
         self.actuators = None
+        self.battery = None
+        self._blind: BlindDescent | None = None
+        #: Attitude propagated with the gyro since the last fresh estimate (q, t_us), as an
+        #: estimator's IMU prediction: a stale estimate is flown with it, not frozen.
+        self._coast: tuple[tuple[float, float, float, float], int] | None = None
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
-                         "skipped_sensor_msgs": 0, "held_ticks": 0}
+                         "skipped_sensor_msgs": 0, "held_ticks": 0, "blind_ticks": 0}
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
+        #: MAV_CMD_INJECT_FAILURE handler of the ground-station link (None with --scenario).
+        self.failure_injector = None
+        self._notices_printed = 0
 
-    def _tick(self, t_us: int, t_batch: float) -> list:
+    def _print_failure_notices(self) -> None:
+        # With a ground station the commander logs them (and sends STATUSTEXTs); a scripted
+        # scenario has no commander, so the process prints them itself.
+        notices = self.ctrl.failure_notices
+        while self._notices_printed < len(notices):
+            t_n, text = notices[self._notices_printed]
+            if self.gcs is None:
+                print(f"foldquad-fc: {text} at t={t_n:.2f} s", file=sys.stderr, flush=True)
+            self._notices_printed += 1
+
+    def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
+        """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
+        ctrl = self.ctrl
+        if self._blind is None:
+            est = self.estimate
+            q = est.quaternion_wxyz if self._coast is None else self._coast[0]
+            self._blind = BlindDescent(q, float(est.velocity_ned_m_s[2]), imu.pressure_alt_m)
+        b = self._blind
+        b.update(t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, imu.pressure_alt_m)
+        if b.touchdown:
+            self.driver.on_blind_touchdown()
+        eul, ref = b.attitude()
+        att = ctrl.attitude_mpc.step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
+        thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
+        return ActuatorCommand(t_us, np.asarray(att.torque_nm, dtype=float), thrust, ctrl.servo_targets_rad.copy(),
+                               ctrl.armed)
+
+    def _coasted(self, est, t_us: int, imu):
+        """A stale estimate restamped ``t_us``, its attitude and rates from the gyro since it was fresh.
+
+        Position and velocity are held (nothing measures them); the attitude is propagated
+        (q ⊗ exp(½ ω dt)) so that the attitude MPC does not fly on a frozen attitude while the
+        stale-sensor watchdog counts down (without it the body rolled 3° in 200 ms).
+        """
+        if imu is None or est.time_us >= t_us:
+            return dataclasses.replace(est, time_us=t_us)
+        if self._coast is None or self._coast[1] < est.time_us:
+            self._coast = (tuple(float(v) for v in est.quaternion_wxyz), int(est.time_us))
+        q, t_prev = self._coast
+        q = propagate_quaternion(q, imu.gyro_frd_rad_s, (t_us - t_prev) * 1e-6)
+        self._coast = (q, t_us)
+        gyro = np.asarray(imu.gyro_frd_rad_s, dtype=float)
+        if not np.all(np.isfinite(gyro)):
+            gyro = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)   # no gyro: keep the last rates
+        return dataclasses.replace(est, time_us=t_us, quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=gyro)
+
+    def _tick(self, t_us: int, t_batch: float, imu=None) -> list:
         """Run the controller for sensor time ``t_us``; return the reply messages."""
         ctrl = self.ctrl
         t0 = time.perf_counter()
@@ -119,16 +178,29 @@ class FcProcess:
         observe = getattr(self.driver, "observe", None)   # the Commander needs the inputs; ScenarioDriver not
         if observe is not None:
             observe(self.estimate, self.actuators)
+            self.driver.observe_battery(self.battery)
         self.driver.before_tick(t_s)
         est, act = self.estimate, self.actuators
-        if est is None or act is None:
+        blind = getattr(self.driver, "blind_descent", False)
+        if not blind:
+            self._blind = None
+        if blind and imu is not None and est is not None and act is not None:
+            cmd = self._blind_step(t_us, imu, act)
+            self.counters["blind_ticks"] += 1
+            idx = self._model_index.setdefault("blind", len(self._model_index))
+            if idx == len(self.models):
+                self.models.append("blind")
+            nan3 = (math.nan,) * 3
+            self.rows.append((t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
+                              math.nan, math.nan, (time.perf_counter() - t_batch) * 1e6, idx))
+        elif est is None or act is None:
             # nothing to fly on yet: answer with the safe command so lockstep goes on
             self.counters["no_input_ticks"] += 1
             cmd = hc.initial_command(ctrl.servo_targets_rad, t_us)
         else:
             if est.time_us != t_us or act.time_us != t_us:
                 self.counters["stale_inputs"] += 1
-                est = dataclasses.replace(est, time_us=t_us)
+                est = self._coasted(est, t_us, imu)
             cmd = ctrl.step(est, act)
             if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
@@ -148,7 +220,15 @@ class FcProcess:
         self.profile_s["control"] += t1 - t0
         self.counters["ticks"] += 1
         self.last_t_us = t_us
+        if self.sim_clock is not None:
+            self.sim_clock.t_us = t_us
         out = []
+        self._print_failure_notices()
+        if self.failure_injector is not None:
+            # accepted MAV_CMD_INJECT_FAILUREs go to the SITL before this tick's reply, so
+            # they apply from the next physics step (docs/mavlink.md, "Failure injection")
+            for f in self.failure_injector.drain():
+                out.append(hc.encode_inject_failure(int(f.unit), int(f.type), f.instance))
         if self.report_compute:
             out.append(mav.MAVLink_named_value_float_message(
                 (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (t1 - t_batch) * 1e6))
@@ -164,6 +244,8 @@ class FcProcess:
         self.counters["ticks"] += 1
         self.counters["held_ticks"] += 1
         self.last_t_us = t_us
+        if self.sim_clock is not None:
+            self.sim_clock.t_us = t_us
         out = []
         if self.report_compute:
             out.append(mav.MAVLink_named_value_float_message(
@@ -191,13 +273,20 @@ class FcProcess:
                     self.estimate = hc.decode_odometry(m)
                 elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
                     self.actuators = hc.decode_actuator_status(m)
+                elif mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
+                    self.battery = hc.decode_battery_status(
+                        m, 0 if self.estimate is None else int(self.estimate.time_us))
                 elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
                     if m.system_status == mav.MAV_STATE_POWEROFF:
                         self.end_seen = True
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
                     decode_s += time.perf_counter() - t0
-                    replies.extend(self._tick(imu.time_us, t_batch))
+                    # a sample with a sensor off (injected fault: its fields NaN) still drives
+                    # the clock, but the blind descent flies only on complete IMU/baro samples
+                    complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
+                                == _IMU_BARO_FIELDS)
+                    replies.extend(self._tick(imu.time_us, t_batch, imu if complete else None))
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
@@ -250,6 +339,13 @@ class FcProcess:
             "attitude_failures": int(ctrl.attitude_mpc.failures),
             "position_failures": int(ctrl.position_mpc.stats["failures"]),
             "errors": self.errors,
+            "failsafe_events": list(getattr(self.driver, "failsafe_events", [])),
+            "battery": None if self.battery is None else {
+                "voltage_v": round(self.battery.voltage_v, 3), "current_a": round(self.battery.current_a, 3),
+                "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
+            "failures_detected": [{"t_s": round(t, 6), "text": x} for t, x in ctrl.failure_notices],
+            "faults_injected": ([] if self.failure_injector is None else
+                                [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,
             "model_mode": ctrl.model_mode,
             "compute_p50_us": round(float(np.percentile(cu, 50)), 2) if cu.size else None,
@@ -261,6 +357,8 @@ class FcProcess:
             # exceptions counted (not raised) per ground-station message type / poll step
             "handler_errors": {} if self.gcs is None else dict(self.gcs.handler_errors),
             **({} if self.gcs is None else {"gcs_link": self.gcs.summary()}),
+            # emulated ground-station radios: per link and direction what was dropped, delayed, duplicated
+            "gcs_impairment": self.gcs.impairment_summary() if self.gcs is not None else None,
         }
 
     def write(self, out_dir: Path, wall_time_s: float) -> None:
@@ -292,6 +390,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "(as MAVProxy's 'signing key PASSPHRASE'); timestamps persist in FILE.signing-state.json")
     p.add_argument("--insecure", action="store_true",
                    help="allow a non-loopback links.bind_host without --signing-passphrase-file")
+    p.add_argument("--gcs-impairment", metavar="SPEC",
+                   help="emulate a radio on both directions of every ground-station link, e.g. "
+                        "loss=0.1,latency_ms=50,jitter_ms=20,dup=0.01,reorder=0.05,baud=57600 (replaces the "
+                        "impairment section of configs/gcs.yaml; 'none' = perfect links)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the ground-station link impairment (default 0)")
     return p
 
 
@@ -302,6 +405,16 @@ def _tuning_for_loop(tuning: ControllerTuning, loop_rate_hz: int) -> ControllerT
                                                                    sample_time_s=1.0 / loop_rate_hz))
 
 
+class _SimClock:
+    """Simulation time, s: the newest HIL tick the controller answered (set by the process)."""
+
+    def __init__(self) -> None:
+        self.t_us = 0
+
+    def __call__(self) -> float:
+        return self.t_us * 1e-6
+
+
 def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     """Commander + GcsLink + parameter registry for a run without a scenario."""
     from firmware_model.mission.settings import load_mission_settings
@@ -309,9 +422,17 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
     from firmware_model.parameters import build_registry
 
+    from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
+    from firmware_model.mavlink.impaired_link import load_gcs_impairment, with_cli_spec
+    from firmware_model.mavlink.impairment import parse_impairment_spec
+    from firmware_model.mission.executor import Severity
+
+    def log(text: str) -> None:
+        print(f"foldquad-fc: {text}", file=sys.stderr, flush=True)
+
     path = args.gcs_config or GCS_CONFIG_FILE
     settings = load_mission_settings()
-    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names)
+    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names, log=log)
     link_config = load_gcs_link_config(path)
     signing = None
     if args.signing_passphrase_file is not None:
@@ -321,9 +442,20 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     elif not is_loopback_host(link_config.bind_host) and not args.insecure:
         raise ValueError(f"links.bind_host = {link_config.bind_host} is not a loopback address: anyone on the "
                          "network could command the vehicle; give --signing-passphrase-file FILE (or --insecure)")
+    impairment = load_gcs_impairment(path, tuple(lc.name for lc in link_config.links))
+    if args.gcs_impairment is not None:
+        impairment = with_cli_spec(impairment, parse_impairment_spec(args.gcs_impairment))
+    # the radios count simulation time in lockstep (the HIL_SENSOR clock), wall time in real time
+    sim_clock = _SimClock()
     gcs = GcsLink(commander, None, link_config, instance=args.instance,
-                  limits=settings.limits, protocol_config=settings.protocol, signing=signing)
-    gcs.registry = build_registry(ctrl, commander, gcs)
+                  limits=settings.limits, protocol_config=settings.protocol,
+                  impairment=impairment if impairment.active else None,
+                  impairment_clock=None if args.realtime else sim_clock, seed=args.seed, signing=signing)
+    gcs.sim_clock = sim_clock
+    injector = FailureInjector(FailureInjectionConfig(), lambda text: commander.report(text, Severity.WARNING),
+                               lambda: commander.t_s)
+    gcs.failure_injector = injector
+    gcs.registry = build_registry(ctrl, commander, gcs, injector)
     return commander, gcs
 
 
@@ -344,6 +476,8 @@ def main(argv: list[str] | None = None) -> int:
                 tuning = _tuning_for_loop(tuning, loop_rate)
             if target.compute_time_scale > 0:
                 args.report_compute = True   # the SITL delays each command by the scaled compute time
+        if args.scenario is not None and args.gcs_impairment is not None:
+            raise ValueError("--gcs-impairment: a --scenario run has no ground-station links")
         if args.scenario is not None:
             scenario = load_scenario(args.scenario, airframe.formation_names)
             if scenario.airframe != "foldquad":
@@ -351,12 +485,14 @@ def main(argv: list[str] | None = None) -> int:
             if args.duration_s is not None:
                 scenario = dataclasses.replace(scenario, duration_s=args.duration_s)
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation)
+            ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation,
+                                    failure_config=load_failure_detector_config())
             driver = ScenarioDriver(scenario, ctrl)
             expected_ticks = int(scenario.duration_s * link.hil_rate_hz)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
-            ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0])
+            ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],
+                                    failure_config=load_failure_detector_config())
             driver, gcs = _ground_station(ctrl, airframe, args)
             expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
     except (ConfigError, UnknownFormationError, SigningError, ValueError) as exc:
@@ -368,6 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
     if gcs is not None:
+        fc.sim_clock = getattr(gcs, "sim_clock", None)
+        fc.failure_injector = gcs.failure_injector
         ports = gcs.local_ports
         print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
               + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)
@@ -382,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
                            expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                              mav.MAVLINK_MSG_ID_ODOMETRY,
                                              mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                                             mav.MAVLINK_MSG_ID_BATTERY_STATUS,
                                              mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
     t0 = time.perf_counter()
     try:

@@ -129,8 +129,14 @@ def test_slowdown_delays_commands_and_counts_deadline_misses(tmp_path):
     assert ref.ok
     slow_z = read_csv(tmp_path / "slow" / "timeseries.csv")["z_m"]
     fast_z = read_csv(tmp_path / "fast" / "timeseries.csv")["z_m"]
-    # the delayed vehicle lifts off later: after 1 s it is measurably lower (NED z larger)
-    assert slow_z[100] > fast_z[100] + 1e-3
+    # the delayed vehicle lifts off later: 1 s after the lockstep began it is measurably
+    # lower (NED z larger). Each run is compared from its own first answered tick: until
+    # the controller's first reply the SITL freewheels on the ground at real time, and on a
+    # loaded machine that start-up can take a few ticks longer in one run than the other
+    k_slow = s["link"]["lockstep_start_tick"] + 100
+    k_fast = ref.summary["link"]["lockstep_start_tick"] + 100
+    assert max(k_slow, k_fast) < 200, (k_slow, k_fast)   # both started within the first second
+    assert slow_z[k_slow] > fast_z[k_fast] + 1e-3, (slow_z[k_slow], fast_z[k_fast])
 
 
 def test_realtime_short_run_reports_jitter(tmp_path):
@@ -139,13 +145,39 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     assert res.ok, res.message + res.details
     s = res.summary
     assert s["mode"] == "realtime"
-    # paced to the wall clock: 2 s of flight take about 2 s (loaded 2-core machine: 25 %)
-    assert 1.9 <= s["wall_time_s"] <= 2.5
+    # all 200 ticks (2 s at 100 Hz) were run: simulated time and the tick accounting are
+    # exact whatever the load on the machine. In real time the controller answers only the
+    # newest of the HIL_SENSORs that queued up while it was descheduled, so its ticks plus
+    # the skipped ones make 200; at most 5 % skipped (measured 0 idle, 1 at load 7.5)
+    assert s["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
+    f = s["link"]["fc_counters"]
+    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["ticks"] >= 190, f
+    c = s["link"]["sitl_counters"]
+    # each tick either got its reply or is counted missing (the reply to the last tick
+    # arrives after the run ended); nothing is applied out of order
+    assert c["replies"] + c["missing_replies"] == 200 and c["missing_replies"] >= 1
+    assert c["stale_replies"] == 0 and c["future_replies"] == 0
+    # paced to the wall clock: tick k starts no earlier than k x 10 ms after the first, so
+    # the run can never be faster than real time (0.01: the rounding of the factor to two
+    # decimals and the one tick the loop does not wait for). A loaded machine only makes
+    # it slower, so no upper bound on the wall time is asserted
+    assert s["real_time_factor"] <= 1.01
     t = s["timing"]
-    assert t["tick_jitter_p99_us"] is not None and t["tick_jitter_p99_us"] >= 0.0
+    # jitter = wall start of each tick minus its schedule, measured from the first
+    # answered tick; 100 ms (ten ticks) bounds a pacer that keeps real time even on this
+    # shared machine (measured 0.7 ms p99 idle)
+    assert s["link"]["lockstep_start_tick"] is not None
+    assert 0.0 <= t["tick_jitter_p50_us"] <= t["tick_jitter_p99_us"] < 100_000.0
     # the controller answers in ~0.1-1 ms, far inside the 10 ms tick: almost no late replies
     assert t["late_actuator_msgs"] <= 20
-    assert s["mission"]["items_reached"] == 1 or s["position_error_max_m"]["z"] is not None
+    # AND it flew: the first 2 s of the take-off to the 2 m hover (the 60 s hover item is
+    # not reached yet), tracking the climbing reference from the 1 s settle time on within
+    # the paper's horizontal hover bounds (0.04 m) and 0.05 m vertically (measured 0.002 /
+    # 0.005 / 0.021 m; a late reply on a loaded machine holds a command one tick longer)
+    assert s["mission"] == {"items_total": 1, "items_reached": 0}
+    e = s["position_error_max_m"]
+    assert e["x"] < 0.04 and e["y"] < 0.04 and e["z"] < 0.05, e
+    assert s["constraint_violations"] == 0
 
 
 # -- a live SITL driven by the test as its controller ------------------------------------

@@ -55,6 +55,7 @@ from foldquad_core.signing import CheckedMAVLink, SigningState
 from firmware_model.mission.commander import Commander
 from firmware_model.mavlink.command_dispatch import CommandDispatcher
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig, UdpLinkConfig, load_gcs_link_config
+from firmware_model.mavlink.impaired_link import ClockRatio, GcsImpairmentConfig, ImpairedEndpoint
 from firmware_model.mavlink.mission_protocol import MissionProtocol, MissionProtocolConfig, mavlink2
 from firmware_model.mavlink.telemetry_streams import (CAPABILITIES, FLIGHT_SW_VERSION, STREAM_MESSAGE_IDS,
                                                       TelemetryStreams)
@@ -134,6 +135,7 @@ class _Endpoint:
     sent: int = 0
     received: int = 0
     send_errors: int = 0
+    impaired: ImpairedEndpoint | None = None   # the emulated radio around the socket (None: perfect link)
 
 
 @dataclass
@@ -174,12 +176,25 @@ class GcsLink:
     protocol_config : MissionProtocolConfig
     clock : callable
         Wall clock, s (default ``time.monotonic``).
+    impairment : GcsImpairmentConfig, optional
+        Emulated radios per link (:mod:`~firmware_model.mavlink.impaired_link`); None or all
+        off = perfect links (the code path of an unimpaired link is unchanged).
+    impairment_clock : callable, optional
+        The radios' clock, s: simulation time in lockstep (``foldquad-fc`` passes the
+        HIL_SENSOR time), so runs repeat for a seed; default ``clock``.
+    seed : int
+        Seed of the radios' random streams (``default_rng([seed, link index, direction])``).
+    signing : SigningState, optional
+        MAVLink 2 signing (``foldquad_core/signing.py``): everything sent is signed, unsigned,
+        wrongly signed and replayed packets are dropped and counted.
     """
 
     def __init__(self, commander: Commander, registry: ParameterRegistry | None, config: GcsLinkConfig,
                  *, instance: int = 0, limits: MissionLimits = MissionLimits(),
                  protocol_config: MissionProtocolConfig = MissionProtocolConfig(),
-                 clock: Callable[[], float] = time.monotonic, signing: SigningState | None = None) -> None:
+                 clock: Callable[[], float] = time.monotonic, impairment: GcsImpairmentConfig | None = None,
+                 impairment_clock: Callable[[], float] | None = None, seed: int = 0,
+                 signing: SigningState | None = None) -> None:
         self.commander = commander
         self.signing = signing
         self.limits = limits
@@ -193,7 +208,8 @@ class GcsLink:
             self.mav, home=commander.home, limits=limits,
             formation_names=commander.formation_names or DEFAULT_FORMATION_NAMES, config=protocol_config,
             on_mission_accepted=commander.set_mission,
-            on_current_changed=lambda seq: commander.set_mission_current(seq))
+            on_current_changed=lambda seq: commander.set_mission_current(seq),
+            mission_check=commander.check_mission_geofence)
         self.endpoints: list[_Endpoint] = []
         for lc in config.links:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -208,13 +224,23 @@ class GcsLink:
             m = mav_.MAVLink(None, srcSystem=config.system_id, srcComponent=config.component_id)
             if signing is not None:
                 signing.attach(m, link_id=len(self.endpoints))   # everything the vehicle sends is signed
-            self.endpoints.append(_Endpoint(lc.name, sock, m, lc.remote(instance)))
+            ep = _Endpoint(lc.name, sock, m, lc.remote(instance))
+            lic = impairment.links.get(lc.name) if impairment is not None else None
+            if lic is not None and lic.active:
+                i = len(self.endpoints)
+                ep.impaired = ImpairedEndpoint(lic, impairment.budget, np.random.default_rng([seed, i, 0]),
+                                               np.random.default_rng([seed, i, 1]),
+                                               exempt_ids=frozenset({mav_.MAVLINK_MSG_ID_HEARTBEAT}))
+            self.endpoints.append(ep)
+        self.impairment_clock = impairment_clock or clock
+        self._clock_ratio = ClockRatio()
         self.counters = {"received": 0, "sent": 0, "bad_data": 0, "commands": 0, "commands_deduplicated": 0,
                          "unsupported_commands": 0, "send_errors": 0, "queue_peak": 0, "polls": 0,
                          "ignored_not_for_us": 0, "param_sets": 0, "bad_crc": 0, "signature_rejected": 0,
                          "unknown_id": 0, "mavlink1": 0, "peers_evicted": 0, "queue_dropped": 0,
                          "deferred_param_sets": 0, "setpoints_rejected": 0, "setup_signing_accepted": 0,
-                         "setup_signing_refused": 0}
+                         "setup_signing_refused": 0, "dropped_signal_lost": 0,
+                         "telemetry_dropped": 0}
         #: exceptions caught per message type (or poll step), see :meth:`_guarded`
         self.handler_errors: dict[str, int] = {}
         self.senders: dict[str, dict] = {}
@@ -223,6 +249,9 @@ class GcsLink:
                                           now_s=clock())
         self.streams = self.telemetry.streams
         self._queue: deque[tuple[_Endpoint | None, Any]] = deque()
+        # stream messages, sent after the replies; bounded: when replies fill the polls, the oldest
+        # (stalest) telemetry goes first
+        self._telemetry_queue: deque[Any] = deque(maxlen=config.max_queue)
         self.commands = CommandDispatcher(commander, self.protocol, self.telemetry, self.mav, config, self.counters,
                                           send=self._enqueue,
                                           statustext=self._queue_statustext, clock=clock,
@@ -235,6 +264,20 @@ class GcsLink:
         self._last_rebuild_s = -math.inf
         self._rebuild: _RebuildJob | None = None
 
+    # -- failure injection ---------------------------------------------------------------
+    @property
+    def failure_injector(self) -> Any:
+        """The MAV_CMD_INJECT_FAILURE handler (firmware_model.failure_injection), or None."""
+        return self.commands.failure_injector
+
+    @failure_injector.setter
+    def failure_injector(self, injector: Any) -> None:
+        self.commands.failure_injector = injector
+
+    def _signal_lost(self) -> bool:
+        fi = self.commands.failure_injector
+        return fi is not None and fi.gcs_signal_lost
+
     # -- lifecycle ---------------------------------------------------------------------
     @property
     def local_ports(self) -> dict[str, int]:
@@ -242,6 +285,8 @@ class GcsLink:
         return {ep.name: ep.sock.getsockname()[1] for ep in self.endpoints}
 
     def close(self) -> None:
+        if self.endpoints:
+            self._impairment_final = self.impairment_summary()   # what the radios did, kept for the summary
         if self.signing is not None:
             try:
                 self.signing.save()
@@ -275,6 +320,7 @@ class GcsLink:
         input).
         """
         now = self._clock()
+        imp_now = self.impairment_clock() if self._impaired else 0.0
         self.counters["polls"] += 1
         for ep in self.endpoints:
             for _ in range(self.config.max_receives_per_poll):
@@ -286,17 +332,61 @@ class GcsLink:
                     # ICMP port unreachable from an earlier send (Linux reports it on the next call)
                     ep.send_errors += 1
                     continue
+                if ep.impaired is not None:
+                    ep.impaired.receive(data, addr, imp_now)   # handled when it has crossed the radio
+                    continue
                 self._receive(ep, data, addr, now)
+            if ep.impaired is not None:
+                for data, addr in ep.impaired.due_in(imp_now):
+                    self._receive(ep, data, addr, now)
         self._guarded("poll:mission_protocol", self._poll_protocol, now)
         self._guarded("poll:events", self._poll_events, now)
         self._guarded("poll:datalink_watchdog", self._datalink_watchdog, now)
         self._guarded("poll:param_lists", self._send_param_lists)
         if deferred_work:
             self._guarded("poll:deferred_param_sets", self._apply_deferred_param_set, now)
+        if self._impaired:
+            self._guarded("poll:radio_rates", self._update_radio_rates, now, imp_now)
         self._guarded("poll:streams", self._poll_streams, now)
         self._guarded("poll:flush", self._flush)
+        if self._impaired:
+            self._guarded("poll:radios", self._pump_radios, imp_now)
         if self.signing is not None:
             self._guarded("poll:signing_state", self.signing.maybe_save, now)
+
+    def _update_radio_rates(self, now: float, imp_now: float) -> None:
+        ratio = self._clock_ratio.update(now, imp_now)
+        rates = {STREAM_MESSAGE_IDS[k]: min(s.rate_hz, self.config.max_stream_rate_hz)
+                 for k, s in self.streams.items() if s.rate_hz > 0}
+        for ep in self.endpoints:
+            if ep.impaired is not None:
+                ep.impaired.update_rate_mult(rates, ratio)
+
+    @property
+    def _impaired(self) -> bool:
+        return any(ep.impaired is not None for ep in self.endpoints)
+
+    def _pump_radios(self, imp_now: float) -> None:
+        """Deferred telemetry that now fits, then every datagram that has crossed a radio, to its socket."""
+        for ep in self.endpoints:
+            r = ep.impaired
+            if r is None:
+                continue
+            while (d := r.next_deferred(imp_now)) is not None:
+                self._send(ep, d[1], ep.peer or ep.default_remote, telemetry=True, admitted=True)
+            for buf, dest in r.due_out(imp_now):
+                try:
+                    ep.sock.sendto(buf, dest)
+                except OSError:
+                    ep.send_errors += 1
+                    self.counters["send_errors"] += 1
+
+    def impairment_summary(self) -> dict | None:
+        """Per impaired link: the spec and counters of each direction and the telemetry fitting (None: none)."""
+        if not self.endpoints:
+            return getattr(self, "_impairment_final", None)
+        out = {ep.name: ep.impaired.summary() for ep in self.endpoints if ep.impaired is not None}
+        return out or None
 
     def _poll_protocol(self, now: float) -> None:
         for reply in self.protocol.poll(now):
@@ -307,8 +397,11 @@ class GcsLink:
             self._on_event(ev, now)
 
     def _poll_streams(self, now: float) -> None:
+        tq = self._telemetry_queue
         for m in self.telemetry.due(now):
-            self._queue.append((None, m))
+            if len(tq) == tq.maxlen:
+                self.counters["telemetry_dropped"] += 1
+            tq.append(m)
 
     def _guarded(self, where: str, fn: Callable, *args: Any) -> None:
         """Run one step; an exception is counted under ``where`` (once reported) instead of ending the link."""
@@ -383,6 +476,11 @@ class GcsLink:
             if not self._for_us(msg):
                 st["not_for_us"] += 1
                 self.counters["ignored_not_for_us"] += 1
+                continue
+            if self._signal_lost() and not _is_inject_failure(msg):
+                # injected SYSTEM_MAVLINK_SIGNAL OFF: the radio hears nothing
+                # (except the failure injector's own command, so OK can end it)
+                self.counters["dropped_signal_lost"] += 1
                 continue
             v1 = msg.get_msgbuf()[0] == mav_.PROTOCOL_MARKER_V1
             if v1:
@@ -633,17 +731,41 @@ class GcsLink:
         self._queue.append((target, msg))
 
     def _flush(self) -> None:
-        q = self._queue
-        self.counters["queue_peak"] = max(self.counters["queue_peak"], len(q))
-        for _ in range(min(len(q), self.config.max_sends_per_poll)):
+        """Replies first, then telemetry, at most ``max_sends_per_poll`` messages per poll; an eighth
+        of the polls' budget is kept for waiting telemetry, so a flood of requests cannot starve
+        the heartbeat."""
+        q, tq = self._queue, self._telemetry_queue
+        self.counters["queue_peak"] = max(self.counters["queue_peak"], len(q) + len(tq))
+        budget = self.config.max_sends_per_poll
+        reply_budget = budget - (max(1, budget // 8) if tq else 0)
+        for _ in range(min(len(q), reply_budget)):
             target, msg = q.popleft()
+            budget -= 1
             if target is None:
                 for ep in self.endpoints:
                     self._send(ep, msg, ep.peer or ep.default_remote)
             elif target.ep in self.endpoints:
                 self._send(target.ep, msg, target.addr)
+        for _ in range(min(len(tq), budget)):
+            msg = tq.popleft()
+            for ep in self.endpoints:
+                self._send(ep, msg, ep.peer or ep.default_remote, telemetry=True)
 
-    def _send(self, ep: _Endpoint, msg: Any, addr: tuple[str, int]) -> None:
+    def _send(self, ep: _Endpoint, msg: Any, addr: tuple[str, int], *, telemetry: bool = False,
+              admitted: bool = False) -> None:
+        r = ep.impaired
+        if r is not None:
+            now = self.impairment_clock()
+            mid = type(msg).id
+            # decided before packing: a message that does not go spends no sequence number
+            if telemetry and not admitted and not r.admit_telemetry(mid, msg, now):
+                return
+            buf = msg.pack(ep.mav)
+            ep.mav.seq = (ep.mav.seq + 1) % 256
+            r.send(buf, addr, now, msg_id=mid, telemetry=telemetry)
+            ep.sent += 1
+            self.counters["sent"] += 1
+            return
         buf = msg.pack(ep.mav)
         ep.mav.seq = (ep.mav.seq + 1) % 256
         try:
@@ -679,3 +801,7 @@ def _param_id(raw: Any) -> str:
 #: Re-exported (their homes: gcs_link_config, telemetry_streams) so ``from ...gcs_link import`` keeps working.
 __all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "GcsLink", "GcsLinkConfig", "STREAM_MESSAGE_IDS", "UdpLinkConfig",
            "load_gcs_link_config", "statustext_chunks"]
+
+
+def _is_inject_failure(msg: Any) -> bool:
+    return msg.get_type() in ("COMMAND_LONG", "COMMAND_INT") and int(msg.command) == mav_.MAV_CMD_INJECT_FAILURE

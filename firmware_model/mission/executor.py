@@ -329,6 +329,12 @@ class RtlTask:
             p = np.zeros(3)
         self._down = min(float(p[2]), -config.rtl_altitude_m)
         self._legs = [(float(p[0]), float(p[1]), self._down), (0.0, 0.0, self._down)]
+        if float(p[2]) <= self._down + config.default_acceptance_radius_m:
+            # Already at the return altitude (within the acceptance radius): no climb leg.
+            # Holding the current point first would wait ~7 s for the reference to settle
+            # on it (GotoTask: 1e-6 m), time a low-battery return cannot spare; the home leg
+            # flies at the return altitude anyway.
+            self._legs.pop(0)
         self._task: GotoTask | LandTask = GotoTask(ctrl, self._legs.pop(0),
                                                    acceptance_radius_m=config.default_acceptance_radius_m)
         self.reason = ""
@@ -400,13 +406,18 @@ class FormationTask:
         self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
         model_ok = (self.name is None or self.ctrl.model_mode != "switching"
                     or self.ctrl.attitude_mpc.formation == self.name)
-        if self.ctrl.formation_reached(measured) and model_ok:
+        failed_arms = self.ctrl.failed_arms
+        if not failed_arms and self.ctrl.formation_reached(measured) and model_ok:
             self.progress = 100
             return TaskStatus.DONE
-        if t_s > self.deadline_s + _EPS_TIME_S:
-            self.reason = (f"formation {self.label}: arms not within tolerance "
-                           f"{self.duration_s + self.margin_s:.1f} s after the command "
-                           f"(worst arm {math.degrees(err):.1f} deg off)")
+        if failed_arms or t_s > self.deadline_s + _EPS_TIME_S:
+            tol = self.ctrl.tuning.formation.arrival_tolerance_rad
+            off = failed_arms or tuple(i + 1 for i in range(4) if not abs(measured[i] - self.target_rad[i]) <= tol)
+            arms = ", ".join(f"arm {i} at {math.degrees(measured[i - 1]):.1f} deg (target "
+                             f"{math.degrees(self.target_rad[i - 1]):.1f})" for i in off)
+            why = "not following its servo" if failed_arms else "not within tolerance"
+            self.reason = (f"formation {self.label} failed: {arms or 'arms'} {why} "
+                           f"{t_s - (self.deadline_s - self.duration_s - self.margin_s):.1f} s after the command")
             return TaskStatus.FAILED
         return TaskStatus.RUNNING
 

@@ -20,6 +20,8 @@ ACTUATOR_OUTPUT_STATUS   375   :class:`~foldquad_core.messages.ActuatorStatus`; 
 HIL_STATE_QUATERNION     115   :class:`GroundTruth`, lat/lon/alt about a
                                :class:`~foldquad_core.geo.HomePosition` (foldquad_core.geo)
 HEARTBEAT                0     :func:`encode_heartbeat`
+BATTERY_STATUS           147   :class:`~foldquad_core.messages.BatteryStatus` (the SITL's
+                               battery monitor, ``sitl.battery.status_rate_hz``)
 =======================  ====  ==========================================================
 
 FC → SITL: HIL_ACTUATOR_CONTROLS (93), :class:`~foldquad_core.messages.ActuatorCommand`
@@ -38,7 +40,7 @@ import numpy as np
 from foldquad_core.config import Section
 from foldquad_core.constants import STANDARD_GRAVITY_M_S2
 from foldquad_core.geo import MAX_HOME_LATITUDE_DEG, HomePosition, global_to_ned, ned_to_global
-from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
+from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, BatteryStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
                                ImuSample, StateEstimate)
 
 from foldquad_core.mavlink2 import mavlink2
@@ -564,6 +566,64 @@ def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message)
                           arm_angles_rad=np.array(a[4:8]))
 
 
+#: BATTERY_STATUS: per-cell voltages in ``voltages[0..9]`` and ``voltages_ext[0..3]`` (mV);
+#: an unused ``voltages`` slot is UINT16_MAX, an unused ``voltages_ext`` slot 0 (common.xml).
+MAX_BATTERY_CELLS = 14
+_BATTERY_UNUSED_CELL = 65535
+
+
+def encode_battery_status(status: BatteryStatus, *, battery_id: int = 0,
+                          charge_state: int = mavlink2.MAV_BATTERY_CHARGE_STATE_OK,
+                          time_remaining_s: float | None = None) -> mavlink2.MAVLink_battery_status_message:
+    """BatteryStatus → BATTERY_STATUS (147), the message PX4 sends (and ground stations show).
+
+    Units on the wire: cell voltages mV (the pack voltage split equally over
+    ``status.cells``), current cA, consumed mAh, energy hJ, remaining % (0..100),
+    time_remaining s (0 = unknown). Temperature is unknown (INT16_MAX).
+
+    Raises
+    ------
+    ValueError
+        Non-finite values, or a cell count outside 1..14.
+    """
+    _require_finite("BatteryStatus", (status.voltage_v, status.current_a, status.consumed_mah,
+                                      status.energy_consumed_j, status.remaining))
+    n = int(status.cells)
+    if not 1 <= n <= MAX_BATTERY_CELLS:
+        raise ValueError(f"BatteryStatus.cells must be 1..{MAX_BATTERY_CELLS}, got {status.cells!r}")
+    cell_mv = _clip_int(1000.0 * status.voltage_v / n, 0, _UINT16_MAX - 1)
+    cells = [cell_mv if i < n else _BATTERY_UNUSED_CELL for i in range(10)]
+    ext = [cell_mv if 10 + i < n else 0 for i in range(4)]
+    remaining = _clip_int(100.0 * status.remaining, 0, 100)
+    t_rem = 0 if time_remaining_s is None or not math.isfinite(time_remaining_s) else \
+        _clip_int(time_remaining_s, 0, _INT32_MAX)
+    return mavlink2.MAVLink_battery_status_message(
+        int(battery_id), mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, _INT16_MAX, cells,
+        _clip_int(100.0 * status.current_a, -1, _INT16_MAX), _clip_int(status.consumed_mah, 0, _INT32_MAX),
+        _clip_int(status.energy_consumed_j / 100.0, 0, _INT32_MAX), remaining, t_rem, int(charge_state), ext,
+        mavlink2.MAV_BATTERY_MODE_UNKNOWN, 0)
+
+
+def decode_battery_status(msg: mavlink2.MAVLink_battery_status_message, time_us: int) -> BatteryStatus:
+    """BATTERY_STATUS → BatteryStatus stamped ``time_us`` (the message has no time field).
+
+    Raises
+    ------
+    HilDecodeError
+        No cell voltage, unknown current or remaining (-1), or a remaining outside 0..100.
+    """
+    cells = [v for v in msg.voltages if v != _BATTERY_UNUSED_CELL]
+    cells += [v for v in getattr(msg, "voltages_ext", ()) if v != 0]
+    if not cells:
+        raise HilDecodeError("BATTERY_STATUS carries no cell voltage")
+    if msg.current_battery < 0 or not 0 <= msg.battery_remaining <= 100:
+        raise HilDecodeError(f"BATTERY_STATUS current {msg.current_battery} cA / remaining "
+                             f"{msg.battery_remaining} % unknown or out of range")
+    return BatteryStatus(time_us=int(time_us), voltage_v=sum(cells) * 1e-3, current_a=msg.current_battery * 0.01,
+                         consumed_mah=float(msg.current_consumed), energy_consumed_j=msg.energy_consumed * 100.0,
+                         remaining=msg.battery_remaining * 0.01, cells=len(cells))
+
+
 def encode_ground_truth(gt: GroundTruth, home: HomePosition) -> mavlink2.MAVLink_hil_state_quaternion_message:
     """GroundTruth → HIL_STATE_QUATERNION (115).
 
@@ -686,6 +746,24 @@ def encode_actuator_controls(cmd: ActuatorCommand, scaling: HilLinkScaling, *, l
     flags = mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP if lockstep else 0
     return mavlink2.MAVLink_hil_actuator_controls_message(
         int(cmd.time_us), normalise_actuator_command(cmd, scaling), mode, flags)
+
+
+#: Component id of the SITL on the HIL link (MAV_COMP_ID_USER1; docs/mavlink.md section 1).
+SITL_COMPONENT_ID = 25
+
+
+def encode_inject_failure(unit: int, failure_type: int, instance: int) -> mavlink2.MAVLink_command_long_message:
+    """A fault for the SITL: COMMAND_LONG MAV_CMD_INJECT_FAILURE (420) on the HIL link.
+
+    The controller forwards a ground station's accepted MAV_CMD_INJECT_FAILURE this way
+    (docs/mavlink.md, "Failure injection"): target system 1, component
+    :data:`SITL_COMPONENT_ID`; ``param1`` FAILURE_UNIT, ``param2`` FAILURE_TYPE,
+    ``param3`` instance (0 = all), ``param4..7`` 0; ``confirmation`` 0. The SITL applies it
+    before its next physics step and sends no acknowledgement (TCP delivers it, in order).
+    """
+    return mavlink2.MAVLink_command_long_message(1, SITL_COMPONENT_ID, mavlink2.MAV_CMD_INJECT_FAILURE, 0,
+                                                 float(unit), float(failure_type), float(instance),
+                                                 0.0, 0.0, 0.0, 0.0)
 
 
 def initial_command(arm_angle_targets_rad: Sequence[float], time_us: int = 0) -> ActuatorCommand:

@@ -1,0 +1,253 @@
+"""Failsafes between the two processes: a controller stopped with SIGSTOP.
+
+* real time (``--realtime``): the SITL's ESCs stop the motors ``esc_timeout_ms`` after the
+  last actuator message, in flight;
+* lockstep: the SITL gives up after ``lockstep_timeout_s`` with exit code 5
+  (:data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`) and one line saying why; the
+  controller, continued, finds the link closed and exits 4.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from foldquad_core.config import CONFIGS_DIR
+from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
+from foldquad.run.supervisor import find_free_instance
+from foldquad_sitl.sitl_process import SITL_COLUMNS
+
+pytestmark = pytest.mark.mavlink
+
+
+def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", module, *args], stdout=log.open("w"), stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL)
+
+
+def _wait_line(path: Path, text: str, timeout_s: float) -> float:
+    """Wall time when ``text`` appeared in the file (fails after ``timeout_s``)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if path.exists() and text in path.read_text():
+            return time.monotonic()
+        time.sleep(0.02)
+    raise AssertionError(f"{text!r} not in {path.name} within {timeout_s} s:\n{path.read_text()}")
+
+
+def _stop(p: subprocess.Popen) -> None:
+    if p.poll() is None:
+        os.kill(p.pid, signal.SIGCONT)
+        p.kill()
+    p.wait(5)
+
+
+def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path):
+    inst = find_free_instance(first=37)
+    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
+    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                 "--duration-s", "7", "--out", str(tmp_path / "sitl")], sitl_log)
+    fc = None
+    try:
+        _wait_line(sitl_log, "listening", 20.0)
+        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                  "--out", str(tmp_path / "fc")], fc_log)
+        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
+        # the hover scenario arms at t = 0 and climbs to 2 m; stop the controller in the climb
+        time.sleep(max(0.0, t_conn + 3.0 - time.monotonic()))
+        os.kill(fc.pid, signal.SIGSTOP)
+        time.sleep(1.0)
+        os.kill(fc.pid, signal.SIGCONT)   # the controller answers again: the ESCs follow again
+        assert sitl.wait(30) == 0      # the SITL flies on to its 7 s
+    finally:
+        _stop(sitl)
+        if fc is not None:
+            _stop(fc)
+    summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+    evs = summary["failsafe_events"]
+    names = [e["event"] for e in evs]
+    assert names[0::2] == ["esc_signal_lost"] * len(names[0::2]), names        # lost and regained alternate
+    assert names[1::2] == ["esc_signal_regained"] * len(names[1::2]), names
+    # the SIGSTOP is the longest loss (on a loaded machine a controller starved of CPU for
+    # more than 100 ms can lose the signal briefly too: real ESCs would cut then as well)
+    ev, back = max(zip(evs[0::2], evs[1::2]), key=lambda p: p[1]["t_s"] - p[0]["t_s"])
+    assert 0.8 <= back["t_s"] - ev["t_s"] <= 1.6      # SIGSTOP for 1.0 s of wall time ~ 1 s of real-time simulation
+    assert "failsafe: esc_signal_lost at t=" in sitl_log.read_text()
+    npz = np.load(tmp_path / "sitl" / "sitl_log.npz")
+    d, col = npz["data"], {c: i for i, c in enumerate(SITL_COLUMNS)}
+    t = d[:, col["t_us"]] * 1e-6
+    got = d[:, col["reply_received"]] == 1.0
+    k_cut = int(np.argmax(t >= ev["t_s"] - 1e-9))
+    t_last_reply = float(t[:k_cut][got[:k_cut]][-1])
+    # no actuator message for esc_timeout_ms = 100 ms of wall time, checked at each 10 ms tick;
+    # the reply to tick k arrives during tick k (its label is t_k), so in tick labels the cut
+    # comes 0.09..0.11 s after the last reply; 0.2 s allows for the load of a shared machine
+    assert 0.085 <= t[k_cut] - t_last_reply <= 0.2, (t_last_reply, t[k_cut])
+    assert d[k_cut, col["motors_cut"]] == 1.0 and d[k_cut - 1, col["motors_cut"]] == 0.0
+    # it happened in flight, and the motors spun down through their 25 ms lag: < 1 % of hover thrust
+    # 0.15 s later (6 time constants: e^-6 = 0.25 %)
+    assert d[k_cut, col["z_m"]] < -0.3
+    k_after = k_cut + 15
+    assert np.max(d[k_after, col["motor_1_n"]:col["motor_4_n"] + 1]) < 0.0245
+    # ... and the vehicle fell to the ground while the signal was lost
+    k_back = int(np.argmax(t >= back["t_s"] - 1e-9))
+    assert np.all(d[k_after:k_back, col["motors_cut"]] == 1.0)
+    assert d[k_back - 1, col["z_m"]] > -0.01
+    # with the signal back the motors follow the commands again (the hover scenario climbs again)
+    assert d[k_back, col["motors_cut"]] == 0.0 and np.all(d[k_back:, col["motors_cut"]] == 0.0)
+    assert np.max(d[k_back + 20:, col["motor_1_n"]]) > 1.0
+    print(f"esc timeout: {len(evs) // 2} loss(es); SIGSTOP loss {back['t_s'] - ev['t_s']:.2f} s; "
+          f"cut {t[k_cut] - t_last_reply:.3f} s after the last reply at z = {d[k_cut, col['z_m']]:.2f} m, "
+          f"max motor {np.max(d[k_after, col['motor_1_n']:col['motor_4_n'] + 1]):.2e} N 0.15 s later")
+
+
+def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
+    cfg = yaml.safe_load((CONFIGS_DIR / "sitl.yaml").read_text())
+    cfg["sitl"].update(lockstep_timeout_s=1.5, silence_warning_s=0.5, speed_factor=1)
+    cfg_path = tmp_path / "sitl.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    inst = find_free_instance(first=41)
+    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
+    sitl = _start("foldquad_sitl.sitl_process", ["--config", str(cfg_path), "--instance", str(inst), "--scenario",
+                                                 "hover", "--duration-s", "60", "--out", str(tmp_path / "sitl")],
+                  sitl_log)
+    fc = None
+    try:
+        _wait_line(sitl_log, "listening", 20.0)
+        fc = _start("firmware_model.fc_process", ["--config", str(cfg_path), "--instance", str(inst), "--scenario",
+                                                  "hover", "--out", str(tmp_path / "fc")], fc_log)
+        t_lock = _wait_line(sitl_log, "lockstep from tick", 30.0)
+        time.sleep(max(0.0, t_lock + 1.0 - time.monotonic()))
+        os.kill(fc.pid, signal.SIGSTOP)
+        t_stop = time.monotonic()
+        code = sitl.wait(15)
+        waited = time.monotonic() - t_stop
+        assert code == EXIT_LOCKSTEP_TIMEOUT
+        # 1.5 s of silence, plus the tick in flight and process exit (writing the log): < 1.5 + 2 s
+        assert 1.4 <= waited <= 3.5, waited
+        print(f"lockstep timeout: exit {code} {waited:.2f} s after SIGSTOP (lockstep_timeout_s 1.5)")
+        text = sitl_log.read_text()
+        assert "failsafe: lockstep_timeout at t=" in text
+        assert "lockstep_timeout_s): giving up; exit 5" in text
+        assert "still waiting (lockstep, giving up after lockstep_timeout_s = 1.5 s)" in text
+        summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+        assert [e["event"] for e in summary["failsafe_events"]] == ["lockstep_timeout"]
+        # the controller, continued, finds the link closed without the end-of-run marker
+        os.kill(fc.pid, signal.SIGCONT)
+        assert fc.wait(10) == EXIT_PEER_LOST
+    finally:
+        _stop(sitl)
+        if fc is not None:
+            _stop(fc)
+
+
+# ======================================================================================
+# On the running vehicle (foldquad-sitl + foldquad-fc) through its ground-station link
+# ======================================================================================
+from test_clients import vehicle  # noqa: E402,F401  (fixture: real vehicle + observer on a free port)
+
+from foldquad.gcs import client as gcs_client  # noqa: E402
+from foldquad_core.mavlink2 import mavlink2 as m2  # noqa: E402
+from firmware_model.mission.items import RawMissionItem  # noqa: E402
+
+
+def _texts(obs) -> list[str]:
+    return [t for _, t in obs.telemetry.statustexts]
+
+
+def _wait(vehicle, cond, timeout_s: float) -> float | None:
+    """Pump the observer until ``cond()``; the wall time it took, or None."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        vehicle.observer.recv(0.1)
+        if cond():
+            return time.monotonic() - t0
+    return None
+
+
+def _take_off(vehicle, altitude_m: float = 2.0) -> None:
+    obs = vehicle.observer
+    home = obs.home_amsl_m()
+    assert home is not None
+    r = obs.command(m2.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan, home + altitude_m])
+    assert r.accepted, r
+    assert obs.command(m2.MAV_CMD_COMPONENT_ARM_DISARM, [1]).accepted
+    assert _wait(vehicle, lambda: any("take-off complete" in t for t in _texts(obs)), 30.0) is not None
+
+
+@pytest.mark.mavlink
+def test_datalink_loss_returns_and_lands_then_the_regained_link_is_reported(vehicle):
+    obs = vehicle.observer
+    # GIVEN COM_DL_LOSS_T = 2 s (the observer is the ground station whose heartbeats count)
+    old, new = obs.param_set("COM_DL_LOSS_T", 2.0)
+    assert new.value == pytest.approx(2.0)
+    assert obs.param_get("NAV_DLL_ACT").value == 2          # the default: return
+    _take_off(vehicle)
+    assert obs.telemetry.armed
+    # WHEN the ground station stops sending its heartbeat (it keeps listening)
+    beat = obs.send_heartbeat
+    obs.send_heartbeat = lambda: None
+    t_silent = time.monotonic()
+    t_last_beat = obs._next_heartbeat_s - 1.0     # send_heartbeat schedules the next one 1 s on
+    try:
+        took = _wait(vehicle, lambda: any("failsafe: datalink lost" in t for t in _texts(obs)), 10.0)
+        # THEN COM_DL_LOSS_T (2 s of wall time) after the last heartbeat; + 1 s for the vehicle's poll,
+        # the STATUSTEXT's trip and this pump
+        assert took is not None
+        since_beat = t_silent + took - t_last_beat
+        assert 1.95 <= since_beat <= 3.0, since_beat
+        print(f"datalink loss: failsafe STATUSTEXT {since_beat:.2f} s after the last heartbeat (COM_DL_LOSS_T 2 s)")
+        text = next(t for t in _texts(obs) if "failsafe: datalink lost" in t)
+        assert text.endswith("-> rtl")
+        assert _wait(vehicle, lambda: obs.telemetry.mode == "AUTO.RTL", 5.0) is not None
+        assert _wait(vehicle, lambda: obs.telemetry.system_status == m2.MAV_STATE_CRITICAL, 5.0) is not None
+        # ... and the return ends on the ground, disarmed
+        assert _wait(vehicle, lambda: not obs.telemetry.armed, 60.0) is not None
+        assert any("landed, disarmed" in t for t in _texts(obs))
+        p = obs.telemetry.position_ned_m
+        assert p is not None and math.hypot(p[0], p[1]) < 0.3 and p[2] > -0.2
+    finally:
+        obs.send_heartbeat = beat
+    # the heartbeat back: "regained" is reported
+    assert _wait(vehicle, lambda: any("datalink regained" in t for t in _texts(obs)), 5.0) is not None
+    assert time.monotonic() - t_silent < 90.0
+    fc_log = (vehicle.run_dir / "fc.log").read_text()
+    assert "failsafe: datalink_lost at t=" in fc_log and "failsafe: datalink_regained at t=" in fc_log
+
+
+@pytest.mark.mavlink
+def test_geofence_refuses_a_reposition_and_a_mission_outside(vehicle):
+    obs = vehicle.observer
+    _, new = obs.param_set("GF_MAX_HOR_DIST", 5.0)
+    assert new.value == pytest.approx(5.0)
+    with pytest.raises(gcs_client.GcsError, match="kept 2"):   # 4 is not a PX4 value: refused, old one echoed
+        obs.param_set("NAV_DLL_ACT", 4.0)
+    assert any("NAV_DLL_ACT must be one of [0, 1, 2, 3, 5, 6]" in t for t in _texts(obs))
+    _take_off(vehicle)
+    home = obs.home_amsl_m()
+    lat, lon = obs.telemetry.home_lat_lon_deg
+    # 10 m north (1e-5 deg of latitude is ~1.11 m): outside the 5 m fence
+    r = obs.command(m2.MAV_CMD_DO_REPOSITION, [-1, 1, 0, math.nan, lat + 9e-5, lon, home + 2.0])
+    assert r.result == m2.MAV_RESULT_DENIED, r
+    assert _wait(vehicle, lambda: any("outside the geofence" in t for t in _texts(obs)), 5.0) is not None
+    items = [RawMissionItem(0, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_TAKEOFF, 1, 1, 0, 0, 0, math.nan,
+                            lat, lon, 2.0),
+             RawMissionItem(1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0.1, 0,
+                            math.nan, lat + 9e-5, lon, 2.0)]
+    assert obs.upload_mission(items) == m2.MAV_MISSION_INVALID_PARAM5_X
+    inside = [items[0], RawMissionItem(1, m2.MAV_FRAME_GLOBAL_RELATIVE_ALT, m2.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0.1,
+                                       0, math.nan, lat + 3e-5, lon, 2.0)]
+    assert obs.upload_mission(inside) == m2.MAV_MISSION_ACCEPTED
+    # the vehicle is still holding where it was: nothing outside was flown
+    p = obs.telemetry.position_ned_m
+    assert p is not None and math.hypot(p[0], p[1]) < 0.2
