@@ -604,3 +604,68 @@ def test_takeoff_and_mission_start_outside_the_fence_are_refused():
     assert bad.seq == 1 and int(bad.result) == mav.MAV_MISSION_INVALID_PARAM5_X
     r = v.com.start_mission(0)
     assert r.result is MavResult.DENIED and "item 1" in r.reason
+
+
+# ======================================================================================
+# The ground-station link (GcsLink in process, a pymavlink client on UDP)
+# ======================================================================================
+class _WallClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_datalink_watchdog_is_armed_only_by_a_ground_station_heartbeat():
+    from test_gcs_link import Harness
+    clock = _WallClock()
+    hh = Harness(clock=clock)
+    try:
+        # no ground-station heartbeat yet: 100 s of silence are no link loss
+        for _ in range(20):
+            clock.t += 5.0
+            hh.tick()
+        assert not hh.com.datalink_lost and not hh.com.failsafe_events
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert hh.run_until(lambda m: False, 0.3) is None      # let the link read it
+        clock.t += hh.link.datalink_loss_timeout_s - 0.5
+        hh.tick()
+        assert not hh.com.datalink_lost                        # 9.5 s: not yet
+        clock.t += 0.6
+        hh.tick()
+        assert hh.com.datalink_lost                            # 10.1 s without one: lost
+        assert hh.run_until(lambda m: m.get_type() == "STATUSTEXT" and "datalink lost" in m.text, 2.0)
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert hh.run_until(lambda m: m.get_type() == "STATUSTEXT" and "datalink regained" in m.text, 2.0)
+        assert not hh.com.datalink_lost
+    finally:
+        hh.close()
+
+
+def test_battery_is_streamed_as_battery_status_and_in_sys_status():
+    from test_gcs_link import Harness
+    hh = Harness()
+    try:
+        assert hh.run_until(lambda m: m.get_type() == "HEARTBEAT", 2.0) is not None
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        # before a measurement: SYS_STATUS says "unknown", no BATTERY_STATUS
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
+        assert s.voltage_battery == 65535 and s.current_battery == -1 and s.battery_remaining == -1
+        assert not s.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+        hh.com.observe_battery(BatteryStatus(0, 11.52, 14.3, 1500.0, 62000.0, 0.06, 3))
+        b = hh.run_until(lambda m: m.get_type() == "BATTERY_STATUS", 3.0)
+        assert b is not None and list(b.voltages[:4]) == [3840, 3840, 3840, 65535]
+        assert b.current_battery == 1430 and b.battery_remaining == 6 and b.current_consumed == 1500
+        # the commander's level is latched on a tick: 6 % is CRITICAL (BAT_CRIT_THR 7 %)
+        b = hh.run_until(lambda m: m.get_type() == "BATTERY_STATUS"
+                         and m.charge_state == mav.MAV_BATTERY_CHARGE_STATE_CRITICAL, 3.0)
+        assert b is not None
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
+        assert s.voltage_battery == 11520 and s.current_battery == 1430 and s.battery_remaining == 6
+        bit = mav.MAV_SYS_STATUS_SENSOR_BATTERY
+        assert s.onboard_control_sensors_present & bit and not s.onboard_control_sensors_health & bit
+        assert not s.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK   # arming refused
+        assert any("battery critical" in t for t in hh.statustexts())
+    finally:
+        hh.close()
