@@ -102,6 +102,7 @@ class FcProcess:
         #: Attitude propagated with the gyro since the last fresh estimate (q, t_us), as an
         #: estimator's IMU prediction: a stale estimate is flown with it, not frozen.
         self._coast: tuple[tuple[float, float, float, float], int] | None = None
+        self._coast_seen = None
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
@@ -134,10 +135,12 @@ class FcProcess:
         (q ⊗ exp(½ ω dt)) so that the attitude MPC does not fly on a frozen attitude while the
         stale-sensor watchdog counts down (without it the body rolled 3° in 200 ms).
         """
-        if imu is None or est.time_us >= t_us:
+        if imu is None:
             return dataclasses.replace(est, time_us=t_us)
-        if self._coast is None or self._coast[1] < est.time_us:
-            self._coast = (tuple(float(v) for v in est.quaternion_wxyz), int(est.time_us))
+        if self._coast is None:
+            # from the tick the estimate was last new (its own stamp may lie in the past: sensor latency)
+            t0 = self.last_t_us if self.last_t_us is not None else int(est.time_us)
+            self._coast = (tuple(float(v) for v in est.quaternion_wxyz), t0)
         q, t_prev = self._coast
         q = propagate_quaternion(q, imu.gyro_frd_rad_s, (t_us - t_prev) * 1e-6)
         self._coast = (q, t_us)
@@ -176,9 +179,15 @@ class FcProcess:
             self.counters["no_input_ticks"] += 1
             cmd = hc.initial_command(ctrl.servo_targets_rad, t_us)
         else:
+            new_est = est is not self._coast_seen
+            self._coast_seen = est
+            if new_est:
+                self._coast = None
             if est.time_us != t_us or act.time_us != t_us:
                 self.counters["stale_inputs"] += 1
-                est = self._coasted(est, t_us, imu)
+                # a new but late-stamped estimate (sensor latency) is flown as it is; only an
+                # estimate that did not come again is coasted on the gyro
+                est = dataclasses.replace(est, time_us=t_us) if new_est else self._coasted(est, t_us, imu)
             cmd = ctrl.step(est, act)
             if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")

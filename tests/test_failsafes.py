@@ -189,14 +189,14 @@ def test_geofence_cylinder_violation_clamp_and_monitor():
 def test_sensor_watchdog_times_out_on_simulation_time():
     c = FailsafeConfig(sensor_timeout_ms=200.0)
     w = SensorWatchdog()
-    assert w.update(0, None, False, c) == ""                  # never had one: nothing flies on it
-    assert w.update(10_000, 10_000, True, c) == ""
-    # the estimate stays at 10 ms; 200 ms of silence is tolerated, 210 ms is not
-    assert [w.update(t, 10_000, True, c) for t in (20_000, 210_000, 220_000, 230_000)] == ["", "", "lost", ""]
+    assert w.update(0, False, False, c) == ""                 # never had one: nothing flies on it
+    assert w.update(10_000, True, True, c) == ""
+    # no new estimate after 10 ms: 200 ms of silence are tolerated, 210 ms are not
+    assert [w.update(t, False, True, c) for t in (20_000, 210_000, 220_000, 230_000)] == ["", "", "lost", ""]
     assert w.stale
-    assert w.update(240_000, 240_000, True, c) == "regained" and not w.stale
-    assert w.update(250_000, 250_000, False, c) == ""         # a non-finite estimate is not fresh ...
-    assert w.update(460_000, 250_000, False, c) == "lost"     # ... and times out the same way
+    assert w.update(240_000, True, True, c) == "regained" and not w.stale
+    assert w.update(250_000, True, False, c) == ""            # a new but non-finite estimate is not fresh ...
+    assert w.update(460_000, True, False, c) == "lost"        # ... and times out the same way
 
 
 def test_quaternion_propagation_integrates_a_constant_rate():
@@ -244,7 +244,7 @@ class InProcessVehicle:
     """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
-                 seed: int = 7) -> None:
+                 seed: int = 7, **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -253,7 +253,7 @@ class InProcessVehicle:
         scenario = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
         self.sitl_log: list[str] = []
         self.fc_log: list[str] = []
-        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append)
+        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append, **sitl_options)
         ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0])
         cc = CommanderConfig()
         if failsafe:
@@ -339,6 +339,20 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
     assert touchdown_speed is not None and touchdown_speed < 0.65
     print(f"blind descent: failsafe {ev['t_s'] - t_loss:.3f} s after the loss, max descent {vz_max:.3f} m/s, "
           f"drift {drift:.3f} m, touchdown {touchdown_speed:.3f} m/s, disarmed {td['t_s'] - t_loss:.2f} s after")
+
+
+def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
+    from foldquad_core.targets import LatencySpec
+    # GIVEN 30 ms of sensor latency: every estimate is stamped 30 ms before its tick, but
+    # a new one arrives every tick — fresh; so is a 300 ms latency, longer than the timeout
+    for ms in (30.0, 300.0):
+        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0))
+        v.run_until(0.5)
+        assert v.com.takeoff(2.0).ok and v.com.arm(True).ok
+        v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)
+        assert v.com.armed and v.position[2] < -1.0
+        assert v.fc.counters["stale_inputs"] > 1000 and v.fc.counters["blind_ticks"] == 0
+        assert not v.com.failsafe_events and not v.com.sensor_watchdog.stale
 
 
 def _fly_on_low_battery(failsafe: dict | None = None) -> InProcessVehicle:

@@ -304,6 +304,7 @@ class Commander:
         self.battery_monitor = BatteryMonitor()
         self.geofence_monitor = GeofenceMonitor()
         self.sensor_watchdog = SensorWatchdog()
+        self._watched_estimate: StateEstimate | None = None
         #: The failsafe action in force and the mode it put the vehicle in (a mode change by
         #: the ground station ends it); a later failsafe only replaces it by a worse action.
         self._failsafe_action = FailsafeAction.NONE
@@ -334,8 +335,10 @@ class Commander:
         est = self.estimate
         finite = est is not None and bool(np.all(np.isfinite(est.position_ned_m))
                                           and np.all(np.isfinite(est.quaternion_wxyz)))
-        change = self.sensor_watchdog.update(int(round(t_s * 1e6)), None if est is None else int(est.time_us),
-                                             finite, self.config.failsafe)
+        # a new estimate is a new object (each decoded ODOMETRY is one; a stale one is handed on again)
+        new = est is not None and est is not self._watched_estimate
+        self._watched_estimate = est
+        change = self.sensor_watchdog.update(int(round(t_s * 1e6)), new, finite, self.config.failsafe)
         if change == "lost":
             if self.armed and not self.detector.landed:
                 self.blind_descent = True
@@ -505,6 +508,9 @@ class Commander:
                 if not ok:
                     return self._reject(_denied(f"pre-arm check failed: {why}"))
             self.ctrl.armed = True
+            self._airborne_since_arming = False     # COM_DISARM_LAND counts only after this flight's take-off
+            self._landed_since_s = None
+            self._failsafe_action, self._failsafe_mode = FailsafeAction.NONE, None
             self._emit(statustext("armed" + (" (forced)" if force else "")))
             self._start_mode_after_arming()
             return self._ok()

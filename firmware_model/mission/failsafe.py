@@ -236,20 +236,21 @@ class GeofenceMonitor:
 # Stale sensors
 # --------------------------------------------------------------------------------------
 class SensorWatchdog:
-    """Tracks how old the state estimate is at each controller tick (simulation time).
+    """Tracks how long ago a new state estimate arrived, at each controller tick (simulation time).
 
-    :meth:`update` returns ``"lost"`` on the tick the estimate becomes older than
-    ``sensor_timeout_ms``, ``"regained"`` on the tick a fresh one is back, else "".
+    Freshness is "a new estimate arrived since the last tick", not "its stamp equals the
+    tick": with the SITL's sensor-latency emulation every estimate is stamped in the past
+    and is still fresh. :meth:`update` returns ``"lost"`` on the tick the last new, finite
+    estimate is more than ``sensor_timeout_ms`` old, ``"regained"`` on the tick one is back,
+    else "".
     """
 
     def __init__(self) -> None:
         self.stale = False
         self._last_fresh_us: int | None = None
 
-    def update(self, t_us: int, estimate_time_us: int | None, estimate_finite: bool,
-               config: FailsafeConfig) -> str:
-        fresh = estimate_time_us is not None and estimate_finite and estimate_time_us >= t_us
-        if fresh:
+    def update(self, t_us: int, new_estimate: bool, estimate_finite: bool, config: FailsafeConfig) -> str:
+        if new_estimate and estimate_finite:
             self._last_fresh_us = t_us
             if self.stale:
                 self.stale = False
