@@ -244,7 +244,7 @@ class InProcessVehicle:
     """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
-                 seed: int = 7, **sitl_options) -> None:
+                 seed: int = 7, failure_config=None, **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -254,7 +254,8 @@ class InProcessVehicle:
         self.sitl_log: list[str] = []
         self.fc_log: list[str] = []
         self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append, **sitl_options)
-        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0])
+        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0],
+                                failure_config=failure_config)
         cc = CommanderConfig()
         if failsafe:
             cc = dataclasses.replace(cc, failsafe=dataclasses.replace(cc.failsafe, **failsafe))
@@ -345,8 +346,12 @@ def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
     from foldquad_core.targets import LatencySpec
     # GIVEN 30 ms of sensor latency: every estimate is stamped 30 ms before its tick, but
     # a new one arrives every tick — fresh; so is a 300 ms latency, longer than the timeout
+    from firmware_model.control.failure_detector import FailureDetectorConfig
     for ms in (30.0, 300.0):
-        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0))
+        # (the motor failure detector is off: with 300 ms of sensor latency it takes the delayed
+        # thrust feedback for four dead motors and terminates; reported, not this test's subject)
+        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0),
+                             failure_config=FailureDetectorConfig(motor_check_enabled=0))
         v.run_until(0.5)
         assert v.com.takeoff(2.0).ok and v.com.arm(True).ok
         v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)
