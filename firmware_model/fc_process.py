@@ -38,16 +38,18 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.hil import codec as hc
-from foldquad_core.airframe import UnknownFormationError, load_airframe
+from foldquad_core.airframe import load_airframe
 from firmware_model.mission.scenario_driver import ScenarioDriver
-from foldquad_core.config import ConfigError
+from foldquad_core.cli_options import BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, shared_options, usage_error
+from foldquad_core.tunables import arg_choices
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
 from foldquad_core.messages import ActuatorCommand
-from foldquad_core.hil.exit_codes import EXIT_PEER_LOST, EXIT_USAGE
+from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import load_scenario
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
+from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
@@ -360,18 +362,19 @@ class FcProcess:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="foldquad-fc", description=__doc__.splitlines()[0])
-    p.add_argument("--config", default=str(SITL_CONFIG_FILE), help="link YAML (configs/sitl.yaml)")
-    p.add_argument("--instance", type=int, default=0, help="connect to port 4560 + instance")
+    shared = shared_options(config=(str(SITL_CONFIG_FILE), "link YAML (configs/sitl.yaml)"),
+                            instance="connect to port 4560 + instance",
+                            out=(".", "folder for fc_log.npz and fc_summary.json"))
+    p = OneLineParser(prog="foldquad-fc", description=__doc__.splitlines()[0], parents=[shared])
     p.add_argument("--scenario", default=None,
                    help="scenario name in configs/scenarios or a YAML path (default: none, fly from a "
                         "ground station over MAVLink UDP, configs/gcs.yaml)")
     p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
-    p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
+                   help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
-    p.add_argument("--out", default=".", help="folder for fc_log.npz and fc_summary.json")
-    p.add_argument("--duration-s", type=float, help="override the scenario duration (log size only)")
+    p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration (log size only)")
     p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml): the controller "
                                     "runs at its loop_rate_hz; give the SITL the same --target for its delays")
     p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
@@ -379,7 +382,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="emulate a radio on both directions of every ground-station link, e.g. "
                         "loss=0.1,latency_ms=50,jitter_ms=20,dup=0.01,reorder=0.05,baud=57600 (replaces the "
                         "impairment section of configs/gcs.yaml; 'none' = perfect links)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the ground-station link impairment (default 0)")
+    p.add_argument("--seed", type=SEED, default=0, help="seed of the ground-station link impairment (default 0)")
     return p
 
 
@@ -471,12 +474,8 @@ def main(argv: list[str] | None = None) -> int:
                                     failure_config=load_failure_detector_config())
             driver, gcs = _ground_station(ctrl, airframe, args)
             expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
-    except (ConfigError, UnknownFormationError, ValueError) as exc:
-        print(f"foldquad-fc: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as exc:   # a GCS port already taken
-        print(f"foldquad-fc: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    except (*BAD_VALUE_ERRORS, OSError) as exc:   # OSError: a GCS port already taken
+        return usage_error("foldquad-fc", exc)
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
     if gcs is not None:

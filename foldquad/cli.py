@@ -20,11 +20,12 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.airframe import UnknownFormationError
+from foldquad_core.cli_options import OneLineParser, shared_options, usage_error
 from foldquad_core.config import CONFIGS_DIR, ConfigError
+from foldquad_core.hil.exit_codes import EXIT_USAGE
 
 EXIT_OK = 0
 EXIT_FAILED = 1
-EXIT_USAGE = 2
 
 
 def _airframe_report(args: argparse.Namespace) -> int:
@@ -194,34 +195,41 @@ def _endurance(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="foldquad", description=__doc__.splitlines()[0])
-    sub = parser.add_subparsers(dest="command", required=True)
+    from firmware_model.control.attitude_mpc import AttitudeMpcTuning
+    from foldquad_core.tunables import arg_choices
+    from foldquad.run.cli import add_run_arguments, run_option_parents
 
-    p = sub.add_parser("airframe", help="geometry, inertia, allocation and hover thrusts per formation")
-    p.add_argument("--config", default="foldquad", help="airframe name in configs/airframes or a YAML path")
+    parser = OneLineParser(prog="foldquad", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    quiet = "print only the acceptance line (and errors)"
+
+    p = sub.add_parser("airframe", help="geometry, inertia, allocation and hover thrusts per formation",
+                       parents=[shared_options(config=("foldquad", "airframe name in configs/airframes or a "
+                                                                   "YAML path"))])
     p.add_argument("--formation", help="only this formation")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=_airframe_report)
     asub = p.add_subparsers(dest="airframe_command")
-    pf = asub.add_parser("fit", help="fit masses/dimensions to a table of formation inertias")
-    pf.add_argument("--config", default="foldquad", help="base airframe (its formations are the table)")
+    pf = asub.add_parser("fit", help="fit masses/dimensions to a table of formation inertias",
+                         parents=[shared_options(config=("foldquad", "base airframe (its formations are the table)"),
+                                                 out=(None, "write the fitted YAML here (default: print it)"))])
     pf.add_argument("--table", help="CSV: name,theta1_deg..theta4_deg,ixx_kgm2,iyy_kgm2,izz_kgm2")
     pf.add_argument("--fix", action="append", metavar="PARAM=VALUE", help="hold a parameter fixed")
-    pf.add_argument("--out", help="write the fitted YAML here (default: print it)")
     pf.set_defaults(func=_airframe_fit)
 
-    p = sub.add_parser("sim", help="in-process closed loop of a scenario (no MAVLink)")
+    p = sub.add_parser("sim", help="in-process closed loop of a scenario (no MAVLink)",
+                       parents=[shared_options(seed=True, out=(None, "output folder (default runs/sim-<scenario>)"),
+                                               quiet=quiet)])
     p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
-    p.add_argument("--out", help="output folder (default runs/sim-<scenario>)")
-    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
-    p.add_argument("--mode", choices=("switching", "lpv"), help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
+                   help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--compare-modes", action="store_true",
                    help="run switching and LPV on the same seed and print their switch transients")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")
     p.set_defaults(func=_sim)
 
-    p = sub.add_parser("run", help="fly a scenario through foldquad-sitl + foldquad-fc over MAVLink (the main job)")
-    from foldquad.run.cli import add_run_arguments
+    p = sub.add_parser("run", help="fly a scenario through foldquad-sitl + foldquad-fc over MAVLink (the main job)",
+                       parents=run_option_parents(quiet))
     add_run_arguments(p)
     p.set_defaults(func=_run)
 
@@ -259,12 +267,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args))
-    except ConfigError as exc:
-        print(f"foldquad: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except UnknownFormationError as exc:
-        print(f"foldquad: {exc.args[0]}", file=sys.stderr)
-        return EXIT_USAGE
+    except (ConfigError, UnknownFormationError) as exc:     # a ValueError elsewhere is a bug: traceback
+        return usage_error("foldquad", exc)
     except BrokenPipeError:
         return EXIT_OK
     except KeyboardInterrupt:

@@ -52,13 +52,15 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.hil import codec as hc
-from foldquad_core.airframe import Airframe, UnknownFormationError, load_airframe
+from foldquad_core.airframe import Airframe, load_airframe
 from foldquad_core.attitude import quaternion_to_euler
-from foldquad_core.config import ConfigError, Section
+from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, OneLineParser, shared_options,
+                                      timing_from_args, timing_options, usage_error)
+from foldquad_core.config import Section
 from foldquad_core.geo import HomePosition
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad_core.messages import ActuatorCommand
-from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST, EXIT_USAGE
+from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
 from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.scenario import Scenario, load_scenario
@@ -727,44 +729,17 @@ class SitlServer:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="foldquad-sitl", description=__doc__.splitlines()[0])
-    p.add_argument("--config", default=str(SITL_CONFIG_FILE), help="link/simulator YAML (configs/sitl.yaml)")
-    p.add_argument("--instance", type=int, default=0, help="TCP port 4560 + instance")
+    shared = shared_options(config=(str(SITL_CONFIG_FILE), "link/simulator YAML (configs/sitl.yaml)"),
+                            instance="TCP port 4560 + instance", seed=True,
+                            out=(".", "folder for sitl_log.npz and sitl_summary.json"))
+    timing = timing_options(str(TARGETS_FILE), "flight-computer target profile in the targets file "
+                                                "(configs/targets.yaml)")
+    p = OneLineParser(prog="foldquad-sitl", description=__doc__.splitlines()[0], parents=[shared, timing])
     p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
     p.add_argument("--speed", help="lockstep pacing: 1 (real time), N, or max (default: config speed_factor)")
     p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
-    p.add_argument("--seed", type=int, help="noise seed (default: the scenario's)")
-    p.add_argument("--out", default=".", help="folder for sitl_log.npz and sitl_summary.json")
-    p.add_argument("--duration-s", type=float, help="override the scenario duration")
-    add_timing_arguments(p)
+    p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration")
     return p
-
-
-def add_timing_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of the HIL timing emulation (lockstep; also those of ``foldquad run``)."""
-    p.add_argument("--target", help="flight-computer target profile in the targets file (configs/targets.yaml)")
-    p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
-    p.add_argument("--slowdown", type=float, help="actuator delay += controller compute time x F (lockstep)")
-    p.add_argument("--compute-jitter-ms", type=float, help="with a compute-time scale: + U(0, this) ms per command")
-    p.add_argument("--latency-ms", type=float, help="controller-to-actuator latency, mean, ms (lockstep)")
-    p.add_argument("--actuator-jitter-ms", type=float, help="± uniform spread of --latency-ms, ms")
-    p.add_argument("--sensor-latency-ms", type=float, help="sensor-to-controller latency, mean, ms (lockstep)")
-    p.add_argument("--sensor-jitter-ms", type=float, help="± uniform spread of --sensor-latency-ms, ms")
-
-
-def timing_from_args(args: argparse.Namespace):
-    """:class:`~foldquad_core.targets.HilTiming` from the options (ConfigError / ValueError naming one)."""
-    from foldquad_core.targets import resolve_hil_timing
-
-    for name in ("slowdown", "latency_ms", "compute_jitter_ms", "actuator_jitter_ms", "sensor_latency_ms",
-                 "sensor_jitter_ms"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v >= 0):
-            raise ValueError(f"--{name.replace('_', '-')} must be >= 0, got {v}")
-    return resolve_hil_timing(args.target, args.targets_file, slowdown=args.slowdown,
-                              compute_jitter_ms=args.compute_jitter_ms, sensor_latency_ms=args.sensor_latency_ms,
-                              sensor_jitter_ms=args.sensor_jitter_ms, actuator_latency_ms=args.latency_ms,
-                              actuator_jitter_ms=args.actuator_jitter_ms)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -793,12 +768,8 @@ def main(argv: list[str] | None = None) -> int:
                                 compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
                                 target=timing.target)
         server = listen(link.bind_address, hil_port(args.instance))
-    except (ConfigError, UnknownFormationError, ValueError) as exc:
-        print(f"foldquad-sitl: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as exc:
-        print(f"foldquad-sitl: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+    except (*BAD_VALUE_ERRORS, OSError) as exc:   # OSError: the HIL port is taken
+        return usage_error("foldquad-sitl", exc)
     out = Path(args.out)
     code = 0
     try:

@@ -87,10 +87,10 @@ def test_every_script_runs_with_help():
 @pytest.mark.parametrize("name, argv, says", [
     ("cycle_formations.py", ["--formations", "H", "Q"], "unknown formation 'Q'"),
     ("cycle_formations.py", ["--waypoints", "1,x"], "is not NORTH,EAST"),
-    ("cycle_formations.py", ["--alt", "-1"], "must be a finite number > 0"),
+    ("cycle_formations.py", ["--alt", "-1"], "must be > 0"),
     ("sweep_arm_angles.py", ["--angles", "45", "95"], "arm angle 95.0 deg is outside 0 .. 90 deg"),
     ("sweep_arm_angles.py", ["--arms", "5"], "invalid choice: 5"),
-    ("sweep_arm_angles.py", ["--window", "nan"], "must be a finite number > 0"),
+    ("sweep_arm_angles.py", ["--window", "nan"], "must be finite"),
     ("fly_mission.py", ["configs/missions/does_not_exist.plan"], "does_not_exist.plan"),
 ])
 def test_bad_input_is_a_usage_error_before_any_flight(name, argv, says):

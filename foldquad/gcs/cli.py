@@ -32,6 +32,7 @@ from foldquad.gcs.protocol import (
     px4_custom_mode,
     px4_mode_name,
 )
+from foldquad_core.cli_options import NON_NEGATIVE, OneLineParser, bounded  # noqa: E402
 from foldquad_core.config import ConfigError  # noqa: E402
 
 
@@ -149,7 +150,9 @@ def _do_monitor(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    byte = bounded(int, min=0, max=255)
+    positive_s = bounded(float, min=0.0, min_exclusive=True)
+    p = OneLineParser(
         prog="foldquad-gcs",
         description="Ground-station commands for the foldquad vehicle (any PX4-style MAVLink vehicle).",
         epilog="exit codes: 0 ok, 1 the vehicle refused or failed, 2 usage or file error, "
@@ -157,10 +160,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--url", default=DEFAULT_URL,
                    help=f"pymavlink connection URL (default {DEFAULT_URL}: where the vehicle sends "
                         f"ground-station traffic; udpin:127.0.0.1:14540 is the API port)")
-    p.add_argument("--target-system", type=int, default=1)
-    p.add_argument("--target-component", type=int, default=1)
-    p.add_argument("--source-system", type=int, default=255)
-    p.add_argument("--heartbeat-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--target-system", type=byte, default=1)
+    p.add_argument("--target-component", type=byte, default=1)
+    p.add_argument("--source-system", type=bounded(int, min=1, max=255), default=255)
+    p.add_argument("--heartbeat-timeout", type=positive_s, default=10.0, metavar="S",
                    help="wait this long for the vehicle's heartbeat, s (default 10)")
     sub = p.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     s = sub.add_parser("upload", help="upload a mission file (.txt/.waypoints WPL 110 or .plan)")
@@ -170,11 +173,11 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("clear", help="clear the vehicle's mission")
     s = sub.add_parser("fly", help="upload, arm, start and follow a mission to the end")
     s.add_argument("file")
-    s.add_argument("--timeout", type=float, default=600.0, metavar="S", help="wall-clock limit, s")
+    s.add_argument("--timeout", type=positive_s, default=600.0, metavar="S", help="wall-clock limit, s")
     s.add_argument("--force", action="store_true", help="force arming (skip pre-arm checks)")
     s = sub.add_parser("formation", help="change formation (MAV_CMD_USER_1)")
     s.add_argument("name", help="X, H, Y, T (the airframe's formation names) or an index")
-    s.add_argument("--time-limit", type=float, default=0.0, metavar="S",
+    s.add_argument("--time-limit", type=NON_NEGATIVE, default=0.0, metavar="S",
                    help="transition time limit, s (0 = servo default)")
     s = sub.add_parser("arms", help="set the four arm angles, deg (MAV_CMD_DO_SET_ACTUATOR)")
     s.add_argument("angles", nargs=4, type=float, metavar="A", help="arm 1..4 angle, 0 (sideways) .. 90 deg")
@@ -197,10 +200,10 @@ def build_parser() -> argparse.ArgumentParser:
     ps.add_parser("list")
     s = sub.add_parser("monitor", help="live vehicle state (Ctrl-C to stop)")
     s.add_argument("--once", action="store_true", help="print one complete line and exit")
-    s.add_argument("--wait", type=float, default=3.0, metavar="S",
+    s.add_argument("--wait", type=NON_NEGATIVE, default=3.0, metavar="S",
                    help="with --once: wait at most this long for position/actuator/mission telemetry")
-    s.add_argument("--period", type=float, default=1.0, metavar="S", help="seconds between lines")
-    s.add_argument("--duration", type=float, metavar="S", help="stop after this long")
+    s.add_argument("--period", type=positive_s, default=1.0, metavar="S", help="seconds between lines")
+    s.add_argument("--duration", type=positive_s, metavar="S", help="stop after this long")
     return p
 
 

@@ -9,11 +9,11 @@ import struct
 from collections.abc import Sequence
 
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION  # noqa: F401 (part of the client API)
+from foldquad_core.hil.exit_codes import EXIT_USAGE  # noqa: F401 (usage or file error: 2, as every command)
 from foldquad_core.mavlink2 import mavlink2
 
 EXIT_OK = 0
 EXIT_REJECTED = 1
-EXIT_USAGE = 2
 EXIT_NO_ANSWER = 3
 EXIT_LINK = 4
 

@@ -9,11 +9,11 @@ on Ctrl-C) — the same codes as ``foldquad-gcs``.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Callable
 
-from foldquad.gcs.protocol import DEFAULT_URL, EXIT_USAGE, GcsError
+from foldquad.gcs.protocol import DEFAULT_URL, GcsError
+from foldquad_core.cli_options import NON_NEGATIVE, OneLineParser, bounded, usage_error
 from foldquad_core.config import ConfigError
 
 #: The exit codes, as argparse epilog text.
@@ -23,26 +23,11 @@ EXIT_CODES_HELP = ("exit codes: 0 done; 1 the vehicle refused or failed (a MAV_R
                    "could not be opened; 130 interrupted")
 
 
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0 (else the usage error names the value)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v > 0.0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
-    return v
-
-
-def non_negative_float(text: str) -> float:
-    """argparse type: a finite number >= 0."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not (math.isfinite(v) and v >= 0.0):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number >= 0")
-    return v
+#: argparse type: a finite number > 0 (else the usage error names the value); the
+#: project's one numeric check (:func:`foldquad_core.config.check_number`).
+positive_float = bounded(float, min=0.0, min_exclusive=True)
+#: argparse type: a finite number >= 0.
+non_negative_float = NON_NEGATIVE
 
 
 def script_parser(prog: str, description: str) -> argparse.ArgumentParser:
@@ -52,7 +37,7 @@ def script_parser(prog: str, description: str) -> argparse.ArgumentParser:
     14550, as ``foldquad-gcs``) and ``--heartbeat-timeout`` (s); the exit codes are in the
     ``--help`` epilog.
     """
-    p = argparse.ArgumentParser(prog=prog, description=description, epilog=EXIT_CODES_HELP)
+    p = OneLineParser(prog=prog, description=description, epilog=EXIT_CODES_HELP)
     p.add_argument("--url", default=DEFAULT_URL,
                    help=f"pymavlink connection URL (default {DEFAULT_URL}: where the vehicle sends "
                         f"ground-station traffic; udpin:127.0.0.1:14540 + instance is the API port)")
@@ -71,8 +56,7 @@ def run_script(prog: str, body: Callable[[], int]) -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return exc.exit_code
     except ConfigError as exc:
-        print(f"{prog}: {exc}", file=sys.stderr)
-        return EXIT_USAGE
+        return usage_error(prog, exc)
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return 130

@@ -106,7 +106,8 @@ def run_sim_command(args: argparse.Namespace) -> int:
     if not args.no_plot:
         from foldquad.plots import plot_run
         plot_run(out)
-    print_summary(summary, out)
+    if not args.quiet:
+        print_summary(summary, out)
     fails = check_acceptance(summary, scenario)
     if fails:
         print("acceptance FAILED: " + "; ".join(fails), file=sys.stderr)
