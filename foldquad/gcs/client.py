@@ -4,8 +4,26 @@ It talks to the vehicle (``foldquad-fc``, or any PX4-style autopilot) over its g
 link with nothing but standard MAVLink (common dialect, MAVLink 2), so it also shows what
 QGroundControl, MAVProxy and MAVSDK do.
 
-Subcommands
------------
+A script
+--------
+::
+
+    with connect("udpin:127.0.0.1:14540") as link:          # VehicleLink once the heartbeat came
+        link.require(link.arm(), "arm")                     # refusal -> GcsError with the reason
+        link.require(link.takeoff(1.5), "takeoff")
+        link.wait_position(0.0, 0.0, -1.5, radius_m=0.15, timeout_s=60.0)
+        link.require(link.set_formation("T", on_progress=print), "formation T")
+        link.require(link.goto(1.0, 0.0, 1.5), "goto")
+        link.require(link.land(), "land")
+        link.wait_landed(60.0)
+
+Each command method returns the final :class:`CommandAck` (a long command is followed
+through IN_PROGRESS); :meth:`VehicleLink.require` turns a refusal into a :class:`GcsError`
+carrying the vehicle's STATUSTEXT reason. ``tools/`` holds complete scripts, and
+:mod:`foldquad.gcs.script` their shared ``--url`` option and exit codes.
+
+Subcommands of ``foldquad-gcs`` (:mod:`foldquad.gcs.cli`)
+--------------------------------------------------------
 ``upload FILE`` / ``download FILE`` / ``clear``
     Mission transfer (QGC WPL 110 ``.txt``/``.waypoints`` or QGroundControl ``.plan``).
 ``fly FILE``
