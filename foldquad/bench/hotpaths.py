@@ -35,8 +35,7 @@ from foldquad_core.hil import codec as hc
 from foldquad_core.hil.stream import MavlinkFramer
 from foldquad_core.mavlink2 import mavlink2
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
-from foldquad.bench.plant import NumpyBody, _hovering_sim, numpy_rk4_step
-from foldquad_sitl.rigid_body import rk4_step
+from foldquad.bench.plant import rk4_steps
 from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
 
 
@@ -111,22 +110,11 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
     cases = []
 
     # -- RK4 -----------------------------------------------------------------------------
-    sim = _hovering_sim(af, "T")
-    sim.advance(10)
-    p = sim.body_params
-    s_tuple = tuple(float(v) for v in sim.state)
-    s_arr = np.asarray(s_tuple)
-    torque = np.array([1e-3, -2e-3, 5e-4])
-    body = NumpyBody.from_params(p)
-    dt, thrust = sim.dt_s, af.hover_thrust_n
-    a = np.asarray(rk4_step(s_tuple, dt, thrust, 1e-3, -2e-3, 5e-4, p))
-    b = numpy_rk4_step(s_arr, dt, thrust, torque, body)
-    err = float(np.max(np.abs(a - b)))
+    scalar_rk4, numpy_rk4 = rk4_steps(af)
+    err = float(np.max(np.abs(np.asarray(scalar_rk4()) - numpy_rk4())))
     assert err < 1e-12, f"scalar and numpy RK4 disagree by {err}"
     cases.append(_case("rigid-body RK4 step", "foldquad_sitl.rigid_body.rk4_step",
-                       "numpy arrays (foldquad.bench.plant.numpy_rk4_step)",
-                       lambda: rk4_step(s_tuple, dt, thrust, 1e-3, -2e-3, 5e-4, p),
-                       lambda: numpy_rk4_step(s_arr, dt, thrust, torque, body),
+                       "numpy arrays (foldquad.bench.plant.numpy_rk4_step)", scalar_rk4, numpy_rk4,
                        f"max |state difference| {err:.1e}", calls, rounds))
 
     # -- small inverses (a mid-transition geometry: between the X and T formations) -------

@@ -167,6 +167,21 @@ def _hovering_sim(airframe: Airframe, formation: str) -> Simulator:
     return sim
 
 
+def rk4_steps(airframe: Airframe) -> tuple[Callable[[], object], Callable[[], np.ndarray]]:
+    """The plant's scalar RK4 step and its numpy-array baseline, each as a call with fixed
+    inputs: a hover state of the T formation, hover thrust, a small torque."""
+    sim = _hovering_sim(airframe, "T")
+    sim.advance(10)
+    p = sim.body_params
+    s_tuple = tuple(float(v) for v in sim.state)
+    s_arr = np.asarray(s_tuple)
+    torque = np.array([1e-3, -2e-3, 5e-4])
+    body = NumpyBody.from_params(p)
+    dt, thrust = sim.dt_s, airframe.hover_thrust_n
+    return (lambda: rk4_step(s_tuple, dt, thrust, 1e-3, -2e-3, 5e-4, p),
+            lambda: numpy_rk4_step(s_arr, dt, thrust, torque, body))
+
+
 def _percentiles(samples_ns: np.ndarray) -> dict[str, float]:
     us = np.asarray(samples_ns, dtype=float) / 1e3
     return {"n": int(us.size), "median_us": float(np.median(us)), "p90_us": float(np.percentile(us, 90)),
@@ -319,17 +334,8 @@ def run_bench(json_output: bool = False, *, hover_steps: int = 20000, transition
             result["hover_cached_step"] = _percentiles(ticks[:, 1:].ravel())
 
     # Baselines on a representative hover state and the T-formation body.
-    sim = _hovering_sim(af, "T")
-    sim.advance(10)
-    p = sim.body_params
-    s_tuple = tuple(float(v) for v in sim.state)
-    s_arr = np.asarray(s_tuple)
-    torque = np.array([1e-3, -2e-3, 5e-4])
-    body = NumpyBody.from_params(p)
-    dt = sim.dt_s
-    thrust = af.hover_thrust_n
-    for key, fn in (("rk4_scalar", lambda: rk4_step(s_tuple, dt, thrust, 1e-3, -2e-3, 5e-4, p)),
-                    ("rk4_numpy", lambda: numpy_rk4_step(s_arr, dt, thrust, torque, body))):
+    scalar_rk4, numpy_rk4 = rk4_steps(af)
+    for key, fn in (("rk4_scalar", scalar_rk4), ("rk4_numpy", numpy_rk4)):
         fn()
         samples, mean_ns = _time_calls(fn, baseline_calls)
         stats = _percentiles(samples)
