@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 import socket
+import struct
 import time
 from collections import deque
 from collections.abc import Callable
@@ -357,8 +358,13 @@ class GcsLink:
     def _param_value(self, index: int) -> Any:
         reg = self.registry
         spec = reg.spec(index)
-        ptype = mav_.MAV_PARAM_TYPE_REAL32 if spec.type == "REAL32" else mav_.MAV_PARAM_TYPE_INT32
-        return self.mav.param_value_encode(spec.name.encode(), float(spec.get()), ptype, len(reg), index)
+        if spec.type == "REAL32":
+            return self.mav.param_value_encode(spec.name.encode(), float(spec.get()), mav_.MAV_PARAM_TYPE_REAL32,
+                                               len(reg), index)
+        # INT32 bytewise, as PX4 (AUTOPILOT_VERSION: PARAM_ENCODE_BYTEWISE): MAVSDK decodes
+        # a PX4 autopilot's integers so, e.g. its Failure plugin reading SYS_FAILURE_EN
+        return self.mav.param_value_encode(spec.name.encode(), _int32_as_float(int(round(spec.get()))),
+                                           mav_.MAV_PARAM_TYPE_INT32, len(reg), index)
 
     def _on_param_set(self, ep: _Endpoint, msg: Any) -> None:
         name = _param_id(msg.param_id)
@@ -367,7 +373,10 @@ class GcsLink:
             self._queue_statustext(ep, f"param {name!r}: no such parameter", Severity.WARNING)
             return
         self.counters["param_sets"] += 1
-        res = self.registry.set(name, float(msg.param_value))
+        spec = self.registry.spec(i)
+        raw = float(msg.param_value)
+        value = float(_float_as_int32(raw)) if spec.type == "INT32" else raw
+        res = self.registry.set(name, value)
         if not res.accepted:
             self._queue_statustext(None, f"param rejected: {res.reason}", Severity.WARNING)
         # The echo carries the value in force: the new one, or the old one after a rejection.
@@ -473,6 +482,16 @@ def _param_id(raw: Any) -> str:
 #: Re-exported (their homes: gcs_link_config, telemetry_streams) so ``from ...gcs_link import`` keeps working.
 __all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "GcsLink", "GcsLinkConfig", "STREAM_MESSAGE_IDS", "UdpLinkConfig",
            "load_gcs_link_config", "statustext_chunks"]
+
+
+def _int32_as_float(v: int) -> float:
+    """An int32's bytes read as a float32 (MAVLink's bytewise parameter encoding)."""
+    return struct.unpack("<f", struct.pack("<i", max(-2**31, min(2**31 - 1, v))))[0]
+
+
+def _float_as_int32(raw: float) -> int:
+    """Inverse of :func:`_int32_as_float` (a NaN pattern is an integer like any other)."""
+    return struct.unpack("<i", struct.pack("<f", raw))[0]
 
 
 def _is_inject_failure(msg: Any) -> bool:

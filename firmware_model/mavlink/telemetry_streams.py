@@ -43,7 +43,7 @@ mav_ = mavlink2
 #: AUTOPILOT_VERSION capability bits (MAVSDK refuses missions without MISSION_INT / COMMAND_INT / MAVLINK2).
 CAPABILITIES = (mav_.MAV_PROTOCOL_CAPABILITY_MISSION_INT | mav_.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mav_.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mav_.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mav_.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+                | mav_.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
                 | mav_.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED)
 #: Reported flight software version: PX4 v1.14.0 release encoding (major<<24|minor<<16|patch<<8|255),
 #: the behaviour level this interface follows (custom modes, mission/command protocols).
