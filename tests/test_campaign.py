@@ -421,3 +421,46 @@ def test_mavlink_runner_gives_the_in_process_rows(tmp_path):
             else:
                 assert m[c] == s[c], c
     assert rows["sim"][1]["torque_max_x_nm"] > rows["sim"][0]["torque_max_x_nm"] + 0.01   # the latency matters
+
+
+def test_a_run_whose_worker_dies_twice_is_an_error_row_and_the_rest_fly(tmp_path):
+    """SIGKILL to the LocalCluster worker while it flies a long run, twice (the run is flown
+    once more after the first death): that run is an error row (KilledWorker), the nanny
+    restarts the worker each time, and the other runs -- queued, not on the dying worker --
+    fly."""
+    import threading
+    data = {"timeout_s": 100.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
+            "grid": {"duration_s": [3000.0, 10.0, 11.0]}}
+    spec = load_campaign(write_campaign(tmp_path, data))
+    long_key = f"foldquad-run-{spec.runs[0].run_id}"
+    killed: list[int] = []
+    with open_client(1) as client:
+
+        def kill_twice():
+            # 1 s after the long run is processing it is flying (3000 s of flight take more
+            # than a minute of wall time); each kill hits a fresh (restarted) worker
+            deadline = time.monotonic() + 120
+            while len(killed) < 2 and time.monotonic() < deadline:
+                time.sleep(0.2)
+                try:
+                    where = [w for w, keys in client.processing().items() if long_key in keys]
+                    if not where:
+                        continue
+                    time.sleep(1.0)
+                    pid = client.run(os.getpid, workers=where)[where[0]]
+                except Exception:   # the worker is still going away / coming back
+                    continue
+                if pid not in killed:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+
+        killer = threading.Thread(target=kill_twice, daemon=True)
+        killer.start()
+        outcome = execute(spec, tmp_path / "out", client)
+        killer.join(10)
+    rows = outcome.rows
+    assert len(killed) == 2
+    assert [r["status"] for r in rows] == ["error", "ok", "ok"]
+    assert rows[0]["error"].startswith("KilledWorker: its worker died while running it")
+    assert rows[0]["duration_s"] == 3000.0 and outcome.failed == 1
+    assert rows[1]["timing_worker"] not in {f"{socket.gethostname()}:{p}" for p in killed}

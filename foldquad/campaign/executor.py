@@ -7,9 +7,10 @@ only) or to the scheduler at ``--scheduler``; :func:`execute` submits one task p
 ``results.parquet`` as it goes, shows the progress and stops cleanly on Ctrl-C (the
 unfinished tasks are cancelled, the finished rows stay).
 
-A worker that dies while running a task (a crash, the OOM killer) is not retried: the
-scheduler's ``allowed-failures`` is 0 for the LocalCluster, and on an existing cluster
-whatever the cluster allows; the task's ``KilledWorker`` becomes an error row.
+A run whose worker dies (a crash, the OOM killer) is flown once more; if that worker dies
+too, the task's ``KilledWorker`` becomes an error row. The LocalCluster's scheduler has
+``allowed-failures`` 1 and ``worker-saturation`` 1.0 (a worker holds only the run it flies,
+so no queued run dies with it); an existing cluster uses its own settings (docs/campaigns.md).
 """
 
 from __future__ import annotations
@@ -77,8 +78,12 @@ def open_client(workers: int | None = None, scheduler: str | None = None) -> Ite
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    with dask.config.set({"distributed.scheduler.allowed-failures": 0,
-                          "distributed.worker.daemon": True}):
+    # allowed-failures 1: a run whose worker dies is flown once more on another (or the
+    # restarted) worker, and is an error row if that worker dies too (a run that crashes its
+    # worker would crash every one); worker-saturation 1.0: a worker holds only the run it
+    # flies, so its death takes no queued, innocent run with it
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0}):
         # loopback only, the scheduler's and the workers' HTTP servers included (on any free port)
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address="127.0.0.1:0", worker_dashboard_address="127.0.0.1:0",
@@ -134,7 +139,10 @@ def execute(spec: CampaignSpec, out_dir: Path, client: Client, *, resume: bool =
     results_path = out_dir / RESULTS_FILE
     workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
     t_start = time.perf_counter()
-    client.run(_warm)
+    try:
+        client.run(_warm)
+    except Exception:   # a worker lost during the warm-up: the tasks are rescheduled, nothing to do here
+        pass
     startup = time.perf_counter() - t_start
     if progress is not None:
         progress.start(total=len(spec.runs), skipped=len(kept))
@@ -146,12 +154,14 @@ def execute(spec: CampaignSpec, out_dir: Path, client: Client, *, resume: bool =
     if not todo:
         write_results(out_dir, list(rows.values()), meta)
     try:
-        for run in todo:
-            keep_dir = str(run_folder(out_dir, run).resolve()) if keep_runs else None
-            fut = client.submit(run_task, run.as_task(), spec.runner, spec.timeout_s, keep_dir,
-                                key=f"foldquad-run-{run.run_id}", pure=False, retries=0)
+        # one batch (one graph update): the scheduler then sees all runs as one group and
+        # queues them, handing a worker a new run only when it has finished one
+        keep = [str(run_folder(out_dir, run).resolve()) if keep_runs else None for run in todo]
+        futures = client.map(run_task, [run.as_task() for run in todo], [spec.runner] * len(todo),
+                             [spec.timeout_s] * len(todo), keep, key=[f"foldquad-run-{r.run_id}" for r in todo],
+                             pure=False, retries=0) if todo else []
+        for fut, run in zip(futures, todo):
             fut.run_spec = run   # type: ignore[attr-defined]
-            futures.append(fut)
         for fut in as_completed(futures):
             run = fut.run_spec   # type: ignore[attr-defined]
             if fut.status == "finished":
