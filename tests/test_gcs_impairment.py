@@ -110,3 +110,44 @@ def test_perfect_links_take_the_old_path():
         assert v.link.impairment_summary() is None
     finally:
         v.close()
+
+
+def _cli(*argv: str):
+    import subprocess
+    import sys
+    from pathlib import Path
+    return subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parent.parent)
+
+
+@pytest.mark.parametrize("argv, word", [
+    (("-m", "firmware_model.fc_process", "--gcs-impairment", "loss=2"), "loss=2"),
+    (("-m", "firmware_model.fc_process", "--gcs-impairment", "latency_ms=5,jitter_ms=9"), "jitter_ms=9"),
+    (("-m", "firmware_model.fc_process", "--gcs-impairment", "lag=5"), "lag=5"),
+    (("-m", "firmware_model.fc_process", "--scenario", "hover", "--gcs-impairment", "loss=0.1"), "--scenario"),
+    (("-m", "foldquad.cli", "run", "--gcs-impairment", "baud=100"), "baud=100"),
+    (("-m", "foldquad.cli", "run", "--scenario", "hover", "--gcs-impairment", "loss=0.1"), "no mission"),
+])
+def test_bad_gcs_impairment_is_one_line_exit_2(argv, word):
+    r = _cli(*argv)
+    assert r.returncode == 2, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and word in lines[0]
+
+
+@pytest.mark.slow
+@pytest.mark.mavlink
+def test_foldquad_run_flies_a_mission_through_the_radio_and_reports_its_counters(tmp_path):
+    # GIVEN the radio on every ground-station link WHEN the hover mission is flown through it
+    from foldquad.run.orchestrator import run_mavlink
+
+    res = run_mavlink("hover_mission", tmp_path / "r", seed=4, gcs_impairment="loss=0.1,latency_ms=50,baud=57600")
+    assert res.ok, res.message + res.details
+    g = res.summary["gcs_impairment"]
+    # THEN it was flown and landed, and summary.json says what the radios did on the API link
+    # (the one foldquad run flies through): ~10 % of thousands of datagrams lost, none dropped by the queue
+    assert res.summary["ground_station"]["landed"]
+    c = g["api"]["to_gcs"]
+    assert c["offered"] > 1000 and abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"])
+    assert c["delayed"] == c["delivered"] and c["dropped_queue"] == 0
+    assert g["api"]["from_gcs"]["offered"] > 10 and g["api"]["telemetry"]["replies_queue_dropped"] == 0
