@@ -464,3 +464,17 @@ def test_a_run_whose_worker_dies_twice_is_an_error_row_and_the_rest_fly(tmp_path
     assert rows[0]["error"].startswith("KilledWorker: its worker died while running it")
     assert rows[0]["duration_s"] == 3000.0 and outcome.failed == 1
     assert rows[1]["timing_worker"] not in {f"{socket.gethostname()}:{p}" for p in killed}
+
+
+def test_bench_campaign_short_version(tmp_path):
+    """`foldquad bench campaign` on 4 short runs: both passes, the same table, figures that add up."""
+    from foldquad.bench.campaign import bench_campaign
+    data = {"name": "bench-short", "base": {"scenario": "hover", "duration_s": 10.0, "formation_sequence": ["H"],
+                                            "change_times_s": [9.0]}, "grid": {"seed": [1, 2, 3, 4]}}
+    r = bench_campaign(write_campaign(tmp_path, data))
+    one, two = r["one_worker"], r["two_workers"]
+    assert r["runs"] == 4 and one["workers"] == 1 and two["workers"] == 2 and r["identical_tables"]
+    assert r["speedup"] == pytest.approx(one["wall_s"] / two["wall_s"], rel=1e-2)   # both rounded to 1 ms
+    assert r["overhead_per_run_s"] == pytest.approx((one["wall_s"] - one["task_s_sum"]) / 4, abs=1e-3)
+    assert 0.0 < one["task_cpu_share"] <= 1.05      # CPU / wall of a single-threaded run (5 %: clock granularity)
+    assert set(r) >= {"speedup", "overhead_pct_of_run", "targets"}
