@@ -8,8 +8,10 @@
 #                        compute time after its tick (0 = off: plain lockstep)
 #   compute_jitter_ms    + a delay uniform in [0, this] ms (needs compute_time_scale > 0)
 #   loop_rate_hz         attitude-loop rate; divides the HIL rate (configs/sitl.yaml). Below
-#                        100 Hz the attitude MPC is rebuilt for the longer step with the same
-#                        horizon length in seconds and the same torque slew in N m/s.
+#                        it the attitude MPC is built for the longer step (sample_time_s =
+#                        1 / loop_rate_hz; horizons and per-step limits as tuned, so it looks
+#                        further ahead and slews slower) and the ticks in between get the held
+#                        command.
 #   sensor_latency_ms ± sensor_jitter_ms        sensor bus -> controller (uniform)
 #   actuator_latency_ms ± actuator_jitter_ms    controller -> actuators (uniform)
 # A compute-time scale makes runs depend on this machine's timing; the latencies alone are
