@@ -139,9 +139,9 @@ def test_bad_gcs_impairment_is_one_line_exit_2(argv, word):
 @pytest.mark.mavlink
 def test_foldquad_run_flies_a_mission_through_the_radio_and_reports_its_counters(tmp_path):
     # GIVEN the radio on every ground-station link WHEN the hover mission is flown through it
-    from foldquad.run.orchestrator import run_mavlink
+    from test_hil_latency import run_retrying
 
-    res = run_mavlink("hover_mission", tmp_path / "r", seed=4, gcs_impairment="loss=0.1,latency_ms=50,baud=57600")
+    res = run_retrying("hover_mission", tmp_path / "r", seed=4, gcs_impairment="loss=0.1,latency_ms=50,baud=57600")
     assert res.ok, res.message + res.details
     g = res.summary["gcs_impairment"]
     # THEN it was flown and landed, and summary.json says what the radios did on the API link

@@ -132,6 +132,18 @@ def test_resolve_timing_options_override_the_target():
         resolve_hil_timing(compute_jitter_ms=1.0)
 
 
+def run_retrying(*args, **kw):
+    """run_mavlink, again (up to 3 times) when another user took the instance between the free-port
+    check and the bind (other engineers fly vehicles on this machine): that says nothing about the run."""
+    from foldquad.run.orchestrator import run_mavlink
+
+    for _ in range(3):
+        res = run_mavlink(*args, **kw)
+        if res.ok or "Address already in use" not in (res.details + res.message):
+            return res
+    return res
+
+
 def _cli(*argv: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, *argv], capture_output=True, text=True, timeout=120, cwd=ROOT)
 
@@ -165,13 +177,11 @@ def test_bad_timing_options_exit_2(opts, word):
 def test_latency_runs_repeat_exactly_in_lockstep(tmp_path):
     # GIVEN seeded latencies (no compute-time scale) WHEN the same run is flown twice
     # THEN the flights and the delays that happened are identical
-    from foldquad.run.orchestrator import run_mavlink
-
     timing = resolve_hil_timing(sensor_latency_ms=10.0, sensor_jitter_ms=5.0, actuator_latency_ms=8.0,
                                 actuator_jitter_ms=4.0)
     out = []
     for i in range(2):
-        res = run_mavlink("hover", tmp_path / f"r{i}", seed=3, timing=timing, duration_s=4.0)
+        res = run_retrying("hover", tmp_path / f"r{i}", seed=3, timing=timing, duration_s=4.0)
         assert res.ok, res.message
         out.append(res.summary)
     a, b = out
@@ -188,9 +198,7 @@ def test_latency_runs_repeat_exactly_in_lockstep(tmp_path):
 
 @pytest.mark.mavlink
 def test_slow_target_holds_every_other_tick(tmp_path):
-    from foldquad.run.orchestrator import run_mavlink
-
-    res = run_mavlink("hover", tmp_path / "r", seed=3, timing=resolve_hil_timing("slow_mcu"), duration_s=3.0)
+    res = run_retrying("hover", tmp_path / "r", seed=3, timing=resolve_hil_timing("slow_mcu"), duration_s=3.0)
     assert res.ok, res.message
     fc = res.summary["link"]["fc_counters"]
     assert fc["held_ticks"] == fc["ticks"] // 2          # 50 Hz loop on the 100 Hz HIL tick
