@@ -105,12 +105,11 @@ class Section:
     def int(self, name: str, default: Any = _MISSING, *, min: int | None = None,
             max: int | None = None) -> int:
         v = self.raw(name, default)
-        if isinstance(v, bool) or not isinstance(v, int):
-            raise self.error(name, v, "expected an integer")
-        if min is not None and v < min:
-            raise self.error(name, v, f"must be >= {min}")
-        if max is not None and v > max:
-            raise self.error(name, v, f"must be <= {max}")
+        # a YAML integer only (20.0 is not a count); the bounds through the one check
+        why = "expected an integer" if isinstance(v, bool) or not isinstance(v, int) else \
+            check_number(v, min=min, max=max, integer=True)
+        if why:
+            raise self.error(name, v, why)
         return v
 
     def bool(self, name: str, default: Any = _MISSING) -> bool:
