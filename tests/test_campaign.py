@@ -353,15 +353,15 @@ def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsy
 
 
 def test_a_run_over_its_time_limit_is_an_error_row_and_the_campaign_goes_on(tmp_path, capsys):
-    # 3000 s of flight cannot finish in 6 s of wall time; 10 s of flight takes ~0.3 s (x40 real
-    # time when the machine is quiet; the limit leaves room for x8 slower under load)
-    data = {"timeout_s": 6.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
+    # 3000 s of flight cannot finish in 15 s of wall time; 10 s of flight takes ~0.3 s (x40 real
+    # time when the machine is quiet; the limit leaves room for x50 slower under load)
+    data = {"timeout_s": 15.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
             "grid": {"duration_s": [10.0, 3000.0, 11.0]}}
     out = tmp_path / "out"
     assert main(["campaign", str(write_campaign(tmp_path, data)), "--out", str(out), "--workers", "1"]) == 1
     rows = read_rows(out / "results.parquet")
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
-    assert rows[1]["error"].startswith("timed out: run stopped after 6 s") and rows[1]["pos_err_max_x_m"] is None
+    assert rows[1]["error"].startswith("timed out: run stopped after 15 s") and rows[1]["pos_err_max_x_m"] is None
     assert rows[1]["duration_s"] == 3000.0                     # the parameters are in the error row too
     assert "timed out" in capsys.readouterr().err
     html = (out / "report.html").read_text()
@@ -421,3 +421,60 @@ def test_mavlink_runner_gives_the_in_process_rows(tmp_path):
             else:
                 assert m[c] == s[c], c
     assert rows["sim"][1]["torque_max_x_nm"] > rows["sim"][0]["torque_max_x_nm"] + 0.01   # the latency matters
+
+
+def test_a_run_whose_worker_dies_twice_is_an_error_row_and_the_rest_fly(tmp_path):
+    """SIGKILL to the LocalCluster worker while it flies a long run, twice (the run is flown
+    once more after the first death): that run is an error row (KilledWorker), the nanny
+    restarts the worker each time, and the other runs -- queued, not on the dying worker --
+    fly."""
+    import threading
+    data = {"timeout_s": 100.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
+            "grid": {"duration_s": [3000.0, 10.0, 11.0]}}
+    spec = load_campaign(write_campaign(tmp_path, data))
+    long_key = f"foldquad-run-{spec.runs[0].run_id}"
+    killed: list[int] = []
+    with open_client(1) as client:
+
+        def kill_twice():
+            # 1 s after the long run is processing it is flying (3000 s of flight take more
+            # than a minute of wall time); each kill hits a fresh (restarted) worker
+            deadline = time.monotonic() + 120
+            while len(killed) < 2 and time.monotonic() < deadline:
+                time.sleep(0.2)
+                try:
+                    where = [w for w, keys in client.processing().items() if long_key in keys]
+                    if not where:
+                        continue
+                    time.sleep(1.0)
+                    pid = client.run(os.getpid, workers=where)[where[0]]
+                except Exception:   # the worker is still going away / coming back
+                    continue
+                if pid not in killed:
+                    os.kill(pid, signal.SIGKILL)
+                    killed.append(pid)
+
+        killer = threading.Thread(target=kill_twice, daemon=True)
+        killer.start()
+        outcome = execute(spec, tmp_path / "out", client)
+        killer.join(10)
+    rows = outcome.rows
+    assert len(killed) == 2
+    assert [r["status"] for r in rows] == ["error", "ok", "ok"]
+    assert rows[0]["error"].startswith("KilledWorker: its worker died while running it")
+    assert rows[0]["duration_s"] == 3000.0 and outcome.failed == 1
+    assert rows[1]["timing_worker"] not in {f"{socket.gethostname()}:{p}" for p in killed}
+
+
+def test_bench_campaign_short_version(tmp_path):
+    """`foldquad bench campaign` on 4 short runs: both passes, the same table, figures that add up."""
+    from foldquad.bench.campaign import bench_campaign
+    data = {"name": "bench-short", "base": {"scenario": "hover", "duration_s": 10.0, "formation_sequence": ["H"],
+                                            "change_times_s": [9.0]}, "grid": {"seed": [1, 2, 3, 4]}}
+    r = bench_campaign(write_campaign(tmp_path, data))
+    one, two = r["one_worker"], r["two_workers"]
+    assert r["runs"] == 4 and one["workers"] == 1 and two["workers"] == 2 and r["identical_tables"]
+    assert r["speedup"] == pytest.approx(one["wall_s"] / two["wall_s"], rel=1e-2)   # both rounded to 1 ms
+    assert r["overhead_per_run_s"] == pytest.approx((one["wall_s"] - one["task_s_sum"]) / 4, abs=1e-3)
+    assert 0.0 < one["task_cpu_share"] <= 1.05      # CPU / wall of a single-threaded run (5 %: clock granularity)
+    assert set(r) >= {"speedup", "overhead_pct_of_run", "targets"}

@@ -189,14 +189,14 @@ def test_geofence_cylinder_violation_clamp_and_monitor():
 def test_sensor_watchdog_times_out_on_simulation_time():
     c = FailsafeConfig(sensor_timeout_ms=200.0)
     w = SensorWatchdog()
-    assert w.update(0, None, False, c) == ""                  # never had one: nothing flies on it
-    assert w.update(10_000, 10_000, True, c) == ""
-    # the estimate stays at 10 ms; 200 ms of silence is tolerated, 210 ms is not
-    assert [w.update(t, 10_000, True, c) for t in (20_000, 210_000, 220_000, 230_000)] == ["", "", "lost", ""]
+    assert w.update(0, False, False, c) == ""                 # never had one: nothing flies on it
+    assert w.update(10_000, True, True, c) == ""
+    # no new estimate after 10 ms: 200 ms of silence are tolerated, 210 ms are not
+    assert [w.update(t, False, True, c) for t in (20_000, 210_000, 220_000, 230_000)] == ["", "", "lost", ""]
     assert w.stale
-    assert w.update(240_000, 240_000, True, c) == "regained" and not w.stale
-    assert w.update(250_000, 250_000, False, c) == ""         # a non-finite estimate is not fresh ...
-    assert w.update(460_000, 250_000, False, c) == "lost"     # ... and times out the same way
+    assert w.update(240_000, True, True, c) == "regained" and not w.stale
+    assert w.update(250_000, True, False, c) == ""            # a new but non-finite estimate is not fresh ...
+    assert w.update(460_000, True, False, c) == "lost"        # ... and times out the same way
 
 
 def test_quaternion_propagation_integrates_a_constant_rate():
@@ -244,7 +244,7 @@ class InProcessVehicle:
     """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
-                 seed: int = 7) -> None:
+                 seed: int = 7, failure_config=None, **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -253,8 +253,9 @@ class InProcessVehicle:
         scenario = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
         self.sitl_log: list[str] = []
         self.fc_log: list[str] = []
-        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append)
-        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0])
+        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append, **sitl_options)
+        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0],
+                                failure_config=failure_config)
         cc = CommanderConfig()
         if failsafe:
             cc = dataclasses.replace(cc, failsafe=dataclasses.replace(cc.failsafe, **failsafe))
@@ -339,6 +340,24 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
     assert touchdown_speed is not None and touchdown_speed < 0.65
     print(f"blind descent: failsafe {ev['t_s'] - t_loss:.3f} s after the loss, max descent {vz_max:.3f} m/s, "
           f"drift {drift:.3f} m, touchdown {touchdown_speed:.3f} m/s, disarmed {td['t_s'] - t_loss:.2f} s after")
+
+
+def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
+    from foldquad_core.targets import LatencySpec
+    # GIVEN 30 ms of sensor latency: every estimate is stamped 30 ms before its tick, but
+    # a new one arrives every tick — fresh; so is a 300 ms latency, longer than the timeout
+    from firmware_model.control.failure_detector import FailureDetectorConfig
+    for ms in (30.0, 300.0):
+        # (the motor failure detector is off: with 300 ms of sensor latency it takes the delayed
+        # thrust feedback for four dead motors and terminates; reported, not this test's subject)
+        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0),
+                             failure_config=FailureDetectorConfig(motor_check_enabled=0))
+        v.run_until(0.5)
+        assert v.com.takeoff(2.0).ok and v.com.arm(True).ok
+        v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)
+        assert v.com.armed and v.position[2] < -1.0
+        assert v.fc.counters["stale_inputs"] > 1000 and v.fc.counters["blind_ticks"] == 0
+        assert not v.com.failsafe_events and not v.com.sensor_watchdog.stale
 
 
 def _fly_on_low_battery(failsafe: dict | None = None) -> InProcessVehicle:
@@ -604,3 +623,68 @@ def test_takeoff_and_mission_start_outside_the_fence_are_refused():
     assert bad.seq == 1 and int(bad.result) == mav.MAV_MISSION_INVALID_PARAM5_X
     r = v.com.start_mission(0)
     assert r.result is MavResult.DENIED and "item 1" in r.reason
+
+
+# ======================================================================================
+# The ground-station link (GcsLink in process, a pymavlink client on UDP)
+# ======================================================================================
+class _WallClock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def test_datalink_watchdog_is_armed_only_by_a_ground_station_heartbeat():
+    from test_gcs_link import Harness
+    clock = _WallClock()
+    hh = Harness(clock=clock)
+    try:
+        # no ground-station heartbeat yet: 100 s of silence are no link loss
+        for _ in range(20):
+            clock.t += 5.0
+            hh.tick()
+        assert not hh.com.datalink_lost and not hh.com.failsafe_events
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert hh.run_until(lambda m: False, 0.3) is None      # let the link read it
+        clock.t += hh.link.datalink_loss_timeout_s - 0.5
+        hh.tick()
+        assert not hh.com.datalink_lost                        # 9.5 s: not yet
+        clock.t += 0.6
+        hh.tick()
+        assert hh.com.datalink_lost                            # 10.1 s without one: lost
+        assert hh.run_until(lambda m: m.get_type() == "STATUSTEXT" and "datalink lost" in m.text, 2.0)
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        assert hh.run_until(lambda m: m.get_type() == "STATUSTEXT" and "datalink regained" in m.text, 2.0)
+        assert not hh.com.datalink_lost
+    finally:
+        hh.close()
+
+
+def test_battery_is_streamed_as_battery_status_and_in_sys_status():
+    from test_gcs_link import Harness
+    hh = Harness()
+    try:
+        assert hh.run_until(lambda m: m.get_type() == "HEARTBEAT", 2.0) is not None
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        # before a measurement: SYS_STATUS says "unknown", no BATTERY_STATUS
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
+        assert s.voltage_battery == 65535 and s.current_battery == -1 and s.battery_remaining == -1
+        assert not s.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_BATTERY
+        hh.com.observe_battery(BatteryStatus(0, 11.52, 14.3, 1500.0, 62000.0, 0.06, 3))
+        b = hh.run_until(lambda m: m.get_type() == "BATTERY_STATUS", 3.0)
+        assert b is not None and list(b.voltages[:4]) == [3840, 3840, 3840, 65535]
+        assert b.current_battery == 1430 and b.battery_remaining == 6 and b.current_consumed == 1500
+        # the commander's level is latched on a tick: 6 % is CRITICAL (BAT_CRIT_THR 7 %)
+        b = hh.run_until(lambda m: m.get_type() == "BATTERY_STATUS"
+                         and m.charge_state == mav.MAV_BATTERY_CHARGE_STATE_CRITICAL, 3.0)
+        assert b is not None
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
+        assert s.voltage_battery == 11520 and s.current_battery == 1430 and s.battery_remaining == 6
+        bit = mav.MAV_SYS_STATUS_SENSOR_BATTERY
+        assert s.onboard_control_sensors_present & bit and not s.onboard_control_sensors_health & bit
+        assert not s.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK   # arming refused
+        assert any("battery critical" in t for t in hh.statustexts())
+    finally:
+        hh.close()
