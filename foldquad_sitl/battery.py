@@ -32,6 +32,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from foldquad_core.config import Section
+from foldquad_core.tunables import read_section, tunable, validate
 from foldquad_core.messages import BatteryStatus
 
 #: Open-circuit voltage of one LiPo cell against the state of charge (fraction, V): a
@@ -72,46 +73,30 @@ class BatteryConfig:
         BATTERY_STATUS rate on the HIL link; divides the HIL tick rate.
     """
 
-    cells: int = 3
-    capacity_mah: float = 2200.0
-    internal_resistance_ohm: float = 0.045
-    initial_charge: float = 1.0
-    cutoff_v_per_cell: float = 3.0
-    rotor_radius_m: float = 0.0635
-    figure_of_merit: float = 0.65
-    drive_efficiency: float = 0.8
-    avionics_power_w: float = 2.0
-    status_rate_hz: int = 10
+    cells: int = tunable(3, unit="", min=1, max=14, description="LiPo cells in series")
+    capacity_mah: float = tunable(2200.0, unit="mAh", min=0.0, min_exclusive=True, max=1e6,
+                                  description="rated capacity")
+    internal_resistance_ohm: float = tunable(0.045, unit="Ohm", min=0.0, max=10.0,
+                                             description="pack internal resistance (cells and leads)")
+    initial_charge: float = tunable(1.0, unit="", min=0.0, min_exclusive=True, max=1.0,
+                                    description="state of charge at start-up")
+    cutoff_v_per_cell: float = tunable(3.0, unit="V", min=0.0, max=LIPO_OCV_CURVE[-1][1],
+                                       description="ESC low-voltage cut-off, per cell under load")
+    rotor_radius_m: float = tunable(0.0635, unit="m", min=0.001, max=2.0, description="propeller radius")
+    figure_of_merit: float = tunable(0.65, unit="", min=0.0, min_exclusive=True, max=1.0,
+                                     description="rotor figure of merit")
+    drive_efficiency: float = tunable(0.8, unit="", min=0.0, min_exclusive=True, max=1.0,
+                                      description="motor x ESC efficiency")
+    avionics_power_w: float = tunable(2.0, unit="W", min=0.0, max=1e4, description="power drawn armed or not")
+    status_rate_hz: int = tunable(10, unit="Hz", min=1, max=10_000, description="BATTERY_STATUS rate on the HIL link")
 
     def __post_init__(self) -> None:
-        checks = (("cells", 1, 14), ("capacity_mah", 1e-3, 1e6), ("internal_resistance_ohm", 0.0, 10.0),
-                  ("initial_charge", 1e-6, 1.0), ("cutoff_v_per_cell", 0.0, LIPO_OCV_CURVE[-1][1]),
-                  ("rotor_radius_m", 1e-3, 2.0), ("figure_of_merit", 1e-3, 1.0),
-                  ("drive_efficiency", 1e-3, 1.0), ("avionics_power_w", 0.0, 1e4), ("status_rate_hz", 1, 10_000))
-        for name, lo, hi in checks:
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and lo <= v <= hi):
-                raise ValueError(f"BatteryConfig.{name} must be in [{lo}, {hi}], got {v!r}")
+        validate(self)
 
     @classmethod
     def from_section(cls, sec: Section) -> "BatteryConfig":
         """Read and validate the section (ConfigError naming the file, key and value)."""
-        d = cls()
-        sec.check_known(tuple(f.name for f in cls.__dataclass_fields__.values()))
-        return cls(
-            cells=sec.int("cells", d.cells, min=1, max=14),
-            capacity_mah=sec.float("capacity_mah", d.capacity_mah, min=0.0, min_exclusive=True, max=1e6),
-            internal_resistance_ohm=sec.float("internal_resistance_ohm", d.internal_resistance_ohm, min=0.0,
-                                              max=10.0),
-            initial_charge=sec.float("initial_charge", d.initial_charge, min=0.0, min_exclusive=True, max=1.0),
-            cutoff_v_per_cell=sec.float("cutoff_v_per_cell", d.cutoff_v_per_cell, min=0.0,
-                                        max=LIPO_OCV_CURVE[-1][1]),
-            rotor_radius_m=sec.float("rotor_radius_m", d.rotor_radius_m, min=0.001, max=2.0),
-            figure_of_merit=sec.float("figure_of_merit", d.figure_of_merit, min=0.0, min_exclusive=True, max=1.0),
-            drive_efficiency=sec.float("drive_efficiency", d.drive_efficiency, min=0.0, min_exclusive=True,
-                                       max=1.0),
-            avionics_power_w=sec.float("avionics_power_w", d.avionics_power_w, min=0.0, max=1e4),
-            status_rate_hz=sec.int("status_rate_hz", d.status_rate_hz, min=1, max=10_000))
+        return cls(**read_section(cls, sec))
 
 
 # --------------------------------------------------------------------------------------
