@@ -28,7 +28,7 @@ from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
 from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.fc_process import FcProcess
-from firmware_model.mission.commander import Commander, CommanderConfig, MavResult, Mode
+from firmware_model.mission.commander import Commander, CommanderConfig, LandedState, MavResult, Mode
 from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
                                              GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
                                              geofence_violation, low_battery_action)
@@ -316,9 +316,12 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
     vz_max = 0.0
     drift = 0.0
     touchdown_speed = None
+    states = set()
     while v.t < t_loss + 15.0 and v.com.armed:
         vz_before = v.velocity[2]
         v.step()
+        if v.com.blind_descent:
+            states.add(v.com.landed_state)
         vz_max = max(vz_max, v.velocity[2])
         drift = max(drift, float(np.hypot(*v.position[:2])))
         if touchdown_speed is None and vz_before > 0.1 and v.position[2] > -1e-6:   # the descent hit the ground
@@ -337,6 +340,7 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
     (td,) = v.events("blind_touchdown")
     assert td["t_s"] - t_loss < 8.0
     assert v.fc.counters["blind_ticks"] > 300
+    assert states == {LandedState.LANDING} and v.com.mode is Mode.LAND   # EXTENDED_SYS_STATE says landing
     assert touchdown_speed is not None and touchdown_speed < 0.65
     print(f"blind descent: failsafe {ev['t_s'] - t_loss:.3f} s after the loss, max descent {vz_max:.3f} m/s, "
           f"drift {drift:.3f} m, touchdown {touchdown_speed:.3f} m/s, disarmed {td['t_s'] - t_loss:.2f} s after")

@@ -454,7 +454,7 @@ class Commander:
         """MAV_LANDED_STATE from the land detector and the running task."""
         if self.estimate is None:
             return LandedState.UNDEFINED
-        landing = isinstance(self._active_task(), LandTask) or (
+        landing = self.blind_descent or isinstance(self._active_task(), LandTask) or (
             isinstance(self._active_task(), RtlTask) and self._active_task().landing)
         if self.armed and landing and not self.detector.landed:
             return LandedState.LANDING
