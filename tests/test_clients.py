@@ -82,31 +82,53 @@ class Vehicle:
             self.observer.recv(end - time.monotonic())
 
 
+def _came_up(obs: gcs.VehicleLink, sup: Supervisor, timeout_s: float) -> bool:
+    """The vehicle's heartbeat within ``timeout_s`` (False at once if a process ended)."""
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        try:
+            obs.wait_heartbeat(1.0)
+            return True
+        except gcs.GcsError:
+            if sup.poll():
+                return False
+    return False
+
+
 @contextlib.contextmanager
 def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = ()) -> Iterator[Vehicle]:
     """foldquad-sitl (hover scenario: on the ground at home) + foldquad-fc (no scenario: flown
     from a ground station, extra options ``fc_args``) lockstep at ``--speed max`` on a free
-    instance, the ground-station link moved to a free port where the observer listens."""
+    instance, the ground-station link moved to a free port where the observer listens.
+
+    Other runs on this machine may take the chosen instance's ports between the check and
+    the bind ("Address already in use"): then the next free instance is tried, 3 times.
+    """
     run_dir = tmp_path / "run"
     run_dir.mkdir()
-    instance = find_free_instance("127.0.0.1")
     gcs_port = free_udp_port()
     cfg = yaml.safe_load((REPO / "configs" / "gcs.yaml").read_text())
     cfg["links"]["gcs"]["remote_port_base"] = gcs_port  # the observer's port, not 14550
     gcs_yaml = tmp_path / "gcs.yaml"
     gcs_yaml.write_text(yaml.safe_dump(cfg))
-    # 600 s of simulation: ~30 s of wall time at --speed max, more than any test needs
-    common = ["--instance", str(instance), "--duration-s", "600", "--out", str(run_dir)]
-    with Supervisor(run_dir, log_tail_lines=20) as sup:
-        sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", "max"]))
-        sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
-        with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None) as obs:
-            try:
-                obs.wait_heartbeat(60.0)
-            except gcs.GcsError:
-                pytest.fail("vehicle did not come up:\n" + "\n".join(e.describe() for e in sup.poll())
+    first = 0
+    for attempt in range(3):
+        instance = find_free_instance("127.0.0.1", first=first)
+        # 600 s of simulation: ~30 s of wall time at --speed max, more than any test needs
+        common = ["--instance", str(instance), "--duration-s", "600", "--out", str(run_dir)]
+        with Supervisor(run_dir, log_tail_lines=20) as sup:
+            sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", "max"]))
+            sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
+            with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None) as obs:
+                if _came_up(obs, sup, 60.0):
+                    yield Vehicle(instance, obs, run_dir)
+                    return
+                exits = sup.exits
+                if attempt < 2 and any("Address already in use" in e.log_tail for e in exits):
+                    first = instance + 1
+                    continue
+                pytest.fail("vehicle did not come up:\n" + "\n".join(e.describe() for e in exits)
                             + (run_dir / "fc.log").read_text()[-2000:])
-            yield Vehicle(instance, obs, run_dir)
 
 
 @pytest.fixture
