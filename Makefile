@@ -26,6 +26,7 @@ bench: $(STAMP)
 	$(BIN)/foldquad bench plant
 	$(BIN)/foldquad bench mpc
 	$(BIN)/foldquad bench run
+	$(BIN)/foldquad bench campaign
 	$(BIN)/foldquad bench hotpaths
 
 clean:

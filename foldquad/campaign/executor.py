@@ -183,6 +183,9 @@ def execute(spec: CampaignSpec, out_dir: Path, client: Client, *, resume: bool =
                 last_write = now
     except KeyboardInterrupt:
         interrupted = True
+        # a terminal's Ctrl-C reaches the LocalCluster's workers too; their nannies then log
+        # tracebacks while the cluster closes: the interruption is reported once, by us
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
         client.cancel([f for f in futures if not f.done()], force=True)
     finally:
         run_wall = time.perf_counter() - t0
