@@ -331,9 +331,17 @@ def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsy
             "grid": {"seed": [1, 2, 3]}}
     path = write_campaign(tmp_path, data)
     out = tmp_path / "out"
-    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-report"]) == 0
+    assert main(["campaign", str(path), "--out", str(out), "--workers", "1", "--no-report", "--keep-runs"]) == 0
     first = read_rows(out / "results.parquet")
     assert len(first) == 3
+    # --keep-runs: each run's folder, its summary naming the run's parameters
+    import json
+    for r in first:
+        folder = out / "runs" / f"{r['run_index']:04d}-{r['run_id']}"
+        summary = json.loads((folder / "summary.json").read_text())
+        assert summary["campaign_parameters"]["seed"] == r["seed"] == summary["seed"]
+        assert summary["position_error_max_m"]["x"] == r["pos_err_max_x_m"]
+        assert (folder / "timeseries.csv").stat().st_size > 10_000
     # drop run 1 as if the campaign had been stopped before it finished
     table = pq.read_table(out / "results.parquet")
     pq.write_table(table.take([0, 2]), out / "results.parquet")
