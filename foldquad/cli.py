@@ -145,6 +145,15 @@ def _bench(args: argparse.Namespace) -> int:
         return EXIT_OK
     elif args.what == "campaign":
         from foldquad.bench.campaign import run_bench
+    elif args.what == "soak":
+        from foldquad.bench.soak import format_report, run_soak
+        if not (args.soak_minutes > 0 and args.soak_rate > 0):
+            print("foldquad bench soak: --soak-minutes and --soak-rate must be > 0", file=sys.stderr)
+            return EXIT_USAGE
+        r = run_soak(Path(args.soak_out), flood_s=60.0 * args.soak_minutes, rate_hz=args.soak_rate,
+                     gcs_impairment=None if args.soak_impairment == "none" else args.soak_impairment)
+        print(json.dumps(r, indent=2) if args.json else format_report(r))
+        return EXIT_OK if r.get("processes_ok") else 1
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
@@ -251,13 +260,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_endurance)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "soak"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")
     p.add_argument("--scenarios", default="hover,square", help="latency: scenarios (comma-separated)")
     p.add_argument("--jitter-fraction", type=float, default=0.0, help="latency: jitter = this x latency")
+    p.add_argument("--soak-minutes", type=float, default=10.0, help="soak: flood duration, min (default 10)")
+    p.add_argument("--soak-rate", type=float, default=1000.0, help="soak: flood rate, msg/s (default 1000)")
+    p.add_argument("--soak-impairment", default="loss=0.1,latency_ms=50",
+                   help="soak: foldquad-fc --gcs-impairment spec ('none' = perfect links)")
+    p.add_argument("--soak-out", default="runs/bench-soak", help="soak: run folder")
     p.set_defaults(func=_bench)
     return parser
 

@@ -121,9 +121,10 @@ def test_soak_short_version(tmp_path):
     a = r["after_flood"]
     assert a["mission_intact"] and a["armed"] and a["command_result"] == "MAV_RESULT_ACCEPTED"
     c = r["vehicle_counted"]
-    # the unsigned half never got through, the signed PARAM_SETs were applied rate-limited
+    # the unsigned half that crossed the 10 %-loss radio was refused (>= 80 %: 90 % expected, binomial
+    # spread over 10 000 packets is 0.3 %), the signed PARAM_SETs were applied rate-limited
     # (rebuild_min_interval_s = 0.5 s: <= 2/s over the 20 s flood plus the tail before the run ends)
-    assert c["signing"]["unsigned"] >= 0.9 * r["flood"]["unsigned"] and c["handler_errors"] == {}
+    assert c["signing"]["unsigned"] >= 0.8 * r["flood"]["unsigned"] and c["handler_errors"] == {}
     assert 0 < c["deferred_param_sets"] <= 2.0 * (20.0 + 10.0)
     # deadline misses: the controller's tick work does not include the link's flood handling
     # (polled after the reply); on this shared machine a few misses come from scheduling, so

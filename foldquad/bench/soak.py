@@ -24,8 +24,9 @@ Figures, each for the baseline and the flood window (same run, same machine):
 * what the vehicle counted: packets accepted and rejected (unsigned, bad signature,
   replay), handler errors, queue drops, deferred PARAM_SETs.
 
-Link impairment (10 % loss, 50 ms latency) is branch ``impair``'s feature; this soak runs
-on a perfect loopback link until that lands (the report says so).
+By default both ground-station links are impaired (``foldquad-fc --gcs-impairment
+loss=0.1,latency_ms=50``, both directions): the flood and the legitimate station cross the
+same lossy radio.
 """
 
 from __future__ import annotations
@@ -104,7 +105,8 @@ class RunningVehicle:
 
 @contextlib.contextmanager
 def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, signed: bool = True,
-                    speed: str = "1", attempts: int = 4) -> Iterator[RunningVehicle]:
+                    speed: str = "1", attempts: int = 4, gcs_impairment: str | None = None
+                    ) -> Iterator[RunningVehicle]:
     """Start both processes on a free instance; yield once the ground station hears the vehicle.
 
     The ground-station link's default remote is moved to a free port (where the legitimate
@@ -131,6 +133,8 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
         if passphrase is not None:
             fc += ["--signing-passphrase-file", str(passphrase)]
+        if gcs_impairment is not None:
+            fc += ["--gcs-impairment", gcs_impairment, "--seed", "1"]
         with Supervisor(run_dir, log_tail_lines=20) as sup:
             pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl)),
                     "fc": sup.start("fc", child_argv("fc", fc))}
@@ -275,12 +279,16 @@ def _max_gap(times: list[float], t0: float, t1: float) -> float:
 
 
 def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None = None, rate_hz: float = 1000.0,
-             seed: int = 0, realtime: bool = True) -> dict:
+             seed: int = 0, realtime: bool = True, gcs_impairment: str | None = "loss=0.1,latency_ms=50") -> dict:
     """Fly, measure a baseline, flood, measure; returns the figures (see the module docstring).
 
     ``realtime`` False: lockstep at ``--speed 1`` instead (the simulation waits for the
     controller): what is left is the link's effect, without this machine's scheduling —
     the in-suite short version, on 2 cores shared by several engineers.
+    ``gcs_impairment``: ``foldquad-fc --gcs-impairment`` (both directions of both links: the
+    flood and the legitimate ground station cross the same radio); None = perfect links.
+    The ground station asks for HEARTBEAT at 4 Hz (SET_MESSAGE_INTERVAL): at PX4's 1 Hz, 10 %
+    loss alone makes a 2 s gap every ~10 s, whatever the vehicle does.
     """
     from foldquad.gcs.mission_files import MISSIONS_DIR, read_mission_file
 
@@ -288,13 +296,15 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     items = list(read_mission_file(MISSIONS_DIR / "square_4m.txt").items)
     # take-off and hold ~15 s, baseline, flood, checks ~5 s, margin for a loaded machine
     duration = 30.0 + baseline_s + flood_s + 20.0
-    report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz, "impairment": None,
+    report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz,
                     "mode": "realtime" if realtime else "lockstep --speed 1",
-                    "impairment_note": "none: link impairment (loss/latency) is branch impair's; not on main yet"}
+                    "impairment": gcs_impairment or "none"}
     # the unsigned half of the flood, made before the vehicle starts (on 2 shared cores, CPU
     # taken from a hovering real-time vehicle shows up as a stall): cycled during the flood
     unsigned = hostile_packets(min(int(rate_hz * flood_s / 2) + 1, 50_000), seed + 1)
-    with running_vehicle(out_dir, duration_s=duration, realtime=realtime) as v:
+    with running_vehicle(out_dir, duration_s=duration, realtime=realtime, gcs_impairment=gcs_impairment) as v:
+        if gcs_impairment is not None:
+            v.link.set_message_interval(m2.MAVLINK_MSG_ID_HEARTBEAT, 4.0)
         take_off_and_hold(v, items)
         link = v.link
         att_q_roll = link.param_get("MPC_ATT_Q_ROLL").value
@@ -350,6 +360,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     report["during_flood"] = _window_figures(out_dir, tf0_sim, tf1_sim)
     fc_sum = json.loads((out_dir / "fc_summary.json").read_text())
     g = fc_sum.get("gcs_link", {})
+    report["radios"] = fc_sum.get("gcs_impairment")
     report["vehicle_counted"] = {"signing": g.get("signing"), "handler_errors": fc_sum.get("handler_errors"),
                                  **{k: g.get("counters", {}).get(k) for k in (
                                      "received", "commands", "param_sets", "deferred_param_sets", "queue_dropped",
@@ -369,7 +380,7 @@ def format_report(r: dict) -> str:
     lines = [
         f"soak ({r['mode']}): {r['flood_s']:.0f} s hover under {r['flood']['achieved_rate_hz']} msg/s "
         f"({r['flood']['sent']} sent: {r['flood']['signed']} signed, {r['flood']['unsigned']} unsigned); "
-        f"baseline {r['baseline_s']:.0f} s before it; impairment: {r['impairment_note']}",
+        f"baseline {r['baseline_s']:.0f} s before it; link impairment: {r['impairment']}",
         "                        baseline      flood",
         f"  max |err| x y z m    {b['max_abs_error_m']}  {f['max_abs_error_m']}  (bounds {list(HOVER_BOUNDS_M)}; "
         f"inside: {b['inside_hover_bounds']} / {f['inside_hover_bounds']})",
