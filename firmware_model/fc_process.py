@@ -53,6 +53,7 @@ from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
 from firmware_model.control.failure_detector import load_failure_detector_config
+from firmware_model.sensor_health import SensorHealthMonitor
 from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
 #: GIL switch interval of the controller process, s. The only other thread is the ground-station
@@ -123,6 +124,8 @@ class FcProcess:
         self.last_t_us: int | None = None
         #: MAV_CMD_INJECT_FAILURE handler of the ground-station link (None with --scenario).
         self.failure_injector = None
+        #: Checks of the raw sensors in HIL_SENSOR (firmware_model.sensor_health), or None.
+        self.sensor_health = None
         self._notices_printed = 0
 
     def _print_failure_notices(self) -> None:
@@ -293,6 +296,9 @@ class FcProcess:
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
                     decode_s += time.perf_counter() - t0
+                    if self.sensor_health is not None:
+                        est = self.estimate
+                        self.sensor_health.update(imu, None if est is None else float(est.position_ned_m[2]))
                     # a sample with a sensor off (injected fault: its fields NaN) still drives
                     # the clock, but the blind descent flies only on complete IMU/baro samples
                     complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
@@ -466,6 +472,8 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     gcs.sim_clock = sim_clock
     injector = FailureInjector(FailureInjectionConfig(), lambda text: commander.report(text, Severity.WARNING),
                                lambda: commander.t_s)
+    commander.sensor_health = SensorHealthMonitor(report=lambda text: commander.report(
+        text, Severity.CRITICAL if text.startswith("sensor failure") else Severity.INFO))
     gcs.failure_injector = injector
     gcs.registry = build_registry(ctrl, commander, gcs, injector)
     return commander, gcs
@@ -511,9 +519,12 @@ def main(argv: list[str] | None = None) -> int:
         return usage_error("foldquad-fc", exc)
     fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                    expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
+    fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
+                                                                     flush=True))
     if gcs is not None:
         fc.sim_clock = getattr(gcs, "sim_clock", None)
         fc.failure_injector = gcs.failure_injector
+        fc.sensor_health = driver.sensor_health
         ports = gcs.local_ports
         print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
               + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)

@@ -118,3 +118,46 @@ def test_motor_off_is_detected_within_half_a_second_and_terminates(vehicle):
     assert obs.wait_armed(False, 5.0)
     wait_text(v, "flight terminated")
     print(f"motor 3 off -> detected after {dt * 1000:.0f} ms of simulated time")
+
+
+def test_sensor_faults_show_in_sys_status_and_block_arming(vehicle):
+    v = vehicle
+    obs = v.observer
+    obs.param_set("SYS_FAILURE_EN", 1)
+    gyro_bit, baro_bit = mav.MAV_SYS_STATUS_SENSOR_3D_GYRO, mav.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    mag_bit = mav.MAV_SYS_STATUS_SENSOR_3D_MAG
+
+    def health() -> int:
+        ss = obs.request_message(mav.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", timeout_s=3.0)
+        assert ss is not None
+        return ss.onboard_control_sensors_health
+
+    # GIVEN a healthy vehicle on the ground
+    end = time.monotonic() + 20
+    while not health() & mav.MAV_SYS_STATUS_PREARM_CHECK:
+        assert time.monotonic() < end
+        v.pump(0.3)
+    assert health() & (gyro_bit | baro_bit | mag_bit) == gyro_bit | baro_bit | mag_bit
+    # WHEN the gyro is switched off, the barometer reads wrong and the magnetometer sticks
+    assert obs.command(INJECT, [GYRO, OFF, 1]).accepted
+    assert obs.command(INJECT, [mav.FAILURE_UNIT_SENSOR_BARO, mav.FAILURE_TYPE_WRONG, 0]).accepted
+    assert obs.command(INJECT, [mav.FAILURE_UNIT_SENSOR_MAG, STUCK, 0]).accepted
+    # THEN the controller finds each from the readings alone
+    wait_text(v, r"sensor failure: gyro no data")
+    wait_text(v, r"sensor failure: baro implausible readings")
+    wait_text(v, r"sensor failure: mag stuck")
+    v.pump(1.5)
+    h = health()
+    assert not h & gyro_bit and not h & baro_bit and not h & mag_bit
+    assert not h & mav.MAV_SYS_STATUS_PREARM_CHECK
+    assert h & mav.MAV_SYS_STATUS_SENSOR_3D_ACCEL      # the accelerometer is fine
+    r = obs.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, [1])
+    assert r.result == mav.MAV_RESULT_DENIED
+    wait_text(v, r"pre-arm check failed: sensor failure")
+    # OK clears them; healthy again after 1 s of good readings
+    for unit in (GYRO, mav.FAILURE_UNIT_SENSOR_BARO, mav.FAILURE_UNIT_SENSOR_MAG):
+        assert obs.command(INJECT, [unit, OK, 0]).accepted
+    wait_text(v, r"sensor gyro healthy again")
+    wait_text(v, r"sensor baro healthy again")
+    v.pump(1.5)
+    assert health() & (gyro_bit | baro_bit | mag_bit) == gyro_bit | baro_bit | mag_bit

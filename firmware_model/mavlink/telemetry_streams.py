@@ -62,6 +62,9 @@ _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_A
             | mav_.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mav_.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav_.MAV_SYS_STATUS_AHRS)
 PREARM_BIT = mav_.MAV_SYS_STATUS_PREARM_CHECK
+#: SYS_STATUS bit of each raw sensor the controller checks (firmware_model.sensor_health).
+_SENSOR_BITS = {"gyro": mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+                "mag": mav_.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE}
 
 #: Stream key → MAVLink message id.
 STREAM_MESSAGE_IDS = {
@@ -227,6 +230,10 @@ class TelemetryStreams:
         ok, _ = com.prearm_check()
         present = _SENSORS | PREARM_BIT
         health = _SENSORS | (PREARM_BIT if ok else 0)
+        sh = getattr(com, "sensor_health", None)
+        if sh is not None:
+            for name in sh.unhealthy:   # a failed raw sensor (firmware_model.sensor_health)
+                health &= ~_SENSOR_BITS[name]
         b = com.battery
         if b is None:
             # battery unknown: voltage UINT16_MAX, current -1, remaining -1

@@ -277,6 +277,8 @@ class Commander:
                  wall_clock: Callable[[], float] = time.monotonic,
                  log: Callable[[str], None] | None = None) -> None:
         self.ctrl = controller
+        #: firmware_model.sensor_health.SensorHealthMonitor of the raw sensors, if attached
+        self.sensor_health = None
         self._notices_seen = len(controller.failure_notices)
         self.home = home
         self.config = config
@@ -499,6 +501,9 @@ class Commander:
         fields = (est.position_ned_m, est.velocity_ned_m_s, est.quaternion_wxyz, est.angular_velocity_frd_rad_s)
         if not all(np.all(np.isfinite(np.asarray(f, dtype=float))) for f in fields):
             return False, "state estimate is not finite"
+        sh = self.sensor_health
+        if sh is not None and sh.unhealthy:
+            return False, "sensor failure: " + ", ".join(f"{k} {v}" for k, v in sorted(sh.failed.items()))
         if not self.detector.landed:
             return False, "vehicle is not on the ground"
         if self.sensor_watchdog.stale:
