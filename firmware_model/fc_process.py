@@ -20,16 +20,25 @@ same ``send``, a NAMED_VALUE_FLOAT ``cpu_us`` = its compute time for that tick (
 the receipt of the tick to the reply), ``time_boot_ms`` = t_k / 1000; the SITL uses it
 for ``--slowdown``.
 
+Lifetime (docs/mavlink.md, "Lifetime"): the controller flies as long as the SITL does.
 The run ends when the SITL sends HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF and
-closes the link: the controller writes ``fc_log.npz`` and ``fc_summary.json`` into
-``--out`` and exits 0. A link closed without that marker exits 4 (the SITL vanished).
+closes the link (one line: the SITL left; exit 0), or on SIGINT/SIGTERM/SIGHUP: the tick in
+progress ends, the controller sends the SITL its own POWEROFF heartbeat (its goodbye),
+flushes its logs and exits 0 well within 2 s. A link closed without the marker exits 4
+(the SITL vanished).
+
+Flight record, in ``--log-dir`` (default ``runs/vehicle-<UTC time>/``, the SITL's folder:
+the time comes from the SYSTEM_TIME the SITL sends first): ``fc_log.arrows`` (per answered
+tick: references, command, solve and compute times, model; streamed, flushed at least once
+per wall second), ``fc_summary.json`` (rewritten atomically every 5 s of wall time with
+``"final": false``, at exit with ``"final": true``) and, flown from a ground station,
+``gcs.tlog`` (every MAVLink packet on the ground-station links, MAVProxy's format).
 """
 
 from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import math
 import sys
 import time
@@ -46,7 +55,13 @@ from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, connect_wit
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
+from foldquad_core.atomic_file import write_json_atomic
+from foldquad_core.flight_log import SUMMARY_CHECKPOINT_S, FlightLogWriter
+from foldquad_core.flight_log import warm_up as warm_up_flight_log
+from foldquad_core.log_folder import vehicle_log_dir
 from foldquad_core.process_stats import peak_rss_mb
+from foldquad_core.stop_signals import StopRequested, StopSignals
+from foldquad_core.streaming_stats import LogHistogram
 from foldquad_core.scenario import load_scenario
 from foldquad_core.signing import SigningError, SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
@@ -63,16 +78,22 @@ from firmware_model.control.flight_controller import ControllerTuning, FlightCon
 GIL_SWITCH_INTERVAL_S = 0.0005
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
+#: Longest wait for HIL input without a ground station, s: a stop request is seen this fast.
+IDLE_WAIT_S = 0.2
+#: Wall-clock wait for the SITL's first message after connecting, s.
+FIRST_MESSAGE_TIMEOUT_S = 30.0
+FC_LOG_FILE = "fc_log.arrows"
+FC_SUMMARY_FILE = "fc_summary.json"
 
 mav = hc.mavlink2
 #: HIL_SENSOR groups the blind descent reads (gyro, accel, baro).
 _IMU_BARO_FIELDS = hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
 
-#: Columns of ``fc_log.npz["data"]`` (one row per answered tick).
+#: Columns of ``fc_log.arrows`` (one row per answered tick; ``model`` is a string column).
 FC_COLUMNS = (
     "t_us", "ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s",
     "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad", "thrust_cmd_n", "torque_cmd_x_nm",
-    "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model_index",
+    "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model",
 )
 
 
@@ -86,13 +107,16 @@ class FcProcess:
     scaling : HilLinkScaling
     realtime : bool
     report_compute : bool
-    expected_ticks : int
-        Size hint for the log.
+    tick_us : int
+    gcs : GcsLink or None
+        Polled after every tick and while waiting (ground-station mode).
+    stop : StopSignals, optional
+        Checked at every batch and wait (default: a never-requested one).
     """
 
     def __init__(self, controller: FlightController, driver: ScenarioDriver, scaling: hc.HilLinkScaling,
-                 *, realtime: bool = False, report_compute: bool = False, expected_ticks: int = 0,
-                 tick_us: int = 10_000, gcs=None, control_every: int = 1) -> None:
+                 *, realtime: bool = False, report_compute: bool = False,
+                 tick_us: int = 10_000, gcs=None, control_every: int = 1, stop: StopSignals | None = None) -> None:
         self.ctrl = controller
         self.driver = driver
         self.gcs = gcs
@@ -104,9 +128,19 @@ class FcProcess:
         self.control_every = control_every
         self.sim_clock = None   # the ground-station radios' clock in lockstep (set in main)
         self._held: ActuatorCommand | None = None
-        self.rows: list[tuple] = []
+        self._last_row: tuple | None = None   # the newest log row (a held tick repeats it)
+        self.stop = stop or StopSignals()
+        self.flight_log: FlightLogWriter | None = None
+        self.log_dir: Path | None = None
         self.models: list[str] = []
-        self._model_index: dict[str, int] = {}
+        self.compute_hist_us = LogHistogram()
+        #: SYSTEM_TIME.time_unix_usec from the SITL (its start time, for the log-folder name), s.
+        self.peer_start_unix_s: float | None = None
+        #: Why the run ended: "the SITL left", "stopped by SIGTERM", "the SITL vanished".
+        self.end_reason: str | None = None
+        self.wall_time_s = 0.0
+        self._t_start: float | None = None
+        self._last_checkpoint_s = -math.inf
         self.estimate = None
         self.actuators = None
         self.battery = None
@@ -195,12 +229,16 @@ class FcProcess:
         if blind and imu is not None and est is not None and act is not None:
             cmd = self._blind_step(t_us, imu, act)
             self.counters["blind_ticks"] += 1
-            idx = self._model_index.setdefault("blind", len(self._model_index))
-            if idx == len(self.models):
+            if "blind" not in self.models:
                 self.models.append("blind")
-            nan3 = (math.nan,) * 3
-            self.rows.append((t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
-                              math.nan, math.nan, (time.perf_counter() - t_batch) * 1e6, idx))
+            compute_us = (time.perf_counter() - t_batch) * 1e6
+            self.compute_hist_us.add(compute_us)
+            if self.flight_log is not None:
+                nan3 = (math.nan,) * 3
+                row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
+                       math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"))
+                self.flight_log.append(row)
+                self._last_row = row
         elif est is None or act is None:
             # nothing to fly on yet: answer with the safe command so lockstep goes on
             self.counters["no_input_ticks"] += 1
@@ -220,16 +258,20 @@ class FcProcess:
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
             self.driver.after_tick(t_s)
             tel = ctrl.last
-            idx = self._model_index.setdefault(tel.model, len(self._model_index))
-            if idx == len(self.models):
+            if tel.model not in self.models:
                 self.models.append(tel.model)
             self.profile_s["attitude_mpc"] += tel.attitude_solve_us * 1e-6
             if math.isfinite(tel.position_solve_us):
                 self.profile_s["position_mpc"] += tel.position_solve_us * 1e-6
             compute_us = (time.perf_counter() - t_batch) * 1e6
-            self.rows.append((t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
-                              *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
-                              tel.attitude_solve_us, tel.position_solve_us, compute_us, idx))
+            self.compute_hist_us.add(compute_us)
+            if self.flight_log is not None:
+                row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
+                       *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
+                       tel.attitude_solve_us, tel.position_solve_us, compute_us,
+                       self.flight_log.label("model", tel.model))
+                self.flight_log.append(row)
+                self._last_row = row
         t1 = time.perf_counter()
         self.profile_s["control"] += t1 - t0
         self.counters["ticks"] += 1
@@ -265,10 +307,10 @@ class FcProcess:
             out.append(mav.MAVLink_named_value_float_message(
                 (t_us // 1000) & 0xFFFFFFFF, b"cpu_us", (time.perf_counter() - t_batch) * 1e6))
         cmd = ActuatorCommand(t_us, h.torque_nm, h.thrust_n, h.arm_angle_targets_rad, h.armed)
-        if self.rows:
+        if self._last_row is not None and self.flight_log is not None:
             # the log says what was commanded at this tick: the held command, no solve, no compute time
-            prev = self.rows[-1]
-            self.rows.append((t_us, *prev[1:14], math.nan, math.nan, math.nan, prev[17]))
+            prev = self._last_row
+            self.flight_log.append((t_us, *prev[1:14], math.nan, math.nan, math.nan, prev[17]))
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
@@ -293,6 +335,9 @@ class FcProcess:
                 elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT:
                     if m.system_status == mav.MAV_STATE_POWEROFF:
                         self.end_seen = True
+                elif mid == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
+                    if m.time_unix_usec > 0:
+                        self.peer_start_unix_s = m.time_unix_usec * 1e-6
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
                     decode_s += time.perf_counter() - t0
@@ -312,16 +357,65 @@ class FcProcess:
         self.profile_s["decode"] += decode_s + time.perf_counter() - t0
         return replies
 
-    def run(self, stream: MavlinkStream) -> None:
-        """Serve until the link closes (LinkClosedError is swallowed: check ``end_seen``)."""
+    def open_log(self, log_dir: Path) -> None:
+        """Start the flight record in ``log_dir`` (and the ground-station ``gcs.tlog``)."""
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir = log_dir
+        if self.gcs is not None:
+            from firmware_model.mavlink.tlog import TLOG_FILE
+            self.gcs.open_tlog(log_dir / TLOG_FILE)
+        self.flight_log = FlightLogWriter(
+            log_dir / FC_LOG_FILE, FC_COLUMNS, label_columns=("model",),
+            metadata={"process": "foldquad-fc", "tick_us": self.tick_us, "model_mode": self.ctrl.model_mode,
+                      "mode": "realtime" if self.realtime else "lockstep"})
+
+    def _flush_log_if_due(self) -> None:
+        """Write the log's completed rows once per flush interval (1 s), and a checkpoint of the
+        summary every :data:`~foldquad_core.flight_log.SUMMARY_CHECKPOINT_S` (a file replaced
+        by rename costs more, and in real time every blocking call can cost the process its CPU)."""
+        if self.flight_log is not None and self.flight_log.flush_if_due():
+            now = time.monotonic()
+            if now - self._last_checkpoint_s >= SUMMARY_CHECKPOINT_S:
+                self._last_checkpoint_s = now
+                self.write_summary(final=False)
+
+    def first_messages(self, stream: MavlinkStream, timeout_s: float = FIRST_MESSAGE_TIMEOUT_S) -> list:
+        """Wait for the SITL's first batch (it starts with SYSTEM_TIME); [] on timeout or stop."""
+        deadline = time.monotonic() + timeout_s
+        while not self.stop.requested:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0:
+                return []
+            msgs = stream.recv_messages(min(remaining, IDLE_WAIT_S))
+            if msgs:
+                for m in msgs:
+                    if type(m).id == mav.MAVLINK_MSG_ID_SYSTEM_TIME and m.time_unix_usec > 0:
+                        self.peer_start_unix_s = m.time_unix_usec * 1e-6
+                return msgs
+        return []
+
+    def run(self, stream: MavlinkStream, first: list | None = None) -> None:
+        """Serve until the link closes or a stop is requested (then say goodbye to the SITL).
+
+        LinkClosedError is swallowed: ``end_seen`` tells a goodbye from a vanished SITL.
+        ``first`` is a batch already received (see :meth:`first_messages`).
+        """
         prof = self.profile_s
+        wait_s = IDLE_WAIT_S if self.gcs is None else GCS_POLL_WAIT_S
+        pending = first or []
+        t_start = self._t_start = time.perf_counter()
         try:
-            while True:
+            while not self.stop.requested:
                 t0 = time.perf_counter()
-                msgs = stream.recv_messages(1.0 if self.gcs is None else GCS_POLL_WAIT_S)
+                if pending:
+                    msgs, pending = pending, []
+                else:
+                    due = self.flight_log.seconds_until_due() if self.flight_log is not None else math.inf
+                    msgs = stream.recv_messages(max(0.0, min(wait_s, due)))
                 t1 = time.perf_counter()
                 prof["wait_and_receive"] += t1 - t0
                 if not msgs:
+                    self._flush_log_if_due()
                     if self.gcs is not None:
                         # waiting for HIL input: the next tick may be due any moment, no rebuilds now
                         self.gcs.poll(deferred_work=False)
@@ -331,22 +425,38 @@ class FcProcess:
                     t2 = time.perf_counter()
                     stream.send(*replies)
                     prof["encode_send"] += time.perf_counter() - t2
+                self._flush_log_if_due()
                 if self.gcs is not None:
                     # after the reply, so the ground station never delays the lockstep answer
                     t3 = time.perf_counter()
                     self.gcs.poll()
                     prof["gcs_link"] = prof.get("gcs_link", 0.0) + time.perf_counter() - t3
+            self.end_reason = f"stopped by {self.stop.signal_name}"
+            try:
+                stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))   # goodbye
+            except LinkClosedError:
+                pass
         except LinkClosedError:
-            return
+            self.end_reason = "the SITL left" if self.end_seen else "the SITL vanished"
+        finally:
+            self.wall_time_s = time.perf_counter() - t_start
 
-    def summary(self, wall_time_s: float) -> dict:
+    @property
+    def last_t_s(self) -> float | None:
+        """Simulation time of the last answered tick, s."""
+        return None if self.last_t_us is None else self.last_t_us * 1e-6
+
+    def summary(self, final: bool = True) -> dict:
         ctrl = self.ctrl
         t_end = 0.0 if self.last_t_us is None else (self.last_t_us + self.tick_us) * 1e-6
-        segments = self.driver.finish(t_end)
-        cu = np.array([r[16] for r in self.rows]) if self.rows else np.zeros(0)
-        cu = cu[np.isfinite(cu)]   # held ticks of a slower loop computed nothing
+        segments = [dict(seg) for seg in self.driver.finish(t_end)]
+        cu = self.compute_hist_us
+        p50, p99 = cu.percentile(50), cu.percentile(99)
         return {
+            "final": final,
+            "end": self.end_reason,
             "ticks": self.counters["ticks"],
+            "last_tick_t_s": self.last_t_s,
             "end_of_run_seen": self.end_seen,
             "counters": dict(self.counters),
             "formation_segments": segments,
@@ -365,10 +475,14 @@ class FcProcess:
                                 [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,
             "model_mode": ctrl.model_mode,
-            "compute_p50_us": round(float(np.percentile(cu, 50)), 2) if cu.size else None,
-            "compute_p99_us": round(float(np.percentile(cu, 99)), 2) if cu.size else None,
-            "compute_max_us": round(float(cu.max()), 2) if cu.size else None,
-            "wall_time_s": round(wall_time_s, 4),
+            "compute_p50_us": None if p50 is None else round(p50, 2),
+            "compute_p99_us": None if p99 is None else round(p99, 2),
+            "compute_max_us": round(cu.max, 2) if cu.count else None,
+            "wall_time_s": round(self.wall_time_s if final or self._t_start is None
+                                 else time.perf_counter() - self._t_start, 4),
+            "log": None if self.flight_log is None else {
+                "file": FC_LOG_FILE, "rows_written": self.flight_log.rows_written,
+                "batches_written": self.flight_log.batches_written},
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
             # exceptions counted (not raised) per ground-station message type / poll step
@@ -378,18 +492,21 @@ class FcProcess:
             "gcs_impairment": self.gcs.impairment_summary() if self.gcs is not None else None,
         }
 
-    def write(self, out_dir: Path, wall_time_s: float) -> None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        data = np.array(self.rows, dtype=float).reshape(-1, len(FC_COLUMNS))
-        np.savez(out_dir / "fc_log.npz", data=data, columns=np.array(FC_COLUMNS),
-                 models=np.array(self.models if self.models else [""]))
-        (out_dir / "fc_summary.json").write_text(json.dumps(self.summary(wall_time_s), indent=2) + "\n")
+    def write_summary(self, final: bool) -> None:
+        """``fc_summary.json`` in the log folder, atomically (a checkpoint unless ``final``)."""
+        if self.log_dir is not None:
+            write_json_atomic(self.log_dir / FC_SUMMARY_FILE, self.summary(final=final))
+
+    def close(self) -> None:
+        """Flush and close the log, write the final summary."""
+        if self.flight_log is not None:
+            self.flight_log.close()
+        self.write_summary(final=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
     shared = shared_options(config=(str(SITL_CONFIG_FILE), "link YAML (configs/sitl.yaml)"),
-                            instance="connect to port 4560 + instance",
-                            out=(".", "folder for fc_log.npz and fc_summary.json"))
+                            instance="connect to port 4560 + instance")
     p = OneLineParser(prog="foldquad-fc", description=__doc__.splitlines()[0], parents=[shared])
     p.add_argument("--scenario", default=None,
                    help="scenario name in configs/scenarios or a YAML path (default: none, fly from a "
@@ -399,7 +516,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
-    p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration (log size only)")
+    p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
+                   help="folder of the flight record (fc_log.arrows, fc_summary.json, gcs.tlog; default the "
+                        "SITL's runs/vehicle-<UTC start time>[-instance])")
+    p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration (with --scenario; "
+                                                         "the run itself lasts as long as the SITL's)")
     p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml): the controller "
                                     "runs at its loop_rate_hz; give the SITL the same --target for its delays")
     p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
@@ -482,10 +603,11 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    stop = StopSignals().install()
+    gcs = None
     try:
         link, _ = load_link_config(args.config)
         airframe = load_airframe()
-        gcs = None
         tuning = ControllerTuning.load(model_mode=args.mode)
         control_every, loop_rate = 1, link.hil_rate_hz
         if args.target is not None:
@@ -508,54 +630,79 @@ def main(argv: list[str] | None = None) -> int:
             ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation,
                                     failure_config=load_failure_detector_config())
             driver = ScenarioDriver(scenario, ctrl)
-            expected_ticks = int(scenario.duration_s * link.hil_rate_hz)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],
                                     failure_config=load_failure_detector_config())
             driver, gcs = _ground_station(ctrl, airframe, args)
-            expected_ticks = int((args.duration_s or 0.0) * link.hil_rate_hz)
-    except (*BAD_VALUE_ERRORS, SigningError, OSError) as exc:   # OSError: a GCS port already taken
-        return usage_error("foldquad-fc", exc)
-    fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
-                   expected_ticks=expected_ticks, tick_us=link.tick_us, gcs=gcs, control_every=control_every)
-    fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
-                                                                     flush=True))
-    if gcs is not None:
-        fc.sim_clock = getattr(gcs, "sim_clock", None)
-        fc.failure_injector = gcs.failure_injector
-        fc.sensor_health = driver.sensor_health
-        ports = gcs.local_ports
-        print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
-              + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)
-    port = hil_port(args.instance)
-    try:
+        fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
+                       tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
+        fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
+                                                                         flush=True))
+        if gcs is not None:
+            fc.sim_clock = getattr(gcs, "sim_clock", None)
+            fc.failure_injector = gcs.failure_injector
+            fc.sensor_health = driver.sensor_health
+            ports = gcs.local_ports
+            print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
+                  + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)
+        warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
+        port = hil_port(args.instance)
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)
-    except TimeoutError as exc:
-        print(f"foldquad-fc: {exc}", file=sys.stderr)
-        return EXIT_PEER_LOST
-    print(f"foldquad-fc: connected to {link.bind_address}:{port}", file=sys.stderr, flush=True)
-    stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=link.spin_s, name="fc",
-                           expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
-                                             mav.MAVLINK_MSG_ID_ODOMETRY,
-                                             mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
-                                             mav.MAVLINK_MSG_ID_BATTERY_STATUS,
-                                             mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION})
-    t0 = time.perf_counter()
-    try:
-        fc.run(stream)
-    finally:
+    except StopRequested as exc:
         if gcs is not None:
             gcs.close()
-    wall = time.perf_counter() - t0
-    stream.close()
-    fc.write(Path(args.out), wall)
+        print(f"foldquad-fc: {exc} before the SITL connected", file=sys.stderr)
+        return 0
+    except TimeoutError as exc:   # before OSError: a TimeoutError is one
+        if gcs is not None:
+            gcs.close()
+        print(f"foldquad-fc: {exc}", file=sys.stderr)
+        return EXIT_PEER_LOST
+    except (*BAD_VALUE_ERRORS, OSError) as exc:   # OSError: a GCS port already taken
+        if gcs is not None:
+            gcs.close()
+        return usage_error("foldquad-fc", exc)
+    with stop.deferred():   # from here a stop signal ends the flight cleanly
+        print(f"foldquad-fc: connected to {link.bind_address}:{port}", file=sys.stderr, flush=True)
+        stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=link.spin_s, name="fc",
+                               expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
+                                                 mav.MAVLINK_MSG_ID_ODOMETRY,
+                                                 mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
+                                                 mav.MAVLINK_MSG_ID_BATTERY_STATUS,
+                                                 mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                                                 mav.MAVLINK_MSG_ID_SYSTEM_TIME})
+        try:
+            closed = False
+            try:
+                first = fc.first_messages(stream)
+            except LinkClosedError:
+                first, closed = [], True
+            if args.log_dir:
+                log_dir = Path(args.log_dir)
+            else:
+                log_dir = vehicle_log_dir(fc.peer_start_unix_s or time.time(), args.instance)
+            fc.open_log(log_dir)
+            if closed:
+                fc.end_reason = "the SITL vanished"
+            else:
+                fc.run(stream, first)
+        finally:
+            stop.hold()   # a second Ctrl-C while the logs close must not cut them short
+            if gcs is not None:
+                gcs.close()
+            stream.close()
+            fc.close()
+    t = "-" if fc.last_t_s is None else f"{fc.last_t_s:.2f} s"
+    if stop.requested and fc.end_reason and fc.end_reason.startswith("stopped"):
+        print(f"foldquad-fc: {fc.end_reason} at t = {t}; flight record in {fc.log_dir}", file=sys.stderr)
+        return 0
     if not fc.end_seen:
-        t = "-" if fc.last_t_us is None else f"{fc.last_t_us * 1e-6:.2f} s"
         print(f"foldquad-fc: the SITL closed the HIL link without the end-of-run heartbeat "
               f"(last tick t = {t})", file=sys.stderr)
         return EXIT_PEER_LOST
-    print(f"foldquad-fc: done, {fc.counters['ticks']} ticks", file=sys.stderr)
+    print(f"foldquad-fc: the SITL left the HIL link at t = {t}; done, {fc.counters['ticks']} ticks",
+          file=sys.stderr)
     return 0
 
 

@@ -2,7 +2,7 @@
 
 Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
 closed loop), ``run`` (two processes over MAVLink), ``campaign`` (many runs on Dask),
-``plot`` (figures of a run), ``bench`` (plant, mpc, run, campaign), ``endurance`` (hover
+``plot`` (figures of a run), ``bench`` (plant, mpc, run, campaign, lifetime, …), ``endurance`` (hover
 time per formation on the SITL's battery). Every config or
 input error ends in one line on stderr naming the file, key and value, and exit
 code 2 — never a traceback.
@@ -120,6 +120,13 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.plant import run_bench
     elif args.what == "mpc":
         from foldquad.bench.mpc import run_bench
+    elif args.what == "lifetime":
+        from foldquad.bench.lifetime import run_bench as run_lifetime
+        if not (math.isfinite(args.sim_hours) and args.sim_hours > 0):
+            print(f"foldquad bench lifetime: --sim-hours must be > 0, got {args.sim_hours}", file=sys.stderr)
+            return EXIT_USAGE
+        run_lifetime(json_output=args.json, sim_hours=args.sim_hours)
+        return EXIT_OK
     elif args.what == "hotpaths":
         from foldquad.bench.hotpaths import run_bench
         # a guard: exit 1 when a hand-written path is no longer cheaper than its library version
@@ -251,13 +258,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_endurance)
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
-    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths"))
+    p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")
     p.add_argument("--scenarios", default="hover,square", help="latency: scenarios (comma-separated)")
     p.add_argument("--jitter-fraction", type=float, default=0.0, help="latency: jitter = this x latency")
+    p.add_argument("--sim-hours", type=float, default=1.0,
+                   help="lifetime: simulated hours of the soak (default 1; at --speed max ~2-3 min per hour)")
     p.set_defaults(func=_bench)
     return parser
 

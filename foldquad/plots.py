@@ -136,6 +136,8 @@ class RunData:
     bands: tuple[FormationBand, ...]
     torque_limit_nm: float
     model_mode: str = ""
+    #: "" for a complete run; else the summary's ``reason`` (a partial run: a process died).
+    partial: str = ""
 
     @property
     def t_s(self) -> np.ndarray:
@@ -146,7 +148,8 @@ class RunData:
     def title(self) -> str:
         """Run name for figure titles."""
         model = f" · {self.model_mode} model" if self.model_mode else ""
-        return f"{self.scenario} · mode {self.mode}{model}"
+        partial = f" · PARTIAL (to t = {self.t_s[-1]:.1f} s)" if self.partial else ""
+        return f"{self.scenario} · mode {self.mode}{model}{partial}"
 
 
 # ---------------------------------------------------------------------------
@@ -309,7 +312,10 @@ def load_run(run_dir: Path) -> RunData:
     columns, formation = read_timeseries(run_dir / TIMESERIES_FILE)
     summary = read_summary(run_dir / SUMMARY_FILE)
     scenario, mode, model_mode, bands, limit = "?", "?", "", (), DEFAULT_TORQUE_LIMIT_NM
+    partial = ""
     if summary is not None:
+        if summary.raw("complete", True) is False:
+            partial = str(summary.raw("reason", None) or "incomplete run")
         scenario = str(summary.raw("scenario", "?"))
         mode = str(summary.raw("mode", "?"))
         model_mode = str(summary.raw("model_mode", None) or "")
@@ -317,7 +323,7 @@ def load_run(run_dir: Path) -> RunData:
         limit = summary.float("torque_limit_nm", DEFAULT_TORQUE_LIMIT_NM, min=0.0, min_exclusive=True)
     if not bands:
         bands = bands_from_column(columns["t_s"], formation)
-    return RunData(run_dir, columns, formation, scenario, mode, bands, limit, model_mode)
+    return RunData(run_dir, columns, formation, scenario, mode, bands, limit, model_mode, partial)
 
 
 # ---------------------------------------------------------------------------

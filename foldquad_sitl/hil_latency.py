@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from foldquad_core.streaming_stats import RunningStats
+
 from foldquad_core.targets import LatencySpec
 
 
@@ -42,7 +44,8 @@ class SensorDelayLine:
         self.rng = rng
         self._samples: deque[tuple[int, Any]] = deque()
         self._last_sent_us = -1
-        self.delays_us: list[int] = []   # effective age of the sample sent at each tick, µs
+        # effective age of the sample sent at each tick, µs (constant memory: a session may run for hours)
+        self.delays_us = RunningStats()
 
     def record(self, t_us: int, sample: Any) -> None:
         """Add the plant's sample of time ``t_us`` (non-decreasing times)."""
@@ -69,7 +72,7 @@ class SensorDelayLine:
             else:
                 break
         self._last_sent_us = chosen[0]
-        self.delays_us.append(t_us - chosen[0])
+        self.delays_us.add(t_us - chosen[0])
         return chosen
 
 

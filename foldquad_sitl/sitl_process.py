@@ -21,10 +21,21 @@ Modes (docs/mavlink.md, "Lockstep and real time"):
   latest command that has arrived is applied. Tick jitter and late/missing replies are
   reported.
 
-At the end it sends a HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF (the
-end-of-run marker the controller waits for), closes the link and writes
-``sitl_log.npz`` (per-tick truth, estimate, actuators, applied command) and
-``sitl_summary.json`` (counters, timing) into ``--out``.
+Lifetime (docs/mavlink.md, "Lifetime"): with ``--scenario`` or ``--duration-s`` a run lasts
+that duration; started by hand without either, it runs until it is stopped — SIGINT,
+SIGTERM or SIGHUP (the tick in progress ends, the log is flushed, exit 0 well within 2 s)
+or the controller leaving: its HEARTBEAT with ``system_status`` MAV_STATE_POWEROFF (one
+line "the controller left", exit 0) or its link closing without one (exit 4).
+
+At its end (duration or stop signal) it sends a HEARTBEAT with ``system_status``
+MAV_STATE_POWEROFF (the end-of-run marker the controller waits for) and closes the link.
+
+Flight record, in ``--log-dir`` (default ``runs/vehicle-<UTC start time>/``, shared with the
+controller, which learns the start time from the SYSTEM_TIME sent when it connects):
+``sitl_log.arrows`` (per tick: truth, estimate, actuators, applied command, battery, tick wall
+time; streamed while it flies, flushed at least once per wall second —
+:mod:`foldquad_core.flight_log`) and ``sitl_summary.json`` (counters, timing), rewritten
+atomically every 5 s of wall time with ``"final": false`` and at exit with ``"final": true``.
 
 Failsafes (docs/failsafes.md): in real time the ESCs stop the motors after
 ``esc_timeout_ms`` without an actuator message; in lockstep the SITL gives up after
@@ -33,16 +44,16 @@ cuts the motors. Each is one ``failsafe: NAME at t=… s`` line on stderr and a 
 ``sitl_summary.json`` ``failsafe_events``. BATTERY_STATUS goes to the controller at
 ``battery.status_rate_hz``.
 
-Exit codes: 0 done; 2 config/usage error; 3 no controller connected;
-4 (:data:`foldquad_core.hil.exit_codes.EXIT_PEER_LOST`) the controller closed the link mid-run;
-5 (:data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`) lockstep: no reply for
+Exit codes: 0 done (duration, stopped, the controller left); 2 config/usage error;
+3 no controller connected; 4 (:data:`foldquad_core.hil.exit_codes.EXIT_PEER_LOST`) the
+controller closed the link without the goodbye heartbeat; 5
+(:data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`) lockstep: no reply for
 ``lockstep_timeout_s``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import time
@@ -62,7 +73,13 @@ from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
+from foldquad_core.atomic_file import write_json_atomic
+from foldquad_core.flight_log import SUMMARY_CHECKPOINT_S, FlightLogWriter
+from foldquad_core.flight_log import warm_up as warm_up_flight_log
+from foldquad_core.log_folder import vehicle_log_dir
 from foldquad_core.process_stats import peak_rss_mb
+from foldquad_core.stop_signals import StopRequested, StopSignals
+from foldquad_core.streaming_stats import LogHistogram, RunningStats
 from foldquad_core.scenario import Scenario, load_scenario
 from foldquad_core.faults import FaultRefused, make_fault
 from foldquad_core.targets import TARGETS_FILE, LatencySpec, select_target
@@ -75,14 +92,18 @@ from foldquad_sitl.simulator import Simulator, SimulatorConfig
 mav = hc.mavlink2
 EXIT_NO_CONTROLLER = 3
 
-#: Columns of ``sitl_log.npz["data"]`` (one row per tick, t_k state before stepping).
+#: Columns of ``sitl_log.arrows`` (one row per tick, t_k state before stepping).
 SITL_COLUMNS = (
     "t_us", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
     "p_rad_s", "q_rad_s", "r_rad_s", "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad",
     "est_yaw_rad", "applied_thrust_n", "applied_torque_x_nm", "applied_torque_y_nm", "applied_torque_z_nm",
     "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n", "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad",
-    "reply_received", "battery_v", "battery_a", "battery_remaining", "motors_cut",
+    "reply_received", "battery_v", "battery_a", "battery_remaining", "motors_cut", "tick_wall_s",
 )
+SITL_LOG_FILE = "sitl_log.arrows"
+SITL_SUMMARY_FILE = "sitl_summary.json"
+#: Longest single wait inside a tick, s: a stop request or the peer leaving is seen this fast.
+MAX_WAIT_SLICE_S = 0.2
 #: NAMED_VALUE_FLOAT name of the controller's compute-time report (µs), sent just before
 #: the HIL_ACTUATOR_CONTROLS it belongs to (docs/mavlink.md, "Compute-time report").
 COMPUTE_REPORT_NAME = "cpu_us"
@@ -207,10 +228,8 @@ class LockstepTimeout(RuntimeError):
         self.tick, self.t_s, self.waited_s = tick, t_s, waited_s
 
 
-def percentile_us(values: list[float] | np.ndarray, q: float) -> float | None:
-    v = np.asarray(values, dtype=float)
-    v = v[np.isfinite(v)]
-    return round(float(np.percentile(v, q)), 2) if v.size else None
+def _rounded(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
 
 
 class SitlServer:
@@ -220,7 +239,7 @@ class SitlServer:
     ----------
     link, config : LinkConfig, SitlConfig
     scenario : Scenario
-        Start position, wind, estimate noise, initial formation and duration.
+        Start position, wind, estimate noise and initial formation.
     airframe : Airframe
         The true airframe.
     seed : int
@@ -245,6 +264,11 @@ class SitlServer:
         Name of the target profile these came from (for the summary).
     log : callable
         Where progress and warnings go (default: stderr, captured in ``sitl.log``).
+    duration_s : float or None
+        Simulation time to run; None (the default: ``scenario.duration_s``) … pass
+        ``math.inf`` to run until stopped.
+    stop : StopSignals, optional
+        Checked at every tick and wait (default: a never-requested one).
     """
 
     def __init__(self, link: LinkConfig, config: SitlConfig, scenario: Scenario, airframe: Airframe,
@@ -252,7 +276,7 @@ class SitlServer:
                  slowdown: float | None = None, latency_ms: float | None = None,
                  actuator_jitter_ms: float = 0.0, compute_jitter_ms: float = 0.0,
                  sensor_latency: LatencySpec = LatencySpec(), target: str | None = None,
-                 log=None) -> None:
+                 log=None, duration_s: float | None = None, stop: StopSignals | None = None) -> None:
         if realtime and (slowdown is not None or latency_ms is not None or sensor_latency.active):
             raise ValueError("--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         self.link = link
@@ -288,24 +312,35 @@ class SitlServer:
         self.failsafe_events: list[dict] = []
         self.noise_std = estimate_noise_std(scenario)
         self._odometry_covariances = hc.odometry_covariances(self.noise_std)
-        self.n_ticks = int(round(scenario.duration_s * link.hil_rate_hz))
+        duration = scenario.duration_s if duration_s is None else float(duration_s)
+        #: Ticks to run; None = until stopped.
+        self.n_ticks: int | None = None if math.isinf(duration) else int(round(duration * link.hil_rate_hz))
+        self.stop = stop or StopSignals()
         self.steps = self.sim.config.steps_per_tick
         self.tick_us = link.tick_us
         self.gt_every = link.hil_rate_hz // config.ground_truth_rate_hz
-        self.data = np.full((self.n_ticks, len(SITL_COLUMNS)), np.nan)
-        self.tick_wall_s = np.full(self.n_ticks, np.nan)
-        self.compute_us = np.full(self.n_ticks, np.nan)
+        self.flight_log: FlightLogWriter | None = None
+        self.log_dir: Path | None = None
+        self._scratch_row = np.full(len(SITL_COLUMNS), np.nan)
+        self._row = self._scratch_row
+        self.ticks_done = 0
+        self.jitter_us = LogHistogram()
+        #: Realtime: the newest tick a reply arrived for (replies come in tick order).
+        self._last_replied_tick = -1
+        self._replied_ticks = 0
+        #: Why the run ended: "duration", "stopped by SIGTERM", "the controller left", …
+        self.end_reason: str | None = None
+        self.peer_left = False
         self.command = hc.initial_command(self.sim.arm_angles_rad)
         self._apply(self.command)
         if self.sensor_delay is not None:
             self._record_sample()
-        self.actuator_delays_us: list[float] = []
+        self.actuator_delays_us = RunningStats()   # constant memory: a session may run for hours
         self._pending: list[tuple[int, ActuatorCommand]] = []
         self._last_compute_us: float | None = None
         self._reply: hc.DecodedActuators | None = None
         self._reply_tick = -1
         self._reply_compute_us: float | None = None
-        self._reply_received_tick = np.full(self.n_ticks, -1, dtype=np.int64)
         self.tick = 0
         self.counters = {"replies": 0, "stale_replies": 0, "future_replies": 0, "clamped_channels": 0,
                          "rejected_channels": 0, "clamped_messages": 0, "rejected_messages": 0,
@@ -318,6 +353,8 @@ class SitlServer:
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
         self.stream: MavlinkStream | None = None
         self.wall_time_s = 0.0
+        self._t0: float | None = None
+        self._last_checkpoint_s = -math.inf
 
     # -- one tick's outgoing messages ------------------------------------------------
     def _tick_messages(self, k: int) -> list:
@@ -365,10 +402,10 @@ class SitlServer:
         msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp, mag_frd_gauss=m_mag,
                                           omit=omit))
         # one row assignment instead of nine slice assignments
-        self.data[k, 0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep,
-                              *quaternion_to_euler(*eq))
-        self.data[k, 23:31] = (*sim.motor_thrust_n, *sim.arm_angles_rad)
-        self.data[k, 32:36] = (bat.voltage_v, bat.current_a, bat.state_of_charge, 1.0 if self.motors_cut else 0.0)
+        row = self._row = self.flight_log.begin_row() if self.flight_log is not None else self._scratch_row
+        row[0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep, *quaternion_to_euler(*eq))
+        row[23:31] = (*sim.motor_thrust_n, *sim.arm_angles_rad)   # the plant's, not the delayed view
+        row[32:36] = (bat.voltage_v, bat.current_a, bat.state_of_charge, 1.0 if self.motors_cut else 0.0)
         return msgs
 
     # -- ESC failsafes ---------------------------------------------------------------
@@ -413,11 +450,20 @@ class SitlServer:
         self.sensor_delay.record(sim.time_us, (sim.truth_tuple(), tuple(sim.motor_thrust_n),
                                                tuple(sim.arm_angles_rad)))
 
-    def _log_command(self, k: int, cmd: ActuatorCommand, received: bool) -> None:
-        row = self.data[k]
+    @property
+    def last_row(self) -> np.ndarray:
+        """The log row of the newest tick (columns :data:`SITL_COLUMNS`), also without a log open."""
+        return self._row.copy()
+
+    def _log_command(self, k: int, cmd: ActuatorCommand, received: bool, tick_wall_s: float = math.nan) -> None:
+        row = self._row
         row[19] = cmd.thrust_n if cmd.armed else 0.0
         row[20:23] = cmd.torque_nm
         row[31] = 1.0 if received else 0.0
+        row[36] = tick_wall_s
+        if self.flight_log is not None:
+            self.flight_log.commit()
+        self.ticks_done = k + 1
 
     # -- receiving -------------------------------------------------------------------
     def _handle(self, msgs: list, now_tick: int) -> None:
@@ -434,6 +480,8 @@ class SitlServer:
                 self._on_actuators(m, now_tick)
             elif mid == mav.MAVLINK_MSG_ID_COMMAND_LONG:
                 self._on_command(m)
+            elif mid == mav.MAVLINK_MSG_ID_HEARTBEAT and m.system_status == mav.MAV_STATE_POWEROFF:
+                self.peer_left = True   # the controller's goodbye: it is stopping
         self.profile_s["decode"] += time.perf_counter() - t0
 
     def _on_command(self, m) -> None:
@@ -470,10 +518,12 @@ class SitlServer:
         k = t_us // self.tick_us
         compute = self._last_compute_us
         self._last_compute_us = None
-        if 0 <= k < self.n_ticks:
-            self._reply_received_tick[k] = now_tick
-            if compute is not None:
-                self.compute_us[k] = compute
+        if self._last_replied_tick < k <= now_tick:
+            # a reply to tick k is on time if it arrived before tick k + 1 began
+            self._last_replied_tick = k
+            self._replied_ticks += 1
+            if self.realtime and now_tick > k + 1:
+                c["late_replies"] += 1
         if k > now_tick:
             c["future_replies"] += 1
             return
@@ -494,7 +544,7 @@ class SitlServer:
             self.counters["missing_compute_reports"] += 1
         if self.actuator_delay.active:
             delay_us, emulated_us = self.actuator_delay.delay_us(compute_us)
-            self.actuator_delays_us.append(delay_us)
+            self.actuator_delays_us.add(delay_us)
         if compute_us is not None:
             emulated = emulated_us if self.slowdown else compute_us
             if emulated > self.tick_us:
@@ -530,26 +580,52 @@ class SitlServer:
         self.profile_s["send"] += time.perf_counter() - t0
 
     # -- the loops -------------------------------------------------------------------
+    def _leaving(self) -> bool:
+        """A stop signal arrived or the controller said goodbye."""
+        return self.peer_left or self.stop.requested
+
+    def _more_ticks(self, k: int) -> bool:
+        return (self.n_ticks is None or k < self.n_ticks) and not self._leaving()
+
+    def _flush_log_if_due(self) -> None:
+        """Write the log's completed rows once per flush interval (1 s), and a checkpoint of the
+        summary every :data:`~foldquad_core.flight_log.SUMMARY_CHECKPOINT_S` (a file replaced
+        by rename costs more, and in real time every blocking call can cost the process its CPU)."""
+        if self.flight_log is not None and self.flight_log.flush_if_due():
+            now = time.monotonic()
+            if now - self._last_checkpoint_s >= SUMMARY_CHECKPOINT_S:
+                self._last_checkpoint_s = now
+                self.write_summary(final=False)
+
+    def _wait_slice(self, remaining: float) -> float:
+        """A wait inside a tick: short enough to notice a stop or a due log flush."""
+        due = self.flight_log.seconds_until_due() if self.flight_log is not None else math.inf
+        return max(0.0, min(remaining, MAX_WAIT_SLICE_S, due))
+
     def run_lockstep(self) -> None:
         wall0 = time.monotonic()
         period = self.tick_us * 1e-6
-        for k in range(self.n_ticks):
+        k = 0
+        while self._more_ticks(k):
             self.tick = k
             # pace: the speed factor in lockstep, real time while freewheeling
             factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
             if math.isfinite(factor):
                 t0 = time.perf_counter()
                 delay = wall0 + k * period / factor - time.monotonic()
-                if delay > 0:
-                    time.sleep(delay)
+                while delay > 0 and not self._leaving():
+                    time.sleep(min(delay, MAX_WAIT_SLICE_S))
+                    delay = wall0 + k * period / factor - time.monotonic()
                 self.profile_s["pacing"] += time.perf_counter() - t0
-            self.tick_wall_s[k] = time.monotonic() - wall0
+            tick_wall = time.monotonic() - wall0
             t0 = time.perf_counter()
             msgs = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(msgs)
             t_us = k * self.tick_us
             got = self._wait_reply(k)
+            if self._leaving():
+                break   # tick k's row is not committed: the log ends with the last whole tick
             if got:
                 if self.lockstep_start_tick is None:
                     self.lockstep_start_tick = k
@@ -557,13 +633,18 @@ class SitlServer:
                 self._schedule(t_us, self._reply.command, self._reply_compute_us)
             else:
                 self.counters["freewheel_ticks"] += 1
+            if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor):
+                self.jitter_us.add((tick_wall - k * period / self.speed_factor) * 1e6)
             t0 = time.perf_counter()
-            self._log_command(k, self._reply.command if got else self.command, got)
+            self._log_command(k, self._reply.command if got else self.command, got, tick_wall)
+            self._flush_log_if_due()
             self.profile_s["logging"] += time.perf_counter() - t0
             self._advance()
+            k += 1
 
     def _wait_reply(self, k: int) -> bool:
-        """Receive until the reply to tick k (True) or, freewheeling, the wait expires (False)."""
+        """Receive until the reply to tick k (True), or False: freewheeling and the wait
+        expired, or a stop / the controller's goodbye arrived."""
         t0 = time.perf_counter()
         stream = self.stream
         freewheel = self.lockstep_start_tick is None
@@ -571,6 +652,8 @@ class SitlServer:
         warned = False
         try:
             while self._reply_tick != k:
+                if self._leaving():
+                    return False
                 waited = time.monotonic() - start
                 if freewheel:
                     remaining = self.config.freewheel_reply_wait_s - waited
@@ -590,9 +673,11 @@ class SitlServer:
                                  f"after {waited:.1f} s of wall time; still waiting (lockstep, giving up "
                                  f"after lockstep_timeout_s = {self.config.lockstep_timeout_s:g} s)")
                         continue
-                msgs = stream.recv_messages(remaining)
+                msgs = stream.recv_messages(self._wait_slice(remaining))
                 if msgs:
                     self._handle(msgs, k)
+                else:
+                    self._flush_log_if_due()   # a long wait: what is logged so far goes to disk
             if warned:
                 self.log(f"reply for tick {k} arrived after {time.monotonic() - start:.1f} s")
             return True
@@ -604,22 +689,27 @@ class SitlServer:
         period = self.tick_us * 1e-6
         wall0 = time.monotonic()
         applied_tick = -1
-        for k in range(self.n_ticks):
+        k = 0
+        while self._more_ticks(k):
             self.tick = k
             target = wall0 + k * period
             t0 = time.perf_counter()
-            while True:
+            while not self._leaving():
                 remaining = target - time.monotonic()
                 if remaining <= 0.0:
                     break
-                msgs = stream.recv_messages(remaining)
+                msgs = stream.recv_messages(self._wait_slice(remaining))
                 if msgs:
                     self._handle(msgs, k)
+                else:
+                    self._flush_log_if_due()   # else a due flush would make this wait spin
             msgs = stream.recv_messages(0.0)
             if msgs:
                 self._handle(msgs, k)
             self.profile_s["wait_and_receive"] += time.perf_counter() - t0
-            self.tick_wall_s[k] = time.monotonic() - wall0
+            if self._leaving():
+                break
+            tick_wall = time.monotonic() - wall0
             got = self._reply is not None and self._reply_tick > applied_tick
             self._check_esc_signal(k)
             if got:
@@ -627,77 +717,121 @@ class SitlServer:
                 self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us)
                 if self.lockstep_start_tick is None:
                     self.lockstep_start_tick = k
+            if self.lockstep_start_tick is not None:
+                self.jitter_us.add((tick_wall - k * period) * 1e6)
             t0 = time.perf_counter()
             out = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(out)
-            self._log_command(k, self.command, got)
+            t0 = time.perf_counter()
+            self._log_command(k, self.command, got, tick_wall)
+            self._flush_log_if_due()
+            self.profile_s["logging"] += time.perf_counter() - t0
             self._advance()
-        # a reply to tick j is on time if it arrived before tick j + 1 began
-        rec = self._reply_received_tick
-        self.counters["missing_replies"] = int(np.sum(rec < 0))
-        self.counters["late_replies"] = int(np.sum(rec > np.arange(self.n_ticks) + 1))
+            k += 1
 
-    def serve(self, server) -> None:
-        """Accept the controller, run all ticks, send the end marker and close."""
-        self.log(f"listening on {self.link.bind_address}:{server.getsockname()[1]}, "
-                 f"{self.n_ticks} ticks of {self.tick_us} us, "
-                 f"mode {'realtime' if self.realtime else 'lockstep'}")
+    def open_log(self, log_dir: Path) -> None:
+        """Start the flight record in ``log_dir`` (the log file's schema carries the run's
+        constants, so the log reads without the summary)."""
+        log_dir.mkdir(parents=True, exist_ok=True)
+        self.log_dir = log_dir
+        self.flight_log = FlightLogWriter(
+            log_dir / SITL_LOG_FILE, SITL_COLUMNS,
+            metadata={"process": "foldquad-sitl", "tick_us": self.tick_us, "hil_rate_hz": self.link.hil_rate_hz,
+                      "physics_rate_hz": self.config.physics_rate_hz, "seed": self.seed,
+                      "mode": "realtime" if self.realtime else "lockstep", "scenario": self.scenario.name})
+
+    def serve(self, server, log_dir: Path, start_unix_s: float | None = None) -> None:
+        """Accept the controller, run until the end, send the end marker and close.
+
+        Sends SYSTEM_TIME (``time_unix_usec`` = ``start_unix_s``, the time in the default
+        log-folder name) first, so a by-hand controller writes into the same folder.
+        """
+        ticks = "ticks until stopped" if self.n_ticks is None else f"{self.n_ticks} ticks"
+        self.log(f"listening on {self.link.bind_address}:{server.getsockname()[1]}, {ticks} of "
+                 f"{self.tick_us} us, mode {'realtime' if self.realtime else 'lockstep'}")
         sock = accept(server, self.link.accept_timeout_s)
-        server.close()
-        self.stream = MavlinkStream(
-            sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
-            expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
-                              mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
-        self.log("controller connected")
-        t0 = time.perf_counter()
-        try:
-            if self.realtime:
-                self.run_realtime()
-            else:
-                self.run_lockstep()
-            self.wall_time_s = time.perf_counter() - t0
-            self.stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))
-        finally:
-            self.wall_time_s = self.wall_time_s or (time.perf_counter() - t0)
-            self.stream.close()
+        with self.stop.deferred():   # from here a stop signal ends the flight cleanly
+            server.close()
+            self.stream = MavlinkStream(
+                sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
+                expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                                  mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
+            self.log("controller connected")
+            self.open_log(log_dir)
+            t0 = self._t0 = time.perf_counter()
+            try:
+                start_us = int((time.time() if start_unix_s is None else start_unix_s) * 1e6)
+                self.stream.send(mav.MAVLink_system_time_message(start_us, 0))
+                if self.realtime:
+                    self.run_realtime()
+                else:
+                    self.run_lockstep()
+                self.wall_time_s = time.perf_counter() - t0
+                if self.peer_left:
+                    self.end_reason = "the controller left"
+                elif self.stop.requested:
+                    self.end_reason = f"stopped by {self.stop.signal_name}"
+                else:
+                    self.end_reason = "duration"
+                if not self.peer_left:
+                    try:
+                        self.stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))
+                    except LinkClosedError:
+                        pass   # the controller is gone already; nothing to tell
+            except LinkClosedError:
+                self.end_reason = "the controller closed the link"
+                raise
+            finally:
+                self.wall_time_s = self.wall_time_s or (time.perf_counter() - t0)
+                self.stream.close()
 
     # -- results ---------------------------------------------------------------------
-    def summary(self) -> dict:
-        jitter_us = None
-        if self.realtime or math.isfinite(self.speed_factor):
-            period = self.tick_us * 1e-6
-            factor = 1.0 if self.realtime else self.speed_factor
-            k0 = self.lockstep_start_tick or 0
-            sched = np.arange(self.n_ticks) * period / factor
-            j = (self.tick_wall_s - sched)[k0:] * 1e6
-            jitter_us = j[np.isfinite(j)]
+    @property
+    def sim_time_s(self) -> float:
+        """Simulation time of the ticks run (logged), s."""
+        return self.ticks_done * self.tick_us * 1e-6
+
+    def summary(self, final: bool = True) -> dict:
+        jitter = self.jitter_us if (self.realtime or math.isfinite(self.speed_factor)) else None
         st = self.stream.stats() if self.stream is not None else None
-        sim_time = self.n_ticks * self.tick_us * 1e-6
+        sim_time = self.sim_time_s
+        wall = self.wall_time_s if final or self._t0 is None else time.perf_counter() - self._t0
+        counters = dict(self.counters)
+        if self.realtime:
+            # a reply to tick j is missing if it never came (the last tick's may still be on its way)
+            counters["missing_replies"] = self.ticks_done - self._replied_ticks
         return {
+            "final": final,
+            "end": self.end_reason,
             "mode": "realtime" if self.realtime else "lockstep",
             "seed": self.seed,
-            "ticks": self.n_ticks,
+            "ticks": self.ticks_done,
+            "sim_time_s": round(sim_time, 6),
             "tick_us": self.tick_us,
             "physics_rate_hz": self.config.physics_rate_hz,
+            "duration_s": None if self.n_ticks is None else self.n_ticks * self.tick_us * 1e-6,
             "speed_factor": None if not math.isfinite(self.speed_factor) else self.speed_factor,
             "slowdown": self.slowdown,
             "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
             "hil_latency": self._latency_summary(),
             "lockstep_start_tick": self.lockstep_start_tick,
-            "wall_time_s": round(self.wall_time_s, 4),
-            "real_time_factor": round(sim_time / self.wall_time_s, 2) if self.wall_time_s > 0 else None,
-            "counters": dict(self.counters),
+            "wall_time_s": round(wall, 4),
+            "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
+            "counters": counters,
             "failsafe_events": list(self.failsafe_events),
             "battery": {"consumed_mah": round(self.battery.reading(0).consumed_mah, 3),
                         "remaining": round(self.battery.state_of_charge, 5),
                         "voltage_v": round(self.battery.voltage_v, 4), "depleted": self.battery.depleted},
             "faults": list(self.faults.events),
-            "tick_jitter_p50_us": percentile_us(jitter_us, 50) if jitter_us is not None else None,
-            "tick_jitter_p99_us": percentile_us(jitter_us, 99) if jitter_us is not None else None,
+            "tick_jitter_p50_us": _rounded(jitter.percentile(50)) if jitter is not None else None,
+            "tick_jitter_p99_us": _rounded(jitter.percentile(99)) if jitter is not None else None,
             "link": None if st is None else {k: int(getattr(st, k)) for k in (
                 "messages_received", "messages_sent", "bytes_received", "bytes_sent", "bytes_skipped",
                 "crc_errors", "truncated", "unexpected_type")},
+            "log": None if self.flight_log is None else {
+                "file": SITL_LOG_FILE, "rows_written": self.flight_log.rows_written,
+                "batches_written": self.flight_log.batches_written},
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
         }
@@ -706,12 +840,11 @@ class SitlServer:
         """The HIL-link delays asked for and those that happened (ms)."""
         ad, sd = self.actuator_delay, self.sensor_delay
 
-        def stats(v: list[float]) -> dict | None:
-            if not v:
+        def stats(v: RunningStats) -> dict | None:
+            if not v.count:
                 return None
-            a = np.asarray(v, dtype=float) * 1e-3
-            return {"mean_ms": round(float(a.mean()), 4), "min_ms": round(float(a.min()), 4),
-                    "max_ms": round(float(a.max()), 4)}
+            return {"mean_ms": round(v.mean * 1e-3, 4), "min_ms": round(v.min * 1e-3, 4),
+                    "max_ms": round(v.max * 1e-3, 4)}
 
         return {"target": self.target,
                 "sensor_latency_ms": None if sd is None else sd.spec.mean_ms,
@@ -721,40 +854,58 @@ class SitlServer:
                 "sensor_age": None if sd is None else stats(sd.delays_us),
                 "actuator_delay": stats(self.actuator_delays_us)}
 
-    def write(self, out_dir: Path) -> None:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        np.savez(out_dir / "sitl_log.npz", data=self.data, columns=np.array(SITL_COLUMNS),
-                 compute_us=self.compute_us, tick_wall_s=self.tick_wall_s)
-        (out_dir / "sitl_summary.json").write_text(json.dumps(self.summary(), indent=2) + "\n")
+    def write_summary(self, final: bool) -> None:
+        """``sitl_summary.json`` in the log folder, atomically (a checkpoint unless ``final``)."""
+        if self.log_dir is None:
+            return
+        write_json_atomic(self.log_dir / SITL_SUMMARY_FILE, self.summary(final=final))
+
+    def close(self) -> None:
+        """Flush and close the log, write the final summary."""
+        if self.flight_log is not None:
+            self.flight_log.close()
+        self.write_summary(final=True)
 
 
 def build_parser() -> argparse.ArgumentParser:
     shared = shared_options(config=(str(SITL_CONFIG_FILE), "link/simulator YAML (configs/sitl.yaml)"),
-                            instance="TCP port 4560 + instance", seed=True,
-                            out=(".", "folder for sitl_log.npz and sitl_summary.json"))
+                            instance="TCP port 4560 + instance", seed=True)
     timing = timing_options(str(TARGETS_FILE), "flight-computer target profile in the targets file "
                                                 "(configs/targets.yaml)")
     p = OneLineParser(prog="foldquad-sitl", description=__doc__.splitlines()[0], parents=[shared, timing])
-    p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
+    p.add_argument("--scenario", default=None,
+                   help="scenario name in configs/scenarios or a YAML path; the run lasts its duration "
+                        "(default: the plant of 'hover', running until stopped)")
     p.add_argument("--speed", help="lockstep pacing: 1 (real time), N, or max (default: config speed_factor)")
     p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
-    p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration")
+    p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
+                   help="folder of the flight record (sitl_log.arrows, sitl_summary.json; "
+                        "default runs/vehicle-<UTC start time>[-instance])")
+    p.add_argument("--duration-s", type=DURATION_S, help="run this long (simulation s) instead of the scenario's "
+                                                         "duration or, without a scenario, until stopped")
     return p
 
 
+#: Plant settings (start, wind, noise, formation) of a by-hand SITL started without --scenario.
+DEFAULT_PLANT_SCENARIO = "hover"
+
+
 def main(argv: list[str] | None = None) -> int:
+    start_unix_s = time.time()
     args = build_parser().parse_args(argv)
+    stop = StopSignals().install()
     try:
         link, root = load_link_config(args.config)
         config = load_sitl_config(root, link)
         airframe = load_airframe()
-        scenario = load_scenario(args.scenario, airframe.formation_names)
+        scenario = load_scenario(args.scenario or DEFAULT_PLANT_SCENARIO, airframe.formation_names)
         if scenario.airframe != "foldquad":
             airframe = load_airframe(scenario.airframe)
+        duration_s = scenario.duration_s if args.scenario is not None else math.inf
         if args.duration_s is not None:
             if not (math.isfinite(args.duration_s) and args.duration_s > 0):
                 raise ValueError(f"--duration-s must be > 0, got {args.duration_s}")
-            scenario = replace(scenario, duration_s=args.duration_s)
+            duration_s = args.duration_s
         check_scaling_against(link, airframe.max_total_thrust_n, link.scaling.torque_max_nm)
         speed = config.speed_factor if args.speed is None else parse_speed(args.speed)
         timing = timing_from_args(args)
@@ -766,30 +917,45 @@ def main(argv: list[str] | None = None) -> int:
                                 speed_factor=speed, slowdown=timing.slowdown,
                                 latency_ms=act.mean_ms if act.active else None, actuator_jitter_ms=act.jitter_ms,
                                 compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
-                                target=timing.target)
+                                target=timing.target, duration_s=duration_s, stop=stop)
+        log_dir = Path(args.log_dir) if args.log_dir else vehicle_log_dir(start_unix_s, args.instance)
+        warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         server = listen(link.bind_address, hil_port(args.instance))
+    except StopRequested as exc:
+        print(f"foldquad-sitl: {exc} while starting", file=sys.stderr)
+        return 0
     except (*BAD_VALUE_ERRORS, OSError) as exc:   # OSError: the HIL port is taken
         return usage_error("foldquad-sitl", exc)
-    out = Path(args.out)
     code = 0
     try:
-        server_cfg.serve(server)
+        server_cfg.serve(server, log_dir, start_unix_s)
         s = server_cfg.summary()
-        server_cfg.log(f"done: {server_cfg.n_ticks} ticks in {s['wall_time_s']} s "
-                       f"(x{s['real_time_factor']} real time)")
+        t = f"t = {server_cfg.sim_time_s:.2f} s"
+        if server_cfg.peer_left:
+            server_cfg.log(f"the controller left the HIL link at {t}; exiting")
+        elif stop.requested:
+            server_cfg.log(f"stopped by {stop.signal_name} at {t}; flight record in {log_dir}")
+        else:
+            server_cfg.log(f"done: {server_cfg.ticks_done} ticks in {s['wall_time_s']} s "
+                           f"(x{s['real_time_factor']} real time)")
+    except StopRequested as exc:
+        server.close()
+        server_cfg.log(f"{exc} before a controller connected")
     except TimeoutError as exc:
         server.close()
         print(f"foldquad-sitl: {exc}", file=sys.stderr)
         return EXIT_NO_CONTROLLER
     except LockstepTimeout as exc:
+        server_cfg.end_reason = "lockstep timeout"
         print(f"foldquad-sitl: {exc}; exit {EXIT_LOCKSTEP_TIMEOUT}", file=sys.stderr)
         code = EXIT_LOCKSTEP_TIMEOUT
     except LinkClosedError:
-        k = server_cfg.tick
-        print(f"foldquad-sitl: the controller closed the HIL link at tick {k} "
-              f"(t = {k * server_cfg.tick_us * 1e-6:.2f} s) before the end of the run", file=sys.stderr)
+        print(f"foldquad-sitl: the controller closed the HIL link at tick {server_cfg.ticks_done} "
+              f"(t = {server_cfg.sim_time_s:.2f} s) without saying goodbye", file=sys.stderr)
         code = EXIT_PEER_LOST
-    server_cfg.write(out)
+    finally:
+        stop.hold()   # a second Ctrl-C while the log closes must not cut it short
+        server_cfg.close()
     return code
 
 

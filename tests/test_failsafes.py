@@ -24,7 +24,7 @@ from foldquad_core.messages import BatteryStatus
 from foldquad_core.scenario import load_scenario
 from foldquad_sitl.battery import (Battery, BatteryConfig, electrical_power_w, hover_endurance_s,
                                    open_circuit_voltage_v, pack_current_a, rotor_induced_power_w)
-from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
+from foldquad_sitl.sitl_process import SITL_COLUMNS, SitlServer, load_sitl_config
 from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.fc_process import FcProcess
@@ -414,7 +414,7 @@ def test_depleted_battery_cuts_the_motors_in_the_sitl():
     v.run_until(t_cut + 0.2)
     # the ESCs hold the motors off: 0.2 s = 8 motor time constants, thrust < 0.1 % of hover
     assert max(v.sitl.sim.motor_thrust_n) < 2.45 * 1e-3
-    assert v.sitl.data[v.k - 1, 35] == 1.0   # motors_cut column
+    assert v.sitl.last_row[SITL_COLUMNS.index("motors_cut")] == 1.0
 
 
 def test_geofence_breach_of_the_flown_position_triggers_gf_action_within_a_tick():

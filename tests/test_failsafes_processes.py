@@ -25,6 +25,7 @@ import yaml
 from foldquad_core.config import CONFIGS_DIR
 from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad.run.supervisor import find_free_instance
+from foldquad_core.flight_log import read_flight_log
 from foldquad_sitl.sitl_process import SITL_COLUMNS
 
 pytestmark = pytest.mark.mavlink
@@ -83,8 +84,9 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
     ev, back = max(zip(evs[0::2], evs[1::2]), key=lambda p: p[1]["t_s"] - p[0]["t_s"])
     assert 0.8 <= back["t_s"] - ev["t_s"] <= 1.6      # SIGSTOP for 1.0 s of wall time ~ 1 s of real-time simulation
     assert "failsafe: esc_signal_lost at t=" in sitl_log.read_text()
-    npz = np.load(tmp_path / "sitl" / "sitl_log.npz")
-    d, col = npz["data"], {c: i for i, c in enumerate(SITL_COLUMNS)}
+    log = read_flight_log(tmp_path / "sitl" / "sitl_log.arrows")
+    col = {c: i for i, c in enumerate(SITL_COLUMNS)}
+    d = np.column_stack([log.columns[c] for c in SITL_COLUMNS])
     t = d[:, col["t_us"]] * 1e-6
     got = d[:, col["reply_received"]] == 1.0
     k_cut = int(np.argmax(t >= ev["t_s"] - 1e-9))

@@ -660,13 +660,21 @@ def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_pa
     # the statistics window: settling after the mission start, up to the final landing
     assert s["settled_after_s"] == pytest.approx(g["mission_start_vehicle_time_s"] + 8.0, abs=1e-9)
     assert s["evaluated_until_s"] == pytest.approx(g["landing_start_vehicle_time_s"], abs=1e-3)
-    assert s["sim_time_s"] == pytest.approx(140.0, abs=0.02)
+    # the run ends once the mission is complete and the vehicle disarmed, not at the 140 s cap
+    assert s["complete"] and s["end"]["reason"] == "mission_complete" and not s["end"]["cut_short_by_cap"]
+    assert g["disarmed"] and s["sim_time_s"] < 140.0
+    # ... within 3 s of simulation after the disarm (heartbeats at 50 Hz wall at <= x30 = 0.6 s;
+    # the rest is margin for a loaded machine): no time idle on the ground
+    assert 0.0 <= s["sim_time_s"] - g["disarmed_vehicle_time_s"] < 3.0, (s["sim_time_s"], g)
     assert [f["name"] for f in s["formations"]] == ["X", "H", "Y", "T", "X"]
     # the formation segments end with the statistics (the landing), not at the run's end
     assert s["formations"][-1]["t_end_s"] == pytest.approx(s["evaluated_until_s"], abs=1e-3)
     assert all(f["t_end_s"] <= s["evaluated_until_s"] + 1e-3 for f in s["formations"])
     scenario = load_scenario("square_mission", load_airframe().formation_names)
     assert check_acceptance(s, scenario) == []
+    # AND the run left the telemetry log of the ground-station links (MAVProxy .tlog)
+    from test_tlog import check_mission_tlog
+    check_mission_tlog(tmp_path / "run" / "gcs.tlog", 14)
 
 
 def test_formation_segments_are_cut_at_the_evaluation_window():

@@ -18,6 +18,7 @@ from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
 from foldquad.sim.closed_loop import run_closed_loop
 from foldquad_core.config import CONFIGS_DIR
+from foldquad_core.flight_log import read_flight_log
 from foldquad_core.hil.stream import MavlinkFramer, MavlinkStream, connect_with_retry, hil_port
 from foldquad.run.supervisor import find_free_instance
 from foldquad.run.orchestrator import run_mavlink
@@ -240,10 +241,9 @@ def test_garbage_truncated_and_bad_values_are_skipped_and_counted(tmp_path):
     assert s["link"]["bytes_skipped"] >= 300 + 20 - 10   # garbage + the truncated packet (header may resync)
     assert s["link"]["truncated"] >= 1
     assert s["counters"]["rejected_channels"] == 1 and s["counters"]["clamped_channels"] == 1
-    log = np.load(tmp_path / "sitl_log.npz")
-    data = log["data"]
-    cols = log["columns"].tolist()
-    assert np.all(np.isfinite(data[:, cols.index("applied_torque_x_nm")]))
+    log = read_flight_log(tmp_path / "sitl_log.arrows")
+    assert log.rows == 200 and not log.truncated
+    assert np.all(np.isfinite(log.columns["applied_torque_x_nm"]))
 
 
 def test_sensor_model_adds_seeded_bias_and_noise():

@@ -36,6 +36,10 @@ The link is split by job: :mod:`~firmware_model.mavlink.gcs_link_config` (config
 :mod:`~firmware_model.mavlink.telemetry_streams` (stream builders and rates),
 :mod:`~firmware_model.mavlink.command_dispatch` (COMMAND_LONG/INT), and this module (sockets,
 endpoints, receive and routing, parameters, offboard, events, the send queue).
+
+Telemetry log: after :meth:`GcsLink.open_tlog`, every packet received on either socket and
+every packet sent is appended to a MAVProxy-format ``.tlog``
+(:mod:`~firmware_model.mavlink.tlog`), flushed at least once per wall second.
 """
 
 from __future__ import annotations
@@ -60,6 +64,7 @@ from firmware_model.mavlink.impaired_link import ClockRatio, GcsImpairmentConfig
 from firmware_model.mavlink.mission_protocol import MissionProtocol, MissionProtocolConfig, mavlink2
 from firmware_model.mavlink.telemetry_streams import (CAPABILITIES, FLIGHT_SW_VERSION, STREAM_MESSAGE_IDS,
                                                       TelemetryStreams)
+from firmware_model.mavlink.tlog import TlogWriter
 from firmware_model.mission.executor import Event, EventKind, Severity
 from firmware_model.mission.items import DEFAULT_FORMATION_NAMES, MissionLimits
 from firmware_model.parameters import ParameterRegistry
@@ -196,6 +201,7 @@ class GcsLink:
                  clock: Callable[[], float] = time.monotonic, impairment: GcsImpairmentConfig | None = None,
                  impairment_clock: Callable[[], float] | None = None, seed: int = 0,
                  signing: SigningState | None = None) -> None:
+        self.tlog: TlogWriter | None = None   # first: close() may run from a failed bind below
         self.commander = commander
         self.signing = signing
         self.limits = limits
@@ -296,6 +302,15 @@ class GcsLink:
         for ep in self.endpoints:
             ep.sock.close()
         self.endpoints = []
+        if self.tlog is not None:
+            self.tlog.close()
+
+    def open_tlog(self, path) -> TlogWriter:
+        """Log every packet in and out from now on to ``path`` (MAVProxy .tlog format)."""
+        if self.tlog is not None:
+            self.tlog.close()
+        self.tlog = TlogWriter(path, clock=self._clock)
+        return self.tlog
 
     # -- stream-rate interface (parameters) --------------------------------------------
     def stream_names(self) -> tuple[str, ...]:
@@ -352,6 +367,8 @@ class GcsLink:
         self._guarded("poll:flush", self._flush)
         if self._impaired:
             self._guarded("poll:radios", self._pump_radios, imp_now)
+        if self.tlog is not None:
+            self._guarded("poll:tlog", self.tlog.flush_if_due)
         if self.signing is not None:
             self._guarded("poll:signing_state", self.signing.maybe_save, now)
 
@@ -472,6 +489,8 @@ class GcsLink:
                 st[kind] += 1
                 self.counters[kind if kind in self.counters else "bad_data"] += 1
                 continue
+            if self.tlog is not None and (not self._signal_lost() or _is_inject_failure(msg)):
+                self.tlog.write(msg.get_msgbuf())   # every valid packet the vehicle heard
             if msg.get_srcSystem() == self.config.system_id and msg.get_srcComponent() == self.config.component_id:
                 continue   # our own echo (e.g. a loopback test)
             if not self._for_us(msg):
@@ -773,6 +792,8 @@ class GcsLink:
             r.send(buf, addr, now, msg_id=mid, telemetry=telemetry)
             ep.sent += 1
             self.counters["sent"] += 1
+            if self.tlog is not None:
+                self.tlog.write(buf)   # what the vehicle sent; the radio may still lose it
             return
         buf = msg.pack(ep.mav)
         ep.mav.seq = (ep.mav.seq + 1) % 256
@@ -785,6 +806,8 @@ class GcsLink:
             return
         ep.sent += 1
         self.counters["sent"] += 1
+        if self.tlog is not None:
+            self.tlog.write(buf)
 
     def send_now(self, msg: Any) -> None:
         """Queue a message for every link (used by the process, e.g. a final heartbeat)."""

@@ -41,18 +41,18 @@ def run_command(args: argparse.Namespace) -> int:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
         if res.details:
             print(res.details, file=sys.stderr)
+        s = res.summary
+        if s is not None and (s.get("end") or {}).get("cut_short_by_cap"):
+            print(f"foldquad run: {s['end']['message']}", file=sys.stderr)
+        if s is not None and not s.get("complete", True):
+            # no figures here: a failed run must end within 2 s; `foldquad plot` draws them
+            print(f"foldquad run: partial result: summary.json (complete: false, {s.get('sim_time_s', 0.0):.2f} s "
+                  f"of simulation flown), timeseries.csv; figures: foldquad plot {res.out_dir}", file=sys.stderr)
         print(f"foldquad run: logs in {res.out_dir}/ (sitl.log, fc.log"
               + (", gcs.log)" if res.ground_station is not None else ")"), file=sys.stderr)
         return 1
     s = res.summary
-    figures = ""
-    if not args.no_plot:
-        from foldquad.plots import plot_run
-        try:
-            plot_run(Path(res.out_dir))
-            figures = ", figures"
-        except ValueError as exc:   # the flight's results are written; say why there are no figures
-            print(f"foldquad run: no figures: {exc}", file=sys.stderr)
+    figures = _plot(res.out_dir, args.no_plot)
     if not args.quiet:
         _print_run(s, res, figures)
     airframe = load_airframe()
@@ -74,6 +74,9 @@ def _print_run(s: dict, res, figures: str) -> None:
         g = res.ground_station
         print(f"  ground station: {g.message} ({g.mission_file}); statistics from t = "
               f"{s['settled_after_s']} s to {s.get('evaluated_until_s') or 'the end'} (simulation time)")
+    end = s.get("end") or {}
+    if end.get("duration_cap_s") is not None or end.get("cut_short_by_cap"):
+        print(f"  run ended: {end['message']}")
     t = s["timing"]
     print(f"  timing ({s['mode']}): controller compute p50 {t['compute_p50_us']} p99 {t['compute_p99_us']} "
           f"max {t['compute_max_us']} us, deadline misses {t['deadline_misses']}, tick jitter p99 "
@@ -86,6 +89,19 @@ def run_option_parents(quiet_help: str) -> list[argparse.ArgumentParser]:
     return [shared_options(seed=True, out=(None, "output folder (default runs/run-<scenario>)"), quiet=quiet_help),
             timing_options(str(TARGETS_FILE), "flight-computer target profile (configs/targets.yaml), passed to "
                                               "both processes (lockstep)")]
+
+
+def _plot(out_dir: Path, skip: bool) -> str:
+    """Draw the run's figures; ", figures" or "" (the reason printed)."""
+    if skip:
+        return ""
+    from foldquad.plots import plot_run
+    try:
+        plot_run(Path(out_dir))
+    except ValueError as exc:   # the flight's results are written; say why there are no figures
+        print(f"foldquad run: no figures: {exc}", file=sys.stderr)
+        return ""
+    return ", figures"
 
 
 def add_run_arguments(p: argparse.ArgumentParser) -> None:

@@ -18,6 +18,12 @@ from foldquad_core.config import CONFIGS_DIR, ConfigError
 _LANDING_COMMANDS = (20, 21)  # NAV_RETURN_TO_LAUNCH, NAV_LAND
 #: Wall-clock wait for the controller's first heartbeat (it builds its QPs first), s.
 GCS_HEARTBEAT_TIMEOUT_S = 60.0
+#: Rate asked for HEARTBEAT and EXTENDED_SYS_STATE (wall clock, the vehicle's cap): at
+#: --speed max (~x30) the landing and the disarm are seen within ~0.6 s of simulation.
+END_STATE_RATE_HZ = 50.0
+#: Wall-clock wait for the disarm after the landing (the land detector needs 1 s of
+#: simulation on the ground), s.
+DISARM_TIMEOUT_S = 30.0
 
 
 def resolve_mission_file(scenario) -> Path:
@@ -52,6 +58,8 @@ class GroundStationOutcome:
     items_reached: list[int] = field(default_factory=list)
     landed: bool = False
     holding: bool = False
+    disarmed: bool = False
+    disarmed_vehicle_time_s: float | None = None
     mission_start_vehicle_time_s: float | None = None
     landing_start_vehicle_time_s: float | None = None
     reached_vehicle_time_s: dict[int, float] = field(default_factory=dict)
@@ -61,7 +69,8 @@ class GroundStationOutcome:
     def as_dict(self) -> dict:
         return {"ok": self.ok, "message": self.message, "mission_file": self.mission_file,
                 "items_total": self.items_total, "items_reached": self.items_reached,
-                "landed": self.landed, "holding": self.holding,
+                "landed": self.landed, "holding": self.holding, "disarmed": self.disarmed,
+                "disarmed_vehicle_time_s": self.disarmed_vehicle_time_s,
                 "mission_start_vehicle_time_s": self.mission_start_vehicle_time_s,
                 "landing_start_vehicle_time_s": self.landing_start_vehicle_time_s,
                 "reached_vehicle_time_s": {str(k): round(v, 3) for k, v in self.reached_vehicle_time_s.items()},
@@ -69,13 +78,16 @@ class GroundStationOutcome:
 
 
 def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutcome, *, timeout_s: float,
-                        log_path: Path, stop: threading.Event, signing_passphrase_file: Path | None = None) -> None:
+                        log_path: Path, stop: threading.Event, signing_passphrase_file: Path | None = None,
+                        mission_done: threading.Event | None = None) -> None:
     """Fly ``mission_path`` through the vehicle's ground-station link; fills ``outcome``.
 
     Runs in a thread of ``foldquad run`` (it starts no process). Its lines go to
     ``log_path`` (``gcs.log`` in the run folder). ``stop`` ends the wait early (the
     processes have finished). ``signing_passphrase_file``: sign the link with that key (the
     vehicle's), timestamps kept in memory only.
+    processes have finished). ``mission_done`` is set once the mission is complete and
+    the vehicle has landed and disarmed (``foldquad run`` then ends the simulation).
     """
     from foldquad.gcs import GcsError, VehicleLink, fly_mission
     from foldquad.gcs.mission_files import read_mission_file
@@ -99,6 +111,9 @@ def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutc
                 link.wait_heartbeat(GCS_HEARTBEAT_TIMEOUT_S)
                 # finer vehicle-time stamps of events: ATTITUDE carries time_boot_ms
                 link.set_message_interval(30, 50.0)  # ATTITUDE
+                # the end of the flight (landed, disarmed) is seen quickly at --speed max
+                link.set_message_interval(0, END_STATE_RATE_HZ)     # HEARTBEAT
+                link.set_message_interval(245, END_STATE_RATE_HZ)   # EXTENDED_SYS_STATE
                 flight = fly_mission(link, items, timeout_s=timeout_s, log=log, stop=stop.is_set)
                 tel = link.telemetry
                 outcome.items_reached = list(flight.reached)
@@ -110,6 +125,14 @@ def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutc
                 if flight.final_position_ned_m is not None:
                     outcome.final_position_ned_m = [round(v, 4) for v in flight.final_position_ned_m]
                 outcome.ok = flight.last_item_reached and (flight.landed or flight.holding)
+                if outcome.ok and flight.landed:
+                    outcome.disarmed = wait_disarmed(link, DISARM_TIMEOUT_S, stop.is_set)
+                    if outcome.disarmed:
+                        outcome.disarmed_vehicle_time_s = link.telemetry.vehicle_time_s
+                    log("disarmed" if outcome.disarmed else
+                        f"still armed {DISARM_TIMEOUT_S:g} s after the landing")
+                    if outcome.disarmed and mission_done is not None:
+                        mission_done.set()
                 if outcome.ok:
                     outcome.message = (f"mission complete: {len(flight.reached)}/{len(items)} items reached, "
                                        f"{'landed' if flight.landed else 'holding'}")
@@ -125,6 +148,22 @@ def ground_station_step(url: str, mission_path: Path, outcome: GroundStationOutc
             log(outcome.message)
         outcome.wall_time_s = time.monotonic() - t0
         log(outcome.message)
+
+
+def wait_disarmed(link, timeout_s: float, stop) -> bool:
+    """Wait (wall clock) until the vehicle's HEARTBEAT says disarmed; True if it did."""
+    from foldquad_core.mavlink2 import mavlink2
+
+    deadline = time.monotonic() + timeout_s
+    next_request = 0.0
+    while time.monotonic() < deadline and not stop():
+        if link.telemetry.heartbeats > 0 and not link.telemetry.armed:
+            return True
+        if time.monotonic() >= next_request:
+            link.request_message_nowait(mavlink2.MAVLINK_MSG_ID_HEARTBEAT)
+            next_request = time.monotonic() + 0.1
+        link.recv(0.05)
+    return link.telemetry.heartbeats > 0 and not link.telemetry.armed
 
 
 def clip_formation_segments(segments: list[dict], end_s: float | None) -> list[dict]:

@@ -12,26 +12,34 @@ started without ``--scenario`` (so it serves MAVLink on PX4's UDP ports), and wh
 processes run, :func:`ground_station_step` (a thread of this process, on
 :mod:`foldquad.gcs`) connects to the vehicle's API port (14540 + instance), uploads the
 mission, arms, switches to AUTO.MISSION and follows MISSION_ITEM_REACHED until the last
-item is reached and the vehicle has landed or holds. The SITL still runs the scenario's
-``duration_s`` (plant, noise, start position), so the duration must leave room for the
-ground station's own latency (at ``--speed max`` a wall-clock second is ~25 s of
-simulation). The statistics of ``summary.json`` are taken from ``settle_time_s`` after
+item is reached and the vehicle has landed or holds. Once the mission is complete and
+the vehicle has landed and disarmed, the run ends (the SITL is sent SIGTERM, ends its
+tick, flushes its log and says goodbye to the controller), so no simulated time is spent
+idle on the ground; the scenario's ``duration_s`` is only a cap, reported in
+``summary["end"]`` when it cut the run short (it must leave room for the ground station's
+own latency: at ``--speed max`` a wall-clock second is ~25 s of simulation). The statistics of ``summary.json`` are taken from ``settle_time_s`` after
 the mission start (AUTO.MISSION accepted) until the final landing begins (the item before
 a closing NAV_LAND / RTL is reached), both as vehicle (= simulation) times seen in the
 telemetry; the formation segments (``summary["formations"]``, also printed) end there
 too (:func:`clip_formation_segments`); ``summary["ground_station"]`` records the flight as
 the ground station saw it.
+
+A run always leaves a result: when a process dies (or ``foldquad run`` is interrupted),
+what both processes streamed to disk is still merged into ``timeseries.csv`` and
+``summary.json`` gets ``"complete": false``, the ``reason`` and the statistics of what was
+flown (``sim_time_s`` up to the crash, less at most one wall second of unflushed log).
 """
 
 from __future__ import annotations
 
-import json
+import signal
 import sys
 import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from foldquad_core.atomic_file import write_json_atomic
 
 from foldquad_core.config import ConfigError
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
@@ -55,7 +63,8 @@ class MavlinkRunResult:
         One line: what happened (names the failing process and why).
     out_dir : Path
     summary : dict or None
-        The ``summary.json`` contents (None when the run failed).
+        The ``summary.json`` contents (``"complete": false`` when a process failed; None
+        only if even the partial merge failed).
     failed : str or None
         ``"fc"`` or ``"sitl"`` when one of them failed.
     details : str
@@ -173,12 +182,11 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         read_mission_file(mission_path)  # a bad file is a config error before anything starts
     out = Path(out_dir) if out_dir is not None else Path("runs") / f"run-{scenario.name}"
     out.mkdir(parents=True, exist_ok=True)
-    for stale in ("summary.json", "timeseries.csv", "sitl_log.npz", "fc_log.npz", "sitl_summary.json",
-                  "fc_summary.json", "gcs.log"):
+    for stale in RUN_FILES:
         (out / stale).unlink(missing_ok=True)
     instance = find_free_instance(link.bind_address)
     common = ["--config", str(config), "--instance", str(instance),
-              "--out", str(out), "--duration-s", repr(scenario.duration_s)]
+              "--log-dir", str(out), "--duration-s", repr(scenario.duration_s)]
     sitl_args = [*common, "--scenario", str(scenario.file), "--seed", str(seed)]
     # with a mission the controller runs without --scenario: it is flown from the ground station
     fc_args = list(common) if mission_path is not None else [*common, "--scenario", str(scenario.file)]
@@ -213,28 +221,44 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     gcs_outcome: GroundStationOutcome | None = None
     gcs_thread: threading.Thread | None = None
     gcs_stop = threading.Event()
+    mission_done = threading.Event()
+    ended_by_mission = False
+    outcome = None
     try:
         with Supervisor(out, log_tail_lines=8) as sup:
             pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl_args)),
                     "fc": sup.start("fc", child_argv("fc", fc_args))}
-            (out / "processes.json").write_text(json.dumps({"instance": instance, "pids": pids}) + "\n")
+            write_json_atomic(out / "processes.json", {"instance": instance, "pids": pids})
             if mission_path is not None:
                 gcs_outcome = GroundStationOutcome()
                 gcs_thread = threading.Thread(
                     target=ground_station_step, name="ground-station", daemon=True,
                     args=(api_url(instance), mission_path, gcs_outcome),
                     kwargs={"timeout_s": timeout_s, "log_path": out / "gcs.log", "stop": gcs_stop,
-                            "signing_passphrase_file": passphrase_file})
+                            "signing_passphrase_file": passphrase_file,
+                            "mission_done": mission_done})
                 gcs_thread.start()
             if on_started is not None:
                 on_started(pids)
-            outcome = sup.run(timeout_s=timeout_s, linger_s=5.0, grace_s=1.0)
-    except BaseException:
-        # Ctrl-C / SIGTERM: both processes are already stopped by the supervisor; the
-        # ground-station thread (a daemon) gets a short grace, not its full wait.
+
+            def end_when_mission_done() -> None:
+                # the mission is over and the vehicle disarmed: end the simulation (the SITL
+                # ends its tick, flushes and says goodbye; the controller follows)
+                nonlocal ended_by_mission
+                if mission_done.is_set() and not ended_by_mission:
+                    ended_by_mission = sup.signal("sitl", signal.SIGTERM)
+
+            outcome = sup.run(timeout_s=timeout_s, linger_s=5.0, grace_s=1.0,
+                              poll=end_when_mission_done if mission_path is not None else None)
+    except BaseException as exc:
+        # Ctrl-C / SIGTERM: both processes are already stopped by the supervisor (they
+        # flushed their logs); the ground-station thread (a daemon) gets a short grace,
+        # not its full wait; the partial result is written, then the interruption goes on.
         gcs_stop.set()
         if gcs_thread is not None:
             gcs_thread.join(0.5)
+        _write_partial(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome,
+                       f"interrupted ({exc or type(exc).__name__})", time.perf_counter() - t0)
         raise
     gcs_stop.set()
     if gcs_thread is not None:
@@ -246,25 +270,87 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         bad = [e for e in outcome.exits if not e.ok and not e.stopped_by_supervisor]
         primary = [e for e in bad if e.returncode != EXIT_PEER_LOST] or bad
         culprit = primary[0] if primary else outcome.failed
+        msg = outcome.message if culprit is None else f"{ROLE.get(culprit.name, culprit.name)}: {culprit.reason}"
+        summary = _write_partial(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome, msg,
+                                 total_wall)
         if culprit is None:
-            return MavlinkRunResult(False, outcome.message, out)
-        msg = f"{ROLE.get(culprit.name, culprit.name)}: {culprit.reason}"
-        return MavlinkRunResult(False, msg, out, failed=culprit.name, details=culprit.describe(),
+            return MavlinkRunResult(False, msg, out, summary, ground_station=gcs_outcome)
+        return MavlinkRunResult(False, msg, out, summary, failed=culprit.name, details=culprit.describe(),
                                 ground_station=gcs_outcome)
+    summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome)
+    summary["total_wall_time_s"] = round(total_wall, 3)
+    summary["complete"] = True
+    summary["end"] = _end_info(scenario, summary, gcs_outcome, ended_by_mission)
+    if gcs_outcome is not None and not gcs_outcome.ok:
+        summary["errors"].append(gcs_outcome.message)
+    write_json_atomic(out / "summary.json", summary)
+    if gcs_outcome is not None and not gcs_outcome.ok:
+        return MavlinkRunResult(False, gcs_outcome.message, out, summary, failed="gcs",
+                                details=f"see {out / 'gcs.log'}", ground_station=gcs_outcome)
+    return MavlinkRunResult(True, "both processes finished normally", out, summary,
+                            ground_station=gcs_outcome)
+
+
+#: Files a run writes into its folder (removed before a new run into the same folder).
+RUN_FILES = ("summary.json", "timeseries.csv", "sitl_log.arrows", "fc_log.arrows", "sitl_summary.json",
+             "fc_summary.json", "gcs.log", "gcs.tlog", "processes.json",
+             "sitl_log.npz", "fc_log.npz")   # the last two: written by versions before streamed logs
+
+
+def _merge(out: Path, scenario, seed, link, realtime, slowdown, model_mode,
+           gcs_outcome: GroundStationOutcome | None) -> dict:
     window = None
     if gcs_outcome is not None and gcs_outcome.mission_start_vehicle_time_s is not None:
         window = (gcs_outcome.mission_start_vehicle_time_s + scenario.settle_time_s,
                   gcs_outcome.landing_start_vehicle_time_s)
     summary = merge_run(out, scenario, seed, link, realtime=realtime, slowdown=slowdown,
                         model_mode=model_mode, evaluation_window_s=window)
-    summary["total_wall_time_s"] = round(total_wall, 3)
     if gcs_outcome is not None:
         summary["ground_station"] = gcs_outcome.as_dict()
-        if not gcs_outcome.ok:
-            summary["errors"].append(gcs_outcome.message)
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    if gcs_outcome is not None and not gcs_outcome.ok:
-        return MavlinkRunResult(False, gcs_outcome.message, out, summary, failed="gcs",
-                                details=f"see {out / 'gcs.log'}", ground_station=gcs_outcome)
-    return MavlinkRunResult(True, "both processes finished normally", out, summary,
-                            ground_station=gcs_outcome)
+    return summary
+
+
+def _write_partial(out: Path, scenario, seed, link, realtime, slowdown, model_mode,
+                   gcs_outcome: GroundStationOutcome | None, reason: str, wall_s: float) -> dict | None:
+    """Merge what is on disk after a failure; write ``summary.json`` with ``complete: false``."""
+    try:
+        summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome)
+    except Exception as exc:  # noqa: BLE001 - the failure report must not be lost to a merge error
+        summary = {"scenario": scenario.name, "seed": seed, "mode": "realtime" if realtime else "lockstep",
+                   "sim_time_s": 0.0, "errors": [f"merge failed: {type(exc).__name__}: {exc}"]}
+    summary["complete"] = False
+    summary["reason"] = reason
+    summary["total_wall_time_s"] = round(wall_s, 3)
+    summary["end"] = {"reason": "failure", "message": reason, "duration_cap_s": scenario.duration_s,
+                      "cut_short_by_cap": False}
+    summary.setdefault("errors", []).append(reason)
+    try:
+        write_json_atomic(out / "summary.json", summary)
+    except OSError:
+        return summary
+    return summary
+
+
+def _end_info(scenario, summary: dict, gcs_outcome: GroundStationOutcome | None, ended_by_mission: bool) -> dict:
+    """How a finished run ended (``summary["end"]``).
+
+    Without a mission the scenario's duration *is* the run; with one the duration is a cap
+    and ``cut_short_by_cap`` says it ended the flight before the mission was over (and the
+    vehicle landed and disarmed).
+    """
+    cap = float(scenario.duration_s)
+    if gcs_outcome is None:
+        return {"reason": "duration", "message": f"the scenario's duration ({cap:g} s) flown",
+                "duration_cap_s": None, "cut_short_by_cap": False}
+    if ended_by_mission:
+        return {"reason": "mission_complete",
+                "message": f"mission complete, landed and disarmed at t = {summary['sim_time_s']:.2f} s "
+                           f"(duration cap {cap:g} s)", "duration_cap_s": cap, "cut_short_by_cap": False}
+    if gcs_outcome.ok and gcs_outcome.holding:
+        return {"reason": "duration_cap",
+                "message": f"the vehicle holds after the mission; the duration cap ({cap:g} s) ended the run",
+                "duration_cap_s": cap, "cut_short_by_cap": False}
+    return {"reason": "duration_cap",
+            "message": f"the scenario's duration cap ({cap:g} s of simulation) ended the run before the "
+                       f"mission was complete, landed and disarmed", "duration_cap_s": cap,
+            "cut_short_by_cap": True}

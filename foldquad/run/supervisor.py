@@ -340,6 +340,22 @@ class Supervisor:
         else:
             time.sleep(_POLL_PERIOD_S if timeout_s is None else min(_POLL_PERIOD_S, timeout_s))
 
+    def signal(self, name: str, signum: int) -> bool:
+        """Send ``signum`` to child ``name``'s process group, as a request (not a stop by the
+        supervisor: the child's exit is judged by its code). False if it has exited already.
+
+        Call from the thread that reaps (the one in :meth:`run`): the group id stays the
+        child's until then.
+        """
+        child = self._children[name]
+        if self._has_exited(child):
+            return False
+        try:
+            os.killpg(child.popen.pid, signum)
+        except (ProcessLookupError, PermissionError):
+            return False
+        return True
+
     # -- stopping --------------------------------------------------------------------
     def stop_all(self, grace_s: float = 2.0) -> list[ChildExit]:
         """SIGTERM every running child's group, wait ``grace_s``, SIGKILL what is left.
@@ -377,7 +393,7 @@ class Supervisor:
             restore()
 
     def run(self, timeout_s: float | None = None, *, linger_s: float = 5.0,
-            grace_s: float = 2.0) -> RunOutcome:
+            grace_s: float = 2.0, poll=None, poll_interval_s: float = 0.05) -> RunOutcome:
         """Supervise until done: the policy of ``foldquad run``.
 
         * a child fails (non-zero code or signal) → stop the others at once, report it;
@@ -385,6 +401,9 @@ class Supervisor:
           (e.g. the controller exits when the SITL closes the link), then are stopped
           and the run counts as failed;
         * ``timeout_s`` elapses → stop everything, failed.
+
+        ``poll``, if given, is called (on this thread) about every ``poll_interval_s``
+        while the children run: e.g. to :meth:`signal` one when a condition is met.
         """
         deadline = None if timeout_s is None else time.monotonic() + timeout_s
         first_ok: ChildExit | None = None
@@ -398,6 +417,12 @@ class Supervisor:
                 remaining = None if deadline is None else deadline - time.monotonic()
             if remaining is not None and remaining <= 0.0:
                 exit_ = None
+            elif poll is not None:
+                wait = poll_interval_s if remaining is None else min(remaining, poll_interval_s)
+                exit_ = self.wait_any(wait)
+                if exit_ is None and self.running() and (remaining is None or wait < remaining):
+                    poll()
+                    continue
             else:
                 exit_ = self.wait_any(remaining)
             if exit_ is None and not self.running():

@@ -9,7 +9,6 @@ on the noisy state estimate.
 from __future__ import annotations
 
 import csv
-import json
 import math
 import sys
 import time
@@ -19,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.airframe import Airframe
+from foldquad_core.atomic_file import atomic_open, write_json_atomic
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.scenario import Scenario
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
@@ -231,7 +231,9 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
                                       "pitch": round(float(np.degrees(np.sqrt(np.mean(rp_err[:, 1] ** 2)))), 4)
                                       if rp_err.size else None},
         "formations": formations,
-        "torque_cmd_max_abs_nm": [round(float(v), 6) for v in np.max(np.abs(torque), axis=0)],
+        # a run that died before its first tick has no torque figures (None, not NaN: valid JSON)
+        "torque_cmd_max_abs_nm": ([round(float(v), 6) for v in np.max(np.abs(torque), axis=0)]
+                                  if torque.shape[0] else [None, None, None]),
         "torque_cmd_rate_max_abs_nm": [round(float(v), 6) for v in
                                        (np.max(np.abs(rate), axis=0) if rate.size else np.zeros(3))],
         "constraint_violations": viol,
@@ -276,11 +278,12 @@ def check_acceptance(summary: dict, scenario: Scenario) -> list[str]:
 
 
 def write_run(out_dir: Path, log: RunLog, summary: dict) -> None:
-    """Write ``summary.json`` and ``timeseries.csv`` into ``out_dir``."""
+    """Write ``summary.json`` and ``timeseries.csv`` into ``out_dir``, each atomically
+    (a reader never sees half a file, even if this process is killed while writing)."""
     out_dir.mkdir(parents=True, exist_ok=True)
-    (out_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_json_atomic(out_dir / "summary.json", summary)
     d = log.data
-    with (out_dir / "timeseries.csv").open("w", newline="") as fh:
+    with atomic_open(out_dir / "timeseries.csv", "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         n = d["t_s"].size
