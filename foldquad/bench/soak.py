@@ -17,8 +17,8 @@ Figures, each for the baseline and the flood window (same run, same machine):
 * position: max |true position − (0, 0, −2 m)| per axis (SITL log, ground truth), against
   the paper's hover bounds 0.04 / 0.04 / 0.02 m;
 * deadline misses: ticks whose controller compute time exceeded the 10 ms tick
-  (``fc_log.npz``); late actuator messages: ticks at which the SITL applied no fresh
-  HIL_ACTUATOR_CONTROLS (``sitl_log.npz`` ``reply_received`` = 0);
+  (``fc_log.arrows``); late actuator messages: ticks at which the SITL applied no fresh
+  HIL_ACTUATOR_CONTROLS (``sitl_log.arrows`` ``reply_received`` = 0);
 * heartbeat gaps: the longest wall time between two vehicle HEARTBEATs at the ground station;
 * RSS of ``foldquad-fc`` (``/proc/<pid>/status`` VmRSS) at the flood's start and end;
 * what the vehicle counted: packets accepted and rejected (unsigned, bad signature,
@@ -249,21 +249,19 @@ def flood(ports: Sequence[int], rate_hz: float, seconds: float, stop: threading.
 
 
 def _window_figures(run_dir: Path, t0_s: float, t1_s: float) -> dict:
-    """Position, deadline misses and late actuator messages between simulation times t0, t1."""
-    sitl = np.load(run_dir / "sitl_log.npz")
-    cols = [str(c) for c in sitl["columns"]]
-    d = sitl["data"]
-    t = d[:, cols.index("t_us")] * 1e-6
+    """Position, deadline misses and late actuator messages between simulation times t0, t1
+    (from the streamed logs ``sitl_log.arrows`` / ``fc_log.arrows``)."""
+    from foldquad_core.flight_log import read_flight_log
+
+    sc = read_flight_log(run_dir / "sitl_log.arrows").columns
+    t = np.asarray(sc["t_us"], dtype=float) * 1e-6
     sel = (t >= t0_s) & (t < t1_s) & np.isfinite(t)
-    pos = d[sel][:, [cols.index("x_m"), cols.index("y_m"), cols.index("z_m")]]
+    pos = np.column_stack([np.asarray(sc[k], dtype=float)[sel] for k in ("x_m", "y_m", "z_m")])
     err = np.abs(pos - np.array([0.0, 0.0, -HOVER_ALTITUDE_M]))
-    late = int(np.sum(d[sel][:, cols.index("reply_received")] < 0.5))
-    fc = np.load(run_dir / "fc_log.npz")
-    fcols = [str(c) for c in fc["columns"]]
-    fd = fc["data"]
-    ft = fd[:, fcols.index("t_us")] * 1e-6
-    fsel = (ft >= t0_s) & (ft < t1_s)
-    cu = fd[fsel][:, fcols.index("compute_us")]
+    late = int(np.sum(np.asarray(sc["reply_received"], dtype=float)[sel] < 0.5))
+    fcc = read_flight_log(run_dir / "fc_log.arrows").columns
+    ft = np.asarray(fcc["t_us"], dtype=float) * 1e-6
+    cu = np.asarray(fcc["compute_us"], dtype=float)[(ft >= t0_s) & (ft < t1_s)]
     return {"ticks": int(sel.sum()),
             "max_abs_error_m": [round(float(v), 4) for v in (err.max(axis=0) if err.size else [math.nan] * 3)],
             "inside_hover_bounds": bool(err.size and np.all(err.max(axis=0) <= HOVER_BOUNDS_M)),
