@@ -242,7 +242,9 @@ def test_short_soak_memory_stays_flat_and_sigterm_ends_both_within_2_s(tmp_path)
     from foldquad.bench.lifetime import bench_lifetime
     # GIVEN the by-hand vehicle hovering at --speed max for 30 s + 120 s of simulation
     r = bench_lifetime((30.0 + SOAK_WINDOW_S) / 3600.0, sample_period_s=0.5, log_dir=tmp_path, warmup_sim_s=30.0)
-    assert r["hover_altitude_m"] == pytest.approx(2.0, abs=0.1)
+    # (150 s is well inside the battery's endurance: the vehicle hovers throughout)
+    assert r["start_altitude_m"] > 1.5   # the soak starts once it climbed above 1.5 m
+    assert r["final_altitude_m"] == pytest.approx(2.0, abs=0.1)
     # THEN neither process holds per-tick data in memory
     for name, v in r["rss_mb"].items():
         assert v["end"] - v["after_warmup"] < SOAK_GROWTH_BOUND_MB, (name, v)

@@ -3,8 +3,9 @@
 Starts ``foldquad-sitl`` and ``foldquad-fc`` as a user does by hand (no ``--scenario``, no
 ``--duration-s``: they run until stopped) on a free instance, with the SITL at ``--speed
 max``, connects a ground station (the API link: heartbeats, the default telemetry streams,
-so ``gcs.tlog`` grows too), arms and takes off to 2 m, and lets the vehicle hover for
-``sim_hours`` of simulated time. Every ``sample_period_s`` of wall time it reads each
+so ``gcs.tlog`` grows too), takes off to 2 m and lets the vehicle fly for ``sim_hours`` of
+simulated time (it hovers until the battery failsafe lands it, then idles on the ground: the
+controller and the SITL run every tick either way). Every ``sample_period_s`` of wall time it reads each
 process's resident set (VmRSS, /proc) and the SITL's simulated time (its checkpoint
 summary, rewritten every wall second). Then it stops the SITL with SIGTERM and measures how
 long both take to exit (the issue: within 2 s, exit 0).
@@ -113,11 +114,21 @@ def bench_lifetime(sim_hours: float = 1.0, *, sample_period_s: float = 2.0, log_
             link = VehicleLink(api_url(instance), log=lambda line: None)
             try:
                 link.wait_heartbeat(TAKEOFF_TIMEOUT_S)
-                if not link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0]).accepted:
-                    raise RuntimeError("the vehicle refused to arm")
+                # take-off first, then arm (as PX4: armed on the ground without a task, the
+                # vehicle disarms itself after a while, which at --speed max is soon)
                 if not link.command(mavlink2.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan,
                                                                   math.nan]).accepted:
                     raise RuntimeError("the vehicle refused the take-off")
+                if not link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0]).accepted:
+                    raise RuntimeError("the vehicle refused to arm")
+                deadline = time.monotonic() + TAKEOFF_TIMEOUT_S
+                while not (link.telemetry.position_ned_m and link.telemetry.position_ned_m[2] < -1.5):
+                    if time.monotonic() > deadline:
+                        raise RuntimeError(f"the vehicle did not climb above 1.5 m in {TAKEOFF_TIMEOUT_S:g} s "
+                                           f"(mode {link.telemetry.mode}, armed {link.telemetry.armed}, "
+                                           f"position {link.telemetry.position_ned_m})")
+                    link.recv(0.05)
+                start_altitude = -link.telemetry.position_ned_m[2]
                 t0 = time.monotonic()
                 next_sample = t0
                 while True:
@@ -160,7 +171,8 @@ def bench_lifetime(sim_hours: float = 1.0, *, sample_period_s: float = 2.0, log_
         "sim_time_s": samples[-1][1] if samples else 0.0,
         "wall_time_s": round(samples[-1][0], 1) if samples else 0.0,
         "real_time_factor": round(samples[-1][1] / samples[-1][0], 1) if samples and samples[-1][0] > 0 else None,
-        "hover_altitude_m": None if altitude is None else round(altitude, 3),
+        "start_altitude_m": round(start_altitude, 3),
+        "final_altitude_m": None if altitude is None else round(altitude, 3),
         "samples": len(samples),
         "rss_mb": {name: {"after_warmup": round(fit[0][2 + i], 1) if fit else None,
                           "end": round(samples[-1][2 + i], 1) if samples else None,
@@ -181,8 +193,9 @@ def run_bench(json_output: bool = False, sim_hours: float = 1.0) -> dict:
     if json_output:
         print(json.dumps(r, indent=2))
         return r
-    print(f"foldquad bench lifetime: by-hand vehicle hovering at {r['hover_altitude_m']} m, --speed max, "
-          f"{r['sim_time_s'] / 3600.0:.2f} h simulated in {r['wall_time_s']:.0f} s (x{r['real_time_factor']})")
+    print(f"foldquad bench lifetime: by-hand vehicle, --speed max, {r['sim_time_s'] / 3600.0:.2f} h simulated in "
+          f"{r['wall_time_s']:.0f} s (x{r['real_time_factor']}); hovering at {r['start_altitude_m']} m when the soak "
+          f"began, at {r['final_altitude_m']} m at its end (a battery failsafe lands it after its endurance)")
     base = r["baseline_row_retention_mb_per_h"]
     for name, v in r["rss_mb"].items():
         g = v["growth_mb_per_sim_h"]
