@@ -195,7 +195,9 @@ def test_datalink_loss_returns_and_lands_then_the_regained_link_is_reported(vehi
     assert new.value == pytest.approx(2.0)
     assert obs.param_get("NAV_DLL_ACT").value == 2          # the default: return
     _take_off(vehicle)
-    assert obs.telemetry.armed
+    # armed is read from HEARTBEAT (1 Hz of wall time): the take-off can complete in less simulated
+    # time than one heartbeat takes at --speed max, so wait up to 3 heartbeats for it
+    assert _wait(vehicle, lambda: obs.telemetry.armed, 3.0) is not None
     # WHEN the ground station stops sending its heartbeat (it keeps listening)
     beat = obs.send_heartbeat
     obs.send_heartbeat = lambda: None
@@ -211,13 +213,20 @@ def test_datalink_loss_returns_and_lands_then_the_regained_link_is_reported(vehi
         print(f"datalink loss: failsafe STATUSTEXT {since_beat:.2f} s after the last heartbeat (COM_DL_LOSS_T 2 s)")
         text = next(t for t in _texts(obs) if "failsafe: datalink lost" in t)
         assert text.endswith("-> rtl")
-        assert _wait(vehicle, lambda: obs.telemetry.mode == "AUTO.RTL", 5.0) is not None
-        assert _wait(vehicle, lambda: obs.telemetry.system_status == m2.MAV_STATE_CRITICAL, 5.0) is not None
+        # mode and system status are read from HEARTBEATs (1 Hz of wall time); at --speed max the whole
+        # return can fit between two of them, so either the RTL is seen or it has already landed
+        assert _wait(vehicle, lambda: obs.telemetry.mode == "AUTO.RTL" or not obs.telemetry.armed, 5.0) is not None
+        assert _wait(vehicle, lambda: obs.telemetry.system_status == m2.MAV_STATE_CRITICAL
+                     or not obs.telemetry.armed, 5.0) is not None
         # ... and the return ends on the ground, disarmed
         assert _wait(vehicle, lambda: not obs.telemetry.armed, 60.0) is not None
         assert any("landed, disarmed" in t for t in _texts(obs))
-        p = obs.telemetry.position_ned_m
-        assert p is not None and math.hypot(p[0], p[1]) < 0.3 and p[2] > -0.2
+        # on the ground at home: position telemetry is streamed in wall time, so at --speed max the sample
+        # before the disarm can be a metre up the descent; wait (3 s) for one taken on the ground
+        def on_ground_at_home() -> bool:
+            p = obs.telemetry.position_ned_m
+            return p is not None and math.hypot(p[0], p[1]) < 0.3 and p[2] > -0.2
+        assert _wait(vehicle, on_ground_at_home, 3.0) is not None, obs.telemetry.position_ned_m
     finally:
         obs.send_heartbeat = beat
     # the heartbeat back: "regained" is reported
