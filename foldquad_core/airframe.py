@@ -68,6 +68,8 @@ class Airframe:
     servo_time_constant_s: float
     drag_coefficient_n_s_m: float
     formations: tuple[Formation, ...]
+    #: The body's own CoG relative to the GC, FRD, m (its mass sits there; 0 = at the GC).
+    body_cog_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @property
     def mass_kg(self) -> float:
@@ -101,7 +103,7 @@ AIRFRAME_KEYS = (
     "arm_length_m", "motor_height_m", "body_inertia_kgm2", "rotor_thrust_coefficient_n_s2_rad2",
     "yaw_moment_coefficient_m", "motor_thrust_min_n", "motor_thrust_max_n",
     "motor_time_constant_s", "servo_min_deg", "servo_max_deg", "servo_rate_limit_deg_s",
-    "servo_time_constant_s", "drag_coefficient_n_s_m", "formations",
+    "servo_time_constant_s", "drag_coefficient_n_s_m", "formations", "body_cog_offset_m",
 )
 
 
@@ -156,6 +158,8 @@ def airframe_from_section(root: Section) -> Airframe:
         servo_time_constant_s=root.float("servo_time_constant_s", min=0.0, max=1.0),
         drag_coefficient_n_s_m=root.float("drag_coefficient_n_s_m", 0.0, min=0.0),
         formations=tuple(formations),
+        body_cog_offset_m=root.floats("body_cog_offset_m", 3, [0.0, 0.0, 0.0],  # type: ignore[arg-type]
+                                      min=-0.1, max=0.1),
     )
     if af.max_total_thrust_n <= af.hover_thrust_n:
         raise root.error("motor_thrust_max_n", f_max,

@@ -61,14 +61,15 @@ def motor_positions_gc_m(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.n
 def cog_offset_m(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.ndarray:
     """CoG relative to the GC, FRD, m, shape (3,) (paper eq. 3).
 
-    Body mass at the GC, each arm's mass at its mid-point, each motor+propeller
-    at the arm tip.
+    Body mass at its own CoG (``body_cog_offset_m``, the GC unless set), each arm's mass at
+    its mid-point, each motor+propeller at the arm tip.
     """
     piv = arm_pivots_m(airframe)
     d = arm_directions(arm_angles_rad)
     arm_mid = piv + 0.5 * airframe.arm_length_m * d
     motors = motor_positions_gc_m(arm_angles_rad, airframe)
     moment = airframe.mass_arm_kg * arm_mid.sum(axis=0) + airframe.mass_motor_kg * motors.sum(axis=0)
+    moment = airframe.mass_body_kg * np.asarray(airframe.body_cog_offset_m, dtype=float) + moment
     return moment / airframe.mass_kg
 
 
@@ -97,7 +98,8 @@ def inertia_geometry_kgm2(arm_angles_rad: np.ndarray, airframe: Airframe) -> np.
     a = airframe.arm_length_m
     arm_mid = piv + 0.5 * a * d - c
     motors = motor_positions_gc_m(arm_angles_rad, airframe) - c
-    inertia = np.diag(airframe.body_inertia_kgm2) + _point_inertia(-c, airframe.mass_body_kg)
+    body = np.asarray(airframe.body_cog_offset_m, dtype=float) - c
+    inertia = np.diag(airframe.body_inertia_kgm2) + _point_inertia(body, airframe.mass_body_kg)
     inertia += _point_inertia(arm_mid, airframe.mass_arm_kg)
     inertia += airframe.mass_arm_kg * a * a / 12.0 * (4.0 * np.eye(3) - d.T @ d)
     inertia += _point_inertia(motors, airframe.mass_motor_kg)
@@ -195,6 +197,7 @@ class GeometryConstants:
     yaw_moment_coefficient_m: float
     formation_angles_rad: tuple[tuple[float, float, float, float], ...]
     residuals_kgm2: tuple[tuple[float, float, float], ...]
+    body_cog_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     @classmethod
     def from_airframe(cls, airframe: Airframe, residuals: np.ndarray | None = None) -> "GeometryConstants":
@@ -208,6 +211,7 @@ class GeometryConstants:
             float(af.yaw_moment_coefficient_m),
             tuple(tuple(float(v) for v in f.arm_angles_rad) for f in af.formations),  # type: ignore[misc]
             tuple(tuple(float(v) for v in r) for r in np.asarray(res)),  # type: ignore[misc]
+            tuple(float(v) for v in af.body_cog_offset_m),  # type: ignore[arg-type]
         )
 
 
@@ -258,9 +262,11 @@ def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstan
     hy0, hy1, hy2, hy3 = py0 + ha * dy0, py1 + ha * dy1, py2 + ha * dy2, py3 + ha * dy3
     m_arm, m_mot, m_tot = k.mass_arm_kg, k.mass_motor_kg, k.mass_kg
     zc = k.motor_height_m
-    cx = (m_arm * (hx0 + hx1 + hx2 + hx3) + m_mot * (mx0 + mx1 + mx2 + mx3)) / m_tot
-    cy = (m_arm * (hy0 + hy1 + hy2 + hy3) + m_mot * (my0 + my1 + my2 + my3)) / m_tot
-    cz = 4.0 * m_mot * zc / m_tot
+    mb = k.mass_body_kg
+    bx, by, bz = k.body_cog_offset_m
+    cx = (mb * bx + (m_arm * (hx0 + hx1 + hx2 + hx3) + m_mot * (mx0 + mx1 + mx2 + mx3))) / m_tot
+    cy = (mb * by + (m_arm * (hy0 + hy1 + hy2 + hy3) + m_mot * (my0 + my1 + my2 + my3))) / m_tot
+    cz = (mb * bz + 4.0 * m_mot * zc) / m_tot
     rx0, rx1, rx2, rx3 = mx0 - cx, mx1 - cx, mx2 - cx, mx3 - cx
     ry0, ry1, ry2, ry3 = my0 - cy, my1 - cy, my2 - cy, my3 - cy
     rz = zc - cz
@@ -272,14 +278,14 @@ def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstan
     ax0, ax1, ax2, ax3 = hx0 - cx, hx1 - cx, hx2 - cx, hx3 - cx
     ay0, ay1, ay2, ay3 = hy0 - cy, hy1 - cy, hy2 - cy, hy3 - cy
     az = -cz
-    # point-mass sums: body (one point at -cog), arm mid-points, motors
-    mb = k.mass_body_kg
-    ixx = mb * (cy * cy + cz * cz)
-    iyy = mb * (cx * cx + cz * cz)
-    izz = mb * (cx * cx + cy * cy)
-    ixy = -mb * (cx * cy)
-    ixz = -mb * (cx * cz)
-    iyz = -mb * (cy * cz)
+    # point-mass sums: body (one point at its own CoG, relative to the vehicle's), arm mid-points, motors
+    ex, ey, ez = bx - cx, by - cy, bz - cz
+    ixx = mb * (ey * ey + ez * ez)
+    iyy = mb * (ex * ex + ez * ez)
+    izz = mb * (ex * ex + ey * ey)
+    ixy = -mb * (ex * ey)
+    ixz = -mb * (ex * ez)
+    iyz = -mb * (ey * ez)
     xx = ax0 * ax0 + ax1 * ax1 + ax2 * ax2 + ax3 * ax3
     yy = ay0 * ay0 + ay1 * ay1 + ay2 * ay2 + ay3 * ay3
     zz = 4.0 * az * az

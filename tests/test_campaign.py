@@ -54,6 +54,7 @@ BAD_FILES = [
     ({"base": {"scenario": "hover"}, "grids": {}}, "grids", "unknown key"),
     ({"base": {"scenario": "hover"}, "grid": {"wind_sped_m_s": [1.0]}}, "grid.wind_sped_m_s", "unknown factor"),
     ({"base": {"scenario": "hover", "mass_error": 0.9}}, "base.mass_error", "must be <= 0.5"),
+    ({"base": {"scenario": "hover", "cog_error_x_m": 0.05}}, "base.cog_error_x_m", "must be <= 0.03"),
     ({"runner": "mavlink", "base": {"scenario": "hover", "mass_error": 0.05}}, "base.mass_error",
      "not supported by the mavlink runner"),
     ({"runner": "sim", "base": {"scenario": "hover", "controller_slowdown": 2.0}}, "base.controller_slowdown",
@@ -181,6 +182,42 @@ def test_true_airframe_mass_and_inertia_errors(airframe):
     assert true_airframe(airframe, 0.0, 0.0) is airframe
     with pytest.raises(ValueError, match="mass_error"):
         true_airframe(airframe, 0.7, 0.0)
+
+
+def test_true_airframe_cog_error_moves_the_cog_at_every_formation(airframe):
+    from foldquad_core.geometry import (GeometryConstants, cog_offset_m, geometry_snapshot_scalar,
+                                        hover_thrusts_n, inertia_blended_kgm2)
+    e = (0.01, -0.005, 0.002)
+    t = true_airframe(airframe, 0.0, 0.0, e)
+    assert t.mass_kg == pytest.approx(airframe.mass_kg, rel=1e-15)      # only the CoG moves
+    k = GeometryConstants.from_airframe(t)
+    for f in airframe.formations:
+        th = np.asarray(f.arm_angles_rad)
+        # the vehicle's CoG is e away from the nominal one (1e-12 m: one division by the mass)
+        np.testing.assert_allclose(cog_offset_m(th, t) - cog_offset_m(th, airframe), e, atol=1e-12)
+        # the plant's scalar fast path agrees with the reference functions for the shifted body
+        cog, _, inertia = geometry_snapshot_scalar(th, k)
+        np.testing.assert_allclose(cog, cog_offset_m(th, t), atol=1e-15)
+        np.testing.assert_allclose(np.reshape(inertia, (3, 3)), inertia_blended_kgm2(th, t), atol=1e-15)
+        # and the CAD inertia table stays what the plant flies at the formation (rtol 1e-9 as above)
+        np.testing.assert_allclose(np.diag(inertia_blended_kgm2(th, t)), f.inertia_table_kgm2, rtol=1e-9)
+    # a CoG 1 cm forward loads the front motors (1 front-right, 4 front-left) more than the rear ones
+    x = np.asarray(airframe.formation("X").arm_angles_rad)
+    fwd = hover_thrusts_n(x, true_airframe(airframe, 0.0, 0.0, (0.01, 0.0, 0.0)))
+    nom = hover_thrusts_n(x, airframe)
+    assert fwd[0] > nom[0] + 0.05 and fwd[3] > nom[3] + 0.05 and fwd[1] < nom[1] - 0.05
+    assert float(np.sum(fwd)) == pytest.approx(float(np.sum(nom)), rel=1e-12)
+    with pytest.raises(ValueError, match="cog_error_m"):
+        true_airframe(airframe, 0.0, 0.0, (0.05, 0.0, 0.0))
+
+
+def test_cog_error_factor_reaches_the_plant(tmp_path):
+    data = {"base": {"scenario": "hover", "cog_error_x_m": 0.01}}
+    b = build_run(load_campaign(write_campaign(tmp_path, data)).runs[0].as_task(), "sim")
+    assert b.effective["cog_error_x_m"] == 0.01 and b.effective["cog_error_y_m"] == 0.0
+    assert b.nominal_airframe.body_cog_offset_m == (0.0, 0.0, 0.0)      # the controller keeps the nominal
+    assert b.true_airframe.body_cog_offset_m[0] == pytest.approx(
+        0.01 * b.true_airframe.mass_kg / b.true_airframe.mass_body_kg, rel=1e-12)
 
 
 def test_in_process_controller_latency_delays_commands_exactly(airframe):

@@ -13,6 +13,8 @@ body_half_width_m: 0.08923
 arm_length_m: 0.15
 motor_height_m: 0.0
 body_inertia_kgm2: [0.00036263, 0.00090128, 0.00048821]
+# the body's own CoG relative to the geometric centre, FRD, m (its mass sits there); optional, default 0
+body_cog_offset_m: [0.0, 0.0, 0.0]
 # Motor command is thrust in N; the rotor coefficient only converts thrust to rotor speed
 # for reporting. Yaw reaction torque = yaw_moment_coefficient_m * thrust (kappa in eq. 5).
 rotor_thrust_coefficient_n_s2_rad2: 1.5e-5

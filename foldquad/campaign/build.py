@@ -85,7 +85,9 @@ def build_run(task: dict, runner: str) -> BuiltRun:
     if scenario.airframe != "foldquad":
         nominal = load_airframe(scenario.airframe)
         scenario = scenario_from_section(sec, nominal.formation_names)
-    true = true_airframe(nominal, params.get("mass_error", 0.0), params.get("inertia_error", 0.0))
+    cog_error = tuple(params.get(f"cog_error_{axis}_m", 0.0) for axis in ("x", "y", "z"))
+    true = true_airframe(nominal, params.get("mass_error", 0.0), params.get("inertia_error", 0.0),
+                         cog_error)  # type: ignore[arg-type]
     tuning = ControllerTuning.load(model_mode=params.get("model_mode"))
     if "ramp_time_s" in params or "ramp_profile" in params:
         tuning = dataclasses.replace(tuning, formation=dataclasses.replace(
@@ -109,6 +111,9 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "estimate_noise_scale": params.get("estimate_noise_scale", 1.0),
         "mass_error": params.get("mass_error", 0.0),
         "inertia_error": params.get("inertia_error", 0.0),
+        "cog_error_x_m": cog_error[0],
+        "cog_error_y_m": cog_error[1],
+        "cog_error_z_m": cog_error[2],
         "formation_sequence": ",".join(c.formation for c in scenario.formation_schedule),
         "change_times_s": ",".join(f"{c.time_s:g}" for c in scenario.formation_schedule),
         "ramp_time_s": tuning.formation.transition_time_s,

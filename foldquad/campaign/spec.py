@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, check_float, load_yaml, resolve_config
-from foldquad.campaign.mismatch import INERTIA_ERROR_RANGE, MASS_ERROR_RANGE
+from foldquad.campaign.mismatch import COG_ERROR_MAX_M, INERTIA_ERROR_RANGE, MASS_ERROR_RANGE
 
 RUNNERS = ("sim", "mavlink")
 CAMPAIGN_KEYS = ("name", "description", "runner", "timeout_s", "base", "grid", "samples")
@@ -87,6 +87,9 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            lo=MASS_ERROR_RANGE[0], hi=MASS_ERROR_RANGE[1], runners=("sim",)),
     Factor("inertia_error", "float", "true inertia = (1 + e) x nominal, all axes, every formation",
            lo=INERTIA_ERROR_RANGE[0], hi=INERTIA_ERROR_RANGE[1], runners=("sim",)),
+    *(Factor(f"cog_error_{axis}_m", "float", f"true CoG = nominal CoG + e along body {axis} (FRD), m, every "
+             "formation (the body's own CoG moves; the controller keeps the nominal)",
+             lo=-COG_ERROR_MAX_M, hi=COG_ERROR_MAX_M, runners=("sim",)) for axis in ("x", "y", "z")),
     Factor("formation_sequence", "names", "formations of the scenario's changes, in order (replaces them)"),
     Factor("change_times_s", "times", "times of the scenario's formation changes, s (replaces them)"),
     Factor("ramp_time_s", "float", "duration of every formation change, s (configs/tuning/formation.yaml)",
