@@ -145,9 +145,10 @@ def test_foldquad_run_flies_a_mission_through_the_radio_and_reports_its_counters
     assert res.ok, res.message + res.details
     g = res.summary["gcs_impairment"]
     # THEN it was flown and landed, and summary.json says what the radios did on the API link
-    # (the one foldquad run flies through): ~10 % of thousands of datagrams lost, none dropped by the queue
+    # (the one foldquad run flies through): ~10 % of about a thousand datagrams lost (the run ends at
+    # the disarm, ~990 seen), within 4 sigma of the binomial; none dropped by the queue
     assert res.summary["ground_station"]["landed"]
     c = g["api"]["to_gcs"]
-    assert c["offered"] > 1000 and abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"])
+    assert c["offered"] > 500 and abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"])
     assert c["delayed"] == c["delivered"] and c["dropped_queue"] == 0
     assert g["api"]["from_gcs"]["offered"] > 10 and g["api"]["telemetry"]["replies_queue_dropped"] == 0

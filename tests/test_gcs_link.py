@@ -50,15 +50,31 @@ class Harness:
         self.ctrl = FlightController(af, tuning, 100, "X")
         settings = load_mission_settings()
         self.com = Commander(self.ctrl, settings.home, load_commander_config(), af.formation_names)
-        gcs_port, api_port = _free_udp_port(), _free_udp_port()
         base = load_gcs_link_config()
+        # a port found free can be taken by another process before it is bound here: try
+        # fresh ones (3 times) on "Address already in use"
+        for attempt in range(3):
+            gcs_port, api_port = _free_udp_port(), _free_udp_port()
+            try:
+                self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
+                                                         source_component=190)
+            except OSError:
+                if attempt == 2:
+                    raise
+                continue
+            self.api_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:
+                self.api_sock.bind(("127.0.0.1", api_port))
+            except OSError:
+                self.client.close()
+                self.api_sock.close()
+                if attempt == 2:
+                    raise
+                continue
+            break
         cfg = dataclasses.replace(base, links=(
             UdpLinkConfig("gcs", 0, "127.0.0.1", gcs_port, False),
             UdpLinkConfig("api", 0, "127.0.0.1", api_port, False)), **config_changes)
-        self.client = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gcs_port}", source_system=255,
-                                                 source_component=190)
-        self.api_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.api_sock.bind(("127.0.0.1", api_port))
         self.link = GcsLink(self.com, None, cfg, limits=settings.limits, protocol_config=settings.protocol,
                             clock=clock, signing=signing)
         self.link.registry = build_registry(self.ctrl, self.com, self.link)

@@ -234,11 +234,16 @@ def test_sweep_arm_angles_records_the_hover_thrust_split(tmp_path):
         assert close_to(arms, cmd), row                       # within FRM_TOL (1 deg)
         assert int(row["samples"]) >= 3, row                  # a mean, not one report
         # the measured split is the hover split of the geometry at those angles (zero
-        # torque about the moved CoG, sum = m g): 0.05 N, where the sweep moves each
-        # motor by 0.13..0.38 N from X's 2.45 N; measured within 0.02 N (the noisy
-        # estimate makes the attitude MPC's torques wander around zero)
+        # torque about the moved CoG, sum = m g). The sweep moves each motor by 0.13..0.38 N
+        # from X's 2.45 N. The noisy estimate makes the attitude MPC's roll torque wander
+        # around zero, which moves thrust between the left and right motors of a pair (seen:
+        # 0.08 N on a loaded machine, 0.02 N on a quiet one): each motor within 0.1 N, and
+        # the front and rear pair sums (where roll cancels; set by the pitch balance about
+        # the moved CoG) within 0.05 N
         expected = hover_thrusts_n(np.radians(arms), af)
-        np.testing.assert_allclose(thrusts, expected, atol=0.05)
+        np.testing.assert_allclose(thrusts, expected, atol=0.1)
+        np.testing.assert_allclose([thrusts[0] + thrusts[3], thrusts[1] + thrusts[2]],
+                                   [expected[0] + expected[3], expected[1] + expected[2]], atol=0.05)
         assert float(row["thrust_total_n"]) == pytest.approx(af.hover_thrust_n, abs=0.05)
     # the split differs between the two points as the geometry says (motors 1/4 carry
     # more with the rear arms folded back, less with them swung sideways)
