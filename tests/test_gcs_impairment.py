@@ -141,7 +141,11 @@ def test_foldquad_run_flies_a_mission_through_the_radio_and_reports_its_counters
     # GIVEN the radio on every ground-station link WHEN the hover mission is flown through it
     from test_hil_latency import run_retrying
 
-    res = run_retrying("hover_mission", tmp_path / "r", seed=4, gcs_impairment="loss=0.1,latency_ms=50,baud=57600")
+    # the scenario's 150 s is a cap: at --speed max the vehicle flies on while the upload crawls through
+    # the radio (4.6 s of wall time = 90 s of simulation seen), so give the mission room; the run ends
+    # at the disarm anyway
+    res = run_retrying("hover_mission", tmp_path / "r", seed=4, duration_s=600.0,
+                       gcs_impairment="loss=0.1,latency_ms=50,baud=57600")
     assert res.ok, res.message + res.details
     g = res.summary["gcs_impairment"]
     # THEN it was flown and landed, and summary.json says what the radios did on the API link
