@@ -13,7 +13,8 @@ from foldquad_core.faults import make_fault
 from foldquad_core.geometry import GeometryConstants
 from firmware_model.control.failure_detector import (MOTOR_ACTION_LAND, MOTOR_ACTION_WARN, FailureDetectorConfig,
                                                      MotorFailureDetector, allocation_inverse, arms_off_target,
-                                                     expected_motor_thrusts_n, nearest_formation)
+                                                     INVERSE_REFRESH_RAD, arms_moved, expected_motor_thrusts_n,
+                                                     expected_motor_thrusts_scalar, nearest_formation)
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
 
 from test_commander import Loop
@@ -139,3 +140,26 @@ def test_motor_action_land_and_warn(action):
     # not terminated: the controller keeps the motors armed; land switches to AUTO.LAND
     assert lp.ctrl.armed and lp.ctrl.failed_motors == (3,)
     assert (lp.com.mode.name == "LAND") is (action == MOTOR_ACTION_LAND)
+
+
+def test_scalar_expectation_equals_the_numpy_reference(af):
+    # the tick's scalar path and the matrix form are the same arithmetic: equal to 1e-12 N
+    # (summation order only), over every formation and a spread of wrenches incl. clipping
+    geo = GeometryConstants.from_airframe(af)
+    rng = np.random.default_rng(3)
+    for name in ("X", "H", "Y", "T"):
+        inv = allocation_inverse(formation_angles(af, name), geo)
+        ref_rows = tuple(tuple(float(v) for v in row) for row in inv)
+        for _ in range(50):
+            thrust = float(rng.uniform(0.0, 30.0))
+            torque = tuple(float(v) for v in rng.uniform(-0.3, 0.3, 3))
+            ref = np.clip(inv @ np.array([thrust, *torque]), 0.0, 6.0)
+            assert expected_motor_thrusts_scalar(thrust, torque, ref_rows, 0.0, 6.0) == pytest.approx(ref, abs=1e-12)
+
+
+def test_the_inverse_follows_the_arms_but_not_their_noise(af):
+    # servo noise (well under 1 mrad) must not refresh M(θ)⁻¹ every tick, a real move must
+    arms = list(formation_angles(af, "Y"))
+    assert not arms_moved([a + 5e-4 for a in arms], arms, INVERSE_REFRESH_RAD)
+    assert arms_moved([arms[0], arms[1] + 2e-3, arms[2], arms[3]], arms, INVERSE_REFRESH_RAD)
+    assert arms_moved(arms, None, INVERSE_REFRESH_RAD)

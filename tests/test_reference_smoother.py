@@ -75,3 +75,35 @@ def test_bad_parameters_are_rejected():
         ReferenceSmoother(-1.0, TS)
     with pytest.raises(ValueError, match="sample_time_s"):
         ReferenceSmoother(0.5, 0.0)
+
+
+def _loop_reference(sm: ReferenceSmoother, state, raw_p):
+    """The filter as the plain recursion over the window (the definition the matrices encode)."""
+    p, v = state
+    a, b0, b1 = sm._a, sm._b0, sm._b1
+    out_p, out_v = np.empty_like(raw_p), np.empty_like(raw_p)
+    for k in range(raw_p.shape[0]):
+        out_p[k], out_v[k] = p, v
+        if k < raw_p.shape[0] - 1:
+            r0, dr = raw_p[k], raw_p[k + 1] - raw_p[k]
+            p, v = (a[0, 0] * p + a[0, 1] * v + b0[0] * r0 + b1[0] * dr,
+                    a[1, 0] * p + a[1, 1] * v + b0[1] * r0 + b1[1] * dr)
+    return out_p, out_v
+
+
+def test_window_products_equal_the_recursion_over_many_steps():
+    # the cached-matrix form must be the recursion itself: 1e-12 m (summation order only),
+    # checked on 30 consecutive updates of random windows, state carried between them
+    sm = ReferenceSmoother(0.5, 0.1)
+    rng = np.random.default_rng(11)
+    state = None
+    for _ in range(30):
+        raw = np.cumsum(rng.normal(0.0, 0.05, (21, 3)), axis=0)
+        vel = rng.normal(0.0, 0.5, (21, 3))
+        if state is None:
+            state = (raw[0].copy(), vel[0].copy())
+        ref_p, ref_v = _loop_reference(sm, state, raw)
+        got_p, got_v = sm.filter(raw, vel)
+        assert np.allclose(got_p, ref_p, rtol=0.0, atol=1e-12)
+        assert np.allclose(got_v, ref_v, rtol=0.0, atol=1e-12)
+        state = (ref_p[1].copy(), ref_v[1].copy())

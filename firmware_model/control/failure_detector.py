@@ -35,6 +35,8 @@ from foldquad_core.tunables import read_section, tunable, validate
 FAILURE_DETECTOR_FILE = CONFIGS_DIR / "tuning" / "failure_detector.yaml"
 #: FD_MOT_ACT values.
 MOTOR_ACTION_WARN, MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE = 0, 1, 2
+#: M(θ)⁻¹ is recomputed when a measured arm angle moved by more than this, rad.
+INVERSE_REFRESH_RAD = 1e-3
 MOTOR_ACTION_NAMES = {MOTOR_ACTION_WARN: "warning only", MOTOR_ACTION_LAND: "land",
                       MOTOR_ACTION_TERMINATE: "terminate"}
 
@@ -79,8 +81,30 @@ def expected_motor_thrusts_n(thrust_n: float, torque_nm: Sequence[float], alloca
     mixer on the measured arm angles (under saturation the SITL mixer redistributes, which
     only lowers motors that the clip already put at a bound).
     """
-    wrench = np.array([thrust_n, float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])])
-    return np.clip(allocation_inv @ wrench, thrust_min_n, thrust_max_n)
+    rows = tuple(tuple(float(v) for v in row) for row in np.asarray(allocation_inv, dtype=float))
+    return np.array(expected_motor_thrusts_scalar(thrust_n, torque_nm, rows, thrust_min_n, thrust_max_n))
+
+
+def expected_motor_thrusts_scalar(thrust_n: float, torque_nm: Sequence[float],
+                                  allocation_inv_rows: Sequence[Sequence[float]],
+                                  thrust_min_n: float, thrust_max_n: float) -> tuple[float, float, float, float]:
+    """:func:`expected_motor_thrusts_n` in Python floats, for the 100 Hz tick (pure).
+
+    ``allocation_inv_rows`` is M(θ)⁻¹ as 4 rows of 4 floats. numpy on 4-vectors spends its
+    time in per-call overhead (the detector was a quarter of the controller tick); this is
+    the same arithmetic (tests/test_failure_detector.py compares the two).
+    """
+    w0, w1, w2, w3 = float(thrust_n), float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])
+    out = []
+    for r in allocation_inv_rows:
+        f = r[0] * w0 + r[1] * w1 + r[2] * w2 + r[3] * w3
+        out.append(thrust_min_n if f < thrust_min_n else thrust_max_n if f > thrust_max_n else f)
+    return out[0], out[1], out[2], out[3]
+
+
+def arms_moved(a_rad: Sequence[float], b_rad: Sequence[float] | None, tolerance_rad: float) -> bool:
+    """True when any of the four arm angles differs by more than ``tolerance_rad`` (pure)."""
+    return b_rad is None or any(abs(x - y) > tolerance_rad for x, y in zip(a_rad, b_rad))
 
 
 def arms_off_target(measured_rad: Sequence[float], target_rad: Sequence[float], tolerance_rad: float
@@ -132,16 +156,16 @@ class MotorFailureDetector:
         self._geometry = GeometryConstants.from_airframe(airframe)
         self._tau_s = airframe.motor_time_constant_s
         self._range = (airframe.motor_thrust_min_n, airframe.motor_thrust_max_n)
-        self._expected = np.zeros(4)
+        self._expected = [0.0] * 4
         self._since: list[float | None] = [None] * 4
         self._t_prev: float | None = None
-        self._inv_key: tuple | None = None
-        self._inv = np.eye(4)
+        self._inv_key: list[float] | None = None
+        self._inv: tuple[tuple[float, ...], ...] = ()
         self.failed: dict[int, MotorFailure] = {}
 
     def reset(self) -> None:
         """Forget timers and expectations (on disarm: the motors are stopped on purpose)."""
-        self._expected = np.zeros(4)
+        self._expected = [0.0] * 4
         self._since = [None] * 4
         self._t_prev = None
 
@@ -154,24 +178,29 @@ class MotorFailureDetector:
         if not self.config.motor_check_enabled or not armed:
             self.reset()
             return []
-        meas = np.asarray(measured_thrust_n, dtype=float)
-        if not (np.all(np.isfinite(meas)) and np.all(np.isfinite(arm_angles_rad))
-                and math.isfinite(thrust_cmd_n) and np.all(np.isfinite(torque_cmd_nm))):
+        meas = [float(v) for v in measured_thrust_n]
+        arms = [float(a) for a in arm_angles_rad]
+        torque = [float(v) for v in torque_cmd_nm]
+        thrust = float(thrust_cmd_n)
+        if not (all(map(math.isfinite, meas)) and all(map(math.isfinite, arms))
+                and math.isfinite(thrust) and all(map(math.isfinite, torque))):
             return []
-        key = tuple(float(a) for a in arm_angles_rad)
-        if key != self._inv_key:   # the arms rarely move: one inverse per geometry
-            self._inv = allocation_inverse(key, self._geometry)
-            self._inv_key = key
-        target = expected_motor_thrusts_n(thrust_cmd_n, torque_cmd_nm, self._inv, *self._range)
+        # The arms rarely move, and their measured angles wander by servo noise: one
+        # inverse per geometry, refreshed when an arm moved by more than
+        # INVERSE_REFRESH_RAD (1 mrad moves a motor by ~0.2 mm; the judgement is a 5x ratio).
+        if arms_moved(arms, self._inv_key, INVERSE_REFRESH_RAD):
+            self._inv = tuple(tuple(float(v) for v in row) for row in allocation_inverse(arms, self._geometry))
+            self._inv_key = arms
+        target = expected_motor_thrusts_scalar(thrust, torque, self._inv, *self._range)
         dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
         self._t_prev = t_s
         # the motors follow their command through the lag: so must the expectation
         a = 1.0 if self._tau_s <= 0.0 else 1.0 - math.exp(-dt / self._tau_s)
-        self._expected = self._expected + a * (target - self._expected)
+        self._expected = [e + a * (g - e) for e, g in zip(self._expected, target)]
         c = self.config
         new = []
         for i in range(4):
-            e = float(self._expected[i])
+            e = self._expected[i]
             if i + 1 in self.failed or e < c.motor_min_expected_n or meas[i] >= c.motor_thrust_ratio * e:
                 if i + 1 not in self.failed:
                     self._since[i] = None
@@ -179,7 +208,7 @@ class MotorFailureDetector:
             if self._since[i] is None:
                 self._since[i] = t_s
             if t_s - self._since[i] >= c.motor_detect_time_s - 1e-9:
-                f = MotorFailure(i + 1, t_s, float(meas[i]), e)
+                f = MotorFailure(i + 1, t_s, meas[i], e)
                 self.failed[i + 1] = f
                 new.append(f)
         return new
@@ -187,4 +216,5 @@ class MotorFailureDetector:
 
 __all__ = ["FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
            "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
-           "allocation_inverse", "arms_off_target", "expected_motor_thrusts_n", "load_failure_detector_config", "nearest_formation"]
+           "INVERSE_REFRESH_RAD", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
+           "expected_motor_thrusts_scalar", "load_failure_detector_config", "nearest_formation"]

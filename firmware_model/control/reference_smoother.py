@@ -44,6 +44,7 @@ class ReferenceSmoother:
         self.time_constant_s = float(time_constant_s)
         self.sample_time_s = float(sample_time_s)
         self._state: tuple[np.ndarray, np.ndarray] | None = None
+        self._gain_cache: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if time_constant_s > 0.0:
             # Exact discretisation of x' = [[0,1],[-w²,-2w]] x + [0, w²] r with r linear
             # between samples (first-order hold: the raw window is a sampled smooth path, and a
@@ -78,15 +79,38 @@ class ReferenceSmoother:
         if self._state is None:
             self._state = (raw_p[0].copy(), np.asarray(velocities, dtype=float)[0].copy())
         p, v = self._state
-        a, b0, b1 = self._a, self._b0, self._b1
-        out_p = np.empty_like(raw_p)
-        out_v = np.empty_like(raw_p)
-        last = raw_p.shape[0] - 1
-        for k in range(raw_p.shape[0]):
-            out_p[k], out_v[k] = p, v
-            if k < last:
-                r0, dr = raw_p[k], raw_p[k + 1] - raw_p[k]
-                p, v = (a[0, 0] * p + a[0, 1] * v + b0[0] * r0 + b1[0] * dr,
-                        a[1, 0] * p + a[1, 1] * v + b0[1] * r0 + b1[1] * dr)
-        self._state = (out_p[1].copy(), out_v[1].copy()) if raw_p.shape[0] > 1 else (p, v)
+        n = raw_p.shape[0]
+        gp, gv = self._gains(n)
+        stacked = np.vstack((p, v, raw_p))                # (n + 2, 3): [p0; v0; r_0..r_{n-1}]
+        out_p = gp @ stacked
+        out_v = gv @ stacked
+        self._state = (out_p[1].copy(), out_v[1].copy()) if n > 1 else (p, v)
         return out_p, out_v
+
+    def _gains(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Matrices (n, n + 2) mapping [p0; v0; r_0..r_{n-1}] to the filtered window.
+
+        The recursion x_{k+1} = A x_k + b0 r_k + b1 (r_{k+1} − r_k) is linear and the same on
+        each axis, so the window is one product per output; the matrices are the recursion
+        run once on unit inputs, cached per window length (the horizon is fixed). Same
+        arithmetic as the loop up to the summation order (tests/test_reference_smoother.py).
+        """
+        cached = self._gain_cache.get(n)
+        if cached is not None:
+            return cached
+        a, b0, b1 = self._a, self._b0, self._b1
+        gp = np.zeros((n, n + 2))
+        gv = np.zeros((n, n + 2))
+        for col in range(n + 2):
+            u = np.zeros(n + 2)
+            u[col] = 1.0
+            p, v = u[0], u[1]
+            raw = u[2:]
+            for k in range(n):
+                gp[k, col], gv[k, col] = p, v
+                if k < n - 1:
+                    r0, dr = raw[k], raw[k + 1] - raw[k]
+                    p, v = (a[0, 0] * p + a[0, 1] * v + b0[0] * r0 + b1[0] * dr,
+                            a[1, 0] * p + a[1, 1] * v + b0[1] * r0 + b1[1] * dr)
+        self._gain_cache[n] = (gp, gv)
+        return gp, gv

@@ -9,7 +9,11 @@ because the library call costs more than the work on inputs this small:
 * the closed-form 3×3 / 4×4 inverses (:mod:`foldquad_sitl.small_linalg`) of the inertia and
   allocation matrix at each geometry refresh — against ``numpy.linalg.inv``;
 * the MAVLink 2 framer (:class:`foldquad_core.hil.stream.MavlinkFramer`), every HIL message
-  — against pymavlink's own ``MAVLink_message.pack`` and ``MAVLink.parse_buffer``.
+  — against pymavlink's own ``MAVLink_message.pack`` and ``MAVLink.parse_buffer``;
+* the motor-failure detector's expected thrusts
+  (:func:`firmware_model.control.failure_detector.expected_motor_thrusts_scalar`), every
+  100 Hz controller tick — against ``numpy.clip(M⁻¹ @ w)``; in numpy the detector cost
+  as much as the attitude MPC.
 
 Each case first checks that both give the same answer (the same state to 1e-12, the same
 inverse to 1e-12 relative, the same bytes / the same messages), then times both
@@ -28,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from firmware_model.control.failure_detector import allocation_inverse, expected_motor_thrusts_scalar
 from foldquad_core.airframe import Airframe, formation_angles, load_airframe
-from foldquad_core.geometry import allocation_matrix, inertia_blended_kgm2
+from foldquad_core.geometry import GeometryConstants, allocation_matrix, inertia_blended_kgm2
 from foldquad_core.geo import HomePosition
 from foldquad_core.hil import codec as hc
 from foldquad_core.hil.stream import MavlinkFramer
@@ -131,6 +136,24 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
         cases.append(_case(label, f"foldquad_sitl.small_linalg.{inv.__name__}", "numpy.linalg.inv",
                            lambda inv=inv, flat=flat: inv(flat), lambda mat=mat: np.linalg.inv(mat),
                            f"max relative difference {rel:.1e}", calls, rounds))
+
+    # -- failure detector: expected motor thrusts (the arms of the mid-transition case) ----
+    inv_m = allocation_inverse(th, GeometryConstants.from_airframe(af))
+    inv_rows = tuple(tuple(float(v) for v in row) for row in inv_m)
+    wrench = (af.mass_kg * 9.81, (0.004, -0.003, 0.001))
+    lo, hi = af.motor_thrust_min_n, af.motor_thrust_max_n
+
+    def numpy_expected() -> np.ndarray:
+        w = np.array([wrench[0], *wrench[1]])
+        return np.clip(inv_m @ w, lo, hi)
+
+    exp_err = float(np.max(np.abs(np.asarray(expected_motor_thrusts_scalar(wrench[0], wrench[1], inv_rows, lo, hi))
+                                  - numpy_expected())))
+    assert exp_err < 1e-12, f"scalar and numpy expected thrusts disagree by {exp_err}"
+    cases.append(_case("motor-detector expected thrusts", "failure_detector.expected_motor_thrusts_scalar",
+                       "numpy.clip(inv @ w)", lambda: expected_motor_thrusts_scalar(wrench[0], wrench[1], inv_rows,
+                                                                                   lo, hi),
+                       numpy_expected, f"max |thrust difference| {exp_err:.1e} N", calls, rounds))
 
     # -- MAVLink framer (per message, one tick's worth per call) --------------------------
     msgs = _hil_tick_messages()
