@@ -167,7 +167,7 @@ def test_hotpaths_bench_short_version_checks_agreement_and_reports_ratios(airfra
     from foldquad.bench.hotpaths import format_report, run_bench
     r = run_bench(calls=20, rounds=1, airframe=airframe, quiet=True)
     names = [c["name"] for c in r["cases"]]
-    assert names == ["rigid-body RK4 step", "3x3 inverse (inertia)", "4x4 inverse (allocation)",
+    assert names == ["rigid-body RK4 step", "3x3 inverse (inertia)", "4x4 inverse (allocation)", "motor-detector expected thrusts",
                      "MAVLink 2 encode (per message)", "MAVLink 2 parse (per message)"]
     for c in r["cases"]:
         assert c["hand_us"] > 0 and c["library_us"] > 0
