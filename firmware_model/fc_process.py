@@ -46,6 +46,7 @@ from pathlib import Path
 
 import numpy as np
 
+from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
 from firmware_model.mission.scenario_driver import ScenarioDriver
@@ -153,6 +154,8 @@ class FcProcess:
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
                          "skipped_sensor_msgs": 0, "held_ticks": 0, "blind_ticks": 0}
+        #: The collector's pauses while flying (foldquad_core.gc_pauses).
+        self.gc_monitor = GcPauseMonitor()
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
@@ -485,6 +488,7 @@ class FcProcess:
                 "batches_written": self.flight_log.batches_written},
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
+            "gc": self.gc_monitor.summary(),
             # exceptions counted (not raised) per ground-station message type / poll step
             "handler_errors": {} if self.gcs is None else dict(self.gcs.handler_errors),
             **({} if self.gcs is None else {"gcs_link": self.gcs.summary()}),
@@ -686,6 +690,8 @@ def main(argv: list[str] | None = None) -> int:
             if closed:
                 fc.end_reason = "the SITL vanished"
             else:
+                freeze_startup_heap()   # start-up's objects out of the collector's walks (gc_pauses.py)
+                fc.gc_monitor.install()
                 fc.run(stream, first)
         finally:
             stop.hold()   # a second Ctrl-C while the logs close must not cut them short

@@ -153,14 +153,15 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "campaign":
         from foldquad.bench.campaign import run_bench
     elif args.what == "soak":
-        from foldquad.bench.soak import format_report, run_soak
+        from foldquad.bench.soak import format_report, run_soak, soak_verdict
         if not (args.soak_minutes > 0 and args.soak_rate > 0):
             print("foldquad bench soak: --soak-minutes and --soak-rate must be > 0", file=sys.stderr)
             return EXIT_USAGE
         r = run_soak(Path(args.soak_out), flood_s=60.0 * args.soak_minutes, rate_hz=args.soak_rate,
                      gcs_impairment=None if args.soak_impairment == "none" else args.soak_impairment)
         print(json.dumps(r, indent=2) if args.json else format_report(r))
-        return EXIT_OK if r.get("processes_ok") else 1
+        # exit 1 when a process failed or any of the targets was missed (the report names it)
+        return EXIT_OK if r.get("processes_ok") and all(soak_verdict(r).values()) else 1
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)

@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, load_airframe
 from foldquad_core.attitude import quaternion_to_euler
@@ -349,6 +350,8 @@ class SitlServer:
                          "missing_replies": 0, "not_lockstep_flagged": 0, "fault_commands": 0,
                          "fault_commands_refused": 0, "esc_signal_losses": 0}
         self.lockstep_start_tick: int | None = None
+        #: The collector's pauses while running (foldquad_core.gc_pauses).
+        self.gc_monitor = GcPauseMonitor()
         self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
         self.stream: MavlinkStream | None = None
@@ -759,6 +762,8 @@ class SitlServer:
                                   mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
             self.log("controller connected")
             self.open_log(log_dir)
+            freeze_startup_heap()   # start-up's objects out of the collector's walks (gc_pauses.py)
+            self.gc_monitor.install()
             t0 = self._t0 = time.perf_counter()
             try:
                 start_us = int((time.time() if start_unix_s is None else start_unix_s) * 1e6)
@@ -834,6 +839,7 @@ class SitlServer:
                 "batches_written": self.flight_log.batches_written},
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
+            "gc": self.gc_monitor.summary(),
         }
 
     def _latency_summary(self) -> dict:

@@ -31,7 +31,6 @@ same lossy radio.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import json
 import math
@@ -270,6 +269,38 @@ def _window_figures(run_dir: Path, t0_s: float, t1_s: float) -> dict:
             "late_actuator_msgs": late}
 
 
+def rss_figures(samples: Sequence[tuple[float, float | None]]) -> dict:
+    """RSS figures of the flood from ``(seconds since its start, MB)`` samples (pure).
+
+    ``growth`` is end − start (the target); ``second_half_growth`` is the growth over the
+    second half of the flood, which tells a leak (it grows on) from a warm-up (allocator
+    arenas, caches and bounded tables filling once, then flat).
+    """
+    good = [(t, r) for t, r in samples if r is not None]
+    if len(good) < 2:
+        return {"flood_start": good[0][1] if good else None, "flood_end": None, "max": None, "growth": None,
+                "second_half_growth": None, "samples": [[round(t, 1), r] for t, r in good]}
+    t_end = good[-1][0]
+    mid = min(good, key=lambda tr: abs(tr[0] - t_end / 2.0))
+    return {"flood_start": good[0][1], "flood_end": good[-1][1], "max": max(r for _, r in good),
+            "growth": round(good[-1][1] - good[0][1], 2),
+            "second_half_growth": round(good[-1][1] - mid[1], 2),
+            "samples": [[round(t, 1), round(r, 2)] for t, r in good]}
+
+
+def soak_verdict(r: dict) -> dict[str, bool]:
+    """Each of the issue's targets, met or not (pure): RSS growth <= 20 MB, heartbeat gaps
+    <= 1.5 s, 0 deadline misses, inside the hover bounds, still armed with the mission intact."""
+    f = r.get("during_flood", {})
+    a = r.get("after_flood", {})
+    growth = r.get("fc_rss_mb", {}).get("growth")
+    return {"rss_growth_le_20mb": growth is not None and growth <= 20.0,
+            "heartbeat_gap_le_1_5s": (r.get("heartbeat_gap_max_s", {}).get("flood") or math.inf) <= 1.5,
+            "zero_deadline_misses": f.get("deadline_misses") == 0,
+            "inside_hover_bounds": bool(f.get("inside_hover_bounds")),
+            "armed_and_mission_intact": bool(a.get("armed")) and bool(a.get("mission_intact"))}
+
+
 def _max_gap(times: list[float], t0: float, t1: float) -> float:
     ts = [t for t in times if t0 <= t <= t1]
     edges = [t0, *ts, t1]
@@ -317,13 +348,13 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
                               kwargs={"key": key, "rebuild_param": (b"MPC_ATT_Q_ROLL", float(att_q_roll)),
                                       "unsigned_packets": unsigned, "seed": seed}, daemon=True)
         th.start()
-        rss_samples = [rss0]
+        rss_samples = [(0.0, rss0)]
         last_rss = time.monotonic()
         while th.is_alive():
             v.pump(0.5)
             if time.monotonic() - last_rss >= 5.0:
-                rss_samples.append(rss_mb(v.pids["fc"]))
                 last_rss = time.monotonic()
+                rss_samples.append((last_rss - tf0_wall, rss_mb(v.pids["fc"])))
         th.join()
         tf1_wall, tf1_sim = time.monotonic(), link.telemetry.vehicle_time_s
         rss1 = rss_mb(v.pids["fc"])
@@ -345,9 +376,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
                            "send_errors": stats.send_errors, "achieved_rate_hz": round(stats.sent / (tf1_wall - tf0_wall), 1)}
         report["heartbeat_gap_max_s"] = {"baseline": _max_gap(v.heartbeat_wall_s, tb0_wall, tf0_wall),
                                          "flood": _max_gap(v.heartbeat_wall_s, tf0_wall, tf1_wall)}
-        report["fc_rss_mb"] = {"flood_start": rss0, "flood_end": rss1,
-                               "max": max(r for r in rss_samples if r is not None),
-                               "growth": round(rss1 - rss0, 2) if rss0 and rss1 else None}
+        report["fc_rss_mb"] = rss_figures(rss_samples + [(tf1_wall - tf0_wall, rss1)])
         # let the run end normally (the SITL's duration), so both logs are written
         outcome = v.supervisor.run(timeout_s=duration + 60.0, linger_s=5.0, grace_s=1.0)
         report["processes_ok"] = outcome.ok
@@ -359,6 +388,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     fc_sum = json.loads((out_dir / "fc_summary.json").read_text())
     g = fc_sum.get("gcs_link", {})
     report["radios"] = fc_sum.get("gcs_impairment")
+    report["fc_gc"] = fc_sum.get("gc")   # collector pauses in the controller (foldquad_core.gc_pauses)
     report["vehicle_counted"] = {"signing": g.get("signing"), "handler_errors": fc_sum.get("handler_errors"),
                                  **{k: g.get("counters", {}).get(k) for k in (
                                      "received", "commands", "param_sets", "deferred_param_sets", "queue_dropped",
@@ -387,7 +417,7 @@ def format_report(r: dict) -> str:
         f"  late actuator msgs   {b['late_actuator_msgs']:<13} {f['late_actuator_msgs']}",
         f"  heartbeat gap max s  {r['heartbeat_gap_max_s']['baseline']:<13} {r['heartbeat_gap_max_s']['flood']}  (target <= 1.5)",
         f"  fc RSS MB            start {rss['flood_start']:.1f}  end {rss['flood_end']:.1f}  max {rss['max']:.1f}  "
-        f"growth {rss['growth']} (target <= 20)",
+        f"growth {rss['growth']} (target <= 20; second half {rss.get('second_half_growth')})",
         f"  after the flood: heartbeat in {a['heartbeat_s']} s, command {a['command_result']} in "
         f"{a['command_ack_s']} s, mission intact {a['mission_intact']}, armed {a['armed']}",
         f"  vehicle counted: {c['received']} accepted, {c['commands']} commands, {c['param_sets']} PARAM_SETs "
@@ -395,19 +425,19 @@ def format_report(r: dict) -> str:
         f"bad signature {s.get('bad_signature')} / replay {s.get('replay')}, queue peak {c['queue_peak']} "
         f"dropped {c['queue_dropped']}, dedupe entries {c['dedupe_entries']}, handler errors {c['handler_errors']}",
     ]
+    g = r.get("fc_gc") or {}
+    if g:
+        lines.append(f"  fc collector: {g['collections']} runs per generation, longest {g['max_ms']} ms, "
+                     f"{g['long_pauses']} of >= {g['long_pause_ms']} ms ({g['frozen_objects']} start-up objects frozen)")
+    verdict = soak_verdict(r)
+    lines.append("  targets: " + ", ".join(f"{k} {'met' if ok else 'MISSED'}" for k, ok in verdict.items()))
     return "\n".join(lines)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="foldquad bench soak", description=__doc__.splitlines()[0])
-    p.add_argument("--minutes", type=float, default=10.0, help="flood duration, min (default 10)")
-    p.add_argument("--rate", type=float, default=1000.0, help="flood rate, msg/s (default 1000)")
-    p.add_argument("--out", default="runs/bench-soak", help="run folder")
-    p.add_argument("--json", action="store_true")
-    a = p.parse_args(argv)
-    r = run_soak(Path(a.out), flood_s=a.minutes * 60.0, rate_hz=a.rate)
-    print(json.dumps(r, indent=2) if a.json else format_report(r))
-    return 0 if r.get("processes_ok") else 1
+    """``python -m foldquad.bench.soak ARGS`` = ``foldquad bench soak ARGS`` (one parser: foldquad.cli)."""
+    from foldquad.cli import main as foldquad_main
+    return foldquad_main(["bench", "soak", *(argv if argv is not None else sys.argv[1:])])
 
 
 if __name__ == "__main__":

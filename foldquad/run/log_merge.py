@@ -188,8 +188,9 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         summary["gcs_link"] = gcs_link
     summary["handler_errors"] = dict(fc_sum.get("handler_errors", {}))
     summary["processes"] = {"sitl": {"peak_rss_mb": sitl_sum.get("peak_rss_mb"),
-                                     "profile_s": sitl_sum.get("profile_s"), "end": sitl_sum.get("end")},
+                                     "profile_s": sitl_sum.get("profile_s"), "gc": sitl_sum.get("gc"),
+                                     "end": sitl_sum.get("end")},
                             "fc": {"peak_rss_mb": fc_sum.get("peak_rss_mb"), "profile_s": fc_sum.get("profile_s"),
-                                   "end": fc_sum.get("end")}}
+                                   "gc": fc_sum.get("gc"), "end": fc_sum.get("end")}}
     summary["merge_notes"] = notes
     return summary
