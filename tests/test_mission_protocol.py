@@ -542,3 +542,13 @@ def test_nan_params_survive_upload_and_download(vehicle) -> None:
     assert_ack(gcs.upload(items), R.ACCEPTED)
     (msg,) = gcs.download()
     assert msg.param1 == 0.5 and math.isnan(msg.param2) and math.isnan(msg.param3)
+
+
+def test_shipped_ack_repeat_window_outlasts_the_ground_stations_retries() -> None:
+    # a lost final ACK: foldquad-gcs repeats its last item every mission_timeout_s, up to
+    # mission_retries times; the vehicle must still re-ACK the last of those repeats
+    from firmware_model.mission.settings import load_mission_settings
+    from foldquad.gcs.client import LinkTiming
+    window = load_mission_settings().protocol.ack_repeat_window_s
+    t = LinkTiming()
+    assert window > t.mission_timeout_s * (t.mission_retries + 1)

@@ -23,4 +23,5 @@ protocol:
   item_timeout_s: 0.25       # re-request a missing item after this long (MAVLink default)
   max_retries: 5             # then give up: 6 x 0.25 s = 1.5 s of silence
   download_timeout_s: 3.0    # a download with no request for this long is over
-  ack_repeat_window_s: 3.0   # repeat the final MISSION_ACK if the GCS repeats its last item
+  ack_repeat_window_s: 15.0  # repeat the final MISSION_ACK if the GCS repeats its last item this long
+                             # after (a lost ACK: foldquad-gcs retries 5 x 1.5 s, QGroundControl 5 x 1.5 s)

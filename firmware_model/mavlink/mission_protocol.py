@@ -92,13 +92,16 @@ class MissionProtocolConfig:
         only: requests are served in any state), s. 3 s covers MAVSDK's 5 × 0.5 s.
     ack_repeat_window_s : float
         How long after an upload the final MISSION_ACK is repeated if the ground
-        station repeats the last item, s.
+        station repeats the last item, s. PX4 repeats it until the next transfer; the
+        window only bounds it, and must outlast a client's retries on a lossy link
+        (foldquad-gcs 5 x 1.5 s after the first try: 3 s was too short, measured in the
+        soak at 10 % loss — the first repeat was lost, the second came 3.01 s late).
     """
 
     item_timeout_s: float = 0.25
     max_retries: int = 5
     download_timeout_s: float = 3.0
-    ack_repeat_window_s: float = 3.0
+    ack_repeat_window_s: float = 15.0
 
     def __post_init__(self) -> None:
         for name in ("item_timeout_s", "download_timeout_s", "ack_repeat_window_s"):
