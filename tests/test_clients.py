@@ -26,6 +26,7 @@ import contextlib
 import json
 import math
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -39,10 +40,12 @@ import yaml
 
 from foldquad import gcs
 from foldquad_core.mavlink2 import mavlink2
-from foldquad.gcs.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file
+from foldquad.gcs.mission_files import MISSIONS_DIR, format_wpl, load_mission_settings, read_mission_file
 from foldquad.run.supervisor import Supervisor, find_free_instance
 from foldquad.run.orchestrator import child_argv
-from foldquad_core.geo import global_to_ne
+from foldquad_core.geo import global_to_ne, ned_to_global
+from foldquad_core.signing import SigningState
+from firmware_model.mission.items import GLOBAL_COORDINATE_FRAMES, MavCmd, MavFrame, RawMissionItem
 
 pytestmark = [pytest.mark.clients, pytest.mark.mavlink]
 
@@ -96,10 +99,18 @@ def _came_up(obs: gcs.VehicleLink, sup: Supervisor, timeout_s: float) -> bool:
 
 
 @contextlib.contextmanager
-def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = ()) -> Iterator[Vehicle]:
+def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = (), *, api_impairment: dict | None = None,
+                    observer_signing: SigningState | None = None) -> Iterator[Vehicle]:
     """foldquad-sitl (hover scenario: on the ground at home) + foldquad-fc (no scenario: flown
     from a ground station, extra options ``fc_args``) lockstep at ``--speed max`` on a free
     instance, the ground-station link moved to a free port where the observer listens.
+
+    ``api_impairment``: an emulated radio on the API link only (the ``impairment.api`` entry of
+    the temporary gcs.yaml, e.g. ``{"loss": 0.1, "latency_ms": 50}`` on both directions), the
+    link the tested client uses; the observer's link stays perfect, so that what it reports
+    about the flight is not itself thinned by the loss. ``observer_signing``: the observer
+    signs with this key (a signed vehicle ignores an unsigned observer's requests).
+    On exit the processes are stopped (SIGTERM) and ``run/fc_summary.json`` is written.
 
     Other runs on this machine may take the chosen instance's ports between the check and
     the bind ("Address already in use"): then the next free instance is tried, 3 times.
@@ -109,6 +120,8 @@ def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = ()) -> Iterator[Veh
     gcs_port = free_udp_port()
     cfg = yaml.safe_load((REPO / "configs" / "gcs.yaml").read_text())
     cfg["links"]["gcs"]["remote_port_base"] = gcs_port  # the observer's port, not 14550
+    if api_impairment is not None:
+        cfg["impairment"]["api"] = dict(api_impairment)
     gcs_yaml = tmp_path / "gcs.yaml"
     gcs_yaml.write_text(yaml.safe_dump(cfg))
     first = 0
@@ -119,7 +132,7 @@ def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = ()) -> Iterator[Veh
         with Supervisor(run_dir, log_tail_lines=20) as sup:
             sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", "max"]))
             sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
-            with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None) as obs:
+            with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=observer_signing) as obs:
                 if _came_up(obs, sup, 60.0):
                     yield Vehicle(instance, obs, run_dir)
                     return
@@ -176,10 +189,12 @@ def wait_landed(obs: gcs.VehicleLink, timeout_s: float) -> bool:
     return False
 
 
-def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str) -> str:
+def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str, *,
+                 must: bool = True) -> str:
     """One non-interactive MAVProxy invocation; stopped once ``until()`` holds (or on timeout).
 
-    Returns its output. ``until`` is polled while the observer keeps receiving.
+    Returns its output. ``until`` is polled while the observer keeps receiving. With
+    ``must=False`` a timeout is not a failure (the output ends with ``TIMEOUT``).
     """
     log = cwd / f"mavproxy_{name}.log"
     argv = [sys.executable, str(MAVPROXY), f"--master=udpout:127.0.0.1:{v.api_local_port}",
@@ -204,8 +219,149 @@ def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name
                 p.kill()
                 p.wait(5.0)
     out = log.read_text()
-    assert ok, f"MAVProxy step {name!r} did not take effect within {timeout_s} s:\n{out[-3000:]}"
+    assert ok or not must, f"MAVProxy step {name!r} did not take effect within {timeout_s} s:\n{out[-3000:]}"
+    return out if ok else out + "\nTIMEOUT"
+
+
+def run_mavproxy_repeating(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str,
+                           attempts: int) -> tuple[int, str]:
+    """``cmds`` in a fresh MAVProxy until ``until()`` holds, at most ``attempts`` times: what a user
+    does when MAVProxy 1.8.75 sends a one-shot request that the radio lost (it sends
+    MISSION_COUNT, MISSION_REQUEST_LIST and COMMAND_LONG once and never again; docs/reliability.md,
+    "Third-party clients through the radio"). Returns (attempts used, output of the last one)."""
+    for k in range(1, attempts + 1):
+        out = run_mavproxy(v, cwd, cmds, until, timeout_s, f"{name}{k}", must=k == attempts)
+        if not out.endswith("\nTIMEOUT"):
+            return k, out
+    raise AssertionError("unreachable")  # the last attempt asserts
+
+
+# ---- the 20-item mission of the lossy-radio tests -----------------------------------
+#: The issue's radio, on both directions of the client's link (foldquad-fc --gcs-impairment
+#: loss=0.1,latency_ms=50 sets the same on every link; here only on the API link, see running_vehicle).
+LOSSY = {"loss": 0.1, "latency_ms": 50.0}
+#: degE7: MISSION_ITEM_INT carries latitude/longitude as int32 x 1e7 and MAVProxy truncates
+#: (int(x * 1e7), so 47.3977420 can become 473977419): one unit, 1e-7 deg (1.1 cm), plus float rounding.
+DEG_E7_TOL = 1.5e-7
+
+
+def twenty_item_mission() -> list[RawMissionItem]:
+    """20 items, GLOBAL_RELATIVE_ALT about home, flyable in ~60 s of simulation: take-off to 2 m,
+    1.5 m/s, 8 waypoints on a 1.5 m circle, formation H, 6 more waypoints, formation X, back
+    home, land. Coordinates on the degE7 grid (what MISSION_ITEM_INT carries); yaw NaN (keep)."""
+    items: list[RawMissionItem] = []
+
+    def add(command: int, frame: int = MavFrame.GLOBAL_RELATIVE_ALT, n: float | None = None,
+            e: float | None = None, **params: float) -> None:
+        x = y = 0.0
+        z = params.pop("z", 0.0)
+        if n is not None:
+            lat, lon, _ = ned_to_global(n, e, 0.0, HOME)
+            x, y, z = round(lat, 7), round(lon, 7), 2.0
+        items.append(RawMissionItem(seq=len(items), frame=frame, command=command, current=int(not items),
+                                    x=x, y=y, z=z, **params))
+
+    add(MavCmd.NAV_TAKEOFF, n=0.0, e=0.0)
+    add(MavCmd.DO_CHANGE_SPEED, MavFrame.MISSION, param1=1.0, param2=1.5, param3=-1.0)
+    for k in range(8):
+        a = 2.0 * math.pi * k / 8.0
+        add(MavCmd.NAV_WAYPOINT, n=round(1.5 * math.cos(a), 2), e=round(1.5 * math.sin(a), 2), param4=math.nan)
+    add(MavCmd.USER_1, MavFrame.MISSION, param1=1.0)   # formation H
+    for k in range(6):
+        a = -2.0 * math.pi * k / 6.0
+        add(MavCmd.NAV_WAYPOINT, n=round(0.8 * math.cos(a), 2), e=round(0.8 * math.sin(a), 2), param4=math.nan)
+    add(MavCmd.USER_1, MavFrame.MISSION, param1=0.0)   # formation X
+    add(MavCmd.NAV_WAYPOINT, n=0.0, e=0.0, param4=math.nan)
+    add(MavCmd.NAV_LAND, n=0.0, e=0.0)
+    assert len(items) == 20
+    return items
+
+
+def mission_differences(got: Sequence[RawMissionItem], sent: Sequence[RawMissionItem], *,
+                        xy_deg_tol: float = DEG_E7_TOL, value_tol: float = 0.0) -> list[str]:
+    """Item-by-item comparison; [] = intact. seq, command, frame, autocontinue exact; params and z
+    are float32 on the wire (1e-6 relative, NaN = NaN) or within ``value_tol`` (a text format's
+    rounding); x/y of global frames within ``xy_deg_tol``, of other frames within 1e-6."""
+    def same(a: float, b: float) -> bool:
+        return (math.isnan(a) and math.isnan(b)) or math.isclose(a, b, rel_tol=1e-6, abs_tol=max(1e-6, value_tol))
+
+    out = [] if len(got) == len(sent) else [f"{len(got)} items, sent {len(sent)}"]
+    for g, w in zip(got, sent):
+        if (g.seq, g.command, g.frame, g.autocontinue) != (w.seq, w.command, w.frame, w.autocontinue):
+            out.append(f"item {w.seq}: (seq, command, frame, autocontinue) {(g.seq, g.command, g.frame, g.autocontinue)}"
+                       f" != {(w.seq, w.command, w.frame, w.autocontinue)}")
+        for name in ("param1", "param2", "param3", "param4", "z"):
+            if not same(getattr(g, name), getattr(w, name)):
+                out.append(f"item {w.seq}: {name} {getattr(g, name)} != {getattr(w, name)}")
+        tol = xy_deg_tol if w.frame in GLOBAL_COORDINATE_FRAMES else 1e-6
+        for name in ("x", "y"):
+            if not abs(getattr(g, name) - getattr(w, name)) <= tol:
+                out.append(f"item {w.seq}: {name} {getattr(g, name)!r} != {getattr(w, name)!r} (tolerance {tol})")
     return out
+
+
+#: A line of MAVProxy's `wp list` (show_and_save: "%u %u %.10f %.10f %f p1=%.1f ... cur=%u auto=%u").
+WP_LIST_LINE = re.compile(r"(\d+) (\d+) (\S+) (\S+) (\S+) p1=(\S+) p2=(\S+) p3=(\S+) p4=(\S+) cur=(\d+) auto=(\d+)$")
+
+
+def parse_wp_list(output: str) -> list[RawMissionItem]:
+    """The items MAVProxy printed for `wp list`, in order (its lines carry no index)."""
+    items = []
+    for line in output.splitlines():
+        m = WP_LIST_LINE.search(line)
+        if m:
+            cmd, frame, x, y, z, p1, p2, p3, p4, cur, auto = m.groups()
+            items.append(RawMissionItem(seq=len(items), frame=int(frame), command=int(cmd), current=int(cur),
+                                        autocontinue=int(auto), param1=float(p1), param2=float(p2),
+                                        param3=float(p3), param4=float(p4), x=float(x), y=float(y), z=float(z)))
+    return items
+
+
+def fc_summary(v: Vehicle) -> dict:
+    """The controller's summary.json (written when running_vehicle stopped it)."""
+    return json.loads((v.run_dir / "fc_summary.json").read_text())
+
+
+def assert_lossy_link_counted(summary: dict) -> dict:
+    """The API link's radio really lost ~10 % each way (binomial, 4 sigma) and delayed every
+    delivered datagram; the observer's link was perfect. Returns the API link's counters."""
+    imp = summary["gcs_impairment"]
+    assert "gcs" not in imp, imp.keys()
+    api = imp["api"]
+    for d in ("to_gcs", "from_gcs"):
+        c = api[d]
+        assert c["offered"] > 50 and c["dropped_loss"] > 0 and c["delayed"] == c["delivered"], (d, c)
+        assert abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"]), (d, c)
+    return api
+
+
+def note_reached(v: Vehicle, positions: dict) -> None:
+    """Position (LOCAL_POSITION_NED, the newest seen) at each MISSION_ITEM_REACHED received so far;
+    called after every message the observer receives, so it is the position when the event came."""
+    for s_ in v.observer.telemetry.reached:
+        positions.setdefault(s_, v.observer.telemetry.position_ned_m)
+
+
+def follow_mission(v: Vehicle, items: Sequence[RawMissionItem], positions: dict, timeout_s: float) -> None:
+    """After the start: MISSION_ITEM_REACHED to the last item on the (perfect) observer link, then
+    the landing and the disarm; asserts the flight. ``positions``: those noted so far (note_reached)."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s and len(items) - 1 not in v.observer.telemetry.reached:
+        v.observer.recv(0.5)
+        note_reached(v, positions)
+    assert v.observer.telemetry.reached == list(range(len(items))), v.observer.telemetry.reached  # in order, once
+    # every waypoint at its position (0.3 m: acceptance radius 0.1 m plus the age of the
+    # wall-clock-paced position stream at ~20x real time; the vehicle stops at each waypoint)
+    for seq, (n, e, d) in item_positions_ne(items).items():
+        p = positions.get(seq)
+        assert p is not None and math.dist(p, (n, e, d)) < 0.3, (seq, p, (n, e, d))
+    assert wait_landed(v.observer, 30.0)
+    t0 = time.monotonic()
+    while v.observer.telemetry.armed and time.monotonic() - t0 < 20.0:   # COM_DISARM_LAND 2 s of simulation
+        v.observer.recv(0.2)
+    assert not v.observer.telemetry.armed
+    n, e, d = v.observer.telemetry.position_ned_m
+    assert math.hypot(n, e) < 0.3 and abs(d) < 0.15  # landed back at home
 
 
 def arms_deg(obs: gcs.VehicleLink):
@@ -365,3 +521,177 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
     assert res["landed_state"] == 1, res["landed_state"]  # MAVSDK LandedState.ON_GROUND
     n, e, d = res["final"]
     assert math.hypot(n, e) < 0.3 and abs(d) < 0.15
+
+
+# ======================================================================================
+# The issue's radio (loss=0.1,latency_ms=50 both ways) on the client's link: a 20-item mission
+# up, down with the same client, compared item by item, then flown. The radios count
+# simulation time in lockstep (configs/gcs.yaml, impairment), so at --speed max (~20x) the
+# 50 ms is ~2.5 ms of the client's wall clock; the loss is 10 % whatever the speed.
+def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
+    items = twenty_item_mission()
+    (tmp_path / "m.txt").write_text(format_wpl(items))
+    t_start = time.monotonic()
+    with running_vehicle(tmp_path, ["--seed", "3"], api_impairment=LOSSY) as v:
+        # 1. `wp load`: done when the vehicle reports the new mission's size (MISSION_CURRENT.total,
+        # seen on the perfect observer link). MAVProxy sends MISSION_COUNT once: lost (10 %), the
+        # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
+        # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5)
+        t0 = time.monotonic()
+        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=10.0, attempts=4,
+                                               until=lambda: v.observer.telemetry.mission_total == len(items))
+        up_s = time.monotonic() - t0
+        assert f"Loaded {len(items)} waypoints" in out
+        # 2. `wp list` with the same client: MISSION_REQUEST_LIST, then MAVProxy requests 5 items at a
+        # time and re-requests one not answered in 2 s. REQUEST_LIST and the COUNT answer are sent once
+        # each: either lost (19 %), nothing happens and the user repeats (P(4 in a row) = 1.3e-3).
+        # `wp list` prints every item (lat/lon to 1e-10 deg, params to 0.1) and saves it as WPL
+        # (mavproxy_state/way.txt, pymavlink's "%f": lat/lon to 1e-6 deg = 11 cm, params to 1e-6),
+        # both are compared
+        way = tmp_path / "mavproxy_state" / "way.txt"
+        way.unlink(missing_ok=True)
+        t0 = time.monotonic()
+        down_tries, out = run_mavproxy_repeating(v, tmp_path, "wp list", name="download", timeout_s=15.0,
+                                                 attempts=4, until=lambda: way.exists())
+        down_s = time.monotonic() - t0
+        time.sleep(0.2)   # until() fires when the file appears; its write and the printout are done by then
+        printed = parse_wp_list(out)
+        # printed: degE7 truncation; params printed "%.1f" (these are multiples of 0.5), z "%f"
+        assert mission_differences(printed, items, value_tol=0.05) == []
+        # file: "%f" rounds lat/lon to 1e-6 deg (5e-7) on top of the degE7 truncation
+        assert mission_differences(read_mission_file(way).items, items, xy_deg_tol=5e-7 + DEG_E7_TOL) == []
+        # 3. arm and start (COMMAND_LONGs sent once each: repeated while item 0 is not reached), then
+        # the whole mission is flown, in order, to the landing and the disarm
+        positions: dict = {}
+
+        def started() -> bool:
+            note_reached(v, positions)
+            return 0 in v.observer.telemetry.reached
+
+        t0 = time.monotonic()
+        start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
+                                                timeout_s=10.0, attempts=4, until=started)
+        follow_mission(v, items, positions, timeout_s=120.0)
+        fly_s = time.monotonic() - t0
+    summary = fc_summary(v)
+    api = assert_lossy_link_counted(summary)
+    print(f"\nMAVProxy through loss=0.1,latency_ms=50: upload {up_s:.1f} s ({up_tries} x wp load), download "
+          f"{down_s:.1f} s ({down_tries} x wp list), start+flight {fly_s:.1f} s ({start_tries} x arm+start), "
+          f"test {time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/"
+          f"{api['to_gcs']['offered']} lost, from client {api['from_gcs']['dropped_loss']}/"
+          f"{api['from_gcs']['offered']} lost; waypoints reached {summary['waypoints_reached']}/"
+          f"{summary['waypoints_total']}")
+
+
+MAVSDK_LOSSY_CLIENT = textwrap.dedent('''
+    # MAVSDK-Python 4.1.0 (mission_raw): upload, download with the same client, arm, start, follow.
+    # Every call that fails is repeated (at most 3 times) and counted: what a script would do.
+    import json, sys, time
+    from mavsdk import Mavsdk, Configuration, ComponentType
+    from mavsdk.plugins.mission_raw import MissionRaw, MissionItem
+    from mavsdk.plugins.action import Action
+    from mavsdk.plugins.telemetry import Telemetry
+
+    url, items_json = sys.argv[1], sys.argv[2]
+    sent = json.loads(open(items_json).read())
+    out = {"tries": {}, "errors": []}
+    m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+    m.add_any_connection(url)
+    system = m.first_autopilot(30.0)
+    assert system is not None, "no autopilot"
+    tel, action, mission = Telemetry(system), Action(system), MissionRaw(system)
+    t0 = time.monotonic()
+    while not tel.health_all_ok():
+        assert time.monotonic() - t0 < 30, "health never ok"
+        time.sleep(0.05)
+
+    def tried(name, call):
+        for k in range(1, 4):
+            t = time.monotonic()
+            try:
+                r = call()
+                out["tries"][name] = k
+                out[name + "_s"] = round(time.monotonic() - t, 2)
+                return r
+            except Exception as exc:   # MissionRawError / ActionError: the result code is in str()
+                out["errors"].append(f"{name} try {k}: {exc}"[:200])
+        raise SystemExit("RESULT " + json.dumps(out))
+
+    items = [MissionItem(**it) for it in sent]
+    tried("upload", lambda: mission.upload_mission(items))
+    got = tried("download", mission.download_mission)
+    out["downloaded"] = [{k: getattr(g, k) for k in sent[0]} for g in got]
+    tried("arm", action.arm)
+    tried("start", mission.start_mission)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 120 and not mission.is_mission_finished():
+        time.sleep(0.05)
+    out["finished"] = bool(mission.is_mission_finished())
+    out["progress"] = [mission.mission_progress().current, mission.mission_progress().total] \\
+        if hasattr(mission, "mission_progress") else None
+    t0 = time.monotonic()
+    while (int(tel.landed_state()) != 1 or tel.armed()) and time.monotonic() - t0 < 30:   # 1 = ON_GROUND
+        time.sleep(0.05)
+    out["landed_state"] = int(tel.landed_state())
+    out["armed_at_end"] = bool(tel.armed())
+    print("RESULT " + json.dumps(out))
+''')
+
+
+def mavsdk_item(it: RawMissionItem) -> dict:
+    """MAVSDK's MissionItem fields (MISSION_ITEM_INT: x/y int32, degE7 in global frames)."""
+    scale = 1e7 if it.frame in GLOBAL_COORDINATE_FRAMES else 1.0
+    return {"seq": it.seq, "frame": it.frame, "command": it.command, "current": it.current,
+            "autocontinue": it.autocontinue, "param1": it.param1, "param2": it.param2, "param3": it.param3,
+            "param4": it.param4, "x": int(round(it.x * scale)), "y": int(round(it.y * scale)), "z": it.z,
+            "mission_type": 0}
+
+
+def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
+    items = twenty_item_mission()
+    sent = [mavsdk_item(it) for it in items]
+    (tmp_path / "items.json").write_text(json.dumps(sent))
+    script = tmp_path / "mavsdk_lossy.py"
+    script.write_text(MAVSDK_LOSSY_CLIENT)
+    t_start = time.monotonic()
+    with running_vehicle(tmp_path, ["--seed", "4"], api_impairment=LOSSY) as v:
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}",
+                              str(tmp_path / "items.json")],
+                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+        t0 = time.monotonic()
+        positions: dict = {}
+        while p.poll() is None and time.monotonic() - t0 < 200:   # the observer follows the flight meanwhile
+            v.observer.recv(0.2)
+            note_reached(v, positions)
+        if p.poll() is None:
+            p.kill()
+        text = p.communicate(timeout=10)[0]
+        client_s = time.monotonic() - t0
+        lines = [ln for ln in text.splitlines() if ln.startswith("RESULT ")]
+        assert lines, text[-4000:]
+        res = json.loads(lines[-1][len("RESULT "):])
+        assert p.returncode == 0, (res, text[-3000:])
+        # downloaded with the same client: identical to what it sent (MISSION_ITEM_INT end to end, so
+        # x/y are the same integers) and to the mission (degE7 rounding of the planned coordinates)
+        got = res["downloaded"]
+        assert [{k: g[k] for k in ("seq", "frame", "command", "autocontinue", "x", "y")} for g in got] == \
+               [{k: s_[k] for k in ("seq", "frame", "command", "autocontinue", "x", "y")} for s_ in sent]
+        back = [RawMissionItem(seq=g["seq"], frame=g["frame"], command=g["command"], current=g["current"],
+                               autocontinue=g["autocontinue"], param1=g["param1"], param2=g["param2"],
+                               param3=g["param3"], param4=g["param4"],
+                               x=g["x"] / 1e7 if g["frame"] in GLOBAL_COORDINATE_FRAMES else g["x"],
+                               y=g["y"] / 1e7 if g["frame"] in GLOBAL_COORDINATE_FRAMES else g["y"], z=g["z"])
+                for g in got]
+        assert mission_differences(back, items) == []
+        assert res["finished"], res
+        # the flight, seen on the perfect observer link: every item reached in order, landed, disarmed
+        follow_mission(v, items, positions, timeout_s=30.0)
+        assert res["landed_state"] == 1 and res["armed_at_end"] is False, res   # MAVSDK's own view
+    summary = fc_summary(v)
+    api = assert_lossy_link_counted(summary)
+    print(f"\nMAVSDK through loss=0.1,latency_ms=50: upload {res['upload_s']} s, download {res['download_s']} s, "
+          f"tries {res['tries']}, errors {res['errors']}; client {client_s:.1f} s, test "
+          f"{time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/{api['to_gcs']['offered']} "
+          f"lost, from client {api['from_gcs']['dropped_loss']}/{api['from_gcs']['offered']} lost; waypoints reached "
+          f"{summary['waypoints_reached']}/{summary['waypoints_total']}")
