@@ -695,3 +695,51 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
           f"{time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/{api['to_gcs']['offered']} "
           f"lost, from client {api['from_gcs']['dropped_loss']}/{api['from_gcs']['offered']} lost; waypoints reached "
           f"{summary['waypoints_reached']}/{summary['waypoints_total']}")
+
+
+# ======================================================================================
+def test_mavproxy_with_the_passphrase_commands_a_signed_vehicle_and_without_it_is_refused(tmp_path):
+    # GIVEN a vehicle signed with key = SHA-256(passphrase) (foldquad-fc --signing-passphrase-file) and
+    # the observer signing with the same key (a signed vehicle ignores an unsigned observer)
+    phrase = "fold-quad_Sign1ng"
+    pf = tmp_path / "signing.passphrase"
+    pf.write_text(phrase + "\n")
+    observer_key = SigningState.from_passphrase_file(pf, persist=False)
+    arm_ack = "Got COMMAND_ACK: COMPONENT_ARM_DISARM"
+    with running_vehicle(tmp_path, ["--signing-passphrase-file", str(pf)], observer_signing=observer_key) as v:
+        armed = lambda: v.observer.telemetry.armed  # noqa: E731 - heartbeats on the observer's link
+        # WHEN MAVProxy without a key, then with a wrong passphrase, sends `arm throttle` THEN nothing
+        # happens: its packets are dropped (4 s: the arm's answer comes within ~0.1 s when accepted,
+        # and MAVProxy's heartbeats, 1 Hz, are counted as rejected), it gets no COMMAND_ACK
+        for name, cmds in (("nokey", "arm throttle"), ("wrongkey", "signing key not-the-passphrase; arm throttle")):
+            out = run_mavproxy(v, tmp_path, cmds, until=armed, timeout_s=4.0, name=name, must=False)
+            assert out.endswith("\nTIMEOUT") and not armed(), out[-2000:]
+            assert arm_ack not in out, out[-2000:]
+            # nor does it hear the vehicle: the API socket's telemetry peer moves only on an accepted
+            # packet, so the vehicle keeps sending to its default remote (14540 + N), not to this
+            # MAVProxy's udpout port (a `udpin:` MAVProxy on 14540 + N sees the telemetry, signed
+            # packets parse without a key, and its commands are dropped the same way)
+            assert "Detected vehicle" not in out, out[-2000:]
+        # WHEN MAVProxy gives `signing key PASSPHRASE` (no `signing setup`: that would send SETUP_SIGNING)
+        # THEN its arm is accepted and a second one's disarm too
+        out = run_mavproxy(v, tmp_path, f"signing key {phrase}; arm throttle", until=armed, timeout_s=20.0, name="key")
+        assert "Setup signing key" in out
+        run_mavproxy(v, tmp_path, f"signing key {phrase}; disarm", until=lambda: not armed(), timeout_s=20.0,
+                     name="key_disarm")
+    # AND the vehicle's counters say so: per sender on the API link, in the order they first spoke
+    g = fc_summary(v)["gcs_link"]
+    api = [c for k, c in g["senders"].items() if k.startswith("api ")]
+    assert len(api) == 4, g["senders"]
+    nokey, wrongkey, key, key2 = api
+    for c in (nokey, wrongkey):
+        assert c["accepted"] == 0 and c["signature_rejected"] == c["datagrams"] >= 3, g["senders"]  # >= 3 heartbeats in 4 s
+    for c in (key, key2):
+        # every packet signed, the first ones included: --cmd (`signing key` first) runs before
+        # MAVProxy's first heartbeat
+        assert c["accepted"] == c["datagrams"] > 0 and c["signature_rejected"] == 0, g["senders"]
+    sig = g["signing"]
+    # by reason: the keyless MAVProxy's packets are the only unsigned ones, the wrong passphrase's
+    # the only bad signatures (the observer signs with the key: all accepted); nothing replayed
+    assert sig["unsigned"] == nokey["signature_rejected"] and sig["bad_signature"] == wrongkey["signature_rejected"], sig
+    assert sig["replay"] == 0 and sig["accepted_signed"] == sum(c["accepted"] for c in g["senders"].values()), sig
+    print(f"\nsigned vehicle: senders {json.dumps(g['senders'])}; signing {sig}")
