@@ -64,7 +64,7 @@ from foldquad_core.process_stats import peak_rss_mb
 from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram
 from foldquad_core.scenario import load_scenario
-from foldquad_core.signing import SigningError, SigningState, is_loopback_host
+from foldquad_core.signing import SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion

@@ -83,7 +83,7 @@ from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram, RunningStats
 from foldquad_core.scenario import Scenario, load_scenario
 from foldquad_core.faults import FaultRefused, make_fault
-from foldquad_core.targets import TARGETS_FILE, LatencySpec, select_target
+from foldquad_core.targets import TARGETS_FILE, LatencySpec
 from foldquad_sitl.battery import Battery, BatteryConfig
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
 from foldquad_sitl.hil_latency import ActuatorDelay, SensorDelayLine

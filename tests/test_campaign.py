@@ -29,7 +29,6 @@ from foldquad.campaign.spec import FACTORS, load_campaign
 from foldquad.campaign.task import run_task
 from foldquad.cli import main
 from foldquad.sim.closed_loop import run_closed_loop
-from foldquad_core.airframe import load_airframe
 from foldquad_core.config import CONFIGS_DIR, ConfigError
 from foldquad_core.scenario import load_scenario
 from firmware_model.control.flight_controller import ControllerTuning

@@ -10,7 +10,6 @@ The radios count wall time here (as foldquad-fc --realtime does), so 50 ms of la
 from __future__ import annotations
 
 import math
-import time
 
 import pytest
 

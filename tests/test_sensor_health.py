@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
 
 from foldquad_core.hil import codec as hc
 from foldquad_core.messages import ImuSample

@@ -61,8 +61,7 @@ from foldquad_core.geo import HomePosition
 from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
                                              LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
                                              TaskStatus, arm_targets_from_normalised, statustext)
-from firmware_model.mission.failsafe import (COM_LOW_BAT_ACT_VALUES, GF_ACTION_ACTIONS, NAV_DLL_ACT_ACTIONS,
-                                             BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
+from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
                                              GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
                                              geofence_violation, low_battery_action)
 from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Land, LoiterTime, Mission, MissionRejection,
