@@ -474,6 +474,7 @@ class FcProcess:
                 "voltage_v": round(self.battery.voltage_v, 3), "current_a": round(self.battery.current_a, 3),
                 "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
             "failures_detected": [{"t_s": round(t, 6), "text": x} for t, x in ctrl.failure_notices],
+            "motor_detector": dict(ctrl.motor_detector.counters),
             "faults_injected": ([] if self.failure_injector is None else
                                 [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,

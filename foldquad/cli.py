@@ -150,6 +150,20 @@ def _bench(args: argparse.Namespace) -> int:
         run_latency(json_output=args.json, latencies_ms=lat, buses=tuple(args.buses.split(",")),
                     scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction)
         return EXIT_OK
+    elif args.what == "stall":
+        from foldquad.bench.stall import run_bench as run_stall_bench
+        try:
+            stalls = tuple(float(x) for x in args.stalls_ms.split(","))
+        except ValueError:
+            print(f"foldquad bench stall: --stalls-ms {args.stalls_ms!r}: expected numbers separated by commas",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        if not all(0.0 < x <= 5000.0 for x in stalls) or not 1 <= args.stall_repeat <= 10:
+            print("foldquad bench stall: stalls must be in (0, 5000] ms and --stall-repeat in [1, 10]",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        rows = run_stall_bench(stalls, json_output=args.json, repeat=args.stall_repeat)
+        return EXIT_OK if all(r["sitl_exit"] == 0 and r["fc_exit"] == 0 for r in rows) else 1
     elif args.what == "campaign":
         from foldquad.bench.campaign import run_bench
     elif args.what == "soak":
@@ -269,7 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak"))
+                                    "soak", "stall"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
@@ -281,6 +295,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--soak-impairment", default="loss=0.1,latency_ms=50",
                    help="soak: foldquad-fc --gcs-impairment spec ('none' = perfect links)")
     p.add_argument("--soak-out", default="runs/bench-soak", help="soak: run folder")
+    p.add_argument("--stalls-ms", default="150,300,500", help="stall: controller stalls (SIGSTOP), ms of wall time")
+    p.add_argument("--stall-repeat", type=int, default=1,
+                   help="stall: stalls per run, 5 ms of running between them (default 1)")
     p.add_argument("--sim-hours", type=float, default=1.0,
                    help="lifetime: simulated hours of the soak (default 1; at --speed max ~2-3 min per hour)")
     p.set_defaults(func=_bench)

@@ -13,6 +13,7 @@ from foldquad_core.faults import make_fault
 from foldquad_core.geometry import GeometryConstants
 from firmware_model.control.failure_detector import (MOTOR_ACTION_LAND, MOTOR_ACTION_WARN, FailureDetectorConfig,
                                                      MotorFailureDetector, allocation_inverse, arms_off_target,
+                                                     expectation_at, lag_toward,
                                                      INVERSE_REFRESH_RAD, arms_moved, expected_motor_thrusts_n,
                                                      expected_motor_thrusts_scalar, nearest_formation)
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
@@ -82,6 +83,134 @@ def test_disabled_or_disarmed_detector_reports_nothing(af):
     arms = formation_angles(af, "X")
     for k in range(100):   # disarmed: motors at 0 on purpose
         assert det.update(k * 0.01, False, 9.8, (0.0, 0.0, 0.0), np.zeros(4), arms) == []
+
+
+def test_lag_toward_is_the_exact_first_order_lag():
+    # GIVEN a 25 ms lag from 0 towards 2 N on motor 1 (the others at their target)
+    e = lag_toward((0.0, 1.0, 1.0, 1.0), (2.0, 1.0, 1.0, 1.0), 0.025, 0.025)
+    # THEN one time constant gives 1 - 1/e of the step (1e-12: float arithmetic)
+    assert e == pytest.approx((2.0 * (1.0 - math.exp(-1.0)), 1.0, 1.0, 1.0), abs=1e-12)
+    # and two steps of 4 + 6 ms equal one of 10 ms (the lag is exact for a held target)
+    two = lag_toward(lag_toward((0.0,) * 4, (2.0,) * 4, 0.004, 0.025), (2.0,) * 4, 0.006, 0.025)
+    assert two == pytest.approx(lag_toward((0.0,) * 4, (2.0,) * 4, 0.010, 0.025), abs=1e-12)
+    assert lag_toward((0.0,) * 4, (2.0,) * 4, 0.01, 0.0) == (2.0,) * 4      # no lag
+    assert lag_toward((1.0,) * 4, (2.0,) * 4, -0.01, 0.025) == (1.0,) * 4   # no time, no change
+
+
+def test_expectation_at_picks_the_segment_of_the_sample_time():
+    z, one, two = (0.0,) * 4, (1.0,) * 4, (2.0,) * 4
+    hist = [(1.00, z, two), (1.01, one, two), (1.02, two, z)]
+    assert expectation_at(hist, 0.99, 0.025) is None                 # before the history: unknown
+    assert expectation_at(hist, 1.01, 0.025) == one                  # at a segment's start
+    # 5 ms into the second segment: 1 + (1 - e^-0.2) x (2 - 1)
+    assert expectation_at(hist, 1.015, 0.025)[0] == pytest.approx(1.0 + (1.0 - math.exp(-0.2)), abs=1e-12)
+    # the newest segment holds on: 10 ms after 1.02 s towards 0
+    assert expectation_at(hist, 1.03, 0.025)[3] == pytest.approx(2.0 * math.exp(-0.4), abs=1e-12)
+
+
+ESC_TIMEOUT_S = 0.1   # configs/sitl.yaml esc_timeout_ms
+
+
+def _fly_detector(af, seconds: float, *, stalls=(), latency_s: float = 0.0, off_at_s: float | None = None,
+                  motor: int = 3, cfg=None, formation: str = "Y"):
+    """The controller's detector against motors integrated at 1 kHz (the SITL's physics rate)
+    behind ESCs that stop them after ESC_TIMEOUT_S without a command (the SITL in real time).
+
+    The controller ticks every 10 ms and sends the hover command, except while stalled
+    (``stalls``: (start_s, duration_s) pairs; it then answers the newest tick only, as
+    ``foldquad-fc --realtime`` does). Its feedback sample is ``latency_s`` old. Motor
+    ``motor`` stops at ``off_at_s``. Returns (failures, detector, time the ESCs were cut, s).
+    """
+    det = MotorFailureDetector(af, cfg or FailureDetectorConfig())
+    arms = formation_angles(af, formation)
+    inv = allocation_inverse(arms, GeometryConstants.from_airframe(af))
+    cmd = (af.mass_kg * GRAVITY_M_S2, (0.004, -0.003, 0.001))
+    target = expected_motor_thrusts_n(cmd[0], cmd[1], inv, af.motor_thrust_min_n, af.motor_thrust_max_n)
+    tau = af.motor_time_constant_s
+    f = np.zeros(4)
+    samples = [(0, f.copy())]            # (time ms, motor thrusts) after each physics step
+    last_cmd_ms = None
+    cut_ms = 0
+    found = []
+    for k in range(int(round(seconds * 100))):
+        t_ms = 10 * k
+        if not any(a * 1000 <= t_ms < (a + d) * 1000 for a, d in stalls):
+            # the sample of latency ago (the newest one not newer, as SensorDelayLine picks it)
+            want = t_ms - int(round(latency_s * 1000))
+            s_ms, s_f = next((s for s in reversed(samples) if s[0] <= want), samples[0])
+            found += det.update(t_ms * 1e-3, True, cmd[0], cmd[1], s_f, arms, s_ms * 1e-3)
+            last_cmd_ms = t_ms
+        for j in range(10):             # the physics steps of this tick
+            now = t_ms + j
+            cut = last_cmd_ms is None or now - last_cmd_ms > ESC_TIMEOUT_S * 1000
+            cut_ms += cut and last_cmd_ms is not None
+            g = np.zeros(4) if cut else target.copy()
+            if off_at_s is not None and now >= off_at_s * 1000:
+                g[motor - 1] = 0.0
+            f = f + (1.0 - math.exp(-0.001 / tau)) * (g - f)
+            samples.append((now + 1, f.copy()))
+        del samples[:-1200]             # 1.2 s of samples is plenty
+    return found, det, cut_ms * 1e-3
+
+
+def test_a_controller_stall_that_trips_the_esc_timeout_is_not_a_motor_failure(af):
+    # GIVEN a hover in Y, the controller stalled for 150 ms, back for one tick, stalled again
+    # for 150 ms (the 10-minute soak's pattern: the ESCs cut twice, the motors fall to
+    # e^-2 = 14 % of their thrust, below the 20 % ratio, and the one tick in between
+    # started the persistence timer: the old detector terminated here)
+    found, det, cut_s = _fly_detector(af, 3.0, stalls=((1.0, 0.15), (1.16, 0.15)))
+    # THEN the ESCs did cut (2 x ~50 ms), no motor is flagged, and both gaps were seen
+    assert cut_s >= 0.08
+    assert found == [] and det.counters["stream_gaps"] == 2 and det.counters["samples_held"] >= 10
+    # ... and so for single stalls of 150, 300 and 500 ms
+    for d in (0.15, 0.3, 0.5):
+        found, det, cut_s = _fly_detector(af, 3.0, stalls=((1.0, d),))
+        assert found == [] and det.counters["stream_gaps"] == 1 and cut_s >= d - ESC_TIMEOUT_S - 0.011
+
+
+def test_a_motor_off_right_after_a_stall_is_still_detected_within_the_bound(af):
+    # GIVEN a 300 ms stall, and motor 3 stopping 20 ms after the controller is back
+    found, det, _ = _fly_detector(af, 3.0, stalls=((1.0, 0.3),), off_at_s=1.32)
+    # THEN it is detected once the spin-up hold (0.1 s after the stream is back at 1.30 s)
+    # has passed and the residual persisted FD_MOT_TOUT (0.1 s): 1.50 s, 0.18 s after it stopped
+    assert [f.motor for f in found] == [3]
+    assert 0.12 <= found[0].t_s - 1.32 <= 0.25 and found[0].t_s - 1.32 <= 0.5
+    # and without a stall the same fault is detected as before (0.14-0.15 s)
+    found, _, _ = _fly_detector(af, 3.0, off_at_s=1.32)
+    assert [f.motor for f in found] == [3] and 0.12 <= found[0].t_s - 1.32 <= 0.17
+
+
+@pytest.mark.parametrize("latency_s", [0.03, 0.3])
+def test_delayed_thrust_feedback_is_compared_with_the_expectation_of_its_time(af, latency_s):
+    # GIVEN the thrust feedback latency_s old (HIL sensor-latency emulation): the spin-up from
+    # 0 is seen latency_s late, so a tick-time comparison sees 0 N against hover thrust
+    # (the old detector terminated at 0.61 s with 300 ms)
+    found, det, _ = _fly_detector(af, 2.0, latency_s=latency_s)
+    assert found == [] and det.counters["samples_too_old"] <= int(latency_s * 100) + 1
+    # THEN a motor that stops is detected a latency later than without it: 0.14-0.15 s after
+    # the sample showing it stop arrived (the sample timer runs in sample time)
+    found, _, _ = _fly_detector(af, 3.0, latency_s=latency_s, off_at_s=1.5)
+    assert [f.motor for f in found] == [3]
+    assert 0.12 <= found[0].sample_t_s - 1.5 <= 0.17
+    assert found[0].t_s - found[0].sample_t_s == pytest.approx(latency_s, abs=0.0011)
+
+
+def test_samples_older_than_the_history_are_not_judged(af):
+    found, det, _ = _fly_detector(af, 2.0, latency_s=0.3, off_at_s=1.0,
+                                  cfg=FailureDetectorConfig(motor_history_s=0.2))
+    # (only the first tick's sample is judged: the run is younger than the latency, so it gets
+    # the oldest sample, of its own time, as SensorDelayLine does; nothing is expected then)
+    assert found == [] and det.counters["samples_judged"] == 1 and det.counters["samples_too_old"] > 150
+
+
+def test_a_slower_control_loop_is_no_stream_gap(af):
+    # a 50 Hz loop (a target's loop_rate_hz) calls the detector every 20 ms: 1.5 periods = 30 ms
+    det = MotorFailureDetector(af, FailureDetectorConfig(motor_command_gap_s=0.01), control_period_s=0.02)
+    assert det.gap_s == pytest.approx(0.03)
+    arms = formation_angles(af, "X")
+    for k in range(50):
+        det.update(k * 0.02, True, 9.8, (0.0, 0.0, 0.0), np.full(4, 2.45), arms)
+    assert det.counters["stream_gaps"] == 0 and det.counters["samples_judged"] == 50
 
 
 def test_arms_off_target_and_nearest_formation(af):

@@ -11,6 +11,16 @@ failure_detector:
   motor_thrust_ratio: 0.2
   motor_min_expected_n: 0.5
   motor_detect_time_s: 0.1      # FD_MOT_TOUT: detection ~0.14 s after the motor stops (< 0.5 s)
+  # The measured thrusts are compared with the expectation at the time their sample was taken
+  # (ACTUATOR_OUTPUT_STATUS time_usec; older than the tick under sensor latency), from a history
+  # of the expectation this long; older samples are not judged.
+  motor_history_s: 1.0
+  # Commands further apart than motor_command_gap_s (a controller stall): the ESCs may have cut
+  # the motors (their signal timeout, sitl.yaml esc_timeout_ms 100 ms; keep this well below it).
+  # The detector then starts again from the measured thrusts and judges only samples taken
+  # motor_resume_time_s after the stream is back (4 x the 25 ms motor lag: spun up to 98 %).
+  motor_command_gap_s: 0.05
+  motor_resume_time_s: 0.1
   # An arm still off its formation target (by more than the arrival tolerance) this long after
   # the servo ramp ended does not follow its servo: the controller flies on the measured angles.
   servo_detect_time_s: 1.0      # FD_SRV_TOUT

@@ -10,7 +10,22 @@ telemetry and servo feedback:
   measured thrust stays below ``motor_thrust_ratio`` × that expectation, while the
   expectation is above ``motor_min_expected_n``, for ``motor_detect_time_s`` has failed.
   PX4's failure detector (``FD_ACT_EN``) compares ESC current with the commanded
-  throttle in the same way.
+  throttle in the same way. Two things make a healthy motor look failed, and the
+  detector allows for both:
+
+  - *a late measurement* (sensor latency: the thrust feedback is older than the command).
+    ACTUATOR_OUTPUT_STATUS carries the time its sample was taken; the detector keeps
+    the expectation's recent history (``motor_history_s``, one segment per command) and
+    compares each sample with the expectation **at the sample's time**
+    (:func:`expectation_at`). A sample is judged once.
+  - *an interrupted command stream* (a controller stall). Real ESCs stop their motors
+    when the signal is lost for their timeout (the SITL's ``esc_timeout_ms``, 100 ms, in
+    real time) and follow the next command again; a motor that the ESC stopped is not a
+    failed one. When two consecutive commands are more than ``motor_command_gap_s``
+    apart (the controller knows when it commanded), the detector forgets its timers,
+    re-starts the expectation from the measured thrusts and judges again only samples
+    taken ``motor_resume_time_s`` after the stream is back (the motors' spin-up: 4
+    motor time constants).
 * **arm servos** (:func:`arms_off_target`): after a formation ramp has ended, an arm
   still more than the arrival tolerance from its target after ``servo_detect_time_s``
   does not follow its servo (stuck or slow).
@@ -21,6 +36,7 @@ Pure functions carry the arithmetic; the classes hold the timers.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +73,14 @@ class FailureDetectorConfig:
                                          description="motor failure: residual persistence before detection")
     servo_detect_time_s: float = tunable(1.0, unit="s", min=0.05, max=30.0, param="FD_SRV_TOUT",
                                          description="arm off its target this long after a ramp = failed")
+    motor_command_gap_s: float = tunable(0.05, unit="s", min=0.005, max=1.0,
+                                         description="commands further apart than this: the stream was "
+                                                     "interrupted (ESCs may have cut the motors)")
+    motor_resume_time_s: float = tunable(0.1, unit="s", min=0.0, max=5.0,
+                                         description="after an interruption: samples this much younger "
+                                                     "than the resumed stream are judged again")
+    motor_history_s: float = tunable(1.0, unit="s", min=0.05, max=10.0,
+                                     description="expectation history: older samples are not judged")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -107,6 +131,39 @@ def arms_moved(a_rad: Sequence[float], b_rad: Sequence[float] | None, tolerance_
     return b_rad is None or any(abs(x - y) > tolerance_rad for x, y in zip(a_rad, b_rad))
 
 
+def lag_toward(expected_n: Sequence[float], target_n: Sequence[float], dt_s: float, tau_s: float
+               ) -> tuple[float, float, float, float]:
+    """Four first-order lags after ``dt_s`` of a constant target, N (pure).
+
+    e(t + dt) = e + (1 − exp(−dt/τ))·(target − e), exact for a target held over dt (the
+    SITL's motors integrate the same lag at 1 kHz); τ ≤ 0 = no lag.
+    """
+    a = 1.0 if tau_s <= 0.0 else 1.0 - math.exp(-max(0.0, dt_s) / tau_s)
+    e0, e1, e2, e3 = expected_n
+    g0, g1, g2, g3 = target_n
+    return e0 + a * (g0 - e0), e1 + a * (g1 - e1), e2 + a * (g2 - e2), e3 + a * (g3 - e3)
+
+
+#: One segment of the expectation's history: from ``t_s`` on, a healthy motor moves from
+#: ``expected_n`` towards ``target_n`` (the command sent at ``t_s``) through its lag.
+Segment = tuple[float, tuple[float, float, float, float], tuple[float, float, float, float]]
+
+
+def expectation_at(history: Sequence[Segment], t_s: float, tau_s: float
+                   ) -> tuple[float, float, float, float] | None:
+    """The expected motor thrusts at time ``t_s`` from segments sorted by start time, N (pure).
+
+    The segment that started last at or before ``t_s`` applies (a segment holds until the
+    next starts, the newest for ever); None when ``t_s`` is older than the first segment
+    (no longer known: not judged). The newest segments are searched first: a sample is
+    at most the sensor latency old.
+    """
+    for t0, e0, target in reversed(history):
+        if t0 <= t_s + 1e-9:
+            return e0 if t_s <= t0 else lag_toward(e0, target, t_s - t0, tau_s)
+    return None
+
+
 def arms_off_target(measured_rad: Sequence[float], target_rad: Sequence[float], tolerance_rad: float
                     ) -> tuple[int, ...]:
     """1-based numbers of the arms further than ``tolerance_rad`` from their targets (pure)."""
@@ -130,15 +187,18 @@ class MotorFailure:
     motor : int
         1-based, the paper's numbering.
     t_s : float
-        Simulation time of the detection, s.
+        Simulation time of the detection (the controller tick), s.
     measured_n, expected_n : float
         Thrusts at detection, N.
+    sample_t_s : float
+        Time the deciding sample was taken, s (earlier than ``t_s`` by the sensor latency).
     """
 
     motor: int
     t_s: float
     measured_n: float
     expected_n: float
+    sample_t_s: float
 
 
 class MotorFailureDetector:
@@ -149,29 +209,56 @@ class MotorFailureDetector:
     airframe : Airframe
         The nominal airframe (allocation, motor lag and range).
     config : FailureDetectorConfig
+    control_period_s : float
+        The controller's own command period, s: a stream gap is more than
+        max(``motor_command_gap_s``, 1.5 periods) (a slower loop's period is no gap).
+
+    Attributes
+    ----------
+    counters : dict
+        ``stream_gaps`` (interruptions seen), ``samples_judged``, ``samples_held`` (not
+        judged after an interruption), ``samples_too_old`` (older than the history),
+        ``samples_repeated`` (a sample already judged, e.g. no new ACTUATOR_OUTPUT_STATUS).
     """
 
-    def __init__(self, airframe: Airframe, config: FailureDetectorConfig) -> None:
+    def __init__(self, airframe: Airframe, config: FailureDetectorConfig, control_period_s: float = 0.01) -> None:
         self.config = config
         self._geometry = GeometryConstants.from_airframe(airframe)
         self._tau_s = airframe.motor_time_constant_s
         self._range = (airframe.motor_thrust_min_n, airframe.motor_thrust_max_n)
-        self._expected = [0.0] * 4
+        self._period_s = float(control_period_s)
+        self._history: deque[Segment] = deque()
+        self._expected: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._since: list[float | None] = [None] * 4
         self._t_prev: float | None = None
+        self._judged_t_s = -math.inf
+        self._resume_t_s = -math.inf
         self._inv_key: list[float] | None = None
         self._inv: tuple[tuple[float, ...], ...] = ()
         self.failed: dict[int, MotorFailure] = {}
+        self.counters = {"stream_gaps": 0, "samples_judged": 0, "samples_held": 0, "samples_too_old": 0,
+                         "samples_repeated": 0}
 
     def reset(self) -> None:
         """Forget timers and expectations (on disarm: the motors are stopped on purpose)."""
-        self._expected = [0.0] * 4
+        self._expected = (0.0, 0.0, 0.0, 0.0)
+        self._history.clear()
         self._since = [None] * 4
         self._t_prev = None
+        self._judged_t_s = -math.inf
+        self._resume_t_s = -math.inf
+
+    @property
+    def gap_s(self) -> float:
+        """Commands further apart than this are an interrupted stream, s."""
+        return max(self.config.motor_command_gap_s, 1.5 * self._period_s)
 
     def update(self, t_s: float, armed: bool, thrust_cmd_n: float, torque_cmd_nm: Sequence[float],
-               measured_thrust_n: Sequence[float], arm_angles_rad: Sequence[float]) -> list[MotorFailure]:
-        """One tick: the command just sent, the thrusts and arm angles just measured.
+               measured_thrust_n: Sequence[float], arm_angles_rad: Sequence[float],
+               sample_t_s: float | None = None) -> list[MotorFailure]:
+        """One tick at ``t_s``: the command sent at the previous tick (``thrust_cmd_n``,
+        ``torque_cmd_nm``), and the motor thrusts and arm angles of the sample taken at
+        ``sample_t_s`` (None: at ``t_s``, no sensor latency).
 
         Returns the motors newly detected as failed (each is reported once).
         """
@@ -182,8 +269,9 @@ class MotorFailureDetector:
         arms = [float(a) for a in arm_angles_rad]
         torque = [float(v) for v in torque_cmd_nm]
         thrust = float(thrust_cmd_n)
+        sample = t_s if sample_t_s is None else float(sample_t_s)
         if not (all(map(math.isfinite, meas)) and all(map(math.isfinite, arms))
-                and math.isfinite(thrust) and all(map(math.isfinite, torque))):
+                and math.isfinite(thrust) and all(map(math.isfinite, torque)) and math.isfinite(sample)):
             return []
         # The arms rarely move, and their measured angles wander by servo noise: one
         # inverse per geometry, refreshed when an arm moved by more than
@@ -191,24 +279,56 @@ class MotorFailureDetector:
         if arms_moved(arms, self._inv_key, INVERSE_REFRESH_RAD):
             self._inv = tuple(tuple(float(v) for v in row) for row in allocation_inverse(arms, self._geometry))
             self._inv_key = arms
-        target = expected_motor_thrusts_scalar(thrust, torque, self._inv, *self._range)
-        dt = 0.0 if self._t_prev is None else max(0.0, t_s - self._t_prev)
-        self._t_prev = t_s
-        # the motors follow their command through the lag: so must the expectation
-        a = 1.0 if self._tau_s <= 0.0 else 1.0 - math.exp(-dt / self._tau_s)
-        self._expected = [e + a * (g - e) for e, g in zip(self._expected, target)]
         c = self.config
+        lo, hi = self._range
+        t_prev = self._t_prev
+        if t_prev is not None and t_s - t_prev > self.gap_s:
+            # The command stream was interrupted: the ESCs may have stopped the motors for any
+            # part of the gap, so nothing is known of it. Start again from what is measured
+            # and let the motors spin up before judging.
+            self.counters["stream_gaps"] += 1
+            self._history.clear()
+            self._expected = tuple(min(hi, max(lo, m)) for m in meas)   # type: ignore[assignment]
+            self._since = [None] * 4
+            self._resume_t_s = t_s + c.motor_resume_time_s
+        elif t_prev is not None:
+            # the motors followed the previous command through their lag: so does the expectation
+            target = expected_motor_thrusts_scalar(thrust, torque, self._inv, lo, hi)
+            hist = self._history
+            hist.append((t_prev, self._expected, target))
+            while len(hist) > 1 and hist[1][0] <= t_s - c.motor_history_s:
+                hist.popleft()
+            self._expected = lag_toward(self._expected, target, t_s - t_prev, self._tau_s)
+        self._t_prev = t_s
+        return self._judge(t_s, sample, meas)
+
+    def _judge(self, t_s: float, sample: float, meas: list[float]) -> list[MotorFailure]:
+        """Compare one new sample with the expectation of its time; the persistence timers
+        run in sample time."""
+        c = self.config
+        if sample <= self._judged_t_s:
+            self.counters["samples_repeated"] += 1
+            return []
+        self._judged_t_s = sample
+        if sample < self._resume_t_s - 1e-9:
+            self.counters["samples_held"] += 1
+            return []
+        expected = self._expected if sample >= t_s else expectation_at(self._history, sample, self._tau_s)
+        if expected is None:
+            self.counters["samples_too_old"] += 1
+            return []
+        self.counters["samples_judged"] += 1
         new = []
         for i in range(4):
-            e = self._expected[i]
+            e = expected[i]
             if i + 1 in self.failed or e < c.motor_min_expected_n or meas[i] >= c.motor_thrust_ratio * e:
                 if i + 1 not in self.failed:
                     self._since[i] = None
                 continue
             if self._since[i] is None:
-                self._since[i] = t_s
-            if t_s - self._since[i] >= c.motor_detect_time_s - 1e-9:
-                f = MotorFailure(i + 1, t_s, meas[i], e)
+                self._since[i] = sample
+            if sample - self._since[i] >= c.motor_detect_time_s - 1e-9:
+                f = MotorFailure(i + 1, t_s, meas[i], e, sample)
                 self.failed[i + 1] = f
                 new.append(f)
         return new
@@ -217,4 +337,5 @@ class MotorFailureDetector:
 __all__ = ["FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
            "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
            "INVERSE_REFRESH_RAD", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
-           "expected_motor_thrusts_scalar", "load_failure_detector_config", "nearest_formation"]
+           "expected_motor_thrusts_scalar", "expectation_at", "lag_toward", "load_failure_detector_config",
+           "nearest_formation", "Segment"]

@@ -181,7 +181,7 @@ class FlightController:
         self.last: ControllerTelemetry | None = None
         # Failure detection on measured actuator states (failure_detector.py).
         self.failure_config = failure_config or FailureDetectorConfig()
-        self.motor_detector = MotorFailureDetector(airframe, self.failure_config)
+        self.motor_detector = MotorFailureDetector(airframe, self.failure_config, 1.0 / control_rate_hz)
         self.failed_arms: tuple[int, ...] = ()
         self._arms_off_since_s: float | None = None
         self._last_wrench: tuple[float, tuple[float, float, float]] | None = None
@@ -271,8 +271,9 @@ class FlightController:
         last = self._last_wrench
         if last is None:
             return []
+        # the sample's own time: under sensor latency it is older than the tick
         new = self.motor_detector.update(t_s, self.armed, last[0], last[1], actuators.motor_thrust_n,
-                                         actuators.arm_angles_rad)
+                                         actuators.arm_angles_rad, actuators.time_us * 1e-6)
         action = self.failure_config.motor_action
         for f in new:
             self.failure_notices.append((t_s, f"motor {f.motor} failure detected: {f.measured_n:.2f} N measured, "
