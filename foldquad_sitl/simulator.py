@@ -2,7 +2,7 @@
 
 This class holds state and wiring only; the physics lives in pure functions
 (:mod:`foldquad_sitl.rigid_body`, :mod:`foldquad_sitl.actuators`,
-:mod:`foldquad_sitl.mixer`, :mod:`foldquad_core.geometry`).
+:mod:`foldquad_core.mixer`, :mod:`foldquad_core.geometry`).
 
 Order inside one physics step (dt = 1/physics_rate):
 1. servos advance towards their targets (rate limit + lag);
@@ -31,7 +31,7 @@ from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, 
 from foldquad_core.scenario import EstimateNoise  # noqa: F401 (re-export)
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
-from foldquad_sitl.mixer import MixerResult, mix, mix_unsaturated
+from foldquad_core.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
 from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
 

@@ -33,11 +33,11 @@ def test_layers_contract_is_kept() -> None:
 
 @pytest.mark.parametrize("module, bad_import", [
     # the core must not import a process
-    ("foldquad_core/geometry.py", "import foldquad_sitl.mixer"),
+    ("foldquad_core/geometry.py", "import foldquad_sitl.simulator"),
     # the controller must not import the simulator (siblings are independent)
     ("firmware_model/control/flight_controller.py", "import foldquad_sitl.simulator"),
     # a process must not import an application
-    ("foldquad_sitl/mixer.py", "import foldquad.run.orchestrator"),
+    ("foldquad_sitl/actuators.py", "import foldquad.run.orchestrator"),
 ])
 def test_a_wrong_import_breaks_the_contract(tmp_path: Path, module: str, bad_import: str) -> None:
     # GIVEN a copy of the tree with one import against the layers

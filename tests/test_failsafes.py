@@ -349,19 +349,23 @@ def test_stale_estimate_blind_descent_lands_and_disarms():
 def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
     from foldquad_core.targets import LatencySpec
     # GIVEN 30 ms of sensor latency: every estimate is stamped 30 ms before its tick, but
-    # a new one arrives every tick — fresh; so is a 300 ms latency, longer than the timeout
-    from firmware_model.control.failure_detector import FailureDetectorConfig
+    # a new one arrives every tick — fresh; so is a 300 ms latency, longer than the timeout.
+    # The motor failure detector is on (its default): it compares the delayed thrust feedback
+    # with the expectation at the feedback's sample time, so neither latency looks like a
+    # failed motor (it used to terminate at t = 0.61 s with 300 ms)
     for ms in (30.0, 300.0):
-        # (the motor failure detector is off: with 300 ms of sensor latency it takes the delayed
-        # thrust feedback for four dead motors and terminates; reported, not this test's subject)
-        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0),
-                             failure_config=FailureDetectorConfig(motor_check_enabled=0))
+        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0))
+        assert v.fc.ctrl.failure_config.motor_check_enabled == 1
         v.run_until(0.5)
         assert v.com.takeoff(2.0).ok and v.com.arm(True).ok
         v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)
         assert v.com.armed and v.position[2] < -1.0
         assert v.fc.counters["stale_inputs"] > 1000 and v.fc.counters["blind_ticks"] == 0
         assert not v.com.failsafe_events and not v.com.sensor_watchdog.stale
+        det = v.fc.ctrl.motor_detector.counters
+        assert v.fc.ctrl.failure_notices == [] and v.fc.ctrl.failed_motors == ()
+        # every sample after the first latency of the flight was judged, none twice
+        assert det["samples_judged"] > 1000 and det["samples_repeated"] == 0 and det["stream_gaps"] == 0
 
 
 def _fly_on_low_battery(failsafe: dict | None = None) -> InProcessVehicle:

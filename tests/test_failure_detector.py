@@ -13,7 +13,8 @@ from foldquad_core.faults import make_fault
 from foldquad_core.geometry import GeometryConstants
 from firmware_model.control.failure_detector import (MOTOR_ACTION_LAND, MOTOR_ACTION_WARN, FailureDetectorConfig,
                                                      MotorFailureDetector, allocation_inverse, arms_off_target,
-                                                     expectation_at, lag_toward,
+                                                     allocation, expectation_at, expected_motor_thrusts_mixed,
+                                                     lag_toward,
                                                      INVERSE_REFRESH_RAD, arms_moved, expected_motor_thrusts_n,
                                                      expected_motor_thrusts_scalar, nearest_formation)
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
@@ -106,6 +107,27 @@ def test_expectation_at_picks_the_segment_of_the_sample_time():
     assert expectation_at(hist, 1.015, 0.025)[0] == pytest.approx(1.0 + (1.0 - math.exp(-0.2)), abs=1e-12)
     # the newest segment holds on: 10 ms after 1.02 s towards 0
     assert expectation_at(hist, 1.03, 0.025)[3] == pytest.approx(2.0 * math.exp(-0.4), abs=1e-12)
+
+
+def test_the_expectation_follows_the_mixers_saturation_priority(af):
+    from foldquad_core.mixer import mix
+    geo = GeometryConstants.from_airframe(af)
+    arms = formation_angles(af, "X")
+    m = allocation(arms, geo)
+    rows = tuple(tuple(float(v) for v in r) for r in np.linalg.inv(m))
+    # GIVEN an unsaturated wrench: exactly the scalar M^-1 w (the hover path: no mixer call)
+    hover = (af.mass_kg * GRAVITY_M_S2, (0.004, -0.003, 0.001))
+    assert expected_motor_thrusts_mixed(*hover, rows, m, 0.0, 6.0) == expected_motor_thrusts_scalar(
+        *hover, rows, 0.0, 6.0)
+    # GIVEN zero collective with roll and yaw torque at their 0.1 N.m limit (the 300 ms
+    # sensor-latency climb does this): the mixer keeps roll, shifts the collective and
+    # scales the yaw into what is left, so motor 2 gets 0.05 N where the clip says 1.46 N
+    w = (0.0, (0.1, -0.02, 0.1))
+    got = expected_motor_thrusts_mixed(*w, rows, m, 0.0, 6.0)
+    ref = mix(np.array([0.0, 0.1, -0.02, 0.1]), np.linalg.inv(m), m, 0.0, 6.0).thrust_n
+    assert got == pytest.approx(tuple(ref), abs=1e-12)        # the board's own function
+    clip = expected_motor_thrusts_scalar(*w, rows, 0.0, 6.0)
+    assert clip[1] > 1.4 and got[1] < 0.1                      # the clip would call motor 2 failed
 
 
 ESC_TIMEOUT_S = 0.1   # configs/sitl.yaml esc_timeout_ms

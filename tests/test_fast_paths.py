@@ -92,7 +92,7 @@ def test_closed_form_inverses_equal_numpy(airframe):
 
 def test_unsaturated_mixer_fast_path_equals_mix(airframe):
     from foldquad_core.geometry import allocation_matrix
-    from foldquad_sitl.mixer import mix, mix_unsaturated
+    from foldquad_core.mixer import mix, mix_unsaturated
     rng = np.random.default_rng(5)
     f_min, f_max = airframe.motor_thrust_min_n, airframe.motor_thrust_max_n
     n_fast = n_sat = 0

@@ -11,7 +11,7 @@ from scipy.optimize import linprog  # osqp's dependency; an independent LP for t
 from foldquad_core.airframe import formation_angles
 from foldquad_core.geometry import allocation_matrix, hover_thrusts_n
 from foldquad_core.messages import ActuatorCommand
-from foldquad_sitl.mixer import mix
+from foldquad_core.mixer import mix
 
 FORMATIONS = ("X", "H", "Y", "T")
 # Rounding tolerance: wrench components of order 1..25 through a 4×4 solve and back.

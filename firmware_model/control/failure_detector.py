@@ -4,9 +4,11 @@ Two monitors, both fed with the controller's own command and ACTUATOR_OUTPUT_STA
 (measured motor thrusts and arm angles), as real firmware would be fed by ESC
 telemetry and servo feedback:
 
-* **motors** (:class:`MotorFailureDetector`): the thrust each motor should give is the
-  commanded wrench through M(θ_measured)⁻¹ (the same allocation the mixer inverts),
-  clipped to the motor range and passed through the nominal motor lag. A motor whose
+* **motors** (:class:`MotorFailureDetector`): the thrust each motor should give is what
+  the board's mixer (:func:`foldquad_core.mixer.mix`, the one the SITL mixes with) makes
+  of the commanded wrench on the measured arm angles — M(θ_measured)⁻¹·wrench when that
+  fits the motor range, the mixer's saturation priority (roll/pitch, then thrust, then
+  yaw) when not — passed through the nominal motor lag. A motor whose
   measured thrust stays below ``motor_thrust_ratio`` × that expectation, while the
   expectation is above ``motor_min_expected_n``, for ``motor_detect_time_s`` has failed.
   PX4's failure detector (``FD_ACT_EN``) compares ESC current with the commanded
@@ -46,6 +48,7 @@ import numpy as np
 from foldquad_core.airframe import Airframe
 from foldquad_core.config import CONFIGS_DIR, load_yaml
 from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
+from foldquad_core.mixer import mix
 from foldquad_core.tunables import read_section, tunable, validate
 
 FAILURE_DETECTOR_FILE = CONFIGS_DIR / "tuning" / "failure_detector.yaml"
@@ -93,17 +96,23 @@ def load_failure_detector_config(path: str | Path = FAILURE_DETECTOR_FILE) -> Fa
 
 def allocation_inverse(arm_angles_rad: Sequence[float], geometry: GeometryConstants) -> np.ndarray:
     """M(θ)⁻¹, shape (4, 4): wrench [T, τx, τy, τz] → motor thrusts (pure)."""
-    alloc = np.array(geometry_snapshot_scalar([float(a) for a in arm_angles_rad], geometry)[1]).reshape(4, 4)
-    return np.linalg.inv(alloc)
+    return np.linalg.inv(allocation(arm_angles_rad, geometry))
+
+
+def allocation(arm_angles_rad: Sequence[float], geometry: GeometryConstants) -> np.ndarray:
+    """M(θ), shape (4, 4): motor thrusts → wrench [T, τx, τy, τz] (pure)."""
+    return np.array(geometry_snapshot_scalar([float(a) for a in arm_angles_rad], geometry)[1]).reshape(4, 4)
 
 
 def expected_motor_thrusts_n(thrust_n: float, torque_nm: Sequence[float], allocation_inv: np.ndarray,
                              thrust_min_n: float, thrust_max_n: float) -> np.ndarray:
     """Per-motor thrust the commanded wrench asks for, N, shape (4,) (pure).
 
-    f = M(θ)⁻¹ [T, τx, τy, τz], clipped to [thrust_min_n, thrust_max_n]: the unsaturated
-    mixer on the measured arm angles (under saturation the SITL mixer redistributes, which
-    only lowers motors that the clip already put at a bound).
+    f = M(θ)⁻¹ [T, τx, τy, τz], clipped to [thrust_min_n, thrust_max_n]: the mixer's output
+    when nothing saturates. Under saturation the mixer keeps roll/pitch first and scales
+    yaw into the headroom left, which can move a motor far from this clip (T = 0 with
+    τx = τz = 0.1 N·m in X: clip 1.46 N, mixer 0.05 N on motor 2); the detector uses
+    :func:`expected_motor_thrusts_mixed`.
     """
     rows = tuple(tuple(float(v) for v in row) for row in np.asarray(allocation_inv, dtype=float))
     return np.array(expected_motor_thrusts_scalar(thrust_n, torque_nm, rows, thrust_min_n, thrust_max_n))
@@ -124,6 +133,26 @@ def expected_motor_thrusts_scalar(thrust_n: float, torque_nm: Sequence[float],
         f = r[0] * w0 + r[1] * w1 + r[2] * w2 + r[3] * w3
         out.append(thrust_min_n if f < thrust_min_n else thrust_max_n if f > thrust_max_n else f)
     return out[0], out[1], out[2], out[3]
+
+
+def expected_motor_thrusts_mixed(thrust_n: float, torque_nm: Sequence[float],
+                                 allocation_inv_rows: Sequence[Sequence[float]], allocation_m: np.ndarray,
+                                 thrust_min_n: float, thrust_max_n: float) -> tuple[float, float, float, float]:
+    """What the board's mixer commands each motor for this wrench, N (pure).
+
+    The scalar M(θ)⁻¹·wrench of :func:`expected_motor_thrusts_scalar` when it fits
+    [thrust_min_n, thrust_max_n] (hover and ordinary flight); otherwise
+    :func:`foldquad_core.mixer.mix`'s saturation logic, the same function the SITL's board
+    runs (``allocation_m`` is M(θ), the matrix ``allocation_inv_rows`` inverts).
+    """
+    f = expected_motor_thrusts_scalar(thrust_n, torque_nm, allocation_inv_rows, -math.inf, math.inf)
+    lo, hi = thrust_min_n - 1e-12, thrust_max_n + 1e-12
+    if lo <= f[0] <= hi and lo <= f[1] <= hi and lo <= f[2] <= hi and lo <= f[3] <= hi:
+        return tuple(thrust_min_n if x < thrust_min_n else thrust_max_n if x > thrust_max_n else x  # type: ignore[return-value]
+                     for x in f)
+    w = np.array([float(thrust_n), float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])])
+    out = mix(w, np.array(allocation_inv_rows, dtype=float), allocation_m, thrust_min_n, thrust_max_n).thrust_n
+    return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
 
 def arms_moved(a_rad: Sequence[float], b_rad: Sequence[float] | None, tolerance_rad: float) -> bool:
@@ -235,6 +264,7 @@ class MotorFailureDetector:
         self._resume_t_s = -math.inf
         self._inv_key: list[float] | None = None
         self._inv: tuple[tuple[float, ...], ...] = ()
+        self._alloc = np.eye(4)
         self.failed: dict[int, MotorFailure] = {}
         self.counters = {"stream_gaps": 0, "samples_judged": 0, "samples_held": 0, "samples_too_old": 0,
                          "samples_repeated": 0}
@@ -277,7 +307,8 @@ class MotorFailureDetector:
         # inverse per geometry, refreshed when an arm moved by more than
         # INVERSE_REFRESH_RAD (1 mrad moves a motor by ~0.2 mm; the judgement is a 5x ratio).
         if arms_moved(arms, self._inv_key, INVERSE_REFRESH_RAD):
-            self._inv = tuple(tuple(float(v) for v in row) for row in allocation_inverse(arms, self._geometry))
+            self._alloc = allocation(arms, self._geometry)
+            self._inv = tuple(tuple(float(v) for v in row) for row in np.linalg.inv(self._alloc))
             self._inv_key = arms
         c = self.config
         lo, hi = self._range
@@ -293,7 +324,7 @@ class MotorFailureDetector:
             self._resume_t_s = t_s + c.motor_resume_time_s
         elif t_prev is not None:
             # the motors followed the previous command through their lag: so does the expectation
-            target = expected_motor_thrusts_scalar(thrust, torque, self._inv, lo, hi)
+            target = expected_motor_thrusts_mixed(thrust, torque, self._inv, self._alloc, lo, hi)
             hist = self._history
             hist.append((t_prev, self._expected, target))
             while len(hist) > 1 and hist[1][0] <= t_s - c.motor_history_s:
@@ -336,6 +367,6 @@ class MotorFailureDetector:
 
 __all__ = ["FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
            "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
-           "INVERSE_REFRESH_RAD", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
-           "expected_motor_thrusts_scalar", "expectation_at", "lag_toward", "load_failure_detector_config",
+           "INVERSE_REFRESH_RAD", "allocation", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
+           "expected_motor_thrusts_mixed", "expected_motor_thrusts_scalar", "expectation_at", "lag_toward", "load_failure_detector_config",
            "nearest_formation", "Segment"]

@@ -1,5 +1,8 @@
-"""Motor mixer of the airframe's low-level board: wrench setpoint → motor thrusts.
+"""Motor mixer of the airframe's low-level board: wrench setpoint → motor thrusts (pure).
 
+Shared by both processes: the SITL's board mixes with it (on the *true* airframe), and the
+controller's motor-failure detector uses it to know what each motor was asked for, as
+PX4's failure detector reads the control allocator's output (on the *nominal* airframe).
 Uses M(θ_measured)⁻¹ from :func:`foldquad_core.geometry.allocation_matrix` with the
 *measured* servo angles. Saturation priority (PX4-style, documented in the README):
 
