@@ -34,6 +34,7 @@ import numpy as np
 
 from firmware_model.control.failure_detector import allocation_inverse, expected_motor_thrusts_scalar
 from foldquad_core.airframe import Airframe, formation_angles, load_airframe
+from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import GeometryConstants, allocation_matrix, inertia_blended_kgm2
 from foldquad_core.geo import HomePosition
 from foldquad_core.hil import codec as hc
@@ -140,7 +141,7 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
     # -- failure detector: expected motor thrusts (the arms of the mid-transition case) ----
     inv_m = allocation_inverse(th, GeometryConstants.from_airframe(af))
     inv_rows = tuple(tuple(float(v) for v in row) for row in inv_m)
-    wrench = (af.mass_kg * 9.81, (0.004, -0.003, 0.001))
+    wrench = (af.mass_kg * GRAVITY_M_S2, (0.004, -0.003, 0.001))
     lo, hi = af.motor_thrust_min_n, af.motor_thrust_max_n
 
     def numpy_expected() -> np.ndarray:
