@@ -145,12 +145,19 @@ def expected_motor_thrusts_mixed(thrust_n: float, torque_nm: Sequence[float],
     :func:`foldquad_core.mixer.mix`'s saturation logic, the same function the SITL's board
     runs (``allocation_m`` is M(θ), the matrix ``allocation_inv_rows`` inverts).
     """
-    f = expected_motor_thrusts_scalar(thrust_n, torque_nm, allocation_inv_rows, -math.inf, math.inf)
+    w0, w1, w2, w3 = float(thrust_n), float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])
+    r0, r1, r2, r3 = allocation_inv_rows
+    # the sums of expected_motor_thrusts_scalar, unclipped (tests compare the two)
+    f0 = r0[0] * w0 + r0[1] * w1 + r0[2] * w2 + r0[3] * w3
+    f1 = r1[0] * w0 + r1[1] * w1 + r1[2] * w2 + r1[3] * w3
+    f2 = r2[0] * w0 + r2[1] * w1 + r2[2] * w2 + r2[3] * w3
+    f3 = r3[0] * w0 + r3[1] * w1 + r3[2] * w2 + r3[3] * w3
     lo, hi = thrust_min_n - 1e-12, thrust_max_n + 1e-12
-    if lo <= f[0] <= hi and lo <= f[1] <= hi and lo <= f[2] <= hi and lo <= f[3] <= hi:
-        return tuple(thrust_min_n if x < thrust_min_n else thrust_max_n if x > thrust_max_n else x  # type: ignore[return-value]
-                     for x in f)
-    w = np.array([float(thrust_n), float(torque_nm[0]), float(torque_nm[1]), float(torque_nm[2])])
+    if lo <= f0 <= hi and lo <= f1 <= hi and lo <= f2 <= hi and lo <= f3 <= hi:
+        lo, hi = thrust_min_n, thrust_max_n   # within 1e-12 of the range: onto it
+        return (lo if f0 < lo else hi if f0 > hi else f0, lo if f1 < lo else hi if f1 > hi else f1,
+                lo if f2 < lo else hi if f2 > hi else f2, lo if f3 < lo else hi if f3 > hi else f3)
+    w = np.array([w0, w1, w2, w3])
     out = mix(w, np.array(allocation_inv_rows, dtype=float), allocation_m, thrust_min_n, thrust_max_n).thrust_n
     return float(out[0]), float(out[1]), float(out[2]), float(out[3])
 
