@@ -290,3 +290,24 @@ def test_find_free_instance_checks_udp_ports_too():
                                max_instances=1)
     finally:
         u.close()
+
+
+def test_an_instance_handed_out_is_leased_so_concurrent_callers_get_different_ones():
+    # the race that failed `foldquad run` under parallel load: two callers check at the same
+    # moment, both see instance N free, the second SITL cannot bind. Leased instances are
+    # skipped for lease_s; with lease_s=0 the old behaviour (same answer twice) comes back.
+    from concurrent.futures import ThreadPoolExecutor
+    tcp_base, udp_base = free_base_port(), free_base_port() + 5
+    kw = {"tcp_base_ports": (tcp_base,), "udp_base_ports": (udp_base,), "max_instances": 8}
+    a = find_free_instance("127.0.0.1", **kw)
+    b = find_free_instance("127.0.0.1", **kw)
+    assert a != b
+    with ThreadPoolExecutor(4) as ex:
+        got = list(ex.map(lambda _: find_free_instance("127.0.0.1", **kw), range(4)))
+    assert len(set(got) | {a, b}) == 6          # six callers, six instances, nothing bound
+    with pytest.raises(RuntimeError, match="no free instance"):
+        for _ in range(3):                       # 8 instances: 6 leased, 2 left
+            find_free_instance("127.0.0.1", **kw)
+    tcp2, udp2 = free_base_port(), free_base_port() + 5
+    kw0 = {"tcp_base_ports": (tcp2,), "udp_base_ports": (udp2,), "lease_s": 0.0}
+    assert find_free_instance("127.0.0.1", **kw0) == find_free_instance("127.0.0.1", **kw0)

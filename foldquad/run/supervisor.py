@@ -498,23 +498,58 @@ def port_is_free(host: str, port: int, kind: int = socket.SOCK_STREAM) -> bool:
     return True
 
 
+#: How long an instance handed out by :func:`find_free_instance` is kept from other callers, s:
+#: the time from the check to the SITL's bind (interpreter start and imports; seconds on a
+#: loaded machine). After that the bound ports themselves say the instance is taken.
+INSTANCE_LEASE_S = 20.0
+
+
+def _instance_lease_dir() -> Path:
+    import tempfile
+    d = Path(tempfile.gettempdir()) / f"foldquad-instances-{os.getuid()}"
+    d.mkdir(mode=0o700, exist_ok=True)
+    return d
+
+
 def find_free_instance(bind_host: str = "127.0.0.1", *, tcp_base_ports: Sequence[int] = (4560,),
                        udp_base_ports: Sequence[int] = (18570, 14580), first: int = 0,
-                       max_instances: int = 100) -> int:
-    """Smallest instance N ≥ ``first`` whose ports are all free on ``bind_host``.
+                       max_instances: int = 100, lease_s: float = INSTANCE_LEASE_S) -> int:
+    """Smallest instance N ≥ ``first`` whose ports are all free on ``bind_host``, leased to the caller.
 
     Defaults: the HIL TCP server port 4560+N and the vehicle's local UDP ports of the
-    ground-station link, 18570+N and 14580+N (PX4 convention). Another program may take
-    a port between this check and the bind: the SITL's bind error names the port.
+    ground-station link, 18570+N and 14580+N (PX4 convention).
+
+    Two callers checking at the same moment (two ``foldquad run``, parallel tests, campaign
+    workers) would both see N free and the second SITL would fail to bind. So the choice is
+    made under an exclusive ``flock`` on a file in ``$TMPDIR/foldquad-instances-<uid>/``, and
+    the instance handed out is *leased* for ``lease_s`` (a file ``<ports>.<N>`` with that mtime):
+    other callers skip it until the lease ends, by which time its ports are bound. The
+    files hold no state beyond their mtimes; a crash leaves nothing that outlives a lease.
+    A program that binds the ports without asking (a vehicle started by hand at the same
+    moment) can still win the race: the SITL's bind error names the port.
 
     Raises
     ------
     RuntimeError
         No free instance in ``first .. first + max_instances − 1``.
     """
-    for n in range(first, first + max_instances):
-        if all(port_is_free(bind_host, p + n, socket.SOCK_STREAM) for p in tcp_base_ports) and \
-                all(port_is_free(bind_host, p + n, socket.SOCK_DGRAM) for p in udp_base_ports):
-            return n
+    import fcntl
+    d = _instance_lease_dir()
+    key = "-".join(str(int(p)) for p in (*tcp_base_ports, *udp_base_ports)) or "none"
+    with open(d / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        now = time.time()
+        for n in range(first, first + max_instances):
+            lease = d / f"{key}.{n}"   # per port set: callers with other base ports are independent
+            try:
+                if now - lease.stat().st_mtime < lease_s:
+                    continue   # handed out a moment ago; its SITL may not have bound yet
+            except FileNotFoundError:
+                pass
+            if all(port_is_free(bind_host, p + n, socket.SOCK_STREAM) for p in tcp_base_ports) and \
+                    all(port_is_free(bind_host, p + n, socket.SOCK_DGRAM) for p in udp_base_ports):
+                lease.touch()
+                os.utime(lease, (now, now))
+                return n
     raise RuntimeError(f"no free instance in {first}..{first + max_instances - 1} on {bind_host} "
                        f"(TCP {tuple(tcp_base_ports)}, UDP {tuple(udp_base_ports)} + N)")
