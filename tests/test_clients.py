@@ -100,11 +100,14 @@ def _came_up(obs: gcs.VehicleLink, sup: Supervisor, timeout_s: float) -> bool:
 
 @contextlib.contextmanager
 def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = (), *, api_impairment: dict | None = None,
-                    observer_signing: SigningState | None = None) -> Iterator[Vehicle]:
+                    observer_signing: SigningState | None = None, speed: str = "max",
+                    duration_s: float = 600.0) -> Iterator[Vehicle]:
     """foldquad-sitl (hover scenario: on the ground at home) + foldquad-fc (no scenario: flown
     from a ground station, extra options ``fc_args``) lockstep at ``--speed max`` on a free
-    instance, the ground-station link moved to a free port where the observer listens.
+    instance (``speed``: the SITL's ``--speed``), the ground-station link moved to a free port
+    where the observer listens.
 
+    ``duration_s``: the SITL's run length in simulation time (a cap: the test stops it).
     ``api_impairment``: an emulated radio on the API link only (the ``impairment.api`` entry of
     the temporary gcs.yaml, e.g. ``{"loss": 0.1, "latency_ms": 50}`` on both directions), the
     link the tested client uses; the observer's link stays perfect, so that what it reports
@@ -127,10 +130,10 @@ def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = (), *, api_impairme
     first = 0
     for attempt in range(3):
         instance = find_free_instance("127.0.0.1", first=first)
-        # 600 s of simulation: ~30 s of wall time at --speed max, more than any test needs
-        common = ["--instance", str(instance), "--duration-s", "600", "--out", str(run_dir)]
+        # 600 s of simulation by default: ~30 s of wall time at --speed max, more than most tests need
+        common = ["--instance", str(instance), "--duration-s", f"{duration_s:g}", "--out", str(run_dir)]
         with Supervisor(run_dir, log_tail_lines=20) as sup:
-            sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", "max"]))
+            sup.start("sitl", child_argv("sitl", [*common, "--scenario", "hover", "--speed", speed]))
             sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
             with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=observer_signing) as obs:
                 if _came_up(obs, sup, 60.0):
@@ -246,15 +249,16 @@ DEG_E7_TOL = 1.5e-7
 
 
 def twenty_item_mission() -> list[RawMissionItem]:
-    """20 items, GLOBAL_RELATIVE_ALT about home, flyable in ~60 s of simulation: take-off to 2 m,
-    1.5 m/s, 8 waypoints on a 1.5 m circle, formation H, 6 more waypoints, formation X, back
-    home, land. Coordinates on the degE7 grid (what MISSION_ITEM_INT carries); yaw NaN (keep)."""
+    """20 items, GLOBAL_RELATIVE_ALT about home: take-off to 2 m, 1.5 m/s, then 8 waypoints on a
+    1.2 m circle each followed by a formation change (H, Y, T, X, twice), back home, land.
+    ~150 s of simulation (each waypoint ~11 s: the reference stops on every point; each formation
+    change ~3 s), 8-20 s of wall time at --speed max. Coordinates on the degE7 grid (what
+    MISSION_ITEM_INT carries); waypoint yaw NaN (keep the heading)."""
     items: list[RawMissionItem] = []
 
     def add(command: int, frame: int = MavFrame.GLOBAL_RELATIVE_ALT, n: float | None = None,
             e: float | None = None, **params: float) -> None:
-        x = y = 0.0
-        z = params.pop("z", 0.0)
+        x = y = z = 0.0
         if n is not None:
             lat, lon, _ = ned_to_global(n, e, 0.0, HOME)
             x, y, z = round(lat, 7), round(lon, 7), 2.0
@@ -263,14 +267,10 @@ def twenty_item_mission() -> list[RawMissionItem]:
 
     add(MavCmd.NAV_TAKEOFF, n=0.0, e=0.0)
     add(MavCmd.DO_CHANGE_SPEED, MavFrame.MISSION, param1=1.0, param2=1.5, param3=-1.0)
-    for k in range(8):
+    for k, formation in enumerate((1, 2, 3, 0, 1, 2, 3, 0)):     # H Y T X H Y T X
         a = 2.0 * math.pi * k / 8.0
-        add(MavCmd.NAV_WAYPOINT, n=round(1.5 * math.cos(a), 2), e=round(1.5 * math.sin(a), 2), param4=math.nan)
-    add(MavCmd.USER_1, MavFrame.MISSION, param1=1.0)   # formation H
-    for k in range(6):
-        a = -2.0 * math.pi * k / 6.0
-        add(MavCmd.NAV_WAYPOINT, n=round(0.8 * math.cos(a), 2), e=round(0.8 * math.sin(a), 2), param4=math.nan)
-    add(MavCmd.USER_1, MavFrame.MISSION, param1=0.0)   # formation X
+        add(MavCmd.NAV_WAYPOINT, n=round(1.2 * math.cos(a), 2), e=round(1.2 * math.sin(a), 2), param4=math.nan)
+        add(MavCmd.USER_1, MavFrame.MISSION, param1=float(formation))
     add(MavCmd.NAV_WAYPOINT, n=0.0, e=0.0, param4=math.nan)
     add(MavCmd.NAV_LAND, n=0.0, e=0.0)
     assert len(items) == 20
@@ -328,9 +328,12 @@ def assert_lossy_link_counted(summary: dict) -> dict:
     imp = summary["gcs_impairment"]
     assert "gcs" not in imp, imp.keys()
     api = imp["api"]
+    # to the client: telemetry, many hundreds of datagrams, so some are surely lost (0.9^500 ~ 1e-23);
+    # from it: heartbeats and requests, some tens (0 lost of 60 happens 0.2 % of the time: only the rate is checked)
+    assert api["to_gcs"]["offered"] > 500 and api["to_gcs"]["dropped_loss"] > 0, api
     for d in ("to_gcs", "from_gcs"):
         c = api[d]
-        assert c["offered"] > 50 and c["dropped_loss"] > 0 and c["delayed"] == c["delivered"], (d, c)
+        assert c["offered"] > 30 and c["delayed"] == c["delivered"], (d, c)
         assert abs(c["dropped_loss"] / c["offered"] - 0.1) < 4 * math.sqrt(0.09 / c["offered"]), (d, c)
     return api
 
@@ -362,6 +365,8 @@ def follow_mission(v: Vehicle, items: Sequence[RawMissionItem], positions: dict,
     assert not v.observer.telemetry.armed
     n, e, d = v.observer.telemetry.position_ned_m
     assert math.hypot(n, e) < 0.3 and abs(d) < 0.15  # landed back at home
+    t = v.observer.telemetry.reached_vehicle_time_s
+    print(f"\nitems 0..{len(items) - 1} reached over {t[len(items) - 1] - t[0]:.1f} s of simulation")
 
 
 def arms_deg(obs: gcs.VehicleLink):
@@ -420,6 +425,8 @@ def test_mavproxy_flies_a_wpl_mission_with_a_formation_change(vehicle, tmp_path)
     assert wait_landed(v.observer, 20.0)
     n, e, d = v.observer.telemetry.position_ned_m
     assert math.hypot(n, e) < 0.3 and abs(d) < 0.15  # landed back at home
+    t = v.observer.telemetry.reached_vehicle_time_s
+    print(f"\nitems 0..{len(items) - 1} reached over {t[len(items) - 1] - t[0]:.1f} s of simulation")
     # the mission's last formation item is X
     assert max(abs(a - 45.0) for a in arms_deg(v.observer)) < 1.0
 
@@ -470,6 +477,7 @@ MAVSDK_CLIENT = textwrap.dedent('''
     ON_GROUND = 1  # Telemetry.LandedState
     while int(tel.landed_state()) != ON_GROUND and time.monotonic() - t0 < 30:
         time.sleep(0.05)
+    out["landed_s"] = round(time.monotonic() - t0, 2)
     out["landed_state"] = int(tel.landed_state())
     out["armed_at_end"] = bool(tel.armed())
     out["samples"] = samples
@@ -527,12 +535,23 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
 # The issue's radio (loss=0.1,latency_ms=50 both ways) on the client's link: a 20-item mission
 # up, down with the same client, compared item by item, then flown. The radios count
 # simulation time in lockstep (configs/gcs.yaml, impairment), so at --speed max (~20x) the
-# 50 ms is ~2.5 ms of the client's wall clock; the loss is 10 % whatever the speed.
-def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
+# 50 ms is ~2.5 ms of the client's wall clock (the loss is 10 % whatever the speed); the
+# "--speed 1" case runs the vehicle in real time, so that the clients' own timers see the
+# 50 ms too, and stops after the transfer (the flight would take ~60 s of wall time).
+#: Simulation-time cap of these runs: at ~20x the transfers alone can take 100-300 s of simulation
+#: (MAVProxy's 2 s re-request timer is wall time), a repeated one more; the flight ~150 s.
+LOSSY_DURATION_S = 1800.0
+LOSSY_CASES = [pytest.param("max", True, id="speed_max-flown"), pytest.param("1", False, id="speed_1-transfer")]
+
+
+@pytest.mark.parametrize("speed, fly", LOSSY_CASES)
+def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, speed, fly):
     items = twenty_item_mission()
     (tmp_path / "m.txt").write_text(format_wpl(items))
     t_start = time.monotonic()
-    with running_vehicle(tmp_path, ["--seed", "3"], api_impairment=LOSSY) as v:
+    fly_s, start_tries = 0.0, 0
+    with running_vehicle(tmp_path, ["--seed", "3"], api_impairment=LOSSY, speed=speed,
+                         duration_s=LOSSY_DURATION_S) as v:
         # 1. `wp load`: done when the vehicle reports the new mission's size (MISSION_CURRENT.total,
         # seen on the perfect observer link). MAVProxy sends MISSION_COUNT once: lost (10 %), the
         # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
@@ -568,14 +587,16 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
             note_reached(v, positions)
             return 0 in v.observer.telemetry.reached
 
-        t0 = time.monotonic()
-        start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
-                                                timeout_s=10.0, attempts=4, until=started)
-        follow_mission(v, items, positions, timeout_s=120.0)
-        fly_s = time.monotonic() - t0
+        if fly:
+            t0 = time.monotonic()
+            start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
+                                                    timeout_s=10.0, attempts=4, until=started)
+            follow_mission(v, items, positions, timeout_s=120.0)
+            fly_s = time.monotonic() - t0
     summary = fc_summary(v)
     api = assert_lossy_link_counted(summary)
-    print(f"\nMAVProxy through loss=0.1,latency_ms=50: upload {up_s:.1f} s ({up_tries} x wp load), download "
+    assert summary["waypoints_reached"] == (summary["waypoints_total"] if fly else 0)
+    print(f"\nMAVProxy through loss=0.1,latency_ms=50 at --speed {speed}: upload {up_s:.1f} s ({up_tries} x wp load), download "
           f"{down_s:.1f} s ({down_tries} x wp list), start+flight {fly_s:.1f} s ({start_tries} x arm+start), "
           f"test {time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/"
           f"{api['to_gcs']['offered']} lost, from client {api['from_gcs']['dropped_loss']}/"
@@ -592,18 +613,21 @@ MAVSDK_LOSSY_CLIENT = textwrap.dedent('''
     from mavsdk.plugins.action import Action
     from mavsdk.plugins.telemetry import Telemetry
 
-    url, items_json = sys.argv[1], sys.argv[2]
+    url, items_json, what = sys.argv[1], sys.argv[2], sys.argv[3]   # what: "fly" or "transfer" (stop after it)
     sent = json.loads(open(items_json).read())
     out = {"tries": {}, "errors": []}
     m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     m.add_any_connection(url)
+    t0 = time.monotonic()
     system = m.first_autopilot(30.0)
     assert system is not None, "no autopilot"
     tel, action, mission = Telemetry(system), Action(system), MissionRaw(system)
+    out["connect_s"] = round(time.monotonic() - t0, 2)
     t0 = time.monotonic()
     while not tel.health_all_ok():
         assert time.monotonic() - t0 < 30, "health never ok"
         time.sleep(0.05)
+    out["health_s"] = round(time.monotonic() - t0, 2)
 
     def tried(name, call):
         for k in range(1, 4):
@@ -621,17 +645,22 @@ MAVSDK_LOSSY_CLIENT = textwrap.dedent('''
     tried("upload", lambda: mission.upload_mission(items))
     got = tried("download", mission.download_mission)
     out["downloaded"] = [{k: getattr(g, k) for k in sent[0]} for g in got]
+    if what == "transfer":
+        print("RESULT " + json.dumps(out))
+        sys.exit(0)
     tried("arm", action.arm)
     tried("start", mission.start_mission)
     t0 = time.monotonic()
     while time.monotonic() - t0 < 120 and not mission.is_mission_finished():
         time.sleep(0.05)
     out["finished"] = bool(mission.is_mission_finished())
+    out["flight_s"] = round(time.monotonic() - t0, 2)
     out["progress"] = [mission.mission_progress().current, mission.mission_progress().total] \\
         if hasattr(mission, "mission_progress") else None
     t0 = time.monotonic()
     while (int(tel.landed_state()) != 1 or tel.armed()) and time.monotonic() - t0 < 30:   # 1 = ON_GROUND
         time.sleep(0.05)
+    out["landed_s"] = round(time.monotonic() - t0, 2)
     out["landed_state"] = int(tel.landed_state())
     out["armed_at_end"] = bool(tel.armed())
     print("RESULT " + json.dumps(out))
@@ -647,17 +676,19 @@ def mavsdk_item(it: RawMissionItem) -> dict:
             "mission_type": 0}
 
 
-def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
+@pytest.mark.parametrize("speed, fly", LOSSY_CASES)
+def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, speed, fly):
     items = twenty_item_mission()
     sent = [mavsdk_item(it) for it in items]
     (tmp_path / "items.json").write_text(json.dumps(sent))
     script = tmp_path / "mavsdk_lossy.py"
     script.write_text(MAVSDK_LOSSY_CLIENT)
     t_start = time.monotonic()
-    with running_vehicle(tmp_path, ["--seed", "4"], api_impairment=LOSSY) as v:
+    with running_vehicle(tmp_path, ["--seed", "4"], api_impairment=LOSSY, speed=speed,
+                         duration_s=LOSSY_DURATION_S) as v:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
         p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}",
-                              str(tmp_path / "items.json")],
+                              str(tmp_path / "items.json"), "fly" if fly else "transfer"],
                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
         t0 = time.monotonic()
         positions: dict = {}
@@ -684,14 +715,17 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
                                y=g["y"] / 1e7 if g["frame"] in GLOBAL_COORDINATE_FRAMES else g["y"], z=g["z"])
                 for g in got]
         assert mission_differences(back, items) == []
-        assert res["finished"], res
-        # the flight, seen on the perfect observer link: every item reached in order, landed, disarmed
-        follow_mission(v, items, positions, timeout_s=30.0)
-        assert res["landed_state"] == 1 and res["armed_at_end"] is False, res   # MAVSDK's own view
+        if fly:
+            assert res["finished"], res
+            # the flight, seen on the perfect observer link: every item reached in order, landed, disarmed
+            follow_mission(v, items, positions, timeout_s=30.0)
+            assert res["landed_state"] == 1 and res["armed_at_end"] is False, res   # MAVSDK's own view
     summary = fc_summary(v)
     api = assert_lossy_link_counted(summary)
-    print(f"\nMAVSDK through loss=0.1,latency_ms=50: upload {res['upload_s']} s, download {res['download_s']} s, "
-          f"tries {res['tries']}, errors {res['errors']}; client {client_s:.1f} s, test "
+    assert summary["waypoints_reached"] == (summary["waypoints_total"] if fly else 0)
+    print(f"\nMAVSDK through loss=0.1,latency_ms=50 at --speed {speed}: connect {res['connect_s']} s, health {res['health_s']} s, "
+          f"upload {res['upload_s']} s, download {res['download_s']} s, flight {res.get('flight_s')} s, "
+          f"landed+disarmed {res.get('landed_s')} s, tries {res['tries']}, errors {res['errors']}; client {client_s:.1f} s, test "
           f"{time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/{api['to_gcs']['offered']} "
           f"lost, from client {api['from_gcs']['dropped_loss']}/{api['from_gcs']['offered']} lost; waypoints reached "
           f"{summary['waypoints_reached']}/{summary['waypoints_total']}")
