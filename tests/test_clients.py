@@ -39,7 +39,7 @@ import pytest
 import yaml
 
 from foldquad import gcs
-from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.mavlink2 import mavlink2, mavutil
 from foldquad.gcs.mission_files import MISSIONS_DIR, format_wpl, load_mission_settings, read_mission_file
 from foldquad.run.supervisor import Supervisor, find_free_instance
 from foldquad.run.orchestrator import child_argv
@@ -315,6 +315,20 @@ def parse_wp_list(output: str) -> list[RawMissionItem]:
                                         autocontinue=int(auto), param1=float(p1), param2=float(p2),
                                         param3=float(p3), param4=float(p4), x=float(x), y=float(y), z=float(z)))
     return items
+
+
+def mission_traffic(v: Vehicle) -> str:
+    """Mission-protocol packets in the vehicle's gcs.tlog (every packet in and out of its links; "in"
+    after the radio's loss), by sender: the retries of both sides."""
+    from collections import Counter
+    log = mavutil.mavlink_connection(str(v.run_dir / "gcs.tlog"))
+    c: Counter = Counter()
+    while (m := log.recv_match()) is not None:
+        t = m.get_type()
+        if t in ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ITEM_INT", "MISSION_ACK",
+                 "MISSION_REQUEST_LIST"):
+            c[("vehicle" if m.get_srcSystem() == 1 else "client") + " " + t] += 1
+    return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
 
 
 def fc_summary(v: Vehicle) -> dict:
@@ -601,7 +615,7 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path,
           f"test {time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/"
           f"{api['to_gcs']['offered']} lost, from client {api['from_gcs']['dropped_loss']}/"
           f"{api['from_gcs']['offered']} lost; waypoints reached {summary['waypoints_reached']}/"
-          f"{summary['waypoints_total']}")
+          f"{summary['waypoints_total']}; tlog: {mission_traffic(v)}")
 
 
 MAVSDK_LOSSY_CLIENT = textwrap.dedent('''
@@ -728,7 +742,7 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, s
           f"landed+disarmed {res.get('landed_s')} s, tries {res['tries']}, errors {res['errors']}; client {client_s:.1f} s, test "
           f"{time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/{api['to_gcs']['offered']} "
           f"lost, from client {api['from_gcs']['dropped_loss']}/{api['from_gcs']['offered']} lost; waypoints reached "
-          f"{summary['waypoints_reached']}/{summary['waypoints_total']}")
+          f"{summary['waypoints_reached']}/{summary['waypoints_total']}; tlog: {mission_traffic(v)}")
 
 
 # ======================================================================================
