@@ -193,11 +193,12 @@ def wait_landed(obs: gcs.VehicleLink, timeout_s: float) -> bool:
 
 
 def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str, *,
-                 must: bool = True) -> str:
+                 must: bool = True, stalled=None) -> str:
     """One non-interactive MAVProxy invocation; stopped once ``until()`` holds (or on timeout).
 
     Returns its output. ``until`` is polled while the observer keeps receiving. With
     ``must=False`` a timeout is not a failure (the output ends with ``TIMEOUT``).
+    ``stalled(elapsed_s, output)``: True ends the attempt early as a timeout.
     """
     log = cwd / f"mavproxy_{name}.log"
     argv = [sys.executable, str(MAVPROXY), f"--master=udpout:127.0.0.1:{v.api_local_port}",
@@ -213,6 +214,8 @@ def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name
                 if until():
                     ok = True
                     break
+                if stalled is not None and stalled(time.monotonic() - t0, log.read_text()):
+                    break
                 assert p.poll() is None, f"MAVProxy exited with {p.returncode}:\n{log.read_text()[-3000:]}"
         finally:
             p.terminate()
@@ -227,13 +230,13 @@ def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name
 
 
 def run_mavproxy_repeating(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str,
-                           attempts: int) -> tuple[int, str]:
+                           attempts: int, stalled=None) -> tuple[int, str]:
     """``cmds`` in a fresh MAVProxy until ``until()`` holds, at most ``attempts`` times: what a user
     does when MAVProxy 1.8.75 sends a one-shot request that the radio lost (it sends
     MISSION_COUNT, MISSION_REQUEST_LIST and COMMAND_LONG once and never again; docs/reliability.md,
     "Third-party clients through the radio"). Returns (attempts used, output of the last one)."""
     for k in range(1, attempts + 1):
-        out = run_mavproxy(v, cwd, cmds, until, timeout_s, f"{name}{k}", must=k == attempts)
+        out = run_mavproxy(v, cwd, cmds, until, timeout_s, f"{name}{k}", must=k == attempts, stalled=stalled)
         if not out.endswith("\nTIMEOUT"):
             return k, out
     raise AssertionError("unreachable")  # the last attempt asserts
@@ -549,43 +552,56 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
 # The issue's radio (loss=0.1,latency_ms=50 both ways) on the client's link: a 20-item mission
 # up, down with the same client, compared item by item, then flown. The radios count
 # simulation time in lockstep (configs/gcs.yaml, impairment), so at --speed max (~20x) the
-# 50 ms is ~2.5 ms of the client's wall clock (the loss is 10 % whatever the speed); the
-# "--speed 1" case runs the vehicle in real time, so that the clients' own timers see the
-# 50 ms too, and stops after the transfer (the flight would take ~60 s of wall time).
+# 50 ms is ~2.5 ms of the client's wall clock (the loss is 10 % whatever the speed). MAVSDK's
+# "--speed 1" case runs the vehicle in real time, so that its 0.5 s transfer timers see the
+# 50 ms too, and stops after the transfer (the flight would take ~2 min of wall time). MAVProxy
+# has no such case: its only transfer timer is the download's 2 s re-request (the upload is
+# paced by the vehicle's 0.25 s re-requests, tested in real time in tests/test_gcs_impairment.py).
 #: Simulation-time cap of these runs: at ~20x the transfers alone can take 100-300 s of simulation
 #: (MAVProxy's 2 s re-request timer is wall time), a repeated one more; the flight ~150 s.
 LOSSY_DURATION_S = 1800.0
 LOSSY_CASES = [pytest.param("max", True, id="speed_max-flown"), pytest.param("1", False, id="speed_1-transfer")]
 
 
-@pytest.mark.parametrize("speed, fly", LOSSY_CASES)
-def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, speed, fly):
+def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
     items = twenty_item_mission()
     (tmp_path / "m.txt").write_text(format_wpl(items))
     t_start = time.monotonic()
-    fly_s, start_tries = 0.0, 0
-    with running_vehicle(tmp_path, ["--seed", "3"], api_impairment=LOSSY, speed=speed,
-                         duration_s=LOSSY_DURATION_S) as v:
+    # --seed 44: the radio draws its fate per datagram in order (default_rng([seed, link 1 = api,
+    # direction 1 = from the client])), and with 44 the first datagram from the client is lost: it is
+    # MAVProxy's MISSION_COUNT (`--cmd` runs before its first heartbeat), so every run meets the
+    # lost one-shot request (the next loss from the client is its 34th datagram)
+    with running_vehicle(tmp_path, ["--seed", "44"], api_impairment=LOSSY, duration_s=LOSSY_DURATION_S) as v:
         # 1. `wp load`: done when the vehicle reports the new mission's size (MISSION_CURRENT.total,
         # seen on the perfect observer link). MAVProxy sends MISSION_COUNT once: lost (10 %), the
         # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
         # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5)
         t0 = time.monotonic()
-        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=10.0, attempts=4,
+        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=8.0, attempts=4,
                                                until=lambda: v.observer.telemetry.mission_total == len(items))
         up_s = time.monotonic() - t0
         assert f"Loaded {len(items)} waypoints" in out
+        # the first `wp load` was lost (seed 44): MAVProxy printed its "Loaded 20 waypoints from m.txt"
+        # and then nothing, no error; the vehicle never saw that MISSION_COUNT (checked in the tlog below)
+        assert up_tries >= 2
+        first = (tmp_path / "mavproxy_upload1.log").read_text()
+        assert f"Loaded {len(items)} waypoints from m.txt" in first and "Sent all" not in first
         # 2. `wp list` with the same client: MISSION_REQUEST_LIST, then MAVProxy requests 5 items at a
         # time and re-requests one not answered in 2 s. REQUEST_LIST and the COUNT answer are sent once
-        # each: either lost (19 %), nothing happens and the user repeats (P(4 in a row) = 1.3e-3).
+        # each: either lost (19 %), nothing happens and the user repeats (P(4 in a row) = 1.3e-3;
+        # an attempt killed while items were still coming counts the same).
         # `wp list` prints every item (lat/lon to 1e-10 deg, params to 0.1) and saves it as WPL
         # (mavproxy_state/way.txt, pymavlink's "%f": lat/lon to 1e-6 deg = 11 cm, params to 1e-6),
         # both are compared
         way = tmp_path / "mavproxy_state" / "way.txt"
         way.unlink(missing_ok=True)
         t0 = time.monotonic()
-        down_tries, out = run_mavproxy_repeating(v, tmp_path, "wp list", name="download", timeout_s=15.0,
-                                                 attempts=4, until=lambda: way.exists())
+        # an attempt whose request or count was lost shows no "Requesting 20 waypoints" (printed on the
+        # vehicle's MISSION_COUNT): given up after 4 s; a started one gets 40 s (each lost item costs
+        # MAVProxy's 2 s re-request timer)
+        down_tries, out = run_mavproxy_repeating(
+            v, tmp_path, "wp list", name="download", timeout_s=40.0, attempts=4, until=lambda: way.exists(),
+            stalled=lambda t, log: t > 4.0 and f"Requesting {len(items)} waypoints" not in log)
         down_s = time.monotonic() - t0
         time.sleep(0.2)   # until() fires when the file appears; its write and the printout are done by then
         printed = parse_wp_list(out)
@@ -601,21 +617,22 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path,
             note_reached(v, positions)
             return 0 in v.observer.telemetry.reached
 
-        if fly:
-            t0 = time.monotonic()
-            start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
-                                                    timeout_s=10.0, attempts=4, until=started)
-            follow_mission(v, items, positions, timeout_s=120.0)
-            fly_s = time.monotonic() - t0
+        t0 = time.monotonic()
+        start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
+                                                timeout_s=6.0, attempts=4, until=started)
+        follow_mission(v, items, positions, timeout_s=120.0)
+        fly_s = time.monotonic() - t0
     summary = fc_summary(v)
     api = assert_lossy_link_counted(summary)
-    assert summary["waypoints_reached"] == (summary["waypoints_total"] if fly else 0)
-    print(f"\nMAVProxy through loss=0.1,latency_ms=50 at --speed {speed}: upload {up_s:.1f} s ({up_tries} x wp load), download "
+    assert summary["waypoints_reached"] == summary["waypoints_total"] == len(items)
+    traffic = mission_traffic(v)
+    assert "client MISSION_COUNT 1," in traffic, traffic   # one COUNT of the up_tries reached the vehicle
+    print(f"\nMAVProxy through loss=0.1,latency_ms=50 at --speed max: upload {up_s:.1f} s ({up_tries} x wp load), download "
           f"{down_s:.1f} s ({down_tries} x wp list), start+flight {fly_s:.1f} s ({start_tries} x arm+start), "
           f"test {time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/"
           f"{api['to_gcs']['offered']} lost, from client {api['from_gcs']['dropped_loss']}/"
           f"{api['from_gcs']['offered']} lost; waypoints reached {summary['waypoints_reached']}/"
-          f"{summary['waypoints_total']}; tlog: {mission_traffic(v)}")
+          f"{summary['waypoints_total']}; tlog: {traffic}")
 
 
 MAVSDK_LOSSY_CLIENT = textwrap.dedent('''
@@ -717,6 +734,11 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, s
         assert lines, text[-4000:]
         res = json.loads(lines[-1][len("RESULT "):])
         assert p.returncode == 0, (res, text[-3000:])
+        # a repeated call is only ever a TIMEOUT: MAVSDK's upload never resends its last item, so when
+        # the radio loses the vehicle's one MISSION_ACK it gives up after 5 x 0.5 s although the vehicle
+        # holds the mission (docs/reliability.md, "Third-party clients through the radio"); the call
+        # again then succeeds
+        assert all(": TIMEOUT;" in e for e in res["errors"]), res["errors"]
         # downloaded with the same client: identical to what it sent (MISSION_ITEM_INT end to end, so
         # x/y are the same integers) and to the mission (degE7 rounding of the planned coordinates)
         got = res["downloaded"]
@@ -736,7 +758,7 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, s
             assert res["landed_state"] == 1 and res["armed_at_end"] is False, res   # MAVSDK's own view
     summary = fc_summary(v)
     api = assert_lossy_link_counted(summary)
-    assert summary["waypoints_reached"] == (summary["waypoints_total"] if fly else 0)
+    assert summary["waypoints_reached"] == (summary["waypoints_total"] if fly else 0) and summary["waypoints_total"] == len(items)
     print(f"\nMAVSDK through loss=0.1,latency_ms=50 at --speed {speed}: connect {res['connect_s']} s, health {res['health_s']} s, "
           f"upload {res['upload_s']} s, download {res['download_s']} s, flight {res.get('flight_s')} s, "
           f"landed+disarmed {res.get('landed_s')} s, tries {res['tries']}, errors {res['errors']}; client {client_s:.1f} s, test "
