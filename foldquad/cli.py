@@ -297,7 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--soak-out", default="runs/bench-soak", help="soak: run folder")
     p.add_argument("--stalls-ms", default="150,300,500", help="stall: controller stalls (SIGSTOP), ms of wall time")
     p.add_argument("--stall-repeat", type=int, default=1,
-                   help="stall: stalls per run, 5 ms of running between them (default 1)")
+                   help="stall: stalls per run, the controller continued for 5 ms between two (default 1)")
     p.add_argument("--sim-hours", type=float, default=1.0,
                    help="lifetime: simulated hours of the soak (default 1; at --speed max ~2-3 min per hour)")
     p.set_defaults(func=_bench)

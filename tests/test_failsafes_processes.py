@@ -115,19 +115,22 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
 
 def test_realtime_controller_stalls_that_trip_the_esc_timeout_are_no_motor_failure(tmp_path):
     from foldquad.bench.stall import run_stall
-    # GIVEN a real-time hover at 2 m whose controller is stopped twice for 150 ms, continued
-    # for 5 ms in between (the 10-minute soak's crash: the ESCs cut twice, the motors fall
-    # to ~14 % of hover thrust, and the old detector terminated at the second resume)
+    # GIVEN a real-time hover at 2 m whose controller is stopped twice for 150 ms, continued for
+    # 5 ms in between (a controller starved of CPU in bursts, as in the 10-minute soak: the ESCs
+    # cut, the motors fall to ~14-20 % of hover thrust; when the controller answered exactly one
+    # tick between the stalls, the old detector's persistence timer ran across the second stall
+    # and it terminated — once in the two runs of this pattern on the old code; the exact
+    # sequence is tests/test_failure_detector.py::test_a_controller_stall_that_trips_...)
     r = run_stall(150.0, tmp_path, repeat=2, between_ms=5.0, first_instance=45)
     print(f"stall 2 x 150 ms: reply gap {r['reply_gap_ms']} ms, {r['esc_signal_losses']} ESC signal loss(es), "
           f"motors cut {r['motors_cut_ms']} ms, altitude dip {r['altitude_dip_m']:.3f} m, "
           f"back within 5 cm after {r['recovered_after_s']} s, detector {r['motor_detector']}")
     assert r["sitl_exit"] == 0 and r["fc_exit"] == 0
     assert r["altitude_at_stall_m"] == pytest.approx(2.0, abs=0.05)    # it was hovering
-    # THEN the SITL counted the ESC signal loss(es) and cut the motors (>= 50 ms: each stall
-    # outlasts the 100 ms timeout by ~50 ms; the two may merge into one longer loss when the
-    # controller is not scheduled within the 5 ms)
-    assert r["esc_signal_losses"] >= 1 and r["motors_cut_ms"] >= 50.0
+    # THEN the SITL counted the ESC signal loss(es) and cut the motors (>= 80 ms: each stall
+    # outlasts the 100 ms timeout by ~50 ms; when the controller was not scheduled in the 5 ms
+    # the two make one loss of ~200 ms; a loaded machine may add losses of its own)
+    assert r["esc_signal_losses"] >= 1 and r["motors_cut_ms"] >= 80.0
     assert any(e["event"] == "esc_signal_lost" for e in r["failsafe_events"])
     # ... the controller saw its command stream interrupted and judged no motor during the spin-up
     assert r["motor_detector"]["stream_gaps"] >= 1 and r["motor_detector"]["samples_held"] >= 10
@@ -135,11 +138,12 @@ def test_realtime_controller_stalls_that_trip_the_esc_timeout_are_no_motor_failu
     # near hover thrust, 2.45 N in X; 1 N = clearly spinning) and back near 2 m
     assert r["failures_detected"] == []
     assert min(r["motor_thrust_end_n"]) > 1.0 and r["altitude_end_m"] > 1.8
-    # ... and the altitude loss is bounded: measured 0.33 m for 2 x 50 ms of cut motors (0.70 m
-    # for one 300 ms stall, 210 ms cut; docs/failsafes.md). 0.8 m allows a loaded machine to
-    # stretch the stalls (each extra 10 ms of cut costs ~3-4 cm at these speeds); the
-    # vehicle must not reach the ground (2 m)
-    assert 0.05 <= r["altitude_dip_m"] <= 0.8
+    # ... and the altitude loss is bounded: measured 0.33-0.39 m for 2 x ~50 ms of cut motors,
+    # 0.60 m when the two stalls merged into one 310 ms gap (the controller not scheduled in
+    # the 5 ms between: 210 ms cut, as one 300 ms stall, 0.58-0.70 m; docs/failsafes.md).
+    # The dip grows ~ with the square of the cut time (free fall, then the stop), so 1.2 m
+    # leaves a loaded machine ~60 ms more of cut; the vehicle must not reach the ground (2 m)
+    assert 0.05 <= r["altitude_dip_m"] <= 1.2
 
 
 def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):

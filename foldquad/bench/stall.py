@@ -12,6 +12,7 @@ and both summaries:
 * the ESC signal losses the SITL counted and for how long the motors were cut;
 * the altitude dip: the largest drop of the true altitude below its value at the stall
   start, to the end of the run, and how long until the vehicle is back within 5 cm;
+* the largest horizontal distance from the hover point (0, 0) after the stall;
 * whether the controller was still armed at the end (no flight termination) and the
   failures its detector reported.
 
@@ -95,9 +96,10 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
               stall_at_s: float = STALL_AT_S, duration_s: float = RUN_DURATION_S, first_instance: int = 43) -> dict:
     """One real-time hover with a ``stall_ms`` SIGSTOP of the controller; returns the figures.
 
-    ``repeat`` > 1: that many stalls, each continued for ``between_ms`` of wall time before
-    the next (the controller answers the backlog's newest tick at once, then is stopped
-    again: a controller starved of CPU in bursts, as in the 10-minute soak).
+    ``repeat`` > 1: that many stalls, the controller continued for ``between_ms`` of wall
+    time between two — a controller starved of CPU in bursts, as in the 10-minute soak. In
+    5 ms it answers the backlog's newest tick when it is scheduled at once and the next HIL
+    tick has not come yet; otherwise the two stalls make one gap (``reply_gap_ms`` shows it).
     """
     from foldquad.run.supervisor import find_free_instance
     from foldquad_core.flight_log import read_flight_log
@@ -143,6 +145,8 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
     k_gap = int(np.argmax(gaps))
     t_stall = float(t_replies[k_gap])
     dip, back_s = altitude_dip(t, d[:, col["z_m"]], t_stall, window_s=float(t[-1]) - t_stall)
+    after = t >= t_stall
+    horizontal = np.hypot(d[after, col["x_m"]], d[after, col["y_m"]])
     cut = d[:, col["motors_cut"]] == 1.0
     motors_end = d[-1, col["motor_1_n"]:col["motor_4_n"] + 1]
     return {
@@ -154,6 +158,7 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
         "altitude_at_stall_m": round(-float(d[int(np.searchsorted(t, t_stall)), col["z_m"]]), 4),
         "altitude_dip_m": round(dip, 4),
         "recovered_after_s": None if not np.isfinite(back_s) else round(back_s, 2),
+        "horizontal_max_m": round(float(np.max(horizontal)), 3),
         "esc_signal_losses": int(sitl_summary["counters"]["esc_signal_losses"]),
         "motors_cut_ms": round(float(np.count_nonzero(cut)) * 10.0, 1),
         "failsafe_events": sitl_summary["failsafe_events"],
@@ -171,11 +176,13 @@ def format_row(r: dict) -> str:
     back = "-" if r["recovered_after_s"] is None else f"{r['recovered_after_s']:.2f}"
     term = "terminated" if r["failures_detected"] else "armed"
     return (f"| {r['stall_ms']:5.0f} | {r['reply_gap_ms']:6.1f} | {r['esc_signal_losses']} | {r['motors_cut_ms']:5.0f} |"
-            f" {r['altitude_dip_m'] * 100:6.1f} | {back} | {r['altitude_end_m']:.3f} | {term} |")
+            f" {r['altitude_dip_m'] * 100:6.1f} | {back} | {r['horizontal_max_m']:.2f} | {r['altitude_end_m']:.3f} |"
+            f" {term} |")
 
 
 HEADER = ("| stall (ms, wall) | reply gap (ms, sim) | ESC signal losses | motors cut (ms) | altitude dip (cm) "
-          "| back within 5 cm after (s) | altitude at the end (m) | controller |\n|---|---|---|---|---|---|---|---|")
+          "| back within 5 cm after (s) | max horizontal distance after (m) | altitude at the end (m) | controller |\n"
+          "|---|---|---|---|---|---|---|---|---|")
 
 
 def run_bench(stalls_ms=DEFAULT_STALLS_MS, json_output: bool = False, repeat: int = 1) -> list[dict]:
