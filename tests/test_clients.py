@@ -14,6 +14,12 @@ takes a few seconds of wall time. An observer (:class:`foldquad.gcs.VehicleLink`
 on the vehicle's ground-station link, moved to a free port by a temporary gcs.yaml so that
 tests never collide with a QGroundControl or another run on 14550.
 
+Through an emulated radio (``loss=0.1,latency_ms=50`` both ways on the client's link): a
+20-item mission uploaded, downloaded with the same client and compared item by item, then
+flown, with MAVProxy (``wp load`` / ``wp list``; its lost one-shot requests repeated as a user
+would) and MAVSDK (``mission_raw``); figures in docs/reliability.md. And MAVProxy against a
+signed vehicle (``signing key PASSPHRASE``; no key / a wrong one refused and counted).
+
 MAVProxy detail (checked on 1.8.75): ``--cmd`` runs before any packet has arrived, so
 with ``--master=udpin:`` its first commands are sent nowhere. The tests therefore give it
 ``--master=udpout:`` to the vehicle's API socket (local port 14580 + instance), which the
@@ -560,7 +566,7 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
 #: Simulation-time cap of these runs: at ~20x the transfers alone can take 100-300 s of simulation
 #: (MAVProxy's 2 s re-request timer is wall time), a repeated one more; the flight ~150 s.
 LOSSY_DURATION_S = 1800.0
-LOSSY_CASES = [pytest.param("max", True, id="speed_max-flown"), pytest.param("1", False, id="speed_1-transfer")]
+MAVSDK_LOSSY_CASES = [pytest.param("max", True, id="speed_max-flown"), pytest.param("1", False, id="speed_1-transfer")]
 
 
 def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path):
@@ -580,12 +586,12 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
         up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=8.0, attempts=4,
                                                until=lambda: v.observer.telemetry.mission_total == len(items))
         up_s = time.monotonic() - t0
-        assert f"Loaded {len(items)} waypoints" in out
+        assert f"Loaded {len(items)} waypoints in" in out and f"Sent all {len(items)} waypoints" in out
         # the first `wp load` was lost (seed 44): MAVProxy printed its "Loaded 20 waypoints from m.txt"
         # and then nothing, no error; the vehicle never saw that MISSION_COUNT (checked in the tlog below)
         assert up_tries >= 2
         first = (tmp_path / "mavproxy_upload1.log").read_text()
-        assert f"Loaded {len(items)} waypoints from m.txt" in first and "Sent all" not in first
+        assert f"Loaded {len(items)} waypoints from m.txt" in first and "Sent all" not in first, first[-2000:]
         # 2. `wp list` with the same client: MISSION_REQUEST_LIST, then MAVProxy requests 5 items at a
         # time and re-requests one not answered in 2 s. REQUEST_LIST and the COUNT answer are sent once
         # each: either lost (19 %), nothing happens and the user repeats (P(4 in a row) = 1.3e-3;
@@ -707,7 +713,7 @@ def mavsdk_item(it: RawMissionItem) -> dict:
             "mission_type": 0}
 
 
-@pytest.mark.parametrize("speed, fly", LOSSY_CASES)
+@pytest.mark.parametrize("speed, fly", MAVSDK_LOSSY_CASES)
 def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, speed, fly):
     items = twenty_item_mission()
     sent = [mavsdk_item(it) for it in items]
