@@ -34,6 +34,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import os
 import socket
 import sys
 import threading
@@ -54,12 +55,38 @@ REPO = Path(__file__).resolve().parent.parent.parent
 HOVER_BOUNDS_M = (0.04, 0.04, 0.02)
 HOVER_ALTITUDE_M = 2.0
 TICK_US = 10_000
+#: Niceness of this process's threads once the vehicle runs: the flood and the legitimate
+#: ground station stand for other machines on the radio, so on this one they must not take
+#: CPU from the vehicle's two processes (on 2 cores a 1 000 msg/s Python sender otherwise
+#: starves the real-time SITL and controller: measured 117 ms SITL tick gaps, ESC cuts).
+SENDER_NICE = 10
 
 
 def free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def lower_own_priority(nice: int) -> None:
+    """Set every thread of this process to ``nice`` (Linux niceness is per thread; threads
+    started later inherit their creator's). Best effort: where /proc is missing, this thread."""
+    try:
+        tids = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        with contextlib.suppress(OSError):
+            os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+
+
+def cpu_seconds(pid: int | str) -> float | None:
+    """User + system CPU time of a process so far, s (/proc/<pid>/stat; None if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def rss_mb(pid: int) -> float | None:
@@ -334,6 +361,9 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     with running_vehicle(out_dir, duration_s=duration, realtime=realtime, gcs_impairment=gcs_impairment) as v:
         if gcs_impairment is not None:
             v.link.set_message_interval(m2.MAVLINK_MSG_ID_HEARTBEAT, 4.0)
+        # the vehicle's processes are started: from here this process's threads (the
+        # ground station and, started below, the flood) yield the CPU to them
+        lower_own_priority(SENDER_NICE)
         take_off_and_hold(v, items)
         link = v.link
         att_q_roll = link.param_get("MPC_ATT_Q_ROLL").value
@@ -343,6 +373,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
         v.pump(baseline_s)
         tf0_wall, tf0_sim = time.monotonic(), link.telemetry.vehicle_time_s
         rss0 = rss_mb(v.pids["fc"])
+        cpu0 = {name: cpu_seconds(pid) for name, pid in (*v.pids.items(), ("bench", "self"))}
         stats, stop = FloodStats(), threading.Event()
         th = threading.Thread(target=flood, args=(v.ports, rate_hz, flood_s, stop, stats),
                               kwargs={"key": key, "rebuild_param": (b"MPC_ATT_Q_ROLL", float(att_q_roll)),
@@ -358,6 +389,13 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
         th.join()
         tf1_wall, tf1_sim = time.monotonic(), link.telemetry.vehicle_time_s
         rss1 = rss_mb(v.pids["fc"])
+        cpu1 = {name: cpu_seconds(pid) for name, pid in (*v.pids.items(), ("bench", "self"))}
+        # share of one core each process used during the flood (2 cores = 200 %)
+        report["cpu_percent_during_flood"] = {
+            name: (round(100.0 * (cpu1[name] - cpu0[name]) / (tf1_wall - tf0_wall), 1)
+                   if cpu0.get(name) is not None and cpu1.get(name) is not None else None) for name in cpu0}
+        with contextlib.suppress(OSError):
+            report["load_average_at_end"] = round(os.getloadavg()[0], 2)
         # afterwards: the legitimate station still gets a heartbeat and a command answer within 1 s
         t = time.monotonic()
         link.send_heartbeat()
@@ -425,6 +463,9 @@ def format_report(r: dict) -> str:
         f"bad signature {s.get('bad_signature')} / replay {s.get('replay')}, queue peak {c['queue_peak']} "
         f"dropped {c['queue_dropped']}, dedupe entries {c['dedupe_entries']}, handler errors {c['handler_errors']}",
     ]
+    if r.get("cpu_percent_during_flood"):
+        lines.append(f"  CPU during the flood (% of one core): {r['cpu_percent_during_flood']}, "
+                     f"load average at the end {r.get('load_average_at_end')}")
     g = r.get("fc_gc") or {}
     if g:
         lines.append(f"  fc collector: {g['collections']} runs per generation, longest {g['max_ms']} ms, "
