@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import resource
 import sys
 import time
 from pathlib import Path
@@ -153,7 +154,13 @@ class FcProcess:
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
-                         "skipped_sensor_msgs": 0, "held_ticks": 0, "blind_ticks": 0}
+                         "skipped_sensor_msgs": 0, "held_ticks": 0, "blind_ticks": 0,
+                         # ticks whose compute (batch received -> command ready) exceeded the tick,
+                         # and of those the ones in which the OS took the CPU away (involuntary
+                         # context switch of this thread) or the thread waited on a page fault
+                         "deadline_misses": 0, "deadline_misses_preempted": 0,
+                         "deadline_misses_page_faults": 0}
+        self._batch_usage: tuple[int, int] | None = None
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
@@ -236,6 +243,8 @@ class FcProcess:
                 self.models.append("blind")
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
+            if compute_us > self.tick_us:
+                self._count_deadline_miss()
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
                 row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
@@ -268,6 +277,8 @@ class FcProcess:
                 self.profile_s["position_mpc"] += tel.position_solve_us * 1e-6
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
+            if compute_us > self.tick_us:
+                self._count_deadline_miss()
             if self.flight_log is not None:
                 row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
                        *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
@@ -317,8 +328,19 @@ class FcProcess:
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
+    def _count_deadline_miss(self) -> None:
+        self.counters["deadline_misses"] += 1
+        if self._batch_usage is None:
+            return
+        nivcsw, majflt = thread_usage()
+        if nivcsw > self._batch_usage[0]:
+            self.counters["deadline_misses_preempted"] += 1
+        if majflt > self._batch_usage[1]:
+            self.counters["deadline_misses_page_faults"] += 1
+
     def handle(self, msgs: list, t_batch: float) -> list:
         """Process one received batch; return the replies to send (in order)."""
+        self._batch_usage = thread_usage() if self.realtime else None
         t0 = time.perf_counter()
         replies: list = []
         sensors = [i for i, m in enumerate(msgs) if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR]
@@ -603,6 +625,13 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     gcs.failure_injector = injector
     gcs.registry = build_registry(ctrl, commander, gcs, injector)
     return commander, gcs
+
+
+def thread_usage() -> tuple[int, int]:
+    """(involuntary context switches, major page faults) of the calling thread so far (Linux
+    ``getrusage(RUSAGE_THREAD)``; ~1 µs, read once per batch in real time only)."""
+    ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
+    return ru.ru_nivcsw, ru.ru_majflt
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -129,6 +129,25 @@ class RunningVehicle:
                 self.heartbeat_wall_s.append(time.monotonic())
 
 
+#: Hover endurance of the shipped pack (``foldquad endurance``: X 8.42 min, T 7.81 min), s.
+SHIPPED_PACK_ENDURANCE_S = 7.8 * 60.0
+
+
+def soak_sitl_config(flight_s: float) -> dict:
+    """``configs/sitl.yaml`` with a pack sized for ``flight_s`` of hover (pure but for the read).
+
+    The shipped 2200 mAh pack hovers ~8 min: a 10-minute soak would end in the battery
+    failsafes (measured: critical at t = 477 s → RTL, emergency → land), which is the
+    battery working, not the links failing. The soak tests the links, so its SITL flies a
+    pack of the same cells with whole multiples of the capacity, at least twice the flight.
+    """
+    cfg = yaml.safe_load((REPO / "configs" / "sitl.yaml").read_text())
+    battery = cfg["sitl"]["battery"]
+    packs = max(1, math.ceil(2.0 * float(flight_s) / SHIPPED_PACK_ENDURANCE_S))
+    battery["capacity_mah"] = float(battery["capacity_mah"]) * packs
+    return cfg
+
+
 @contextlib.contextmanager
 def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, signed: bool = True,
                     speed: str = "1", attempts: int = 4, gcs_impairment: str | None = None
@@ -154,7 +173,10 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         gcs_yaml = run_dir / "gcs.yaml"
         gcs_yaml.write_text(yaml.safe_dump(cfg))
         passphrase = write_run_passphrase(run_dir) if signed else None
-        common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir)]
+        sitl_yaml = run_dir / "sitl.yaml"
+        sitl_yaml.write_text(yaml.safe_dump(soak_sitl_config(duration_s)))
+        common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir),
+                  "--config", str(sitl_yaml)]
         sitl = [*common, "--scenario", "hover"] + (["--realtime"] if realtime else ["--speed", speed])
         fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
         if passphrase is not None:
@@ -426,7 +448,13 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     fc_sum = json.loads((out_dir / "fc_summary.json").read_text())
     g = fc_sum.get("gcs_link", {})
     report["radios"] = fc_sum.get("gcs_impairment")
-    report["fc_gc"] = fc_sum.get("gc")   # collector pauses in the controller (foldquad_core.gc_pauses)
+    report["fc_gc"] = fc_sum.get("gc")
+    c = fc_sum.get("counters", {})
+    report["fc_deadline_misses"] = {k: c.get(k) for k in ("deadline_misses", "deadline_misses_preempted",
+                                                          "deadline_misses_page_faults")}
+    report["battery_at_end"] = fc_sum.get("battery")
+    report["fc_failsafes"] = [line for line in (out_dir / "fc.log").read_text(errors="replace").splitlines()
+                              if "failsafe" in line or "failure" in line][:20]   # collector pauses in the controller (foldquad_core.gc_pauses)
     report["vehicle_counted"] = {"signing": g.get("signing"), "handler_errors": fc_sum.get("handler_errors"),
                                  **{k: g.get("counters", {}).get(k) for k in (
                                      "received", "commands", "param_sets", "deferred_param_sets", "queue_dropped",
@@ -463,6 +491,13 @@ def format_report(r: dict) -> str:
         f"bad signature {s.get('bad_signature')} / replay {s.get('replay')}, queue peak {c['queue_peak']} "
         f"dropped {c['queue_dropped']}, dedupe entries {c['dedupe_entries']}, handler errors {c['handler_errors']}",
     ]
+    dm = r.get("fc_deadline_misses") or {}
+    if dm:
+        lines.append(f"  fc deadline misses over the whole run: {dm.get('deadline_misses')}, of which the OS "
+                     f"preempted the control thread in {dm.get('deadline_misses_preempted')}, page faults in "
+                     f"{dm.get('deadline_misses_page_faults')}; battery at the end {r.get('battery_at_end')}")
+    if r.get("fc_failsafes"):
+        lines.append("  fc failsafes / failures: " + " | ".join(r["fc_failsafes"]))
     if r.get("cpu_percent_during_flood"):
         lines.append(f"  CPU during the flood (% of one core): {r['cpu_percent_during_flood']}, "
                      f"load average at the end {r.get('load_average_at_end')}")
