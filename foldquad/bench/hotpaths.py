@@ -11,7 +11,7 @@ because the library call costs more than the work on inputs this small:
 * the MAVLink 2 framer (:class:`foldquad_core.hil.stream.MavlinkFramer`), every HIL message
   — against pymavlink's own ``MAVLink_message.pack`` and ``MAVLink.parse_buffer``;
 * the motor-failure detector's expected thrusts
-  (:func:`firmware_model.control.failure_detector.expected_motor_thrusts_scalar`), every
+  (:func:`firmware_model.control.failure_detector.expected_motor_thrusts_mixed`, unsaturated), every
   100 Hz controller tick — against ``numpy.clip(M⁻¹ @ w)``; in numpy the detector cost
   as much as the attitude MPC.
 
@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from firmware_model.control.failure_detector import allocation_inverse, expected_motor_thrusts_scalar
+from firmware_model.control.failure_detector import allocation_inverse, expected_motor_thrusts_mixed
 from foldquad_core.airframe import Airframe, formation_angles, load_airframe
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import GeometryConstants, allocation_matrix, inertia_blended_kgm2
@@ -148,13 +148,15 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
         w = np.array([wrench[0], *wrench[1]])
         return np.clip(inv_m @ w, lo, hi)
 
-    exp_err = float(np.max(np.abs(np.asarray(expected_motor_thrusts_scalar(wrench[0], wrench[1], inv_rows, lo, hi))
-                                  - numpy_expected())))
+    def scalar_expected() -> tuple[float, float, float, float]:
+        # the detector's tick path: the unsaturated hover wrench takes the scalar branch
+        return expected_motor_thrusts_mixed(wrench[0], wrench[1], inv_rows, alloc, lo, hi)
+
+    exp_err = float(np.max(np.abs(np.asarray(scalar_expected()) - numpy_expected())))
     assert exp_err < 1e-12, f"scalar and numpy expected thrusts disagree by {exp_err}"
-    cases.append(_case("motor-detector expected thrusts", "failure_detector.expected_motor_thrusts_scalar",
-                       "numpy.clip(inv @ w)", lambda: expected_motor_thrusts_scalar(wrench[0], wrench[1], inv_rows,
-                                                                                   lo, hi),
-                       numpy_expected, f"max |thrust difference| {exp_err:.1e} N", calls, rounds))
+    cases.append(_case("motor-detector expected thrusts", "failure_detector.expected_motor_thrusts_mixed",
+                       "numpy.clip(inv @ w)", scalar_expected, numpy_expected,
+                       f"max |thrust difference| {exp_err:.1e} N", calls, rounds))
 
     # -- MAVLink framer (per message, one tick's worth per call) --------------------------
     msgs = _hil_tick_messages()
