@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from foldquad_core.process_priority import check_nice, set_niceness
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
@@ -541,6 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--nice", type=check_nice, default=None, metavar="N",
+                   help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
+                        "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
@@ -637,6 +641,10 @@ def thread_usage() -> tuple[int, int]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+    if args.nice is not None:
+        why_not = set_niceness(args.nice)
+        if why_not is not None:
+            print(f"foldquad-fc: {why_not}", file=sys.stderr, flush=True)
     stop = StopSignals().install()
     gcs = None
     try:

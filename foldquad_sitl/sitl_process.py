@@ -62,6 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
+from foldquad_core.process_priority import check_nice, set_niceness
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, load_airframe
@@ -883,6 +884,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario name in configs/scenarios or a YAML path; the run lasts its duration "
                         "(default: the plant of 'hover', running until stopped)")
     p.add_argument("--speed", help="lockstep pacing: 1 (real time), N, or max (default: config speed_factor)")
+    p.add_argument("--nice", type=check_nice, default=None, metavar="N",
+                   help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
+                        "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
     p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
                    help="folder of the flight record (sitl_log.arrows, sitl_summary.json; "
@@ -900,6 +904,10 @@ def main(argv: list[str] | None = None) -> int:
     start_unix_s = time.time()
     args = build_parser().parse_args(argv)
     stop = StopSignals().install()
+    if args.nice is not None:
+        why_not = set_niceness(args.nice)
+        if why_not is not None:
+            print(f"foldquad-sitl: {why_not}", file=sys.stderr, flush=True)
     try:
         link, root = load_link_config(args.config)
         config = load_sitl_config(root, link)

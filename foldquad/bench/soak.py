@@ -60,6 +60,10 @@ TICK_US = 10_000
 #: CPU from the vehicle's two processes (on 2 cores a 1 000 msg/s Python sender otherwise
 #: starves the real-time SITL and controller: measured 117 ms SITL tick gaps, ESC cuts).
 SENDER_NICE = 10
+#: Niceness of the vehicle's two processes in real time (``--nice``; best effort, needs root or
+#: CAP_SYS_NICE): as on a flight computer, the control loop above everything else on the
+#: machine. Without it the 10-minute soak's 2 deadline misses were both OS preemptions.
+VEHICLE_NICE = -10
 
 
 def free_udp_port() -> int:
@@ -177,8 +181,9 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         sitl_yaml.write_text(yaml.safe_dump(soak_sitl_config(duration_s)))
         common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir),
                   "--config", str(sitl_yaml)]
-        sitl = [*common, "--scenario", "hover"] + (["--realtime"] if realtime else ["--speed", speed])
-        fc = [*common, "--gcs-config", str(gcs_yaml)] + (["--realtime"] if realtime else [])
+        rt = ["--realtime", "--nice", str(VEHICLE_NICE)] if realtime else []
+        sitl = [*common, "--scenario", "hover"] + (rt if realtime else ["--speed", speed])
+        fc = [*common, "--gcs-config", str(gcs_yaml)] + rt
         if passphrase is not None:
             fc += ["--signing-passphrase-file", str(passphrase)]
         if gcs_impairment is not None:
