@@ -160,7 +160,9 @@ class FcProcess:
                          # and of those the ones in which the OS took the CPU away (involuntary
                          # context switch of this thread) or the thread waited on a page fault
                          "deadline_misses": 0, "deadline_misses_preempted": 0,
-                         "deadline_misses_page_faults": 0}
+                         "deadline_misses_page_faults": 0,
+                         # ... and the ones while a QP rebuild ran on its worker thread (GIL shared)
+                         "deadline_misses_during_rebuild": 0}
         self._batch_usage: tuple[int, int] | None = None
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
@@ -331,6 +333,8 @@ class FcProcess:
 
     def _count_deadline_miss(self) -> None:
         self.counters["deadline_misses"] += 1
+        if self.gcs is not None and self.gcs.rebuild_running:
+            self.counters["deadline_misses_during_rebuild"] += 1
         if self._batch_usage is None:
             return
         nivcsw, majflt = thread_usage()

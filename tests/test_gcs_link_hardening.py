@@ -252,9 +252,11 @@ def test_solver_rebuilding_param_sets_are_deferred_and_rate_limited(api):
         time.sleep(0.05)
         hh.link.poll(deferred_work=False)             # received, validated, nothing rebuilt
         assert hh.ctrl.attitude_mpc is att0 and len(hh.link._pending_sets) == 2
+        assert not hh.link.rebuild_running
         hh.link.poll()                                # one rebuild starts: the latest value of the first one
         assert hh.ctrl.attitude_mpc is att0           # built on a worker thread, not here
         assert hh.link.wait_deferred_work()
+        assert not hh.link.rebuild_running            # built: the worker has ended (swap pending)
         hh.link.poll(deferred_work=False)
         assert hh.ctrl.attitude_mpc is att0           # swapped only where deferred work is allowed
         hh.link.poll()

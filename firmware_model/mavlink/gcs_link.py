@@ -671,6 +671,12 @@ class GcsLink:
         self._rebuild = job
         job.thread.start()
 
+    @property
+    def rebuild_running(self) -> bool:
+        """True while a solver rebuild is being built on its worker thread."""
+        job = self._rebuild
+        return job is not None and job.thread is not None and job.thread.is_alive()
+
     def wait_deferred_work(self, timeout_s: float = 10.0) -> bool:
         """Block until a running solver build has finished (tests; the vehicle never waits)."""
         job = self._rebuild

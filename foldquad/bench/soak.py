@@ -456,7 +456,8 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     report["fc_gc"] = fc_sum.get("gc")
     c = fc_sum.get("counters", {})
     report["fc_deadline_misses"] = {k: c.get(k) for k in ("deadline_misses", "deadline_misses_preempted",
-                                                          "deadline_misses_page_faults")}
+                                                          "deadline_misses_page_faults",
+                                                          "deadline_misses_during_rebuild")}
     report["battery_at_end"] = fc_sum.get("battery")
     report["fc_failsafes"] = [line for line in (out_dir / "fc.log").read_text(errors="replace").splitlines()
                               if "failsafe" in line or "failure" in line][:20]   # collector pauses in the controller (foldquad_core.gc_pauses)
@@ -500,7 +501,8 @@ def format_report(r: dict) -> str:
     if dm:
         lines.append(f"  fc deadline misses over the whole run: {dm.get('deadline_misses')}, of which the OS "
                      f"preempted the control thread in {dm.get('deadline_misses_preempted')}, page faults in "
-                     f"{dm.get('deadline_misses_page_faults')}; battery at the end {r.get('battery_at_end')}")
+                     f"{dm.get('deadline_misses_page_faults')}, a QP rebuild running in "
+                     f"{dm.get('deadline_misses_during_rebuild')}; battery at the end {r.get('battery_at_end')}")
     if r.get("fc_failsafes"):
         lines.append("  fc failsafes / failures: " + " | ".join(r["fc_failsafes"]))
     if r.get("cpu_percent_during_flood"):
