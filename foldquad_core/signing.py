@@ -199,6 +199,24 @@ class SigningState:
     def current_timestamp(self) -> int:
         return max([self.timestamp] + [s.timestamp for s in self._signings])
 
+    def advance_clock(self, now_unix_s: float | None = None) -> int:
+        """Bring our timestamp up to the clock (call often; returns it).
+
+        pymavlink only adds 1 (10 µs) per packet signed, so alone our timestamp falls behind
+        the clock by almost the whole uptime (measured: 179.5 s after a 3-minute flight,
+        17 500 packets). A receiver meeting a new stream rejects it as a replay when it is
+        more than one minute behind its own timestamp (the spec; pymavlink and
+        :class:`CheckedMAVLink` both), so a ground station that connected a minute after the
+        vehicle started heard nothing. The spec asks for a timestamp that follows the clock
+        and never goes back: max(clock, last + 0).
+        """
+        ts = max(self.current_timestamp(), signing_timestamp_now(now_unix_s))
+        self.timestamp = ts
+        for s in self._signings:
+            if s.timestamp < ts:
+                s.timestamp = ts
+        return ts
+
     # -- persistence ---------------------------------------------------------------------
     def maybe_save(self, wall_s: float) -> None:
         """Write the state file if due (at most once per ``save_interval_s``)."""

@@ -494,3 +494,35 @@ def test_gcs_tool_refuses_a_public_bind_without_a_key(capsys):
     from foldquad import gcs
     assert gcs.main(["--url", "udpin:0.0.0.0:0", "monitor", "--once"]) == 2
     assert "--signing-passphrase-file" in capsys.readouterr().err
+
+
+def test_signing_timestamps_follow_the_clock_so_a_late_ground_station_is_not_refused():
+    # pymavlink adds only 1 (10 us) per signed packet: alone, the vehicle's timestamp fell
+    # 179.5 s behind the clock in a 3-minute flight, and a ground station joining then (its own
+    # timestamp = now) dropped every packet as a replay (new stream > 1 min behind, the spec's
+    # rule, in pymavlink as used by MAVProxy). advance_clock keeps it on the clock.
+    from foldquad_core.signing import signing_timestamp_now
+    t0 = 1_800_000_000.0
+    key = key_from_passphrase(KEY_PHRASE)
+    vehicle = SigningState.from_key(key, now_unix_s=t0)
+    tx = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+    vehicle.attach(tx)
+
+    def late_station_accepts(packet: bytes) -> bool:
+        rx = m2.MAVLink(None)
+        rx.signing.secret_key = key                     # pymavlink's own checks (MAVProxy's)
+        rx.signing.timestamp = signing_timestamp_now(t0 + 120.0)
+        rx.signing.allow_unsigned_callback = lambda *_: False
+        try:
+            return any(m.get_type() == "HEARTBEAT" for m in (rx.parse_buffer(packet) or []))
+        except m2.MAVError:   # pymavlink raises "Invalid signature" for a refused packet
+            return False
+
+    hb = lambda: tx.heartbeat_encode(2, 12, 0, 0, 3).pack(tx)   # noqa: E731
+    for _ in range(100):
+        hb()
+    assert not late_station_accepts(hb())              # the old behaviour: refused as a replay
+    assert vehicle.advance_clock(t0 + 120.0) >= signing_timestamp_now(t0 + 120.0)
+    assert late_station_accepts(hb())
+    before = vehicle.current_timestamp()
+    assert vehicle.advance_clock(t0) == before          # never goes back

@@ -338,6 +338,8 @@ class GcsLink:
         now = self._clock()
         imp_now = self.impairment_clock() if self._impaired else 0.0
         self.counters["polls"] += 1
+        if self.signing is not None:
+            self.signing.advance_clock()   # signing timestamps follow the wall clock (signing.py)
         for ep in self.endpoints:
             for _ in range(self.config.max_receives_per_poll):
                 try:

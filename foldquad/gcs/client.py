@@ -312,6 +312,8 @@ class VehicleLink:
         The vehicle's data-link watchdog counts these, and on a ``udpout:`` link the first
         one tells the vehicle where to answer.
         """
+        if self.signing is not None:
+            self.signing.advance_clock()   # our signing timestamps follow the clock (signing.py)
         try:
             self.mav.send(self.mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID,
                                                     0, 0, mavlink2.MAV_STATE_ACTIVE))
