@@ -239,9 +239,13 @@ def take_off_and_hold(v: RunningVehicle, mission_items: Sequence, timeout_s: flo
         raise RuntimeError(f"take-off refused: {res.result_name}")
     while time.monotonic() < t_end:
         v.pump(0.5)
-        p = link.telemetry.position_ned_m
-        if (p is not None and abs(p[2] + HOVER_ALTITUDE_M) < 0.05
-                and any("take-off complete" in t for _, t in link.telemetry.statustexts)):
+        tel = link.telemetry
+        p = tel.position_ned_m
+        # the take-off is over when the vehicle says so: its STATUSTEXT, or (that one message can
+        # be lost on a 10 % lossy radio: it once was) the mode it switches to, AUTO.LOITER
+        done = (any("take-off complete" in t for _, t in tel.statustexts)
+                or (tel.mode == "AUTO.LOITER" and tel.armed))
+        if p is not None and abs(p[2] + HOVER_ALTITUDE_M) < 0.05 and done:
             return
     raise RuntimeError(f"no hover at {HOVER_ALTITUDE_M} m within {timeout_s} s (position {link.telemetry.position_ned_m})")
 
