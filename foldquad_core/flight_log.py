@@ -299,5 +299,20 @@ def read_flight_log(path: str | Path) -> FlightLog:
     return FlightLog(cols, meta, rows, truncated=bool(problem), problem=problem)
 
 
-__all__ = ["warm_up", "DEFAULT_CHUNK_ROWS", "DEFAULT_FLUSH_INTERVAL_S", "SUMMARY_CHECKPOINT_S", "FlightLog", "FlightLogError", "FlightLogWriter",
+def flush_with_checkpoint(log: "FlightLogWriter | None", last_checkpoint_s: float,
+                          write_checkpoint) -> float:
+    """Write a log's completed rows if due (once per flush interval), and when they were
+    written call ``write_checkpoint()`` at most every :data:`SUMMARY_CHECKPOINT_S` (a file
+    replaced by rename costs more, and in real time every blocking call can cost the process
+    its CPU). Returns the time of the last checkpoint (monotonic s), to pass in next time.
+    """
+    if log is not None and log.flush_if_due():
+        now = time.monotonic()
+        if now - last_checkpoint_s >= SUMMARY_CHECKPOINT_S:
+            write_checkpoint()
+            return now
+    return last_checkpoint_s
+
+
+__all__ = ["flush_with_checkpoint", "warm_up", "DEFAULT_CHUNK_ROWS", "DEFAULT_FLUSH_INTERVAL_S", "SUMMARY_CHECKPOINT_S", "FlightLog", "FlightLogError", "FlightLogWriter",
            "LOG_SUFFIX", "read_flight_log"]

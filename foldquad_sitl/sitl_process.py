@@ -76,7 +76,7 @@ from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
 from foldquad_core.atomic_file import write_json_atomic
-from foldquad_core.flight_log import SUMMARY_CHECKPOINT_S, FlightLogWriter
+from foldquad_core.flight_log import flush_with_checkpoint, FlightLogWriter
 from foldquad_core.flight_log import warm_up as warm_up_flight_log
 from foldquad_core.log_folder import vehicle_log_dir
 from foldquad_core.process_stats import peak_rss_mb
@@ -592,14 +592,10 @@ class SitlServer:
         return (self.n_ticks is None or k < self.n_ticks) and not self._leaving()
 
     def _flush_log_if_due(self) -> None:
-        """Write the log's completed rows once per flush interval (1 s), and a checkpoint of the
-        summary every :data:`~foldquad_core.flight_log.SUMMARY_CHECKPOINT_S` (a file replaced
-        by rename costs more, and in real time every blocking call can cost the process its CPU)."""
-        if self.flight_log is not None and self.flight_log.flush_if_due():
-            now = time.monotonic()
-            if now - self._last_checkpoint_s >= SUMMARY_CHECKPOINT_S:
-                self._last_checkpoint_s = now
-                self.write_summary(final=False)
+        """The log's completed rows once per flush interval, a summary checkpoint at most every
+        SUMMARY_CHECKPOINT_S (:func:`foldquad_core.flight_log.flush_with_checkpoint`)."""
+        self._last_checkpoint_s = flush_with_checkpoint(self.flight_log, self._last_checkpoint_s,
+                                                        lambda: self.write_summary(final=False))
 
     def _wait_slice(self, remaining: float) -> float:
         """A wait inside a tick: short enough to notice a stop or a due log flush."""
