@@ -47,7 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad_core.process_priority import check_nice, set_niceness
+from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
+                                            realtime_priority_in_force, set_niceness, set_realtime_priority)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
@@ -74,11 +75,6 @@ from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
 from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
-#: GIL switch interval of the controller process, s. The only other thread is the ground-station
-#: link's solver build for a PARAM_SET (firmware_model/mavlink/gcs_link.py); with Python's
-#: default 5 ms it can hold the control thread off for half a tick, with 0.5 ms for a tenth of
-#: one (tests/test_fuzz_vehicle.py, the soak's deadline misses).
-GIL_SWITCH_INTERVAL_S = 0.0005
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
 #: Longest wait for HIL input without a ground station, s: a stop request is seen this fast.
@@ -161,7 +157,7 @@ class FcProcess:
                          # context switch of this thread) or the thread waited on a page fault
                          "deadline_misses": 0, "deadline_misses_preempted": 0,
                          "deadline_misses_page_faults": 0,
-                         # ... and the ones while a QP rebuild ran on its worker thread (GIL shared)
+                         # ... and the ones while a QP rebuild was in progress (built in pieces between ticks)
                          "deadline_misses_during_rebuild": 0}
         self._batch_usage: tuple[int, int] | None = None
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
@@ -545,6 +541,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=check_nice, default=None, metavar="N",
                    help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
                         "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
+    p.add_argument("--rt-priority", type=check_rt_priority, default=None, metavar="N",
+                   help="run the loop thread under SCHED_FIFO at priority 1..99, above every normal process "
+                        "(the HIL receive spin is then off; needs root or CAP_SYS_NICE, else a warning and "
+                        "normal priority)")
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
@@ -640,9 +640,9 @@ def thread_usage() -> tuple[int, int]:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
-    if args.nice is not None:
-        why_not = set_niceness(args.nice)
+    limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
+    for why_not in (set_niceness(args.nice) if args.nice is not None else None,
+                    set_realtime_priority(args.rt_priority) if args.rt_priority is not None else None):
         if why_not is not None:
             print(f"foldquad-fc: {why_not}", file=sys.stderr, flush=True)
     stop = StopSignals().install()
@@ -707,7 +707,9 @@ def main(argv: list[str] | None = None) -> int:
         return usage_error("foldquad-fc", exc)
     with stop.deferred():   # from here a stop signal ends the flight cleanly
         print(f"foldquad-fc: connected to {link.bind_address}:{port}", file=sys.stderr, flush=True)
-        stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=link.spin_s, name="fc",
+        # no busy-wait under a real-time policy: it would starve the other tasks of this core
+        spin_s = 0.0 if realtime_priority_in_force() else link.spin_s
+        stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=spin_s, name="fc",
                                expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                                  mav.MAVLINK_MSG_ID_ODOMETRY,
                                                  mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,

@@ -18,11 +18,15 @@ themselves), and the loop state that makes the next tick continuous — torque e
 last applied input, plan, active formation model, counters — is carried over, so the
 commanded torque does not jump and the rate limit holds across the rebuild. The link
 calls ``set`` between two controller ticks (same thread), which is the only moment it
-is safe to swap a solver. Rebuild cost is measured by ``tests/test_parameters.py``; it is
-longer than a 10 ms tick, so the ground-station link validates a PARAM_SET at once
-(:meth:`ParameterRegistry.check`), builds the new solver on a worker thread
-(:meth:`ParameterRegistry.prepare_set`, ``ParamSpec.prepare``) and only swaps it in between
-two ticks (:meth:`PreparedSet.commit`), at most once per ``rebuild_min_interval_s``.
+is safe to swap a solver. A whole rebuild takes a few milliseconds
+(``tests/test_parameters.py`` prints it), too much for one gap between 10 ms ticks under
+load, so the ground-station link validates a PARAM_SET at once
+(:meth:`ParameterRegistry.check`) and builds the new solver in pieces on the control
+thread itself — one formation's condensed QP, or the position QP, per gap between two
+ticks (:meth:`ParameterRegistry.prepare_set`, :meth:`PreparedSet.build_step`,
+``ParamSpec.prepare``) — then swaps it in (:meth:`PreparedSet.commit`), at most once per
+``rebuild_min_interval_s``. No other thread shares the controller's interpreter (GIL) or
+its CPU with the tick: a build on a worker thread did, and made ticks late in the soak.
 
 No pymavlink here: the link encodes PARAM_VALUE.
 """
@@ -31,7 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -41,11 +45,11 @@ from foldquad_core.config import check_number
 from foldquad_core.geometry import inertia_blended_kgm2
 from foldquad_core.tunables import Tunable, param_bindings
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
-from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning
+from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, build_condensed_attitude_qp
 from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
 from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
-from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning
+from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, build_condensed_qp
 from firmware_model.control.reference_generator import ReferenceGeneratorTuning
 from firmware_model.mission.commander import Commander, CommanderConfig
 from firmware_model.mission.executor import FlightTaskConfig
@@ -82,9 +86,10 @@ class ParamSpec:
     min_exclusive : bool
         The value must be strictly above ``min``.
     prepare : callable or None
-        For a change that rebuilds a solver: ``prepare(value)`` does the expensive part
-        (builds the new MPC; may run on a worker thread, changes no live state) and returns
-        the swap that puts it in place (cheap; call it between two ticks). None: ``apply``.
+        For a change that rebuilds a solver: ``prepare(value)`` returns a :data:`SolverBuild`,
+        a generator that does the expensive part in pieces (each ``next`` one piece of at most
+        a few milliseconds; it changes no live state) and returns the swap that puts the new
+        solver in place (cheap; call it between two ticks). None: ``apply``.
     """
 
     name: str
@@ -98,7 +103,7 @@ class ParamSpec:
     get: Callable[[], float]
     apply: Callable[[float], None]
     min_exclusive: bool = False
-    prepare: Callable[[float], Callable[[], None]] | None = None
+    prepare: Callable[[float], "SolverBuild"] | None = None
 
     def __post_init__(self) -> None:
         if not (0 < len(self.name) <= MAX_NAME_LENGTH) or self.name != self.name.upper():
@@ -191,24 +196,25 @@ class ParameterRegistry:
         return f"{name}: {value!r} {why} {s.unit}".rstrip() if why else ""
 
     def prepare_set(self, name: str, value: float) -> "PreparedSet":
-        """Validate and build a solver-rebuilding change without applying it (``ParamSpec.prepare``).
+        """Validate a solver-rebuilding change and start building it, without applying it.
 
-        Safe on a worker thread. :meth:`PreparedSet.commit` (control thread, between ticks)
-        applies it and returns the :class:`ParamSetResult`; a rejection (range, or a tuning
-        that fails to build) comes back from ``commit()`` too, with nothing changed.
+        The build itself runs in pieces: :meth:`PreparedSet.build_step` does one (call it
+        between ticks, on the control thread) and :meth:`PreparedSet.commit` finishes what is
+        left, then swaps the new solver in. A rejection (range, or a tuning that fails to
+        build) comes back from ``commit()``, with nothing changed.
         """
         s = self.spec(name)
         if s is None:
             raise KeyError(name)
         reason = self.check(name, value)
-        swap = None
+        build = None
         if not reason:
             v = float(value)
             try:
-                swap = s.prepare(v) if s.prepare is not None else (lambda: s.apply(v))
+                build = s.prepare(v) if s.prepare is not None else _apply_build(s, v)
             except ValueError as exc:
                 reason = f"{name}: {exc}"
-        return PreparedSet(self, s, float(value) if not reason else math.nan, reason, swap)
+        return PreparedSet(self, s, float(value) if not reason else math.nan, reason, build)
 
     def _finish(self, s: ParamSpec, value: float, reason: str) -> ParamSetResult:
         if reason:
@@ -261,20 +267,39 @@ class ParameterRegistry:
 # --------------------------------------------------------------------------------------
 # QP rebuilds
 # --------------------------------------------------------------------------------------
-def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> Callable[[], None]:
-    """Build an attitude MPC on ``tuning`` (the expensive part; no live state changes) and return
-    the swap that puts it in place keeping the loop state (call it between two ticks).
+#: A solver build in pieces: each ``next()`` does one piece (at most a few milliseconds: one
+#: formation's condensed QP, the position QP, the solver set-up); the generator's return
+#: value is the swap that puts the new solver in place between two ticks.
+SolverBuild = Generator[None, None, Callable[[], None]]
+
+
+def _apply_build(spec: ParamSpec, value: float) -> SolverBuild:
+    """The build of a parameter with no solver to rebuild: nothing to do but apply."""
+    return lambda: spec.apply(value)
+    yield  # never reached: only makes this function a generator
+
+
+def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> SolverBuild:
+    """Build an attitude MPC on ``tuning`` in pieces (one formation's condensed QP per
+    ``next``, then the solver set-up; no live state changes) and return the swap that puts it
+    in place keeping the loop state (call it between two ticks).
 
     Raises
     ------
     ValueError, ConfigError
-        If the tuning cannot be built (nothing changes).
+        From a ``next`` (or at once, for a tuning that does not validate) if the tuning
+        cannot be built; nothing changes.
     """
     inertias = {f.name: f.inertia_table_kgm2 for f in ctrl.airframe.formations}
     start = ctrl.formation if ctrl.formation in inertias else ctrl.attitude_mpc.tuning.initial_formation
     new_tuning = dataclasses.replace(tuning, initial_formation=start)
     airframe = ctrl.airframe
-    new = AttitudeMpc(new_tuning, inertias, inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)))
+    condensed = {}
+    for name, inertia in inertias.items():
+        condensed[name] = build_condensed_attitude_qp(new_tuning, inertia)
+        yield
+    new = AttitudeMpc(new_tuning, inertias, inertia_fn=lambda th: np.diag(inertia_blended_kgm2(th, airframe)),
+                      condensed_qps=condensed)
 
     def swap() -> None:
         # Carry the loop state over (torque estimate, last input, plan, active model, counters)
@@ -286,10 +311,12 @@ def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> C
     return swap
 
 
-def prepare_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> Callable[[], None]:
-    """As :func:`prepare_attitude_mpc`, for the position MPC."""
+def prepare_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> SolverBuild:
+    """As :func:`prepare_attitude_mpc`, for the position MPC (the condensed QP, then the set-up)."""
     old = ctrl.position_mpc
-    new = PositionMpc(tuning, old.mass_kg, old.max_thrust_n, old.gravity_m_s2)
+    qp = build_condensed_qp(tuning, old.gravity_m_s2)
+    yield
+    new = PositionMpc(tuning, old.mass_kg, old.max_thrust_n, old.gravity_m_s2, condensed_qp=qp)
 
     def swap() -> None:
         # Same hand-over: previous input (rate penalty), plan (fallback), last state.
@@ -297,6 +324,15 @@ def prepare_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> C
         ctrl.position_mpc = new
         ctrl.tuning = dataclasses.replace(ctrl.tuning, position=tuning)
     return swap
+
+
+def run_build(build: SolverBuild) -> Callable[[], None]:
+    """Every piece of ``build`` at once; returns its swap (start-up, tests, a direct ``set``)."""
+    while True:
+        try:
+            next(build)
+        except StopIteration as done:
+            return done.value
 
 
 def rebuild_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> None:
@@ -307,26 +343,59 @@ def rebuild_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> N
     ValueError, ConfigError
         If the tuning cannot be built (the old MPC then stays in place).
     """
-    prepare_attitude_mpc(ctrl, tuning)()
+    run_build(prepare_attitude_mpc(ctrl, tuning))()
 
 
 def rebuild_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> None:
     """Replace the controller's position MPC by one built on ``tuning``, keeping its loop state."""
-    prepare_position_mpc(ctrl, tuning)()
+    run_build(prepare_position_mpc(ctrl, tuning))()
 
 
 @dataclass
 class PreparedSet:
-    """A validated, pre-built parameter change (:meth:`ParameterRegistry.prepare_set`)."""
+    """A validated parameter change whose solver is built in pieces (:meth:`ParameterRegistry.prepare_set`)."""
 
     registry: ParameterRegistry
     spec: ParamSpec
     value: float
     reason: str
-    swap: Callable[[], None] | None
+    build: SolverBuild | None
+    swap: Callable[[], None] | None = None
+    pieces: int = 0
+
+    @property
+    def built(self) -> bool:
+        """True when nothing is left to build (or it was rejected): :meth:`commit` is cheap."""
+        return self.build is None
+
+    def build_step(self) -> bool:
+        """Build one piece (on the control thread, between ticks); True once all are built.
+
+        A tuning that fails to build (ValueError) ends the build: :meth:`commit` then rejects
+        the change. Other exceptions propagate (the caller counts them) and end it too.
+        """
+        if self.build is None:
+            return True
+        try:
+            next(self.build)
+            self.pieces += 1
+            return False
+        except StopIteration as done:
+            self.swap = done.value
+        except ValueError as exc:
+            self.reason = f"{self.spec.name}: {exc}"
+            self.value = math.nan
+        except BaseException:
+            self.build = None
+            raise
+        self.build = None
+        return True
 
     def commit(self) -> ParamSetResult:
-        """Apply it (cheap: swaps a solver built beforehand): on the control thread, between ticks."""
+        """Finish the build if pieces are left, then apply it (swap the new solver in): on the
+        control thread, between ticks."""
+        while not self.build_step():
+            pass
         reason = self.reason
         if not reason and self.swap is not None:
             try:
@@ -368,12 +437,12 @@ STREAM_RATE = Tunable(unit="Hz", description="default rate of the {stream} strea
 
 def _specs_of(settings_cls: type, group: str, get: Callable[[], object],
               replace_with: Callable[[object], None],
-              prepare_with: Callable[[object], Callable[[], None]] | None = None) -> list[ParamSpec]:
+              prepare_with: Callable[[object], SolverBuild] | None = None) -> list[ParamSpec]:
     """The :class:`ParamSpec` of every parameter declared on ``settings_cls``'s fields.
 
     ``get`` returns the live settings instance, ``replace_with`` installs a changed copy
     (``dataclasses.replace``, which re-validates the whole instance); ``prepare_with``, for a
-    solver rebuild, builds for a changed copy and returns the swap (``ParamSpec.prepare``).
+    solver rebuild, returns the build in pieces for a changed copy (``ParamSpec.prepare``).
     """
     out = []
     for b in param_bindings(settings_cls):
@@ -501,4 +570,4 @@ if __name__ == "__main__":
 
 __all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "STREAM_PARAM_NAMES", "STREAM_RATE",
            "build_registry", "default_parameter_table", "prepare_attitude_mpc", "prepare_position_mpc",
-           "PreparedSet", "rebuild_attitude_mpc", "rebuild_position_mpc"]
+           "PreparedSet", "SolverBuild", "rebuild_attitude_mpc", "rebuild_position_mpc", "run_build"]

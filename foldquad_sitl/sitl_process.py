@@ -62,7 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad_core.process_priority import check_nice, set_niceness
+from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
+                                            realtime_priority_in_force, set_niceness, set_realtime_priority)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, load_airframe
@@ -754,7 +755,9 @@ class SitlServer:
         with self.stop.deferred():   # from here a stop signal ends the flight cleanly
             server.close()
             self.stream = MavlinkStream(
-                sock, src_system=1, src_component=25, spin_s=self.link.spin_s, name="sitl",
+                # no busy-wait under a real-time policy: it would starve the other tasks of this core
+                sock, src_system=1, src_component=25, name="sitl",
+                spin_s=0.0 if realtime_priority_in_force() else self.link.spin_s,
                 expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                   mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
             self.log("controller connected")
@@ -883,6 +886,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--nice", type=check_nice, default=None, metavar="N",
                    help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
                         "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
+    p.add_argument("--rt-priority", type=check_rt_priority, default=None, metavar="N",
+                   help="run the loop thread under SCHED_FIFO at priority 1..99, above every normal process "
+                        "(the HIL receive spin is then off; needs root or CAP_SYS_NICE, else a warning and "
+                        "normal priority)")
     p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
                    help="folder of the flight record (sitl_log.arrows, sitl_summary.json; "
@@ -900,8 +907,9 @@ def main(argv: list[str] | None = None) -> int:
     start_unix_s = time.time()
     args = build_parser().parse_args(argv)
     stop = StopSignals().install()
-    if args.nice is not None:
-        why_not = set_niceness(args.nice)
+    limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
+    for why_not in (set_niceness(args.nice) if args.nice is not None else None,
+                    set_realtime_priority(args.rt_priority) if args.rt_priority is not None else None):
         if why_not is not None:
             print(f"foldquad-sitl: {why_not}", file=sys.stderr, flush=True)
     try:

@@ -254,12 +254,22 @@ def test_solver_rebuilding_param_sets_are_deferred_and_rate_limited(api):
         assert hh.ctrl.attitude_mpc is att0 and len(hh.link._pending_sets) == 2
         assert not hh.link.rebuild_running
         hh.link.poll()                                # one rebuild starts: the latest value of the first one
-        assert hh.ctrl.attitude_mpc is att0           # built on a worker thread, not here
-        assert hh.link.wait_deferred_work()
-        assert not hh.link.rebuild_running            # built: the worker has ended (swap pending)
+        assert hh.ctrl.attitude_mpc is att0 and hh.link.rebuild_running
+        # then one piece per poll with deferred work: one condensed QP per formation, then the
+        # solver set-up; a poll without deferred work builds nothing
+        n_formations = len(hh.ctrl.airframe.formations)
+        pieces = []
+        for _ in range(n_formations + 1):
+            hh.link.poll(deferred_work=False)
+            pieces.append(hh.link._rebuild.prepared.pieces)
+            hh.link.poll()
+            assert hh.ctrl.attitude_mpc is att0
+        assert pieces == list(range(n_formations + 1))
+        assert hh.link._rebuild.prepared.built and hh.link.rebuild_running   # built, swap pending
         hh.link.poll(deferred_work=False)
         assert hh.ctrl.attitude_mpc is att0           # swapped only where deferred work is allowed
         hh.link.poll()
+        assert not hh.link.rebuild_running
         assert hh.ctrl.attitude_mpc is not att0 and hh.ctrl.tuning.attitude.state_weights[0] == 30.0
         pos0 = hh.ctrl.position_mpc
         interval = hh.link.config.rebuild_min_interval_s

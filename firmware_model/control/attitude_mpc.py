@@ -516,6 +516,11 @@ class AttitudeMpc:
     clock : callable, optional
         Wall-clock source for ``solve_time_s`` (default ``time.perf_counter``); the control
         law never depends on it.
+    condensed_qps : mapping of str to CondensedAttitudeQp, optional
+        QPs already condensed by :func:`build_condensed_attitude_qp` with this ``tuning``
+        and these inertias, per formation (a rebuild condenses them one per gap between
+        ticks, :func:`firmware_model.parameters.prepare_attitude_mpc`); the rest are built
+        here. Only the solver set-up is then left to the constructor (~0.1 ms a formation).
 
     Raises
     ------
@@ -527,7 +532,8 @@ class AttitudeMpc:
                  formation_inertias_kgm2: Mapping[str, Sequence[float]],
                  inertia_fn: Callable[[np.ndarray], np.ndarray] | None = None,
                  backend: str | BackendFactory | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 condensed_qps: Mapping[str, CondensedAttitudeQp] | None = None) -> None:
         self.tuning = tuning
         self._clock = clock
         if not formation_inertias_kgm2:
@@ -577,7 +583,11 @@ class AttitudeMpc:
         self._models: dict[str, _ModelQp] = {}
         for name, inertia in formation_inertias_kgm2.items():
             j = _check_inertia(inertia, f"formation_inertias_kgm2.{name}")
-            self._models[str(name)] = self._build(str(name), j)
+            given = None if condensed_qps is None else condensed_qps.get(str(name))
+            if given is not None and not np.array_equal(given.inertia_kgm2, j):
+                raise ConfigError("<AttitudeMpc>", f"condensed_qps.{name}", given.inertia_kgm2.tolist(),
+                                  f"condensed for another inertia than {j.tolist()} kg m^2")
+            self._models[str(name)] = self._build(str(name), j, given)
         self._active = self._models[tuning.initial_formation]
         self._formation = tuning.initial_formation
         a = math.exp(-tuning.sample_time_s / tuning.torque_time_constant_s)
@@ -588,8 +598,9 @@ class AttitudeMpc:
         self.reset()
 
     # -- construction helpers -------------------------------------------------------
-    def _build(self, name: str, inertia: np.ndarray) -> _ModelQp:
-        qp = build_condensed_attitude_qp(self.tuning, inertia)
+    def _build(self, name: str, inertia: np.ndarray, qp: CondensedAttitudeQp | None = None) -> _ModelQp:
+        if qp is None:
+            qp = build_condensed_attitude_qp(self.tuning, inertia)
         backend = self._factory()
         lower, upper = self._lower.copy(), self._upper.copy()
         # Placeholder state-bound rows until the first step shifts them by Sx x0.

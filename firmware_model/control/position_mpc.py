@@ -468,11 +468,16 @@ class PositionMpc:
     clock : callable, optional
         Wall-clock source for solve-time diagnostics (default ``time.perf_counter``);
         control never depends on it.
+    condensed_qp : CondensedPositionQp, optional
+        The QP already condensed by :func:`build_condensed_qp` with this ``tuning`` and
+        ``gravity_m_s2`` (a rebuild condenses it in a gap between ticks,
+        :func:`firmware_model.parameters.prepare_position_mpc`); built here when omitted.
     """
 
     def __init__(self, tuning: PositionMpcTuning, mass_kg: float, max_thrust_n: float,
                  gravity_m_s2: float = GRAVITY_M_S2, backend: QpBackend | None = None,
-                 clock: Callable[[], float] = time.perf_counter) -> None:
+                 clock: Callable[[], float] = time.perf_counter,
+                 condensed_qp: CondensedPositionQp | None = None) -> None:
         if not (math.isfinite(mass_kg) and mass_kg > 0):
             raise ConfigError("<PositionMpc>", "mass_kg", mass_kg, "must be > 0")
         if not (math.isfinite(max_thrust_n) and max_thrust_n > mass_kg * gravity_m_s2):
@@ -483,7 +488,7 @@ class PositionMpc:
         self.max_thrust_n = float(max_thrust_n)
         self.gravity_m_s2 = float(gravity_m_s2)
         self._clock = clock
-        self.qp = build_condensed_qp(tuning, gravity_m_s2)
+        self.qp = build_condensed_qp(tuning, gravity_m_s2) if condensed_qp is None else condensed_qp
         hz, m = tuning.horizon_steps, N_INPUTS
         self._n_var = hz * m
         lim = tuning.roll_pitch_command_limit_rad

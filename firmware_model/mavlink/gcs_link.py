@@ -47,7 +47,6 @@ from __future__ import annotations
 import math
 import socket
 import struct
-import threading
 import time
 from collections import OrderedDict, deque
 from collections.abc import Callable
@@ -146,14 +145,12 @@ class _Endpoint:
 
 @dataclass
 class _RebuildJob:
-    """A solver-rebuilding PARAM_SET being built on a worker thread."""
+    """A solver-rebuilding PARAM_SET being built, one piece per gap between ticks."""
 
     name: str
     index: int
     reply_to: "_Reply"
-    thread: Any = None
-    prepared: Any = None
-    error: BaseException | None = None
+    prepared: Any = None       # the registry's PreparedSet
 
 
 @dataclass(frozen=True)
@@ -621,7 +618,7 @@ class GcsLink:
         if spec.group in DEFERRED_PARAM_GROUPS:
             reason = self.registry.check(name, value)
             if not reason:
-                # A QP rebuild: built on a worker thread, swapped in between ticks, at most one per
+                # A QP rebuild: built in pieces between ticks, then swapped in, at most one per
                 # rebuild_min_interval_s (the latest value of each parameter wins); the echo follows
                 # once it is applied.
                 self._pending_sets.pop(name, None)
@@ -637,19 +634,25 @@ class GcsLink:
         self._enqueue(ep, self._param_value(index))
 
     def _apply_deferred_param_set(self, now: float) -> None:
-        """One solver rebuild at a time: built on a worker thread, swapped in here (between ticks).
+        """One solver rebuild at a time, built in pieces on this thread between ticks.
 
-        Building an MPC takes longer than a 10 ms tick (tests/test_parameters.py prints it), so
-        building it on the control thread would make ticks late; only the swap (carry the loop
-        state over, assign) runs here.
+        A whole MPC build takes a few milliseconds (tests/test_parameters.py prints it), so
+        each call does one piece of it (one formation's condensed QP, the position QP, the
+        solver set-up: :meth:`PreparedSet.build_step`, at most ~2 ms) and a later call swaps
+        it in. The controller process calls this right after a tick's reply, so a piece never
+        delays a tick, and nothing else runs in the controller's interpreter (a worker thread
+        held the GIL and the CPU from the tick: the soak's deadline misses).
         """
         job = self._rebuild
         if job is not None:
-            if job.thread.is_alive():
+            if not job.prepared.built:
+                try:
+                    job.prepared.build_step()
+                except BaseException:
+                    self._rebuild = None                 # counted by the catch-all; the old MPC stays
+                    raise
                 return
             self._rebuild = None
-            if job.error is not None:
-                raise job.error                      # counted by the catch-all; the old MPC stays
             res = job.prepared.commit()
             self.counters["deferred_param_sets"] += 1
             if not res.accepted:
@@ -661,31 +664,27 @@ class GcsLink:
         name = next(iter(self._pending_sets))
         value, ep = self._pending_sets.pop(name)
         self._last_rebuild_s = now
-        job = _RebuildJob(name, self.registry.index(name), ep)
-        registry = self.registry
-
-        def build() -> None:
-            try:
-                job.prepared = registry.prepare_set(name, value)
-            except Exception as exc:  # noqa: BLE001 - reported on the control thread
-                job.error = exc
-        job.thread = threading.Thread(target=build, name=f"rebuild-{name}", daemon=True)
-        self._rebuild = job
-        job.thread.start()
+        # validated and started here; its first piece is built at the next call
+        self._rebuild = _RebuildJob(name, self.registry.index(name), ep, self.registry.prepare_set(name, value))
 
     @property
     def rebuild_running(self) -> bool:
-        """True while a solver rebuild is being built on its worker thread."""
-        job = self._rebuild
-        return job is not None and job.thread is not None and job.thread.is_alive()
+        """True while a solver rebuild is in progress (being built or waiting for its swap)."""
+        return self._rebuild is not None
 
-    def wait_deferred_work(self, timeout_s: float = 10.0) -> bool:
-        """Block until a running solver build has finished (tests; the vehicle never waits)."""
+    def wait_deferred_work(self, max_pieces: int = 1000) -> bool:
+        """Build every piece of a rebuild in progress now (tests; the vehicle never does).
+
+        The swap still waits for the next poll with deferred work. Returns True when nothing
+        is left to build.
+        """
         job = self._rebuild
-        if job is not None:
-            job.thread.join(timeout_s)
-            return not job.thread.is_alive()
-        return True
+        if job is None:
+            return True
+        for _ in range(max_pieces):
+            if job.prepared.build_step():
+                return True
+        return False
 
     def _send_param_lists(self) -> None:
         budget = self.config.param_values_per_poll

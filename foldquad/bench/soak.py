@@ -64,6 +64,12 @@ SENDER_NICE = 10
 #: CAP_SYS_NICE): as on a flight computer, the control loop above everything else on the
 #: machine. Without it the 10-minute soak's 2 deadline misses were both OS preemptions.
 VEHICLE_NICE = -10
+#: Real-time (SCHED_FIFO) priorities of the vehicle's loop threads (``--rt-priority``; best effort,
+#: same permission): the niceness alone still let the scheduler preempt a tick (3 of the 5 misses
+#: of the fourth 10-minute soak at nice -10). The SITL is the world: its physics tick above the
+#: controller, as a real airframe is never late; on 2 cores each gets its own core anyway.
+SITL_RT_PRIORITY = 60
+FC_RT_PRIORITY = 50
 
 
 def free_udp_port() -> int:
@@ -182,8 +188,10 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         common = ["--instance", str(instance), "--duration-s", repr(float(duration_s)), "--out", str(run_dir),
                   "--config", str(sitl_yaml)]
         rt = ["--realtime", "--nice", str(VEHICLE_NICE)] if realtime else []
-        sitl = [*common, "--scenario", "hover"] + (rt if realtime else ["--speed", speed])
-        fc = [*common, "--gcs-config", str(gcs_yaml)] + rt
+        sitl = [*common, "--scenario", "hover"] + (rt + ["--rt-priority", str(SITL_RT_PRIORITY)] if realtime
+                                                   else ["--speed", speed])
+        fc = [*common, "--gcs-config", str(gcs_yaml)] + (rt + ["--rt-priority", str(FC_RT_PRIORITY)] if realtime
+                                                         else [])
         if passphrase is not None:
             fc += ["--signing-passphrase-file", str(passphrase)]
         if gcs_impairment is not None:
