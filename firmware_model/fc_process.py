@@ -48,7 +48,8 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
-                                            realtime_priority_in_force, set_niceness, set_realtime_priority)
+                                            realtime_priority_in_force, scheduling_in_force, set_niceness,
+                                            set_realtime_priority)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
@@ -162,6 +163,8 @@ class FcProcess:
         self._batch_usage: tuple[int, int] | None = None
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
+        #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
+        self.scheduling: dict | None = None
         self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
                           "position_mpc": 0.0, "encode_send": 0.0}
         self.last_t_us: int | None = None
@@ -509,6 +512,7 @@ class FcProcess:
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
             "gc": self.gc_monitor.summary(),
+            "scheduling": self.scheduling,
             # exceptions counted (not raised) per ground-station message type / poll step
             "handler_errors": {} if self.gcs is None else dict(self.gcs.handler_errors),
             **({} if self.gcs is None else {"gcs_link": self.gcs.summary()}),
@@ -709,6 +713,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"foldquad-fc: connected to {link.bind_address}:{port}", file=sys.stderr, flush=True)
         # no busy-wait under a real-time policy: it would starve the other tasks of this core
         spin_s = 0.0 if realtime_priority_in_force() else link.spin_s
+        fc.scheduling = scheduling_in_force()
         stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=spin_s, name="fc",
                                expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                                  mav.MAVLINK_MSG_ID_ODOMETRY,

@@ -119,5 +119,22 @@ def limit_blas_threads(n: int = 1) -> int:
     return sum(1 for lib in threadpool_info() if lib.get("user_api") == "blas" and lib.get("num_threads") == n)
 
 
+def scheduling_in_force() -> dict:
+    """What the calling thread runs under, for the summaries: policy (``"fifo"``, ``"rr"``,
+    ``"other"``, ...), real-time priority (0 outside a real-time policy), niceness and the
+    threads of each loaded BLAS (threadpoolctl; about a millisecond, so call it once)."""
+    names = {getattr(os, k): k[len("SCHED_"):].lower() for k in
+             ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE") if hasattr(os, k)}
+    out: dict = {"policy": None, "rt_priority": 0, "nice": os.getpriority(os.PRIO_PROCESS, 0)}
+    if hasattr(os, "sched_getscheduler"):
+        out["policy"] = names.get(os.sched_getscheduler(0), "unknown")
+        out["rt_priority"] = os.sched_getparam(0).sched_priority
+    from threadpoolctl import threadpool_info
+
+    out["blas_threads"] = [lib.get("num_threads") for lib in threadpool_info() if lib.get("user_api") == "blas"]
+    return out
+
+
 __all__ = ["NICE_MAX", "NICE_MIN", "RT_PRIORITY_MAX", "RT_PRIORITY_MIN", "check_nice", "check_rt_priority",
-           "limit_blas_threads", "realtime_priority_in_force", "set_niceness", "set_realtime_priority"]
+           "limit_blas_threads", "realtime_priority_in_force", "scheduling_in_force", "set_niceness",
+           "set_realtime_priority"]

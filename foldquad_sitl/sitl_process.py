@@ -63,7 +63,8 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
-                                            realtime_priority_in_force, set_niceness, set_realtime_priority)
+                                            realtime_priority_in_force, scheduling_in_force, set_niceness,
+                                            set_realtime_priority)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, load_airframe
@@ -354,6 +355,8 @@ class SitlServer:
         self.lockstep_start_tick: int | None = None
         #: The collector's pauses while running (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
+        #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
+        self.scheduling: dict | None = None
         self.profile_s = {"physics": 0.0, "sensors_encode": 0.0, "send": 0.0, "wait_and_receive": 0.0,
                           "decode": 0.0, "logging": 0.0, "pacing": 0.0}
         self.stream: MavlinkStream | None = None
@@ -760,6 +763,7 @@ class SitlServer:
                 spin_s=0.0 if realtime_priority_in_force() else self.link.spin_s,
                 expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                   mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
+            self.scheduling = scheduling_in_force()
             self.log("controller connected")
             self.open_log(log_dir)
             freeze_startup_heap()   # start-up's objects out of the collector's walks (gc_pauses.py)
@@ -840,6 +844,7 @@ class SitlServer:
             "profile_s": {k: round(v, 4) for k, v in self.profile_s.items()},
             "peak_rss_mb": peak_rss_mb(),
             "gc": self.gc_monitor.summary(),
+            "scheduling": self.scheduling,
         }
 
     def _latency_summary(self) -> dict:

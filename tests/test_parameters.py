@@ -130,6 +130,53 @@ def test_rebuild_between_ticks_keeps_flying():
     assert t_att < 0.2 and t_pos < 0.2
 
 
+def test_a_rebuild_is_built_in_pieces_and_equals_a_whole_build():
+    from firmware_model.control.attitude_mpc import build_condensed_attitude_qp
+    from firmware_model.control.position_mpc import build_condensed_qp
+    lp, _, reg = _registry()
+    att0, pos0 = lp.ctrl.attitude_mpc, lp.ctrl.position_mpc
+    ps = reg.prepare_set("MPC_ATT_R_ROLL", 60.0)
+    pieces = 0
+    while not ps.build_step():
+        pieces += 1
+        assert lp.ctrl.attitude_mpc is att0           # building changes nothing live
+    # one piece per formation's condensed QP; the call after the last sets the solvers up
+    names = [f.name for f in lp.ctrl.airframe.formations]
+    assert pieces == ps.pieces == len(names) and ps.built
+    assert ps.commit().accepted and lp.ctrl.attitude_mpc is not att0
+    new_tuning = lp.ctrl.tuning.attitude
+    for f in lp.ctrl.airframe.formations:
+        # bit for bit the QP a whole build gives (same arithmetic, only spread over calls)
+        whole = build_condensed_attitude_qp(new_tuning, f.inertia_table_kgm2)
+        got = lp.ctrl.attitude_mpc._models[f.name].qp
+        assert np.array_equal(got.hessian, whole.hessian) and np.array_equal(got.gradient_map, whole.gradient_map)
+    ps = reg.prepare_set("MPC_POS_Q_Z", 80.0)
+    assert not ps.build_step() and ps.build_step()    # the position QP, then the set-up
+    assert ps.commit().accepted and lp.ctrl.position_mpc is not pos0
+    assert np.array_equal(lp.ctrl.position_mpc.qp.hessian, build_condensed_qp(lp.ctrl.tuning.position).hessian)
+
+
+def test_a_build_that_fails_halfway_is_rejected_with_nothing_changed(monkeypatch):
+    import firmware_model.parameters as params
+    lp, _, reg = _registry()
+    att0, tuning0 = lp.ctrl.attitude_mpc, lp.ctrl.tuning
+    calls = []
+    real = params.build_condensed_attitude_qp
+
+    def fail_second(tuning, inertia):
+        calls.append(1)
+        if len(calls) == 2:
+            raise ValueError("condensation failed (test)")
+        return real(tuning, inertia)
+    monkeypatch.setattr(params, "build_condensed_attitude_qp", fail_second)
+    ps = reg.prepare_set("MPC_ATT_R_ROLL", 60.0)
+    assert not ps.build_step() and ps.build_step()     # the second piece fails and ends the build
+    res = ps.commit()
+    assert not res.accepted and "MPC_ATT_R_ROLL" in res.reason and "condensation failed" in res.reason
+    assert lp.ctrl.attitude_mpc is att0 and lp.ctrl.tuning is tuning0 and res.value == 80.0
+    assert reg.get("MPC_ATT_R_ROLL") == 80.0
+
+
 def test_formation_commander_and_link_parameters_apply():
     lp, link, reg = _registry()
     assert reg.set("FRM_TRANS_T", 1.0).accepted and lp.ctrl.tuning.formation.transition_time_s == 1.0
