@@ -82,6 +82,9 @@ GCS_POLL_WAIT_S = 0.02
 IDLE_WAIT_S = 0.2
 #: Wall-clock wait for the SITL's first message after connecting, s.
 FIRST_MESSAGE_TIMEOUT_S = 30.0
+#: A late tick whose thread ran less than this fraction of its wall time, with no context switch,
+#: is counted ``deadline_misses_not_running`` (the time was taken outside the process).
+NOT_RUNNING_CPU_FRACTION = 0.5
 FC_LOG_FILE = "fc_log.arrows"
 FC_SUMMARY_FILE = "fc_summary.json"
 
@@ -159,8 +162,13 @@ class FcProcess:
                          "deadline_misses": 0, "deadline_misses_preempted": 0,
                          "deadline_misses_page_faults": 0,
                          # ... and the ones while a QP rebuild was in progress (built in pieces between ticks)
-                         "deadline_misses_during_rebuild": 0}
-        self._batch_usage: tuple[int, int] | None = None
+                         "deadline_misses_during_rebuild": 0,
+                         # ... the ones where it blocked (a voluntary switch: I/O, a full pipe)
+                         "deadline_misses_blocked": 0,
+                         # ... and the ones where it was never switched out yet ran less than half
+                         # the tick's wall time: the host (hypervisor steal) or interrupts took it
+                         "deadline_misses_not_running": 0}
+        self._batch_usage: tuple[int, int, int, float] | None = None
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
         #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
@@ -246,7 +254,7 @@ class FcProcess:
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
             if compute_us > self.tick_us:
-                self._count_deadline_miss()
+                self._count_deadline_miss(compute_us)
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
                 row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
@@ -280,7 +288,7 @@ class FcProcess:
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
             if compute_us > self.tick_us:
-                self._count_deadline_miss()
+                self._count_deadline_miss(compute_us)
             if self.flight_log is not None:
                 row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
                        *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
@@ -330,17 +338,26 @@ class FcProcess:
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
-    def _count_deadline_miss(self) -> None:
+    def _count_deadline_miss(self, compute_us: float) -> None:
+        """Count a late tick, and what kept it from its CPU (real time only; see the counters)."""
         self.counters["deadline_misses"] += 1
         if self.gcs is not None and self.gcs.rebuild_running:
             self.counters["deadline_misses_during_rebuild"] += 1
         if self._batch_usage is None:
             return
-        nivcsw, majflt = thread_usage()
-        if nivcsw > self._batch_usage[0]:
+        nivcsw, nvcsw, majflt, cpu_s = thread_usage()
+        b_nivcsw, b_nvcsw, b_majflt, b_cpu_s = self._batch_usage
+        if nivcsw > b_nivcsw:
             self.counters["deadline_misses_preempted"] += 1
-        if majflt > self._batch_usage[1]:
+        if nvcsw > b_nvcsw:
+            self.counters["deadline_misses_blocked"] += 1
+        if majflt > b_majflt:
             self.counters["deadline_misses_page_faults"] += 1
+        if (nivcsw == b_nivcsw and nvcsw == b_nvcsw
+                and (cpu_s - b_cpu_s) * 1e6 < NOT_RUNNING_CPU_FRACTION * compute_us):
+            # never switched out by this kernel, yet it ran for less than half the wall time:
+            # the time went to the hypervisor (steal) or to interrupts, not to this process
+            self.counters["deadline_misses_not_running"] += 1
 
     def handle(self, msgs: list, t_batch: float) -> list:
         """Process one received batch; return the replies to send (in order)."""
@@ -635,11 +652,12 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     return commander, gcs
 
 
-def thread_usage() -> tuple[int, int]:
-    """(involuntary context switches, major page faults) of the calling thread so far (Linux
-    ``getrusage(RUSAGE_THREAD)``; ~1 µs, read once per batch in real time only)."""
+def thread_usage() -> tuple[int, int, int, float]:
+    """(involuntary context switches, voluntary context switches, major page faults, CPU time in
+    s) of the calling thread so far (Linux ``getrusage(RUSAGE_THREAD)`` and
+    ``CLOCK_THREAD_CPUTIME_ID``; ~2 µs, read once per batch in real time only)."""
     ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
-    return ru.ru_nivcsw, ru.ru_majflt
+    return ru.ru_nivcsw, ru.ru_nvcsw, ru.ru_majflt, time.thread_time()
 
 
 def main(argv: list[str] | None = None) -> int:

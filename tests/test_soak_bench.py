@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import yaml
 
-from foldquad.bench.soak import REPO, SHIPPED_PACK_ENDURANCE_S, rss_figures, soak_sitl_config, soak_verdict
+from foldquad.bench.soak import (REPO, SHIPPED_PACK_ENDURANCE_S, machine_stalls_at_misses, rss_figures,
+                                 soak_sitl_config, soak_verdict)
 from foldquad_sitl.battery import BatteryConfig
 
 
@@ -42,3 +44,22 @@ def test_verdict_names_each_target():
     v = soak_verdict(bad)
     assert v["zero_deadline_misses"] is False and sum(not x for x in v.values()) == 1
     assert soak_verdict({})["rss_growth_le_20mb"] is False   # nothing measured is not a pass
+
+
+def test_a_miss_is_a_machine_stall_only_when_the_sitl_was_held_off_near_it():
+    # the SITL's ticks at 10 ms on the wall clock, on time to 0.1 ms, except that the tick of
+    # t = 2.00 s started 30 ms late (its loop held off: the whole machine stalled)
+    t = np.arange(0.0, 5.0, 0.01)
+    wall = t + 0.0001 * np.sin(t * 7.0)
+    wall[t >= 1.995] += 0.030
+    fc_t = np.array([1.0, 2.0, 2.05, 3.0])
+    compute = np.array([200.0, 31_000.0, 12_000.0, 15_000.0])   # us: the last three are late
+    # 2.00 s (at the stall) and 2.05 s (50 ms after it, within the 0.1 s window) are the stall;
+    # 3.00 s is a miss of the controller's own; 1.00 s is on time and not listed
+    assert machine_stalls_at_misses(fc_t, compute, t, wall) == [True, True, False]
+    # no stall anywhere: no miss is one
+    assert machine_stalls_at_misses(fc_t, compute, t, t.copy()) == [False, False, False]
+    # a SITL held off by 4 ms (under SITL_STALL_S = 5 ms) is jitter, not a stall
+    wall4 = t.copy()
+    wall4[t >= 1.995] += 0.004
+    assert machine_stalls_at_misses(fc_t, compute, t, wall4) == [False, False, False]

@@ -326,13 +326,54 @@ def _window_figures(run_dir: Path, t0_s: float, t1_s: float) -> dict:
     late = int(np.sum(np.asarray(sc["reply_received"], dtype=float)[sel] < 0.5))
     fcc = read_flight_log(run_dir / "fc_log.arrows").columns
     ft = np.asarray(fcc["t_us"], dtype=float) * 1e-6
-    cu = np.asarray(fcc["compute_us"], dtype=float)[(ft >= t0_s) & (ft < t1_s)]
+    fsel = (ft >= t0_s) & (ft < t1_s)
+    cu = np.asarray(fcc["compute_us"], dtype=float)[fsel]
+    stalls = machine_stalls_at_misses(ft[fsel], cu, t, np.asarray(sc["tick_wall_s"], dtype=float))
     return {"ticks": int(sel.sum()),
+            # misses at which the SITL's own loop (the other process, at a higher real-time
+            # priority) was held off too: a machine-wide stall, not the controller's work
+            "deadline_misses_machine_stall": int(sum(stalls)),
             "max_abs_error_m": [round(float(v), 4) for v in (err.max(axis=0) if err.size else [math.nan] * 3)],
             "inside_hover_bounds": bool(err.size and np.all(err.max(axis=0) <= HOVER_BOUNDS_M)),
             "deadline_misses": int(np.sum(cu > TICK_US)),
             "compute_p99_us": round(float(np.percentile(cu, 99)), 1) if cu.size else None,
             "late_actuator_msgs": late}
+
+
+#: A SITL tick that started this much later than one period after the tick before it was held off
+#: (its loop waits on the wall clock, so it is otherwise on time to ~0.1 ms), s.
+SITL_STALL_S = 0.005
+#: How far from a late controller tick (simulation time) a SITL stall counts as the same event, s.
+STALL_WINDOW_S = 0.1
+
+
+def machine_stalls_at_misses(fc_t_s: np.ndarray, fc_compute_us: np.ndarray, sitl_t_s: np.ndarray,
+                             sitl_tick_wall_s: np.ndarray, tick_s: float = TICK_US * 1e-6) -> list[bool]:
+    """For each late controller tick (compute > one tick), whether the SITL's loop was held off
+    within ``STALL_WINDOW_S`` of it (pure).
+
+    The SITL paces its ticks on the wall clock in its own process, on the other core and at a
+    higher real-time priority in the soak; when it starts a tick more than ``SITL_STALL_S``
+    after one period past the previous one, something outside both processes held the machine
+    (the hypervisor taking the virtual CPUs, or the kernel). A controller miss at that moment
+    is that stall, not the controller's own work.
+    """
+    late = np.diff(sitl_tick_wall_s) - np.diff(sitl_t_s)
+    stall_t = sitl_t_s[1:][late > SITL_STALL_S]
+    out = []
+    for t in np.asarray(fc_t_s)[np.asarray(fc_compute_us) > tick_s * 1e6]:
+        out.append(bool(stall_t.size and np.min(np.abs(stall_t - t)) <= STALL_WINDOW_S))
+    return out
+
+
+def host_steal_s() -> float | None:
+    """CPU time the hypervisor took from this VM so far, over all CPUs (``steal`` of
+    /proc/stat, s); None where it is not reported."""
+    try:
+        fields = Path("/proc/stat").read_text().splitlines()[0].split()
+        return int(fields[8]) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return None
 
 
 def rss_figures(samples: Sequence[tuple[float, float | None]]) -> dict:
@@ -413,6 +454,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
         tf0_wall, tf0_sim = time.monotonic(), link.telemetry.vehicle_time_s
         rss0 = rss_mb(v.pids["fc"])
         cpu0 = {name: cpu_seconds(pid) for name, pid in (*v.pids.items(), ("bench", "self"))}
+        steal0 = host_steal_s()
         stats, stop = FloodStats(), threading.Event()
         th = threading.Thread(target=flood, args=(v.ports, rate_hz, flood_s, stop, stats),
                               kwargs={"key": key, "rebuild_param": (b"MPC_ATT_Q_ROLL", float(att_q_roll)),
@@ -429,6 +471,10 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
         tf1_wall, tf1_sim = time.monotonic(), link.telemetry.vehicle_time_s
         rss1 = rss_mb(v.pids["fc"])
         cpu1 = {name: cpu_seconds(pid) for name, pid in (*v.pids.items(), ("bench", "self"))}
+        steal1 = host_steal_s()
+        # CPU time the hypervisor took from this VM's CPUs during the flood (all CPUs together)
+        report["host_steal_s_during_flood"] = (round(steal1 - steal0, 2) if steal0 is not None and steal1 is not None
+                                               else None)
         # share of one core each process used during the flood (2 cores = 200 %)
         report["cpu_percent_during_flood"] = {
             name: (round(100.0 * (cpu1[name] - cpu0[name]) / (tf1_wall - tf0_wall), 1)
@@ -469,7 +515,8 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     c = fc_sum.get("counters", {})
     report["fc_deadline_misses"] = {k: c.get(k) for k in ("deadline_misses", "deadline_misses_preempted",
                                                           "deadline_misses_page_faults",
-                                                          "deadline_misses_during_rebuild")}
+                                                          "deadline_misses_during_rebuild", "deadline_misses_blocked",
+                                                          "deadline_misses_not_running")}
     report["battery_at_end"] = fc_sum.get("battery")
     report["fc_failsafes"] = [line for line in (out_dir / "fc.log").read_text(errors="replace").splitlines()
                               if "failsafe" in line or "failure" in line][:20]   # collector pauses in the controller (foldquad_core.gc_pauses)
@@ -512,9 +559,15 @@ def format_report(r: dict) -> str:
     dm = r.get("fc_deadline_misses") or {}
     if dm:
         lines.append(f"  fc deadline misses over the whole run: {dm.get('deadline_misses')}, of which the OS "
-                     f"preempted the control thread in {dm.get('deadline_misses_preempted')}, page faults in "
-                     f"{dm.get('deadline_misses_page_faults')}, a QP rebuild running in "
-                     f"{dm.get('deadline_misses_during_rebuild')}; battery at the end {r.get('battery_at_end')}")
+                     f"preempted the control thread in {dm.get('deadline_misses_preempted')}, it blocked in "
+                     f"{dm.get('deadline_misses_blocked')}, page faults in {dm.get('deadline_misses_page_faults')}, "
+                     f"it was not running though never switched out in {dm.get('deadline_misses_not_running')}, "
+                     f"a QP rebuild in progress in {dm.get('deadline_misses_during_rebuild')}; "
+                     f"battery at the end {r.get('battery_at_end')}")
+    if "deadline_misses_machine_stall" in f:
+        lines.append(f"  flood misses during a machine-wide stall (the SITL's loop held off too): "
+                     f"{f['deadline_misses_machine_stall']} of {f['deadline_misses']}; host steal during the flood "
+                     f"{r.get('host_steal_s_during_flood')} s of CPU")
     if r.get("fc_failsafes"):
         lines.append("  fc failsafes / failures: " + " | ".join(r["fc_failsafes"]))
     if r.get("cpu_percent_during_flood"):
