@@ -85,6 +85,8 @@ FIRST_MESSAGE_TIMEOUT_S = 30.0
 #: A late tick whose thread ran less than this fraction of its wall time, with no context switch,
 #: is counted ``deadline_misses_not_running`` (the time was taken outside the process).
 NOT_RUNNING_CPU_FRACTION = 0.5
+#: How many late ticks fc_summary.json lists one by one (all are counted).
+MAX_MISSES_LISTED = 100
 FC_LOG_FILE = "fc_log.arrows"
 FC_SUMMARY_FILE = "fc_summary.json"
 
@@ -169,6 +171,9 @@ class FcProcess:
                          # the tick's wall time: the host (hypervisor steal) or interrupts took it
                          "deadline_misses_not_running": 0}
         self._batch_usage: tuple[int, int, int, float] | None = None
+        #: the first MAX_MISSES_LISTED late ticks: simulation time, compute, and the wall-clock
+        #: (CLOCK_MONOTONIC, system-wide) start, to line them up with other processes' records
+        self.deadline_miss_list: list[dict] = []
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
         #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
@@ -254,7 +259,7 @@ class FcProcess:
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
             if compute_us > self.tick_us:
-                self._count_deadline_miss(compute_us)
+                self._count_deadline_miss(compute_us, t_us)
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
                 row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
@@ -288,7 +293,7 @@ class FcProcess:
             compute_us = (time.perf_counter() - t_batch) * 1e6
             self.compute_hist_us.add(compute_us)
             if compute_us > self.tick_us:
-                self._count_deadline_miss(compute_us)
+                self._count_deadline_miss(compute_us, t_us)
             if self.flight_log is not None:
                 row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
                        *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
@@ -338,9 +343,12 @@ class FcProcess:
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
-    def _count_deadline_miss(self, compute_us: float) -> None:
+    def _count_deadline_miss(self, compute_us: float, t_us: int) -> None:
         """Count a late tick, and what kept it from its CPU (real time only; see the counters)."""
         self.counters["deadline_misses"] += 1
+        if len(self.deadline_miss_list) < MAX_MISSES_LISTED:
+            self.deadline_miss_list.append({"t_s": round(t_us * 1e-6, 3), "compute_us": round(compute_us, 1),
+                                            "monotonic_start_s": round(time.monotonic() - compute_us * 1e-6, 6)})
         if self.gcs is not None and self.gcs.rebuild_running:
             self.counters["deadline_misses_during_rebuild"] += 1
         if self._batch_usage is None:
@@ -501,6 +509,7 @@ class FcProcess:
             "last_tick_t_s": self.last_t_s,
             "end_of_run_seen": self.end_seen,
             "counters": dict(self.counters),
+            "deadline_miss_list": list(self.deadline_miss_list),
             "formation_segments": segments,
             "waypoints_total": (len(self.driver.scenario.waypoints) if hasattr(self.driver, "scenario")
                                 else self.driver.executor.mission.count if self.driver.executor.mission else 0),

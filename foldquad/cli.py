@@ -176,6 +176,15 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         # exit 1 when a process failed or any of the issue's targets was missed (the report names it)
         return EXIT_OK if r.get("processes_ok") and all(soak_verdict(r).values()) else 1
+    elif args.what == "stalls":
+        from foldquad.bench.machine_stalls import format_summary, run_stall_probe
+        if not 0.0 < args.probe_seconds <= 86_400.0:
+            print(f"foldquad bench stalls: --probe-seconds must be in (0, 86400], got {args.probe_seconds}",
+                  file=sys.stderr)
+            return EXIT_USAGE
+        r = run_stall_probe(args.probe_seconds, Path(args.probe_out))
+        print(json.dumps(r, indent=2) if args.json else format_summary(r["summary"]))
+        return EXIT_OK
     else:
         from foldquad.bench.run import run_bench
     run_bench(json_output=args.json)
@@ -283,7 +292,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak", "stall"))
+                                    "soak", "stall", "stalls"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
@@ -295,6 +304,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--soak-impairment", default="loss=0.1,latency_ms=50",
                    help="soak: foldquad-fc --gcs-impairment spec ('none' = perfect links)")
     p.add_argument("--soak-out", default="runs/bench-soak", help="soak: run folder")
+    p.add_argument("--probe-seconds", type=float, default=600.0,
+                   help="stalls: how long to probe every CPU for machine stalls, s (default 600)")
+    p.add_argument("--probe-out", default="runs/bench-stalls", help="stalls: folder of the probes' records")
     p.add_argument("--stalls-ms", default="150,300,500", help="stall: controller stalls (SIGSTOP), ms of wall time")
     p.add_argument("--stall-repeat", type=int, default=1,
                    help="stall: stalls per run, the controller continued for 5 ms between two (default 1)")

@@ -415,8 +415,13 @@ def _max_gap(times: list[float], t0: float, t1: float) -> float:
 
 
 def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None = None, rate_hz: float = 1000.0,
-             seed: int = 0, realtime: bool = True, gcs_impairment: str | None = "loss=0.1,latency_ms=50") -> dict:
+             seed: int = 0, realtime: bool = True, gcs_impairment: str | None = "loss=0.1,latency_ms=50",
+             stall_probe: bool | None = None) -> dict:
     """Fly, measure a baseline, flood, measure; returns the figures (see the module docstring).
+
+    ``stall_probe`` (default: in real time): one machine-stall probe per CPU runs beside the
+    vehicle (:mod:`foldquad.bench.machine_stalls`), and every deadline miss is checked against
+    the stalls they saw.
 
     ``realtime`` False: lockstep at ``--speed 1`` instead (the simulation waits for the
     controller): what is left is the link's effect, without this machine's scheduling —
@@ -438,6 +443,39 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     # the unsigned half of the flood, made before the vehicle starts (on 2 shared cores, CPU
     # taken from a hovering real-time vehicle shows up as a stall): cycled during the flood
     unsigned = hostile_packets(min(int(rate_hz * flood_s / 2) + 1, 50_000), seed + 1)
+    probes = None
+    if stall_probe if stall_probe is not None else realtime:
+        from foldquad.bench.machine_stalls import ProbeSet
+        probes = ProbeSet(out_dir, duration + 120.0)
+    try:
+        _fly_soak(report, out_dir, duration, realtime, gcs_impairment, items, baseline_s, flood_s, rate_hz,
+                  unsigned, seed)
+    finally:
+        if probes is not None:
+            _attribute_misses(report, out_dir, probes.finish())
+    return report
+
+
+def _attribute_misses(report: dict, out_dir: Path, probes: list[dict]) -> None:
+    """The probes' summary, and which of the controller's listed misses fell in a stall they saw."""
+    from foldquad.bench.machine_stalls import misses_in_gaps, summarize
+
+    report["machine_stalls"] = summarize(probes)
+    try:
+        misses = json.loads((out_dir / "fc_summary.json").read_text()).get("deadline_miss_list") or []
+    except (OSError, ValueError):
+        return
+    flags = misses_in_gaps(misses, probes)
+    report["deadline_miss_list"] = [{**m, "in_machine_stall": f} for m, f in zip(misses, flags)]
+    window = report.get("flood_window_sim_s")
+    if window is not None:
+        inside = [f for m, f in zip(misses, flags) if window[0] <= m["t_s"] < window[1]]
+        report.setdefault("during_flood", {})["deadline_misses_in_probe_stalls"] = sum(inside)
+
+
+def _fly_soak(report: dict, out_dir: Path, duration: float, realtime: bool, gcs_impairment: str | None,
+              items: list, baseline_s: float, flood_s: float, rate_hz: float, unsigned: list, seed: int) -> None:
+    """The soak's flight, filling ``report`` (see :func:`run_soak`)."""
     with running_vehicle(out_dir, duration_s=duration, realtime=realtime, gcs_impairment=gcs_impairment) as v:
         if gcs_impairment is not None:
             v.link.set_message_interval(m2.MAVLINK_MSG_ID_HEARTBEAT, 4.0)
@@ -505,9 +543,10 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
         report["processes_ok"] = outcome.ok
         if not outcome.ok:
             report["processes_message"] = outcome.message
-            return report
+            return
     report["baseline"] = _window_figures(out_dir, tb0_sim, tf0_sim)
     report["during_flood"] = _window_figures(out_dir, tf0_sim, tf1_sim)
+    report["flood_window_sim_s"] = [tf0_sim, tf1_sim]
     fc_sum = json.loads((out_dir / "fc_summary.json").read_text())
     g = fc_sum.get("gcs_link", {})
     report["radios"] = fc_sum.get("gcs_impairment")
@@ -525,7 +564,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
                                      "received", "commands", "param_sets", "deferred_param_sets", "queue_dropped",
                                      "queue_peak", "bad_data", "signature_rejected")},
                                  "dedupe_entries": g.get("dedupe_entries")}
-    return report
+    return
 
 
 def format_report(r: dict) -> str:
@@ -564,6 +603,13 @@ def format_report(r: dict) -> str:
                      f"it was not running though never switched out in {dm.get('deadline_misses_not_running')}, "
                      f"a QP rebuild in progress in {dm.get('deadline_misses_during_rebuild')}; "
                      f"battery at the end {r.get('battery_at_end')}")
+    ms = r.get("machine_stalls")
+    if ms:
+        from foldquad.bench.machine_stalls import format_summary
+        lines.append("  " + format_summary(ms))
+        if "deadline_misses_in_probe_stalls" in f:
+            lines.append(f"  flood misses inside a stall the probes saw: {f['deadline_misses_in_probe_stalls']} of "
+                         f"{f['deadline_misses']}")
     if "deadline_misses_machine_stall" in f:
         lines.append(f"  flood misses during a machine-wide stall (the SITL's loop held off too): "
                      f"{f['deadline_misses_machine_stall']} of {f['deadline_misses']}; host steal during the flood "
