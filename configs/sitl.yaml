@@ -23,6 +23,11 @@ sitl:
   # signal (they follow again on the next message).
   lockstep_timeout_s: 10.0
   esc_timeout_ms: 100.0
+  # Real time: a tick this SITL itself starts more than this late (its process was held off:
+  # a frozen virtual machine, an overloaded host) pauses the simulated world for the lost wall
+  # time instead of catching up in a burst the controller could not answer; the ESC timer
+  # pauses with it (counted: clock_pauses, paused_s in sitl_summary.json).
+  realtime_max_lag_ms: 20.0
   # Freewheeling start: how long the SITL waits for the reply to a tick before stepping
   # without one, until the first reply arrives. The controller connects only once it is
   # built, so it normally answers tick 0 well inside this and lockstep starts at t = 0

@@ -142,6 +142,12 @@ class SitlConfig:
         Lockstep: give up after this long (wall time) without the reply to a tick and exit
         with :data:`~foldquad_core.hil.exit_codes.EXIT_LOCKSTEP_TIMEOUT`.
     battery : BatteryConfig
+    realtime_max_lag_ms : float
+        Real time: when the SITL's own loop starts a tick more than this late, its process was
+        held off (a frozen virtual machine, an overloaded host) or overran a tick itself. The simulated world then pauses
+        for the lost wall time, instead of catching up in a burst of ticks that the controller,
+        held off with it, could not answer: the pacing clock and the ESC timer move on by it.
+        Counted as ``clock_pauses`` / ``paused_s`` in the summary.
     """
 
     physics_rate_hz: int
@@ -156,6 +162,7 @@ class SitlConfig:
     esc_timeout_ms: float = 100.0
     lockstep_timeout_s: float = 10.0
     battery: BatteryConfig = BatteryConfig()
+    realtime_max_lag_ms: float = 20.0
 
 
 def parse_speed(value: object, where: str = "--speed") -> float:
@@ -176,7 +183,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     sec = root.section("sitl")
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
                      "freewheel_reply_wait_s", "home", "sensors", "magnetometer", "faults", "esc_timeout_ms",
-                     "lockstep_timeout_s", "battery"))
+                     "lockstep_timeout_s", "battery", "realtime_max_lag_ms"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
         raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
@@ -202,6 +209,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         physics_rate_hz=phys, ground_truth_rate_hz=gt, speed_factor=speed,
         silence_warning_s=silence,
         esc_timeout_ms=sec.float("esc_timeout_ms", 100.0, min=1.0, max=10_000.0),
+        realtime_max_lag_ms=sec.float("realtime_max_lag_ms", 20.0, min=1.0, max=10_000.0),
         lockstep_timeout_s=lockstep_timeout, battery=battery,
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
         home=hc.home_from_section(sec.section("home")),
@@ -351,7 +359,12 @@ class SitlServer:
                          "compute_reports": 0, "missing_compute_reports": 0, "silence_warnings": 0,
                          "freewheel_ticks": 0, "deadline_misses": 0, "late_replies": 0,
                          "missing_replies": 0, "not_lockstep_flagged": 0, "fault_commands": 0,
-                         "fault_commands_refused": 0, "esc_signal_losses": 0}
+                         "fault_commands_refused": 0, "esc_signal_losses": 0,
+                         # real time: ticks the SITL itself started more than realtime_max_lag_ms
+                         # late, where the world paused instead of catching up (run_realtime)
+                         "clock_pauses": 0}
+        self.paused_s = 0.0
+        self.max_pause_s = 0.0
         self.lockstep_start_tick: int | None = None
         #: The collector's pauses while running (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
@@ -688,10 +701,25 @@ class SitlServer:
         finally:
             self.profile_s["wait_and_receive"] += time.perf_counter() - t0
 
+    def _pause_world(self, k: int, lag_s: float) -> None:
+        """Real time: this loop started tick ``k`` ``lag_s`` late (it was held off itself), so the
+        world pauses for that time: the ESC timer moves on with the pacing clock (the caller's)."""
+        self.counters["clock_pauses"] += 1
+        self.paused_s += lag_s
+        self.max_pause_s = max(self.max_pause_s, lag_s)
+        if self._last_actuator_wall_s is not None:
+            self._last_actuator_wall_s += lag_s
+        if self.counters["clock_pauses"] <= 5:
+            self.log(f"tick {k} (t = {k * self.tick_us * 1e-6:.2f} s) started {lag_s * 1e3:.0f} ms late: this "
+                     f"process was held off; the simulated world paused for it (realtime_max_lag_ms "
+                     f"{self.config.realtime_max_lag_ms:g})")
+
     def run_realtime(self) -> None:
         stream = self.stream
         period = self.tick_us * 1e-6
-        wall0 = time.monotonic()
+        wall_start = time.monotonic()
+        wall0 = wall_start          # the pacing clock: tick k is due at wall0 + k * period
+        max_lag_s = self.config.realtime_max_lag_ms * 1e-3
         applied_tick = -1
         k = 0
         while self._more_ticks(k):
@@ -713,7 +741,15 @@ class SitlServer:
             self.profile_s["wait_and_receive"] += time.perf_counter() - t0
             if self._leaving():
                 break
-            tick_wall = time.monotonic() - wall0
+            now = time.monotonic()
+            if now - target > max_lag_s:
+                # held off (frozen VM, overloaded host): pause the world rather than burst through
+                # the lost ticks, which the controller, held off with us, could not have answered
+                lag_s = now - target
+                wall0 += lag_s
+                target += lag_s
+                self._pause_world(k, lag_s)
+            tick_wall = now - wall_start   # logged: wall time since the start, pauses included
             got = self._reply is not None and self._reply_tick > applied_tick
             self._check_esc_signal(k)
             if got:
@@ -722,7 +758,7 @@ class SitlServer:
                 if self.lockstep_start_tick is None:
                     self.lockstep_start_tick = k
             if self.lockstep_start_tick is not None:
-                self.jitter_us.add((tick_wall - k * period) * 1e6)
+                self.jitter_us.add((now - target) * 1e6)
             t0 = time.perf_counter()
             out = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
@@ -828,6 +864,8 @@ class SitlServer:
             "wall_time_s": round(wall, 4),
             "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
             "counters": counters,
+            # real time: wall time the world paused because this process was held off (run_realtime)
+            "paused_s": round(self.paused_s, 4), "max_pause_s": round(self.max_pause_s, 4),
             "failsafe_events": list(self.failsafe_events),
             "battery": {"consumed_mah": round(self.battery.reading(0).consumed_mah, 3),
                         "remaining": round(self.battery.state_of_charge, 5),

@@ -14,9 +14,7 @@ import math
 import os
 import signal
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,23 +25,10 @@ from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad.run.supervisor import find_free_instance
 from foldquad_core.flight_log import read_flight_log
 from foldquad_sitl.sitl_process import SITL_COLUMNS
+# the benchmark's process helpers (foldquad bench stall runs the same vehicle)
+from foldquad.bench.stall import start_module as _start, wait_for_line as _wait_line
 
 pytestmark = pytest.mark.mavlink
-
-
-def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen([sys.executable, "-m", module, *args], stdout=log.open("w"), stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL)
-
-
-def _wait_line(path: Path, text: str, timeout_s: float) -> float:
-    """Wall time when ``text`` appeared in the file (fails after ``timeout_s``)."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if path.exists() and text in path.read_text():
-            return time.monotonic()
-        time.sleep(0.02)
-    raise AssertionError(f"{text!r} not in {path.name} within {timeout_s} s:\n{path.read_text()}")
 
 
 def _stop(p: subprocess.Popen) -> None:
@@ -111,6 +96,56 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
     print(f"esc timeout: {len(evs) // 2} loss(es); SIGSTOP loss {back['t_s'] - ev['t_s']:.2f} s; "
           f"cut {t[k_cut] - t_last_reply:.3f} s after the last reply at z = {d[k_cut, col['z_m']]:.2f} m, "
           f"max motor {np.max(d[k_after, col['motor_1_n']:col['motor_4_n'] + 1]):.2e} N 0.15 s later")
+
+
+def test_a_held_off_realtime_sitl_pauses_the_world_instead_of_cutting_the_motors(tmp_path):
+    # GIVEN a real-time hover whose SITL itself is stopped for 300 ms (SIGSTOP: as when the
+    # virtual machine freezes both processes, measured up to ~100 ms on this one, or the
+    # SITL's host is overloaded). Before, it then caught up in a burst of ticks the controller
+    # could not answer: no actuator message for > esc_timeout_ms of wall time, motors cut,
+    # 31 cm lost in the 10-minute soak
+    inst = find_free_instance(first=41)
+    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
+    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                 "--duration-s", "9", "--out", str(tmp_path / "sitl")], sitl_log)
+    fc = None
+    try:
+        _wait_line(sitl_log, "listening", 20.0)
+        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+                                                  "--out", str(tmp_path / "fc")], fc_log)
+        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
+        time.sleep(max(0.0, t_conn + 5.0 - time.monotonic()))   # hovering at 2 m by then
+        os.kill(sitl.pid, signal.SIGSTOP)
+        time.sleep(0.3)
+        os.kill(sitl.pid, signal.SIGCONT)
+        assert sitl.wait(30) == 0
+    finally:
+        _stop(sitl)
+        if fc is not None:
+            _stop(fc)
+    summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
+    # THEN the SITL saw it was held off and paused the world for it: one pause of about the
+    # stop (0.3 s; up to 0.2 s more for process scheduling on a loaded machine), said once
+    assert summary["counters"]["clock_pauses"] >= 1
+    assert 0.25 <= summary["max_pause_s"] <= 0.5, summary["max_pause_s"]
+    assert "the simulated world paused for it" in sitl_log.read_text()
+    # ... with the ESC timer paused too: no signal loss, the motors never cut
+    assert summary["counters"]["esc_signal_losses"] == 0, summary["failsafe_events"]
+    log = read_flight_log(tmp_path / "sitl" / "sitl_log.arrows")
+    t = np.asarray(log.columns["t_us"], dtype=float) * 1e-6
+    z = np.asarray(log.columns["z_m"], dtype=float)
+    assert np.all(np.asarray(log.columns["motors_cut"], dtype=float) == 0.0)
+    # ... so the climb to 2 m goes on: the wall time logged per tick shows the pause where it
+    # happened, and from there the vehicle never sinks by more than 1 cm below where it was
+    # (with the motors cut it fell 31 cm in 0.1 s), and it ends within the paper's 2 cm of 2 m
+    # (simulation time: 9 s of it, the 0.3 s pause not counted)
+    wall = np.asarray(log.columns["tick_wall_s"], dtype=float)
+    k_pause = int(np.argmax(np.diff(wall) - np.diff(t))) + 1
+    assert wall[k_pause] - wall[k_pause - 1] - (t[k_pause] - t[k_pause - 1]) >= 0.25
+    assert z[k_pause] < -0.5                                   # in flight when it was stopped
+    assert np.max(z[k_pause:]) - z[k_pause] < 0.01             # NED: z up = sinking
+    assert t[-1] == pytest.approx(8.99, abs=0.011)
+    assert abs(z[-1] + 2.0) < 0.02
 
 
 def test_realtime_controller_stalls_that_trip_the_esc_timeout_are_no_motor_failure(tmp_path):

@@ -45,12 +45,13 @@ RUN_DURATION_S = 18.0
 RECOVERED_WITHIN_M = 0.05
 
 
-def _start(module: str, args: list[str], log: Path) -> subprocess.Popen:
+def start_module(module: str, args: list[str], log: Path) -> subprocess.Popen:
+    """``python -m module args``, stdout and stderr to ``log`` (the benchmark's and the tests' processes)."""
     return subprocess.Popen([sys.executable, "-m", module, *args], stdout=log.open("w"), stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL)
 
 
-def _wait_line(path: Path, text: str, timeout_s: float) -> float:
+def wait_for_line(path: Path, text: str, timeout_s: float) -> float:
     """Wall time (monotonic) when ``text`` appeared in the file; RuntimeError after ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -108,15 +109,15 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
     out_dir.mkdir(parents=True, exist_ok=True)
     inst = find_free_instance(first=first_instance)
     sitl_log, fc_log = out_dir / "sitl.log", out_dir / "fc.log"
-    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+    sitl = start_module("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
                                                  "--duration-s", f"{duration_s:g}", "--out", str(out_dir / "sitl")],
                   sitl_log)
     fc = None
     try:
-        _wait_line(sitl_log, "listening", 30.0)
-        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
+        wait_for_line(sitl_log, "listening", 30.0)
+        fc = start_module("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
                                                   "--out", str(out_dir / "fc")], fc_log)
-        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
+        t_conn = wait_for_line(sitl_log, "controller connected", 30.0)
         time.sleep(max(0.0, t_conn + stall_at_s - time.monotonic()))
         stalled_wall_s = 0.0
         for i in range(repeat):
