@@ -557,6 +557,12 @@ def _fly_soak(report: dict, out_dir: Path, duration: float, realtime: bool, gcs_
                                                           "deadline_misses_during_rebuild", "deadline_misses_blocked",
                                                           "deadline_misses_not_running")}
     report["battery_at_end"] = fc_sum.get("battery")
+    with contextlib.suppress(OSError, ValueError):
+        sitl_sum = json.loads((out_dir / "sitl_summary.json").read_text())
+        # the SITL held off itself (a frozen VM): the world paused instead of cutting the motors
+        report["sitl_pauses"] = {"clock_pauses": sitl_sum.get("counters", {}).get("clock_pauses"),
+                                 "paused_s": sitl_sum.get("paused_s"), "max_pause_s": sitl_sum.get("max_pause_s"),
+                                 "esc_signal_losses": sitl_sum.get("counters", {}).get("esc_signal_losses")}
     report["fc_failsafes"] = [line for line in (out_dir / "fc.log").read_text(errors="replace").splitlines()
                               if "failsafe" in line or "failure" in line][:20]   # collector pauses in the controller (foldquad_core.gc_pauses)
     report["vehicle_counted"] = {"signing": g.get("signing"), "handler_errors": fc_sum.get("handler_errors"),
@@ -614,6 +620,10 @@ def format_report(r: dict) -> str:
         lines.append(f"  flood misses during a machine-wide stall (the SITL's loop held off too): "
                      f"{f['deadline_misses_machine_stall']} of {f['deadline_misses']}; host steal during the flood "
                      f"{r.get('host_steal_s_during_flood')} s of CPU")
+    sp = r.get("sitl_pauses")
+    if sp:
+        lines.append(f"  SITL held off itself: {sp['clock_pauses']} world pauses, {sp['paused_s']} s in all, longest "
+                     f"{sp['max_pause_s']} s; ESC signal losses {sp['esc_signal_losses']}")
     if r.get("fc_failsafes"):
         lines.append("  fc failsafes / failures: " + " | ".join(r["fc_failsafes"]))
     if r.get("cpu_percent_during_flood"):
