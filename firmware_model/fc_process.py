@@ -47,9 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
-                                            realtime_priority_in_force, scheduling_in_force, set_niceness,
-                                            set_realtime_priority)
+from foldquad_core.process_priority import (add_priority_options, apply_priority_options, limit_blas_threads,
+                                            realtime_priority_in_force, scheduling_in_force)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
@@ -568,13 +567,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
-    p.add_argument("--nice", type=check_nice, default=None, metavar="N",
-                   help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
-                        "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
-    p.add_argument("--rt-priority", type=check_rt_priority, default=None, metavar="N",
-                   help="run the loop thread under SCHED_FIFO at priority 1..99, above every normal process "
-                        "(the HIL receive spin is then off; needs root or CAP_SYS_NICE, else a warning and "
-                        "normal priority)")
+    add_priority_options(p)
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
@@ -672,10 +665,7 @@ def thread_usage() -> tuple[int, int, int, float]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
-    for why_not in (set_niceness(args.nice) if args.nice is not None else None,
-                    set_realtime_priority(args.rt_priority) if args.rt_priority is not None else None):
-        if why_not is not None:
-            print(f"foldquad-fc: {why_not}", file=sys.stderr, flush=True)
+    apply_priority_options(args, "foldquad-fc")
     stop = StopSignals().install()
     gcs = None
     try:

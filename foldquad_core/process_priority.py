@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 
 #: The range of a Linux niceness.
 NICE_MIN, NICE_MAX = -20, 19
@@ -135,6 +136,26 @@ def scheduling_in_force() -> dict:
     return out
 
 
-__all__ = ["NICE_MAX", "NICE_MIN", "RT_PRIORITY_MAX", "RT_PRIORITY_MIN", "check_nice", "check_rt_priority",
+def add_priority_options(parser: argparse.ArgumentParser) -> None:
+    """``--nice N`` and ``--rt-priority N`` (foldquad-sitl and foldquad-fc)."""
+    parser.add_argument("--nice", type=check_nice, default=None, metavar="N",
+                        help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
+                             "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
+    parser.add_argument("--rt-priority", type=check_rt_priority, default=None, metavar="N",
+                        help="run the loop thread under SCHED_FIFO at priority 1..99, above every normal process "
+                             "(the HIL receive spin is then off; needs root or CAP_SYS_NICE, else a warning and "
+                             "normal priority)")
+
+
+def apply_priority_options(args: argparse.Namespace, prog: str) -> None:
+    """Apply ``--nice`` / ``--rt-priority`` to the calling (loop) thread; print one line for each
+    that could not take effect (the process runs on at its normal priority)."""
+    for why_not in (set_niceness(args.nice) if args.nice is not None else None,
+                    set_realtime_priority(args.rt_priority) if args.rt_priority is not None else None):
+        if why_not is not None:
+            print(f"{prog}: {why_not}", file=sys.stderr, flush=True)
+
+
+__all__ = ["NICE_MAX", "NICE_MIN", "add_priority_options", "apply_priority_options", "RT_PRIORITY_MAX", "RT_PRIORITY_MIN", "check_nice", "check_rt_priority",
            "limit_blas_threads", "realtime_priority_in_force", "scheduling_in_force", "set_niceness",
            "set_realtime_priority"]

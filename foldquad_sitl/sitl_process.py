@@ -62,9 +62,8 @@ from pathlib import Path
 
 import numpy as np
 
-from foldquad_core.process_priority import (check_nice, check_rt_priority, limit_blas_threads,
-                                            realtime_priority_in_force, scheduling_in_force, set_niceness,
-                                            set_realtime_priority)
+from foldquad_core.process_priority import (add_priority_options, apply_priority_options, limit_blas_threads,
+                                            realtime_priority_in_force, scheduling_in_force)
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import Airframe, load_airframe
@@ -926,13 +925,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenario name in configs/scenarios or a YAML path; the run lasts its duration "
                         "(default: the plant of 'hover', running until stopped)")
     p.add_argument("--speed", help="lockstep pacing: 1 (real time), N, or max (default: config speed_factor)")
-    p.add_argument("--nice", type=check_nice, default=None, metavar="N",
-                   help="scheduling niceness of the process, -20..19 (negative = higher priority under CPU "
-                        "contention; needs root or CAP_SYS_NICE, else a warning and normal priority)")
-    p.add_argument("--rt-priority", type=check_rt_priority, default=None, metavar="N",
-                   help="run the loop thread under SCHED_FIFO at priority 1..99, above every normal process "
-                        "(the HIL receive spin is then off; needs root or CAP_SYS_NICE, else a warning and "
-                        "normal priority)")
+    add_priority_options(p)
     p.add_argument("--realtime", action="store_true", help="pace physics to the wall clock (no lockstep)")
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
                    help="folder of the flight record (sitl_log.arrows, sitl_summary.json; "
@@ -951,10 +944,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     stop = StopSignals().install()
     limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
-    for why_not in (set_niceness(args.nice) if args.nice is not None else None,
-                    set_realtime_priority(args.rt_priority) if args.rt_priority is not None else None):
-        if why_not is not None:
-            print(f"foldquad-sitl: {why_not}", file=sys.stderr, flush=True)
+    apply_priority_options(args, "foldquad-sitl")
     try:
         link, root = load_link_config(args.config)
         config = load_sitl_config(root, link)

@@ -13,7 +13,6 @@ import json
 import math
 import os
 import signal
-import subprocess
 import time
 
 import numpy as np
@@ -26,39 +25,21 @@ from foldquad.run.supervisor import find_free_instance
 from foldquad_core.flight_log import read_flight_log
 from foldquad_sitl.sitl_process import SITL_COLUMNS
 # the benchmark's process helpers (foldquad bench stall runs the same vehicle)
-from foldquad.bench.stall import start_module as _start, wait_for_line as _wait_line
+from foldquad.bench.stall import (realtime_hover, start_module as _start, stop_process as _stop,
+                                  wait_for_line as _wait_line)
 
 pytestmark = pytest.mark.mavlink
 
 
-def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        os.kill(p.pid, signal.SIGCONT)
-        p.kill()
-    p.wait(5)
-
-
 def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path):
-    inst = find_free_instance(first=37)
-    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
-    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                 "--duration-s", "7", "--out", str(tmp_path / "sitl")], sitl_log)
-    fc = None
-    try:
-        _wait_line(sitl_log, "listening", 20.0)
-        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                  "--out", str(tmp_path / "fc")], fc_log)
-        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
+    sitl_log = tmp_path / "sitl.log"
+    with realtime_hover(find_free_instance(first=37), tmp_path, 7.0) as (sitl, fc, t_conn):
         # the hover scenario arms at t = 0 and climbs to 2 m; stop the controller in the climb
         time.sleep(max(0.0, t_conn + 3.0 - time.monotonic()))
         os.kill(fc.pid, signal.SIGSTOP)
         time.sleep(1.0)
         os.kill(fc.pid, signal.SIGCONT)   # the controller answers again: the ESCs follow again
         assert sitl.wait(30) == 0      # the SITL flies on to its 7 s
-    finally:
-        _stop(sitl)
-        if fc is not None:
-            _stop(fc)
     summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
     evs = summary["failsafe_events"]
     names = [e["event"] for e in evs]
@@ -104,25 +85,13 @@ def test_a_held_off_realtime_sitl_pauses_the_world_instead_of_cutting_the_motors
     # SITL's host is overloaded). Before, it then caught up in a burst of ticks the controller
     # could not answer: no actuator message for > esc_timeout_ms of wall time, motors cut,
     # 31 cm lost in the 10-minute soak
-    inst = find_free_instance(first=41)
-    sitl_log, fc_log = tmp_path / "sitl.log", tmp_path / "fc.log"
-    sitl = _start("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                 "--duration-s", "9", "--out", str(tmp_path / "sitl")], sitl_log)
-    fc = None
-    try:
-        _wait_line(sitl_log, "listening", 20.0)
-        fc = _start("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                  "--out", str(tmp_path / "fc")], fc_log)
-        t_conn = _wait_line(sitl_log, "controller connected", 30.0)
-        time.sleep(max(0.0, t_conn + 5.0 - time.monotonic()))   # hovering at 2 m by then
+    sitl_log = tmp_path / "sitl.log"
+    with realtime_hover(find_free_instance(first=41), tmp_path, 9.0) as (sitl, fc, t_conn):
+        time.sleep(max(0.0, t_conn + 5.0 - time.monotonic()))   # in the climb to 2 m by then
         os.kill(sitl.pid, signal.SIGSTOP)
         time.sleep(0.3)
         os.kill(sitl.pid, signal.SIGCONT)
         assert sitl.wait(30) == 0
-    finally:
-        _stop(sitl)
-        if fc is not None:
-            _stop(fc)
     summary = json.loads((tmp_path / "sitl" / "sitl_summary.json").read_text())
     # THEN the SITL saw it was held off and paused the world for it: one pause of about the
     # stop (0.3 s; up to 0.2 s more for process scheduling on a loaded machine), said once

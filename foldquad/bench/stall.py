@@ -22,6 +22,7 @@ Each point is one run (about 20 s of wall time); the figures vary a little betwe
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -29,6 +30,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -62,11 +64,37 @@ def wait_for_line(path: Path, text: str, timeout_s: float) -> float:
                        f"{path.read_text() if path.exists() else ''}")
 
 
-def _stop(p: subprocess.Popen) -> None:
+def stop_process(p: subprocess.Popen) -> None:
+    """Kill ``p`` if it still runs (continued first, in case it was SIGSTOPped) and reap it."""
     if p.poll() is None:
         os.kill(p.pid, signal.SIGCONT)
         p.kill()
     p.wait(5)
+
+
+@contextlib.contextmanager
+def realtime_hover(instance: int, out_dir: Path, duration_s: float
+                   ) -> Iterator[tuple[subprocess.Popen, subprocess.Popen, float]]:
+    """foldquad-sitl and foldquad-fc in real time on the ``hover`` scenario (take-off to 2 m),
+    logs ``out_dir/sitl.log`` / ``fc.log``, records in ``out_dir/sitl`` / ``fc``.
+
+    Yields (sitl, fc, the monotonic time the controller connected); both processes are
+    stopped on exit if they still run.
+    """
+    sitl_log, fc_log = out_dir / "sitl.log", out_dir / "fc.log"
+    sitl = start_module("foldquad_sitl.sitl_process", ["--instance", str(instance), "--realtime", "--scenario",
+                                                       "hover", "--duration-s", f"{duration_s:g}",
+                                                       "--out", str(out_dir / "sitl")], sitl_log)
+    fc = None
+    try:
+        wait_for_line(sitl_log, "listening", 30.0)
+        fc = start_module("firmware_model.fc_process", ["--instance", str(instance), "--realtime", "--scenario",
+                                                        "hover", "--out", str(out_dir / "fc")], fc_log)
+        yield sitl, fc, wait_for_line(sitl_log, "controller connected", 30.0)
+    finally:
+        stop_process(sitl)
+        if fc is not None:
+            stop_process(fc)
 
 
 def altitude_dip(t_s: np.ndarray, z_m: np.ndarray, t_stall_s: float, window_s: float = 3.0
@@ -107,17 +135,7 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
     from foldquad_sitl.sitl_process import SITL_COLUMNS
 
     out_dir.mkdir(parents=True, exist_ok=True)
-    inst = find_free_instance(first=first_instance)
-    sitl_log, fc_log = out_dir / "sitl.log", out_dir / "fc.log"
-    sitl = start_module("foldquad_sitl.sitl_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                 "--duration-s", f"{duration_s:g}", "--out", str(out_dir / "sitl")],
-                  sitl_log)
-    fc = None
-    try:
-        wait_for_line(sitl_log, "listening", 30.0)
-        fc = start_module("firmware_model.fc_process", ["--instance", str(inst), "--realtime", "--scenario", "hover",
-                                                  "--out", str(out_dir / "fc")], fc_log)
-        t_conn = wait_for_line(sitl_log, "controller connected", 30.0)
+    with realtime_hover(find_free_instance(first=first_instance), out_dir, duration_s) as (sitl, fc, t_conn):
         time.sleep(max(0.0, t_conn + stall_at_s - time.monotonic()))
         stalled_wall_s = 0.0
         for i in range(repeat):
@@ -130,10 +148,6 @@ def run_stall(stall_ms: float, out_dir: Path, *, repeat: int = 1, between_ms: fl
             stalled_wall_s = max(stalled_wall_s, time.monotonic() - t0)
         sitl_code = sitl.wait(duration_s + 30.0)
         fc_code = fc.wait(15.0)
-    finally:
-        _stop(sitl)
-        if fc is not None:
-            _stop(fc)
     sitl_summary = json.loads((out_dir / "sitl" / "sitl_summary.json").read_text())
     fc_summary = json.loads((out_dir / "fc" / "fc_summary.json").read_text())
     log = read_flight_log(out_dir / "sitl" / "sitl_log.arrows")
