@@ -176,6 +176,10 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         # exit 1 when a process failed or any of the targets was missed (the report names it)
         return EXIT_OK if r.get("processes_ok") and all(soak_verdict(r).values()) else 1
+    elif args.what == "rebuild":
+        from foldquad.bench.rebuild import run_bench as run_rebuild_bench
+        run_rebuild_bench(json_output=args.json)
+        return EXIT_OK
     elif args.what == "stalls":
         from foldquad.bench.machine_stalls import format_summary, run_stall_probe
         if not 0.0 < args.probe_seconds <= 86_400.0:
@@ -292,7 +296,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak", "stall", "stalls"))
+                                    "soak", "stall", "stalls", "rebuild"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",

@@ -23,9 +23,9 @@ and says so once.
 
 **BLAS threads.** numpy's OpenBLAS starts a thread pool as large as the machine and
 splits larger products across it. For the small matrices of a solver rebuild that only
-costs: on a 2-core machine the position QP's condensation took 8 ms (p50; 24 ms max)
-with two BLAS threads and 1.6 ms (3.5 ms max) with one, and the second thread spins on
-the core the other vehicle process needs. :func:`limit_blas_threads` sets one
+costs: on a 2-core machine a position-MPC rebuild took p50 8–12 ms with two BLAS threads
+and 1.65 ms with one (``foldquad bench rebuild``), and the second thread spins on the core
+the other vehicle process needs. :func:`limit_blas_threads` sets one
 (threadpoolctl, which knows every BLAS that numpy and scipy may load).
 """
 
