@@ -1,4 +1,6 @@
-"""docs/ground-station.md agrees with the code it describes."""
+"""The docs agree with the code and with each other: docs/ground-station.md with the tools it
+describes, the Layout table of docs/architecture.md with the tree, and every relative link of
+README.md and docs/*.md with the files and headings it points at."""
 
 from __future__ import annotations
 
@@ -102,16 +104,16 @@ def test_mission_scenarios_and_client_tests_are_documented():
         assert version in tests, (pin, version)
 
 
-# -- README's Layout table and docs/architecture.md match the tree ------------------------
+# -- docs/architecture.md's Layout table and data flow match the tree -----------------------
 REPO = DOC.parents[1]
 PACKAGES = ("foldquad_core", "foldquad_sitl", "firmware_model", "foldquad")
 TOP_LEVEL_DIRS = ("tools/", "configs/", "docs/", "tests/")
 
 
 def _layout_rows() -> dict[str, str]:
-    """``{"foldquad_core/": "what ...", ...}`` from the table of README's ``## Layout``."""
+    """``{"foldquad_core/": "what ...", ...}`` from the table of docs/architecture.md's ``## Layout``."""
     import re
-    sec = _section((REPO / "README.md").read_text(), "## Layout")
+    sec = _section((REPO / "docs" / "architecture.md").read_text(), "## Layout")
     rows = {}
     for line in sec.splitlines():
         m = re.match(r"^\|\s*`([^`]+)`\s*\|(.*)\|\s*$", line)
@@ -164,9 +166,8 @@ def test_layout_table_matches_the_tree():
     rows = _layout_rows()
     assert len(rows) >= len(_package_dirs()) + len(TOP_LEVEL_DIRS)
     assert _layout_problems(rows) == []
-    # the table links the architecture document, which exists
-    assert "docs/architecture.md" in (REPO / "README.md").read_text()
-    assert (REPO / "docs" / "architecture.md").is_file()
+    # the README links the table
+    assert "](docs/architecture.md#layout)" in (REPO / "README.md").read_text()
 
 
 def test_layout_check_catches_a_missing_row_and_a_stale_name():
@@ -216,3 +217,99 @@ def test_architecture_data_flow_names_real_files_and_functions():
                 assert name in defined, f"{heading} step {num}: {name} is not defined in {files}"
                 checked += 1
     assert checked >= 50, checked
+
+
+# -- every relative link of README.md and docs/*.md resolves, and every docs file is linked --
+def _heading_anchors(text: str) -> set[str]:
+    """GitHub's anchors of a Markdown file's headings: lower case, punctuation dropped
+    (backticks too), spaces to ``-``, a repeated heading gets ``-1``, ``-2`` …; ``#`` lines
+    in code fences are not headings."""
+    import re
+    seen: dict[str, int] = {}
+    out, fenced = set(), False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        m = None if fenced else re.match(r"^#{1,6}\s+(.*?)\s*#*\s*$", line)
+        if m:
+            slug = re.sub(r"[^\w\- ]", "", m.group(1).lower()).replace(" ", "-")
+            n = seen.get(slug, 0)
+            seen[slug] = n + 1
+            out.add(slug if n == 0 else f"{slug}-{n}")
+    return out
+
+
+def _relative_links(text: str) -> list[str]:
+    """Targets of the inline links and images (``[t](x)``, ``![t](x)``) outside code fences
+    and code spans, without web (``scheme://``) and mail links."""
+    import re
+    out, fenced = [], False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+            continue
+        if fenced:
+            continue
+        line = re.sub(r"`[^`]*`", "", line)
+        for target in re.findall(r"\]\(([^)\s]+)(?:\s+\"[^\"]*\")?\)", line):
+            if not re.match(r"^[a-z][a-z0-9+.-]*:", target):
+                out.append(target)
+    return out
+
+
+def _link_problems(root: Path) -> list[str]:
+    """Links of ``root/README.md`` and ``root/docs/*.md`` that do not resolve (a missing file,
+    or an anchor no heading of the target has), and files under ``root/docs/`` that no chain
+    of links from the README reaches (an orphaned page or figure)."""
+    problems, reached = [], set()
+    todo = [root / "README.md"]
+    pages = [root / "README.md", *sorted((root / "docs").glob("*.md"))]
+    for page in pages:
+        for target in _relative_links(page.read_text()):
+            path_part, _, anchor = target.partition("#")
+            dest = (page.parent / path_part).resolve() if path_part else page.resolve()
+            name = f"{page.relative_to(root).as_posix()}: {target}"
+            if not dest.exists():
+                problems.append(f"{name} does not exist")
+            elif anchor and dest.suffix == ".md" and anchor not in _heading_anchors(dest.read_text()):
+                problems.append(f"{name}: no heading #{anchor}")
+    # reachability from the README, following links between pages
+    while todo:
+        page = todo.pop()
+        if page in reached:
+            continue
+        reached.add(page)
+        for target in _relative_links(page.read_text()):
+            path_part = target.partition("#")[0]
+            if not path_part:
+                continue
+            dest = (page.parent / path_part).resolve()
+            if dest.is_file():
+                reached.add(dest) if dest.suffix != ".md" else todo.append(dest)
+    for f in sorted(p.resolve() for p in (root / "docs").rglob("*") if p.is_file()):
+        if f not in reached:
+            problems.append(f"{f.relative_to(root.resolve()).as_posix()} is linked from nowhere the README leads to")
+    return problems
+
+
+def test_every_relative_link_resolves_and_every_docs_file_is_linked():
+    assert _link_problems(REPO) == []
+    # and the check has something to check: the README links every page of docs/ directly
+    readme_links = {t.partition("#")[0] for t in _relative_links((REPO / "README.md").read_text())}
+    assert {f"docs/{p.name}" for p in (REPO / "docs").glob("*.md")} <= readme_links
+
+
+def test_link_check_catches_a_dead_link_a_dead_anchor_and_an_orphan(tmp_path):
+    (tmp_path / "docs" / "figures").mkdir(parents=True)
+    (tmp_path / "README.md").write_text("# t\n[a](docs/a.md) [gone](docs/gone.md) [web](https://x.org/y.md)\n"
+                                        "`[code](docs/nope.md)`\n")
+    (tmp_path / "docs" / "a.md").write_text("# A page\n## The `x` part, too\n[ok](#the-x-part-too) [bad](#nope)\n"
+                                            "[up](../README.md#t) ![f](figures/f.png)\n```\n# not a heading\n```\n")
+    (tmp_path / "docs" / "figures" / "f.png").write_bytes(b"")
+    (tmp_path / "docs" / "figures" / "orphan.png").write_bytes(b"")
+    (tmp_path / "docs" / "b.md").write_text("# B\n[a](a.md#not-a-heading)\n")
+    assert _link_problems(tmp_path) == ["README.md: docs/gone.md does not exist",
+                                        "docs/a.md: #nope: no heading #nope",
+                                        "docs/b.md: a.md#not-a-heading: no heading #not-a-heading",
+                                        "docs/b.md is linked from nowhere the README leads to",
+                                        "docs/figures/orphan.png is linked from nowhere the README leads to"]
