@@ -23,6 +23,7 @@ test-fast: $(STAMP)
 	$(BIN)/python -m pytest -q -m "not slow"
 
 bench: $(STAMP)
+	$(BIN)/foldquad bench tick
 	$(BIN)/foldquad bench plant
 	$(BIN)/foldquad bench mpc
 	$(BIN)/foldquad bench run

@@ -131,6 +131,10 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.hotpaths import run_bench
         # a guard: exit 1 when a hand-written path is no longer cheaper than its library version
         return EXIT_OK if run_bench(json_output=args.json)["all_faster"] else 1
+    elif args.what == "tick":
+        from foldquad.bench.tick import run_bench as run_tick_bench
+        # exit 1 when a part of the tick or their sum is over its budget (foldquad/bench/tick_parts.py)
+        return run_tick_bench(json_output=args.json, short=args.short)
     elif args.what == "gcs-link":
         from foldquad.bench.gcs_link import run_bench as run_gcs_link
         run_gcs_link(json_output=args.json)
@@ -296,8 +300,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak", "stall", "stalls", "rebuild"))
+                                    "soak", "stall", "stalls", "rebuild", "tick"))
     p.add_argument("--json", action="store_true")
+    p.add_argument("--short", action="store_true",
+                   help="tick: a few seconds of each flight, to show the bench runs (figures not representative)")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")

@@ -123,7 +123,8 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
                 targets_file: str | Path = TARGETS_FILE, duration_s: float | None = None, speed: str = "max",
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
                 gcs_impairment: str | None = None,
-                timeout_s: float | None = None, on_started=None, signing: bool = True) -> MavlinkRunResult:
+                timeout_s: float | None = None, on_started=None, signing: bool = True,
+                child_command=None) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
 
     Parameters
@@ -158,6 +159,9 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         With a mission: sign the ground-station links with a fresh random key (written to
         ``signing.passphrase`` in the run folder, mode 0600, so MAVProxy can join the run with
         ``signing key <that line>``). False: unsigned, as before.
+    child_command : callable, optional
+        ``(name, args) -> argv`` of each child instead of :func:`child_argv` (``foldquad bench
+        tick`` starts both under its probe).
 
     Raises
     ------
@@ -226,8 +230,9 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     outcome = None
     try:
         with Supervisor(out, log_tail_lines=8) as sup:
-            pids = {"sitl": sup.start("sitl", child_argv("sitl", sitl_args)),
-                    "fc": sup.start("fc", child_argv("fc", fc_args))}
+            command = child_command or child_argv
+            pids = {"sitl": sup.start("sitl", command("sitl", sitl_args)),
+                    "fc": sup.start("fc", command("fc", fc_args))}
             write_json_atomic(out / "processes.json", {"instance": instance, "pids": pids})
             if mission_path is not None:
                 gcs_outcome = GroundStationOutcome()

@@ -1,0 +1,155 @@
+"""The parts of both ticks that ``foldquad bench tick`` measures, each with its budget.
+
+A part is a name, the process it runs in (``"sitl"`` or ``"fc"``), the callables whose
+time is its time, and a budget in µs per 10 ms tick. ``foldquad bench tick`` flies the
+default mission with both processes started under :mod:`foldquad.bench.tick_probe`, which
+wraps every target of its process before the process builds anything: each call is timed,
+*exclusive* of the calls to other targets it makes (so a part nested in another — the
+attitude MPC inside ``FlightController.step`` — is counted once, in its own part). A
+part's figure is, per target, the median time of one call × that target's calls per tick
+(so the position MPC, called on every 10th tick, counts a tenth of its median solve),
+summed over the targets.
+
+Targets are ``"module:function"`` or ``"module:Class.method"``; a target must be looked
+up through its module or class at call time (``hc.decode_odometry(m)``, ``self.step(…)``),
+which is how the processes call them: a name imported with ``from module import f`` into
+the caller would not be seen. A part none of whose targets was called in the flight stops
+the bench with an error naming it (a renamed or moved method), so the list cannot go
+stale silently.
+
+To add a part (an estimator, a disturbance observer, …), append one entry to ``PARTS``::
+
+    TickPart("fc.ekf", "fc", ("firmware_model.estimation.ekf:Ekf.predict",
+                              "firmware_model.estimation.ekf:Ekf.update_gps"), budget_us=150.0,
+             what="EKF prediction and fusion"),
+
+and give it a budget about twice its median on the reference machine (the bench prints
+the medians). Each target may appear in one part of its process only.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+PROCESSES = ("sitl", "fc")
+
+
+@dataclass(frozen=True)
+class TickPart:
+    """One measured part of a tick.
+
+    Parameters
+    ----------
+    name : str
+        Key in the bench's ``parts`` / ``budget_us`` (``<process>.<part>``).
+    process : str
+        ``"sitl"`` or ``"fc"``: the process whose probe times its targets.
+    targets : tuple of str
+        ``"module:function"`` or ``"module:Class.method"``.
+    budget_us : float
+        Longest acceptable median cost per tick, µs; the bench exits 1 above it.
+    what : str
+        One line for the report.
+    """
+
+    name: str
+    process: str
+    targets: tuple[str, ...]
+    budget_us: float
+    what: str = ""
+
+    def __post_init__(self) -> None:
+        if self.process not in PROCESSES:
+            raise ValueError(f"tick part {self.name!r}: process must be one of {PROCESSES}, got {self.process!r}")
+        if not self.targets or not all(":" in t for t in self.targets):
+            raise ValueError(f"tick part {self.name!r}: targets must be 'module:qualname' strings, "
+                             f"got {self.targets!r}")
+        if not self.budget_us > 0.0:
+            raise ValueError(f"tick part {self.name!r}: budget_us must be > 0, got {self.budget_us!r}")
+
+
+_SITL = "foldquad_sitl.sitl_process:SitlServer"
+_FC = "firmware_model.fc_process:FcProcess"
+_CODEC = "foldquad_core.hil.codec"
+_FRAMER = "foldquad_core.hil.stream:MavlinkFramer"
+_LOG = "foldquad_core.flight_log:FlightLogWriter"
+_HIST = "foldquad_core.streaming_stats:LogHistogram.add"
+
+#: The calls whose count is a process's number of ticks.
+TICK_MARKERS = {"sitl": f"{_SITL}._tick_messages", "fc": f"{_FC}._tick"}
+
+#: The socket round trip is measured apart (a ping-pong of one tick's bytes between two
+#: processes over loopback TCP, without encoding or decoding): its name and budget.
+ROUND_TRIP = "link.socket_round_trip"
+ROUND_TRIP_BUDGET_US = 100.0
+
+#: Budget of the sum of all parts, µs per tick (the compute limit is 10 ms / the sum).
+SUM_BUDGET_US = 1400.0
+
+# Budgets: about twice the medians measured on the 2-core VM on 2026-12-19 (docs/benchmarks.md);
+# the sum's: 720 us measured, so the compute limit may not fall below x7.
+PARTS: tuple[TickPart, ...] = (
+    # -- foldquad-sitl ------------------------------------------------------------------
+    TickPart("sitl.physics", "sitl", (f"{_SITL}._advance", f"{_SITL}._schedule"), budget_us=300.0,
+             what="the command applied, then 10 physics steps of 1 ms (mixer, motors, servos, RK4)"),
+    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages",), budget_us=120.0,
+             what="sensor synthesis: estimate noise, IMU/baro/magnetometer, battery, the log row's state"),
+    TickPart("sitl.hil_encode", "sitl",
+             (f"{_CODEC}:odometry_message", f"{_CODEC}:actuator_status_message",
+              f"{_CODEC}:ground_truth_message", f"{_CODEC}:encode_battery_status",
+              f"{_CODEC}:hil_sensor_message", f"{_CODEC}:encode_heartbeat", f"{_FRAMER}.encode_many"),
+             budget_us=100.0, what="the tick's messages built and framed"),
+    TickPart("sitl.hil_decode", "sitl", (f"{_FRAMER}.feed", f"{_SITL}._handle"), budget_us=100.0,
+             what="the reply parsed, validated and matched to its tick"),
+    TickPart("sitl.log_row_and_statistics", "sitl",
+             (f"{_SITL}._log_command", f"{_SITL}._flush_log_if_due", f"{_LOG}.flush", _HIST), budget_us=20.0,
+             what="the log row committed, flushed once a second; jitter statistics"),
+    # -- foldquad-fc --------------------------------------------------------------------
+    TickPart("fc.hil_decode", "fc",
+             (f"{_FRAMER}.feed", f"{_CODEC}:decode_odometry", f"{_CODEC}:decode_actuator_status",
+              f"{_CODEC}:decode_hil_sensor", f"{_CODEC}:decode_battery_status", f"{_FC}.handle"),
+             budget_us=200.0, what="the batch parsed and decoded, dispatched to the tick"),
+    TickPart("fc.sensor_health", "fc", ("firmware_model.sensor_health:SensorHealthMonitor.update",),
+             budget_us=50.0, what="raw-sensor checks on HIL_SENSOR"),
+    TickPart("fc.commander_and_failsafes", "fc",
+             ("firmware_model.mission.commander:Commander.observe",
+              "firmware_model.mission.commander:Commander.observe_battery",
+              "firmware_model.mission.commander:Commander.before_tick",
+              "firmware_model.mission.commander:Commander.after_tick"),
+             budget_us=120.0, what="modes, watchdogs, failsafes, mission and formation tasks"),
+    TickPart("fc.failure_detector", "fc",
+             ("firmware_model.control.failure_detector:MotorFailureDetector.update",
+              "firmware_model.control.flight_controller:FlightController._check_arms"),
+             budget_us=60.0, what="motor and servo failure detection"),
+    TickPart("fc.position_mpc", "fc", ("firmware_model.control.position_mpc:PositionMpc.step",),
+             budget_us=50.0, what="position MPC (10 Hz: a tenth of a solve per tick)"),
+    TickPart("fc.attitude_mpc", "fc", ("firmware_model.control.attitude_mpc:AttitudeMpc.step",),
+             budget_us=120.0, what="attitude MPC"),
+    TickPart("fc.controller_other", "fc", ("firmware_model.control.flight_controller:FlightController.step",),
+             budget_us=60.0, what="the cascade around the MPCs: references, prefilter, formation ramp"),
+    TickPart("fc.log_row_and_statistics", "fc",
+             (f"{_LOG}.append", f"{_LOG}.flush", f"{_FC}._flush_log_if_due", _HIST), budget_us=20.0,
+             what="the log row, flushed once a second; compute-time histogram"),
+    TickPart("fc.tick_bookkeeping", "fc", (f"{_FC}._tick",), budget_us=70.0,
+             what="the process's tick around the controller: inputs, counters, the reply's command"),
+    TickPart("fc.hil_encode", "fc", (f"{_CODEC}:encode_actuator_controls", f"{_FRAMER}.encode_many"),
+             budget_us=40.0, what="HIL_ACTUATOR_CONTROLS built and framed"),
+    TickPart("fc.gcs_link_poll", "fc", ("firmware_model.mavlink.gcs_link:GcsLink.poll",), budget_us=60.0,
+             what="the ground-station link's poll: receive, telemetry streams, deferred work"),
+)
+
+
+def parts_of(process: str, parts: tuple[TickPart, ...] = PARTS) -> tuple[TickPart, ...]:
+    """The parts timed in ``process``; raises ValueError when a target is listed twice there."""
+    mine = tuple(p for p in parts if p.process == process)
+    seen: dict[str, str] = {}
+    for p in mine:
+        for t in p.targets:
+            if t in seen:
+                raise ValueError(f"tick parts {seen[t]!r} and {p.name!r} both time {t} in {process}")
+            seen[t] = p.name
+    return mine
+
+
+__all__ = ["PARTS", "PROCESSES", "ROUND_TRIP", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
+           "TickPart", "parts_of"]
