@@ -25,7 +25,8 @@ from dataclasses import dataclass
 
 from foldquad_core.faults import Fault, FailureType, FailureUnit, FaultRefused, fault_log_line, make_fault
 from foldquad_core.tunables import tunable, validate
-from firmware_model.mission.commander import CommandResult, MavResult
+from firmware_model.mission.commander import CommandResult
+from foldquad_core.px4_vocabulary import MavResult
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,8 @@ from typing import Any
 
 from foldquad_core.geo import global_to_ne
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
-from firmware_model.mission.commander import CommandResult, Commander, MavResult
+from firmware_model.mission.commander import CommandResult, Commander
+from foldquad_core.px4_vocabulary import MavResult
 from firmware_model.mission.executor import Event, Severity
 from firmware_model.mission.items import GLOBAL_COORDINATE_FRAMES, MissionLimits
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig

@@ -34,7 +34,8 @@ from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.geo import ned_to_global
 from foldquad_core.hil.codec import encode_battery_status
 from firmware_model.mission.failsafe import BatteryLevel, FailsafeAction
-from firmware_model.mission.commander import Commander, Mode
+from firmware_model.mission.commander import Commander
+from foldquad_core.px4_vocabulary import Mode
 from firmware_model.mavlink.mission_protocol import MissionProtocol, mavlink2
 from firmware_model.mission.items import MissionState
 

@@ -45,7 +45,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
 from pathlib import Path
 
 import numpy as np
@@ -53,6 +52,7 @@ import numpy as np
 from foldquad_core.airframe import formation_angles
 from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
+from foldquad_core.px4_vocabulary import LandedState, MavResult, Mode, mode_from_custom_mode, mode_from_px4
 from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from firmware_model.control.failure_detector import MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE
@@ -74,64 +74,6 @@ GCS_CONFIG_FILE = CONFIGS_DIR / "gcs.yaml"
 #: MAV_CMD value of DO_SET_ACTUATOR, a long-running command the commander reports on (the
 #: other is the formation change, foldquad_core.constants.MAV_CMD_FORMATION).
 CMD_DO_SET_ACTUATOR = 187
-
-
-class MavResult(IntEnum):
-    """MAV_RESULT of a COMMAND_ACK."""
-
-    ACCEPTED = 0
-    TEMPORARILY_REJECTED = 1
-    DENIED = 2
-    UNSUPPORTED = 3
-    FAILED = 4
-    IN_PROGRESS = 5
-
-
-class LandedState(IntEnum):
-    """MAV_LANDED_STATE of EXTENDED_SYS_STATE."""
-
-    UNDEFINED = 0
-    ON_GROUND = 1
-    IN_AIR = 2
-    TAKEOFF = 3
-    LANDING = 4
-
-
-class Mode(Enum):
-    """Flight modes, valued by their PX4 (main, sub) mode numbers."""
-
-    POSCTL = (3, 0)
-    LOITER = (4, 3)
-    TAKEOFF = (4, 2)
-    MISSION = (4, 4)
-    RTL = (4, 5)
-    LAND = (4, 6)
-    OFFBOARD = (6, 0)
-
-    @property
-    def custom_mode(self) -> int:
-        """HEARTBEAT ``custom_mode``: main << 16 | sub << 24."""
-        main, sub = self.value
-        return (main << 16) | (sub << 24)
-
-    @property
-    def label(self) -> str:
-        return {"LOITER": "AUTO.LOITER", "TAKEOFF": "AUTO.TAKEOFF", "MISSION": "AUTO.MISSION",
-                "RTL": "AUTO.RTL", "LAND": "AUTO.LAND"}.get(self.name, self.name)
-
-
-def mode_from_px4(main_mode: int, sub_mode: int = 0) -> Mode | None:
-    """The mode for PX4 main/sub mode numbers (DO_SET_MODE param2/param3), or None."""
-    for m in Mode:
-        main, sub = m.value
-        if main == main_mode and (sub == sub_mode or (main != 4 and sub_mode == 0)):
-            return m
-    return None
-
-
-def mode_from_custom_mode(custom_mode: int) -> Mode | None:
-    """The mode of a HEARTBEAT ``custom_mode`` value, or None."""
-    return mode_from_px4((int(custom_mode) >> 16) & 0xFF, (int(custom_mode) >> 24) & 0xFF)
 
 
 @dataclass(frozen=True)

@@ -53,11 +53,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from enum import Enum, IntEnum
+from enum import Enum
 
 import numpy as np
 
 from foldquad_core.messages import ActuatorStatus, StateEstimate
+from foldquad_core.px4_vocabulary import Severity
 from foldquad_core.tunables import tunable, validate
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.mission.items import (ChangeFormation, ChangeSpeed, Jump, Land, LoiterTime,
@@ -76,19 +77,6 @@ _EPS_TIME_S = 1e-9
 # --------------------------------------------------------------------------------------
 # Events
 # --------------------------------------------------------------------------------------
-class Severity(IntEnum):
-    """MAV_SEVERITY of a STATUSTEXT."""
-
-    EMERGENCY = 0
-    ALERT = 1
-    CRITICAL = 2
-    ERROR = 3
-    WARNING = 4
-    NOTICE = 5
-    INFO = 6
-    DEBUG = 7
-
-
 class EventKind(Enum):
     """What an :class:`Event` reports."""
 

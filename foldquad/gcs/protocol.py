@@ -1,5 +1,5 @@
-"""The ground station's MAVLink vocabulary: message and command ids, PX4 modes, result names,
-value encodings and the exit codes of ``foldquad-gcs`` (pure helpers, no sockets).
+"""The ground station's MAVLink vocabulary: message and command ids, the PX4 modes it sets, result
+names, value encodings and the exit codes of ``foldquad-gcs`` (pure helpers, no sockets).
 """
 
 from __future__ import annotations
@@ -11,6 +11,8 @@ from collections.abc import Sequence
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION  # noqa: F401 (part of the client API)
 from foldquad_core.hil.exit_codes import EXIT_USAGE  # noqa: F401 (usage or file error: 2, as every command)
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.px4_vocabulary import (PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, LandedState,  # noqa: F401 (client API)
+                                          Mode, Severity, px4_custom_mode, px4_mode_name)
 
 EXIT_OK = 0
 EXIT_REJECTED = 1
@@ -23,24 +25,22 @@ DEFAULT_URL = "udpin:127.0.0.1:14550"
 MSG_ID_HOME_POSITION = 242
 MSG_ID_AUTOPILOT_VERSION = 148
 
-# PX4 custom modes (px4_custom_mode.h): custom_mode = main << 16 | sub << 24.
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-                  7: "STABILIZED", 8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION"}
-PX4_AUTO_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
-                      8: "FOLLOW_TARGET", 9: "PRECLAND", 10: "VTOL_TAKEOFF"}
-PX4_MODE_POSCTL = (3, 0)
-PX4_MODE_AUTO_TAKEOFF = (4, 2)
-PX4_MODE_AUTO_LOITER = (4, 3)
-PX4_MODE_AUTO_MISSION = (4, 4)
-PX4_MODE_AUTO_RTL = (4, 5)
-PX4_MODE_AUTO_LAND = (4, 6)
-PX4_MODE_OFFBOARD = (6, 0)
+# The PX4 modes this vehicle flies, as (main, sub) numbers for set_mode (the vocabulary
+# is foldquad_core.px4_vocabulary, shared with the vehicle).
+PX4_MODE_POSCTL = Mode.POSCTL.value
+PX4_MODE_AUTO_TAKEOFF = Mode.TAKEOFF.value
+PX4_MODE_AUTO_LOITER = Mode.LOITER.value
+PX4_MODE_AUTO_MISSION = Mode.MISSION.value
+PX4_MODE_AUTO_RTL = Mode.RTL.value
+PX4_MODE_AUTO_LAND = Mode.LAND.value
+PX4_MODE_OFFBOARD = Mode.OFFBOARD.value
 
-LANDED_STATES = {0: "UNDEFINED", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKEOFF", 4: "LANDING"}
-MAV_LANDED_STATE_ON_GROUND = 1
+#: MAV_LANDED_STATE number → name (EXTENDED_SYS_STATE.landed_state).
+LANDED_STATES = {int(s): s.name for s in LandedState}
+MAV_LANDED_STATE_ON_GROUND = int(LandedState.ON_GROUND)
 MISSION_STATES = {0: "UNKNOWN", 1: "NO_MISSION", 2: "NOT_STARTED", 3: "ACTIVE", 4: "PAUSED", 5: "COMPLETE"}
-SEVERITIES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WARNING", 5: "NOTICE",
-              6: "INFO", 7: "DEBUG"}
+#: MAV_SEVERITY number → name (STATUSTEXT.severity).
+SEVERITIES = {int(s): s.name for s in Severity}
 #: Arm angle range of the servos, deg (DO_SET_ACTUATOR maps it linearly to −1 … 1).
 ARM_ANGLE_MAX_DEG = 90.0
 
@@ -83,23 +83,6 @@ def command_name(command: int) -> str:
         return "MAV_CMD_USER_1 (formation change)"
     e = mavlink2.enums["MAV_CMD"].get(int(command))
     return e.name if e is not None else f"MAV_CMD {int(command)}"
-
-
-def px4_custom_mode(main_mode: int, sub_mode: int = 0) -> int:
-    """PX4 ``custom_mode`` word: ``main << 16 | sub << 24``."""
-    return (int(main_mode) << 16) | (int(sub_mode) << 24)
-
-
-def px4_mode_name(custom_mode: int) -> str:
-    """Human name of a PX4 custom mode, e.g. ``AUTO.MISSION``, ``POSCTL``, ``MODE 0x…``."""
-    main = (int(custom_mode) >> 16) & 0xFF
-    sub = (int(custom_mode) >> 24) & 0xFF
-    name = PX4_MAIN_MODES.get(main)
-    if name is None:
-        return f"MODE 0x{int(custom_mode):08x}"
-    if main == 4:
-        return f"AUTO.{PX4_AUTO_SUB_MODES.get(sub, str(sub))}"
-    return name
 
 
 def arm_angle_to_normalised(angle_deg: float) -> float:
