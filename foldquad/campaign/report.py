@@ -4,9 +4,10 @@
   each varied factor (one line per scenario / model mode when those vary);
 * ``metric_<name>.png`` — each summary metric against each varied factor (box plots; a
   factor with more than :data:`MAX_LEVELS` values is cut into quantile bins);
-* ``paired_modes.png`` — when the model mode varies: runs that differ only in the mode
-  (same seed, same everything else) paired, LPV − switching per metric, mean with a 95 %
-  confidence interval (Student t over the pairs), relative to the switching mean;
+* ``paired_controllers.png`` / ``paired_modes.png`` — when the controller (any number of them)
+  or the model mode varies: runs that differ only in it (same seed, same everything else)
+  paired, each level − the baseline (``paper``; ``switching``) per metric, mean with a 95 %
+  confidence interval (Student t over the pairs), relative to the baseline's mean;
 * tables: the worst runs with their parameters (failed acceptance first, then the largest
   ``bound_ratio``), the error rows, the paired statistics.
 """
@@ -63,8 +64,8 @@ def _levels(values: list) -> tuple[list, list[str]]:
 
 
 def _groups(spec: CampaignSpec, rows: list[dict], factor: str) -> tuple[list[str], list[str]]:
-    """Group label of each row (scenario / model mode when they vary and are not ``factor``)."""
-    keys = [k for k in ("scenario", "model_mode") if k in spec.varied and k != factor]
+    """Group label of each row (scenario / controller / model mode when they vary and are not ``factor``)."""
+    keys = [k for k in ("scenario", "controller", "model_mode") if k in spec.varied and k != factor]
     labels = [" ".join(str(r.get(k)) for k in keys) or "all" for r in rows]
     return labels, sorted(set(labels))
 
@@ -167,64 +168,114 @@ def metric_figure(spec: CampaignSpec, rows: list[dict], metric: tuple, path: Pat
     return path
 
 
-def paired_mode_stats(rows: list[dict]) -> list[dict]:
-    """Pairs of flown runs that differ only in ``model_mode``: LPV − switching per metric (and per scenario)."""
-    params = [k for k in FACTORS if k != "model_mode"]
+#: Factors whose levels the report compares pairwise (runs identical but for it), with the
+#: level every other one is measured against and the figure's file name.
+COMPARED_FACTORS = (("controller", "paper", "paired_controllers.png"), ("model_mode", "switching", "paired_modes.png"))
+
+
+def compared_factors(spec: CampaignSpec) -> list[tuple[str, str, str]]:
+    """The :data:`COMPARED_FACTORS` that ``spec`` varies."""
+    return [c for c in COMPARED_FACTORS if c[0] in spec.varied]
+
+
+def paired_stats(rows: list[dict], factor: str, baseline: str | None = None) -> list[dict]:
+    """Runs that differ only in ``factor`` paired: every other level − ``baseline`` per metric.
+
+    Any number of levels (two model modes, N controllers). ``baseline`` defaults to the first
+    level in sorted order. Each pair has the same seed and every other factor equal; a level's
+    statistics use only the groups where both it and the baseline flew. Per scope (``all`` and
+    each scenario when several) and metric: the mean difference with a 95 % Student-t interval
+    over the pairs, both means, and how many runs of each kept the bounds.
+
+    Returns
+    -------
+    list of dict
+        Keys ``scope, metric, label, unit, scale, pairs, factor, baseline, level, baseline_mean,
+        level_mean, diff_mean, ci_low, ci_high, baseline_accepted, level_accepted``.
+    """
+    params = [k for k in FACTORS if k != factor]
     by_key: dict[tuple, dict[str, dict]] = defaultdict(dict)
     for r in rows:
-        if r["status"] == "ok" and r.get("model_mode") in ("switching", "lpv"):
-            by_key[tuple(str(r.get(k)) for k in params)][r["model_mode"]] = r
-    pairs = [(d["switching"], d["lpv"]) for d in by_key.values() if len(d) == 2]
-    if not pairs:
+        if r["status"] == "ok" and r.get(factor) is not None:
+            by_key[tuple(str(r.get(k)) for k in params)][str(r[factor])] = r
+    levels = sorted({lv for d in by_key.values() for lv in d})
+    if baseline is None:
+        baseline = levels[0] if levels else None
+    if baseline not in levels or len(levels) < 2:
         return []
     from scipy import stats
 
     out = []
-    scenarios = sorted({str(a.get("scenario")) for a, _ in pairs})
-    for scope in ["all", *scenarios] if len(scenarios) > 1 else scenarios:
-        sel = [(a, b) for a, b in pairs if scope == "all" or str(a.get("scenario")) == scope]
-        for col, label, scale, unit in METRICS:
-            sw = np.array([a[col] for a, b in sel if a.get(col) is not None and b.get(col) is not None], float)
-            lpv = np.array([b[col] for a, b in sel if a.get(col) is not None and b.get(col) is not None], float)
-            n = sw.size
-            if n == 0:
-                continue
-            d = lpv - sw
-            mean = float(d.mean())
-            half = float(stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1) * d.std(ddof=1) / math.sqrt(n)) if n > 1 else math.nan
-            out.append({"scope": scope, "metric": col, "label": label, "unit": unit, "scale": scale, "pairs": n,
-                        "switching_mean": float(sw.mean()), "lpv_mean": float(lpv.mean()), "diff_mean": mean,
-                        "ci_low": mean - half, "ci_high": mean + half,
-                        "lpv_accepted": sum(bool(b.get("accepted")) for a, b in sel),
-                        "switching_accepted": sum(bool(a.get("accepted")) for a, b in sel)})
+    for level in [lv for lv in levels if lv != baseline]:
+        pairs = [(d[baseline], d[level]) for d in by_key.values() if baseline in d and level in d]
+        if not pairs:
+            continue
+        scenarios = sorted({str(a.get("scenario")) for a, _ in pairs})
+        for scope in ["all", *scenarios] if len(scenarios) > 1 else scenarios:
+            sel = [(a, b) for a, b in pairs if scope == "all" or str(a.get("scenario")) == scope]
+            for col, label, scale, unit in METRICS:
+                ok = [(a, b) for a, b in sel if a.get(col) is not None and b.get(col) is not None]
+                base = np.array([a[col] for a, _ in ok], float)
+                other = np.array([b[col] for _, b in ok], float)
+                n = base.size
+                if n == 0:
+                    continue
+                d = other - base
+                mean = float(d.mean())
+                half = (float(stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1) * d.std(ddof=1) / math.sqrt(n))
+                        if n > 1 else math.nan)
+                out.append({"scope": scope, "metric": col, "label": label, "unit": unit, "scale": scale,
+                            "pairs": n, "factor": factor, "baseline": baseline, "level": level,
+                            "baseline_mean": float(base.mean()), "level_mean": float(other.mean()),
+                            "diff_mean": mean, "ci_low": mean - half, "ci_high": mean + half,
+                            "baseline_accepted": sum(bool(a.get("accepted")) for a, _ in sel),
+                            "level_accepted": sum(bool(b.get("accepted")) for _, b in sel)})
+    return out
+
+
+def paired_mode_stats(rows: list[dict]) -> list[dict]:
+    """:func:`paired_stats` over ``model_mode`` (LPV − switching), with the two means also under
+    the names ``switching_mean`` / ``lpv_mean`` (and ``*_accepted``)."""
+    out = []
+    for s in paired_stats([r for r in rows if r.get("model_mode") in ("switching", "lpv")], "model_mode",
+                          "switching"):
+        out.append(s | {"switching_mean": s["baseline_mean"], "lpv_mean": s["level_mean"],
+                        "switching_accepted": s["baseline_accepted"], "lpv_accepted": s["level_accepted"]})
     return out
 
 
 def paired_figure(stats_rows: list[dict], spec: CampaignSpec, path: Path) -> Path | None:
+    """Each level − the baseline per metric, % of the baseline mean, 95 % CI (one marker per
+    level and scope)."""
     if not stats_rows:
         return None
     plt = _plt()
-    scopes = sorted({s["scope"] for s in stats_rows}, key=lambda s: (s != "all", s))
-    fig, ax = plt.subplots(figsize=(7.5, 0.45 * len(METRICS) + 1.5))
-    for si, scope in enumerate(scopes):
-        sel = [s for s in stats_rows if s["scope"] == scope]
+    factor, baseline = stats_rows[0]["factor"], stats_rows[0]["baseline"]
+    series = sorted({(s["level"], s["scope"]) for s in stats_rows}, key=lambda k: (k[0], k[1] != "all", k[1]))
+    fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(METRICS) * max(1, len(series)) ** 0.5 + 1.5))
+    for si, (level, scope) in enumerate(series):
+        sel = [s for s in stats_rows if s["level"] == level and s["scope"] == scope]
         ys, xs, lo, hi = [], [], [], []
         for s in sel:
             i = [m[0] for m in METRICS].index(s["metric"])
-            base = abs(s["switching_mean"]) or 1.0
-            ys.append(i + (si - (len(scopes) - 1) / 2) * 0.25)
+            base = abs(s["baseline_mean"]) or 1.0
+            ys.append(i + (si - (len(series) - 1) / 2) * min(0.25, 0.8 / len(series)))
             xs.append(100 * s["diff_mean"] / base)
             lo.append(100 * (s["diff_mean"] - s["ci_low"]) / base if math.isfinite(s["ci_low"]) else 0.0)
             hi.append(100 * (s["ci_high"] - s["diff_mean"]) / base if math.isfinite(s["ci_high"]) else 0.0)
-        ax.errorbar(xs, ys, xerr=[lo, hi], fmt="o", capsize=3, label=f"{scope} ({sel[0]['pairs']} pairs)")
+        ax.errorbar(xs, ys, xerr=[lo, hi], fmt="os^vD"[si % 5], capsize=3,
+                    label=f"{level} - {baseline}, {scope} ({sel[0]['pairs']} pairs)")
     ax.axvline(0.0, color="k", lw=0.8)
     ax.set_yticks(range(len(METRICS)))
     ax.set_yticklabels([m[1] for m in METRICS], fontsize=8)
     ax.invert_yaxis()
-    ax.set_xlabel(f"LPV - switching, % of the switching mean ({100 * CONFIDENCE:.0f} % CI over paired runs)")
+    ax.set_xlabel(f"level - {baseline}, % of the {baseline} mean ({100 * CONFIDENCE:.0f} % CI over paired runs)")
+    spread = [abs(100 * s["diff_mean"] / (abs(s["baseline_mean"]) or 1.0)) for s in stats_rows]
+    if max(spread) > 1000:          # a controller 30x worse must not flatten the others to a line
+        ax.set_xscale("symlog", linthresh=100.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title(f"{spec.name}: paired runs (same seed and factors), LPV against switching")
+    ax.set_title(f"{spec.name}: paired runs (same seed and factors), each {factor} against {baseline}")
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
@@ -264,8 +315,12 @@ def write_report(spec: CampaignSpec, rows: list[dict], out_dir: Path) -> Path:
         p = metric_figure(spec, rows, m, fig_dir / f"metric_{m[0]}.png")
         if p:
             figures.append((f"{m[1]} against each factor", p))
-    paired = paired_mode_stats(rows) if "model_mode" in spec.varied else []
-    p = paired_figure(paired, spec, fig_dir / "paired_modes.png")
+    compared = []
+    for factor, baseline, png in compared_factors(spec):
+        st = paired_stats(rows, factor, baseline if baseline in {str(r.get(factor)) for r in flown} else None)
+        fp = paired_figure(st, spec, fig_dir / png)
+        if fp:
+            compared.append((factor, st, fp))
     acc = sum(bool(r.get("accepted")) for r in flown)
     parts = [f"<h1>Campaign {html.escape(spec.name)}</h1>",
              f"<p>{html.escape(spec.description)}</p>",
@@ -284,13 +339,15 @@ def write_report(spec: CampaignSpec, rows: list[dict], out_dir: Path) -> Path:
     parts.append("<h2>Worst runs</h2>")
     wcols = ["run_index", "run_id", *spec.varied, "bound_ratio", "accepted", "acceptance_failures"]
     parts.append(_table(worst_runs(rows), wcols))
-    if p:
-        parts.append("<h2>Switching against LPV (paired runs)</h2><img src='figures/paired_modes.png'>")
+    for factor, st, fp in compared:
+        parts.append(f"<h2>Each {html.escape(factor)} against {html.escape(st[0]['baseline'])} (paired runs)</h2>"
+                     f"<img src='figures/{fp.name}'>")
         prow = [{"scope": s["scope"], "metric": s["label"], "unit": s["unit"], "pairs": s["pairs"],
-                 "switching mean": s["switching_mean"] * s["scale"], "LPV mean": s["lpv_mean"] * s["scale"],
-                 "LPV - switching": s["diff_mean"] * s["scale"],
+                 factor: f"{s['level']} - {s['baseline']}",
+                 f"{s['baseline']} mean": s["baseline_mean"] * s["scale"], "level mean": s["level_mean"] * s["scale"],
+                 "difference": s["diff_mean"] * s["scale"],
                  f"{100 * CONFIDENCE:.0f} % CI": f"[{s['ci_low'] * s['scale']:.4g}, {s['ci_high'] * s['scale']:.4g}]",
-                 "accepted switching / LPV": f"{s['switching_accepted']} / {s['lpv_accepted']}"} for s in paired]
+                 "accepted baseline / level": f"{s['baseline_accepted']} / {s['level_accepted']}"} for s in st]
         parts.append(_table(prow, list(prow[0])))
     for title, fp in figures[1:]:
         parts.append(f"<h2>{html.escape(title)}</h2><img src='figures/{fp.name}'>")
@@ -306,4 +363,5 @@ def write_report(spec: CampaignSpec, rows: list[dict], out_dir: Path) -> Path:
     return out
 
 
-__all__ = ["write_report", "paired_mode_stats", "worst_runs", "acceptance_figure", "METRICS"]
+__all__ = ["COMPARED_FACTORS", "METRICS", "acceptance_figure", "compared_factors", "paired_mode_stats", "paired_stats",
+           "worst_runs", "write_report"]
