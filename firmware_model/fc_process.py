@@ -706,9 +706,8 @@ def main(argv: list[str] | None = None) -> int:
             fc.sim_clock = getattr(gcs, "sim_clock", None)
             fc.failure_injector = gcs.failure_injector
             fc.sensor_health = driver.sensor_health
-            ports = gcs.local_ports
-            print(f"foldquad-fc: ground-station links on UDP {ports} (MAVLink 2, sysid 1"
-                  + (", signed)" if gcs.signing is not None else ")"), file=sys.stderr, flush=True)
+            for sentence in gcs.port_sentences():
+                print(f"foldquad-fc: {sentence}", file=sys.stderr, flush=True)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         port = hil_port(args.instance)
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)

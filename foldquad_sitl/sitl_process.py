@@ -243,6 +243,15 @@ def _rounded(value: float | None) -> float | None:
     return None if value is None else round(value, 2)
 
 
+def listening_sentence(address: str, port: int, n_ticks: int | None, tick_us: int, realtime: bool) -> str:
+    """The start-up line, a plain sentence as PX4 prints its simulator's ("Waiting for simulator
+    to accept connection on TCP port 4560"): where it waits, for how long it will fly, the tick."""
+    pacing = "paced by the wall clock" if realtime else "in lockstep with the controller"
+    length = "until stopped" if n_ticks is None else f"for {n_ticks} ticks ({n_ticks * tick_us / 1e6:g} s)"
+    return (f"waiting for the controller on TCP {address}:{port}; the simulation runs {length} "
+            f"in ticks of {tick_us / 1000:g} ms, {pacing}")
+
+
 class SitlServer:
     """State and wiring of one SITL run (physics in :class:`Simulator`, wire in hil_codec).
 
@@ -786,9 +795,8 @@ class SitlServer:
         Sends SYSTEM_TIME (``time_unix_usec`` = ``start_unix_s``, the time in the default
         log-folder name) first, so a by-hand controller writes into the same folder.
         """
-        ticks = "ticks until stopped" if self.n_ticks is None else f"{self.n_ticks} ticks"
-        self.log(f"listening on {self.link.bind_address}:{server.getsockname()[1]}, {ticks} of "
-                 f"{self.tick_us} us, mode {'realtime' if self.realtime else 'lockstep'}")
+        self.log(listening_sentence(self.link.bind_address, server.getsockname()[1], self.n_ticks, self.tick_us,
+                                    self.realtime))
         sock = accept(server, self.link.accept_timeout_s)
         with self.stop.deferred():   # from here a stop signal ends the flight cleanly
             server.close()

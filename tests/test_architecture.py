@@ -51,3 +51,65 @@ def test_a_wrong_import_breaks_the_contract(tmp_path: Path, module: str, bad_imp
     assert r.returncode != 0, r.stdout
     assert "BROKEN" in r.stdout
     assert module.removesuffix(".py").replace("/", ".") in r.stdout
+
+
+def _import_graph() -> dict[str, set[str]]:
+    """``{module: modules of the four packages it imports}``, every import counted (also the
+    ones inside functions: a cycle there is a cycle the day it runs), package ``__init__``
+    files left out (their re-exports of their own submodules are no design cycle)."""
+    import ast
+    mods = {".".join(f.relative_to(ROOT).with_suffix("").parts): f
+            for pkg in PACKAGES for f in (ROOT / pkg).rglob("*.py") if f.name != "__init__.py"}
+    graph = {}
+    for name, f in mods.items():
+        deps = set()
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.Import):
+                deps.update(a.name for a in node.names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                deps.add(node.module)
+                deps.update(f"{node.module}.{a.name}" for a in node.names)
+        graph[name] = {d for d in deps if d in mods and d != name}
+    return graph
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph.get(v, ())):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                out.append(sorted(comp))
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return out
+
+
+def test_no_two_modules_import_each_other() -> None:
+    # foldquad/bench/soak.py and foldquad/cli.py did (soak's `python -m` alias called the
+    # foldquad parser, which imports soak): no module may reach itself through imports
+    graph = _import_graph()
+    assert len(graph) > 100 and "foldquad.bench.soak" in graph["foldquad.cli"]
+    assert _cycles(graph) == []
+    # the check finds a cycle, a long one too
+    assert _cycles({"a": {"b"}, "b": {"a"}, "c": {"d"}, "d": {"e"}, "e": {"c"}, "f": {"a"}}) == [["a", "b"],
+                                                                                                ["c", "d", "e"]]

@@ -361,7 +361,7 @@ def test_same_rows_through_a_real_scheduler_and_two_workers(smoke_local, tmp_pat
     assert all(p.poll() is not None for p in procs)
 
 
-def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsys):
+def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsys, monkeypatch):
     data = {"name": "resume", "base": {"scenario": "hover", "duration_s": 10.0, "formation_sequence": ["H"],
                                              "change_times_s": [9.0]},
             "grid": {"seed": [1, 2, 3]}}
@@ -391,6 +391,17 @@ def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsy
     assert len(again) == 3
     assert again[0] == first[0] and again[2] == first[2]       # kept as they were, timing columns included
     assert identity([again[1]]) == identity([first[1]])         # the re-flown run gives the same row
+    # with nothing left to fly, --resume finishes without starting a cluster (it took 7 s)
+    import foldquad.campaign.executor as executor
+
+    def no_cluster(*_a, **_k):
+        raise AssertionError("a cluster was started with nothing to fly")
+    monkeypatch.setattr(executor, "open_client", no_cluster)
+    assert main(["campaign", str(path), "--out", str(out), "--resume", "--no-report"]) == 0
+    printed = capsys.readouterr().out
+    assert "nothing left to fly, no cluster started" in printed and "(0 new in" in printed
+    assert "3 kept from before" in printed and read_rows(out / "results.parquet") == again
+    monkeypatch.undo()
     other = write_campaign(tmp_path, {**data, "grid": {"seed": [7]}}, "other.yaml")
     assert main(["campaign", str(other), "--out", str(out), "--resume"]) == 2
     assert "not runs of campaign" in capsys.readouterr().err

@@ -696,3 +696,33 @@ def test_battery_is_streamed_as_battery_status_and_in_sys_status():
         assert any("battery critical" in t for t in hh.statustexts())
     finally:
         hh.close()
+
+
+def test_sys_status_claims_the_geofence_healthy_inside_and_unhealthy_outside():
+    # MAVProxy's fence module prints "fence breach" whenever SYS_STATUS's GEOFENCE health bit
+    # is clear: the vehicle claims its fence (present), says whether it is on (enabled) and
+    # whether the flown position is inside it (healthy)
+    from test_gcs_link import Harness
+    bit = mav.MAV_SYS_STATUS_GEOFENCE
+    hh = Harness()
+
+    def status():
+        return hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
+    try:
+        s = status()
+        assert s.onboard_control_sensors_present & bit and s.onboard_control_sensors_enabled & bit
+        assert s.onboard_control_sensors_health & bit                    # at home: inside
+        # WHEN the vehicle is put 150 m north of home (the fence is 100 m): unhealthy
+        hh.sim.state = (150.0, *hh.sim.state[1:])
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS" and not m.onboard_control_sensors_health & bit, 3.0)
+        assert s is not None and s.onboard_control_sensors_enabled & bit and hh.com.geofence_monitor.breached
+        # back inside: healthy again
+        hh.sim.state = (0.0, *hh.sim.state[1:])
+        assert hh.run_until(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & bit, 3.0)
+        # GF_ACTION 0 (none): the fence is off, still present, not enabled
+        fs = dataclasses.replace(hh.com.config.failsafe, gf_action=0)
+        hh.com.update_config(dataclasses.replace(hh.com.config, failsafe=fs))
+        s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS" and not m.onboard_control_sensors_enabled & bit, 3.0)
+        assert s is not None and s.onboard_control_sensors_present & bit
+    finally:
+        hh.close()

@@ -288,6 +288,15 @@ class GcsLink:
         """Bound local port of each link."""
         return {ep.name: ep.sock.getsockname()[1] for ep in self.endpoints}
 
+    def port_sentences(self) -> list[str]:
+        """One plain sentence per link, as PX4's mavlink module prints its instances ("... on
+        udp port 18570 remote port 14550"): the link's name, its bound port, where it sends
+        until a ground station has spoken, the MAVLink version, the system id, signing."""
+        signed = ", signed" if self.signing is not None else ""
+        return [f"ground-station link {ep.name} on UDP port {ep.sock.getsockname()[1]}, remote port "
+                f"{ep.default_remote[1]} (MAVLink 2, system id {self.config.system_id}{signed})"
+                for ep in self.endpoints]
+
     def close(self) -> None:
         if self.endpoints:
             self._impairment_final = self.impairment_summary()   # what the radios did, kept for the summary

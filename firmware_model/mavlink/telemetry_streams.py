@@ -15,7 +15,8 @@ Battery (the SITL's BATTERY_STATUS, docs/failsafes.md): BATTERY_STATUS as PX4 fi
 (cell voltages, current, consumed mAh and energy, remaining %, ``charge_state`` = the
 commander's latched warning level OK/LOW/CRITICAL/EMERGENCY); SYS_STATUS carries
 ``voltage_battery`` (mV), ``current_battery`` (cA), ``battery_remaining`` (%) and the
-BATTERY sensor bit, healthy below the critical level. Before the first measurement the
+BATTERY sensor bit, healthy below the critical level; the GEOFENCE bit is present, enabled
+while the fence is on and healthy while the vehicle is inside it. Before the first measurement the
 battery fields say "unknown" (UINT16_MAX, -1, -1) and no BATTERY_STATUS is sent.
 HEARTBEAT ``system_status``: CRITICAL while a failsafe is in force (data link lost, a
 failsafe action, a blind descent, battery critical), EMERGENCY at the battery emergency
@@ -63,6 +64,11 @@ _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_A
             | mav_.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | mav_.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mav_.MAV_SYS_STATUS_AHRS)
 PREARM_BIT = mav_.MAV_SYS_STATUS_PREARM_CHECK
+#: SYS_STATUS bit of the geofence (failsafe GF_*): present always, enabled while GF_ACTION is
+#: not 0 and a limit is set, healthy while the flown position is inside it. MAVProxy's fence
+#: module says "fence breach" whenever the health bit is clear, so leaving it out made it
+#: print that on every connect.
+GEOFENCE_BIT = mav_.MAV_SYS_STATUS_GEOFENCE
 #: SYS_STATUS bit of each raw sensor the controller checks (firmware_model.sensor_health).
 _SENSOR_BITS = {"gyro": mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
                 "mag": mav_.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE}
@@ -229,8 +235,14 @@ class TelemetryStreams:
     def sys_status(self) -> Any:
         com = self.commander
         ok, _ = com.prearm_check()
-        present = _SENSORS | PREARM_BIT
+        present = _SENSORS | PREARM_BIT | GEOFENCE_BIT
         health = _SENSORS | (PREARM_BIT if ok else 0)
+        enabled = present
+        fs = com.config.failsafe
+        if fs.geofence_action is FailsafeAction.NONE or (fs.gf_max_hor_dist_m <= 0.0 and fs.gf_max_ver_dist_m <= 0.0):
+            enabled &= ~GEOFENCE_BIT       # GF_ACTION 0, or both limits 0: the fence is off
+        if not com.geofence_monitor.breached:
+            health |= GEOFENCE_BIT         # inside the fence (or the fence off: nothing breached)
         sh = getattr(com, "sensor_health", None)
         if sh is not None:
             for name in sh.unhealthy:   # a failed raw sensor (firmware_model.sensor_health)
@@ -238,13 +250,14 @@ class TelemetryStreams:
         b = com.battery
         if b is None:
             # battery unknown: voltage UINT16_MAX, current -1, remaining -1
-            return self.mav.sys_status_encode(present, present, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
+            return self.mav.sys_status_encode(present, enabled, health, 0, 65535, -1, -1, 0, 0, 0, 0, 0, 0)
         bit = mav_.MAV_SYS_STATUS_SENSOR_BATTERY
         present |= bit
+        enabled |= bit
         if com.battery_monitor.level < BatteryLevel.CRITICAL:
             health |= bit
         return self.mav.sys_status_encode(
-            present, present, health, 0, int(np.clip(round(b.voltage_v * 1000.0), 0, 65534)),
+            present, enabled, health, 0, int(np.clip(round(b.voltage_v * 1000.0), 0, 65534)),
             _i16(b.current_a * 100.0), int(np.clip(round(b.remaining * 100.0), 0, 100)), 0, 0, 0, 0, 0, 0)
 
     def mission_current(self) -> Any:
@@ -263,5 +276,5 @@ def _i16(v: float) -> int:
     return int(np.clip(round(float(v)), -32768, 32767))
 
 
-__all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "PREARM_BIT", "STREAM_BY_ID", "STREAM_MESSAGE_IDS", "Stream",
+__all__ = ["CAPABILITIES", "FLIGHT_SW_VERSION", "GEOFENCE_BIT", "PREARM_BIT", "STREAM_BY_ID", "STREAM_MESSAGE_IDS", "Stream",
            "TelemetryStreams"]

@@ -36,7 +36,6 @@ import json
 import math
 import os
 import socket
-import sys
 import threading
 import time
 from collections.abc import Iterator, Sequence
@@ -636,13 +635,3 @@ def format_report(r: dict) -> str:
     verdict = soak_verdict(r)
     lines.append("  targets: " + ", ".join(f"{k} {'met' if ok else 'MISSED'}" for k, ok in verdict.items()))
     return "\n".join(lines)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m foldquad.bench.soak ARGS`` = ``foldquad bench soak ARGS`` (one parser: foldquad.cli)."""
-    from foldquad.cli import main as foldquad_main
-    return foldquad_main(["bench", "soak", *(argv if argv is not None else sys.argv[1:])])
-
-
-if __name__ == "__main__":
-    sys.exit(main())

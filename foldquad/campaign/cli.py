@@ -34,7 +34,7 @@ def _sigterm(_signum, _frame):
 
 
 def campaign_command(args: argparse.Namespace) -> int:
-    from foldquad.campaign.executor import execute, open_client, previous_rows
+    from foldquad.campaign.executor import execute, open_client, previous_rows, runs_to_fly
     from foldquad.campaign.progress import Progress
     from foldquad.campaign.spec import load_campaign
 
@@ -55,12 +55,21 @@ def campaign_command(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     where = f"scheduler {args.scheduler}" if args.scheduler else \
         f"a LocalCluster of {args.workers or 'one worker per core'}"
-    print(f"campaign {spec.name}: {len(spec.runs)} runs ({spec.runner} runner) on {where}; varied: "
-          f"{', '.join(spec.varied) or 'nothing'}")
+    left = runs_to_fly(spec, out, args.resume)
+    if left:
+        print(f"campaign {spec.name}: {len(spec.runs)} runs ({spec.runner} runner) on {where}; varied: "
+              f"{', '.join(spec.varied) or 'nothing'}")
+    else:
+        print(f"campaign {spec.name}: all {len(spec.runs)} runs have an ok row in {out}: nothing left to fly, "
+              "no cluster started")
     old = signal.signal(signal.SIGTERM, _sigterm)
     try:
-        with open_client(args.workers, args.scheduler) as client:
-            outcome = execute(spec, out, client, resume=args.resume, keep_runs=args.keep_runs, progress=Progress())
+        if not left:
+            outcome = execute(spec, out, None, resume=args.resume, keep_runs=args.keep_runs, progress=Progress())
+        else:
+            with open_client(args.workers, args.scheduler) as client:
+                outcome = execute(spec, out, client, resume=args.resume, keep_runs=args.keep_runs,
+                                  progress=Progress())
     except ConfigError:
         raise
     except KeyboardInterrupt:

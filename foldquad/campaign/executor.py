@@ -121,28 +121,46 @@ def previous_rows(spec: CampaignSpec, out_dir: Path) -> list[dict]:
     return rows
 
 
-def execute(spec: CampaignSpec, out_dir: Path, client: Client, *, resume: bool = False, keep_runs: bool = False,
-            progress: Progress | None = None, on_row: Callable[[dict], None] | None = None) -> Outcome:
+def kept_rows(spec: CampaignSpec, out_dir: Path, resume: bool) -> dict[str, dict]:
+    """``{run_id: row}`` of the runs ``--resume`` keeps (an ``ok`` row from before); {} without it."""
+    if not resume:
+        return {}
+    return {r["run_id"]: r for r in previous_rows(spec, out_dir) if r.get("status") == "ok"}
+
+
+def runs_to_fly(spec: CampaignSpec, out_dir: Path, resume: bool) -> list[RunSpec]:
+    """The runs :func:`execute` will fly: all, or with ``resume`` those without an ``ok`` row
+    (so a caller can tell that nothing is left before it starts a cluster)."""
+    kept = kept_rows(spec, out_dir, resume)
+    return [r for r in spec.runs if r.run_id not in kept]
+
+
+def execute(spec: CampaignSpec, out_dir: Path, client: Client | None, *, resume: bool = False,
+            keep_runs: bool = False, progress: Progress | None = None,
+            on_row: Callable[[dict], None] | None = None) -> Outcome:
     """Run the campaign's runs on ``client`` and write ``out_dir/results.parquet``.
 
     With ``resume``, runs that already have an ``ok`` row are skipped; ``error`` rows are
-    flown again (a time-out or crash may not recur) and replaced.
+    flown again (a time-out or crash may not recur) and replaced. ``client`` may be None
+    when nothing is left to fly (:func:`runs_to_fly` is empty): the results are rewritten
+    and no cluster is needed.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
-    kept: dict[str, dict] = {}
-    if resume:
-        kept = {r["run_id"]: r for r in previous_rows(spec, out_dir) if r.get("status") == "ok"}
+    kept = kept_rows(spec, out_dir, resume)
     todo = [r for r in spec.runs if r.run_id not in kept]
+    if todo and client is None:
+        raise ValueError(f"{len(todo)} runs left to fly and no Dask client to fly them on")
     meta = {"campaign": spec.name, "campaign_file": spec.file, "runner": spec.runner,
             "runs_total": str(len(spec.runs))}
     rows = dict(kept)
     results_path = out_dir / RESULTS_FILE
-    workers = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+    workers = 0 if client is None else len(client.scheduler_info(n_workers=-1).get("workers", {}))
     t_start = time.perf_counter()
-    try:
-        client.run(_warm)
-    except Exception:   # a worker lost during the warm-up: the tasks are rescheduled, nothing to do here
-        pass
+    if todo:
+        try:
+            client.run(_warm)
+        except Exception:   # a worker lost during the warm-up: the tasks are rescheduled, nothing to do here
+            pass
     startup = time.perf_counter() - t_start
     if progress is not None:
         progress.start(total=len(spec.runs), skipped=len(kept))
@@ -162,7 +180,7 @@ def execute(spec: CampaignSpec, out_dir: Path, client: Client, *, resume: bool =
                              pure=False, retries=0) if todo else []
         for fut, run in zip(futures, todo):
             fut.run_spec = run   # type: ignore[attr-defined]
-        for fut in as_completed(futures):
+        for fut in as_completed(futures) if futures else ():   # as_completed([]) needs a client
             run = fut.run_spec   # type: ignore[attr-defined]
             if fut.status == "finished":
                 row = fut.result()
