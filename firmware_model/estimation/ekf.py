@@ -44,7 +44,7 @@ import numpy as np
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.constants import GRAVITY_M_S2
-from foldquad_core.messages import ImuSample, StateEstimate
+from foldquad_core.messages import GPS_FIX_3D, ImuSample, SensorFrame, StateEstimate
 from firmware_model.estimation.lever_arm import CogLeverArm
 from firmware_model.estimation.params import SENSORS, EkfParams
 from firmware_model.estimation.quaternion import (conjugate, cross, exp_rotvec, log_quaternion, multiply, rotation,
@@ -59,6 +59,17 @@ GYRO_MAX_STEP_RAD_S = 1.0
 #: An airborne accelerometer sample farther than this from the thrust model's specific force is
 #: refused, m/s² (the model leaves out drag and the lever arm: < 0.3 m/s² in this envelope).
 ACCEL_MODEL_TOLERANCE_M_S2 = 3.0
+#: Largest change of the specific force between two accelerometer samples, m/s² (the motors' 25 ms
+#: lag limits a thrust step to ~10 m/s² per 10 ms tick on this 1 kg vehicle; 30 is 3x that).
+ACCEL_MAX_STEP_M_S2 = 30.0
+#: After an IMU sample is refused or the gyro check fails, the IMU stays suspect this long: the
+#: aiding sensors' failed innovations are not held against them and the prediction noise is raised.
+IMU_SUSPECT_US = 500_000
+#: Prediction noise multiplier while the IMU is suspect (the aiding sensors pull the state).
+IMU_SUSPECT_NOISE_GAIN = 30.0
+#: Motion-capture attitude rejected this long while its position passes: the attitude is reset to it
+#: (EKF2 resets a source's states on a fusion timeout), µs.
+ATTITUDE_RESET_US = 200_000
 #: Summed motor thrust above which the vehicle is taken as airborne for the accel model check, N.
 _AIRBORNE_THRUST_N = 2.0
 _G = np.array((0.0, 0.0, GRAVITY_M_S2))
@@ -162,6 +173,10 @@ class ErrorStateEkf:
         # IMU inputs and checks
         self._last_gyro: np.ndarray | None = None
         self._last_accel: np.ndarray | None = None
+        self._prev_accel_raw: np.ndarray | None = None
+        self._prev_gyro_raw: np.ndarray | None = None
+        self._imu_suspect_until_us = -1
+        self._att_fail_since_us: int | None = None
         self._gyro_window: list | None = None       # [q_gyro, t0_us, q_mocap0, n]
         # aiding bookkeeping
         us = lambda s: int(round(s * 1e6))  # noqa: E731
@@ -171,7 +186,10 @@ class ErrorStateEkf:
         self._last_height_ref_us: int | None = None
         self._last_pos_fused_us: int | None = None
         self._last_att_fused_us: int | None = None
-        self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0}
+        self._nis_acc = 0.0                         # NIS of the sample being fused (all its parts)
+        self._nis_dof = 0
+        self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0,
+                      "attitude_resets": 0}
 
     # ------------------------------------------------------------------ inputs --
     def predict(self, imu: ImuSample, arm_angles_rad, motor_thrust_n=None) -> None:
@@ -280,6 +298,37 @@ class ErrorStateEkf:
             return self._refuse("mag", time_us, "out of range")
         return self._enqueue("mag", time_us, m.copy())
 
+    def update_frame(self, frame: SensorFrame, motor_thrust_n=None) -> None:
+        """One controller tick's measurements (:class:`~foldquad_core.messages.SensorFrame`).
+
+        The aiding samples are stamped with the tick that delivered them (``received_us``),
+        as a flight computer without the sender's clock would; the sensor's delay
+        parameter is taken off that. Then the IMU sample is predicted (none: the clock
+        waits for the next one, counted).
+        """
+        t = int(frame.time_us)
+        for pose in frame.mocap:
+            self.update_mocap(t if pose.received_us is None else pose.received_us, pose.position_ned_m,
+                              pose.quaternion_wxyz)
+        for fix in frame.gps:
+            arrival = t if fix.received_us is None else fix.received_us
+            if fix.fix_type < GPS_FIX_3D:
+                if "gps" in self.aiding:
+                    self._refuse("gps", arrival, "no 3D fix")
+                continue
+            self.update_gps(arrival, fix.position_ned_m, fix.velocity_ned_m_s)
+        if frame.baro is not None:
+            self.update_baro(frame.baro.time_us, frame.baro.pressure_alt_m)
+        if frame.mag is not None:
+            self.update_mag(frame.mag.time_us, frame.mag.field_frd_gauss)
+        if frame.imu is None:
+            self.stats["imu_missing"] += 1
+            return
+        arms = frame.arm_angles_rad
+        if arms is None:
+            arms = self.lever._theta if self.lever._theta is not None else np.zeros(4)
+        self.predict(frame.imu, arms, motor_thrust_n)
+
     # ----------------------------------------------------------------- outputs --
     def ready(self) -> bool:
         """An aiding source has set the position (before that the estimate is the prior)."""
@@ -325,16 +374,18 @@ class ErrorStateEkf:
         g = np.asarray(g, dtype=float)
         h = self.health["gyro"]
         if g.shape != (3,) or not np.all(np.isfinite(g)):
-            self._event("gyro", h.refuse(t_us, "not a number"), t_us)
+            self._imu_refuse("gyro", t_us, "not a number")
             return None
         if float(g @ g) > self.params.gyro_max_rad_s ** 2:
-            self._event("gyro", h.refuse(t_us, "out of range"), t_us)
+            self._imu_refuse("gyro", t_us, "out of range")
             return None
-        last = self._last_gyro
-        if last is not None and np.max(np.abs(g - last)) > GYRO_MAX_STEP_RAD_S:
-            self._last_gyro = g              # a sensor that jumps and stays must not be refused forever
-            self._event("gyro", h.refuse(t_us, "jumps faster than the vehicle can rotate"), t_us)
+        prev = self._prev_gyro_raw
+        self._prev_gyro_raw = g              # a sensor that jumps once and stays is refused once
+        if prev is not None and np.max(np.abs(g - prev)) > GYRO_MAX_STEP_RAD_S:
+            self._imu_refuse("gyro", t_us, "jumps faster than the vehicle can rotate")
             return None
+        # (a passing sample is not recorded: the gyro's trust rests on its refusals and on the
+        # window check against the motion capture, which per-sample passes would outvote)
         self._last_gyro = g
         # a distrusted gyro is still integrated (nothing replaces it; the status says the attitude is
         # not valid) so that the window check can see it agree again
@@ -347,13 +398,18 @@ class ErrorStateEkf:
         if thrust_sum_n is not None and thrust_sum_n > _AIRBORNE_THRUST_N:
             model = np.array((0.0, 0.0, -thrust_sum_n / self.mass_kg))
         if a.shape != (3,) or not np.all(np.isfinite(a)):
-            self._event("accel", h.refuse(t_us, "not a number"), t_us)
+            self._imu_refuse("accel", t_us, "not a number")
             return model
         if float(a @ a) > self.params.accel_max_m_s2 ** 2:
-            self._event("accel", h.refuse(t_us, "out of range"), t_us)
+            self._imu_refuse("accel", t_us, "out of range")
             return model
         if model is not None and np.max(np.abs(a - model)) > ACCEL_MODEL_TOLERANCE_M_S2:
-            self._event("accel", h.refuse(t_us, "disagrees with the motor thrusts"), t_us)
+            self._imu_refuse("accel", t_us, "disagrees with the motor thrusts")
+            return model
+        prev = self._prev_accel_raw
+        self._prev_accel_raw = a
+        if prev is not None and np.max(np.abs(a - prev)) > ACCEL_MAX_STEP_M_S2:
+            self._imu_refuse("accel", t_us, "jumps faster than the thrust can change")
             return model
         self._event("accel", h.record(t_us, True), t_us)
         self._last_accel = a
@@ -391,8 +447,9 @@ class ErrorStateEkf:
         np.dot(self._tmp, F.T, out=self.P)
         qd = self._qd
         qd[0:3] = 0.0
-        qd[3:6] = (p.accel_noise_m_s2 * dt) ** 2
-        qd[6:9] = (p.gyro_noise_rad_s * dt) ** 2
+        gain = IMU_SUSPECT_NOISE_GAIN if self.imu_suspect(t_us) else 1.0
+        qd[3:6] = (gain * p.accel_noise_m_s2 * dt) ** 2
+        qd[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
         qd[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
         qd[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
         self.P.flat[::16] += qd
@@ -436,7 +493,10 @@ class ErrorStateEkf:
         ratio = float(np.max(y * y / np.diag(S))) / (gate_sd * gate_sd)
         if not ratio <= 1.0:
             return False, ratio
-        Kt = np.linalg.solve(S, HP)               # (H P Hᵀ + R)⁻¹ H P = Kᵀ (S symmetric)
+        sol = np.linalg.solve(S, np.column_stack((HP, y)))   # (H P Hᵀ + R)⁻¹ [H P | y]
+        Kt = sol[:, :15]                                      # = Kᵀ (S symmetric)
+        self._nis_acc += float(y @ sol[:, 15])
+        self._nis_dof += y.size
         self._inject(y @ Kt)
         P = self.P
         P -= Kt.T @ HP
@@ -481,6 +541,12 @@ class ErrorStateEkf:
             h.rejected += 1
         elif trusted_before:
             h.fused += 1
+            h.nis_sum += self._nis_acc
+            h.nis_dof += self._nis_dof
+        self._nis_acc = 0.0
+        self._nis_dof = 0
+        if ratio > 1.0 and self.imu_suspect(t_us):
+            return                     # the prediction is suspect, not this sensor
         self._event(sensor, h.record(t_us, ratio <= 1.0, "innovations beyond the gate"), t_us)
 
     # -- per-sensor fusion (at the horizon) ------------------------------------------
@@ -520,7 +586,18 @@ class ErrorStateEkf:
             self._last_height_ref_us = t_us
         if ok_a:
             self._last_att_fused_us = t_us
-        self._outcome("mocap", t_us, ok_p and ok_a, max(ratio_p, ratio_a), trusted)
+            self._att_fail_since_us = None
+        elif ok_p:
+            # position agrees, attitude does not: the attitude prediction (the gyro) is suspect
+            self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
+            if self._att_fail_since_us is None:
+                self._att_fail_since_us = t_us
+            elif t_us - self._att_fail_since_us >= ATTITUDE_RESET_US:
+                self._reset_attitude(qm)
+                self._last_att_fused_us = t_us
+                self._att_fail_since_us = None
+        # the sensor's health is its position test (an attitude-only disagreement blames the gyro)
+        self._outcome("mocap", t_us, ok_p, ratio_p, trusted)
 
     def _fuse_gps(self, t_us: int, value) -> None:
         pos, vel = value
@@ -628,6 +705,15 @@ class ErrorStateEkf:
             self.P[3:6, 3:6] = _I3 * p.gps_vel_noise_m_s ** 2
         self._resync_output()
 
+    def _reset_attitude(self, q: np.ndarray) -> None:
+        """The attitude reset to the motion capture's (its angle covariance to the sensor's)."""
+        self.q = q.copy()
+        self.P[6:9, :] = 0.0
+        self.P[:, 6:9] = 0.0
+        self.P[6:9, 6:9] = _I3 * self.params.ev_att_noise_rad ** 2
+        self.stats["attitude_resets"] += 1
+        self._resync_output()
+
     def _reset_yaw_from_mag(self, m: np.ndarray, B: np.ndarray) -> None:
         R = rotation(self.q)
         mw = R @ m
@@ -671,6 +757,7 @@ class ErrorStateEkf:
         h.test_ratio = ratio
         if ratio > 1.0:
             h.rejected += 1
+            self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
         self._event("gyro", h.record(t_us, ratio <= 1.0, "disagrees with the motion-capture attitude"), t_us)
         self._gyro_window = [np.array((1.0, 0.0, 0.0, 0.0)), t_us, qm, 0]
 
@@ -718,6 +805,17 @@ class ErrorStateEkf:
         self.out_p = self.out_p + p_corr
 
     # ------------------------------------------------------------------- helpers --
+    def _imu_refuse(self, sensor: str, t_us: int, reason: str) -> None:
+        """An IMU sample refused: counted, and the IMU suspect for a while."""
+        self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
+        self._event(sensor, self.health[sensor].refuse(t_us, reason), t_us)
+
+    def imu_suspect(self, t_us: int | None = None) -> bool:
+        """Whether the IMU has been refused / failed a check lately or is distrusted."""
+        t = self.out_time_us if t_us is None else t_us
+        return (t is not None and t < self._imu_suspect_until_us) or not (
+            self.health["gyro"].trusted and self.health["accel"].trusted)
+
     def _refuse(self, sensor: str, time_us: int, reason: str) -> bool:
         self._event(sensor, self.health[sensor].refuse(int(time_us), reason), int(time_us))
         return False

@@ -26,7 +26,7 @@ class EkfParams:
     # -- IMU prediction ----------------------------------------------------------
     gyro_noise_rad_s: float = tunable(0.004, unit="rad/s", min=1e-4, max=0.1, param="EKF2_GYR_NOISE",
                                       description="rate gyro noise for covariance prediction (PX4 0.015)")
-    accel_noise_m_s2: float = tunable(0.05, unit="m/s^2", min=0.005, max=1.0, param="EKF2_ACC_NOISE",
+    accel_noise_m_s2: float = tunable(0.05, unit="m/s^2", min=0.001, max=1.0, param="EKF2_ACC_NOISE",
                                       description="accelerometer noise for covariance prediction (PX4 0.35)")
     gyro_bias_noise_rad_s2: float = tunable(1e-4, unit="rad/s^2", min=0.0, max=0.01, param="EKF2_GYR_B_NOISE",
                                             description="process noise of the gyro bias (PX4 0.001)")
@@ -52,9 +52,10 @@ class EkfParams:
     delay_max_ms: float = tunable(200.0, unit="ms", min=0.0, max=1000.0, param="EKF2_DELAY_MAX",
                                   description="longest fusion horizon; the filter runs the largest delay of the "
                                               "sensors it fuses behind, at most this (PX4 200)")
-    tau_vel_s: float = tunable(0.25, unit="s", min=0.01, max=1.0, param="EKF2_TAU_VEL",
-                               description="output predictor velocity time constant (PX4 0.25)")
-    tau_pos_s: float = tunable(0.25, unit="s", min=0.1, max=1.0, param="EKF2_TAU_POS",
+    tau_vel_s: float = tunable(0.05, unit="s", min=0.01, max=1.0, param="EKF2_TAU_VEL",
+                               description="output predictor velocity time constant (PX4 0.25; 0.05 tracks "
+                                           "100 Hz motion capture to 0.2 mm)")
+    tau_pos_s: float = tunable(0.1, unit="s", min=0.1, max=1.0, param="EKF2_TAU_POS",
                                description="output predictor position time constant (PX4 0.25)")
     # -- motion capture (external vision) ----------------------------------------
     ev_delay_ms: float = tunable(10.0, unit="ms", min=0.0, max=300.0, param="EKF2_EV_DELAY",

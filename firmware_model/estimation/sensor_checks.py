@@ -8,14 +8,20 @@ Every sample of a sensor ends in one of three ways, counted here:
   EKF2) is above 1; not fused;
 * **passed** — fused (unless the sensor is distrusted).
 
-A sensor whose samples fail (refused or rejected) continuously for ``fault_time_s`` is
-*distrusted*: left out of the fusion, its health bit cleared, one event. A distrusted
-sensor keeps being tested (innovations computed, not fused) and is trusted again after
-passing continuously for ``recover_time_s``. Pure bookkeeping on simulation time.
+A sensor's *failing share* is an exponential average of its outcomes (1 = failed) with
+time constant ``fault_time_s / ln 2``: failing every sample it crosses ½ after
+``fault_time_s``, a sensor that fails 90 % of its samples (garbage that now and then
+lands in range) a little later. Above ½ the sensor is *distrusted*: left out of the
+fusion, its health bit cleared, one event. A distrusted sensor keeps being tested
+(innovations computed, not fused) and is trusted again once its share has stayed under
+0.1 for ``recover_time_s``. A sample whose outcome says nothing about the sensor (its
+innovation failed while the IMU itself is suspect) is not recorded. Pure bookkeeping on
+simulation time.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 
@@ -31,31 +37,41 @@ class SensorHealth:
     fused: int = 0
     trusted: bool = True
     test_ratio: float = 0.0
+    nis_sum: float = 0.0          # Σ yᵀ S⁻¹ y over the fused samples
+    nis_dof: int = 0              # Σ of their dimensions (mean NIS per dof → 1 when consistent)
     reason: str = ""
-    _fail_since_us: int | None = None
-    _pass_since_us: int | None = None
     events: list = field(default_factory=list)
+
+    share: float = 0.0
+    _last_us: int | None = None
+    _low_since_us: int | None = None
 
     def record(self, time_us: int, ok: bool, reason: str = "") -> str | None:
         """One sample's outcome; returns ``"distrusted"`` / ``"trusted"`` on a change, else None."""
-        if ok:
-            self._fail_since_us = None
-            if self._pass_since_us is None:
-                self._pass_since_us = time_us
-            if not self.trusted and time_us - self._pass_since_us >= self.recover_time_us:
+        tau_us = self.fault_time_us / math.log(2.0)
+        gain = 1.0 if self._last_us is None else min(1.0, max(0, time_us - self._last_us) / tau_us)
+        self._last_us = time_us
+        self.share += ((0.0 if ok else 1.0) - self.share) * gain
+        if not ok:
+            self._last_reason = reason
+        if self.trusted:
+            if self.share > 0.5:
+                self.trusted = False
+                self.reason = getattr(self, "_last_reason", reason)
+                self._low_since_us = None
+                self.events.append((time_us, "distrusted"))
+                return "distrusted"
+            return None
+        if self.share < 0.1:
+            if self._low_since_us is None:
+                self._low_since_us = time_us
+            if time_us - self._low_since_us >= self.recover_time_us:
                 self.trusted = True
                 self.reason = ""
                 self.events.append((time_us, "trusted"))
                 return "trusted"
-            return None
-        self._pass_since_us = None
-        if self._fail_since_us is None:
-            self._fail_since_us = time_us
-        if self.trusted and time_us - self._fail_since_us >= self.fault_time_us:
-            self.trusted = False
-            self.reason = reason
-            self.events.append((time_us, "distrusted"))
-            return "distrusted"
+        else:
+            self._low_since_us = None
         return None
 
     def refuse(self, time_us: int, reason: str) -> str | None:
@@ -64,7 +80,8 @@ class SensorHealth:
 
     def summary(self) -> dict:
         return {"refused": self.refused, "rejected": self.rejected, "fused": self.fused,
-                "trusted": self.trusted, "test_ratio": round(self.test_ratio, 4)}
+                "trusted": self.trusted, "test_ratio": round(self.test_ratio, 4),
+                "nis_per_dof": round(self.nis_sum / self.nis_dof, 4) if self.nis_dof else None}
 
 
 __all__ = ["SensorHealth"]

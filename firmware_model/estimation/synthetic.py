@@ -72,15 +72,20 @@ class SyntheticFlight:
     mag: list = field(default_factory=list)
     bias_gyro: np.ndarray = field(default_factory=lambda: np.zeros(3))
     bias_accel: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    cog_m: np.ndarray | None = None            # (N, 3) c(θ) when the lever arm is simulated
 
 
 def fly(duration_s: float, rng: np.random.Generator, sensors: SyntheticSensors = SyntheticSensors(),
         dt_s: float = 0.01, motion: float = 1.0, arm_angles_rad=(0.7853981633974483,) * 4,
-        start_ned_m=(0.0, 0.0, -2.0)) -> SyntheticFlight:
+        start_ned_m=(0.0, 0.0, -2.0), arms_of_time=None, cog_of=None) -> SyntheticFlight:
     """A hover with a smooth wander (``motion`` scales it; 0 = still) and its measurements.
 
     The vehicle circles ±0.5 m · motion horizontally, bobs ±0.2 m · motion, and rolls /
-    pitches / yaws with rates up to ~0.3 rad/s · motion; the arms stay at ``arm_angles_rad``.
+    pitches / yaws with rates up to ~0.3 rad/s · motion; the arms stay at ``arm_angles_rad``
+    unless ``arms_of_time(t)`` gives them. With ``cog_of(θ)`` (the CoG from the GC, body FRD)
+    the truth is the CoG, the IMU sits at the GC and reads the lever-arm terms (r = c(θ),
+    ṙ and r̈ by central differences of c(θ(t)) over 1 ms, α analytic), and motion capture
+    measures the GC (p − R c).
     """
     n = int(round(duration_s / dt_s))
     t = np.arange(n) * dt_s
@@ -90,6 +95,8 @@ def fly(duration_s: float, rng: np.random.Generator, sensors: SyntheticSensors =
     q = np.empty((n, 4))
     w_true = np.empty((n, 3))
     f_true = np.empty((n, 3))
+    imu_f = np.empty((n, 3))
+    cogs = np.zeros((n, 3))
     pk = np.asarray(start_ned_m, dtype=float).copy()
     vk = np.zeros(3)
     qk = np.array((1.0, 0.0, 0.0, 0.0))
@@ -104,6 +111,15 @@ def fly(duration_s: float, rng: np.random.Generator, sensors: SyntheticSensors =
         R = rotation(qk)
         fk = R.T @ (a_des - _G)
         w_true[k], f_true[k] = wk, fk
+        if cog_of is not None:
+            h = 1e-3
+            c0, cm, cp = (np.asarray(cog_of(arms_of_time(tt)), float) for tt in (tk, tk - h, tk + h))
+            r_dot = (cp - cm) / (2 * h)
+            r_ddot = (cp - 2 * c0 + cm) / (h * h)
+            alpha = motion * np.array((0.27 * math.cos(0.9 * tk), 0.175 * math.cos(0.7 * tk + 1.0),
+                                       0.06 * math.cos(0.3 * tk)))
+            imu_f[k] = fk - (np.cross(alpha, c0) + np.cross(wk, np.cross(wk, c0)) + 2 * np.cross(wk, r_dot) + r_ddot)
+            cogs[k] = c0
         if k > 0:
             acc = R @ fk + _G
             pk = pk + vk * dt_s + 0.5 * dt_s * dt_s * acc
@@ -112,10 +128,14 @@ def fly(duration_s: float, rng: np.random.Generator, sensors: SyntheticSensors =
             qk = qn / np.linalg.norm(qn)
         p[k], v[k], q[k] = pk, vk, qk
     gyro = w_true + np.asarray(s.gyro_bias_rad_s) + s.gyro_noise_rad_s * rng.standard_normal((n, 3))
-    accel = f_true + np.asarray(s.accel_bias_m_s2) + s.accel_noise_m_s2 * rng.standard_normal((n, 3))
+    if cog_of is None:
+        imu_f = f_true
+    accel = imu_f + np.asarray(s.accel_bias_m_s2) + s.accel_noise_m_s2 * rng.standard_normal((n, 3))
     t_us = np.round(t * 1e6).astype(np.int64)
-    flight = SyntheticFlight(dt_s, t_us, p, v, q, gyro, accel, np.tile(np.asarray(arm_angles_rad, float), (n, 1)),
-                             bias_gyro=np.asarray(s.gyro_bias_rad_s, float), bias_accel=np.asarray(s.accel_bias_m_s2, float))
+    arms = (np.tile(np.asarray(arm_angles_rad, float), (n, 1)) if arms_of_time is None
+            else np.array([arms_of_time(tt) for tt in t], dtype=float))
+    flight = SyntheticFlight(dt_s, t_us, p, v, q, gyro, accel, arms,
+                             bias_gyro=np.asarray(s.gyro_bias_rad_s, float), bias_accel=np.asarray(s.accel_bias_m_s2, float), cog_m=cogs)
     B = np.asarray(s.earth_field_ned_gauss)
     mocap_every = max(1, int(round(1.0 / (s.mocap_rate_hz * dt_s))))
     gps_every = max(1, int(round(1.0 / (s.gps_rate_hz * dt_s))))
@@ -125,8 +145,9 @@ def fly(duration_s: float, rng: np.random.Generator, sensors: SyntheticSensors =
         if k % mocap_every == 0:
             dq = exp_rotvec(s.mocap_att_noise_rad * rng.standard_normal(3))
             qm = multiply(q[k], dq)
+            gc = p[k] - rotation(q[k]) @ cogs[k]
             flight.mocap.append((int(t_us[k]) + lat_m, int(t_us[k]),
-                                 p[k] + s.mocap_pos_noise_m * rng.standard_normal(3), qm))
+                                 gc + s.mocap_pos_noise_m * rng.standard_normal(3), qm))
         if k % gps_every == 0:
             flight.gps.append((int(t_us[k]) + lat_g, int(t_us[k]),
                                p[k] + s.gps_pos_noise_m * rng.standard_normal(3),
@@ -221,4 +242,13 @@ def replay(ekf, flight: SyntheticFlight, aiding=("mocap",), faults=None, timed: 
     return Replay(est_p, est_q, h_idx, h_err, h_var, nees, upd)
 
 
-__all__ = ["Replay", "SyntheticFlight", "SyntheticSensors", "fly", "replay"]
+
+
+
+def gc_position(flight: SyntheticFlight) -> np.ndarray:
+    """The geometric centre's true position per tick (p − R c; = p without a lever arm)."""
+    if flight.cog_m is None or not np.any(flight.cog_m):
+        return flight.position_ned_m
+    return np.array([p - rotation(q) @ c for p, q, c in zip(flight.position_ned_m, flight.quaternion_wxyz,
+                                                             flight.cog_m)])
+__all__ = ["Replay", "SyntheticFlight", "SyntheticSensors", "fly", "gc_position", "replay"]
