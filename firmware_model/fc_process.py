@@ -8,10 +8,11 @@ one HIL_ACTUATOR_CONTROLS for that ``time_usec`` (lockstep). In ``--realtime`` i
 only the newest HIL_SENSOR of a batch (older ones are stale; counted) and clears the
 lockstep flag.
 
-With ``--scenario`` the scenario (arming at t = 0, waypoints, formation changes) is
-driven from the scenario file by the same :class:`~foldquad.sim.closed_loop.ScenarioDriver`
-as ``foldquad sim``. Without it the vehicle is flown from a ground station: the
-:class:`~firmware_model.mission.commander.Commander` takes the driver's place and the
+Each tick it drives one :class:`~firmware_model.mission.flight_logic.FlightLogic`. With
+``--scenario`` that is the :class:`~firmware_model.mission.scenario_driver.ScenarioDriver`
+(arming at t = 0, waypoints, formation changes from the scenario file), as in ``foldquad
+sim``. Without it the vehicle is flown from a ground station: the logic is the
+:class:`~firmware_model.mission.commander.Commander` and the
 :class:`~firmware_model.mavlink.gcs_link.GcsLink` (PX4's UDP ports, configs/gcs.yaml) is
 polled, without blocking, after every tick and while waiting for HIL input.
 
@@ -52,6 +53,7 @@ from foldquad_core.process_priority import (add_priority_options, apply_priority
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
+from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
 from foldquad_core.cli_options import BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, shared_options, usage_error
 from foldquad_core.tunables import arg_choices
@@ -102,12 +104,13 @@ FC_COLUMNS = (
 
 
 class FcProcess:
-    """Wiring of the controller process: link, controller, scenario driver, log.
+    """Wiring of the controller process: link, controller, flight logic, log.
 
     Parameters
     ----------
     controller : FlightController
-    driver : ScenarioDriver
+    logic : FlightLogic
+        The commander (ground-station runs) or the scenario driver (``--scenario``).
     scaling : HilLinkScaling
     realtime : bool
     report_compute : bool
@@ -118,11 +121,11 @@ class FcProcess:
         Checked at every batch and wait (default: a never-requested one).
     """
 
-    def __init__(self, controller: FlightController, driver: ScenarioDriver, scaling: hc.HilLinkScaling,
+    def __init__(self, controller: FlightController, logic: FlightLogic, scaling: hc.HilLinkScaling,
                  *, realtime: bool = False, report_compute: bool = False,
                  tick_us: int = 10_000, gcs=None, control_every: int = 1, stop: StopSignals | None = None) -> None:
         self.ctrl = controller
-        self.driver = driver
+        self.logic = logic
         self.gcs = gcs
         self.scaling = scaling
         self.realtime = realtime
@@ -184,17 +187,7 @@ class FcProcess:
         self.failure_injector = None
         #: Checks of the raw sensors in HIL_SENSOR (firmware_model.sensor_health), or None.
         self.sensor_health = None
-        self._notices_printed = 0
 
-    def _print_failure_notices(self) -> None:
-        # With a ground station the commander logs them (and sends STATUSTEXTs); a scripted
-        # scenario has no commander, so the process prints them itself.
-        notices = self.ctrl.failure_notices
-        while self._notices_printed < len(notices):
-            t_n, text = notices[self._notices_printed]
-            if self.gcs is None:
-                print(f"foldquad-fc: {text} at t={t_n:.2f} s", file=sys.stderr, flush=True)
-            self._notices_printed += 1
 
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
         """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
@@ -206,7 +199,7 @@ class FcProcess:
         b = self._blind
         b.update(t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, imu.pressure_alt_m)
         if b.touchdown:
-            self.driver.on_blind_touchdown()
+            self.logic.on_blind_touchdown()
         eul, ref = b.attitude()
         att = ctrl.attitude_mpc.step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
         thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
@@ -241,13 +234,10 @@ class FcProcess:
         t_s = t_us * 1e-6
         if self.control_every > 1 and self._held is not None and (t_us // self.tick_us) % self.control_every:
             return self._hold(t_us, t_batch)
-        observe = getattr(self.driver, "observe", None)   # the Commander needs the inputs; ScenarioDriver not
-        if observe is not None:
-            observe(self.estimate, self.actuators)
-            self.driver.observe_battery(self.battery)
-        self.driver.before_tick(t_s)
+        self.logic.observe(self.estimate, self.actuators, self.battery)
+        self.logic.before_tick(t_s)
         est, act = self.estimate, self.actuators
-        blind = getattr(self.driver, "blind_descent", False)
+        blind = self.logic.blind_descent
         if not blind:
             self._blind = None
         if blind and imu is not None and est is not None and act is not None:
@@ -282,7 +272,7 @@ class FcProcess:
             cmd = ctrl.step(est, act)
             if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
-            self.driver.after_tick(t_s)
+            self.logic.after_tick(t_s)
             tel = ctrl.last
             if tel.model not in self.models:
                 self.models.append(tel.model)
@@ -307,7 +297,6 @@ class FcProcess:
         if self.sim_clock is not None:
             self.sim_clock.t_us = t_us
         out = []
-        self._print_failure_notices()
         if self.failure_injector is not None:
             # accepted MAV_CMD_INJECT_FAILUREs go to the SITL before this tick's reply, so
             # they apply from the next physics step (docs/mavlink.md, "Failure injection")
@@ -498,7 +487,7 @@ class FcProcess:
     def summary(self, final: bool = True) -> dict:
         ctrl = self.ctrl
         t_end = 0.0 if self.last_t_us is None else (self.last_t_us + self.tick_us) * 1e-6
-        segments = [dict(seg) for seg in self.driver.finish(t_end)]
+        segments = [dict(seg) for seg in self.logic.finish(t_end)]
         cu = self.compute_hist_us
         p50, p99 = cu.percentile(50), cu.percentile(99)
         return {
@@ -510,13 +499,12 @@ class FcProcess:
             "counters": dict(self.counters),
             "deadline_miss_list": list(self.deadline_miss_list),
             "formation_segments": segments,
-            "waypoints_total": (len(self.driver.scenario.waypoints) if hasattr(self.driver, "scenario")
-                                else self.driver.executor.mission.count if self.driver.executor.mission else 0),
-            "waypoints_reached": len(self.driver.reached),
+            "waypoints_total": self.logic.waypoints_total,
+            "waypoints_reached": len(self.logic.reached),
             "attitude_failures": int(ctrl.attitude_mpc.failures),
             "position_failures": int(ctrl.position_mpc.stats["failures"]),
             "errors": self.errors,
-            "failsafe_events": list(getattr(self.driver, "failsafe_events", [])),
+            "failsafe_events": list(self.logic.failsafe_events),
             "battery": None if self.battery is None else {
                 "voltage_v": round(self.battery.voltage_v, 3), "current_a": round(self.battery.current_a, 3),
                 "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
@@ -692,20 +680,20 @@ def main(argv: list[str] | None = None) -> int:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation,
                                     failure_config=load_failure_detector_config())
-            driver = ScenarioDriver(scenario, ctrl)
+            logic = ScenarioDriver(scenario, ctrl)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],
                                     failure_config=load_failure_detector_config())
-            driver, gcs = _ground_station(ctrl, airframe, args)
-        fc = FcProcess(ctrl, driver, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
+            logic, gcs = _ground_station(ctrl, airframe, args)
+        fc = FcProcess(ctrl, logic, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                        tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
         fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
                                                                          flush=True))
         if gcs is not None:
             fc.sim_clock = getattr(gcs, "sim_clock", None)
             fc.failure_injector = gcs.failure_injector
-            fc.sensor_health = driver.sensor_health
+            fc.sensor_health = logic.sensor_health
             for sentence in gcs.port_sentences():
                 print(f"foldquad-fc: {sentence}", file=sys.stderr, flush=True)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks

@@ -57,6 +57,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -647,25 +648,48 @@ class SitlServer:
             msgs = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(msgs)
-            t_us = k * self.tick_us
             got = self._wait_reply(k)
             if self._leaving():
                 break   # tick k's row is not committed: the log ends with the last whole tick
-            if got:
-                if self.lockstep_start_tick is None:
-                    self.lockstep_start_tick = k
-                    self.log(f"lockstep from tick {k} (t = {k * period:.2f} s)")
-                self._schedule(t_us, self._reply.command, self._reply_compute_us)
-            else:
-                self.counters["freewheel_ticks"] += 1
-            if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor):
-                self.jitter_us.add((tick_wall - k * period / self.speed_factor) * 1e6)
-            t0 = time.perf_counter()
-            self._log_command(k, self._reply.command if got else self.command, got, tick_wall)
-            self._flush_log_if_due()
-            self.profile_s["logging"] += time.perf_counter() - t0
-            self._advance()
+            self._end_lockstep_tick(k, got, tick_wall)
             k += 1
+
+    def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float) -> None:
+        """The rest of lockstep tick ``k`` once its reply came (``got``) or the freewheel wait
+        ended: apply (or schedule) the reply, log the tick, advance the physics one tick."""
+        period = self.tick_us * 1e-6
+        if got:
+            if self.lockstep_start_tick is None:
+                self.lockstep_start_tick = k
+                self.log(f"lockstep from tick {k} (t = {k * period:.2f} s)")
+            self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us)
+        else:
+            self.counters["freewheel_ticks"] += 1
+        if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor) and math.isfinite(tick_wall):
+            self.jitter_us.add((tick_wall - k * period / self.speed_factor) * 1e6)
+        t0 = time.perf_counter()
+        self._log_command(k, self._reply.command if got else self.command, got, tick_wall)
+        self._flush_log_if_due()
+        self.profile_s["logging"] += time.perf_counter() - t0
+        self._advance()
+
+    def lockstep_tick(self, answer: Callable[[list], list]) -> bool:
+        """One lockstep tick in process, without the socket: :meth:`run_lockstep`'s tick with
+        ``answer`` in the controller's place (tests, in-process vehicles).
+
+        ``answer`` gets this tick's messages (ODOMETRY, ACTUATOR_OUTPUT_STATUS, HIL_SENSOR, …,
+        as sent on the link) and returns the controller's replies, e.g.
+        ``lambda msgs: fc.handle(msgs, time.perf_counter())``. A reply for this tick is applied
+        (through the emulated delays) and the physics advances one tick; without one the last
+        command holds (a freewheel tick). No pacing and no lockstep timeout: nothing here reads
+        the wall clock for the flight. Returns whether this tick was answered.
+        """
+        k = self.tick
+        self._handle(answer(self._tick_messages(k)), k)
+        got = self._reply is not None and self._reply_tick == k
+        self._end_lockstep_tick(k, got, math.nan)
+        self.tick = k + 1
+        return got
 
     def _wait_reply(self, k: int) -> bool:
         """Receive until the reply to tick k (True), or False: freewheeling and the wait
@@ -972,7 +996,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError("--target/--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         seed = scenario.seed if args.seed is None else args.seed
         act = timing.actuator_latency
-        server_cfg = SitlServer(link, config, scenario, airframe, seed, realtime=args.realtime,
+        sitl = SitlServer(link, config, scenario, airframe, seed, realtime=args.realtime,
                                 speed_factor=speed, slowdown=timing.slowdown,
                                 latency_ms=act.mean_ms if act.active else None, actuator_jitter_ms=act.jitter_ms,
                                 compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
@@ -987,34 +1011,34 @@ def main(argv: list[str] | None = None) -> int:
         return usage_error("foldquad-sitl", exc)
     code = 0
     try:
-        server_cfg.serve(server, log_dir, start_unix_s)
-        s = server_cfg.summary()
-        t = f"t = {server_cfg.sim_time_s:.2f} s"
-        if server_cfg.peer_left:
-            server_cfg.log(f"the controller left the HIL link at {t}; exiting")
+        sitl.serve(server, log_dir, start_unix_s)
+        s = sitl.summary()
+        t = f"t = {sitl.sim_time_s:.2f} s"
+        if sitl.peer_left:
+            sitl.log(f"the controller left the HIL link at {t}; exiting")
         elif stop.requested:
-            server_cfg.log(f"stopped by {stop.signal_name} at {t}; flight record in {log_dir}")
+            sitl.log(f"stopped by {stop.signal_name} at {t}; flight record in {log_dir}")
         else:
-            server_cfg.log(f"done: {server_cfg.ticks_done} ticks in {s['wall_time_s']} s "
+            sitl.log(f"done: {sitl.ticks_done} ticks in {s['wall_time_s']} s "
                            f"(x{s['real_time_factor']} real time)")
     except StopRequested as exc:
         server.close()
-        server_cfg.log(f"{exc} before a controller connected")
+        sitl.log(f"{exc} before a controller connected")
     except TimeoutError as exc:
         server.close()
         print(f"foldquad-sitl: {exc}", file=sys.stderr)
         return EXIT_NO_CONTROLLER
     except LockstepTimeout as exc:
-        server_cfg.end_reason = "lockstep timeout"
+        sitl.end_reason = "lockstep timeout"
         print(f"foldquad-sitl: {exc}; exit {EXIT_LOCKSTEP_TIMEOUT}", file=sys.stderr)
         code = EXIT_LOCKSTEP_TIMEOUT
     except LinkClosedError:
-        print(f"foldquad-sitl: the controller closed the HIL link at tick {server_cfg.ticks_done} "
-              f"(t = {server_cfg.sim_time_s:.2f} s) without saying goodbye", file=sys.stderr)
+        print(f"foldquad-sitl: the controller closed the HIL link at tick {sitl.ticks_done} "
+              f"(t = {sitl.sim_time_s:.2f} s) without saying goodbye", file=sys.stderr)
         code = EXIT_PEER_LOST
     finally:
         stop.hold()   # a second Ctrl-C while the log closes must not cut it short
-        server_cfg.close()
+        sitl.close()
     return code
 
 

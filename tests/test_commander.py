@@ -38,7 +38,7 @@ class Loop:
         for _ in range(int(round(seconds * 100))):
             t = self.sim.time_s
             est, act = self.sim.estimate(), self.sim.actuator_status()
-            self.com.observe(est, act)
+            self.com.observe(est, act, None)
             self.com.before_tick(t)
             self.sim.apply(self.ctrl.step(est, act))
             self.com.after_tick(t)

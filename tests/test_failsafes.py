@@ -3,8 +3,9 @@ reactions flown in process on the real SITL and controller classes (no sockets).
 
 The in-process vehicle (:class:`InProcessVehicle`) runs :class:`SitlServer` (plant, battery,
 ESCs, HIL messages) and :class:`FcProcess` with a :class:`Commander` (the controller process
-without its ground-station link) in lockstep, passing each tick's HIL messages by hand, so a
-test can drop a message type (a stale estimate) or change a parameter between ticks.
+without its ground-station link) in lockstep through ``SitlServer.lockstep_tick`` (the SITL's own
+tick, without the socket), so a test can drop a message type (a stale estimate) or change a
+parameter between ticks.
 """
 
 from __future__ import annotations
@@ -270,15 +271,8 @@ class InProcessVehicle:
         return self.k * self.sitl.tick_us * 1e-6
 
     def step(self) -> None:
-        s, k = self.sitl, self.k
-        s.tick = k
-        msgs = [m for m in s._tick_messages(k) if type(m).id not in self.drop]
-        s._handle(self.fc.handle(msgs, time.perf_counter()), k)
-        got = s._reply is not None and s._reply_tick == k
-        if got:
-            s._schedule(k * s.tick_us, s._reply.command, None)
-        s._log_command(k, s.command, got)
-        s._advance()
+        self.sitl.lockstep_tick(
+            lambda msgs: self.fc.handle([m for m in msgs if type(m).id not in self.drop], time.perf_counter()))
         self.texts += [e.text for e in self.com.drain_events() if e.text]
         self.k += 1
 
@@ -680,7 +674,7 @@ def test_battery_is_streamed_as_battery_status_and_in_sys_status():
         s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS", 3.0)
         assert s.voltage_battery == 65535 and s.current_battery == -1 and s.battery_remaining == -1
         assert not s.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_BATTERY
-        hh.com.observe_battery(BatteryStatus(0, 11.52, 14.3, 1500.0, 62000.0, 0.06, 3))
+        hh.battery = BatteryStatus(0, 11.52, 14.3, 1500.0, 62000.0, 0.06, 3)   # the next tick's input
         b = hh.run_until(lambda m: m.get_type() == "BATTERY_STATUS", 3.0)
         assert b is not None and list(b.voltages[:4]) == [3840, 3840, 3840, 65535]
         assert b.current_battery == 1430 and b.battery_remaining == 6 and b.current_consumed == 1500

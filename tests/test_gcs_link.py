@@ -50,6 +50,8 @@ class Harness:
         self.ctrl = FlightController(af, tuning, 100, "X")
         settings = load_mission_settings()
         self.com = Commander(self.ctrl, settings.home, load_commander_config(), af.formation_names)
+        #: the BATTERY_STATUS the vehicle's inputs carry (None: no measurement yet), as from the SITL
+        self.battery = None
         base = load_gcs_link_config()
         # a port found free can be taken by another process before it is bound here: try
         # fresh ones (3 times) on "Address already in use"
@@ -89,7 +91,7 @@ class Harness:
         sim, com, ctrl = self.sim, self.com, self.ctrl
         t = sim.time_s
         est, act = sim.estimate(), sim.actuator_status()
-        com.observe(est, act)
+        com.observe(est, act, self.battery)
         com.before_tick(t)
         sim.apply(ctrl.step(est, act))
         com.after_tick(t)

@@ -8,9 +8,10 @@ TEMPORARILY_REJECTED / FAILED, the reason it sends as STATUSTEXT). Things that h
 later (a formation change completing, a mission item reached, a failsafe) are queued
 as :class:`~firmware_model.mission.executor.Event` objects that the link drains.
 
-Wiring in the control loop (the same place as :class:`~foldquad.sim.closed_loop.ScenarioDriver`)::
+It is a :class:`~firmware_model.mission.flight_logic.FlightLogic`, driven by the control
+loop as the scenario driver is::
 
-    commander.observe(estimate, actuators)   # latest SITL inputs
+    commander.observe(estimate, actuators, battery)   # latest SITL inputs
     commander.before_tick(t_s)
     command = controller.step(estimate, actuators)
     commander.after_tick(t_s)
@@ -265,14 +266,12 @@ class Commander:
                          "offboard_setpoints": 0, "events_dropped": 0}
 
     # -- wiring ----------------------------------------------------------------------
-    def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None) -> None:
-        """Give the commander the latest state estimate and actuator status."""
+    def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None,
+                battery: BatteryStatus | None) -> None:
+        """The latest state estimate, actuator status and battery measurement (BATTERY_STATUS)."""
         self.estimate = estimate
         self.actuators = actuators
-
-    def observe_battery(self, status: BatteryStatus | None) -> None:
-        """Give the commander the latest battery measurement (BATTERY_STATUS of the HIL link)."""
-        self.battery = status
+        self.battery = battery
 
     def before_tick(self, t_s: float) -> None:
         """Before ``FlightController.step``: the stale-sensor watchdog, failsafes on wall time."""
@@ -363,14 +362,19 @@ class Commander:
         self._log(text)
 
     def finish(self, t_s: float) -> list[dict]:
-        """Close the formation segments (same contract as ``ScenarioDriver.finish``)."""
+        """Close the formation segments (``FlightLogic.finish``)."""
         self.segments[-1]["t_end_s"] = t_s
         return self.segments
 
     @property
     def reached(self) -> set[int]:
-        """Mission items reached so far (ScenarioDriver has the same attribute)."""
+        """Mission items reached so far."""
         return set(self.executor.reached_log)
+
+    @property
+    def waypoints_total(self) -> int:
+        """Items of the uploaded mission (0 without one)."""
+        return self.executor.mission.count if self.executor.mission else 0
 
     def drain_events(self) -> list[Event]:
         """Events since the last call (oldest first)."""

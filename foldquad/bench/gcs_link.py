@@ -90,7 +90,7 @@ class Vehicle:
         sim, com, ctrl = self.sim, self.com, self.ctrl
         t = sim.time_s
         est, act = sim.estimate(), sim.actuator_status()
-        com.observe(est, act)
+        com.observe(est, act, None)
         com.before_tick(t)
         sim.apply(ctrl.step(est, act))
         com.after_tick(t)

@@ -23,7 +23,8 @@ from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.scenario import Scenario
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
-from firmware_model.mission.scenario_driver import ScenarioDriver, scenario_waypoints  # noqa: F401
+from firmware_model.mission.flight_logic import FlightLogic
+from firmware_model.mission.scenario_driver import ScenarioDriver
 
 COLUMNS = (
     "t_s", "x_m", "y_m", "z_m", "vx_m_s", "vy_m_s", "vz_m_s", "roll_rad", "pitch_rad", "yaw_rad",
@@ -119,8 +120,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                               log=lambda line: print(f"foldquad sim: {line}", file=sys.stderr, flush=True))
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation)
-    driver = ScenarioDriver(scenario, ctrl)
-    n_notices = 0
+    logic: FlightLogic = ScenarioDriver(
+        scenario, ctrl, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
     n_ticks = int(round(scenario.duration_s * control_rate_hz))
     steps = sim.config.steps_per_tick
     cols = {c: np.empty(n_ticks) for c in _NUMERIC}
@@ -130,9 +131,12 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         t_s = sim.time_s
         if injector is not None and injector.schedule:
             injector.due(t_s)
-        driver.before_tick(t_s)
         est = sim.estimate()
         act = sim.actuator_status()
+        # a new estimate object every tick (never stale, so never a blind descent: this loop has
+        # no IMU stream to fly one on) and no battery model (the SITL's, foldquad_sitl/battery.py)
+        logic.observe(est, act, None)
+        logic.before_tick(t_s)
         cmd = ctrl.step(est, act)
         if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
             errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
@@ -141,7 +145,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
             pending.append((at, cmd))
         else:
             sim.apply(cmd)
-        driver.after_tick(t_s)
+        logic.after_tick(t_s)
         tel = ctrl.last
         tru = sim.truth()
         eul = quaternion_to_euler(*tru.quaternion_wxyz)
@@ -153,10 +157,6 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         for c, v in zip(_NUMERIC, row):
             cols[c][k] = v
         formation.append(tel.model)
-        while n_notices < len(ctrl.failure_notices):
-            t_n, text = ctrl.failure_notices[n_notices]
-            print(f"foldquad sim: {text} at t={t_n:.2f} s", file=sys.stderr, flush=True)
-            n_notices += 1
         if not pending:
             sim.advance(steps)
         else:
@@ -167,8 +167,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         if wall_deadline is not None and k % 100 == 99 and time.perf_counter() > wall_deadline:
             raise RunTimeout(f"run stopped after {wall_timeout_s:g} s of wall time at t = {sim.time_s:.2f} s "
                              f"of {scenario.duration_s:g} s")
-    segments = driver.finish(sim.time_s)
-    return RunLog(cols, formation, segments, len(scenario.waypoints), len(driver.reached),
+    segments = logic.finish(sim.time_s)
+    return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
                   ctrl.attitude_mpc.failures, ctrl.position_mpc.stats["failures"], errors)
 
 
