@@ -189,7 +189,9 @@ def load_yaml(path: str | Path) -> Section:
     if not p.is_file():
         raise ConfigError(str(p), "<file>", str(p), "file not found")
     try:
-        data = yaml.safe_load(p.read_text())
+        # libyaml's parser when present (~10x faster: the controller reads 11 files at start-up),
+        # with the same safe constructor and resolver as yaml.safe_load
+        data = yaml.load(p.read_text(), Loader=getattr(yaml, "CSafeLoader", yaml.SafeLoader))
     except yaml.YAMLError as exc:
         raise ConfigError(str(p), "<file>", None, f"invalid YAML: {exc}") from None
     return Section(data, str(p))

@@ -8,7 +8,7 @@ this format (docs/mavlink.md, "Flight logs"):
   (Parquet and the Arrow *file* format need a footer written at close, so a ``kill -9``
   would leave an unreadable file);
 * *read* is columnar and zero-parse (``numpy`` arrays straight from the buffers, ~100×
-  faster than parsing CSV text), and pyarrow is already a dependency;
+  faster than parsing CSV text), and pyarrow is already a dependency of the readers;
 * a file cut anywhere (a killed writer) reads back up to its last complete batch
   (:func:`read_flight_log` stops at the first incomplete message and says so).
 
@@ -22,6 +22,9 @@ crash loses nothing written); it does not ``fsync`` (a power cut may).
 Rows are float64 (time stamps in µs are exact below 2**53); a *label* column holds short
 strings (e.g. the controller's model name) as an index into a label table in memory and
 is written as a string column.
+
+The writer encodes the messages itself (:mod:`foldquad_core.arrow_ipc`, numpy only): the
+vehicle processes never import pyarrow (~30 MB of peak RSS each). The reader uses pyarrow.
 """
 
 from __future__ import annotations
@@ -47,21 +50,12 @@ DEFAULT_CHUNK_ROWS = 4096
 
 
 def warm_up() -> None:
-    """Import pyarrow and run its first conversion and IPC write once, in memory.
-
-    The first of each costs ~0.2 s (import) and ~20–40 ms (first schema, stream and batch);
-    the processes call this at start-up, before they connect, so that opening the log and
-    the first flush cost well under a millisecond once the flight runs (in real time a
-    stall of tens of ms would cost ticks).
-    """
-    import pyarrow as pa
-    import pyarrow.ipc as ipc
-
-    schema = pa.schema([pa.field("x", pa.float64()), pa.field("s", pa.string())], metadata={"k": "1"})
-    sink = pa.BufferOutputStream()
-    with ipc.new_stream(sink, schema) as w:
-        w.write_batch(pa.record_batch([pa.array(np.zeros(4)), pa.array(["a"] * 4, type=pa.string())],
-                                      schema=schema))
+    """Encode a schema and a batch once, in memory (the first use of numpy's byte paths and of
+    the message encoder), so that opening the log and its first flush cost little once the
+    flight runs. No pyarrow: the writer does not use it."""
+    from foldquad_core.arrow_ipc import FLOAT64, UTF8, record_batch_message, schema_message
+    schema_message([("x", FLOAT64), ("s", UTF8)], {"k": "1"})
+    record_batch_message(4, [np.zeros(4), ["a", None, "a", "a"]])
 
 
 class FlightLogWriter:
@@ -96,8 +90,7 @@ class FlightLogWriter:
                  metadata: dict | None = None, chunk_rows: int = DEFAULT_CHUNK_ROWS,
                  flush_interval_s: float = DEFAULT_FLUSH_INTERVAL_S,
                  clock: Callable[[], float] = time.monotonic) -> None:
-        import pyarrow as pa
-        import pyarrow.ipc as ipc
+        from foldquad_core import arrow_ipc
 
         if chunk_rows < 1:
             raise ValueError(f"chunk_rows must be >= 1, got {chunk_rows}")
@@ -108,17 +101,17 @@ class FlightLogWriter:
             raise ValueError(f"label columns {unknown} are not in columns")
         if len(set(columns)) != len(columns):
             raise ValueError("duplicate column names")
-        self._pa = pa
+        self._ipc = arrow_ipc
         self.path = Path(path)
         self.columns = tuple(columns)
         self.index = {c: i for i, c in enumerate(self.columns)}
         self._label_idx = tuple(self.index[c] for c in label_columns)
         self._labels: dict[int, list[str]] = {i: [] for i in self._label_idx}
         self._label_lookup: dict[int, dict[str, int]] = {i: {} for i in self._label_idx}
-        fields = [pa.field(c, pa.string() if i in self._labels else pa.float64())
-                  for i, c in enumerate(self.columns)]
-        meta = {k: json.dumps(v) for k, v in (metadata or {}).items()}
-        self.schema = pa.schema(fields, metadata=meta)
+        #: (name, "float64" | "utf8") per column, as written in the schema
+        self.schema = tuple((c, arrow_ipc.UTF8 if i in self._labels else arrow_ipc.FLOAT64)
+                            for i, c in enumerate(self.columns))
+        self.metadata = {k: json.dumps(v) for k, v in (metadata or {}).items()}
         self.chunk_rows = int(chunk_rows)
         self.flush_interval_s = float(flush_interval_s)
         self._clock = clock
@@ -130,10 +123,11 @@ class FlightLogWriter:
         self._last_flush_s = clock()
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")
-        self._writer = ipc.new_stream(self._file, self.schema)
-        # pyarrow writes the schema with the first batch: an empty one puts it on disk now,
-        # so a process killed before its first flush still leaves a readable (empty) log
-        self._writer.write_batch(pa.record_batch([pa.array([], type=f.type) for f in fields], schema=self.schema))
+        # the schema and an empty batch on disk now: a process killed before its first flush
+        # still leaves a readable (empty) log
+        self._file.write(arrow_ipc.schema_message(self.schema, self.metadata)
+                         + arrow_ipc.record_batch_message(0, [np.zeros(0) if kind == arrow_ipc.FLOAT64 else []
+                                                              for _, kind in self.schema]))
         self._file.flush()
         self.closed = False
 
@@ -188,19 +182,17 @@ class FlightLogWriter:
         self._last_flush_s = self._clock()
         if self.closed or self._n == 0:
             return
-        pa = self._pa
         block = self._buf[:self._n]
-        arrays = []
+        arrays: list = []
         for j in range(len(self.columns)):
             col = block[:, j]
             if j in self._labels:
-                names = np.array(self._labels[j] or [""], dtype=object)
-                idx = np.nan_to_num(col, nan=-1).astype(np.int64)
-                arrays.append(pa.array([names[k] if 0 <= k < names.size else None for k in idx],
-                                       type=pa.string()))
+                names = self._labels[j] or [""]
+                idx = np.nan_to_num(col, nan=-1).astype(np.int64).tolist()
+                arrays.append([names[k] if 0 <= k < len(names) else None for k in idx])
             else:
-                arrays.append(pa.array(np.ascontiguousarray(col)))
-        self._writer.write_batch(pa.record_batch(arrays, schema=self.schema))
+                arrays.append(col)
+        self._file.write(self._ipc.record_batch_message(self._n, arrays))
         self._file.flush()
         self.rows_written += self._n
         self.batches_written += 1
@@ -212,7 +204,7 @@ class FlightLogWriter:
             return
         self.flush()
         self.closed = True
-        self._writer.close()
+        self._file.write(self._ipc.END_OF_STREAM)
         self._file.close()
 
     def __enter__(self) -> "FlightLogWriter":

@@ -4,6 +4,7 @@ stop-signal handling both processes use: the pieces of "logs that survive a cras
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 
@@ -40,6 +41,71 @@ def test_rows_labels_and_metadata_round_trip(tmp_path):
     assert list(log.columns["model"]) == ["X"] * 6 + ["T"] * 4
     assert log.metadata == {"tick_us": 10000}
     assert w.batches_written == 3    # 4 + 4 full chunks, then the last 2 rows at close
+
+
+def test_the_hand_written_stream_reads_back_as_pyarrows_own_writer_would_write_it(tmp_path):
+    # foldquad_core.arrow_ipc writes the messages without pyarrow (the vehicle processes'
+    # memory); the same rows written by pyarrow's IPC writer must read back identical: schema
+    # (names, types, nullability), metadata, every value, NaN kept as a value, nulls as nulls
+    import pyarrow as pa
+    import pyarrow.ipc as ipc
+
+    rng = np.random.default_rng(5)
+    cols = ("t_us", "model", "x_m", "y_m")
+    path = tmp_path / "ours.arrows"
+    w = FlightLogWriter(path, cols, label_columns=("model",), metadata={"tick_us": 10000, "mode": "lockstep"},
+                        chunk_rows=7)
+    rows = []
+    for k in range(20):   # 3 batches of 7, the last one partial
+        label = w.label("model", ("X", "H", "Yé")[k % 3]) if k != 4 else math.nan   # a row without a label
+        row = (k * 10_000.0, label, rng.normal() if k != 3 else math.nan, rng.normal())
+        w.append(row)
+        rows.append(row)
+    w.close()
+    names = ["X", "H", "Yé"]
+    schema = pa.schema([pa.field("t_us", pa.float64()), pa.field("model", pa.string()),
+                        pa.field("x_m", pa.float64()), pa.field("y_m", pa.float64())],
+                       metadata={"tick_us": json.dumps(10000), "mode": json.dumps("lockstep")})
+    ref = tmp_path / "pyarrow.arrows"
+    with pa.OSFile(str(ref), "wb") as f, ipc.new_stream(f, schema) as pw:
+        for start in range(0, 20, 7):
+            chunk = rows[start:start + 7]
+            pw.write_batch(pa.record_batch(
+                [pa.array([r[0] for r in chunk]),
+                 pa.array([None if math.isnan(r[1]) else names[int(r[1])] for r in chunk], type=pa.string()),
+                 pa.array(np.array([r[2] for r in chunk])), pa.array([r[3] for r in chunk])], schema=schema))
+    ours_t = ipc.open_stream(pa.OSFile(str(path))).read_all()
+    ref_t = ipc.open_stream(pa.OSFile(str(ref))).read_all()
+    assert ours_t.schema.equals(ref_t.schema, check_metadata=True)
+    ours_t.validate(full=True)
+    # (ours has one more, empty, batch: the one that puts the schema on disk at open)
+    for name in cols:
+        a, b = ours_t.column(name).to_pylist(), ref_t.column(name).to_pylist()
+        if name == "model":
+            assert a == b
+        else:
+            np.testing.assert_array_equal(np.array(a), np.array(b))   # NaN == NaN here, bit for bit otherwise
+    assert ours_t.column("x_m").null_count == 0 and math.isnan(ours_t.column("x_m")[3].as_py())
+    assert ours_t.column("model").null_count == 1
+    log = read_flight_log(path)
+    assert log.rows == 20 and not log.truncated and list(log.column("model")[:5]) == ["X", "H", "Yé", "X", None]
+
+
+def test_the_vehicle_processes_do_not_import_pyarrow_or_scipy():
+    # ~30 MB (pyarrow) and ~27 MB (scipy.linalg) of each process's peak RSS: the writer and
+    # the controller's build-time numerics are numpy-only (issue 19)
+    import subprocess
+    import sys
+    code = ("import sys, foldquad_sitl.sitl_process, firmware_model.fc_process, firmware_model.mavlink.gcs_link, "
+            "firmware_model.parameters\n"
+            "from foldquad_core.flight_log import warm_up; warm_up()\n"
+            "from firmware_model.control.flight_controller import ControllerTuning, FlightController\n"
+            "from foldquad_core.airframe import load_airframe\n"
+            "FlightController(load_airframe(), ControllerTuning.load())\n"
+            "print(sorted({m.split('.')[0] for m in sys.modules} & {'pyarrow', 'scipy', 'matplotlib', 'dask', "
+            "'distributed', 'pandas'}))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"
 
 
 def test_a_flush_between_begin_and_commit_keeps_the_row_being_built(tmp_path):

@@ -79,7 +79,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm   # build time only: discretisation
+from firmware_model.control.matrix_functions import expm   # build time only: discretisation (numpy; no scipy in the process)
 
 from firmware_model.control.qp_backends import (
     BackendFactory,

@@ -87,7 +87,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.linalg import expm, solve_discrete_are   # build time only
+from firmware_model.control.matrix_functions import expm, solve_discrete_are   # build time only (numpy; no scipy in the process)
 
 from firmware_model.control.qp_backends import DaqpBackend, QpBackend, QpResult
 

@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from scipy.linalg import expm   # built once per smoother
+from firmware_model.control.matrix_functions import expm   # built once per smoother (numpy; no scipy in the process)
 
 
 class ReferenceSmoother:

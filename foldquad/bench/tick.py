@@ -17,6 +17,8 @@ One invocation:
 4. **Flights.** The 60 s hover (``hover`` scenario) in process (``foldquad sim``'s loop) and
    in lockstep (``foldquad run --scenario hover``, unprobed): both real-time factors and each
    vehicle process's peak RSS (VmHWM).
+5. **Start-up.** How long ``foldquad-fc`` (ground-station mode) takes from its start to its HIL
+   connection, everything built (printed; target ≤ 1 s).
 
 Every part and the sum have a budget (:mod:`foldquad.bench.tick_parts`); the command exits 1
 when one is exceeded. ``--short`` (the test) flies a few seconds of each, to show the bench
@@ -219,6 +221,47 @@ def lockstep_flight(duration_s: float, out_dir: Path) -> dict:
     return res.summary
 
 
+# -- 5. the controller's start ---------------------------------------------------------------
+#: foldquad-fc is ready to fly within this of its start (issue 19), s.
+FC_READY_TARGET_S = 1.0
+
+
+def fc_ready_s(timeout_s: float = 30.0) -> float:
+    """Wall time from starting ``foldquad-fc`` (ground-station mode, as ``make run``) to its HIL
+    connection — everything built (controller, commander, ground-station links, log) — s.
+
+    This process plays the SITL's listening socket; once the controller connects it is closed
+    (the controller then ends: the SITL vanished).
+    """
+    import subprocess
+
+    from foldquad.run.supervisor import find_free_instance
+    from foldquad_core.hil.link_config import load_link_config
+    from foldquad_core.hil.stream import accept, hil_port, listen
+
+    link, _ = load_link_config()
+    instance = find_free_instance(link.bind_address)
+    server = listen(link.bind_address, hil_port(instance))
+    with tempfile.TemporaryDirectory(prefix="foldquad-bench-fc-ready-") as log_dir:
+        t0 = time.monotonic()
+        proc = subprocess.Popen([sys.executable, "-m", "firmware_model.fc_process", "--instance", str(instance),
+                                 "--log-dir", log_dir], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            conn = accept(server, timeout_s)
+            ready = time.monotonic() - t0
+            conn.close()
+        except TimeoutError:
+            raise TickBenchError(f"foldquad-fc did not connect within {timeout_s:g} s") from None
+        finally:
+            server.close()
+            try:
+                proc.wait(10.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    return ready
+
+
 # -- the bench -----------------------------------------------------------------------------
 def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) -> dict:
     """Measure the parts, the round trip and both flights; return the figures.
@@ -243,6 +286,7 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
         flight_s = SHORT_FLIGHT_S if short else FLIGHT_S
         rtf_in = inprocess_rtf(flight_s)
         lock = lockstep_flight(flight_s, root / "lockstep")
+        ready_s = fc_ready_s()
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -266,6 +310,7 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
         "what": {p.name: p.what for p in PARTS} | {ROUND_TRIP: "one tick's bytes there and back, loopback TCP"},
         "ticks": {n: probes[n]["ticks"] for n in probes},
         "short": short,
+        "fc_ready_s": round(ready_s, 3),
     }
 
 
@@ -288,6 +333,9 @@ def format_report(r: dict) -> str:
     lines.append(f"lockstep ({FLIGHT_SCENARIO}, two processes): x{ls} = {ls / ip:.2f} of in process")
     rss = r["peak_rss_mb"]
     lines.append(f"peak RSS: foldquad-sitl {rss['sitl']} MB, foldquad-fc {rss['fc']} MB")
+    ok = r["fc_ready_s"] <= FC_READY_TARGET_S
+    lines.append(f"foldquad-fc ready to fly {r['fc_ready_s']:.2f} s after its start (target <= {FC_READY_TARGET_S:g} s: "
+                 f"{'met' if ok else 'NOT met'})")
     lines.append("within every budget" if not r["over_budget"] else "OVER BUDGET: " + ", ".join(r["over_budget"]))
     return "\n".join(lines)
 
