@@ -16,11 +16,15 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/foldquad run
 
+# Two worker processes (pytest-xdist), each test module on one of them (its module fixtures
+# built once); the 15 slowest tests listed at the end so they stay visible.
+PYTEST_PARALLEL := -n 2 --dist loadscope --durations=15
+
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_PARALLEL)
 
 test-fast: $(STAMP)
-	$(BIN)/python -m pytest -q -m "not slow"
+	$(BIN)/python -m pytest -q $(PYTEST_PARALLEL) -m "not slow"
 
 bench: $(STAMP)
 	$(BIN)/foldquad bench tick

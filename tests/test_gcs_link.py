@@ -340,7 +340,8 @@ def test_statustext_chunks():
 @pytest.mark.slow
 def test_foldquad_fc_without_scenario_flies_a_mission_from_pymavlink(tmp_path):
     """foldquad-sitl + foldquad-fc (no --scenario) as processes; a pymavlink script on the API port."""
-    instance = 23                                 # unusual, so parallel runs on the default ports do not clash
+    from foldquad.run.supervisor import find_free_instance
+    instance = find_free_instance()               # leased: parallel tests (xdist workers) never share one
     bindir = Path(sys.executable).parent
     sitl = subprocess.Popen([str(bindir / "foldquad-sitl"), "--instance", str(instance), "--scenario", "hover",
                              "--speed", "4", "--duration-s", "40", "--out", str(tmp_path)],
