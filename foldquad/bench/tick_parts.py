@@ -113,7 +113,6 @@ PARTS: tuple[TickPart, ...] = (
              budget_us=50.0, what="raw-sensor checks on HIL_SENSOR"),
     TickPart("fc.commander_and_failsafes", "fc",
              ("firmware_model.mission.commander:Commander.observe",
-              "firmware_model.mission.commander:Commander.observe_battery",
               "firmware_model.mission.commander:Commander.before_tick",
               "firmware_model.mission.commander:Commander.after_tick"),
              budget_us=120.0, what="modes, watchdogs, failsafes, mission and formation tasks"),
