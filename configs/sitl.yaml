@@ -34,14 +34,47 @@ sitl:
   # (which keeps a run identical to `foldquad sim`).
   freewheel_reply_wait_s: 0.5
   home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
-  sensors:
-    accel_noise_m_s2: 0.02
-    accel_bias_m_s2: 0.05
-    gyro_noise_rad_s: 0.002
-    gyro_bias_rad_s: 0.001
-    baro_noise_hpa: 0.01
-    baro_bias_hpa: 0.1
+  # The sensors (foldquad_sitl/sensor_suite.py; figures and sources in docs/estimation.md,
+  # "Sensor models"). IMU, barometer and magnetometer go in every HIL_SENSOR (one reading
+  # per HIL tick, valid at the tick); GPS and motion capture at their own rate_hz (which
+  # divides link.hil_rate_hz), each delivered latency_ms (a whole number of HIL ticks) after
+  # its time of validity. Each sensor draws from its own seeded stream.
+  imu:                                      # at the geometric centre, FRD
+    part: Bosch BMI088
+    gyro_noise_density_rad_s_sqrt_hz: 2.44e-4   # 0.014 deg/s/sqrt(Hz) (data sheet)
+    gyro_bias_instability_rad_s: 9.7e-6         # 2 deg/h bias stability (data sheet)
+    gyro_turn_on_bias_rad_s: 2.6e-3             # per-run offset left by calibration: 0.015 deg/s/K x 10 K
+    gyro_range_rad_s: 34.9                      # +-2000 deg/s full scale
+    accel_noise_density_m_s2_sqrt_hz: 1.57e-3   # 160 ug/sqrt(Hz) (data sheet, +-3 g)
+    accel_bias_instability_m_s2: 3.9e-4         # 40 ug (not on the data sheet: a typical MEMS figure)
+    accel_turn_on_bias_m_s2: 0.0196             # 0.2 mg/K x 10 K
+    accel_range_m_s2: 235.4                     # +-24 g full scale
+    bias_correlation_time_s: 100.0              # Gauss-Markov drift (its Allan deviation peaks at ~190 s)
+  baro:
+    part: TE MS5611-01BA03
+    noise_hpa: 0.012                  # RMS resolution at OSR 4096 (data sheet), ~10 cm
+    drift_hpa: 0.06                   # slow wander in flight (~0.5 m), Gauss-Markov
+    drift_correlation_time_s: 300.0
+    turn_on_offset_hpa: 1.5           # absolute accuracy +-1.5 mbar (data sheet), ~12 m, constant per run
     temperature_c: 15.0
+  gps:                                # HIL_GPS
+    receiver: u-blox NEO-M9N
+    rate_hz: 10
+    latency_ms: 110.0                 # = PX4's EKF2_GPS_DELAY default for u-blox receivers
+    horizontal_drift_m: 1.27          # 1.5 m CEP (data sheet) / 1.1774, per axis, Gauss-Markov
+    vertical_drift_m: 2.5
+    drift_correlation_time_s: 600.0
+    horizontal_noise_m: 0.1           # white, per fix
+    vertical_noise_m: 0.2
+    horizontal_velocity_noise_m_s: 0.05   # velocity accuracy 0.05 m/s (data sheet)
+    vertical_velocity_noise_m_s: 0.1
+    satellites_visible: 16
+  mocap:                              # VISION_POSITION_ESTIMATE: pose of the GC
+    system: optical motion capture (Vicon/OptiTrack class)
+    rate_hz: 100
+    latency_ms: 10.0                  # exposure -> vehicle (processing + radio)
+    position_noise_m: 0.001           # 1 mm per axis
+    attitude_noise_rad: 0.00175       # 0.1 deg per axis
   # The flight battery (foldquad_sitl/battery.py): a 3S 2200 mAh LiPo, the usual pack of a
   # 1 kg quadrotor. Power per rotor by momentum theory, P = T^1.5 / (FM sqrt(2 rho pi r^2)),
   # through the motor/ESC efficiency; terminal voltage = OCV(charge) - I R. Depleted (charge
@@ -59,7 +92,7 @@ sitl:
     avionics_power_w: 2.0            # flight computer, receiver, servos at rest
     status_rate_hz: 10
   # HIL_SENSOR xmag/ymag/zmag: the earth's field at home rotated into the body, plus a turn-on
-  # bias and white noise (its own random stream, so the IMU/baro draws above are unchanged).
+  # bias and white noise (its own random stream, as before the other sensors were added).
   magnetometer:
     earth_field_ned_gauss: [0.2131, 0.0112, 0.4299]   # WMM 2025 at home (Zurich): decl. +3 deg, incl. 63.6 deg, 0.48 G
     noise_gauss: 0.002

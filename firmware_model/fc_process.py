@@ -75,6 +75,7 @@ from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
+from firmware_model.sensor_inbox import SensorInbox
 from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
@@ -94,6 +95,8 @@ FC_SUMMARY_FILE = "fc_summary.json"
 mav = hc.mavlink2
 #: HIL_SENSOR groups the blind descent reads (gyro, accel, baro).
 _IMU_BARO_FIELDS = hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
+#: The estimator's measurements besides HIL_SENSOR (firmware_model.sensor_inbox).
+_MEASUREMENT_IDS = (mav.MAVLINK_MSG_ID_HIL_GPS, mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE)
 
 #: Columns of ``fc_log.arrows`` (one row per answered tick; ``model`` is a string column).
 FC_COLUMNS = (
@@ -187,6 +190,12 @@ class FcProcess:
         self.failure_injector = None
         #: Checks of the raw sensors in HIL_SENSOR (firmware_model.sensor_health), or None.
         self.sensor_health = None
+        #: GPS fixes and motion-capture poses decoded until the tick takes them (set in main).
+        self.sensor_inbox: SensorInbox | None = None
+        #: This tick's typed measurements (foldquad_core.messages.SensorFrame), taken before the
+        #: controller step; ``on_sensor_frame(frame)`` is called with it when set (an estimator).
+        self.sensor_frame = None
+        self.on_sensor_frame = None
 
 
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
@@ -380,8 +389,15 @@ class FcProcess:
                 elif mid == mav.MAVLINK_MSG_ID_SYSTEM_TIME:
                     if m.time_unix_usec > 0:
                         self.peer_start_unix_s = m.time_unix_usec * 1e-6
+                elif mid in _MEASUREMENT_IDS:
+                    if self.sensor_inbox is not None:
+                        self.sensor_inbox.offer(m)   # decodes, refuses and counts bad ones itself
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
+                    if self.sensor_inbox is not None:
+                        self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
+                        if self.on_sensor_frame is not None:
+                            self.on_sensor_frame(self.sensor_frame)
                     decode_s += time.perf_counter() - t0
                     if self.sensor_health is not None:
                         est = self.estimate
@@ -497,6 +513,7 @@ class FcProcess:
             "last_tick_t_s": self.last_t_s,
             "end_of_run_seen": self.end_seen,
             "counters": dict(self.counters),
+            "measurements": None if self.sensor_inbox is None else self.sensor_inbox.summary(),
             "deadline_miss_list": list(self.deadline_miss_list),
             "formation_segments": segments,
             "waypoints_total": self.logic.waypoints_total,
@@ -657,7 +674,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = StopSignals().install()
     gcs = None
     try:
-        link, _ = load_link_config(args.config)
+        link, link_root = load_link_config(args.config)
         airframe = load_airframe()
         tuning = ControllerTuning.load(model_mode=args.mode)
         control_every, loop_rate = 1, link.hil_rate_hz
@@ -688,6 +705,7 @@ def main(argv: list[str] | None = None) -> int:
             logic, gcs = _ground_station(ctrl, airframe, args)
         fc = FcProcess(ctrl, logic, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                        tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
+        fc.sensor_inbox = SensorInbox(hc.home_from_section(link_root.section("sitl").section("home")))
         fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
                                                                          flush=True))
         if gcs is not None:
@@ -724,7 +742,7 @@ def main(argv: list[str] | None = None) -> int:
                                                  mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
                                                  mav.MAVLINK_MSG_ID_BATTERY_STATUS,
                                                  mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
-                                                 mav.MAVLINK_MSG_ID_SYSTEM_TIME})
+                                                 mav.MAVLINK_MSG_ID_SYSTEM_TIME, *_MEASUREMENT_IDS})
         try:
             closed = False
             try:

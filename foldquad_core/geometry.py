@@ -215,6 +215,36 @@ class GeometryConstants:
         )
 
 
+def cog_offset_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants) -> tuple[float, float, float]:
+    """:func:`cog_offset_m` in scalar floats (the CoG alone, without the rest of the snapshot).
+
+    The SITL's accelerometer evaluates it at the last three physics steps while the arms
+    move (the lever arm's ċ and c̈, :mod:`foldquad_sitl.lever_arm`); equal to the reference
+    to a few ulp (``tests/test_lever_arm.py``).
+
+    Returns
+    -------
+    tuple of 3 float
+        CoG relative to the GC, FRD, m.
+    """
+    t0, t1, t2, t3 = (float(arm_angles_rad[0]), float(arm_angles_rad[1]), float(arm_angles_rad[2]),
+                      float(arm_angles_rad[3]))
+    a = k.arm_length_m
+    ll, ww = k.body_half_length_m, k.body_half_width_m
+    # sum over the arms of (pivot + s·a·direction), s = 1/2 for the arm's mid-point, 1 for the motor
+    sdx = math.sin(t0) - math.sin(t1) - math.sin(t2) + math.sin(t3)
+    sdy = math.cos(t0) + math.cos(t1) - math.cos(t2) - math.cos(t3)
+    spx = ll - ll - ll + ll
+    spy = ww + ww - ww - ww
+    m_arm, m_mot, m_tot = k.mass_arm_kg, k.mass_motor_kg, k.mass_kg
+    mb = k.mass_body_kg
+    bx, by, bz = k.body_cog_offset_m
+    cx = (mb * bx + (m_arm * (spx + 0.5 * a * sdx) + m_mot * (spx + a * sdx))) / m_tot
+    cy = (mb * by + (m_arm * (spy + 0.5 * a * sdy) + m_mot * (spy + a * sdy))) / m_tot
+    cz = (mb * bz + 4.0 * m_mot * k.motor_height_m) / m_tot
+    return (cx, cy, cz)
+
+
 def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants,
                              ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
     """CoG offset, allocation matrix and blended inertia in one pass, in scalar Python floats.

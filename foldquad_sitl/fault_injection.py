@@ -34,7 +34,7 @@ import numpy as np
 
 from foldquad_core.faults import Fault, FailureType, FailureUnit, SENSOR_UNITS, fault_log_line
 from foldquad_core.scenario import ScheduledFault
-from foldquad_sitl.hil_sensors import pressure_altitude_m
+from foldquad_sitl.baro_model import pressure_altitude_m
 from foldquad_sitl.simulator import Simulator
 
 #: Full-scale ranges used by GARBAGE (typical MEMS parts: ±2000 °/s, ±16 g, ±4 G; a

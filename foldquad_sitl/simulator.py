@@ -27,10 +27,12 @@ import numpy as np
 
 from foldquad_core.airframe import Airframe, formation_angles
 from foldquad_core.constants import GRAVITY_M_S2
-from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.geometry import (GeometryConstants, cog_offset_scalar, formation_residuals_kgm2,
+                                    geometry_snapshot_scalar)
 from foldquad_core.scenario import EstimateNoise  # noqa: F401 (re-export)
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
+from foldquad_sitl.lever_arm import backward_derivatives, gc_specific_force
 from foldquad_core.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
 from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
@@ -113,6 +115,9 @@ class Simulator:
         self.arm_angles_rad = [float(a) for a in angles]
         self._servo_setpoint = list(self.arm_angles_rad)
         self.servo_targets_rad = list(self.arm_angles_rad)
+        #: the true arm angles after the last three physics steps (oldest first): the IMU's
+        #: lever arm differentiates the CoG offset over them
+        self._arm_hist = (self.arm_angles_rad, self.arm_angles_rad, self.arm_angles_rad)
         self.motor_thrust_n = [0.0] * 4
         self.armed = False
         self.wrench_setpoint = np.zeros(4)
@@ -287,6 +292,9 @@ class Simulator:
                 self._servo_setpoint = list(targets)
                 # ... and refresh the geometry once, so a formation's geometry is exact.
                 self._update_geometry_keep_cog_fixed()
+        h = self._arm_hist
+        if h[2] is not self.arm_angles_rad or h[0] is not h[2]:
+            self._arm_hist = (h[1], h[2], self.arm_angles_rad)
 
         w = self.wrench_setpoint
         # Cache key by value, not id(): a freed array's id is reused by the next one
@@ -470,6 +478,35 @@ class Simulator:
         # ISA troposphere, sea-level home.
         p_hpa = 1013.25 * (1.0 - 2.25577e-5 * alt) ** 5.25588
         return self.time_us, acc_b, (s[10], s[11], s[12]), float(p_hpa), float(alt)
+
+    def imu_gc_tuple(self) -> tuple:
+        """:meth:`imu_tuple` with the accelerometer at the geometric centre (the IMU's place).
+
+        Airborne, the specific force at the GC is the CoG's minus the lever-arm terms
+        α×c + ω×(ω×c) + 2ω×ċ + c̈ (:mod:`foldquad_sitl.lever_arm`) of the true CoG offset
+        c(θ) (the arm angles of the last three physics steps; α and the CoG's acceleration
+        over the last step). Resting on the ground, the GC is held still and reads −g in
+        the body, as :meth:`imu_tuple`.
+
+        Returns
+        -------
+        (time_us, specific force at the GC FRD (3), rates FRD (3), hPa, m)
+        """
+        t_us, acc_b, gyro, p_hpa, alt = self.imu_tuple()
+        if self.on_ground or self._accel_states is None:
+            return t_us, acc_b, gyro, p_hpa, alt
+        old, new = self._accel_states
+        inv = 1.0 / self.dt_s
+        alpha = ((new[10] - old[10]) * inv, (new[11] - old[11]) * inv, (new[12] - old[12]) * inv)
+        h0, h1, h2 = self._arm_hist
+        k = self._geometry_constants
+        c = cog_offset_scalar(h2, k)
+        if h0 == h1 == h2:
+            zero = (0.0, 0.0, 0.0)
+            c_rate, c_acc = zero, zero
+        else:
+            c_rate, c_acc = backward_derivatives(cog_offset_scalar(h0, k), cog_offset_scalar(h1, k), c, self.dt_s)
+        return t_us, gc_specific_force(acc_b, gyro, alpha, c, c_rate, c_acc), gyro, p_hpa, alt
 
     @property
     def last_mix(self) -> MixerResult | None:

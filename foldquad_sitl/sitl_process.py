@@ -2,7 +2,9 @@
 
 Per HIL tick k (time t_k, default 100 Hz) it sends, in one ``send`` call, HEARTBEAT (1 Hz
 of simulation time), ODOMETRY (the noisy estimate), ACTUATOR_OUTPUT_STATUS,
-HIL_STATE_QUATERNION (at ``ground_truth_rate_hz``) and HIL_SENSOR (last: it closes the
+HIL_STATE_QUATERNION (at ``ground_truth_rate_hz``), the HIL_GPS fixes and motion-capture
+VISION_POSITION_ESTIMATEs due at this tick (:mod:`foldquad_sitl.sensor_suite`: each at its
+rate, after its latency) and HIL_SENSOR (last: it closes the
 tick); it receives HIL_ACTUATOR_CONTROLS, decoded by the single saturation point
 :func:`foldquad_core.hil.codec.decode_actuator_controls` (clamps and rejections counted).
 
@@ -90,7 +92,8 @@ from foldquad_core.targets import TARGETS_FILE, LatencySpec
 from foldquad_sitl.battery import Battery, BatteryConfig
 from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
 from foldquad_sitl.hil_latency import ActuatorDelay, SensorDelayLine
-from foldquad_sitl.hil_sensors import HilSensorModel, MagnetometerConfig, MagnetometerModel, SensorNoise
+from foldquad_sitl.hil_sensors import MagnetometerConfig
+from foldquad_sitl.sensor_suite import SensorSuite, SensorSuiteConfig, load_sensor_suite_config
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
 mav = hc.mavlink2
@@ -131,9 +134,10 @@ class SitlConfig:
         Before the first reply: wall time to wait for the reply to a tick before stepping
         without it.
     home : HomePosition
-        Origin of the NED frame for HIL_STATE_QUATERNION.
-    sensors : SensorNoise
-    magnetometer : MagnetometerConfig
+        Origin of the NED frame for HIL_STATE_QUATERNION and HIL_GPS.
+    sensors : SensorSuiteConfig
+        The sections ``imu``, ``baro``, ``magnetometer``, ``gps``, ``mocap``
+        (:mod:`foldquad_sitl.sensor_suite`).
     faults : FaultConfig
     esc_timeout_ms : float
         Real time: no actuator message for this long (wall time) and the ESCs stop the
@@ -156,13 +160,17 @@ class SitlConfig:
     silence_warning_s: float
     freewheel_reply_wait_s: float
     home: HomePosition
-    sensors: SensorNoise
-    magnetometer: MagnetometerConfig = MagnetometerConfig()
+    sensors: SensorSuiteConfig = SensorSuiteConfig()
     faults: FaultConfig = FaultConfig()
     esc_timeout_ms: float = 100.0
     lockstep_timeout_s: float = 10.0
     battery: BatteryConfig = BatteryConfig()
     realtime_max_lag_ms: float = 20.0
+
+    @property
+    def magnetometer(self) -> MagnetometerConfig:
+        """The ``magnetometer`` section (part of :attr:`sensors`)."""
+        return self.sensors.magnetometer
 
 
 def parse_speed(value: object, where: str = "--speed") -> float:
@@ -182,7 +190,8 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     """Read and validate the ``sitl`` section (rates checked against the HIL tick)."""
     sec = root.section("sitl")
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
-                     "freewheel_reply_wait_s", "home", "sensors", "magnetometer", "faults", "esc_timeout_ms",
+                     "freewheel_reply_wait_s", "home", "imu", "baro", "magnetometer", "gps", "mocap", "faults",
+                     "esc_timeout_ms",
                      "lockstep_timeout_s", "battery", "realtime_max_lag_ms"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
@@ -213,8 +222,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         lockstep_timeout_s=lockstep_timeout, battery=battery,
         freewheel_reply_wait_s=sec.float("freewheel_reply_wait_s", 0.5, min=0.0),
         home=hc.home_from_section(sec.section("home")),
-        sensors=SensorNoise.from_section(sec.section("sensors", {})),
-        magnetometer=MagnetometerConfig.from_section(sec.section("magnetometer", {})),
+        sensors=load_sensor_suite_config(sec, link.hil_rate_hz),
         faults=_fault_config(sec.section("faults", {})),
     )
 
@@ -265,8 +273,9 @@ class SitlServer:
         The true airframe.
     seed : int
         Estimate noise uses ``default_rng(seed)`` (the same stream as ``foldquad sim``);
-        the IMU/baro model an independent stream ``default_rng([seed, 1])``, the
-        magnetometer ``[seed, 2]`` and GARBAGE sensor faults ``[seed, 3]``.
+        the sensors independent streams ``default_rng([seed, n])``: magnetometer 2, IMU 6,
+        barometer 7, GPS 8, motion capture 9 (:mod:`foldquad_sitl.sensor_suite`); GARBAGE
+        sensor faults 3, the bus latencies 4 and 5.
     realtime : bool
     speed_factor : float
         Lockstep pacing (``math.inf`` = max).
@@ -321,10 +330,9 @@ class SitlServer:
             wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
             initial_position_ned_m=scenario.start_position_ned_m),
             np.random.default_rng(seed), scenario.initial_formation)
-        self.sensors = HilSensorModel(config.sensors, np.random.default_rng([seed, 1]))
-        self.mag = MagnetometerModel(config.magnetometer, np.random.default_rng([seed, 2]))
         self.faults = SitlFaults(self.sim, config.faults, scenario.faults, np.random.default_rng([seed, 3]),
                                  self.log)
+        self.sensors = SensorSuite(config.sensors, config.home, link.hil_rate_hz, seed, faults=self.faults.sensors)
         self.battery = Battery(config.battery)
         self.battery_every = link.hil_rate_hz // config.battery.status_rate_hz
         #: Failsafe state of the ESCs: no signal (real time) and no power (battery depleted).
@@ -403,7 +411,7 @@ class SitlServer:
             sample_us, (truth, motors, arms) = self.sensor_delay.sample_at(t_us)
             _, ep, ev, eq, ew = sim.add_estimate_noise(truth)
         _, tp, tv, tq, tw = sim.truth_tuple()
-        _, acc, gyro, p_hpa, alt = sim.imu_tuple()
+        st = self.sensors.tick(sim, k)   # IMU (lever arm at the GC), baro, mag, and GPS/mocap due now
         bat = self.battery
         was_depleted = bat.depleted
         bat.update(sim.motor_thrust_n, sim.armed, self.tick_us * 1e-6)   # the draw over [t_k, t_k+1)
@@ -417,20 +425,19 @@ class SitlServer:
         msgs.append(hc.odometry_message(sample_us, ep, ev, eq, ew, *self._odometry_covariances))
         msgs.append(hc.actuator_status_message(sample_us, motors, arms))
         if k % self.gt_every == 0:
-            msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, acc, self.config.home))
+            msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, self.sensors.ideal_accel_frd_m_s2,
+                                                self.config.home))
         if k % self.battery_every == 0:
             msgs.append(hc.encode_battery_status(bat.reading(t_us)))
-        m_acc, m_gyro, m_p, m_alt, m_temp = self.sensors.measure_floats(acc, gyro, p_hpa, alt)
-        m_mag = self.mag.measure(tq)
-        omit = 0
-        if self.faults.sensors.active:
-            f_acc, f_gyro, f_mag, f_baro = self.faults.sensors.apply(m_acc, m_gyro, m_mag, (m_p, m_alt))
-            omit = ((hc.FIELDS_ACCEL if f_acc is None else 0) | (hc.FIELDS_GYRO if f_gyro is None else 0)
-                    | (hc.FIELDS_MAG if f_mag is None else 0) | (hc.FIELDS_BARO if f_baro is None else 0))
-            m_acc, m_gyro, m_mag = f_acc or m_acc, f_gyro or m_gyro, f_mag or m_mag
-            m_p, m_alt = f_baro or (m_p, m_alt)
-        msgs.append(hc.hil_sensor_message(t_us, m_acc, m_gyro, m_p, m_alt, m_temp, mag_frd_gauss=m_mag,
-                                          omit=omit))
+        for g in st.gps:   # each valid sitl.gps.latency_ms ago
+            msgs.append(hc.hil_gps_message(g.time_us, g.lat_deg, g.lon_deg, g.alt_m, g.velocity_ned_m_s, g.eph_m,
+                                           g.epv_m, g.satellites_visible, g.fix_type))
+        for m in st.mocap:   # each valid sitl.mocap.latency_ms ago
+            msgs.append(hc.vision_position_message(m.time_us, m.position_ned_m, m.quaternion_wxyz, m.position_std_m,
+                                                   m.attitude_std_rad))
+        msgs.append(hc.hil_sensor_message(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s, st.abs_pressure_hpa,
+                                          st.pressure_alt_m, st.temperature_c, mag_frd_gauss=st.mag_frd_gauss,
+                                          omit=st.omit))
         # one row assignment instead of nine slice assignments
         row = self._row = self.flight_log.begin_row() if self.flight_log is not None else self._scratch_row
         row[0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep, *quaternion_to_euler(*eq))
@@ -898,6 +905,8 @@ class SitlServer:
             # real time: wall time the world paused because this process was held off (run_realtime)
             "paused_s": round(self.paused_s, 4), "max_pause_s": round(self.max_pause_s, 4),
             "failsafe_events": list(self.failsafe_events),
+            # HIL_GPS fixes and motion-capture poses sent (sitl.gps, sitl.mocap: rate, latency)
+            "sensors": dict(self.sensors.counters),
             "battery": {"consumed_mah": round(self.battery.reading(0).consumed_mah, 3),
                         "remaining": round(self.battery.state_of_charge, 5),
                         "voltage_v": round(self.battery.voltage_v, 4), "depleted": self.battery.depleted},

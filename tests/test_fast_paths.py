@@ -137,22 +137,25 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
     fast, ref = _sitl_server(), _sitl_server()
     cmd = ActuatorCommand(0, np.array([0.01, -0.02, 0.005]), 12.0, np.array([0.2, 0.4, 0.6, 0.8]), True)
     fa, fb = MavlinkFramer(1, 25), MavlinkFramer(1, 25)
-    for k in range(12):
+    for k in range(25):   # past the first GPS fix's 110 ms latency
         # WHEN tick k is built by the float path and by the typed encoders
         got = fa.encode_many(fast._tick_messages(k))
         sim = ref.sim
-        est, tru, ideal = sim.estimate(), sim.truth(), sim.imu()
+        est, tru = sim.estimate(), sim.truth()
+        ideal_gc = sim.imu_gc_tuple()[1]   # the IMU's place: the geometric centre
         msgs = [hc.encode_heartbeat()] if k % ref.link.hil_rate_hz == 0 else []
         msgs += [hc.encode_odometry(est, noise_std=ref.noise_std), hc.encode_actuator_status(sim.actuator_status())]
         if k % ref.gt_every == 0:
             msgs.append(hc.encode_ground_truth(hc.GroundTruth(
                 tru.time_us, tru.position_ned_m, tru.velocity_ned_m_s, tru.quaternion_wxyz,
-                tru.angular_velocity_frd_rad_s, ideal.accel_frd_m_s2), ref.config.home))
+                tru.angular_velocity_frd_rad_s, np.array(ideal_gc)), ref.config.home))
         ref.battery.update(sim.motor_thrust_n, sim.armed, ref.tick_us * 1e-6)
         if k % ref.battery_every == 0:
             msgs.append(hc.encode_battery_status(ref.battery.reading(tru.time_us)))
-        q = tuple(float(x) for x in tru.quaternion_wxyz)
-        msgs.append(hc.encode_hil_sensor(ref.sensors.measure(ideal), mag_frd_gauss=ref.mag.measure(q)))
+        frame = ref.sensors.frame(sim, k)   # the typed measurements of this tick
+        msgs += [hc.encode_hil_gps(fix) for fix in frame.gps]
+        msgs += [hc.encode_vision_position(pose) for pose in frame.mocap]
+        msgs.append(hc.encode_hil_sensor(frame.imu, mag_frd_gauss=frame.mag.field_frd_gauss))
         # THEN the frames are the same bytes (same values, same noise draws)
         assert got == fb.encode_many(msgs), k
         for s in (fast, ref):

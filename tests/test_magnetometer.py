@@ -9,8 +9,8 @@ import pytest
 
 from foldquad_core.config import ConfigError, Section
 from foldquad_core.hil import codec as hc
-from foldquad_sitl.hil_sensors import (HilSensorModel, MagnetometerConfig, MagnetometerModel, SensorNoise,
-                                       body_field_gauss)
+from foldquad_sitl.hil_sensors import MagnetometerConfig, MagnetometerModel, body_field_gauss
+from foldquad_sitl.imu_model import ImuConfig, ImuModel
 
 FIELD = (0.2131, 0.0112, 0.4299)
 
@@ -64,15 +64,14 @@ def test_noise_free_magnetometer_reads_field_plus_bias_without_drawing():
 
 
 def test_magnetometer_stream_leaves_the_imu_stream_alone():
-    # GIVEN the SITL's seeding: IMU/baro from [seed, 1], magnetometer from [seed, 2]
-    noise = SensorNoise(0.02, 0.05, 0.002, 0.001, 0.01, 0.1)
-    alone = HilSensorModel(noise, np.random.default_rng([7, 1]))
-    with_mag = HilSensorModel(noise, np.random.default_rng([7, 1]))
+    # GIVEN the SITL's seeding (foldquad_sitl.sensor_suite): IMU from [seed, 6], magnetometer from [seed, 2]
+    alone = ImuModel(ImuConfig(), 100, np.random.default_rng([7, 6]))
+    with_mag = ImuModel(ImuConfig(), 100, np.random.default_rng([7, 6]))
     mag = MagnetometerModel(MagnetometerConfig(), np.random.default_rng([7, 2]))
     for _ in range(50):
-        a = alone.measure_floats((0.0, 0.0, -9.8), (0.0, 0.0, 0.0), 1013.0, 0.0)
+        a = alone.measure((0.0, 0.0, -9.8), (0.0, 0.0, 0.0))
         mag.measure((1.0, 0.0, 0.0, 0.0))
-        b = with_mag.measure_floats((0.0, 0.0, -9.8), (0.0, 0.0, 0.0), 1013.0, 0.0)
+        b = with_mag.measure((0.0, 0.0, -9.8), (0.0, 0.0, 0.0))
         # THEN the IMU readings are bit-identical with and without the magnetometer drawing
         assert a == b
 

@@ -24,7 +24,8 @@ from foldquad.run.supervisor import find_free_instance
 from foldquad.run.orchestrator import run_mavlink
 from foldquad_core.hil.link_config import load_link_config
 from foldquad_core.scenario import load_scenario
-from foldquad_sitl.hil_sensors import HilSensorModel, SensorNoise
+from foldquad_sitl.baro_model import BaroConfig, BaroModel
+from foldquad_sitl.imu_model import ImuConfig, ImuModel
 from foldquad_core.messages import ActuatorCommand, ImuSample
 from firmware_model.control.flight_controller import ControllerTuning
 
@@ -247,21 +248,27 @@ def test_garbage_truncated_and_bad_values_are_skipped_and_counted(tmp_path):
 
 
 def test_sensor_model_adds_seeded_bias_and_noise():
-    noise = SensorNoise(accel_noise_m_s2=0.02, accel_bias_m_s2=0.05, gyro_noise_rad_s=0.002,
-                        gyro_bias_rad_s=0.001, baro_noise_hpa=0.01, baro_bias_hpa=0.1)
-    ideal = ImuSample(0, np.array([0.0, 0.0, -9.81]), np.zeros(3), 1013.25 * (1 - 2.25577e-5 * 2.0) ** 5.25588, 2.0)
-    a = HilSensorModel(noise, np.random.default_rng(5))
-    b = HilSensorModel(noise, np.random.default_rng(5))
-    sa = [a.measure(ideal) for _ in range(4000)]
-    sb = [b.measure(ideal) for _ in range(4000)]
-    np.testing.assert_array_equal(sa[10].accel_frd_m_s2, sb[10].accel_frd_m_s2)   # seeded
-    acc = np.array([s.accel_frd_m_s2 for s in sa])
+    # the IMU and barometer of HIL_SENSOR (foldquad_sitl.imu_model, baro_model), their drifts off
+    # so that the mean offset is the turn-on bias alone
+    imu_cfg = ImuConfig(gyro_bias_instability_rad_s=0.0, accel_bias_instability_m_s2=0.0,
+                        accel_noise_density_m_s2_sqrt_hz=0.002, accel_turn_on_bias_m_s2=0.05)
+    a, b = ImuModel(imu_cfg, 100, np.random.default_rng(5)), ImuModel(imu_cfg, 100, np.random.default_rng(5))
+    ideal_acc, ideal_gyro = (0.0, 0.0, -9.81), (0.0, 0.0, 0.0)
+    sa = [a.measure(ideal_acc, ideal_gyro) for _ in range(4000)]
+    sb = [b.measure(ideal_acc, ideal_gyro) for _ in range(4000)]
+    assert sa[10] == sb[10]   # seeded
+    acc = np.array([s[0] for s in sa])
     # mean offset = the drawn bias (σ of the mean 0.02/√4000 = 3e-4 m/s²: 5σ tolerance)
-    np.testing.assert_allclose(acc.mean(axis=0) - ideal.accel_frd_m_s2, a.accel_bias_m_s2, atol=1.6e-3)
-    # spread = the white noise (sample σ of 4000 draws: ±~2 %, 10 % tolerance)
+    np.testing.assert_allclose(acc.mean(axis=0) - ideal_acc, a.accel_turn_on_bias_m_s2, atol=1.6e-3)
+    # spread = the white noise, density 0.002 × √100 Hz = 0.02 (sample σ of 4000 draws: ±~2 %, 10 % tolerance)
     np.testing.assert_allclose(acc.std(axis=0), 0.02, rtol=0.1)
     # the pressure altitude follows the noisy pressure (about 8.3 m per hPa near sea level)
-    alt = np.array([s.pressure_alt_m for s in sa])
-    p = np.array([s.abs_pressure_hpa for s in sa])
+    baro = BaroModel(BaroConfig(noise_hpa=0.01, drift_hpa=0.0, turn_on_offset_hpa=0.1), 100, np.random.default_rng(5))
+    p_true = 1013.25 * (1 - 2.25577e-5 * 2.0) ** 5.25588
+    r = [baro.measure(p_true) for _ in range(4000)]
+    alt = np.array([x[1] for x in r])
+    p = np.array([x[0] for x in r])
     assert np.corrcoef(alt, p)[0, 1] < -0.999
-    assert abs(np.mean(alt) - 2.0 + 8.3 * a.baro_bias_hpa) < 0.05
+    assert abs(np.mean(alt) - 2.0 + 8.3 * baro.turn_on_offset_hpa) < 0.05
+
+

@@ -22,6 +22,12 @@ HIL_STATE_QUATERNION     115   :class:`GroundTruth`, lat/lon/alt about a
 HEARTBEAT                0     :func:`encode_heartbeat`
 BATTERY_STATUS           147   :class:`~foldquad_core.messages.BatteryStatus` (the SITL's
                                battery monitor, ``sitl.battery.status_rate_hz``)
+HIL_GPS                  113   :class:`~foldquad_core.messages.GpsFix`; ``time_usec`` is the
+                               fix's time of validity (it arrives ``sitl.gps.latency_ms``
+                               later); eph/epv cm = the receiver's 1-σ accuracy (as PX4 reads)
+VISION_POSITION_ESTIMATE 102   :class:`~foldquad_core.messages.MocapPose` (motion capture, the
+                               message PX4's EKF2 fuses as external vision); ``usec`` = time
+                               of validity; covariance diagonal = the reported variances
 =======================  ====  ==========================================================
 
 FC → SITL: HIL_ACTUATOR_CONTROLS (93), :class:`~foldquad_core.messages.ActuatorCommand`
@@ -40,8 +46,9 @@ import numpy as np
 from foldquad_core.config import Section
 from foldquad_core.constants import STANDARD_GRAVITY_M_S2
 from foldquad_core.geo import MAX_HOME_LATITUDE_DEG, HomePosition, global_to_ned, ned_to_global
-from foldquad_core.messages import (ActuatorCommand, ActuatorStatus, BatteryStatus, GroundTruth,  # noqa: F401 (GroundTruth re-exported)
-                               ImuSample, StateEstimate)
+from foldquad_core.attitude import euler_to_quaternion, quaternion_to_euler
+from foldquad_core.messages import (GPS_FIX_3D, ActuatorCommand, ActuatorStatus, BatteryStatus,  # noqa: F401 (GroundTruth re-exported)
+                                    GpsFix, GroundTruth, ImuSample, MocapPose, StateEstimate)
 
 from foldquad_core.mavlink2 import mavlink2
 
@@ -700,6 +707,171 @@ def decode_ground_truth(msg: mavlink2.MAVLink_hil_state_quaternion_message, home
         angular_velocity_frd_rad_s=np.array((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
         specific_force_frd_m_s2=np.array((msg.xacc * g, msg.yacc * g, msg.zacc * g)),
     )
+
+
+# --- HIL_GPS (113) -----------------------------------------------------------------------
+#: HIL_GPS eph/epv "unknown".
+GPS_ACCURACY_UNKNOWN = _UINT16_MAX
+#: Largest GPS_FIX_TYPE value (GPS_FIX_TYPE_PPP = 8).
+MAX_GPS_FIX_TYPE = 8
+#: Altitudes a decoded fix may carry, m AMSL (the Dead Sea shore to far above any multicopter).
+GPS_ALT_RANGE_M = (-1000.0, 20_000.0)
+
+
+def _accuracy_cm(value_m: float | None) -> int:
+    if value_m is None:
+        return GPS_ACCURACY_UNKNOWN
+    return _clip_int(100.0 * value_m, 0, _UINT16_MAX - 1)
+
+
+def hil_gps_message(time_us: int, lat_deg: float, lon_deg: float, alt_m: float,
+                    velocity_ned_m_s: tuple[float, float, float], eph_m: float | None, epv_m: float | None,
+                    satellites_visible: int = 255, fix_type: int = GPS_FIX_3D,
+                    ) -> mavlink2.MAVLink_hil_gps_message:
+    """One GNSS fix → HIL_GPS (113) from plain floats (the SITL's path).
+
+    Units of the message: lat/lon degE7, alt mm AMSL, eph/epv cm (1-σ accuracy; 65535 =
+    unknown), vel/vn/ve/vd cm/s, cog cdeg (course over ground, 65535 = unknown when
+    standing still), yaw 0 (= not available).
+
+    Raises
+    ------
+    ValueError
+        A non-finite input (integers cannot carry NaN).
+    """
+    v = velocity_ned_m_s
+    _require_finite("GpsFix", (lat_deg, lon_deg, alt_m, v[0], v[1], v[2]))
+    ground_speed = math.hypot(v[0], v[1])
+    cog = (_clip_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100.0, 0, 35999) if ground_speed >= 0.05
+           else _UINT16_MAX)
+    return mavlink2.MAVLink_hil_gps_message(
+        int(time_us), int(fix_type) & 0xFF,
+        _clip_int(lat_deg * 1e7, _INT32_MIN, _INT32_MAX), _clip_int(lon_deg * 1e7, _INT32_MIN, _INT32_MAX),
+        _clip_int(alt_m * 1000.0, _INT32_MIN, _INT32_MAX), _accuracy_cm(eph_m), _accuracy_cm(epv_m),
+        _clip_int(ground_speed * 100.0, 0, _UINT16_MAX - 1),
+        _clip_int(v[0] * 100.0, _INT16_MIN, _INT16_MAX), _clip_int(v[1] * 100.0, _INT16_MIN, _INT16_MAX),
+        _clip_int(v[2] * 100.0, _INT16_MIN, _INT16_MAX), cog, int(satellites_visible) & 0xFF, 0, 0)
+
+
+def encode_hil_gps(fix: GpsFix) -> mavlink2.MAVLink_hil_gps_message:
+    """GpsFix → HIL_GPS (113) (its NED position is not sent: lat/lon/alt carry it)."""
+    v = fix.velocity_ned_m_s
+    return hil_gps_message(int(fix.time_us), float(fix.lat_deg), float(fix.lon_deg), float(fix.alt_m),
+                           (float(v[0]), float(v[1]), float(v[2])), fix.eph_m, fix.epv_m,
+                           int(fix.satellites_visible), int(fix.fix_type))
+
+
+def decode_hil_gps(msg: mavlink2.MAVLink_hil_gps_message, home: HomePosition,
+                   received_us: int | None = None) -> GpsFix:
+    """HIL_GPS → GpsFix (position also in NED about ``home``).
+
+    Resolution of the wire format: ≈1.1 cm in latitude, 1 mm in altitude, 1 cm/s.
+
+    Raises
+    ------
+    HilDecodeError
+        A fix type above GPS_FIX_TYPE_PPP (8), latitude/longitude outside ±90°/±180°, an
+        altitude outside :data:`GPS_ALT_RANGE_M`, or a time of validity after
+        ``received_us`` (a fix from the future).
+    """
+    fix_type = int(msg.fix_type)
+    if fix_type > MAX_GPS_FIX_TYPE:
+        raise HilDecodeError(f"HIL_GPS fix_type {fix_type} is not a GPS_FIX_TYPE (0..{MAX_GPS_FIX_TYPE})")
+    lat, lon, alt = msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3
+    if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        raise HilDecodeError(f"HIL_GPS position lat {lat:.7f} lon {lon:.7f} deg out of range")
+    if not GPS_ALT_RANGE_M[0] <= alt <= GPS_ALT_RANGE_M[1]:
+        raise HilDecodeError(f"HIL_GPS altitude {alt:.3f} m outside {GPS_ALT_RANGE_M[0]:g}..{GPS_ALT_RANGE_M[1]:g} m")
+    t_us = int(msg.time_usec)
+    if received_us is not None and t_us > received_us:
+        raise HilDecodeError(f"HIL_GPS time of validity {t_us} us is after its arrival at {received_us} us")
+    eph = None if msg.eph == GPS_ACCURACY_UNKNOWN else msg.eph * 0.01
+    epv = None if msg.epv == GPS_ACCURACY_UNKNOWN else msg.epv * 0.01
+    return GpsFix(time_us=t_us, fix_type=fix_type, lat_deg=lat, lon_deg=lon, alt_m=alt,
+                  position_ned_m=np.array(global_to_ned(lat, lon, alt, home)),
+                  velocity_ned_m_s=np.array((msg.vn * 0.01, msg.ve * 0.01, msg.vd * 0.01)),
+                  eph_m=eph, epv_m=epv, satellites_visible=int(msg.satellites_visible), received_us=received_us)
+
+
+# --- VISION_POSITION_ESTIMATE (102): motion capture ----------------------------------------
+#: Largest position a decoded pose may carry, m per axis (a motion-capture volume is tens of m).
+MOCAP_POSITION_LIMIT_M = 10_000.0
+_ANGLE_SLACK_RAD = 1e-6   # float32 rounding of ±π on the wire
+
+
+def vision_position_message(time_us: int, position_ned_m: tuple[float, float, float],
+                            quaternion_wxyz: tuple[float, float, float, float], position_std_m: float | None,
+                            attitude_std_rad: float | None, reset_counter: int = 0,
+                            ) -> mavlink2.MAVLink_vision_position_estimate_message:
+    """One motion-capture pose → VISION_POSITION_ESTIMATE (102) from plain floats.
+
+    ``x, y, z`` NED m; ``roll, pitch, yaw`` rad (ZYX Euler of the attitude FRD → NED);
+    ``covariance`` the row-major upper triangle of the 6×6 pose covariance with the
+    reported variances on its diagonal (first element NaN = unknown, as the spec says).
+
+    Raises
+    ------
+    ValueError
+        Non-finite input or a quaternion far from unit length.
+    """
+    p = position_ned_m
+    _require_finite("MocapPose", p)
+    q = _unit_quaternion(quaternion_wxyz)
+    roll, pitch, yaw = quaternion_to_euler(*q)
+    if position_std_m is None or attitude_std_rad is None:
+        cov = _covariance(None)
+    else:
+        vp, va = position_std_m * position_std_m, attitude_std_rad * attitude_std_rad
+        cov = _covariance((vp, vp, vp, va, va, va))
+    return mavlink2.MAVLink_vision_position_estimate_message(int(time_us), p[0], p[1], p[2], roll, pitch, yaw,
+                                                             cov, int(reset_counter) & 0xFF)
+
+
+def encode_vision_position(pose: MocapPose) -> mavlink2.MAVLink_vision_position_estimate_message:
+    """MocapPose → VISION_POSITION_ESTIMATE (102)."""
+    p, q = pose.position_ned_m, pose.quaternion_wxyz
+    return vision_position_message(int(pose.time_us), (float(p[0]), float(p[1]), float(p[2])),
+                                   (float(q[0]), float(q[1]), float(q[2]), float(q[3])), pose.position_std_m,
+                                   pose.attitude_std_rad, pose.reset_counter)
+
+
+def decode_vision_position(msg: mavlink2.MAVLink_vision_position_estimate_message,
+                           received_us: int | None = None) -> MocapPose:
+    """VISION_POSITION_ESTIMATE → MocapPose.
+
+    Raises
+    ------
+    HilDecodeError
+        A non-finite position or angle; |x|, |y| or |z| above :data:`MOCAP_POSITION_LIMIT_M`;
+        roll or yaw outside ±π, pitch outside ±π/2; a covariance diagonal that is negative
+        or non-finite (other than the "unknown" marker); a time of validity after
+        ``received_us``.
+    """
+    x, y, z, roll, pitch, yaw = msg.x, msg.y, msg.z, msg.roll, msg.pitch, msg.yaw
+    if not _finite(x, y, z, roll, pitch, yaw):
+        raise HilDecodeError("VISION_POSITION_ESTIMATE carries a non-finite value")
+    lim = MOCAP_POSITION_LIMIT_M
+    if max(abs(x), abs(y), abs(z)) > lim:
+        raise HilDecodeError(f"VISION_POSITION_ESTIMATE position ({x:g}, {y:g}, {z:g}) m beyond ±{lim:g} m")
+    pi = math.pi + _ANGLE_SLACK_RAD
+    if abs(roll) > pi or abs(yaw) > pi or abs(pitch) > 0.5 * math.pi + _ANGLE_SLACK_RAD:
+        raise HilDecodeError(f"VISION_POSITION_ESTIMATE attitude ({roll:g}, {pitch:g}, {yaw:g}) rad out of range")
+    t_us = int(msg.usec)
+    if received_us is not None and t_us > received_us:
+        raise HilDecodeError(f"VISION_POSITION_ESTIMATE time of validity {t_us} us is after its arrival at "
+                             f"{received_us} us")
+    cov = msg.covariance
+    pos_std = att_std = None
+    if math.isfinite(cov[0]):
+        diag = [cov[k] for k in _COV_DIAGONAL_INDEX]
+        if not all(math.isfinite(v) and v >= 0.0 for v in diag):
+            raise HilDecodeError(f"VISION_POSITION_ESTIMATE covariance diagonal {diag!r} is not >= 0")
+        pos_std = math.sqrt(max(diag[0:3]))
+        att_std = math.sqrt(max(diag[3:6]))
+    return MocapPose(time_us=t_us, position_ned_m=np.array((x, y, z)),
+                     quaternion_wxyz=np.array(euler_to_quaternion(roll, pitch, yaw)),
+                     position_std_m=pos_std, attitude_std_rad=att_std, reset_counter=int(msg.reset_counter),
+                     received_us=received_us)
 
 
 def encode_heartbeat(*, mav_type: int = mavlink2.MAV_TYPE_QUADROTOR,
