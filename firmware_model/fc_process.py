@@ -197,7 +197,6 @@ class FcProcess:
         self.sensor_frame = None
         self.on_sensor_frame = None
 
-
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
         """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
         ctrl = self.ctrl
