@@ -61,8 +61,10 @@ class PidOutput:
         The attitude setpoint as roll, pitch, yaw (telemetry; the loop itself is quaternion).
     rate_sp_frd_rad_s : ndarray, shape (3,)
     velocity_sp_ned_m_s : ndarray, shape (3,)
-    solve_time_s : float
-        Wall time of the whole cascade this tick (position, attitude, rate, mixer check).
+    position_time_s : float
+        Wall time of the position and velocity loops this tick, s.
+    attitude_time_s : float
+        Wall time of the attitude and rate loops and the mixer's saturation check, s.
     """
 
     thrust_n: float
@@ -70,7 +72,8 @@ class PidOutput:
     reference_euler_rad: np.ndarray
     rate_sp_frd_rad_s: np.ndarray
     velocity_sp_ned_m_s: np.ndarray
-    solve_time_s: float
+    position_time_s: float
+    attitude_time_s: float
 
 
 class PidCascade:
@@ -157,6 +160,7 @@ class PidCascade:
                             self.tuning.position)
         pos = self.velocity.step(estimate.velocity_ned_m_s, vel_sp, acceleration_ff_ned_m_s2, yaw_sp_rad,
                                  integrate=armed)
+        t1 = time.perf_counter()
         rate_sp = attitude_rate_setpoint(estimate.quaternion_wxyz, pos.quaternion_sp_wxyz, self.tuning.attitude)
         torque_norm = self.rate.step(estimate.angular_velocity_frd_rad_s, rate_sp, landed=not armed,
                                      saturated_positive=self._sat_pos, saturated_negative=self._sat_neg)
@@ -171,7 +175,19 @@ class PidCascade:
         else:
             self._saturation(thrust, torque, arm_angles_rad)
         eul = np.array(quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
-        return PidOutput(thrust, torque, eul, rate_sp, vel_sp, time.perf_counter() - t0)
+        return PidOutput(thrust, torque, eul, rate_sp, vel_sp, t1 - t0, time.perf_counter() - t1)
+
+    def attitude_step(self, quaternion_wxyz: np.ndarray, rates_frd_rad_s: np.ndarray,
+                      quaternion_sp_wxyz: np.ndarray, arm_angles_rad: np.ndarray) -> np.ndarray:
+        """The attitude and rate loops alone towards an attitude setpoint: torque, N·m, shape (3,)
+        (the blind descent's inner loop; the caller sets the thrust)."""
+        rate_sp = attitude_rate_setpoint(quaternion_wxyz, quaternion_sp_wxyz, self.tuning.attitude)
+        torque = self.rate.step(rates_frd_rad_s, rate_sp, saturated_positive=self._sat_pos,
+                                saturated_negative=self._sat_neg) * self.torque_scale_nm
+        if not np.all(np.isfinite(torque)):
+            self.rate.reset()
+            return np.zeros(3)
+        return torque
 
 
 __all__ = ["PidCascade", "PidOutput", "STOCK_FORMATION", "reference_at"]
