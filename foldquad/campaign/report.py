@@ -252,17 +252,21 @@ def paired_figure(stats_rows: list[dict], spec: CampaignSpec, path: Path) -> Pat
     plt = _plt()
     factor, baseline = stats_rows[0]["factor"], stats_rows[0]["baseline"]
     series = sorted({(s["level"], s["scope"]) for s in stats_rows}, key=lambda k: (k[0], k[1] != "all", k[1]))
-    fig, ax = plt.subplots(figsize=(7.5, 0.5 * len(METRICS) * max(1, len(series)) ** 0.5 + 1.5))
+    fig, ax = plt.subplots(figsize=(9.0, min(9.0, 0.35 * len(METRICS) * max(1, len(series)) ** 0.5 + 2.0)))
     for si, (level, scope) in enumerate(series):
         sel = [s for s in stats_rows if s["level"] == level and s["scope"] == scope]
         ys, xs, lo, hi = [], [], [], []
         for s in sel:
+            if s["baseline_mean"] == 0.0:
+                continue            # no relative change from zero (the table has the difference)
             i = [m[0] for m in METRICS].index(s["metric"])
-            base = abs(s["baseline_mean"]) or 1.0
+            base = abs(s["baseline_mean"])
             ys.append(i + (si - (len(series) - 1) / 2) * min(0.25, 0.8 / len(series)))
             xs.append(100 * s["diff_mean"] / base)
             lo.append(100 * (s["diff_mean"] - s["ci_low"]) / base if math.isfinite(s["ci_low"]) else 0.0)
             hi.append(100 * (s["ci_high"] - s["diff_mean"]) / base if math.isfinite(s["ci_high"]) else 0.0)
+        if not xs:
+            continue
         ax.errorbar(xs, ys, xerr=[lo, hi], fmt="os^vD"[si % 5], capsize=3,
                     label=f"{level} - {baseline}, {scope} ({sel[0]['pairs']} pairs)")
     ax.axvline(0.0, color="k", lw=0.8)
@@ -270,12 +274,12 @@ def paired_figure(stats_rows: list[dict], spec: CampaignSpec, path: Path) -> Pat
     ax.set_yticklabels([m[1] for m in METRICS], fontsize=8)
     ax.invert_yaxis()
     ax.set_xlabel(f"level - {baseline}, % of the {baseline} mean ({100 * CONFIDENCE:.0f} % CI over paired runs)")
-    spread = [abs(100 * s["diff_mean"] / (abs(s["baseline_mean"]) or 1.0)) for s in stats_rows]
-    if max(spread) > 1000:          # a controller 30x worse must not flatten the others to a line
+    spread = [abs(100 * s["diff_mean"] / s["baseline_mean"]) for s in stats_rows if s["baseline_mean"] != 0.0]
+    if spread and max(spread) > 1000:          # a controller 30x worse must not flatten the others to a line
         ax.set_xscale("symlog", linthresh=100.0)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=7)
-    ax.set_title(f"{spec.name}: paired runs (same seed and factors), each {factor} against {baseline}")
+    ax.set_title(f"{spec.name}: paired runs (same seed and factors),\neach {factor} against {baseline}", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
