@@ -2,6 +2,8 @@
 
 `foldquad` (applications) may import anything; `foldquad_sitl` and `firmware_model` (the two
 processes) import only `foldquad_core` and never each other; `foldquad_core` imports neither.
+One application is held closer: the ground-station client `foldquad.gcs` imports neither process
+(a ground station must not need the firmware to talk to the vehicle).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ def _lint(cwd: Path) -> subprocess.CompletedProcess:
 def test_layers_contract_is_kept() -> None:
     r = _lint(ROOT)
     assert r.returncode == 0, r.stdout + r.stderr
-    assert "1 kept, 0 broken" in r.stdout
+    assert "2 kept, 0 broken" in r.stdout
 
 
 @pytest.mark.parametrize("module, bad_import", [
@@ -38,6 +40,9 @@ def test_layers_contract_is_kept() -> None:
     ("firmware_model/control/flight_controller.py", "import foldquad_sitl.simulator"),
     # a process must not import an application
     ("foldquad_sitl/actuators.py", "import foldquad.run.orchestrator"),
+    # the ground-station client must not import the firmware, nor the simulator
+    ("foldquad/gcs/client.py", "import firmware_model.mission.items"),
+    ("foldquad/gcs/telemetry.py", "import foldquad_sitl.simulator"),
 ])
 def test_a_wrong_import_breaks_the_contract(tmp_path: Path, module: str, bad_import: str) -> None:
     # GIVEN a copy of the tree with one import against the layers

@@ -46,7 +46,7 @@ import yaml
 
 from foldquad import gcs
 from foldquad_core.mavlink2 import mavlink2, mavutil
-from foldquad.gcs.mission_files import MISSIONS_DIR, format_wpl, load_mission_settings, read_mission_file
+from foldquad.gcs.mission_files import MISSIONS_DIR, format_wpl, load_mission_home, read_mission_file
 from foldquad.run.supervisor import Supervisor, find_free_instance
 from foldquad.run.orchestrator import child_argv
 from foldquad_core.geo import global_to_ne, ned_to_global
@@ -58,7 +58,7 @@ pytestmark = [pytest.mark.clients, pytest.mark.mavlink]
 REPO = Path(__file__).resolve().parent.parent
 BIN = Path(sys.executable).parent
 MAVPROXY = BIN / "mavproxy.py"
-HOME = load_mission_settings().home
+HOME = load_mission_home()
 T_DEG = (0.0, 90.0, 90.0, 0.0)
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from foldquad_core.airframe import load_airframe
-from foldquad.gcs.mission_files import load_mission_settings
+from firmware_model.mission.settings import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 from firmware_model.mission.commander import (Commander, CommanderConfig, LandedState, MavResult, Mode,
                                       load_commander_config, mode_from_custom_mode, mode_from_px4)

@@ -49,19 +49,22 @@ def test_the_literal_finder_finds_a_copy(tmp_path):
 
 
 # --------------------------------------------------------------------------------------
-# The PX4/MAVLink vocabulary (foldquad_core/px4_vocabulary.py): declared once as well
+# The PX4/MAVLink vocabulary (foldquad_core/px4_vocabulary.py) and the mission wire format's
+# (foldquad_core/mission_wire.py): declared once as well
 # --------------------------------------------------------------------------------------
 from enum import Enum  # noqa: E402
 
-from foldquad_core import px4_vocabulary  # noqa: E402
+from foldquad_core import mission_wire, px4_vocabulary  # noqa: E402
 
-VOCABULARY_FILE = ROOT / "foldquad_core" / "px4_vocabulary.py"
+#: The modules that declare the vocabulary both ends of the ground-station link share.
+VOCABULARY_MODULES = (px4_vocabulary, mission_wire)
+VOCABULARY_FILES = [Path(m.__file__).resolve() for m in VOCABULARY_MODULES]
 #: Name ↔ value tables of the vocabulary: its enums and its number → name dicts.
 VOCABULARY_TABLES = {
-    **{name: {m.name: m.value for m in obj} for name in px4_vocabulary.__all__
-       if isinstance(obj := getattr(px4_vocabulary, name), type) and issubclass(obj, Enum)},
-    **{name: {v: k for k, v in obj.items()} for name in px4_vocabulary.__all__
-       if isinstance(obj := getattr(px4_vocabulary, name), dict)},
+    **{name: {m.name: m.value for m in obj} for mod in VOCABULARY_MODULES for name in mod.__all__
+       if isinstance(obj := getattr(mod, name), type) and issubclass(obj, Enum)},
+    **{name: {v: k for k, v in obj.items()} for mod in VOCABULARY_MODULES for name in mod.__all__
+       if isinstance(obj := getattr(mod, name), dict)},
 }
 #: Shared entries that make a table a copy: three (incidental pairs such as ACCEPTED = 0,
 #: which MAV_MISSION_RESULT shares with MAV_RESULT, stay below it).
@@ -143,14 +146,15 @@ def _vocabulary_copies(paths: list[Path]) -> list[str]:
 
 
 def test_the_px4_vocabulary_is_declared_once():
-    sources = [p for p in _package_sources() if p != VOCABULARY_FILE]
+    sources = [p for p in _package_sources() if p.resolve() not in VOCABULARY_FILES]
     assert _vocabulary_copies(sources) == []
 
 
 def test_the_vocabulary_finder_finds_a_copy(tmp_path):
     # the check above can fail: a second MAV_RESULT enum, a landed-state name table, a mode
-    # table keyed by name, a PX4 main-mode table and both custom_mode codings are found; the
-    # vocabulary itself is (it is the original), a version word (4 shifted fields) is not
+    # table keyed by name, a PX4 main-mode table, a mission-state table and both custom_mode
+    # codings are found; the vocabulary itself is (it is the original), a version word (4 shifted
+    # fields) is not
     f = tmp_path / "copy.py"
     f.write_text(
         "from enum import IntEnum\n"
@@ -161,7 +165,8 @@ def test_the_vocabulary_finder_finds_a_copy(tmp_path):
         "def word(main, sub):\n    return (main << 16) | (sub << 24)\n"
         "def numbers(w):\n    return (w >> 16) & 0xFF, (w >> 24) & 0xFF\n"
         "VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255\n"
-        "STATES = {0: 'UNKNOWN', 1: 'NO_MISSION'}\n")
-    assert _vocabulary_copies([f]) == ["copy.py:10 custom_mode", "copy.py:11 custom_mode", "copy.py:2 MavResult", "copy.py:6 LandedState",
-                                       "copy.py:7 Mode", "copy.py:8 PX4_MAIN_MODES"]
-    assert _vocabulary_copies([VOCABULARY_FILE]) != []
+        "STATES = {0: 'UNKNOWN', 1: 'NO_MISSION', 2: 'NOT_STARTED'}\n")
+    assert set(_vocabulary_copies([f])) == {"copy.py:2 MavResult", "copy.py:6 LandedState", "copy.py:7 Mode",
+                                            "copy.py:8 PX4_MAIN_MODES", "copy.py:10 custom_mode",
+                                            "copy.py:11 custom_mode", "copy.py:14 MissionState"}
+    assert all(_vocabulary_copies([f]) != [] for f in VOCABULARY_FILES)

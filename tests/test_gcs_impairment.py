@@ -14,6 +14,7 @@ import math
 import pytest
 
 from foldquad.bench.gcs_link import Vehicle, same_items, transfer, twenty_items
+from foldquad.gcs import EXIT_NO_ANSWER
 from firmware_model.mavlink.impaired_link import TelemetryBudget
 
 
@@ -76,8 +77,15 @@ def test_without_replies_first_the_same_cap_slows_the_mission():
         res = transfer(v, items, timeout_s=60.0)
     finally:
         v.close()
-    # it either fails outright or takes far longer than the 3 round trips need (< 1 s with priority)
-    assert "error" in res or res["upload_s"] > 3.0
+    # it either fails for want of answers (the vehicle's replies wait behind seconds of telemetry,
+    # so the client's retries run out: EXIT_NO_ANSWER — not any exception, which would hide a bug)
+    # or the 8 round trips (count + 3 items each way, list + ack) take far longer than the
+    # ~1.2 s they need with replies first (~0.15 s each, the test above): > 3 s
+    if "error" in res:
+        assert res["exit_code"] == EXIT_NO_ANSWER, res["error"]
+    else:
+        assert res["upload_result"] == 0 and same_items(res["downloaded"], items)
+        assert res["upload_s"] + res["download_s"] > 3.0, res
 
 
 def test_lockstep_counters_repeat_exactly_for_a_seed():

@@ -21,7 +21,7 @@ import pytest
 from foldquad_core.mavlink2 import mavutil
 
 from foldquad_core.airframe import load_airframe
-from foldquad.gcs.mission_files import load_mission_settings
+from firmware_model.mission.settings import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 from firmware_model.mission.commander import Commander, load_commander_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController

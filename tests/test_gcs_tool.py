@@ -26,7 +26,8 @@ from foldquad_core.mavlink2 import mavutil
 from foldquad_core.mavlink2 import mavlink2 as m2
 
 from foldquad import gcs  # noqa: E402
-from foldquad.gcs.mission_files import MISSIONS_DIR, load_mission_settings, read_mission_file  # noqa: E402
+from foldquad.gcs.mission_files import MISSIONS_DIR, read_mission_file  # noqa: E402
+from firmware_model.mission.settings import load_mission_settings  # noqa: E402
 from foldquad_core.geo import global_to_ne  # noqa: E402
 from firmware_model.mavlink.mission_protocol import MissionProtocol  # noqa: E402
 from firmware_model.mission.items import MavCmd  # noqa: E402
@@ -58,13 +59,15 @@ class FakeVehicle:
     Options: ``drop_commands`` (ignore the first N COMMAND_LONGs, to exercise resends),
     ``silent_commands`` (never ACK), ``formation_fails`` (answer FAILED after progress),
     ``prearm_ok`` (arming without force allowed), ``silent_after_count`` (stop the
-    mission protocol after MISSION_COUNT).
+    mission protocol after MISSION_COUNT), ``ack_before_count`` (answer MISSION_REQUEST_LIST
+    with this MISSION_ACK type first; only ACCEPTED is followed by the COUNT).
     """
 
     def __init__(self, port: int, **options) -> None:
         self.port = port
         self.opt = {"drop_commands": 0, "silent_commands": False, "formation_fails": False,
-                    "prearm_ok": True, "silent_after_count": False, "step_s": 0.05, **options}
+                    "prearm_ok": True, "silent_after_count": False, "ack_before_count": None, "step_s": 0.05,
+                    **options}
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
                                                dialect="common")
         self.mav = self.conn.mav
@@ -148,6 +151,13 @@ class FakeVehicle:
             if t.startswith("MISSION"):
                 if self.opt["silent_after_count"] and t == "MISSION_COUNT":
                     continue
+                if t == "MISSION_REQUEST_LIST" and self.opt["ack_before_count"] is not None:
+                    # an ACK ahead of the COUNT: ACCEPTED is an upload's ACK repeated late, an
+                    # error one refuses the download
+                    self.send(self.mav.mission_ack_encode(msg.get_srcSystem(), msg.get_srcComponent(),
+                                                          self.opt["ack_before_count"], 0))
+                    if self.opt["ack_before_count"] != m2.MAV_MISSION_ACCEPTED:
+                        continue
                 for out in self.proto.handle_message(msg, time.monotonic()):
                     self.send(out)
             elif t == "COMMAND_LONG":
@@ -419,6 +429,22 @@ def test_bad_mission_file_is_a_usage_error(port, tmp_path, capsys):
         assert run_gcs(port, "upload", str(f)) == gcs.EXIT_USAGE
     err = capsys.readouterr().err
     assert "broken.txt" in err and "line 2" in err
+
+
+def test_download_is_not_ended_by_a_late_upload_ack(port):
+    # GIVEN a vehicle that repeats its upload's MISSION_ACK ACCEPTED just before the COUNT (it
+    # does when the last item was repeated) THEN the download still gets every item; an error
+    # ACK to the REQUEST_LIST refuses it (EXIT_REJECTED, with the result's name)
+    items = read_mission_file(MISSIONS_DIR / "square_4m.txt").items
+    with FakeVehicle(port, ack_before_count=m2.MAV_MISSION_ACCEPTED) as v, \
+            gcs.VehicleLink(f"udpin:127.0.0.1:{port}", log=lambda s: None) as link:
+        link.wait_heartbeat(3.0)
+        assert link.upload_mission(items) == m2.MAV_MISSION_ACCEPTED
+        assert items_key(link.download_mission()) == items_key(items)
+        v.opt["ack_before_count"] = m2.MAV_MISSION_ERROR
+        with pytest.raises(gcs.GcsError, match="MAV_MISSION_ERROR") as exc:
+            link.download_mission()
+        assert exc.value.exit_code == gcs.EXIT_REJECTED
 
 
 def test_upload_to_a_silent_vehicle_gives_up_and_cancels(port):

@@ -19,7 +19,7 @@ from foldquad.gcs.mission_files import (  # noqa: E402
     example_missions,
     format_plan,
     format_wpl,
-    load_mission_settings,
+    load_mission_home,
     parse_plan,
     parse_wpl,
     read_mission_file,
@@ -27,6 +27,7 @@ from foldquad.gcs.mission_files import (  # noqa: E402
 )
 from foldquad_core.geo import HomePosition  # noqa: E402
 from firmware_model.mavlink.mission_protocol import MissionProtocol  # noqa: E402
+from firmware_model.mission.settings import load_mission_settings  # noqa: E402
 from firmware_model.mission.items import (  # noqa: E402
     ChangeFormation,
     ChangeSpeed,
@@ -244,6 +245,24 @@ def test_settings_errors_name_the_key(tmp_path: Path, patch: tuple[str, str], ke
     bad.write_text(text.replace(patch[0], patch[1]))
     with pytest.raises(ConfigError) as exc:
         load_mission_settings(bad)
+    assert exc.value.key == key and exc.value.file == str(bad)
+
+
+@pytest.mark.parametrize("patch, key", [
+    (("latitude_deg: 47.397742", "latitude_deg: 95"), "home.latitude_deg"),
+    (("longitude_deg: 8.545594", "longitude_deg: .nan"), "home.longitude_deg"),
+    (("altitude_amsl_m: 488.0", "altitud_amsl_m: 488.0"), "home.altitud_amsl_m"),
+])
+def test_the_ground_stations_home_is_the_vehicles(tmp_path: Path, patch: tuple[str, str], key: str) -> None:
+    # the client reads only the home (foldquad_core.mission_home, no firmware): the same
+    # position the vehicle's settings give, and the same one-line error for a bad one
+    assert load_mission_home() == SETTINGS.home
+    text = (MISSIONS_DIR / "settings.yaml").read_text()
+    assert patch[0] in text
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(text.replace(patch[0], patch[1]))
+    with pytest.raises(ConfigError) as exc:
+        load_mission_home(bad)
     assert exc.value.key == key and exc.value.file == str(bad)
 
 

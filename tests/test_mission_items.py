@@ -67,7 +67,7 @@ def test_enums_equal_pymavlink_constants(enum, prefix: str) -> None:
 
 
 def test_pure_modules_do_not_import_pymavlink() -> None:
-    code = ("import sys, firmware_model.mission.items, foldquad_core.geo; "
+    code = ("import sys, firmware_model.mission.items, foldquad_core.mission_wire, foldquad_core.geo; "
             "sys.exit(any(m.startswith('pymavlink') for m in sys.modules))")
     assert subprocess.run([sys.executable, "-c", code]).returncode == 0
 

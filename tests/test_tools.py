@@ -160,9 +160,9 @@ SHORT_MISSION = """QGC WPL 110
 
 @pytest.mark.mavlink
 def test_fly_mission_flies_a_file_to_the_landing(tmp_path):
-    from foldquad.gcs.mission_files import load_mission_settings, read_mission_file
+    from foldquad.gcs.mission_files import load_mission_home, read_mission_file
     from foldquad_core.geo import global_to_ne, ne_to_global
-    home = load_mission_settings().home
+    home = load_mission_home()
     lat, lon = ne_to_global(1.0, 0.0, home)
     plan = tmp_path / "short.txt"
     plan.write_text(SHORT_MISSION.format(home_lat=home.latitude_deg, home_lon=home.longitude_deg, lat=lat, lon=lon))

@@ -12,7 +12,8 @@ leaves a choice):
 
 * Upload: MISSION_COUNT → MISSION_REQUEST_INT(seq) for each item → MISSION_ITEM_INT
   (legacy MISSION_ITEM accepted too) → MISSION_ACK. Each item is validated on arrival
-  (:func:`~firmware_model.mission.items.validate_item`); the first bad one ends the
+  (:func:`~firmware_model.mission.items.validate_item`; the wire item and its
+  MISSION_ITEM(_INT) conversions are :mod:`foldquad_core.mission_wire`); the first bad one ends the
   transfer with its MAV_MISSION_RESULT. Only a complete, valid upload replaces the
   stored mission, in one assignment, then ``on_mission_accepted(mission)`` is called;
   a rejected, cancelled or abandoned upload leaves the previous mission untouched.
@@ -52,17 +53,19 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from foldquad_core.geo import HomePosition
-from firmware_model.mission.items import (
+from foldquad_core.mission_wire import (  # noqa: F401 (the wire conversions, re-exported for the vehicle)
     DEFAULT_FORMATION_NAMES,
-    GLOBAL_COORDINATE_FRAMES,
-    LOCAL_COORDINATE_FRAMES,
-    Mission,
-    MissionLimits,
-    MissionRejection,
     MissionResult,
     MissionState,
     MissionType,
     RawMissionItem,
+    item_int_message,
+    raw_item_from_message,
+)
+from firmware_model.mission.items import (
+    Mission,
+    MissionLimits,
+    MissionRejection,
     validate_item,
     validate_mission,
 )
@@ -71,7 +74,6 @@ from foldquad_core.mavlink2 import mavlink2
 
 #: MISSION_CURRENT.total when the vehicle holds no mission (MAVLink: UINT16_MAX).
 TOTAL_NO_MISSION = 65535
-_INT32_MIN, _INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 _ACCEPTED_TARGET_COMPONENTS_EXTRA = (0, mavlink2.MAV_COMP_ID_MISSIONPLANNER)
 
 
@@ -138,65 +140,8 @@ class MissionProtocolStats:
 
 
 # --------------------------------------------------------------------------------------
-# Wire conversions and message builders (pure)
+# Message builders (pure; the item conversions are foldquad_core.mission_wire)
 # --------------------------------------------------------------------------------------
-def _xy_scale(frame: int) -> float:
-    """MISSION_ITEM_INT integer units per float unit for x/y in ``frame``."""
-    if frame in GLOBAL_COORDINATE_FRAMES:
-        return 1e7  # degE7
-    if frame in LOCAL_COORDINATE_FRAMES:
-        return 1e4  # m·1e4 (MAVLink spec)
-    return 1.0  # MAV_FRAME_MISSION: x, y are plain param5/param6
-
-
-def raw_item_from_message(msg: Any) -> RawMissionItem:
-    """Decode a received MISSION_ITEM_INT or MISSION_ITEM into a :class:`RawMissionItem`.
-
-    The message type decides the coordinate scaling (integers for MISSION_ITEM_INT,
-    floats for MISSION_ITEM), not the frame's ``_INT`` suffix.
-    """
-    if msg.get_type() == "MISSION_ITEM_INT":
-        scale = _xy_scale(msg.frame)
-        x, y = msg.x / scale, msg.y / scale
-    else:
-        x, y = float(msg.x), float(msg.y)
-    return RawMissionItem(
-        seq=int(msg.seq), frame=int(msg.frame), command=int(msg.command), current=int(msg.current),
-        autocontinue=int(msg.autocontinue), param1=float(msg.param1), param2=float(msg.param2),
-        param3=float(msg.param3), param4=float(msg.param4), x=float(x), y=float(y), z=float(msg.z),
-        mission_type=int(getattr(msg, "mission_type", 0) or 0))
-
-
-def _encode_xy(value: float, frame: int) -> int:
-    # NaN has no int32 form; accepted items only carry NaN x/y where 0 means the same
-    # ("land here" in a global frame, "unused" in MAV_FRAME_MISSION).
-    if not math.isfinite(value):
-        return 0
-    return int(min(max(round(value * _xy_scale(frame)), _INT32_MIN), _INT32_MAX))
-
-
-def item_int_message(mav: mavlink2.MAVLink, item: RawMissionItem, target_system: int,
-                     target_component: int, *, current: bool | None = None) -> Any:
-    """Build the MISSION_ITEM_INT that carries a stored wire item.
-
-    Parameters
-    ----------
-    mav : MAVLink
-        The vehicle's MAVLink instance.
-    item : RawMissionItem
-        Item to send.
-    target_system, target_component : int
-        The requesting ground station.
-    current : bool, optional
-        Overrides ``item.current`` (the vehicle reports its actual current item).
-    """
-    cur = item.current if current is None else int(current)
-    return mav.mission_item_int_encode(
-        target_system, target_component, item.seq, item.frame, item.command, cur, item.autocontinue,
-        item.param1, item.param2, item.param3, item.param4,
-        _encode_xy(item.x, item.frame), _encode_xy(item.y, item.frame), item.z, item.mission_type)
-
-
 def build_mission_current(mav: mavlink2.MAVLink, seq: int, total: int,
                           mission_state: MissionState = MissionState.UNKNOWN,
                           mission_mode: int = 0) -> Any:

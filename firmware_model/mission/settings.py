@@ -7,6 +7,7 @@ from pathlib import Path
 
 from foldquad_core.config import load_yaml, resolve_config
 from foldquad_core.geo import HomePosition
+from foldquad_core.mission_home import home_from_section
 from firmware_model.mavlink.mission_protocol import MissionProtocolConfig
 from firmware_model.mission.items import MissionLimits
 
@@ -40,11 +41,7 @@ def load_mission_settings(name_or_path: str | Path = "settings") -> MissionSetti
     """
     root = load_yaml(resolve_config(name_or_path, "missions"))
     root.check_known(["home", "limits", "protocol"])
-    h = root.section("home")
-    h.check_known(["latitude_deg", "longitude_deg", "altitude_amsl_m"])
-    home = HomePosition(h.float("latitude_deg", min=-85.0, max=85.0),
-                        h.float("longitude_deg", min=-180.0, max=180.0),
-                        h.float("altitude_amsl_m", min=-500.0, max=9000.0))
+    home = home_from_section(root.section("home"))
     lim = root.section("limits")
     lim.check_known(["max_items", "max_altitude_m", "min_altitude_m", "max_distance_from_home_m",
                      "max_speed_m_s"])

@@ -23,8 +23,8 @@ import time
 
 import numpy as np
 
-from foldquad.gcs import VehicleLink, mission_result_name
-from foldquad.gcs.mission_files import load_mission_settings
+from foldquad.gcs import GcsError, VehicleLink, mission_result_name
+from firmware_model.mission.settings import load_mission_settings
 from foldquad_core.airframe import load_airframe
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
@@ -126,6 +126,7 @@ def transfer(vehicle: Vehicle, items: list[RawMissionItem], timeout_s: float = 6
                 out["download_s"] = time.monotonic() - t1
         except Exception as exc:  # noqa: BLE001 - reported by the test
             out["error"] = repr(exc)
+            out["exit_code"] = exc.exit_code if isinstance(exc, GcsError) else None   # None: not the link's answer
         finally:
             done.set()
 

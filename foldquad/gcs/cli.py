@@ -11,11 +11,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
 
-from firmware_model.mission.items import (  # noqa: E402
-    DEFAULT_FORMATION_NAMES,
-    MissionResult,
-    RawMissionItem,
-)
+from foldquad_core.mission_wire import DEFAULT_FORMATION_NAMES, MissionResult, RawMissionItem
 from foldquad.gcs.script import run_script
 from foldquad.gcs.client import CommandAck, LinkTiming, VehicleLink, airframe_formations, fly_mission
 from foldquad.gcs.protocol import (
@@ -80,7 +76,7 @@ def _do_upload(link: VehicleLink, path: str, out: TextIO) -> int:
 
 
 def _do_download(link: VehicleLink, path: str, out: TextIO) -> int:
-    from foldquad.gcs.mission_files import load_mission_settings, write_mission_file
+    from foldquad.gcs.mission_files import load_mission_home, write_mission_file
     from foldquad_core.geo import HomePosition
     items = link.download_mission()
     home = None
@@ -90,7 +86,7 @@ def _do_download(link: VehicleLink, path: str, out: TextIO) -> int:
         if tel.home_lat_lon_deg is not None and tel.home_amsl_m is not None:
             home = HomePosition(tel.home_lat_lon_deg[0], tel.home_lat_lon_deg[1], tel.home_amsl_m)
         else:
-            home = load_mission_settings().home
+            home = load_mission_home()
             print("  note: no HOME_POSITION from the vehicle; plannedHomePosition taken from "
                   "configs/missions/settings.yaml", file=out)
     write_mission_file(path, items, home)

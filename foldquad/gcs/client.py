@@ -69,12 +69,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from firmware_model.mavlink.mission_protocol import item_int_message, raw_item_from_message  # noqa: E402
-from firmware_model.mission.items import (  # noqa: E402
-    DEFAULT_FORMATION_NAMES,
-    MissionResult,
-    RawMissionItem,
-)
 from foldquad.gcs.protocol import (
     _PARAM_INT_TYPES,
     DEFAULT_URL,
@@ -108,6 +102,8 @@ from foldquad_core.config import ConfigError
 from foldquad_core.geo import HomePosition, ne_to_global
 from foldquad_core.mavlink2 import mavutil
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.mission_wire import (DEFAULT_FORMATION_NAMES, MissionResult, RawMissionItem, item_int_message,
+                                        raw_item_from_message)
 from foldquad_core.signing import SigningState
 
 
@@ -866,8 +862,11 @@ class VehicleLink:
         ts, tc = self.target_system, self.target_component
 
         def count_or_ack(m: Any) -> bool:
+            # an ACCEPTED ACK is never the answer to REQUEST_LIST: it is the vehicle repeating the
+            # ACK of an upload that just ended (it repeats it for a repeated last item), so only
+            # an error ACK refuses the download
             return (m.get_type() == "MISSION_COUNT" and int(getattr(m, "mission_type", 0) or 0) == mission_type) \
-                or self._mission_ack_from_vehicle(m, mission_type)
+                or (self._mission_ack_from_vehicle(m, mission_type) and int(m.type) != MissionResult.ACCEPTED)
 
         msg = None
         for _ in range(self.timing.mission_retries + 1):

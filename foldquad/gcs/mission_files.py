@@ -1,9 +1,9 @@
 """Mission files: QGC WPL 110 text files and QGroundControl ``.plan`` JSON files.
 
 Both formats are read into, and written from, the wire form
-(:class:`~firmware_model.mission.items.RawMissionItem`, x/y in degrees for global
-frames), so a file can be uploaded item by item or validated with
-:func:`~firmware_model.mission.items.validate_mission` exactly like a mission received
+(:class:`~foldquad_core.mission_wire.RawMissionItem`, x/y in degrees for global
+frames), so a file can be uploaded item by item, and the vehicle validates it
+(``firmware_model.mission.items.validate_mission``) exactly like a mission received
 over MAVLink. Errors raise :class:`MissionFileError` (a :class:`ConfigError`) naming the
 file, the line or JSON key, the field and the bad value.
 
@@ -26,8 +26,9 @@ QGroundControl ``.plan`` (``fileType`` "Plan", ``version`` 1, mission ``version`
     corridor scan, structure scan, fixed-wing landing), geofences and rally points are
     not supported and give an error naming the item.
 
-:func:`load_mission_settings` reads ``configs/missions/settings.yaml`` (home position,
-mission limits, protocol timing). :func:`example_missions` builds the example missions
+:func:`load_mission_home` (:mod:`foldquad_core.mission_home`) reads the home position of
+``configs/missions/settings.yaml``, the vehicle's NED origin, which files are written about.
+:func:`example_missions` builds the example missions
 stored in ``configs/missions/``; ``python -m foldquad.gcs.mission_files`` rewrites them.
 """
 
@@ -42,12 +43,8 @@ from typing import Any
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError
 from foldquad_core.geo import HomePosition, ned_to_global
-from firmware_model.mission.settings import load_mission_settings
-from firmware_model.mission.items import (
-    MavCmd,
-    MavFrame,
-    RawMissionItem,
-)
+from foldquad_core.mission_home import load_mission_home  # noqa: F401 (part of this module's API)
+from foldquad_core.mission_wire import MavCmd, MavFrame, RawMissionItem
 
 WPL_HEADER = "QGC WPL 110"
 WPL_FIELDS = ("INDEX", "CURRENT", "FRAME", "COMMAND", "PARAM1", "PARAM2", "PARAM3", "PARAM4",
@@ -498,7 +495,7 @@ def example_missions(home: HomePosition, formation_names: Sequence[str] = ("X", 
 
 def write_example_missions(folder: Path = MISSIONS_DIR) -> list[Path]:
     """(Re)write the example missions as ``.txt`` (WPL) and ``.plan`` in ``folder``."""
-    home = load_mission_settings().home
+    home = load_mission_home()
     written = []
     for name, items in example_missions(home).items():
         for suffix in (".txt", ".plan"):

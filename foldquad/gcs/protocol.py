@@ -11,6 +11,7 @@ from collections.abc import Sequence
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION  # noqa: F401 (part of the client API)
 from foldquad_core.hil.exit_codes import EXIT_USAGE  # noqa: F401 (usage or file error: 2, as every command)
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.mission_wire import MissionState
 from foldquad_core.px4_vocabulary import (PX4_AUTO_SUB_MODES, PX4_MAIN_MODES, LandedState,  # noqa: F401 (client API)
                                           Mode, Severity, px4_custom_mode, px4_mode_name)
 
@@ -38,7 +39,8 @@ PX4_MODE_OFFBOARD = Mode.OFFBOARD.value
 #: MAV_LANDED_STATE number → name (EXTENDED_SYS_STATE.landed_state).
 LANDED_STATES = {int(s): s.name for s in LandedState}
 MAV_LANDED_STATE_ON_GROUND = int(LandedState.ON_GROUND)
-MISSION_STATES = {0: "UNKNOWN", 1: "NO_MISSION", 2: "NOT_STARTED", 3: "ACTIVE", 4: "PAUSED", 5: "COMPLETE"}
+#: MISSION_STATE number → name (MISSION_CURRENT.mission_state).
+MISSION_STATES = {int(s): s.name for s in MissionState}
 #: MAV_SEVERITY number → name (STATUSTEXT.severity).
 SEVERITIES = {int(s): s.name for s in Severity}
 #: Arm angle range of the servos, deg (DO_SET_ACTUATOR maps it linearly to −1 … 1).
