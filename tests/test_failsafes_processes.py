@@ -162,7 +162,7 @@ def test_lockstep_timeout_ends_the_sitl_with_its_own_exit_code(tmp_path):
                   sitl_log)
     fc = None
     try:
-        _wait_line(sitl_log, "listening", 20.0)
+        _wait_line(sitl_log, "waiting for the controller", 20.0)
         fc = _start("firmware_model.fc_process", ["--config", str(cfg_path), "--instance", str(inst), "--scenario",
                                                   "hover", "--out", str(tmp_path / "fc")], fc_log)
         t_lock = _wait_line(sitl_log, "lockstep from tick", 30.0)

@@ -133,9 +133,9 @@ def test_log_dir_option_and_stop_before_the_peer_connects(tmp_path):
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and "listening" not in (out := ""):
+        while time.monotonic() < deadline and "waiting for the controller" not in (out := ""):
             line = sitl.stdout.readline()
-            if "listening" in line:
+            if "waiting for the controller" in line:
                 break
         # WHEN it is stopped while waiting for the controller
         t0 = time.monotonic()

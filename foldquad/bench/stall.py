@@ -87,7 +87,7 @@ def realtime_hover(instance: int, out_dir: Path, duration_s: float
                                                        "--out", str(out_dir / "sitl")], sitl_log)
     fc = None
     try:
-        wait_for_line(sitl_log, "listening", 30.0)
+        wait_for_line(sitl_log, "waiting for the controller", 30.0)
         fc = start_module("firmware_model.fc_process", ["--instance", str(instance), "--realtime", "--scenario",
                                                         "hover", "--out", str(out_dir / "fc")], fc_log)
         yield sitl, fc, wait_for_line(sitl_log, "controller connected", 30.0)
