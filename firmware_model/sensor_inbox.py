@@ -17,10 +17,6 @@ that delivers it is dropped and counted (``counters``), with the first few reaso
 
 from __future__ import annotations
 
-import dataclasses
-
-import numpy as np
-
 from foldquad_core.geo import HomePosition
 from foldquad_core.hil import codec as hc
 from foldquad_core.messages import GPS_FIX_3D, ActuatorStatus, ImuSample, SensorFrame
@@ -54,52 +50,50 @@ class SensorInbox:
             self.refusals.append(text)
 
     def offer(self, msg) -> None:
-        """A HIL_GPS or VISION_POSITION_ESTIMATE as received (others are ignored)."""
+        """A HIL_GPS or VISION_POSITION_ESTIMATE as received (decoded when the tick takes it)."""
         mid = type(msg).id
-        if mid == mav.MAVLINK_MSG_ID_HIL_GPS:
-            try:
-                fix = hc.decode_hil_gps(msg, self.home)
-            except hc.HilDecodeError as exc:
-                self._refuse("gps_refused", f"gps: {exc}")
-                return
-            if fix.fix_type < GPS_FIX_3D:
-                self.counters["gps_no_fix"] += 1
-                return
-            self._gps.append(fix)
-        elif mid == mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
-            try:
-                self._mocap.append(hc.decode_vision_position(msg))
-            except hc.HilDecodeError as exc:
-                self._refuse("mocap_refused", f"mocap: {exc}")
+        if mid == mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
+            self._mocap.append(msg)
+        elif mid == mav.MAVLINK_MSG_ID_HIL_GPS:
+            self._gps.append(msg)
 
     def take(self, imu: ImuSample | None, actuators: ActuatorStatus | None, t_us: int) -> SensorFrame:
         """The frame of the tick at ``t_us`` (empties the inbox).
 
-        ``imu`` is the tick's decoded HIL_SENSOR (None or a sample missing accelerometer or
-        gyro gives ``frame.imu`` None, counted ``imu_absent``); fixes and poses stamped
-        after ``t_us`` are refused.
+        The fixes and poses offered since the last tick are decoded here, stamped as
+        received at ``t_us`` (one stamped after ``t_us`` is refused). ``imu`` is the tick's
+        decoded HIL_SENSOR (None or a sample missing accelerometer or gyro gives
+        ``frame.imu`` None, counted ``imu_absent``).
         """
         gps, mocap = [], []
-        for fix in self._gps:
-            if fix.time_us > t_us:
-                self._refuse("gps_refused", f"gps: time of validity {fix.time_us} us after its tick {t_us} us")
+        for msg in self._gps:
+            try:
+                fix = hc.decode_hil_gps(msg, self.home, received_us=t_us)
+            except hc.HilDecodeError as exc:
+                self._refuse("gps_refused", f"gps: {exc}")
                 continue
-            gps.append(dataclasses.replace(fix, received_us=t_us))
-        for pose in self._mocap:
-            if pose.time_us > t_us:
-                self._refuse("mocap_refused", f"mocap: time of validity {pose.time_us} us after its tick {t_us} us")
+            if fix.fix_type < GPS_FIX_3D:
+                self.counters["gps_no_fix"] += 1
                 continue
-            mocap.append(dataclasses.replace(pose, received_us=t_us))
-        self._gps, self._mocap = [], []
-        self.counters["gps_fixes"] += len(gps)
-        self.counters["mocap_poses"] += len(mocap)
+            gps.append(fix)
+        for msg in self._mocap:
+            try:
+                mocap.append(hc.decode_vision_position(msg, received_us=t_us))
+            except hc.HilDecodeError as exc:
+                self._refuse("mocap_refused", f"mocap: {exc}")
+        if self._gps:
+            self._gps = []
+        if self._mocap:
+            self._mocap = []
+        c = self.counters
+        c["gps_fixes"] += len(gps)
+        c["mocap_poses"] += len(mocap)
         ok = imu is not None and imu.has_imu
         if not ok:
-            self.counters["imu_absent"] += 1
-        arms = None if actuators is None else np.asarray(actuators.arm_angles_rad, dtype=float)
-        return SensorFrame(time_us=int(t_us), imu=imu if ok else None,
-                           baro=None if imu is None else imu.baro(), mag=None if imu is None else imu.mag(),
-                           gps=tuple(gps), mocap=tuple(mocap), arm_angles_rad=arms)
+            c["imu_absent"] += 1
+        return SensorFrame(int(t_us), imu if ok else None, None if imu is None else imu.baro(),
+                           None if imu is None else imu.mag(), tuple(gps), tuple(mocap),
+                           None if actuators is None else actuators.arm_angles_rad)
 
     def summary(self) -> dict:
         """Counters and the first refusal reasons (for fc_summary.json)."""

@@ -7,6 +7,7 @@ NED, body FRD (as MAVLink and PX4). Times are simulation time in microseconds.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,21 +124,23 @@ class ImuSample:
     @property
     def has_imu(self) -> bool:
         """Accelerometer and gyro both present and finite (a sensor that is off reads NaN)."""
-        return bool(np.all(np.isfinite(self.accel_frd_m_s2)) and np.all(np.isfinite(self.gyro_frd_rad_s)))
+        a, g = self.accel_frd_m_s2, self.gyro_frd_rad_s
+        # one float sum: NaN or inf anywhere makes it non-finite (the per-tick path: ~1 µs)
+        return math.isfinite(float(a[0]) + float(a[1]) + float(a[2]) + float(g[0]) + float(g[1]) + float(g[2]))
 
     def baro(self) -> "BaroSample | None":
         """The barometer part of this sample, or None when absent (bits clear, NaN)."""
-        if not (np.isfinite(self.abs_pressure_hpa) and np.isfinite(self.pressure_alt_m)):
+        p, alt = float(self.abs_pressure_hpa), float(self.pressure_alt_m)
+        if not math.isfinite(p + alt):
             return None
-        return BaroSample(self.time_us, float(self.abs_pressure_hpa), float(self.pressure_alt_m),
-                          float(self.temperature_c))
+        return BaroSample(self.time_us, p, alt, float(self.temperature_c))
 
     def mag(self) -> "MagSample | None":
         """The magnetometer part of this sample, or None when the sample carries none."""
         m = self.mag_frd_gauss
-        if m is None or not np.all(np.isfinite(m)):
+        if m is None or not math.isfinite(float(m[0]) + float(m[1]) + float(m[2])):
             return None
-        return MagSample(self.time_us, np.asarray(m, dtype=float))
+        return MagSample(self.time_us, m)
 
 
 @dataclass(frozen=True)

@@ -864,7 +864,7 @@ def decode_vision_position(msg: mavlink2.MAVLink_vision_position_estimate_messag
     pos_std = att_std = None
     if math.isfinite(cov[0]):
         diag = [cov[k] for k in _COV_DIAGONAL_INDEX]
-        if not all(math.isfinite(v) and v >= 0.0 for v in diag):
+        if not (_finite(*diag) and min(diag) >= 0.0):
             raise HilDecodeError(f"VISION_POSITION_ESTIMATE covariance diagonal {diag!r} is not >= 0")
         pos_std = math.sqrt(max(diag[0:3]))
         att_std = math.sqrt(max(diag[3:6]))
