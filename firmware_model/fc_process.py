@@ -98,12 +98,16 @@ _IMU_BARO_FIELDS = hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
 #: The estimator's measurements besides HIL_SENSOR (firmware_model.sensor_inbox).
 _MEASUREMENT_IDS = (mav.MAVLINK_MSG_ID_HIL_GPS, mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE)
 
-#: Columns of ``fc_log.arrows`` (one row per answered tick; ``model`` is a string column).
+#: Columns of ``fc_log.arrows`` (one row per answered tick; ``model`` and ``flight_mode`` (the
+#: commander's PX4 mode name, or ``scenario``) are string columns, ``armed`` is 1 or 0).
 FC_COLUMNS = (
     "t_us", "ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s",
     "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad", "thrust_cmd_n", "torque_cmd_x_nm",
     "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model",
+    "flight_mode", "armed",
 )
+#: ``flight_mode`` of a tick flown by a scenario file (no commander, so no PX4 mode).
+SCENARIO_FLIGHT_MODE = "scenario"
 
 
 class FcProcess:
@@ -260,7 +264,7 @@ class FcProcess:
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
                 row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
-                       math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"))
+                       math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"), *self._mode_fields())
                 self.flight_log.append(row)
                 self._last_row = row
         elif est is None or act is None:
@@ -295,7 +299,7 @@ class FcProcess:
                 row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
                        *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
                        tel.attitude_solve_us, tel.position_solve_us, compute_us,
-                       self.flight_log.label("model", tel.model))
+                       self.flight_log.label("model", tel.model), *self._mode_fields())
                 self.flight_log.append(row)
                 self._last_row = row
         t1 = time.perf_counter()
@@ -319,6 +323,14 @@ class FcProcess:
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
+    def _mode_fields(self) -> tuple[float, float]:
+        """The log's ``flight_mode`` (label index: the commander's PX4 mode name, or
+        ``scenario``) and ``armed`` (1/0) of this tick."""
+        mode = getattr(self.driver, "mode", None)
+        name = SCENARIO_FLIGHT_MODE if mode is None else mode.label
+        armed = getattr(self.driver, "armed", True)
+        return self.flight_log.label("flight_mode", name), (1.0 if armed else 0.0)
+
     def _hold(self, t_us: int, t_batch: float) -> list:
         """A tick between two control steps of a slower loop: the held command, re-stamped."""
         h = self._held
@@ -335,7 +347,7 @@ class FcProcess:
         if self._last_row is not None and self.flight_log is not None:
             # the log says what was commanded at this tick: the held command, no solve, no compute time
             prev = self._last_row
-            self.flight_log.append((t_us, *prev[1:14], math.nan, math.nan, math.nan, prev[17]))
+            self.flight_log.append((t_us, *prev[1:14], math.nan, math.nan, math.nan, *prev[17:]))
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
@@ -422,7 +434,7 @@ class FcProcess:
             from firmware_model.mavlink.tlog import TLOG_FILE
             self.gcs.open_tlog(log_dir / TLOG_FILE)
         self.flight_log = FlightLogWriter(
-            log_dir / FC_LOG_FILE, FC_COLUMNS, label_columns=("model",),
+            log_dir / FC_LOG_FILE, FC_COLUMNS, label_columns=("model", "flight_mode"),
             metadata={"process": "foldquad-fc", "tick_us": self.tick_us, "model_mode": self.ctrl.model_mode,
                       "mode": "realtime" if self.realtime else "lockstep"})
 

@@ -2,7 +2,7 @@
 
 Subcommands: ``airframe`` (geometry report, ``airframe fit``), ``sim`` (in-process
 closed loop), ``run`` (two processes over MAVLink), ``campaign`` (many runs on Dask),
-``plot`` (figures of a run), ``bench`` (plant, mpc, run, campaign, lifetime, …), ``endurance`` (hover
+``plot`` (figures of a run), ``replay`` (a run as a GIF or MP4), ``bench`` (plant, mpc, run, campaign, lifetime, …), ``endurance`` (hover
 time per formation on the SITL's battery). Every config or
 input error ends in one line on stderr naming the file, key and value, and exit
 code 2 — never a traceback.
@@ -222,6 +222,11 @@ def _plot(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from foldquad.replay.cli import replay_command
+    return replay_command(args)
+
+
 def _endurance(args: argparse.Namespace) -> int:
     from foldquad_core.airframe import load_airframe
     from foldquad_core.hil.link_config import load_link_config
@@ -289,6 +294,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="draw the figures of a run folder")
     p.add_argument("dir")
     p.set_defaults(func=_plot)
+
+    p = sub.add_parser("replay", help="animate a run folder (top and side view, arms, rotors, trail) as GIF or MP4")
+    from foldquad.replay.cli import add_replay_arguments
+    add_replay_arguments(p)
+    p.set_defaults(func=_replay)
 
     p = sub.add_parser("endurance", help="hover endurance per formation on the SITL's battery (configs/sitl.yaml)")
     p.add_argument("--config", default=str(CONFIGS_DIR / "sitl.yaml"), help="SITL config with the battery section")

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from foldquad_core.mavlink2 import mavutil
@@ -701,6 +702,15 @@ def test_foldquad_run_flies_the_square_mission_through_the_ground_station(tmp_pa
     # AND the run left the telemetry log of the ground-station links (MAVProxy .tlog)
     from test_tlog import check_mission_tlog
     check_mission_tlog(tmp_path / "run" / "gcs.tlog", 14)
+    # AND the controller's log has the flight mode and the armed state of every tick
+    # (foldquad replay shows them): disarmed on the ground, the mission flown armed, disarmed
+    # after the landing
+    from foldquad_core.flight_log import read_flight_log
+    fc = read_flight_log(tmp_path / "run" / "fc_log.arrows").columns
+    armed, modes = fc["armed"], fc["flight_mode"]
+    assert armed[0] == 0.0 and armed[-1] == 0.0 and set(np.unique(armed)) == {0.0, 1.0}
+    assert set(modes[armed == 1.0]) >= {"AUTO.MISSION"} and set(modes) <= {"AUTO.LOITER", "AUTO.TAKEOFF",
+                                                                           "AUTO.MISSION", "AUTO.LAND"}
 
 
 def test_formation_segments_are_cut_at_the_evaluation_window():

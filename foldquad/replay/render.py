@@ -1,0 +1,238 @@
+"""Drawing a :class:`~foldquad.replay.track.Track` frame by frame, into a GIF or an MP4.
+
+One matplotlib figure (Agg, no display needed) with a top and a side view: the body, the
+four arms at their measured angles, the rotor discs shaded by their measured thrust (0 …
+the airframe's maximum), the CoG (×), the trail flown so far against the reference
+(dashed), and the frame's text (time, formation, flight mode, arm angles, distance from
+the reference). The artists are made once and updated per frame. Both views keep fixed,
+equal-scale limits that hold the whole replayed stretch, so consecutive frames differ only
+where the vehicle and the text moved (which keeps a GIF small).
+
+GIF: :class:`~foldquad.replay.gif_stream.GifStream` (Pillow, streamed). MP4: matplotlib's
+``FFMpegWriter`` when an ``ffmpeg`` executable is on the PATH; :func:`mp4_encoder_problem`
+says why not otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+from foldquad_core.airframe import Airframe
+from foldquad.replay.gif_stream import GifStream
+from foldquad.replay.scene import (formation_text, frame_times_s, previous_labels, side, status_text, top,
+                                   vehicle_outline, view_limits)
+from foldquad.replay.track import Track
+
+#: Figure size, px (at DPI): two square views side by side, a text line above.
+WIDTH_PX, HEIGHT_PX, DPI = 800, 440, 80
+#: Margin around the flown stretch in each view, m (an arm's span), and the smallest view, m.
+VIEW_PAD_M, VIEW_MIN_SPAN_M = 0.35, 1.2
+#: Trail points drawn at most (the trail is decimated evenly beyond this).
+TRAIL_POINTS = 2000
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What to render: flight times ``t_from_s`` … ``t_to_s``, ``fps`` frames per second of
+    the output, ``speed`` s of flight per s of output."""
+
+    t_from_s: float
+    t_to_s: float
+    fps: float
+    speed: float
+
+
+def mp4_encoder_problem() -> str:
+    """Why an MP4 cannot be written here ("" when it can)."""
+    if shutil.which("ffmpeg") is None:
+        return "no MP4 encoder installed (matplotlib writes MP4 through ffmpeg, which is not on the PATH)"
+    return ""
+
+
+class ProgressBar:
+    """``replay: [#####-----] 120/650 frames, 12 s elapsed, 40 s left`` on a stream: redrawn
+    in place on a terminal, one line every ``interval_s`` (and at the end) otherwise."""
+
+    def __init__(self, total: int, stream: TextIO | None = None, interval_s: float = 10.0) -> None:
+        self.total, self.stream, self.interval_s = total, stream if stream is not None else sys.stderr, interval_s
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.t0 = self._last = time.perf_counter()
+        self.done = 0
+
+    def line(self) -> str:
+        frac = self.done / self.total if self.total else 1.0
+        bar = "#" * int(round(24 * frac))
+        elapsed = time.perf_counter() - self.t0
+        left = elapsed / self.done * (self.total - self.done) if self.done else math.nan
+        left_s = f"{left:.0f} s left" if math.isfinite(left) else "? left"
+        return f"replay: [{bar:<24}] {self.done}/{self.total} frames, {elapsed:.0f} s elapsed, {left_s}"
+
+    def update(self, done: int) -> None:
+        self.done = done
+        now = time.perf_counter()
+        if self.tty:
+            self.stream.write("\r" + self.line())
+            self.stream.flush()
+        elif now - self._last >= self.interval_s or done == self.total:
+            print(self.line(), file=self.stream, flush=True)
+            self._last = now
+
+    def finish(self) -> None:
+        if self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+class ReplayFigure:
+    """The figure and its artists; :meth:`draw` shows sample ``k`` of ``track`` and returns
+    the frame as an (HEIGHT_PX, WIDTH_PX, 3) uint8 array."""
+
+    def __init__(self, track: Track, airframe: Airframe, rotor_radius_m: float, title: str) -> None:
+        import matplotlib
+        matplotlib.use("Agg", force=False)
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+        from matplotlib import cm, colors
+
+        self.track, self.airframe, self.rotor_radius_m = track, airframe, rotor_radius_m
+        self.previous_model = previous_labels(track.model)
+        self.fig = Figure(figsize=(WIDTH_PX / DPI, HEIGHT_PX / DPI), dpi=DPI)
+        self.canvas = FigureCanvasAgg(self.fig)
+        self.norm = colors.Normalize(0.0, airframe.motor_thrust_max_n)
+        self.cmap = matplotlib.colormaps["plasma"]
+        self.fig.subplots_adjust(left=0.07, right=0.9, bottom=0.1, top=0.84, wspace=0.25)
+        self.ax_top = self.fig.add_subplot(1, 2, 1)
+        self.ax_side = self.fig.add_subplot(1, 2, 2)
+        cax = self.fig.add_axes((0.915, 0.1, 0.015, 0.74))
+        self.fig.colorbar(cm.ScalarMappable(norm=self.norm, cmap=self.cmap), cax=cax, label="rotor thrust (N)")
+        self.fig.text(0.01, 0.965, title, fontsize=9, va="top", color="0.35")
+        self.text = self.fig.text(0.01, 0.915, "", fontsize=10, va="top", family="monospace")
+        ref = track.reference_ned_m
+        pos = track.position_ned_m
+        self.artists = {}
+        for ax, proj, name, xl, yl in ((self.ax_top, top, "top view", "east (m)", "north (m)"),
+                                       (self.ax_side, side, "side view, from the east", "north (m)",
+                                        "altitude (m)")):
+            pts = np.concatenate([proj(pos), proj(ref)])
+            xlim, ylim = view_limits(pts, VIEW_PAD_M, VIEW_MIN_SPAN_M)
+            ax.set_xlim(*xlim)
+            ax.set_ylim(*ylim)
+            ax.set_aspect("equal", adjustable="box")
+            ax.set_title(name, fontsize=10)
+            ax.set_xlabel(xl, fontsize=9)
+            ax.set_ylabel(yl, fontsize=9)
+            ax.tick_params(labelsize=8)
+            ax.grid(True, color="0.9", linewidth=0.6)
+            r2 = proj(ref)
+            ax.plot(r2[:, 0], r2[:, 1], "--", color="0.55", linewidth=1.0, label="reference")
+            if proj is side and ylim[0] < 0.0:
+                ax.axhspan(ylim[0], 0.0, color="0.92", zorder=0)     # the ground
+            trail, = ax.plot([], [], "-", color="tab:blue", linewidth=1.2, label="flown")
+            ref_dot, = ax.plot([], [], "o", color="0.45", markersize=3)
+            body, = ax.plot([], [], "-", color="0.15", linewidth=2.0, solid_joinstyle="round")
+            nose, = ax.plot([], [], "-", color="tab:green", linewidth=2.5, label="front")
+            arms = [ax.plot([], [], "-", color="0.3", linewidth=2.0)[0] for _ in range(4)]
+            # seen from the side a disc is edge-on: its rim carries the thrust colour there
+            rims = [ax.fill([0.0], [0.0], facecolor="w", edgecolor="0.2", linewidth=0.8 if proj is top else 3.0,
+                            alpha=0.9)[0] for _ in range(4)]
+            labels = [ax.text(0.0, 0.0, str(i + 1), fontsize=7, ha="center", va="center", color="w")
+                      for i in range(4)] if proj is top else []
+            cog, = ax.plot([], [], "x", color="tab:red", markersize=7, markeredgewidth=2.0, label="CoG")
+            self.artists[name] = (proj, trail, ref_dot, body, nose, arms, rims, labels, cog)
+        self.ax_top.legend(loc="lower left", fontsize=7, framealpha=0.8)
+        # blitting: everything but the moving artists is drawn once and restored per frame
+        self.moving = [self.text]
+        for proj, trail, ref_dot, body, nose, arms, rims, labels, cog in self.artists.values():
+            self.moving += [trail, ref_dot, body, nose, *arms, *rims, *labels, cog]
+        for a in self.moving:
+            a.set_animated(True)
+        self.canvas.draw()
+        self.background = self.canvas.copy_from_bbox(self.fig.bbox)
+
+    def draw(self, k: int, text: str) -> np.ndarray:
+        tr = self.track
+        o = vehicle_outline(tr.position_ned_m[k], tr.euler_rad[k], tr.arm_angle_rad[k], self.airframe,
+                            self.rotor_radius_m)
+        step = max(1, (k + 1) // TRAIL_POINTS)
+        trail_pts = np.concatenate([tr.position_ned_m[:k + 1:step], tr.position_ned_m[k:k + 1]])
+        shade = self.cmap(self.norm(np.clip(tr.motor_thrust_n[k], 0.0, self.airframe.motor_thrust_max_n)))
+        for proj, trail, ref_dot, body, nose, arms, rims, labels, cog in self.artists.values():
+            t2 = proj(trail_pts)
+            trail.set_data(t2[:, 0], t2[:, 1])
+            r = proj(tr.reference_ned_m[k])
+            ref_dot.set_data([r[0]], [r[1]])
+            b = proj(o.body)
+            body.set_data(b[:, 0], b[:, 1])
+            n = proj(o.nose)
+            nose.set_data(n[:, 0], n[:, 1])
+            piv, mot = proj(o.pivots), proj(o.motors)
+            for i in range(4):
+                arms[i].set_data([piv[i, 0], mot[i, 0]], [piv[i, 1], mot[i, 1]])
+                rims[i].set_xy(proj(o.rims[i]))
+                rims[i].set_facecolor(shade[i])
+                if proj is side:
+                    rims[i].set_edgecolor(shade[i])
+            for i, lab in enumerate(labels):
+                lab.set_position((mot[i, 0], mot[i, 1]))
+            c = proj(o.cog)
+            cog.set_data([c[0]], [c[1]])
+        self.text.set_text(text)
+        self.canvas.restore_region(self.background)
+        for a in self.moving:
+            a.axes.draw_artist(a) if a.axes is not None else self.fig.draw_artist(a)
+        return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()
+
+    def frame_text(self, k: int) -> str:
+        tr = self.track
+        err = float(np.linalg.norm(tr.position_ned_m[k] - tr.reference_ned_m[k]))
+        form = formation_text(tr.arm_angle_rad[k], str(tr.model[k]), str(self.previous_model[k]), self.airframe)
+        return status_text(float(tr.t_s[k]), form, str(tr.flight_mode[k]), float(tr.armed[k]),
+                           tr.arm_angle_rad[k], err)
+
+
+def render(track: Track, options: ReplayOptions, out: Path, airframe: Airframe, rotor_radius_m: float,
+           progress: ProgressBar | None = None, title: str = "") -> int:
+    """Write the replay of ``track`` between ``options.t_from_s`` and ``options.t_to_s`` to
+    ``out`` (``.gif`` or ``.mp4``); returns the number of frames written."""
+    times = frame_times_s(options.t_from_s, options.t_to_s, options.fps, options.speed)
+    window = track.window(options.t_from_s, options.t_to_s)
+    fig = ReplayFigure(window, airframe, rotor_radius_m, title)
+    samples = [window.sample_at(t) for t in times]
+    if progress is not None:
+        progress.total = len(samples)
+    emit: Callable[[np.ndarray], None]
+    if out.suffix.lower() == ".gif":
+        h, w = fig.canvas.get_width_height()[::-1]
+        with GifStream(out, w, h, 1000.0 / options.fps) as gif:
+            _frames(fig, samples, gif.add, progress)
+    else:
+        from matplotlib.animation import FFMpegWriter
+        writer = FFMpegWriter(fps=options.fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"])
+        with writer.saving(fig.fig, str(out), DPI):
+            def emit(_frame: np.ndarray) -> None:
+                writer.grab_frame()
+            _frames(fig, samples, emit, progress)
+    if progress is not None:
+        progress.finish()
+    return len(samples)
+
+
+def _frames(fig: ReplayFigure, samples: list[int], emit: Callable[[np.ndarray], None],
+            progress: ProgressBar | None) -> None:
+    for i, k in enumerate(samples):
+        emit(fig.draw(k, fig.frame_text(k)))
+        if progress is not None:
+            progress.update(i + 1)
+
+
+__all__ = ["DPI", "HEIGHT_PX", "ProgressBar", "ReplayFigure", "ReplayOptions", "WIDTH_PX", "mp4_encoder_problem",
+           "render"]

@@ -1,0 +1,237 @@
+"""``foldquad replay``: a run folder drawn as an animation (foldquad/replay/)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from PIL import Image, ImageSequence
+
+from foldquad.cli import main
+from foldquad.replay.gif_stream import GifStream
+from foldquad.replay.scene import (formation_text, frame_times_s, previous_labels, side, top, vehicle_outline,
+                                   view_limits)
+from foldquad.replay.track import load_track
+from foldquad_core.airframe import formation_angles, load_airframe
+from foldquad_core.geometry import cog_offset_m, motor_positions_gc_m
+
+AF = load_airframe()
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _short_scenario(tmp: Path) -> Path:
+    """The hover, 6 s long, with X → H commanded at 1.5 s (the 3 s ramp ends at 4.5 s)."""
+    sc = yaml.safe_load((ROOT / "configs" / "scenarios" / "hover.yaml").read_text())
+    sc.update(name="replay_short", duration_s=6.0, settle_time_s=1.0,
+              formation_schedule=[{"time_s": 1.5, "formation": "H"}])
+    sc["waypoints"][0]["hold_time_s"] = 5.0
+    path = tmp / "replay_short.yaml"
+    path.write_text(yaml.safe_dump(sc))
+    return path
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """A short ``foldquad run`` (both processes, lockstep): its folder has the streamed logs."""
+    tmp = tmp_path_factory.mktemp("replay")
+    out = tmp / "run"
+    # exit 1 is fine: a 6 s hover is not judged by the 65 s hover's acceptance; the folder is what counts
+    assert main(["run", "--scenario", str(_short_scenario(tmp)), "--out", str(out), "--no-plot", "-q"]) in (0, 1)
+    assert (out / "sitl_log.arrows").is_file() and (out / "fc_log.arrows").is_file()
+    return out
+
+
+def _gif_frames(path: Path) -> list[Image.Image]:
+    with Image.open(path) as im:
+        return [f.convert("RGB") for f in ImageSequence.Iterator(im)]
+
+
+@pytest.mark.mavlink
+def test_a_short_run_renders_duration_times_fps_frames_within_a_size_bound(run_dir, tmp_path, capsys):
+    out = tmp_path / "r.gif"
+    assert main(["replay", str(run_dir), "--out", str(out), "--fps", "5", "--from", "1", "--to", "5"]) == 0
+    printed = capsys.readouterr()
+    frames = _gif_frames(out)
+    # 4 s of flight at 5 fps, real-time speed: 20 frames (the issue allows ±1)
+    assert abs(len(frames) - 20) <= 1
+    with Image.open(out) as im:
+        assert im.info["duration"] == 200 and im.size == (800, 440)       # 1/5 s per frame
+    # measured 5 KB a frame (only what moved is stored); 40 KB a frame is far beyond that
+    assert out.stat().st_size < 20 * 40_000
+    assert "20 frames" in printed.out and "replay: [" in printed.err     # the progress bar
+    # the vehicle is drawn: the rotor discs carry the colour of their measured thrust (the
+    # hover's ~2.45 N on plasma over 0..6 N; ±0.3 N and ±12 per channel for the quantisation
+    # and the thrust's noise) over several hundred pixels (a disc is ~800 px in the top view),
+    # and the frames differ as the arms move from X to H
+    import matplotlib
+    a, b = np.asarray(frames[0]).astype(int), np.asarray(frames[-1]).astype(int)
+    near = np.zeros(a.shape[:2], dtype=bool)
+    for f in np.linspace(2.15, 2.75, 7) / AF.motor_thrust_max_n:
+        c = np.array(matplotlib.colormaps["plasma"](f)[:3]) * 255
+        near |= np.all(np.abs(a - c) <= 12, axis=2)
+    assert near.sum() > 1000
+    assert (a != b).any(axis=2).sum() > 500
+    # --speed 2 halves the frames
+    assert main(["replay", str(run_dir), "--out", str(out), "--fps", "5", "--from", "1", "--to", "5",
+                 "--speed", "2"]) == 0
+    assert abs(len(_gif_frames(out)) - 10) <= 1
+
+
+@pytest.mark.mavlink
+def test_the_logs_give_measured_arms_the_commanded_formation_and_the_flight_mode(run_dir):
+    tr = load_track(run_dir)
+    assert tr.source == "sitl_log.arrows + fc_log.arrows" and tr.notes == ()
+    assert tr.t_s[0] == 0.0 and tr.t_s[-1] == pytest.approx(5.99, abs=0.011)
+    prev = previous_labels(tr.model)
+    text = {t: formation_text(tr.arm_angle_rad[k], tr.model[k], prev[k], AF)
+            for t in (0.5, 3.0, 5.5) for k in [tr.sample_at(t)]}
+    # X until the command, on the way at 3 s (the measured arms are between), H after the ramp
+    assert text == {0.5: "X", 3.0: "X → H", 5.5: "H"}
+    k = tr.sample_at(3.0)
+    assert 0.05 < tr.arm_angle_rad[k][0] < math.radians(44.0)
+    assert set(tr.flight_mode) == {"scenario"}                 # driven by its scenario file
+    # the two logs are joined by tick as foldquad run's own merge does: the reference and
+    # the arms equal timeseries.csv's (written with 7 significant digits) at every tick
+    import csv
+    with (run_dir / "timeseries.csv").open() as fh:
+        rows = list(csv.DictReader(fh))
+    assert len(rows) == tr.t_s.size
+    ref = np.array([[float(r[c]) for c in ("ref_x_m", "ref_y_m", "ref_z_m")] for r in rows])
+    arms = np.array([[float(r[f"arm_{i}_rad"]) for i in range(1, 5)] for r in rows])
+    assert np.allclose(tr.reference_ned_m, ref, rtol=1e-6, atol=1e-9, equal_nan=True)
+    assert np.allclose(tr.arm_angle_rad, arms, rtol=1e-6, atol=1e-9)
+    assert -2.0 < tr.reference_ned_m[-1][2] < -1.0               # climbing to 2 m
+
+
+@pytest.mark.mavlink
+def test_a_partial_log_replays_what_was_flown(run_dir, tmp_path, capsys):
+    # GIVEN the folder of a run killed mid-flight: the SITL log cut inside a batch, no controller log
+    d = tmp_path / "killed"
+    d.mkdir()
+    data = (run_dir / "sitl_log.arrows").read_bytes()
+    (d / "sitl_log.arrows").write_bytes(data[: int(len(data) * 0.6)])
+    tr = load_track(d)
+    assert tr.notes and 0.0 < tr.t_s[-1] < 5.9
+    assert np.isnan(tr.reference_ned_m).all() and set(tr.flight_mode) == {"-"}
+    out = tmp_path / "p.gif"
+    assert main(["replay", str(d), "--out", str(out), "--fps", "4"]) == 0
+    err = capsys.readouterr().err
+    assert "partial log: sitl_log.arrows: stopped at an incomplete batch" in err
+    assert "fc_log.arrows: missing" in err
+    assert abs(len(_gif_frames(out)) - tr.duration_s * 4) <= 1
+
+
+def test_a_sim_folder_replays_from_its_timeseries(tmp_path, capsys):
+    d = tmp_path / "sim"
+    assert main(["sim", "--scenario", str(_short_scenario(tmp_path)), "--out", str(d), "--no-plot", "-q"]) in (0, 1)
+    tr = load_track(d)
+    assert tr.source == "timeseries.csv" and set(tr.flight_mode) == {"scenario"}
+    out = tmp_path / "s.gif"
+    assert main(["replay", str(d), "--out", str(out), "--fps", "2", "--to", "3"]) == 0
+    assert abs(len(_gif_frames(out)) - 6) <= 1
+    # a damaged line: one line naming the file and the line, exit 2
+    csv = d / "timeseries.csv"
+    lines = csv.read_text().splitlines()
+    lines[5] = lines[5].replace(",", ",x", 1)
+    csv.write_text("\n".join(lines) + "\n")
+    capsys.readouterr()
+    assert main(["replay", str(d), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"foldquad replay: {csv}: line 6: a field that is not a number"
+
+
+@pytest.mark.parametrize("args, message", [
+    (["/nonexistent/run"], "/nonexistent/run: no such folder"),
+    (["{empty}"], "no flight log in it (neither sitl_log.arrows nor timeseries.csv)"),
+    (["{garbage}"], "sitl_log.arrows: no readable schema"),
+    (["{empty}", "--out", "x.avi"], "the name must end in .gif or .mp4"),
+    (["{empty}", "--out", "/nonexistent/dir/x.gif"], "no such folder /nonexistent/dir"),
+    (["{empty}", "--fps", "0"], "argument --fps: '0'"),
+    (["{empty}", "--fps", "100"], "argument --fps: '100'"),
+    (["{empty}", "--speed", "-1"], "argument --speed: '-1'"),
+    (["{empty}", "--from", "abc"], "argument --from: 'abc': expected a number"),
+])
+def test_bad_arguments_and_folders_end_in_one_line_and_exit_2(tmp_path, capsys, args, message):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "garbage").mkdir()
+    (tmp_path / "garbage" / "sitl_log.arrows").write_bytes(b"not an arrow stream at all" * 10)
+    argv = ["replay", *(a.format(empty=tmp_path / "empty", garbage=tmp_path / "garbage") for a in args)]
+    try:
+        code = main(argv)
+    except SystemExit as exc:            # argparse's own errors (OneLineParser: one line, exit 2)
+        code = exc.code
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and len(err.splitlines()) == 1 and message in err, err
+
+
+@pytest.mark.mavlink
+def test_times_outside_the_log_and_mp4_without_an_encoder_exit_2(run_dir, tmp_path, capsys, monkeypatch):
+    for argv, message in ((["--from", "7"], "--from 7: outside the log, which covers 0 … 5.99 s"),
+                          (["--to", "99"], "--to 99: outside the log"),
+                          (["--from", "3", "--to", "2"], "--to 2 must be after --from 3")):
+        assert main(["replay", str(run_dir), "--out", str(tmp_path / "a.gif"), *argv]) == 2
+        assert message in capsys.readouterr().err
+    import foldquad.replay.render as render
+    monkeypatch.setattr(render.shutil, "which", lambda name: None)
+    assert main(["replay", str(run_dir), "--out", str(tmp_path / "a.mp4")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("foldquad replay: --out") and "no MP4 encoder installed" in err and "\n" not in err
+    assert not (tmp_path / "a.mp4").exists()
+
+
+# -- the pure parts ------------------------------------------------------------------------
+def test_vehicle_outline_is_the_geometry_moved_and_turned():
+    arms = formation_angles(AF, "T")
+    p = np.array([1.0, -2.0, -3.0])
+    o = vehicle_outline(p, np.zeros(3), arms, AF, 0.0635)
+    assert np.allclose(o.motors, motor_positions_gc_m(arms, AF) + p, atol=1e-12)
+    assert np.allclose(o.cog, cog_offset_m(arms, AF) + p, atol=1e-12)
+    # yaw 90°: the nose points east; motor 1 (front-right) is then east and south of the GC
+    o = vehicle_outline(np.zeros(3), np.array([0.0, 0.0, math.pi / 2]), arms, AF, 0.0635)
+    m1 = motor_positions_gc_m(arms, AF)[0]
+    assert np.allclose(o.motors[0], [-m1[1], m1[0], m1[2]], atol=1e-12)
+    assert top(o.motors[0])[0] > 0 and top(o.motors[0])[1] < 0        # east > 0, north < 0
+    # roll 90° (right side down): body y points down, so motor 1 is below the GC
+    o = vehicle_outline(np.zeros(3), np.array([math.pi / 2, 0.0, 0.0]), arms, AF, 0.0635)
+    assert side(o.motors[0])[1] == pytest.approx(-m1[1], abs=1e-12)
+    # every rim point is a rotor radius from its motor
+    assert np.allclose(np.linalg.norm(o.rims - o.motors[:, None, :], axis=2), 0.0635)
+
+
+def test_formation_text_frame_times_and_view_limits():
+    x, h = formation_angles(AF, "X"), formation_angles(AF, "H")
+    assert formation_text(x + math.radians(1.5), "X", "-", AF) == "X"            # within 2°
+    assert formation_text(0.5 * (x + h), "H", "X", AF) == "X → H"
+    # no formation model (LPV) and the arms at none: the two nearest (Y 15°, H 30° away)
+    assert formation_text(np.radians([30.0, 0.0, 0.0, 30.0]), "lpv", "-", AF) == "between Y and H"
+    assert list(previous_labels(np.array(["X", "X", "H", "H", "Y"], dtype=object))) == ["-", "-", "X", "X", "H"]
+    t = frame_times_s(1.0, 5.0, 5.0, 1.0)
+    assert len(t) == 20 and t[0] == 1.0 and t[1] - t[0] == pytest.approx(0.2)
+    assert len(frame_times_s(0.0, 65.0, 10.0, 1.0)) == 650 and len(frame_times_s(0.0, 0.01, 10.0, 1.0)) == 1
+    (x0, x1), (y0, y1) = view_limits(np.array([[0.0, 0.0], [4.0, 1.0], [np.nan, 9.0]]), 0.5, 1.2)
+    assert (x1 - x0) == pytest.approx(5.0) and (y1 - y0) == pytest.approx(5.0) and x0 == pytest.approx(-0.5)
+
+
+def test_gif_stream_decodes_to_the_frames_it_was_given(tmp_path):
+    # frames with moving blocks, and one repeated: each decodes to exactly what went in
+    rng = np.random.default_rng(4)
+    frames = []
+    for k in range(6):
+        f = np.full((50, 70, 3), 255, np.uint8)
+        f[5 + 4 * k:15 + 4 * k, 10:25] = (200, 30, 30)
+        f[30:40, 40:60] = rng.integers(0, 255, 3)
+        frames.append(f)
+    frames.append(frames[-1].copy())
+    with GifStream(tmp_path / "t.gif", 70, 50, 66.7) as g:
+        for f in frames:
+            g.add(f)
+    got = _gif_frames(tmp_path / "t.gif")
+    assert len(got) == 7
+    assert all(np.array_equal(np.asarray(a), b) for a, b in zip(got, frames))
+    with Image.open(tmp_path / "t.gif") as im:
+        assert im.info["duration"] == 70 and im.info["loop"] == 0       # 66.7 ms rounds to GIF's 10 ms
+    with GifStream(tmp_path / "u.gif", 70, 50, 100) as g, pytest.raises(ValueError, match="expected"):
+        g.add(np.zeros((10, 10, 3), np.uint8))
