@@ -106,8 +106,6 @@ FC_COLUMNS = (
     "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model",
     "flight_mode", "armed",
 )
-#: ``flight_mode`` of a tick flown by a scenario file (no commander, so no PX4 mode).
-SCENARIO_FLIGHT_MODE = "scenario"
 
 
 class FcProcess:
@@ -324,12 +322,9 @@ class FcProcess:
         return out
 
     def _mode_fields(self) -> tuple[float, float]:
-        """The log's ``flight_mode`` (label index: the commander's PX4 mode name, or
-        ``scenario``) and ``armed`` (1/0) of this tick."""
-        mode = getattr(self.driver, "mode", None)
-        name = SCENARIO_FLIGHT_MODE if mode is None else mode.label
-        armed = getattr(self.driver, "armed", True)
-        return self.flight_log.label("flight_mode", name), (1.0 if armed else 0.0)
+        """The log's ``flight_mode`` (label index of the logic's mode name) and ``armed``
+        (1/0) of this tick."""
+        return self.flight_log.label("flight_mode", self.logic.flight_mode), (1.0 if self.ctrl.armed else 0.0)
 
     def _hold(self, t_us: int, t_batch: float) -> list:
         """A tick between two control steps of a slower loop: the held command, re-stamped."""

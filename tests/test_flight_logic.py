@@ -22,7 +22,7 @@ from firmware_model.mission.settings import load_mission_settings
 
 #: The protocol's methods and properties (what a control loop may call).
 METHODS = ("observe", "before_tick", "after_tick", "on_blind_touchdown", "finish")
-PROPERTIES = ("blind_descent", "failsafe_events", "reached", "waypoints_total")
+PROPERTIES = ("blind_descent", "failsafe_events", "reached", "waypoints_total", "flight_mode")
 
 
 def _logics():
@@ -55,6 +55,12 @@ def test_waypoints_total_counts_the_scenario_or_the_mission():
     assert logics["commander"].waypoints_total == 0           # no mission uploaded
 
 
+def test_flight_mode_is_the_px4_name_or_scenario():
+    logics = _logics()
+    assert logics["commander"].flight_mode == "AUTO.LOITER"     # the commander starts in hold
+    assert logics["scenario_driver"].flight_mode == "scenario"
+
+
 class RecordingLogic:
     """A FlightLogic around a ScenarioDriver that records every call, and every attribute the
     process asks for beyond the protocol (a ``getattr(logic, x, default)`` would show here)."""
@@ -83,6 +89,10 @@ class RecordingLogic:
     @property
     def waypoints_total(self) -> int:
         return self._inner.waypoints_total
+
+    @property
+    def flight_mode(self) -> str:
+        return self._inner.flight_mode
 
     def observe(self, estimate, actuators, battery) -> None:
         self.calls.append(("observe", estimate, actuators, battery))

@@ -62,17 +62,20 @@ def test_a_short_run_renders_duration_times_fps_frames_within_a_size_bound(run_d
     # measured 5 KB a frame (only what moved is stored); 40 KB a frame is far beyond that
     assert out.stat().st_size < 20 * 40_000
     assert "20 frames" in printed.out and "replay: [" in printed.err     # the progress bar
-    # the vehicle is drawn: the rotor discs carry the colour of their measured thrust (the
-    # hover's ~2.45 N on plasma over 0..6 N; ±0.3 N and ±12 per channel for the quantisation
-    # and the thrust's noise) over several hundred pixels (a disc is ~800 px in the top view),
-    # and the frames differ as the arms move from X to H
+    # the vehicle is drawn: each rotor disc carries the colour of its measured thrust at
+    # that tick (plasma over 0..6 N, drawn at alpha 0.9 on white; ±0.1 N and ±12 per channel
+    # for the quantisation) over most of its ~750 px (r = 63.5 mm at ~250 px/m in the top
+    # view), and the frames differ as the arms move from X to H
     import matplotlib
+    tr = load_track(run_dir)
+    thrust = tr.motor_thrust_n[tr.sample_at(1.0)]
     a, b = np.asarray(frames[0]).astype(int), np.asarray(frames[-1]).astype(int)
-    near = np.zeros(a.shape[:2], dtype=bool)
-    for f in np.linspace(2.15, 2.75, 7) / AF.motor_thrust_max_n:
-        c = np.array(matplotlib.colormaps["plasma"](f)[:3]) * 255
-        near |= np.all(np.abs(a - c) <= 12, axis=2)
-    assert near.sum() > 1000
+    for f_n in thrust:
+        near = np.zeros(a.shape[:2], dtype=bool)
+        for f in np.linspace(f_n - 0.1, f_n + 0.1, 5) / AF.motor_thrust_max_n:
+            c = 255 * (0.9 * np.array(matplotlib.colormaps["plasma"](f)[:3]) + 0.1)
+            near |= np.all(np.abs(a - c) <= 12, axis=2)
+        assert near.sum() > 400, (f_n, near.sum())
     assert (a != b).any(axis=2).sum() > 500
     # --speed 2 halves the frames
     assert main(["replay", str(run_dir), "--out", str(out), "--fps", "5", "--from", "1", "--to", "5",

@@ -393,6 +393,11 @@ class Commander:
         return bool(self.ctrl.armed)
 
     @property
+    def flight_mode(self) -> str:
+        """PX4's name of the mode now (``AUTO.MISSION``, …; FlightLogic, the flight log)."""
+        return self.mode.label
+
+    @property
     def custom_mode(self) -> int:
         return self.mode.custom_mode
 

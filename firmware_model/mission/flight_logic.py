@@ -58,6 +58,12 @@ class FlightLogic(Protocol):
         """How many waypoints / mission items the flight has (0 without a mission)."""
         ...
 
+    @property
+    def flight_mode(self) -> str:
+        """The flight mode now, as the flight log records it: PX4's name (``AUTO.MISSION``, …)
+        for the commander, ``scenario`` for a scenario file's script."""
+        ...
+
     def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None,
                 battery: BatteryStatus | None) -> None:
         """The newest inputs, before :meth:`before_tick` (an estimate handed on again is stale)."""

@@ -22,6 +22,10 @@ def scenario_waypoints(scenario: Scenario) -> list[Waypoint]:
             for w in scenario.waypoints]
 
 
+#: ``flight_mode`` of a flight a scenario file scripts (no commander, so no PX4 mode).
+SCENARIO_FLIGHT_MODE = "scenario"
+
+
 class ScenarioDriver:
     """Scenario logic that is not a mission: arm at t = 0, waypoints, formation changes.
 
@@ -64,6 +68,10 @@ class ScenarioDriver:
     @property
     def waypoints_total(self) -> int:
         return len(self.scenario.waypoints)
+
+    @property
+    def flight_mode(self) -> str:
+        return SCENARIO_FLIGHT_MODE
 
     def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None,
                 battery: BatteryStatus | None) -> None:
