@@ -72,6 +72,7 @@ from foldquad_core.scenario import load_scenario
 from foldquad_core.signing import SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
+from firmware_model.control.controllers import CONTROLLER_NAMES
 from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
@@ -211,7 +212,7 @@ class FcProcess:
         if b.touchdown:
             self.logic.on_blind_touchdown()
         eul, ref = b.attitude()
-        att = ctrl.attitude_mpc.step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
+        att = ctrl.law.attitude_step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
         thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
         return ActuatorCommand(t_us, np.asarray(att.torque_nm, dtype=float), thrust, ctrl.servo_targets_rad.copy(),
                                ctrl.armed)
@@ -431,7 +432,7 @@ class FcProcess:
         self.flight_log = FlightLogWriter(
             log_dir / FC_LOG_FILE, FC_COLUMNS, label_columns=("model", "flight_mode"),
             metadata={"process": "foldquad-fc", "tick_us": self.tick_us, "model_mode": self.ctrl.model_mode,
-                      "mode": "realtime" if self.realtime else "lockstep"})
+                      "controller": self.ctrl.controller, "mode": "realtime" if self.realtime else "lockstep"})
 
     def _flush_log_if_due(self) -> None:
         """The log's completed rows once per flush interval, a summary checkpoint at most every
@@ -524,8 +525,8 @@ class FcProcess:
             "formation_segments": segments,
             "waypoints_total": self.logic.waypoints_total,
             "waypoints_reached": len(self.logic.reached),
-            "attitude_failures": int(ctrl.attitude_mpc.failures),
-            "position_failures": int(ctrl.position_mpc.stats["failures"]),
+            "attitude_failures": int(ctrl.law.solver_failures[0]),
+            "position_failures": int(ctrl.law.solver_failures[1]),
             "errors": self.errors,
             "failsafe_events": list(self.logic.failsafe_events),
             "battery": None if self.battery is None else {
@@ -537,6 +538,7 @@ class FcProcess:
                                 [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,
             "model_mode": ctrl.model_mode,
+            "controller": ctrl.controller,
             "compute_p50_us": None if p50 is None else round(p50, 2),
             "compute_p99_us": None if p99 is None else round(p99, 2),
             "compute_max_us": round(cu.max, 2) if cu.count else None,
@@ -578,6 +580,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES,
+                   help="the controller that flies (default: configs/tuning/controller.yaml)")
     add_priority_options(p)
     p.add_argument("--realtime", action="store_true", help="answer only the newest HIL_SENSOR; no lockstep flag")
     p.add_argument("--report-compute", action="store_true", help="send NAMED_VALUE_FLOAT cpu_us per tick")
@@ -682,7 +686,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         link, link_root = load_link_config(args.config)
         airframe = load_airframe()
-        tuning = ControllerTuning.load(model_mode=args.mode)
+        tuning = ControllerTuning.load(model_mode=args.mode, controller=args.controller)
         control_every, loop_rate = 1, link.hil_rate_hz
         if args.target is not None:
             target = select_target(args.target, args.targets_file)

@@ -46,6 +46,7 @@ from foldquad_core.geometry import inertia_blended_kgm2
 from foldquad_core.tunables import Tunable, param_bindings
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, build_condensed_attitude_qp
+from firmware_model.control.controllers import CONTROLLER_NAMES, controller_index
 from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
 from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
@@ -453,6 +454,28 @@ def _specs_of(settings_cls: type, group: str, get: Callable[[], object],
     return out
 
 
+#: The MAVLink parameter that names the controller (its index in the registry).
+CONTROLLER_PARAM = "FQ_CTRL"
+
+
+def controller_param(ctrl: FlightController) -> ParamSpec:
+    """``FQ_CTRL``: the controller that flies, as its index in
+    :data:`~firmware_model.control.controllers.CONTROLLERS` (0 paper, 1 default, ...).
+
+    A set while armed is refused (``DENIED``: the link echoes the value in force and sends
+    the reason as a STATUSTEXT); a set while disarmed builds the new controller at once.
+    """
+    names = CONTROLLER_NAMES
+    choices = ", ".join(f"{i} {n}" for i, n in enumerate(names))
+
+    def apply(v: float) -> None:
+        ctrl.select_controller(names[int(v)])
+
+    return ParamSpec(CONTROLLER_PARAM, "INT32", float(controller_index(ctrl.controller)), 0.0,
+                     float(len(names) - 1), "", f"controller that flies: {choices} (only while disarmed)",
+                     "controller", lambda: float(controller_index(ctrl.controller)), apply)
+
+
 def build_registry(ctrl: FlightController, commander: Commander | None = None,
                    link: LinkParameters | None = None,
                    failure_injector: FailureInjector | None = None) -> ParameterRegistry:
@@ -492,6 +515,7 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         ctrl.tuning = dataclasses.replace(ctrl.tuning, formation=t)
 
     specs += _specs_of(FormationManagerTuning, "formation", lambda: ctrl.tuning.formation, set_formation)
+    specs.append(controller_param(ctrl))
 
     if commander is not None:
         specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)
@@ -569,5 +593,5 @@ if __name__ == "__main__":
 
 
 __all__ = ["MAX_NAME_LENGTH", "ParamSetResult", "ParamSpec", "ParameterRegistry", "STREAM_PARAM_NAMES", "STREAM_RATE",
-           "build_registry", "default_parameter_table", "prepare_attitude_mpc", "prepare_position_mpc",
+           "CONTROLLER_PARAM", "build_registry", "controller_param", "default_parameter_table", "prepare_attitude_mpc", "prepare_position_mpc",
            "PreparedSet", "SolverBuild", "rebuild_attitude_mpc", "rebuild_position_mpc", "run_build"]

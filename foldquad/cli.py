@@ -250,6 +250,7 @@ def _endurance(args: argparse.Namespace) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from firmware_model.control.attitude_mpc import AttitudeMpcTuning
     from foldquad_core.tunables import arg_choices
+    from firmware_model.control.controllers import CONTROLLER_NAMES
     from foldquad.run.cli import add_run_arguments, run_option_parents
 
     parser = OneLineParser(prog="foldquad", description=__doc__.splitlines()[0])
@@ -276,6 +277,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES,
+                   help="the controller that flies (default: configs/tuning/controller.yaml)")
     p.add_argument("--compare-modes", action="store_true",
                    help="run switching and LPV on the same seed and print their switch transients")
     p.add_argument("--no-plot", action="store_true", help="skip the figures")

@@ -1,14 +1,16 @@
-"""The controller core: position MPC (10 Hz) → switching attitude MPC (100 Hz) → command.
+"""The controller core: formation manager, reference, failure detectors, and the control law.
 
 Both the in-process closed loop (``foldquad sim``) and the MAVLink controller
 process run exactly this class, so their results can be compared tick for tick.
 It never reads the wall clock for control: its only clock is the ``time_us`` of
 the estimate it is given (in lockstep, HIL_SENSOR's simulation time).
 
-The formation manager commands the arm servos and switches the attitude-MPC
-model. In ``switching`` mode the model is swapped when the formation command is
-issued (the paper's switching signal t_f); in ``lpv`` mode the attitude MPC
-schedules its model on the measured arm angles every tick.
+The thrust and torque of each tick come from the control law named by the tuning's
+``controller`` (:mod:`firmware_model.control.controllers`: ``paper``, the paper's position
+MPC (10 Hz) → switching attitude MPC (100 Hz); ``default``, the same cascade with the parts
+of issue 16), behind one interface (:mod:`firmware_model.control.control_law`). The
+formation manager commands the arm servos and tells the law when a formation is commanded
+(the paper's switching signal t_f).
 """
 
 from __future__ import annotations
@@ -24,9 +26,12 @@ from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.airframe import Airframe, UnknownFormationError, formation_angles
 from foldquad_core.config import CONFIGS_DIR, load_yaml
 from foldquad_core.tunables import read_section, tunable, validate
-from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
+from firmware_model.control.control_law import (RAMP_PROFILES, ArmTrajectory, ControlInput, ControlLaw,
+                                                ramp_fraction)
+from firmware_model.control.controllers import (TUNING_FILE_CONTROLLER, ControllerSelection, controller_entry,
+                                                load_controller_selection)
 from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE,
                                                      FailureDetectorConfig, MotorFailure, MotorFailureDetector,
                                                      arms_off_target, nearest_formation)
@@ -39,20 +44,6 @@ from firmware_model.control.reference_generator import (ReferenceGenerator, Refe
 TUNING_FILE_ATTITUDE = CONFIGS_DIR / "tuning" / "attitude_mpc.yaml"
 TUNING_FILE_POSITION = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
 TUNING_FILE_FORMATION = CONFIGS_DIR / "tuning" / "formation.yaml"
-RAMP_PROFILES = ("smoothstep", "linear")
-
-
-def ramp_fraction(progress: float, profile: str) -> float:
-    """Fraction of a formation change done at ``progress`` ∈ [0, 1] of its duration.
-
-    ``linear``: constant servo speed. ``smoothstep``: 3p² − 2p³, zero speed at both ends,
-    so the hover-thrust redistribution between the motors starts and ends gradually
-    (the 25 ms motor lag then leaves a pitch-torque deficit that grows smoothly instead
-    of stepping in; square, Y → T: |τy| peak 0.032 → 0.018 N·m at 3 s).
-    """
-    p = min(1.0, max(0.0, progress))
-    return p * p * (3.0 - 2.0 * p) if profile == "smoothstep" else p
-
 
 @dataclass(frozen=True)
 class FormationManagerTuning:
@@ -83,18 +74,29 @@ class ControllerTuning:
     position: PositionMpcTuning
     reference: ReferenceGeneratorTuning
     formation: FormationManagerTuning = FormationManagerTuning()
+    controller: ControllerSelection = ControllerSelection()
 
     @staticmethod
     def load(attitude_path: str | Path = TUNING_FILE_ATTITUDE,
              position_path: str | Path = TUNING_FILE_POSITION,
              model_mode: str | None = None,
-             formation_path: str | Path = TUNING_FILE_FORMATION) -> "ControllerTuning":
+             formation_path: str | Path = TUNING_FILE_FORMATION,
+             controller: str | None = None,
+             controller_path: str | Path = TUNING_FILE_CONTROLLER) -> "ControllerTuning":
+        """Every tuning file; ``model_mode`` and ``controller`` override the files' values.
+
+        Raises
+        ------
+        ConfigError, UnknownControllerError
+            A bad value, naming the file, key and value (a bad controller name lists the choices).
+        """
         att = load_attitude_mpc_tuning(attitude_path)
         if model_mode is not None:
             att = dataclasses.replace(att, model_mode=model_mode)   # validated by the tuning
         return ControllerTuning(att, load_position_mpc_tuning(position_path),
                                 load_reference_generator_tuning(position_path),
-                                load_formation_tuning(formation_path))
+                                load_formation_tuning(formation_path),
+                                load_controller_selection(controller_path, controller))
 
 
 @dataclass(frozen=True)
@@ -127,7 +129,7 @@ def euler_rates(euler_rad: tuple[float, float, float], rates_frd: np.ndarray) ->
 
 
 class FlightController:
-    """Cascaded MPC controller with a formation manager.
+    """The control law of the tuning's ``controller`` with a formation manager.
 
     Parameters
     ----------
@@ -155,16 +157,9 @@ class FlightController:
                              f"integer multiple of the control period (1/{control_rate_hz} s)")
         self.position_ratio = int(round(ratio))
         self.control_rate_hz = control_rate_hz
-        inertias = {f.name: f.inertia_table_kgm2 for f in airframe.formations}
-        att_tuning = dataclasses.replace(tuning.attitude, initial_formation=initial_formation)
-        geo = GeometryConstants.from_airframe(airframe)   # airframe-only numbers, once
-
-        def lpv_inertia(th: np.ndarray) -> np.ndarray:
-            inertia = geometry_snapshot_scalar(th.tolist(), geo)[2]
-            return np.array((inertia[0], inertia[4], inertia[8]))
-
-        self.attitude_mpc = AttitudeMpc(att_tuning, inertias, inertia_fn=lpv_inertia)
-        self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
+        #: The control law that flies (the registry entry of ``tuning.controller.name``).
+        self.law: ControlLaw = controller_entry(tuning.controller.name).make(
+            airframe, tuning, control_rate_hz, initial_formation)
         self.reference = ReferenceGenerator.from_tuning(
             tuning.reference, tuning.position.horizon_steps, tuning.position.sample_time_s)
         self.smoother = ReferenceSmoother(tuning.reference.smoothing_time_constant_s,
@@ -175,8 +170,6 @@ class FlightController:
         self._ramp: tuple | None = None
         self.armed = False
         self.tick = 0
-        self._att_ref = np.zeros(3)
-        self._thrust_n = 0.0
         self._window: ReferenceWindow | None = None
         self.last: ControllerTelemetry | None = None
         # Failure detection on measured actuator states (failure_detector.py).
@@ -188,6 +181,60 @@ class FlightController:
         #: (t_s, text) of every failure the controller detected, in order (append only:
         #: the commander turns them into STATUSTEXTs, the process prints them).
         self.failure_notices: list[tuple[float, str]] = []
+
+    # -- the control law ------------------------------------------------------------
+    @property
+    def controller(self) -> str:
+        """Name of the control law that flies (``paper``, ``default``, ...)."""
+        return self.law.name
+
+    def select_controller(self, name: str) -> None:
+        """Fly with the registry's controller ``name`` from the next tick (only while disarmed).
+
+        Raises
+        ------
+        UnknownControllerError
+            For a name that is not in the registry.
+        ValueError
+            While armed (the ground station's PARAM_SET is DENIED with a STATUSTEXT).
+        """
+        entry = controller_entry(name)
+        if self.armed:
+            raise ValueError(f"DENIED while armed: the controller may change only while disarmed "
+                             f"({name!r} refused, {self.law.name!r} stays)")
+        if entry.name == self.law.name:
+            return
+        formation = self.model if self.model in self.airframe.formation_names else self.formation
+        if formation not in self.airframe.formation_names:
+            formation = self.tuning.attitude.initial_formation
+        tuning = dataclasses.replace(self.tuning, controller=dataclasses.replace(self.tuning.controller,
+                                                                                 name=entry.name))
+        law = entry.make(self.airframe, tuning, self.control_rate_hz, formation)
+        self.law = law
+        self.tuning = tuning
+
+    @property
+    def model(self) -> str:
+        """The attitude model in use (a formation name, ``LPV``, or the law's own label)."""
+        return self.law.model
+
+    @property
+    def attitude_mpc(self) -> AttitudeMpc:
+        """The attitude MPC of an MPC law (AttributeError for a law without one)."""
+        return self.law.attitude_mpc   # type: ignore[attr-defined]
+
+    @attitude_mpc.setter
+    def attitude_mpc(self, mpc: AttitudeMpc) -> None:
+        self.law.attitude_mpc = mpc    # type: ignore[attr-defined]
+
+    @property
+    def position_mpc(self) -> PositionMpc:
+        """The position MPC of an MPC law (AttributeError for a law without one)."""
+        return self.law.position_mpc   # type: ignore[attr-defined]
+
+    @position_mpc.setter
+    def position_mpc(self, mpc: PositionMpc) -> None:
+        self.law.position_mpc = mpc    # type: ignore[attr-defined]
 
     # -- formation manager -------------------------------------------------------
     @property
@@ -208,8 +255,7 @@ class FlightController:
         self._ramp = (self.servo_targets_rad.copy(), angles, None, duration)
         self.final_servo_targets_rad = angles
         self.formation = name
-        if self.model_mode == "switching":
-            self.attitude_mpc.select_formation(name)
+        self.law.formation_commanded(name)
 
     def _ramp_targets(self, t_s: float) -> None:
         if self._ramp is None:
@@ -263,7 +309,7 @@ class FlightController:
         if self.model_mode == "switching":
             model = nearest_formation(measured, {f.name: formation_angles(self.airframe, f.name)
                                                  for f in self.airframe.formations})
-            self.attitude_mpc.select_formation(model)
+            self.law.formation_commanded(model)
         self.failure_notices.append((t_s, f"servo failure: {what} not following; flying on the measured "
                                           f"arm angles, model {model}"))
 
@@ -302,54 +348,56 @@ class FlightController:
         self.reference.hold_at(position_ned_m)
 
     # -- the tick ------------------------------------------------------------------
+    def arm_trajectory(self) -> ArmTrajectory | None:
+        """The formation change in progress as a function of time (None when the arms hold)."""
+        if self._ramp is None or self._ramp[2] is None:
+            return None
+        start, end, t0, duration = self._ramp
+        return ArmTrajectory(start, end, t0, duration, self.tuning.formation.ramp_profile)
+
     def step(self, estimate: StateEstimate, actuators: ActuatorStatus) -> ActuatorCommand:
-        """One 100 Hz tick: (every Nth tick) position MPC, then attitude MPC."""
+        """One 100 Hz tick: (every Nth tick) the reference window, then the control law."""
         t_s = estimate.time_us * 1e-6
         self._check_motors(t_s, actuators)
         self._ramp_targets(t_s)
-        self._check_arms(t_s, np.asarray(actuators.arm_angles_rad, dtype=float))
+        arms = np.asarray(actuators.arm_angles_rad, dtype=float)
+        self._check_arms(t_s, arms)
         q = estimate.quaternion_wxyz
         eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-        pos_us = math.nan
-        pos_fallback = False
         newly: tuple[int, ...] = ()
-        if self.tick % self.position_ratio == 0:
+        new_reference = self.tick % self.position_ratio == 0
+        if new_reference:
             win = self.reference.update(t_s, estimate.position_ned_m)
             ref_p, ref_v = self.smoother.filter(win.positions_ned_m, win.velocities_ned_m_s)
             win = dataclasses.replace(win, positions_ned_m=ref_p, velocities_ned_m_s=ref_v)
             self._window = win
             newly = tuple(win.newly_reached)
-            state8 = np.concatenate([estimate.position_ned_m, estimate.velocity_ned_m_s, eul[:2]])
-            out = self.position_mpc.step(state8, win.positions_ned_m, win.velocities_ned_m_s,
-                                         yaw_rad=eul[2], yaw_reference_rad=0.0)
-            self._att_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
-            self._thrust_n = float(out.thrust_n)
-            pos_us = out.solve_time_s * 1e6
-            pos_fallback = out.fallback
         rates = euler_rates(eul, estimate.angular_velocity_frd_rad_s)
-        att = self.attitude_mpc.step(np.array(eul), rates, self._att_ref, actuators.arm_angles_rad)
+        out = self.law.step(ControlInput(t_s, estimate, np.array(eul), rates, self._window, new_reference,
+                                         arms, self.servo_targets_rad, self.arm_trajectory(), self.formation,
+                                         self.armed))
         self.tick += 1
         win = self._window
         self.last = ControllerTelemetry(
             time_us=estimate.time_us,
             reference_position_ned_m=win.positions_ned_m[0] if win is not None else np.full(3, math.nan),
             reference_velocity_ned_m_s=win.velocities_ned_m_s[0] if win is not None else np.full(3, math.nan),
-            reference_euler_rad=self._att_ref,
-            thrust_cmd_n=self._thrust_n,
-            torque_cmd_nm=att.torque_nm,
-            model=self.attitude_mpc.formation if self.model_mode == "switching" else "LPV",
-            attitude_solve_us=att.solve_time_s * 1e6,
-            position_solve_us=pos_us,
-            attitude_fallback=att.fallback,
-            position_fallback=pos_fallback,
+            reference_euler_rad=out.reference_euler_rad,
+            thrust_cmd_n=out.thrust_n,
+            torque_cmd_nm=out.torque_nm,
+            model=out.model,
+            attitude_solve_us=out.attitude_solve_us,
+            position_solve_us=out.position_solve_us,
+            attitude_fallback=out.attitude_fallback,
+            position_fallback=out.position_fallback,
             newly_reached=newly,
         )
-        thrust = self._thrust_n if self.armed else 0.0
-        tq = att.torque_nm
+        thrust = out.thrust_n if self.armed else 0.0
+        tq = out.torque_nm
         self._last_wrench = (thrust, (float(tq[0]), float(tq[1]), float(tq[2])))
-        return ActuatorCommand(estimate.time_us, np.asarray(att.torque_nm, dtype=float), thrust,
+        return ActuatorCommand(estimate.time_us, np.asarray(out.torque_nm, dtype=float), thrust,
                                self.servo_targets_rad.copy(), self.armed)
 
 
-__all__ = ["ControllerTuning", "ControllerTelemetry", "FlightController", "UnknownFormationError",
-           "euler_rates"]
+__all__ = ["ControllerTuning", "ControllerTelemetry", "FlightController", "RAMP_PROFILES", "UnknownFormationError",
+           "euler_rates", "ramp_fraction"]

@@ -839,7 +839,7 @@ class Commander:
         if st is TaskStatus.DONE:
             self._emit(Event(EventKind.COMMAND_DONE, command=cmd, result=int(MavResult.ACCEPTED),
                              text=f"formation {task.label} reached"))
-            self._emit(statustext(f"formation {task.label} reached, model {self.ctrl.attitude_mpc.formation}"))
+            self._emit(statustext(f"formation {task.label} reached, model {self.ctrl.model}"))
         else:
             self.counters["failsafes"] += 1
             self._emit(Event(EventKind.COMMAND_DONE, command=cmd, result=int(MavResult.FAILED), text=task.reason))

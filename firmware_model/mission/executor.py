@@ -393,7 +393,7 @@ class FormationTask:
         err = float(np.max(np.abs(self.target_rad - measured))) if np.all(np.isfinite(measured)) else math.inf
         self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
         model_ok = (self.name is None or self.ctrl.model_mode != "switching"
-                    or self.ctrl.attitude_mpc.formation == self.name)
+                    or self.ctrl.model == self.name)
         failed_arms = self.ctrl.failed_arms
         if not failed_arms and self.ctrl.formation_reached(measured) and model_ok:
             self.progress = 100

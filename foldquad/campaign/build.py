@@ -88,7 +88,7 @@ def build_run(task: dict, runner: str) -> BuiltRun:
     cog_error = tuple(params.get(f"cog_error_{axis}_m", 0.0) for axis in ("x", "y", "z"))
     true = true_airframe(nominal, params.get("mass_error", 0.0), params.get("inertia_error", 0.0),
                          cog_error)  # type: ignore[arg-type]
-    tuning = ControllerTuning.load(model_mode=params.get("model_mode"))
+    tuning = ControllerTuning.load(model_mode=params.get("model_mode"), controller=params.get("controller"))
     if "ramp_time_s" in params or "ramp_profile" in params:
         tuning = dataclasses.replace(tuning, formation=dataclasses.replace(
             tuning.formation,
@@ -119,6 +119,7 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "ramp_time_s": tuning.formation.transition_time_s,
         "ramp_profile": tuning.formation.ramp_profile,
         "model_mode": tuning.attitude.model_mode,
+        "controller": tuning.controller.name,
         "controller_latency_ms": latency,
         "controller_slowdown": slowdown,
         "faults": "; ".join(f"{f.time_s:g}s {f.fault.describe()}" for f in scenario.faults),

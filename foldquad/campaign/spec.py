@@ -43,6 +43,7 @@ import numpy as np
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, check_float, load_yaml, resolve_config
 from foldquad.campaign.mismatch import COG_ERROR_MAX_M, INERTIA_ERROR_RANGE, MASS_ERROR_RANGE
+from firmware_model.control.controllers import CONTROLLER_NAMES
 
 RUNNERS = ("sim", "mavlink")
 CAMPAIGN_KEYS = ("name", "description", "runner", "timeout_s", "base", "grid", "samples")
@@ -98,6 +99,8 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            runners=("sim",)),
     Factor("model_mode", "str", "attitude-MPC model: switching (per formation) or lpv (scheduled on the arms)",
            choices=("switching", "lpv")),
+    Factor("controller", "str", "the controller that flies (firmware_model/control/controllers.py; default: "
+           "configs/tuning/controller.yaml)", choices=CONTROLLER_NAMES),
     Factor("controller_latency_ms", "float", "fixed delay before the plant applies each command, ms",
            lo=0.0, hi=1000.0),
     Factor("faults", "faults", "failure injections [{time_s, unit, type, instance}] (replace the scenario's "

@@ -83,7 +83,8 @@ def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     att = built.tuning.attitude
     summary = summarize(log, built.scenario, mode="in-process", model_mode=att.model_mode, wall_time_s=wall,
                         seed=built.seed, torque_limit_nm=float(max(att.torque_limit_nm)),
-                        torque_rate_limit_nm=float(max(att.torque_rate_limit_nm)))
+                        torque_rate_limit_nm=float(max(att.torque_rate_limit_nm)),
+                        controller=built.tuning.controller.name)
     summary["campaign_parameters"] = built.effective
     if keep_dir is not None:
         write_run(Path(keep_dir), log, summary)
@@ -108,7 +109,7 @@ def _fly_mavlink(built, timeout_s: float, keep_dir: str | None) -> dict:
         scen_file.write_text(yaml.safe_dump(built.scenario_data, sort_keys=False))
         res = run_mavlink(scen_file, out, seed=built.seed, slowdown=built.controller_slowdown,
                           latency_ms=built.controller_latency_ms or None, model_mode=built.tuning.attitude.model_mode,
-                          timeout_s=timeout_s)
+                          controller=built.tuning.controller.name, timeout_s=timeout_s)
         if not res.ok or res.summary is None:
             raise RuntimeError(f"mavlink run failed: {res.message}")
         summary = res.summary

@@ -35,7 +35,7 @@ def run_command(args: argparse.Namespace) -> int:
         return EXIT_USAGE
     res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, timing=timing,
                       targets_file=args.targets_file, duration_s=args.duration_s, speed=args.speed,
-                      model_mode=args.mode, gcs_impairment=args.gcs_impairment,
+                      model_mode=args.mode, controller=args.controller, gcs_impairment=args.gcs_impairment,
                       signing=not args.no_signing)
     if not res.ok:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
@@ -107,6 +107,7 @@ def _plot(out_dir: Path, skip: bool) -> str:
 def add_run_arguments(p: argparse.ArgumentParser) -> None:
     """The other options of ``foldquad run`` (registered by foldquad/cli.py, after :func:`run_option_parents`)."""
     from firmware_model.control.attitude_mpc import AttitudeMpcTuning
+    from firmware_model.control.controllers import CONTROLLER_NAMES
     from foldquad_core.tunables import arg_choices
 
     p.add_argument("--scenario", default="hover_mission", help="scenario name in configs/scenarios or a YAML path")
@@ -118,6 +119,8 @@ def add_run_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration-s", type=DURATION_S, help="override the scenario duration")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES,
+                   help="the controller that flies (default: configs/tuning/controller.yaml)")
     p.add_argument("--no-plot", action="store_true", help="skip the figures (foldquad plot DIR draws them later)")
     p.add_argument("--no-signing", action="store_true",
                    help="do not sign the ground-station links (default: a fresh random key per run, "

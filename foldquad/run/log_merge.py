@@ -70,7 +70,8 @@ def segments_from_labels(t_s: np.ndarray, labels: list[str], t_end_s: float) -> 
 
 def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: bool,
               slowdown: float | None, model_mode: str | None,
-              evaluation_window_s: tuple[float, float | None] | None = None) -> dict:
+              evaluation_window_s: tuple[float, float | None] | None = None,
+              controller: str | None = None) -> dict:
     """Merge ``sitl_log.arrows`` and ``fc_log.arrows`` by tick; write timeseries.csv; return the summary.
 
     ``evaluation_window_s`` = (start, end or None), simulation s: the statistics use the
@@ -142,7 +143,7 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
     waypoints_total = fc_sum.get("waypoints_total", 0 if scenario.mission is not None else len(scenario.waypoints))
     log = RunLog(cols, formation, segments, waypoints_total, fc_sum.get("waypoints_reached", 0),
                  fc_sum.get("attitude_failures", 0), fc_sum.get("position_failures", 0), errors)
-    tuning = ControllerTuning.load(model_mode=model_mode)
+    tuning = ControllerTuning.load(model_mode=model_mode, controller=controller)
     stats_log, stats_scenario = log, scenario
     if evaluation_window_s is not None:
         from dataclasses import replace
@@ -157,7 +158,8 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
                         model_mode=fc_sum.get("model_mode", model_mode or tuning.attitude.model_mode),
                         wall_time_s=wall, seed=seed,
                         torque_limit_nm=float(max(tuning.attitude.torque_limit_nm)),
-                        torque_rate_limit_nm=float(max(tuning.attitude.torque_rate_limit_nm)))
+                        torque_rate_limit_nm=float(max(tuning.attitude.torque_rate_limit_nm)),
+                        controller=fc_sum.get("controller", tuning.controller.name))
     if evaluation_window_s is not None:
         summary["evaluated_until_s"] = None if evaluation_window_s[1] is None else round(evaluation_window_s[1], 3)
     # the run's length is the whole log's, not the evaluated part's

@@ -122,7 +122,7 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
                 latency_ms: float | None = None, timing: HilTiming | None = None,
                 targets_file: str | Path = TARGETS_FILE, duration_s: float | None = None, speed: str = "max",
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
-                gcs_impairment: str | None = None,
+                controller: str | None = None, gcs_impairment: str | None = None,
                 timeout_s: float | None = None, on_started=None, signing: bool = True,
                 child_command=None) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
@@ -213,6 +213,8 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         fc_args.append("--report-compute")
     if model_mode is not None:
         fc_args += ["--mode", model_mode]
+    if controller is not None:
+        fc_args += ["--controller", controller]
     if gcs_impairment is not None:
         if mission_path is None:
             raise ConfigError(str(scenario.file), "mission", None,
@@ -263,7 +265,7 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         if gcs_thread is not None:
             gcs_thread.join(0.5)
         _write_partial(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome,
-                       f"interrupted ({exc or type(exc).__name__})", time.perf_counter() - t0)
+                       f"interrupted ({exc or type(exc).__name__})", time.perf_counter() - t0, controller)
         raise
     gcs_stop.set()
     if gcs_thread is not None:
@@ -277,12 +279,12 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         culprit = primary[0] if primary else outcome.failed
         msg = outcome.message if culprit is None else f"{ROLE.get(culprit.name, culprit.name)}: {culprit.reason}"
         summary = _write_partial(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome, msg,
-                                 total_wall)
+                                 total_wall, controller)
         if culprit is None:
             return MavlinkRunResult(False, msg, out, summary, ground_station=gcs_outcome)
         return MavlinkRunResult(False, msg, out, summary, failed=culprit.name, details=culprit.describe(),
                                 ground_station=gcs_outcome)
-    summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome)
+    summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome, controller)
     summary["total_wall_time_s"] = round(total_wall, 3)
     summary["complete"] = True
     summary["end"] = _end_info(scenario, summary, gcs_outcome, ended_by_mission)
@@ -303,25 +305,26 @@ RUN_FILES = ("summary.json", "timeseries.csv", "sitl_log.arrows", "fc_log.arrows
 
 
 def _merge(out: Path, scenario, seed, link, realtime, slowdown, model_mode,
-           gcs_outcome: GroundStationOutcome | None) -> dict:
+           gcs_outcome: GroundStationOutcome | None, controller: str | None = None) -> dict:
     window = None
     if gcs_outcome is not None and gcs_outcome.mission_start_vehicle_time_s is not None:
         window = (gcs_outcome.mission_start_vehicle_time_s + scenario.settle_time_s,
                   gcs_outcome.landing_start_vehicle_time_s)
     summary = merge_run(out, scenario, seed, link, realtime=realtime, slowdown=slowdown,
-                        model_mode=model_mode, evaluation_window_s=window)
+                        model_mode=model_mode, evaluation_window_s=window, controller=controller)
     if gcs_outcome is not None:
         summary["ground_station"] = gcs_outcome.as_dict()
     return summary
 
 
 def _write_partial(out: Path, scenario, seed, link, realtime, slowdown, model_mode,
-                   gcs_outcome: GroundStationOutcome | None, reason: str, wall_s: float) -> dict | None:
+                   gcs_outcome: GroundStationOutcome | None, reason: str, wall_s: float,
+                   controller: str | None = None) -> dict | None:
     """Merge what is on disk after a failure; write ``summary.json`` with ``complete: false``."""
     try:
-        summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome)
+        summary = _merge(out, scenario, seed, link, realtime, slowdown, model_mode, gcs_outcome, controller)
     except Exception as exc:  # noqa: BLE001 - the failure report must not be lost to a merge error
-        summary = {"scenario": scenario.name, "seed": seed, "mode": "realtime" if realtime else "lockstep",
+        summary = {"scenario": scenario.name, "controller": controller, "seed": seed, "mode": "realtime" if realtime else "lockstep",
                    "sim_time_s": 0.0, "errors": [f"merge failed: {type(exc).__name__}: {exc}"]}
     summary["complete"] = False
     summary["reason"] = reason

@@ -19,7 +19,8 @@ TRANSIENT_WINDOW_S = 5.0
 
 def print_summary(summary: dict, out_dir: Path | None = None) -> None:
     e, r = summary["position_error_max_m"], summary["position_error_rms_m"]
-    print(f"scenario {summary['scenario']} ({summary['mode']}, model {summary.get('model_mode')}), "
+    print(f"scenario {summary['scenario']} ({summary['mode']}, controller {summary.get('controller')}, "
+          f"model {summary.get('model_mode')}), "
           f"seed {summary['seed']}: {summary['sim_time_s']:.1f} s simulated in "
           f"{summary['wall_time_s']:.1f} s (x{summary['real_time_factor']} real time)")
     print(f"  after {summary['settled_after_s']} s: max |error| x {e['x']:.4f}  y {e['y']:.4f}  z {e['z']:.4f} m;"
@@ -57,11 +58,12 @@ def switch_transients(log: RunLog, window_s: float = TRANSIENT_WINDOW_S) -> list
     return out
 
 
-def compare_modes(scenario: Scenario, seed: int, out_root: Path | None) -> int:
+def compare_modes(scenario: Scenario, seed: int, out_root: Path | None, controller: str | None = None) -> int:
     airframe = load_airframe(scenario.airframe)
     results = {}
     for mode in ("switching", "lpv"):
-        log, summary = timed_run(scenario, airframe, ControllerTuning.load(model_mode=mode), seed=seed)
+        log, summary = timed_run(scenario, airframe, ControllerTuning.load(model_mode=mode, controller=controller),
+                                 seed=seed)
         results[mode] = (log, summary)
         if out_root is not None:
             write_run(out_root / mode, log, summary)
@@ -99,8 +101,8 @@ def run_sim_command(args: argparse.Namespace) -> int:
     seed = scenario.seed if args.seed is None else args.seed
     out = Path(args.out) if args.out else Path("runs") / f"sim-{scenario.name}"
     if args.compare_modes:
-        return compare_modes(scenario, seed, out)
-    tuning = ControllerTuning.load(model_mode=args.mode)
+        return compare_modes(scenario, seed, out, args.controller)
+    tuning = ControllerTuning.load(model_mode=args.mode, controller=args.controller)
     log, summary = timed_run(scenario, airframe, tuning, seed=seed)
     write_run(out, log, summary)
     if not args.no_plot:

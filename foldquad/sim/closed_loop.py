@@ -56,6 +56,7 @@ class RunLog:
     attitude_failures: int
     position_failures: int
     errors: list[str]
+    controller: str = "paper"
 
     def column(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -169,7 +170,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                              f"of {scenario.duration_s:g} s")
     segments = logic.finish(sim.time_s)
     return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
-                  ctrl.attitude_mpc.failures, ctrl.position_mpc.stats["failures"], errors)
+                  *ctrl.law.solver_failures, errors, ctrl.controller)
 
 
 # -- summary -------------------------------------------------------------------------
@@ -186,7 +187,8 @@ def _axes(e: np.ndarray, fn) -> dict:
 
 
 def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wall_time_s: float, seed: int,
-              torque_limit_nm: float = 0.1, torque_rate_limit_nm: float = 0.03) -> dict:
+              torque_limit_nm: float = 0.1, torque_rate_limit_nm: float = 0.03,
+              controller: str | None = None) -> dict:
     """Build the ``summary.json`` contract (issue 3) from a run log."""
     d = log.data
     t = d["t_s"]
@@ -217,6 +219,7 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
     rp_err = np.stack([d["roll_rad"] - d["ref_roll_rad"], d["pitch_rad"] - d["ref_pitch_rad"]], axis=1)[settled]
     return {
         "scenario": scenario.name,
+        "controller": log.controller if controller is None else controller,
         "seed": seed,
         "mode": mode,
         "model_mode": model_mode,
