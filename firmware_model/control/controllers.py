@@ -22,7 +22,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import Any
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
@@ -30,14 +30,15 @@ from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.control.control_law import ControlLaw
 from firmware_model.control.mpc_cascade import CascadeParts, MpcCascade
 
-if TYPE_CHECKING:
-    from firmware_model.control.flight_controller import ControllerTuning
+#: The tuning a constructor gets: :class:`firmware_model.control.flight_controller.ControllerTuning`
+#: (not imported: flight_controller imports this module).
+ControllerTuning = Any
 
 #: The controller tuning file: the name in force and the presets of the cascade.
 TUNING_FILE_CONTROLLER = CONFIGS_DIR / "tuning" / "controller.yaml"
 
 #: ``make(airframe, tuning, control_rate_hz, initial_formation) -> ControlLaw``.
-ControllerConstructor = Callable[[Airframe, "ControllerTuning", int, str], ControlLaw]
+ControllerConstructor = Callable[[Airframe, ControllerTuning, int, str], ControlLaw]
 
 
 @dataclass(frozen=True)
@@ -49,12 +50,12 @@ class ControllerEntry:
     make: ControllerConstructor
 
 
-def _make_paper(airframe: Airframe, tuning: "ControllerTuning", control_rate_hz: int,
+def _make_paper(airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int,
                 initial_formation: str) -> ControlLaw:
     return MpcCascade("paper", airframe, tuning, control_rate_hz, initial_formation, CascadeParts())
 
 
-def _make_default(airframe: Airframe, tuning: "ControllerTuning", control_rate_hz: int,
+def _make_default(airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int,
                   initial_formation: str) -> ControlLaw:
     return MpcCascade("default", airframe, tuning, control_rate_hz, initial_formation, tuning.controller.parts)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import Any
 
 import numpy as np
 
@@ -26,8 +26,9 @@ from firmware_model.control.attitude_mpc import AttitudeMpc
 from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control.position_mpc import PositionMpc
 
-if TYPE_CHECKING:
-    from firmware_model.control.flight_controller import ControllerTuning
+#: :class:`firmware_model.control.flight_controller.ControllerTuning` (not imported here:
+#: flight_controller imports the registry, which imports this module).
+ControllerTuning = Any
 
 
 @dataclass(frozen=True)
@@ -58,7 +59,7 @@ class MpcCascade:
     parts : CascadeParts
     """
 
-    def __init__(self, name: str, airframe: Airframe, tuning: "ControllerTuning", control_rate_hz: int,
+    def __init__(self, name: str, airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int,
                  initial_formation: str, parts: CascadeParts) -> None:
         self.name = name
         self.parts = parts
