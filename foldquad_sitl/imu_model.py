@@ -17,8 +17,10 @@ The plant gives the true rates and the true specific force at the GC (lever arm 
   (configured as 10 K);
 * **range**: the part's full scale (±2000 °/s, ±24 g), where a real sensor clips.
 
-Figures (BMI088 data sheet, Bosch Sensortec BST-BMI088-DS001, tables 1–2; see
-docs/estimation.md "Sensor models" for how each became a configuration value):
+Figures (BMI088 data sheet, Bosch Sensortec BST-BMI088-DS001, tables 1–2, entered as printed
+there; the copies this project's tools could reach lacked the specification pages, so check
+them against the PDF if a result depends on them; docs/estimation.md "Sensor models" says how
+each became a configuration value):
 
 ========================  =====================  =========================================
 quantity                  data sheet             configuration (configs/sitl.yaml, sitl.imu)
