@@ -136,6 +136,8 @@ class Simulator:
         self._motor_cmd = [0.0] * 4
         self.on_ground = True
         self._accel_states: tuple | None = None
+        #: the IMU's last sample: (time_us, state, c, ċ, sample) — the start of the next interval
+        self._imu_prev: tuple | None = None
         # Injected actuator faults (foldquad_sitl.fault_injection sets them); all off by default.
         self.motor_failed = [False] * 4
         self.servo_stuck_rad: list[float | None] = [None] * 4
@@ -480,33 +482,51 @@ class Simulator:
         return self.time_us, acc_b, (s[10], s[11], s[12]), float(p_hpa), float(alt)
 
     def imu_gc_tuple(self) -> tuple:
-        """:meth:`imu_tuple` with the accelerometer at the geometric centre (the IMU's place).
+        """The IMU's sample at the geometric centre, as the mean over the interval since the last call.
 
-        Airborne, the specific force at the GC is the CoG's minus the lever-arm terms
+        Called once per HIL tick (a second call at the same time returns the same sample). A
+        real IMU's output at the control rate is its delta angle and delta velocity over the
+        interval divided by it (PX4's integrator), so this is the *mean* over
+        [t_prev, t_now] (second order, from the two instants' states): the gyro
+        (ω_prev + ω_now)/2; the CoG's specific force from its velocity change, rotated into
+        the body with the mid-interval attitude; minus the lever-arm terms
         α×c + ω×(ω×c) + 2ω×ċ + c̈ (:mod:`foldquad_sitl.lever_arm`) of the true CoG offset
-        c(θ) (the arm angles of the last three physics steps; α and the CoG's acceleration
-        over the last step). Resting on the ground, the GC is held still and reads −g in
-        the body, as :meth:`imu_tuple`.
+        c(θ) with α = Δω/T, ċ = Δc/T, c̈ = Δċ/T (exact means) and ω, c at mid-interval.
+        The mean does not alias the one-step jolts of a servo reaching its rate limit, which
+        an instantaneous sample would. Resting on the ground, the GC is held and the IMU
+        reads −g in the body. The first call (no interval yet) gives the instantaneous
+        values at the GC.
 
         Returns
         -------
         (time_us, specific force at the GC FRD (3), rates FRD (3), hPa, m)
         """
+        t_us = self.time_us
+        prev = self._imu_prev
+        if prev is not None and prev[0] == t_us:
+            return prev[4]
         t_us, acc_b, gyro, p_hpa, alt = self.imu_tuple()
-        if self.on_ground or self._accel_states is None:
-            return t_us, acc_b, gyro, p_hpa, alt
-        old, new = self._accel_states
-        inv = 1.0 / self.dt_s
-        alpha = ((new[10] - old[10]) * inv, (new[11] - old[11]) * inv, (new[12] - old[12]) * inv)
+        s = self.state
         h0, h1, h2 = self._arm_hist
         k = self._geometry_constants
         c = cog_offset_scalar(h2, k)
+        zero = (0.0, 0.0, 0.0)
         if h0 == h1 == h2:
-            zero = (0.0, 0.0, 0.0)
             c_rate, c_acc = zero, zero
         else:
             c_rate, c_acc = backward_derivatives(cog_offset_scalar(h0, k), cog_offset_scalar(h1, k), c, self.dt_s)
-        return t_us, gc_specific_force(acc_b, gyro, alpha, c, c_rate, c_acc), gyro, p_hpa, alt
+        if self.on_ground or self._accel_states is None:
+            out = (t_us, acc_b, gyro, p_hpa, alt)
+        elif prev is None or prev[0] > t_us:
+            old, new = self._accel_states
+            inv = 1.0 / self.dt_s
+            alpha = ((new[10] - old[10]) * inv, (new[11] - old[11]) * inv, (new[12] - old[12]) * inv)
+            out = (t_us, gc_specific_force(acc_b, gyro, alpha, c, c_rate, c_acc), gyro, p_hpa, alt)
+        else:
+            out = (t_us, *_interval_mean_imu(prev[1], prev[2], prev[3], s, c, c_rate, (t_us - prev[0]) * 1e-6),
+                   p_hpa, alt)
+        self._imu_prev = (t_us, s, c, c_rate, out)
+        return out
 
     @property
     def last_mix(self) -> MixerResult | None:
@@ -514,3 +534,27 @@ class Simulator:
         if self._mix_result is None and self._mix_key is not None:
             self._mix_result = MixerResult(np.array(self._motor_cmd), np.zeros(4), False)
         return self._mix_result
+
+
+def _interval_mean_imu(s0: tuple, c0: tuple, c_rate0: tuple, s1: tuple, c1: tuple, c_rate1: tuple,
+                       interval_s: float) -> tuple[tuple, tuple]:
+    """Mean specific force at the GC and mean rates over an interval, from its two ends (pure).
+
+    ``s0``/``s1`` the rigid-body states (CoG) at the start and end, ``c``/``ċ`` the CoG offset
+    and its rate there. Returns (specific force FRD, rates FRD).
+    """
+    inv = 1.0 / interval_s
+    w = (0.5 * (s0[10] + s1[10]), 0.5 * (s0[11] + s1[11]), 0.5 * (s0[12] + s1[12]))
+    alpha = ((s1[10] - s0[10]) * inv, (s1[11] - s0[11]) * inv, (s1[12] - s0[12]) * inv)
+    # mid-interval attitude: the normalised mean of the two quaternions (same hemisphere)
+    sign = 1.0 if s0[6] * s1[6] + s0[7] * s1[7] + s0[8] * s1[8] + s0[9] * s1[9] >= 0.0 else -1.0
+    qw, qx, qy, qz = (s1[6] + sign * s0[6], s1[7] + sign * s0[7], s1[8] + sign * s0[8], s1[9] + sign * s0[9])
+    n = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+    r = rotation_matrix(qw / n, qx / n, qy / n, qz / n)
+    sf = ((s1[3] - s0[3]) * inv, (s1[4] - s0[4]) * inv, (s1[5] - s0[5]) * inv - GRAVITY_M_S2)
+    f_cog = (r[0] * sf[0] + r[3] * sf[1] + r[6] * sf[2], r[1] * sf[0] + r[4] * sf[1] + r[7] * sf[2],
+             r[2] * sf[0] + r[5] * sf[1] + r[8] * sf[2])
+    c_mid = (0.5 * (c0[0] + c1[0]), 0.5 * (c0[1] + c1[1]), 0.5 * (c0[2] + c1[2]))
+    c_rate = ((c1[0] - c0[0]) * inv, (c1[1] - c0[1]) * inv, (c1[2] - c0[2]) * inv)
+    c_acc = ((c_rate1[0] - c_rate0[0]) * inv, (c_rate1[1] - c_rate0[1]) * inv, (c_rate1[2] - c_rate0[2]) * inv)
+    return gc_specific_force(f_cog, w, alpha, c_mid, c_rate, c_acc), w

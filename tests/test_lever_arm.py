@@ -14,7 +14,7 @@ from foldquad_core.geometry import GeometryConstants, cog_offset_m, cog_offset_s
 from foldquad_core.messages import ActuatorCommand
 from foldquad_sitl.lever_arm import gc_specific_force, lever_arm_acceleration
 from foldquad_sitl.rigid_body import rotation_matrix
-from foldquad_sitl.simulator import Simulator, SimulatorConfig
+from foldquad_sitl.simulator import Simulator, SimulatorConfig, _interval_mean_imu
 
 
 def _rot(axis: np.ndarray, angle: float) -> np.ndarray:
@@ -74,34 +74,45 @@ def test_imu_reads_the_gc_during_a_formation_change(airframe):
     k = GeometryConstants.from_airframe(airframe)
     weight = airframe.mass_kg * GRAVITY_M_S2
     sim.apply(ActuatorCommand(0, np.array([0.02, 0.0, 0.01]), weight, np.array(formation_angles(airframe, "T")), True))
-    dt = sim.dt_s
-    offsets, lever = [], []
-    checked, peak = 0, 0.0
-    for step in range(300):
-        sim.step()
+    dt, tick = sim.dt_s, 0.01
+    states, offsets, samples = [], [], {}
+
+    def record() -> None:
         s = sim.state
         r = np.array(rotation_matrix(s[6], s[7], s[8], s[9])).reshape(3, 3)
+        states.append(s)
         # the GC relative to the CoG in the world, −R·c(θ), with the exact c of this step's arms
         offsets.append(-r @ np.array(cog_offset_scalar(sim.arm_angles_rad, k)))
-        # WHEN the IMU is read: its lever-arm part is what it adds to the CoG's specific force
-        lever.append(np.array(sim.imu_gc_tuple()[1]) - np.array(sim.imu_tuple()[1]))
-        if step < 3:
-            continue
-        # THEN it equals the GC's acceleration about the CoG by an independent route: the
-        # world offset differenced twice, rotated into the body
-        reference = r.T @ ((offsets[-1] - 2 * offsets[-2] + offsets[-3]) / (dt * dt))
-        mismatch = float(np.max(np.abs(lever[-1] - reference)))
-        # The two sample the terms up to one physics step apart (the IMU takes α over the last
-        # step and ω at its end, the difference is centred one step back), so they may differ
-        # by the term's change over a step, plus 1e-3 m/s² for ω's change in ω×(ω×c)
-        # (measured: at most 0.7 of the step change, 5e-4 m/s² at the end)
-        step_change = max(float(np.max(np.abs(lever[-1] - lever[-2]))), float(np.max(np.abs(lever[-2] - lever[-3]))))
-        assert mismatch <= step_change + 1e-3, (step, mismatch, step_change)
-        peak = max(peak, float(np.max(np.abs(lever[-1]))))
-        checked += 1
-    # AND the lever-arm part is large here (servo start and stop: c̈ ~ 2 m/s²), not a check of a zero
-    assert checked == 297 and peak > 1.0, peak
-    assert float(np.max(np.abs(lever[-1]))) > 0.05   # the centripetal ω×(ω×c) of the tumbling T
+
+    record()
+    samples[0] = sim.imu_gc_tuple()
+    for i in range(1, 401):
+        sim.step()
+        record()
+        if i % 10 == 0:
+            samples[i] = sim.imu_gc_tuple()   # WHEN the IMU is read once per 10 ms tick
+    zero = (0.0, 0.0, 0.0)
+    peak = 0.0
+    for j in range(20, 401, 10):
+        s0, s1 = states[j - 10], states[j]
+        # the IMU's lever-arm part: its sample minus the CoG's interval mean (the same mean with c = 0)
+        cog_part, _ = _interval_mean_imu(s0, zero, zero, s1, zero, zero, tick)
+        lever = np.array(samples[j][1]) - np.array(cog_part)
+        # THEN it is the mean acceleration of the GC about the CoG by an independent route: the
+        # world offset's velocity (backward differences, as the IMU's ċ) at both ends of the
+        # tick, differenced, rotated into the body at mid-interval
+        q = np.array(s0[6:10]) + np.array(s1[6:10])
+        r = np.array(rotation_matrix(*(q / np.linalg.norm(q)))).reshape(3, 3)
+        reference = r.T @ (((offsets[j] - offsets[j - 1]) - (offsets[j - 10] - offsets[j - 11])) / (dt * tick))
+        # The IMU forms the terms from the ends' ω, c and ċ, the reference rotates the whole
+        # offset: they differ at second order in ωT (ωT = 0.04 here): measured ≤ 1.3 % of the
+        # term + 0.2 mm/s², so 2 % + 1e-3 m/s²
+        assert np.max(np.abs(lever - reference)) <= 0.02 * np.max(np.abs(lever)) + 1e-3, (j, lever, reference)
+        peak = max(peak, float(np.max(np.abs(lever))))
+    # AND the term is large here (servo start and stop: c̈ ~ 2 m/s²), not a check of a zero,
+    # and at the end still carries the centripetal ω×(ω×c) of the tumbling T
+    assert peak > 1.0, peak
+    assert float(np.max(np.abs(lever))) > 0.05
 
 
 def test_imu_at_rest_on_the_ground_reads_minus_g(airframe):
