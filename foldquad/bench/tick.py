@@ -40,7 +40,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from foldquad.bench.tick_parts import PARTS, ROUND_TRIP, ROUND_TRIP_BUDGET_US, SUM_BUDGET_US, TickPart
+from foldquad.bench.tick_parts import PARTS, ROUND_TRIP, ROUND_TRIP_BUDGET_US, SUM_BUDGET_US, WAIT_TARGET, TickPart
 
 #: The flights' length, s (full and ``--short``).
 FLIGHT_S = 60.0
@@ -94,8 +94,9 @@ def part_costs_us(probes: dict[str, dict], parts: tuple[TickPart, ...] = PARTS) 
     return out
 
 
-def probed_flight(out_dir: Path, *, short: bool) -> dict[str, dict]:
-    """Fly the mission with both processes probed; return each process's probe figures."""
+def probed_flight(out_dir: Path, *, short: bool) -> tuple[dict[str, dict], dict]:
+    """Fly the mission with both processes probed; return each process's probe figures and
+    the run's summary."""
     from foldquad.run.orchestrator import run_mavlink
 
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -117,7 +118,7 @@ def probed_flight(out_dir: Path, *, short: bool) -> dict[str, dict]:
     # not the bench's; both processes ending normally is
     if res.failed in ("sitl", "fc"):
         raise TickBenchError(f"probed flight: {res.message}\n{res.details}")
-    return probes
+    return probes, res.summary or {}
 
 
 # -- 2. the socket round trip ------------------------------------------------------------
@@ -280,8 +281,10 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
     root = Path(tmp.name if tmp is not None else out_dir)
     try:
         rt_us = socket_round_trip_us(SHORT_ROUND_TRIPS if short else ROUND_TRIPS, link.spin_s)
-        probes = probed_flight(root / "parts", short=short)
+        probes, mission = probed_flight(root / "parts", short=short)
         parts = part_costs_us(probes)
+        w = probes["sitl"]["targets"][WAIT_TARGET]
+        wait_us = w["median_ns"] * 1e-3 * w["calls"] / max(1, probes["sitl"]["ticks"]) if w["calls"] else 0.0
         parts[ROUND_TRIP] = rt_us
         flight_s = SHORT_FLIGHT_S if short else FLIGHT_S
         rtf_in = inprocess_rtf(flight_s)
@@ -311,6 +314,13 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
         "ticks": {n: probes[n]["ticks"] for n in probes},
         "short": short,
         "fc_ready_s": round(ready_s, 3),
+        # the probed mission's processes (the controller with its ground-station link; the
+        # probe's wrappers and samples add a little)
+        "mission_peak_rss_mb": {n: mission.get("processes", {}).get(n, {}).get("peak_rss_mb") for n in ("sitl", "fc")},
+        # the SITL's wait for the reply in the probed flight, and what of it the controller's
+        # parts do not explain: the hand-over between the processes
+        "sitl_wait_us": round(wait_us, 2),
+        "handover_us": round(wait_us - sum(v for n, v in parts.items() if n.startswith("fc.")), 2),
     }
 
 
@@ -327,12 +337,17 @@ def format_report(r: dict) -> str:
         lines.append(f"  {name:32s} {us:6.1f} us {r['budget_us'][name]:5.0f} us{flag}  {r['what'][name]}")
     lines.append(f"  {'sum':32s} {r['sum_us']:6.1f} us {r['sum_budget_us']:5.0f} us"
                  f"{'  OVER' if 'sum' in r['over_budget'] else ''}")
+    lines.append(f"in the probed flight the SITL waited {r['sitl_wait_us']:.1f} us per tick for the reply, "
+                 f"{r['handover_us']:.1f} us more than the controller's parts: the hand-over between the "
+                 f"processes (wake-ups, scheduling, their loops)")
     cl, ip, ls = r["compute_limit_rtf"], r["inprocess_rtf"], r["lockstep_rtf"]
     lines.append(f"compute limit (10 ms / sum): x{cl}")
     lines.append(f"in process ({FLIGHT_SCENARIO}): x{ip} = {ip / cl:.2f} of the compute limit")
     lines.append(f"lockstep ({FLIGHT_SCENARIO}, two processes): x{ls} = {ls / ip:.2f} of in process")
     rss = r["peak_rss_mb"]
-    lines.append(f"peak RSS: foldquad-sitl {rss['sitl']} MB, foldquad-fc {rss['fc']} MB")
+    lines.append(f"peak RSS: foldquad-sitl {rss['sitl']} MB, foldquad-fc {rss['fc']} MB "
+                 f"(the probed {PARTS_SCENARIO} flight, ground-station link and probe included: "
+                 f"{r['mission_peak_rss_mb']['sitl']} / {r['mission_peak_rss_mb']['fc']} MB)")
     ok = r["fc_ready_s"] <= FC_READY_TARGET_S
     lines.append(f"foldquad-fc ready to fly {r['fc_ready_s']:.2f} s after its start (target <= {FC_READY_TARGET_S:g} s: "
                  f"{'met' if ok else 'NOT met'})")

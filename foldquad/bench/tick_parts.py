@@ -78,6 +78,11 @@ _HIST = "foldquad_core.streaming_stats:LogHistogram.add"
 #: The calls whose count is a process's number of ticks.
 TICK_MARKERS = {"sitl": f"{_SITL}._tick_messages", "fc": f"{_FC}._tick"}
 
+#: Timed too, but not a part: the SITL's wait for the controller's reply in the probed flight
+#: (exclusive of the reply's decoding). Minus the controller's parts, it is what the hand-over
+#: between the two processes costs per tick in that flight (wake-ups, scheduling, loops).
+WAIT_TARGET = f"{_SITL}._wait_reply"
+
 #: The socket round trip is measured apart (a ping-pong of one tick's bytes between two
 #: processes over loopback TCP, without encoding or decoding): its name and budget.
 ROUND_TRIP = "link.socket_round_trip"
@@ -153,5 +158,5 @@ def parts_of(process: str, parts: tuple[TickPart, ...] = PARTS) -> tuple[TickPar
     return mine
 
 
-__all__ = ["PARTS", "PROCESSES", "ROUND_TRIP", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
+__all__ = ["PARTS", "PROCESSES", "ROUND_TRIP", "WAIT_TARGET", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
            "TickPart", "parts_of"]
