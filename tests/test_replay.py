@@ -238,3 +238,10 @@ def test_gif_stream_decodes_to_the_frames_it_was_given(tmp_path):
         assert im.info["duration"] == 70 and im.info["loop"] == 0       # 66.7 ms rounds to GIF's 10 ms
     with GifStream(tmp_path / "u.gif", 70, 50, 100) as g, pytest.raises(ValueError, match="expected"):
         g.add(np.zeros((10, 10, 3), np.uint8))
+
+
+def test_the_scenario_mode_is_the_scenario_drivers():
+    from firmware_model.mission.scenario_driver import SCENARIO_FLIGHT_MODE
+    from foldquad.replay.track import SCENARIO_MODE
+    assert SCENARIO_MODE == SCENARIO_FLIGHT_MODE
+

@@ -206,6 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="with --once: wait at most this long for position/actuator/mission telemetry")
     s.add_argument("--period", type=positive_s, default=1.0, metavar="S", help="seconds between lines")
     s.add_argument("--duration", type=positive_s, metavar="S", help="stop after this long")
+    s = sub.add_parser("view", help="live picture of the vehicle: arms, rotors, trail (needs a display)")
+    s.add_argument("--span", type=bounded(float, min=0.5, max=1000.0), default=2.0, metavar="M",
+                   help="width of each view, m (default 2; the views re-centre as the vehicle moves)")
+    s.add_argument("--trail", type=NON_NEGATIVE, default=30.0, metavar="S", help="seconds of trail (default 30)")
+    s.add_argument("--duration", type=positive_s, metavar="S", help="close after this long (default: when closed)")
     return p
 
 
@@ -224,6 +229,13 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
     ``out`` defaults to the current ``sys.stdout`` (looked up at call time).
     """
     out = sys.stdout if out is None else out
+    window = None
+    if args.cmd == "view":           # the window before the link: no wait for a heartbeat to learn it fails
+        from foldquad.gcs.view import display_problem, open_window
+        why = display_problem()
+        if why:
+            raise GcsError(f"view: {why}", EXIT_USAGE)
+        window = open_window()
     timing = LinkTiming(heartbeat_timeout_s=args.heartbeat_timeout)
     signing = None
     if args.signing_passphrase_file is not None:
@@ -241,7 +253,7 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
                      source_system=args.source_system, timing=timing,
                      log=lambda line: print(line, file=out, flush=True), signing=signing) as link:
         link.wait_heartbeat()
-        code = _dispatch(link, args, out)
+        code = _dispatch(link, args, out, window)
         if code == EXIT_REJECTED:
             # the vehicle says why in a STATUSTEXT that may follow the ACK: show it
             end = time.monotonic() + 0.5
@@ -250,8 +262,9 @@ def run(args: argparse.Namespace, out: TextIO | None = None) -> int:
         return code
 
 
-def _dispatch(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int:
-    """Run the subcommand ``args.cmd`` on a connected link; returns the exit code."""
+def _dispatch(link: VehicleLink, args: argparse.Namespace, out: TextIO, window=None) -> int:
+    """Run the subcommand ``args.cmd`` on a connected link (``window``: the view's figure);
+    returns the exit code."""
     c = args.cmd
     if c == "upload":
         return _do_upload(link, args.file, out)
@@ -302,6 +315,11 @@ def _dispatch(link: VehicleLink, args: argparse.Namespace, out: TextIO) -> int:
         return EXIT_OK
     if c == "monitor":
         return _do_monitor(link, args, out)
+    if c == "view":
+        from foldquad.gcs.view import run_view
+        from foldquad_core.airframe import load_airframe
+        return run_view(link, window, load_airframe(), span_m=args.span, trail_s=args.trail, duration_s=args.duration,
+                        out=out)
     raise AssertionError(f"unhandled command {c!r}")  # argparse restricts the choices
 
 

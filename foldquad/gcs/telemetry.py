@@ -29,6 +29,8 @@ class Telemetry:
     system_status: int | None = None
     position_ned_m: tuple[float, float, float] | None = None
     velocity_ned_m_s: tuple[float, float, float] | None = None
+    #: Roll, pitch, yaw (rad) of the newest ATTITUDE.
+    attitude_rad: tuple[float, float, float] | None = None
     relative_alt_m: float | None = None
     motor_thrusts_n: tuple[float, ...] | None = None
     arm_angles_rad: tuple[float, ...] | None = None
@@ -75,6 +77,8 @@ class Telemetry:
             self.custom_mode = int(msg.custom_mode)
             self.base_mode = int(msg.base_mode)
             self.system_status = int(msg.system_status)
+        elif t == "ATTITUDE":
+            self.attitude_rad = (float(msg.roll), float(msg.pitch), float(msg.yaw))
         elif t == "LOCAL_POSITION_NED":
             self.position_ned_m = (float(msg.x), float(msg.y), float(msg.z))
             self.velocity_ned_m_s = (float(msg.vx), float(msg.vy), float(msg.vz))

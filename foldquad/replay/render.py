@@ -92,50 +92,51 @@ class ProgressBar:
             self.stream.flush()
 
 
-class ReplayFigure:
-    """The figure and its artists; :meth:`draw` shows sample ``k`` of ``track`` and returns
-    the frame as an (HEIGHT_PX, WIDTH_PX, 3) uint8 array."""
+class VehicleFigure:
+    """The two views and their artists on a matplotlib ``Figure`` (made here on an Agg canvas,
+    or handed in: a pyplot window for the live view).
 
-    def __init__(self, track: Track, airframe: Airframe, rotor_radius_m: float, title: str) -> None:
+    :meth:`update` moves the vehicle, the trail and the text; :meth:`frame_rgb` renders
+    (blitting: the still part is drawn once) and returns an (h, w, 3) uint8 array;
+    :meth:`set_limits` changes the views' limits (the live view follows the vehicle).
+    """
+
+    def __init__(self, airframe: Airframe, rotor_radius_m: float, title: str,
+                 limits: tuple[tuple, tuple], reference_ned_m: np.ndarray | None = None, fig=None) -> None:
         import matplotlib
-        matplotlib.use("Agg", force=False)
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure
         from matplotlib import cm, colors
 
-        self.track, self.airframe, self.rotor_radius_m = track, airframe, rotor_radius_m
-        self.previous_model = previous_labels(track.model)
-        self.fig = Figure(figsize=(WIDTH_PX / DPI, HEIGHT_PX / DPI), dpi=DPI)
-        self.canvas = FigureCanvasAgg(self.fig)
+        self.airframe, self.rotor_radius_m = airframe, rotor_radius_m
+        if fig is None:
+            from matplotlib.backends.backend_agg import FigureCanvasAgg
+            from matplotlib.figure import Figure
+            fig = Figure(figsize=(WIDTH_PX / DPI, HEIGHT_PX / DPI), dpi=DPI)
+            FigureCanvasAgg(fig)
+        self.fig, self.canvas = fig, fig.canvas
         self.norm = colors.Normalize(0.0, airframe.motor_thrust_max_n)
         self.cmap = matplotlib.colormaps["plasma"]
-        self.fig.subplots_adjust(left=0.07, right=0.9, bottom=0.1, top=0.84, wspace=0.25)
-        self.ax_top = self.fig.add_subplot(1, 2, 1)
-        self.ax_side = self.fig.add_subplot(1, 2, 2)
-        cax = self.fig.add_axes((0.915, 0.1, 0.015, 0.74))
-        self.fig.colorbar(cm.ScalarMappable(norm=self.norm, cmap=self.cmap), cax=cax, label="rotor thrust (N)")
-        self.fig.text(0.01, 0.965, title, fontsize=9, va="top", color="0.35")
-        self.text = self.fig.text(0.01, 0.915, "", fontsize=10, va="top", family="monospace")
-        ref = track.reference_ned_m
-        pos = track.position_ned_m
+        fig.subplots_adjust(left=0.07, right=0.9, bottom=0.1, top=0.84, wspace=0.25)
+        self.ax_top = fig.add_subplot(1, 2, 1)
+        self.ax_side = fig.add_subplot(1, 2, 2)
+        cax = fig.add_axes((0.915, 0.1, 0.015, 0.74))
+        fig.colorbar(cm.ScalarMappable(norm=self.norm, cmap=self.cmap), cax=cax, label="rotor thrust (N)")
+        fig.text(0.01, 0.965, title, fontsize=9, va="top", color="0.35")
+        self.text = fig.text(0.01, 0.915, "", fontsize=10, va="top", family="monospace")
         self.artists = {}
         for ax, proj, name, xl, yl in ((self.ax_top, top, "top view", "east (m)", "north (m)"),
                                        (self.ax_side, side, "side view, from the east", "north (m)",
                                         "altitude (m)")):
-            pts = np.concatenate([proj(pos), proj(ref)])
-            xlim, ylim = view_limits(pts, VIEW_PAD_M, VIEW_MIN_SPAN_M)
-            ax.set_xlim(*xlim)
-            ax.set_ylim(*ylim)
             ax.set_aspect("equal", adjustable="box")
             ax.set_title(name, fontsize=10)
             ax.set_xlabel(xl, fontsize=9)
             ax.set_ylabel(yl, fontsize=9)
             ax.tick_params(labelsize=8)
             ax.grid(True, color="0.9", linewidth=0.6)
-            r2 = proj(ref)
-            ax.plot(r2[:, 0], r2[:, 1], "--", color="0.55", linewidth=1.0, label="reference")
-            if proj is side and ylim[0] < 0.0:
-                ax.axhspan(ylim[0], 0.0, color="0.92", zorder=0)     # the ground
+            if reference_ned_m is not None:
+                r2 = proj(reference_ned_m)
+                ax.plot(r2[:, 0], r2[:, 1], "--", color="0.55", linewidth=1.0, label="reference")
+            if proj is side:
+                self.ground = ax.axhspan(-1e4, 0.0, color="0.92", zorder=0)     # the ground
             trail, = ax.plot([], [], "-", color="tab:blue", linewidth=1.2, label="flown")
             ref_dot, = ax.plot([], [], "o", color="0.45", markersize=3)
             body, = ax.plot([], [], "-", color="0.15", linewidth=2.0, solid_joinstyle="round")
@@ -149,26 +150,32 @@ class ReplayFigure:
             cog, = ax.plot([], [], "x", color="tab:red", markersize=7, markeredgewidth=2.0, label="CoG")
             self.artists[name] = (proj, trail, ref_dot, body, nose, arms, rims, labels, cog)
         self.ax_top.legend(loc="lower left", fontsize=7, framealpha=0.8)
-        # blitting: everything but the moving artists is drawn once and restored per frame
         self.moving = [self.text]
         for proj, trail, ref_dot, body, nose, arms, rims, labels, cog in self.artists.values():
             self.moving += [trail, ref_dot, body, nose, *arms, *rims, *labels, cog]
-        for a in self.moving:
-            a.set_animated(True)
-        self.canvas.draw()
-        self.background = self.canvas.copy_from_bbox(self.fig.bbox)
+        self.background = None
+        self.set_limits(*limits)
 
-    def draw(self, k: int, text: str) -> np.ndarray:
-        tr = self.track
-        o = vehicle_outline(tr.position_ned_m[k], tr.euler_rad[k], tr.arm_angle_rad[k], self.airframe,
-                            self.rotor_radius_m)
-        step = max(1, (k + 1) // TRAIL_POINTS)
-        trail_pts = np.concatenate([tr.position_ned_m[:k + 1:step], tr.position_ned_m[k:k + 1]])
-        shade = self.cmap(self.norm(np.clip(tr.motor_thrust_n[k], 0.0, self.airframe.motor_thrust_max_n)))
+    def set_limits(self, top_limits: tuple, side_limits: tuple) -> None:
+        """((x0, x1), (y0, y1)) of the top and of the side view, m."""
+        for ax, (xlim, ylim) in ((self.ax_top, top_limits), (self.ax_side, side_limits)):
+            ax.set_xlim(*xlim)
+            ax.set_ylim(*ylim)
+        self.background = None       # the still part is drawn again on the next frame
+
+    def update(self, position_ned_m, euler_rad, arm_angles_rad, motor_thrust_n, trail_ned_m: np.ndarray,
+               reference_point_ned_m, text: str) -> None:
+        """Move the vehicle (GC position, attitude, measured arms and thrusts), the trail flown
+        so far (M, 3) and the reference point (NaN: none), and set the text line."""
+        o = vehicle_outline(np.asarray(position_ned_m, dtype=float), np.asarray(euler_rad, dtype=float),
+                            np.asarray(arm_angles_rad, dtype=float), self.airframe, self.rotor_radius_m)
+        thrust = np.clip(np.asarray(motor_thrust_n, dtype=float), 0.0, self.airframe.motor_thrust_max_n)
+        shade = self.cmap(self.norm(thrust))
+        ref_point = np.asarray(reference_point_ned_m, dtype=float)
         for proj, trail, ref_dot, body, nose, arms, rims, labels, cog in self.artists.values():
-            t2 = proj(trail_pts)
+            t2 = proj(np.asarray(trail_ned_m, dtype=float).reshape(-1, 3))
             trail.set_data(t2[:, 0], t2[:, 1])
-            r = proj(tr.reference_ned_m[k])
+            r = proj(ref_point)
             ref_dot.set_data([r[0]], [r[1]])
             b = proj(o.body)
             body.set_data(b[:, 0], b[:, 1])
@@ -186,10 +193,43 @@ class ReplayFigure:
             c = proj(o.cog)
             cog.set_data([c[0]], [c[1]])
         self.text.set_text(text)
+
+    def frame_rgb(self) -> np.ndarray:
+        """Render (the still part from its saved copy, then every moving artist) and return the
+        canvas as an (h, w, 3) uint8 array."""
+        if self.background is None:
+            for a in self.moving:
+                a.set_visible(False)
+            self.canvas.draw()
+            self.background = self.canvas.copy_from_bbox(self.fig.bbox)
+            for a in self.moving:
+                a.set_visible(True)
         self.canvas.restore_region(self.background)
         for a in self.moving:
             a.axes.draw_artist(a) if a.axes is not None else self.fig.draw_artist(a)
         return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()
+
+
+class ReplayFigure:
+    """A :class:`VehicleFigure` over a whole :class:`~foldquad.replay.track.Track`: fixed
+    limits holding the replayed stretch, the reference drawn once; :meth:`draw` shows
+    sample ``k`` and returns the frame."""
+
+    def __init__(self, track: Track, airframe: Airframe, rotor_radius_m: float, title: str) -> None:
+        self.track, self.airframe = track, airframe
+        self.previous_model = previous_labels(track.model)
+        limits = tuple(view_limits(np.concatenate([proj(track.position_ned_m), proj(track.reference_ned_m)]),
+                                   VIEW_PAD_M, VIEW_MIN_SPAN_M) for proj in (top, side))
+        self.view = VehicleFigure(airframe, rotor_radius_m, title, limits, track.reference_ned_m)
+        self.canvas = self.view.canvas
+
+    def draw(self, k: int, text: str) -> np.ndarray:
+        tr = self.track
+        step = max(1, (k + 1) // TRAIL_POINTS)
+        trail = np.concatenate([tr.position_ned_m[:k + 1:step], tr.position_ned_m[k:k + 1]])
+        self.view.update(tr.position_ned_m[k], tr.euler_rad[k], tr.arm_angle_rad[k], tr.motor_thrust_n[k], trail,
+                         tr.reference_ned_m[k], text)
+        return self.view.frame_rgb()
 
     def frame_text(self, k: int) -> str:
         tr = self.track
@@ -217,7 +257,7 @@ def render(track: Track, options: ReplayOptions, out: Path, airframe: Airframe, 
     else:
         from matplotlib.animation import FFMpegWriter
         writer = FFMpegWriter(fps=options.fps, codec="h264", extra_args=["-pix_fmt", "yuv420p"])
-        with writer.saving(fig.fig, str(out), DPI):
+        with writer.saving(fig.view.fig, str(out), DPI):
             def emit(_frame: np.ndarray) -> None:
                 writer.grab_frame()
             _frames(fig, samples, emit, progress)
@@ -234,5 +274,5 @@ def _frames(fig: ReplayFigure, samples: list[int], emit: Callable[[np.ndarray], 
             progress.update(i + 1)
 
 
-__all__ = ["DPI", "HEIGHT_PX", "ProgressBar", "ReplayFigure", "ReplayOptions", "WIDTH_PX", "mp4_encoder_problem",
-           "render"]
+__all__ = ["DPI", "HEIGHT_PX", "ProgressBar", "ReplayFigure", "ReplayOptions", "VehicleFigure", "WIDTH_PX",
+           "mp4_encoder_problem", "render"]

@@ -113,15 +113,30 @@ def previous_labels(labels: np.ndarray) -> np.ndarray:
 
 
 def status_text(t_s: float, formation: str, flight_mode: str, armed: float, arm_angles_rad: np.ndarray,
-                error_m: float) -> str:
+                error_m: float, tail: str | None = None) -> str:
     """The frame's text line: time, formation, flight mode (and disarmed), arm angles in
-    degrees, distance from the reference."""
+    degrees, and the distance from the reference (or ``tail`` instead)."""
     mode = flight_mode if flight_mode not in ("", "-") else "mode unknown"
     if armed == 0.0:
         mode += ", disarmed"
     deg = " / ".join(f"{math.degrees(a):.0f}" for a in arm_angles_rad)
-    err = f"{100.0 * error_m:.1f} cm from the reference" if math.isfinite(error_m) else "no reference"
-    return f"t = {t_s:6.2f} s   formation {formation}   {mode}   arms {deg}°   {err}"
+    if tail is None:
+        tail = f"{100.0 * error_m:.1f} cm from the reference" if math.isfinite(error_m) else "no reference"
+    return f"t = {t_s:6.2f} s   formation {formation}   {mode}   arms {deg}°   {tail}"
+
+
+def follow_limits(limits: tuple[tuple[float, float], tuple[float, float]], point: np.ndarray,
+                  span_m: float, margin: float = 0.2) -> tuple[tuple[float, float], tuple[float, float]]:
+    """Square limits ``span_m`` across for a view that follows a moving ``point`` (2,): the
+    same limits while the point stays more than ``margin`` × span from every edge, else
+    limits centred on it (a still picture between jumps, as the replay's)."""
+    (x0, x1), (y0, y1) = limits
+    x, y = float(point[0]), float(point[1])
+    m = margin * span_m
+    if math.isclose(x1 - x0, span_m) and x0 + m <= x <= x1 - m and y0 + m <= y <= y1 - m:
+        return limits
+    h = 0.5 * span_m
+    return (x - h, x + h), (y - h, y + h)
 
 
 def frame_times_s(t_from_s: float, t_to_s: float, fps: float, speed: float) -> np.ndarray:
@@ -144,5 +159,5 @@ def view_limits(points_2d: np.ndarray, pad_m: float, min_span_m: float) -> tuple
     return (centre[0] - h, centre[0] + h), (centre[1] - h, centre[1] + h)
 
 
-__all__ = ["FORMATION_TOLERANCE_RAD", "NOSE_LENGTH_M", "RIM_POINTS", "VehicleOutline", "formation_text", "frame_times_s", "previous_labels",
+__all__ = ["FORMATION_TOLERANCE_RAD", "NOSE_LENGTH_M", "RIM_POINTS", "VehicleOutline", "follow_limits", "formation_text", "frame_times_s", "previous_labels",
            "rotation_ned_from_frd", "side", "status_text", "top", "vehicle_outline", "view_limits"]

@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numpy as np
 
-from firmware_model.mission.scenario_driver import SCENARIO_FLIGHT_MODE
 from foldquad_core.flight_log import FlightLog, FlightLogError, read_flight_log
 
 #: Files of a run folder (writers: foldquad_sitl/sitl_process.py, firmware_model/fc_process.py,
@@ -35,8 +34,11 @@ FC_LOG_FILE = "fc_log.arrows"
 TIMESERIES_FILE = "timeseries.csv"
 SUMMARY_FILE = "summary.json"
 #: ``flight_mode`` of a flight driven by its scenario file (no commander): `foldquad sim`,
-#: and the controller's log of a ``--scenario`` run.
-SCENARIO_MODE = SCENARIO_FLIGHT_MODE
+#: and the controller's log of a ``--scenario`` run — the scenario driver's
+#: ``SCENARIO_FLIGHT_MODE`` (firmware_model.mission.scenario_driver; spelled here so that the
+#: drawing, which the ground-station tool shares, needs nothing of the controller; a test
+#: checks the two agree).
+SCENARIO_MODE = "scenario"
 
 _POSITION = ("x_m", "y_m", "z_m")
 _EULER = ("roll_rad", "pitch_rad", "yaw_rad")
