@@ -73,7 +73,7 @@ from foldquad_core.signing import SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.controllers import CONTROLLER_NAMES
-from firmware_model.control.blind_descent import BlindDescent, propagate_quaternion
+from firmware_model.control.blind_descent import BlindDescent, GyroBiasLearner, propagate_quaternion
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
 from firmware_model.sensor_inbox import SensorInbox
@@ -199,6 +199,8 @@ class FcProcess:
         #: controller step; ``on_sensor_frame(frame)`` is called with it when set (an estimator).
         self.sensor_frame = None
         self.on_sensor_frame = None
+        #: the gyro's bias learnt while the estimate is fresh; taken out when flying on the gyro
+        self.gyro_bias = GyroBiasLearner()
 
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
         """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
@@ -208,11 +210,12 @@ class FcProcess:
             q = est.quaternion_wxyz if self._coast is None else self._coast[0]
             self._blind = BlindDescent(q, float(est.velocity_ned_m_s[2]), imu.pressure_alt_m)
         b = self._blind
-        b.update(t_us, imu.gyro_frd_rad_s, imu.accel_frd_m_s2, imu.pressure_alt_m)
+        gyro = self.gyro_bias.corrected(imu.gyro_frd_rad_s)
+        b.update(t_us, gyro, imu.accel_frd_m_s2, imu.pressure_alt_m)
         if b.touchdown:
             self.logic.on_blind_touchdown()
         eul, ref = b.attitude()
-        att = ctrl.law.attitude_step(eul, euler_rates(tuple(eul), imu.gyro_frd_rad_s), ref, act.arm_angles_rad)
+        att = ctrl.law.attitude_step(eul, euler_rates(tuple(eul), gyro), ref, act.arm_angles_rad)
         thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
         return ActuatorCommand(t_us, np.asarray(att.torque_nm, dtype=float), thrust, ctrl.servo_targets_rad.copy(),
                                ctrl.armed)
@@ -231,9 +234,9 @@ class FcProcess:
             t0 = self.last_t_us if self.last_t_us is not None else int(est.time_us)
             self._coast = (tuple(float(v) for v in est.quaternion_wxyz), t0)
         q, t_prev = self._coast
-        q = propagate_quaternion(q, imu.gyro_frd_rad_s, (t_us - t_prev) * 1e-6)
+        gyro = np.array(self.gyro_bias.corrected(imu.gyro_frd_rad_s))
+        q = propagate_quaternion(q, gyro, (t_us - t_prev) * 1e-6)
         self._coast = (q, t_us)
-        gyro = np.asarray(imu.gyro_frd_rad_s, dtype=float)
         if not np.all(np.isfinite(gyro)):
             gyro = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)   # no gyro: keep the last rates
         return dataclasses.replace(est, time_us=t_us, quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=gyro)
@@ -275,6 +278,8 @@ class FcProcess:
             self._coast_seen = est
             if new_est:
                 self._coast = None
+                if imu is not None:
+                    self.gyro_bias.update(imu.gyro_frd_rad_s, est.angular_velocity_frd_rad_s, self.tick_us * 1e-6)
             if est.time_us != t_us or act.time_us != t_us:
                 self.counters["stale_inputs"] += 1
                 # a new but late-stamped estimate (sensor latency) is flown as it is; only an

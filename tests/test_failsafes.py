@@ -720,3 +720,25 @@ def test_sys_status_claims_the_geofence_healthy_inside_and_unhealthy_outside():
         assert s is not None and s.onboard_control_sensors_present & bit
     finally:
         hh.close()
+
+
+def test_gyro_bias_learner_finds_the_bias_under_the_estimate_noise():
+    from firmware_model.control.blind_descent import GyroBiasLearner
+    # GIVEN a gyro with the BMI088's turn-on offset and white noise, and an estimate whose
+    # rates carry their own noise (σ 5 mrad/s), both about a moving true rate
+    rng = np.random.default_rng(3)
+    bias = (2.6e-3, -1.5e-3, 0.8e-3)
+    g = GyroBiasLearner(time_constant_s=2.0)
+    for k in range(1000):   # 10 s at 100 Hz
+        w = 0.3 * math.sin(0.02 * k)
+        gyro = [w + bias[i] + 2.44e-3 * rng.standard_normal() for i in range(3)]
+        est = [w + 5e-3 * rng.standard_normal() for _ in range(3)]
+        g.update(gyro, est, 0.01)
+        if k == 500:
+            g.update([math.nan] * 3, est, 0.01)   # a sensor that is off is skipped
+    # THEN the learnt bias is the true one to the averaged noise: σ ≈ 5.6e-3 / √400 = 2.8e-4
+    # rad/s for the 2 s exponential mean (equivalent to ~400 samples); 4σ = 1.1e-3
+    assert g.bias_rad_s == pytest.approx(bias, abs=1.1e-3)
+    assert g.corrected((1.0, 1.0, 1.0)) == pytest.approx(tuple(1.0 - b for b in g.bias_rad_s))
+    with pytest.raises(ValueError):
+        GyroBiasLearner(0.0)

@@ -7,8 +7,10 @@ accelerometer, barometric altitude — and flies:
 * **attitude**: the last good estimate's attitude, propagated with the gyro
   (q ← q ⊗ exp(½ ω dt)). No accelerometer tilt correction: on a multirotor the
   accelerometer reads the thrust direction (body −z) whatever the tilt, so it would pull
-  the estimate to "level" while the body is tilted; the gyro alone drifts by its bias
-  (1 mrad/s in configs/sitl.yaml: 0.6° in 10 s), which a few seconds of descent tolerate.
+  the estimate to "level" while the body is tilted. The gyro's bias (the BMI088's turn-on
+  offset, 2.6 mrad/s 1 σ in configs/sitl.yaml: 1.5° in 10 s) is taken out with the bias
+  learnt while the estimate was fresh (:class:`GyroBiasLearner`: the mean of gyro minus the
+  estimate's rates), so what is left is the drift since then.
   The setpoint is level with the yaw held; the attitude MPC flies it.
 * **vertical speed**: a second-order complementary filter of the barometric altitude and
   the vertical specific force rotated to NED (``baro_time_constant_s``); the collective
@@ -101,6 +103,44 @@ def descent_thrust_n(mass_kg: float, vertical_speed_down_m_s: float, roll_rad: f
     a_down = min(tuning.max_vertical_accel_m_s2, max(-tuning.max_vertical_accel_m_s2, a_down))
     tilt = max(0.5, math.cos(roll_rad) * math.cos(pitch_rad))   # no more than 2x for a wild tilt
     return min(max_thrust_n, max(0.0, mass_kg * (GRAVITY_M_S2 - a_down) / tilt))
+
+
+class GyroBiasLearner:
+    """The gyro's bias, learnt while a fresh state estimate says what the rates are.
+
+    An exponential mean of (gyro − estimated body rates) with time constant
+    ``time_constant_s`` (a running mean until that much time has been seen, so it starts
+    fast); non-finite samples (a sensor that is off) are skipped. :meth:`corrected` is the
+    gyro reading minus the bias, for flying on the gyro alone.
+
+    Parameters
+    ----------
+    time_constant_s : float
+        Averaging time, s (default 2 s: 200 samples at 100 Hz average the estimate's rate
+        noise down by ~14; the BMI088's bias drifts by far less over it).
+    """
+
+    def __init__(self, time_constant_s: float = 2.0) -> None:
+        if not (math.isfinite(time_constant_s) and time_constant_s > 0.0):
+            raise ValueError(f"time_constant_s must be finite and > 0, got {time_constant_s!r}")
+        self.time_constant_s = float(time_constant_s)
+        self.bias_rad_s = (0.0, 0.0, 0.0)
+        self.seen_s = 0.0
+
+    def update(self, gyro_frd_rad_s, estimated_rates_frd_rad_s, dt_s: float) -> None:
+        """One tick with a fresh estimate: gyro and the estimate's body rates (FRD, rad/s)."""
+        d = [float(gyro_frd_rad_s[i]) - float(estimated_rates_frd_rad_s[i]) for i in range(3)]
+        if not (math.isfinite(d[0] + d[1] + d[2]) and dt_s > 0.0):
+            return
+        self.seen_s += dt_s
+        a = dt_s / min(self.seen_s, self.time_constant_s)
+        b = self.bias_rad_s
+        self.bias_rad_s = (b[0] + a * (d[0] - b[0]), b[1] + a * (d[1] - b[1]), b[2] + a * (d[2] - b[2]))
+
+    def corrected(self, gyro_frd_rad_s) -> tuple[float, float, float]:
+        """The gyro reading minus the learnt bias (NaN stays NaN)."""
+        b = self.bias_rad_s
+        return (float(gyro_frd_rad_s[0]) - b[0], float(gyro_frd_rad_s[1]) - b[1], float(gyro_frd_rad_s[2]) - b[2])
 
 
 class BlindDescent:
