@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -245,3 +248,27 @@ def test_the_scenario_mode_is_the_scenario_drivers():
     from foldquad.replay.track import SCENARIO_MODE
     assert SCENARIO_MODE == SCENARIO_FLIGHT_MODE
 
+
+
+@pytest.mark.mavlink
+def test_mp4_goes_through_ffmpeg_when_it_is_installed(run_dir, tmp_path, monkeypatch):
+    # no ffmpeg on this machine: a stand-in on the PATH that takes what matplotlib's writer
+    # pipes to it (raw RGBA frames on stdin, the output file last) and writes a report, so
+    # the wiring is checked: one 800 x 440 RGBA frame per animation frame, at the asked rate
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    fake = bin_dir / "ffmpeg"
+    fake.write_text(f"#!{sys.executable}\n"
+                    "import json, sys\n"
+                    "n = len(sys.stdin.buffer.read())\n"
+                    "a = sys.argv[1:]\n"
+                    "open(a[-1], 'w').write(json.dumps({'bytes': n, 'args': a}))\n")
+    fake.chmod(0o755)
+    monkeypatch.setenv("PATH", f"{bin_dir}{os.pathsep}{os.environ['PATH']}")
+    out = tmp_path / "r.mp4"
+    assert main(["replay", str(run_dir), "--out", str(out), "--fps", "4", "--from", "1", "--to", "3"]) == 0
+    report = json.loads(out.read_text())
+    args = report["args"]
+    assert args[args.index("-s") + 1] == "800x440" and args[args.index("-pix_fmt") + 1] == "rgba"
+    assert float(args[args.index("-framerate") + 1]) == 4.0
+    assert report["bytes"] == 8 * 800 * 440 * 4            # 2 s at 4 fps, RGBA
