@@ -58,40 +58,65 @@ def canonical(q: np.ndarray) -> np.ndarray:
     return -q if q[0] < 0.0 else q
 
 
-def attitude_rate_setpoint(q_wxyz: np.ndarray, q_sp_wxyz: np.ndarray, tuning: AttitudePTuning,
+def _qmul(a0, a1, a2, a3, b0, b1, b2, b3) -> tuple[float, float, float, float]:
+    return (a0 * b0 - a1 * b1 - a2 * b2 - a3 * b3, a0 * b1 + a1 * b0 + a2 * b3 - a3 * b2,
+            a0 * b2 - a1 * b3 + a2 * b0 + a3 * b1, a0 * b3 + a1 * b2 - a2 * b1 + a3 * b0)
+
+
+def _dcm_z(w, x, y, z) -> tuple[float, float, float]:
+    return (2.0 * (w * y + x * z), 2.0 * (y * z - w * x), w * w - x * x - y * y + z * z)
+
+
+def attitude_rate_setpoint(q_wxyz, q_sp_wxyz, tuning: AttitudePTuning,
                            yaw_rate_ff_rad_s: float = 0.0) -> np.ndarray:
     """Body-rate setpoint (FRD, rad/s, shape (3,)) for attitude ``q`` towards setpoint ``q_sp``.
 
     Pure: PX4's ``AttitudeControl::update`` with ``MC_ROLL_P``, ``MC_PITCH_P``, ``MC_YAW_P``,
-    ``MC_YAW_WEIGHT`` and the ``MC_*RATE_MAX`` limits (module docstring).
+    ``MC_YAW_WEIGHT`` and the ``MC_*RATE_MAX`` limits (module docstring). Plain floats inside
+    (numpy's per-call cost on 4-vectors was most of the loop's time).
     """
-    q = np.asarray(q_wxyz, dtype=float)
-    qd = np.asarray(q_sp_wxyz, dtype=float)
-    q = q / math.sqrt(float(q @ q))
-    qd = qd / math.sqrt(float(qd @ qd))
+    q0, q1, q2, q3 = (float(v) for v in q_wxyz)
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    q0, q1, q2, q3 = q0 / n, q1 / n, q2 / n, q3 / n
+    d0, d1, d2, d3 = (float(v) for v in q_sp_wxyz)
+    n = math.sqrt(d0 * d0 + d1 * d1 + d2 * d2 + d3 * d3)
+    d0, d1, d2, d3 = d0 / n, d1 / n, d2 / n, d3 / n
     yaw_w = min(max(tuning.yaw_weight, 0.0), 1.0)
-    gains = np.array([tuning.roll_p, tuning.pitch_p, tuning.yaw_p / yaw_w if yaw_w > 1e-4 else tuning.yaw_p])
+    yaw_gain = tuning.yaw_p / yaw_w if yaw_w > 1e-4 else tuning.yaw_p
     # reduced setpoint: only the rotation that aligns the thrust axes
-    e_z, e_z_d = quat_dcm_z(q), quat_dcm_z(qd)
-    qd_red = quat_from_two_vectors(e_z, e_z_d)
-    if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
-        qd_red = qd                      # a (near) half turn about x or y: the full setpoint
+    ez = _dcm_z(q0, q1, q2, q3)
+    ezd = _dcm_z(d0, d1, d2, d3)
+    c0, c1, c2 = (ez[1] * ezd[2] - ez[2] * ezd[1], ez[2] * ezd[0] - ez[0] * ezd[2], ez[0] * ezd[1] - ez[1] * ezd[0])
+    dot = ez[0] * ezd[0] + ez[1] * ezd[1] + ez[2] * ezd[2]
+    if math.sqrt(c0 * c0 + c1 * c1 + c2 * c2) < 1e-6 and dot < 0.0:
+        r = quat_from_two_vectors(np.array(ez), np.array(ezd))       # opposite axes: the rare case
+        t0, t1, t2, t3 = (float(v) for v in r)
     else:
-        qd_red = quat_multiply(qd_red, q)
+        t0 = dot + math.sqrt((ez[0] ** 2 + ez[1] ** 2 + ez[2] ** 2) * (ezd[0] ** 2 + ezd[1] ** 2 + ezd[2] ** 2))
+        n = math.sqrt(t0 * t0 + c0 * c0 + c1 * c1 + c2 * c2)
+        t0, t1, t2, t3 = t0 / n, c0 / n, c1 / n, c2 / n
+    if abs(t1) > 1.0 - 1e-5 or abs(t2) > 1.0 - 1e-5:
+        r0, r1, r2, r3 = d0, d1, d2, d3          # a (near) half turn about x or y: the full setpoint
+    else:
+        r0, r1, r2, r3 = _qmul(t0, t1, t2, t3, q0, q1, q2, q3)
     # mix the full and the reduced setpoint: keep MC_YAW_WEIGHT of the yaw rotation left
-    q_mix = canonical(quat_multiply(quat_conjugate(qd_red), qd))
-    w0 = min(max(q_mix[0], -1.0), 1.0)
-    w3 = min(max(q_mix[3], -1.0), 1.0)
-    qd = quat_multiply(qd_red, np.array([math.cos(yaw_w * math.acos(w0)), 0.0, 0.0,
-                                         math.sin(yaw_w * math.asin(w3))]))
-    qe = canonical(quat_multiply(quat_conjugate(q), qd))
-    eq = 2.0 * qe[1:]
-    rate_sp = eq * gains
+    m0, m1, m2, m3 = _qmul(r0, -r1, -r2, -r3, d0, d1, d2, d3)
+    if m0 < 0.0:
+        m0, m3 = -m0, -m3
+    w0 = min(max(m0, -1.0), 1.0)
+    w3 = min(max(m3, -1.0), 1.0)
+    f0, f1, f2, f3 = _qmul(r0, r1, r2, r3, math.cos(yaw_w * math.acos(w0)), 0.0, 0.0,
+                           math.sin(yaw_w * math.asin(w3)))
+    e0, e1, e2, e3 = _qmul(q0, -q1, -q2, -q3, f0, f1, f2, f3)
+    if e0 < 0.0:
+        e1, e2, e3 = -e1, -e2, -e3
+    rx, ry, rz = 2.0 * e1 * tuning.roll_p, 2.0 * e2 * tuning.pitch_p, 2.0 * e3 * yaw_gain
     # yaw-rate feed-forward, rotated into the body frame (PX4: along the world z axis)
     if yaw_rate_ff_rad_s != 0.0:
-        rate_sp = rate_sp + quat_rotate_inverse(q, np.array([0.0, 0.0, yaw_rate_ff_rad_s]))
-    lim = np.array([tuning.roll_rate_max_rad_s, tuning.pitch_rate_max_rad_s, tuning.yaw_rate_max_rad_s])
-    return np.clip(rate_sp, -lim, lim)
+        ff = quat_rotate_inverse(np.array([q0, q1, q2, q3]), np.array([0.0, 0.0, yaw_rate_ff_rad_s]))
+        rx, ry, rz = rx + float(ff[0]), ry + float(ff[1]), rz + float(ff[2])
+    lr, lp, ly = tuning.roll_rate_max_rad_s, tuning.pitch_rate_max_rad_s, tuning.yaw_rate_max_rad_s
+    return np.array([min(max(rx, -lr), lr), min(max(ry, -lp), lp), min(max(rz, -ly), ly)])
 
 
 def quat_rotate_inverse(q: np.ndarray, v: np.ndarray) -> np.ndarray:

@@ -132,7 +132,9 @@ class PidCascade:
     def _saturation(self, thrust_n: float, torque_nm: np.ndarray, arm_angles_rad: np.ndarray) -> None:
         """Per-axis saturation of this command in the nominal mixer (for the next integral update)."""
         arms = np.asarray(arm_angles_rad, dtype=float)
-        if self._alloc is None or self._arms is None or float(np.max(np.abs(arms - self._arms))) > 1e-4:
+        last = self._arms
+        if (self._alloc is None or last is None
+                or max(abs(float(arms[i]) - float(last[i])) for i in range(4)) > 1e-4):
             m = allocation_matrix(arms, self.airframe)
             inv = np.linalg.inv(m)
             self._alloc = (inv, m, tuple(float(x) for x in inv.ravel()))
@@ -167,7 +169,8 @@ class PidCascade:
         torque = torque_norm * self.torque_scale_nm
         thrust = pos.thrust_n
         q = pos.quaternion_sp_wxyz
-        if not (np.all(np.isfinite(torque)) and math.isfinite(thrust) and np.all(np.isfinite(q))):
+        if not (math.isfinite(float(torque[0])) and math.isfinite(float(torque[1])) and math.isfinite(float(torque[2]))
+                and math.isfinite(thrust) and all(math.isfinite(v) for v in q)):
             # a non-finite estimate must not reach the motors or the integrals: hover thrust,
             # no torque, loops reset (they restart from the next finite sample)
             self.reset()

@@ -59,6 +59,7 @@ class RatePid:
         self.tuning = tuning
         self.dt_s = dt_s
         self.p, self.i, self.d, self.ff, self.limit = tuning.gains()
+        self._gains = tuple(tuple(float(v) for v in g) for g in (self.p, self.i, self.d, self.ff, self.limit))
         self.integral = np.zeros(3)
         self._rate_dot = FilteredDerivative(tuning.dgyro_cutoff_hz, dt_s)
         self._yaw_alpha = lowpass_alpha(tuning.yaw_torque_cutoff_hz, dt_s)
@@ -69,24 +70,39 @@ class RatePid:
         self._rate_dot.reset()
         self._yaw_torque = None
 
-    def step(self, rate_frd_rad_s: np.ndarray, rate_sp_frd_rad_s: np.ndarray, landed: bool = False,
-             saturated_positive: np.ndarray | None = None,
-             saturated_negative: np.ndarray | None = None) -> np.ndarray:
-        """Normalised torque (roll, pitch, yaw), shape (3,); then the integral update."""
-        rate = np.asarray(rate_frd_rad_s, dtype=float)
-        sp = np.asarray(rate_sp_frd_rad_s, dtype=float)
-        err = sp - rate
-        rate_dot = self._rate_dot.update(rate)
-        out = rate_pid_output(err, self.integral, rate_dot, sp, self.p, self.d, self.ff)
+    def step(self, rate_frd_rad_s, rate_sp_frd_rad_s, landed: bool = False,
+             saturated_positive=None, saturated_negative=None) -> np.ndarray:
+        """Normalised torque (roll, pitch, yaw), shape (3,); then the integral update.
+
+        The same arithmetic as :func:`rate_pid_output` and :func:`integral_update`, per axis in
+        plain floats (numpy's per-call cost on 3-vectors was most of the loop's time).
+        """
+        p, i, d, ff, lim = self._gains
+        w = (float(rate_frd_rad_s[0]), float(rate_frd_rad_s[1]), float(rate_frd_rad_s[2]))
+        sp = (float(rate_sp_frd_rad_s[0]), float(rate_sp_frd_rad_s[1]), float(rate_sp_frd_rad_s[2]))
+        wd = self._rate_dot.update3(*w)
+        integ = [float(self.integral[0]), float(self.integral[1]), float(self.integral[2])]
+        out = [0.0, 0.0, 0.0]
+        for a in range(3):
+            e = sp[a] - w[a]
+            out[a] = p[a] * e + integ[a] - d[a] * wd[a] + ff[a] * sp[a]
+            if landed:
+                continue
+            if saturated_positive is not None and saturated_positive[a]:
+                e = min(e, 0.0)
+            if saturated_negative is not None and saturated_negative[a]:
+                e = max(e, 0.0)
+            x = e / I_FACTOR_RATE_RAD_S
+            nxt = integ[a] + max(0.0, 1.0 - x * x) * i[a] * e * self.dt_s
+            if math.isfinite(nxt):
+                integ[a] = min(max(nxt, -lim[a]), lim[a])
         if self._yaw_alpha < 1.0:
-            y = float(out[2]) if self._yaw_torque is None else self._yaw_torque + self._yaw_alpha * (
-                float(out[2]) - self._yaw_torque)
+            y = out[2] if self._yaw_torque is None else self._yaw_torque + self._yaw_alpha * (out[2] - self._yaw_torque)
             self._yaw_torque = y
             out[2] = y
         if not landed:
-            self.integral = integral_update(self.integral, err, self.i, self.limit, self.dt_s,
-                                            saturated_positive, saturated_negative)
-        return out
+            self.integral = np.array(integ)
+        return np.array(out)
 
 
 __all__ = ["I_FACTOR_RATE_RAD_S", "RatePid", "integral_update", "rate_pid_output"]
