@@ -49,6 +49,7 @@ from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, 
 from firmware_model.control.controllers import CONTROLLER_NAMES, controller_index
 from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
+from firmware_model.control.pid.tuning import AttitudePTuning, PositionPidTuning, RatePidTuning
 from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, build_condensed_qp
 from firmware_model.control.reference_generator import ReferenceGeneratorTuning
@@ -280,6 +281,15 @@ def _apply_build(spec: ParamSpec, value: float) -> SolverBuild:
     yield  # never reached: only makes this function a generator
 
 
+def _store_tuning(ctrl: FlightController, **changes) -> SolverBuild:
+    """The build of an MPC setting while a law without that MPC flies (``pid``): nothing to
+    build; the swap keeps the setting in the tuning, which an MPC law selected later is built on."""
+    def swap() -> None:
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, **changes)
+    return swap
+    yield  # never reached: only makes this function a generator
+
+
 def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> SolverBuild:
     """Build an attitude MPC on ``tuning`` in pieces (one formation's condensed QP per
     ``next``, then the solver set-up; no live state changes) and return the swap that puts it
@@ -291,6 +301,8 @@ def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> S
         From a ``next`` (or at once, for a tuning that does not validate) if the tuning
         cannot be built; nothing changes.
     """
+    if not hasattr(ctrl.law, "attitude_mpc"):
+        return _store_tuning(ctrl, attitude=tuning)
     inertias = {f.name: f.inertia_table_kgm2 for f in ctrl.airframe.formations}
     start = ctrl.formation if ctrl.formation in inertias else ctrl.attitude_mpc.tuning.initial_formation
     new_tuning = dataclasses.replace(tuning, initial_formation=start)
@@ -314,6 +326,8 @@ def prepare_attitude_mpc(ctrl: FlightController, tuning: AttitudeMpcTuning) -> S
 
 def prepare_position_mpc(ctrl: FlightController, tuning: PositionMpcTuning) -> SolverBuild:
     """As :func:`prepare_attitude_mpc`, for the position MPC (the condensed QP, then the set-up)."""
+    if not hasattr(ctrl.law, "position_mpc"):
+        return _store_tuning(ctrl, position=tuning)
     old = ctrl.position_mpc
     qp = build_condensed_qp(tuning, old.gravity_m_s2)
     yield
@@ -516,6 +530,20 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
 
     specs += _specs_of(FormationManagerTuning, "formation", lambda: ctrl.tuning.formation, set_formation)
     specs.append(controller_param(ctrl))
+
+    def pid_setter(part: str) -> Callable[[object], None]:
+        # the gains live in the tuning (a law selected later is built on it) and, while the
+        # PID flies, go into its loops at once with their state kept (no output step)
+        def apply(t: object) -> None:
+            ctrl.tuning = dataclasses.replace(ctrl.tuning, pid=dataclasses.replace(ctrl.tuning.pid, **{part: t}))
+            retune = getattr(ctrl.law, "retune", None)
+            if retune is not None:
+                retune(ctrl.tuning.pid)
+        return apply
+
+    specs += _specs_of(PositionPidTuning, "pid", lambda: ctrl.tuning.pid.position, pid_setter("position"))
+    specs += _specs_of(AttitudePTuning, "pid", lambda: ctrl.tuning.pid.attitude, pid_setter("attitude"))
+    specs += _specs_of(RatePidTuning, "pid", lambda: ctrl.tuning.pid.rate, pid_setter("rate"))
 
     if commander is not None:
         specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)

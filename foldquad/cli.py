@@ -180,6 +180,10 @@ def _bench(args: argparse.Namespace) -> int:
         print(json.dumps(r, indent=2) if args.json else format_report(r))
         # exit 1 when a process failed or any of the targets was missed (the report names it)
         return EXIT_OK if r.get("processes_ok") and all(soak_verdict(r).values()) else 1
+    elif args.what == "controllers":
+        from foldquad.bench.controllers import run_bench as run_controllers_bench
+        run_controllers_bench(json_output=args.json, duration_s=5.0 if args.short else 20.0)
+        return EXIT_OK
     elif args.what == "rebuild":
         from foldquad.bench.rebuild import run_bench as run_rebuild_bench
         run_rebuild_bench(json_output=args.json)
@@ -313,10 +317,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak", "stall", "stalls", "rebuild", "tick"))
+                                    "soak", "stall", "stalls", "rebuild", "tick", "controllers"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--short", action="store_true",
-                   help="tick: a few seconds of each flight, to show the bench runs (figures not representative)")
+                   help="tick, controllers: a few seconds of each flight, to show the bench runs (figures not "
+                        "representative)")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")

@@ -29,7 +29,7 @@ from test_clients import Vehicle, free_udp_port, running_vehicle
 REPO = Path(__file__).resolve().parent.parent
 TOOLS = REPO / "tools"
 GCS_SCRIPTS = ("fly_mission.py", "cycle_formations.py", "sweep_arm_angles.py")
-OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py")
+OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py")
 FORMATIONS_DEG = {n: tuple(math.degrees(a) for a in v) for n, v in gcs.airframe_formations().items()}
 
 
@@ -98,6 +98,11 @@ def test_bad_input_is_a_usage_error_before_any_flight(name, argv, says):
     r = tool(name, "--url", f"udpin:127.0.0.1:{free_udp_port()}", "--heartbeat-timeout", "0.5", *argv)
     assert r.returncode == gcs.EXIT_USAGE, (r.stdout, r.stderr)
     assert says in r.stderr, r.stderr
+
+
+def test_tune_pid_refuses_a_figure_it_cannot_write_before_flying(tmp_path):
+    r = tool("tune_pid.py", "--figure", str(tmp_path / "grid.txt"))
+    assert r.returncode == 2 and "--figure" in r.stderr and ".png" in r.stderr, r.stderr
 
 
 def test_no_vehicle_is_exit_3_and_a_busy_port_exit_4(tmp_path):

@@ -7,9 +7,11 @@ parameter ``FQ_CTRL``) names one entry of :data:`CONTROLLERS`:
 * ``paper`` — the paper's scheme exactly (:class:`~firmware_model.control.mpc_cascade.MpcCascade`
   with every part off; the golden figures);
 * ``default`` — the same cascade with the parts of issue 16 switched on by its preset
-  (``presets.default`` in the tuning file).
+  (``presets.default`` in the tuning file);
+* ``pid`` — PX4's multicopter PID cascade (:class:`~firmware_model.control.pid.law.PidLaw`,
+  gains in ``configs/tuning/pid.yaml``; docs/pid.md), the baseline.
 
-Adding a controller (e.g. ``pid``): write a class with the :class:`ControlLaw` methods
+Adding a controller: write a class with the :class:`ControlLaw` methods
 (estimate + reference + arm state in, collective thrust + torque out), a constructor
 ``make(airframe, tuning, control_rate_hz, initial_formation) -> ControlLaw``, and append one
 :class:`ControllerEntry` to :data:`CONTROLLERS`. The CLI choices, the campaign factor, the
@@ -29,6 +31,7 @@ from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.control.control_law import ControlLaw
 from firmware_model.control.mpc_cascade import CascadeParts, MpcCascade
+from firmware_model.control.pid.law import PidLaw
 
 #: The tuning a constructor gets: :class:`firmware_model.control.flight_controller.ControllerTuning`
 #: (not imported: flight_controller imports this module).
@@ -60,10 +63,16 @@ def _make_default(airframe: Airframe, tuning: ControllerTuning, control_rate_hz:
     return MpcCascade("default", airframe, tuning, control_rate_hz, initial_formation, tuning.controller.parts)
 
 
+def _make_pid(airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int,
+              initial_formation: str) -> ControlLaw:
+    return PidLaw(airframe, tuning.pid, control_rate_hz, tuning.position.sample_time_s)
+
+
 #: Every controller, in FQ_CTRL order (append only).
 CONTROLLERS: tuple[ControllerEntry, ...] = (
     ControllerEntry("paper", "the paper's switching MPC cascade, exactly", _make_paper),
     ControllerEntry("default", "the cascade with the parts of its preset switched on (issue 16)", _make_default),
+    ControllerEntry("pid", "PX4's multicopter PID cascade, tuned for this airframe (the baseline)", _make_pid),
 )
 
 #: The names of :data:`CONTROLLERS`, in order.

@@ -32,6 +32,7 @@ from firmware_model.control.control_law import (RAMP_PROFILES, ArmTrajectory, Co
                                                 ramp_fraction)
 from firmware_model.control.controllers import (TUNING_FILE_CONTROLLER, ControllerSelection, controller_entry,
                                                 load_controller_selection)
+from firmware_model.control.pid.tuning import TUNING_FILE_PID, PidTuning, load_pid_tuning
 from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE,
                                                      FailureDetectorConfig, MotorFailure, MotorFailureDetector,
                                                      arms_off_target, nearest_formation)
@@ -75,6 +76,9 @@ class ControllerTuning:
     reference: ReferenceGeneratorTuning
     formation: FormationManagerTuning = FormationManagerTuning()
     controller: ControllerSelection = ControllerSelection()
+    #: The PID baseline's gains (``controller: pid``; configs/tuning/pid.yaml). The default is
+    #: PX4's stock tuning; ``load`` reads this airframe's.
+    pid: PidTuning = PidTuning()
 
     @staticmethod
     def load(attitude_path: str | Path = TUNING_FILE_ATTITUDE,
@@ -82,7 +86,8 @@ class ControllerTuning:
              model_mode: str | None = None,
              formation_path: str | Path = TUNING_FILE_FORMATION,
              controller: str | None = None,
-             controller_path: str | Path = TUNING_FILE_CONTROLLER) -> "ControllerTuning":
+             controller_path: str | Path = TUNING_FILE_CONTROLLER,
+             pid_path: str | Path = TUNING_FILE_PID) -> "ControllerTuning":
         """Every tuning file; ``model_mode`` and ``controller`` override the files' values.
 
         Raises
@@ -96,7 +101,8 @@ class ControllerTuning:
         return ControllerTuning(att, load_position_mpc_tuning(position_path),
                                 load_reference_generator_tuning(position_path),
                                 load_formation_tuning(formation_path),
-                                load_controller_selection(controller_path, controller))
+                                load_controller_selection(controller_path, controller),
+                                load_pid_tuning(pid_path))
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,115 @@
+"""``controller: pid`` flying: selected like every controller, hovering within stated bounds,
+its PX4-named gains over the parameter protocol (bad ones refused, the value in force echoed)."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import numpy as np
+import pytest
+from foldquad_core.mavlink2 import mavutil
+
+from foldquad_core.airframe import load_airframe
+from foldquad_core.scenario import FormationChange, load_scenario
+from foldquad.sim.closed_loop import run_closed_loop, summarize
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.control.pid.law import MODEL_LABEL, PidLaw, body_rates
+from firmware_model.control.pid.tuning import PidTuning
+from firmware_model.parameters import build_registry
+
+from test_gcs_link import Harness
+
+mav = mavutil.mavlink
+
+
+def _hover(duration_s: float, schedule=(), tuning: ControllerTuning | None = None):
+    af = load_airframe()
+    scen = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s,
+                               formation_schedule=list(schedule))
+    tuning = tuning or ControllerTuning.load(controller="pid")
+    t0 = time.perf_counter()
+    log = run_closed_loop(scen, af, tuning, seed=scen.seed)
+    return log, summarize(log, scen, mode="in-process", model_mode=tuning.attitude.model_mode,
+                          wall_time_s=time.perf_counter() - t0, seed=scen.seed, controller=tuning.controller.name)
+
+
+def test_pid_hovers_within_the_papers_bounds():
+    # take-off to 2 m, then 6 s of hover in X on the scenario's noisy estimate (seed 1).
+    # Measured: max |error| 2.0 / 1.5 / 0.9 mm, |tau| 10 mN·m, |dtau| 13 mN·m per tick; the
+    # bounds asserted are the paper's (4 / 4 / 2 cm, 0.1 N·m) and the MPC's 0.03 N·m per tick.
+    log, s = _hover(14.0)
+    assert s["controller"] == "pid" and set(log.formation) == {MODEL_LABEL}
+    e = s["position_error_max_m"]
+    assert e["x"] < 0.04 and e["y"] < 0.04 and e["z"] < 0.02, e
+    assert max(s["torque_cmd_max_abs_nm"]) < 0.1 and max(s["torque_cmd_rate_max_abs_nm"]) < 0.03
+    assert s["constraint_violations"] == 0 and not s["errors"]
+    z = log.data["z_m"][log.data["t_s"] >= 8.0]
+    assert np.abs(z + 2.0).max() < 0.02                        # at 2 m altitude, not only on the reference
+
+
+@pytest.mark.slow
+def test_tuned_gains_hold_h_where_px4_stock_gains_oscillate():
+    # H halves the pitch inertia (4.38 -> 1.81 g·m²): PX4's stock rate gains, fine in X, then
+    # oscillate (measured |tau_y| 1.4 N·m, 0.9 m altitude loss); the tuned file keeps it.
+    change = [FormationChange(10.0, "H")]
+    _, tuned = _hover(18.0, change)
+    stock_tuning = dataclasses.replace(ControllerTuning.load(controller="pid"), pid=PidTuning())
+    _, stock = _hover(18.0, change, stock_tuning)
+    assert max(tuned["torque_cmd_max_abs_nm"]) < 0.1 and tuned["position_error_max_m"]["z"] < 0.02
+    assert stock["torque_cmd_max_abs_nm"][1] > 0.3 and stock["position_error_max_m"]["z"] > 0.1
+
+
+def test_selected_by_name_and_only_while_disarmed():
+    af = load_airframe()
+    ctrl = FlightController(af, ControllerTuning.load(), 100, "X")
+    ctrl.select_controller("pid")
+    assert ctrl.controller == "pid" and isinstance(ctrl.law, PidLaw) and ctrl.model == MODEL_LABEL
+    ctrl.law.formation_commanded("H")                           # formation-unaware: nothing changes
+    assert ctrl.model == MODEL_LABEL
+    ctrl.armed = True
+    with pytest.raises(ValueError, match="DENIED while armed"):
+        ctrl.select_controller("paper")
+    assert ctrl.controller == "pid"
+
+
+def test_body_rates_invert_the_euler_rates():
+    from firmware_model.control.flight_controller import euler_rates
+    eul, w = (0.3, -0.2, 1.0), np.array([0.4, -0.1, 0.25])
+    assert body_rates(np.array(eul), euler_rates(eul, w)) == pytest.approx(w, abs=1e-12)
+
+
+def test_gains_over_the_registry_retune_without_a_step():
+    af = load_airframe()
+    ctrl = FlightController(af, ControllerTuning.load(controller="pid"), 100, "X")
+    reg = build_registry(ctrl)
+    assert reg.get("MC_ROLLRATE_K") == pytest.approx(0.25) and reg.get("MPC_XY_P") == pytest.approx(0.95)
+    assert reg.get("MPC_TILTMAX_AIR") == pytest.approx(45.0)      # degrees, as PX4
+    ctrl.law.cascade.rate.integral = np.array([0.01, -0.02, 0.0])
+    r = reg.set("MC_ROLLRATE_P", 0.1)
+    assert r.accepted and r.value == pytest.approx(0.1)
+    assert ctrl.law.cascade.rate.p[0] == pytest.approx(0.1 * 0.25)   # K applied
+    assert ctrl.law.cascade.rate.integral == pytest.approx([0.01, -0.02, 0.0])   # carried over
+    bad = reg.set("MC_ROLLRATE_P", 0.9)                          # PX4's max is 0.5
+    assert not bad.accepted and "<= 0.5" in bad.reason and bad.value == pytest.approx(0.1)
+    bad = reg.set("MPC_THR_MIN", 0.6)                            # PX4's max 0.5
+    assert not bad.accepted and bad.value == pytest.approx(0.12)
+
+
+def test_bad_gains_refused_over_mavlink_with_the_value_in_force_echoed():
+    h = Harness()
+    try:
+        h.ctrl.select_controller("pid")
+        h.client.mav.param_request_list_send(1, 1)            # the link learns the ground station
+        h.run_until(lambda m: False, timeout_s=0.3)
+        for name, bad, in_force in ((b"MC_ROLLRATE_P", 0.9, 0.15), (b"MPC_TILTMAX_AIR", 95.0, 45.0),
+                                    (b"MC_RR_INT_LIM", -0.1, 0.3), (b"MPC_XY_VEL_P_ACC", float("nan"), 1.8)):
+            h.client.mav.param_set_send(1, 1, name, bad, mav.MAV_PARAM_TYPE_REAL32)
+            echo = h.run_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name.decode(), 2.0)
+            assert echo is not None and echo.param_value == pytest.approx(in_force), name
+        h.client.mav.param_set_send(1, 1, b"MC_PITCHRATE_K", 0.5, mav.MAV_PARAM_TYPE_REAL32)
+        echo = h.run_until(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == "MC_PITCHRATE_K", 2.0)
+        assert echo.param_value == pytest.approx(0.5)
+        assert h.ctrl.tuning.pid.rate.pitch_rate_k == 0.5 and h.ctrl.law.cascade.rate.p[1] == pytest.approx(0.075)
+    finally:
+        h.close()
