@@ -113,3 +113,15 @@ def test_bad_gains_refused_over_mavlink_with_the_value_in_force_echoed():
         assert h.ctrl.tuning.pid.rate.pitch_rate_k == 0.5 and h.ctrl.law.cascade.rate.p[1] == pytest.approx(0.075)
     finally:
         h.close()
+
+
+def test_bench_controllers_times_every_registered_law(capsys):
+    from firmware_model.control.controllers import CONTROLLER_NAMES
+    from foldquad.bench.controllers import run_bench
+    rows = run_bench(duration_s=1.0)
+    out = capsys.readouterr().out
+    assert [r["controller"] for r in rows] == list(CONTROLLER_NAMES) and "load average" in out
+    for r in rows:
+        # one timing per 100 Hz tick; the ratio is the row's own p50 over paper's
+        assert r["ticks"] == 100 and 0.0 < r["p50_us"] <= r["p99_us"]
+        assert r["p50_ratio_to_paper"] == pytest.approx(r["p50_us"] / rows[0]["p50_us"])

@@ -58,7 +58,8 @@ def time_controller(name: str, duration_s: float = BENCH_DURATION_S) -> dict:
     settled = log.data["t_s"] >= scen.settle_time_s
     return {"controller": name, "ticks": int(us.size), "p50_us": float(np.percentile(us, 50)),
             "p99_us": float(np.percentile(us, 99)), "mean_us": float(us.mean()),
-            "max_abs_z_error_m": float(np.nanmax(np.abs(z[settled, 0] - z[settled, 1])))}
+            # None when the flight ends before the scenario's settle time (a --short run)
+            "max_abs_z_error_m": float(np.nanmax(np.abs(z[settled, 0] - z[settled, 1]))) if settled.any() else None}
 
 
 def run_bench(json_output: bool = False, duration_s: float = BENCH_DURATION_S) -> list[dict]:
