@@ -272,3 +272,16 @@ def test_mp4_goes_through_ffmpeg_when_it_is_installed(run_dir, tmp_path, monkeyp
     assert args[args.index("-s") + 1] == "800x440" and args[args.index("-pix_fmt") + 1] == "rgba"
     assert float(args[args.index("-framerate") + 1]) == 4.0
     assert report["bytes"] == 8 * 800 * 440 * 4            # 2 s at 4 fps, RGBA
+
+
+@pytest.mark.slow
+def test_the_65_s_hover_replays_in_650_frames_under_15_mb(tmp_path):
+    # the bound: a GIF of the whole X -> H -> Y -> T hover (foldquad sim, default
+    # seed) at the default 10 fps stays under 15 MB (measured: 2.7 MB)
+    d = tmp_path / "sim"
+    assert main(["sim", "--scenario", "hover", "--out", str(d), "--no-plot", "-q"]) == 0
+    out = tmp_path / "hover.gif"
+    assert main(["replay", str(d), "--out", str(out)]) == 0
+    with Image.open(out) as im:
+        assert abs(im.n_frames - 650) <= 1
+    assert out.stat().st_size < 15e6
