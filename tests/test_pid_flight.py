@@ -125,3 +125,23 @@ def test_bench_controllers_times_every_registered_law(capsys):
         # one timing per 100 Hz tick; the ratio is the row's own p50 over paper's
         assert r["ticks"] == 100 and 0.0 < r["p50_us"] <= r["p99_us"]
         assert r["p50_ratio_to_paper"] == pytest.approx(r["p50_us"] / rows[0]["p50_us"])
+
+
+def test_attitude_step_alone_and_no_reference_yet():
+    af = load_airframe()
+    ctrl = FlightController(af, ControllerTuning.load(controller="pid"), 100, "X")
+    law = ctrl.law
+    arms = np.radians([45.0] * 4)
+    # level, at rest, asked for 0.1 rad of roll: the first tick is the rate P alone (no integral,
+    # no D): K·P·(MC_ROLL_P·2·sin(0.05)) normalised, × 3.19 N·m (the X scaling)
+    out = law.attitude_step(np.zeros(3), np.zeros(3), np.array([0.1, 0.0, 0.0]), arms)
+    rate_sp = 4.0 * 2.0 * np.sin(0.05)
+    assert out.torque_nm[0] == pytest.approx(0.25 * 0.15 * rate_sp * law.cascade.torque_scale_nm[0], rel=1e-9)
+    assert out.torque_nm[1:] == pytest.approx([0.0, 0.0], abs=1e-12) and out.thrust_n == 0.0
+    # before the first reference window the law holds where the vehicle is: no thrust spike
+    from firmware_model.control.control_law import ControlInput
+    from foldquad_core.messages import StateEstimate
+    est = StateEstimate(0, np.array([1.0, 2.0, -3.0]), np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3))
+    law = FlightController(af, ControllerTuning.load(controller="pid"), 100, "X").law   # fresh integrals
+    o = law.step(ControlInput(0.0, est, np.zeros(3), np.zeros(3), None, False, arms, arms, None, "X", True))
+    assert o.thrust_n == pytest.approx(af.mass_kg * 9.81, rel=1e-9) and np.abs(o.torque_nm).max() < 1e-12
