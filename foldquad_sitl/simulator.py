@@ -94,11 +94,21 @@ class Simulator:
         Source of all noise (estimate noise); seeded by the caller.
     initial_formation : str
         Formation the arms start in.
+    mixer_airframe : Airframe, optional
+        The airframe the board's mixer is configured with (the nominal file, as a real
+        board's mixer takes its geometry from its parameters): the mixer allocates with its
+        M(θ_measured) while the plant flies ``airframe``'s. None or an equal airframe: the
+        mixer allocates with the true geometry (a perfectly configured board).
     """
 
     def __init__(self, airframe: Airframe, config: SimulatorConfig, rng: np.random.Generator,
-                 initial_formation: str = "X") -> None:
+                 initial_formation: str = "X", mixer_airframe: Airframe | None = None) -> None:
         self.airframe = airframe
+        #: The mixer's own airframe when it differs from the plant's (None: the plant's).
+        self.mixer_airframe = None if mixer_airframe is None or mixer_airframe == airframe else mixer_airframe
+        self._mixer_constants = (None if self.mixer_airframe is None else
+                                 GeometryConstants.from_airframe(self.mixer_airframe,
+                                                                 formation_residuals_kgm2(self.mixer_airframe)))
         self.config = config
         self.rng = rng
         self.dt_s = 1.0 / config.physics_rate_hz
@@ -156,6 +166,11 @@ class Simulator:
         self._cog_norm = math.sqrt(cog[0] * cog[0] + cog[1] * cog[1] + cog[2] * cog[2])
         self._alloc_flat = alloc
         self._alloc_inv_flat = inverse_4x4(alloc)
+        if self._mixer_constants is None:
+            self._mix_alloc_flat, self._mix_alloc_inv_flat = alloc, self._alloc_inv_flat
+        else:   # the configured geometry at the measured (= true) arm angles
+            mix_alloc = geometry_snapshot_scalar(self.arm_angles_rad, self._mixer_constants)[1]
+            self._mix_alloc_flat, self._mix_alloc_inv_flat = mix_alloc, inverse_4x4(mix_alloc)
         self._inertia_flat = inertia
         self._arrays = {}   # numpy views for callers, built on first access
         self._body = RigidBodyParams(
@@ -184,6 +199,16 @@ class Simulator:
     def allocation_inv(self) -> np.ndarray:
         """M(θ)⁻¹, shape (4, 4)."""
         return self._array("allocation_inv", self._alloc_inv_flat, 4)
+
+    @property
+    def mixer_allocation(self) -> np.ndarray:
+        """The mixer's M(θ) (the configured airframe's at the measured angles), shape (4, 4)."""
+        return self._array("mixer_allocation", self._mix_alloc_flat, 4)
+
+    @property
+    def mixer_allocation_inv(self) -> np.ndarray:
+        """The mixer's M(θ)⁻¹, shape (4, 4)."""
+        return self._array("mixer_allocation_inv", self._mix_alloc_inv_flat, 4)
 
     @property
     def inertia_kgm2(self) -> np.ndarray:
@@ -303,10 +328,10 @@ class Simulator:
         # (two apply() calls between steps gave a stale mix), and in-place edits keep it.
         key = (w.tolist(), self._geometry_version)
         if key != self._mix_key:
-            fast = mix_unsaturated(key[0], self._alloc_inv_flat, af.motor_thrust_min_n,
+            fast = mix_unsaturated(key[0], self._mix_alloc_inv_flat, af.motor_thrust_min_n,
                                    af.motor_thrust_max_n)
             if fast is None:   # saturation: the full priority logic
-                self._mix_result = mix(w, self.allocation_inv, self.allocation,
+                self._mix_result = mix(w, self.mixer_allocation_inv, self.mixer_allocation,
                                        af.motor_thrust_min_n, af.motor_thrust_max_n)
                 self._motor_cmd = [float(v) for v in self._mix_result.thrust_n]
             else:

@@ -270,7 +270,10 @@ class SitlServer:
     scenario : Scenario
         Start position, wind, estimate noise and initial formation.
     airframe : Airframe
-        The true airframe.
+        The true airframe (the plant; ``--true-airframe``).
+    mixer_airframe : Airframe, optional
+        The airframe the board is configured with (the mixer allocates with it; default: the
+        true one).
     seed : int
         Estimate noise uses ``default_rng(seed)`` (the same stream as ``foldquad sim``);
         the sensors independent streams ``default_rng([seed, n])``: magnetometer 2, IMU 6,
@@ -306,7 +309,8 @@ class SitlServer:
                  slowdown: float | None = None, latency_ms: float | None = None,
                  actuator_jitter_ms: float = 0.0, compute_jitter_ms: float = 0.0,
                  sensor_latency: LatencySpec = LatencySpec(), target: str | None = None,
-                 log=None, duration_s: float | None = None, stop: StopSignals | None = None) -> None:
+                 log=None, duration_s: float | None = None, stop: StopSignals | None = None,
+                 mixer_airframe: Airframe | None = None) -> None:
         if realtime and (slowdown is not None or latency_ms is not None or sensor_latency.active):
             raise ValueError("--slowdown/--latency-ms/--sensor-latency-ms apply to lockstep only")
         self.link = link
@@ -329,7 +333,7 @@ class SitlServer:
             physics_rate_hz=config.physics_rate_hz, control_rate_hz=link.hil_rate_hz,
             wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
             initial_position_ned_m=scenario.start_position_ned_m),
-            np.random.default_rng(seed), scenario.initial_formation)
+            np.random.default_rng(seed), scenario.initial_formation, mixer_airframe=mixer_airframe)
         self.faults = SitlFaults(self.sim, config.faults, scenario.faults, np.random.default_rng([seed, 3]),
                                  self.log)
         self.sensors = SensorSuite(config.sensors, config.home, link.hil_rate_hz, seed, faults=self.faults.sensors)
@@ -971,6 +975,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", "--out", dest="log_dir", default=None,
                    help="folder of the flight record (sitl_log.arrows, sitl_summary.json; "
                         "default runs/vehicle-<UTC start time>[-instance])")
+    p.add_argument("--true-airframe", metavar="FILE",
+                   help="the airframe the plant flies (name in configs/airframes or a YAML path); the mixer keeps "
+                        "the configured one (the scenario's, as the controller's), as a real board's mixer does")
     p.add_argument("--duration-s", type=DURATION_S, help="run this long (simulation s) instead of the scenario's "
                                                          "duration or, without a scenario, until stopped")
     return p
@@ -993,6 +1000,13 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario or DEFAULT_PLANT_SCENARIO, airframe.formation_names)
         if scenario.airframe != "foldquad":
             airframe = load_airframe(scenario.airframe)
+        configured = airframe          # what the board (mixer, controller) is configured with
+        if args.true_airframe is not None:
+            airframe = load_airframe(args.true_airframe)
+            if airframe.formation_names != configured.formation_names:
+                raise ValueError(f"--true-airframe {args.true_airframe}: formations "
+                                 f"{', '.join(airframe.formation_names)} differ from the configured airframe's "
+                                 f"({', '.join(configured.formation_names)})")
         duration_s = scenario.duration_s if args.scenario is not None else math.inf
         if args.duration_s is not None:
             if not (math.isfinite(args.duration_s) and args.duration_s > 0):
@@ -1009,7 +1023,8 @@ def main(argv: list[str] | None = None) -> int:
                                 speed_factor=speed, slowdown=timing.slowdown,
                                 latency_ms=act.mean_ms if act.active else None, actuator_jitter_ms=act.jitter_ms,
                                 compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
-                                target=timing.target, duration_s=duration_s, stop=stop)
+                                target=timing.target, duration_s=duration_s, stop=stop,
+                                mixer_airframe=configured)
         log_dir = Path(args.log_dir) if args.log_dir else vehicle_log_dir(start_unix_s, args.instance)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         server = listen(link.bind_address, hil_port(args.instance))

@@ -74,9 +74,10 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     Parameters
     ----------
     airframe : Airframe
-        The true airframe (plant and mixer).
+        The true airframe (the plant).
     nominal_airframe : Airframe, optional
-        What the controller believes (default: the same file).
+        What the controller believes and the board's mixer is configured with (default: the
+        same file): the mixer allocates with its geometry while the plant flies ``airframe``.
     seed : int, optional
         Noise seed (default: the scenario's).
     controller_latency_ms : float, optional
@@ -112,7 +113,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     sim = Simulator(airframe, SimulatorConfig(
         physics_rate_hz=physics_rate_hz, control_rate_hz=control_rate_hz,
         wind_ned_m_s=scenario.wind_ned_m_s, estimate_noise=scenario.estimate_noise,
-        initial_position_ned_m=scenario.start_position_ned_m), rng, scenario.initial_formation)
+        initial_position_ned_m=scenario.start_position_ned_m), rng, scenario.initial_formation,
+        mixer_airframe=nominal_airframe)
     injector = None
     if apply_faults and scenario.faults:
         from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
