@@ -47,6 +47,7 @@ from foldquad_core.tunables import Tunable, param_bindings
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, build_condensed_attitude_qp
 from firmware_model.control.controllers import CONTROLLER_NAMES, controller_index
+from firmware_model.control.mpc_cascade import CascadeParts
 from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import FlightController, FormationManagerTuning
 from firmware_model.control.pid.tuning import AttitudePTuning, PositionPidTuning, RatePidTuning
@@ -544,6 +545,15 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
     specs += _specs_of(PositionPidTuning, "pid", lambda: ctrl.tuning.pid.position, pid_setter("position"))
     specs += _specs_of(AttitudePTuning, "pid", lambda: ctrl.tuning.pid.attitude, pid_setter("attitude"))
     specs += _specs_of(RatePidTuning, "pid", lambda: ctrl.tuning.pid.rate, pid_setter("rate"))
+
+    def set_parts(parts: CascadeParts) -> None:
+        # the parts of the `default` preset; they act at once while `default` flies
+        ctrl.tuning = dataclasses.replace(ctrl.tuning, controller=dataclasses.replace(ctrl.tuning.controller,
+                                                                                      parts=parts))
+        if ctrl.controller == "default" and hasattr(ctrl.law, "set_parts"):
+            ctrl.law.set_parts(parts)
+
+    specs += _specs_of(CascadeParts, "controller", lambda: ctrl.tuning.controller.parts, set_parts)
 
     if commander is not None:
         specs += _specs_of(CommanderConfig, "commander", lambda: commander.config, commander.update_config)

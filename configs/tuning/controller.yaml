@@ -10,6 +10,24 @@ controller:
   name: paper
 
 # A preset is data: which parts of the one cascade are on, with which tuning (no fork of the
-# code). `paper` is every part off. Each part is its own switch and MAVLink parameter.
+# code). `paper` is every part off. Each part is its own switch and MAVLink parameter
+# (firmware_model/control/mpc_cascade.py CascadeParts; docs/control.md has the equations).
 presets:
-  default: {}
+  default:
+    # 1. offset-free position: a Kalman filter on an external acceleration per NED axis
+    #    (mav_control_rw's KFDisturbanceObserver) feeding the position MPC's steady-state targets
+    position_observer: 1                      # MPC_DOB_EN
+    position_observer_noise_m_s2: 0.15        # MPC_DOB_Q, random walk of d, (m/s^2)/sqrt(s); 0.5 was
+                                              # noisier: hover |tau| at the 0.1 N m limit, y 13 mm
+    position_observer_limit_m_s2: 3.0         # MPC_DOB_LIM, |d| bound per axis
+    position_observer_accel_noise_m_s2: 0.2
+    position_observer_position_noise_m: 0.002 # the estimate's noise (scenario estimate_noise)
+    position_observer_velocity_noise_m_s: 0.005
+    airborne_height_m: 0.3                    # the observers learn only this far above the arming height
+    # 2. offset-free attitude: a Kalman filter on an external torque per body axis feeding the
+    #    attitude MPC's steady-state input (u_ss = -d)
+    torque_observer: 1                        # MPC_TOB_EN
+    torque_observer_noise_nm: 0.05            # MPC_TOB_Q, (N m)/sqrt(s)
+    torque_observer_limit_nm: 0.08            # MPC_TOB_LIM
+    torque_observer_rate_noise_rad_s: 0.005
+    torque_observer_alpha_noise_rad_s2: 0.5

@@ -595,6 +595,7 @@ class AttitudeMpc:
         self._z = np.zeros(N_STATES + 3)
         self._last_gradient = np.zeros(self._nv)
         self._times = np.zeros(4096)
+        self._box_shifted = False
         self.reset()
 
     # -- construction helpers -------------------------------------------------------
@@ -768,8 +769,18 @@ class AttitudeMpc:
     # -- loop ------------------------------------------------------------------------
     def step(self, euler_rad: np.ndarray, euler_rates_rad_s: np.ndarray,
              reference_euler_rad: np.ndarray,
-             arm_angles_rad: np.ndarray | None = None) -> AttitudeMpcOutput:
+             arm_angles_rad: np.ndarray | None = None,
+             torque_disturbance_nm: np.ndarray | None = None) -> AttitudeMpcOutput:
         """One MPC tick: build the gradient and bounds, solve, apply the first move.
+
+        With ``torque_disturbance_nm`` (an external torque ``d``, body FRD, N·m, held over the
+        horizon: :class:`~firmware_model.control.disturbance_observer.TorqueDisturbanceObserver`)
+        the model is ``I d(deta)/dt = tau + d``. That is exactly the paper's model in the
+        shifted torque ``tau~ = tau + d`` driven by ``u~ = u + d``: the same QP is solved from
+        the torque state ``tau_est + d`` with the box and the first rate row shifted by ``d``
+        (``|u| <= limit`` on the real input), and its steady-state input is ``u_ss = -d``
+        (``R`` weighs ``u + d``). The real input is ``u~ - d``, the QP stays exact. None: the
+        paper's model, the same arithmetic as before.
 
         Parameters
         ----------
@@ -811,7 +822,23 @@ class AttitudeMpc:
         # which is garbage anyway): one BLAS call instead of isfinite + all.
         if not math.isfinite(z.dot(z)):
             return self._fallback("non_finite_input", t0, None)
-        z[6:9] = self._torque_est
+        dist = None
+        if torque_disturbance_nm is not None:
+            d = np.asarray(torque_disturbance_nm, dtype=float)
+            if d.shape == (3,) and math.isfinite(d.dot(d)):
+                dist = d
+        nv = self._nv
+        if dist is not None:
+            z[6:9] = self._torque_est + dist
+            self._lower[:nv] = np.tile(-self._limit + dist, self.tuning.control_horizon_steps)
+            self._upper[:nv] = np.tile(self._limit + dist, self.tuning.control_horizon_steps)
+            self._box_shifted = True
+        else:
+            z[6:9] = self._torque_est
+            if self._box_shifted:
+                self._lower[:nv] = np.tile(-self._limit, self.tuning.control_horizon_steps)
+                self._upper[:nv] = np.tile(self._limit, self.tuning.control_horizon_steps)
+                self._box_shifted = False
         # Wrap the yaw error: solve towards psi + wrap(psi* - psi).
         psi = float(z[2])
         z[11] = psi + (float(z[11]) - psi + math.pi) % (2.0 * math.pi) - math.pi
@@ -819,8 +846,9 @@ class AttitudeMpc:
         f = np.dot(entry.qp.gradient_map, z, out=self._last_gradient)
         # The first move's rate limit is measured against the input applied last tick
         # (views into the stacked bound vectors, written in place).
-        np.subtract(self._u_prev, self._rate, out=self._lower_first_rate)
-        np.add(self._u_prev, self._rate, out=self._upper_first_rate)
+        u_prev = self._u_prev if dist is None else self._u_prev + dist
+        np.subtract(u_prev, self._rate, out=self._lower_first_rate)
+        np.add(u_prev, self._rate, out=self._upper_first_rate)
         if self._n_sb:
             shift = entry.qp.state_bound_map @ z[:N_STATES]
             np.subtract(self._sb_lo, shift, out=self._lower_state_rows)
@@ -838,6 +866,8 @@ class AttitudeMpc:
             self.failures += 1
             return self._fallback("non_finite_solution", t0, res.iterations)
         # The solver meets the box to its tolerance; clip so it holds exactly.
+        if dist is not None:
+            sol = sol - np.tile(dist, self.tuning.control_horizon_steps)   # back to the real input
         plan = np.minimum(np.maximum(sol, self._plan_lower), self._plan_upper)
         plan = plan.reshape(-1, N_INPUTS)
         self._plan = plan

@@ -21,8 +21,10 @@ import numpy as np
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
-from foldquad_core.tunables import validate
+from foldquad_core.constants import GRAVITY_M_S2
+from foldquad_core.tunables import tunable, validate
 from firmware_model.control.attitude_mpc import AttitudeMpc
+from firmware_model.control.disturbance_observer import AccelerationDisturbanceObserver, TorqueDisturbanceObserver
 from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control.position_mpc import PositionMpc
 
@@ -33,12 +35,38 @@ ControllerTuning = Any
 
 @dataclass(frozen=True)
 class CascadeParts:
-    """Which additions to the paper's cascade are on (each its own switch).
+    """Which additions to the paper's cascade are on (each its own switch), with their tuning.
 
-    With every switch off the cascade is the paper's scheme exactly. The parts are added
-    by issue 16 one by one, each with its own tuning and MAVLink parameter; until then the
-    ``default`` preset equals ``paper``.
+    With every switch off the cascade is the paper's scheme exactly (``paper`` always flies
+    so; ``presets.default`` of ``configs/tuning/controller.yaml`` sets ``default``'s). The
+    MAVLink parameters change ``default``'s parts (they act while ``default`` flies).
     """
+
+    position_observer: int = tunable(0, unit="", min=0, max=1, param="MPC_DOB_EN",
+                                     description="offset-free position: external-acceleration observer (1 on)")
+    position_observer_noise_m_s2: float = tunable(
+        0.15, unit="m/s^2/sqrt(s)", min=0.001, max=100.0, min_exclusive=False, param="MPC_DOB_Q",
+        description="random-walk density of the estimated external acceleration (faster, noisier)")
+    position_observer_limit_m_s2: float = tunable(3.0, unit="m/s^2", min=0.0, max=9.0, param="MPC_DOB_LIM",
+                                                  description="bound of each external-acceleration component")
+    position_observer_accel_noise_m_s2: float = tunable(0.2, unit="m/s^2", min=1e-4, max=100.0,
+                                                        description="unmodelled acceleration noise of the observer")
+    position_observer_position_noise_m: float = tunable(0.002, unit="m", min=1e-5, max=10.0,
+                                                        description="position noise of the estimate (observer)")
+    position_observer_velocity_noise_m_s: float = tunable(0.005, unit="m/s", min=1e-5, max=10.0,
+                                                          description="velocity noise of the estimate (observer)")
+    airborne_height_m: float = tunable(0.3, unit="m", min=0.0, max=10.0,
+                                       description="the observers learn once this far above the arming height")
+    torque_observer: int = tunable(0, unit="", min=0, max=1, param="MPC_TOB_EN",
+                                   description="offset-free attitude: external-torque observer (1 on)")
+    torque_observer_noise_nm: float = tunable(0.05, unit="N m/sqrt(s)", min=1e-5, max=10.0, param="MPC_TOB_Q",
+                                              description="random-walk density of the estimated external torque")
+    torque_observer_limit_nm: float = tunable(0.08, unit="N m", min=0.0, max=1.0, param="MPC_TOB_LIM",
+                                              description="bound of each external-torque component")
+    torque_observer_rate_noise_rad_s: float = tunable(0.005, unit="rad/s", min=1e-6, max=10.0,
+                                                      description="Euler-rate noise of the estimate (observer)")
+    torque_observer_alpha_noise_rad_s2: float = tunable(0.5, unit="rad/s^2", min=1e-6, max=1000.0,
+                                                        description="unmodelled angular acceleration (observer)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -77,6 +105,20 @@ class MpcCascade:
         self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
         self._att_ref = np.zeros(3)
         self._thrust_n = 0.0
+        self.mass_kg = airframe.mass_kg
+        self.max_thrust_n = airframe.max_total_thrust_n
+        ts = 1.0 / control_rate_hz
+        self._ts = ts
+        self._motor_tc = airframe.motor_time_constant_s
+        self._pos_tuning = tuning.position
+        self.position_observer: AccelerationDisturbanceObserver | None = None
+        self.torque_observer: TorqueDisturbanceObserver | None = None
+        self._was_armed = False
+        self._arm_height_m: float | None = None
+        self._airborne = False
+        self._pos_saturated = False
+        self._prev_torque_est = np.zeros(3)
+        self.set_parts(parts)
 
     # -- ControlLaw ------------------------------------------------------------------
     @property
@@ -91,24 +133,101 @@ class MpcCascade:
         if self.model_mode == "switching":
             self.attitude_mpc.select_formation(name)
 
+    def set_parts(self, parts: CascadeParts) -> None:
+        """Switch the parts (a PARAM_SET between ticks): a part switched on starts from zero."""
+        old = getattr(self, "parts", None)
+        self.parts = parts
+        if parts.position_observer:
+            if self.position_observer is None or old is None or _observer_tuning_changed(old, parts, "position"):
+                self.position_observer = AccelerationDisturbanceObserver(
+                    self._ts, parts.position_observer_noise_m_s2, parts.position_observer_accel_noise_m_s2,
+                    parts.position_observer_position_noise_m, parts.position_observer_velocity_noise_m_s,
+                    parts.position_observer_limit_m_s2, self._motor_tc, self._pos_tuning.drag_coefficient_1_s,
+                    GRAVITY_M_S2)
+        else:
+            self.position_observer = None
+        if parts.torque_observer:
+            if self.torque_observer is None or old is None or _observer_tuning_changed(old, parts, "torque"):
+                self.torque_observer = TorqueDisturbanceObserver(
+                    self._ts, parts.torque_observer_noise_nm, parts.torque_observer_rate_noise_rad_s,
+                    parts.torque_observer_alpha_noise_rad_s2, parts.torque_observer_limit_nm)
+        else:
+            self.torque_observer = None
+
     def reset(self) -> None:
-        """Nothing to forget with every part off (the MPCs carry no integrator)."""
+        """Forget the disturbance estimates (arming; a mode change): they learn again once airborne."""
+        for obs in (self.position_observer, self.torque_observer):
+            if obs is not None:
+                obs.reset()
+        self._arm_height_m = None
+        self._airborne = False
+
+    @property
+    def disturbance_m_s2(self) -> np.ndarray:
+        """The position observer's external acceleration, NED, m/s² (zeros when off)."""
+        return np.zeros(3) if self.position_observer is None else self.position_observer.estimate_m_s2
+
+    @property
+    def disturbance_torque_nm(self) -> np.ndarray:
+        """The torque observer's external torque, FRD, N·m (zeros when off)."""
+        return np.zeros(3) if self.torque_observer is None else self.torque_observer.d_nm.copy()
+
+    def _track_airborne(self, inp: ControlInput) -> None:
+        if inp.armed and not self._was_armed:
+            self.reset()
+        self._was_armed = inp.armed
+        if not inp.armed:
+            self._airborne = False
+            self._arm_height_m = None
+            return
+        z = float(inp.estimate.position_ned_m[2])
+        if self._arm_height_m is None and math.isfinite(z):
+            self._arm_height_m = z
+        if not self._airborne and self._arm_height_m is not None and self._arm_height_m - z >= \
+                self.parts.airborne_height_m:
+            self._airborne = True
 
     def step(self, inp: ControlInput) -> ControlOutput:
         pos_us = math.nan
         pos_fallback = False
         eul = inp.euler_rad
+        est = inp.estimate
+        pos_obs, tq_obs = self.position_observer, self.torque_observer
+        if pos_obs is not None or tq_obs is not None:
+            self._track_airborne(inp)
+        d_acc = None
+        if pos_obs is not None:
+            d_acc = pos_obs.update(est.position_ned_m, est.velocity_ned_m_s,
+                                   learn=self._airborne and not self._pos_saturated)
         if inp.new_reference and inp.reference is not None:
-            est = inp.estimate
             win = inp.reference
             state8 = np.concatenate([est.position_ned_m, est.velocity_ned_m_s, eul[:2]])
             out = self.position_mpc.step(state8, win.positions_ned_m, win.velocities_ned_m_s,
-                                         yaw_rad=eul[2], yaw_reference_rad=0.0)
+                                         yaw_rad=eul[2], yaw_reference_rad=0.0, disturbance_ned_m_s2=d_acc)
             self._att_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
             self._thrust_n = float(out.thrust_n)
             pos_us = out.solve_time_s * 1e6
             pos_fallback = out.fallback
-        att = self.attitude_mpc.step(np.array(eul), inp.euler_rates_rad_s, self._att_ref, inp.arm_angles_rad)
+            if pos_obs is not None:
+                # anti-windup: the tilt at its box or the thrust at a bound cannot answer d
+                lim = self._pos_tuning.roll_pitch_command_limit_rad - 1e-6
+                self._pos_saturated = (abs(out.roll_rad) >= lim or abs(out.pitch_rad) >= lim
+                                       or out.thrust_n <= 1e-6 or out.thrust_n >= self.max_thrust_n - 1e-6)
+        d_tq = None
+        if tq_obs is not None:
+            mpc = self.attitude_mpc
+            tq_now = mpc.torque_estimate_nm
+            applied = 0.5 * (self._prev_torque_est + tq_now)   # mean torque over the last tick
+            limit = np.asarray(mpc.tuning.torque_limit_nm) - 1e-6
+            saturated = bool(np.any(np.abs(tq_now) >= limit))
+            d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, tuple(mpc.active_qp.inertia_kgm2),
+                                 learn=self._airborne and not saturated)
+            self._prev_torque_est = tq_now     # tau_k: the start of the next interval
+        att = self.attitude_mpc.step(np.array(eul), inp.euler_rates_rad_s, self._att_ref, inp.arm_angles_rad,
+                                     torque_disturbance_nm=d_tq)
+        if pos_obs is not None:
+            pos_obs.command(self._thrust_n if inp.armed else 0.0, self.mass_kg, est.quaternion_wxyz,
+                            est.velocity_ned_m_s)
         return ControlOutput(self._thrust_n, att.torque_nm, self._att_ref, self.model, att.solve_time_s * 1e6,
                              pos_us, att.fallback, pos_fallback)
 
@@ -117,6 +236,11 @@ class MpcCascade:
         att = self.attitude_mpc.step(euler_rad, euler_rates_rad_s, reference_euler_rad, arm_angles_rad)
         return ControlOutput(0.0, att.torque_nm, np.asarray(reference_euler_rad, dtype=float), self.model,
                              att.solve_time_s * 1e6, math.nan, att.fallback, False)
+
+
+def _observer_tuning_changed(old: CascadeParts, new: CascadeParts, which: str) -> bool:
+    return any(getattr(old, f) != getattr(new, f) for f in CascadeParts.__dataclass_fields__
+               if f.startswith(which + "_observer_"))
 
 
 __all__ = ["CascadeParts", "MpcCascade"]

@@ -512,6 +512,7 @@ class PositionMpc:
         self._iz_prev = N_STATES + N_STATES * hz
         self._iz_uss = self._iz_prev + N_INPUTS
         self._times = np.zeros(4096)
+        self._box_shifted = False
         self.reset()
 
     # -- state ---------------------------------------------------------------------
@@ -589,8 +590,20 @@ class PositionMpc:
     # -- loop ----------------------------------------------------------------------
     def step(self, state: np.ndarray, ref_positions_ned_m: np.ndarray,
              ref_velocities_ned_m_s: np.ndarray, yaw_rad: float = 0.0,
-             yaw_reference_rad: float = 0.0) -> PositionMpcOutput:
+             yaw_reference_rad: float = 0.0,
+             disturbance_ned_m_s2: np.ndarray | None = None) -> PositionMpcOutput:
         """One MPC solve.
+
+        With ``disturbance_ned_m_s2`` (an external acceleration ``d``, world NED, m/s², held
+        over the horizon: :class:`~firmware_model.control.disturbance_observer.AccelerationDisturbanceObserver`)
+        the model is ``dv/dt = ... + d`` and the steady-state targets ``(x_ss, u_ss)`` are
+        recomputed from it: in the heading frame ``d`` is exactly a shift of the tilt states
+        (``theta~ = theta - d_N/g``, ``phi~ = phi + d_E/g``) and of the inputs
+        (``theta_cmd = theta_cmd~ + d_N/(g K_theta)``, ``phi_cmd = phi_cmd~ - d_E/(g K_phi)``,
+        ``a_T = a_T~ + d_D``), so the same QP is solved in the shifted coordinates with the
+        input box shifted by the same amounts — the optimum holds the reference with no offset
+        against a constant ``d``, and the bounds still hold on the real commands. None: the
+        paper's model (no disturbance), the same arithmetic as before.
 
         Parameters
         ----------
@@ -639,6 +652,25 @@ class PositionMpc:
         state_refs, input_refs = steady_state_references(rph, rvh, self.tuning,
                                                          self.gravity_m_s2)
         u_prev = np.clip(self._u_prev, self.input_lower, self.input_upper)
+        shift = None
+        if disturbance_ned_m_s2 is not None:
+            d = np.asarray(disturbance_ned_m_s2, dtype=float)
+            if d.shape == (3,) and np.all(np.isfinite(d)):
+                g = self.gravity_m_s2
+                dn, de = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+                x0[6] += de / g
+                x0[7] -= dn / g
+                shift = np.array([-de / (g * self.tuning.roll_gain), dn / (g * self.tuning.pitch_gain), d[2]])
+                u_prev = u_prev - shift
+        n_var = self._n_var
+        if shift is not None:
+            self._lower[:n_var] = np.tile(self.input_lower - shift, self.tuning.horizon_steps)
+            self._upper[:n_var] = np.tile(self.input_upper - shift, self.tuning.horizon_steps)
+            self._box_shifted = True
+        elif self._box_shifted:
+            self._lower[:n_var] = np.tile(self.input_lower, self.tuning.horizon_steps)
+            self._upper[:n_var] = np.tile(self.input_upper, self.tuning.horizon_steps)
+            self._box_shifted = False
         z = self._z
         z[:N_STATES] = x0
         z[self._iz_ref:self._iz_prev] = state_refs.ravel()
@@ -664,7 +696,10 @@ class PositionMpc:
             self.failures += 1
             return self._fallback(state, yaw_out, "non_finite_solution", t0, res.iterations)
         # DAQP meets bounds to its primal tolerance (1e-6); clip so they hold exactly.
-        plan = np.clip(sol.reshape(hz, N_INPUTS), self.input_lower, self.input_upper)
+        plan = sol.reshape(hz, N_INPUTS)
+        if shift is not None:
+            plan = plan + shift          # back to the real commands
+        plan = np.clip(plan, self.input_lower, self.input_upper)
         self._plan = plan
         self._plan_age = 0
         self._last_x0 = x0
