@@ -145,3 +145,23 @@ def test_attitude_step_alone_and_no_reference_yet():
     law = FlightController(af, ControllerTuning.load(controller="pid"), 100, "X").law   # fresh integrals
     o = law.step(ControlInput(0.0, est, np.zeros(3), np.zeros(3), None, False, arms, arms, None, "X", True))
     assert o.thrust_n == pytest.approx(af.mass_kg * 9.81, rel=1e-9) and np.abs(o.torque_nm).max() < 1e-12
+
+
+def test_formation_change_through_the_commander_completes_with_the_pid():
+    # the commander's formation task waits for the commanded model in switching mode; the PID
+    # has no per-formation model, so the arms alone decide (found: make run's mission stopped
+    # at its first formation item with "arms not within tolerance")
+    from firmware_model.mission.commander import MavResult
+    from firmware_model.mission.executor import EventKind
+    from test_commander import Loop
+    lp = Loop()
+    lp.ctrl.select_controller("pid")
+    lp.run(1.2)
+    lp.com.arm(True)
+    lp.com.takeoff(2.0)
+    lp.run(12.0, until=lambda e: "take-off complete" in e.text)
+    assert lp.com.change_formation(1, 1.0).result is MavResult.IN_PROGRESS      # H
+    lp.run(4.0, until=lambda e: e.kind is EventKind.COMMAND_DONE)
+    done = [e for e in lp.events if e.kind is EventKind.COMMAND_DONE]
+    assert done and done[-1].result == MavResult.ACCEPTED and lp.ctrl.model == MODEL_LABEL
+    assert abs(lp.pos[2] + 2.0) < 0.05                          # still at 2 m

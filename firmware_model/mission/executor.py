@@ -392,8 +392,10 @@ class FormationTask:
         span = float(np.max(np.abs(self.target_rad - self.start_rad)))
         err = float(np.max(np.abs(self.target_rad - measured))) if np.all(np.isfinite(measured)) else math.inf
         self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
+        # a law flying per-formation models must have switched to the commanded one; a law
+        # without them (pid: its model label is no formation) has nothing to switch
         model_ok = (self.name is None or self.ctrl.model_mode != "switching"
-                    or self.ctrl.model == self.name)
+                    or self.ctrl.model == self.name or self.ctrl.model not in self.ctrl.airframe.formation_names)
         failed_arms = self.ctrl.failed_arms
         if not failed_arms and self.ctrl.formation_reached(measured) and model_ok:
             self.progress = 100
