@@ -103,12 +103,14 @@ def test_every_registry_parameter_has_the_bounds_of_its_declaration():
     from firmware_model.control.reference_generator import ReferenceGeneratorTuning
     from firmware_model.mission.commander import CommanderConfig
     from firmware_model.mission.executor import FlightTaskConfig
+    from firmware_model.control.pid.tuning import AttitudePTuning, PositionPidTuning, RatePidTuning
     from test_parameters import _registry
     _, _, reg = _registry()
     declared = {b.name: b for cls in (AttitudeMpcTuning, PositionMpcTuning, ReferenceGeneratorTuning,
-                                      FormationManagerTuning, CommanderConfig, FlightTaskConfig)
+                                      FormationManagerTuning, CommanderConfig, FlightTaskConfig,
+                                      PositionPidTuning, AttitudePTuning, RatePidTuning)
                 for b in param_bindings(cls)}
-    assert len(declared) >= 35
+    assert len(declared) >= 35 + 42                             # 42 of the PID baseline (PX4's names)
     for name, b in declared.items():
         s = reg.spec(name)
         assert s is not None, name
