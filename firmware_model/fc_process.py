@@ -53,6 +53,7 @@ from foldquad_core.process_priority import (add_priority_options, apply_priority
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
+from firmware_model.mission.commander import GCS_CONFIG_FILE, load_commander_config
 from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
 from foldquad_core.cli_options import BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, shared_options, usage_error
@@ -582,7 +583,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", default=None,
                    help="scenario name in configs/scenarios or a YAML path (default: none, fly from a "
                         "ground station over MAVLink UDP, configs/gcs.yaml)")
-    p.add_argument("--gcs-config", default=None, help="ground-station link YAML (default configs/gcs.yaml)")
+    p.add_argument("--gcs-config", default=None, help="ground-station link and vehicle parameter YAML: links, "
+                                                      "commander, failsafe (default configs/gcs.yaml; its failsafe "
+                                                      "and commander sections apply with --scenario too)")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES,
@@ -631,7 +634,7 @@ class _SimClock:
 def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     """Commander + GcsLink + parameter registry for a run without a scenario."""
     from firmware_model.mission.settings import load_mission_settings
-    from firmware_model.mission.commander import GCS_CONFIG_FILE, Commander, load_commander_config
+    from firmware_model.mission.commander import Commander
     from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
     from firmware_model.parameters import build_registry
 
@@ -712,7 +715,9 @@ def main(argv: list[str] | None = None) -> int:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, scenario.initial_formation,
                                     failure_config=load_failure_detector_config())
-            logic = ScenarioDriver(scenario, ctrl)
+            # the vehicle's failsafe parameters and flight tasks, as a ground-station run reads them
+            commander_config = load_commander_config(args.gcs_config or GCS_CONFIG_FILE)
+            logic = ScenarioDriver(scenario, ctrl, commander_config.failsafe, commander_config.tasks)
         else:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],

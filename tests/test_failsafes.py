@@ -33,6 +33,7 @@ from firmware_model.mission.commander import Commander, CommanderConfig, LandedS
 from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
                                              GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
                                              geofence_violation, low_battery_action)
+from firmware_model.mission.scenario_driver import ScenarioDriver
 from firmware_model.mission.settings import load_mission_settings
 
 mav = hc.mavlink2
@@ -355,7 +356,7 @@ def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
         v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)
         assert v.com.armed and v.position[2] < -1.0
         assert v.fc.counters["stale_inputs"] > 1000 and v.fc.counters["blind_ticks"] == 0
-        assert not v.com.failsafe_events and not v.com.sensor_watchdog.stale
+        assert not v.com.failsafe_events and not v.com.failsafe.sensor_watchdog.stale
         det = v.fc.ctrl.motor_detector.counters
         assert v.fc.ctrl.failure_notices == [] and v.fc.ctrl.failed_motors == ()
         # every sample after the first latency of the flight was judged, none twice
@@ -599,7 +600,7 @@ def test_datalink_loss_action_off_only_reports():
 def test_more_severe_failsafe_replaces_a_running_one_not_the_reverse():
     v = InProcessVehicle(20.0)
     v.take_off(2.0)
-    v.com._failsafe("geofence_breach", FailsafeAction.LAND, "test")
+    v.com.failsafe.trigger("geofence_breach", FailsafeAction.LAND, "test")
     assert v.com.mode is Mode.LAND
     v.com.on_datalink_lost(10.5)                  # NAV_DLL_ACT 2 = return: less severe than land
     assert v.com.mode is Mode.LAND and v.com.failsafe_action is FailsafeAction.LAND
@@ -709,7 +710,7 @@ def test_sys_status_claims_the_geofence_healthy_inside_and_unhealthy_outside():
         # WHEN the vehicle is put 150 m north of home (the fence is 100 m): unhealthy
         hh.sim.state = (150.0, *hh.sim.state[1:])
         s = hh.run_until(lambda m: m.get_type() == "SYS_STATUS" and not m.onboard_control_sensors_health & bit, 3.0)
-        assert s is not None and s.onboard_control_sensors_enabled & bit and hh.com.geofence_monitor.breached
+        assert s is not None and s.onboard_control_sensors_enabled & bit and hh.com.failsafe.geofence_monitor.breached
         # back inside: healthy again
         hh.sim.state = (0.0, *hh.sim.state[1:])
         assert hh.run_until(lambda m: m.get_type() == "SYS_STATUS" and m.onboard_control_sensors_health & bit, 3.0)
@@ -742,3 +743,113 @@ def test_gyro_bias_learner_finds_the_bias_under_the_estimate_noise():
     assert g.corrected((1.0, 1.0, 1.0)) == pytest.approx(tuple(1.0 - b for b in g.bias_rad_s))
     with pytest.raises(ValueError):
         GyroBiasLearner(0.0)
+
+
+# ======================================================================================
+# Scenario runs (foldquad-fc --scenario, foldquad sim): the scenario driver's failsafes
+# ======================================================================================
+class ScenarioVehicle:
+    """SitlServer + FcProcess(ScenarioDriver) in lockstep without sockets: a ``--scenario`` run."""
+
+    def __init__(self, scenario: str = "hover", duration_s: float = 40.0, battery: dict | None = None,
+                 failsafe: dict | None = None, seed: int = 7) -> None:
+        link, root = load_link_config()
+        cfg = load_sitl_config(root, link)
+        if battery:
+            cfg = dataclasses.replace(cfg, battery=dataclasses.replace(cfg.battery, **battery))
+        af = load_airframe()
+        sc = dataclasses.replace(load_scenario(scenario, af.formation_names), duration_s=duration_s)
+        self.fc_log: list[str] = []
+        self.sitl = SitlServer(link, cfg, sc, af, seed, log=lambda text: None)
+        self.ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, sc.initial_formation)
+        fs = dataclasses.replace(FailsafeConfig(), **(failsafe or {}))
+        self.driver = ScenarioDriver(sc, self.ctrl, fs, log=self.fc_log.append)
+        self.fc = FcProcess(self.ctrl, self.driver, link.scaling, tick_us=link.tick_us)
+        self.drop: set[int] = set()
+
+    @property
+    def t(self) -> float:
+        return self.sitl.tick * self.sitl.tick_us * 1e-6
+
+    def run_until(self, t_s: float, cond=None) -> bool:
+        while self.t < t_s - 1e-9:
+            self.sitl.lockstep_tick(
+                lambda msgs: self.fc.handle([m for m in msgs if type(m).id not in self.drop], time.perf_counter()))
+            if cond is not None and cond():
+                return True
+        return False
+
+    @property
+    def position(self) -> np.ndarray:
+        return np.array(self.sitl.sim.truth_tuple()[1])
+
+    def events(self, name: str) -> list[dict]:
+        return [e for e in self.driver.failsafe_events if e["event"] == name]
+
+
+def test_scenario_run_stale_estimate_flies_the_blind_descent_and_disarms():
+    # GIVEN foldquad-fc --scenario hover, hovering at 2 m
+    v = ScenarioVehicle("hover", 30.0)
+    v.run_until(8.0)
+    assert abs(v.position[2] + 2.0) < 0.05
+    # WHEN the state estimate stops arriving (IMU and baro still do)
+    v.drop.add(mav.MAVLINK_MSG_ID_ODOMETRY)
+    t_loss = v.t
+    landed = v.run_until(t_loss + 15.0, lambda: not v.ctrl.armed)
+    # THEN the stale-sensor failsafe fires after sensor_timeout_ms (200 ms, + 1 tick of detection)
+    (ev,) = v.events("sensors_stale")
+    assert 0.2 - 1e-6 <= ev["t_s"] - t_loss <= 0.22
+    assert v.driver.mode is Mode.LAND
+    # AND the blind descent flies it down and disarms on touchdown, near where it was (< 0.5 m)
+    assert landed and v.events("blind_touchdown") and v.sitl.sim.on_ground
+    assert v.fc.counters["blind_ticks"] > 300        # >= 3 s of 0.5 m/s descent from 2 m
+    assert float(np.hypot(*v.position[:2])) < 0.5
+    assert any(line.startswith("failsafe: sensors_stale at t=") for line in v.fc_log)
+    assert v.fc.summary()["failsafe_events"] == v.driver.failsafe_events
+
+
+def test_scenario_run_low_battery_returns_home_and_lands():
+    # GIVEN a --scenario hover on a pack at 8 % (a scenario arms without a pre-arm check)
+    v = ScenarioVehicle("hover", 40.0, battery={"initial_charge": 0.08})
+    done = v.run_until(40.0, lambda: not v.ctrl.armed)
+    # THEN LOW warns at once, CRITICAL (7 %) returns: above home already, so it lands there
+    (low,) = v.events("battery_low")
+    assert low["action"] == "warn" and low["t_s"] < 0.2
+    (crit,) = v.events("battery_critical")
+    # 8 % -> 7 % (22 mAh) in the climb, at its higher current: measured 2.4 s
+    assert crit["action"] == "rtl" and 1.0 < crit["t_s"] < 6.0
+    assert done and v.sitl.sim.on_ground and float(np.hypot(*v.position[:2])) < 0.2
+    assert not v.sitl.battery.depleted and v.sitl.battery.state_of_charge > 0.03
+    # the script ended with the failsafe: no formation change after it (hover changes at 15 s)
+    segments = v.driver.finish(v.t)
+    assert all(s["t_start_s"] <= crit["t_s"] for s in segments)
+
+
+def test_foldquad_sim_geofence_breach_returns_home_and_ends_the_script():
+    from foldquad.sim.closed_loop import run_closed_loop
+    # GIVEN the square (4 m sides, 0.5 m/s) in process with a 2 m fence and GF_ACTION 3 (return)
+    af = load_airframe()
+    # (breach at ~14 s; the return holds above home ~7 s before the landing: landed ~36 s)
+    sc = dataclasses.replace(load_scenario("square", af.formation_names), duration_s=45.0)
+    log = run_closed_loop(sc, af, ControllerTuning.load(),
+                          failsafe=dataclasses.replace(FailsafeConfig(), gf_max_hor_dist_m=2.0, gf_action=3))
+    # THEN the breach is seen on the tick the flown estimate crosses 2 m (0.01 s resolution)
+    (ev,) = [e for e in log.failsafe_events if e["event"] == "geofence_breach"]
+    assert ev["action"] == "rtl"
+    t, d = log.column("t_s"), np.hypot(log.column("est_x_m"), log.column("est_y_m"))
+    first_out = float(t[np.argmax(d > 2.0)])
+    assert ev["t_s"] == pytest.approx(first_out, abs=0.011)
+    # AND it flies home and lands there (< 0.2 m), disarmed by the landing (motors at 0 N)
+    assert np.hypot(log.column("x_m")[-1], log.column("y_m")[-1]) < 0.2 and log.column("z_m")[-1] > -0.05
+    assert float(np.max(np.abs(log.column("thrust_cmd_n")[-100:]))) == 0.0
+    assert float(np.max(d)) < 2.6               # overshoot past the fence while braking
+    # the script's waypoints after the breach were not flown: corner 1 (4, 0) never reached
+    assert log.waypoints_reached <= 1 and not log.errors
+
+
+def test_scenario_driver_has_no_data_link_failsafe():
+    # a scenario run has no ground station, so there is no data link to lose (docs/failsafes.md)
+    af = load_airframe()
+    drv = ScenarioDriver(load_scenario("hover", af.formation_names),
+                         FlightController(af, ControllerTuning.load(), 100, "X"), log=lambda text: None)
+    assert not hasattr(drv, "on_datalink_lost") and not drv.failsafe.datalink_lost

@@ -163,7 +163,7 @@ class TelemetryStreams:
             b = com.battery
             if b is None:
                 return None
-            return encode_battery_status(b, charge_state=int(com.battery_monitor.level))
+            return encode_battery_status(b, charge_state=int(com.failsafe.battery_monitor.level))
         if key == "extended_sys_state":
             return self.mav.extended_sys_state_encode(mav_.MAV_VTOL_STATE_UNDEFINED, int(com.landed_state))
         if key == "mission_current":
@@ -222,7 +222,7 @@ class TelemetryStreams:
         else:
             base |= mav_.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
         status = mav_.MAV_STATE_STANDBY
-        level = com.battery_monitor.level
+        level = com.failsafe.battery_monitor.level
         if com.armed:
             critical = (com.datalink_lost or com.blind_descent or com.failsafe_action > FailsafeAction.WARN
                         or level >= BatteryLevel.CRITICAL)
@@ -241,7 +241,7 @@ class TelemetryStreams:
         fs = com.config.failsafe
         if fs.geofence_action is FailsafeAction.NONE or (fs.gf_max_hor_dist_m <= 0.0 and fs.gf_max_ver_dist_m <= 0.0):
             enabled &= ~GEOFENCE_BIT       # GF_ACTION 0, or both limits 0: the fence is off
-        if not com.geofence_monitor.breached:
+        if not com.failsafe.geofence_monitor.breached:
             health |= GEOFENCE_BIT         # inside the fence (or the fence off: nothing breached)
         sh = getattr(com, "sensor_health", None)
         if sh is not None:
@@ -254,7 +254,7 @@ class TelemetryStreams:
         bit = mav_.MAV_SYS_STATUS_SENSOR_BATTERY
         present |= bit
         enabled |= bit
-        if com.battery_monitor.level < BatteryLevel.CRITICAL:
+        if com.failsafe.battery_monitor.level < BatteryLevel.CRITICAL:
             health |= bit
         return self.mav.sys_status_encode(
             present, enabled, health, 0, int(np.clip(round(b.voltage_v * 1000.0), 0, 65534)),

@@ -56,17 +56,16 @@ from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.px4_vocabulary import LandedState, MavResult, Mode, mode_from_custom_mode, mode_from_px4
 from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
-from firmware_model.control.failure_detector import MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE
 from firmware_model.control.flight_controller import FlightController
 from foldquad_core.geo import HomePosition
 from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
                                              LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
                                              TaskStatus, arm_targets_from_normalised, statustext)
-from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
-                                             GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
-                                             geofence_violation, low_battery_action)
-from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Land, LoiterTime, Mission, MissionRejection,
-                                          MissionResult, MissionState, Takeoff, Waypoint)
+from firmware_model.mission.failsafe import (BatteryLevel, FailsafeAction, FailsafeConfig, FailsafeManager,
+                                             battery_level, clamp_to_geofence, geofence_violation,
+                                             mission_geofence_rejection)
+from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Mission, MissionRejection, MissionState,
+                                          Takeoff)
 from foldquad_core.messages import BatteryStatus
 from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 
@@ -244,23 +243,12 @@ class Commander:
         self._of_position: np.ndarray | None = None
         self._of_velocity: np.ndarray | None = None
         self._of_applied: tuple | None = None
-        self.datalink_lost = False
         self._log = log or (lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True))
         self.battery: BatteryStatus | None = None
-        self.battery_monitor = BatteryMonitor()
-        self.geofence_monitor = GeofenceMonitor()
-        self.sensor_watchdog = SensorWatchdog()
-        self._watched_estimate: StateEstimate | None = None
-        #: The failsafe action in force and the mode it put the vehicle in (a mode change by
-        #: the ground station ends it); a later failsafe only replaces it by a worse action.
-        self._failsafe_action = FailsafeAction.NONE
-        self._failsafe_mode: Mode | None = None
-        self.terminated = False
-        self.blind_descent = False
-        self._airborne_since_arming = False
-        self._landed_since_s: float | None = None
-        #: Every failsafe event: {"event", "t_s", "action", "detail"} (fc_summary.json).
-        self.failsafe_events: list[dict] = []
+        #: The failsafes (battery, geofence, data link, stale sensors, auto-disarm, failure
+        #: detector), carried out through this commander's modes (FailsafeHost)
+        self.failsafe = FailsafeManager(config.failsafe, self.detector, self, self._log,
+                                        lambda text, severity: self._emit(statustext(text, severity)))
         self.segments: list[dict] = [{"name": controller.formation, "t_start_s": 0.0}]
         self.counters = {"commands_accepted": 0, "commands_rejected": 0, "failsafes": 0,
                          "offboard_setpoints": 0, "events_dropped": 0}
@@ -276,31 +264,7 @@ class Commander:
     def before_tick(self, t_s: float) -> None:
         """Before ``FlightController.step``: the stale-sensor watchdog, failsafes on wall time."""
         self.t_s = t_s
-        est = self.estimate
-        finite = est is not None and bool(np.all(np.isfinite(est.position_ned_m))
-                                          and np.all(np.isfinite(est.quaternion_wxyz)))
-        # a new estimate is a new object (each decoded ODOMETRY is one; a stale one is handed on again)
-        new = est is not None and est is not self._watched_estimate
-        self._watched_estimate = est
-        change = self.sensor_watchdog.update(int(round(t_s * 1e6)), new, finite, self.config.failsafe)
-        if change == "lost":
-            if self.armed and not self.detector.landed:
-                self.blind_descent = True
-                self._failsafe("sensors_stale", FailsafeAction.NONE,
-                               f"no fresh state estimate for {self.config.failsafe.sensor_timeout_ms:g} ms: "
-                               "blind descent, disarm on touchdown", Severity.CRITICAL)
-                self._task = None
-                if self.mode is Mode.MISSION:
-                    self.executor.pause()
-                self.mode = Mode.LAND
-                self._failsafe_action, self._failsafe_mode = FailsafeAction.LAND, Mode.LAND
-            else:
-                self._failsafe("sensors_stale", FailsafeAction.NONE,
-                               f"no fresh state estimate for {self.config.failsafe.sensor_timeout_ms:g} ms",
-                               Severity.CRITICAL)
-        elif change == "regained":
-            self._failsafe("sensors_regained", FailsafeAction.NONE, "state estimate fresh again"
-                           + (": blind descent continues to the ground" if self.blind_descent else ""))
+        self.failsafe.watch_estimate(t_s, self.estimate)
         if self.mode is Mode.OFFBOARD and self._offboard_stale():
             self.counters["failsafes"] += 1
             self._emit(statustext(f"offboard setpoints lost for {self.config.offboard_loss_timeout_s:.1f} s: "
@@ -316,9 +280,7 @@ class Commander:
         if self.blind_descent:
             return   # flown by the blind descent until touchdown (no estimate to act on)
         self.detector.update(t_s, est)
-        self._check_battery()
-        self._check_geofence(est)
-        self._check_auto_disarm(t_s)
+        self.failsafe.check(t_s, est, self.battery)
         if self.ctrl.formation != self.segments[-1]["name"]:
             self.segments[-1]["t_end_s"] = t_s
             self.segments.append({"name": self.ctrl.formation, "t_start_s": t_s})
@@ -342,19 +304,10 @@ class Commander:
             self._on_failures()
 
     def _on_failures(self) -> None:
-        """What the controller's failure detector found: report it, and take the motor action."""
+        """What the controller's failure detector found: the failsafe manager reports it and acts."""
         new = self.ctrl.failure_notices[self._notices_seen:]
         self._notices_seen = len(self.ctrl.failure_notices)
-        for t_n, text in new:
-            self.counters["failsafes"] += 1
-            self.report(f"{text} at t={t_n:.2f} s", Severity.CRITICAL)
-        if any(text.startswith("motor ") for _, text in new):
-            action = self.ctrl.failure_config.motor_action
-            if action == MOTOR_ACTION_TERMINATE:
-                # the controller already stopped the motors; end the flight's tasks too
-                self._disarm("flight terminated (motor failure)")
-            elif action == MOTOR_ACTION_LAND and self.armed and not self.detector.landed:
-                self.land()
+        self.failsafe.on_failure_notices(new, self.ctrl.failure_config.motor_action)
 
     def report(self, text: str, severity: Severity = Severity.INFO) -> None:
         """A STATUSTEXT for ground stations and a line for the process log."""
@@ -406,7 +359,7 @@ class Commander:
         """MAV_LANDED_STATE from the land detector and the running task."""
         if self.estimate is None:
             return LandedState.UNDEFINED
-        landing = self.blind_descent or isinstance(self._active_task(), LandTask) or (
+        landing = self.failsafe.blind_descent or isinstance(self._active_task(), LandTask) or (
             isinstance(self._active_task(), RtlTask) and self._active_task().landing)
         if self.armed and landing and not self.detector.landed:
             return LandedState.LANDING
@@ -456,7 +409,7 @@ class Commander:
             return False, "sensor failure: " + ", ".join(f"{k} {v}" for k, v in sorted(sh.failed.items()))
         if not self.detector.landed:
             return False, "vehicle is not on the ground"
-        if self.sensor_watchdog.stale:
+        if self.failsafe.sensor_watchdog.stale:
             return False, "state estimate is stale"
         if self.battery is not None and battery_level(self.battery.remaining, self.config.failsafe) \
                 >= BatteryLevel.CRITICAL:
@@ -469,7 +422,7 @@ class Commander:
     def arm(self, arm: bool, force: bool = False) -> CommandResult:
         """MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1 arm / 0 disarm, param2 = 21196 force)."""
         if arm:
-            if self.terminated:
+            if self.failsafe.terminated:
                 return self._reject(_denied("flight terminated: restart foldquad-fc to fly again"))
             if self.armed:
                 if self.detector.landed:
@@ -487,9 +440,7 @@ class Commander:
                 if not ok:
                     return self._reject(_denied(f"pre-arm check failed: {why}"))
             self.ctrl.armed = True
-            self._airborne_since_arming = False     # COM_DISARM_LAND counts only after this flight's take-off
-            self._landed_since_s = None
-            self._failsafe_action, self._failsafe_mode = FailsafeAction.NONE, None
+            self.failsafe.on_armed()
             self._emit(statustext("armed" + (" (forced)" if force else "")))
             self._start_mode_after_arming()
             return self._ok()
@@ -504,10 +455,7 @@ class Commander:
         self.ctrl.armed = False
         self._task = None
         self.executor.pause()
-        self._failsafe_action, self._failsafe_mode = FailsafeAction.NONE, None
-        self._airborne_since_arming = False
-        self._landed_since_s = None
-        self.blind_descent = False
+        self.failsafe.on_disarmed()
         self._emit(statustext(text))
 
     def _start_mode_after_arming(self) -> None:
@@ -532,7 +480,7 @@ class Commander:
             bad = self.check_mission_geofence(self.executor.mission)
             if bad is not None:
                 return self._reject(_denied(f"mission refused: {bad.reason}"))
-        if self.blind_descent and mode is not Mode.LAND:
+        if self.failsafe.blind_descent and mode is not Mode.LAND:
             return self._reject(_denied("blind descent (stale state estimate): only LAND until touchdown"))
         if mode is Mode.OFFBOARD and self._offboard_stale():
             return self._reject(_denied("no offboard setpoint stream (send SET_POSITION_TARGET_LOCAL_NED first)"))
@@ -903,98 +851,58 @@ class Commander:
                 self.ctrl.set_waypoints([RefWaypoint(tuple(far), speed_m_s=speed, acceptance_radius_m=0.1)])
             self._of_applied = ("v", vel.copy())
 
-    # -- failsafes ----------------------------------------------------------------------
-    def _failsafe(self, event: str, action: FailsafeAction, detail: str,
-                  severity: Severity = Severity.WARNING) -> None:
-        """Record a failsafe event (log line, STATUSTEXT, summary) and apply its action."""
-        t = self.t_s
-        act = "" if action is FailsafeAction.NONE else action.name.lower()
-        self.failsafe_events.append({"event": event, "t_s": round(t, 4), "action": act, "detail": detail})
-        self._log(f"failsafe: {event} at t={t:.2f} s" + (f" ({detail})" if detail else "")
-                  + (f" -> {act}" if act else ""))
-        self._emit(statustext(f"failsafe: {event.replace('_', ' ')}: {detail}" + (f" -> {act}" if act else ""),
-                              severity))
-        if action > FailsafeAction.WARN:
-            self.counters["failsafes"] += 1
-            self._apply_failsafe_action(action)
+    # -- failsafes (firmware_model.mission.failsafe.FailsafeManager acts through these) ----------
+    def failsafe_hold(self) -> None:
+        prev = self.mode
+        self._enter_hold()
+        if prev is not Mode.LOITER:
+            self._emit(statustext("mode AUTO.LOITER"))
+
+    def failsafe_return(self) -> None:
+        if not self.set_mode(Mode.RTL).ok:
+            self.set_mode(Mode.LAND)
+
+    def failsafe_land(self) -> None:
+        self.set_mode(Mode.LAND)
+
+    def failsafe_blind_descent(self) -> None:
+        self._task = None
+        if self.mode is Mode.MISSION:
+            self.executor.pause()
+        self.mode = Mode.LAND
+
+    def disarm(self, text: str) -> None:
+        self._disarm(text)
+
+    def auto_disarm(self) -> None:
+        self._disarm("landed, disarmed")
+        self.mode = Mode.LOITER
+        self._hold_here()
+
+    def on_blind_touchdown(self) -> None:
+        """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
+        self.failsafe.on_blind_touchdown()
+
+    @property
+    def blind_descent(self) -> bool:
+        return self.failsafe.blind_descent
+
+    @property
+    def failsafe_events(self) -> list[dict]:
+        return self.failsafe.events
 
     @property
     def failsafe_action(self) -> FailsafeAction:
         """The failsafe action in force (NONE once the ground station changed the mode)."""
-        return self._failsafe_action if self.mode is self._failsafe_mode else FailsafeAction.NONE
+        return self.failsafe.action
 
-    def _apply_failsafe_action(self, action: FailsafeAction) -> None:
-        if not self.armed or action <= self.failsafe_action:
-            return   # nothing flies, or something at least as severe is already under way
-        if action in (FailsafeAction.HOLD, FailsafeAction.RTL, FailsafeAction.LAND) and self.detector.landed:
-            return   # on the ground: auto-disarm takes care of it
-        if action is FailsafeAction.HOLD:
-            prev = self.mode
-            self._enter_hold()
-            if prev is not Mode.LOITER:
-                self._emit(statustext("mode AUTO.LOITER"))
-        elif action is FailsafeAction.RTL:
-            if not self.set_mode(Mode.RTL).ok:
-                self.set_mode(Mode.LAND)
-        elif action is FailsafeAction.LAND:
-            self.set_mode(Mode.LAND)
-        elif action is FailsafeAction.DISARM:
-            self._disarm("disarmed by failsafe")
-            return
-        elif action is FailsafeAction.TERMINATE:
-            self._terminate()
-            return
-        self._failsafe_action, self._failsafe_mode = action, self.mode
+    @property
+    def terminated(self) -> bool:
+        return self.failsafe.terminated
 
-    def _terminate(self) -> None:
-        """Flight termination (PX4): motors off at once, no re-arming until a restart."""
-        self._disarm("flight terminated: motors off")
-        self.terminated = True
-
-    def _check_battery(self) -> None:
-        b = self.battery
-        if b is None:
-            return
-        level = self.battery_monitor.update(b.remaining, self.config.failsafe)
-        if level is None:
-            return
-        action = low_battery_action(level, self.config.failsafe.com_low_bat_act)
-        sev = Severity.WARNING if level is BatteryLevel.LOW else Severity.CRITICAL
-        self._failsafe(f"battery_{level.name.lower()}", action,
-                       f"{100 * b.remaining:.0f} % remaining, {b.voltage_v:.2f} V", sev)
-
-    def _check_geofence(self, est: StateEstimate) -> None:
-        why = self.geofence_monitor.update(est.position_ned_m, self.config.failsafe)
-        if why and self.armed:
-            self._failsafe("geofence_breach", self.config.failsafe.geofence_action, why, Severity.CRITICAL)
-
-    def _check_auto_disarm(self, t_s: float) -> None:
-        """COM_DISARM_LAND: disarm this long after the land detector says landed (after a flight)."""
-        if not self.armed:
-            return
-        if not self.detector.landed:
-            self._airborne_since_arming = True
-            self._landed_since_s = None
-            return
-        delay = self.config.failsafe.com_disarm_land_s
-        if delay <= 0.0 or not self._airborne_since_arming:
-            return
-        if self._landed_since_s is None:
-            self._landed_since_s = t_s
-        elif t_s - self._landed_since_s >= delay - 1e-9:
-            self._failsafe("auto_disarm", FailsafeAction.NONE,
-                           f"landed for {delay:g} s (COM_DISARM_LAND)", Severity.INFO)
-            self._disarm("landed, disarmed")
-            self.mode = Mode.LOITER
-            self._hold_here()
-
-    def on_blind_touchdown(self) -> None:
-        """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
-        if self.blind_descent:
-            self._failsafe("blind_touchdown", FailsafeAction.NONE, "touchdown sensed by the IMU and baro: disarmed",
-                           Severity.CRITICAL)
-            self._disarm("landed (blind), disarmed")
-            self.detector.landed = True
+    @property
+    def datalink_lost(self) -> bool:
+        return self.failsafe.datalink_lost
 
     # -- geofence on setpoints -------------------------------------------------------------
     def geofence_reason(self, position_ned_m) -> str:
@@ -1002,42 +910,16 @@ class Commander:
         return geofence_violation(position_ned_m, self.config.failsafe)
 
     def check_mission_geofence(self, mission: Mission) -> MissionRejection | None:
-        """The first mission item whose target is outside the geofence, as a MISSION_ACK rejection.
-
-        MAV_MISSION_INVALID_PARAM5_X/6_Y (horizontal) or 7 (altitude) names the coordinate.
-        """
-        fs = self.config.failsafe
-        for item in mission.items:
-            if isinstance(item, (Waypoint, LoiterTime)):
-                p = item.position_ned_m
-            elif isinstance(item, Takeoff):
-                p = (0.0, 0.0, item.down_m)
-            elif isinstance(item, Land) and item.horizontal_ned_m is not None:
-                p = (*item.horizontal_ned_m, 0.0)
-            else:
-                continue
-            why = geofence_violation(p, fs)
-            if why:
-                if "GF_MAX_VER_DIST" in why:
-                    result = MissionResult.INVALID_PARAM7
-                else:
-                    result = MissionResult.INVALID_PARAM5_X if abs(p[0]) >= abs(p[1]) else MissionResult.INVALID_PARAM6_Y
-                return MissionRejection(result, item.seq, f"geofence: item {item.seq} is {why}")
-        return None
+        """The first mission item outside the geofence, as a MISSION_ACK rejection (or None)."""
+        return mission_geofence_rejection(mission, self.config.failsafe)
 
     # -- data link -----------------------------------------------------------------------
     def on_datalink_lost(self, silent_s: float) -> None:
         """The ground station's heartbeat stopped (the link measures it on wall time): NAV_DLL_ACT."""
-        if self.datalink_lost:
-            return
-        self.datalink_lost = True
-        self._failsafe("datalink_lost", self.config.failsafe.datalink_action,
-                       f"{silent_s:.1f} s without a ground-station heartbeat", Severity.CRITICAL)
+        self.failsafe.on_datalink_lost(silent_s)
 
     def on_datalink_regained(self) -> None:
-        if self.datalink_lost:
-            self.datalink_lost = False
-            self._failsafe("datalink_regained", FailsafeAction.NONE, "ground-station heartbeat back", Severity.INFO)
+        self.failsafe.on_datalink_regained()
 
     # -- bookkeeping ---------------------------------------------------------------------
     def update_config(self, config: CommanderConfig) -> None:
@@ -1045,6 +927,7 @@ class Commander:
         self.config = config
         self.detector.config = config.tasks
         self.executor.config = config.tasks
+        self.failsafe.config = config.failsafe
 
     def _ok(self) -> CommandResult:
         self.counters["commands_accepted"] += 1

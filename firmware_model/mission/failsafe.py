@@ -12,20 +12,34 @@ small state machines (no sockets, no clocks of their own; docs/failsafes.md).
 * **Stale sensors** — no fresh state estimate for ``sensor_timeout_ms`` (simulation time)
   → a blind descent (:mod:`firmware_model.control.blind_descent`).
 * **Auto-disarm** — ``COM_DISARM_LAND`` s after a landing is detected.
+* **Failure detector** — a detected motor failure: ``FD_MOT_ACT`` (warn, land, terminate).
 
 Values and meanings are PX4's (v1.14); where this vehicle's default differs from PX4's
 the field says why.
+
+:class:`FailsafeManager` runs them for one vehicle, as PX4's commander runs its failsafe
+state machine: it watches, records each event (log line, STATUSTEXT, ``failsafe_events``),
+keeps the action in force (only a worse one replaces it) and has its host carry the action
+out (:class:`FailsafeHost`: the commander by modes, the scenario driver by flight tasks).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import IntEnum
+from typing import Protocol
+
+import numpy as np
 
 from foldquad_core.config import ConfigError
+from foldquad_core.messages import BatteryStatus, StateEstimate
+from foldquad_core.px4_vocabulary import Mode, Severity
 from foldquad_core.tunables import tunable, validate
+from firmware_model.control.failure_detector import MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE
+from firmware_model.mission.executor import LandDetector
+from firmware_model.mission.items import Land, LoiterTime, Mission, MissionRejection, MissionResult, Takeoff, Waypoint
 
 
 class FailsafeAction(IntEnum):
@@ -264,6 +278,274 @@ class SensorWatchdog:
         return ""
 
 
+def mission_geofence_rejection(mission: Mission, config: FailsafeConfig) -> MissionRejection | None:
+    """The first mission item whose target is outside the geofence, as a MISSION_ACK rejection.
+
+    MAV_MISSION_INVALID_PARAM5_X/6_Y (horizontal) or 7 (altitude) names the coordinate.
+    """
+    for item in mission.items:
+        if isinstance(item, (Waypoint, LoiterTime)):
+            p = item.position_ned_m
+        elif isinstance(item, Takeoff):
+            p = (0.0, 0.0, item.down_m)
+        elif isinstance(item, Land) and item.horizontal_ned_m is not None:
+            p = (*item.horizontal_ned_m, 0.0)
+        else:
+            continue
+        why = geofence_violation(p, config)
+        if why:
+            if "GF_MAX_VER_DIST" in why:
+                result = MissionResult.INVALID_PARAM7
+            else:
+                result = MissionResult.INVALID_PARAM5_X if abs(p[0]) >= abs(p[1]) else MissionResult.INVALID_PARAM6_Y
+            return MissionRejection(result, item.seq, f"geofence: item {item.seq} is {why}")
+    return None
+
+
+# --------------------------------------------------------------------------------------
+# The failsafe manager
+# --------------------------------------------------------------------------------------
+class FailsafeHost(Protocol):
+    """What the failsafe manager acts on: the commander (modes) or the scenario driver (tasks)."""
+
+    @property
+    def armed(self) -> bool: ...
+
+    @property
+    def mode(self) -> Mode:
+        """The flight mode; an action stays in force while the mode it set holds."""
+        ...
+
+    def failsafe_hold(self) -> None:
+        """Hold where the vehicle is (AUTO.LOITER)."""
+        ...
+
+    def failsafe_return(self) -> None:
+        """Return home and land (AUTO.RTL), or land here if a return is refused."""
+        ...
+
+    def failsafe_land(self) -> None:
+        """Land where the vehicle is (AUTO.LAND)."""
+        ...
+
+    def failsafe_blind_descent(self) -> None:
+        """Stop every task: the process flies the blind descent from now on (mode AUTO.LAND)."""
+        ...
+
+    def disarm(self, text: str) -> None:
+        """Motors off, tasks ended (calls :meth:`FailsafeManager.on_disarmed`); ``text`` says why."""
+        ...
+
+    def auto_disarm(self) -> None:
+        """COM_DISARM_LAND: disarm on the ground and hold there (AUTO.LOITER)."""
+        ...
+
+
+class FailsafeManager:
+    """The failsafes of one vehicle (module docstring, docs/failsafes.md).
+
+    Parameters
+    ----------
+    config : FailsafeConfig
+        Replaced by the host on a parameter change (``manager.config = ...``).
+    detector : LandDetector
+        The host's land detector (hold/return/land do nothing on the ground; auto-disarm).
+    host : FailsafeHost
+    log : callable
+        One line per event (``failsafe: <event> at t=… s (detail) -> action``).
+    notify : callable
+        ``(text, severity)`` for ground stations (STATUSTEXT); a no-op without one.
+    """
+
+    def __init__(self, config: FailsafeConfig, detector: LandDetector, host: FailsafeHost,
+                 log: Callable[[str], None], notify: Callable[[str, Severity], None]) -> None:
+        self.config = config
+        self.detector = detector
+        self.host = host
+        self._log = log
+        self._notify = notify
+        self.battery_monitor = BatteryMonitor()
+        self.geofence_monitor = GeofenceMonitor()
+        self.sensor_watchdog = SensorWatchdog()
+        self._watched_estimate: StateEstimate | None = None
+        #: The failsafe action in force and the mode it put the vehicle in (a mode change by
+        #: the ground station ends it); a later failsafe only replaces it by a worse action.
+        self._action = FailsafeAction.NONE
+        self._mode: Mode | None = None
+        self.terminated = False
+        self.blind_descent = False
+        self.datalink_lost = False
+        self._airborne_since_arming = False
+        self._landed_since_s: float | None = None
+        self.t_s = 0.0
+        #: Every failsafe event: {"event", "t_s", "action", "detail"} (fc_summary.json).
+        self.events: list[dict] = []
+        #: Events whose action was carried out (more than a warning).
+        self.actions_taken = 0
+
+    # -- recording and acting ------------------------------------------------------------
+    def trigger(self, event: str, action: FailsafeAction, detail: str,
+                severity: Severity = Severity.WARNING) -> None:
+        """Record a failsafe event (log line, STATUSTEXT, ``events``) and apply its action."""
+        t = self.t_s
+        act = "" if action is FailsafeAction.NONE else action.name.lower()
+        self.events.append({"event": event, "t_s": round(t, 4), "action": act, "detail": detail})
+        self._log(f"failsafe: {event} at t={t:.2f} s" + (f" ({detail})" if detail else "")
+                  + (f" -> {act}" if act else ""))
+        self._notify(f"failsafe: {event.replace('_', ' ')}: {detail}" + (f" -> {act}" if act else ""), severity)
+        if action > FailsafeAction.WARN:
+            self.actions_taken += 1
+            self._apply(action)
+
+    @property
+    def action(self) -> FailsafeAction:
+        """The failsafe action in force (NONE once the mode was changed from the one it set)."""
+        return self._action if self.host.mode is self._mode else FailsafeAction.NONE
+
+    def _apply(self, action: FailsafeAction) -> None:
+        host = self.host
+        if not host.armed or action <= self.action:
+            return   # nothing flies, or something at least as severe is already under way
+        if action in (FailsafeAction.HOLD, FailsafeAction.RTL, FailsafeAction.LAND) and self.detector.landed:
+            return   # on the ground: auto-disarm takes care of it
+        if action is FailsafeAction.HOLD:
+            host.failsafe_hold()
+        elif action is FailsafeAction.RTL:
+            host.failsafe_return()
+        elif action is FailsafeAction.LAND:
+            host.failsafe_land()
+        elif action is FailsafeAction.DISARM:
+            host.disarm("disarmed by failsafe")
+            return
+        elif action is FailsafeAction.TERMINATE:
+            self.terminate()
+            return
+        self._action, self._mode = action, host.mode
+
+    def terminate(self) -> None:
+        """Flight termination (PX4): motors off at once, no re-arming until a restart."""
+        self.host.disarm("flight terminated: motors off")
+        self.terminated = True
+
+    # -- the host's arming -----------------------------------------------------------------
+    def on_armed(self) -> None:
+        """The vehicle was armed: COM_DISARM_LAND counts only after this flight's take-off."""
+        self._airborne_since_arming = False
+        self._landed_since_s = None
+        self._action, self._mode = FailsafeAction.NONE, None
+
+    def on_disarmed(self) -> None:
+        """The vehicle was disarmed (any reason): no action in force, no blind descent."""
+        self._action, self._mode = FailsafeAction.NONE, None
+        self._airborne_since_arming = False
+        self._landed_since_s = None
+        self.blind_descent = False
+
+    # -- checks, each tick -------------------------------------------------------------------
+    def watch_estimate(self, t_s: float, estimate: StateEstimate | None) -> None:
+        """Before the controller runs: the stale-sensor watchdog (FQ_SENS_TOUT)."""
+        self.t_s = t_s
+        est = estimate
+        finite = est is not None and bool(np.all(np.isfinite(est.position_ned_m))
+                                          and np.all(np.isfinite(est.quaternion_wxyz)))
+        # a new estimate is a new object (each decoded ODOMETRY is one; a stale one is handed on again)
+        new = est is not None and est is not self._watched_estimate
+        self._watched_estimate = est
+        change = self.sensor_watchdog.update(int(round(t_s * 1e6)), new, finite, self.config)
+        timeout = self.config.sensor_timeout_ms
+        if change == "lost":
+            if self.host.armed and not self.detector.landed:
+                self.blind_descent = True
+                self.trigger("sensors_stale", FailsafeAction.NONE,
+                             f"no fresh state estimate for {timeout:g} ms: blind descent, disarm on touchdown",
+                             Severity.CRITICAL)
+                self.host.failsafe_blind_descent()
+                self._action, self._mode = FailsafeAction.LAND, self.host.mode
+            else:
+                self.trigger("sensors_stale", FailsafeAction.NONE, f"no fresh state estimate for {timeout:g} ms",
+                             Severity.CRITICAL)
+        elif change == "regained":
+            self.trigger("sensors_regained", FailsafeAction.NONE, "state estimate fresh again"
+                         + (": blind descent continues to the ground" if self.blind_descent else ""))
+
+    def check(self, t_s: float, estimate: StateEstimate, battery: BatteryStatus | None) -> None:
+        """After the controller ran (and the land detector was fed): battery, geofence, auto-disarm."""
+        self.t_s = t_s
+        self._check_battery(battery)
+        self._check_geofence(estimate)
+        self._check_auto_disarm(t_s)
+
+    def _check_battery(self, b: BatteryStatus | None) -> None:
+        if b is None:
+            return
+        level = self.battery_monitor.update(b.remaining, self.config)
+        if level is None:
+            return
+        action = low_battery_action(level, self.config.com_low_bat_act)
+        sev = Severity.WARNING if level is BatteryLevel.LOW else Severity.CRITICAL
+        self.trigger(f"battery_{level.name.lower()}", action,
+                     f"{100 * b.remaining:.0f} % remaining, {b.voltage_v:.2f} V", sev)
+
+    def _check_geofence(self, est: StateEstimate) -> None:
+        why = self.geofence_monitor.update(est.position_ned_m, self.config)
+        if why and self.host.armed:
+            self.trigger("geofence_breach", self.config.geofence_action, why, Severity.CRITICAL)
+
+    def _check_auto_disarm(self, t_s: float) -> None:
+        """COM_DISARM_LAND: disarm this long after the land detector says landed (after a flight)."""
+        if not self.host.armed:
+            return
+        if not self.detector.landed:
+            self._airborne_since_arming = True
+            self._landed_since_s = None
+            return
+        delay = self.config.com_disarm_land_s
+        if delay <= 0.0 or not self._airborne_since_arming:
+            return
+        if self._landed_since_s is None:
+            self._landed_since_s = t_s
+        elif t_s - self._landed_since_s >= delay - 1e-9:
+            self.trigger("auto_disarm", FailsafeAction.NONE, f"landed for {delay:g} s (COM_DISARM_LAND)",
+                         Severity.INFO)
+            self.host.auto_disarm()
+
+    # -- events from outside ------------------------------------------------------------------
+    def on_blind_touchdown(self) -> None:
+        """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
+        if self.blind_descent:
+            self.trigger("blind_touchdown", FailsafeAction.NONE, "touchdown sensed by the IMU and baro: disarmed",
+                         Severity.CRITICAL)
+            self.host.disarm("landed (blind), disarmed")
+            self.detector.landed = True
+
+    def on_failure_notices(self, notices: Sequence[tuple[float, str]], motor_action: int) -> None:
+        """New findings of the controller's failure detector: report each, take the motor action."""
+        for t_n, text in notices:
+            self.actions_taken += 1
+            self._log(f"{text} at t={t_n:.2f} s")
+            self._notify(f"{text} at t={t_n:.2f} s", Severity.CRITICAL)
+        if any(text.startswith("motor ") for _, text in notices):
+            if motor_action == MOTOR_ACTION_TERMINATE:
+                # the controller already stopped the motors; end the flight's tasks too
+                self.host.disarm("flight terminated (motor failure)")
+            elif motor_action == MOTOR_ACTION_LAND and self.host.armed and not self.detector.landed:
+                self.host.failsafe_land()
+
+    def on_datalink_lost(self, silent_s: float) -> None:
+        """The ground station's heartbeat stopped (the link measures it on wall time): NAV_DLL_ACT."""
+        if self.datalink_lost:
+            return
+        self.datalink_lost = True
+        self.trigger("datalink_lost", self.config.datalink_action,
+                     f"{silent_s:.1f} s without a ground-station heartbeat", Severity.CRITICAL)
+
+    def on_datalink_regained(self) -> None:
+        if self.datalink_lost:
+            self.datalink_lost = False
+            self.trigger("datalink_regained", FailsafeAction.NONE, "ground-station heartbeat back", Severity.INFO)
+
+
 __all__ = ["BatteryLevel", "BatteryMonitor", "COM_LOW_BAT_ACT_VALUES", "FailsafeAction", "FailsafeConfig",
-           "GF_ACTION_ACTIONS", "GeofenceMonitor", "NAV_DLL_ACT_ACTIONS", "SensorWatchdog", "battery_level",
-           "clamp_to_geofence", "geofence_violation", "low_battery_action"]
+           "FailsafeHost", "FailsafeManager", "GF_ACTION_ACTIONS", "GeofenceMonitor", "NAV_DLL_ACT_ACTIONS",
+           "SensorWatchdog", "battery_level", "clamp_to_geofence", "geofence_violation", "low_battery_action",
+           "mission_geofence_rejection"]

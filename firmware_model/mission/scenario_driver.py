@@ -3,6 +3,13 @@
 A :class:`~firmware_model.mission.flight_logic.FlightLogic`, used by the controller process
 started with ``--scenario`` and by the in-process loop (``foldquad sim``); a mission
 scenario goes through the ground-station interface (the commander) instead.
+
+The failsafes act here as in the commander (:class:`~firmware_model.mission.failsafe.FailsafeManager`,
+docs/failsafes.md) except those that need a ground station (data-link loss, offboard
+setpoint loss): battery, geofence, stale sensors (blind descent), auto-disarm after a
+landing, and the failure detector's motor action. A failsafe's hold, return or landing
+ends the script (no more waypoints or formation changes) and flies the commander's flight
+task (:mod:`firmware_model.mission.executor`) instead.
 """
 
 from __future__ import annotations
@@ -10,10 +17,15 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 
+import numpy as np
+
 from foldquad_core.messages import ActuatorStatus, BatteryStatus, StateEstimate
+from foldquad_core.px4_vocabulary import Mode
 from foldquad_core.scenario import Scenario
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint
+from firmware_model.mission.executor import FlightTaskConfig, LandDetector, LandTask, RtlTask, TaskStatus
+from firmware_model.mission.failsafe import FailsafeConfig, FailsafeManager
 
 
 def scenario_waypoints(scenario: Scenario) -> list[Waypoint]:
@@ -29,41 +41,55 @@ SCENARIO_FLIGHT_MODE = "scenario"
 class ScenarioDriver:
     """Scenario logic that is not a mission: arm at t = 0, waypoints, formation changes.
 
-    (The MAVLink run does the same through the ground-station interface.)
+    (The MAVLink run does the same through the ground-station interface.) While the script
+    runs the mode is AUTO.MISSION; a failsafe puts it in AUTO.LOITER, AUTO.RTL or AUTO.LAND.
 
     Parameters
     ----------
     scenario : Scenario
     controller : FlightController
+    failsafe : FailsafeConfig
+        The failsafe parameters (``configs/gcs.yaml`` section ``failsafe`` in ``foldquad-fc``).
+    tasks : FlightTaskConfig
+        How a failsafe's return and landing fly, and the land detector.
     log : callable, optional
-        Where the one-line failure records go (default: stderr, ``foldquad-fc: …``).
+        Where the one-line failsafe and failure records go (default: stderr, ``foldquad-fc: …``).
     """
 
     def __init__(self, scenario: Scenario, controller: FlightController,
+                 failsafe: FailsafeConfig = FailsafeConfig(), tasks: FlightTaskConfig = FlightTaskConfig(),
                  log: Callable[[str], None] | None = None) -> None:
         self.scenario = scenario
         self.controller = controller
+        self.tasks = tasks
         self._log = log or (lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True))
         self._notices_seen = len(controller.failure_notices)
         self.estimate: StateEstimate | None = None
         self.actuators: ActuatorStatus | None = None
         self.battery: BatteryStatus | None = None
-        self.blind_descent = False
-        self.failsafe_events: list[dict] = []
+        self.detector = LandDetector(tasks)
+        # no ground station: nothing to notify beyond the log line
+        self.failsafe = FailsafeManager(failsafe, self.detector, self, self._log, lambda text, severity: None)
+        self.mode = Mode.MISSION
+        #: the failsafe's flight task (return, landing), once one took over from the script
+        self._task: LandTask | RtlTask | None = None
         self._next_change = 0
         self.segments: list[dict] = [{"name": scenario.initial_formation, "t_start_s": 0.0}]
         self.reached: set[int] = set()
         controller.armed = True
+        self.failsafe.on_armed()
         if scenario.cruise_speed_m_s is not None:
             controller.reference.set_cruise_speed(scenario.cruise_speed_m_s)
         controller.set_waypoints(scenario_waypoints(scenario))
 
-    def _change(self, t_s: float, name: str) -> None:
-        if name == self.controller.formation:
-            return
-        self.controller.command_formation(name)
-        self.segments[-1]["t_end_s"] = t_s
-        self.segments.append({"name": name, "t_start_s": t_s})
+    # -- FlightLogic ---------------------------------------------------------------------
+    @property
+    def blind_descent(self) -> bool:
+        return self.failsafe.blind_descent
+
+    @property
+    def failsafe_events(self) -> list[dict]:
+        return self.failsafe.events
 
     @property
     def waypoints_total(self) -> int:
@@ -78,18 +104,34 @@ class ScenarioDriver:
         self.estimate, self.actuators, self.battery = estimate, actuators, battery
 
     def on_blind_touchdown(self) -> None:
-        pass
+        self.failsafe.on_blind_touchdown()
 
     def before_tick(self, t_s: float) -> None:
+        self.failsafe.watch_estimate(t_s, self.estimate)
+        if self.mode is not Mode.MISSION:
+            return   # a failsafe ended the script
         sched = self.scenario.formation_schedule
         while self._next_change < len(sched) and sched[self._next_change].time_s <= t_s + 1e-9:
             self._change(t_s, sched[self._next_change].formation)
             self._next_change += 1
 
     def after_tick(self, t_s: float) -> None:
-        self._report_failures()
+        notices = self.controller.failure_notices
+        if len(notices) > self._notices_seen:
+            new = notices[self._notices_seen:]
+            self._notices_seen = len(notices)
+            self.failsafe.on_failure_notices(new, self.controller.failure_config.motor_action)
+        est, act = self.estimate, self.actuators
+        if est is not None and act is not None and not self.blind_descent:
+            self.detector.update(t_s, est)
+            self.failsafe.check(t_s, est, self.battery)
+            if self._task is not None and self.controller.armed:
+                if self._task.update(t_s, est, act) is TaskStatus.DONE:   # landed: the task disarmed
+                    self._task = None
+                    self.mode = Mode.LOITER
+                    self._log(f"landed, disarmed at t={t_s:.2f} s")
         tel = self.controller.last
-        if tel is None:
+        if tel is None or self.mode is not Mode.MISSION:
             return
         for i in tel.newly_reached:
             self.reached.add(i)
@@ -97,13 +139,55 @@ class ScenarioDriver:
             if wp is not None and wp.formation is not None:
                 self._change(t_s, wp.formation)
 
-    def _report_failures(self) -> None:
-        """What the controller's failure detector found, one line each (the commander sends STATUSTEXTs)."""
-        notices = self.controller.failure_notices
-        for t_n, text in notices[self._notices_seen:]:
-            self._log(f"{text} at t={t_n:.2f} s")
-        self._notices_seen = len(notices)
-
     def finish(self, t_s: float) -> list[dict]:
         self.segments[-1]["t_end_s"] = t_s
         return self.segments
+
+    # -- FailsafeHost: a failsafe ends the script and flies a flight task ----------------
+    @property
+    def armed(self) -> bool:
+        return bool(self.controller.armed)
+
+    def failsafe_hold(self) -> None:
+        self._task = None
+        self.mode = Mode.LOITER
+        if self.armed:
+            self.controller.hold_at(None)   # brake to a stop where it is
+
+    def failsafe_return(self) -> None:
+        self.mode = Mode.RTL
+        self._task = RtlTask(self.controller, self.tasks, self.detector, self._estimate_or_home())
+
+    def failsafe_land(self) -> None:
+        self.mode = Mode.LAND
+        self._task = LandTask(self.controller, self.tasks, self.detector, self._estimate_or_home())
+
+    def failsafe_blind_descent(self) -> None:
+        self._task = None
+        self.mode = Mode.LAND
+
+    def disarm(self, text: str) -> None:
+        self.controller.armed = False
+        self._task = None
+        if self.mode is Mode.MISSION:
+            self.mode = Mode.LOITER   # the script does not start again
+        self.failsafe.on_disarmed()
+        self._log(f"{text} at t={self.failsafe.t_s:.2f} s")
+
+    def auto_disarm(self) -> None:
+        self.disarm("landed, disarmed")
+        self.mode = Mode.LOITER
+
+    # -- the script ----------------------------------------------------------------------
+    def _change(self, t_s: float, name: str) -> None:
+        if name == self.controller.formation:
+            return
+        self.controller.command_formation(name)
+        self.segments[-1]["t_end_s"] = t_s
+        self.segments.append({"name": name, "t_start_s": t_s})
+
+    def _estimate_or_home(self) -> StateEstimate:
+        if self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+            return self.estimate
+        z = np.zeros(3)
+        return StateEstimate(0, z, z, np.array([1.0, 0.0, 0.0, 0.0]), z)

@@ -1,7 +1,10 @@
 """In-process closed loop: plant + mixer + both MPCs at their rates, no MAVLink.
 
 This is the reference that the MAVLink loop must match, and the fast path for tests
-and campaigns. Physics runs at the simulator's rate (1 kHz), the attitude MPC at the
+and campaigns. The scenario driver is the same flight logic as in ``foldquad-fc --scenario``,
+failsafes included (geofence, auto-disarm, the failure detector's motor action, with the
+:class:`~firmware_model.mission.failsafe.FailsafeConfig` defaults, which are
+``configs/gcs.yaml``'s as shipped; no battery model and no stale estimate here). Physics runs at the simulator's rate (1 kHz), the attitude MPC at the
 control tick (100 Hz), the position MPC every 10th tick (10 Hz); the controller flies
 on the noisy state estimate.
 """
@@ -12,7 +15,7 @@ import csv
 import math
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +26,7 @@ from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.scenario import Scenario
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.mission.failsafe import FailsafeConfig
 from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
 
@@ -57,6 +61,8 @@ class RunLog:
     position_failures: int
     errors: list[str]
     controller: str = "paper"
+    #: The flight logic's failsafe events ({"event", "t_s", "action", "detail"}).
+    failsafe_events: list[dict] = field(default_factory=list)
 
     def column(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -68,7 +74,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                     nominal_airframe: Airframe | None = None,
                     controller_latency_ms: float | None = None,
                     wall_timeout_s: float | None = None,
-                    apply_faults: bool = False) -> RunLog:
+                    apply_faults: bool = False,
+                    failsafe: FailsafeConfig = FailsafeConfig()) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -93,6 +100,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         have (the controller flies on the state estimate), so here they change nothing.
         Default False (library callers); ``foldquad sim`` and campaigns pass True (a
         scenario without ``faults:`` flies exactly as before either way).
+    failsafe : FailsafeConfig
+        The scenario driver's failsafe parameters (default: as ``configs/gcs.yaml`` ships them).
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -124,12 +133,13 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation)
     logic: FlightLogic = ScenarioDriver(
-        scenario, ctrl, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
+        scenario, ctrl, failsafe, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
     n_ticks = int(round(scenario.duration_s * control_rate_hz))
     steps = sim.config.steps_per_tick
     cols = {c: np.empty(n_ticks) for c in _NUMERIC}
     formation: list[str] = []
     errors: list[str] = []
+    blind_reported = False
     for k in range(n_ticks):
         t_s = sim.time_s
         if injector is not None and injector.schedule:
@@ -149,6 +159,11 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         else:
             sim.apply(cmd)
         logic.after_tick(t_s)
+        if logic.blind_descent and not blind_reported:
+            # the estimate went non-finite (a new one comes every tick): the stale-sensor
+            # failsafe wants the blind descent, which needs the IMU stream of a foldquad run
+            errors.append(f"t={t_s:.2f}s: stale-sensor failsafe (non-finite estimate): no blind descent in process")
+            blind_reported = True
         tel = ctrl.last
         tru = sim.truth()
         eul = quaternion_to_euler(*tru.quaternion_wxyz)
@@ -172,7 +187,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                              f"of {scenario.duration_s:g} s")
     segments = logic.finish(sim.time_s)
     return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
-                  *ctrl.law.solver_failures, errors, ctrl.controller)
+                  *ctrl.law.solver_failures, errors, ctrl.controller, list(logic.failsafe_events))
 
 
 # -- summary -------------------------------------------------------------------------
