@@ -799,11 +799,12 @@ def test_scenario_run_stale_estimate_flies_the_blind_descent_and_disarms():
     # THEN the stale-sensor failsafe fires after sensor_timeout_ms (200 ms, + 1 tick of detection)
     (ev,) = v.events("sensors_stale")
     assert 0.2 - 1e-6 <= ev["t_s"] - t_loss <= 0.22
-    assert v.driver.mode is Mode.LAND
-    # AND the blind descent flies it down and disarms on touchdown, near where it was (< 0.5 m)
+    assert v.driver.mode is Mode.LAND and v.driver.flight_mode == "AUTO.LAND"   # the log says so
+    # AND the blind descent flies it down and disarms on touchdown (how far the gyro-only attitude
+    # lets it drift is the blind descent's own test, test_stale_estimate_blind_descent_lands_and_disarms)
     assert landed and v.events("blind_touchdown") and v.sitl.sim.on_ground
     assert v.fc.counters["blind_ticks"] > 300        # >= 3 s of 0.5 m/s descent from 2 m
-    assert float(np.hypot(*v.position[:2])) < 0.5
+    assert v.events("blind_touchdown")[0]["t_s"] - t_loss < 8.0
     assert any(line.startswith("failsafe: sensors_stale at t=") for line in v.fc_log)
     assert v.fc.summary()["failsafe_events"] == v.driver.failsafe_events
 

@@ -97,7 +97,8 @@ class ScenarioDriver:
 
     @property
     def flight_mode(self) -> str:
-        return SCENARIO_FLIGHT_MODE
+        """``scenario`` while the script flies; PX4's name of the failsafe's mode once one ended it."""
+        return SCENARIO_FLIGHT_MODE if self.mode is Mode.MISSION else self.mode.label
 
     def observe(self, estimate: StateEstimate | None, actuators: ActuatorStatus | None,
                 battery: BatteryStatus | None) -> None:
