@@ -61,3 +61,20 @@ def test_model_mode_wrapper_keeps_its_names():
     assert x["pairs"] == 2 and x["diff_mean"] == pytest.approx(0.003, abs=1e-12)
     assert x["switching_mean"] == pytest.approx(0.015) and x["lpv_mean"] == pytest.approx(0.018)
     assert np.isfinite(x["ci_low"])
+
+
+def test_report_of_a_controller_campaign_draws_the_paired_figure(tmp_path):
+    from foldquad.campaign.report import write_report
+    from foldquad.campaign.spec import load_campaign
+    from foldquad_core.config import CONFIGS_DIR
+    spec = load_campaign(CONFIGS_DIR / "campaigns" / "controllers.yaml")
+    rows = []
+    for i, run in enumerate(spec.runs):
+        p = dict(run.params)
+        x = 0.01 * (1 + p["seed"]) * {"paper": 1.0, "default": 1.0, "pid": 0.5}[p["controller"]]
+        rows.append(p | {"run_index": i, "run_id": f"r{i}", "status": "ok", "pos_err_max_x_m": x,
+                         "pos_err_max_z_m": 0.001, "bound_ratio": x / 0.04, "accepted": x < 0.04,
+                         "acceptance_failures": "" if x < 0.04 else "x"})
+    html = write_report(spec, rows, tmp_path).read_text()
+    assert (tmp_path / "figures" / "paired_controllers.png").stat().st_size > 5000
+    assert "figures/paired_controllers.png" in html and "pid - paper" in html and "default - paper" in html
