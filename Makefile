@@ -16,9 +16,10 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/foldquad run
 
-# Two worker processes (pytest-xdist), each test module on one of them (its module fixtures
-# built once); the 15 slowest tests listed at the end so they stay visible.
-PYTEST_PARALLEL := -n 2 --dist loadscope --durations=15
+# Two worker processes (pytest-xdist), tests handed out one by one except the modules marked
+# xdist_group (their costly module fixtures, e.g. test_scenarios' flights, are built once, on
+# one worker); the 15 slowest tests listed at the end so they stay visible.
+PYTEST_PARALLEL := -n 2 --dist loadgroup --durations=15
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q $(PYTEST_PARALLEL)

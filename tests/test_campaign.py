@@ -33,6 +33,9 @@ from foldquad_core.config import CONFIGS_DIR, ConfigError
 from foldquad_core.scenario import load_scenario
 from firmware_model.control.flight_controller import ControllerTuning
 
+# one xdist worker for the whole module: its module fixtures are built once (make test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("campaign")
+
 SMOKE = CONFIGS_DIR / "campaigns" / "smoke.yaml"
 DASK = Path(sys.executable).with_name("dask")
 

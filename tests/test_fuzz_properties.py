@@ -21,6 +21,9 @@ from foldquad_core.hil.link_config import load_link_config
 from foldquad_core.mavlink2 import mavlink2 as m2
 from test_gcs_link import Harness
 
+# one xdist worker for the whole module: its module fixtures are built once (make test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("fuzz_properties")
+
 #: Messages the vehicle's ground-station link handles (the ones a hostile sender would aim at).
 HANDLED = ("HEARTBEAT", "COMMAND_LONG", "COMMAND_INT", "MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM",
            "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "MISSION_CLEAR_ALL",

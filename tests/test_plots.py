@@ -23,6 +23,9 @@ from foldquad_core.config import ConfigError
 from foldquad.plots import (FIGURES, FormationBand, RunFileError, bands_from_column, load_run,
                             plot_run, robust_limits, yaw_for_display)
 
+# one xdist worker for the whole module: its module fixtures are built once (make test: --dist loadgroup)
+pytestmark = pytest.mark.xdist_group("plots")
+
 #: The logger's column contract (foldquad/sim/closed_loop.py), which the figures read.
 #: Arm angles (deg) and hover motor thrusts (N) per formation (NOTES.md table; T from the paper).
 FORMATIONS = {

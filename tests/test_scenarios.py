@@ -14,7 +14,8 @@ from foldquad.sim.closed_loop import check_acceptance, timed_run
 from foldquad_core.scenario import load_scenario
 from firmware_model.control.flight_controller import ControllerTuning
 
-pytestmark = pytest.mark.slow
+# one xdist worker for the whole module: its module fixtures fly once (make test: --dist loadgroup)
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("scenarios")]
 
 
 @pytest.fixture(scope="module")
