@@ -56,9 +56,11 @@ from foldquad_core.airframe import load_airframe
 from firmware_model.mission.commander import GCS_CONFIG_FILE, load_commander_config
 from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
-from foldquad_core.cli_options import BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, shared_options, usage_error
+from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, estimator_options,
+                                      shared_options, usage_error)
 from foldquad_core.tunables import arg_choices
 from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
+from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, check_scaling_against, load_link_config
@@ -107,6 +109,8 @@ FC_COLUMNS = (
     "ref_roll_rad", "ref_pitch_rad", "ref_yaw_rad", "thrust_cmd_n", "torque_cmd_x_nm",
     "torque_cmd_y_nm", "torque_cmd_z_nm", "att_solve_us", "pos_solve_us", "compute_us", "model",
     "flight_mode", "armed",
+    # the estimate the controller flew on (the SITL's ODOMETRY, or the onboard EKF's)
+    "est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad", "est_yaw_rad",
 )
 
 
@@ -202,6 +206,9 @@ class FcProcess:
         self.on_sensor_frame = None
         #: the gyro's bias learnt while the estimate is fresh; taken out when flying on the gyro
         self.gyro_bias = GyroBiasLearner()
+        #: The onboard EKF (firmware_model.estimation.onboard.OnboardEstimator) the controller flies
+        #: on instead of the SITL's ODOMETRY (--estimator ekf), or None.
+        self.onboard = None
 
     def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
         """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
@@ -267,7 +274,8 @@ class FcProcess:
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
                 row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
-                       math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"), *self._mode_fields())
+                       math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"), *self._mode_fields(),
+                       *nan3, *nan3)
                 self.flight_log.append(row)
                 self._last_row = row
         elif est is None or act is None:
@@ -304,7 +312,8 @@ class FcProcess:
                 row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
                        *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
                        tel.attitude_solve_us, tel.position_solve_us, compute_us,
-                       self.flight_log.label("model", tel.model), *self._mode_fields())
+                       self.flight_log.label("model", tel.model), *self._mode_fields(),
+                       *est.position_ned_m, *quaternion_to_euler(*est.quaternion_wxyz))
                 self.flight_log.append(row)
                 self._last_row = row
         t1 = time.perf_counter()
@@ -390,7 +399,8 @@ class FcProcess:
             mid = type(m).id   # not m.id: HIL_SENSOR has a field called id
             try:
                 if mid == mav.MAVLINK_MSG_ID_ODOMETRY:
-                    self.estimate = hc.decode_odometry(m)
+                    if self.onboard is None:       # with the onboard EKF the SITL's ODOMETRY is not flown
+                        self.estimate = hc.decode_odometry(m)
                 elif mid == mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS:
                     self.actuators = hc.decode_actuator_status(m)
                 elif mid == mav.MAVLINK_MSG_ID_BATTERY_STATUS:
@@ -411,6 +421,14 @@ class FcProcess:
                         self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
                         if self.on_sensor_frame is not None:
                             self.on_sensor_frame(self.sensor_frame)
+                        if self.onboard is not None:
+                            act = self.actuators
+                            est = self.onboard.step(self.sensor_frame, None if act is None else act.motor_thrust_n)
+                            ekf = self.onboard.ekf
+                            # what is still trusted cannot hold an estimate: it is not renewed, and the
+                            # stale-estimate failsafe (blind descent and land) takes over
+                            if not ekf.ready() or ekf.can_hold_estimate():
+                                self.estimate = est
                     decode_s += time.perf_counter() - t0
                     if self.sensor_health is not None:
                         est = self.estimate
@@ -527,6 +545,7 @@ class FcProcess:
             "end_of_run_seen": self.end_seen,
             "counters": dict(self.counters),
             "measurements": None if self.sensor_inbox is None else self.sensor_inbox.summary(),
+            "estimator": _estimator_summary(self.onboard),
             "deadline_miss_list": list(self.deadline_miss_list),
             "formation_segments": segments,
             "waypoints_total": self.logic.waypoints_total,
@@ -579,7 +598,7 @@ class FcProcess:
 def build_parser() -> argparse.ArgumentParser:
     shared = shared_options(config=(str(SITL_CONFIG_FILE), "link YAML (configs/sitl.yaml)"),
                             instance="connect to port 4560 + instance")
-    p = OneLineParser(prog="foldquad-fc", description=__doc__.splitlines()[0], parents=[shared])
+    p = OneLineParser(prog="foldquad-fc", description=__doc__.splitlines()[0], parents=[shared, estimator_options()])
     p.add_argument("--scenario", default=None,
                    help="scenario name in configs/scenarios or a YAML path (default: none, fly from a "
                         "ground station over MAVLink UDP, configs/gcs.yaml)")
@@ -677,6 +696,41 @@ def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
     return commander, gcs
 
 
+def _estimator_summary(onboard) -> dict:
+    """fc_summary.json's ``estimator``: kind, aiding, rejections, trust, events and the EKF's cost per tick."""
+    if onboard is None:
+        return {"kind": "truth"}
+    r = onboard.report()
+    us = np.asarray(r.pop("update_us"))[10:]
+    r["update_p50_us"] = round(float(np.percentile(us, 50)), 1) if us.size else None
+    r["update_p99_us"] = round(float(np.percentile(us, 99)), 1) if us.size else None
+    return r
+
+
+def _wire_estimator(fc: "FcProcess", kind: str, aiding: str, airframe, start_position_ned_m, hil_rate_hz: int,
+                    report) -> None:
+    """``--estimator ekf``: the controller flies on the onboard EKF, fed FcProcess.sensor_frame each tick;
+    a sensor it stops trusting gets one STATUSTEXT (``report``) and its SYS_STATUS health bit cleared."""
+    if kind != "ekf":
+        return
+    from firmware_model.estimation.onboard import OnboardEstimator
+
+    def on_text(text: str) -> None:
+        report(text)
+
+    onboard = OnboardEstimator.build(airframe, aiding, start_position_ned_m, 1.0 / hil_rate_hz, report=on_text)
+    health_names = ("gyro", "accel", "mag", "baro", "gps")
+    chained = onboard.ekf.on_event
+
+    def on_event(sensor: str, change: str, t_us: int, reason: str) -> None:
+        chained(sensor, change, t_us, reason)
+        if fc.sensor_health is not None and sensor in health_names:
+            fc.sensor_health.set_estimator_verdict(sensor, reason or "EKF" if change == "distrusted" else None)
+
+    onboard.ekf.on_event = on_event
+    fc.onboard = onboard
+
+
 def thread_usage() -> tuple[int, int, int, float]:
     """(involuntary context switches, voluntary context switches, major page faults, CPU time in
     s) of the calling thread so far (Linux ``getrusage(RUSAGE_THREAD)`` and
@@ -726,6 +780,16 @@ def main(argv: list[str] | None = None) -> int:
         fc = FcProcess(ctrl, logic, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                        tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
         fc.sensor_inbox = SensorInbox(hc.home_from_section(link_root.section("sitl").section("home")))
+        if args.scenario is not None:
+            kind = args.estimator or scenario.estimator
+            aiding = args.aiding or scenario.aiding
+            start = scenario.start_position_ned_m
+            report = lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True)  # noqa: E731
+        else:
+            kind, aiding, start = args.estimator or "truth", args.aiding or "mocap", (0.0, 0.0, 0.0)
+            from foldquad_core.px4_vocabulary import Severity as _Sev
+            report = lambda text: logic.report(  # noqa: E731
+                text, _Sev.CRITICAL if "no longer trusted" in text else _Sev.INFO)
         fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
                                                                          flush=True))
         if gcs is not None:
@@ -734,6 +798,7 @@ def main(argv: list[str] | None = None) -> int:
             fc.sensor_health = logic.sensor_health
             for sentence in gcs.port_sentences():
                 print(f"foldquad-fc: {sentence}", file=sys.stderr, flush=True)
+        _wire_estimator(fc, kind, aiding, airframe, start, link.hil_rate_hz, report)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         port = hil_port(args.instance)
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)

@@ -77,6 +77,7 @@ class SensorHealthMonitor:
         self.config = config
         self._report = report or (lambda text: None)
         self.failed: dict[str, str] = {}          # sensor -> reason
+        self.estimator_failed: dict[str, str] = {}   # sensor -> reason, from the onboard EKF
         self._last: dict[str, tuple] = {}
         self._bad_since: dict[str, tuple[float, str]] = {}
         self._good_since: dict[str, float] = {}
@@ -84,7 +85,15 @@ class SensorHealthMonitor:
 
     @property
     def unhealthy(self) -> frozenset[str]:
-        return frozenset(self.failed)
+        return frozenset(self.failed) | frozenset(self.estimator_failed)
+
+    def set_estimator_verdict(self, name: str, reason: str | None) -> None:
+        """The onboard EKF stopped (``reason``) or resumed (None) trusting ``name`` (its own checks:
+        innovations, consistency — firmware_model.estimation); the health bit follows either verdict."""
+        if reason is None:
+            self.estimator_failed.pop(name, None)
+        else:
+            self.estimator_failed[name] = reason
 
     def _values(self, imu: ImuSample) -> dict[str, tuple | None]:
         f = imu.fields_updated

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from foldquad_core.airframe import UnknownFormationError
-from foldquad_core.cli_options import OneLineParser, shared_options, usage_error
+from foldquad_core.cli_options import OneLineParser, estimator_options, shared_options, usage_error
 from foldquad_core.config import CONFIGS_DIR, ConfigError
 from foldquad_core.hil.exit_codes import EXIT_USAGE
 
@@ -183,6 +183,9 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "controllers":
         from foldquad.bench.controllers import run_bench as run_controllers_bench
         run_controllers_bench(json_output=args.json, duration_s=5.0 if args.short else 20.0)
+    elif args.what == "estimator":
+        from foldquad.bench.estimator import run_bench as run_estimator_bench
+        run_estimator_bench(json_output=args.json)
         return EXIT_OK
     elif args.what == "rebuild":
         from foldquad.bench.rebuild import run_bench as run_rebuild_bench
@@ -277,7 +280,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("sim", help="in-process closed loop of a scenario (no MAVLink)",
                        parents=[shared_options(seed=True, out=(None, "output folder (default runs/sim-<scenario>)"),
-                                               quiet=quiet)])
+                                               quiet=quiet), estimator_options()])
     p.add_argument("--scenario", default="hover", help="scenario name in configs/scenarios or a YAML path")
     p.add_argument("--mode", choices=arg_choices(AttitudeMpcTuning, "model_mode"),
                    help="attitude-MPC model mode (default: tuning)")
@@ -317,7 +320,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
-                                    "soak", "stall", "stalls", "rebuild", "tick", "controllers"))
+                                    "soak", "stall", "stalls", "rebuild", "tick", "controllers",
+                                    "estimator"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--short", action="store_true",
                    help="tick, controllers: a few seconds of each flight, to show the bench runs (figures not "

@@ -112,6 +112,22 @@ def shared_options(*, config: tuple[str | None, str] | None = None, instance: st
     return p
 
 
+def estimator_options() -> argparse.ArgumentParser:
+    """A parent parser with ``--estimator truth|ekf`` and ``--aiding mocap|gps`` (default: the scenario's).
+
+    The same choices as the scenario keys ``estimator`` and ``aiding`` (docs/estimation.md).
+    """
+    from foldquad_core.scenario import AIDINGS, ESTIMATORS
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--estimator", choices=ESTIMATORS,
+                   help="what the controller flies on: truth (the SITL's truth + the scenario's estimate noise, "
+                        "the paper's setup) or ekf (the onboard EKF on the simulated sensors); default: the "
+                        "scenario's (truth)")
+    p.add_argument("--aiding", choices=AIDINGS,
+                   help="the EKF's position source, with barometer and magnetometer (default: the scenario's, mocap)")
+    return p
+
+
 def timing_options(targets_file: str, target_help: str) -> argparse.ArgumentParser:
     """The HIL timing emulation options (lockstep) of ``foldquad run`` and ``foldquad-sitl``."""
     p = argparse.ArgumentParser(add_help=False)

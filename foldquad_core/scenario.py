@@ -87,11 +87,17 @@ class Scenario:
     acceptance: Acceptance
     mission: str | None = None   # mission file for the MAVLink ground-station step
     faults: tuple[ScheduledFault, ...] = ()   # failure injections by time (the SITL applies them)
+    estimator: str = "truth"     # what the controller flies on: the SITL's noisy truth, or the onboard EKF
+    aiding: str = "mocap"        # the EKF's position source: motion capture or GPS (with baro and mag)
 
 
 SCENARIO_KEYS = ("name", "description", "duration_s", "seed", "airframe", "initial_formation",
                  "start_position_ned_m", "wind_ned_m_s", "estimate_noise", "settle_time_s",
-                 "cruise_speed_m_s", "waypoints", "formation_schedule", "acceptance", "mission", "faults")
+                 "cruise_speed_m_s", "waypoints", "formation_schedule", "acceptance", "mission", "faults",
+                 "estimator", "aiding")
+#: ``estimator:`` values (docs/estimation.md) and ``aiding:`` values.
+ESTIMATORS = ("truth", "ekf")
+AIDINGS = ("mocap", "gps")
 
 
 def _axes(sec: Section, name: str) -> dict[str, float] | None:
@@ -192,6 +198,8 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
         acceptance=acceptance,
         mission=root.str("mission") if root.has("mission") else None,
         faults=faults,
+        estimator=root.str("estimator", "truth", choices=ESTIMATORS),
+        aiding=root.str("aiding", "mocap", choices=AIDINGS),
     )
 
 
@@ -225,5 +233,5 @@ def load_scenario(name_or_path: str | Path, formation_names: tuple[str, ...]) ->
     return scenario_from_section(load_yaml(resolve_config(name_or_path, "scenarios")), formation_names)
 
 
-__all__ = ["Scenario", "ScenarioWaypoint", "FormationChange", "Acceptance", "ScheduledFault", "load_scenario",
+__all__ = ["AIDINGS", "ESTIMATORS", "Scenario", "ScenarioWaypoint", "FormationChange", "Acceptance", "ScheduledFault", "load_scenario",
            "scenario_from_section", "ConfigError"]

@@ -163,6 +163,11 @@ def test_run_build_applies_every_factor(tmp_path):
     b = build_run(load_campaign(write_campaign(tmp_path, data, "f.yaml")).runs[0].as_task(), "sim")
     assert [(f.time_s, f.fault.describe()) for f in b.scenario.faults] == [(15.0, "servo 2 stuck")]
     assert b.effective["faults"] == "15s servo 2 stuck"
+    assert (b.scenario.estimator, b.effective["estimator"]) == ("truth", "truth")
+    data["base"].update(estimator="ekf", aiding="gps")
+    b = build_run(load_campaign(write_campaign(tmp_path, data, "e.yaml")).runs[0].as_task(), "sim")
+    assert (b.scenario.estimator, b.scenario.aiding) == ("ekf", "gps")
+    assert (b.effective["estimator"], b.effective["aiding"]) == ("ekf", "gps")
 
 
 def test_wind_direction_is_where_it_blows_from():

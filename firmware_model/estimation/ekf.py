@@ -76,6 +76,22 @@ _G = np.array((0.0, 0.0, GRAVITY_M_S2))
 _I3 = np.eye(3)
 
 
+def _inv_sym(S: np.ndarray) -> np.ndarray:
+    """Inverse of a symmetric positive 1x1 or 3x3 matrix in closed form (numpy's general solver
+    costs several times this on 3x3)."""
+    if S.shape[0] == 1:
+        return np.array(((1.0 / float(S[0, 0]),),))
+    a, b, c = float(S[0, 0]), float(S[0, 1]), float(S[0, 2])
+    e, f, i = float(S[1, 1]), float(S[1, 2]), float(S[2, 2])
+    A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
+    det = a * A + b * B + c * C
+    if not det > 0.0:
+        return np.linalg.inv(S)
+    k = 1.0 / det
+    E, F, I = a * i - c * c, b * c - a * f, a * e - b * b
+    return np.array(((A * k, B * k, C * k), (B * k, E * k, F * k), (C * k, F * k, I * k)))
+
+
 @dataclass(frozen=True)
 class EkfStatus:
     """What ESTIMATOR_STATUS and the failsafes need (a snapshot).
@@ -157,6 +173,11 @@ class ErrorStateEkf:
         cap = p.delay_max_ms
         self._delays_us = {s: int(round(min(p.delay_ms(s), cap) * 1000.0)) for s in SENSORS}
         self.delay_us = max([self._delays_us[s] for s in self.aiding], default=0)
+        # EKF2 fuses the barometer and magnetometer at most at EKF2_BARO_RATE / EKF2_MAG_RATE
+        # (a tick's worth of slack so that 100 Hz samples give exactly 20 / ~14 Hz)
+        slack = int(0.5e6 * nominal_dt_s)
+        self._min_period_us = {"baro": int(1e6 / p.baro_rate_hz) - slack, "mag": int(1e6 / p.mag_rate_hz) - slack}
+        self._last_enqueued_us: dict[str, int] = {}
         self._imu_buffer: list[tuple] = []
         self._queues: dict[str, list] = {s: [] for s in ("mocap", "gps", "baro", "mag")}
         # output predictor (the present)
@@ -188,7 +209,7 @@ class ErrorStateEkf:
         self._last_att_fused_us: int | None = None
         self._nis_acc = 0.0                         # NIS of the sample being fused (all its parts)
         self._nis_dof = 0
-        self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0,
+        self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0, "decimated": 0,
                       "attitude_resets": 0}
 
     # ------------------------------------------------------------------ inputs --
@@ -228,7 +249,7 @@ class ErrorStateEkf:
         self.lever.update(theta, gyro, dt)
         f_cog = self.lever.correct(accel, gyro)
         cog = self.lever.cog_m.copy()
-        sample = (t_us, dt, gyro, f_cog, cog)
+        sample = (t_us, dt, gyro, f_cog, cog, self.lever.moving)
         self.out_time_us = t_us
         self.cog_now = cog
         if self.time_us is None and not self._imu_buffer:
@@ -425,7 +446,7 @@ class ErrorStateEkf:
         self._omega_h = sample[2] - self.bg
 
     def _ekf_predict(self, sample: tuple) -> None:
-        t_us, dt, gyro, f_cog, cog = sample
+        t_us, dt, gyro, f_cog, cog, arms_moving = sample
         p = self.params
         w = gyro - self.bg
         a = f_cog - self.ba
@@ -448,7 +469,8 @@ class ErrorStateEkf:
         qd = self._qd
         qd[0:3] = 0.0
         gain = IMU_SUSPECT_NOISE_GAIN if self.imu_suspect(t_us) else 1.0
-        qd[3:6] = (gain * p.accel_noise_m_s2 * dt) ** 2
+        acc_noise = max(p.accel_noise_m_s2, p.accel_noise_arms_moving_m_s2) if arms_moving else p.accel_noise_m_s2
+        qd[3:6] = (gain * acc_noise * dt) ** 2
         qd[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
         qd[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
         qd[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
@@ -466,6 +488,13 @@ class ErrorStateEkf:
         if sensor not in self.aiding:
             return False
         t_valid = int(time_us) - self._delays_us[sensor]
+        period = self._min_period_us.get(sensor)
+        if period is not None:
+            last = self._last_enqueued_us.get(sensor)
+            if last is not None and t_valid - last < period:
+                self.stats["decimated"] += 1            # EKF2_BARO_RATE / EKF2_MAG_RATE: not an error
+                return True
+            self._last_enqueued_us[sensor] = t_valid
         if self.time_us is not None and t_valid < self.time_us - int(0.5e6 * self.nominal_dt_s):
             self.stats["too_old"] += 1
             return self._refuse(sensor, time_us, "older than the fusion horizon")
@@ -489,14 +518,17 @@ class ErrorStateEkf:
 
         Returns (fused, test ratio). The callers form H P from the few non-zero blocks of H.
         """
-        S = S + np.diag(np.full(y.size, r_var))
-        ratio = float(np.max(y * y / np.diag(S))) / (gate_sd * gate_sd)
+        m = y.size
+        S.flat[::m + 1] += r_var                             # S is the caller's copy
+        d = S.diagonal()
+        ratio = float((y * y / d).max()) / (gate_sd * gate_sd)
         if not ratio <= 1.0:
             return False, ratio
-        sol = np.linalg.solve(S, np.column_stack((HP, y)))   # (H P Hᵀ + R)⁻¹ [H P | y]
-        Kt = sol[:, :15]                                      # = Kᵀ (S symmetric)
-        self._nis_acc += float(y @ sol[:, 15])
-        self._nis_dof += y.size
+        Sinv = _inv_sym(S)
+        Kt = Sinv @ HP                                       # (H P Hᵀ + R)⁻¹ H P = Kᵀ (S symmetric)
+        Siy = Sinv @ y
+        self._nis_acc += float(y @ Siy)
+        self._nis_dof += m
         self._inject(y @ Kt)
         P = self.P
         P -= Kt.T @ HP
@@ -508,7 +540,7 @@ class ErrorStateEkf:
     @staticmethod
     def _ratio(y: np.ndarray, S: np.ndarray, r_var: float, gate_sd: float) -> float:
         """The test ratio without fusing (a distrusted sensor is still tested)."""
-        return float(np.max(y * y / (np.diag(S) + r_var))) / (gate_sd * gate_sd)
+        return float((y * y / (S.diagonal() + r_var)).max()) / (gate_sd * gate_sd)
 
     def _hp_position(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """H P and H P Hᵀ of a GC position (h = p − R c: H = [I, 0, R[c]×, 0, 0])."""
@@ -531,8 +563,13 @@ class ErrorStateEkf:
         self.v = self.v + dx[3:6]
         q = multiply(self.q, exp_rotvec(dx[6:9]))
         self.q = q / math.sqrt(float(q @ q))
-        self.bg = np.clip(self.bg + dx[9:12], -p.gyro_bias_limit_rad_s, p.gyro_bias_limit_rad_s)
-        self.ba = np.clip(self.ba + dx[12:15], -p.accel_bias_limit_m_s2, p.accel_bias_limit_m_s2)
+        bg = self.bg + dx[9:12]
+        if abs(bg).max() > p.gyro_bias_limit_rad_s:
+            bg = np.clip(bg, -p.gyro_bias_limit_rad_s, p.gyro_bias_limit_rad_s)
+        ba = self.ba + dx[12:15]
+        if abs(ba).max() > p.accel_bias_limit_m_s2:
+            ba = np.clip(ba, -p.accel_bias_limit_m_s2, p.accel_bias_limit_m_s2)
+        self.bg, self.ba = bg, ba
 
     def _outcome(self, sensor: str, t_us: int, fused: bool, ratio: float, trusted_before: bool) -> None:
         h = self.health[sensor]
@@ -763,7 +800,7 @@ class ErrorStateEkf:
 
     # ---------------------------------------------------------------- output predictor --
     def _output_step(self, sample: tuple) -> None:
-        t_us, dt, gyro, f_cog, cog = sample
+        t_us, dt, gyro, f_cog, cog, _ = sample
         w = gyro - self.bg
         dang = w * dt + self._dang_corr
         q = multiply(self.out_q, exp_rotvec(dang))

@@ -76,6 +76,7 @@ class CogLeverArm:
         self._omega_prev: np.ndarray | None = None
         self.alpha = np.zeros(3)
         self.moving = False
+        self._still_at_cog = False
 
     def update(self, arm_angles_rad: np.ndarray, omega: np.ndarray, dt_s: float) -> None:
         """Advance to this sample's arm angles and rates."""
@@ -105,10 +106,11 @@ class CogLeverArm:
         if self._omega_prev is not None and dt_s > 0.0:
             self.alpha = (omega - self._omega_prev) / dt_s
         self._omega_prev = np.array(omega, dtype=float)
+        self._still_at_cog = not (self.r.any() or self.r_ddot.any() or self.r_dot.any())
 
     def correct(self, f_imu: np.ndarray, omega: np.ndarray) -> np.ndarray:
         """The CoG's specific force for this sample (see the module docstring)."""
-        if not self.moving and not np.any(self.r) and not np.any(self.r_ddot):
+        if self._still_at_cog and not self.moving:
             return f_imu                # IMU at the CoG, arms still: nothing to add
         return cog_specific_force(f_imu, omega, self.alpha, self.r, self.r_dot, self.r_ddot)
 

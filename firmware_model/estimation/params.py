@@ -26,8 +26,12 @@ class EkfParams:
     # -- IMU prediction ----------------------------------------------------------
     gyro_noise_rad_s: float = tunable(0.004, unit="rad/s", min=1e-4, max=0.1, param="EKF2_GYR_NOISE",
                                       description="rate gyro noise for covariance prediction (PX4 0.015)")
-    accel_noise_m_s2: float = tunable(0.05, unit="m/s^2", min=0.001, max=1.0, param="EKF2_ACC_NOISE",
+    accel_noise_m_s2: float = tunable(0.35, unit="m/s^2", min=0.001, max=1.0, param="EKF2_ACC_NOISE",
                                       description="accelerometer noise for covariance prediction (PX4 0.35)")
+    accel_noise_arms_moving_m_s2: float = tunable(
+        1.0, unit="m/s^2", min=0.001, max=10.0, param="FQ_ACC_NOISE_ARM",
+        description="accelerometer noise while the arms move: the lever-arm terms of the servos' own dynamics "
+                    "that a 100 Hz sample aliases")
     gyro_bias_noise_rad_s2: float = tunable(1e-4, unit="rad/s^2", min=0.0, max=0.01, param="EKF2_GYR_B_NOISE",
                                             description="process noise of the gyro bias (PX4 0.001)")
     accel_bias_noise_m_s3: float = tunable(1e-3, unit="m/s^3", min=0.0, max=0.01, param="EKF2_ACC_B_NOISE",
@@ -62,7 +66,7 @@ class EkfParams:
                                  description="motion capture delay (PX4 0)")
     ev_pos_noise_m: float = tunable(0.003, unit="m", min=0.0005, max=1.0, param="EKF2_EVP_NOISE",
                                     description="motion capture position noise (PX4 0.1, min 0.01)")
-    ev_att_noise_rad: float = tunable(0.005, unit="rad", min=0.0005, max=1.0, param="EKF2_EVA_NOISE",
+    ev_att_noise_rad: float = tunable(0.002, unit="rad", min=0.0005, max=1.0, param="EKF2_EVA_NOISE",
                                       description="motion capture angle noise (PX4 0.1, min 0.05)")
     ev_pos_gate_sd: float = tunable(5.0, unit="SD", min=1.0, max=100.0, param="EKF2_EVP_GATE",
                                     description="motion capture position innovation gate (PX4 5)")
@@ -86,6 +90,8 @@ class EkfParams:
                                   description="barometric altitude noise (PX4 3.5)")
     baro_gate_sd: float = tunable(5.0, unit="SD", min=1.0, max=100.0, param="EKF2_BARO_GATE",
                                   description="barometer innovation gate (PX4 5)")
+    baro_rate_hz: float = tunable(20.0, unit="Hz", min=1.0, max=200.0, param="EKF2_BARO_RATE",
+                                  description="largest barometer fusion rate (PX4 20)")
     baro_offset_tau_s: float = tunable(20.0, unit="s", min=0.1, max=1000.0, param="FQ_BARO_OFS_TAU",
                                        description="time constant of the baro offset learned against the height "
                                                    "reference")
@@ -96,6 +102,8 @@ class EkfParams:
                                      description="magnetometer 3-axis noise (PX4 0.05)")
     mag_gate_sd: float = tunable(5.0, unit="SD", min=1.0, max=100.0, param="EKF2_MAG_GATE",
                                  description="magnetometer innovation gate (PX4 3)")
+    mag_rate_hz: float = tunable(15.0, unit="Hz", min=1.0, max=200.0, param="EKF2_MAG_RATE",
+                                 description="largest magnetometer fusion rate (PX4 15)")
     earth_field_ned_gauss: tuple = tunable((0.2131, 0.0112, 0.4299), unit="gauss", min=-2.0, max=2.0, length=3,
                                            description="the earth's field at home, NED (WMM; configs/sitl.yaml)")
     # -- health -------------------------------------------------------------------

@@ -71,7 +71,8 @@ PREARM_BIT = mav_.MAV_SYS_STATUS_PREARM_CHECK
 GEOFENCE_BIT = mav_.MAV_SYS_STATUS_GEOFENCE
 #: SYS_STATUS bit of each raw sensor the controller checks (firmware_model.sensor_health).
 _SENSOR_BITS = {"gyro": mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO, "accel": mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-                "mag": mav_.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE}
+                "mag": mav_.MAV_SYS_STATUS_SENSOR_3D_MAG, "baro": mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+                "gps": mav_.MAV_SYS_STATUS_SENSOR_GPS}
 
 #: Stream key → MAVLink message id.
 STREAM_MESSAGE_IDS = {
@@ -245,8 +246,8 @@ class TelemetryStreams:
             health |= GEOFENCE_BIT         # inside the fence (or the fence off: nothing breached)
         sh = getattr(com, "sensor_health", None)
         if sh is not None:
-            for name in sh.unhealthy:   # a failed raw sensor (firmware_model.sensor_health)
-                health &= ~_SENSOR_BITS[name]
+            for name in sh.unhealthy:   # a failed raw sensor (firmware_model.sensor_health, or the EKF's)
+                health &= ~_SENSOR_BITS.get(name, 0)
         b = com.battery
         if b is None:
             # battery unknown: voltage UINT16_MAX, current -1, remaining -1

@@ -72,6 +72,9 @@ def scenario_mapping(base: dict, params: dict) -> dict:
         data["formation_schedule"] = [{"time_s": t, "formation": n} for t, n in zip(times, names)]
     if "faults" in params:
         data["faults"] = [dict(f) for f in params["faults"]]
+    for key in ("estimator", "aiding"):          # scenario keys of the same name
+        if key in params:
+            data[key] = params[key]
     return data
 
 
@@ -120,6 +123,8 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "ramp_profile": tuning.formation.ramp_profile,
         "model_mode": tuning.attitude.model_mode,
         "controller": tuning.controller.name,
+        "estimator": scenario.estimator,
+        "aiding": scenario.aiding,
         "controller_latency_ms": latency,
         "controller_slowdown": slowdown,
         "faults": "; ".join(f"{f.time_s:g}s {f.fault.describe()}" for f in scenario.faults),

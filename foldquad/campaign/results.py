@@ -57,6 +57,13 @@ def metrics_from_summary(summary: dict, scenario: Scenario, acceptance_failures:
     row["waypoints_reached"] = int(summary["mission"]["items_reached"])
     row["waypoints_total"] = int(summary["mission"]["items_total"])
     row["run_errors"] = len(summary.get("errors", []))
+    est = summary.get("estimator") or {}
+    for i, a in enumerate(AXES):
+        row[f"est_err_rms_{a}_m"] = (est.get("position_error_rms_m") or [None] * 3)[i]
+    for a in ("roll", "pitch", "yaw"):
+        row[f"est_att_rms_{a}_deg"] = (est.get("attitude_error_rms_deg") or {}).get(a)
+    row["est_rejections"] = sum((est.get("innovation_rejections") or {}).values())
+    row["est_update_p99_us"] = est.get("update_p99_us")
     row["accepted"] = not acceptance_failures
     row["acceptance_failures"] = "; ".join(acceptance_failures)
     row["bound_ratio"] = bound_ratio(summary, scenario)

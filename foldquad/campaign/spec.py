@@ -101,6 +101,9 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            choices=("switching", "lpv")),
     Factor("controller", "str", "the controller that flies (firmware_model/control/controllers.py; default: "
            "configs/tuning/controller.yaml)", choices=CONTROLLER_NAMES),
+    Factor("estimator", "str", "what the controller flies on: truth (+ the scenario's estimate noise) or the "
+           "onboard EKF (docs/estimation.md)", choices=("truth", "ekf")),
+    Factor("aiding", "str", "the EKF's position source (with barometer and magnetometer)", choices=("mocap", "gps")),
     Factor("controller_latency_ms", "float", "fixed delay before the plant applies each command, ms",
            lo=0.0, hi=1000.0),
     Factor("faults", "faults", "failure injections [{time_s, unit, type, instance}] (replace the scenario's "

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from foldquad_core.hil.exit_codes import EXIT_USAGE
 from foldquad.run.orchestrator import run_mavlink
-from foldquad_core.cli_options import DURATION_S, shared_options, timing_from_args, timing_options, usage_error
+from foldquad_core.cli_options import DURATION_S, estimator_options, shared_options, timing_from_args, timing_options, usage_error
 from foldquad_core.targets import TARGETS_FILE
 
 
@@ -36,7 +36,7 @@ def run_command(args: argparse.Namespace) -> int:
     res = run_mavlink(args.scenario, args.out, seed=args.seed, realtime=args.realtime, timing=timing,
                       targets_file=args.targets_file, duration_s=args.duration_s, speed=args.speed,
                       model_mode=args.mode, controller=args.controller, gcs_impairment=args.gcs_impairment,
-                      signing=not args.no_signing)
+                      signing=not args.no_signing, estimator=args.estimator, aiding=args.aiding)
     if not res.ok:
         print(f"foldquad run: FAILED: {res.message}", file=sys.stderr)
         if res.details:
@@ -88,7 +88,8 @@ def run_option_parents(quiet_help: str) -> list[argparse.ArgumentParser]:
     """The shared option groups of ``foldquad run`` (``parents=`` of its parser)."""
     return [shared_options(seed=True, out=(None, "output folder (default runs/run-<scenario>)"), quiet=quiet_help),
             timing_options(str(TARGETS_FILE), "flight-computer target profile (configs/targets.yaml), passed to "
-                                              "both processes (lockstep)")]
+                                              "both processes (lockstep)"),
+            estimator_options()]
 
 
 def _plot(out_dir: Path, skip: bool) -> str:

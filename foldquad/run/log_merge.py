@@ -114,6 +114,10 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
               "est_pitch_rad", "est_yaw_rad", "motor_1_n", "motor_2_n", "motor_3_n", "motor_4_n",
               "arm_1_rad", "arm_2_rad", "arm_3_rad", "arm_4_rad"):
         cols[c] = sc[c].copy() if n else np.zeros(0)
+    if (fc_sum.get("estimator") or {}).get("kind") == "ekf" and fc_n and "est_x_m" in fc.columns:
+        # the controller flew on its own EKF: its estimate, not the SITL's ODOMETRY, is the estimate
+        for c in ("est_x_m", "est_y_m", "est_z_m", "est_roll_rad", "est_pitch_rad", "est_yaw_rad"):
+            cols[c] = fc_col(c)
     for c in ("ref_x_m", "ref_y_m", "ref_z_m", "ref_vx_m_s", "ref_vy_m_s", "ref_vz_m_s", "ref_roll_rad",
               "ref_pitch_rad", "ref_yaw_rad", "att_solve_us", "pos_solve_us"):
         cols[c] = fc_col(c)
@@ -142,7 +146,8 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         segments = segments_from_labels(cols["t_s"][have], [formation[k] for k in np.flatnonzero(have)], t_end)
     waypoints_total = fc_sum.get("waypoints_total", 0 if scenario.mission is not None else len(scenario.waypoints))
     log = RunLog(cols, formation, segments, waypoints_total, fc_sum.get("waypoints_reached", 0),
-                 fc_sum.get("attitude_failures", 0), fc_sum.get("position_failures", 0), errors)
+                 fc_sum.get("attitude_failures", 0), fc_sum.get("position_failures", 0), errors,
+                 estimator=fc_sum.get("estimator"))
     tuning = ControllerTuning.load(model_mode=model_mode, controller=controller)
     stats_log, stats_scenario = log, scenario
     if evaluation_window_s is not None:
@@ -151,7 +156,7 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         k_end = n if end_s is None else int(np.searchsorted(cols["t_s"], end_s, side="left"))
         stats_log = RunLog({c: v[:k_end] for c, v in cols.items()}, formation[:k_end],
                            clip_formation_segments(segments, end_s), log.waypoints_total, log.waypoints_reached,
-                           log.attitude_failures, log.position_failures, errors)
+                           log.attitude_failures, log.position_failures, errors, estimator=log.estimator)
         stats_scenario = replace(scenario, settle_time_s=float(start_s))
     wall = float(sitl_sum.get("wall_time_s", 0.0))
     summary = summarize(stats_log, stats_scenario, mode="realtime" if realtime else "lockstep",

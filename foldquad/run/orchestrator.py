@@ -124,7 +124,7 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
                 config: str | Path = SITL_CONFIG_FILE, model_mode: str | None = None,
                 controller: str | None = None, gcs_impairment: str | None = None,
                 timeout_s: float | None = None, on_started=None, signing: bool = True,
-                child_command=None) -> MavlinkRunResult:
+                child_command=None, estimator: str | None = None, aiding: str | None = None) -> MavlinkRunResult:
     """Fly a scenario through two processes over the HIL link and write the run folder.
 
     Parameters
@@ -215,6 +215,8 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         fc_args += ["--mode", model_mode]
     if controller is not None:
         fc_args += ["--controller", controller]
+    # the estimator the controller flies on (a mission run's controller never reads the scenario file)
+    fc_args += ["--estimator", estimator or scenario.estimator, "--aiding", aiding or scenario.aiding]
     if gcs_impairment is not None:
         if mission_path is None:
             raise ConfigError(str(scenario.file), "mission", None,

@@ -41,6 +41,16 @@ def print_summary(summary: dict, out_dir: Path | None = None) -> None:
     print(f"  solve attitude p50 {sa['p50_us']} p99 {sa['p99_us']} max {sa['max_us']} us ({sa['failures']} failures); "
           f"position p50 {sp['p50_us']} p99 {sp['p99_us']} us ({sp['failures']} failures)")
     print(f"  waypoints reached {summary['mission']['items_reached']}/{summary['mission']['items_total']}")
+    es = summary.get("estimator")
+    if es and es.get("position_error_rms_m", [None])[0] is not None:
+        pr, ar = es["position_error_rms_m"], es["attitude_error_rms_deg"]
+        line = (f"  estimator {es['kind']}" + (f" ({es['aiding']})" if es.get("aiding") else "")
+                + f": estimate - truth rms x {pr[0]:.4f} y {pr[1]:.4f} z {pr[2]:.4f} m, "
+                f"roll/pitch/yaw {ar['roll']:.3f}/{ar['pitch']:.3f}/{ar['yaw']:.3f} deg")
+        if es.get("update_p99_us") is not None:
+            rej = ", ".join(f"{k} {v}" for k, v in es["innovation_rejections"].items() if v) or "none"
+            line += f"; update p50 {es['update_p50_us']} p99 {es['update_p99_us']} us; rejections: {rej}"
+        print(line)
     if out_dir is not None:
         print(f"  results in {out_dir}/ (summary.json, timeseries.csv, figures)")
 
@@ -103,7 +113,7 @@ def run_sim_command(args: argparse.Namespace) -> int:
     if args.compare_modes:
         return compare_modes(scenario, seed, out, args.controller)
     tuning = ControllerTuning.load(model_mode=args.mode, controller=args.controller)
-    log, summary = timed_run(scenario, airframe, tuning, seed=seed)
+    log, summary = timed_run(scenario, airframe, tuning, seed=seed, estimator=args.estimator, aiding=args.aiding)
     write_run(out, log, summary)
     if not args.no_plot:
         from foldquad.plots import plot_run

@@ -63,6 +63,8 @@ class RunLog:
     controller: str = "paper"
     #: The flight logic's failsafe events ({"event", "t_s", "action", "detail"}).
     failsafe_events: list[dict] = field(default_factory=list)
+    #: with ``estimator="ekf"``: kind, aiding, per-tick EKF cost (µs), rejections, events
+    estimator: dict | None = None
 
     def column(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -75,7 +77,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                     controller_latency_ms: float | None = None,
                     wall_timeout_s: float | None = None,
                     apply_faults: bool = False,
-                    failsafe: FailsafeConfig = FailsafeConfig()) -> RunLog:
+                    failsafe: FailsafeConfig = FailsafeConfig(), estimator: str | None = None,
+                    aiding: str | None = None) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -102,6 +105,14 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         scenario without ``faults:`` flies exactly as before either way).
     failsafe : FailsafeConfig
         The scenario driver's failsafe parameters (default: as ``configs/gcs.yaml`` ships them).
+    estimator : {"truth", "ekf"}, optional
+        What the controller flies on (default: the scenario's ``estimator``): ``truth`` the
+        simulator's truth plus the scenario's ``estimate_noise`` (the paper's setup, today's
+        figures), ``ekf`` the onboard EKF (:mod:`firmware_model.estimation`) fed by the SITL's
+        sensor suite (IMU, baro, mag and the ``aiding`` source, with their latencies) — the
+        same object the controller process wires.
+    aiding : {"mocap", "gps"}, optional
+        The EKF's position source (default: the scenario's ``aiding``); baro and mag always.
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -134,6 +145,15 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                             scenario.initial_formation)
     logic: FlightLogic = ScenarioDriver(
         scenario, ctrl, failsafe, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
+    kind = scenario.estimator if estimator is None else estimator
+    onboard = None
+    if kind == "ekf":
+        onboard = SimulatedSensorsEstimator(scenario, nominal_airframe or airframe, control_rate_hz,
+                                            scenario.seed if seed is None else seed,
+                                            scenario.aiding if aiding is None else aiding,
+                                            None if injector is None else injector.sensors)
+    elif kind != "truth":
+        raise ValueError(f"estimator must be 'truth' or 'ekf', got {kind!r}")
     n_ticks = int(round(scenario.duration_s * control_rate_hz))
     steps = sim.config.steps_per_tick
     cols = {c: np.empty(n_ticks) for c in _NUMERIC}
@@ -144,8 +164,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         t_s = sim.time_s
         if injector is not None and injector.schedule:
             injector.due(t_s)
-        est = sim.estimate()
         act = sim.actuator_status()
+        est = sim.estimate() if onboard is None else onboard.step(sim, k, act)
         # a new estimate object every tick (never stale, so never a blind descent: this loop has
         # no IMU stream to fly one on) and no battery model (the SITL's, foldquad_sitl/battery.py)
         logic.observe(est, act, None)
@@ -187,7 +207,40 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                              f"of {scenario.duration_s:g} s")
     segments = logic.finish(sim.time_s)
     return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
-                  *ctrl.law.solver_failures, errors, ctrl.controller, list(logic.failsafe_events))
+                  *ctrl.law.solver_failures, errors, ctrl.controller, list(logic.failsafe_events),
+                  estimator={"kind": "truth"} if onboard is None else onboard.report())
+
+
+class SimulatedSensorsEstimator:
+    """The SITL's sensor suite in process feeding the controller's :class:`OnboardEstimator`.
+
+    Per tick: the suite's :class:`~foldquad_core.messages.SensorFrame` (IMU at the GC with the
+    lever-arm terms, baro, mag, and the GPS fixes / motion-capture poses delivered this tick
+    after their latencies), then the EKF with the measured motor thrusts — the same
+    :class:`~firmware_model.estimation.onboard.OnboardEstimator` the controller process builds.
+    """
+
+    def __init__(self, scenario: Scenario, airframe: Airframe, control_rate_hz: int, seed: int, aiding: str,
+                 sensor_faults=None) -> None:
+        from foldquad_core.hil import codec as hc
+        from foldquad_core.hil.link_config import load_link_config
+        from foldquad_sitl.sensor_suite import SensorSuite, load_sensor_suite_config
+        from firmware_model.estimation.onboard import OnboardEstimator
+
+        self.onboard = OnboardEstimator.build(
+            airframe, aiding, scenario.start_position_ned_m, 1.0 / control_rate_hz,
+            report=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
+        _, root = load_link_config()                   # configs/sitl.yaml: the SITL's sensors and home
+        sitl = root.section("sitl")
+        self.suite = SensorSuite(load_sensor_suite_config(sitl, control_rate_hz),
+                                 hc.home_from_section(sitl.section("home")), control_rate_hz, seed,
+                                 faults=sensor_faults)
+
+    def step(self, sim: Simulator, k: int, act):
+        return self.onboard.step(self.suite.frame(sim, k), act.motor_thrust_n)
+
+    def report(self) -> dict:
+        return self.onboard.report()
 
 
 # -- summary -------------------------------------------------------------------------
@@ -263,8 +316,50 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
             "position": _pcts(d["pos_solve_us"]) | {"failures": int(log.position_failures)},
         },
         "mission": {"items_total": log.waypoints_total, "items_reached": log.waypoints_reached},
+        "estimator": estimator_summary(d, settled, log.estimator),
         "errors": list(log.errors),
     }
+
+
+def _wrap(a: np.ndarray) -> np.ndarray:
+    return (a + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def estimator_summary(d: dict, settled: np.ndarray, est: dict | None) -> dict:
+    """``summary.json``'s ``estimator`` section: what the controller flew on against the truth.
+
+    Position errors per axis (estimate − truth of the GC) and the attitude error per Euler angle,
+    after the settling time; for ``ekf`` also its sensors' rejections and its cost per tick.
+    """
+    est = est or {"kind": "truth"}
+    pe = np.stack([d["est_x_m"] - d["x_m"], d["est_y_m"] - d["y_m"], d["est_z_m"] - d["z_m"]], axis=1)
+    ae = np.degrees(_wrap(np.stack([d["est_roll_rad"] - d["roll_rad"], d["est_pitch_rad"] - d["pitch_rad"],
+                                    d["est_yaw_rad"] - d["yaw_rad"]], axis=1)))
+    ok = settled & np.all(np.isfinite(pe), axis=1) & np.all(np.isfinite(ae), axis=1)   # blind / unanswered ticks out
+    pe, ae = pe[ok], ae[ok]
+    out = {
+        "kind": est["kind"],
+        "aiding": est.get("aiding"),
+        "position_error_rms_m": [round(float(np.sqrt(np.mean(pe[:, i] ** 2))), 6) if pe.size else None
+                                 for i in range(3)],
+        "position_error_max_m": [round(float(np.max(np.abs(pe[:, i]))), 6) if pe.size else None for i in range(3)],
+        "attitude_error_rms_deg": {a: (round(float(np.sqrt(np.mean(ae[:, i] ** 2))), 4) if ae.size else None)
+                                   for i, a in enumerate(("roll", "pitch", "yaw"))},
+        "innovation_rejections": dict(est.get("innovation_rejections", {})),
+        "update_p50_us": None,
+        "update_p99_us": None,
+    }
+    us = est.get("update_us")
+    if "update_p99_us" in est:                      # summarised already (the controller process's fc_summary)
+        out["update_p50_us"], out["update_p99_us"] = est.get("update_p50_us"), est["update_p99_us"]
+    elif us is not None and len(us) > 10:
+        us = np.asarray(us)[10:]                    # the first ticks warm caches
+        out["update_p50_us"] = round(float(np.percentile(us, 50)), 1)
+        out["update_p99_us"] = round(float(np.percentile(us, 99)), 1)
+    if est["kind"] == "ekf":
+        out["trusted"] = dict(est.get("trusted", {}))
+        out["events"] = list(est.get("events", []))
+    return out
 
 
 def check_acceptance(summary: dict, scenario: Scenario) -> list[str]:
@@ -314,11 +409,12 @@ def write_run(out_dir: Path, log: RunLog, summary: dict) -> None:
                        + [f"{a[k]:.7g}" for a in num_after])
 
 
-def timed_run(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning, seed: int | None = None):
+def timed_run(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning, seed: int | None = None,
+              estimator: str | None = None, aiding: str | None = None):
     """Run and summarise; returns (log, summary)."""
     s = scenario.seed if seed is None else seed
     t0 = time.perf_counter()
-    log = run_closed_loop(scenario, airframe, tuning, seed=s, apply_faults=True)
+    log = run_closed_loop(scenario, airframe, tuning, seed=s, apply_faults=True, estimator=estimator, aiding=aiding)
     wall = time.perf_counter() - t0
     summary = summarize(log, scenario, mode="in-process", model_mode=tuning.attitude.model_mode,
                         wall_time_s=wall, seed=s,

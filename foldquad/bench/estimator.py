@@ -1,0 +1,74 @@
+"""``foldquad bench estimator``: the EKF's cost per controller tick, p50 / p99 / max and its share
+of the 10 ms tick, with motion capture and with GPS aiding (barometer and magnetometer with both).
+
+One tick = the aiding samples that arrived, then the IMU prediction (with the delayed-horizon
+fusion and the output predictor) and the estimate the controller reads — what the controller
+process calls per tick. The flight is synthetic (:mod:`firmware_model.estimation.synthetic`: a
+60 s wander, 6000 ticks), so the figure is the filter's alone. Timings on a shared machine are
+noise: a reference operation (one 15x15 matrix product, the size of the covariance prediction)
+is timed in the same invocation and each figure is also given in units of it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+#: The controller tick, µs (100 Hz).
+TICK_US = 10_000.0
+
+
+def _reference_op_us(n: int = 20_000) -> float:
+    a = np.random.default_rng(0).random((15, 15))
+    b, out = np.eye(15), np.empty((15, 15))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        np.dot(a, b, out=out)
+    return (time.perf_counter() - t0) / n * 1e6
+
+
+def measure(duration_s: float = 60.0, seed: int = 1) -> dict:
+    """Per aiding: the per-tick cost percentiles (µs) and the tick share, on a synthetic flight."""
+    from foldquad_core.airframe import load_airframe
+    from firmware_model.estimation.ekf import ErrorStateEkf
+    from firmware_model.estimation.params import load_ekf_params
+    from firmware_model.estimation.synthetic import fly, replay
+
+    af = load_airframe()
+    params = load_ekf_params()
+    flight = fly(duration_s, np.random.default_rng(seed))
+    ref = _reference_op_us()
+    out = {"ticks": int(flight.time_us.size), "reference_matmul_15x15_us": round(ref, 3), "aiding": {}}
+    for name, aiding in (("mocap", ("mocap", "baro", "mag")), ("gps", ("gps", "baro", "mag"))):
+        ekf = ErrorStateEkf(params, af, aiding=aiding, initial_position_ned_m=tuple(flight.position_ned_m[0]))
+        us = replay(ekf, flight, aiding=aiding, timed=True).update_us[10:]   # the first ticks warm caches
+        p50, p99, mx = (float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max()))
+        out["aiding"][name] = {"p50_us": round(p50, 1), "p99_us": round(p99, 1), "max_us": round(mx, 1),
+                               "p50_tick_share": round(p50 / TICK_US, 4), "p99_tick_share": round(p99 / TICK_US, 4),
+                               "p50_in_reference_ops": round(p50 / ref, 1), "p99_in_reference_ops": round(p99 / ref, 1),
+                               "fusions": ekf.stats["fusions"]}
+    return out
+
+
+def run_bench(json_output: bool = False) -> dict:
+    """Print the figures (a table, or JSON)."""
+    import os
+    r = measure()
+    r["load_average_1min"] = round(os.getloadavg()[0], 2)
+    if json_output:
+        print(json.dumps(r, indent=2))
+        return r
+    print(f"EKF cost per tick ({r['ticks']} ticks of a synthetic 60 s flight; load {r['load_average_1min']}; "
+          f"reference 15x15 matmul {r['reference_matmul_15x15_us']} us)")
+    print(f"{'aiding':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'p50 %tick':>10} {'p99 %tick':>10} "
+          f"{'p50 ref':>8} {'p99 ref':>8}")
+    for name, a in r["aiding"].items():
+        print(f"{name:8} {a['p50_us']:8.1f} {a['p99_us']:8.1f} {a['max_us']:9.1f} {100 * a['p50_tick_share']:9.2f}% "
+              f"{100 * a['p99_tick_share']:9.2f}% {a['p50_in_reference_ops']:8.1f} {a['p99_in_reference_ops']:8.1f}")
+    print("target: p99 <= 100 us (1 % of the 10 ms tick)")
+    return r
+
+
+__all__ = ["measure", "run_bench"]

@@ -1,0 +1,65 @@
+"""The EKF flying the in-process closed loop on the SITL's sensor suite (``--estimator ekf``)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from foldquad_core.airframe import load_airframe
+from foldquad_core.config import ConfigError, Section
+from foldquad_core.scenario import load_scenario, scenario_from_section
+from foldquad.sim.closed_loop import timed_run
+from firmware_model.control.flight_controller import ControllerTuning
+
+AF = load_airframe()
+
+
+@pytest.fixture(scope="module")
+def hover_ekf():
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=20.0)
+    return timed_run(sc, AF, ControllerTuning.load(), estimator="ekf", aiding="mocap")
+
+
+def test_ekf_with_mocap_holds_the_issue_bounds_in_hover(hover_ekf):
+    _, s = hover_ekf
+    e = s["estimator"]
+    assert e["kind"] == "ekf" and e["aiding"] == "mocap"
+    # the issue's targets: estimate position RMS <= 1 cm per axis, attitude RMS <= 0.5 deg
+    # (measured 0.4 mm and 0.015 deg)
+    assert all(v <= 0.01 for v in e["position_error_rms_m"]), e
+    assert all(v <= 0.5 for v in e["attitude_error_rms_deg"].values()), e
+    # every sensor still trusted; the gates rejected next to nothing of 2000 mocap samples
+    assert all(e["trusted"].values()) and e["events"] == []
+    assert sum(e["innovation_rejections"].values()) <= 5
+    assert e["update_p99_us"] is not None and e["update_p99_us"] > 0
+    # and the flight keeps the paper's hover bounds (X only in these 20 s)
+    assert s["position_error_max_m"]["x"] < 0.04 and s["position_error_max_m"]["z"] < 0.02
+
+
+def test_truth_is_the_default_and_reports_its_noise():
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=10.0)
+    assert sc.estimator == "truth" and sc.aiding == "mocap"
+    _, s = timed_run(sc, AF, ControllerTuning.load())
+    e = s["estimator"]
+    assert e["kind"] == "truth" and e["update_p99_us"] is None
+    # the scenario's estimate noise is 2 mm per axis: its RMS within 20 % after settling
+    assert all(0.0016 <= v <= 0.0024 for v in e["position_error_rms_m"]), e
+
+
+def test_scenario_keys_validated():
+    base = {"name": "x", "duration_s": 1.0, "waypoints": [{"position_ned_m": [0, 0, -1]}]}
+    sc = scenario_from_section(Section(dict(base, estimator="ekf", aiding="gps"), "f.yaml"), AF.formation_names)
+    assert (sc.estimator, sc.aiding) == ("ekf", "gps")
+    with pytest.raises(ConfigError, match="estimator"):
+        scenario_from_section(Section(dict(base, estimator="kalman"), "f.yaml"), AF.formation_names)
+    with pytest.raises(ConfigError, match="aiding"):
+        scenario_from_section(Section(dict(base, aiding="vio"), "f.yaml"), AF.formation_names)
+
+
+def test_cli_refuses_an_unknown_estimator(capsys):
+    from foldquad.cli import main
+    with pytest.raises(SystemExit) as exc:
+        main(["sim", "--estimator", "kalman"])
+    assert exc.value.code == 2
+    assert "--estimator" in capsys.readouterr().err
