@@ -44,6 +44,7 @@ streams:
   mission_current_hz: 1.0
   home_position_hz: 0.5
   battery_status_hz: 1.0          # BATTERY_STATUS (the SITL's battery, once it has reported)
+  estimator_status_hz: 2.0        # ESTIMATOR_STATUS (with --estimator ekf only; docs/estimation.md)
   max_stream_rate_hz: 50.0
   # Cap on datagrams sent per poll and on received datagrams read per poll: a burst
   # (a PARAM_REQUEST_LIST, many STATUSTEXT) is spread over polls instead of overflowing

@@ -799,6 +799,8 @@ def main(argv: list[str] | None = None) -> int:
             for sentence in gcs.port_sentences():
                 print(f"foldquad-fc: {sentence}", file=sys.stderr, flush=True)
         _wire_estimator(fc, kind, aiding, airframe, start, link.hil_rate_hz, report)
+        if gcs is not None:
+            logic.estimator = fc.onboard        # ESTIMATOR_STATUS (firmware_model/mavlink/telemetry_streams.py)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         port = hil_port(args.instance)
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)

@@ -63,3 +63,35 @@ def test_cli_refuses_an_unknown_estimator(capsys):
         main(["sim", "--estimator", "kalman"])
     assert exc.value.code == 2
     assert "--estimator" in capsys.readouterr().err
+
+
+def test_estimator_status_and_health_bits_follow_the_ekf():
+    """ESTIMATOR_STATUS from the EKF's status; a distrusted sensor clears its SYS_STATUS bit."""
+    import types
+
+    import numpy as np
+
+    from foldquad_core.mavlink2 import mavlink2 as mav
+    from firmware_model.estimation.onboard import OnboardEstimator
+    from firmware_model.estimation.synthetic import fly, replay
+    from firmware_model.mavlink.telemetry_streams import TelemetryStreams
+    from firmware_model.sensor_health import SensorHealthMonitor
+
+    onboard = OnboardEstimator.build(AF, "mocap", (0.0, 0.0, -2.0), 0.01)
+    replay(onboard.ekf, fly(3.0, np.random.default_rng(1), motion=0.2), aiding=("mocap",))
+    health = SensorHealthMonitor()
+    com = types.SimpleNamespace(estimator=onboard, sensor_health=health)
+    tel = TelemetryStreams.__new__(TelemetryStreams)
+    tel.mav, tel.commander = mav.MAVLink(None, 1, 1), com
+    m = tel.estimator_status()
+    # attitude, velocity and relative position valid: a healthy mocap-aided filter
+    want = mav.ESTIMATOR_ATTITUDE | mav.ESTIMATOR_VELOCITY_HORIZ | mav.ESTIMATOR_POS_HORIZ_REL
+    assert m.flags & want == want
+    assert 0.0 <= m.pos_horiz_ratio < 1.0 and 0.0 < m.pos_horiz_accuracy < 0.01
+    com.estimator = None
+    assert tel.estimator_status() is None                   # flying on truth: no ESTIMATOR_STATUS
+    # the EKF's verdict clears the health bit that SYS_STATUS reports, and its recovery sets it again
+    health.set_estimator_verdict("mag", "innovations beyond the gate")
+    assert "mag" in health.unhealthy
+    health.set_estimator_verdict("mag", None)
+    assert "mag" not in health.unhealthy

@@ -77,10 +77,16 @@ _I3 = np.eye(3)
 
 
 def _inv_sym(S: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive 1x1 or 3x3 matrix in closed form (numpy's general solver
+    """Inverse of a symmetric positive 1x1, 2x2 or 3x3 matrix in closed form (numpy's general solver
     costs several times this on 3x3)."""
     if S.shape[0] == 1:
         return np.array(((1.0 / float(S[0, 0]),),))
+    if S.shape[0] == 2:
+        a, b, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
+        det = a * d - b * b
+        if not det > 0.0:
+            return np.linalg.inv(S)
+        return np.array(((d / det, -b / det), (-b / det, a / det)))
     a, b, c = float(S[0, 0]), float(S[0, 1]), float(S[0, 2])
     e, f, i = float(S[1, 1]), float(S[1, 2]), float(S[2, 2])
     A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
@@ -643,9 +649,11 @@ class ErrorStateEkf:
         R = rotation(self.q)
         if not self._aligned["gps"]:
             if not self._aligned["mocap"]:
+                if "baro" in self.aiding:
+                    # the height stays the barometer's (referenced to the start): only north and east reset
+                    pos = np.array((pos[0], pos[1], float((self.p - rotation(self.q) @ self._cog)[2])))
                 self._reset_position(pos, None, vel)
                 self._last_pos_fused_us = t_us
-                self._last_height_ref_us = t_us
             self._aligned["gps"] = True
             return
         y_v = vel - (self.v - R @ cross(self._omega_h, self._cog))
@@ -658,16 +666,16 @@ class ErrorStateEkf:
             R = rotation(self.q)
             y_p = pos - (self.p - R @ self._cog)
             HP, S = self._hp_position(R)
-            ok_p, ratio_p = self._fuse(y_p, HP, S, r_p, p.gps_pos_gate_sd)
+            # horizontal position only: the barometer is the height reference (EKF2_HGT_REF = baro, GPS
+            # altitude fusion off): a receiver's vertical drift is the largest of its errors
+            ok_p, ratio_p = self._fuse(y_p[0:2], HP[0:2], S[0:2, 0:2].copy(), r_p, p.gps_pos_gate_sd)
         else:
             y_p = pos - (self.p - R @ self._cog)
             ratio_v = self._ratio(y_v, self.P[3:6, 3:6], r_v, p.gps_vel_gate_sd)
-            ratio_p = self._ratio(y_p, self._hp_position(R)[1], r_p, p.gps_pos_gate_sd)
+            ratio_p = self._ratio(y_p[0:2], self._hp_position(R)[1][0:2, 0:2], r_p, p.gps_pos_gate_sd)
             ok_p = ok_v = False
         if ok_p:
             self._last_pos_fused_us = t_us
-            if not self._aligned["mocap"] or not self.health["mocap"].trusted:
-                self._last_height_ref_us = t_us
         if ok_p and not self._aligned["mocap"]:
             self._last_att_fused_us = t_us      # GPS velocity observes the tilt
         self._outcome("gps", t_us, ok_p and ok_v, max(ratio_p, ratio_v), trusted)

@@ -88,6 +88,7 @@ STREAM_MESSAGE_IDS = {
     "mission_current": mav_.MAVLINK_MSG_ID_MISSION_CURRENT,
     "home_position": mav_.MAVLINK_MSG_ID_HOME_POSITION,
     "battery_status": mav_.MAVLINK_MSG_ID_BATTERY_STATUS,
+    "estimator_status": mav_.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
 }
 #: MAVLink message id → stream key.
 STREAM_BY_ID = {v: k for k, v in STREAM_MESSAGE_IDS.items()}
@@ -165,6 +166,8 @@ class TelemetryStreams:
             if b is None:
                 return None
             return encode_battery_status(b, charge_state=int(com.failsafe.battery_monitor.level))
+        if key == "estimator_status":
+            return self.estimator_status()
         if key == "extended_sys_state":
             return self.mav.extended_sys_state_encode(mav_.MAV_VTOL_STATE_UNDEFINED, int(com.landed_state))
         if key == "mission_current":
@@ -210,6 +213,39 @@ class TelemetryStreams:
             return self.mav.vfr_hud_encode(gs, gs, int(hdg_deg) % 360, throttle,
                                            com.home.altitude_amsl_m - float(p[2]), -float(v[2]))
         return None
+
+    def estimator_status(self) -> Any | None:
+        """ESTIMATOR_STATUS of the onboard EKF (``commander.estimator``; None when flying on truth).
+
+        Flags as PX4 sets them from its validity checks; test ratios (1 = at the gate) of the
+        position source (motion capture or GPS) for the horizontal position, GPS velocity,
+        barometer (vertical) and magnetometer; accuracies are the covariance's largest 1-σ.
+        """
+        onboard = getattr(self.commander, "estimator", None)
+        if onboard is None:
+            return None
+        ekf = onboard.ekf
+        st = ekf.status()
+        flags = 0
+        if st.attitude_valid:
+            flags |= mav_.ESTIMATOR_ATTITUDE
+        if st.velocity_valid:
+            flags |= mav_.ESTIMATOR_VELOCITY_HORIZ | mav_.ESTIMATOR_VELOCITY_VERT
+        if st.position_valid:
+            flags |= (mav_.ESTIMATOR_POS_HORIZ_REL | mav_.ESTIMATOR_POS_VERT_ABS
+                      | mav_.ESTIMATOR_PRED_POS_HORIZ_REL)
+            if onboard.aiding == "gps":
+                flags |= mav_.ESTIMATOR_POS_HORIZ_ABS | mav_.ESTIMATOR_PRED_POS_HORIZ_ABS
+        if not st.trusted.get("accel", True):
+            flags |= mav_.ESTIMATOR_ACCEL_ERROR
+        if onboard.aiding == "gps" and not st.trusted.get("gps", True):
+            flags |= mav_.ESTIMATOR_GPS_GLITCH
+        r = st.test_ratios
+        pos_source = "gps" if onboard.aiding == "gps" else "mocap"
+        t_us = int(ekf.out_time_us or 0)
+        return self.mav.estimator_status_encode(
+            t_us, flags, float(r.get("gps", 0.0)) if onboard.aiding == "gps" else 0.0, float(r.get(pos_source, 0.0)),
+            float(r.get("baro", 0.0)), float(r.get("mag", 0.0)), 0.0, 0.0, st.position_sd_m, st.position_sd_m)
 
     def heartbeat(self) -> Any:
         com = self.commander

@@ -220,6 +220,9 @@ class Commander:
         self.ctrl = controller
         #: firmware_model.sensor_health.SensorHealthMonitor of the raw sensors, if attached
         self.sensor_health = None
+        #: The onboard EKF (firmware_model.estimation.onboard.OnboardEstimator) when the vehicle flies on
+        #: it (--estimator ekf): ESTIMATOR_STATUS reads it. None: flying on the SITL's estimate.
+        self.estimator = None
         self._notices_seen = len(controller.failure_notices)
         self.home = home
         self.config = config
