@@ -53,7 +53,7 @@ from foldquad_core.process_priority import (add_priority_options, apply_priority
 from foldquad_core.gc_pauses import GcPauseMonitor, freeze_startup_heap
 from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
-from firmware_model.mission.commander import GCS_CONFIG_FILE, load_commander_config
+from firmware_model.mission.commander_settings import GCS_CONFIG_FILE, load_commander_config
 from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
 from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, estimator_options,

@@ -54,7 +54,8 @@ from firmware_model.control.pid.tuning import AttitudePTuning, PositionPidTuning
 from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, build_condensed_qp
 from firmware_model.control.reference_generator import ReferenceGeneratorTuning
-from firmware_model.mission.commander import Commander, CommanderConfig
+from firmware_model.mission.commander import Commander
+from firmware_model.mission.commander_settings import CommanderConfig
 from firmware_model.mission.executor import FlightTaskConfig
 from firmware_model.mission.failsafe import FailsafeConfig
 
@@ -616,7 +617,7 @@ def default_parameter_table() -> str:
     from foldquad_core.geo import HomePosition
     from firmware_model.control.flight_controller import ControllerTuning
     from firmware_model.mavlink.gcs_link_config import load_gcs_link_config
-    from firmware_model.mission.commander import load_commander_config
+    from firmware_model.mission.commander_settings import load_commander_config
 
     from firmware_model.control.failure_detector import load_failure_detector_config
 

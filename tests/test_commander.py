@@ -10,8 +10,9 @@ import pytest
 from foldquad_core.airframe import load_airframe
 from firmware_model.mission.settings import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
-from firmware_model.mission.commander import (Commander, CommanderConfig, LandedState, MavResult, Mode,
-                                      load_commander_config, mode_from_custom_mode, mode_from_px4)
+from firmware_model.mission.commander import (Commander, LandedState, MavResult, Mode, mode_from_custom_mode,
+                                              mode_from_px4)
+from firmware_model.mission.commander_settings import CommanderConfig, load_commander_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.mission.executor import EventKind
 

@@ -29,7 +29,8 @@ from foldquad_sitl.sitl_process import SITL_COLUMNS, SitlServer, load_sitl_confi
 from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.fc_process import FcProcess
-from firmware_model.mission.commander import Commander, CommanderConfig, LandedState, MavResult, Mode
+from firmware_model.mission.commander import Commander, LandedState, MavResult, Mode
+from firmware_model.mission.commander_settings import CommanderConfig
 from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
                                              GeofenceMonitor, SensorWatchdog, battery_level, clamp_to_geofence,
                                              geofence_violation, low_battery_action)
@@ -505,7 +506,7 @@ def test_failsafe_parameters_over_mavlink_are_validated_as_px4_values():
 def test_failsafe_config_file_errors_name_the_key(tmp_path):
     import yaml
     from foldquad_core.config import CONFIGS_DIR, ConfigError
-    from firmware_model.mission.commander import load_commander_config
+    from firmware_model.mission.commander_settings import load_commander_config
     for key, value, match in (("nav_dll_act", 4, "failsafe.nav_dll_act"), ("bat_crit_thr", 0.5, "failsafe.bat_crit_thr"),
                               ("gf_max_ver_dist_m", "high", "failsafe.gf_max_ver_dist_m"),
                               ("gf_actoin", 2, "failsafe.gf_actoin: unknown key")):

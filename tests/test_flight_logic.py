@@ -15,7 +15,8 @@ from foldquad_core.scenario import load_scenario
 from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.fc_process import FcProcess
-from firmware_model.mission.commander import Commander, load_commander_config
+from firmware_model.mission.commander import Commander
+from firmware_model.mission.commander_settings import load_commander_config
 from firmware_model.mission.flight_logic import FlightLogic
 from firmware_model.mission.scenario_driver import ScenarioDriver
 from firmware_model.mission.settings import load_mission_settings

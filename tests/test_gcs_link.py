@@ -23,7 +23,8 @@ from foldquad_core.mavlink2 import mavutil
 from foldquad_core.airframe import load_airframe
 from firmware_model.mission.settings import load_mission_settings
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
-from firmware_model.mission.commander import Commander, load_commander_config
+from firmware_model.mission.commander import Commander
+from firmware_model.mission.commander_settings import load_commander_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.mavlink.gcs_link import (CAPABILITIES, GcsLink, UdpLinkConfig, load_gcs_link_config,
                                              statustext_chunks)

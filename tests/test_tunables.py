@@ -101,7 +101,7 @@ def test_every_registry_parameter_has_the_bounds_of_its_declaration():
     from firmware_model.control.flight_controller import FormationManagerTuning
     from firmware_model.control.position_mpc import PositionMpcTuning
     from firmware_model.control.reference_generator import ReferenceGeneratorTuning
-    from firmware_model.mission.commander import CommanderConfig
+    from firmware_model.mission.commander_settings import CommanderConfig
     from firmware_model.mission.executor import FlightTaskConfig
     from firmware_model.control.pid.tuning import AttitudePTuning, PositionPidTuning, RatePidTuning
     from test_parameters import _registry

@@ -3,7 +3,7 @@
 The ``links`` (UDP ports of the GCS and API sockets), ``identity`` (system/component id),
 ``streams`` (default telemetry rates and per-poll caps), ``commands`` (dedupe window,
 progress interval) and ``failsafe`` (data-link loss timeout) sections; the ``commander``
-section is read by :func:`firmware_model.mission.commander.load_commander_config`.
+section is read by :func:`firmware_model.mission.commander_settings.load_commander_config`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from pathlib import Path
 
 from foldquad_core.config import load_yaml
 from foldquad_core.tunables import read_section, tunable, validate
-from firmware_model.mission.commander import GCS_CONFIG_FILE
+from firmware_model.mission.commander_settings import GCS_CONFIG_FILE
 from firmware_model.mavlink.telemetry_streams import STREAM_MESSAGE_IDS
 
 

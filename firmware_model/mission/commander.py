@@ -8,6 +8,12 @@ TEMPORARILY_REJECTED / FAILED, the reason it sends as STATUSTEXT). Things that h
 later (a formation change completing, a mission item reached, a failsafe) are queued
 as :class:`~firmware_model.mission.executor.Event` objects that the link drains.
 
+As PX4 splits its commander, the rooms beside this one: the failsafe manager
+(:mod:`firmware_model.mission.failsafe`, which acts through this commander's modes), the
+OFFBOARD setpoint stream (:mod:`firmware_model.mission.offboard`), the settings
+(:mod:`firmware_model.mission.commander_settings`) and the mission executor and flight
+tasks (:mod:`firmware_model.mission.executor`).
+
 It is a :class:`~firmware_model.mission.flight_logic.FlightLogic`, driven by the control
 loop as the scenario driver is::
 
@@ -45,31 +51,27 @@ import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 
 from foldquad_core.airframe import formation_angles
-from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.px4_vocabulary import LandedState, MavResult, Mode, mode_from_custom_mode, mode_from_px4
-from foldquad_core.tunables import config_keys, read_section, tunable, validate
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from firmware_model.control.flight_controller import FlightController
 from foldquad_core.geo import HomePosition
-from firmware_model.mission.executor import (Event, EventKind, FlightTaskConfig, FormationTask, GotoTask,
+from firmware_model.mission.commander_settings import CommanderConfig
+from firmware_model.mission.executor import (Event, EventKind, FormationTask, GotoTask,
                                              LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
                                              TaskStatus, arm_targets_from_normalised, statustext)
-from firmware_model.mission.failsafe import (BatteryLevel, FailsafeAction, FailsafeConfig, FailsafeManager,
-                                             battery_level, clamp_to_geofence, geofence_violation,
-                                             mission_geofence_rejection)
+from firmware_model.mission.failsafe import (BatteryLevel, FailsafeAction, FailsafeManager, battery_level,
+                                             geofence_violation, mission_geofence_rejection)
 from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Mission, MissionRejection, MissionState,
                                           Takeoff)
+from firmware_model.mission.offboard import OffboardSetpoints
 from foldquad_core.messages import BatteryStatus
-from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 
-GCS_CONFIG_FILE = CONFIGS_DIR / "gcs.yaml"
 
 #: MAV_CMD value of DO_SET_ACTUATOR, a long-running command the commander reports on (the
 #: other is the formation change, foldquad_core.constants.MAV_CMD_FORMATION).
@@ -104,88 +106,6 @@ def _denied(reason: str) -> CommandResult:
 
 def _busy(reason: str) -> CommandResult:
     return CommandResult(MavResult.TEMPORARILY_REJECTED, reason)
-
-
-# --------------------------------------------------------------------------------------
-# Configuration
-# --------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class CommanderConfig:
-    """Commander settings (``configs/gcs.yaml``: sections ``commander`` and ``failsafe``).
-
-    Attributes
-    ----------
-    tasks : FlightTaskConfig
-        How take-off, landing, RTL and formation changes fly.
-    takeoff_altitude_m : float
-        Take-off altitude above home when the command gives none (NaN), m.
-    max_altitude_m : float
-        Highest altitude a command may ask for, m above home.
-    max_speed_m_s : float
-        Largest speed DO_CHANGE_SPEED / DO_REPOSITION may set, m/s.
-    max_transition_time_s : float
-        Largest formation-change time limit a command may ask for, s.
-    offboard_loss_timeout_s : float
-        OFFBOARD without a setpoint for this long (wall time) falls back to hold, s.
-    failsafe : FailsafeConfig
-        Data-link loss, geofence, battery, stale-sensor and auto-disarm parameters
-        (:mod:`firmware_model.mission.failsafe`, docs/failsafes.md).
-    """
-
-    tasks: FlightTaskConfig = field(default_factory=FlightTaskConfig)
-    takeoff_altitude_m: float = tunable(2.0, unit="m", min=0.2, max=50.0, param="MIS_TAKEOFF_ALT",
-                                        description="take-off altitude when NAV_TAKEOFF gives none")
-    max_altitude_m: float = tunable(50.0, unit="m", min=0.0, min_exclusive=True, max=10000.0,
-                                    description="highest altitude above home a command may ask for")
-    max_speed_m_s: float = tunable(5.0, unit="m/s", min=0.0, min_exclusive=True, max=50.0,
-                                   description="DO_CHANGE_SPEED / DO_REPOSITION speed limit")
-    max_transition_time_s: float = tunable(30.0, unit="s", min=0.0, min_exclusive=True, max=600.0,
-                                           description="largest formation-change time limit (param2)")
-    offboard_loss_timeout_s: float = tunable(1.0, unit="s", min=0.1, max=60.0, param="COM_OF_LOSS_T",
-                                             description="OFFBOARD setpoint loss timeout (wall time), then hold")
-    failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
-
-    def __post_init__(self) -> None:
-        validate(self)
-        if self.takeoff_altitude_m > self.max_altitude_m:
-            raise ConfigError("<CommanderConfig>", "takeoff_altitude_m", self.takeoff_altitude_m,
-                              f"must not exceed max_altitude_m ({self.max_altitude_m})")
-        if not isinstance(self.failsafe, FailsafeConfig):
-            raise ConfigError("<CommanderConfig>", "failsafe", self.failsafe, "must be a FailsafeConfig")
-
-
-def load_commander_config(path: str | Path = GCS_CONFIG_FILE) -> CommanderConfig:
-    """Read the ``commander`` and ``failsafe`` sections of ``configs/gcs.yaml``.
-
-    The ``commander`` section holds the :class:`FlightTaskConfig` fields and the
-    commander's limits; ``failsafe`` the loss timeouts and actions (the data-link timeout
-    is the link's, read by ``load_gcs_link_config``).
-
-    Raises
-    ------
-    ConfigError
-        Naming the file, key and bad value.
-    """
-    root = load_yaml(path)
-    c = root.section("commander")
-    f = root.section("failsafe")
-    failsafe_keys = ("offboard_loss_timeout_s",)
-    own = [k for k in config_keys(CommanderConfig) if k not in failsafe_keys]
-    c.check_known(config_keys(FlightTaskConfig) + tuple(own))
-    f.check_known(failsafe_keys + ("datalink_loss_timeout_s",) + config_keys(FailsafeConfig))
-    tasks = FlightTaskConfig(**read_section(FlightTaskConfig, c, check_unknown=False))
-    values = read_section(CommanderConfig, c, check_unknown=False)
-    values.update({k: v for k, v in read_section(CommanderConfig, f, check_unknown=False).items()
-                   if k in failsafe_keys})
-    if values["takeoff_altitude_m"] > values["max_altitude_m"]:
-        raise c.error("takeoff_altitude_m", values["takeoff_altitude_m"],
-                      f"must not exceed max_altitude_m ({values['max_altitude_m']})")
-    fs = read_section(FailsafeConfig, f, check_unknown=False)
-    try:
-        failsafe = FailsafeConfig(**fs)
-    except ConfigError as exc:        # a cross-field rule: name the file and the key
-        raise f.error(exc.key, fs.get(exc.key), exc.reason) from None
-    return CommanderConfig(tasks=tasks, failsafe=failsafe, **values)
 
 
 def _finite(v: float | None) -> bool:
@@ -242,10 +162,8 @@ class Commander:
         self._formation_command = MAV_CMD_FORMATION
         self._formation_progress = -1
         self._events: deque[Event] = deque(maxlen=256)
-        self._of_wall_s: float | None = None
-        self._of_position: np.ndarray | None = None
-        self._of_velocity: np.ndarray | None = None
-        self._of_applied: tuple | None = None
+        #: the OFFBOARD setpoint stream (firmware_model.mission.offboard)
+        self.offboard = OffboardSetpoints(controller, wall_clock)
         self._log = log or (lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True))
         self.battery: BatteryStatus | None = None
         #: The failsafes (battery, geofence, data link, stale sensors, auto-disarm, failure
@@ -468,7 +386,7 @@ class Commander:
             self.executor.start(None)
             self._emit(statustext(f"mission started at item {self.executor.current_seq}"))
         elif self.mode is Mode.OFFBOARD:
-            self._of_applied = None
+            self.offboard.applied = None
             self._apply_offboard()
         else:
             self._hold_here()
@@ -512,7 +430,7 @@ class Commander:
             self.executor.start(None)
             self._emit(statustext(f"mission started at item {self.executor.current_seq}"))
         elif mode is Mode.OFFBOARD:
-            self._of_applied = None
+            self.offboard.applied = None
             self._apply_offboard()
         return self._ok()
 
@@ -796,63 +714,20 @@ class Commander:
             self._emit(Event(EventKind.COMMAND_DONE, command=cmd, result=int(MavResult.FAILED), text=task.reason))
             self._emit(statustext(task.reason, Severity.ERROR))
 
-    # -- offboard ------------------------------------------------------------------------
+    # -- offboard (firmware_model.mission.offboard) ------------------------------------------
     def offboard_setpoint(self, position_ned_m: np.ndarray | None, velocity_ned_m_s: np.ndarray | None) -> None:
-        """SET_POSITION_TARGET_LOCAL_NED: a position and/or velocity setpoint (None = ignored field).
-
-        A position is held with the reference generator's bounded profile; a velocity-only
-        setpoint flies in that direction at that speed (the reference accelerates to it);
-        a zero velocity stops smoothly.
-        """
-        pos = None if position_ned_m is None else np.asarray(position_ned_m, dtype=float)
-        vel = None if velocity_ned_m_s is None else np.asarray(velocity_ned_m_s, dtype=float)
-        if pos is not None and not np.all(np.isfinite(pos)):
-            pos = None
-        if vel is not None and not np.all(np.isfinite(vel)):
-            vel = None
-        if pos is None and vel is None:
-            return
-        self.counters["offboard_setpoints"] += 1
-        self._of_wall_s = self._wall()
-        self._of_position, self._of_velocity = pos, vel
-        if self.mode is Mode.OFFBOARD and self.armed:
-            self._apply_offboard()
+        """SET_POSITION_TARGET_LOCAL_NED: a position and/or velocity setpoint (None = ignored field)."""
+        if self.offboard.setpoint(position_ned_m, velocity_ned_m_s):
+            self.counters["offboard_setpoints"] += 1
+            if self.mode is Mode.OFFBOARD and self.armed:
+                self._apply_offboard()
 
     def _offboard_stale(self) -> bool:
-        return self._of_wall_s is None or self._wall() - self._of_wall_s > self.config.offboard_loss_timeout_s
+        return self.offboard.stale(self.config.offboard_loss_timeout_s)
 
     def _apply_offboard(self) -> None:
-        pos, vel = self._of_position, self._of_velocity
-        if pos is not None:
-            pos = pos.copy()
-            pos[2] = min(pos[2], self.config.tasks.land_target_below_ground_m)
-            fenced, moved = clamp_to_geofence(pos, self.config.failsafe)
-            if moved:
-                if not (self._of_applied and self._of_applied[0] == "p"
-                        and np.allclose(self._of_applied[1], fenced, atol=1e-3)):
-                    self._emit(statustext(f"offboard setpoint {np.round(pos, 2).tolist()} outside the geofence "
-                                          f"({self.geofence_reason(pos)}): clamped to "
-                                          f"{np.round(fenced, 2).tolist()}", Severity.WARNING))
-                pos = np.array(fenced)
-            if self._of_applied and self._of_applied[0] == "p" and np.allclose(self._of_applied[1], pos, atol=1e-3):
-                return
-            self.ctrl.hold_at(pos)
-            self._of_applied = ("p", pos)
-        elif vel is not None:
-            if self._of_applied and self._of_applied[0] == "v" and np.allclose(self._of_applied[1], vel, atol=0.02):
-                return
-            speed = float(np.linalg.norm(vel))
-            if speed < 1e-3:
-                self.ctrl.hold_at(None)
-            else:
-                speed = min(speed, self.config.max_speed_m_s)
-                here = self._estimate_or_home().position_ned_m
-                # A far point along the velocity: the reference accelerates to |v| and keeps it.
-                far = np.asarray(here, dtype=float) + vel / np.linalg.norm(vel) * 1000.0
-                # ... but no further than the geofence: the reference stops at its edge
-                far = np.array(clamp_to_geofence(far, self.config.failsafe)[0])
-                self.ctrl.set_waypoints([RefWaypoint(tuple(far), speed_m_s=speed, acceptance_radius_m=0.1)])
-            self._of_applied = ("v", vel.copy())
+        self.offboard.apply(self.config, self._estimate_or_home().position_ned_m,
+                            lambda text: self._emit(statustext(text, Severity.WARNING)))
 
     # -- failsafes (firmware_model.mission.failsafe.FailsafeManager acts through these) ----------
     def failsafe_hold(self) -> None:
@@ -944,6 +819,5 @@ class Commander:
         return formation_angles(self.ctrl.airframe, name)
 
 
-__all__ = ["ACCEPTED", "CMD_DO_SET_ACTUATOR", "CommandResult", "Commander",
-           "CommanderConfig", "GCS_CONFIG_FILE", "LandedState", "MavResult", "Mode",
-           "load_commander_config", "mode_from_custom_mode", "mode_from_px4"]
+__all__ = ["ACCEPTED", "CMD_DO_SET_ACTUATOR", "CommandResult", "Commander", "LandedState", "MavResult", "Mode",
+           "mode_from_custom_mode", "mode_from_px4"]

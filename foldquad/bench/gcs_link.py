@@ -31,7 +31,8 @@ from firmware_model.control.flight_controller import ControllerTuning, FlightCon
 from firmware_model.mavlink.gcs_link import GcsLink, UdpLinkConfig, load_gcs_link_config
 from firmware_model.mavlink.impaired_link import GcsImpairmentConfig, TelemetryBudget
 from firmware_model.mavlink.impairment import LinkImpairmentConfig, parse_impairment_spec
-from firmware_model.mission.commander import Commander, load_commander_config
+from firmware_model.mission.commander import Commander
+from firmware_model.mission.commander_settings import load_commander_config
 from firmware_model.mission.items import RawMissionItem
 from firmware_model.parameters import build_registry
 
