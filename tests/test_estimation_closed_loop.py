@@ -95,3 +95,21 @@ def test_estimator_status_and_health_bits_follow_the_ekf():
     assert "mag" in health.unhealthy
     health.set_estimator_verdict("mag", None)
     assert "mag" not in health.unhealthy
+
+
+@pytest.mark.parametrize("unit, ftype", [("mag", "wrong"), ("gyro", "garbage"), ("accel", "garbage")])
+def test_injected_sensor_fault_is_caught_in_flight(unit, ftype):
+    """A sensor fault injected in a hover on the EKF: the sensor distrusted within 3 s (the issue's bound)."""
+    from foldquad_core.scenario import ScheduledFault
+    from foldquad_core.faults import fault_from_names
+
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=16.0,
+                             faults=(ScheduledFault(12.0, fault_from_names(unit, ftype, 0)),))
+    _, s = timed_run(sc, AF, ControllerTuning.load(), estimator="ekf", aiding="mocap")
+    lost = [e for e in s["estimator"]["events"] if e["event"] == "distrusted"]
+    assert lost and lost[0]["sensor"] == unit, s["estimator"]["events"]
+    assert 12.0 <= lost[0]["t_s"] <= 15.0
+    if unit in ("mag", "accel"):
+        # motion capture (and for the accelerometer the thrust model) still hold the estimate: the
+        # hover keeps the paper's bounds (measured with accel GARBAGE: 9 / 9 / 4 mm)
+        assert s["position_error_max_m"]["x"] < 0.04 and s["position_error_max_m"]["z"] < 0.02
