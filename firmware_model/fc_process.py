@@ -801,6 +801,9 @@ def main(argv: list[str] | None = None) -> int:
         _wire_estimator(fc, kind, aiding, airframe, start, link.hil_rate_hz, report)
         if gcs is not None:
             logic.estimator = fc.onboard        # ESTIMATOR_STATUS (firmware_model/mavlink/telemetry_streams.py)
+            if fc.onboard is not None:          # the EKF's EKF2_* parameters join the registry
+                from firmware_model.parameters import build_registry
+                gcs.registry = build_registry(ctrl, logic, gcs, gcs.failure_injector, estimator=fc.onboard)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         port = hil_port(args.instance)
         sock = connect_with_retry(link.bind_address, port, link.connect_timeout_s)

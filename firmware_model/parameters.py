@@ -494,7 +494,8 @@ def controller_param(ctrl: FlightController) -> ParamSpec:
 
 def build_registry(ctrl: FlightController, commander: Commander | None = None,
                    link: LinkParameters | None = None,
-                   failure_injector: FailureInjector | None = None) -> ParameterRegistry:
+                   failure_injector: FailureInjector | None = None,
+                   estimator=None) -> ParameterRegistry:
     """All parameters of the controller process, with their live getters and appliers.
 
     The parameters are those declared on the fields of the settings dataclasses below
@@ -509,6 +510,11 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         Adds the stream rates and the data-link loss timeout.
     failure_injector : FailureInjector, optional
         Adds SYS_FAILURE_EN (the failure detector's FD_* parameters come with the commander).
+    estimator : firmware_model.estimation.onboard.OnboardEstimator, optional
+        Adds the EKF's EKF2_* / FQ_* parameters (``--estimator ekf`` only). A set takes effect
+        at the next use of the value (noises, gates, checks); the delays, fusion rates, initial
+        uncertainties and the IMU position are read when the EKF is built (EKF2 marks them
+        ``reboot_required``): a set stores them for the next flight's start-up only.
     """
     specs: list[ParamSpec] = []
     specs += _specs_of(AttitudeMpcTuning, "attitude_mpc", lambda: ctrl.tuning.attitude,
@@ -591,6 +597,13 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
             failure_injector.config = t
 
         specs += _specs_of(FailureInjectionConfig, "commander", lambda: failure_injector.config, set_injection)
+    if estimator is not None:
+        from firmware_model.estimation.params import EkfParams
+
+        def set_ekf(t: object) -> None:
+            estimator.ekf.params = t
+
+        specs += _specs_of(EkfParams, "estimator", lambda: estimator.ekf.params, set_ekf)
     return ParameterRegistry(specs)
 
 

@@ -113,3 +113,21 @@ def test_injected_sensor_fault_is_caught_in_flight(unit, ftype):
         # motion capture (and for the accelerometer the thrust model) still hold the estimate: the
         # hover keeps the paper's bounds (measured with accel GARBAGE: 9 / 9 / 4 mm)
         assert s["position_error_max_m"]["x"] < 0.04 and s["position_error_max_m"]["z"] < 0.02
+
+
+def test_ekf_parameters_over_mavlink_registry():
+    """With the EKF flying, its EKF2_* parameters are in the registry, bounded as declared, and live."""
+    from firmware_model.control.flight_controller import FlightController
+    from firmware_model.estimation.onboard import OnboardEstimator
+    from firmware_model.parameters import build_registry
+
+    ctrl = FlightController(AF, ControllerTuning.load(), 100, "X")
+    onboard = OnboardEstimator.build(AF, "mocap", (0.0, 0.0, 0.0), 0.01)
+    assert "EKF2_GYR_NOISE" not in build_registry(ctrl).names()          # flying on truth: none
+    reg = build_registry(ctrl, estimator=onboard)
+    for name in ("EKF2_GYR_NOISE", "EKF2_ACC_NOISE", "EKF2_EV_DELAY", "EKF2_EVP_GATE", "EKF2_GPS_P_NOISE",
+                 "EKF2_MAG_GATE", "EKF2_IMU_POS_X", "FQ_EKF_FAULT_T"):
+        assert name in reg.names(), name
+    assert reg.set("EKF2_EVP_GATE", 3.0).accepted and onboard.ekf.params.ev_pos_gate_sd == 3.0
+    r = reg.set("EKF2_GYR_NOISE", 5.0)                                     # max 0.1 rad/s
+    assert not r.accepted and onboard.ekf.params.gyro_noise_rad_s == pytest.approx(0.004)
