@@ -620,6 +620,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target", help="flight-computer target profile (configs/targets.yaml): the controller "
                                     "runs at its loop_rate_hz; give the SITL the same --target for its delays")
     p.add_argument("--targets-file", default=str(TARGETS_FILE), help="target profiles YAML")
+    p.add_argument("--bus-latency-ms", type=_bus_latency_ms, metavar="MS",
+                   help="the loop's known bus latency (mean sensor + actuator, ms), added to the delay the "
+                        "cascade compensates (MPC_DELAY_MS; default: the --target profile's, else 0)")
     p.add_argument("--signing-passphrase-file", metavar="FILE",
                    help="MAVLink 2 signing on the ground-station links: key = SHA-256 of the file's first line "
                         "(as MAVProxy's 'signing key PASSPHRASE'); timestamps persist in FILE.signing-state.json")
@@ -739,6 +742,31 @@ def thread_usage() -> tuple[int, int, int, float]:
     return ru.ru_nivcsw, ru.ru_nvcsw, ru.ru_majflt, time.thread_time()
 
 
+def _bus_latency_ms(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number (ms)") from None
+    if not (math.isfinite(v) and 0.0 <= v <= 200.0):
+        raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 200] ms")
+    return v
+
+
+def with_bus_delay(tuning: ControllerTuning, bus_latency_ms: float) -> ControllerTuning:
+    """The tuning with the known bus latency added to the cascade's compensated delay (MPC_DELAY_MS).
+
+    Raises
+    ------
+    ConfigError
+        When the sum leaves MPC_DELAY_MS's range (naming the field and value).
+    """
+    if bus_latency_ms <= 0.0:
+        return tuning
+    parts = tuning.controller.parts
+    parts = dataclasses.replace(parts, delay_ms=parts.delay_ms + bus_latency_ms)
+    return dataclasses.replace(tuning, controller=dataclasses.replace(tuning.controller, parts=parts))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
@@ -758,6 +786,12 @@ def main(argv: list[str] | None = None) -> int:
                 tuning = _tuning_for_loop(tuning, loop_rate)
             if target.compute_time_scale > 0:
                 args.report_compute = True   # the SITL delays each command by the scaled compute time
+        bus_ms = args.bus_latency_ms
+        if bus_ms is None:
+            bus_ms = 0.0
+            if args.target is not None:
+                bus_ms = target.sensor_latency.mean_ms + target.actuator_latency.mean_ms
+        tuning = with_bus_delay(tuning, bus_ms)
         if args.scenario is not None and args.gcs_impairment is not None:
             raise ValueError("--gcs-impairment: a --scenario run has no ground-station links")
         if args.scenario is not None:

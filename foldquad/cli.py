@@ -151,8 +151,16 @@ def _bench(args: argparse.Namespace) -> int:
             print("foldquad bench latency: latencies must be in [0, 1000] ms and --jitter-fraction in [0, 1]",
                   file=sys.stderr)
             return EXIT_USAGE
+        from firmware_model.control.controllers import CONTROLLER_NAMES
+        ctrls = tuple(args.controllers.split(",")) if args.controllers else (None,)
+        unknown = [c for c in ctrls if c is not None and c not in CONTROLLER_NAMES]
+        if unknown:
+            print(f"foldquad bench latency: --controllers {args.controllers!r}: unknown {', '.join(unknown)} "
+                  f"(choices: {', '.join(CONTROLLER_NAMES)})", file=sys.stderr)
+            return EXIT_USAGE
         run_latency(json_output=args.json, latencies_ms=lat, buses=tuple(args.buses.split(",")),
-                    scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction)
+                    scenarios=tuple(args.scenarios.split(",")), jitter_fraction=args.jitter_fraction,
+                    controllers=ctrls)
         return EXIT_OK
     elif args.what == "stall":
         from foldquad.bench.stall import run_bench as run_stall_bench
@@ -330,6 +338,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")
     p.add_argument("--scenarios", default="hover,square", help="latency: scenarios (comma-separated)")
+    p.add_argument("--controllers", default=None, help="latency: controllers to sweep (comma-separated, e.g. "
+                                                        "paper,default; default: the tuning's)")
     p.add_argument("--jitter-fraction", type=float, default=0.0, help="latency: jitter = this x latency")
     p.add_argument("--soak-minutes", type=float, default=10.0, help="soak: flood duration, min (default 10)")
     p.add_argument("--soak-rate", type=float, default=1000.0, help="soak: flood rate, msg/s (default 1000)")

@@ -31,3 +31,9 @@ presets:
     torque_observer_limit_nm: 0.08            # MPC_TOB_LIM
     torque_observer_rate_noise_rad_s: 0.005
     torque_observer_alpha_noise_rad_s2: 0.5
+    # 3. delay compensation: both MPCs start from the state predicted over the loop delay with
+    #    the commands already sent (firmware_model/control/delay_predictor.py). foldquad-fc adds
+    #    the --target profile's (or foldquad run's) mean sensor + actuator bus latency to delay_ms;
+    #    in plain lockstep the delay is 0 and the prediction the identity.
+    delay_compensation: 1                     # MPC_DELAY_EN
+    delay_ms: 0.0                             # MPC_DELAY_MS, configured loop delay beyond the buses

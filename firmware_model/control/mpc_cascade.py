@@ -26,7 +26,8 @@ from foldquad_core.tunables import tunable, validate
 from firmware_model.control.attitude_mpc import AttitudeMpc
 from firmware_model.control.disturbance_observer import AccelerationDisturbanceObserver, TorqueDisturbanceObserver
 from firmware_model.control.control_law import ControlInput, ControlOutput
-from firmware_model.control.position_mpc import PositionMpc
+from firmware_model.control import delay_predictor as dp
+from firmware_model.control.position_mpc import PositionMpc, continuous_position_model
 
 #: :class:`firmware_model.control.flight_controller.ControllerTuning` (not imported here:
 #: flight_controller imports the registry, which imports this module).
@@ -67,6 +68,12 @@ class CascadeParts:
                                                       description="Euler-rate noise of the estimate (observer)")
     torque_observer_alpha_noise_rad_s2: float = tunable(0.5, unit="rad/s^2", min=1e-6, max=1000.0,
                                                         description="unmodelled angular acceleration (observer)")
+
+    delay_compensation: int = tunable(0, unit="", min=0, max=1, param="MPC_DELAY_EN",
+                                      description="delay compensation: both MPCs start from the state predicted "
+                                                  "over the loop delay with the commands sent (1 on)")
+    delay_ms: float = tunable(0.0, unit="ms", min=0.0, max=200.0, param="MPC_DELAY_MS",
+                              description="loop delay compensated (sensor + actuator bus), rounded to ticks")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -118,6 +125,10 @@ class MpcCascade:
         self._airborne = False
         self._pos_saturated = False
         self._prev_torque_est = np.zeros(3)
+        self._delay_ticks = 0
+        self._att_hist: dp.CommandHistory | None = None
+        self._pos_hist: dp.CommandHistory | None = None
+        self._pos_model = dp.position_model_at(*continuous_position_model(tuning.position, GRAVITY_M_S2), ts)
         self.set_parts(parts)
 
     # -- ControlLaw ------------------------------------------------------------------
@@ -153,12 +164,26 @@ class MpcCascade:
                     parts.torque_observer_alpha_noise_rad_s2, parts.torque_observer_limit_nm)
         else:
             self.torque_observer = None
+        ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0
+        if ticks != self._delay_ticks or (ticks and self._att_hist is None):
+            self._delay_ticks = ticks
+            self._att_hist = dp.CommandHistory(ticks, 6) if ticks else None
+            self._pos_hist = dp.CommandHistory(ticks, 4, np.append(self.position_mpc.applied_input, 0.0)) \
+                if ticks else None
+
+    @property
+    def delay_ticks(self) -> int:
+        """The loop delay compensated, control ticks (0: off)."""
+        return self._delay_ticks
 
     def reset(self) -> None:
         """Forget the disturbance estimates (arming; a mode change): they learn again once airborne."""
         for obs in (self.position_observer, self.torque_observer):
             if obs is not None:
                 obs.reset()
+        if self._att_hist is not None and self._pos_hist is not None:
+            self._att_hist.clear()
+            self._pos_hist.clear(np.append(self.position_mpc.applied_input, 0.0))
         self._arm_height_m = None
         self._airborne = False
 
@@ -195,6 +220,9 @@ class MpcCascade:
         pos_obs, tq_obs = self.position_observer, self.torque_observer
         if pos_obs is not None or tq_obs is not None:
             self._track_airborne(inp)
+        att_hist, pos_hist = self._att_hist, self._pos_hist
+        att_sent = None if att_hist is None else att_hist.rows()      # oldest first: [tau_before, u]
+        pos_sent = None if pos_hist is None else pos_hist.rows()      # [phi_cmd, theta_cmd, a_T, T]
         d_acc = None
         if pos_obs is not None:
             d_acc = pos_obs.update(est.position_ned_m, est.velocity_ned_m_s,
@@ -202,6 +230,10 @@ class MpcCascade:
         if inp.new_reference and inp.reference is not None:
             win = inp.reference
             state8 = np.concatenate([est.position_ned_m, est.velocity_ned_m_s, eul[:2]])
+            if pos_hist is not None:    # delay compensation: start from the state predicted over the delay
+                a, b, c, g = self._pos_model
+                dc = None if d_acc is None else dp.disturbance_term(g, d_acc, float(eul[2]))
+                state8 = dp.predict_position(a, b, c, state8, float(eul[2]), pos_sent[:, :3], dc)
             out = self.position_mpc.step(state8, win.positions_ned_m, win.velocities_ned_m_s,
                                          yaw_rad=eul[2], yaw_reference_rad=0.0, disturbance_ned_m_s2=d_acc)
             self._att_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
@@ -216,18 +248,32 @@ class MpcCascade:
         d_tq = None
         if tq_obs is not None:
             mpc = self.attitude_mpc
-            tq_now = mpc.torque_estimate_nm
+            # the torque in the plant when the measurement was taken: with delay compensation
+            # the estimate of D ticks ago (the rates are that old), else this tick's
+            tq_now = mpc.torque_estimate_nm if att_sent is None else att_sent[0, :3].copy()
             applied = 0.5 * (self._prev_torque_est + tq_now)   # mean torque over the last tick
             limit = np.asarray(mpc.tuning.torque_limit_nm) - 1e-6
             saturated = bool(np.any(np.abs(tq_now) >= limit))
             d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, tuple(mpc.active_qp.inertia_kgm2),
                                  learn=self._airborne and not saturated)
             self._prev_torque_est = tq_now     # tau_k: the start of the next interval
-        att = self.attitude_mpc.step(np.array(eul), inp.euler_rates_rad_s, self._att_ref, inp.arm_angles_rad,
+        att_eul, att_rates = np.array(eul), inp.euler_rates_rad_s
+        if att_sent is not None:
+            mpc = self.attitude_mpc
+            qp = mpc.active_qp
+            att_eul, att_rates = dp.predict_attitude(qp.a, qp.b, att_eul, att_rates, att_sent[0, :3],
+                                                     att_sent[:, 3:], d_tq)
+            tau_before = mpc.torque_estimate_nm
+        att = self.attitude_mpc.step(att_eul, att_rates, self._att_ref, inp.arm_angles_rad,
                                      torque_disturbance_nm=d_tq)
+        if att_hist is not None and pos_hist is not None:
+            att_hist.push(np.concatenate([tau_before, att.torque_nm]))
+            pos_hist.push(np.append(self.position_mpc.applied_input, self._thrust_n if inp.armed else 0.0))
         if pos_obs is not None:
-            pos_obs.command(self._thrust_n if inp.armed else 0.0, self.mass_kg, est.quaternion_wxyz,
-                            est.velocity_ned_m_s)
+            # the thrust acting until the next estimate's time: with delay compensation the one sent
+            # D ticks ago (the estimates are D ticks old), else this tick's
+            thrust = (self._thrust_n if inp.armed else 0.0) if pos_sent is None else float(pos_sent[0, 3])
+            pos_obs.command(thrust, self.mass_kg, est.quaternion_wxyz, est.velocity_ned_m_s)
         return ControlOutput(self._thrust_n, att.torque_nm, self._att_ref, self.model, att.solve_time_s * 1e6,
                              pos_us, att.fallback, pos_fallback)
 

@@ -568,6 +568,11 @@ class PositionMpc:
                 "solve_p50_us": float(pct[0]), "solve_p99_us": float(pct[1]),
                 "solve_max_us": float(t.max()) if t.size else float("nan")}
 
+    @property
+    def applied_input(self) -> np.ndarray:
+        """The command in force: ``[phi_cmd (rad), theta_cmd (rad), a_T (m/s^2)]`` of the last call (a copy)."""
+        return self._u_prev.copy()
+
     def last_plan(self) -> np.ndarray | None:
         """Input plan of the last optimal solve, shape (N, 3): [roll_cmd (rad),
         pitch_cmd (rad), thrust/mass (m/s^2)] (the fallback shifts along it), or None."""

@@ -25,7 +25,7 @@ SCENARIOS = ("hover", "square")
 
 
 def run_point(scenario: str, bus: str, latency_ms: float, jitter_fraction: float, out_dir: Path,
-              seed: int | None = None) -> dict:
+              seed: int | None = None, controller: str | None = None) -> dict:
     """One lockstep run; returns the row of the table."""
     from foldquad.run.orchestrator import run_mavlink
     from foldquad.sim.closed_loop import check_acceptance
@@ -37,20 +37,21 @@ def run_point(scenario: str, bus: str, latency_ms: float, jitter_fraction: float
     kw = ({"sensor_latency_ms": latency_ms, "sensor_jitter_ms": jitter} if bus == "sensor"
           else {"actuator_latency_ms": latency_ms, "actuator_jitter_ms": jitter})
     timing = resolve_hil_timing(**kw) if latency_ms > 0 else resolve_hil_timing()
-    res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max")
+    res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max", controller=controller)
     retried = None
     if not res.ok:
         # a run that did not finish (an instance taken by another user between the free-port
         # check and the bind, a shutdown slower than the supervisor's linger on a loaded
         # machine) says nothing about the flight: fly it once more, and say so
         retried = res.message
-        res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max")
-    row = {"scenario": scenario, "bus": bus, "latency_ms": latency_ms, "jitter_ms": jitter, "ok": res.ok,
+        res = run_mavlink(scenario, out_dir, seed=seed, timing=timing, speed="max", controller=controller)
+    row = {"controller": controller, "scenario": scenario, "bus": bus, "latency_ms": latency_ms, "jitter_ms": jitter, "ok": res.ok,
            "retried_after": retried}
     if not res.ok or res.summary is None:
         row.update(message=res.message, accepted=None)
         return row
     s = res.summary
+    row["controller"] = s.get("controller", controller)
     sc = load_scenario(scenario, load_airframe().formation_names)
     fails = check_acceptance(s, sc)
     row.update(position_error_max_m=s["position_error_max_m"], torque_cmd_max_abs_nm=s["torque_cmd_max_abs_nm"],
@@ -61,41 +62,51 @@ def run_point(scenario: str, bus: str, latency_ms: float, jitter_fraction: float
 
 
 def bench_latency(latencies_ms=DEFAULT_LATENCIES_MS, buses=BUSES, scenarios=SCENARIOS,
-                  jitter_fraction: float = 0.0, seed: int | None = None, progress=None) -> dict:
-    """The whole sweep; returns {"rows": [...], "limits": {scenario: {bus: first failing latency or None}}}."""
+                  jitter_fraction: float = 0.0, seed: int | None = None, progress=None,
+                  controllers: tuple[str | None, ...] = (None,)) -> dict:
+    """The whole sweep; returns {"rows": [...], "limits": {key: {bus: first failing latency or None}}}.
+
+    ``key`` is the scenario, or ``"<controller> <scenario>"`` when ``controllers`` names them
+    (None: the tuning's controller).
+    """
     rows = []
     with tempfile.TemporaryDirectory(prefix="foldquad-bench-latency-") as tmp:
-        for scenario in scenarios:
-            for bus in buses:
-                for lat in latencies_ms:
-                    if lat == 0 and bus != buses[0]:
-                        # the zero-latency point is the same run whatever the bus
-                        base = next(r for r in rows if r["scenario"] == scenario and r["latency_ms"] == 0)
-                        rows.append(dict(base, bus=bus))
-                        continue
-                    t0 = time.perf_counter()
-                    row = run_point(scenario, bus, float(lat), jitter_fraction, Path(tmp) / f"{scenario}-{bus}-{lat}",
-                                    seed)
-                    row["bench_wall_s"] = round(time.perf_counter() - t0, 2)
-                    rows.append(row)
-                    if progress is not None:
-                        progress(format_row(row))
+        for ctrl in controllers:
+            for scenario in scenarios:
+                for bus in buses:
+                    for lat in latencies_ms:
+                        if lat == 0 and bus != buses[0]:
+                            # the zero-latency point is the same run whatever the bus
+                            base = next(r for r in rows if r["scenario"] == scenario and r["latency_ms"] == 0
+                                        and r["asked_controller"] == ctrl)
+                            rows.append(dict(base, bus=bus))
+                            continue
+                        t0 = time.perf_counter()
+                        row = run_point(scenario, bus, float(lat), jitter_fraction,
+                                        Path(tmp) / f"{ctrl}-{scenario}-{bus}-{lat}", seed, ctrl)
+                        row["asked_controller"] = ctrl
+                        row["bench_wall_s"] = round(time.perf_counter() - t0, 2)
+                        rows.append(row)
+                        if progress is not None:
+                            progress(format_row(row))
     limits: dict = {}
-    for scenario in scenarios:
-        limits[scenario] = {}
-        for bus in buses:
-            # runs that did not finish (accepted None) count neither way
-            bad = [r["latency_ms"] for r in rows if r["scenario"] == scenario and r["bus"] == bus
-                   and r["accepted"] is False]
-            good = [r["latency_ms"] for r in rows if r["scenario"] == scenario and r["bus"] == bus
-                    and r["accepted"] and (not bad or r["latency_ms"] < min(bad))]
-            limits[scenario][bus] = {"holds_up_to_ms": max(good) if good else None,
-                                     "fails_from_ms": min(bad) if bad else None}
+    for ctrl in controllers:
+        for scenario in scenarios:
+            key = scenario if ctrl is None else f"{ctrl} {scenario}"
+            limits[key] = {}
+            for bus in buses:
+                mine = [r for r in rows if r["scenario"] == scenario and r["bus"] == bus
+                        and r["asked_controller"] == ctrl]
+                # runs that did not finish (accepted None) count neither way
+                bad = [r["latency_ms"] for r in mine if r["accepted"] is False]
+                good = [r["latency_ms"] for r in mine if r["accepted"] and (not bad or r["latency_ms"] < min(bad))]
+                limits[key][bus] = {"holds_up_to_ms": max(good) if good else None,
+                                    "fails_from_ms": min(bad) if bad else None}
     return {"rows": rows, "limits": limits, "jitter_fraction": jitter_fraction}
 
 
 def format_row(r: dict) -> str:
-    head = f"| {r['scenario']:6s} | {r['bus']:8s} | {r['latency_ms']:5.1f} |"
+    head = f"| {r.get('controller') or '':7s} | {r['scenario']:6s} | {r['bus']:8s} | {r['latency_ms']:5.1f} |"
     if "position_error_max_m" not in r:
         return head + f" run failed: {r.get('message', '')} |"
     e, t = r["position_error_max_m"], r["torque_cmd_max_abs_nm"]
@@ -103,18 +114,19 @@ def format_row(r: dict) -> str:
             f" {r['items_reached']}/{r['items_total']} | {'yes' if r['accepted'] else 'NO'} |")
 
 
-HEADER = ("| scenario | bus | latency (ms) | max \\|error\\| x / y / z (m) | max \\|τ\\| x / y (N·m) | waypoints "
-          "| paper's bounds hold |\n|---|---|---|---|---|---|---|")
+HEADER = ("| controller | scenario | bus | latency (ms) | max \\|error\\| x / y / z (m) | max \\|τ\\| x / y (N·m) "
+          "| waypoints | paper's bounds hold |\n|---|---|---|---|---|---|---|---|")
 
 
 def run_bench(json_output: bool = False, latencies_ms=DEFAULT_LATENCIES_MS, buses=BUSES, scenarios=SCENARIOS,
-              jitter_fraction: float = 0.0) -> dict:
+              jitter_fraction: float = 0.0, controllers: tuple[str | None, ...] = (None,)) -> dict:
     """Run and print the sweep (a Markdown table, then the limits), or one JSON object."""
     if not json_output:
         print(f"foldquad bench latency: lockstep runs, latency on one bus, jitter = {jitter_fraction:g} x latency")
         print(HEADER, flush=True)
     res = bench_latency(latencies_ms, buses, scenarios, jitter_fraction,
-                        progress=None if json_output else (lambda line: print(line, flush=True)))
+                        progress=None if json_output else (lambda line: print(line, flush=True)),
+                        controllers=controllers)
     if json_output:
         print(json.dumps(res, indent=2))
         return res

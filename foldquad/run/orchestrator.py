@@ -209,6 +209,8 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
     sitl_args += timing_arguments(timing, targets_file)
     if timing.target is not None:
         fc_args += ["--target", timing.target, "--targets-file", str(targets_file)]
+    # the bus latencies the SITL will apply are known to the board (its delay compensation)
+    fc_args += ["--bus-latency-ms", repr(timing.sensor_latency.mean_ms + timing.actuator_latency.mean_ms)]
     if slowdown is not None:
         fc_args.append("--report-compute")
     if model_mode is not None:
