@@ -55,7 +55,8 @@ def _percentiles(us: np.ndarray) -> dict[str, float]:
 
 def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, seed: int = 0,
                          switch_every_ticks: int = 750, angle_noise_rad: float = 0.005,
-                         rate_noise_rad_s: float = 0.02, check_exact: bool = True) -> dict:
+                         rate_noise_rad_s: float = 0.02, check_exact: bool = True,
+                         torque_disturbance_nm: np.ndarray | None = None) -> dict:
     """Fly the attitude MPC on its own linear model and time every ``step``.
 
     The reference imitates the position MPC's output: roll/pitch setpoints updated at
@@ -79,6 +80,9 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
         Standard deviations of the measurement noise.
     check_exact : bool
         Compute the exact reference solution of every solved QP (outside the timing).
+    torque_disturbance_nm : ndarray (3,), optional
+        ``default``'s offset-free attitude: a constant external torque acts on the model and is
+        fed to ``AttitudeMpc.step`` (the shifted QP; the exact check is made in its coordinates).
 
     Returns
     -------
@@ -113,13 +117,14 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
         meas[2] = wrap_angle(meas[2])
         tau_est = mpc.torque_estimate_nm
         t0 = clock()
-        out = mpc.step(meas[:3], meas[3:6], ref)
+        out = mpc.step(meas[:3], meas[3:6], ref, torque_disturbance_nm=torque_disturbance_nm)
         step_us[k] = (clock() - t0) * 1e6
         if check_exact and not out.fallback:
             plan = mpc.last_plan()
-            sol = exact_qp_solution(mpc.last_qp_problem(), plan.ravel())
+            shift = np.zeros(3) if torque_disturbance_nm is None else torque_disturbance_nm
+            sol = exact_qp_solution(mpc.last_qp_problem(), (plan + shift).ravel())
             if sol.certified:
-                worst = max(worst, float(np.max(np.abs(sol.solution[:3] - out.torque_nm))))
+                worst = max(worst, float(np.max(np.abs(sol.solution[:3] - shift - out.torque_nm))))
             else:
                 uncertified += 1
         psi = meas[2]
@@ -128,7 +133,8 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
         records.append((mpc.formation, np.concatenate([meas, tau_est]), ref_wrapped,
                         u_prev.copy(), out.torque_nm))
         u_prev = out.torque_nm
-        x = mpc.active_qp.a @ x + mpc.active_qp.b @ out.torque_nm
+        u_model = out.torque_nm if torque_disturbance_nm is None else out.torque_nm + torque_disturbance_nm
+        x = mpc.active_qp.a @ x + mpc.active_qp.b @ u_model     # tau + d through the lag = the shifted torque
     return {"step_us": step_us, "max_abs_err_nm": worst if check_exact else math.nan,
             "uncertified": uncertified, "stats": mpc.stats, "records": records}
 
@@ -271,8 +277,16 @@ def run_bench(json_output: bool = False, n_ticks: int = 3000, seed: int = 0,
     cvx = ({"p50_us": float(np.percentile(cvx_us, 50)), "p99_us": float(np.percentile(cvx_us, 99))}
            if cvx_us else {"p50_us": None, "p99_us": None})
     position, pos_note = _position_figures()
+    # the controllers: paper = the run above; default feeds the torque observer's estimate
+    # (here a constant 0.02 / -0.015 / 0.005 N m acting on the model) to the same QP
+    d_run = attitude_closed_loop(replace(tuning, backend=default), default, n_ticks, seed,
+                                 torque_disturbance_nm=np.array([0.02, -0.015, 0.005]))
+    controllers = {"paper": per_backend[default],
+                   "default": {"backend": default, **_percentiles(d_run["step_us"]),
+                               "max_abs_err_nm": d_run["max_abs_err_nm"]}}
+    controllers["default"]["p99_vs_paper"] = controllers["default"]["p99_us"] / per_backend[default]["p99_us"]
     result = {"attitude": per_backend[default], "attitude_backends": per_backend,
-              "cvxpy_baseline": cvx, "position": position}
+              "cvxpy_baseline": cvx, "position": position, "controllers": controllers}
     if json_output:
         for note in (cvx_note, pos_note):
             if note:
@@ -300,6 +314,11 @@ def run_bench(json_output: bool = False, n_ticks: int = 3000, seed: int = 0,
                   f"p99 {cvx['p99_us'] / r['p99_us']:.0f}x")
     else:
         print(f"  CVXPY baseline not run ({cvx_note})")
+    cd = controllers["default"]
+    print(f"  per controller ({default}, same run length and seed): paper p50 {controllers['paper']['p50_us']:.1f} "
+          f"p99 {controllers['paper']['p99_us']:.1f} us; default (torque disturbance fed) p50 {cd['p50_us']:.1f} "
+          f"p99 {cd['p99_us']:.1f} us, max|u-u*| {cd['max_abs_err_nm']:.1e} N.m; default/paper p99 "
+          f"{cd['p99_vs_paper']:.2f} (target <= 1.5)")
     print(f"  LPV model rebuild (condense + solver setup, {default}): "
           f"{_lpv_rebuild_us(tuning, default):.0f} us median")
     if position["p50_us"] is None:
