@@ -314,3 +314,46 @@ def test_the_inverse_follows_the_arms_but_not_their_noise(af):
     assert not arms_moved([a + 5e-4 for a in arms], arms, INVERSE_REFRESH_RAD)
     assert arms_moved([arms[0], arms[1] + 2e-3, arms[2], arms[3]], arms, INVERSE_REFRESH_RAD)
     assert arms_moved(arms, None, INVERSE_REFRESH_RAD)
+
+
+# -- PX4's attitude failure detection (FD_FAIL_R / FD_FAIL_P and their _TTRI; issue 16 item 6) --
+def test_attitude_failure_detector_needs_the_angle_beyond_its_limit_for_ttri():
+    import math as _m
+
+    from firmware_model.control.failure_detector import AttitudeFailureDetector, FailureDetectorConfig
+    cfg = FailureDetectorConfig()          # PX4's defaults: 60 deg, 0.3 s
+    assert _m.degrees(cfg.fail_roll_limit_rad) == pytest.approx(60.0) and cfg.fail_roll_time_s == 0.3
+    det = AttitudeFailureDetector()
+    ticks = [k * 0.01 for k in range(100)]
+    # 70 deg of roll for 0.25 s, back to 10 deg: never 0.3 s beyond -> no failure
+    assert all(det.update(cfg, t, True, _m.radians(70.0 if t < 0.25 else 10.0), 0.0) is None for t in ticks)
+    # 65 deg of pitch held: detected on the tick 0.3 s after it crossed (t = 1.30 s), once
+    found = [(t, det.update(cfg, 1.0 + t, True, 0.0, _m.radians(65.0))) for t in ticks]
+    hits = [(t, x) for t, x in found if x is not None]
+    assert len(hits) == 1 and hits[0][0] == pytest.approx(0.30, abs=1e-9) and "pitch 65 deg" in hits[0][1]
+    # disarmed: never judged
+    assert AttitudeFailureDetector().update(cfg, 5.0, False, _m.radians(90.0), 0.0) is None
+
+
+def test_loss_of_control_terminates_the_flight_in_a_scenario_run():
+    """A vehicle at 80 deg of roll: the FlightController's detector disarms it 0.3 s later
+    (the action works without a ground station: the command's armed flag stops the motors)."""
+    import math as _m
+
+    from foldquad_core.airframe import load_airframe
+    from foldquad_core.messages import ActuatorStatus, StateEstimate
+    from firmware_model.control.flight_controller import ControllerTuning, FlightController
+    af = load_airframe()
+    ctrl = FlightController(af, ControllerTuning.load(), 100, "X")
+    ctrl.armed = True
+    half = _m.radians(80.0) / 2
+    q = np.array([_m.cos(half), _m.sin(half), 0.0, 0.0])
+    arms = np.radians([45.0] * 4)
+    cmd = None
+    for k in range(40):
+        est = StateEstimate(k * 10_000, np.array([0.0, 0.0, -2.0]), np.zeros(3), q, np.zeros(3))
+        cmd = ctrl.step(est, ActuatorStatus(k * 10_000, np.full(4, 2.45), arms))
+        if k == 29:
+            assert ctrl.armed          # 0.29 s beyond: still flying
+    assert not ctrl.armed and not cmd.armed and cmd.thrust_n == 0.0
+    assert any("attitude failure: roll 80 deg" in text and "terminate" in text for _, text in ctrl.failure_notices)

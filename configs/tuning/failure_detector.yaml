@@ -24,3 +24,10 @@ failure_detector:
   # An arm still off its formation target (by more than the arrival tolerance) this long after
   # the servo ramp ended does not follow its servo: the controller flies on the measured angles.
   servo_detect_time_s: 1.0      # FD_SRV_TOUT
+  # PX4's attitude failure detection (loss of control, judged on the state estimate): |roll| beyond
+  # FD_FAIL_R for FD_FAIL_R_TTRI (or pitch, FD_FAIL_P / FD_FAIL_P_TTRI) while armed; PX4's defaults.
+  fail_roll_limit_deg: 60.0     # FD_FAIL_R (0 = off)
+  fail_pitch_limit_deg: 60.0    # FD_FAIL_P (0 = off)
+  fail_roll_time_s: 0.3         # FD_FAIL_R_TTRI
+  fail_pitch_time_s: 0.3        # FD_FAIL_P_TTRI
+  attitude_action: 2            # FD_ATT_ACT: 0 warning only, 2 terminate (disarm, as PX4)

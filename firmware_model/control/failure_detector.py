@@ -85,6 +85,21 @@ class FailureDetectorConfig:
     motor_history_s: float = tunable(1.0, unit="s", min=0.05, max=10.0,
                                      description="expectation history: older samples are not judged")
 
+    # PX4's attitude failure detection (FD_FAIL_R / FD_FAIL_P, their _TTRI): loss of control
+    fail_roll_limit_rad: float = tunable(math.radians(60.0), unit="deg", degrees=True, min=0.0, max=180.0,
+                                         param="FD_FAIL_R",
+                                         description="roll beyond this for FD_FAIL_R_TTRI: loss of control (0 = off)")
+    fail_pitch_limit_rad: float = tunable(math.radians(60.0), unit="deg", degrees=True, min=0.0, max=180.0,
+                                          param="FD_FAIL_P",
+                                          description="pitch beyond this for FD_FAIL_P_TTRI: loss of control (0 = off)")
+    fail_roll_time_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_R_TTRI",
+                                      description="time the roll must stay beyond FD_FAIL_R")
+    fail_pitch_time_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_P_TTRI",
+                                       description="time the pitch must stay beyond FD_FAIL_P")
+    attitude_action: int = tunable(MOTOR_ACTION_TERMINATE, unit="", min=0, max=2, param="FD_ATT_ACT",
+                                   description="on loss of control: 0 warning only, 2 terminate (1 as 2: "
+                                               "a vehicle out of control cannot land)")
+
     def __post_init__(self) -> None:
         validate(self)
 
@@ -372,7 +387,42 @@ class MotorFailureDetector:
         return new
 
 
-__all__ = ["FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
+class AttitudeFailureDetector:
+    """PX4's attitude failure detector: |roll| > FD_FAIL_R for FD_FAIL_R_TTRI, or |pitch| > FD_FAIL_P
+    for FD_FAIL_P_TTRI, while armed, is a loss of control (judged on the state estimate)."""
+
+    def __init__(self) -> None:
+        self.roll_since_s: float | None = None
+        self.pitch_since_s: float | None = None
+        self.failed: str | None = None
+
+    def update(self, config: "FailureDetectorConfig", t_s: float, armed: bool, roll_rad: float,
+               pitch_rad: float) -> str | None:
+        """The failure (a one-line description) on the tick it is detected, else None."""
+        if not armed or self.failed is not None:
+            self.roll_since_s = self.pitch_since_s = None
+            return None
+        out = None
+        for axis, angle, limit, hold in (("roll", roll_rad, config.fail_roll_limit_rad, config.fail_roll_time_s),
+                                         ("pitch", pitch_rad, config.fail_pitch_limit_rad, config.fail_pitch_time_s)):
+            attr = f"{axis}_since_s"
+            beyond = limit > 0.0 and math.isfinite(angle) and abs(angle) > limit
+            if not beyond:
+                setattr(self, attr, None)
+                continue
+            since = getattr(self, attr)
+            if since is None:
+                setattr(self, attr, t_s)
+                since = t_s
+            if out is None and t_s - since >= hold - 1e-9:
+                out = (f"attitude failure: {axis} {math.degrees(angle):.0f} deg beyond "
+                       f"{math.degrees(limit):.0f} deg for {t_s - since:.2f} s")
+        if out is not None:
+            self.failed = out
+        return out
+
+
+__all__ = ["AttitudeFailureDetector", "FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
            "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
            "INVERSE_REFRESH_RAD", "allocation", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
            "expected_motor_thrusts_mixed", "expected_motor_thrusts_scalar", "expectation_at", "lag_toward", "load_failure_detector_config",

@@ -33,7 +33,8 @@ from firmware_model.control.control_law import (RAMP_PROFILES, ArmTrajectory, Co
 from firmware_model.control.controllers import (TUNING_FILE_CONTROLLER, ControllerSelection, controller_entry,
                                                 load_controller_selection)
 from firmware_model.control.pid.tuning import TUNING_FILE_PID, PidTuning, load_pid_tuning
-from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE,
+from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE, MOTOR_ACTION_WARN,
+                                                     AttitudeFailureDetector,
                                                      FailureDetectorConfig, MotorFailure, MotorFailureDetector,
                                                      arms_off_target, nearest_formation)
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
@@ -181,6 +182,7 @@ class FlightController:
         # Failure detection on measured actuator states (failure_detector.py).
         self.failure_config = failure_config or FailureDetectorConfig()
         self.motor_detector = MotorFailureDetector(airframe, self.failure_config, 1.0 / control_rate_hz)
+        self.attitude_detector = AttitudeFailureDetector()
         self.failed_arms: tuple[int, ...] = ()
         self._arms_off_since_s: float | None = None
         self._last_wrench: tuple[float, tuple[float, float, float]] | None = None
@@ -370,6 +372,13 @@ class FlightController:
         self._check_arms(t_s, arms)
         q = estimate.quaternion_wxyz
         eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        lost = self.attitude_detector.update(self.failure_config, t_s, self.armed, eul[0], eul[1])
+        if lost is not None:
+            action = self.failure_config.attitude_action
+            terminate = action != MOTOR_ACTION_WARN
+            self.failure_notices.append((t_s, f"{lost}; action: {'terminate' if terminate else 'warning only'}"))
+            if terminate:
+                self.armed = False   # flight termination (PX4's failure-detector action): every motor stops
         newly: tuple[int, ...] = ()
         new_reference = self.tick % self.position_ratio == 0
         if new_reference:
