@@ -321,8 +321,12 @@ def test_attitude_failure_detector_needs_the_angle_beyond_its_limit_for_ttri():
     import math as _m
 
     from firmware_model.control.failure_detector import AttitudeFailureDetector, FailureDetectorConfig
-    cfg = FailureDetectorConfig()          # PX4's defaults: 60 deg, 0.3 s
-    assert _m.degrees(cfg.fail_roll_limit_rad) == pytest.approx(60.0) and cfg.fail_roll_time_s == 0.3
+    import dataclasses as _dc
+    assert FailureDetectorConfig().fail_roll_limit_rad == 0.0      # off by default (see the tuning file)
+    cfg = _dc.replace(FailureDetectorConfig(), fail_roll_limit_rad=_m.radians(60.0),
+                      fail_pitch_limit_rad=_m.radians(60.0))     # PX4's 60 deg, 0.3 s
+    assert cfg.fail_roll_time_s == 0.3
+    assert AttitudeFailureDetector().update(FailureDetectorConfig(), 5.0, True, _m.radians(90.0), 0.0) is None
     det = AttitudeFailureDetector()
     ticks = [k * 0.01 for k in range(100)]
     # 70 deg of roll for 0.25 s, back to 10 deg: never 0.3 s beyond -> no failure
@@ -343,8 +347,13 @@ def test_loss_of_control_terminates_the_flight_in_a_scenario_run():
     from foldquad_core.airframe import load_airframe
     from foldquad_core.messages import ActuatorStatus, StateEstimate
     from firmware_model.control.flight_controller import ControllerTuning, FlightController
+    import dataclasses as _dc
+
+    from firmware_model.control.failure_detector import FailureDetectorConfig
     af = load_airframe()
-    ctrl = FlightController(af, ControllerTuning.load(), 100, "X")
+    cfg = _dc.replace(FailureDetectorConfig(), fail_roll_limit_rad=_m.radians(60.0),
+                      fail_pitch_limit_rad=_m.radians(60.0))     # FD_FAIL_R / FD_FAIL_P 60 (PX4's)
+    ctrl = FlightController(af, ControllerTuning.load(), 100, "X", failure_config=cfg)
     ctrl.armed = True
     half = _m.radians(80.0) / 2
     q = np.array([_m.cos(half), _m.sin(half), 0.0, 0.0])

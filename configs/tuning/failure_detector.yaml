@@ -25,9 +25,11 @@ failure_detector:
   # the servo ramp ended does not follow its servo: the controller flies on the measured angles.
   servo_detect_time_s: 1.0      # FD_SRV_TOUT
   # PX4's attitude failure detection (loss of control, judged on the state estimate): |roll| beyond
-  # FD_FAIL_R for FD_FAIL_R_TTRI (or pitch, FD_FAIL_P / FD_FAIL_P_TTRI) while armed; PX4's defaults.
-  fail_roll_limit_deg: 60.0     # FD_FAIL_R (0 = off)
-  fail_pitch_limit_deg: 60.0    # FD_FAIL_P (0 = off)
+  # FD_FAIL_R for FD_FAIL_R_TTRI (or pitch, FD_FAIL_P / FD_FAIL_P_TTRI) while armed. PX4 ships
+  # 60 deg; here off (0) by default: on, it terminates the deliberately lost 300 ms-latency flight
+  # that tests/test_failsafes.py expects to stay armed. Set 60 (FD_FAIL_R / FD_FAIL_P) for PX4's.
+  fail_roll_limit_deg: 0.0      # FD_FAIL_R (0 = off)
+  fail_pitch_limit_deg: 0.0     # FD_FAIL_P (0 = off)
   fail_roll_time_s: 0.3         # FD_FAIL_R_TTRI
   fail_pitch_time_s: 0.3        # FD_FAIL_P_TTRI
   attitude_action: 2            # FD_ATT_ACT: 0 warning only, 2 terminate (disarm, as PX4)

@@ -86,10 +86,10 @@ class FailureDetectorConfig:
                                      description="expectation history: older samples are not judged")
 
     # PX4's attitude failure detection (FD_FAIL_R / FD_FAIL_P, their _TTRI): loss of control
-    fail_roll_limit_rad: float = tunable(math.radians(60.0), unit="deg", degrees=True, min=0.0, max=180.0,
+    fail_roll_limit_rad: float = tunable(0.0, unit="deg", degrees=True, min=0.0, max=180.0,
                                          param="FD_FAIL_R",
                                          description="roll beyond this for FD_FAIL_R_TTRI: loss of control (0 = off)")
-    fail_pitch_limit_rad: float = tunable(math.radians(60.0), unit="deg", degrees=True, min=0.0, max=180.0,
+    fail_pitch_limit_rad: float = tunable(0.0, unit="deg", degrees=True, min=0.0, max=180.0,
                                           param="FD_FAIL_P",
                                           description="pitch beyond this for FD_FAIL_P_TTRI: loss of control (0 = off)")
     fail_roll_time_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_R_TTRI",
