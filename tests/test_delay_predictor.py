@@ -192,3 +192,20 @@ def test_default_law_takes_the_delay_from_its_parts_and_a_parameter_set():
     assert law.delay_ticks == 5
     law.set_parts(dataclasses.replace(t.controller.parts, delay_ms=50.0, delay_compensation=0))
     assert law.delay_ticks == 0
+
+
+def test_the_boards_bus_latency_is_added_to_the_compensated_delay():
+    """foldquad-fc: --bus-latency-ms (foldquad run passes the SITL's; default the --target's mean
+    sensor + actuator latency) adds to MPC_DELAY_MS; a sum beyond its range is refused by name."""
+    from firmware_model.control.flight_controller import ControllerTuning
+    from firmware_model.fc_process import build_parser, with_bus_delay
+    t = ControllerTuning.load(controller="default")
+    assert with_bus_delay(t, 0.0) is t
+    assert with_bus_delay(t, 40.0).controller.parts.delay_ms == t.controller.parts.delay_ms + 40.0
+    with pytest.raises(Exception, match="delay_ms"):
+        with_bus_delay(t, 250.0)
+    assert build_parser().parse_args(["--bus-latency-ms", "20"]).bus_latency_ms == 20.0
+    for bad in ("-1", "nan", "x", "300"):
+        with pytest.raises(SystemExit) as exc:
+            build_parser().parse_args(["--bus-latency-ms", bad])
+        assert exc.value.code == 2
