@@ -76,11 +76,11 @@ from foldquad_core.signing import SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.controllers import CONTROLLER_NAMES
-from firmware_model.control.blind_descent import BlindDescent, GyroBiasLearner, propagate_quaternion
+from firmware_model.control.degraded_flight import DegradedFlight
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
 from firmware_model.sensor_inbox import SensorInbox
-from firmware_model.control.flight_controller import ControllerTuning, FlightController, euler_rates
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
@@ -162,11 +162,8 @@ class FcProcess:
         self.estimate = None
         self.actuators = None
         self.battery = None
-        self._blind: BlindDescent | None = None
-        #: Attitude propagated with the gyro since the last fresh estimate (q, t_us), as an
-        #: estimator's IMU prediction: a stale estimate is flown with it, not frozen.
-        self._coast: tuple[tuple[float, float, float, float], int] | None = None
-        self._coast_seen = None
+        #: the coast on the gyro and the blind descent (firmware_model.control.degraded_flight)
+        self.degraded = DegradedFlight()
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
@@ -204,50 +201,9 @@ class FcProcess:
         #: controller step; ``on_sensor_frame(frame)`` is called with it when set (an estimator).
         self.sensor_frame = None
         self.on_sensor_frame = None
-        #: the gyro's bias learnt while the estimate is fresh; taken out when flying on the gyro
-        self.gyro_bias = GyroBiasLearner()
         #: The onboard EKF (firmware_model.estimation.onboard.OnboardEstimator) the controller flies
         #: on instead of the SITL's ODOMETRY (--estimator ekf), or None.
         self.onboard = None
-
-    def _blind_step(self, t_us: int, imu, act) -> ActuatorCommand:
-        """One tick of the blind descent (stale estimate): attitude MPC on the gyro, thrust on the baro."""
-        ctrl = self.ctrl
-        if self._blind is None:
-            est = self.estimate
-            q = est.quaternion_wxyz if self._coast is None else self._coast[0]
-            self._blind = BlindDescent(q, float(est.velocity_ned_m_s[2]), imu.pressure_alt_m)
-        b = self._blind
-        gyro = self.gyro_bias.corrected(imu.gyro_frd_rad_s)
-        b.update(t_us, gyro, imu.accel_frd_m_s2, imu.pressure_alt_m)
-        if b.touchdown:
-            self.logic.on_blind_touchdown()
-        eul, ref = b.attitude()
-        att = ctrl.law.attitude_step(eul, euler_rates(tuple(eul), gyro), ref, act.arm_angles_rad)
-        thrust = b.thrust_n(ctrl.airframe.mass_kg, ctrl.airframe.max_total_thrust_n) if ctrl.armed else 0.0
-        return ActuatorCommand(t_us, np.asarray(att.torque_nm, dtype=float), thrust, ctrl.servo_targets_rad.copy(),
-                               ctrl.armed)
-
-    def _coasted(self, est, t_us: int, imu):
-        """A stale estimate restamped ``t_us``, its attitude and rates from the gyro since it was fresh.
-
-        Position and velocity are held (nothing measures them); the attitude is propagated
-        (q ⊗ exp(½ ω dt)) so that the attitude MPC does not fly on a frozen attitude while the
-        stale-sensor watchdog counts down (without it the body rolled 3° in 200 ms).
-        """
-        if imu is None:
-            return dataclasses.replace(est, time_us=t_us)
-        if self._coast is None:
-            # from the tick the estimate was last new (its own stamp may lie in the past: sensor latency)
-            t0 = self.last_t_us if self.last_t_us is not None else int(est.time_us)
-            self._coast = (tuple(float(v) for v in est.quaternion_wxyz), t0)
-        q, t_prev = self._coast
-        gyro = np.array(self.gyro_bias.corrected(imu.gyro_frd_rad_s))
-        q = propagate_quaternion(q, gyro, (t_us - t_prev) * 1e-6)
-        self._coast = (q, t_us)
-        if not np.all(np.isfinite(gyro)):
-            gyro = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)   # no gyro: keep the last rates
-        return dataclasses.replace(est, time_us=t_us, quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=gyro)
 
     def _tick(self, t_us: int, t_batch: float, imu=None) -> list:
         """Run the controller for sensor time ``t_us``; return the reply messages."""
@@ -261,9 +217,9 @@ class FcProcess:
         est, act = self.estimate, self.actuators
         blind = self.logic.blind_descent
         if not blind:
-            self._blind = None
+            self.degraded.end_blind()
         if blind and imu is not None and est is not None and act is not None:
-            cmd = self._blind_step(t_us, imu, act)
+            cmd = self.degraded.blind_step(ctrl, t_us, imu, est, act, self.logic.on_blind_touchdown)
             self.counters["blind_ticks"] += 1
             if "blind" not in self.models:
                 self.models.append("blind")
@@ -273,7 +229,7 @@ class FcProcess:
                 self._count_deadline_miss(compute_us, t_us)
             if self.flight_log is not None:
                 nan3 = (math.nan,) * 3
-                row = (t_us, *nan3, *nan3, *self._blind.attitude()[1], cmd.thrust_n, *cmd.torque_nm,
+                row = (t_us, *nan3, *nan3, *self.degraded.blind_reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
                        math.nan, math.nan, compute_us, self.flight_log.label("model", "blind"), *self._mode_fields(),
                        *nan3, *nan3)
                 self.flight_log.append(row)
@@ -283,17 +239,13 @@ class FcProcess:
             self.counters["no_input_ticks"] += 1
             cmd = hc.initial_command(ctrl.servo_targets_rad, t_us)
         else:
-            new_est = est is not self._coast_seen
-            self._coast_seen = est
-            if new_est:
-                self._coast = None
-                if imu is not None:
-                    self.gyro_bias.update(imu.gyro_frd_rad_s, est.angular_velocity_frd_rad_s, self.tick_us * 1e-6)
+            new_est = self.degraded.note_estimate(est, imu, self.tick_us * 1e-6)
             if est.time_us != t_us or act.time_us != t_us:
                 self.counters["stale_inputs"] += 1
                 # a new but late-stamped estimate (sensor latency) is flown as it is; only an
                 # estimate that did not come again is coasted on the gyro
-                est = dataclasses.replace(est, time_us=t_us) if new_est else self._coasted(est, t_us, imu)
+                est = (dataclasses.replace(est, time_us=t_us) if new_est
+                       else self.degraded.coasted(est, t_us, imu, self.last_t_us))
             cmd = ctrl.step(est, act)
             if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
                 self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
