@@ -511,6 +511,7 @@ class FcProcess:
                 "remaining": round(self.battery.remaining, 4), "consumed_mah": round(self.battery.consumed_mah, 1)},
             "failures_detected": [{"t_s": round(t, 6), "text": x} for t, x in ctrl.failure_notices],
             "motor_detector": dict(ctrl.motor_detector.counters),
+            "fd_attitude_trips": ctrl.attitude_detector.trips,
             "faults_injected": ([] if self.failure_injector is None else
                                 [{"t_s": round(t, 6), "fault": x} for t, x in self.failure_injector.injected]),
             "models": self.models,

@@ -568,6 +568,7 @@ def build_registry(ctrl: FlightController, commander: Commander | None = None,
         def set_detector(t: FailureDetectorConfig) -> None:
             ctrl.failure_config = t
             ctrl.motor_detector.config = t
+            ctrl.attitude_detector.config = t
 
         specs += _specs_of(FailureDetectorConfig, "commander", lambda: ctrl.failure_config, set_detector)
         specs += _specs_of(FlightTaskConfig, "commander", lambda: commander.config.tasks,

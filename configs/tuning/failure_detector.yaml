@@ -24,12 +24,14 @@ failure_detector:
   # An arm still off its formation target (by more than the arrival tolerance) this long after
   # the servo ramp ended does not follow its servo: the controller flies on the measured angles.
   servo_detect_time_s: 1.0      # FD_SRV_TOUT
-  # PX4's attitude failure detection (loss of control, judged on the state estimate): |roll| beyond
-  # FD_FAIL_R for FD_FAIL_R_TTRI (or pitch, FD_FAIL_P / FD_FAIL_P_TTRI) while armed. PX4 ships
-  # 60 deg; here off (0) by default: on, it terminates the deliberately lost 300 ms-latency flight
-  # that tests/test_failsafes.py expects to stay armed. Set 60 (FD_FAIL_R / FD_FAIL_P) for PX4's.
-  fail_roll_limit_deg: 0.0      # FD_FAIL_R (0 = off)
-  fail_pitch_limit_deg: 0.0     # FD_FAIL_P (0 = off)
-  fail_roll_time_s: 0.3         # FD_FAIL_R_TTRI
-  fail_pitch_time_s: 0.3        # FD_FAIL_P_TTRI
-  attitude_action: 2            # FD_ATT_ACT: 0 warning only, 2 terminate (disarm, as PX4)
+  # Attitude failure (PX4's FD_FAIL_*, defaults PX4's): the estimated roll or pitch beyond its
+  # limit for its trigger time while armed. Action as PX4's commander: within COM_LKDOWN_TKO s of
+  # arming a lockdown (disarm), later flight termination (motors off, no re-arming until the
+  # controller restarts); CBRK_FLIGHTTERM 121212 (PX4's default) makes the latter a warning only.
+  # This vehicle ships 0 (terminate): it has no RC pilot to recover a flipped vehicle by hand.
+  fail_roll_deg: 60             # FD_FAIL_R, deg (0 = off)
+  fail_pitch_deg: 60            # FD_FAIL_P, deg (0 = off)
+  fail_roll_trigger_s: 0.3      # FD_FAIL_R_TTRI, s
+  fail_pitch_trigger_s: 0.3     # FD_FAIL_P_TTRI, s
+  lockdown_takeoff_s: 3.0       # COM_LKDOWN_TKO, s
+  cbrk_flightterm: 0            # CBRK_FLIGHTTERM: 0 terminate, 121212 warn only

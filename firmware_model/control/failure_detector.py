@@ -28,6 +28,13 @@ telemetry and servo feedback:
     re-starts the expectation from the measured thrusts and judges again only samples
     taken ``motor_resume_time_s`` after the stream is back (the motors' spin-up: 4
     motor time constants).
+* **attitude** (:class:`AttitudeFailureDetector`, PX4's ``FD_FAIL_R`` / ``FD_FAIL_P``): the
+  estimated roll or pitch (ZYX Euler angles of the estimate's attitude, as PX4's
+  ``Eulerf(q)``) beyond its limit for ``FD_FAIL_R_TTRI`` / ``FD_FAIL_P_TTRI`` s while armed
+  (PX4's hysteresis: the time counts from the first tick beyond the limit, a tick back
+  within it starts again). Its action (:func:`attitude_failure_action`) is PX4's: a
+  lockdown (disarm) within ``COM_LKDOWN_TKO`` s of arming, else flight termination
+  (motors cut, no re-arming), or a warning only when ``CBRK_FLIGHTTERM`` = 121212.
 * **arm servos** (:func:`arms_off_target`): after a formation ramp has ended, an arm
   still more than the arrival tolerance from its target after ``servo_detect_time_s``
   does not follow its servo (stuck or slow).
@@ -58,6 +65,13 @@ MOTOR_ACTION_WARN, MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE = 0, 1, 2
 INVERSE_REFRESH_RAD = 1e-3
 MOTOR_ACTION_NAMES = {MOTOR_ACTION_WARN: "warning only", MOTOR_ACTION_LAND: "land",
                       MOTOR_ACTION_TERMINATE: "terminate"}
+#: CBRK_FLIGHTTERM's key (PX4's CBRK_FLIGHTTERM_KEY): this value disables flight termination.
+CBRK_FLIGHTTERM_KEY = 121212
+#: What an attitude failure does (:func:`attitude_failure_action`), PX4's three outcomes.
+ATTITUDE_ACTION_WARN, ATTITUDE_ACTION_LOCKDOWN, ATTITUDE_ACTION_TERMINATE = "warn", "lockdown", "terminate"
+ATTITUDE_ACTION_NAMES = {ATTITUDE_ACTION_WARN: "warning only (CBRK_FLIGHTTERM set)",
+                         ATTITUDE_ACTION_LOCKDOWN: "lockdown (disarm, on take-off)",
+                         ATTITUDE_ACTION_TERMINATE: "flight termination (motors off)"}
 
 
 @dataclass(frozen=True)
@@ -84,21 +98,20 @@ class FailureDetectorConfig:
                                                      "than the resumed stream are judged again")
     motor_history_s: float = tunable(1.0, unit="s", min=0.05, max=10.0,
                                      description="expectation history: older samples are not judged")
-
-    # PX4's attitude failure detection (FD_FAIL_R / FD_FAIL_P, their _TTRI): loss of control
-    fail_roll_limit_rad: float = tunable(0.0, unit="deg", degrees=True, min=0.0, max=180.0,
-                                         param="FD_FAIL_R",
-                                         description="roll beyond this for FD_FAIL_R_TTRI: loss of control (0 = off)")
-    fail_pitch_limit_rad: float = tunable(0.0, unit="deg", degrees=True, min=0.0, max=180.0,
-                                          param="FD_FAIL_P",
-                                          description="pitch beyond this for FD_FAIL_P_TTRI: loss of control (0 = off)")
-    fail_roll_time_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_R_TTRI",
-                                      description="time the roll must stay beyond FD_FAIL_R")
-    fail_pitch_time_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_P_TTRI",
-                                       description="time the pitch must stay beyond FD_FAIL_P")
-    attitude_action: int = tunable(MOTOR_ACTION_TERMINATE, unit="", min=0, max=2, param="FD_ATT_ACT",
-                                   description="on loss of control: 0 warning only, 2 terminate (1 as 2: "
-                                               "a vehicle out of control cannot land)")
+    fail_roll_deg: int = tunable(60, unit="deg", min=0, max=180, param="FD_FAIL_R",
+                                 description="attitude failure: largest roll angle (0 = check off), as PX4")
+    fail_pitch_deg: int = tunable(60, unit="deg", min=0, max=180, param="FD_FAIL_P",
+                                  description="attitude failure: largest pitch angle (0 = check off), as PX4")
+    fail_roll_trigger_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_R_TTRI",
+                                         description="attitude failure: time roll has to exceed FD_FAIL_R")
+    fail_pitch_trigger_s: float = tunable(0.3, unit="s", min=0.02, max=5.0, param="FD_FAIL_P_TTRI",
+                                          description="attitude failure: time pitch has to exceed FD_FAIL_P")
+    lockdown_takeoff_s: float = tunable(3.0, unit="s", min=0.0, max=5.0, param="COM_LKDOWN_TKO",
+                                        description="an attitude failure this soon after arming: lockdown "
+                                                    "(disarm) instead of flight termination")
+    cbrk_flightterm: int = tunable(0, unit="", min=0, max=CBRK_FLIGHTTERM_KEY, param="CBRK_FLIGHTTERM",
+                                   description="circuit breaker: 121212 = no flight termination on an attitude "
+                                               "failure after take-off (warning only); 0 = terminate")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -227,6 +240,112 @@ def nearest_formation(measured_rad: Sequence[float], formations: dict[str, np.nd
     the four angles; ties go to the first listed)."""
     m = np.asarray(measured_rad, dtype=float)
     return min(formations, key=lambda name: float(np.sum((formations[name] - m) ** 2)))
+
+
+def attitude_beyond_limits(roll_rad: float, pitch_rad: float, max_roll_deg: float, max_pitch_deg: float
+                           ) -> tuple[bool, bool]:
+    """Whether |roll| > FD_FAIL_R and |pitch| > FD_FAIL_P (pure; a limit of 0 is off, a
+    non-finite angle is not beyond, as PX4's comparisons with NaN)."""
+    max_r, max_p = math.radians(abs(max_roll_deg)), math.radians(abs(max_pitch_deg))
+    return (max_r > 0.0 and abs(roll_rad) > max_r), (max_p > 0.0 and abs(pitch_rad) > max_p)
+
+
+def attitude_failure_action(armed_for_s: float, config: FailureDetectorConfig) -> str:
+    """PX4's action on an attitude failure (commander's failsafe, pure).
+
+    Within ``COM_LKDOWN_TKO`` s of arming: lockdown (disarm; PX4 adds its
+    ``COM_SPOOLUP_TIME``, which these motors with a 25 ms lag do not have); later: flight
+    termination, or a warning only when ``CBRK_FLIGHTTERM`` is 121212 (PX4's default).
+    """
+    if armed_for_s < config.lockdown_takeoff_s:
+        return ATTITUDE_ACTION_LOCKDOWN
+    if config.cbrk_flightterm == CBRK_FLIGHTTERM_KEY:
+        return ATTITUDE_ACTION_WARN
+    return ATTITUDE_ACTION_TERMINATE
+
+
+@dataclass(frozen=True)
+class AttitudeFailure:
+    """A detected attitude failure (roll or pitch beyond its limit for its trigger time).
+
+    Attributes
+    ----------
+    axis : str
+        ``roll`` or ``pitch``.
+    t_s : float
+        Simulation time of the detection (the controller tick), s.
+    angle_deg : float
+        The angle at detection, deg (signed).
+    limit_deg : int
+        FD_FAIL_R or FD_FAIL_P, deg.
+    beyond_s : float
+        How long the angle had been beyond the limit, s (>= the trigger time).
+    trigger_s : float
+        FD_FAIL_R_TTRI or FD_FAIL_P_TTRI, s.
+    action : str
+        :func:`attitude_failure_action`'s answer.
+    """
+
+    axis: str
+    t_s: float
+    angle_deg: float
+    limit_deg: int
+    beyond_s: float
+    trigger_s: float
+    action: str
+
+    @property
+    def text(self) -> str:
+        """The one-line notice (log line and STATUSTEXT)."""
+        name = "FD_FAIL_R" if self.axis == "roll" else "FD_FAIL_P"
+        return (f"attitude failure: {self.axis} {self.angle_deg:.1f} deg beyond {name} {self.limit_deg} deg "
+                f"for {self.beyond_s:.2f} s ({name}_TTRI {self.trigger_s:.2f} s); action: "
+                f"{ATTITUDE_ACTION_NAMES[self.action]}")
+
+
+class AttitudeFailureDetector:
+    """PX4's roll/pitch failure check with its trigger-time hysteresis, one timer per axis.
+
+    A failure is reported once per arming (latched until :meth:`reset`, which the update
+    does while disarmed). ``trips`` counts the failures over the detector's life.
+    """
+
+    def __init__(self, config: FailureDetectorConfig) -> None:
+        self.config = config
+        self._since: list[float | None] = [None, None]
+        self.failure: AttitudeFailure | None = None
+        self.trips = 0
+
+    def reset(self) -> None:
+        """Forget the timers and the latched failure (disarmed)."""
+        self._since = [None, None]
+        self.failure = None
+
+    def update(self, t_s: float, armed: bool, armed_for_s: float, roll_rad: float, pitch_rad: float
+               ) -> AttitudeFailure | None:
+        """One tick at ``t_s`` with the estimated roll and pitch; the new failure, if one tripped now."""
+        if not armed:
+            self.reset()
+            return None
+        if self.failure is not None:
+            return None
+        c = self.config
+        beyond = attitude_beyond_limits(roll_rad, pitch_rad, c.fail_roll_deg, c.fail_pitch_deg)
+        for i, (axis, angle, limit, trigger) in enumerate(
+                (("roll", roll_rad, c.fail_roll_deg, c.fail_roll_trigger_s),
+                 ("pitch", pitch_rad, c.fail_pitch_deg, c.fail_pitch_trigger_s))):
+            if not beyond[i]:
+                self._since[i] = None
+                continue
+            if self._since[i] is None:
+                self._since[i] = t_s
+            held = t_s - self._since[i]
+            if self.failure is None and held >= trigger - 1e-9:
+                self.failure = AttitudeFailure(axis, t_s, math.degrees(angle), limit, held, trigger,
+                                               attitude_failure_action(armed_for_s, c))
+        if self.failure is not None:
+            self.trips += 1
+        return self.failure
 
 
 @dataclass(frozen=True)
@@ -387,42 +506,9 @@ class MotorFailureDetector:
         return new
 
 
-class AttitudeFailureDetector:
-    """PX4's attitude failure detector: |roll| > FD_FAIL_R for FD_FAIL_R_TTRI, or |pitch| > FD_FAIL_P
-    for FD_FAIL_P_TTRI, while armed, is a loss of control (judged on the state estimate)."""
-
-    def __init__(self) -> None:
-        self.roll_since_s: float | None = None
-        self.pitch_since_s: float | None = None
-        self.failed: str | None = None
-
-    def update(self, config: "FailureDetectorConfig", t_s: float, armed: bool, roll_rad: float,
-               pitch_rad: float) -> str | None:
-        """The failure (a one-line description) on the tick it is detected, else None."""
-        if not armed or self.failed is not None:
-            self.roll_since_s = self.pitch_since_s = None
-            return None
-        out = None
-        for axis, angle, limit, hold in (("roll", roll_rad, config.fail_roll_limit_rad, config.fail_roll_time_s),
-                                         ("pitch", pitch_rad, config.fail_pitch_limit_rad, config.fail_pitch_time_s)):
-            attr = f"{axis}_since_s"
-            beyond = limit > 0.0 and math.isfinite(angle) and abs(angle) > limit
-            if not beyond:
-                setattr(self, attr, None)
-                continue
-            since = getattr(self, attr)
-            if since is None:
-                setattr(self, attr, t_s)
-                since = t_s
-            if out is None and t_s - since >= hold - 1e-9:
-                out = (f"attitude failure: {axis} {math.degrees(angle):.0f} deg beyond "
-                       f"{math.degrees(limit):.0f} deg for {t_s - since:.2f} s")
-        if out is not None:
-            self.failed = out
-        return out
-
-
-__all__ = ["AttitudeFailureDetector", "FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
+__all__ = ["ATTITUDE_ACTION_LOCKDOWN", "ATTITUDE_ACTION_NAMES", "ATTITUDE_ACTION_TERMINATE", "ATTITUDE_ACTION_WARN",
+           "AttitudeFailure", "AttitudeFailureDetector", "CBRK_FLIGHTTERM_KEY", "attitude_beyond_limits",
+           "attitude_failure_action", "FAILURE_DETECTOR_FILE", "FailureDetectorConfig", "MOTOR_ACTION_LAND", "MOTOR_ACTION_NAMES",
            "MOTOR_ACTION_TERMINATE", "MOTOR_ACTION_WARN", "MotorFailure", "MotorFailureDetector",
            "INVERSE_REFRESH_RAD", "allocation", "allocation_inverse", "arms_moved", "arms_off_target", "expected_motor_thrusts_n",
            "expected_motor_thrusts_mixed", "expected_motor_thrusts_scalar", "expectation_at", "lag_toward", "load_failure_detector_config",

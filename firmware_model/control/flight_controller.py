@@ -33,8 +33,8 @@ from firmware_model.control.control_law import (RAMP_PROFILES, ArmTrajectory, Co
 from firmware_model.control.controllers import (TUNING_FILE_CONTROLLER, ControllerSelection, controller_entry,
                                                 load_controller_selection)
 from firmware_model.control.pid.tuning import TUNING_FILE_PID, PidTuning, load_pid_tuning
-from firmware_model.control.failure_detector import (MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE, MOTOR_ACTION_WARN,
-                                                     AttitudeFailureDetector,
+from firmware_model.control.failure_detector import (ATTITUDE_ACTION_WARN, AttitudeFailure,
+                                                     AttitudeFailureDetector, MOTOR_ACTION_NAMES, MOTOR_ACTION_TERMINATE,
                                                      FailureDetectorConfig, MotorFailure, MotorFailureDetector,
                                                      arms_off_target, nearest_formation)
 from firmware_model.control.position_mpc import PositionMpc, PositionMpcTuning, load_position_mpc_tuning
@@ -182,7 +182,8 @@ class FlightController:
         # Failure detection on measured actuator states (failure_detector.py).
         self.failure_config = failure_config or FailureDetectorConfig()
         self.motor_detector = MotorFailureDetector(airframe, self.failure_config, 1.0 / control_rate_hz)
-        self.attitude_detector = AttitudeFailureDetector()
+        self.attitude_detector = AttitudeFailureDetector(self.failure_config)
+        self._armed_since_s: float | None = None
         self.failed_arms: tuple[int, ...] = ()
         self._arms_off_since_s: float | None = None
         self._last_wrench: tuple[float, tuple[float, float, float]] | None = None
@@ -337,6 +338,22 @@ class FlightController:
             self.armed = False   # flight termination: every motor stops (PX4's failure-detector action)
         return new
 
+    def _check_attitude(self, t_s: float, roll_rad: float, pitch_rad: float) -> AttitudeFailure | None:
+        """PX4's FD_FAIL_R/P check on the estimated attitude; its lockdown or termination cuts
+        the motors at this tick (the flight logic then ends the flight's tasks)."""
+        if not self.armed:
+            self._armed_since_s = None
+        elif self._armed_since_s is None:
+            self._armed_since_s = t_s
+        armed_for = 0.0 if self._armed_since_s is None else t_s - self._armed_since_s
+        f = self.attitude_detector.update(t_s, self.armed, armed_for, roll_rad, pitch_rad)
+        if f is None:
+            return None
+        self.failure_notices.append((t_s, f.text))
+        if f.action != ATTITUDE_ACTION_WARN:
+            self.armed = False   # lockdown or flight termination: every motor stops (PX4)
+        return f
+
     @property
     def failed_motors(self) -> tuple[int, ...]:
         """1-based numbers of the motors detected as failed."""
@@ -372,13 +389,7 @@ class FlightController:
         self._check_arms(t_s, arms)
         q = estimate.quaternion_wxyz
         eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
-        lost = self.attitude_detector.update(self.failure_config, t_s, self.armed, eul[0], eul[1])
-        if lost is not None:
-            action = self.failure_config.attitude_action
-            terminate = action != MOTOR_ACTION_WARN
-            self.failure_notices.append((t_s, f"{lost}; action: {'terminate' if terminate else 'warning only'}"))
-            if terminate:
-                self.armed = False   # flight termination (PX4's failure-detector action): every motor stops
+        self._check_attitude(t_s, eul[0], eul[1])
         newly: tuple[int, ...] = ()
         new_reference = self.tick % self.position_ratio == 0
         if new_reference:

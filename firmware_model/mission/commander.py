@@ -228,7 +228,8 @@ class Commander:
         """What the controller's failure detector found: the failsafe manager reports it and acts."""
         new = self.ctrl.failure_notices[self._notices_seen:]
         self._notices_seen = len(self.ctrl.failure_notices)
-        self.failsafe.on_failure_notices(new, self.ctrl.failure_config.motor_action)
+        self.failsafe.on_failure_notices(new, self.ctrl.failure_config.motor_action,
+                                         self.ctrl.attitude_detector.failure)
 
     def report(self, text: str, severity: Severity = Severity.INFO) -> None:
         """A STATUSTEXT for ground stations and a line for the process log."""

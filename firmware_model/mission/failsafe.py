@@ -13,6 +13,11 @@ small state machines (no sockets, no clocks of their own; docs/failsafes.md).
   → a blind descent (:mod:`firmware_model.control.blind_descent`).
 * **Auto-disarm** — ``COM_DISARM_LAND`` s after a landing is detected.
 * **Failure detector** — a detected motor failure: ``FD_MOT_ACT`` (warn, land, terminate).
+* **Attitude failure** — roll or pitch beyond ``FD_FAIL_R`` / ``FD_FAIL_P`` for
+  ``FD_FAIL_R_TTRI`` / ``FD_FAIL_P_TTRI`` s (the controller's detector,
+  :class:`firmware_model.control.failure_detector.AttitudeFailureDetector`, cuts the motors
+  at that tick; the manager records the event, :func:`attitude_failure_event`, and ends the
+  flight: a termination latches, a lockdown on take-off only disarms, a warning does neither).
 
 Values and meanings are PX4's (v1.14); where this vehicle's default differs from PX4's
 the field says why.
@@ -37,7 +42,8 @@ from foldquad_core.config import ConfigError
 from foldquad_core.messages import BatteryStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Mode, Severity
 from foldquad_core.tunables import tunable, validate
-from firmware_model.control.failure_detector import MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE
+from firmware_model.control.failure_detector import (ATTITUDE_ACTION_LOCKDOWN, ATTITUDE_ACTION_TERMINATE,
+                                                     MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE, AttitudeFailure)
 from firmware_model.mission.executor import LandDetector
 from firmware_model.mission.items import Land, LoiterTime, Mission, MissionRejection, MissionResult, Takeoff, Waypoint
 
@@ -244,6 +250,26 @@ class GeofenceMonitor:
         if not why:
             self.breached = False
         return ""
+
+
+# --------------------------------------------------------------------------------------
+# Attitude failure (FD_FAIL_R / FD_FAIL_P)
+# --------------------------------------------------------------------------------------
+def attitude_failure_failsafe_action(failure: AttitudeFailure) -> FailsafeAction:
+    """The failsafe action of an attitude failure: termination, lockdown (disarm) or warning (pure)."""
+    if failure.action == ATTITUDE_ACTION_TERMINATE:
+        return FailsafeAction.TERMINATE
+    if failure.action == ATTITUDE_ACTION_LOCKDOWN:
+        return FailsafeAction.DISARM
+    return FailsafeAction.WARN
+
+
+def attitude_failure_event(failure: AttitudeFailure) -> dict:
+    """The ``failsafe_events`` entry of an attitude failure (fc_summary.json, summary.json)."""
+    return {"event": "attitude_failure", "t_s": round(failure.t_s, 4),
+            "action": attitude_failure_failsafe_action(failure).name.lower(),
+            "detail": f"{failure.axis} {failure.angle_deg:.1f} deg beyond {failure.limit_deg} deg for "
+                      f"{failure.beyond_s:.2f} s"}
 
 
 # --------------------------------------------------------------------------------------
@@ -518,8 +544,10 @@ class FailsafeManager:
             self.host.disarm("landed (blind), disarmed")
             self.detector.landed = True
 
-    def on_failure_notices(self, notices: Sequence[tuple[float, str]], motor_action: int) -> None:
-        """New findings of the controller's failure detector: report each, take the motor action."""
+    def on_failure_notices(self, notices: Sequence[tuple[float, str]], motor_action: int,
+                           attitude_failure: AttitudeFailure | None = None) -> None:
+        """New findings of the controller's failure detector: report each, take the motor action
+        and the attitude failure's (``attitude_failure``: the detector's latched one, if any)."""
         for t_n, text in notices:
             self.actions_taken += 1
             self._log(f"{text} at t={t_n:.2f} s")
@@ -530,6 +558,14 @@ class FailsafeManager:
                 self.host.disarm("flight terminated (motor failure)")
             elif motor_action == MOTOR_ACTION_LAND and self.host.armed and not self.detector.landed:
                 self.host.failsafe_land()
+        fa = attitude_failure
+        if fa is not None and any(text.startswith("attitude failure") for _, text in notices):
+            # FD_FAIL_R/P: the controller already cut the motors (lockdown or termination)
+            self.events.append(attitude_failure_event(fa))
+            if fa.action == ATTITUDE_ACTION_TERMINATE:
+                self.terminate()
+            elif fa.action == ATTITUDE_ACTION_LOCKDOWN:
+                self.host.disarm("lockdown: attitude failure on take-off, disarmed")
 
     def on_datalink_lost(self, silent_s: float) -> None:
         """The ground station's heartbeat stopped (the link measures it on wall time): NAV_DLL_ACT."""
@@ -545,7 +581,8 @@ class FailsafeManager:
             self.trigger("datalink_regained", FailsafeAction.NONE, "ground-station heartbeat back", Severity.INFO)
 
 
-__all__ = ["BatteryLevel", "BatteryMonitor", "COM_LOW_BAT_ACT_VALUES", "FailsafeAction", "FailsafeConfig",
+__all__ = ["attitude_failure_event", "attitude_failure_failsafe_action", "BatteryLevel", "BatteryMonitor",
+           "COM_LOW_BAT_ACT_VALUES", "FailsafeAction", "FailsafeConfig",
            "FailsafeHost", "FailsafeManager", "GF_ACTION_ACTIONS", "GeofenceMonitor", "NAV_DLL_ACT_ACTIONS",
            "SensorWatchdog", "battery_level", "clamp_to_geofence", "geofence_violation", "low_battery_action",
            "mission_geofence_rejection"]

@@ -121,7 +121,8 @@ class ScenarioDriver:
         if len(notices) > self._notices_seen:
             new = notices[self._notices_seen:]
             self._notices_seen = len(notices)
-            self.failsafe.on_failure_notices(new, self.controller.failure_config.motor_action)
+            self.failsafe.on_failure_notices(new, self.controller.failure_config.motor_action,
+                                             self.controller.attitude_detector.failure)
         est, act = self.estimate, self.actuators
         if est is not None and act is not None and not self.blind_descent:
             self.detector.update(t_s, est)

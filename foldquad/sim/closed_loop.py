@@ -25,6 +25,7 @@ from foldquad_core.atomic_file import atomic_open, write_json_atomic
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.scenario import Scenario
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
+from firmware_model.control.failure_detector import FailureDetectorConfig
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.mission.failsafe import FailsafeConfig
 from firmware_model.mission.flight_logic import FlightLogic
@@ -65,6 +66,8 @@ class RunLog:
     failsafe_events: list[dict] = field(default_factory=list)
     #: with ``estimator="ekf"``: kind, aiding, per-tick EKF cost (µs), rejections, events
     estimator: dict | None = None
+    #: Attitude failures (FD_FAIL_R / FD_FAIL_P) the controller's detector tripped.
+    fd_attitude_trips: int = 0
 
     def column(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -78,7 +81,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                     wall_timeout_s: float | None = None,
                     apply_faults: bool = False,
                     failsafe: FailsafeConfig = FailsafeConfig(), estimator: str | None = None,
-                    aiding: str | None = None) -> RunLog:
+                    aiding: str | None = None,
+                    failure_config: FailureDetectorConfig | None = None) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -113,6 +117,9 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         same object the controller process wires.
     aiding : {"mocap", "gps"}, optional
         The EKF's position source (default: the scenario's ``aiding``); baro and mag always.
+    failure_config : FailureDetectorConfig, optional
+        The controller's failure detector (motor, servo, attitude; default: its shipped
+        values, ``configs/tuning/failure_detector.yaml``'s).
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -142,7 +149,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         injector = SitlFaults(sim, FaultConfig(), scenario.faults, np.random.default_rng([run_seed, 3]),
                               log=lambda line: print(f"foldquad sim: {line}", file=sys.stderr, flush=True))
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
-                            scenario.initial_formation)
+                            scenario.initial_formation, failure_config=failure_config)
     logic: FlightLogic = ScenarioDriver(
         scenario, ctrl, failsafe, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
     kind = scenario.estimator if estimator is None else estimator
@@ -208,7 +215,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     segments = logic.finish(sim.time_s)
     return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
                   *ctrl.law.solver_failures, errors, ctrl.controller, list(logic.failsafe_events),
-                  estimator={"kind": "truth"} if onboard is None else onboard.report())
+                  estimator={"kind": "truth"} if onboard is None else onboard.report(),
+                  fd_attitude_trips=ctrl.attitude_detector.trips)
 
 
 class SimulatedSensorsEstimator:
@@ -316,6 +324,7 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
             "position": _pcts(d["pos_solve_us"]) | {"failures": int(log.position_failures)},
         },
         "mission": {"items_total": log.waypoints_total, "items_reached": log.waypoints_reached},
+        "fd_attitude_trips": int(log.fd_attitude_trips),
         "estimator": estimator_summary(d, settled, log.estimator),
         "errors": list(log.errors),
     }
