@@ -139,7 +139,7 @@ def test_a_take_off_hover_and_formation_changes_never_trip():
 def test_commander_terminates_on_an_attitude_failure_and_refuses_to_rearm():
     lp = _hover_loop()
     # the motor detector warns only (FD_MOT_ACT 0) and FD_FAIL_R_TTRI 0.05 s: one motor off tumbles
-    # the vehicle in roll (|roll| > 60 deg in spells of 0.07-0.14 s, level in between: the shipped
+    # the vehicle in roll (|roll| > 60 deg in spells of at most 0.14 s, through level in between: the shipped
     # 0.3 s never trips on this tumble, docs/failsafes.md), and the attitude check ends the flight
     _set(lp, motor_action=0, fail_roll_trigger_s=0.05)
     SitlFaults(lp.sim, FaultConfig(), (), np.random.default_rng(0), lambda s: None).inject(

@@ -352,6 +352,14 @@ def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
     for ms in (30.0, 300.0):
         v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0))
         assert v.fc.ctrl.failure_config.motor_check_enabled == 1
+        if ms == 300.0:
+            # 300 ms of latency flips the vehicle in the climb (measured: roll -135 deg held
+            # 0.3 s at t = 5.5 s; it recovers by 12 s): PX4's attitude check (FD_FAIL_R/P,
+            # tests/test_attitude_failure.py) rightly terminates that flight. This test is
+            # about the stale-estimate watchdog and the motor detector, so it turns it off.
+            cfg = dataclasses.replace(v.fc.ctrl.failure_config, fail_roll_deg=0, fail_pitch_deg=0)
+            v.fc.ctrl.failure_config = v.fc.ctrl.motor_detector.config = cfg
+            v.fc.ctrl.attitude_detector.config = cfg
         v.run_until(0.5)
         assert v.com.takeoff(2.0).ok and v.com.arm(True).ok
         v.run_until(12.0 - 0.01)             # (300 ms of latency makes the climb overshoot: not asserted)

@@ -317,26 +317,25 @@ def test_the_inverse_follows_the_arms_but_not_their_noise(af):
 
 
 # -- PX4's attitude failure detection (FD_FAIL_R / FD_FAIL_P and their _TTRI; issue 16 item 6) --
+# (more in tests/test_attitude_failure.py: the action, the flight logic, MAVLink, a scenario run)
 def test_attitude_failure_detector_needs_the_angle_beyond_its_limit_for_ttri():
     import math as _m
 
     from firmware_model.control.failure_detector import AttitudeFailureDetector, FailureDetectorConfig
-    import dataclasses as _dc
-    assert FailureDetectorConfig().fail_roll_limit_rad == 0.0      # off by default (see the tuning file)
-    cfg = _dc.replace(FailureDetectorConfig(), fail_roll_limit_rad=_m.radians(60.0),
-                      fail_pitch_limit_rad=_m.radians(60.0))     # PX4's 60 deg, 0.3 s
-    assert cfg.fail_roll_time_s == 0.3
-    assert AttitudeFailureDetector().update(FailureDetectorConfig(), 5.0, True, _m.radians(90.0), 0.0) is None
-    det = AttitudeFailureDetector()
+    cfg = FailureDetectorConfig()
+    assert (cfg.fail_roll_deg, cfg.fail_pitch_deg, cfg.fail_roll_trigger_s) == (60, 60, 0.3)   # PX4's
+    off = FailureDetectorConfig(fail_roll_deg=0, fail_pitch_deg=0)
+    assert AttitudeFailureDetector(off).update(5.0, True, 5.0, _m.radians(90.0), 0.0) is None
+    det = AttitudeFailureDetector(cfg)
     ticks = [k * 0.01 for k in range(100)]
     # 70 deg of roll for 0.25 s, back to 10 deg: never 0.3 s beyond -> no failure
-    assert all(det.update(cfg, t, True, _m.radians(70.0 if t < 0.25 else 10.0), 0.0) is None for t in ticks)
+    assert all(det.update(t, True, 5.0 + t, _m.radians(70.0 if t < 0.25 else 10.0), 0.0) is None for t in ticks)
     # 65 deg of pitch held: detected on the tick 0.3 s after it crossed (t = 1.30 s), once
-    found = [(t, det.update(cfg, 1.0 + t, True, 0.0, _m.radians(65.0))) for t in ticks]
+    found = [(t, det.update(1.0 + t, True, 6.0 + t, 0.0, _m.radians(65.0))) for t in ticks]
     hits = [(t, x) for t, x in found if x is not None]
-    assert len(hits) == 1 and hits[0][0] == pytest.approx(0.30, abs=1e-9) and "pitch 65 deg" in hits[0][1]
+    assert len(hits) == 1 and hits[0][0] == pytest.approx(0.30, abs=1e-9) and "pitch 65.0 deg" in hits[0][1].text
     # disarmed: never judged
-    assert AttitudeFailureDetector().update(cfg, 5.0, False, _m.radians(90.0), 0.0) is None
+    assert AttitudeFailureDetector(cfg).update(5.0, False, 0.0, _m.radians(90.0), 0.0) is None
 
 
 def test_loss_of_control_terminates_the_flight_in_a_scenario_run():
@@ -347,12 +346,12 @@ def test_loss_of_control_terminates_the_flight_in_a_scenario_run():
     from foldquad_core.airframe import load_airframe
     from foldquad_core.messages import ActuatorStatus, StateEstimate
     from firmware_model.control.flight_controller import ControllerTuning, FlightController
-    import dataclasses as _dc
 
     from firmware_model.control.failure_detector import FailureDetectorConfig
     af = load_airframe()
-    cfg = _dc.replace(FailureDetectorConfig(), fail_roll_limit_rad=_m.radians(60.0),
-                      fail_pitch_limit_rad=_m.radians(60.0))     # FD_FAIL_R / FD_FAIL_P 60 (PX4's)
+    # FD_FAIL_R / FD_FAIL_P 60 (PX4's); armed at t = 0, so COM_LKDOWN_TKO 0 to see the termination
+    # (within 3 s of arming it is a lockdown: tests/test_attitude_failure.py::test_the_action_is_px4s)
+    cfg = FailureDetectorConfig(lockdown_takeoff_s=0.0)
     ctrl = FlightController(af, ControllerTuning.load(), 100, "X", failure_config=cfg)
     ctrl.armed = True
     half = _m.radians(80.0) / 2
@@ -365,4 +364,5 @@ def test_loss_of_control_terminates_the_flight_in_a_scenario_run():
         if k == 29:
             assert ctrl.armed          # 0.29 s beyond: still flying
     assert not ctrl.armed and not cmd.armed and cmd.thrust_n == 0.0
-    assert any("attitude failure: roll 80 deg" in text and "terminate" in text for _, text in ctrl.failure_notices)
+    assert any("attitude failure: roll 80.0 deg" in text and "flight termination" in text
+               for _, text in ctrl.failure_notices)
