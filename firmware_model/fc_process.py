@@ -41,7 +41,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
-import resource
 import sys
 import time
 from pathlib import Path
@@ -68,7 +67,7 @@ from foldquad_core.atomic_file import write_json_atomic
 from foldquad_core.flight_log import flush_with_checkpoint, FlightLogWriter
 from foldquad_core.flight_log import warm_up as warm_up_flight_log
 from foldquad_core.log_folder import vehicle_log_dir
-from foldquad_core.process_stats import peak_rss_mb
+from foldquad_core.process_stats import DeadlineMisses, peak_rss_mb
 from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram
 from foldquad_core.scenario import load_scenario
@@ -88,11 +87,6 @@ GCS_POLL_WAIT_S = 0.02
 IDLE_WAIT_S = 0.2
 #: Wall-clock wait for the SITL's first message after connecting, s.
 FIRST_MESSAGE_TIMEOUT_S = 30.0
-#: A late tick whose thread ran less than this fraction of its wall time, with no context switch,
-#: is counted ``deadline_misses_not_running`` (the time was taken outside the process).
-NOT_RUNNING_CPU_FRACTION = 0.5
-#: How many late ticks fc_summary.json lists one by one (all are counted).
-MAX_MISSES_LISTED = 100
 FC_LOG_FILE = "fc_log.arrows"
 FC_SUMMARY_FILE = "fc_summary.json"
 
@@ -180,10 +174,8 @@ class FcProcess:
                          # ... and the ones where it was never switched out yet ran less than half
                          # the tick's wall time: the host (hypervisor steal) or interrupts took it
                          "deadline_misses_not_running": 0}
-        self._batch_usage: tuple[int, int, int, float] | None = None
-        #: the first MAX_MISSES_LISTED late ticks: simulation time, compute, and the wall-clock
-        #: (CLOCK_MONOTONIC, system-wide) start, to line them up with other processes' records
-        self.deadline_miss_list: list[dict] = []
+        #: late ticks counted into ``counters`` and the first ones listed (foldquad_core.process_stats)
+        self.deadlines = DeadlineMisses(self.counters)
         #: The collector's pauses while flying (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
         #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
@@ -315,32 +307,11 @@ class FcProcess:
         return out
 
     def _count_deadline_miss(self, compute_us: float, t_us: int) -> None:
-        """Count a late tick, and what kept it from its CPU (real time only; see the counters)."""
-        self.counters["deadline_misses"] += 1
-        if len(self.deadline_miss_list) < MAX_MISSES_LISTED:
-            self.deadline_miss_list.append({"t_s": round(t_us * 1e-6, 3), "compute_us": round(compute_us, 1),
-                                            "monotonic_start_s": round(time.monotonic() - compute_us * 1e-6, 6)})
-        if self.gcs is not None and self.gcs.rebuild_running:
-            self.counters["deadline_misses_during_rebuild"] += 1
-        if self._batch_usage is None:
-            return
-        nivcsw, nvcsw, majflt, cpu_s = thread_usage()
-        b_nivcsw, b_nvcsw, b_majflt, b_cpu_s = self._batch_usage
-        if nivcsw > b_nivcsw:
-            self.counters["deadline_misses_preempted"] += 1
-        if nvcsw > b_nvcsw:
-            self.counters["deadline_misses_blocked"] += 1
-        if majflt > b_majflt:
-            self.counters["deadline_misses_page_faults"] += 1
-        if (nivcsw == b_nivcsw and nvcsw == b_nvcsw
-                and (cpu_s - b_cpu_s) * 1e6 < NOT_RUNNING_CPU_FRACTION * compute_us):
-            # never switched out by this kernel, yet it ran for less than half the wall time:
-            # the time went to the hypervisor (steal) or to interrupts, not to this process
-            self.counters["deadline_misses_not_running"] += 1
+        self.deadlines.count(compute_us, t_us, self.gcs is not None and self.gcs.rebuild_running)
 
     def handle(self, msgs: list, t_batch: float) -> list:
         """Process one received batch; return the replies to send (in order)."""
-        self._batch_usage = thread_usage() if self.realtime else None
+        self.deadlines.start_batch(self.realtime)
         t0 = time.perf_counter()
         replies: list = []
         sensors = [i for i, m in enumerate(msgs) if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR]
@@ -498,7 +469,7 @@ class FcProcess:
             "counters": dict(self.counters),
             "measurements": None if self.sensor_inbox is None else self.sensor_inbox.summary(),
             "estimator": _estimator_summary(self.onboard),
-            "deadline_miss_list": list(self.deadline_miss_list),
+            "deadline_miss_list": list(self.deadlines.listed),
             "formation_segments": segments,
             "waypoints_total": self.logic.waypoints_total,
             "waypoints_reached": len(self.logic.reached),
@@ -685,14 +656,6 @@ def _wire_estimator(fc: "FcProcess", kind: str, aiding: str, airframe, start_pos
 
     onboard.ekf.on_event = on_event
     fc.onboard = onboard
-
-
-def thread_usage() -> tuple[int, int, int, float]:
-    """(involuntary context switches, voluntary context switches, major page faults, CPU time in
-    s) of the calling thread so far (Linux ``getrusage(RUSAGE_THREAD)`` and
-    ``CLOCK_THREAD_CPUTIME_ID``; ~2 µs, read once per batch in real time only)."""
-    ru = resource.getrusage(getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF))
-    return ru.ru_nivcsw, ru.ru_nvcsw, ru.ru_majflt, time.thread_time()
 
 
 def _bus_latency_ms(text: str) -> float:

@@ -253,9 +253,10 @@ class FlightController:
     def command_formation(self, name: str, transition_time_s: float | None = None) -> None:
         """Move the arms to formation ``name`` and switch the model (switching mode).
 
-        The servo targets ramp linearly from the current targets to the formation's angles
-        over ``transition_time_s`` (None or 0: the configured default), starting at the
-        next tick.
+        The servo targets ramp from the current targets to the formation's angles over
+        ``transition_time_s`` (None or 0: the configured default) along the tuning's
+        ``formation.ramp_profile`` (default smoothstep, 3p² − 2p³; ``linear``: constant servo speed),
+        starting at the next tick.
         """
         angles = formation_angles(self.airframe, name)  # raises UnknownFormationError
         duration = transition_time_s or self.tuning.formation.transition_time_s
@@ -381,7 +382,8 @@ class FlightController:
         return ArmTrajectory(start, end, t0, duration, self.tuning.formation.ramp_profile)
 
     def step(self, estimate: StateEstimate, actuators: ActuatorStatus) -> ActuatorCommand:
-        """One 100 Hz tick: (every Nth tick) the reference window, then the control law."""
+        """One control tick (at the loop rate this controller was built for, 100 Hz by default):
+        (every Nth tick) the reference window, then the control law."""
         t_s = estimate.time_us * 1e-6
         self._check_motors(t_s, actuators)
         self._ramp_targets(t_s)
