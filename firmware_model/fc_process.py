@@ -71,7 +71,6 @@ from foldquad_core.process_stats import DeadlineMisses, peak_rss_mb
 from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram
 from foldquad_core.scenario import load_scenario
-from foldquad_core.signing import SigningState, is_loopback_host
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.controllers import CONTROLLER_NAMES
@@ -567,62 +566,6 @@ def _tuning_for_loop(tuning: ControllerTuning, loop_rate_hz: int) -> ControllerT
                                                                    sample_time_s=1.0 / loop_rate_hz))
 
 
-class _SimClock:
-    """Simulation time, s: the newest HIL tick the controller answered (set by the process)."""
-
-    def __init__(self) -> None:
-        self.t_us = 0
-
-    def __call__(self) -> float:
-        return self.t_us * 1e-6
-
-
-def _ground_station(ctrl: FlightController, airframe, args: argparse.Namespace):
-    """Commander + GcsLink + parameter registry for a run without a scenario."""
-    from firmware_model.mission.settings import load_mission_settings
-    from firmware_model.mission.commander import Commander
-    from firmware_model.mavlink.gcs_link import GcsLink, load_gcs_link_config
-    from firmware_model.parameters import build_registry
-
-    from firmware_model.failure_injection import FailureInjectionConfig, FailureInjector
-    from firmware_model.mavlink.impaired_link import load_gcs_impairment, with_cli_spec
-    from firmware_model.mavlink.impairment import parse_impairment_spec
-    from firmware_model.mission.executor import Severity
-
-    def log(text: str) -> None:
-        print(f"foldquad-fc: {text}", file=sys.stderr, flush=True)
-
-    path = args.gcs_config or GCS_CONFIG_FILE
-    settings = load_mission_settings()
-    commander = Commander(ctrl, settings.home, load_commander_config(path), airframe.formation_names, log=log)
-    link_config = load_gcs_link_config(path)
-    signing = None
-    if args.signing_passphrase_file is not None:
-        signing = SigningState.from_passphrase_file(args.signing_passphrase_file)
-        if signing.load_error:
-            print(f"foldquad-fc: signing state {signing.load_error}", file=sys.stderr)
-    elif not is_loopback_host(link_config.bind_host) and not args.insecure:
-        raise ValueError(f"links.bind_host = {link_config.bind_host} is not a loopback address: anyone on the "
-                         "network could command the vehicle; give --signing-passphrase-file FILE (or --insecure)")
-    impairment = load_gcs_impairment(path, tuple(lc.name for lc in link_config.links))
-    if args.gcs_impairment is not None:
-        impairment = with_cli_spec(impairment, parse_impairment_spec(args.gcs_impairment))
-    # the radios count simulation time in lockstep (the HIL_SENSOR clock), wall time in real time
-    sim_clock = _SimClock()
-    gcs = GcsLink(commander, None, link_config, instance=args.instance,
-                  limits=settings.limits, protocol_config=settings.protocol,
-                  impairment=impairment if impairment.active else None,
-                  impairment_clock=None if args.realtime else sim_clock, seed=args.seed, signing=signing)
-    gcs.sim_clock = sim_clock
-    injector = FailureInjector(FailureInjectionConfig(), lambda text: commander.report(text, Severity.WARNING),
-                               lambda: commander.t_s)
-    commander.sensor_health = SensorHealthMonitor(report=lambda text: commander.report(
-        text, Severity.CRITICAL if text.startswith("sensor failure") else Severity.INFO))
-    gcs.failure_injector = injector
-    gcs.registry = build_registry(ctrl, commander, gcs, injector)
-    return commander, gcs
-
-
 def _estimator_summary(onboard) -> dict:
     """fc_summary.json's ``estimator``: kind, aiding, rejections, trust, events and the EKF's cost per tick."""
     if onboard is None:
@@ -726,7 +669,8 @@ def main(argv: list[str] | None = None) -> int:
             check_scaling_against(link, airframe.max_total_thrust_n, tuning.attitude.torque_limit_nm)
             ctrl = FlightController(airframe, tuning, loop_rate, airframe.formation_names[0],
                                     failure_config=load_failure_detector_config())
-            logic, gcs = _ground_station(ctrl, airframe, args)
+            from firmware_model.ground_station import build_ground_station   # only flown from a ground station
+            logic, gcs, sim_clock = build_ground_station(ctrl, airframe.formation_names, args)
         fc = FcProcess(ctrl, logic, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                        tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
         fc.sensor_inbox = SensorInbox(hc.home_from_section(link_root.section("sitl").section("home")))
@@ -743,7 +687,7 @@ def main(argv: list[str] | None = None) -> int:
         fc.sensor_health = SensorHealthMonitor(report=lambda text: print(f"foldquad-fc: {text}", file=sys.stderr,
                                                                          flush=True))
         if gcs is not None:
-            fc.sim_clock = getattr(gcs, "sim_clock", None)
+            fc.sim_clock = sim_clock
             fc.failure_injector = gcs.failure_injector
             fc.sensor_health = logic.sensor_health
             for sentence in gcs.port_sentences():
