@@ -1,0 +1,132 @@
+"""firmware_model/fc_process.py: FcProcess answering HIL batches in process (no socket).
+
+The SITL's own lockstep tick (foldquad_sitl.sitl_process.SitlServer) makes the HIL messages,
+FcProcess.handle answers them, and the answer is decoded as the SITL decodes it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+import numpy as np
+
+from foldquad_core.airframe import formation_angles, load_airframe
+from foldquad_core.constants import GRAVITY_M_S2
+from foldquad_core.hil import codec as hc
+from foldquad_core.hil.link_config import load_link_config
+from foldquad_core.scenario import load_scenario
+from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
+from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.fc_process import FcProcess
+from firmware_model.mission.scenario_driver import ScenarioDriver
+
+mav = hc.mavlink2
+
+
+def _rig(control_every: int = 1, duration_s: float = 2.0):
+    """The SITL server and a controller process flying the hover scenario, both in process."""
+    link, root = load_link_config()
+    af = load_airframe()
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
+    sitl = SitlServer(link, load_sitl_config(root, link), sc, af, 7, log=lambda text: None)
+    ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, "X")
+    fc = FcProcess(ctrl, ScenarioDriver(sc, ctrl, log=lambda text: None), link.scaling, tick_us=link.tick_us,
+                   control_every=control_every)
+    return link, af, sitl, fc
+
+
+def _commands(replies: list, scaling) -> list:
+    """The ActuatorCommands of the HIL_ACTUATOR_CONTROLS among ``replies``, decoded as the SITL does."""
+    out = []
+    for m in replies:
+        if type(m).id == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+            prev = hc.initial_command([0.0] * 4, int(m.time_usec))
+            dec = hc.decode_actuator_controls(m, scaling, prev)
+            # nothing the controller sent was out of range or non-finite
+            assert dec.clamped == 0 and dec.rejected == 0, (dec.clamped_mask, dec.rejected_mask)
+            out.append((int(m.time_usec), dec.command, bool(dec.lockstep)))
+    return out
+
+
+def _fly(sitl, fc, ticks: int, link) -> list:
+    """``ticks`` lockstep ticks; every reply's decoded commands, tick by tick."""
+    per_tick = []
+
+    def answer(msgs):
+        replies = fc.handle(msgs, time.perf_counter())
+        per_tick.append(_commands(replies, link.scaling))
+        return replies
+
+    for _ in range(ticks):
+        assert sitl.lockstep_tick(answer)
+    return per_tick
+
+
+def test_one_tick_of_hil_messages_gets_one_finite_actuator_command():
+    link, af, sitl, fc = _rig()
+    # WHEN the SITL's first tick (ODOMETRY, ACTUATOR_OUTPUT_STATUS, HIL_SENSOR, ...) is answered
+    (only,) = _fly(sitl, fc, 1, link)
+    # THEN exactly one HIL_ACTUATOR_CONTROLS, stamped with the tick's time (0 us), lockstep flag set
+    assert len(only) == 1
+    t_us, cmd, lockstep = only[0]
+    assert t_us == 0 and lockstep
+    assert np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)
+    # the scenario arms at once and asks to climb: thrust above 0, at most the airframe's maximum
+    assert cmd.armed and 0.0 < cmd.thrust_n <= af.max_total_thrust_n
+    # the servos are held at the initial formation X (45 deg each); 1e-4 rad: the channel is the
+    # angle normalised to [-1, 1] over the servo range in a float32 and back
+    np.testing.assert_allclose(cmd.arm_angle_targets_rad, formation_angles(af, "X"), rtol=0, atol=1e-4)
+    assert fc.counters["ticks"] == 1 and fc.counters["no_input_ticks"] == 0 and fc.errors == []
+
+
+def test_a_tick_with_nothing_to_fly_on_answers_the_safe_command():
+    link, af, _, fc = _rig()
+    # GIVEN a HIL_SENSOR alone: no ODOMETRY, no ACTUATOR_OUTPUT_STATUS yet
+    imu = hc.hil_sensor_message(20_000, (0.0, 0.0, -GRAVITY_M_S2), (0.0, 0.0, 0.0), 1013.25, 0.0, 20.0)
+    replies = fc.handle([imu], time.perf_counter())
+    # THEN the answer is the safe command (disarmed, zero wrench, the arms at their targets),
+    # stamped with the sensor's time, so lockstep goes on; counted as a no-input tick
+    (got,) = _commands(replies, link.scaling)
+    t_us, cmd, _ = got
+    assert t_us == 20_000 and cmd.armed is False and cmd.thrust_n == 0.0
+    np.testing.assert_array_equal(cmd.torque_nm, np.zeros(3))
+    np.testing.assert_allclose(cmd.arm_angle_targets_rad, formation_angles(af, "X"), rtol=0, atol=1e-4)
+    assert fc.counters["no_input_ticks"] == 1 and fc.counters["ticks"] == 1
+    assert fc.last_t_s == 0.02
+
+
+def test_a_slower_loop_holds_the_command_between_its_control_steps():
+    link, _, sitl, fc = _rig(control_every=2)
+    # WHEN the controller computes on every 2nd HIL tick, for 20 ticks
+    per_tick = _fly(sitl, fc, 20, link)
+    # THEN every tick is answered; the odd ticks repeat the even tick's command re-stamped
+    assert all(len(r) == 1 for r in per_tick)
+    for k in range(1, 20, 2):
+        (t_held, held, _), = per_tick[k]
+        (t_prev, prev, _), = per_tick[k - 1]
+        assert t_held == k * link.tick_us and t_prev == (k - 1) * link.tick_us
+        assert held.thrust_n == prev.thrust_n and held.armed == prev.armed
+        np.testing.assert_array_equal(held.torque_nm, prev.torque_nm)
+        np.testing.assert_array_equal(held.arm_angle_targets_rad, prev.arm_angle_targets_rad)
+    # the computed ticks do compute: a new solve each time gives a new torque
+    assert len({tuple(per_tick[k][0][1].torque_nm) for k in range(0, 20, 2)}) == 10
+    assert fc.counters["ticks"] == 20 and fc.counters["held_ticks"] == 10
+
+
+def test_the_summary_counts_the_ticks_and_the_logic_figures():
+    link, _, sitl, fc = _rig()
+    # WHEN 30 ticks (0.3 s) are flown and the final summary is taken
+    _fly(sitl, fc, 30, link)
+    s = fc.summary(final=True)
+    # THEN it counts 30 ticks, the last at 0.29 s, every one flown on fresh input
+    assert s["final"] is True and s["ticks"] == 30 and s["counters"]["ticks"] == 30
+    assert abs(s["last_tick_t_s"] - 0.29) < 1e-9
+    assert s["counters"]["no_input_ticks"] == 0 and s["counters"]["held_ticks"] == 0
+    assert s["counters"]["decode_errors"] == 0 and s["errors"] == []
+    # hover.yaml: one waypoint, not reached in 0.3 s; the switching model flies X; no solver failed
+    assert s["waypoints_total"] == 1 and s["waypoints_reached"] == 0
+    assert s["models"] == ["X"] and s["attitude_failures"] == 0 and s["position_failures"] == 0
+    # the compute percentiles come from 30 samples: finite, p50 <= p99 <= max
+    assert 0.0 < s["compute_p50_us"] <= s["compute_p99_us"] <= s["compute_max_us"]
