@@ -19,6 +19,7 @@ from foldquad.replay.scene import (formation_text, frame_times_s, previous_label
                                    view_limits)
 from foldquad.replay.track import load_track
 from foldquad_core.airframe import formation_angles, load_airframe
+from foldquad_core.flight_log import FlightLogWriter, read_flight_log
 from foldquad_core.geometry import cog_offset_m, motor_positions_gc_m
 
 AF = load_airframe()
@@ -113,11 +114,31 @@ def test_the_logs_give_measured_arms_the_commanded_formation_and_the_flight_mode
 
 
 @pytest.mark.mavlink
+def _rewrite_in_batches(src: Path, dst: Path, rows_per_batch: int) -> None:
+    """``src``'s rows, schema and metadata written again to ``dst``, ``rows_per_batch`` to a batch."""
+    log = read_flight_log(src)
+    labels = [c for c, v in log.columns.items() if v.dtype == object]
+    w = FlightLogWriter(dst, list(log.columns), label_columns=labels, metadata=log.metadata,
+                        chunk_rows=rows_per_batch)
+    for i in range(log.rows):
+        row = w.begin_row()
+        for c, values in log.columns.items():
+            row[w.index[c]] = w.label(c, values[i]) if c in labels else values[i]
+        w.commit()
+    w.close()
+    assert read_flight_log(dst).rows == log.rows and log.rows > 3 * rows_per_batch
+
+
 def test_a_partial_log_replays_what_was_flown(run_dir, tmp_path, capsys):
-    # GIVEN the folder of a run killed mid-flight: the SITL log cut inside a batch, no controller log
+    # GIVEN the folder of a run killed mid-flight: the SITL log cut inside a batch, no controller log.
+    # The run's own batches follow the wall clock (one per second, or per 4096 rows): a 6 s lockstep
+    # flight on a fast machine is one batch, and a cut inside it leaves no row. The same rows are
+    # rewritten 100 to a batch (a SITL flushing every second of a real-time flight), so the cut at
+    # 60 % of the file ends inside a batch with complete ones before it on any machine.
     d = tmp_path / "killed"
     d.mkdir()
-    data = (run_dir / "sitl_log.arrows").read_bytes()
+    _rewrite_in_batches(run_dir / "sitl_log.arrows", tmp_path / "batched.arrows", rows_per_batch=100)
+    data = (tmp_path / "batched.arrows").read_bytes()
     (d / "sitl_log.arrows").write_bytes(data[: int(len(data) * 0.6)])
     tr = load_track(d)
     assert tr.notes and 0.0 < tr.t_s[-1] < 5.9
