@@ -487,14 +487,54 @@ class AttitudeMpcOutput:
 
 
 class _ModelQp:
-    """One model's condensed QP and the solver instance set up with it."""
+    """One model's condensed QP and the solver instance set up with it.
 
-    __slots__ = ("name", "qp", "backend")
+    ``offset_map`` / ``offset_bound_map``: the gradient and state-bound maps of a known input
+    offset over the horizon (:func:`input_offset_maps`), built the first time a tick passes
+    offsets (the morphing preview), then kept with the model.
+    """
+
+    __slots__ = ("name", "qp", "backend", "offset_map", "offset_bound_map")
 
     def __init__(self, name: str, qp: CondensedAttitudeQp, backend: QpBackend) -> None:
         self.name = name
         self.qp = qp
         self.backend = backend
+        self.offset_map: np.ndarray | None = None
+        self.offset_bound_map: np.ndarray | None = None
+
+
+def input_offset_maps(tuning: AttitudeMpcTuning, qp: CondensedAttitudeQp) -> tuple[np.ndarray, np.ndarray]:
+    """The condensed maps of a known input offset ``v_k`` over the whole prediction horizon.
+
+    With ``x_{k+1} = A x_k + B (u_k + v_k)`` (``v_k`` known, one per step of the horizon,
+    ``k = 0..Np-1``: the morphing preview's torque the motors' lag leaves out), the stacked
+    states are ``X = Sx x0 + Su U + Sv V`` with ``Sv`` block-lower-triangular
+    (block ``(k, j) = A^(k-j) B``, ``j <= k``). The cost's gradient gains ``Gv V`` with
+    ``Gv = 2 Su' Qbar Sv`` (the reference does not depend on ``V``) and the state-bound rows
+    shift by ``Sv[sel] V``; the Hessian and constraint matrix are unchanged, so the same QP
+    (and solver set-up) is solved with a different gradient.
+
+    Returns
+    -------
+    gradient_map : ndarray, shape (3Nc, 3Np)
+    bound_map : ndarray, shape (Np * n_bounded, 3Np)
+    """
+    n, m = N_STATES, N_INPUTS
+    hp = tuning.prediction_horizon_steps
+    powers = [qp.b]                                   # A^i B, i = 0..Np-1
+    for _ in range(hp - 1):
+        powers.append(qp.a @ powers[-1])
+    sv = np.zeros((n * hp, m * hp))
+    for k in range(hp):
+        for j in range(k + 1):
+            sv[n * k:n * (k + 1), m * j:m * (j + 1)] = powers[k - j]
+    qdiag = np.tile(np.asarray(tuning.state_weights), hp)
+    gv = 2.0 * (qp.prediction_input.T * qdiag) @ sv
+    bounded = [STATE_NAMES.index(name) for name, _, _ in tuning.state_bounds]
+    sel = np.array([n * k + i for i in bounded for k in range(hp)], dtype=int)
+    bmap = sv[sel] if sel.size else np.zeros((0, m * hp))
+    return np.ascontiguousarray(gv), np.ascontiguousarray(bmap)
 
 
 class AttitudeMpc:
@@ -624,6 +664,7 @@ class AttitudeMpc:
         self.model_rebuilds = 0
         self.formation_switches = 0
         self.lpv_rejects = 0
+        self.offset_rejects = 0
         self._n_times = 0
 
     def carry_state_from(self, other: "AttitudeMpc") -> None:
@@ -680,6 +721,7 @@ class AttitudeMpc:
         self.model_rebuilds = other.model_rebuilds
         self.formation_switches = other.formation_switches
         self.lpv_rejects = other.lpv_rejects
+        self.offset_rejects = other.offset_rejects
 
     @property
     def formation(self) -> str:
@@ -770,7 +812,8 @@ class AttitudeMpc:
     def step(self, euler_rad: np.ndarray, euler_rates_rad_s: np.ndarray,
              reference_euler_rad: np.ndarray,
              arm_angles_rad: np.ndarray | None = None,
-             torque_disturbance_nm: np.ndarray | None = None) -> AttitudeMpcOutput:
+             torque_disturbance_nm: np.ndarray | None = None,
+             input_offsets_nm: np.ndarray | None = None) -> AttitudeMpcOutput:
         """One MPC tick: build the gradient and bounds, solve, apply the first move.
 
         With ``torque_disturbance_nm`` (an external torque ``d``, body FRD, N·m, held over the
@@ -791,7 +834,14 @@ class AttitudeMpc:
         reference_euler_rad : ndarray, shape (3,)
             Attitude setpoint ``[phi*, theta*, psi*]``, rad (yaw error is wrapped).
         arm_angles_rad : ndarray, shape (4,), optional
-            Measured servo angles, rad; used only with ``model_mode: lpv``.
+            Measured servo angles, rad; used only with ``model_mode: lpv`` (the scheduled model).
+        input_offsets_nm : ndarray, shape (Np, 3), optional
+            A known offset ``v_k`` of the torque input over the horizon, N·m: the model is
+            ``tau_{k+1} = a tau_k + (1 - a)(u_k + v_k)`` (the morphing preview's torque that the
+            motors' lag leaves out of a thrust redistribution,
+            :mod:`firmware_model.control.morph_preview`). Predicted through
+            :func:`input_offset_maps` (same QP, another gradient); ``v_0`` also moves the torque
+            estimate. None: the paper's model, the same arithmetic as before.
 
         Returns
         -------
@@ -844,6 +894,16 @@ class AttitudeMpc:
         z[11] = psi + (float(z[11]) - psi + math.pi) % (2.0 * math.pi) - math.pi
         entry = self._active
         f = np.dot(entry.qp.gradient_map, z, out=self._last_gradient)
+        offsets = None
+        if input_offsets_nm is not None:
+            v = np.asarray(input_offsets_nm, dtype=float)
+            if v.shape == (self.tuning.prediction_horizon_steps, N_INPUTS) and math.isfinite(v.sum()):
+                offsets = v.reshape(-1)
+                if entry.offset_map is None:
+                    entry.offset_map, entry.offset_bound_map = input_offset_maps(self.tuning, entry.qp)
+                f += entry.offset_map @ offsets
+            else:
+                self.offset_rejects += 1
         # The first move's rate limit is measured against the input applied last tick
         # (views into the stacked bound vectors, written in place).
         u_prev = self._u_prev if dist is None else self._u_prev + dist
@@ -851,6 +911,8 @@ class AttitudeMpc:
         np.add(u_prev, self._rate, out=self._upper_first_rate)
         if self._n_sb:
             shift = entry.qp.state_bound_map @ z[:N_STATES]
+            if offsets is not None:
+                shift = shift + entry.offset_bound_map @ offsets
             np.subtract(self._sb_lo, shift, out=self._lower_state_rows)
             np.subtract(self._sb_hi, shift, out=self._upper_state_rows)
         try:
@@ -860,11 +922,13 @@ class AttitudeMpc:
         self.solves += 1
         if not res.optimal:
             self.failures += 1
-            return self._fallback(f"solver:{res.status}", t0, res.iterations)
+            return self._fallback(f"solver:{res.status}", t0, res.iterations,
+                                  None if offsets is None else offsets[:N_INPUTS])
         sol = res.solution
         if sol is None or sol.shape != self._sol_shape or not math.isfinite(sol.dot(sol)):
             self.failures += 1
-            return self._fallback("non_finite_solution", t0, res.iterations)
+            return self._fallback("non_finite_solution", t0, res.iterations,
+                                  None if offsets is None else offsets[:N_INPUTS])
         # The solver meets the box to its tolerance; clip so it holds exactly.
         if dist is not None:
             sol = sol - np.tile(dist, self.tuning.control_horizon_steps)   # back to the real input
@@ -872,10 +936,12 @@ class AttitudeMpc:
         plan = plan.reshape(-1, N_INPUTS)
         self._plan = plan
         self._plan_age = 0
-        return self._emit(plan[0], "optimal", t0, False, res.iterations)
+        return self._emit(plan[0], "optimal", t0, False, res.iterations,
+                          None if offsets is None else offsets[:N_INPUTS])
 
     # -- helpers -------------------------------------------------------------------
-    def _fallback(self, status: str, t0: float, iterations: int | None) -> AttitudeMpcOutput:
+    def _fallback(self, status: str, t0: float, iterations: int | None,
+                  offset: np.ndarray | None = None) -> AttitudeMpcOutput:
         self.fallbacks += 1
         if self._plan is not None and self._plan_age + 1 < self._plan.shape[0]:
             self._plan_age += 1
@@ -883,10 +949,10 @@ class AttitudeMpc:
         else:
             self._plan = None
             u = np.zeros(N_INPUTS)   # zero torque, reached at the rate limit by _emit
-        return self._emit(u, status, t0, True, iterations)
+        return self._emit(u, status, t0, True, iterations, offset)
 
     def _emit(self, u: np.ndarray, status: str, t0: float, fallback: bool,
-              iterations: int | None) -> AttitudeMpcOutput:
+              iterations: int | None, offset: np.ndarray | None = None) -> AttitudeMpcOutput:
         # Three scalars: plain floats are cheaper than six small numpy calls.
         up = self._u_prev.tolist()
         cmd = u.tolist()
@@ -902,6 +968,9 @@ class AttitudeMpc:
             out[i] = v
             # Propagate the torque estimate through the exact ZOH lag with the input.
             est[i] = a * est[i] + (1.0 - a) * v
+        if offset is not None:      # the morphing preview's input offset v_0 acts on the torque too
+            for i in range(3):
+                est[i] += (1.0 - a) * float(offset[i])
         u = np.array(out)
         self._u_prev = u
         self._torque_est = np.array(est)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -27,6 +28,7 @@ from firmware_model.control.attitude_mpc import AttitudeMpc
 from firmware_model.control.disturbance_observer import AccelerationDisturbanceObserver, TorqueDisturbanceObserver
 from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control import delay_predictor as dp
+from firmware_model.control.morph_preview import MorphPreview
 from firmware_model.control.position_mpc import PositionMpc, continuous_position_model
 
 #: :class:`firmware_model.control.flight_controller.ControllerTuning` (not imported here:
@@ -74,6 +76,15 @@ class CascadeParts:
                                                   "over the loop delay with the commands sent (1 on)")
     delay_ms: float = tunable(0.0, unit="ms", min=0.0, max=200.0, param="MPC_DELAY_MS",
                               description="loop delay compensated (sensor + actuator bus), rounded to ticks")
+
+    morph_preview: int = tunable(0, unit="", min=0, max=1, param="MPC_MORPH_EN",
+                                 description="morphing preview: the attitude MPC predicts the torque the motor "
+                                             "lag leaves out of a formation change's thrust redistribution (1 on)")
+    morph_preview_gain: float = tunable(1.0, unit="", min=0.0, max=2.0, param="MPC_MORPH_K",
+                                        description="scale of the previewed lag torque (1 = the model)")
+    morph_schedule_lead_ms: float = tunable(
+        0.0, unit="ms", min=0.0, max=400.0, param="MPC_MORPH_LEAD",
+        description="LPV model: schedule the inertia on the previewed arms this far ahead (0 = measured)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -129,6 +140,8 @@ class MpcCascade:
         self._att_hist: dp.CommandHistory | None = None
         self._pos_hist: dp.CommandHistory | None = None
         self._pos_model = dp.position_model_at(*continuous_position_model(tuning.position, GRAVITY_M_S2), ts)
+        self._airframe = airframe
+        self.morph_preview: MorphPreview | None = None
         self.set_parts(parts)
 
     # -- ControlLaw ------------------------------------------------------------------
@@ -164,6 +177,12 @@ class MpcCascade:
                     parts.torque_observer_alpha_noise_rad_s2, parts.torque_observer_limit_nm)
         else:
             self.torque_observer = None
+        if parts.morph_preview:
+            if self.morph_preview is None:
+                self.morph_preview = MorphPreview(self._airframe, self.control_rate_hz,
+                                                  self.attitude_mpc.tuning.prediction_horizon_steps)
+        else:
+            self.morph_preview = None
         ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0
         if ticks != self._delay_ticks or (ticks and self._att_hist is None):
             self._delay_ticks = ticks
@@ -264,18 +283,32 @@ class MpcCascade:
             att_eul, att_rates = dp.predict_attitude(qp.a, qp.b, att_eul, att_rates, att_sent[0, :3],
                                                      att_sent[:, 3:], d_tq)
             tau_before = mpc.torque_estimate_nm
-        att = self.attitude_mpc.step(att_eul, att_rates, self._att_ref, inp.arm_angles_rad,
-                                     torque_disturbance_nm=d_tq)
+        offsets, arms, preview_us = None, inp.arm_angles_rad, 0.0
+        preview = self.morph_preview
+        if preview is not None:
+            t0 = time.perf_counter()
+            k = preview.update(inp.time_s, inp.arm_trajectory, inp.arm_angles_rad, inp.servo_targets_rad)
+            if k is not None:
+                offsets = preview.offsets(k, self._thrust_n if inp.armed else 0.0,
+                                          self.attitude_mpc.torque_estimate_nm, self.parts.morph_preview_gain)
+                lead = int(round(self.parts.morph_schedule_lead_ms * 1e-3 * self.control_rate_hz))
+                if lead:
+                    arms = preview.arms_at(k, lead)
+            preview_us = (time.perf_counter() - t0) * 1e6
+        att = self.attitude_mpc.step(att_eul, att_rates, self._att_ref, arms,
+                                     torque_disturbance_nm=d_tq, input_offsets_nm=offsets)
         if att_hist is not None and pos_hist is not None:
-            att_hist.push(np.concatenate([tau_before, att.torque_nm]))
+            # the input acting on the torque: the demand plus the preview's offset (the estimate's model)
+            applied = att.torque_nm if offsets is None else att.torque_nm + offsets[0]
+            att_hist.push(np.concatenate([tau_before, applied]))
             pos_hist.push(np.append(self.position_mpc.applied_input, self._thrust_n if inp.armed else 0.0))
         if pos_obs is not None:
             # the thrust acting until the next estimate's time: with delay compensation the one sent
             # D ticks ago (the estimates are D ticks old), else this tick's
             thrust = (self._thrust_n if inp.armed else 0.0) if pos_sent is None else float(pos_sent[0, 3])
             pos_obs.command(thrust, self.mass_kg, est.quaternion_wxyz, est.velocity_ned_m_s)
-        return ControlOutput(self._thrust_n, att.torque_nm, self._att_ref, self.model, att.solve_time_s * 1e6,
-                             pos_us, att.fallback, pos_fallback)
+        return ControlOutput(self._thrust_n, att.torque_nm, self._att_ref, self.model,
+                             att.solve_time_s * 1e6 + preview_us, pos_us, att.fallback, pos_fallback)
 
     def attitude_step(self, euler_rad: np.ndarray, euler_rates_rad_s: np.ndarray,
                       reference_euler_rad: np.ndarray, arm_angles_rad: np.ndarray) -> ControlOutput:

@@ -1,0 +1,233 @@
+"""The morphing preview (issue 16, item 4): the torque the motors' lag leaves out of a change.
+
+* the preview's arms equal the SITL's servos over a change (same rate limit and lag);
+* its input offset ``v`` makes the attitude MPC's torque model match the plant's torque over
+  a Y → T change at 0.25 s (the worst case: 0.19 N·m of lag torque), where the paper's model
+  (no offset) is off by the whole lag torque;
+* zero offsets change nothing to the bit; ``MPC_MORPH_EN`` 0 is today's ``default`` to the bit
+  (figures recorded from main before the part existed);
+* in closed loop the hover at 0.25 s ramps keeps the paper's bounds with the preview and not
+  without it;
+* the parameters are declared with their ranges and bad values are refused over MAVLink with
+  the value in force echoed.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from foldquad_core.airframe import formation_angles, load_airframe
+from foldquad_core.messages import ActuatorCommand
+from foldquad_core.scenario import load_scenario
+from foldquad_sitl.simulator import Simulator, SimulatorConfig
+from foldquad.sim.closed_loop import run_closed_loop
+from firmware_model.control.attitude_mpc import AttitudeMpc, PAPER_FORMATION_INERTIAS_KGM2, load_attitude_mpc_tuning
+from firmware_model.control.control_law import ArmTrajectory
+from firmware_model.control.flight_controller import ControllerTuning
+from firmware_model.control.morph_preview import MorphPreview
+from firmware_model.control.mpc_cascade import CascadeParts
+
+RATE_HZ = 100
+TS = 1.0 / RATE_HZ
+
+
+def _fly_change(ramp_s: float, start: str = "Y", end: str = "T"):
+    """The SITL plant with a constant hover wrench while the arms change from ``start`` to ``end``;
+    per control tick: the plant's torque M(θ)·f, the measured arms, and what the preview gives."""
+    af = load_airframe()
+    sim = Simulator(af, SimulatorConfig(physics_rate_hz=1000, control_rate_hz=RATE_HZ),
+                    np.random.default_rng(0), start)
+    hover = af.hover_thrust_n
+    a0 = formation_angles(af, start)
+    for _ in range(50):     # 0.5 s: the motors settle on the hover thrusts (20 time constants)
+        sim.apply(ActuatorCommand(sim.time_us, np.zeros(3), hover, a0, True))
+        sim.advance(10)
+    traj = ArmTrajectory(a0, formation_angles(af, end), sim.time_s, ramp_s, "smoothstep")
+    prev = MorphPreview(af, RATE_HZ, 40)
+    a = math.exp(-TS / af.motor_time_constant_s)
+    tau_plant, tau_model, tau_paper, arms_err = [], [], [], []
+    tm = (sim.allocation @ np.array(sim.motor_thrust_n))[1:]
+    model, paper = tm.copy(), tm.copy()
+    first = None
+    for k in range(int(round((ramp_s + 0.2) / TS))):
+        t = sim.time_s
+        meas = np.array(sim.arm_angles_rad)
+        targets = traj.at(t)
+        idx = prev.update(t, traj if not traj.done_at(t) else None, meas, targets)
+        if first is None:
+            first = (idx, prev.offsets(idx, hover, model))
+        if idx is not None:
+            arms_err.append(float(np.max(np.abs(prev.arms_at(idx, 0) - meas))))
+        v = np.zeros(3) if idx is None else prev.offsets(idx, hover, model)[0]
+        sim.apply(ActuatorCommand(sim.time_us, np.zeros(3), hover, targets, True))
+        sim.advance(10)
+        # the attitude MPC's torque model over the tick, demand u = 0: with the offset and without
+        model = a * model + (1.0 - a) * v
+        paper = a * paper
+        tau_plant.append((sim.allocation @ np.array(sim.motor_thrust_n))[1:])
+        tau_model.append(model.copy())
+        tau_paper.append(paper.copy())
+    return np.array(tau_plant), np.array(tau_model), np.array(tau_paper), np.array(arms_err), first, prev
+
+
+def test_the_previewed_arms_are_the_servos_of_the_plant():
+    """Y → T at 0.25 s: 90 deg on arms 2 and 3, faster than the servos' 450 deg/s at the peak of the
+    smoothstep, so the rate limit and the 30 ms lag both act; the preview follows the SITL's servos to
+    1e-9 rad (the same model, sub-stepped at the physics rate), and never re-seeds."""
+    _, _, _, arms_err, _, prev = _fly_change(0.25)
+    assert arms_err.size >= 40
+    assert arms_err.max() < 1e-9
+    assert prev.reseeds == 0
+
+
+@pytest.mark.parametrize("ramp_s", [0.25, 0.5, 1.0])
+def test_the_preview_model_matches_the_plant_torque_over_a_transition(ramp_s):
+    """The plant's torque M(θ)·f (motors lagging the mixer's redistribution) against the attitude
+    MPC's torque model: with the preview's offset within 3 % of the peak lag torque, tick by tick
+    (measured 2.1 / 2.3 / 2.8 %: the offset is the tick's mean, the lag weighs its end more); without
+    it the model misses the whole lag torque. The peak is 0.048 N·m s / ramp (0.048 N·m at 1 s), less
+    at 0.25 s where the servos' 450 deg/s rate limit stretches the change (measured 0.162 / 0.093 /
+    0.047 N·m)."""
+    plant, model, paper, _, _, _ = _fly_change(ramp_s)
+    peak = np.abs(plant[:, 1]).max()
+    assert peak == pytest.approx({0.25: 0.162, 0.5: 0.093, 1.0: 0.047}[ramp_s], rel=0.02)
+    err_model = np.abs(plant - model).max()
+    err_paper = np.abs(plant - paper).max()
+    assert err_model < 0.03 * peak, (err_model, peak)
+    assert err_paper > 0.9 * peak
+    assert np.abs(plant[:, [0, 2]]).max() < 1e-9     # Y -> T is symmetric: roll and yaw stay zero
+
+
+def test_the_horizon_preview_from_the_first_tick_predicts_the_whole_change():
+    """The offsets the MPC gets on the change's first tick (0.4 s of horizon over a 0.25 s ramp and
+    the servo tail), propagated open loop through the lag, match the plant's torque over the whole
+    horizon within 5 % of the peak (the torque in force is held at its first-tick value)."""
+    plant, _, _, _, (idx, v), _ = _fly_change(0.25)
+    assert idx == 0 and v.shape == (40, 3)
+    a = math.exp(-TS / load_airframe().motor_time_constant_s)
+    tau, pred = plant[0] * 0.0, []
+    for k in range(40):
+        tau = a * tau + (1.0 - a) * v[k]
+        pred.append(tau.copy())
+    pred = np.array(pred)
+    peak = np.abs(plant[:40, 1]).max()
+    assert np.abs(pred - plant[:40]).max() < 0.05 * peak
+
+
+def test_zero_offsets_change_nothing_to_the_bit():
+    """``input_offsets_nm`` of zeros solves the same QP (the gradient gains exactly 0) and moves the
+    torque estimate by exactly 0: the same torques as without, bit for bit, over 200 ticks."""
+    tuning = load_attitude_mpc_tuning()
+    a = AttitudeMpc(tuning, PAPER_FORMATION_INERTIAS_KGM2)
+    b = AttitudeMpc(tuning, PAPER_FORMATION_INERTIAS_KGM2)
+    rng = np.random.default_rng(3)
+    zeros = np.zeros((tuning.prediction_horizon_steps, 3))
+    for k in range(200):
+        eul, rates = rng.normal(0, 0.05, 3), rng.normal(0, 0.2, 3)
+        ref = np.array([0.02, -0.03, 0.1])
+        ua = a.step(eul, rates, ref).torque_nm
+        ub = b.step(eul, rates, ref, input_offsets_nm=zeros).torque_nm
+        assert np.array_equal(ua, ub), k
+    assert np.array_equal(a.torque_estimate_nm, b.torque_estimate_nm)
+
+
+def test_a_known_offset_is_cancelled_within_the_limit():
+    """A constant offset v = 0.04 N·m on pitch over the horizon: the optimum answers u ≈ −v (the
+    feed-forward), within the rate limit's ramp (0.03 N·m a tick): after 10 ticks u_y = −0.04 within
+    2e-3 N·m and the pitch stays within 1e-3 rad; a bad offsets array is refused (counted) and the
+    tick solves without it."""
+    tuning = load_attitude_mpc_tuning()
+    mpc = AttitudeMpc(tuning, PAPER_FORMATION_INERTIAS_KGM2)
+    inertia = PAPER_FORMATION_INERTIAS_KGM2["X"]
+    v = np.zeros((tuning.prediction_horizon_steps, 3))
+    v[:, 1] = 0.04
+    lag = math.exp(-TS / tuning.torque_time_constant_s)
+    tau, rate, pitch = 0.0, 0.0, 0.0
+    for _ in range(30):
+        u = mpc.step(np.array([0.0, pitch, 0.0]), np.array([0.0, rate, 0.0]), np.zeros(3),
+                     input_offsets_nm=v).torque_nm
+        for _ in range(10):   # the true lag at 1 ms
+            tau += (1.0 - math.exp(-1e-3 / tuning.torque_time_constant_s)) * (u[1] + 0.04 - tau)
+            rate += tau / inertia[1] * 1e-3
+            pitch += rate * 1e-3
+    assert u[1] == pytest.approx(-0.04, abs=2e-3)
+    assert abs(pitch) < 1e-3
+    assert mpc.torque_estimate_nm[1] == pytest.approx(tau, abs=1e-3)
+    assert lag < 1.0
+    mpc.step(np.zeros(3), np.zeros(3), np.zeros(3), input_offsets_nm=np.full((3, 3), np.nan))
+    assert mpc.offset_rejects == 1
+
+
+# -- the part in the cascade ------------------------------------------------------------
+def _hover_tuning(controller: str, ramp_s: float, **parts) -> ControllerTuning:
+    t = ControllerTuning.load(controller=controller)
+    t = dataclasses.replace(t, formation=dataclasses.replace(t.formation, transition_time_s=ramp_s))
+    if parts:
+        t = dataclasses.replace(t, controller=dataclasses.replace(
+            t.controller, parts=dataclasses.replace(t.controller.parts, **parts)))
+    return t
+
+
+def test_switch_off_is_todays_default_to_the_bit():
+    """``default`` with ``MPC_MORPH_EN`` 0 (the part is only built when on): the hover's first 32 s
+    with 0.5 s changes gives the figures main gave before the part existed, recorded to the last
+    digit (sum and max of |τy|, of x, of the thrust over 3200 ticks)."""
+    af = load_airframe()
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=32.0)
+    t = _hover_tuning("default", 0.5, morph_preview=0)
+    log = run_closed_loop(sc, af, t)
+    got = {c: (float(np.abs(log.column(c)).sum()), float(np.abs(log.column(c)).max()))
+           for c in ("torque_cmd_y_nm", "x_m", "thrust_cmd_n")}
+    assert got == {"torque_cmd_y_nm": (50.06650361753435, 0.08224011875830826),
+                   "x_m": (6.589144833872719, 0.010202450293380372),
+                   "thrust_cmd_n": (31395.639495785297, 10.087313238523302)}
+
+
+@pytest.mark.slow
+def test_the_hover_at_quarter_second_changes_keeps_the_papers_bounds_with_the_preview():
+    """The hover (X → H → Y → T every 15 s) with every change ramped over 0.25 s (the servos' speed):
+    Y → T asks 0.19 N·m of lag torque against the 0.1 N·m limit. Without the preview the x error
+    passes 0.5 m (measured: paper 1.28 m, default 0.62 m); with it (``default`` + MPC_MORPH_EN)
+    every axis stays within the paper's 0.04 / 0.04 / 0.02 m (measured 0.012 / 0.008 / 0.005 m)
+    with no torque-constraint violation."""
+    af = load_airframe()
+    sc = load_scenario("hover", af.formation_names)
+    on = run_closed_loop(sc, af, _hover_tuning("default", 0.25, morph_preview=1))
+    off = run_closed_loop(sc, af, _hover_tuning("default", 0.25, morph_preview=0))
+
+    def err(log):
+        t = log.column("t_s") >= sc.settle_time_s
+        return [float(np.abs(log.column(f"{a}_m")[t] - log.column(f"ref_{a}_m")[t]).max()) for a in "xyz"]
+
+    e_on, e_off = err(on), err(off)
+    assert e_on[0] < 0.04 and e_on[1] < 0.04 and e_on[2] < 0.02, e_on
+    assert e_off[0] > 0.5, e_off
+    tq = np.stack([on.column(f"torque_cmd_{a}_nm") for a in "xyz"])
+    assert np.abs(tq).max() <= 0.1 + 1e-9 and np.abs(np.diff(tq, axis=1)).max() <= 0.03 + 1e-9
+
+
+def test_morph_parts_are_declared_and_bad_values_refused():
+    for field, bad in (("morph_preview", 2), ("morph_preview_gain", -0.1), ("morph_preview_gain", 2.5),
+                       ("morph_schedule_lead_ms", 500.0)):
+        with pytest.raises(Exception, match=field):
+            CascadeParts(**{field: bad})
+
+
+@pytest.mark.parametrize("name, value, why", [("MPC_MORPH_EN", 2, "<= 1"), ("MPC_MORPH_K", 3.0, "<= 2"),
+                                              ("MPC_MORPH_K", math.nan, "finite"),
+                                              ("MPC_MORPH_LEAD", -5.0, ">= 0")])
+def test_mavlink_refuses_bad_morph_values_and_echoes_the_value_in_force(name, value, why):
+    from test_commander import Loop
+    from firmware_model.parameters import build_registry
+    lp = Loop()
+    reg = build_registry(lp.ctrl, lp.com, None)
+    assert reg.set("MPC_MORPH_K", 0.5).accepted
+    assert lp.ctrl.tuning.controller.parts.morph_preview_gain == 0.5
+    in_force = reg.get(name)
+    r = reg.set(name, value)
+    assert not r.accepted and why in r.reason and r.value == in_force
+    assert lp.ctrl.tuning.controller.parts.morph_preview_gain == 0.5
