@@ -32,6 +32,15 @@ NED), gyro bias b_g and accelerometer bias b_a (body); the 15-element error stat
 
 No I/O, no clock: :meth:`ErrorStateEkf.predict` and ``update_<sensor>`` take typed,
 timestamped values; the controller process and ``foldquad sim`` wire the same object.
+
+**Cost** (issue 17: p99 ≤ 100 µs per tick, ``foldquad bench estimator``). numpy's per-call
+overhead (~0.3–1 µs) dominates 3-vectors, so the nominal state (p, v, q, b_g, b_a), the IMU
+samples, the lever arm, the innovations and the output predictor are tuples of Python floats
+(``*_f`` helpers of :mod:`~firmware_model.estimation.quaternion`); ``p``, ``v``, ``q``,
+``bg``, ``ba`` read as ndarrays. Only the 15-state covariance work stays in numpy: the
+prediction F P Fᵀ as two dense 15x15 products (F's changing blocks written in one
+assignment, its dt blocks only when dt changes, Q cached), each 3-axis update as
+K = S⁻¹ H P from the few non-zero blocks of H, S⁻¹ in closed form on floats.
 """
 
 from __future__ import annotations
@@ -47,8 +56,8 @@ from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.messages import GPS_FIX_3D, ImuSample, SensorFrame, StateEstimate
 from firmware_model.estimation.lever_arm import CogLeverArm
 from firmware_model.estimation.params import SENSORS, EkfParams
-from firmware_model.estimation.quaternion import (conjugate, cross, exp_rotvec, log_quaternion, multiply, rotation,
-                                                  skew, yaw_quaternion)
+from firmware_model.estimation.quaternion import (conjugate_f, exp_rotvec_f, log_quaternion_f, multiply_f,
+                                                  normalized_f, rotation, rotation_f, yaw_quaternion)
 from firmware_model.estimation.sensor_checks import SensorHealth
 
 #: The sensors with health bookkeeping (``innovation_rejections`` in summary.json).
@@ -72,30 +81,89 @@ IMU_SUSPECT_NOISE_GAIN = 30.0
 ATTITUDE_RESET_US = 200_000
 #: Summed motor thrust above which the vehicle is taken as airborne for the accel model check, N.
 _AIRBORNE_THRUST_N = 2.0
-_G = np.array((0.0, 0.0, GRAVITY_M_S2))
+_G = GRAVITY_M_S2
 _I3 = np.eye(3)
+_ZERO3 = (0.0, 0.0, 0.0)
+_UNIT_Q = (1.0, 0.0, 0.0, 0.0)
 
 
-def _inv_sym(S: np.ndarray) -> np.ndarray:
-    """Inverse of a symmetric positive 1x1, 2x2 or 3x3 matrix in closed form (numpy's general solver
-    costs several times this on 3x3)."""
-    if S.shape[0] == 1:
-        return np.array(((1.0 / float(S[0, 0]),),))
-    if S.shape[0] == 2:
-        a, b, d = float(S[0, 0]), float(S[0, 1]), float(S[1, 1])
+def _inv_sym(S: list) -> list:
+    """Inverse of a symmetric positive 1x1, 2x2 or 3x3 matrix (nested lists of floats) in closed
+    form (numpy's general solver costs several times this on 3x3); a matrix that is not positive
+    falls back to numpy's inverse."""
+    if len(S) == 1:
+        return [[1.0 / S[0][0]]]
+    if len(S) == 2:
+        a, b, d = S[0][0], S[0][1], S[1][1]
         det = a * d - b * b
         if not det > 0.0:
-            return np.linalg.inv(S)
-        return np.array(((d / det, -b / det), (-b / det, a / det)))
-    a, b, c = float(S[0, 0]), float(S[0, 1]), float(S[0, 2])
-    e, f, i = float(S[1, 1]), float(S[1, 2]), float(S[2, 2])
+            return np.linalg.inv(np.array(S)).tolist()
+        return [[d / det, -b / det], [-b / det, a / det]]
+    (a, b, c), (_, e, f), (_, _, i) = S
     A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
     det = a * A + b * B + c * C
     if not det > 0.0:
-        return np.linalg.inv(S)
+        return np.linalg.inv(np.array(S)).tolist()
     k = 1.0 / det
     E, F, I = a * i - c * c, b * c - a * f, a * e - b * b
-    return np.array(((A * k, B * k, C * k), (B * k, E * k, F * k), (C * k, F * k, I * k)))
+    return [[A * k, B * k, C * k], [B * k, E * k, F * k], [C * k, F * k, I * k]]
+
+
+def _floats(value, n: int) -> tuple | None:
+    """``value`` as a tuple of ``n`` Python floats, or None when it is not ``n`` numbers."""
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if a.shape != (n,):
+        return None
+    return tuple(a.tolist())
+
+
+def _finite(t: tuple) -> bool:
+    """All finite (x − x is 0 for a finite float, NaN for ±inf and NaN)."""
+    s = 0.0
+    for x in t:
+        s += x - x
+    return s == 0.0
+
+
+def _rotate(R: tuple, x: float, y: float, z: float) -> tuple:
+    """R (9 floats, row-major) times (x, y, z)."""
+    return (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z)
+
+
+def _rotate_t(R: tuple, x: float, y: float, z: float) -> tuple:
+    """Rᵀ (x, y, z)."""
+    return (R[0] * x + R[3] * y + R[6] * z, R[1] * x + R[4] * y + R[7] * z, R[2] * x + R[5] * y + R[8] * z)
+
+
+def _cross(a, b) -> tuple:
+    a0, a1, a2 = a
+    b0, b1, b2 = b
+    return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
+
+
+def _r_skew(R: tuple, c) -> list:
+    """R [c]× as nested lists (row i of R crossed with c)."""
+    c0, c1, c2 = c
+    return [[R[3 * i + 1] * c2 - R[3 * i + 2] * c1, R[3 * i + 2] * c0 - R[3 * i] * c2, R[3 * i] * c1 - R[3 * i + 1] * c0]
+            for i in range(3)]
+
+
+def _ratio_of(y, d, gate_sd: float) -> float:
+    """Test ratio max(yᵢ² / dᵢ) / gate² (NaN when any term is)."""
+    worst = 0.0
+    nan = False
+    for yi, di in zip(y, d):
+        if not di > 0.0:
+            return math.inf                         # no variance left: nothing can pass
+        r = yi * yi / di
+        if r > worst:
+            worst = r
+        elif not r <= worst:
+            nan = True
+    return math.nan if nan else worst / (gate_sd * gate_sd)
 
 
 @dataclass(frozen=True)
@@ -157,20 +225,23 @@ class ErrorStateEkf:
         self.lever = CogLeverArm(airframe, params.imu_position_m)
         self.nominal_dt_s = nominal_dt_s
         p = params
-        # nominal state at the delayed horizon
-        self.p = np.asarray(initial_position_ned_m, dtype=float).copy()
-        self.v = np.zeros(3)
+        # nominal state at the delayed horizon (floats; the properties p, v, q, bg, ba give arrays)
+        self.p = initial_position_ned_m
+        self._v = _ZERO3
         self.q = yaw_quaternion(initial_yaw_rad)
-        self.bg = np.zeros(3)
-        self.ba = np.zeros(3)
+        self._bg = _ZERO3
+        self._ba = _ZERO3
         self.P = np.diag(np.r_[np.full(3, 1.0), np.full(3, 0.5), np.full(2, p.angle_err_init_rad), [math.pi],
                                np.full(3, p.gyro_bias_init_rad_s), np.full(3, p.accel_bias_init_m_s2)] ** 2)
         self._F = np.eye(15)
+        self._F_dt: float | None = None             # the dt of F's constant blocks
         self._tmp = np.empty((15, 15))
-        self._qd = np.empty(15)
+        self._tmp2 = np.empty((15, 15))
+        self._qd_key: tuple | None = None           # (params, dt, gain, arms moving) of the cached Q
+        self._qd = np.zeros(15)
         self.time_us: int | None = None           # the horizon's time (last predicted IMU sample)
-        self._cog = np.zeros(3)                    # c(θ) at the horizon
-        self._omega_h = np.zeros(3)                # corrected body rate at the horizon
+        self._cog = _ZERO3                         # c(θ) at the horizon
+        self._omega_h = _ZERO3                     # corrected body rate at the horizon
         # the delayed horizon
         unknown = [a for a in aiding if a not in SENSORS]
         if unknown:
@@ -188,20 +259,20 @@ class ErrorStateEkf:
         self._queues: dict[str, list] = {s: [] for s in ("mocap", "gps", "baro", "mag")}
         # output predictor (the present)
         self.out_time_us: int | None = None
-        self.out_q = self.q.copy()
-        self.out_v = np.zeros(3)
-        self.out_p = self.p.copy()
+        self.out_q = self._q
+        self.out_v = _ZERO3
+        self.out_p = self._p
         self._out_buffer: list[list] = []           # [t_us, q, v, p] per IMU sample not yet at the horizon
-        self._dang_corr = np.zeros(3)
-        self._vel_err_integ = np.zeros(3)
-        self._pos_err_integ = np.zeros(3)
-        self.omega_now = np.zeros(3)
-        self.cog_now = np.zeros(3)
-        # IMU inputs and checks
-        self._last_gyro: np.ndarray | None = None
-        self._last_accel: np.ndarray | None = None
-        self._prev_accel_raw: np.ndarray | None = None
-        self._prev_gyro_raw: np.ndarray | None = None
+        self._dang_corr = _ZERO3
+        self._vel_err_integ = _ZERO3
+        self._pos_err_integ = _ZERO3
+        self.omega_now = _ZERO3
+        self.cog_now = _ZERO3
+        # IMU inputs and checks (3-tuples of floats)
+        self._last_gyro: tuple | None = None
+        self._last_accel: tuple | None = None
+        self._prev_accel_raw: tuple | None = None
+        self._prev_gyro_raw: tuple | None = None
         self._imu_suspect_until_us = -1
         self._att_fail_since_us: int | None = None
         self._gyro_window: list | None = None       # [q_gyro, t0_us, q_mocap0, n]
@@ -217,6 +288,53 @@ class ErrorStateEkf:
         self._nis_dof = 0
         self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0, "decimated": 0,
                       "attitude_resets": 0}
+        self._fusers = {s: getattr(self, "_fuse_" + s) for s in self._queues}
+
+    # -- the nominal state as arrays (kept as floats inside) ---------------------------------
+    @property
+    def p(self) -> np.ndarray:
+        """CoG position at the horizon, NED, m (a copy)."""
+        return np.array(self._p)
+
+    @p.setter
+    def p(self, value) -> None:
+        self._p = tuple(np.asarray(value, dtype=float).reshape(3).tolist())
+
+    @property
+    def v(self) -> np.ndarray:
+        """CoG velocity at the horizon, NED, m/s (a copy)."""
+        return np.array(self._v)
+
+    @v.setter
+    def v(self, value) -> None:
+        self._v = tuple(np.asarray(value, dtype=float).reshape(3).tolist())
+
+    @property
+    def q(self) -> np.ndarray:
+        """Attitude at the horizon, FRD → NED, wxyz (a copy)."""
+        return np.array(self._q)
+
+    @q.setter
+    def q(self, value) -> None:
+        self._q = tuple(np.asarray(value, dtype=float).reshape(4).tolist())
+
+    @property
+    def bg(self) -> np.ndarray:
+        """Gyro bias, body, rad/s (a copy)."""
+        return np.array(self._bg)
+
+    @bg.setter
+    def bg(self, value) -> None:
+        self._bg = tuple(np.asarray(value, dtype=float).reshape(3).tolist())
+
+    @property
+    def ba(self) -> np.ndarray:
+        """Accelerometer bias, body, m/s² (a copy)."""
+        return np.array(self._ba)
+
+    @ba.setter
+    def ba(self, value) -> None:
+        self._ba = tuple(np.asarray(value, dtype=float).reshape(3).tolist())
 
     # ------------------------------------------------------------------ inputs --
     def predict(self, imu: ImuSample, arm_angles_rad, motor_thrust_n=None) -> None:
@@ -246,16 +364,17 @@ class ErrorStateEkf:
         gyro = self._last_gyro if gyro is None else gyro
         accel = self._last_accel if accel is None else accel
         if gyro is None:
-            gyro = np.zeros(3)
+            gyro = _ZERO3
         if accel is None:
-            accel = np.array((0.0, 0.0, -GRAVITY_M_S2))
-        theta = np.asarray(arm_angles_rad, dtype=float)
-        if not np.all(np.isfinite(theta)):
-            theta = self.lever._theta if self.lever._theta is not None else np.zeros(4)
-        self.lever.update(theta, gyro, dt)
-        f_cog = self.lever.correct(accel, gyro)
-        cog = self.lever.cog_m.copy()
-        sample = (t_us, dt, gyro, f_cog, cog, self.lever.moving)
+            accel = (0.0, 0.0, -GRAVITY_M_S2)
+        theta = _floats(arm_angles_rad, 4)
+        if theta is None or not _finite(theta):
+            theta = self.lever._theta if self.lever._theta is not None else (0.0, 0.0, 0.0, 0.0)
+        lever = self.lever
+        lever.update(theta, gyro, dt)
+        f_cog = tuple(lever.correct(accel, gyro))
+        cog = lever.cog_m
+        sample = (t_us, dt, gyro, f_cog, cog, lever.moving)
         self.out_time_us = t_us
         self.cog_now = cog
         if self.time_us is None and not self._imu_buffer:
@@ -266,13 +385,16 @@ class ErrorStateEkf:
             else:
                 self._ekf_predict(sample)
             self._fuse_due()
-            self.out_q, self.out_v, self.out_p = self.q, self.v, self.p
-            self.omega_now = gyro - self.bg
+            self.out_q, self.out_v, self.out_p = self._q, self._v, self._p
+            bg = self._bg
+            self.omega_now = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
             return
-        self._imu_buffer.append(sample)
+        buf = self._imu_buffer
+        buf.append(sample)
         self._output_step(sample)
-        while self._imu_buffer and self._imu_buffer[0][0] <= t_us - self.delay_us:
-            s = self._imu_buffer.pop(0)
+        due = t_us - self.delay_us
+        while buf and buf[0][0] <= due:
+            s = buf.pop(0)
             if self.time_us is None:
                 self._start(s)
             else:
@@ -285,23 +407,24 @@ class ErrorStateEkf:
 
         Returns False if refused (NaN, not a unit quaternion, absurd position).
         """
-        pos = np.asarray(position_ned_m, dtype=float)
-        q = np.asarray(quaternion_wxyz, dtype=float)
-        if not (pos.shape == (3,) and q.shape == (4,) and np.all(np.isfinite(pos)) and np.all(np.isfinite(q))):
+        pos = _floats(position_ned_m, 3)
+        q = _floats(quaternion_wxyz, 4)
+        if pos is None or q is None or not (_finite(pos) and _finite(q)):
             return self._refuse("mocap", time_us, "not a number")
-        if np.max(np.abs(pos)) > 1e4 or abs(float(q @ q) - 1.0) > 0.01:
+        qq = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
+        if max(abs(pos[0]), abs(pos[1]), abs(pos[2])) > 1e4 or abs(qq - 1.0) > 0.01:
             return self._refuse("mocap", time_us, "out of range")
-        return self._enqueue("mocap", time_us, (pos.copy(), q / math.sqrt(float(q @ q))))
+        return self._enqueue("mocap", time_us, (pos, normalized_f(q)))
 
     def update_gps(self, time_us: int, position_ned_m, velocity_ned_m_s) -> bool:
         """A GNSS fix (GC position and velocity in the local NED frame) received at ``time_us``."""
-        pos = np.asarray(position_ned_m, dtype=float)
-        vel = np.asarray(velocity_ned_m_s, dtype=float)
-        if not (pos.shape == (3,) and vel.shape == (3,) and np.all(np.isfinite(pos)) and np.all(np.isfinite(vel))):
+        pos = _floats(position_ned_m, 3)
+        vel = _floats(velocity_ned_m_s, 3)
+        if pos is None or vel is None or not (_finite(pos) and _finite(vel)):
             return self._refuse("gps", time_us, "not a number")
-        if np.max(np.abs(pos)) > 1e5 or np.max(np.abs(vel)) > 100.0:
+        if max(map(abs, pos)) > 1e5 or max(map(abs, vel)) > 100.0:
             return self._refuse("gps", time_us, "out of range")
-        return self._enqueue("gps", time_us, (pos.copy(), vel.copy()))
+        return self._enqueue("gps", time_us, (pos, vel))
 
     def update_baro(self, time_us: int, altitude_m: float) -> bool:
         """A barometric altitude (m, up; any offset) received at ``time_us``."""
@@ -317,13 +440,13 @@ class ErrorStateEkf:
 
     def update_mag(self, time_us: int, field_frd_gauss) -> bool:
         """A magnetometer sample (body FRD, gauss) received at ``time_us``."""
-        m = np.asarray(field_frd_gauss, dtype=float)
-        if not (m.shape == (3,) and np.all(np.isfinite(m))):
+        m = _floats(field_frd_gauss, 3)
+        if m is None or not _finite(m):
             return self._refuse("mag", time_us, "not a number")
-        n = math.sqrt(float(m @ m))
+        n = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         if not 0.05 <= n <= 2.0:
             return self._refuse("mag", time_us, "out of range")
-        return self._enqueue("mag", time_us, m.copy())
+        return self._enqueue("mag", time_us, m)
 
     def update_frame(self, frame: SensorFrame, motor_thrust_n=None) -> None:
         """One controller tick's measurements (:class:`~foldquad_core.messages.SensorFrame`).
@@ -364,12 +487,15 @@ class ErrorStateEkf:
     def estimate(self) -> StateEstimate:
         """The present estimate of the geometric centre, as the controller reads it."""
         q = self.out_q
-        R = rotation(q)
+        R = rotation_f(q)
         c = self.cog_now
         w = self.omega_now
-        p_gc = self.out_p - R @ c
-        v_gc = self.out_v - R @ cross(w, c)
-        return StateEstimate(time_us=int(self.out_time_us or 0), position_ned_m=p_gc, velocity_ned_m_s=v_gc,
+        rc = _rotate(R, *c)
+        rwc = _rotate(R, *_cross(w, c))
+        p, v = self.out_p, self.out_v
+        return StateEstimate(time_us=int(self.out_time_us or 0),
+                             position_ned_m=np.array((p[0] - rc[0], p[1] - rc[1], p[2] - rc[2])),
+                             velocity_ned_m_s=np.array((v[0] - rwc[0], v[1] - rwc[1], v[2] - rwc[2])),
                              quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=np.array(w))
 
     def status(self) -> EkfStatus:
@@ -397,18 +523,18 @@ class ErrorStateEkf:
         return {s: h.refused + h.rejected for s, h in self.health.items()}
 
     # ---------------------------------------------------------------- IMU checks --
-    def _checked_gyro(self, t_us: int, g) -> np.ndarray | None:
-        g = np.asarray(g, dtype=float)
-        h = self.health["gyro"]
-        if g.shape != (3,) or not np.all(np.isfinite(g)):
+    def _checked_gyro(self, t_us: int, g) -> tuple | None:
+        g = _floats(g, 3)
+        if g is None or not _finite(g):
             self._imu_refuse("gyro", t_us, "not a number")
             return None
-        if float(g @ g) > self.params.gyro_max_rad_s ** 2:
+        g0, g1, g2 = g
+        if g0 * g0 + g1 * g1 + g2 * g2 > self.params.gyro_max_rad_s ** 2:
             self._imu_refuse("gyro", t_us, "out of range")
             return None
         prev = self._prev_gyro_raw
         self._prev_gyro_raw = g              # a sensor that jumps once and stays is refused once
-        if prev is not None and np.max(np.abs(g - prev)) > GYRO_MAX_STEP_RAD_S:
+        if prev is not None and max(abs(g0 - prev[0]), abs(g1 - prev[1]), abs(g2 - prev[2])) > GYRO_MAX_STEP_RAD_S:
             self._imu_refuse("gyro", t_us, "jumps faster than the vehicle can rotate")
             return None
         # (a passing sample is not recorded: the gyro's trust rests on its refusals and on the
@@ -418,24 +544,25 @@ class ErrorStateEkf:
         # not valid) so that the window check can see it agree again
         return g
 
-    def _checked_accel(self, t_us: int, a, thrust_sum_n: float | None) -> np.ndarray | None:
-        a = np.asarray(a, dtype=float)
+    def _checked_accel(self, t_us: int, a, thrust_sum_n: float | None) -> tuple | None:
+        a = _floats(a, 3)
         h = self.health["accel"]
         model = None
         if thrust_sum_n is not None and thrust_sum_n > _AIRBORNE_THRUST_N:
-            model = np.array((0.0, 0.0, -thrust_sum_n / self.mass_kg))
-        if a.shape != (3,) or not np.all(np.isfinite(a)):
+            model = (0.0, 0.0, -thrust_sum_n / self.mass_kg)
+        if a is None or not _finite(a):
             self._imu_refuse("accel", t_us, "not a number")
             return model
-        if float(a @ a) > self.params.accel_max_m_s2 ** 2:
+        a0, a1, a2 = a
+        if a0 * a0 + a1 * a1 + a2 * a2 > self.params.accel_max_m_s2 ** 2:
             self._imu_refuse("accel", t_us, "out of range")
             return model
-        if model is not None and np.max(np.abs(a - model)) > ACCEL_MODEL_TOLERANCE_M_S2:
+        if model is not None and max(abs(a0), abs(a1), abs(a2 - model[2])) > ACCEL_MODEL_TOLERANCE_M_S2:
             self._imu_refuse("accel", t_us, "disagrees with the motor thrusts")
             return model
         prev = self._prev_accel_raw
         self._prev_accel_raw = a
-        if prev is not None and np.max(np.abs(a - prev)) > ACCEL_MAX_STEP_M_S2:
+        if prev is not None and max(abs(a0 - prev[0]), abs(a1 - prev[1]), abs(a2 - prev[2])) > ACCEL_MAX_STEP_M_S2:
             self._imu_refuse("accel", t_us, "jumps faster than the thrust can change")
             return model
         self._event("accel", h.record(t_us, True), t_us)
@@ -449,45 +576,66 @@ class ErrorStateEkf:
         """The first sample at the horizon starts the filter's clock (it covers the time before)."""
         self.time_us = sample[0]
         self._cog = sample[4]
-        self._omega_h = sample[2] - self.bg
+        g, bg = sample[2], self._bg
+        self._omega_h = (g[0] - bg[0], g[1] - bg[1], g[2] - bg[2])
 
     def _ekf_predict(self, sample: tuple) -> None:
         t_us, dt, gyro, f_cog, cog, arms_moving = sample
         p = self.params
-        w = gyro - self.bg
-        a = f_cog - self.ba
-        R = rotation(self.q)
-        acc = R @ a + _G
-        self.p = self.p + self.v * dt + (0.5 * dt * dt) * acc
-        self.v = self.v + acc * dt
-        dq = exp_rotvec(w * dt)
-        q = multiply(self.q, dq)
-        self.q = q / math.sqrt(float(q @ q))
+        bg, ba = self._bg, self._ba
+        w0, w1, w2 = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
+        a0, a1, a2 = f_cog[0] - ba[0], f_cog[1] - ba[1], f_cog[2] - ba[2]
+        q = self._q
+        R = rotation_f(q)
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R
+        acc0 = r00 * a0 + r01 * a1 + r02 * a2
+        acc1 = r10 * a0 + r11 * a1 + r12 * a2
+        acc2 = r20 * a0 + r21 * a1 + r22 * a2 + _G
+        (p0, p1, p2), (v0, v1, v2) = self._p, self._v
+        h = 0.5 * dt * dt
+        self._p = (p0 + v0 * dt + h * acc0, p1 + v1 * dt + h * acc1, p2 + v2 * dt + h * acc2)
+        self._v = (v0 + acc0 * dt, v1 + acc1 * dt, v2 + acc2 * dt)
+        dq = exp_rotvec_f(w0 * dt, w1 * dt, w2 * dt)
+        self._q = normalized_f(multiply_f(q, dq))
+        # F = I + the blocks below: δp ← δv dt; δv ← −R[a]× dt δθ − R dt δb_a; δθ ← R(dq)ᵀ δθ − dt δb_g
         F = self._F
-        F[0:3, 3:6] = _I3 * dt
-        Ra = R @ skew(a)
-        F[3:6, 6:9] = -Ra * dt
-        F[3:6, 12:15] = -R * dt
-        F[6:9, 6:9] = rotation(dq).T
-        F[6:9, 9:12] = -_I3 * dt
-        np.dot(F, self.P, out=self._tmp)
-        np.dot(self._tmp, F.T, out=self.P)
-        qd = self._qd
-        qd[0:3] = 0.0
+        if dt != self._F_dt:
+            F[0:3, 3:6] = _I3 * dt
+            self._F_dt = dt
+        d0, d1, d2, d3, d4, d5, d6, d7, d8 = rotation_f(dq)
+        m = -dt
+        F[3:9, 6:15] = (
+            ((r01 * a2 - r02 * a1) * m, (r02 * a0 - r00 * a2) * m, (r00 * a1 - r01 * a0) * m, 0.0, 0.0, 0.0,
+             r00 * m, r01 * m, r02 * m),
+            ((r11 * a2 - r12 * a1) * m, (r12 * a0 - r10 * a2) * m, (r10 * a1 - r11 * a0) * m, 0.0, 0.0, 0.0,
+             r10 * m, r11 * m, r12 * m),
+            ((r21 * a2 - r22 * a1) * m, (r22 * a0 - r20 * a2) * m, (r20 * a1 - r21 * a0) * m, 0.0, 0.0, 0.0,
+             r20 * m, r21 * m, r22 * m),
+            (d0, d3, d6, m, 0.0, 0.0, 0.0, 0.0, 0.0),
+            (d1, d4, d7, 0.0, m, 0.0, 0.0, 0.0, 0.0),
+            (d2, d5, d8, 0.0, 0.0, m, 0.0, 0.0, 0.0))
+        P = self.P
+        np.dot(F, P, out=self._tmp)
+        np.dot(self._tmp, F.T, out=P)
         gain = IMU_SUSPECT_NOISE_GAIN if self.imu_suspect(t_us) else 1.0
-        acc_noise = max(p.accel_noise_m_s2, p.accel_noise_arms_moving_m_s2) if arms_moving else p.accel_noise_m_s2
-        qd[3:6] = (gain * acc_noise * dt) ** 2
-        qd[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
-        qd[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
-        qd[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
-        self.P.flat[::16] += qd
+        key = self._qd_key
+        qd = self._qd
+        if key is None or key[0] is not p or key[1] != dt or key[2] != gain or key[3] != arms_moving:
+            acc_noise = max(p.accel_noise_m_s2, p.accel_noise_arms_moving_m_s2) if arms_moving else p.accel_noise_m_s2
+            qd[0:3] = 0.0
+            qd[3:6] = (gain * acc_noise * dt) ** 2
+            qd[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
+            qd[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
+            qd[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
+            self._qd_key = (p, dt, gain, arms_moving)
+        P.flat[::16] += qd
         self.time_us = t_us
         self._cog = cog
-        self._omega_h = w
+        self._omega_h = (w0, w1, w2)
         self.stats["predictions"] += 1
         gw = self._gyro_window
         if gw is not None:
-            gw[0] = multiply(gw[0], dq)
+            gw[0] = multiply_f(gw[0], dq)
             gw[3] += 1
 
     def _enqueue(self, sensor: str, time_us: int, value) -> bool:
@@ -512,70 +660,86 @@ class ErrorStateEkf:
     def _fuse_due(self) -> None:
         if self.time_us is None:
             return
-        half = int(0.5e6 * self.nominal_dt_s)
+        due = self.time_us + int(0.5e6 * self.nominal_dt_s)
+        fusers = self._fusers
         for sensor, queue in self._queues.items():
-            while queue and queue[0][0] <= self.time_us + half:
+            while queue and queue[0][0] <= due:
                 t_valid, value = queue.pop(0)
-                getattr(self, "_fuse_" + sensor)(t_valid, value)
+                fusers[sensor](t_valid, value)
 
-    def _fuse(self, y: np.ndarray, HP: np.ndarray, S: np.ndarray, r_var: float,
+    def _fuse(self, y: tuple, HP: np.ndarray, S: np.ndarray, r_var: float,
               gate_sd: float) -> tuple[bool, float]:
-        """One vector update behind its gate; ``HP`` = H P, ``S`` = H P Hᵀ (without the noise).
+        """One vector update behind its gate; ``y`` the innovation (floats), ``HP`` = H P,
+        ``S`` = H P Hᵀ (without the noise; ndarray or nested lists).
 
         Returns (fused, test ratio). The callers form H P from the few non-zero blocks of H.
         """
-        m = y.size
-        S.flat[::m + 1] += r_var                             # S is the caller's copy
-        d = S.diagonal()
-        ratio = float((y * y / d).max()) / (gate_sd * gate_sd)
+        m = len(y)
+        S = S.tolist() if isinstance(S, np.ndarray) else [list(row) for row in S]
+        for i in range(m):
+            S[i][i] += r_var
+        ratio = _ratio_of(y, [S[i][i] for i in range(m)], gate_sd)
         if not ratio <= 1.0:
             return False, ratio
         Sinv = _inv_sym(S)
-        Kt = Sinv @ HP                                       # (H P Hᵀ + R)⁻¹ H P = Kᵀ (S symmetric)
-        Siy = Sinv @ y
-        self._nis_acc += float(y @ Siy)
+        Kt = np.dot(Sinv, HP)                                # (H P Hᵀ + R)⁻¹ H P = Kᵀ (S symmetric)
+        if m == 3:
+            y0, y1, y2 = y
+            Siy = [r[0] * y0 + r[1] * y1 + r[2] * y2 for r in Sinv]
+            nis = y0 * Siy[0] + y1 * Siy[1] + y2 * Siy[2]
+        else:
+            Siy = [sum(r[j] * y[j] for j in range(m)) for r in Sinv]
+            nis = sum(y[j] * Siy[j] for j in range(m))
+        self._nis_acc += nis
         self._nis_dof += m
-        self._inject(y @ Kt)
+        self._inject(np.dot(Siy, HP).tolist())               # δx = K y = (S⁻¹ y)ᵀ H P
         P = self.P
-        P -= Kt.T @ HP
+        P -= np.dot(Kt.T, HP, out=self._tmp2)
         P += P.T
         P *= 0.5
         self.stats["fusions"] += 1
         return True, ratio
 
     @staticmethod
-    def _ratio(y: np.ndarray, S: np.ndarray, r_var: float, gate_sd: float) -> float:
+    def _ratio(y, S: np.ndarray, r_var: float, gate_sd: float) -> float:
         """The test ratio without fusing (a distrusted sensor is still tested)."""
-        return float((y * y / (S.diagonal() + r_var)).max()) / (gate_sd * gate_sd)
+        return _ratio_of(y, [d + r_var for d in np.diagonal(S).tolist()], gate_sd)
 
-    def _hp_position(self, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """H P and H P Hᵀ of a GC position (h = p − R c: H = [I, 0, R[c]×, 0, 0])."""
+    def _hp_position(self, R: tuple) -> tuple[np.ndarray, np.ndarray]:
+        """H P and H P Hᵀ of a GC position (h = p − R c: H = [I, 0, R[c]×, 0, 0]); ``R`` 9 floats.
+
+        Views of P where H picks states (:meth:`_fuse` reads them before it changes P)."""
         P = self.P
         c = self._cog
-        if not np.any(c):
-            return P[0:3].copy(), P[0:3, 0:3].copy()
-        M = R @ skew(c)
-        HP = P[0:3] + M @ P[6:9]
-        return HP, HP[:, 0:3] + HP[:, 6:9] @ M.T
+        if not (c[0] or c[1] or c[2]):
+            return P[0:3], P[0:3, 0:3]
+        M = np.array(_r_skew(R, c))
+        HP = P[0:3] + np.dot(M, P[6:9])
+        return HP, HP[:, 0:3] + np.dot(HP[:, 6:9], M.T)
 
     def _hp_block(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """H P and H P Hᵀ of a direct 3-state measurement (H = I on states i..i+2)."""
+        """H P and H P Hᵀ of a direct 3-state measurement (H = I on states i..i+2): views of P."""
         P = self.P
-        return P[i:i + 3].copy(), P[i:i + 3, i:i + 3].copy()
+        return P[i:i + 3], P[i:i + 3, i:i + 3]
 
-    def _inject(self, dx: np.ndarray) -> None:
+    def _inject(self, dx: list) -> None:
         p = self.params
-        self.p = self.p + dx[0:3]
-        self.v = self.v + dx[3:6]
-        q = multiply(self.q, exp_rotvec(dx[6:9]))
-        self.q = q / math.sqrt(float(q @ q))
-        bg = self.bg + dx[9:12]
-        if abs(bg).max() > p.gyro_bias_limit_rad_s:
-            bg = np.clip(bg, -p.gyro_bias_limit_rad_s, p.gyro_bias_limit_rad_s)
-        ba = self.ba + dx[12:15]
-        if abs(ba).max() > p.accel_bias_limit_m_s2:
-            ba = np.clip(ba, -p.accel_bias_limit_m_s2, p.accel_bias_limit_m_s2)
-        self.bg, self.ba = bg, ba
+        P0, P1, P2 = self._p
+        self._p = (P0 + dx[0], P1 + dx[1], P2 + dx[2])
+        V0, V1, V2 = self._v
+        self._v = (V0 + dx[3], V1 + dx[4], V2 + dx[5])
+        self._q = normalized_f(multiply_f(self._q, exp_rotvec_f(dx[6], dx[7], dx[8])))
+        lim = p.gyro_bias_limit_rad_s
+        bg = self._bg
+        bg = (bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11])
+        if max(abs(bg[0]), abs(bg[1]), abs(bg[2])) > lim:
+            bg = tuple(min(max(x, -lim), lim) for x in bg)
+        lim = p.accel_bias_limit_m_s2
+        ba = self._ba
+        ba = (ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14])
+        if max(abs(ba[0]), abs(ba[1]), abs(ba[2])) > lim:
+            ba = tuple(min(max(x, -lim), lim) for x in ba)
+        self._bg, self._ba = bg, ba
 
     def _outcome(self, sensor: str, t_us: int, fused: bool, ratio: float, trusted_before: bool) -> None:
         h = self.health[sensor]
@@ -593,6 +757,12 @@ class ErrorStateEkf:
         self._event(sensor, h.record(t_us, ratio <= 1.0, "innovations beyond the gate"), t_us)
 
     # -- per-sensor fusion (at the horizon) ------------------------------------------
+    def _gc_position(self, R: tuple) -> tuple:
+        """The filter's GC position p − R c (floats)."""
+        rc = _rotate(R, *self._cog)
+        p = self._p
+        return (p[0] - rc[0], p[1] - rc[1], p[2] - rc[2])
+
     def _fuse_mocap(self, t_us: int, value) -> None:
         pos, qm = value
         p = self.params
@@ -604,9 +774,10 @@ class ErrorStateEkf:
             self._last_height_ref_us = t_us
             return
         self._gyro_check(t_us, qm)
-        R = rotation(self.q)
-        y_p = pos - (self.p - R @ self._cog)
-        y_a = log_quaternion(multiply(conjugate(self.q), qm))
+        R = rotation_f(self._q)
+        g = self._gc_position(R)
+        y_p = (pos[0] - g[0], pos[1] - g[1], pos[2] - g[2])
+        y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
         r_p = p.ev_pos_noise_m ** 2
         r_a = p.ev_att_noise_rad ** 2
         trusted = h.trusted
@@ -614,7 +785,7 @@ class ErrorStateEkf:
         if trusted:
             ok_p, ratio_p = self._fuse(y_p, HP, S, r_p, p.ev_pos_gate_sd)
             if ok_p:
-                y_a = log_quaternion(multiply(conjugate(self.q), qm))
+                y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
             HP, S = self._hp_block(6)
             if ok_p:
                 ok_a, ratio_a = self._fuse(y_a, HP, S, r_a, p.ev_att_gate_sd)
@@ -646,33 +817,37 @@ class ErrorStateEkf:
         pos, vel = value
         p = self.params
         h = self.health["gps"]
-        R = rotation(self.q)
+        R = rotation_f(self._q)
         if not self._aligned["gps"]:
             if not self._aligned["mocap"]:
                 if "baro" in self.aiding:
                     # the height stays the barometer's (referenced to the start): only north and east reset
-                    pos = np.array((pos[0], pos[1], float((self.p - rotation(self.q) @ self._cog)[2])))
+                    pos = (pos[0], pos[1], self._gc_position(R)[2])
                 self._reset_position(pos, None, vel)
                 self._last_pos_fused_us = t_us
             self._aligned["gps"] = True
             return
-        y_v = vel - (self.v - R @ cross(self._omega_h, self._cog))
+        rwc = _rotate(R, *_cross(self._omega_h, self._cog))
+        v = self._v
+        y_v = (vel[0] - (v[0] - rwc[0]), vel[1] - (v[1] - rwc[1]), vel[2] - (v[2] - rwc[2]))
         r_p = p.gps_pos_noise_m ** 2
         r_v = p.gps_vel_noise_m_s ** 2
         trusted = h.trusted
         if trusted:
             HP, S = self._hp_block(3)
             ok_v, ratio_v = self._fuse(y_v, HP, S, r_v, p.gps_vel_gate_sd)
-            R = rotation(self.q)
-            y_p = pos - (self.p - R @ self._cog)
+            R = rotation_f(self._q)
+            g = self._gc_position(R)
+            y_p = (pos[0] - g[0], pos[1] - g[1])
             HP, S = self._hp_position(R)
             # horizontal position only: the barometer is the height reference (EKF2_HGT_REF = baro, GPS
             # altitude fusion off): a receiver's vertical drift is the largest of its errors
-            ok_p, ratio_p = self._fuse(y_p[0:2], HP[0:2], S[0:2, 0:2].copy(), r_p, p.gps_pos_gate_sd)
+            ok_p, ratio_p = self._fuse(y_p, HP[0:2], S[0:2, 0:2], r_p, p.gps_pos_gate_sd)
         else:
-            y_p = pos - (self.p - R @ self._cog)
+            g = self._gc_position(R)
+            y_p = (pos[0] - g[0], pos[1] - g[1])
             ratio_v = self._ratio(y_v, self.P[3:6, 3:6], r_v, p.gps_vel_gate_sd)
-            ratio_p = self._ratio(y_p[0:2], self._hp_position(R)[1][0:2, 0:2], r_p, p.gps_pos_gate_sd)
+            ratio_p = self._ratio(y_p, self._hp_position(R)[1][0:2, 0:2], r_p, p.gps_pos_gate_sd)
             ok_p = ok_v = False
         if ok_p:
             self._last_pos_fused_us = t_us
@@ -683,15 +858,15 @@ class ErrorStateEkf:
     def _fuse_baro(self, t_us: int, alt: float) -> None:
         p = self.params
         h = self.health["baro"]
-        R = rotation(self.q)
-        height = -(self.p - R @ self._cog)[2]
+        R = rotation_f(self._q)
+        height = -self._gc_position(R)[2]
         if self._baro_offset_m is None:
             self._baro_offset_m = alt - height
             return
-        y = np.array((alt - self._baro_offset_m - height,))
+        y = (alt - self._baro_offset_m - height,)
         HP3, S3 = self._hp_position(R)
         HP = -HP3[2:3]                              # height = −(GC down)
-        S = S3[2:3, 2:3].copy()
+        S = S3[2:3, 2:3]
         r = p.baro_noise_m ** 2
         trusted = h.trusted
         ref_recent = (self._last_height_ref_us is not None and t_us - self._last_height_ref_us < 500_000)
@@ -701,24 +876,25 @@ class ErrorStateEkf:
             ok, ratio = False, self._ratio(y, S, r, p.baro_gate_sd)
         if ref_recent and ratio <= 1.0:
             # learn the offset against the other height source (EKF2's height bias estimator, first order)
-            self._baro_offset_m += float(y[0]) * min(1.0, self.nominal_dt_s / p.baro_offset_tau_s)
+            self._baro_offset_m += y[0] * min(1.0, self.nominal_dt_s / p.baro_offset_tau_s)
         self._outcome("baro", t_us, ok, ratio, trusted)
 
-    def _fuse_mag(self, t_us: int, m: np.ndarray) -> None:
+    def _fuse_mag(self, t_us: int, m: tuple) -> None:
         p = self.params
         h = self.health["mag"]
-        B = np.asarray(p.earth_field_ned_gauss, dtype=float)
+        B = tuple(float(x) for x in p.earth_field_ned_gauss)
         if not self._aligned["mag"]:
             self._aligned["mag"] = True
             if not self._aligned["mocap"]:
                 self._reset_yaw_from_mag(m, B)
                 return
-        R = rotation(self.q)
-        pred = R.T @ B
-        y = m - pred
-        M = skew(pred)                              # H = [0, 0, [R^T B]x, 0, 0]
-        HP = M @ self.P[6:9]
-        S = HP[:, 6:9] @ M.T
+        R = rotation_f(self._q)
+        pred = _rotate_t(R, *B)
+        y = (m[0] - pred[0], m[1] - pred[1], m[2] - pred[2])
+        x0, x1, x2 = pred
+        M = np.array(((0.0, -x2, x1), (x2, 0.0, -x0), (-x1, x0, 0.0)))   # H = [0, 0, [R^T B]x, 0, 0]
+        HP = np.dot(M, self.P[6:9])
+        S = np.dot(HP[:, 6:9], M.T)
         r = p.mag_noise_gauss ** 2
         trusted = h.trusted
         if trusted:
@@ -730,40 +906,39 @@ class ErrorStateEkf:
         self._outcome("mag", t_us, ok, ratio, trusted)
 
     # -- resets and the gyro check -------------------------------------------------------
-    def _reset_position(self, pos_gc: np.ndarray, q: np.ndarray | None, vel: np.ndarray | None = None) -> None:
+    def _reset_position(self, pos_gc, q, vel=None) -> None:
         """Reset to an aiding source's first sample (EKF2 resets when it starts a source)."""
         p = self.params
         if q is not None:
-            self.q = q.copy()
+            self.q = q
             self.P[6:9, :] = 0.0
             self.P[:, 6:9] = 0.0
             self.P[6:9, 6:9] = _I3 * max(p.ev_att_noise_rad, 1e-3) ** 2
-        R = rotation(self.q)
-        self.p = pos_gc + R @ self._cog
+        rc = _rotate(rotation_f(self._q), *self._cog)
+        self._p = (pos_gc[0] + rc[0], pos_gc[1] + rc[1], pos_gc[2] + rc[2])
         self.P[0:3, :] = 0.0
         self.P[:, 0:3] = 0.0
         self.P[0:3, 0:3] = _I3 * (p.ev_pos_noise_m if q is not None else p.gps_pos_noise_m) ** 2
         if vel is not None:
-            self.v = vel.copy()
+            self.v = vel
             self.P[3:6, :] = 0.0
             self.P[:, 3:6] = 0.0
             self.P[3:6, 3:6] = _I3 * p.gps_vel_noise_m_s ** 2
         self._resync_output()
 
-    def _reset_attitude(self, q: np.ndarray) -> None:
+    def _reset_attitude(self, q) -> None:
         """The attitude reset to the motion capture's (its angle covariance to the sensor's)."""
-        self.q = q.copy()
+        self.q = q
         self.P[6:9, :] = 0.0
         self.P[:, 6:9] = 0.0
         self.P[6:9, 6:9] = _I3 * self.params.ev_att_noise_rad ** 2
         self.stats["attitude_resets"] += 1
         self._resync_output()
 
-    def _reset_yaw_from_mag(self, m: np.ndarray, B: np.ndarray) -> None:
-        R = rotation(self.q)
-        mw = R @ m
+    def _reset_yaw_from_mag(self, m, B) -> None:
+        mw = _rotate(rotation_f(self._q), *m)
         dyaw = math.atan2(B[1], B[0]) - math.atan2(mw[1], mw[0])
-        self.q = multiply(yaw_quaternion(dyaw), self.q)
+        self._q = multiply_f(tuple(yaw_quaternion(dyaw).tolist()), self._q)
         self.P[8, :] = 0.0
         self.P[:, 8] = 0.0
         self.P[8, 8] = (self.params.mag_noise_gauss / max(1e-3, math.hypot(B[0], B[1]))) ** 2
@@ -771,54 +946,56 @@ class ErrorStateEkf:
 
     def _resync_output(self) -> None:
         """After a reset the output predictor restarts from the filter's state."""
-        self.out_q, self.out_v, self.out_p = self.q.copy(), self.v.copy(), self.p.copy()
+        self.out_q, self.out_v, self.out_p = self._q, self._v, self._p
         self._out_buffer.clear()
-        self._vel_err_integ[:] = 0.0
-        self._pos_err_integ[:] = 0.0
-        self._dang_corr[:] = 0.0
+        self._vel_err_integ = _ZERO3
+        self._pos_err_integ = _ZERO3
+        self._dang_corr = _ZERO3
         # re-integrate the samples between the horizon and the present
         pending = list(self._imu_buffer)
         for s in pending:
             self._output_step(s)
 
-    def _gyro_check(self, t_us: int, qm: np.ndarray) -> None:
+    def _gyro_check(self, t_us: int, qm) -> None:
         """Over each window, the gyro's rotation against the motion capture's (body frame)."""
         p = self.params
         gw = self._gyro_window
         if gw is None:
-            self._gyro_window = [np.array((1.0, 0.0, 0.0, 0.0)), t_us, qm, 0]
+            self._gyro_window = [_UNIT_Q, t_us, qm, 0]
             return
         if t_us - gw[1] < int(p.imu_check_window_s * 1e6):
             return
-        d_ref = log_quaternion(multiply(conjugate(gw[2]), qm))
-        d_gyro = log_quaternion(gw[0])
+        d_ref = log_quaternion_f(multiply_f(conjugate_f(gw[2]), qm))
+        d_gyro = log_quaternion_f(gw[0])
         n = max(gw[3], 1)
         dt_w = (t_us - gw[1]) * 1e-6
         var = (2.0 * p.ev_att_noise_rad ** 2 + n * (p.gyro_noise_rad_s * self.nominal_dt_s) ** 2
                + (float(np.sqrt(np.max(np.diag(self.P)[9:12]))) * dt_w) ** 2)
-        e = d_gyro - d_ref
-        ratio = float(np.max(e * e)) / (p.imu_check_gate_sd ** 2 * var)
+        ratio = max((a - b) * (a - b) for a, b in zip(d_gyro, d_ref)) / (p.imu_check_gate_sd ** 2 * var)
         h = self.health["gyro"]
         h.test_ratio = ratio
         if ratio > 1.0:
             h.rejected += 1
             self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
         self._event("gyro", h.record(t_us, ratio <= 1.0, "disagrees with the motion-capture attitude"), t_us)
-        self._gyro_window = [np.array((1.0, 0.0, 0.0, 0.0)), t_us, qm, 0]
+        self._gyro_window = [_UNIT_Q, t_us, qm, 0]
 
     # ---------------------------------------------------------------- output predictor --
     def _output_step(self, sample: tuple) -> None:
         t_us, dt, gyro, f_cog, cog, _ = sample
-        w = gyro - self.bg
-        dang = w * dt + self._dang_corr
-        q = multiply(self.out_q, exp_rotvec(dang))
-        self.out_q = q / math.sqrt(float(q @ q))
-        acc = rotation(self.out_q) @ (f_cog - self.ba) + _G
-        v_old = self.out_v
-        self.out_v = v_old + acc * dt
-        self.out_p = self.out_p + 0.5 * (v_old + self.out_v) * dt
+        bg, ba, dc = self._bg, self._ba, self._dang_corr
+        w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
+        q = normalized_f(multiply_f(self.out_q, exp_rotvec_f(w[0] * dt + dc[0], w[1] * dt + dc[1],
+                                                             w[2] * dt + dc[2])))
+        self.out_q = q
+        acc = _rotate(rotation_f(q), f_cog[0] - ba[0], f_cog[1] - ba[1], f_cog[2] - ba[2])
+        v0, v1, v2 = self.out_v
+        n0, n1, n2 = v0 + acc[0] * dt, v1 + acc[1] * dt, v2 + (acc[2] + _G) * dt
+        self.out_v = (n0, n1, n2)
+        p = self.out_p
+        self.out_p = (p[0] + 0.5 * (v0 + n0) * dt, p[1] + 0.5 * (v1 + n1) * dt, p[2] + 0.5 * (v2 + n2) * dt)
         self.omega_now = w
-        self._out_buffer.append([t_us, self.out_q, self.out_v, self.out_p])
+        self._out_buffer.append([t_us, q, self.out_v, self.out_p])
 
     def _correct_output(self, t_us: int) -> None:
         """EKF2's correction of the output states towards the delayed filter at ``t_us``."""
@@ -830,24 +1007,32 @@ class ErrorStateEkf:
         _, q_o, v_o, p_o = buf.pop(0)
         p = self.params
         dt = self.nominal_dt_s
-        q_err = multiply(conjugate(self.q), q_o)
+        q_err = multiply_f(conjugate_f(self._q), q_o)
         scalar = -2.0 if q_err[0] >= 0.0 else 2.0
-        dang_err = scalar * q_err[1:4]
         delay_s = max(self.delay_us * 1e-6, dt)
-        self._dang_corr = dang_err * (0.5 * dt / delay_s)
+        k = 0.5 * dt / delay_s
+        self._dang_corr = (scalar * q_err[1] * k, scalar * q_err[2] * k, scalar * q_err[3] * k)
         vel_gain = dt / max(p.tau_vel_s, dt)
         pos_gain = dt / max(p.tau_pos_s, dt)
-        vel_err = self.v - v_o
-        pos_err = self.p - p_o
-        self._vel_err_integ += vel_err
-        self._pos_err_integ += pos_err
-        v_corr = vel_err * vel_gain + self._vel_err_integ * (vel_gain * vel_gain * 0.1)
-        p_corr = pos_err * pos_gain + self._pos_err_integ * (pos_gain * pos_gain * 0.1)
+        vi, vg = self._vel_err_integ, vel_gain * vel_gain * 0.1
+        pi, pg = self._pos_err_integ, pos_gain * pos_gain * 0.1
+        v, pp = self._v, self._p
+        ve = (v[0] - v_o[0], v[1] - v_o[1], v[2] - v_o[2])
+        pe = (pp[0] - p_o[0], pp[1] - p_o[1], pp[2] - p_o[2])
+        vi = (vi[0] + ve[0], vi[1] + ve[1], vi[2] + ve[2])
+        pi = (pi[0] + pe[0], pi[1] + pe[1], pi[2] + pe[2])
+        self._vel_err_integ, self._pos_err_integ = vi, pi
+        c0, c1, c2 = ve[0] * vel_gain + vi[0] * vg, ve[1] * vel_gain + vi[1] * vg, ve[2] * vel_gain + vi[2] * vg
+        e0, e1, e2 = pe[0] * pos_gain + pi[0] * pg, pe[1] * pos_gain + pi[1] * pg, pe[2] * pos_gain + pi[2] * pg
         for entry in buf:
-            entry[2] = entry[2] + v_corr
-            entry[3] = entry[3] + p_corr
-        self.out_v = self.out_v + v_corr
-        self.out_p = self.out_p + p_corr
+            x = entry[2]
+            entry[2] = (x[0] + c0, x[1] + c1, x[2] + c2)
+            x = entry[3]
+            entry[3] = (x[0] + e0, x[1] + e1, x[2] + e2)
+        x = self.out_v
+        self.out_v = (x[0] + c0, x[1] + c1, x[2] + c2)
+        x = self.out_p
+        self.out_p = (x[0] + e0, x[1] + e1, x[2] + e2)
 
     # ------------------------------------------------------------------- helpers --
     def _imu_refuse(self, sensor: str, t_us: int, reason: str) -> None:

@@ -53,8 +53,28 @@ class CogModel:
         return self.coef[0] + np.sin(t) @ self.coef[1:5] + np.cos(t) @ self.coef[5:9]
 
 
+def cog_specific_force_f(f_imu, omega, alpha, r, r_dot, r_ddot) -> tuple:
+    """:func:`cog_specific_force` on 3-tuples of floats (the EKF's per-tick path; same terms)."""
+    f0, f1, f2 = f_imu
+    w0, w1, w2 = omega
+    a0, a1, a2 = alpha
+    r0, r1, r2 = r
+    d0, d1, d2 = r_dot
+    e0, e1, e2 = r_ddot
+    u0, u1, u2 = w1 * r2 - w2 * r1, w2 * r0 - w0 * r2, w0 * r1 - w1 * r0          # ω × r
+    return (f0 + (a1 * r2 - a2 * r1) + (w1 * u2 - w2 * u1) + 2.0 * (w1 * d2 - w2 * d1) + e0,
+            f1 + (a2 * r0 - a0 * r2) + (w2 * u0 - w0 * u2) + 2.0 * (w2 * d0 - w0 * d2) + e1,
+            f2 + (a0 * r1 - a1 * r0) + (w0 * u1 - w1 * u0) + 2.0 * (w0 * d1 - w1 * d0) + e2)
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 class CogLeverArm:
     """r = c(θ) − r_imu and its finite-difference rates, updated once per IMU sample.
+
+    The vectors (``cog_m``, ``r``, ``r_dot``, ``r_ddot``, ``alpha``) are 3-tuples of floats:
+    the EKF reads them every tick and a 3-element ndarray costs more to build than its sums.
 
     Parameters
     ----------
@@ -68,51 +88,62 @@ class CogLeverArm:
         self.airframe = airframe
         self.model = CogModel(airframe)
         self.imu_position_m = np.asarray(imu_position_m, dtype=float)
-        self._theta: np.ndarray | None = None
-        self.cog_m = np.zeros(3)          # c(θ), from the GC
-        self.r = -self.imu_position_m     # CoG relative to the IMU
-        self.r_dot = np.zeros(3)
-        self.r_ddot = np.zeros(3)
-        self._omega_prev: np.ndarray | None = None
-        self.alpha = np.zeros(3)
+        self._imu = tuple(float(x) for x in self.imu_position_m)
+        self._theta: tuple | None = None
+        self.cog_m = _ZERO3               # c(θ), from the GC
+        self.r = tuple(-x for x in self._imu)   # CoG relative to the IMU
+        self.r_dot = _ZERO3
+        self.r_ddot = _ZERO3
+        self._omega_prev: tuple | None = None
+        self.alpha = _ZERO3
         self.moving = False
         self._still_at_cog = False
 
-    def update(self, arm_angles_rad: np.ndarray, omega: np.ndarray, dt_s: float) -> None:
-        """Advance to this sample's arm angles and rates."""
-        theta = np.asarray(arm_angles_rad, dtype=float)
+    def _cog_of(self, theta: tuple) -> tuple:
+        c = self.model.offset_m(np.array(theta)).tolist()
+        return (c[0], c[1], c[2])
+
+    def update(self, arm_angles_rad, omega, dt_s: float) -> None:
+        """Advance to this sample's arm angles (4 floats) and body rates (3 floats)."""
+        if type(arm_angles_rad) is tuple:
+            theta = arm_angles_rad
+        else:
+            theta = tuple(np.asarray(arm_angles_rad, dtype=float).tolist())
         if self._theta is None:
-            self._theta = theta.copy()
-            self.cog_m = self.model.offset_m(theta)
-            self.r = self.cog_m - self.imu_position_m
+            self._theta = theta
+            self.cog_m = self._cog_of(theta)
+            self.r = tuple(c - i for c, i in zip(self.cog_m, self._imu))
         elif dt_s > 0.0:
-            if np.max(np.abs(theta - self._theta)) > _ANGLE_EPS_RAD:
-                cog = self.model.offset_m(theta)
-                r_new = cog - self.imu_position_m
-                r_dot = (r_new - self.r) / dt_s
-                self.r_ddot = (r_dot - self.r_dot) / dt_s
+            old = self._theta
+            if theta != old and max(abs(a - b) for a, b in zip(theta, old)) > _ANGLE_EPS_RAD:
+                cog = self._cog_of(theta)
+                r_new = tuple(c - i for c, i in zip(cog, self._imu))
+                r_dot = tuple((a - b) / dt_s for a, b in zip(r_new, self.r))
+                self.r_ddot = tuple((a - b) / dt_s for a, b in zip(r_dot, self.r_dot))
                 self.r_dot = r_dot
                 self.r = r_new
                 self.cog_m = cog
-                self._theta = theta.copy()
+                self._theta = theta
                 self.moving = True
             elif self.moving:
                 # the arms stopped: the rate falls to zero over this step
-                self.r_ddot = -self.r_dot / dt_s
-                self.r_dot = np.zeros(3)
+                self.r_ddot = tuple(-x / dt_s for x in self.r_dot)
+                self.r_dot = _ZERO3
                 self.moving = False
             else:
-                self.r_ddot = np.zeros(3)
-        if self._omega_prev is not None and dt_s > 0.0:
-            self.alpha = (omega - self._omega_prev) / dt_s
-        self._omega_prev = np.array(omega, dtype=float)
-        self._still_at_cog = not (self.r.any() or self.r_ddot.any() or self.r_dot.any())
+                self.r_ddot = _ZERO3
+        w0, w1, w2 = omega
+        prev = self._omega_prev
+        if prev is not None and dt_s > 0.0:
+            self.alpha = ((w0 - prev[0]) / dt_s, (w1 - prev[1]) / dt_s, (w2 - prev[2]) / dt_s)
+        self._omega_prev = (float(w0), float(w1), float(w2))
+        self._still_at_cog = not (any(self.r) or any(self.r_ddot) or any(self.r_dot))
 
-    def correct(self, f_imu: np.ndarray, omega: np.ndarray) -> np.ndarray:
-        """The CoG's specific force for this sample (see the module docstring)."""
+    def correct(self, f_imu, omega):
+        """The CoG's specific force for this sample (see the module docstring), 3 floats."""
         if self._still_at_cog and not self.moving:
             return f_imu                # IMU at the CoG, arms still: nothing to add
-        return cog_specific_force(f_imu, omega, self.alpha, self.r, self.r_dot, self.r_ddot)
+        return cog_specific_force_f(f_imu, omega, self.alpha, self.r, self.r_dot, self.r_ddot)
 
 
-__all__ = ["CogLeverArm", "CogModel", "cog_specific_force"]
+__all__ = ["CogLeverArm", "CogModel", "cog_specific_force", "cog_specific_force_f"]

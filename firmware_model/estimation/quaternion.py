@@ -2,6 +2,11 @@
 
 Pure functions on numpy arrays of shape (3,), (4,) and (3, 3); kept scalar inside
 where numpy's per-call overhead would dominate (the EKF calls them every tick).
+
+The ``*_f`` twins take and return tuples of Python floats (a rotation matrix as 9 floats,
+row-major): the EKF's per-tick path keeps its 3-vectors and quaternions as floats, where
+building a 3-element ndarray (~0.3 µs) costs more than the arithmetic. Same formulas, same
+operation order as the array versions (``tests/test_lever_arm.py`` compares them).
 """
 
 from __future__ import annotations
@@ -73,4 +78,56 @@ def yaw_quaternion(yaw_rad: float) -> np.ndarray:
     return np.array((math.cos(0.5 * yaw_rad), 0.0, 0.0, math.sin(0.5 * yaw_rad)))
 
 
-__all__ = ["conjugate", "cross", "exp_rotvec", "log_quaternion", "multiply", "rotation", "skew", "yaw_quaternion"]
+# -- the same on tuples of floats (the EKF's hot path) ------------------------------------------
+def rotation_f(q) -> tuple:
+    """R(q) as 9 floats, row-major (the entries of :func:`rotation`)."""
+    w, x, y, z = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))
+
+
+def multiply_f(a, b) -> tuple:
+    """a ⊗ b on 4-tuples."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def exp_rotvec_f(x: float, y: float, z: float) -> tuple:
+    """:func:`exp_rotvec` of (x, y, z)."""
+    a = math.sqrt(x * x + y * y + z * z)
+    if a < 1e-9:
+        return (1.0, 0.5 * x, 0.5 * y, 0.5 * z)
+    s = math.sin(0.5 * a) / a
+    return (math.cos(0.5 * a), s * x, s * y, s * z)
+
+
+def log_quaternion_f(q) -> tuple:
+    """:func:`log_quaternion` on a 4-tuple."""
+    w, x, y, z = q
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    n = math.sqrt(x * x + y * y + z * z)
+    if n < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(n, w) / n
+    return (k * x, k * y, k * z)
+
+
+def normalized_f(q) -> tuple:
+    """q / |q| on a 4-tuple."""
+    w, x, y, z = q
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    return (w / n, x / n, y / n, z / n)
+
+
+def conjugate_f(q) -> tuple:
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+__all__ = ["conjugate_f", "exp_rotvec_f", "log_quaternion_f", "multiply_f", "normalized_f", "rotation_f",
+           "conjugate", "cross", "exp_rotvec", "log_quaternion", "multiply", "rotation", "skew", "yaw_quaternion"]
