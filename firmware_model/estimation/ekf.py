@@ -237,6 +237,9 @@ class ErrorStateEkf:
         self._F_dt: float | None = None             # the dt of F's constant blocks
         self._tmp = np.empty((15, 15))
         self._tmp2 = np.empty((15, 15))
+        self._unsymmetric = False                   # a fusion since P was last symmetrised
+        self._H = np.zeros((3, 15))                 # H of a GC position: [I, 0, R[c]x, 0, 0]
+        self._H[:, 0:3] = _I3
         self._qd_key: tuple | None = None           # (params, dt, gain, arms moving) of the cached Q
         self._qd = np.zeros(15)
         self.time_us: int | None = None           # the horizon's time (last predicted IMU sample)
@@ -666,6 +669,11 @@ class ErrorStateEkf:
             while queue and queue[0][0] <= due:
                 t_valid, value = queue.pop(0)
                 fusers[sensor](t_valid, value)
+        if self._unsymmetric:
+            P = self.P
+            np.add(P, P.T, out=self._tmp2)
+            np.multiply(self._tmp2, 0.5, out=P)
+            self._unsymmetric = False
 
     def _fuse(self, y: tuple, HP: np.ndarray, S: np.ndarray, r_var: float,
               gate_sd: float) -> tuple[bool, float]:
@@ -682,21 +690,26 @@ class ErrorStateEkf:
         if not ratio <= 1.0:
             return False, ratio
         Sinv = _inv_sym(S)
-        Kt = np.dot(Sinv, HP)                                # (H P Hᵀ + R)⁻¹ H P = Kᵀ (S symmetric)
         if m == 3:
             y0, y1, y2 = y
             Siy = [r[0] * y0 + r[1] * y1 + r[2] * y2 for r in Sinv]
             nis = y0 * Siy[0] + y1 * Siy[1] + y2 * Siy[2]
+        elif m == 2:
+            y0, y1 = y
+            Siy = [r[0] * y0 + r[1] * y1 for r in Sinv]
+            nis = y0 * Siy[0] + y1 * Siy[1]
         else:
-            Siy = [sum(r[j] * y[j] for j in range(m)) for r in Sinv]
-            nis = sum(y[j] * Siy[j] for j in range(m))
+            Siy = [Sinv[0][0] * y[0]]
+            nis = y[0] * Siy[0]
         self._nis_acc += nis
         self._nis_dof += m
-        self._inject(np.dot(Siy, HP).tolist())               # δx = K y = (S⁻¹ y)ᵀ H P
+        Sinv.append(Siy)
+        KtX = np.dot(Sinv, HP)                               # one product: Kᵀ = S⁻¹ H P (S symmetric), δx = (S⁻¹ y)ᵀ H P
+        Kt = KtX[0:m]
+        self._inject(KtX[m].tolist())
         P = self.P
         P -= np.dot(Kt.T, HP, out=self._tmp2)
-        P += P.T
-        P *= 0.5
+        self._unsymmetric = True                             # symmetrised once after the tick's fusions
         self.stats["fusions"] += 1
         return True, ratio
 
@@ -705,17 +718,20 @@ class ErrorStateEkf:
         """The test ratio without fusing (a distrusted sensor is still tested)."""
         return _ratio_of(y, [d + r_var for d in np.diagonal(S).tolist()], gate_sd)
 
-    def _hp_position(self, R: tuple) -> tuple[np.ndarray, np.ndarray]:
-        """H P and H P Hᵀ of a GC position (h = p − R c: H = [I, 0, R[c]×, 0, 0]); ``R`` 9 floats.
+    def _hp_position(self, R: tuple, rows: slice = slice(0, 3)) -> tuple[np.ndarray, np.ndarray]:
+        """H P and H P Hᵀ of a GC position (h = p − R c: H = [I, 0, R[c]×, 0, 0]), its ``rows`` axes
+        only; ``R`` 9 floats.
 
         Views of P where H picks states (:meth:`_fuse` reads them before it changes P)."""
         P = self.P
         c = self._cog
         if not (c[0] or c[1] or c[2]):
-            return P[0:3], P[0:3, 0:3]
-        M = np.array(_r_skew(R, c))
-        HP = P[0:3] + np.dot(M, P[6:9])
-        return HP, HP[:, 0:3] + np.dot(HP[:, 6:9], M.T)
+            return P[rows], P[rows, rows]
+        H = self._H
+        H[:, 6:9] = _r_skew(R, c)
+        H = H[rows]
+        HP = np.dot(H, P)
+        return HP, np.dot(HP, H.T)
 
     def _hp_block(self, i: int) -> tuple[np.ndarray, np.ndarray]:
         """H P and H P Hᵀ of a direct 3-state measurement (H = I on states i..i+2): views of P."""
@@ -839,15 +855,15 @@ class ErrorStateEkf:
             R = rotation_f(self._q)
             g = self._gc_position(R)
             y_p = (pos[0] - g[0], pos[1] - g[1])
-            HP, S = self._hp_position(R)
+            HP, S = self._hp_position(R, slice(0, 2))
             # horizontal position only: the barometer is the height reference (EKF2_HGT_REF = baro, GPS
             # altitude fusion off): a receiver's vertical drift is the largest of its errors
-            ok_p, ratio_p = self._fuse(y_p, HP[0:2], S[0:2, 0:2], r_p, p.gps_pos_gate_sd)
+            ok_p, ratio_p = self._fuse(y_p, HP, S, r_p, p.gps_pos_gate_sd)
         else:
             g = self._gc_position(R)
             y_p = (pos[0] - g[0], pos[1] - g[1])
             ratio_v = self._ratio(y_v, self.P[3:6, 3:6], r_v, p.gps_vel_gate_sd)
-            ratio_p = self._ratio(y_p, self._hp_position(R)[1][0:2, 0:2], r_p, p.gps_pos_gate_sd)
+            ratio_p = self._ratio(y_p, self._hp_position(R, slice(0, 2))[1], r_p, p.gps_pos_gate_sd)
             ok_p = ok_v = False
         if ok_p:
             self._last_pos_fused_us = t_us
@@ -864,9 +880,8 @@ class ErrorStateEkf:
             self._baro_offset_m = alt - height
             return
         y = (alt - self._baro_offset_m - height,)
-        HP3, S3 = self._hp_position(R)
-        HP = -HP3[2:3]                              # height = −(GC down)
-        S = S3[2:3, 2:3]
+        HP, S = self._hp_position(R, slice(2, 3))
+        HP = -HP                                    # height = −(GC down)
         r = p.baro_noise_m ** 2
         trusted = h.trusted
         ref_recent = (self._last_height_ref_us is not None and t_us - self._last_height_ref_us < 500_000)
