@@ -134,7 +134,8 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "tick":
         from foldquad.bench.tick import run_bench as run_tick_bench
         # exit 1 when a part of the tick or their sum is over its budget (foldquad/bench/tick_parts.py)
-        return run_tick_bench(json_output=args.json, short=args.short)
+        return run_tick_bench(json_output=args.json, short=args.short, controller=args.controller,
+                              estimator=args.estimator)
     elif args.what == "gcs-link":
         from foldquad.bench.gcs_link import run_bench as run_gcs_link
         run_gcs_link(json_output=args.json)
@@ -334,6 +335,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--short", action="store_true",
                    help="tick, controllers: a few seconds of each flight, to show the bench runs (figures not "
                         "representative)")
+    p.add_argument("--controller", default="default", choices=("default", "paper"),
+                   help="tick: the controller all its flights fly (default: default, the fullest: its disturbance "
+                        "observers and delay compensation have parts)")
+    p.add_argument("--estimator", default="ekf", choices=("ekf", "truth"),
+                   help="tick: what the controller flies on (default: ekf, the onboard EKF has a part)")
     p.add_argument("--latencies-ms", default="0,5,10,20,30,50", help="latency: the sweep, ms")
     p.add_argument("--buses", default="sensor,actuator", choices=("sensor,actuator", "sensor", "actuator",
                                                                    "actuator,sensor"), help="latency: which buses")

@@ -9,8 +9,8 @@ import time
 
 import pytest
 
-from foldquad.bench.tick import JSON_KEYS, TickBenchError, part_costs_us
-from foldquad.bench.tick_parts import PARTS, PROCESSES, ROUND_TRIP, TICK_MARKERS, TickPart, parts_of
+from foldquad.bench.tick import JSON_KEYS, TickBenchError, TickConfig, flown_parts, part_costs_us
+from foldquad.bench.tick_parts import FEATURES, PARTS, PROCESSES, ROUND_TRIP, TICK_MARKERS, TickPart, parts_of
 from foldquad.bench.tick_probe import PartTimer, TargetNotFound, resolve
 from foldquad.cli import main
 
@@ -71,6 +71,38 @@ def test_part_costs_are_median_call_times_calls_per_tick_and_an_uncalled_part_is
     assert part_costs_us(probes, parts) == {"fc.a": pytest.approx(23.0)}
     with pytest.raises(TickBenchError, match="fc.b"):
         part_costs_us(probes, (TickPart("fc.b", "fc", ("m:A.h",), budget_us=1.0),))
+
+
+def test_the_default_configuration_is_the_fullest_and_every_part_is_flown():
+    # --controller default --estimator ekf with a one-tick bus latency calls the EKF, both
+    # observers and the delay predictor: every part is measured (none left out of the table)
+    assert TickConfig().features() == frozenset(FEATURES)
+    assert flown_parts(TickConfig().features()) == PARTS
+    assert {"fc.estimator", "fc.disturbance_observers", "fc.delay_predictor"} <= {p.name for p in PARTS}
+    # the paper's setup (truth, no observers, no compensation) leaves exactly those three out
+    paper = flown_parts(TickConfig(controller="paper", estimator="truth").features())
+    assert {p.name for p in PARTS} - {p.name for p in paper} == {"fc.estimator", "fc.disturbance_observers",
+                                                                   "fc.delay_predictor"}
+    # no bus latency: the delay compensation predicts over 0 ticks, i.e. is never called
+    assert "delay_compensation" not in TickConfig(bus_latency_ms=0.0).features()
+    assert TickConfig(controller="paper", estimator="ekf").features() == {"ekf"}
+
+
+def test_a_required_feature_is_checked_and_a_flown_part_must_still_be_called():
+    with pytest.raises(ValueError, match="requires"):
+        TickPart("fc.x", "fc", ("a:b",), budget_us=1.0, requires=("gpu",))
+    with pytest.raises(ValueError, match="--estimator"):
+        TickConfig(estimator="ukf")
+    ekf_part = TickPart("fc.e", "fc", ("m:E.step",), budget_us=1.0, requires=("ekf",))
+    plain = TickPart("fc.a", "fc", ("m:A.f",), budget_us=1.0)
+    assert flown_parts(frozenset(), (ekf_part, plain)) == (plain,)
+    assert flown_parts(frozenset({"ekf"}), (ekf_part, plain)) == (ekf_part, plain)
+    probes = {"sitl": {"ticks": 10, "targets": {}}, "fc": {"ticks": 10, "targets": {"m:A.f": {"calls": 10,
+                                                                                           "median_ns": 1000.0}}}}
+    # flown with the EKF but its target never called: the rule still stops the bench, naming the part
+    with pytest.raises(TickBenchError, match="fc.e"):
+        part_costs_us(probes, flown_parts(frozenset({"ekf"}), (ekf_part, plain)))
+    assert part_costs_us(probes, flown_parts(frozenset(), (ekf_part, plain))) == {"fc.a": pytest.approx(1.0)}
 
 
 @pytest.mark.mavlink

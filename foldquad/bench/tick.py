@@ -3,6 +3,14 @@ how close the two flights come to it.
 
 One invocation:
 
+The configuration is the fullest the controller flies (``--controller default --estimator ekf``,
+motion-capture aiding, a one-tick actuator-bus latency of :data:`BUS_LATENCY_MS` that the
+``default`` controller's delay compensation predicts over), so that the onboard EKF, the
+disturbance observers and the delay predictor are all called and each has its part; the
+options choose another (``--controller paper --estimator truth`` is the paper's setup: those
+parts are then left out, :data:`~foldquad.bench.tick_parts.FEATURES`). All three flights fly
+the same configuration.
+
 1. **Parts.** Flies the default mission (``hover_mission``: take-off, hover, X→H→Y→T, land,
    flown from the ground station) as ``foldquad run`` does — two processes in lockstep over
    loopback TCP, the orchestrator as ground station — but with both processes started under
@@ -40,7 +48,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from foldquad.bench.tick_parts import PARTS, ROUND_TRIP, ROUND_TRIP_BUDGET_US, SUM_BUDGET_US, WAIT_TARGET, TickPart
+from foldquad.bench.tick_parts import (FEATURES, PARTS, ROUND_TRIP, ROUND_TRIP_BUDGET_US, SUM_BUDGET_US, WAIT_TARGET,
+                                       TickPart)
 
 #: The flights' length, s (full and ``--short``).
 FLIGHT_S = 60.0
@@ -52,6 +61,61 @@ SHORT_ROUND_TRIPS = 200
 PARTS_SCENARIO = "hover_mission"
 FLIGHT_SCENARIO = "hover"
 JSON_KEYS = ("compute_limit_rtf", "inprocess_rtf", "lockstep_rtf", "peak_rss_mb", "parts", "budget_us")
+#: The configuration flown by default: the fullest (every part called).
+CONTROLLER = "default"
+ESTIMATOR = "ekf"
+AIDING = "mocap"
+#: Actuator-bus latency of the flights, ms: one 10 ms tick, so that the delay compensation
+#: (MPC_DELAY_EN, told the latency as ``foldquad run`` tells it) predicts over one tick; with no
+#: delay its prediction is the identity and is not called.
+BUS_LATENCY_MS = 10.0
+
+
+@dataclasses.dataclass(frozen=True)
+class TickConfig:
+    """What the bench's flights fly: controller, estimator (with ``aiding``), actuator-bus latency."""
+
+    controller: str = CONTROLLER
+    estimator: str = ESTIMATOR
+    aiding: str = AIDING
+    bus_latency_ms: float = BUS_LATENCY_MS
+
+    def __post_init__(self) -> None:
+        from foldquad_core.scenario import ESTIMATORS
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"--estimator: {self.estimator!r} is not one of {', '.join(ESTIMATORS)}")
+        if not (isinstance(self.bus_latency_ms, (int, float)) and 0.0 <= self.bus_latency_ms <= 200.0):
+            raise ValueError(f"bus_latency_ms: {self.bus_latency_ms!r} must be in [0, 200]")
+
+    def tuning(self):
+        """The controller tuning as ``foldquad-fc`` builds it for this configuration (the bus
+        latency added to MPC_DELAY_MS)."""
+        from firmware_model.control.flight_controller import ControllerTuning
+        from firmware_model.fc_process import with_bus_delay
+        return with_bus_delay(ControllerTuning.load(controller=self.controller), self.bus_latency_ms)
+
+    def features(self) -> frozenset[str]:
+        """The :data:`~foldquad.bench.tick_parts.FEATURES` this configuration calls."""
+        from firmware_model.control.delay_predictor import delay_ticks
+        from firmware_model.control.mpc_cascade import CascadeParts
+        from foldquad_core.hil.link_config import load_link_config
+        tuning = self.tuning()           # an unknown controller: UnknownControllerError (a ValueError)
+        # only the registry's ``default`` flies the preset's parts (controllers._make_default);
+        # ``paper`` is the cascade with none, ``pid`` another law
+        parts = tuning.controller.parts if self.controller == "default" else CascadeParts()
+        have = set()
+        if self.estimator == "ekf":
+            have.add("ekf")
+        if parts.position_observer or parts.torque_observer:
+            have.add("observers")
+        if parts.delay_compensation and delay_ticks(parts.delay_ms, load_link_config()[0].hil_rate_hz) > 0:
+            have.add("delay_compensation")
+        return frozenset(have)
+
+    def label(self) -> str:
+        return (f"--controller {self.controller} --estimator {self.estimator}"
+                f"{' --aiding ' + self.aiding if self.estimator == 'ekf' else ''}, "
+                f"{self.bus_latency_ms:g} ms actuator-bus latency")
 
 
 class TickBenchError(RuntimeError):
@@ -67,8 +131,15 @@ def probe_command(probe_dir: Path):
     return command
 
 
+def flown_parts(features=frozenset(FEATURES), parts: tuple[TickPart, ...] = PARTS) -> tuple[TickPart, ...]:
+    """The parts a configuration with ``features`` calls (those whose ``requires`` it has)."""
+    return tuple(p for p in parts if set(p.requires) <= set(features))
+
+
 def part_costs_us(probes: dict[str, dict], parts: tuple[TickPart, ...] = PARTS) -> dict[str, float]:
     """Median cost per tick of each part, µs, from both processes' probe figures.
+
+    ``parts``: those the flown configuration calls (:func:`flown_parts`).
 
     Raises
     ------
@@ -94,7 +165,7 @@ def part_costs_us(probes: dict[str, dict], parts: tuple[TickPart, ...] = PARTS) 
     return out
 
 
-def probed_flight(out_dir: Path, *, short: bool) -> tuple[dict[str, dict], dict]:
+def probed_flight(out_dir: Path, *, short: bool, config: TickConfig = TickConfig()) -> tuple[dict[str, dict], dict]:
     """Fly the mission with both processes probed; return each process's probe figures and
     the run's summary."""
     from foldquad.run.orchestrator import run_mavlink
@@ -103,7 +174,9 @@ def probed_flight(out_dir: Path, *, short: bool) -> tuple[dict[str, dict], dict]
     for name in ("sitl", "fc"):
         (out_dir / f"{name}_probe.json").unlink(missing_ok=True)
     res = run_mavlink(PARTS_SCENARIO, out_dir / "run", speed="max", signing=False,
-                      duration_s=SHORT_MISSION_S if short else None, child_command=probe_command(out_dir))
+                      duration_s=SHORT_MISSION_S if short else None, child_command=probe_command(out_dir),
+                      controller=config.controller, estimator=config.estimator, aiding=config.aiding,
+                      latency_ms=config.bus_latency_ms or None)
     probes = {}
     for name in ("sitl", "fc"):
         path = out_dir / f"{name}_probe.json"
@@ -197,26 +270,27 @@ def socket_round_trip_us(rounds: int, spin_s: float) -> float:
 
 
 # -- 4. the flights ------------------------------------------------------------------------
-def inprocess_rtf(duration_s: float) -> float:
+def inprocess_rtf(duration_s: float, config: TickConfig = TickConfig()) -> float:
     """Real-time factor of the hover in process (``foldquad sim``'s loop, no log files)."""
-    from firmware_model.control.flight_controller import ControllerTuning
     from foldquad.sim.closed_loop import run_closed_loop
     from foldquad_core.airframe import load_airframe
     from foldquad_core.scenario import load_scenario
 
     af = load_airframe()
     sc = dataclasses.replace(load_scenario(FLIGHT_SCENARIO, af.formation_names), duration_s=duration_s)
-    tuning = ControllerTuning.load()
+    tuning = config.tuning()
     t0 = time.perf_counter()
-    run_closed_loop(sc, af, tuning, apply_faults=True)
+    run_closed_loop(sc, af, tuning, apply_faults=True, controller_latency_ms=config.bus_latency_ms or None,
+                    estimator=config.estimator, aiding=config.aiding)
     return duration_s / (time.perf_counter() - t0)
 
 
-def lockstep_flight(duration_s: float, out_dir: Path) -> dict:
+def lockstep_flight(duration_s: float, out_dir: Path, config: TickConfig = TickConfig()) -> dict:
     """The hover in lockstep, unprobed: its summary (real-time factor, peak RSS)."""
     from foldquad.run.orchestrator import run_mavlink
 
-    res = run_mavlink(FLIGHT_SCENARIO, out_dir, duration_s=duration_s, speed="max")
+    res = run_mavlink(FLIGHT_SCENARIO, out_dir, duration_s=duration_s, speed="max", controller=config.controller,
+                      estimator=config.estimator, aiding=config.aiding, latency_ms=config.bus_latency_ms or None)
     if not res.ok:
         raise TickBenchError(f"lockstep flight failed: {res.message}\n{res.details}")
     return res.summary
@@ -264,7 +338,8 @@ def fc_ready_s(timeout_s: float = 30.0) -> float:
 
 
 # -- the bench -----------------------------------------------------------------------------
-def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) -> dict:
+def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None,
+                   config: TickConfig = TickConfig()) -> dict:
     """Measure the parts, the round trip and both flights; return the figures.
 
     Returns
@@ -272,28 +347,31 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
     dict
         The ``--json`` keys (:data:`JSON_KEYS`) plus ``over_budget`` (names over their budget,
         ``"sum"`` for the sum), ``sum_us``, ``sum_budget_us``, ``what`` (part → one line),
-        ``ticks`` (probed ticks per process), ``short``.
+        ``ticks`` (probed ticks per process), ``short``, ``configuration`` and ``not_flown``
+        (the parts this configuration does not call).
     """
     from foldquad_core.hil.link_config import load_link_config
 
     link, _ = load_link_config()
+    features = config.features()
+    flown = flown_parts(features)
     tmp = tempfile.TemporaryDirectory(prefix="foldquad-bench-tick-") if out_dir is None else None
     root = Path(tmp.name if tmp is not None else out_dir)
     try:
         rt_us = socket_round_trip_us(SHORT_ROUND_TRIPS if short else ROUND_TRIPS, link.spin_s)
-        probes, mission = probed_flight(root / "parts", short=short)
-        parts = part_costs_us(probes)
+        probes, mission = probed_flight(root / "parts", short=short, config=config)
+        parts = part_costs_us(probes, flown)
         w = probes["sitl"]["targets"][WAIT_TARGET]
         wait_us = w["median_ns"] * 1e-3 * w["calls"] / max(1, probes["sitl"]["ticks"]) if w["calls"] else 0.0
         parts[ROUND_TRIP] = rt_us
         flight_s = SHORT_FLIGHT_S if short else FLIGHT_S
-        rtf_in = inprocess_rtf(flight_s)
-        lock = lockstep_flight(flight_s, root / "lockstep")
+        rtf_in = inprocess_rtf(flight_s, config)
+        lock = lockstep_flight(flight_s, root / "lockstep", config)
         ready_s = fc_ready_s()
     finally:
         if tmp is not None:
             tmp.cleanup()
-    budgets = {p.name: p.budget_us for p in PARTS}
+    budgets = {p.name: p.budget_us for p in flown}
     budgets[ROUND_TRIP] = ROUND_TRIP_BUDGET_US
     total = sum(parts.values())
     over = [n for n, v in parts.items() if v > budgets[n]]
@@ -310,9 +388,11 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None) ->
         "over_budget": over,
         "sum_us": round(total, 2),
         "sum_budget_us": SUM_BUDGET_US,
-        "what": {p.name: p.what for p in PARTS} | {ROUND_TRIP: "one tick's bytes there and back, loopback TCP"},
+        "what": {p.name: p.what for p in flown} | {ROUND_TRIP: "one tick's bytes there and back, loopback TCP"},
         "ticks": {n: probes[n]["ticks"] for n in probes},
         "short": short,
+        "configuration": config.label(),
+        "not_flown": [p.name for p in PARTS if p not in flown],
         "fc_ready_s": round(ready_s, 3),
         # the probed mission's processes (the controller with its ground-station link; the
         # probe's wrappers and samples add a little)
@@ -329,12 +409,15 @@ def format_report(r: dict) -> str:
     load = os.getloadavg()
     lines = [f"foldquad bench tick{' --short (figures not representative)' if r['short'] else ''}: "
              f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f} on {os.cpu_count()} CPUs",
+             f"configuration of all three flights: {r['configuration']}",
              f"parts: median cost per 10 ms tick ({r['ticks']['sitl']} SITL / {r['ticks']['fc']} controller "
              f"ticks of the probed {PARTS_SCENARIO} flight)",
              f"  {'part':32s} {'median':>9s} {'budget':>8s}"]
     for name, us in r["parts"].items():
         flag = "  OVER" if name in r["over_budget"] else ""
         lines.append(f"  {name:32s} {us:6.1f} us {r['budget_us'][name]:5.0f} us{flag}  {r['what'][name]}")
+    if r["not_flown"]:
+        lines.append(f"  (not called in this configuration: {', '.join(r['not_flown'])})")
     lines.append(f"  {'sum':32s} {r['sum_us']:6.1f} us {r['sum_budget_us']:5.0f} us"
                  f"{'  OVER' if 'sum' in r['over_budget'] else ''}")
     lines.append(f"in the probed flight the SITL waited {r['sitl_wait_us']:.1f} us per tick for the reply, "
@@ -355,11 +438,14 @@ def format_report(r: dict) -> str:
     return "\n".join(lines)
 
 
-def run_bench(*, json_output: bool = False, short: bool = False) -> int:
+def run_bench(*, json_output: bool = False, short: bool = False, controller: str = CONTROLLER,
+              estimator: str = ESTIMATOR) -> int:
     """Entry point of ``foldquad bench tick``: print the figures; 1 when over a budget."""
     try:
-        r = run_tick_bench(short=short)
-    except TickBenchError as exc:
+        config = TickConfig(controller=controller, estimator=estimator)
+        config.features()               # an unknown controller fails here, naming the choices
+        r = run_tick_bench(short=short, config=config)
+    except (TickBenchError, ValueError) as exc:
         print(f"foldquad bench tick: {exc}", file=sys.stderr)
         return 1
     if json_output:
@@ -369,5 +455,5 @@ def run_bench(*, json_output: bool = False, short: bool = False) -> int:
     return 1 if r["over_budget"] else 0
 
 
-__all__ = ["JSON_KEYS", "TickBenchError", "format_report", "part_costs_us", "run_bench", "run_tick_bench",
+__all__ = ["BUS_LATENCY_MS", "JSON_KEYS", "TickBenchError", "TickConfig", "flown_parts", "format_report", "part_costs_us", "run_bench", "run_tick_bench",
            "socket_round_trip_us"]

@@ -15,7 +15,12 @@ up through its module or class at call time (``hc.decode_odometry(m)``, ``self.s
 which is how the processes call them: a name imported with ``from module import f`` into
 the caller would not be seen. A part none of whose targets was called in the flight stops
 the bench with an error naming it (a renamed or moved method), so the list cannot go
-stale silently.
+stale silently. A part that only some configurations call says which in ``requires``
+(:data:`FEATURES`: the onboard EKF, the ``default`` controller's disturbance observers, its
+delay compensation); the bench flies the fullest configuration by default, so every part is
+measured, and a configuration without a feature leaves that part out of the table instead
+of failing it (``--controller paper`` has no observers). A part whose features *were* flown
+and none of whose targets was called is still an error.
 
 To add a part (an estimator, a disturbance observer, …), append one entry to ``PARTS``::
 
@@ -34,6 +39,12 @@ from dataclasses import dataclass
 PROCESSES = ("sitl", "fc")
 
 
+#: What a part may require of the flown configuration: ``ekf`` (``--estimator ekf``), ``observers``
+#: (the ``default`` controller's MPC_DOB_EN / MPC_TOB_EN), ``delay_compensation`` (its MPC_DELAY_EN
+#: with a loop delay of at least one tick: with none the prediction is the identity and not called).
+FEATURES = ("ekf", "observers", "delay_compensation")
+
+
 @dataclass(frozen=True)
 class TickPart:
     """One measured part of a tick.
@@ -50,6 +61,8 @@ class TickPart:
         Longest acceptable median cost per tick, µs; the bench exits 1 above it.
     what : str
         One line for the report.
+    requires : tuple of str
+        Of :data:`FEATURES`: the configuration features without which no target is called.
     """
 
     name: str
@@ -57,6 +70,7 @@ class TickPart:
     targets: tuple[str, ...]
     budget_us: float
     what: str = ""
+    requires: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if self.process not in PROCESSES:
@@ -66,6 +80,9 @@ class TickPart:
                              f"got {self.targets!r}")
         if not self.budget_us > 0.0:
             raise ValueError(f"tick part {self.name!r}: budget_us must be > 0, got {self.budget_us!r}")
+        unknown = [f for f in self.requires if f not in FEATURES]
+        if unknown:
+            raise ValueError(f"tick part {self.name!r}: requires {unknown} not of {FEATURES}")
 
 
 _SITL = "foldquad_sitl.sitl_process:SitlServer"
@@ -74,6 +91,8 @@ _CODEC = "foldquad_core.hil.codec"
 _FRAMER = "foldquad_core.hil.stream:MavlinkFramer"
 _LOG = "foldquad_core.flight_log:FlightLogWriter"
 _HIST = "foldquad_core.streaming_stats:LogHistogram.add"
+_DOB = "firmware_model.control.disturbance_observer"
+_DP = "firmware_model.control.delay_predictor"
 
 #: The calls whose count is a process's number of ticks.
 TICK_MARKERS = {"sitl": f"{_SITL}._tick_messages", "fc": f"{_FC}._tick"}
@@ -134,6 +153,21 @@ PARTS: tuple[TickPart, ...] = (
              budget_us=120.0, what="attitude MPC"),
     TickPart("fc.controller_other", "fc", ("firmware_model.control.flight_controller:FlightController.step",),
              budget_us=60.0, what="the cascade around the MPCs: references, prefilter, formation ramp"),
+    # the fullest configuration's additions (issues H and I): budgets twice the medians of 2026-12-24
+    # (130 / 51 / 38 us at load average 7 on 2 CPUs, docs/benchmarks.md)
+    TickPart("fc.estimator", "fc", ("firmware_model.estimation.onboard:OnboardEstimator.step",), budget_us=260.0,
+             what="the onboard EKF: the tick's aiding samples, IMU prediction, delayed fusion, output predictor",
+             requires=("ekf",)),
+    TickPart("fc.disturbance_observers", "fc",
+             (f"{_DOB}:AccelerationDisturbanceObserver.update", f"{_DOB}:AccelerationDisturbanceObserver.command",
+              f"{_DOB}:TorqueDisturbanceObserver.update"), budget_us=100.0,
+             what="the default controller's external-acceleration and torque observers (MPC_DOB_EN, MPC_TOB_EN)",
+             requires=("observers",)),
+    TickPart("fc.delay_predictor", "fc",
+             (f"{_DP}:predict_attitude", f"{_DP}:predict_position", f"{_DP}:disturbance_term",
+              f"{_DP}:CommandHistory.push", f"{_DP}:CommandHistory.rows"), budget_us=80.0,
+             what="delay compensation (MPC_DELAY_EN): both MPCs' states predicted over the loop delay",
+             requires=("delay_compensation",)),
     TickPart("fc.log_row_and_statistics", "fc",
              (f"{_LOG}.append", f"{_LOG}.flush", f"{_FC}._flush_log_if_due", _HIST), budget_us=20.0,
              what="the log row, flushed once a second; compute-time histogram"),
@@ -158,5 +192,5 @@ def parts_of(process: str, parts: tuple[TickPart, ...] = PARTS) -> tuple[TickPar
     return mine
 
 
-__all__ = ["PARTS", "PROCESSES", "ROUND_TRIP", "WAIT_TARGET", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
+__all__ = ["FEATURES", "PARTS", "PROCESSES", "ROUND_TRIP", "WAIT_TARGET", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
            "TickPart", "parts_of"]
