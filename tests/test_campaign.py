@@ -29,6 +29,7 @@ from foldquad.campaign.spec import FACTORS, load_campaign
 from foldquad.campaign.task import run_task
 from foldquad.cli import main
 from foldquad.sim.closed_loop import run_closed_loop
+from foldquad_core.airframe import load_airframe
 from foldquad_core.config import CONFIGS_DIR, ConfigError
 from foldquad_core.scenario import load_scenario
 from firmware_model.control.flight_controller import ControllerTuning
@@ -541,3 +542,30 @@ def test_bench_campaign_short_version(tmp_path):
     assert r["overhead_per_run_s"] == pytest.approx((one["wall_s"] - one["task_s_sum"]) / 4, abs=1e-3)
     assert 0.0 < one["task_cpu_share"] <= 1.05      # CPU / wall of a single-threaded run (5 %: clock granularity)
     assert set(r) >= {"speedup", "overhead_pct_of_run", "targets"}
+
+
+def test_the_expected_motor_thrusts_scale_with_the_true_weight():
+    """A campaign's mass error: the hover's T-formation figures (3.5 / 1.4 N, the paper's, for the
+    nominal 1 kg vehicle) are expected × (1 + e), since the motors of a heavier vehicle must carry its
+    weight whatever flies it; the position and torque bounds do not move."""
+    from foldquad.sim.closed_loop import check_acceptance
+
+    sc = load_scenario("hover", load_airframe().formation_names)
+    # a +10 % hover that keeps every position and torque bound; its T motors carry 1.1 × the split
+    summary = {"position_error_max_m": {"x": 0.012, "y": 0.006, "z": 0.012},
+               "torque_cmd_max_abs_nm": [0.09, 0.09, 0.03],
+               "formations": [{"name": "T", "motor_thrust_mean_n": [3.85, 1.54, 1.54, 3.85]}],
+               "mission": {"items_reached": 1, "items_total": 1}, "constraint_violations": 0, "errors": []}
+    nominal = check_acceptance(summary, sc)
+    # against the nominal split: motors 1 and 4 are 0.35 N over (tolerance 0.2 N), 2 and 3 0.14 N (within)
+    assert [f.split(" mean")[0] for f in nominal] == ["formation T motor 1", "formation T motor 4"]
+    assert check_acceptance(summary, sc, weight_ratio=1.1) == []
+    # told 10 % lighter, the heavier vehicle's thrusts fail on every motor: 3.85 against 3.15 N,
+    # 1.54 against 1.26 N (0.28 N > 0.2)
+    assert len(check_acceptance(summary, sc, weight_ratio=0.9)) == 4
+    # a position bound still fails whatever the weight
+    summary["position_error_max_m"]["z"] = 0.44
+    assert check_acceptance(summary, sc, weight_ratio=1.1) == ["position error max z = 0.44 m (bound < 0.02 m)"]
+    for bad in (0.0, -1.0, math.nan):
+        with pytest.raises(ValueError, match="weight_ratio"):
+            check_acceptance(summary, sc, weight_ratio=bad)

@@ -70,6 +70,11 @@ def run_task(task: dict, runner: str, timeout_s: float, keep_dir: str | None = N
     return row
 
 
+def _weight_ratio(built) -> float:
+    """The flown airframe's mass over the nominal one's (1 + the run's mass_error)."""
+    return built.true_airframe.mass_kg / built.nominal_airframe.mass_kg
+
+
 def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     from foldquad.campaign.results import metrics_from_summary
     from foldquad.sim.closed_loop import check_acceptance, run_closed_loop, summarize, write_run
@@ -88,7 +93,7 @@ def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     summary["campaign_parameters"] = built.effective
     if keep_dir is not None:
         write_run(Path(keep_dir), log, summary)
-    return metrics_from_summary(summary, built.scenario, check_acceptance(summary, built.scenario))
+    return metrics_from_summary(summary, built.scenario, check_acceptance(summary, built.scenario, _weight_ratio(built)))
 
 
 def _fly_mavlink(built, timeout_s: float, keep_dir: str | None) -> dict:
@@ -115,7 +120,7 @@ def _fly_mavlink(built, timeout_s: float, keep_dir: str | None) -> dict:
         summary = res.summary
         summary["campaign_parameters"] = built.effective
         (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-        row = metrics_from_summary(summary, built.scenario, check_acceptance(summary, built.scenario))
+        row = metrics_from_summary(summary, built.scenario, check_acceptance(summary, built.scenario, _weight_ratio(built)))
         timing = summary.get("timing", {})
         row["timing_compute_p99_us"] = timing.get("compute_p99_us")
         row["timing_deadline_misses"] = timing.get("deadline_misses")

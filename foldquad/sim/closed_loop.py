@@ -371,8 +371,17 @@ def estimator_summary(d: dict, settled: np.ndarray, est: dict | None) -> dict:
     return out
 
 
-def check_acceptance(summary: dict, scenario: Scenario) -> list[str]:
-    """The scenario's acceptance bounds that the run violates (empty = pass)."""
+def check_acceptance(summary: dict, scenario: Scenario, weight_ratio: float = 1.0) -> list[str]:
+    """The scenario's acceptance bounds that the run violates (empty = pass).
+
+    ``weight_ratio`` is the flown (true) airframe's mass over the nominal one's (a campaign's
+    ``mass_error``: 1 + e). The expected mean motor thrusts of ``motor_thrust_mean_n`` are the
+    paper's figures for the nominal vehicle; the motors of a vehicle 10 % heavier must carry
+    10 % more in every formation whatever flies it, so they scale with it (the tolerance does
+    not). The position and torque bounds do not depend on it.
+    """
+    if not (math.isfinite(weight_ratio) and weight_ratio > 0.0):
+        raise ValueError(f"weight_ratio must be a positive number, got {weight_ratio!r}")
     acc = scenario.acceptance
     out = []
     if acc.position_error_max_m:
@@ -389,6 +398,7 @@ def check_acceptance(summary: dict, scenario: Scenario) -> list[str]:
         want = acc.motor_thrust_mean_n.get(seg["name"])
         if want is not None and seg["motor_thrust_mean_n"] is not None:
             for i, (v, w) in enumerate(zip(seg["motor_thrust_mean_n"], want)):
+                w = round(w * weight_ratio, 4)
                 if abs(v - w) > acc.motor_thrust_tolerance_n:
                     out.append(f"formation {seg['name']} motor {i + 1} mean thrust {v} N "
                                f"(expected {w} ± {acc.motor_thrust_tolerance_n} N)")
