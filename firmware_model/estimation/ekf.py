@@ -84,6 +84,10 @@ _AIRBORNE_THRUST_N = 2.0
 _G = GRAVITY_M_S2
 _I3 = np.eye(3)
 _ZERO3 = (0.0, 0.0, 0.0)
+#: Flat indices of F's entries that change every sample: rows 3-5 at columns 6-8 (−R[a]× dt) and
+#: 12-14 (−R dt), rows 6-8 at columns 6-8 (R(dq)ᵀ), row by row.
+_F_IDX = np.array([15 * r + c for r in (3, 4, 5) for c in (6, 7, 8, 12, 13, 14)]
+                  + [15 * r + c for r in (6, 7, 8) for c in (6, 7, 8)])
 _UNIT_Q = (1.0, 0.0, 0.0, 0.0)
 
 
@@ -265,7 +269,12 @@ class ErrorStateEkf:
         self.out_q = self._q
         self.out_v = _ZERO3
         self.out_p = self._p
-        self._out_buffer: list[list] = []           # [t_us, q, v, p] per IMU sample not yet at the horizon
+        # (t_us, q, v, p, Cv, Cp) per IMU sample not yet at the horizon; Cv, Cp: the sums of the output
+        # corrections at its time (its v and p now are v + (Cv_now − Cv), p + (Cp_now − Cp): EKF2 adds
+        # each correction to the whole buffer, which costs a loop over it every tick)
+        self._out_buffer: list[tuple] = []
+        self._out_cv = _ZERO3
+        self._out_cp = _ZERO3
         self._dang_corr = _ZERO3
         self._vel_err_integ = _ZERO3
         self._pos_err_integ = _ZERO3
@@ -602,21 +611,17 @@ class ErrorStateEkf:
         self._q = normalized_f(multiply_f(q, dq))
         # F = I + the blocks below: δp ← δv dt; δv ← −R[a]× dt δθ − R dt δb_a; δθ ← R(dq)ᵀ δθ − dt δb_g
         F = self._F
-        if dt != self._F_dt:
+        m = -dt
+        if dt != self._F_dt:                   # the blocks of dt alone
             F[0:3, 3:6] = _I3 * dt
+            F[6:9, 9:12] = _I3 * m
             self._F_dt = dt
         d0, d1, d2, d3, d4, d5, d6, d7, d8 = rotation_f(dq)
-        m = -dt
-        F[3:9, 6:15] = (
-            ((r01 * a2 - r02 * a1) * m, (r02 * a0 - r00 * a2) * m, (r00 * a1 - r01 * a0) * m, 0.0, 0.0, 0.0,
-             r00 * m, r01 * m, r02 * m),
-            ((r11 * a2 - r12 * a1) * m, (r12 * a0 - r10 * a2) * m, (r10 * a1 - r11 * a0) * m, 0.0, 0.0, 0.0,
-             r10 * m, r11 * m, r12 * m),
-            ((r21 * a2 - r22 * a1) * m, (r22 * a0 - r20 * a2) * m, (r20 * a1 - r21 * a0) * m, 0.0, 0.0, 0.0,
-             r20 * m, r21 * m, r22 * m),
-            (d0, d3, d6, m, 0.0, 0.0, 0.0, 0.0, 0.0),
-            (d1, d4, d7, 0.0, m, 0.0, 0.0, 0.0, 0.0),
-            (d2, d5, d8, 0.0, 0.0, m, 0.0, 0.0, 0.0))
+        F.flat[_F_IDX] = (
+            (r01 * a2 - r02 * a1) * m, (r02 * a0 - r00 * a2) * m, (r00 * a1 - r01 * a0) * m, r00 * m, r01 * m, r02 * m,
+            (r11 * a2 - r12 * a1) * m, (r12 * a0 - r10 * a2) * m, (r10 * a1 - r11 * a0) * m, r10 * m, r11 * m, r12 * m,
+            (r21 * a2 - r22 * a1) * m, (r22 * a0 - r20 * a2) * m, (r20 * a1 - r21 * a0) * m, r20 * m, r21 * m, r22 * m,
+            d0, d3, d6, d1, d4, d7, d2, d5, d8)
         P = self.P
         np.dot(F, P, out=self._tmp)
         np.dot(self._tmp, F.T, out=P)
@@ -683,6 +688,8 @@ class ErrorStateEkf:
         Returns (fused, test ratio). The callers form H P from the few non-zero blocks of H.
         """
         m = len(y)
+        if m == 3 and isinstance(S, np.ndarray):
+            return self._fuse3(y, HP, S, r_var, gate_sd)
         S = S.tolist() if isinstance(S, np.ndarray) else [list(row) for row in S]
         for i in range(m):
             S[i][i] += r_var
@@ -710,6 +717,58 @@ class ErrorStateEkf:
         P = self.P
         P -= np.dot(Kt.T, HP, out=self._tmp2)
         self._unsymmetric = True                             # symmetrised once after the tick's fusions
+        self.stats["fusions"] += 1
+        return True, ratio
+
+    def _fuse3(self, y: tuple, HP: np.ndarray, S: np.ndarray, r_var: float, gate_sd: float) -> tuple[bool, float]:
+        """:meth:`_fuse` of a 3-axis measurement written out (the same operations as the general
+        path's :func:`_ratio_of`, :func:`_inv_sym` and S⁻¹ y, without their calls and lists)."""
+        (a, b, c), (_, e, f), (_, _, i) = S.tolist()
+        a += r_var
+        e += r_var
+        i += r_var
+        y0, y1, y2 = y
+        if not (a > 0.0 and e > 0.0 and i > 0.0):
+            return False, math.inf                          # no variance left: nothing can pass
+        t0, t1, t2 = y0 * y0 / a, y1 * y1 / e, y2 * y2 / i
+        worst = t0 if t0 > t1 else t1
+        if t2 > worst:
+            worst = t2
+        g2 = gate_sd * gate_sd
+        ratio = worst / g2 if t0 + t1 + t2 == t0 + t1 + t2 else math.nan
+        if not ratio <= 1.0:
+            return False, ratio
+        A, B, C = e * i - f * f, c * f - b * i, b * f - c * e
+        det = a * A + b * B + c * C
+        if not det > 0.0:
+            return self._fuse_general(y, HP, [[a, b, c], [b, e, f], [c, f, i]], ratio)
+        k = 1.0 / det
+        E, F, I = a * i - c * c, b * c - a * f, a * e - b * b
+        A, B, C, E, F, I = A * k, B * k, C * k, E * k, F * k, I * k
+        s0, s1, s2 = A * y0 + B * y1 + C * y2, B * y0 + E * y1 + F * y2, C * y0 + F * y1 + I * y2
+        self._nis_acc += y0 * s0 + y1 * s1 + y2 * s2
+        self._nis_dof += 3
+        KtX = np.dot(((A, B, C), (B, E, F), (C, F, I), (s0, s1, s2)), HP)
+        self._inject(KtX[3].tolist())
+        P = self.P
+        P -= np.dot(KtX[0:3].T, HP, out=self._tmp2)
+        self._unsymmetric = True
+        self.stats["fusions"] += 1
+        return True, ratio
+
+    def _fuse_general(self, y: tuple, HP: np.ndarray, S: list, ratio: float) -> tuple[bool, float]:
+        """The update of :meth:`_fuse` after its gate passed (S with the noise, nested lists)."""
+        m = len(y)
+        Sinv = _inv_sym(S)
+        Siy = [sum(r[j] * y[j] for j in range(m)) for r in Sinv]
+        self._nis_acc += sum(y[j] * Siy[j] for j in range(m))
+        self._nis_dof += m
+        Sinv.append(Siy)
+        KtX = np.dot(Sinv, HP)
+        self._inject(KtX[m].tolist())
+        P = self.P
+        P -= np.dot(KtX[0:m].T, HP, out=self._tmp2)
+        self._unsymmetric = True
         self.stats["fusions"] += 1
         return True, ratio
 
@@ -746,16 +805,17 @@ class ErrorStateEkf:
         self._v = (V0 + dx[3], V1 + dx[4], V2 + dx[5])
         self._q = normalized_f(multiply_f(self._q, exp_rotvec_f(dx[6], dx[7], dx[8])))
         lim = p.gyro_bias_limit_rad_s
-        bg = self._bg
-        bg = (bg[0] + dx[9], bg[1] + dx[10], bg[2] + dx[11])
-        if max(abs(bg[0]), abs(bg[1]), abs(bg[2])) > lim:
-            bg = tuple(min(max(x, -lim), lim) for x in bg)
+        b = self._bg
+        b0, b1, b2 = b[0] + dx[9], b[1] + dx[10], b[2] + dx[11]
+        if not (-lim <= b0 <= lim and -lim <= b1 <= lim and -lim <= b2 <= lim):
+            b0, b1, b2 = (min(max(x, -lim), lim) for x in (b0, b1, b2))
+        self._bg = (b0, b1, b2)
         lim = p.accel_bias_limit_m_s2
-        ba = self._ba
-        ba = (ba[0] + dx[12], ba[1] + dx[13], ba[2] + dx[14])
-        if max(abs(ba[0]), abs(ba[1]), abs(ba[2])) > lim:
-            ba = tuple(min(max(x, -lim), lim) for x in ba)
-        self._bg, self._ba = bg, ba
+        b = self._ba
+        b0, b1, b2 = b[0] + dx[12], b[1] + dx[13], b[2] + dx[14]
+        if not (-lim <= b0 <= lim and -lim <= b1 <= lim and -lim <= b2 <= lim):
+            b0, b1, b2 = (min(max(x, -lim), lim) for x in (b0, b1, b2))
+        self._ba = (b0, b1, b2)
 
     def _outcome(self, sensor: str, t_us: int, fused: bool, ratio: float, trusted_before: bool) -> None:
         h = self.health[sensor]
@@ -963,6 +1023,7 @@ class ErrorStateEkf:
         """After a reset the output predictor restarts from the filter's state."""
         self.out_q, self.out_v, self.out_p = self._q, self._v, self._p
         self._out_buffer.clear()
+        self._out_cv = self._out_cp = _ZERO3
         self._vel_err_integ = _ZERO3
         self._pos_err_integ = _ZERO3
         self._dang_corr = _ZERO3
@@ -1010,7 +1071,7 @@ class ErrorStateEkf:
         p = self.out_p
         self.out_p = (p[0] + 0.5 * (v0 + n0) * dt, p[1] + 0.5 * (v1 + n1) * dt, p[2] + 0.5 * (v2 + n2) * dt)
         self.omega_now = w
-        self._out_buffer.append([t_us, q, self.out_v, self.out_p])
+        self._out_buffer.append((t_us, q, self.out_v, self.out_p, self._out_cv, self._out_cp))
 
     def _correct_output(self, t_us: int) -> None:
         """EKF2's correction of the output states towards the delayed filter at ``t_us``."""
@@ -1019,7 +1080,12 @@ class ErrorStateEkf:
             buf.pop(0)
         if not buf or buf[0][0] != t_us:
             return
-        _, q_o, v_o, p_o = buf.pop(0)
+        _, q_o, v_o, p_o, cv, cp = buf.pop(0)
+        Cv, Cp = self._out_cv, self._out_cp
+        if Cv is not cv:
+            v_o = (v_o[0] + (Cv[0] - cv[0]), v_o[1] + (Cv[1] - cv[1]), v_o[2] + (Cv[2] - cv[2]))
+        if Cp is not cp:
+            p_o = (p_o[0] + (Cp[0] - cp[0]), p_o[1] + (Cp[1] - cp[1]), p_o[2] + (Cp[2] - cp[2]))
         p = self.params
         dt = self.nominal_dt_s
         q_err = multiply_f(conjugate_f(self._q), q_o)
@@ -1039,11 +1105,8 @@ class ErrorStateEkf:
         self._vel_err_integ, self._pos_err_integ = vi, pi
         c0, c1, c2 = ve[0] * vel_gain + vi[0] * vg, ve[1] * vel_gain + vi[1] * vg, ve[2] * vel_gain + vi[2] * vg
         e0, e1, e2 = pe[0] * pos_gain + pi[0] * pg, pe[1] * pos_gain + pi[1] * pg, pe[2] * pos_gain + pi[2] * pg
-        for entry in buf:
-            x = entry[2]
-            entry[2] = (x[0] + c0, x[1] + c1, x[2] + c2)
-            x = entry[3]
-            entry[3] = (x[0] + e0, x[1] + e1, x[2] + e2)
+        self._out_cv = (Cv[0] + c0, Cv[1] + c1, Cv[2] + c2)     # the whole buffer corrected at once
+        self._out_cp = (Cp[0] + e0, Cp[1] + e1, Cp[2] + e2)
         x = self.out_v
         self.out_v = (x[0] + c0, x[1] + c1, x[2] + c2)
         x = self.out_p
