@@ -88,6 +88,8 @@ _ZERO3 = (0.0, 0.0, 0.0)
 #: 12-14 (−R dt), rows 6-8 at columns 6-8 (R(dq)ᵀ), row by row.
 _F_IDX = np.array([15 * r + c for r in (3, 4, 5) for c in (6, 7, 8, 12, 13, 14)]
                   + [15 * r + c for r in (6, 7, 8) for c in (6, 7, 8)])
+#: Flat indices of the R[c]x block (columns 6-8) of the 3x15 H of a GC position.
+_H_IDX = np.array([15 * r + c for r in (0, 1, 2) for c in (6, 7, 8)])
 _UNIT_Q = (1.0, 0.0, 0.0, 0.0)
 
 
@@ -146,13 +148,6 @@ def _cross(a, b) -> tuple:
     a0, a1, a2 = a
     b0, b1, b2 = b
     return (a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0)
-
-
-def _r_skew(R: tuple, c) -> list:
-    """R [c]× as nested lists (row i of R crossed with c)."""
-    c0, c1, c2 = c
-    return [[R[3 * i + 1] * c2 - R[3 * i + 2] * c1, R[3 * i + 2] * c0 - R[3 * i] * c2, R[3 * i] * c1 - R[3 * i + 1] * c0]
-            for i in range(3)]
 
 
 def _ratio_of(y, d, gate_sd: float) -> float:
@@ -505,10 +500,11 @@ class ErrorStateEkf:
         rc = _rotate(R, *c)
         rwc = _rotate(R, *_cross(w, c))
         p, v = self.out_p, self.out_v
-        return StateEstimate(time_us=int(self.out_time_us or 0),
-                             position_ned_m=np.array((p[0] - rc[0], p[1] - rc[1], p[2] - rc[2])),
-                             velocity_ned_m_s=np.array((v[0] - rwc[0], v[1] - rwc[1], v[2] - rwc[2])),
-                             quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=np.array(w))
+        # one array, four disjoint views (one allocation instead of four)
+        a = np.array((p[0] - rc[0], p[1] - rc[1], p[2] - rc[2], v[0] - rwc[0], v[1] - rwc[1], v[2] - rwc[2],
+                      q[0], q[1], q[2], q[3], w[0], w[1], w[2]))
+        return StateEstimate(time_us=int(self.out_time_us or 0), position_ned_m=a[0:3], velocity_ned_m_s=a[3:6],
+                             quaternion_wxyz=a[6:10], angular_velocity_frd_rad_s=a[10:13])
 
     def status(self) -> EkfStatus:
         """Validity flags, test ratios and covariance figures."""
@@ -787,7 +783,10 @@ class ErrorStateEkf:
         if not (c[0] or c[1] or c[2]):
             return P[rows], P[rows, rows]
         H = self._H
-        H[:, 6:9] = _r_skew(R, c)
+        c0, c1, c2 = c                              # R [c]x: row i of R crossed with c
+        H.flat[_H_IDX] = (R[1] * c2 - R[2] * c1, R[2] * c0 - R[0] * c2, R[0] * c1 - R[1] * c0,
+                          R[4] * c2 - R[5] * c1, R[5] * c0 - R[3] * c2, R[3] * c1 - R[4] * c0,
+                          R[7] * c2 - R[8] * c1, R[8] * c0 - R[6] * c2, R[6] * c1 - R[7] * c0)
         H = H[rows]
         HP = np.dot(H, P)
         return HP, np.dot(HP, H.T)

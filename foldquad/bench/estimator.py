@@ -7,6 +7,12 @@ process calls per tick. The flight is synthetic (:mod:`firmware_model.estimation
 60 s wander, 6000 ticks), so the figure is the filter's alone. Timings on a shared machine are
 noise: a reference operation (one 15x15 matrix product, the size of the covariance prediction)
 is timed in the same invocation and each figure is also given in units of it.
+
+The percentiles are those of one replay, as a flight would see them: on a loaded machine its p99
+holds the scheduler's preemptions (ms), not the filter. The flight is replayed
+:data:`REPEATS` times (same samples, same work per tick) and, per tick, the least of those
+times kept: ``p99_min_us`` is the p99 of that, what the code itself costs on its most expensive
+ticks (those that fuse motion capture or GPS with the barometer and magnetometer).
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ import numpy as np
 
 #: The controller tick, µs (100 Hz).
 TICK_US = 10_000.0
+#: Replays of the flight per aiding (the per-tick minimum over them: ``p99_min_us``).
+REPEATS = 3
 
 
 def _reference_op_us(n: int = 20_000) -> float:
@@ -42,12 +50,17 @@ def measure(duration_s: float = 60.0, seed: int = 1) -> dict:
     ref = _reference_op_us()
     out = {"ticks": int(flight.time_us.size), "reference_matmul_15x15_us": round(ref, 3), "aiding": {}}
     for name, aiding in (("mocap", ("mocap", "baro", "mag")), ("gps", ("gps", "baro", "mag"))):
-        ekf = ErrorStateEkf(params, af, aiding=aiding, initial_position_ned_m=tuple(flight.position_ned_m[0]))
-        us = replay(ekf, flight, aiding=aiding, timed=True).update_us[10:]   # the first ticks warm caches
+        runs = []
+        for _ in range(REPEATS):
+            ekf = ErrorStateEkf(params, af, aiding=aiding, initial_position_ned_m=tuple(flight.position_ned_m[0]))
+            runs.append(replay(ekf, flight, aiding=aiding, timed=True).update_us[10:])   # the first ticks warm caches
+        us = runs[0]
         p50, p99, mx = (float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max()))
+        p99_min = float(np.percentile(np.min(runs, axis=0), 99))
         out["aiding"][name] = {"p50_us": round(p50, 1), "p99_us": round(p99, 1), "max_us": round(mx, 1),
                                "p50_tick_share": round(p50 / TICK_US, 4), "p99_tick_share": round(p99 / TICK_US, 4),
                                "p50_in_reference_ops": round(p50 / ref, 1), "p99_in_reference_ops": round(p99 / ref, 1),
+                               "p99_min_us": round(p99_min, 1),
                                "fusions": ekf.stats["fusions"]}
     return out
 
@@ -63,11 +76,13 @@ def run_bench(json_output: bool = False) -> dict:
     print(f"EKF cost per tick ({r['ticks']} ticks of a synthetic 60 s flight; load {r['load_average_1min']}; "
           f"reference 15x15 matmul {r['reference_matmul_15x15_us']} us)")
     print(f"{'aiding':8} {'p50 us':>8} {'p99 us':>8} {'max us':>9} {'p50 %tick':>10} {'p99 %tick':>10} "
-          f"{'p50 ref':>8} {'p99 ref':>8}")
+          f"{'p50 ref':>8} {'p99 ref':>8} {'p99 min':>8}")
     for name, a in r["aiding"].items():
         print(f"{name:8} {a['p50_us']:8.1f} {a['p99_us']:8.1f} {a['max_us']:9.1f} {100 * a['p50_tick_share']:9.2f}% "
-              f"{100 * a['p99_tick_share']:9.2f}% {a['p50_in_reference_ops']:8.1f} {a['p99_in_reference_ops']:8.1f}")
-    print("target: p99 <= 100 us (1 % of the 10 ms tick)")
+              f"{100 * a['p99_tick_share']:9.2f}% {a['p50_in_reference_ops']:8.1f} {a['p99_in_reference_ops']:8.1f} "
+              f"{a['p99_min_us']:8.1f}")
+    print(f"target: p99 <= 100 us (1 % of the 10 ms tick); p99 min: per tick the least of {REPEATS} replays "
+          f"(the code's cost without the machine's preemptions)")
     return r
 
 
