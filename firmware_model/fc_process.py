@@ -43,6 +43,7 @@ import dataclasses
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -140,6 +141,8 @@ class FcProcess:
         self.sim_clock = None   # the ground-station radios' clock in lockstep (set in main)
         self._held: ActuatorCommand | None = None
         self._last_row: tuple | None = None   # the newest log row (a held tick repeats it)
+        self._tail: tuple | None = None       # a controlled tick's bookkeeping, run by _finish_tick
+        self._reply_ready_s = 0.0             # perf_counter when the newest reply was ready
         self.stop = stop or StopSignals()
         self.flight_log: FlightLogWriter | None = None
         self.log_dir: Path | None = None
@@ -238,27 +241,9 @@ class FcProcess:
                 est = (dataclasses.replace(est, time_us=t_us) if new_est
                        else self.degraded.coasted(est, t_us, imu, self.last_t_us))
             cmd = ctrl.step(est, act)
-            if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
-                self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
-            self.logic.after_tick(t_s)
-            tel = ctrl.last
-            if tel.model not in self.models:
-                self.models.append(tel.model)
-            self.profile_s["attitude_mpc"] += tel.attitude_solve_us * 1e-6
-            if math.isfinite(tel.position_solve_us):
-                self.profile_s["position_mpc"] += tel.position_solve_us * 1e-6
-            compute_us = (time.perf_counter() - t_batch) * 1e6
-            self.compute_hist_us.add(compute_us)
-            if compute_us > self.tick_us:
-                self._count_deadline_miss(compute_us, t_us)
-            if self.flight_log is not None:
-                row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
-                       *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
-                       tel.attitude_solve_us, tel.position_solve_us, compute_us,
-                       self.flight_log.label("model", tel.model), *self._mode_fields(),
-                       *est.position_ned_m, *quaternion_to_euler(*est.quaternion_wxyz))
-                self.flight_log.append(row)
-                self._last_row = row
+            # the rest of this tick (flight logic, log row, statistics) changes nothing in the
+            # reply: _finish_tick runs it, after the reply has left (handle's ``send``)
+            self._tail = (t_s, t_us, t_batch, cmd, est)
         t1 = time.perf_counter()
         self.profile_s["control"] += t1 - t0
         self.counters["ticks"] += 1
@@ -278,7 +263,44 @@ class FcProcess:
         if est is not None and act is not None:
             self._held = cmd
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
+        self._reply_ready_s = time.perf_counter()
         return out
+
+    def _finish_tick(self) -> None:
+        """The part of a controlled tick that no reply depends on: the flight logic's
+        ``after_tick`` (land detector, failsafes, mission, formation), the log row and the
+        compute-time statistics. ``handle`` runs it after the tick's reply has been sent, so in
+        lockstep it overlaps the SITL's physics instead of delaying the reply; the next tick
+        starts only after it (the logic's state at every tick is what it was)."""
+        tail = self._tail
+        if tail is None:
+            return
+        self._tail = None
+        t_s, t_us, t_batch, cmd, est = tail
+        t0 = time.perf_counter()
+        # the compute time is the command's: receipt of the batch -> the reply ready (t_batch -> _tick's end)
+        compute_us = (self._reply_ready_s - t_batch) * 1e6
+        if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
+            self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
+        self.logic.after_tick(t_s)
+        tel = self.ctrl.last
+        if tel.model not in self.models:
+            self.models.append(tel.model)
+        self.profile_s["attitude_mpc"] += tel.attitude_solve_us * 1e-6
+        if math.isfinite(tel.position_solve_us):
+            self.profile_s["position_mpc"] += tel.position_solve_us * 1e-6
+        self.compute_hist_us.add(compute_us)
+        if compute_us > self.tick_us:
+            self._count_deadline_miss(compute_us, t_us)
+        if self.flight_log is not None:
+            row = (t_us, *tel.reference_position_ned_m, *tel.reference_velocity_ned_m_s,
+                   *tel.reference_euler_rad, cmd.thrust_n, *cmd.torque_nm,
+                   tel.attitude_solve_us, tel.position_solve_us, compute_us,
+                   self.flight_log.label("model", tel.model), *self._mode_fields(),
+                   *est.position_ned_m, *quaternion_to_euler(*est.quaternion_wxyz))
+            self.flight_log.append(row)
+            self._last_row = row
+        self.profile_s["control"] += time.perf_counter() - t0
 
     def _mode_fields(self) -> tuple[float, float]:
         """The log's ``flight_mode`` (label index of the logic's mode name) and ``armed``
@@ -308,13 +330,20 @@ class FcProcess:
     def _count_deadline_miss(self, compute_us: float, t_us: int) -> None:
         self.deadlines.count(compute_us, t_us, self.gcs is not None and self.gcs.rebuild_running)
 
-    def handle(self, msgs: list, t_batch: float) -> list:
-        """Process one received batch; return the replies to send (in order)."""
+    def handle(self, msgs: list, t_batch: float, send: Callable[[list], None] | None = None) -> list:
+        """Process one received batch; return the replies to send (in order).
+
+        With ``send``, the replies up to the batch's last tick are handed to it as soon as that
+        tick's command is ready, before the tick's bookkeeping (:meth:`_finish_tick`), and only
+        what is left is returned (normally nothing). Without it every reply is returned; the
+        messages, their order and everything the process records are the same either way.
+        """
         self.deadlines.start_batch(self.realtime)
         t0 = time.perf_counter()
         replies: list = []
         sensors = [i for i, m in enumerate(msgs) if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR]
         answer = set(sensors[-1:]) if self.realtime else set(sensors)
+        last_answered = sensors[-1] if sensors else -1
         self.counters["skipped_sensor_msgs"] += len(sensors) - len(answer)
         decode_s = 0.0
         for i, m in enumerate(msgs):
@@ -360,6 +389,14 @@ class FcProcess:
                     complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
                                 == _IMU_BARO_FIELDS)
                     replies.extend(self._tick(imu.time_us, t_batch, imu if complete else None))
+                    if send is not None and i == last_answered and replies:
+                        out, replies = replies, []
+                        try:
+                            send(out)   # the reply leaves before this tick's bookkeeping
+                        finally:
+                            self._finish_tick()
+                    else:
+                        self._finish_tick()
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
@@ -409,6 +446,11 @@ class FcProcess:
         """
         prof = self.profile_s
         wait_s = IDLE_WAIT_S if self.gcs is None else GCS_POLL_WAIT_S
+
+        def send(replies: list) -> None:
+            t2 = time.perf_counter()
+            stream.send(*replies)
+            prof["encode_send"] += time.perf_counter() - t2
         pending = first or []
         t_start = self._t_start = time.perf_counter()
         try:
@@ -427,11 +469,9 @@ class FcProcess:
                         # waiting for HIL input: the next tick may be due any moment, no rebuilds now
                         self.gcs.poll(deferred_work=False)
                     continue
-                replies = self.handle(msgs, t1)
+                replies = self.handle(msgs, t1, send)
                 if replies:
-                    t2 = time.perf_counter()
-                    stream.send(*replies)
-                    prof["encode_send"] += time.perf_counter() - t2
+                    send(replies)
                 self._flush_log_if_due()
                 if self.gcs is not None:
                     # after the reply, so the ground station never delays the lockstep answer

@@ -356,6 +356,7 @@ class SitlServer:
         self.log_dir: Path | None = None
         self._scratch_row = np.full(len(SITL_COLUMNS), np.nan)
         self._row = self._scratch_row
+        self._row_state: tuple | None = None   # the newest tick's state for its log row (_write_row)
         self.ticks_done = 0
         self.jitter_us = LogHistogram()
         #: Realtime: the newest tick a reply arrived for (replies come in tick order).
@@ -442,12 +443,22 @@ class SitlServer:
         msgs.append(hc.hil_sensor_message(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s, st.abs_pressure_hpa,
                                           st.pressure_alt_m, st.temperature_c, mag_frd_gauss=st.mag_frd_gauss,
                                           omit=st.omit))
+        self._row_state = (t_us, tp, tv, tq, tw, ep, eq)
+        return msgs
+
+    def _write_row(self) -> None:
+        """The log row's state part of the tick whose messages :meth:`_tick_messages` built last.
+
+        Called once those messages have been sent (so in lockstep it runs while the controller
+        computes, not before it gets its input) and before the reply is applied: the plant's
+        motors, arms and battery are still the tick's."""
+        t_us, tp, tv, tq, tw, ep, eq = self._row_state
+        sim, bat = self.sim, self.battery
         # one row assignment instead of nine slice assignments
         row = self._row = self.flight_log.begin_row() if self.flight_log is not None else self._scratch_row
         row[0:19] = (t_us, *tp, *tv, *quaternion_to_euler(*tq), *tw, *ep, *quaternion_to_euler(*eq))
         row[23:31] = (*sim.motor_thrust_n, *sim.arm_angles_rad)   # the plant's, not the delayed view
         row[32:36] = (bat.voltage_v, bat.current_a, bat.state_of_charge, 1.0 if self.motors_cut else 0.0)
-        return msgs
 
     # -- ESC failsafes ---------------------------------------------------------------
     @property
@@ -659,6 +670,7 @@ class SitlServer:
             msgs = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(msgs)
+            self._write_row()   # while the controller computes
             got = self._wait_reply(k)
             if self._leaving():
                 break   # tick k's row is not committed: the log ends with the last whole tick
@@ -696,7 +708,9 @@ class SitlServer:
         the wall clock for the flight. Returns whether this tick was answered.
         """
         k = self.tick
-        self._handle(answer(self._tick_messages(k)), k)
+        msgs = self._tick_messages(k)
+        self._write_row()
+        self._handle(answer(msgs), k)
         got = self._reply is not None and self._reply_tick == k
         self._end_lockstep_tick(k, got, math.nan)
         self.tick = k + 1
@@ -806,6 +820,7 @@ class SitlServer:
             out = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(out)
+            self._write_row()
             t0 = time.perf_counter()
             self._log_command(k, self.command, got, tick_wall)
             self._flush_log_if_due()

@@ -116,7 +116,7 @@ PARTS: tuple[TickPart, ...] = (
     # -- foldquad-sitl ------------------------------------------------------------------
     TickPart("sitl.physics", "sitl", (f"{_SITL}._advance", f"{_SITL}._schedule"), budget_us=300.0,
              what="the command applied, then 10 physics steps of 1 ms (mixer, motors, servos, RK4)"),
-    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages",), budget_us=120.0,
+    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages", f"{_SITL}._write_row"), budget_us=120.0,
              what="sensor synthesis: estimate noise, IMU (lever arm)/baro/magnetometer, GPS and motion capture "
                   "with their latency queues (SensorSuite.tick), battery, the log row's state"),
     TickPart("sitl.hil_encode", "sitl",
@@ -171,7 +171,7 @@ PARTS: tuple[TickPart, ...] = (
     TickPart("fc.log_row_and_statistics", "fc",
              (f"{_LOG}.append", f"{_LOG}.flush", f"{_FC}._flush_log_if_due", _HIST), budget_us=20.0,
              what="the log row, flushed once a second; compute-time histogram"),
-    TickPart("fc.tick_bookkeeping", "fc", (f"{_FC}._tick",), budget_us=70.0,
+    TickPart("fc.tick_bookkeeping", "fc", (f"{_FC}._tick", f"{_FC}._finish_tick"), budget_us=70.0,
              what="the process's tick around the controller: inputs, counters, the reply's command"),
     TickPart("fc.hil_encode", "fc", (f"{_CODEC}:encode_actuator_controls", f"{_FRAMER}.encode_many"),
              budget_us=40.0, what="HIL_ACTUATOR_CONTROLS built and framed"),
