@@ -368,7 +368,11 @@ class FcProcess:
                         self.sensor_inbox.offer(m)   # decodes, refuses and counts bad ones itself
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and i in answer:
                     imu = hc.decode_hil_sensor(m)
-                    if self.sensor_inbox is not None:
+                    # nothing flies on the frame (no onboard estimator, no listener): it is taken
+                    # after the tick's reply, with the same inputs, instead of before it
+                    late_frame = self.sensor_inbox is not None and self.onboard is None \
+                        and self.on_sensor_frame is None
+                    if self.sensor_inbox is not None and not late_frame:
                         self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
                         if self.on_sensor_frame is not None:
                             self.on_sensor_frame(self.sensor_frame)
@@ -397,6 +401,8 @@ class FcProcess:
                             self._finish_tick()
                     else:
                         self._finish_tick()
+                    if late_frame:
+                        self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
@@ -760,12 +766,13 @@ def main(argv: list[str] | None = None) -> int:
         # no busy-wait under a real-time policy: it would starve the other tasks of this core
         spin_s = 0.0 if realtime_priority_in_force() else link.spin_s
         fc.scheduling = scheduling_in_force()
+        # HIL_STATE_QUATERNION (ground truth) is not among them: the controller never flies on
+        # it, and the framer drops (counts) a message it does not expect without decoding it
         stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=spin_s, name="fc",
                                expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                                  mav.MAVLINK_MSG_ID_ODOMETRY,
                                                  mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
                                                  mav.MAVLINK_MSG_ID_BATTERY_STATUS,
-                                                 mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
                                                  mav.MAVLINK_MSG_ID_SYSTEM_TIME, *_MEASUREMENT_IDS})
         try:
             closed = False

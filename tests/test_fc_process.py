@@ -21,6 +21,7 @@ from foldquad_sitl.sitl_process import SitlServer, load_sitl_config
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
 from firmware_model.fc_process import FcProcess
 from firmware_model.mission.scenario_driver import ScenarioDriver
+from firmware_model.sensor_inbox import SensorInbox
 
 mav = hc.mavlink2
 
@@ -130,3 +131,52 @@ def test_the_summary_counts_the_ticks_and_the_logic_figures():
     assert s["models"] == ["X"] and s["attitude_failures"] == 0 and s["position_failures"] == 0
     # the compute percentiles come from 30 samples: finite, p50 <= p99 <= max
     assert 0.0 < s["compute_p50_us"] <= s["compute_p99_us"] <= s["compute_max_us"]
+
+
+def test_with_send_the_reply_leaves_before_the_ticks_bookkeeping_and_nothing_else_changes():
+    # GIVEN two identical rigs (hover, seed 7), one answered through handle(send=) as
+    # FcProcess.run does, one through handle() as in-process callers do
+    link, _, sitl_a, fc_a = _rig()
+    _, _, sitl_b, fc_b = _rig()
+    home = hc.home_from_section(load_link_config()[1].section("sitl").section("home"))
+    fc_a.sensor_inbox, fc_b.sensor_inbox = SensorInbox(home), SensorInbox(home)   # as main() wires them
+    after_ticks: list[float] = []
+    wrapped = fc_a.logic.after_tick
+
+    def after_tick(t_s: float) -> None:
+        after_ticks.append(t_s)
+        wrapped(t_s)
+
+    fc_a.logic.after_tick = after_tick
+    seen_at_send: list[tuple[int, int, bool]] = []   # (replies, after_tick calls so far, frame taken)
+    sent: list = []
+
+    def answer_with_send(msgs):
+        t_us = next(m.time_usec for m in msgs if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR)
+
+        def send(replies):
+            frame = fc_a.sensor_frame
+            seen_at_send.append((len(replies), len(after_ticks), frame is not None and frame.time_us == t_us))
+            sent.extend(replies)
+        left = fc_a.handle(msgs, time.perf_counter(), send)
+        assert left == []
+        return list(sent[-1:])
+
+    ticks = 40
+    for _ in range(ticks):
+        assert sitl_a.lockstep_tick(answer_with_send)
+        assert sitl_b.lockstep_tick(lambda msgs: fc_b.handle(msgs, time.perf_counter()))
+    # THEN each tick's one reply was handed over before that tick's after_tick ran and before its
+    # sensor frame was taken (nothing flies on it here: no onboard estimator, no listener) ...
+    assert seen_at_send == [(1, k, False) for k in range(ticks)]
+    assert len(after_ticks) == ticks and fc_a.sensor_frame.time_us == (ticks - 1) * link.tick_us
+    # ... and the flight is the same to the bit: the SITL's log rows (state, command; the wall-time
+    # column 36 aside), the controller's counters, models, logic segments and measurement counts
+    np.testing.assert_array_equal(np.delete(sitl_a.last_row, 36), np.delete(sitl_b.last_row, 36))
+    assert sitl_a.sim.state == sitl_b.sim.state
+    sa, sb = fc_a.summary(), fc_b.summary()
+    for key in ("ticks", "counters", "models", "formation_segments", "measurements", "errors", "waypoints_reached"):
+        assert sa[key] == sb[key], key
+    # the SITL's motion capture (100 Hz, configs/sitl.yaml) reached the late-taken frames: one pose a tick
+    # after the first (its 10 ms latency)
+    assert sa["measurements"]["mocap_poses"] == ticks - 1

@@ -419,3 +419,23 @@ def test_lockstep_round_trips_over_loopback_are_fast(tcp_pair):
         assert len(sitl.recv_messages(1.0)) == 1
     rate = ticks / (time.perf_counter() - t0)
     assert rate > 1000, rate
+
+
+def test_a_message_not_expected_is_counted_but_never_decoded(monkeypatch):
+    # GIVEN a framer that expects only HIL_ACTUATOR_CONTROLS and counts its decodes
+    framer = MavlinkFramer(expected_msg_ids={mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS})
+    decoded: list[int] = []
+    real = MavlinkFramer._decode
+
+    def counting(buf, i, plen, flen, spec, msg_id):
+        decoded.append(msg_id)
+        return real(buf, i, plen, flen, spec, msg_id)
+
+    monkeypatch.setattr(MavlinkFramer, "_decode", staticmethod(counting))
+    # WHEN the 7 sample messages arrive (one of them expected)
+    out = framer.feed(MavlinkFramer().encode_many(sample_messages()))
+    # THEN only the expected one was decoded; all 7 were received, 6 counted unexpected
+    assert decoded == [mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS]
+    assert [m.get_type() for m in out] == ["HIL_ACTUATOR_CONTROLS"]
+    s = framer.stats()
+    assert (s.messages_received, s.unexpected_type, s.bytes_skipped) == (7, 6, 0)

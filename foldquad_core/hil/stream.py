@@ -107,6 +107,7 @@ def _build_specs() -> MappingProxyType:
 
 #: Read-only table msg id → layout for every message of the common dialect.
 _SPECS = _build_specs()
+_MAVLINK_HEADER = mavlink2.MAVLink_header
 
 
 @dataclass(frozen=True)
@@ -337,13 +338,13 @@ class MavlinkFramer:
                     continue
                 if self._pending_bad_end is not None:
                     self._good_frame(self._offset + i)
-                msg = self._decode(buf, i, plen, flen, spec, msg_id)
-                i += flen
                 self.messages_received += 1
                 if expected is not None and msg_id not in expected:
-                    self.unexpected_type += 1
+                    self.unexpected_type += 1   # counted, dropped: not worth decoding
+                    i += flen
                     continue
-                out.append(msg)
+                out.append(self._decode(buf, i, plen, flen, spec, msg_id))
+                i += flen
         finally:
             view.release()  # a live export would forbid resizing the bytearray
         if i:
@@ -353,15 +354,17 @@ class MavlinkFramer:
 
     @staticmethod
     def _decode(buf: bytearray, i: int, plen: int, flen: int, spec: _MsgSpec, msg_id: int) -> Any:
-        payload = bytes(buf[i + _HEADER_LEN:i + _HEADER_LEN + plen])
-        padded = payload + bytes(spec.size - plen) if plen < spec.size else payload
-        msg = spec.cls(*spec.to_args(spec.unpacker.unpack(padded)))
+        start = i + _HEADER_LEN
+        crc_at = start + plen
+        payload = bytes(buf[start:crc_at])
+        # a full payload unpacks in place; a truncated one (trailing zeros stripped) padded
+        t = (spec.unpacker.unpack_from(buf, start) if plen == spec.size
+             else spec.unpacker.unpack(payload + bytes(spec.size - plen)))
+        msg = spec.cls(*spec.to_args(t))
         # the same bookkeeping pymavlink's MAVLink.decode leaves on a message
-        msg._header = mavlink2.MAVLink_header(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4],
-                                              buf[i + 5], buf[i + 6])
-        msg._msgbuf = bytearray(buf[i:i + flen])
+        msg._header = _MAVLINK_HEADER(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4], buf[i + 5], buf[i + 6])
+        msg._msgbuf = buf[i:i + flen]   # a slice of a bytearray is a new bytearray
         msg._payload = payload
-        crc_at = i + _HEADER_LEN + plen
         msg._crc = buf[crc_at] | (buf[crc_at + 1] << 8)
         return msg
 
