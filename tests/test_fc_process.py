@@ -176,7 +176,10 @@ def test_with_send_the_reply_leaves_before_the_ticks_bookkeeping_and_nothing_els
     assert sitl_a.sim.state == sitl_b.sim.state
     sa, sb = fc_a.summary(), fc_b.summary()
     for key in ("ticks", "counters", "models", "formation_segments", "measurements", "errors", "waypoints_reached"):
-        assert sa[key] == sb[key], key
+        a, b = sa[key], sb[key]
+        if key == "counters":   # deadline misses count wall time (a slow first tick on a busy machine)
+            a, b = ({k: v for k, v in d.items() if not k.startswith("deadline_misses")} for d in (a, b))
+        assert a == b, key
     # the SITL's motion capture (100 Hz, configs/sitl.yaml) reached the late-taken frames: one pose a tick
     # after the first (its 10 ms latency)
     assert sa["measurements"]["mocap_poses"] == ticks - 1
