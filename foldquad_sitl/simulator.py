@@ -35,7 +35,7 @@ from foldquad_sitl.actuators import lag_factor, motor_step, servo_step
 from foldquad_sitl.lever_arm import backward_derivatives, gc_specific_force
 from foldquad_core.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
-from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
+from foldquad_core.small_linalg import inverse_3x3, inverse_4x4
 
 #: Arm-angle change (rad) since the last geometry refresh that triggers a new one. 0.5 mrad
 #: moves a motor by at most 0.075 mm (a torque error below 0.3 mN·m at hover thrust,

@@ -503,10 +503,12 @@ def test_bench_json_output_is_exactly_the_contract(capsys):
     assert printed == json.loads(json.dumps(result))
     keys = {"backend", "p50_us", "p99_us", "max_us", "max_abs_err_nm"}
     assert set(printed) == {"attitude", "attitude_backends", "cvxpy_baseline", "position", "controllers"}
-    # both controllers' per-tick cost; default's QP (the torque disturbance fed) stays exact
-    assert set(printed["controllers"]) == {"paper", "default"}
-    assert printed["controllers"]["default"]["max_abs_err_nm"] <= ACCURACY_NM
-    assert printed["controllers"]["default"]["p99_vs_paper"] > 0
+    # both controllers' per-tick cost; default's QP (the torque disturbance fed, and with the
+    # morphing preview's offsets over the horizon) stays exact
+    assert set(printed["controllers"]) == {"paper", "default", "default_morph"}
+    for name in ("default", "default_morph"):
+        assert printed["controllers"][name]["max_abs_err_nm"] <= ACCURACY_NM
+        assert printed["controllers"][name]["p99_vs_paper"] > 0
     assert set(printed["attitude"]) == keys and printed["attitude"]["backend"] == "daqp"
     assert set(printed["attitude_backends"]) == {"daqp", "osqp"}
     assert all(set(v) == keys for v in printed["attitude_backends"].values())

@@ -74,7 +74,7 @@ def test_scalar_geometry_snapshot_equals_the_reference_functions(airframe, motor
 
 def test_closed_form_inverses_equal_numpy(airframe):
     from foldquad_core.geometry import allocation_matrix, inertia_blended_kgm2
-    from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
+    from foldquad_core.small_linalg import inverse_3x3, inverse_4x4
     for th in _angle_samples(airframe):
         m = allocation_matrix(th, airframe)
         i = inertia_blended_kgm2(th, airframe)

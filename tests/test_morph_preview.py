@@ -136,10 +136,10 @@ def test_zero_offsets_change_nothing_to_the_bit():
 
 
 def test_a_known_offset_is_cancelled_within_the_limit():
-    """A constant offset v = 0.04 N·m on pitch over the horizon: the optimum answers u ≈ −v (the
-    feed-forward), within the rate limit's ramp (0.03 N·m a tick): after 10 ticks u_y = −0.04 within
-    2e-3 N·m and the pitch stays within 1e-3 rad; a bad offsets array is refused (counted) and the
-    tick solves without it."""
+    """A constant offset v = 0.04 N·m on pitch over the horizon: the optimum answers u = −v (the
+    feed-forward; ``R`` weighs u + v, so it costs nothing), reached within the rate limit's ramp
+    (0.03 N·m a tick): after 30 ticks u_y = −0.04 within 1e-4 N·m and the pitch within 1e-3 rad; a
+    bad offsets array is refused (counted) and the tick solves without it."""
     tuning = load_attitude_mpc_tuning()
     mpc = AttitudeMpc(tuning, PAPER_FORMATION_INERTIAS_KGM2)
     inertia = PAPER_FORMATION_INERTIAS_KGM2["X"]
@@ -154,7 +154,7 @@ def test_a_known_offset_is_cancelled_within_the_limit():
             tau += (1.0 - math.exp(-1e-3 / tuning.torque_time_constant_s)) * (u[1] + 0.04 - tau)
             rate += tau / inertia[1] * 1e-3
             pitch += rate * 1e-3
-    assert u[1] == pytest.approx(-0.04, abs=2e-3)
+    assert u[1] == pytest.approx(-0.04, abs=1e-4)
     assert abs(pitch) < 1e-3
     assert mpc.torque_estimate_nm[1] == pytest.approx(tau, abs=1e-3)
     assert lag < 1.0
@@ -231,3 +231,98 @@ def test_mavlink_refuses_bad_morph_values_and_echoes_the_value_in_force(name, va
     r = reg.set(name, value)
     assert not r.accepted and why in r.reason and r.value == in_force
     assert lp.ctrl.tuning.controller.parts.morph_preview_gain == 0.5
+
+
+def test_the_offset_maps_equal_the_explicit_block_toeplitz_prediction():
+    """``input_offset_maps``' backward recursion against ``Sv`` formed block by block
+    (``(k, j) = A^(k-j) B``): the gradient map ``2 Su' Q Sv + 2 R E`` to 1e-9 relative (``E`` puts
+    ``v_k`` on the move acting at step k: ``u_k``, the held last move from ``Nc - 1`` on), the
+    state-bound rows (roll and pitch-rate bounds on) equal to ``Sv``'s rows of the bounded states to 1e-12."""
+    from firmware_model.control.attitude_mpc import (N_INPUTS, N_STATES, build_condensed_attitude_qp,
+                                                     input_offset_maps)
+    tuning = dataclasses.replace(load_attitude_mpc_tuning(),
+                                 state_bounds=(("roll_rad", -0.3, 0.3), ("pitch_rate_rad_s", -2.0, 2.0)))
+    qp = build_condensed_attitude_qp(tuning, PAPER_FORMATION_INERTIAS_KGM2["H"])
+    gv, bmap = input_offset_maps(tuning, qp)
+    n, m, hp = N_STATES, N_INPUTS, tuning.prediction_horizon_steps
+    sv = np.zeros((n * hp, m * hp))
+    for k in range(hp):
+        for j in range(k + 1):
+            sv[n * k:n * (k + 1), m * j:m * (j + 1)] = np.linalg.matrix_power(qp.a, k - j) @ qp.b
+    ref = 2.0 * (qp.prediction_input.T * np.tile(tuning.state_weights, hp)) @ sv
+    hc = tuning.control_horizon_steps
+    for k in range(hp):
+        i = min(k, hc - 1)
+        ref[m * i:m * (i + 1), m * k:m * (k + 1)] += 2.0 * np.diag(tuning.input_weights)
+    assert np.abs(gv - ref).max() <= 1e-9 * np.abs(ref).max()
+    sel = [n * k + i for i in (0, 4) for k in range(hp)]
+    assert np.abs(bmap - sv[sel]).max() < 1e-12
+
+
+def test_the_batch_allocation_is_the_airframes_allocation_matrix():
+    """``allocation_batch`` and ``allocation_scalar`` (the preview's M(θ): many arm states in numpy,
+    one in floats) against ``geometry_snapshot_scalar`` (the plant's) at 50 random arm states, with
+    a body CoG offset: equal to 1e-15 N·m/N."""
+    from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
+    from firmware_model.control.morph_preview import allocation_batch, allocation_scalar
+    af = dataclasses.replace(load_airframe(), body_cog_offset_m=(0.004, -0.003, 0.002))
+    geo = GeometryConstants.from_airframe(af)
+    th = np.random.default_rng(0).uniform(0.0, math.pi / 2, (50, 4))
+    ref = np.array([np.reshape(geometry_snapshot_scalar(t.tolist(), geo)[1], (4, 4)) for t in th])
+    assert np.abs(allocation_batch(th, geo) - ref).max() <= 1e-15
+    one = np.array([np.reshape(allocation_scalar(t.tolist(), geo), (4, 4)) for t in th])
+    assert np.abs(one - ref).max() <= 1e-15
+
+
+def test_a_slow_servo_reseeds_the_preview_from_the_measured_arms():
+    """Arms that do not follow the preview (a servo at half its rate) restart it from the measured
+    angles (counted), so the offsets follow the arms that move, not the ones commanded."""
+    af = load_airframe()
+    sim = Simulator(af, SimulatorConfig(physics_rate_hz=1000, control_rate_hz=RATE_HZ),
+                    np.random.default_rng(0), "Y")
+    sim.set_servo_rate_scale(1, 0.3)
+    traj = ArmTrajectory(formation_angles(af, "Y"), formation_angles(af, "T"), 0.0, 0.25, "smoothstep")
+    prev = MorphPreview(af, RATE_HZ, 40)
+    for _ in range(30):
+        t = sim.time_s
+        k = prev.update(t, traj, np.array(sim.arm_angles_rad), traj.at(t))
+        assert k is not None and np.max(np.abs(prev.arms_at(k, 0) - np.array(sim.arm_angles_rad))) <= 2e-3
+        sim.apply(ActuatorCommand(sim.time_us, np.zeros(3), 0.0, traj.at(t), False))
+        sim.advance(10)
+    assert prev.reseeds > 0
+
+
+def test_the_campaign_factor_sets_the_default_parts_and_refuses_other_controllers():
+    from foldquad.campaign.build import build_run
+    from foldquad.campaign.spec import load_campaign
+    import yaml
+    from pathlib import Path
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        f = Path(d) / "c.yaml"
+        f.write_text(yaml.safe_dump({"name": "m", "runner": "sim", "base": {"scenario": "hover"},
+                                     "grid": {"controller": ["default"], "morph_preview": [0, 1]}}))
+        spec = load_campaign(f)
+        built = [build_run(r.as_task(), "sim") for r in spec.runs]
+        assert [b.tuning.controller.parts.morph_preview for b in built] == [0, 1]
+        assert [b.effective["morph_preview"] for b in built] == [0, 1]
+        f.write_text(yaml.safe_dump({"name": "m", "runner": "sim", "base": {"scenario": "hover"},
+                                     "grid": {"controller": ["paper"], "morph_preview": [1]}}))
+        with pytest.raises(Exception, match="morph_preview"):
+            load_campaign(f)
+
+
+def test_arms_measured_a_loop_delay_ago_are_checked_against_their_own_step():
+    """With delay compensation the measured arms are D ticks older than the command's start: given
+    that age (D = 2) the preview keeps its seed over a 0.25 s Y → T; checked against the current step
+    instead, the arms look 'off' and it re-seeds."""
+    af = load_airframe()
+    traj = ArmTrajectory(formation_angles(af, "Y"), formation_angles(af, "T"), 0.0, 0.25, "smoothstep")
+    truth = MorphPreview(af, RATE_HZ, 40)
+    truth.update(0.0, traj, formation_angles(af, "Y"), traj.at(0.0))
+    for age, expect_reseeds in ((2, False), (0, True)):
+        prev = MorphPreview(af, RATE_HZ, 40)
+        for k in range(30):
+            meas = truth.arms_at(max(0, k - 2), 0)          # the arms 2 ticks ago
+            prev.update(k * TS, traj, meas, traj.at(k * TS), measured_age_steps=age)
+        assert (prev.reseeds > 0) == expect_reseeds, age

@@ -37,3 +37,10 @@ presets:
     #    in plain lockstep the delay is 0 and the prediction the identity.
     delay_compensation: 1                     # MPC_DELAY_EN
     delay_ms: 0.0                             # MPC_DELAY_MS, configured loop delay beyond the buses
+    # 4. morphing awareness: the attitude MPC predicts, over its horizon, the torque that the motors'
+    #    25 ms lag leaves out of a formation change's thrust redistribution (the arm trajectory is
+    #    known when the change is commanded; firmware_model/control/morph_preview.py). On: the hover
+    #    at 0.25 s ramps 0.63 m -> 0.05 m of x (configs/campaigns/morphing.yaml, docs/control.md)
+    morph_preview: 1                          # MPC_MORPH_EN
+    morph_preview_gain: 1.0                   # MPC_MORPH_K, scale of the previewed lag torque
+    morph_schedule_lead_ms: 0.0               # MPC_MORPH_LEAD, LPV: schedule on the previewed arms

@@ -515,6 +515,11 @@ def input_offset_maps(tuning: AttitudeMpcTuning, qp: CondensedAttitudeQp) -> tup
     shift by ``Sv[sel] V``; the Hessian and constraint matrix are unchanged, so the same QP
     (and solver set-up) is solved with a different gradient.
 
+    ``R`` weighs the torque the motors produce, ``u_k + v_k`` (as the torque observer's
+    ``u + d``): ``sum_k R (u_k + v_k)^2`` adds ``2 R v_k`` to the gradient of ``u_k`` (``k < Nc-1``)
+    and ``2 R sum_{k >= Nc-1} v_k`` to the held last move's, so a constant offset is answered with
+    ``u = -v`` (the feed-forward costs nothing; without this term ``R`` would hold it back).
+
     Returns
     -------
     gradient_map : ndarray, shape (3Nc, 3Np)
@@ -522,19 +527,31 @@ def input_offset_maps(tuning: AttitudeMpcTuning, qp: CondensedAttitudeQp) -> tup
     """
     n, m = N_STATES, N_INPUTS
     hp = tuning.prediction_horizon_steps
+    q = np.asarray(tuning.state_weights)
+    su = qp.prediction_input
+    # Gv's block j = 2 sum_{k>=j} Su_k' Q A^(k-j) B = 2 W_j B, with W_j = Su_j' Q + W_{j+1} A
+    # (backward, Np small products instead of forming the 9Np x 3Np Sv)
+    gv = np.empty((su.shape[1], m * hp))
+    w = np.zeros((su.shape[1], n))
+    for j in range(hp - 1, -1, -1):
+        w = su[n * j:n * (j + 1)].T * q + w @ qp.a
+        gv[:, m * j:m * (j + 1)] = 2.0 * (w @ qp.b)
+    hc = tuning.control_horizon_steps
+    r2 = 2.0 * np.diag(np.asarray(tuning.input_weights, dtype=float))
+    for j in range(hp):
+        i = min(j, hc - 1)
+        gv[m * i:m * (i + 1), m * j:m * (j + 1)] += r2
+    bounded = [STATE_NAMES.index(name) for name, _, _ in tuning.state_bounds]
+    if not bounded:
+        return gv, np.zeros((0, m * hp))
     powers = [qp.b]                                   # A^i B, i = 0..Np-1
     for _ in range(hp - 1):
         powers.append(qp.a @ powers[-1])
-    sv = np.zeros((n * hp, m * hp))
-    for k in range(hp):
+    bmap = np.zeros((len(bounded) * hp, m * hp))      # rows of Sv of the bounded states, as state_bound_map
+    for r, (i, k) in enumerate((i, k) for i in bounded for k in range(hp)):
         for j in range(k + 1):
-            sv[n * k:n * (k + 1), m * j:m * (j + 1)] = powers[k - j]
-    qdiag = np.tile(np.asarray(tuning.state_weights), hp)
-    gv = 2.0 * (qp.prediction_input.T * qdiag) @ sv
-    bounded = [STATE_NAMES.index(name) for name, _, _ in tuning.state_bounds]
-    sel = np.array([n * k + i for i in bounded for k in range(hp)], dtype=int)
-    bmap = sv[sel] if sel.size else np.zeros((0, m * hp))
-    return np.ascontiguousarray(gv), np.ascontiguousarray(bmap)
+            bmap[r, m * j:m * (j + 1)] = powers[k - j][i]
+    return gv, bmap
 
 
 class AttitudeMpc:
@@ -763,6 +780,13 @@ class AttitudeMpc:
         return QpProblem(np.array(self._active.qp.hessian), self._last_gradient.copy(),
                          np.array(self._active.qp.constraint_matrix), self._lower.copy(),
                          self._upper.copy())
+
+    def prepare_input_offsets(self) -> None:
+        """Build the input-offset maps of every prebuilt model now (:func:`input_offset_maps`,
+        ~0.2 ms each), so the first tick with offsets does not pay for them."""
+        for entry in self._models.values():
+            if entry.offset_map is None:
+                entry.offset_map, entry.offset_bound_map = input_offset_maps(self.tuning, entry.qp)
 
     # -- switching -----------------------------------------------------------------
     def select_formation(self, name: str) -> None:

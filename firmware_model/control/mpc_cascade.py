@@ -181,6 +181,7 @@ class MpcCascade:
             if self.morph_preview is None:
                 self.morph_preview = MorphPreview(self._airframe, self.control_rate_hz,
                                                   self.attitude_mpc.tuning.prediction_horizon_steps)
+                self.attitude_mpc.prepare_input_offsets()
         else:
             self.morph_preview = None
         ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0
@@ -287,7 +288,9 @@ class MpcCascade:
         preview = self.morph_preview
         if preview is not None:
             t0 = time.perf_counter()
-            k = preview.update(inp.time_s, inp.arm_trajectory, inp.arm_angles_rad, inp.servo_targets_rad)
+            # with delay compensation the measured arms are D ticks older than the command's start
+            k = preview.update(inp.time_s, inp.arm_trajectory, inp.arm_angles_rad, inp.servo_targets_rad,
+                               measured_age_steps=self._delay_ticks)
             if k is not None:
                 offsets = preview.offsets(k, self._thrust_n if inp.armed else 0.0,
                                           self.attitude_mpc.torque_estimate_nm, self.parts.morph_preview_gain)

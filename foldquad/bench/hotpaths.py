@@ -6,7 +6,7 @@ because the library call costs more than the work on inputs this small:
 * the plant's scalar RK4 step (:func:`foldquad_sitl.rigid_body.rk4_step`), 1000 per
   simulated second — against the same RK4 on numpy arrays
   (:func:`foldquad.bench.plant.numpy_rk4_step`);
-* the closed-form 3×3 / 4×4 inverses (:mod:`foldquad_sitl.small_linalg`) of the inertia and
+* the closed-form 3×3 / 4×4 inverses (:mod:`foldquad_core.small_linalg`) of the inertia and
   allocation matrix at each geometry refresh — against ``numpy.linalg.inv``;
 * the MAVLink 2 framer (:class:`foldquad_core.hil.stream.MavlinkFramer`), every HIL message
   — against pymavlink's own ``MAVLink_message.pack`` and ``MAVLink.parse_buffer``;
@@ -42,7 +42,7 @@ from foldquad_core.hil.stream import MavlinkFramer
 from foldquad_core.mavlink2 import mavlink2
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad.bench.plant import rk4_steps
-from foldquad_sitl.small_linalg import inverse_3x3, inverse_4x4
+from foldquad_core.small_linalg import inverse_3x3, inverse_4x4
 
 
 def _interleaved_us(hand: Callable[[], object], library: Callable[[], object], calls: int,
@@ -134,7 +134,7 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
         ref = np.linalg.inv(mat)
         rel = float(np.max(np.abs(ours - ref)) / np.max(np.abs(ref)))
         assert rel < 1e-12, f"{label}: closed form and numpy.linalg.inv disagree by {rel} relative"
-        cases.append(_case(label, f"foldquad_sitl.small_linalg.{inv.__name__}", "numpy.linalg.inv",
+        cases.append(_case(label, f"foldquad_core.small_linalg.{inv.__name__}", "numpy.linalg.inv",
                            lambda inv=inv, flat=flat: inv(flat), lambda mat=mat: np.linalg.inv(mat),
                            f"max relative difference {rel:.1e}", calls, rounds))
 

@@ -53,10 +53,22 @@ def _percentiles(us: np.ndarray) -> dict[str, float]:
             "max_us": float(np.max(us))}
 
 
+#: Control ticks of the bench's formation change (0.25 s at 100 Hz).
+MORPH_BUMP_TICKS = 25
+
+
+def morph_bump_nm(ticks: np.ndarray) -> np.ndarray:
+    """A 0.25 s change's lag torque on pitch per tick after its command, N·m: the smoothstep's speed
+    ``6 p (1 - p)`` scaled to a 0.09 N·m peak (the hover's Y -> T at 0.25 s asks 0.17)."""
+    p = np.clip((np.asarray(ticks, dtype=float) + 0.5) / MORPH_BUMP_TICKS, 0.0, 1.0)
+    return 0.06 * 6.0 * p * (1.0 - p)
+
+
 def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, seed: int = 0,
                          switch_every_ticks: int = 750, angle_noise_rad: float = 0.005,
                          rate_noise_rad_s: float = 0.02, check_exact: bool = True,
-                         torque_disturbance_nm: np.ndarray | None = None) -> dict:
+                         torque_disturbance_nm: np.ndarray | None = None,
+                         morph_offsets: bool = False) -> dict:
     """Fly the attitude MPC on its own linear model and time every ``step``.
 
     The reference imitates the position MPC's output: roll/pitch setpoints updated at
@@ -83,6 +95,10 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
     torque_disturbance_nm : ndarray (3,), optional
         ``default``'s offset-free attitude: a constant external torque acts on the model and is
         fed to ``AttitudeMpc.step`` (the shifted QP; the exact check is made in its coordinates).
+    morph_offsets : bool
+        ``default``'s morphing preview: with every formation switch a change's lag torque
+        (:func:`morph_bump_nm`, 0.09 N·m peak on pitch over 0.25 s) acts on the model and the MPC
+        is given it over its horizon (``input_offsets_nm``; the exact check solves the same QP).
 
     Returns
     -------
@@ -93,6 +109,9 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
         the data the CVXPY baseline re-solves.
     """
     mpc = AttitudeMpc(tuning, PAPER_FORMATION_INERTIAS_KGM2, backend=backend)
+    hp = tuning.prediction_horizon_steps
+    if morph_offsets:
+        mpc.prepare_input_offsets()
     rng = np.random.default_rng(seed)
     sigma = np.array([angle_noise_rad] * 3 + [rate_noise_rad_s] * 3)
     tilt_max = math.radians(12.0)
@@ -116,8 +135,14 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
         meas = x[:6] + sigma * rng.standard_normal(6)
         meas[2] = wrap_angle(meas[2])
         tau_est = mpc.torque_estimate_nm
+        since = k % switch_every_ticks
+        offsets = None
+        if morph_offsets and since < MORPH_BUMP_TICKS + hp:
+            offsets = np.zeros((hp, 3))
+            offsets[:, 1] = morph_bump_nm(since + np.arange(hp))
         t0 = clock()
-        out = mpc.step(meas[:3], meas[3:6], ref, torque_disturbance_nm=torque_disturbance_nm)
+        out = mpc.step(meas[:3], meas[3:6], ref, torque_disturbance_nm=torque_disturbance_nm,
+                       input_offsets_nm=offsets)
         step_us[k] = (clock() - t0) * 1e6
         if check_exact and not out.fallback:
             plan = mpc.last_plan()
@@ -134,6 +159,8 @@ def attitude_closed_loop(tuning: AttitudeMpcTuning, backend: str, n_ticks: int, 
                         u_prev.copy(), out.torque_nm))
         u_prev = out.torque_nm
         u_model = out.torque_nm if torque_disturbance_nm is None else out.torque_nm + torque_disturbance_nm
+        if offsets is not None:
+            u_model = u_model + offsets[0]
         x = mpc.active_qp.a @ x + mpc.active_qp.b @ u_model     # tau + d through the lag = the shifted torque
     return {"step_us": step_us, "max_abs_err_nm": worst if check_exact else math.nan,
             "uncertified": uncertified, "stats": mpc.stats, "records": records}
@@ -281,10 +308,16 @@ def run_bench(json_output: bool = False, n_ticks: int = 3000, seed: int = 0,
     # (here a constant 0.02 / -0.015 / 0.005 N m acting on the model) to the same QP
     d_run = attitude_closed_loop(replace(tuning, backend=default), default, n_ticks, seed,
                                  torque_disturbance_nm=np.array([0.02, -0.015, 0.005]))
+    # ... and the morphing preview's offsets over the horizon after every formation switch
+    m_run = attitude_closed_loop(replace(tuning, backend=default), default, n_ticks, seed,
+                                 torque_disturbance_nm=np.array([0.02, -0.015, 0.005]), morph_offsets=True)
     controllers = {"paper": per_backend[default],
                    "default": {"backend": default, **_percentiles(d_run["step_us"]),
-                               "max_abs_err_nm": d_run["max_abs_err_nm"]}}
-    controllers["default"]["p99_vs_paper"] = controllers["default"]["p99_us"] / per_backend[default]["p99_us"]
+                               "max_abs_err_nm": d_run["max_abs_err_nm"]},
+                   "default_morph": {"backend": default, **_percentiles(m_run["step_us"]),
+                                     "max_abs_err_nm": m_run["max_abs_err_nm"]}}
+    for name in ("default", "default_morph"):
+        controllers[name]["p99_vs_paper"] = controllers[name]["p99_us"] / per_backend[default]["p99_us"]
     result = {"attitude": per_backend[default], "attitude_backends": per_backend,
               "cvxpy_baseline": cvx, "position": position, "controllers": controllers}
     if json_output:
@@ -319,6 +352,10 @@ def run_bench(json_output: bool = False, n_ticks: int = 3000, seed: int = 0,
           f"p99 {controllers['paper']['p99_us']:.1f} us; default (torque disturbance fed) p50 {cd['p50_us']:.1f} "
           f"p99 {cd['p99_us']:.1f} us, max|u-u*| {cd['max_abs_err_nm']:.1e} N.m; default/paper p99 "
           f"{cd['p99_vs_paper']:.2f} (target <= 1.5)")
+    cm = controllers["default_morph"]
+    print(f"  default with the morphing preview's offsets (a 0.25 s change's lag torque after every switch): "
+          f"p50 {cm['p50_us']:.1f} p99 {cm['p99_us']:.1f} us, max|u-u*| {cm['max_abs_err_nm']:.1e} N.m; "
+          f"/paper p99 {cm['p99_vs_paper']:.2f}")
     print(f"  LPV model rebuild (condense + solver setup, {default}): "
           f"{_lpv_rebuild_us(tuning, default):.0f} us median")
     if position["p50_us"] is None:

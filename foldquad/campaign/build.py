@@ -97,6 +97,13 @@ def build_run(task: dict, runner: str) -> BuiltRun:
             tuning.formation,
             transition_time_s=params.get("ramp_time_s", tuning.formation.transition_time_s),
             ramp_profile=params.get("ramp_profile", tuning.formation.ramp_profile)))
+    morph = {f: params[f] for f in ("morph_preview", "morph_schedule_lead_ms") if f in params}
+    if morph:
+        if tuning.controller.name != "default":
+            raise ValueError(f"{', '.join(morph)}: a part of the default controller (this run flies "
+                             f"{tuning.controller.name!r})")
+        tuning = dataclasses.replace(tuning, controller=dataclasses.replace(
+            tuning.controller, parts=dataclasses.replace(tuning.controller.parts, **morph)))
     seed = params.get("seed", scenario.seed)
     wind = scenario.wind_ned_m_s
     latency = float(params.get("controller_latency_ms", 0.0))
@@ -123,6 +130,9 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "ramp_profile": tuning.formation.ramp_profile,
         "model_mode": tuning.attitude.model_mode,
         "controller": tuning.controller.name,
+        "morph_preview": tuning.controller.parts.morph_preview if tuning.controller.name == "default" else 0,
+        "morph_schedule_lead_ms": (tuning.controller.parts.morph_schedule_lead_ms
+                                   if tuning.controller.name == "default" else 0.0),
         "estimator": scenario.estimator,
         "aiding": scenario.aiding,
         "controller_latency_ms": latency,

@@ -170,7 +170,8 @@ def metric_figure(spec: CampaignSpec, rows: list[dict], metric: tuple, path: Pat
 
 #: Factors whose levels the report compares pairwise (runs identical but for it), with the
 #: level every other one is measured against and the figure's file name.
-COMPARED_FACTORS = (("controller", "paper", "paired_controllers.png"), ("model_mode", "switching", "paired_modes.png"))
+COMPARED_FACTORS = (("controller", "paper", "paired_controllers.png"), ("model_mode", "switching", "paired_modes.png"),
+                    ("morph_preview", "0", "paired_morph.png"))
 
 
 def compared_factors(spec: CampaignSpec) -> list[tuple[str, str, str]]:

@@ -1,7 +1,8 @@
 """Closed-form inverses of 3×3 and 4×4 matrices held as row-major float tuples.
 
 The plant inverts its inertia (3×3) and allocation matrix (4×4) at every geometry
-refresh while the arms move; ``numpy.linalg.inv`` spends ~10 µs per call in overhead on
+refresh while the arms move, the controller's morphing preview the allocation matrix once per
+control step of a change; ``numpy.linalg.inv`` spends ~10 µs per call in overhead on
 matrices this small, the cofactor formulas below ~1–2 µs. Both matrices are well
 conditioned (inertia: positive definite, cond < 10; allocation: cond ~ 10² at the
 formations), so cofactor expansion loses nothing measurable against LU (tested against

@@ -1,0 +1,14 @@
+# The paper's scheme on the grid of morphing.yaml (its baseline; the morphing preview is a part
+# of the default controller only). 2 scenarios x 3 ramps x 2 models x 3 seeds = 36 runs.
+# `foldquad campaign configs/campaigns/morphing_paper.yaml --out runs/campaign-morphing_paper`
+name: morphing_paper
+description: paper at fast changes, switching and LPV (the baseline of morphing.yaml)
+runner: sim
+timeout_s: 600
+base:
+  controller: paper
+grid:
+  scenario: [hover, square]
+  ramp_time_s: [0.25, 0.5, 1.0]
+  model_mode: [switching, lpv]
+  seed: [1, 2, 3]
