@@ -439,3 +439,41 @@ def test_a_message_not_expected_is_counted_but_never_decoded(monkeypatch):
     assert [m.get_type() for m in out] == ["HIL_ACTUATOR_CONTROLS"]
     s = framer.stats()
     assert (s.messages_received, s.unexpected_type, s.bytes_skipped) == (7, 6, 0)
+
+
+def _attributes(msg) -> list:
+    """A decoded message's attributes in their order, comparable with NaN inside (repr)."""
+    return [(k, vars(v) if isinstance(v, mavlink2.MAVLink_header) else repr(v)) for k, v in vars(msg).items()]
+
+
+@pytest.mark.parametrize("truncated", [False, True])
+def test_decode_builds_every_dialect_message_as_its_init_does(truncated):
+    # (messages with char[] fields are built by their own __init__, which also decodes the text:
+    # test_decode_matches_pymavlink_parser_field_for_field has one, STATUSTEXT)
+    # GIVEN one frame of every message of the common dialect with a random payload, full length
+    # or with its last quarter zero (MAVLink 2 strips trailing zeros: the framer pads them back)
+    from foldquad_core.hil.stream import _SPECS
+    rng = np.random.default_rng(19)
+    tx = MavlinkFramer(src_system=3, src_component=9)
+    stream, ids = b"", []
+    for msg_id, spec in _SPECS.items():
+        payload = bytearray(rng.integers(0, 256, spec.size, dtype=np.uint8).tobytes())
+        if truncated:
+            payload[spec.size - max(1, spec.size // 4):] = bytes(max(1, spec.size // 4))
+        if spec.to_wire is None:
+            continue   # char[] messages: pymavlink packs those (their strings are not round trips of random bytes)
+        stream += tx.encode(spec.cls(*spec.to_args(spec.unpacker.unpack(bytes(payload)))))
+        ids.append(msg_id)
+    # WHEN the stream is decoded by the framer and by the reference path (the class's own __init__)
+    fast = MavlinkFramer().feed(stream)
+    ref_framer = MavlinkFramer()
+    ref_framer._decode = MavlinkFramer._decode_reference
+    ref = ref_framer.feed(stream)
+    # THEN the same messages, attribute for attribute and in the same order (pymavlink's own)
+    assert [type(m).id for m in fast] == ids == [type(m).id for m in ref]
+    assert len(ids) == sum(sp.make is not None for sp in _SPECS.values()) > 150
+    for a, b in zip(fast, ref):
+        assert type(a) is type(b) and _attributes(a) == _attributes(b), a.get_type()
+    # and as pymavlink's own parser decodes them
+    theirs = mavlink2.MAVLink(None).parse_buffer(stream)
+    assert [bytes(m.get_msgbuf()) for m in fast] == [bytes(m.get_msgbuf()) for m in theirs]

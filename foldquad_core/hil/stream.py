@@ -71,6 +71,12 @@ class _MsgSpec:
     # message -> flat wire-order values; None for messages with char[] fields, which
     # are packed by pymavlink itself (it keeps the raw bytes of strings privately)
     to_wire: Callable[[Any], tuple] | None
+    # (unpacked wire tuple, header, payload, msgbuf, crc) -> the decoded message: the attributes
+    # ``cls(*to_args(t))`` and then pymavlink's decode bookkeeping leave, assigned in the same
+    # order, without the base __init__'s throw-away header and buffer (tests/test_mavlink_stream.py
+    # checks every message of the dialect against that path)
+    # None for messages with char[] fields, whose __init__ also keeps the raw bytes and decodes them
+    make: Callable[[tuple, Any, bytes, bytearray, int], Any] | None
 
 
 def _build_specs() -> MappingProxyType:
@@ -94,6 +100,21 @@ def _build_specs() -> MappingProxyType:
             else:
                 args.append(f"t[{k}]")
         to_args = eval(f"lambda t: ({', '.join(args)},)")  # noqa: S307 (names from the dialect)
+        make = None
+        if not has_char:
+            # the generated __init__ of a message without char[] fields only assigns:
+            # MAVLink_message.__init__'s ten attributes, then _fieldnames, _instance_field,
+            # _instance_offset, then the fields in fieldnames order
+            body = "".join(f"    m.{name} = {arg}\n" for name, arg in zip(cls.fieldnames, args))
+            namespace = {"cls": cls, "new": object.__new__}
+            exec(  # noqa: S102 (names from the dialect)
+                "def make(t, header, payload, msgbuf, crc):\n"
+                "    m = new(cls)\n"
+                "    m._header = header\n    m._payload = payload\n    m._msgbuf = msgbuf\n    m._crc = crc\n"
+                "    m._fieldnames = cls.fieldnames\n    m._type = cls.msgname\n    m._signed = False\n"
+                "    m._link_id = None\n    m._instances = None\n    m._instance_field = cls.instance_field\n"
+                "    m._instance_offset = cls.instance_offset\n" + body + "    return m\n", namespace)
+            make = namespace["make"]
         to_wire = None
         if not has_char:
             wire = [f"*m.{n}" if length > 1 else f"m.{n}"
@@ -101,7 +122,7 @@ def _build_specs() -> MappingProxyType:
             to_wire = eval(f"lambda m: ({', '.join(wire)},)")  # noqa: S307
         specs[msg_id] = _MsgSpec(cls=cls, crc_extra=bytes((cls.crc_extra,)),
                                  size=cls.unpacker.size, unpacker=cls.unpacker,
-                                 to_args=to_args, to_wire=to_wire)
+                                 to_args=to_args, to_wire=to_wire, make=make)
     return MappingProxyType(specs)
 
 
@@ -354,17 +375,29 @@ class MavlinkFramer:
 
     @staticmethod
     def _decode(buf: bytearray, i: int, plen: int, flen: int, spec: _MsgSpec, msg_id: int) -> Any:
+        if spec.make is None:
+            return MavlinkFramer._decode_reference(buf, i, plen, flen, spec, msg_id)
         start = i + _HEADER_LEN
         crc_at = start + plen
         payload = bytes(buf[start:crc_at])
         # a full payload unpacks in place; a truncated one (trailing zeros stripped) padded
         t = (spec.unpacker.unpack_from(buf, start) if plen == spec.size
              else spec.unpacker.unpack(payload + bytes(spec.size - plen)))
-        msg = spec.cls(*spec.to_args(t))
-        # the same bookkeeping pymavlink's MAVLink.decode leaves on a message
-        msg._header = _MAVLINK_HEADER(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4], buf[i + 5], buf[i + 6])
-        msg._msgbuf = buf[i:i + flen]   # a slice of a bytearray is a new bytearray
+        # the message with the bookkeeping pymavlink's MAVLink.decode leaves on it (a slice of a
+        # bytearray is a new bytearray: the frame's own copy)
+        return spec.make(t, _MAVLINK_HEADER(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4], buf[i + 5], buf[i + 6]),
+                         payload, buf[i:i + flen], buf[crc_at] | (buf[crc_at + 1] << 8))
+
+    @staticmethod
+    def _decode_reference(buf: bytearray, i: int, plen: int, flen: int, spec: _MsgSpec, msg_id: int) -> Any:
+        """:meth:`_decode` through the message class's own ``__init__`` (what it is tested equal to)."""
+        payload = bytes(buf[i + _HEADER_LEN:i + _HEADER_LEN + plen])
+        padded = payload + bytes(spec.size - plen) if plen < spec.size else payload
+        msg = spec.cls(*spec.to_args(spec.unpacker.unpack(padded)))
+        msg._header = mavlink2.MAVLink_header(msg_id, buf[i + 2], buf[i + 3], plen, buf[i + 4], buf[i + 5], buf[i + 6])
+        msg._msgbuf = bytearray(buf[i:i + flen])
         msg._payload = payload
+        crc_at = i + _HEADER_LEN + plen
         msg._crc = buf[crc_at] | (buf[crc_at + 1] << 8)
         return msg
 
