@@ -266,6 +266,19 @@ class FcProcess:
         self._reply_ready_s = time.perf_counter()
         return out
 
+    def _after_reply(self, imu, late_frame: bool) -> None:
+        """What follows a tick's reply: the raw-sensor checks of its HIL_SENSOR, the tick's
+        bookkeeping (:meth:`_finish_tick`) and, when nothing flew on it, its sensor frame.
+
+        The sensor checks are read only by the ground-station side (pre-arm check, SYS_STATUS),
+        which runs after the tick, so they need not delay the reply."""
+        if self.sensor_health is not None:
+            est = self.estimate
+            self.sensor_health.update(imu, None if est is None else float(est.position_ned_m[2]))
+        self._finish_tick()
+        if late_frame:
+            self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
+
     def _finish_tick(self) -> None:
         """The part of a controlled tick that no reply depends on: the flight logic's
         ``after_tick`` (land detector, failsafes, mission, formation), the log row and the
@@ -385,9 +398,6 @@ class FcProcess:
                             if not ekf.ready() or ekf.can_hold_estimate():
                                 self.estimate = est
                     decode_s += time.perf_counter() - t0
-                    if self.sensor_health is not None:
-                        est = self.estimate
-                        self.sensor_health.update(imu, None if est is None else float(est.position_ned_m[2]))
                     # a sample with a sensor off (injected fault: its fields NaN) still drives
                     # the clock, but the blind descent flies only on complete IMU/baro samples
                     complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
@@ -398,11 +408,9 @@ class FcProcess:
                         try:
                             send(out)   # the reply leaves before this tick's bookkeeping
                         finally:
-                            self._finish_tick()
+                            self._after_reply(imu, late_frame)
                     else:
-                        self._finish_tick()
-                    if late_frame:
-                        self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
+                        self._after_reply(imu, late_frame)
                     t0 = time.perf_counter()
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1

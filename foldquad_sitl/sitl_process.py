@@ -418,12 +418,9 @@ class SitlServer:
         _, tp, tv, tq, tw = sim.truth_tuple()
         st = self.sensors.tick(sim, k)   # IMU (lever arm at the GC), baro, mag, and GPS/mocap due now
         bat = self.battery
-        was_depleted = bat.depleted
-        bat.update(sim.motor_thrust_n, sim.armed, self.tick_us * 1e-6)   # the draw over [t_k, t_k+1)
-        if bat.depleted and not was_depleted:
-            self._failsafe("battery_depleted", t_us, f"{bat.voltage_v:.2f} V, {100 * bat.state_of_charge:.1f} %: "
-                                                     "the ESCs cut the motors")
-            self._apply(self.command)
+        battery_due = k % self.battery_every == 0
+        if battery_due:
+            self._update_battery(t_us)   # this tick's BATTERY_STATUS reads it; else after the send
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
@@ -432,7 +429,7 @@ class SitlServer:
         if k % self.gt_every == 0:
             msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, self.sensors.ideal_accel_frd_m_s2,
                                                 self.config.home))
-        if k % self.battery_every == 0:
+        if battery_due:
             msgs.append(hc.encode_battery_status(bat.reading(t_us)))
         for g in st.gps:   # each valid sitl.gps.latency_ms ago
             msgs.append(hc.hil_gps_message(g.time_us, g.lat_deg, g.lon_deg, g.alt_m, g.velocity_ned_m_s, g.eph_m,
@@ -443,16 +440,31 @@ class SitlServer:
         msgs.append(hc.hil_sensor_message(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s, st.abs_pressure_hpa,
                                           st.pressure_alt_m, st.temperature_c, mag_frd_gauss=st.mag_frd_gauss,
                                           omit=st.omit))
-        self._row_state = (t_us, tp, tv, tq, tw, ep, eq)
+        self._row_state = (t_us, tp, tv, tq, tw, ep, eq, battery_due)
         return msgs
 
+    def _update_battery(self, t_us: int) -> None:
+        """The battery's draw over [t_k, t_k+1) at the plant's thrusts now; at depletion the ESCs
+        cut the motors (the command in force is re-applied, disarmed) before the tick's physics."""
+        sim, bat = self.sim, self.battery
+        was_depleted = bat.depleted
+        bat.update(sim.motor_thrust_n, sim.armed, self.tick_us * 1e-6)
+        if bat.depleted and not was_depleted:
+            self._failsafe("battery_depleted", t_us, f"{bat.voltage_v:.2f} V, {100 * bat.state_of_charge:.1f} %: "
+                                                     "the ESCs cut the motors")
+            self._apply(self.command)
+
     def _write_row(self) -> None:
-        """The log row's state part of the tick whose messages :meth:`_tick_messages` built last.
+        """The rest of the tick whose messages :meth:`_tick_messages` built last: the battery's
+        update on a tick without BATTERY_STATUS, and the log row's state part.
 
         Called once those messages have been sent (so in lockstep it runs while the controller
         computes, not before it gets its input) and before the reply is applied: the plant's
-        motors, arms and battery are still the tick's."""
-        t_us, tp, tv, tq, tw, ep, eq = self._row_state
+        motors, arms and battery are still the tick's (the battery is deterministic: its update
+        may come after the send)."""
+        t_us, tp, tv, tq, tw, ep, eq, battery_done = self._row_state
+        if not battery_done:
+            self._update_battery(t_us)
         sim, bat = self.sim, self.battery
         # one row assignment instead of nine slice assignments
         row = self._row = self.flight_log.begin_row() if self.flight_log is not None else self._scratch_row
