@@ -102,6 +102,11 @@ TICK_MARKERS = {"sitl": f"{_SITL}._tick_messages", "fc": f"{_FC}._tick"}
 #: between the two processes costs per tick in that flight (wake-ups, scheduling, loops).
 WAIT_TARGET = f"{_SITL}._wait_reply"
 
+#: Timed too, not a part: the controller's socket send of its reply. It happens inside
+#: ``FcProcess.handle`` (the reply leaves before the tick's bookkeeping), so untimed it would count
+#: in that target's exclusive time (fc.hil_decode); the socket's cost is the round trip's.
+REPLY_SEND_TARGET = "foldquad_core.hil.stream:MavlinkStream.send"
+
 #: The socket round trip is measured apart (a ping-pong of one tick's bytes between two
 #: processes over loopback TCP, without encoding or decoding): its name and budget.
 ROUND_TRIP = "link.socket_round_trip"
@@ -192,5 +197,5 @@ def parts_of(process: str, parts: tuple[TickPart, ...] = PARTS) -> tuple[TickPar
     return mine
 
 
-__all__ = ["FEATURES", "PARTS", "PROCESSES", "ROUND_TRIP", "WAIT_TARGET", "ROUND_TRIP_BUDGET_US", "SUM_BUDGET_US", "TICK_MARKERS",
-           "TickPart", "parts_of"]
+__all__ = ["FEATURES", "PARTS", "PROCESSES", "REPLY_SEND_TARGET", "ROUND_TRIP", "WAIT_TARGET", "ROUND_TRIP_BUDGET_US",
+           "SUM_BUDGET_US", "TICK_MARKERS", "TickPart", "parts_of"]

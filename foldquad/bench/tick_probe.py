@@ -22,7 +22,7 @@ from array import array
 from collections.abc import Callable
 from pathlib import Path
 
-from foldquad.bench.tick_parts import TICK_MARKERS, WAIT_TARGET, parts_of
+from foldquad.bench.tick_parts import REPLY_SEND_TARGET, TICK_MARKERS, WAIT_TARGET, parts_of
 
 MAIN_MODULE = {"sitl": "foldquad_sitl.sitl_process", "fc": "firmware_model.fc_process"}
 
@@ -109,7 +109,7 @@ def install_probes(process: str) -> PartTimer:
     """A timer with every target of ``process``'s parts (and its tick marker) installed."""
     timer = PartTimer()
     targets = [t for p in parts_of(process) for t in p.targets]
-    for extra in (TICK_MARKERS[process], *((WAIT_TARGET,) if process == "sitl" else ())):
+    for extra in (TICK_MARKERS[process], *((WAIT_TARGET,) if process == "sitl" else (REPLY_SEND_TARGET,))):
         if extra not in targets:
             targets.append(extra)
     for t in targets:
