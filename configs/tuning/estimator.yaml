@@ -2,13 +2,15 @@
 # parameters (EKF2_*) in firmware_model/estimation/params.py; a missing key keeps its default.
 ekf:
   # IMU: the gyro near the SITL's BMI088 (0.014 deg/s/sqrt(Hz) at 100 Hz = 0.0024 rad/s; EKF2 ships 0.015).
-  # The accelerometer at EKF2's 0.35 m/s^2: 0.05 (its white noise) let the lever-arm transients of a
-  # formation change tilt the estimate by 0.3 deg (docs/estimation.md)
+  # The accelerometer at 0.05 m/s^2 (3x the BMI088's 0.016 per 100 Hz sample), also while the arms
+  # move. EKF2's 0.35 and 1.0 while the arms moved were set against an IMU that sampled the lever arm
+  # at one instant (aliasing the servos' rate-limit corners); since the SITL's IMU gives the mean over
+  # the tick they only widened the filter: its velocity followed the motion capture's 1 mm noise
+  # (2.2 mm/s RMS on the square), which the position MPC turns into roll/pitch setpoint steps of up
+  # to 1.8 deg (docs/estimation.md, "Flying the square on the EKF").
   gyro_noise_rad_s: 0.004
-  accel_noise_m_s2: 0.35
-  # while the arms move: the SITL's IMU samples the lever-arm terms of the servos' rate-limit corners
-  # at one instant; 1.0 m/s^2 keeps the hover's X -> T change at 34 mm (0.35 throughout: 45 mm, > 40)
-  accel_noise_arms_moving_m_s2: 1.0
+  accel_noise_m_s2: 0.05
+  accel_noise_arms_moving_m_s2: 0.05
   gyro_bias_noise_rad_s2: 0.0001
   accel_bias_noise_m_s3: 0.001
   # motion capture: the SITL's mocap (10 ms latency, 1 mm and 0.1 deg noise)
@@ -22,3 +24,7 @@ ekf:
   gps_pos_noise_m: 0.5
   gps_vel_noise_m_s: 0.3
   delay_max_ms: 200.0
+  # output predictor: EKF2's time constants. 0.05 / 0.1 s passed the delayed filter's velocity noise
+  # (1-5 Hz) to the controller; 0.25 s smooths it with the IMU (square: setpoint steps 0.23 deg max)
+  tau_vel_s: 0.25
+  tau_pos_s: 0.25

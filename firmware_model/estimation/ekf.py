@@ -81,6 +81,15 @@ IMU_SUSPECT_NOISE_GAIN = 30.0
 ATTITUDE_RESET_US = 200_000
 #: Summed motor thrust above which the vehicle is taken as airborne for the accel model check, N.
 _AIRBORNE_THRUST_N = 2.0
+#: The vehicle is at rest on the ground when the ground carries at least this much of it, N: the
+#: accelerometer's support m·|f_z| exceeds the measured thrusts by it (in flight the difference is
+#: drag and noise, < 0.1 N on this 1 kg vehicle) and the gyro is still.
+AT_REST_GROUND_FORCE_N = 1.0
+#: Largest body rate at rest, rad/s (the BMI088's noise is 2.4 mrad/s per sample).
+AT_REST_RATE_RAD_S = 0.05
+#: Noise of the zero-velocity update at rest, m/s (EKF2's ZeroVelocityUpdate; the SITL holds the GC
+#: exactly, a real skid settles to mm/s).
+AT_REST_VELOCITY_NOISE_M_S = 0.01
 _G = GRAVITY_M_S2
 _I3 = np.eye(3)
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -294,7 +303,7 @@ class ErrorStateEkf:
         self._nis_acc = 0.0                         # NIS of the sample being fused (all its parts)
         self._nis_dof = 0
         self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0, "decimated": 0,
-                      "attitude_resets": 0}
+                      "attitude_resets": 0, "at_rest_updates": 0}
         self._fusers = {s: getattr(self, "_fuse_" + s) for s in self._queues}
 
     # -- the nominal state as arrays (kept as floats inside) ---------------------------------
@@ -381,7 +390,12 @@ class ErrorStateEkf:
         lever.update(theta, gyro, dt)
         f_cog = tuple(lever.correct(accel, gyro))
         cog = lever.cog_m
-        sample = (t_us, dt, gyro, f_cog, cog, lever.moving)
+        at_rest = False
+        if thrust_sum is not None and accel is not None and self.health["accel"].trusted:
+            g0, g1, g2 = gyro
+            at_rest = (-accel[2] * self.mass_kg - thrust_sum > AT_REST_GROUND_FORCE_N
+                       and g0 * g0 + g1 * g1 + g2 * g2 < AT_REST_RATE_RAD_S ** 2)
+        sample = (t_us, dt, gyro, f_cog, cog, lever.moving, at_rest)
         self.out_time_us = t_us
         self.cog_now = cog
         if self.time_us is None and not self._imu_buffer:
@@ -391,6 +405,7 @@ class ErrorStateEkf:
                 self._start(sample)
             else:
                 self._ekf_predict(sample)
+                self._fuse_at_rest(sample)
             self._fuse_due()
             self.out_q, self.out_v, self.out_p = self._q, self._v, self._p
             bg = self._bg
@@ -406,6 +421,7 @@ class ErrorStateEkf:
                 self._start(s)
             else:
                 self._ekf_predict(s)
+                self._fuse_at_rest(s)
             self._fuse_due()
             self._correct_output(s[0])
 
@@ -565,7 +581,10 @@ class ErrorStateEkf:
         if a0 * a0 + a1 * a1 + a2 * a2 > self.params.accel_max_m_s2 ** 2:
             self._imu_refuse("accel", t_us, "out of range")
             return model
-        if model is not None and max(abs(a0), abs(a1), abs(a2 - model[2])) > ACCEL_MODEL_TOLERANCE_M_S2:
+        # the thrust model leaves out the ground: while the thrust is below the weight (spinning up on
+        # the ground, landing) the ground may carry the rest, so body z may read down to -g (at rest)
+        if model is not None and (max(abs(a0), abs(a1), a2 - model[2]) > ACCEL_MODEL_TOLERANCE_M_S2
+                                  or min(model[2], -_G) - a2 > ACCEL_MODEL_TOLERANCE_M_S2):
             self._imu_refuse("accel", t_us, "disagrees with the motor thrusts")
             return model
         prev = self._prev_accel_raw
@@ -588,7 +607,7 @@ class ErrorStateEkf:
         self._omega_h = (g[0] - bg[0], g[1] - bg[1], g[2] - bg[2])
 
     def _ekf_predict(self, sample: tuple) -> None:
-        t_us, dt, gyro, f_cog, cog, arms_moving = sample
+        t_us, dt, gyro, f_cog, cog, arms_moving = sample[:6]     # (the 7th: at rest)
         p = self.params
         bg, ba = self._bg, self._ba
         w0, w1, w2 = gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2]
@@ -641,6 +660,19 @@ class ErrorStateEkf:
         if gw is not None:
             gw[0] = multiply_f(gw[0], dq)
             gw[3] += 1
+
+    def _fuse_at_rest(self, sample: tuple) -> None:
+        """On the ground at rest (the sample's flag): the CoG's velocity is zero (EKF2's zero-velocity
+        update). Without it the first seconds learn the velocity (initial σ 0.5 m/s) from
+        differences of millimetre-noisy poses 10 ms apart while the controller already flies on it."""
+        if len(sample) < 7 or not sample[6]:
+            return
+        v = self._v
+        HP, S = self._hp_block(3)
+        nis = self._nis_acc, self._nis_dof              # not a sensor's: kept out of its NIS
+        if self._fuse((-v[0], -v[1], -v[2]), HP, S, AT_REST_VELOCITY_NOISE_M_S ** 2, 1e6)[0]:
+            self.stats["at_rest_updates"] += 1
+        self._nis_acc, self._nis_dof = nis
 
     def _enqueue(self, sensor: str, time_us: int, value) -> bool:
         if sensor not in self.aiding:
@@ -1057,7 +1089,7 @@ class ErrorStateEkf:
 
     # ---------------------------------------------------------------- output predictor --
     def _output_step(self, sample: tuple) -> None:
-        t_us, dt, gyro, f_cog, cog, _ = sample
+        t_us, dt, gyro, f_cog, cog = sample[:5]
         bg, ba, dc = self._bg, self._ba, self._dang_corr
         w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
         q = normalized_f(multiply_f(self.out_q, exp_rotvec_f(w[0] * dt + dc[0], w[1] * dt + dc[1],
