@@ -13,6 +13,10 @@ ekf:
   accel_noise_arms_moving_m_s2: 0.05
   gyro_bias_noise_rad_s2: 0.0001
   accel_bias_noise_m_s3: 0.001
+  # the SITL's accelerometer is calibrated (turn-on residual 0.0196 m/s^2, 1 sigma): 0.05 = 2.5 sigma.
+  # EKF2's 0.2 (an uncalibrated part) let the first second of flight learn the bias from the motion
+  # capture, the velocity following its noise (square: 0.034 N m on pitch at 0.3 s)
+  accel_bias_init_m_s2: 0.05
   # motion capture: the SITL's mocap (10 ms latency, 1 mm and 0.1 deg noise)
   ev_delay_ms: 10.0
   ev_pos_noise_m: 0.003

@@ -82,9 +82,10 @@ ATTITUDE_RESET_US = 200_000
 #: Summed motor thrust above which the vehicle is taken as airborne for the accel model check, N.
 _AIRBORNE_THRUST_N = 2.0
 #: The vehicle is at rest on the ground when the ground carries at least this much of it, N: the
-#: accelerometer's support m·|f_z| exceeds the measured thrusts by it (in flight the difference is
-#: drag and noise, < 0.1 N on this 1 kg vehicle) and the gyro is still.
-AT_REST_GROUND_FORCE_N = 1.0
+#: accelerometer's support m·|f_z| exceeds the measured thrusts by it and the gyro is still. In flight
+#: the difference is drag, noise and the mass error of the nominal airframe (−10 % mass: +1 N in a
+#: hover), so 3 N (30 % of this 1 kg vehicle's weight) is never met airborne.
+AT_REST_GROUND_FORCE_N = 3.0
 #: Largest body rate at rest, rad/s (the BMI088's noise is 2.4 mrad/s per sample).
 AT_REST_RATE_RAD_S = 0.05
 #: Noise of the zero-velocity update at rest, m/s (EKF2's ZeroVelocityUpdate; the SITL holds the GC
