@@ -169,11 +169,20 @@ class SensorSuite:
         self._gps_queue: deque = deque()     # (delivery tick, GpsReading)
         self._mocap_queue: deque = deque()   # (delivery tick, MocapReading)
         self.counters = {"gps_sent": 0, "mocap_sent": 0}
+        # a reading taken at a tick, to be measured by measure_deferred: (delivery tick, t_us, truth...)
+        self._deferred_gps: tuple | None = None
+        self._deferred_mocap: tuple | None = None
         #: the last tick's ideal specific force at the GC, FRD (HIL_STATE_QUATERNION's accelerations)
         self.ideal_accel_frd_m_s2: tuple = (0.0, 0.0, 0.0)
 
-    def tick(self, sim: Simulator, k: int) -> SensorTick:
-        """The measurements of tick ``k`` (the plant at t_k, before it steps on)."""
+    def tick(self, sim: Simulator, k: int, *, defer: bool = False) -> SensorTick:
+        """The measurements of tick ``k`` (the plant at t_k, before it steps on).
+
+        ``defer``: the GPS fix and motion-capture pose taken at this tick but delivered at a later
+        one (latency of a tick or more) are measured by :meth:`measure_deferred` instead, which
+        the caller runs before the next tick (the SITL: after this tick's messages have left).
+        Each sensor has its own noise stream, so the readings are the same either way.
+        """
         t_us, acc, gyro, p_hpa, _alt = sim.imu_gc_tuple()
         self.ideal_accel_frd_m_s2 = acc
         _, tp, tv, tq, _ = sim.truth_tuple()
@@ -189,10 +198,17 @@ class SensorSuite:
             m_acc, m_gyro, m_mag = f_acc or m_acc, f_gyro or m_gyro, f_mag or m_mag
             m_p, m_alt = f_baro or (m_p, m_alt)
         out = SensorTick(t_us, m_acc, m_gyro, m_p, m_alt, m_temp, m_mag, omit)
+        self.measure_deferred()
         if k % self.gps_every == 0:
-            self._gps_queue.append((k + self.gps_delay, self.gps.measure(t_us, tp, tv)))
+            if defer and self.gps_delay > 0:
+                self._deferred_gps = (k + self.gps_delay, t_us, tp, tv)
+            else:
+                self._gps_queue.append((k + self.gps_delay, self.gps.measure(t_us, tp, tv)))
         if k % self.mocap_every == 0:
-            self._mocap_queue.append((k + self.mocap_delay, self.mocap.measure(t_us, tp, tq)))
+            if defer and self.mocap_delay > 0:
+                self._deferred_mocap = (k + self.mocap_delay, t_us, tp, tq)
+            else:
+                self._mocap_queue.append((k + self.mocap_delay, self.mocap.measure(t_us, tp, tq)))
         gq, mq = self._gps_queue, self._mocap_queue
         while gq and gq[0][0] <= k:
             out.gps.append(gq.popleft()[1])
@@ -201,6 +217,17 @@ class SensorSuite:
         self.counters["gps_sent"] += len(out.gps)
         self.counters["mocap_sent"] += len(out.mocap)
         return out
+
+    def measure_deferred(self) -> None:
+        """The GPS fix and motion-capture pose :meth:`tick` deferred, into their delivery queues."""
+        if self._deferred_gps is not None:
+            due, t_us, tp, tv = self._deferred_gps
+            self._deferred_gps = None
+            self._gps_queue.append((due, self.gps.measure(t_us, tp, tv)))
+        if self._deferred_mocap is not None:
+            due, t_us, tp, tq = self._deferred_mocap
+            self._deferred_mocap = None
+            self._mocap_queue.append((due, self.mocap.measure(t_us, tp, tq)))
 
     def frame(self, sim: Simulator, k: int) -> SensorFrame:
         """:meth:`tick` as the typed :class:`~foldquad_core.messages.SensorFrame` (the in-process loop)."""

@@ -356,7 +356,7 @@ class SitlServer:
         self.log_dir: Path | None = None
         self._scratch_row = np.full(len(SITL_COLUMNS), np.nan)
         self._row = self._scratch_row
-        self._row_state: tuple | None = None   # the newest tick's state for its log row (_write_row)
+        self._row_state: tuple | None = None   # the newest tick's state for its log row (_after_send)
         self.ticks_done = 0
         self.jitter_us = LogHistogram()
         #: Realtime: the newest tick a reply arrived for (replies come in tick order).
@@ -416,11 +416,12 @@ class SitlServer:
             sample_us, (truth, motors, arms) = self.sensor_delay.sample_at(t_us)
             _, ep, ev, eq, ew = sim.add_estimate_noise(truth)
         _, tp, tv, tq, tw = sim.truth_tuple()
-        st = self.sensors.tick(sim, k)   # IMU (lever arm at the GC), baro, mag, and GPS/mocap due now
+        # IMU (lever arm at the GC), baro, mag, and GPS/mocap due now; the GPS/mocap readings taken
+        # now for a later tick are measured after the send (_after_send)
+        st = self.sensors.tick(sim, k, defer=True)
         bat = self.battery
         battery_due = k % self.battery_every == 0
-        if battery_due:
-            self._update_battery(t_us)   # this tick's BATTERY_STATUS reads it; else after the send
+        self._update_battery(t_us)   # the draw over [t_k, t_k+1): at the plant's thrusts of this tick
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
@@ -440,7 +441,7 @@ class SitlServer:
         msgs.append(hc.hil_sensor_message(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s, st.abs_pressure_hpa,
                                           st.pressure_alt_m, st.temperature_c, mag_frd_gauss=st.mag_frd_gauss,
                                           omit=st.omit))
-        self._row_state = (t_us, tp, tv, tq, tw, ep, eq, battery_due)
+        self._row_state = (t_us, tp, tv, tq, tw, ep, eq)
         return msgs
 
     def _update_battery(self, t_us: int) -> None:
@@ -454,17 +455,17 @@ class SitlServer:
                                                      "the ESCs cut the motors")
             self._apply(self.command)
 
-    def _write_row(self) -> None:
-        """The rest of the tick whose messages :meth:`_tick_messages` built last: the battery's
-        update on a tick without BATTERY_STATUS, and the log row's state part.
+    def _after_send(self) -> None:
+        """The rest of the tick whose messages :meth:`_tick_messages` built last: the GPS fix and
+        motion-capture pose taken for a later tick, and the log row's state part.
 
         Called once those messages have been sent (so in lockstep it runs while the controller
         computes, not before it gets its input) and before the reply is applied: the plant's
-        motors, arms and battery are still the tick's (the battery is deterministic: its update
-        may come after the send)."""
-        t_us, tp, tv, tq, tw, ep, eq, battery_done = self._row_state
-        if not battery_done:
-            self._update_battery(t_us)
+        motors, arms and battery are still the tick's. (A caller of ``_tick_messages`` alone gets
+        the same messages: the next tick measures a deferred reading first, from the truth it was
+        taken at.)"""
+        t_us, tp, tv, tq, tw, ep, eq = self._row_state
+        self.sensors.measure_deferred()
         sim, bat = self.sim, self.battery
         # one row assignment instead of nine slice assignments
         row = self._row = self.flight_log.begin_row() if self.flight_log is not None else self._scratch_row
@@ -682,7 +683,7 @@ class SitlServer:
             msgs = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(msgs)
-            self._write_row()   # while the controller computes
+            self._after_send()   # while the controller computes
             got = self._wait_reply(k)
             if self._leaving():
                 break   # tick k's row is not committed: the log ends with the last whole tick
@@ -721,7 +722,7 @@ class SitlServer:
         """
         k = self.tick
         msgs = self._tick_messages(k)
-        self._write_row()
+        self._after_send()
         self._handle(answer(msgs), k)
         got = self._reply is not None and self._reply_tick == k
         self._end_lockstep_tick(k, got, math.nan)
@@ -832,7 +833,7 @@ class SitlServer:
             out = self._tick_messages(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(out)
-            self._write_row()
+            self._after_send()
             t0 = time.perf_counter()
             self._log_command(k, self.command, got, tick_wall)
             self._flush_log_if_due()

@@ -121,7 +121,7 @@ PARTS: tuple[TickPart, ...] = (
     # -- foldquad-sitl ------------------------------------------------------------------
     TickPart("sitl.physics", "sitl", (f"{_SITL}._advance", f"{_SITL}._schedule"), budget_us=300.0,
              what="the command applied, then 10 physics steps of 1 ms (mixer, motors, servos, RK4)"),
-    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages", f"{_SITL}._write_row"), budget_us=120.0,
+    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages", f"{_SITL}._after_send"), budget_us=120.0,
              what="sensor synthesis: estimate noise, IMU (lever arm)/baro/magnetometer, GPS and motion capture "
                   "with their latency queues (SensorSuite.tick), battery, the log row's state"),
     TickPart("sitl.hil_encode", "sitl",
