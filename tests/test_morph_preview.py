@@ -190,13 +190,13 @@ def test_switch_off_is_todays_default_to_the_bit():
 @pytest.mark.slow
 def test_the_hover_at_quarter_second_changes_keeps_the_papers_bounds_with_the_preview():
     """The hover (X → H → Y → T every 15 s) with every change ramped over 0.25 s (the servos' speed):
-    Y → T asks 0.19 N·m of lag torque against the 0.1 N·m limit. Without the preview the x error
-    passes 0.5 m (measured: paper 1.28 m, default 0.62 m); with it (``default`` + MPC_MORPH_EN)
-    every axis stays within the paper's 0.04 / 0.04 / 0.02 m (measured 0.012 / 0.008 / 0.005 m)
-    with no torque-constraint violation."""
+    Y → T asks 0.17 N·m of lag torque against the 0.1 N·m limit. Without the preview the x error
+    passes 0.5 m (measured: paper 1.28 m, default 0.63 m); with it (the preset: MPC_MORPH_EN 1, the
+    servos 100 ms after the command) every axis stays within the paper's 0.04 / 0.04 / 0.02 m
+    (measured 0.011 / 0.008 / 0.006 m) with no torque-constraint violation."""
     af = load_airframe()
     sc = load_scenario("hover", af.formation_names)
-    on = run_closed_loop(sc, af, _hover_tuning("default", 0.25, morph_preview=1))
+    on = run_closed_loop(sc, af, _hover_tuning("default", 0.25))
     off = run_closed_loop(sc, af, _hover_tuning("default", 0.25, morph_preview=0))
 
     def err(log):
@@ -212,14 +212,14 @@ def test_the_hover_at_quarter_second_changes_keeps_the_papers_bounds_with_the_pr
 
 def test_morph_parts_are_declared_and_bad_values_refused():
     for field, bad in (("morph_preview", 2), ("morph_preview_gain", -0.1), ("morph_preview_gain", 2.5),
-                       ("morph_schedule_lead_ms", 500.0)):
+                       ("morph_schedule_lead_ms", 500.0), ("morph_servo_delay_ms", -1.0)):
         with pytest.raises(Exception, match=field):
             CascadeParts(**{field: bad})
 
 
 @pytest.mark.parametrize("name, value, why", [("MPC_MORPH_EN", 2, "<= 1"), ("MPC_MORPH_K", 3.0, "<= 2"),
                                               ("MPC_MORPH_K", math.nan, "finite"),
-                                              ("MPC_MORPH_LEAD", -5.0, ">= 0")])
+                                              ("MPC_MORPH_LEAD", -5.0, ">= 0"), ("MPC_MORPH_DLY", 600.0, "<= 500")])
 def test_mavlink_refuses_bad_morph_values_and_echoes_the_value_in_force(name, value, why):
     from test_commander import Loop
     from firmware_model.parameters import build_registry
@@ -326,3 +326,32 @@ def test_arms_measured_a_loop_delay_ago_are_checked_against_their_own_step():
             meas = truth.arms_at(max(0, k - 2), 0)          # the arms 2 ticks ago
             prev.update(k * TS, traj, meas, traj.at(k * TS), measured_age_steps=age)
         assert (prev.reseeds > 0) == expect_reseeds, age
+
+
+@pytest.mark.parametrize("preview, lead_s", [(1, 0.1), (0, 0.0)])
+def test_the_servos_start_a_change_the_previews_delay_after_the_command(preview, lead_s):
+    """``default`` with the preview (``MPC_MORPH_DLY`` 100 ms in the preset) starts the servo ramp
+    0.1 s after the command, so the attitude MPC sees the change's lag torque coming; the ramp keeps
+    its 0.5 s smoothstep (3p² − 2p³ of p = (t − 0.1 s)/0.5 s, 1e-12 rad); without the preview (and
+    for paper) it starts at the next tick, as before."""
+    from test_flight_controller import TICK_US, _estimate, _status
+    from firmware_model.control.flight_controller import FlightController
+    af = load_airframe()
+    t = ControllerTuning.load(controller="default")
+    assert t.controller.parts.morph_servo_delay_ms == 100.0 and t.controller.parts.morph_preview == 1
+    t = dataclasses.replace(t, controller=dataclasses.replace(
+        t.controller, parts=dataclasses.replace(t.controller.parts, morph_preview=preview)))
+    ctrl = FlightController(af, t, RATE_HZ, "X")
+    assert ctrl.law.formation_lead_s == lead_s
+    ctrl.armed = True
+    ctrl.set_waypoints([])
+    ctrl.hold_at(np.array([0.0, 0.0, -2.0]))
+    x, h = formation_angles(af, "X"), formation_angles(af, "H")
+    ctrl.command_formation("H", 0.5)
+    hover_n = af.hover_thrust_n / 4
+    for k in range(80):
+        ctrl.step(_estimate(k * TICK_US), _status(k * TICK_US, ctrl.servo_targets_rad, hover_n))
+        p = min(1.0, max(0.0, k * TS - lead_s) / 0.5)
+        np.testing.assert_allclose(ctrl.servo_targets_rad, x + p * p * (3 - 2 * p) * (h - x), rtol=0, atol=1e-12,
+                                   err_msg=f"tick {k}")
+    assert ctrl.arm_trajectory() is None      # done after lead + ramp (0.6 s)

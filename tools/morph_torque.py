@@ -8,8 +8,9 @@
    (``J / 0.1 N m``, ``J / 0.02 N m``): a ramp shorter than that cannot be flown inside the
    bound with the attitude held, whatever the controller.
 2. The figure (``--figure``, default docs/figures/morph_preview.png): the hover's Y -> T change
-   at 0.25 s ramps (t = 45 s, seed of the scenario), paper, default and default with the
-   preview (MPC_MORPH_EN 1): the lag torque, the commanded pitch torque, the pitch and the x error.
+   at 0.25 s ramps (t = 45 s, seed of the scenario), paper, default without the preview, with it
+   and the servos at once (MPC_MORPH_DLY 0), and the preset (the servos 100 ms after the
+   command): the lag torque, the commanded pitch torque, the pitch and the x error.
 
     PYTHONPATH=$PWD python tools/morph_torque.py [--figure FILE] [--no-figure]
 """
@@ -66,16 +67,19 @@ def figure(path: Path) -> None:
     af = load_airframe()
     sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=48.0)
     runs = {}
-    for label, ctrl, on in (("paper", "paper", None), ("default", "default", 0), ("default + preview", "default", 1)):
+    for label, ctrl, parts in (("paper", "paper", None), ("default, no preview", "default", {"morph_preview": 0}),
+                               ("default + preview, servos at once", "default", {"morph_servo_delay_ms": 0.0}),
+                               ("default + preview, servos +100 ms (preset)", "default", {})):
         t = ControllerTuning.load(controller=ctrl)
         t = dataclasses.replace(t, formation=dataclasses.replace(t.formation, transition_time_s=0.25))
-        if on is not None:
+        if parts is not None:
             t = dataclasses.replace(t, controller=dataclasses.replace(
-                t.controller, parts=dataclasses.replace(t.controller.parts, morph_preview=on)))
+                t.controller, parts=dataclasses.replace(t.controller.parts, **parts)))
         runs[label] = run_closed_loop(sc, af, t)
     tv, v = lag_torque("Y", "T", 0.25)
-    fig, ax = plt.subplots(4, 1, figsize=(7.5, 8.0), sharex=True)
-    ax[0].plot(45.0 + tv, v[:, 1], "k", label="lag torque v_y (hover thrust)")
+    fig, ax = plt.subplots(4, 1, figsize=(7.5, 8.5), sharex=True)
+    ax[0].plot(45.0 + tv, v[:, 1], "k", label="lag torque v_y, servos at once")
+    ax[0].plot(45.1 + tv, v[:, 1], "k--", label="servos +100 ms")
     ax[0].axhline(0.1, color="r", lw=0.8, ls="--", label="torque limit 0.1 N m")
     ax[0].axhline(-0.1, color="r", lw=0.8, ls="--")
     for label, log in runs.items():

@@ -22,7 +22,9 @@ A law gets everything it may use in one :class:`ControlInput` per tick (100 Hz):
   the flight controller).
 
 It answers one :class:`ControlOutput`. A law is a class holding state (solvers, observers,
-plans); the control arithmetic lives in pure functions of its modules.
+plans); the control arithmetic lives in pure functions of its modules. A law that previews formation
+changes may define ``formation_lead_s`` (s): the flight controller then starts each change's servo
+ramp that long after the command (the ``default`` cascade's morphing preview; absent = at once).
 """
 
 from __future__ import annotations

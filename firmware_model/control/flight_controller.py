@@ -256,7 +256,9 @@ class FlightController:
         The servo targets ramp from the current targets to the formation's angles over
         ``transition_time_s`` (None or 0: the configured default) along the tuning's
         ``formation.ramp_profile`` (default smoothstep, 3p² − 2p³; ``linear``: constant servo speed),
-        starting at the next tick.
+        starting at the next tick (plus the law's ``formation_lead_s``, if it has one: the
+        ``default`` cascade's morphing preview starts the servos ``MPC_MORPH_DLY`` later, so its
+        attitude MPC meets the change's lag torque ahead; the ramp itself keeps its duration).
         """
         angles = formation_angles(self.airframe, name)  # raises UnknownFormationError
         duration = transition_time_s or self.tuning.formation.transition_time_s
@@ -272,9 +274,11 @@ class FlightController:
             return
         start, end, t0, duration = self._ramp
         if t0 is None:
-            t0 = t_s
+            # a law that previews the change may ask for the servos to start a little later
+            # (MpcCascade.formation_lead_s, the morphing preview's MPC_MORPH_DLY; 0 for the others)
+            t0 = t_s + float(getattr(self.law, "formation_lead_s", 0.0))
             self._ramp = (start, end, t0, duration)
-        progress = 1.0 if duration <= 0.0 else min(1.0, (t_s - t0) / duration)
+        progress = 1.0 if duration <= 0.0 else min(1.0, max(0.0, t_s - t0) / duration)
         self.servo_targets_rad = start + ramp_fraction(progress, self.tuning.formation.ramp_profile) * (end - start)
         if progress >= 1.0:
             self._ramp = None

@@ -82,6 +82,10 @@ class CascadeParts:
                                              "lag leaves out of a formation change's thrust redistribution (1 on)")
     morph_preview_gain: float = tunable(1.0, unit="", min=0.0, max=2.0, param="MPC_MORPH_K",
                                         description="scale of the previewed lag torque (1 = the model)")
+    morph_servo_delay_ms: float = tunable(
+        0.0, unit="ms", min=0.0, max=500.0, param="MPC_MORPH_DLY",
+        description="with the morphing preview: the servos start a commanded change this long after the "
+                    "command, so the attitude MPC meets its lag torque ahead (0 = at once)")
     morph_schedule_lead_ms: float = tunable(
         0.0, unit="ms", min=0.0, max=400.0, param="MPC_MORPH_LEAD",
         description="LPV model: schedule the inertia on the previewed arms this far ahead (0 = measured)")
@@ -190,6 +194,12 @@ class MpcCascade:
             self._att_hist = dp.CommandHistory(ticks, 6) if ticks else None
             self._pos_hist = dp.CommandHistory(ticks, 4, np.append(self.position_mpc.applied_input, 0.0)) \
                 if ticks else None
+
+    @property
+    def formation_lead_s(self) -> float:
+        """How long after a formation command its servo ramp starts, s (the morphing preview's
+        ``MPC_MORPH_DLY``; 0 without the preview, as the paper)."""
+        return self.parts.morph_servo_delay_ms * 1e-3 if self.parts.morph_preview else 0.0
 
     @property
     def delay_ticks(self) -> int:

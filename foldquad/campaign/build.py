@@ -97,7 +97,7 @@ def build_run(task: dict, runner: str) -> BuiltRun:
             tuning.formation,
             transition_time_s=params.get("ramp_time_s", tuning.formation.transition_time_s),
             ramp_profile=params.get("ramp_profile", tuning.formation.ramp_profile)))
-    morph = {f: params[f] for f in ("morph_preview", "morph_schedule_lead_ms") if f in params}
+    morph = {f: params[f] for f in ("morph_preview", "morph_servo_delay_ms", "morph_schedule_lead_ms") if f in params}
     if morph:
         if tuning.controller.name != "default":
             raise ValueError(f"{', '.join(morph)}: a part of the default controller (this run flies "
@@ -131,6 +131,9 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "model_mode": tuning.attitude.model_mode,
         "controller": tuning.controller.name,
         "morph_preview": tuning.controller.parts.morph_preview if tuning.controller.name == "default" else 0,
+        "morph_servo_delay_ms": (tuning.controller.parts.morph_servo_delay_ms
+                                 if tuning.controller.name == "default" and tuning.controller.parts.morph_preview
+                                 else 0.0),
         "morph_schedule_lead_ms": (tuning.controller.parts.morph_schedule_lead_ms
                                    if tuning.controller.name == "default" else 0.0),
         "estimator": scenario.estimator,

@@ -103,6 +103,8 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            "configs/tuning/controller.yaml)", choices=CONTROLLER_NAMES),
     Factor("morph_preview", "int", "the default controller's morphing preview, MPC_MORPH_EN (0 off, 1 on; default: "
            "the preset's)", lo=0, hi=1, runners=("sim",)),
+    Factor("morph_servo_delay_ms", "float", "the default controller's servo start after a formation command with "
+           "the preview, MPC_MORPH_DLY, ms", lo=0.0, hi=500.0, runners=("sim",)),
     Factor("morph_schedule_lead_ms", "float", "the default controller's LPV schedule on the previewed arms this far "
            "ahead, MPC_MORPH_LEAD, ms (0: the measured arms)", lo=0.0, hi=400.0, runners=("sim",)),
     Factor("estimator", "str", "what the controller flies on: truth (+ the scenario's estimate noise) or the "
