@@ -40,9 +40,9 @@ presets:
     # 4. morphing awareness: the attitude MPC predicts, over its horizon, the torque that the motors'
     #    25 ms lag leaves out of a formation change's thrust redistribution (the arm trajectory is
     #    known when the change is commanded; firmware_model/control/morph_preview.py). On: the hover
-    #    at 0.25 s ramps 0.63 m -> 0.05 m of x (configs/campaigns/morphing.yaml, docs/control.md)
+    #    at 0.25 s ramps 0.63 m -> 0.011 m of x, 4/4 seeds (configs/campaigns/morphing.yaml, docs/control.md)
     morph_preview: 1                          # MPC_MORPH_EN
     morph_preview_gain: 1.0                   # MPC_MORPH_K, scale of the previewed lag torque
     morph_servo_delay_ms: 100.0               # MPC_MORPH_DLY, the servos start a change this late (the
-                                              # MPC meets the lag torque ahead; hover 0.25 s: 52 -> 9 mm)
+                                              # MPC meets the lag torque ahead; hover 0.25 s seed 3: 52 -> 9 mm)
     morph_schedule_lead_ms: 0.0               # MPC_MORPH_LEAD, LPV: schedule on the previewed arms

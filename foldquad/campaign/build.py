@@ -131,9 +131,9 @@ def build_run(task: dict, runner: str) -> BuiltRun:
         "model_mode": tuning.attitude.model_mode,
         "controller": tuning.controller.name,
         "morph_preview": tuning.controller.parts.morph_preview if tuning.controller.name == "default" else 0,
+        # the configured value (acting only with the preview on), so preview on/off runs pair in the report
         "morph_servo_delay_ms": (tuning.controller.parts.morph_servo_delay_ms
-                                 if tuning.controller.name == "default" and tuning.controller.parts.morph_preview
-                                 else 0.0),
+                                 if tuning.controller.name == "default" else 0.0),
         "morph_schedule_lead_ms": (tuning.controller.parts.morph_schedule_lead_ms
                                    if tuning.controller.name == "default" else 0.0),
         "estimator": scenario.estimator,
