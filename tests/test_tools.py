@@ -29,7 +29,7 @@ from test_clients import Vehicle, free_udp_port, running_vehicle
 REPO = Path(__file__).resolve().parent.parent
 TOOLS = REPO / "tools"
 GCS_SCRIPTS = ("fly_mission.py", "cycle_formations.py", "sweep_arm_angles.py")
-OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py")
+OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py", "morph_torque.py")
 FORMATIONS_DEG = {n: tuple(math.degrees(a) for a in v) for n, v in gcs.airframe_formations().items()}
 
 
@@ -268,3 +268,28 @@ def test_sweep_arm_angles_refuses_in_switching_mode_before_arming(tmp_path):
         assert "arm angles (LPV check): MAV_RESULT_DENIED (arbitrary arm angles need the LPV" in err, err
         v.pump(0.5)
         assert not v.observer.telemetry.armed
+
+
+def test_morph_torque_table_says_the_lag_impulse_is_the_ramps_own():
+    """tools/morph_torque.py's table (docs/control.md, item 4): the motors' 25 ms lag leaves a
+    torque out of a formation change's thrust redistribution whose impulse does not depend on the
+    ramp (its peak does, about 1/ramp); Y -> T's is the largest."""
+    r = tool("morph_torque.py", "--no-figure")
+    assert r.returncode == 0, r.stderr
+    rows = {}
+    for line in r.stdout.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 6 and "→" in cells[0]:
+            peak_y = float(cells[2].split("/")[1])
+            rows[(cells[0], float(cells[1]))] = (peak_y, float(cells[3]))
+    ramps = (0.25, 0.5, 1.0, 3.0)
+    assert {k[0] for k in rows} == {"X → H", "H → Y", "Y → T", "T → X"} and len(rows) == 16, rows
+    # Y -> T: impulse -0.030 N m s at every ramp (within 1 mN m s: the servos' lag adds a little at 0.25 s)
+    assert all(abs(rows[("Y → T", t)][1] + 0.030) <= 0.001 for t in ramps)
+    # its peak 0.168 N m at 0.25 s (above the 0.1 N m limit), 0.048 at 1 s (above the square's 0.02)
+    assert 0.16 <= rows[("Y → T", 0.25)][0] <= 0.18 and 0.045 <= rows[("Y → T", 1.0)][0] <= 0.051
+    # peak x ramp roughly constant from 0.5 s on (the impulse spread over the ramp): within 10 %
+    prod = [rows[("Y → T", t)][0] * t for t in (0.5, 1.0, 3.0)]
+    assert max(prod) <= 1.1 * min(prod), prod
+    # X -> H moves the arms symmetrically: no torque at all
+    assert all(rows[("X → H", t)] == (0.0, 0.0) for t in ramps)
