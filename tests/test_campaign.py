@@ -461,11 +461,11 @@ def test_ctrl_c_stops_cleanly_and_keeps_finished_runs(tmp_path):
 @pytest.mark.mavlink
 def test_mavlink_runner_gives_the_in_process_rows(tmp_path):
     """runner: mavlink (foldquad-sitl + foldquad-fc per run, each on a free instance) against
-    runner: sim, with and without a 20 ms controller latency (SITL --latency-ms vs the
-    in-process emulation)."""
+    runner: sim, paper and default, with and without a 20 ms controller latency (SITL --latency-ms
+    vs the in-process emulation; both runners tell the controller)."""
     base = {"timeout_s": 120.0, "base": {"scenario": "hover", "duration_s": 12.0, "formation_sequence": ["T"],
                                          "change_times_s": [10.0]},
-            "grid": {"controller_latency_ms": [0.0, 20.0]}}
+            "grid": {"controller": ["paper", "default"], "controller_latency_ms": [0.0, 20.0]}}
     rows = {}
     for runner in ("sim", "mavlink"):
         path = write_campaign(tmp_path, {**base, "runner": runner}, f"{runner}.yaml")
@@ -484,7 +484,12 @@ def test_mavlink_runner_gives_the_in_process_rows(tmp_path):
                 assert m[c] == pytest.approx(s[c], abs=1e-5), c
             else:
                 assert m[c] == s[c], c
-    assert rows["sim"][1]["torque_max_x_nm"] > rows["sim"][0]["torque_max_x_nm"] + 0.01   # the latency matters
+    by = {(r["controller"], r["controller_latency_ms"]): r for r in rows["sim"]}
+    # the latency matters: 20 ms costs the paper's cascade > 10 mN m of roll torque; default, told
+    # the latency by both runners (MPC_DELAY_MS), predicts over it and pays less (measured 4 mN m)
+    assert by[("paper", 20.0)]["torque_max_x_nm"] > by[("paper", 0.0)]["torque_max_x_nm"] + 0.01
+    assert (by[("default", 20.0)]["torque_max_x_nm"] - by[("default", 0.0)]["torque_max_x_nm"]
+            < by[("paper", 20.0)]["torque_max_x_nm"] - by[("paper", 0.0)]["torque_max_x_nm"])
 
 
 def test_a_run_whose_worker_dies_twice_is_an_error_row_and_the_rest_fly(tmp_path):

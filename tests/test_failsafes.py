@@ -28,7 +28,7 @@ from foldquad_sitl.battery import (Battery, BatteryConfig, electrical_power_w, h
 from foldquad_sitl.sitl_process import SITL_COLUMNS, SitlServer, load_sitl_config
 from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
 from firmware_model.control.flight_controller import ControllerTuning, FlightController
-from firmware_model.fc_process import FcProcess
+from firmware_model.fc_process import FcProcess, with_bus_delay
 from firmware_model.mission.commander import Commander, LandedState, MavResult, Mode
 from firmware_model.mission.commander_settings import CommanderConfig
 from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,
@@ -247,7 +247,7 @@ class InProcessVehicle:
     """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
-                 seed: int = 7, failure_config=None, **sitl_options) -> None:
+                 seed: int = 7, failure_config=None, controller: str | None = None, **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -257,7 +257,14 @@ class InProcessVehicle:
         self.sitl_log: list[str] = []
         self.fc_log: list[str] = []
         self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append, **sitl_options)
-        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, af.formation_names[0],
+        # the emulated bus latencies are told to the controller, as foldquad-fc does with a --target
+        # profile (its delay compensation predicts over them: MPC_DELAY_MS)
+        sensor = sitl_options.get("sensor_latency")
+        bus_ms = (sensor.mean_ms if sensor is not None else 0.0) + (sitl_options.get("latency_ms") or 0.0)
+        tuning = ControllerTuning.load(controller=controller)
+        if tuning.controller.name == "default":    # the preset with delay compensation (paper and pid have none)
+            tuning = with_bus_delay(tuning, bus_ms)
+        ctrl = FlightController(af, tuning, link.hil_rate_hz, af.formation_names[0],
                                 failure_config=failure_config)
         cc = CommanderConfig()
         if failsafe:
@@ -350,7 +357,9 @@ def test_late_stamped_estimates_of_the_sensor_latency_emulation_are_not_stale():
     # with the expectation at the feedback's sample time, so neither latency looks like a
     # failed motor (it used to terminate at t = 0.61 s with 300 ms)
     for ms in (30.0, 300.0):
-        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0))
+        # 300 ms is beyond what the default controller's delay compensation can be told (MPC_DELAY_MS
+        # at most 200 ms): that flight is the paper's cascade, which rides it out (measured below)
+        v = InProcessVehicle(12.0, sensor_latency=LatencySpec(ms, 0.0), controller="paper" if ms > 200 else None)
         assert v.fc.ctrl.failure_config.motor_check_enabled == 1
         if ms == 300.0:
             # 300 ms of latency flips the vehicle in the climb (measured: roll -135 deg held

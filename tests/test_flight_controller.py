@@ -49,13 +49,19 @@ def test_command_formation_ramps_the_servo_targets_along_the_smoothstep_to_the_f
         cmd = ctrl.step(_estimate(t_us), _status(t_us, ctrl.servo_targets_rad, hover_n))
         targets.append(cmd.arm_angle_targets_rad.copy())
         models.append(ctrl.model)
-    # THEN the ramp starts at the first tick after the command (t0 = 0) and follows
-    # 3p^2 - 2p^3 of p = t / 2 s: at 0.5 s 15.625 %, at 1 s 50 %, at 1.5 s 84.375 % of the
-    # way X -> H (45 deg -> 0 on every arm); 1e-12 rad: the same float arithmetic
-    for k, frac in ((0, 0.0), (50, 0.15625), (100, 0.5), (150, 0.84375), (200, 1.0), (249, 1.0)):
+    # THEN the ramp starts at the first tick after the command plus the law's lead (t0 = lead:
+    # the default cascade's morphing preview starts the servos MPC_MORPH_DLY = 100 ms late, 0 for
+    # paper and pid) and follows 3p^2 - 2p^3 of p = (t - t0) / 2 s: at 0.5 s 15.625 %, at 1 s
+    # 50 %, at 1.5 s 84.375 % of the way X -> H (45 deg -> 0 on every arm); 1e-12 rad: the same
+    # float arithmetic
+    lead = round(ctrl.formation_lead_s / (TICK_US * 1e-6))        # ticks
+    assert ctrl.formation_lead_s == (0.1 if ctrl.tuning.controller.name == "default" else 0.0)
+    assert lead + 200 < 250
+    for k, frac in ((0, 0.0), (lead, 0.0), (lead + 50, 0.15625), (lead + 100, 0.5), (lead + 150, 0.84375),
+                    (lead + 200, 1.0), (249, 1.0)):
         np.testing.assert_allclose(targets[k], x + frac * (h - x), rtol=0, atol=1e-12, err_msg=f"tick {k}")
     # smoothstep, not linear: at a quarter of the ramp a linear ramp would be 25 % of the way
-    assert abs(targets[50][0] - (x[0] + 0.25 * (h[0] - x[0]))) > math.radians(4.0)
+    assert abs(targets[lead + 50][0] - (x[0] + 0.25 * (h[0] - x[0]))) > math.radians(4.0)
     # the targets move monotonically (45 deg -> 0) and never overshoot
     a0 = np.array([t[0] for t in targets])
     assert np.all(np.diff(a0) <= 1e-15) and a0.min() >= -1e-15

@@ -5,6 +5,7 @@ name: cog_error
 description: hover with the true CoG -20 ... +20 mm along body x (switching MPC)
 base:
   scenario: hover
+  controller: paper          # the paper's cascade (docs/results.md); default's in real_airframe.yaml
   model_mode: switching
 grid:
   cog_error_x_m: [-0.02, -0.01, -0.005, 0.0, 0.005, 0.01, 0.015, 0.02]

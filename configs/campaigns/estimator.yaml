@@ -7,6 +7,7 @@ runner: sim
 timeout_s: 900
 base:
   scenario: hover
+  controller: paper          # the controller of the figures in docs/estimation.md
 grid:
   seed: [1, 2]
   estimator: [truth, ekf]

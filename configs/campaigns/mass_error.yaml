@@ -5,6 +5,7 @@ name: mass_error
 description: hover with mass errors of -2 ... +2 % (switching MPC), the altitude bound
 base:
   scenario: hover
+  controller: paper          # the paper's cascade (docs/results.md): `default` removes the offset
   model_mode: switching
 grid:
   mass_error: [-0.02, -0.01, -0.005, -0.0025, 0.0025, 0.005, 0.01, 0.02]

@@ -8,6 +8,8 @@ name: ramp_time
 description: formation ramps 0.2-3 s, switching vs LPV, hover and square
 runner: sim
 timeout_s: 600
+base:
+  controller: paper          # the paper's cascade (docs/results.md); default's in morphing.yaml
 grid:
   scenario: [hover, square]
   ramp_time_s: [0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0, 2.5, 3.0]

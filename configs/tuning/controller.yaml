@@ -7,7 +7,7 @@
 # --controller NAME on foldquad sim / foldquad run / foldquad-fc, the campaign factor
 # `controller` and the MAVLink parameter FQ_CTRL (only while disarmed) override it.
 controller:
-  name: paper
+  name: default
 
 # A preset is data: which parts of the one cascade are on, with which tuning (no fork of the
 # code). `paper` is every part off. Each part is its own switch and MAVLink parameter

@@ -269,6 +269,12 @@ class FlightController:
         self.formation = name
         self.law.formation_commanded(name)
 
+    @property
+    def formation_lead_s(self) -> float:
+        """How long after a formation command its servo ramp starts, s: the law's
+        ``formation_lead_s`` (the morphing preview's MPC_MORPH_DLY), 0 for a law without one."""
+        return float(getattr(self.law, "formation_lead_s", 0.0))
+
     def _ramp_targets(self, t_s: float) -> None:
         if self._ramp is None:
             return
@@ -276,7 +282,7 @@ class FlightController:
         if t0 is None:
             # a law that previews the change may ask for the servos to start a little later
             # (MpcCascade.formation_lead_s, the morphing preview's MPC_MORPH_DLY; 0 for the others)
-            t0 = t_s + float(getattr(self.law, "formation_lead_s", 0.0))
+            t0 = t_s + self.formation_lead_s
             self._ramp = (start, end, t0, duration)
         progress = 1.0 if duration <= 0.0 else min(1.0, max(0.0, t_s - t0) / duration)
         self.servo_targets_rad = start + ramp_fraction(progress, self.tuning.formation.ramp_profile) * (end - start)

@@ -383,7 +383,11 @@ class FormationTask:
         self.target_rad = np.asarray(ctrl.final_servo_targets_rad, dtype=float).copy()
         self.duration_s = float(duration)
         self.margin_s = float(margin_s)
-        self.deadline_s = t_s + self.duration_s + self.margin_s
+        self.commanded_s = float(t_s)
+        # a law that previews the change starts the servos this much later (the default
+        # cascade's MPC_MORPH_DLY): the arms are due that much later too
+        self.lead_s = ctrl.formation_lead_s
+        self.deadline_s = t_s + self.lead_s + self.duration_s + self.margin_s
         self.progress = 0
         self.reason = ""
 
@@ -407,7 +411,7 @@ class FormationTask:
                              f"{math.degrees(self.target_rad[i - 1]):.1f})" for i in off)
             why = "not following its servo" if failed_arms else "not within tolerance"
             self.reason = (f"formation {self.label} failed: {arms or 'arms'} {why} "
-                           f"{t_s - (self.deadline_s - self.duration_s - self.margin_s):.1f} s after the command")
+                           f"{t_s - self.commanded_s:.1f} s after the command")
             return TaskStatus.FAILED
         return TaskStatus.RUNNING
 

@@ -79,8 +79,13 @@ def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     from foldquad.campaign.results import metrics_from_summary
     from foldquad.sim.closed_loop import check_acceptance, run_closed_loop, summarize, write_run
 
+    from firmware_model.fc_process import with_bus_delay
+
+    # the controller is told the emulated latency, as foldquad run tells foldquad-fc
+    # (--bus-latency-ms; MPC_DELAY_MS): the two runners fly the same controller
+    tuning = with_bus_delay(built.tuning, built.controller_latency_ms)
     t0 = time.perf_counter()
-    log = run_closed_loop(built.scenario, built.true_airframe, built.tuning, seed=built.seed,
+    log = run_closed_loop(built.scenario, built.true_airframe, tuning, seed=built.seed,
                           nominal_airframe=built.nominal_airframe,
                           controller_latency_ms=built.controller_latency_ms or None,
                           wall_timeout_s=timeout_s, apply_faults=True)
