@@ -75,14 +75,15 @@ def test_part_costs_are_median_call_times_calls_per_tick_and_an_uncalled_part_is
 
 def test_the_default_configuration_is_the_fullest_and_every_part_is_flown():
     # --controller default --estimator ekf with a one-tick bus latency calls the EKF, both
-    # observers and the delay predictor: every part is measured (none left out of the table)
+    # observers, the delay predictor and the morphing preview: every part is measured (none left
+    # out of the table)
     assert TickConfig().features() == frozenset(FEATURES)
     assert flown_parts(TickConfig().features()) == PARTS
-    assert {"fc.estimator", "fc.disturbance_observers", "fc.delay_predictor"} <= {p.name for p in PARTS}
-    # the paper's setup (truth, no observers, no compensation) leaves exactly those three out
+    added = {"fc.estimator", "fc.disturbance_observers", "fc.delay_predictor", "fc.morph_preview"}
+    assert added <= {p.name for p in PARTS}
+    # the paper's setup (truth, no observers, no compensation, no preview) leaves exactly those four out
     paper = flown_parts(TickConfig(controller="paper", estimator="truth").features())
-    assert {p.name for p in PARTS} - {p.name for p in paper} == {"fc.estimator", "fc.disturbance_observers",
-                                                                   "fc.delay_predictor"}
+    assert {p.name for p in PARTS} - {p.name for p in paper} == added
     # no bus latency: the delay compensation predicts over 0 ticks, i.e. is never called
     assert "delay_compensation" not in TickConfig(bus_latency_ms=0.0).features()
     assert TickConfig(controller="paper", estimator="ekf").features() == {"ekf"}

@@ -108,6 +108,8 @@ class TickConfig:
             have.add("ekf")
         if parts.position_observer or parts.torque_observer:
             have.add("observers")
+        if parts.morph_preview:
+            have.add("morph_preview")
         if parts.delay_compensation and delay_ticks(parts.delay_ms, load_link_config()[0].hil_rate_hz) > 0:
             have.add("delay_compensation")
         return frozenset(have)

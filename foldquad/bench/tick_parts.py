@@ -42,7 +42,7 @@ PROCESSES = ("sitl", "fc")
 #: What a part may require of the flown configuration: ``ekf`` (``--estimator ekf``), ``observers``
 #: (the ``default`` controller's MPC_DOB_EN / MPC_TOB_EN), ``delay_compensation`` (its MPC_DELAY_EN
 #: with a loop delay of at least one tick: with none the prediction is the identity and not called).
-FEATURES = ("ekf", "observers", "delay_compensation")
+FEATURES = ("ekf", "observers", "delay_compensation", "morph_preview")
 
 
 @dataclass(frozen=True)
@@ -173,6 +173,14 @@ PARTS: tuple[TickPart, ...] = (
               f"{_DP}:CommandHistory.push", f"{_DP}:CommandHistory.rows"), budget_us=80.0,
              what="delay compensation (MPC_DELAY_EN): both MPCs' states predicted over the loop delay",
              requires=("delay_compensation",)),
+    TickPart("fc.morph_preview", "fc",
+             ("firmware_model.control.morph_preview:MorphPreview.update",
+              "firmware_model.control.morph_preview:MorphPreview.offsets",
+              "firmware_model.control.morph_preview:MorphPreview.arms_at"), budget_us=5.0,
+             what="the default controller's morphing preview (MPC_MORPH_EN): a change's arms and lag torque "
+                  "over the attitude horizon (averaged over the flight: it works during changes; 1.4 us median "
+                  "per tick at load 1.4 on 2026-12-24, budget about 3x for the machine's drift)",
+             requires=("morph_preview",)),
     TickPart("fc.log_row_and_statistics", "fc",
              (f"{_LOG}.append", f"{_LOG}.flush", f"{_FC}._flush_log_if_due", _HIST), budget_us=20.0,
              what="the log row, flushed once a second; compute-time histogram"),
