@@ -355,3 +355,62 @@ def test_the_servos_start_a_change_the_previews_delay_after_the_command(preview,
         np.testing.assert_allclose(ctrl.servo_targets_rad, x + p * p * (3 - 2 * p) * (h - x), rtol=0, atol=1e-12,
                                    err_msg=f"tick {k}")
     assert ctrl.arm_trajectory() is None      # done after lead + ramp (0.6 s)
+
+
+@pytest.mark.parametrize("latency_ms, delay_ticks", [(0.0, 0), (20.0, 2), (50.0, 5)])
+def test_under_loop_latency_the_offsets_are_the_plants_lag_torque_where_the_command_acts(
+        monkeypatch, latency_ms, delay_ticks):
+    """In closed loop with ``latency_ms`` on the actuator bus (the controller told it, as ``foldquad
+    run`` tells foldquad-fc: ``with_bus_delay``, MPC_DELAY_MS = the latency), the preview's first
+    offset at tick k is the plant's lag torque ``τ_m [Ṁ M⁻¹ g]_τ`` (from the plant's arms and motor
+    thrusts, step-averaged as the preview's) over tick ``k + D``, where tick k's command acts: the
+    servo targets ride the same bus as the torque, so preview step k is already that tick and no
+    shift by ``D`` is wanted. A Y → T at 0.25 s (0.17 N·m of lag torque): rms of the pitch
+    difference where |v| > 0.01 N·m below 2 mN·m (measured 0.34 / 0.30 / 0.31 mN·m for D = 0 / 2 / 5),
+    one tick early or late above 5 mN·m (measured 10.3-10.4 mN·m). The offsets shifted by D (the
+    hypothesis that they were indexed from the wrong tick) fail it: 20 / 46 mN·m at D = 2 / 5."""
+    from foldquad_core.geometry import GeometryConstants
+    from foldquad_core.scenario import FormationChange
+    from firmware_model.control import morph_preview as mp
+    from firmware_model.fc_process import with_bus_delay
+
+    used: dict[int, np.ndarray] = {}
+    tick = [0]
+    update, offsets = mp.MorphPreview.update, mp.MorphPreview.offsets
+
+    def updating(self, t_s, *args, **kw):
+        tick[0] = int(round(t_s / TS))                          # the tick being computed
+        return update(self, t_s, *args, **kw)
+
+    def recording(self, k, thrust_n, torque_nm, gain=1.0):
+        v = offsets(self, k, thrust_n, torque_nm, gain)
+        used[tick[0]] = v[0].copy()                             # the offset that tick's MPC is given
+        return v
+
+    monkeypatch.setattr(mp.MorphPreview, "update", updating)
+    monkeypatch.setattr(mp.MorphPreview, "offsets", recording)
+    af = load_airframe()
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=11.0,
+                             formation_schedule=(FormationChange(8.0, "Y"), FormationChange(10.0, "T")))
+    tuning = with_bus_delay(_hover_tuning("default", 0.25), latency_ms)
+    assert tuning.controller.parts.delay_ms == latency_ms
+    log = run_closed_loop(sc, af, tuning, controller_latency_ms=latency_ms or None)
+    arms = np.stack([log.column(f"arm_{i}_rad") for i in range(1, 5)], axis=1)
+    f = np.stack([log.column(f"motor_{i}_n") for i in range(1, 5)], axis=1)
+    geo = GeometryConstants.from_airframe(af)
+    m = mp.allocation_batch(arms, geo)
+    m_mid_inv = np.linalg.inv(mp.allocation_batch(0.5 * (arms[1:] + arms[:-1]), geo))
+    g = np.einsum("nij,nj->ni", m[:-1], f[:-1])
+    plant = af.motor_time_constant_s * np.einsum("nij,njk,nk->ni", (m[1:] - m[:-1])[:, 1:4, :] / TS, m_mid_inv, g)
+    assert np.abs(plant[:, 1]).max() > 0.15          # the change is there (0.17 N·m)
+    ticks = np.array(sorted(used))
+    v = np.array([used[k] for k in ticks])
+
+    def rms(shift: int) -> float:
+        idx = ticks + shift
+        ok = idx < len(plant)
+        big = np.abs(plant[idx[ok], 1]) > 0.01
+        return float(np.sqrt(np.mean((v[ok][big, 1] - plant[idx[ok][big], 1]) ** 2)))
+
+    assert rms(delay_ticks) < 2e-3, rms(delay_ticks)
+    assert rms(delay_ticks - 1) > 5e-3 and rms(delay_ticks + 1) > 5e-3, (rms(delay_ticks - 1), rms(delay_ticks + 1))
