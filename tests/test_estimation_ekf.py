@@ -326,3 +326,24 @@ def test_attitude_from_mocap_quaternion_error_small(flight60):
             for qt, qe in zip(flight60.quaternion_wxyz[100:], r.estimate_quaternion_wxyz[100:])]
     # 2 mrad mocap noise at 100 Hz fused with a 2 mrad/s gyro: RMS attitude error < 0.1°
     assert math.degrees(float(np.sqrt(np.mean(np.square(errs))))) < 0.1
+
+
+def test_can_hold_estimate_is_the_status_validity_without_the_snapshot():
+    # GIVEN a 20 s mocap-aided hover whose gyro turns to garbage at 10 s (it is then distrusted)
+    fl = fly(20.0, np.random.default_rng(15))
+    rng = np.random.default_rng(99)
+    ekf = make()
+    seen: list[bool] = []
+
+    def check_then_fault(k, gyro, accel, mag):
+        # WHEN asked at every tick (before the tick's measurements), as the controller asks
+        st = ekf.status()
+        # THEN can_hold_estimate is status()'s position_valid and attitude_valid
+        assert ekf.can_hold_estimate() is (st.position_valid and st.attitude_valid), k
+        seen.append(ekf.can_hold_estimate())
+        return (gyro if k < 1000 else rng.uniform(-34.9, 34.9, 3)), accel, None
+
+    replay(ekf, fl, faults=check_then_fault)
+    # both answers were asked for: not before the first fusion, yes in the hover, no once the gyro is out
+    assert seen[0] is False and any(seen[1:1000]) and seen[-1] is False
+    assert not ekf.health["gyro"].trusted

@@ -523,13 +523,18 @@ class ErrorStateEkf:
         return StateEstimate(time_us=int(self.out_time_us or 0), position_ned_m=a[0:3], velocity_ned_m_s=a[3:6],
                              quaternion_wxyz=a[6:10], angular_velocity_frd_rad_s=a[10:13])
 
-    def status(self) -> EkfStatus:
-        """Validity flags, test ratios and covariance figures."""
+    def _validity(self) -> tuple[bool, bool]:
+        """(position fused recently, attitude held: gyro trusted and fused recently)."""
         t = self.time_us or 0
         timeout = int(round(max(self.params.fault_time_s, 0.5) * 1e6))
         pos_ok = self._last_pos_fused_us is not None and t - self._last_pos_fused_us <= timeout
         att_ok = (self.health["gyro"].trusted and (self._last_att_fused_us is not None
                                                   and t - self._last_att_fused_us <= 10 * timeout))
+        return bool(pos_ok), bool(att_ok)
+
+    def status(self) -> EkfStatus:
+        """Validity flags, test ratios and covariance figures."""
+        pos_ok, att_ok = self._validity()
         d = np.diag(self.P)
         return EkfStatus(attitude_valid=bool(att_ok), velocity_valid=bool(pos_ok and att_ok),
                          position_valid=bool(pos_ok and att_ok),
@@ -539,9 +544,11 @@ class ErrorStateEkf:
                          attitude_sd_rad=float(math.sqrt(max(d[6:9]))))
 
     def can_hold_estimate(self) -> bool:
-        """Whether what is still trusted can hold a position estimate (else: the failsafe)."""
-        s = self.status()
-        return s.position_valid and s.attitude_valid
+        """Whether what is still trusted can hold a position estimate (else: the failsafe):
+        ``status()``'s position_valid and attitude_valid, without the rest of the snapshot (the
+        controller asks every tick)."""
+        pos_ok, att_ok = self._validity()
+        return pos_ok and att_ok
 
     def rejections(self) -> dict:
         """Per sensor: samples refused (NaN / out of range) plus rejected at the gate."""
