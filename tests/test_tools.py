@@ -225,8 +225,13 @@ def test_sweep_arm_angles_records_the_hover_thrust_split(tmp_path):
     angles = (60.0, 20.0)              # rear arms 2, 3; arms 1, 4 stay at X's 45 deg
     out_csv = tmp_path / "sweep.csv"
     with running_vehicle(tmp_path, ["--mode", "lpv"]) as v:
+        # --window 8 --rate 200: at --speed max the vehicle runs ~25x real time, so the tool's default
+        # 2 s window at 50 Hz of wall time holds ~4 reports, too few to average the roll torque's
+        # wander out (measured: the split missed its tolerances in 4 of 7 runs with default, 1 of 5 with
+        # paper); 8 s of vehicle time at 200 Hz holds tens (9 / 9 runs with default passed)
         code, out, err, seen = fly_tool(v, "sweep_arm_angles.py", "--alt", "1", "--arms", "2", "3",
-                                        "--angles", *(f"{a:g}" for a in angles), "--csv", str(out_csv))
+                                        "--angles", *(f"{a:g}" for a in angles), "--csv", str(out_csv),
+                                        "--settle", "2", "--window", "8", "--rate", "200")
         assert code == gcs.EXIT_OK, out + err
         assert err.strip().splitlines()[-1] == "landed", err
     rows = list(csv.DictReader(out_csv.open()))
@@ -237,7 +242,7 @@ def test_sweep_arm_angles_records_the_hover_thrust_split(tmp_path):
         thrusts = np.array([float(row[f"thrust{i}_n"]) for i in range(1, 5)])
         assert cmd == [45.0, a, a, 45.0]
         assert close_to(arms, cmd), row                       # within FRM_TOL (1 deg)
-        assert int(row["samples"]) >= 3, row                  # a mean, not one report
+        assert int(row["samples"]) >= 10, row                 # a mean, not a few reports
         # the measured split is the hover split of the geometry at those angles (zero
         # torque about the moved CoG, sum = m g). The sweep moves each motor by 0.13..0.38 N
         # from X's 2.45 N. The noisy estimate makes the attitude MPC's roll torque wander
