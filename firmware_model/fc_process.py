@@ -79,7 +79,7 @@ from firmware_model.control.degraded_flight import DegradedFlight
 from firmware_model.control.failure_detector import load_failure_detector_config
 from firmware_model.sensor_health import SensorHealthMonitor
 from firmware_model.sensor_inbox import SensorInbox
-from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.control.flight_controller import ControllerTuning, FlightController, with_bus_delay
 
 #: Longest wait for HIL input between two GCS-link polls when a ground station is attached, s.
 GCS_POLL_WAIT_S = 0.02
@@ -663,21 +663,6 @@ def _bus_latency_ms(text: str) -> float:
     if not (math.isfinite(v) and 0.0 <= v <= 200.0):
         raise argparse.ArgumentTypeError(f"{text!r} must be in [0, 200] ms")
     return v
-
-
-def with_bus_delay(tuning: ControllerTuning, bus_latency_ms: float) -> ControllerTuning:
-    """The tuning with the known bus latency added to the cascade's compensated delay (MPC_DELAY_MS).
-
-    Raises
-    ------
-    ConfigError
-        When the sum leaves MPC_DELAY_MS's range (naming the field and value).
-    """
-    if bus_latency_ms <= 0.0:
-        return tuning
-    parts = tuning.controller.parts
-    parts = dataclasses.replace(parts, delay_ms=parts.delay_ms + bus_latency_ms)
-    return dataclasses.replace(tuning, controller=dataclasses.replace(tuning.controller, parts=parts))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -198,7 +198,8 @@ def test_the_boards_bus_latency_is_added_to_the_compensated_delay():
     """foldquad-fc: --bus-latency-ms (foldquad run passes the SITL's; default the --target's mean
     sensor + actuator latency) adds to MPC_DELAY_MS; a sum beyond its range is refused by name."""
     from firmware_model.control.flight_controller import ControllerTuning
-    from firmware_model.fc_process import build_parser, with_bus_delay
+    from firmware_model.control.flight_controller import with_bus_delay
+    from firmware_model.fc_process import build_parser
     t = ControllerTuning.load(controller="default")
     assert with_bus_delay(t, 0.0) is t
     assert with_bus_delay(t, 40.0).controller.parts.delay_ms == t.controller.parts.delay_ms + 40.0

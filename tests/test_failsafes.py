@@ -27,8 +27,8 @@ from foldquad_sitl.battery import (Battery, BatteryConfig, electrical_power_w, h
                                    open_circuit_voltage_v, pack_current_a, rotor_induced_power_w)
 from foldquad_sitl.sitl_process import SITL_COLUMNS, SitlServer, load_sitl_config
 from firmware_model.control.blind_descent import BlindDescent, descent_thrust_n, propagate_quaternion
-from firmware_model.control.flight_controller import ControllerTuning, FlightController
-from firmware_model.fc_process import FcProcess, with_bus_delay
+from firmware_model.control.flight_controller import ControllerTuning, FlightController, with_bus_delay
+from firmware_model.fc_process import FcProcess
 from firmware_model.mission.commander import Commander, LandedState, MavResult, Mode
 from firmware_model.mission.commander_settings import CommanderConfig
 from firmware_model.mission.failsafe import (BatteryLevel, BatteryMonitor, FailsafeAction, FailsafeConfig,

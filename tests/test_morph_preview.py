@@ -372,7 +372,7 @@ def test_under_loop_latency_the_offsets_are_the_plants_lag_torque_where_the_comm
     from foldquad_core.geometry import GeometryConstants
     from foldquad_core.scenario import FormationChange
     from firmware_model.control import morph_preview as mp
-    from firmware_model.fc_process import with_bus_delay
+    from firmware_model.control.flight_controller import with_bus_delay
 
     used: dict[int, np.ndarray] = {}
     tick = [0]

@@ -22,9 +22,9 @@ A law gets everything it may use in one :class:`ControlInput` per tick (100 Hz):
   the flight controller).
 
 It answers one :class:`ControlOutput`. A law is a class holding state (solvers, observers,
-plans); the control arithmetic lives in pure functions of its modules. A law that previews formation
-changes may define ``formation_lead_s`` (s): the flight controller then starts each change's servo
-ramp that long after the command (the ``default`` cascade's morphing preview; absent = at once).
+plans); the control arithmetic lives in pure functions of its modules. Its ``formation_lead_s`` (s)
+is how long after a formation command the flight controller starts that change's servo ramp (the
+``default`` cascade's morphing preview: MPC_MORPH_DLY; 0 for a law that does not preview changes).
 """
 
 from __future__ import annotations
@@ -199,6 +199,11 @@ class ControlLaw(Protocol):
     @property
     def solver_failures(self) -> tuple[int, int]:
         """(attitude, position) solver failures so far (0, 0 for a law without solvers)."""
+        ...
+
+    @property
+    def formation_lead_s(self) -> float:
+        """How long after a formation command its servo ramp starts, s (0: at once)."""
         ...
 
 

@@ -256,7 +256,7 @@ class FlightController:
         The servo targets ramp from the current targets to the formation's angles over
         ``transition_time_s`` (None or 0: the configured default) along the tuning's
         ``formation.ramp_profile`` (default smoothstep, 3p² − 2p³; ``linear``: constant servo speed),
-        starting at the next tick (plus the law's ``formation_lead_s``, if it has one: the
+        starting at the next tick (plus the law's ``formation_lead_s``: the
         ``default`` cascade's morphing preview starts the servos ``MPC_MORPH_DLY`` later, so its
         attitude MPC meets the change's lag torque ahead; the ramp itself keeps its duration).
         """
@@ -272,8 +272,8 @@ class FlightController:
     @property
     def formation_lead_s(self) -> float:
         """How long after a formation command its servo ramp starts, s: the law's
-        ``formation_lead_s`` (the morphing preview's MPC_MORPH_DLY), 0 for a law without one."""
-        return float(getattr(self.law, "formation_lead_s", 0.0))
+        ``formation_lead_s`` (the morphing preview's MPC_MORPH_DLY; 0 for paper and pid)."""
+        return float(self.law.formation_lead_s)
 
     def _ramp_targets(self, t_s: float) -> None:
         if self._ramp is None:
@@ -437,5 +437,20 @@ class FlightController:
                                self.servo_targets_rad.copy(), self.armed)
 
 
+def with_bus_delay(tuning: ControllerTuning, bus_latency_ms: float) -> ControllerTuning:
+    """The tuning with the known bus latency added to the cascade's compensated delay (MPC_DELAY_MS).
+
+    Raises
+    ------
+    ConfigError
+        When the sum leaves MPC_DELAY_MS's range (naming the field and value).
+    """
+    if bus_latency_ms <= 0.0:
+        return tuning
+    parts = tuning.controller.parts
+    parts = dataclasses.replace(parts, delay_ms=parts.delay_ms + bus_latency_ms)
+    return dataclasses.replace(tuning, controller=dataclasses.replace(tuning.controller, parts=parts))
+
+
 __all__ = ["ControllerTuning", "ControllerTelemetry", "FlightController", "RAMP_PROFILES", "UnknownFormationError",
-           "euler_rates", "ramp_fraction"]
+           "euler_rates", "ramp_fraction", "with_bus_delay"]

@@ -91,7 +91,7 @@ class TickConfig:
         """The controller tuning as ``foldquad-fc`` builds it for this configuration (the bus
         latency added to MPC_DELAY_MS)."""
         from firmware_model.control.flight_controller import ControllerTuning
-        from firmware_model.fc_process import with_bus_delay
+        from firmware_model.control.flight_controller import with_bus_delay
         return with_bus_delay(ControllerTuning.load(controller=self.controller), self.bus_latency_ms)
 
     def features(self) -> frozenset[str]:

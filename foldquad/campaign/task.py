@@ -79,7 +79,7 @@ def _fly_sim(built, timeout_s: float, keep_dir: str | None) -> dict:
     from foldquad.campaign.results import metrics_from_summary
     from foldquad.sim.closed_loop import check_acceptance, run_closed_loop, summarize, write_run
 
-    from firmware_model.fc_process import with_bus_delay
+    from firmware_model.control.flight_controller import with_bus_delay
 
     # the controller is told the emulated latency, as foldquad run tells foldquad-fc
     # (--bus-latency-ms; MPC_DELAY_MS): the two runners fly the same controller

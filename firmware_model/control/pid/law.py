@@ -105,5 +105,9 @@ class PidLaw:
     def solver_failures(self) -> tuple[int, int]:
         return (0, 0)
 
+    @property
+    def formation_lead_s(self) -> float:
+        return 0.0          # no preview: the servos start a change at once, as PX4's would
+
 
 __all__ = ["MODEL_LABEL", "PidLaw", "body_rates"]
