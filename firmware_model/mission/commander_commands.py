@@ -207,12 +207,9 @@ class CommanderCommands:
         if limit is not None and (not math.isfinite(limit) or not 0 < limit <= self.config.max_transition_time_s):
             return self._reject(_denied(f"transition time limit {time_limit_s!r} s must be in (0, "
                                         f"{self.config.max_transition_time_s}] s (0 = servo default)"))
-        failed = self._arms_failed_reason()
-        if failed:
-            return self._reject(_denied(failed))
-        busy = self._formation_busy_reason()
-        if busy:
-            return self._reject(_busy(busy))
+        refusal = self._arms_refusal()
+        if refusal is not None:
+            return refusal
         name = self.formation_names[int(index)]
         if (name == self.ctrl.formation and self.actuators is not None
                 and self.ctrl.formation_reached(self.actuators.arm_angles_rad)):
@@ -251,12 +248,9 @@ class CommanderCommands:
         if self.ctrl.model_mode == "switching":
             return self._reject(_denied("arbitrary arm angles need the LPV attitude model "
                                         "(start foldquad-fc with --mode lpv)"))
-        failed = self._arms_failed_reason()
-        if failed:
-            return self._reject(_denied(failed))
-        busy = self._formation_busy_reason()
-        if busy:
-            return self._reject(_busy(busy))
+        refusal = self._arms_refusal()
+        if refusal is not None:
+            return refusal
         targets = arm_targets_from_normalised(self.ctrl.final_servo_targets_rad, tuple(arms))
         try:
             self._formation = FormationTask(self.ctrl, self.t_s, self.config.tasks.formation_margin_s,
@@ -268,6 +262,17 @@ class CommanderCommands:
         self._emit(statustext(f"set actuators: {self._formation.label} deg"))
         self.counters["commands_accepted"] += 1
         return CommandResult(MavResult.IN_PROGRESS)
+
+    def _arms_refusal(self) -> CommandResult | None:
+        """Why the arms cannot take a new command now (a failed servo: DENIED; a change still
+        running: TEMPORARILY_REJECTED), answered and counted; None when they can."""
+        failed = self._arms_failed_reason()
+        if failed:
+            return self._reject(_denied(failed))
+        busy = self._formation_busy_reason()
+        if busy:
+            return self._reject(_busy(busy))
+        return None
 
     def _arms_failed_reason(self) -> str:
         if not self.ctrl.failed_arms:
