@@ -7,6 +7,7 @@ runs.
 
 from __future__ import annotations
 
+import os
 import signal
 import socket
 import subprocess
@@ -311,3 +312,18 @@ def test_an_instance_handed_out_is_leased_so_concurrent_callers_get_different_on
     tcp2, udp2 = free_base_port(), free_base_port() + 5
     kw0 = {"tcp_base_ports": (tcp2,), "udp_base_ports": (udp2,), "lease_s": 0.0}
     assert find_free_instance("127.0.0.1", **kw0) == find_free_instance("127.0.0.1", **kw0)
+
+
+def test_a_child_killed_by_someone_else_while_the_stop_begins_is_not_a_supervisor_stop(tmp_path):
+    """The kill -9 race of a lockstep run: the controller is SIGKILLed from outside; its socket
+    closes before it is a zombie, its peer exits first and the supervisor starts stopping the
+    rest while the killed one is still being torn down. Its SIGTERM flag is then set, but it died
+    of a SIGKILL the supervisor never sent: its exit is its own (not stopped_by_supervisor)."""
+    sup = Supervisor(tmp_path)
+    pid = sup.start("fc", SLEEP_FOREVER)
+    child = sup._children["fc"]
+    child.term_sent = True            # the stop's SIGTERM flag, as when it was not yet a zombie
+    os.kill(pid, signal.SIGKILL)      # ... but the death is someone else's SIGKILL
+    (ex,) = sup.stop_all(grace_s=2.0)
+    assert ex.returncode == -signal.SIGKILL
+    assert ex.reason == "killed by SIGKILL" and not ex.stopped_by_supervisor

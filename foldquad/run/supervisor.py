@@ -289,15 +289,21 @@ class Supervisor:
         if child.pidfd is not None:
             os.close(child.pidfd)
             child.pidfd = None
+        stopped = child.term_sent
         if child.kill_sent and rc == -signal.SIGKILL:
             reason = "killed by the supervisor (SIGKILL) after ignoring SIGTERM"
+        elif child.term_sent and rc == -signal.SIGKILL:
+            # a SIGKILL the supervisor did not send: the child was killed by someone else and was
+            # still being torn down when the stop began (its sockets close before it is a zombie,
+            # so its peer can exit and be reaped first); that death is its own, not a stop
+            reason, stopped = _describe_returncode(rc), False
         elif child.term_sent and rc == -signal.SIGTERM:
             reason = "stopped by the supervisor (SIGTERM)"
         elif child.term_sent:
             reason = f"stopped by the supervisor ({_describe_returncode(rc)})"
         else:
             reason = _describe_returncode(rc)
-        child.exit = ChildExit(child.name, child.popen.pid, rc, reason, child.term_sent,
+        child.exit = ChildExit(child.name, child.popen.pid, rc, reason, stopped,
                                child.log_path, read_log_tail(child.log_path, self.log_tail_lines))
         self._order.append(child.exit)
         return child.exit
