@@ -397,6 +397,9 @@ class FcProcess:
                             # stale-estimate failsafe (blind descent and land) takes over
                             if not ekf.ready() or ekf.can_hold_estimate():
                                 self.estimate = est
+                            degraded = self.onboard.take_degraded()
+                            if degraded is not None:
+                                self.logic.on_estimator_degraded(*degraded)
                     decode_s += time.perf_counter() - t0
                     # a sample with a sensor off (injected fault: its fields NaN) still drives
                     # the clock, but the blind descent flies only on complete IMU/baro samples

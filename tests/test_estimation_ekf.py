@@ -328,11 +328,13 @@ def test_attitude_from_mocap_quaternion_error_small(flight60):
     assert math.degrees(float(np.sqrt(np.mean(np.square(errs))))) < 0.1
 
 
-def test_can_hold_estimate_is_the_status_validity_without_the_snapshot():
-    # GIVEN a 20 s mocap-aided hover whose gyro turns to garbage at 10 s (it is then distrusted)
+@pytest.mark.parametrize("fallback", [0, 1])
+def test_can_hold_estimate_is_the_status_validity_without_the_snapshot(fallback):
+    # GIVEN a 20 s mocap-aided hover whose gyro turns to garbage at 10 s (it is then distrusted),
+    # with the gyro's fallback (FQ_GYR_FB) off and on
     fl = fly(20.0, np.random.default_rng(15))
     rng = np.random.default_rng(99)
-    ekf = make()
+    ekf = make(gyro_fallback=fallback)
     seen: list[bool] = []
 
     def check_then_fault(k, gyro, accel, mag):
@@ -344,6 +346,7 @@ def test_can_hold_estimate_is_the_status_validity_without_the_snapshot():
         return (gyro if k < 1000 else rng.uniform(-34.9, 34.9, 3)), accel, None
 
     replay(ekf, fl, faults=check_then_fault)
-    # both answers were asked for: not before the first fusion, yes in the hover, no once the gyro is out
-    assert seen[0] is False and any(seen[1:1000]) and seen[-1] is False
-    assert not ekf.health["gyro"].trusted
+    # both answers were asked for: not before the first fusion, yes in the hover; once the gyro is out,
+    # no without the fallback, yes with it (the motion capture's rates hold the attitude)
+    assert seen[0] is False and any(seen[1:1000]) and seen[-1] is bool(fallback)
+    assert not ekf.health["gyro"].trusted and ekf.gyro_fallback_active is bool(fallback)

@@ -111,6 +111,10 @@ class RecordingLogic:
         self.calls.append(("on_blind_touchdown",))
         self._inner.on_blind_touchdown()
 
+    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
+        self.calls.append(("on_estimator_degraded", sensor, detail))
+        self._inner.on_estimator_degraded(sensor, detail)
+
     def finish(self, t_s: float) -> list[dict]:
         self.calls.append(("finish", t_s))
         return self._inner.finish(t_s)

@@ -46,6 +46,7 @@ K = S⁻¹ H P from the few non-zero blocks of H, S⁻¹ in closed form on float
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -55,6 +56,7 @@ from foldquad_core.airframe import Airframe
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.messages import GPS_FIX_3D, ImuSample, SensorFrame, StateEstimate
 from firmware_model.estimation.lever_arm import CogLeverArm
+from firmware_model.estimation.mocap_rates import MocapRateFilter, TorqueModel
 from firmware_model.estimation.params import SENSORS, EkfParams
 from firmware_model.estimation.quaternion import (conjugate_f, exp_rotvec_f, log_quaternion_f, multiply_f,
                                                   normalized_f, rotation, rotation_f, yaw_quaternion)
@@ -91,6 +93,14 @@ AT_REST_RATE_RAD_S = 0.05
 #: Noise of the zero-velocity update at rest, m/s (EKF2's ZeroVelocityUpdate; the SITL holds the GC
 #: exactly, a real skid settles to mm/s).
 AT_REST_VELOCITY_NOISE_M_S = 0.01
+#: After the fallback flew for a suspect gyro, the gyro flies again on probation this long, µs, with the
+#: fallback beside it: a disagreement then is the gyro's second strike.
+GYRO_PROBATION_US = 2_000_000
+#: A gyro that made the attitude fail this many times in a row (engaged, probation, engaged again) is
+#: distrusted at once: on this vehicle a turned gyro tips it over within ~0.3 s of flying on it.
+GYRO_FALLBACK_STRIKES = 2
+#: Motion-capture poses kept to warm-start the fallback (0.2 s at 100 Hz: its gains settle in ~10).
+FALLBACK_POSE_HISTORY = 20
 _G = GRAVITY_M_S2
 _I3 = np.eye(3)
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -306,6 +316,19 @@ class ErrorStateEkf:
         self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0, "decimated": 0,
                       "attitude_resets": 0, "at_rest_updates": 0}
         self._fusers = {s: getattr(self, "_fuse_" + s) for s in self._queues}
+        # the gyro's fallback (motion capture): poses and measured thrusts are kept (two appends a tick)
+        # so that a suspect gyro is replaced at once by a filter warm-started on them
+        self._fb_enabled = bool(p.gyro_fallback) and "mocap" in self.aiding
+        self._fb_mode = 0                   # 0: the gyro flies; 1: the fallback flies; 2: the gyro on probation
+        self._fb: MocapRateFilter | None = None
+        self._fb_torque = TorqueModel(airframe) if self._fb_enabled else None
+        self._fb_strikes = 0
+        self._fb_last_fail_us = -1
+        self._fb_probation_until_us = -1
+        self._pose_hist: deque = deque(maxlen=FALLBACK_POSE_HISTORY)
+        self._act_hist: deque = deque(maxlen=2 * FALLBACK_POSE_HISTORY)
+        self.stats["gyro_fallback_ticks"] = 0
+        self.stats["gyro_fallback_engaged"] = 0
 
     # -- the nominal state as arrays (kept as floats inside) ---------------------------------
     @property
@@ -378,6 +401,7 @@ class ErrorStateEkf:
         accel = self._checked_accel(t_us, imu.accel_frd_m_s2, thrust_sum)
         if gyro is None or accel is None:
             self.stats["imu_held"] += 1
+        checked_gyro = gyro
         gyro = self._last_gyro if gyro is None else gyro
         accel = self._last_accel if accel is None else accel
         if gyro is None:
@@ -387,6 +411,10 @@ class ErrorStateEkf:
         theta = _floats(arm_angles_rad, 4)
         if theta is None or not _finite(theta):
             theta = self.lever._theta if self.lever._theta is not None else (0.0, 0.0, 0.0, 0.0)
+        if self._fb_enabled:
+            self._act_hist.append((t_us, motor_thrust_n, theta))
+            if self._fb_mode:
+                gyro = self._fallback_gyro(t_us, checked_gyro, gyro, theta, motor_thrust_n)
         lever = self.lever
         lever.update(theta, gyro, dt)
         f_cog = tuple(lever.correct(accel, gyro))
@@ -422,6 +450,8 @@ class ErrorStateEkf:
                 self._start(s)
             else:
                 self._ekf_predict(s)
+                if self._fb_mode == 1:
+                    self._fallback_covariance(s[1])
                 self._fuse_at_rest(s)
             self._fuse_due()
             self._correct_output(s[0])
@@ -438,7 +468,13 @@ class ErrorStateEkf:
         qq = q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]
         if max(abs(pos[0]), abs(pos[1]), abs(pos[2])) > 1e4 or abs(qq - 1.0) > 0.01:
             return self._refuse("mocap", time_us, "out of range")
-        return self._enqueue("mocap", time_us, (pos, normalized_f(q)))
+        q = normalized_f(q)
+        if self._fb_enabled:
+            t_valid = int(time_us) - self._delays_us["mocap"]
+            self._pose_hist.append((t_valid, q))
+            if self._fb_mode:
+                self._fallback_pose(t_valid, q)
+        return self._enqueue("mocap", time_us, (pos, q))
 
     def update_gps(self, time_us: int, position_ned_m, velocity_ned_m_s) -> bool:
         """A GNSS fix (GC position and velocity in the local NED frame) received at ``time_us``."""
@@ -528,8 +564,8 @@ class ErrorStateEkf:
         t = self.time_us or 0
         timeout = int(round(max(self.params.fault_time_s, 0.5) * 1e6))
         pos_ok = self._last_pos_fused_us is not None and t - self._last_pos_fused_us <= timeout
-        att_ok = (self.health["gyro"].trusted and (self._last_att_fused_us is not None
-                                                  and t - self._last_att_fused_us <= 10 * timeout))
+        att_ok = ((self.health["gyro"].trusted or self._fb_mode == 1)
+                  and (self._last_att_fused_us is not None and t - self._last_att_fused_us <= 10 * timeout))
         return bool(pos_ok), bool(att_ok)
 
     def status(self) -> EkfStatus:
@@ -919,7 +955,9 @@ class ErrorStateEkf:
         elif ok_p:
             # position agrees, attitude does not: the attitude prediction (the gyro) is suspect
             self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
-            if self._att_fail_since_us is None:
+            if self._fb_enabled and self._fb_mode != 1:
+                self._fallback_engage(t_us, qm)       # the fallback flies, the attitude reset to the pose
+            elif self._att_fail_since_us is None:
                 self._att_fail_since_us = t_us
             elif t_us - self._att_fail_since_us >= ATTITUDE_RESET_US:
                 self._reset_attitude(qm)
@@ -1080,6 +1118,11 @@ class ErrorStateEkf:
             return
         if t_us - gw[1] < int(p.imu_check_window_s * 1e6):
             return
+        if self._fb_mode == 1:
+            # the window integrated the fallback's rates, not the gyro: the fallback's own comparison
+            # (_fallback_gyro) judges the gyro meanwhile
+            self._gyro_window = [_UNIT_Q, t_us, qm, 0]
+            return
         d_ref = log_quaternion_f(multiply_f(conjugate_f(gw[2]), qm))
         d_gyro = log_quaternion_f(gw[0])
         n = max(gw[3], 1)
@@ -1093,7 +1136,123 @@ class ErrorStateEkf:
             h.rejected += 1
             self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
         self._event("gyro", h.record(t_us, ratio <= 1.0, "disagrees with the motion-capture attitude"), t_us)
+        if ratio > 1.0 and self._fb_enabled:
+            self._fallback_engage(t_us)
         self._gyro_window = [_UNIT_Q, t_us, qm, 0]
+
+    # ------------------------------------------------------------ the gyro's fallback --
+    @property
+    def gyro_fallback_active(self) -> bool:
+        """Whether the attitude is propagated with the motion capture's rates instead of the gyro."""
+        return self._fb_mode == 1
+
+    def _fallback_engage(self, t_us: int, qm=None) -> None:
+        """The gyro is suspect (refused, failed its window check, or the motion-capture attitude
+        rejected while its position passed): the fallback flies, warm-started on the kept poses."""
+        if not self._aligned["mocap"] or len(self._pose_hist) < 2:
+            return
+        self._fb_last_fail_us = t_us
+        mode = self._fb_mode
+        if mode == 1:
+            return
+        if mode == 2:
+            self._fb_strikes += 1
+            if self._fb_strikes >= GYRO_FALLBACK_STRIKES and self.health["gyro"].trusted:
+                h = self.health["gyro"]
+                h.share = 1.0                       # twice unstable: no second second of evidence needed
+                self._event("gyro", h.record(t_us, False, "disagrees with the motion-capture rates"), t_us)
+        else:
+            self._fb_strikes = 1
+            self._fb = self._fallback_filter()
+        self._fb_mode = 1
+        self.stats["gyro_fallback_engaged"] += 1
+        if qm is not None:
+            self._reset_attitude(qm)
+            self._last_att_fused_us = t_us
+            self._att_fail_since_us = None
+
+    def _fallback_filter(self) -> MocapRateFilter:
+        """A :class:`MocapRateFilter` replayed over the kept poses and thrusts."""
+        p = self.params
+        poses = list(self._pose_hist)
+        period_us = max(1, (poses[-1][0] - poses[0][0]) // (len(poses) - 1))
+        fb = MocapRateFilter(period_us * 1e-6, p.ev_att_noise_rad, p.gyro_fallback_accel_noise_rad_s2)
+        self._fb_period_us = period_us
+        fb.reset(*poses[0])
+        for t_valid, q in poses[1:]:
+            fb.update(t_valid, q, self._fallback_interval_alpha(t_valid, fb.omega))
+        return fb
+
+    def _fallback_alpha(self, t_us: int, omega: tuple) -> tuple:
+        """The torque model's angular acceleration from the thrusts measured at the tick nearest
+        before ``t_us`` (0 without them)."""
+        tol = int(0.5e6 * self.nominal_dt_s)
+        for t, thrust, theta in reversed(self._act_hist):
+            if t <= t_us + tol:
+                if thrust is None:
+                    break
+                return self._fb_torque.alpha(thrust, theta, omega)
+        return _ZERO3
+
+    def _fallback_pose(self, t_valid: int, q) -> None:
+        fb = self._fb
+        fb.update(t_valid, q, self._fallback_interval_alpha(t_valid, fb.omega))
+
+    def _fallback_interval_alpha(self, t_valid: int, omega: tuple) -> tuple:
+        """The mean angular acceleration over the pose interval ending at ``t_valid``: the torque model
+        at both ends (the motors' lag moves the thrust inside it)."""
+        a = self._fallback_alpha(t_valid - self._fb_period_us, omega)
+        b = self._fallback_alpha(t_valid, omega)
+        return (0.5 * (a[0] + b[0]), 0.5 * (a[1] + b[1]), 0.5 * (a[2] + b[2]))
+
+    def _fallback_gyro(self, t_us: int, checked, gyro: tuple, theta: tuple, thrust) -> tuple:
+        """This sample's rate while the fallback runs (engaged or on probation): the gyro compared
+        with it, the state changes, and what the filter predicts with (the fallback's + b_g, so that
+        the prediction's ω − b_g is the fallback's) or the gyro on probation."""
+        fb = self._fb
+        h = self.health["gyro"]
+        a = _ZERO3 if thrust is None else self._fb_torque.alpha(thrust, theta, fb.omega)
+        t_mid = t_us - int(0.5e6 * self.nominal_dt_s)          # the sample's mean rate is the mid-interval's
+        w = fb.rate_at(t_mid, a)
+        bg = self._bg
+        if checked is not None:
+            thr = self.params.imu_check_gate_sd * math.hypot(fb.rate_sd_at(t_mid), self.params.gyro_noise_rad_s)
+            e = max(abs(checked[0] - bg[0] - w[0]), abs(checked[1] - bg[1] - w[1]), abs(checked[2] - bg[2] - w[2]))
+            if e > thr:
+                h.rejected += 1
+                h.test_ratio = (e / thr) ** 2
+                self._event("gyro", h.record(t_us, False, "disagrees with the motion-capture rates"), t_us)
+                self._fallback_engage(t_us)
+            elif w[0] * w[0] + w[1] * w[1] + w[2] * w[2] > 4.0 * thr * thr:
+                # a pass only counts where the test could fail: at rates well beyond its threshold (in a
+                # calm hover a gyro turned about z reads what a good one reads)
+                self._event("gyro", h.record(t_us, True), t_us)
+        mode = self._fb_mode
+        if mode == 1 and h.trusted and t_us - self._fb_last_fail_us >= IMU_SUSPECT_US:
+            self._fb_mode = mode = 2
+            self._fb_probation_until_us = t_us + GYRO_PROBATION_US
+        elif mode == 2 and t_us >= self._fb_probation_until_us:
+            self._fb_mode = mode = 0
+            self._fb = None
+            self._fb_strikes = 0
+            g = self.params.gyro_bias_init_rad_s ** 2     # the bias, frozen meanwhile, is learnt again
+            self.P[9, 9] = self.P[10, 10] = self.P[11, 11] = g
+        if mode == 1:
+            self.stats["gyro_fallback_ticks"] += 1
+            return (w[0] + bg[0], w[1] + bg[1], w[2] + bg[2])
+        return gyro
+
+    def _fallback_covariance(self, dt: float) -> None:
+        """While the fallback flies: the gyro bias frozen (not observable without the gyro) and the
+        attitude's prediction noise the fallback's rate error."""
+        P = self.P
+        P[9:12, :] = 0.0
+        P[:, 9:12] = 0.0
+        fb = self._fb
+        extra = (fb.rate_sd_rad_s * dt) ** 2
+        P[6, 6] += extra
+        P[7, 7] += extra
+        P[8, 8] += extra
 
     # ---------------------------------------------------------------- output predictor --
     def _output_step(self, sample: tuple) -> None:
@@ -1156,12 +1315,14 @@ class ErrorStateEkf:
         """An IMU sample refused: counted, and the IMU suspect for a while."""
         self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
         self._event(sensor, self.health[sensor].refuse(t_us, reason), t_us)
+        if sensor == "gyro" and self._fb_enabled:
+            self._fallback_engage(t_us)
 
     def imu_suspect(self, t_us: int | None = None) -> bool:
         """Whether the IMU has been refused / failed a check lately or is distrusted."""
         t = self.out_time_us if t_us is None else t_us
         return (t is not None and t < self._imu_suspect_until_us) or not (
-            self.health["gyro"].trusted and self.health["accel"].trusted)
+            (self.health["gyro"].trusted or self._fb_mode == 1) and self.health["accel"].trusted)
 
     def _refuse(self, sensor: str, time_us: int, reason: str) -> bool:
         self._event(sensor, self.health[sensor].refuse(int(time_us), reason), int(time_us))

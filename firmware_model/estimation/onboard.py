@@ -44,6 +44,7 @@ class OnboardEstimator:
         self._report = report or (lambda text: None)
         self.events: list[dict] = []
         self.update_us: list[float] = []
+        self._degraded_told = False
         ekf.on_event = self._on_event
 
     @classmethod
@@ -71,6 +72,16 @@ class OnboardEstimator:
         est = self.ekf.estimate()
         self.update_us.append((time.perf_counter() - t0) * 1e6)
         return est
+
+    def take_degraded(self) -> tuple[str, str] | None:
+        """Once per flight, (sensor, detail) when the EKF flies on a fallback for a sensor it no longer
+        trusts (the gyro, on the motion capture's rates): the process hands it to the flight logic's
+        failsafe (:meth:`~firmware_model.mission.failsafe.FailsafeManager.on_estimator_degraded`)."""
+        ekf = self.ekf
+        if self._degraded_told or not ekf.gyro_fallback_active or ekf.health["gyro"].trusted:
+            return None
+        self._degraded_told = True
+        return "gyro", "gyro no longer trusted: attitude on the motion capture's rates"
 
     def healthy(self) -> dict[str, bool]:
         """Per sensor: trusted (its health bit set)."""

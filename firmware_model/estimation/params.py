@@ -120,6 +120,13 @@ class EkfParams:
                                                    "sensors")
     imu_check_window_s: float = tunable(0.5, unit="s", min=0.05, max=10.0,
                                         description="window of the gyro/accelerometer checks")
+    # -- the gyro's fallback (motion capture only) --------------------------------
+    gyro_fallback: int = tunable(1, unit="", min=0, max=1, param="FQ_GYR_FB",
+                                 description="1: with motion capture, a suspect or distrusted gyro is replaced by "
+                                             "rates from the motion-capture attitudes (0: off)")
+    gyro_fallback_accel_noise_rad_s2: float = tunable(
+        1.0, unit="rad/s^2", min=0.01, max=100.0, param="FQ_GYR_FB_ACC",
+        description="angular acceleration the fallback's torque model leaves out (white); sets its gains")
 
     def __post_init__(self) -> None:
         validate(self)

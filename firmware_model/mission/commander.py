@@ -510,6 +510,10 @@ class Commander(CommanderCommands):
         """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
         self.failsafe.on_blind_touchdown()
 
+    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
+        """The onboard EKF flies on a fallback for a sensor it lost: the failsafe lands."""
+        self.failsafe.on_estimator_degraded(sensor, detail)
+
     @property
     def blind_descent(self) -> bool:
         return self.failsafe.blind_descent

@@ -81,6 +81,10 @@ class FlightLogic(Protocol):
         """The blind descent sensed the ground (IMU and baro)."""
         ...
 
+    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
+        """The onboard estimator lost ``sensor`` and flies on a fallback (the failsafe lands)."""
+        ...
+
     def finish(self, t_s: float) -> list[dict]:
         """The formation segments [{"name", "t_start_s", "t_end_s"}], the last one closed at ``t_s``."""
         ...

@@ -107,6 +107,9 @@ class ScenarioDriver:
     def on_blind_touchdown(self) -> None:
         self.failsafe.on_blind_touchdown()
 
+    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
+        self.failsafe.on_estimator_degraded(sensor, detail)
+
     def before_tick(self, t_s: float) -> None:
         self.failsafe.watch_estimate(t_s, self.estimate)
         if self.mode is not Mode.MISSION:

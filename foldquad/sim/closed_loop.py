@@ -173,6 +173,9 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
             injector.due(t_s)
         act = sim.actuator_status()
         est = sim.estimate() if onboard is None else onboard.step(sim, k, act)
+        degraded = None if onboard is None else onboard.onboard.take_degraded()
+        if degraded is not None:
+            logic.on_estimator_degraded(*degraded)
         # a new estimate object every tick (never stale, so never a blind descent: this loop has
         # no IMU stream to fly one on) and no battery model (the SITL's, foldquad_sitl/battery.py)
         logic.observe(est, act, None)
