@@ -81,6 +81,11 @@ IMU_SUSPECT_NOISE_GAIN = 30.0
 #: Motion-capture attitude rejected this long while its position passes: the attitude is reset to it
 #: (EKF2 resets a source's states on a fusion timeout), µs.
 ATTITUDE_RESET_US = 200_000
+#: Motion-capture position rejected this long while the sensor is still trusted: position and velocity
+#: are reset to it (EKF2's reset to vision on a fusion timeout), µs. What the prediction missed is then
+#: the velocity: a touchdown whose impact the accelerometer check refused (or an IMU that lacks it)
+#: leaves the filter descending through the floor with a velocity it is sure of.
+POSITION_RESET_US = 200_000
 #: Summed motor thrust above which the vehicle is taken as airborne for the accel model check, N.
 _AIRBORNE_THRUST_N = 2.0
 #: The vehicle is at rest on the ground when the ground carries at least this much of it, N: the
@@ -302,6 +307,7 @@ class ErrorStateEkf:
         self._prev_gyro_raw: tuple | None = None
         self._imu_suspect_until_us = -1
         self._att_fail_since_us: int | None = None
+        self._pos_fail_since: tuple | None = None   # (t_us, GC position) of the first rejected mocap position
         self._gyro_window: list | None = None       # [q_gyro, t0_us, q_mocap0, n]
         # aiding bookkeeping
         us = lambda s: int(round(s * 1e6))  # noqa: E731
@@ -314,7 +320,7 @@ class ErrorStateEkf:
         self._nis_acc = 0.0                         # NIS of the sample being fused (all its parts)
         self._nis_dof = 0
         self.stats = {"predictions": 0, "fusions": 0, "too_old": 0, "imu_held": 0, "imu_missing": 0, "decimated": 0,
-                      "attitude_resets": 0, "at_rest_updates": 0}
+                      "attitude_resets": 0, "position_resets": 0, "at_rest_updates": 0}
         self._fusers = {s: getattr(self, "_fuse_" + s) for s in self._queues}
         # the gyro's fallback (motion capture): poses and measured thrusts are kept (two appends a tick)
         # so that a suspect gyro is replaced at once by a filter warm-started on them
@@ -949,6 +955,13 @@ class ErrorStateEkf:
         if ok_p:
             self._last_pos_fused_us = t_us
             self._last_height_ref_us = t_us
+            self._pos_fail_since = None
+        elif trusted:
+            since = self._pos_fail_since
+            if since is None:
+                self._pos_fail_since = (t_us, pos)
+            elif t_us - since[0] >= POSITION_RESET_US:
+                self._reset_to_mocap_position(pos, since, t_us)
         if ok_a:
             self._last_att_fused_us = t_us
             self._att_fail_since_us = None
@@ -1076,6 +1089,24 @@ class ErrorStateEkf:
             self.P[3:6, :] = 0.0
             self.P[:, 3:6] = 0.0
             self.P[3:6, 3:6] = _I3 * p.gps_vel_noise_m_s ** 2
+        self._resync_output()
+
+    def _reset_to_mocap_position(self, pos, since: tuple, t_us: int) -> None:
+        """Position reset to the pose, velocity to the poses' mean velocity since the first rejected one."""
+        p = self.params
+        t0, p0 = since
+        dt = max((t_us - t0) * 1e-6, self.nominal_dt_s)
+        rc = _rotate(rotation_f(self._q), *self._cog)
+        self._p = (pos[0] + rc[0], pos[1] + rc[1], pos[2] + rc[2])
+        self._v = ((pos[0] - p0[0]) / dt, (pos[1] - p0[1]) / dt, (pos[2] - p0[2]) / dt)
+        P = self.P
+        P[0:6, :] = 0.0
+        P[:, 0:6] = 0.0
+        P[0:3, 0:3] = _I3 * p.ev_pos_noise_m ** 2
+        P[3:6, 3:6] = _I3 * (2.0 * p.ev_pos_noise_m / dt) ** 2
+        self._pos_fail_since = None
+        self._last_pos_fused_us = t_us
+        self.stats["position_resets"] += 1
         self._resync_output()
 
     def _reset_attitude(self, q) -> None:
