@@ -115,6 +115,39 @@ def test_injected_sensor_fault_is_caught_in_flight(unit, ftype):
         assert s["position_error_max_m"]["x"] < 0.04 and s["position_error_max_m"]["z"] < 0.02
 
 
+@pytest.mark.parametrize("ftype", ["wrong", "garbage"])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_gyro_fault_in_a_hover_lands_in_place_on_the_motion_capture_rates(ftype, seed):
+    """Issue 17: a gyro set to WRONG (turned 90 deg about z) or GARBAGE in a hover on the EKF with
+    motion capture: its health bit cleared within 3 s, no fly-away (within 1.5 m), landed where it was."""
+    import numpy as np
+
+    from foldquad_core.faults import fault_from_names
+    from foldquad_core.scenario import ScheduledFault
+    from foldquad.sim.closed_loop import run_closed_loop
+
+    # GIVEN the hover at 2 m (hold point 0, 0), the gyro failing at 12 s
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=25.0, seed=seed,
+                             faults=(ScheduledFault(12.0, fault_from_names("gyro", ftype, 0)),))
+    log = run_closed_loop(sc, AF, ControllerTuning.load(), seed=seed, apply_faults=True, estimator="ekf",
+                          aiding="mocap")
+    d = log.data
+    after = d["t_s"] >= 12.0
+    # THEN the EKF distrusts the gyro (the health bit) within 3 s (measured 0.4 s GARBAGE, 1.1-1.5 s WRONG) ...
+    lost = [e for e in log.estimator["events"] if e["event"] == "distrusted"]
+    assert lost and lost[0]["sensor"] == "gyro" and 12.0 <= lost[0]["t_s"] <= 15.0, log.estimator["events"]
+    # ... the failsafe lands (the flight logic's event names the sensor) ...
+    fs = [e for e in log.failsafe_events if e["event"] == "gyro_lost"]
+    assert fs and fs[0]["action"] == "land", log.failsafe_events
+    # ... the vehicle stays within 1.5 m of the hold point (measured <= 0.05 m) and is on the ground at the
+    # end, disarmed, within 0.15 m of it (measured <= 0.05 m: 3x that)
+    hor = np.hypot(d["x_m"][after], d["y_m"][after])
+    assert hor.max() < 1.5, hor.max()
+    assert abs(d["z_m"][-1]) < 0.01 and hor[-1] < 0.15, (d["z_m"][-1], hor[-1])
+    assert d["thrust_cmd_n"][-1] == 0.0 and not any("attitude_failure" == e["event"] for e in log.failsafe_events)
+    assert log.estimator["stats"]["gyro_fallback_ticks"] > 0
+
+
 def test_ekf_parameters_over_mavlink_registry():
     """With the EKF flying, its EKF2_* parameters are in the registry, bounded as declared, and live."""
     from firmware_model.control.flight_controller import FlightController
