@@ -161,3 +161,49 @@ def test_sensor_faults_show_in_sys_status_and_block_arming(vehicle):
     wait_text(v, r"sensor baro healthy again")
     v.pump(1.5)
     assert health() & (gyro_bit | baro_bit | mag_bit) == gyro_bit | baro_bit | mag_bit
+
+
+@pytest.mark.parametrize("ftype", [mav.FAILURE_TYPE_WRONG, mav.FAILURE_TYPE_GARBAGE])
+def test_gyro_fault_on_the_ekf_lands_in_place(tmp_path, ftype):
+    """Issue 17 over MAVLink: MAV_CMD_INJECT_FAILURE gyro WRONG / GARBAGE in a hover on the EKF with motion
+    capture. The EKF flies on the motion capture's rates, clears the gyro's health bit within 3 s and the
+    failsafe lands where the vehicle is (STATUSTEXT naming the gyro)."""
+    import numpy as np
+
+    from foldquad_core.flight_log import read_flight_log
+    from foldquad_sitl.sitl_process import SITL_COLUMNS
+    from test_clients import running_vehicle, wait_landed
+
+    with running_vehicle(tmp_path, ["--estimator", "ekf", "--aiding", "mocap"]) as v:
+        obs = v.observer
+        obs.param_set("SYS_FAILURE_EN", 1)
+        # GIVEN a hover at 2 m on the EKF
+        take_off(v)
+        v.pump(2.0)
+        # WHEN the gyro fails
+        assert obs.command(INJECT, [GYRO, ftype, 0]).accepted
+        # THEN the EKF says so, the failsafe lands, the health bit is cleared
+        wait_text(v, r"EKF: gyro no longer trusted")
+        wait_text(v, r"failsafe: gyro lost: .* -> land")
+        ss = obs.request_message(mav.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", timeout_s=3.0)
+        assert ss is not None and not ss.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        assert wait_landed(obs, 60.0)
+        wait_text(v, r"landed, disarmed", 30.0)    # COM_DISARM_LAND 2 s after the land detector
+    sitl_log = (tmp_path / "run" / "sitl.log").read_text()
+    fc_log = (tmp_path / "run" / "fc.log").read_text()
+    t_fault = float(re.search(r"fault: gyro \w+ at t=([0-9.]+) s", sitl_log).group(1))
+    t_lost = float(re.search(r"failsafe: gyro_lost at t=([0-9.]+) s", fc_log).group(1))
+    # the health bit within 3 s of the fault (measured 0.4 s GARBAGE, 1.0-1.5 s WRONG)
+    assert 0.0 < t_lost - t_fault <= 3.0, (t_fault, t_lost)
+    assert "attitude failure" not in fc_log and "blind descent" not in fc_log
+    log = read_flight_log(tmp_path / "run" / "sitl_log.arrows")
+    t = log.columns["t_us"] * 1e-6
+    x, y, z = (log.columns[c] for c in ("x_m", "y_m", "z_m"))
+    k0 = int(np.argmax(t >= t_fault))
+    hold = np.array([x[k0], y[k0]])
+    hor = np.hypot(x[k0:] - hold[0], y[k0:] - hold[1])
+    # no fly-away: within 1.5 m of where it was (measured <= 0.05 m); on the ground within 0.15 m of it
+    assert hor.max() < 1.5, hor.max()
+    assert abs(z[-1]) < 0.01 and hor[-1] < 0.15, (z[-1], hor[-1])
+    print(f"gyro {ftype}: fault t={t_fault:.2f} s, gyro_lost +{t_lost - t_fault:.2f} s, max horizontal "
+          f"{hor.max():.3f} m, on the ground {hor[-1]:.3f} m from the hold point")
