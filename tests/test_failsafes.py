@@ -872,3 +872,44 @@ def test_scenario_driver_has_no_data_link_failsafe():
     drv = ScenarioDriver(load_scenario("hover", af.formation_names),
                          FlightController(af, ControllerTuning.load(), 100, "X"), log=lambda text: None)
     assert not hasattr(drv, "on_datalink_lost") and not drv.failsafe.datalink_lost
+
+
+class _DegradedHost:
+    """A FailsafeHost that records what the manager asks of it."""
+
+    def __init__(self) -> None:
+        self.armed, self.mode, self.calls = True, Mode.MISSION, []
+
+    def failsafe_land(self) -> None:
+        self.calls.append("land")
+        self.mode = Mode.LAND
+
+    def disarm(self, text: str) -> None:
+        self.calls.append(f"disarm: {text}")
+        self.armed = False
+
+    def failsafe_hold(self) -> None: ...
+    def failsafe_return(self) -> None: ...
+    def failsafe_blind_descent(self) -> None: ...
+    def auto_disarm(self) -> None: ...
+
+
+@pytest.mark.parametrize("held, allowed, want, armed", [
+    (True, True, ["land"], True),                                      # the gyro on the mocap rates: land here
+    (False, True, ["disarm: flight terminated: motors off"], False),   # no attitude source: terminate
+    (False, False, [], True),                                          # CBRK_FLIGHTTERM: a warning only
+])
+def test_estimator_degraded_lands_or_terminates(held, allowed, want, armed):
+    # GIVEN an armed vehicle in flight
+    from firmware_model.mission.executor import FlightTaskConfig, LandDetector
+    from firmware_model.mission.failsafe import FailsafeManager
+    host, texts = _DegradedHost(), []
+    det = LandDetector(FlightTaskConfig())
+    det.landed = False
+    fm = FailsafeManager(FailsafeConfig(), det, host, log=lambda s: None, notify=lambda t, s: texts.append(t))
+    # WHEN the EKF says it lost the gyro (held on a fallback, or not)
+    fm.on_estimator_degraded("gyro", "gyro no longer trusted", held, allowed)
+    # THEN the failsafe lands / terminates / warns, and the STATUSTEXT names the sensor
+    assert host.calls == want and host.armed is armed
+    assert fm.events[-1]["event"] == "gyro_lost" and texts and texts[-1].startswith("failsafe: gyro lost: ")
+    assert fm.terminated is (not held and allowed)

@@ -22,7 +22,7 @@ from firmware_model.mission.scenario_driver import ScenarioDriver
 from firmware_model.mission.settings import load_mission_settings
 
 #: The protocol's methods and properties (what a control loop may call).
-METHODS = ("observe", "before_tick", "after_tick", "on_blind_touchdown", "finish")
+METHODS = ("observe", "before_tick", "after_tick", "on_blind_touchdown", "on_estimator_degraded", "finish")
 PROPERTIES = ("blind_descent", "failsafe_events", "reached", "waypoints_total", "flight_mode")
 
 
@@ -111,9 +111,9 @@ class RecordingLogic:
         self.calls.append(("on_blind_touchdown",))
         self._inner.on_blind_touchdown()
 
-    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
-        self.calls.append(("on_estimator_degraded", sensor, detail))
-        self._inner.on_estimator_degraded(sensor, detail)
+    def on_estimator_degraded(self, sensor: str, detail: str, estimate_held: bool) -> None:
+        self.calls.append(("on_estimator_degraded", sensor, detail, estimate_held))
+        self._inner.on_estimator_degraded(sensor, detail, estimate_held)
 
     def finish(self, t_s: float) -> list[dict]:
         self.calls.append(("finish", t_s))

@@ -73,15 +73,18 @@ class OnboardEstimator:
         self.update_us.append((time.perf_counter() - t0) * 1e6)
         return est
 
-    def take_degraded(self) -> tuple[str, str] | None:
-        """Once per flight, (sensor, detail) when the EKF flies on a fallback for a sensor it no longer
-        trusts (the gyro, on the motion capture's rates): the process hands it to the flight logic's
-        failsafe (:meth:`~firmware_model.mission.failsafe.FailsafeManager.on_estimator_degraded`)."""
+    def take_degraded(self) -> tuple[str, str, bool] | None:
+        """Once per flight, (sensor, detail, estimate held) when the EKF no longer trusts the gyro: held
+        when it flies on the motion capture's rates instead, not held without them (GPS aiding). The
+        process hands it to the flight logic's failsafe
+        (:meth:`~firmware_model.mission.failsafe.FailsafeManager.on_estimator_degraded`)."""
         ekf = self.ekf
-        if self._degraded_told or not ekf.gyro_fallback_active or ekf.health["gyro"].trusted:
+        if self._degraded_told or ekf.health["gyro"].trusted:
             return None
         self._degraded_told = True
-        return "gyro", "gyro no longer trusted: attitude on the motion capture's rates"
+        if ekf.gyro_fallback_active:
+            return "gyro", "gyro no longer trusted: attitude on the motion capture's rates", True
+        return "gyro", "gyro no longer trusted and nothing measures the attitude fast enough to replace it", False
 
     def healthy(self) -> dict[str, bool]:
         """Per sensor: trusted (its health bit set)."""

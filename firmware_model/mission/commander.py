@@ -60,6 +60,7 @@ from foldquad_core.airframe import formation_angles
 from foldquad_core.constants import FORCE_ARM_MAGIC, MAV_CMD_FORMATION
 from foldquad_core.px4_vocabulary import LandedState, MavResult, Mode, mode_from_custom_mode, mode_from_px4
 from foldquad_core.messages import ActuatorStatus, StateEstimate
+from firmware_model.control.failure_detector import CBRK_FLIGHTTERM_KEY
 from firmware_model.control.flight_controller import FlightController
 from foldquad_core.geo import HomePosition
 from firmware_model.mission.commander_commands import (ACCEPTED, CMD_DO_SET_ACTUATOR, CommandResult,
@@ -510,9 +511,11 @@ class Commander(CommanderCommands):
         """The blind descent sensed the ground: disarm (the stale-sensor failsafe ends here)."""
         self.failsafe.on_blind_touchdown()
 
-    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
-        """The onboard EKF flies on a fallback for a sensor it lost: the failsafe lands."""
-        self.failsafe.on_estimator_degraded(sensor, detail)
+    def on_estimator_degraded(self, sensor: str, detail: str, estimate_held: bool) -> None:
+        """The onboard EKF lost a sensor it flies on: the failsafe lands (a fallback holds the estimate)
+        or terminates."""
+        self.failsafe.on_estimator_degraded(sensor, detail, estimate_held,
+                                            self.ctrl.failure_config.cbrk_flightterm != CBRK_FLIGHTTERM_KEY)
 
     @property
     def blind_descent(self) -> bool:

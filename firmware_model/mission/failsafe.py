@@ -13,9 +13,9 @@ small state machines (no sockets, no clocks of their own; docs/failsafes.md).
   → a blind descent (:mod:`firmware_model.control.blind_descent`).
 * **Auto-disarm** — ``COM_DISARM_LAND`` s after a landing is detected.
 * **Failure detector** — a detected motor failure: ``FD_MOT_ACT`` (warn, land, terminate).
-* **Estimator degraded** — the EKF distrusted a sensor it flies on and holds the estimate on a
-  fallback (a gyro replaced by the motion capture's rates): land where the vehicle is
-  (:meth:`FailsafeManager.on_estimator_degraded`).
+* **Estimator degraded** — the EKF distrusted a sensor it flies on: held on a fallback (a gyro
+  replaced by the motion capture's rates) → land where the vehicle is; nothing to replace it (the
+  gyro with GPS aiding) → flight termination (:meth:`FailsafeManager.on_estimator_degraded`).
 * **Attitude failure** — roll or pitch beyond ``FD_FAIL_R`` / ``FD_FAIL_P`` for
   ``FD_FAIL_R_TTRI`` / ``FD_FAIL_P_TTRI`` s (the controller's detector,
   :class:`firmware_model.control.failure_detector.AttitudeFailureDetector`, cuts the motors
@@ -570,14 +570,26 @@ class FailsafeManager:
             elif fa.action == ATTITUDE_ACTION_LOCKDOWN:
                 self.host.disarm("lockdown: attitude failure on take-off, disarmed")
 
-    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
-        """The onboard estimator stopped trusting ``sensor`` and holds the estimate on a fallback (the
-        gyro: rates from the motion capture's attitudes): land where the vehicle is, as PX4 lands when
-        its EKF can only hold a degraded solution. Once per flight (the action latches)."""
+    def on_estimator_degraded(self, sensor: str, detail: str, estimate_held: bool = True,
+                              termination_allowed: bool = True) -> None:
+        """The onboard estimator stopped trusting ``sensor``, one it flies on.
+
+        ``estimate_held``: a fallback holds the estimate (the gyro: rates from the motion capture's
+        attitudes): land where the vehicle is, as PX4 lands when its EKF can only hold a degraded
+        solution. Not held (the gyro with GPS aiding: nothing measures the attitude fast enough): flight
+        termination, so that the vehicle falls where it is instead of flying a garbage gyro under power
+        (the blind descent would); a warning only when ``termination_allowed`` is False
+        (``CBRK_FLIGHTTERM``). Once per flight (the caller's), the action latches."""
         if not self.host.armed or self.detector.landed:
             self.trigger(f"{sensor}_lost", FailsafeAction.NONE, detail, Severity.CRITICAL)
             return
-        self.trigger(f"{sensor}_lost", FailsafeAction.LAND, detail, Severity.CRITICAL)
+        if estimate_held:
+            self.trigger(f"{sensor}_lost", FailsafeAction.LAND, detail, Severity.CRITICAL)
+        elif termination_allowed:
+            self.trigger(f"{sensor}_lost", FailsafeAction.TERMINATE, detail, Severity.EMERGENCY)
+        else:
+            self.trigger(f"{sensor}_lost", FailsafeAction.WARN, detail + " (CBRK_FLIGHTTERM: no termination)",
+                         Severity.EMERGENCY)
 
     def on_datalink_lost(self, silent_s: float) -> None:
         """The ground station's heartbeat stopped (the link measures it on wall time): NAV_DLL_ACT."""

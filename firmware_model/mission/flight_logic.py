@@ -81,8 +81,9 @@ class FlightLogic(Protocol):
         """The blind descent sensed the ground (IMU and baro)."""
         ...
 
-    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
-        """The onboard estimator lost ``sensor`` and flies on a fallback (the failsafe lands)."""
+    def on_estimator_degraded(self, sensor: str, detail: str, estimate_held: bool) -> None:
+        """The onboard estimator lost ``sensor``; ``estimate_held``: a fallback holds the estimate (the
+        failsafe lands), else the failsafe terminates the flight."""
         ...
 
     def finish(self, t_s: float) -> list[dict]:

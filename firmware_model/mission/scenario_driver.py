@@ -22,6 +22,7 @@ import numpy as np
 from foldquad_core.messages import ActuatorStatus, BatteryStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Mode
 from foldquad_core.scenario import Scenario
+from firmware_model.control.failure_detector import CBRK_FLIGHTTERM_KEY
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint
 from firmware_model.mission.executor import FlightTaskConfig, LandDetector, LandTask, RtlTask, TaskStatus
@@ -107,8 +108,9 @@ class ScenarioDriver:
     def on_blind_touchdown(self) -> None:
         self.failsafe.on_blind_touchdown()
 
-    def on_estimator_degraded(self, sensor: str, detail: str) -> None:
-        self.failsafe.on_estimator_degraded(sensor, detail)
+    def on_estimator_degraded(self, sensor: str, detail: str, estimate_held: bool) -> None:
+        self.failsafe.on_estimator_degraded(sensor, detail, estimate_held,
+                                            self.controller.failure_config.cbrk_flightterm != CBRK_FLIGHTTERM_KEY)
 
     def before_tick(self, t_s: float) -> None:
         self.failsafe.watch_estimate(t_s, self.estimate)
