@@ -180,6 +180,43 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype):
         assert ev["attitude_failure"]["action"] == "terminate" and hor.max() < 3.0, (ev, hor.max())
 
 
+def test_accel_wrong_is_undetectable_in_a_hover_and_harmless(monkeypatch):
+    """docs/estimation.md's claim, numerically: an accelerometer turned 90 deg about body z reads in a hover
+    what a good one reads, but for twice its horizontal specific force (drag, lever arm), far under its
+    own noise: nothing can tell, and the EKF flies on it as well."""
+    import numpy as np
+
+    from foldquad_core.faults import fault_from_names
+    from foldquad_core.scenario import ScheduledFault
+    from foldquad.sim import closed_loop as cl
+
+    seen: list[tuple] = []
+    step = cl.SimulatedSensorsEstimator.step
+
+    def beside(self, sim, k, act):
+        est = step(self, sim, k, act)
+        if sim.time_s >= 12.0:
+            seen.append(sim.imu_gc_tuple()[1])        # the tick's noise-free specific force (the suite's sample)
+        return est
+
+    monkeypatch.setattr(cl.SimulatedSensorsEstimator, "step", beside)
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=20.0,
+                             faults=(ScheduledFault(12.0, fault_from_names("accel", "wrong", 0)),))
+    log = cl.run_closed_loop(sc, AF, ControllerTuning.load(), apply_faults=True, estimator="ekf", aiding="mocap")
+    f = np.array(seen)
+    # the turn (x, y, z) -> (y, -x, z) changes a sample by sqrt(2) |f_xy|: measured max 5e-4 m/s^2, under the
+    # BMI088's 0.0157 m/s^2 white noise per 100 Hz sample (0.01 asserted) and the thrust-model check's 3 m/s^2
+    turned = np.column_stack([f[:, 1], -f[:, 0], f[:, 2]])
+    assert np.abs(turned - f).max() < 0.01, np.abs(turned - f).max()
+    assert np.all(np.abs(f[:, 2] + 9.81) < 0.2)           # thrust along body z carries the weight
+    # the EKF keeps trusting it and the hover keeps the paper's bounds (measured 9 / 23 / 2 mm after the fault)
+    assert not any(e["sensor"] == "accel" for e in log.estimator["events"]), log.estimator["events"]
+    d = log.data
+    after = (d["t_s"] >= 12.0)
+    assert np.abs(d["x_m"][after]).max() < 0.04 and np.abs(d["y_m"][after]).max() < 0.04
+    assert np.abs(d["z_m"][after] + 2.0).max() < 0.02
+
+
 def test_ekf_parameters_over_mavlink_registry():
     """With the EKF flying, its EKF2_* parameters are in the registry, bounded as declared, and live."""
     from firmware_model.control.flight_controller import FlightController
