@@ -133,7 +133,7 @@ def test_gyro_fault_in_a_hover_lands_in_place_on_the_motion_capture_rates(ftype,
                           aiding="mocap")
     d = log.data
     after = d["t_s"] >= 12.0
-    # THEN the EKF distrusts the gyro (the health bit) within 3 s (measured 0.4 s GARBAGE, 1.1-1.5 s WRONG) ...
+    # THEN the EKF distrusts the gyro (the health bit) within 3 s (measured 0.04 s GARBAGE: 5 refused in a row, 1.1-1.5 s WRONG) ...
     lost = [e for e in log.estimator["events"] if e["event"] == "distrusted"]
     assert lost and lost[0]["sensor"] == "gyro" and 12.0 <= lost[0]["t_s"] <= 15.0, log.estimator["events"]
     # ... the failsafe lands (the flight logic's event names the sensor) ...
@@ -172,8 +172,8 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype):
     first = min(e["t_s"] for e in log.failsafe_events if e["action"] == "terminate")
     assert first - 12.0 <= 1.0 and abs(d["z_m"][-1]) < 0.01 and d["thrust_cmd_n"][-1] == 0.0, log.failsafe_events
     if ftype == "garbage":
-        # terminated on the gyro's loss (measured 11.99 s: the sample before the tick's log), fell within
-        # 0.3 m of the hold point from 2 m (measured 0.057 m)
+        # terminated on the gyro's loss (measured 12.03 s: 5 samples refused in a row), fell within
+        # 0.3 m of the hold point from 2 m (measured 0.062 m)
         assert ev["gyro_lost"]["action"] == "terminate" and hor.max() < 0.3, (ev, hor.max())
     else:
         # the attitude failure detector first (measured 12.79 s), the fall ends within 3 m (measured 1.96 m)

@@ -223,6 +223,32 @@ def test_sensor_fault_detected_and_left_out(fault):
     assert not ekf.health[sensor].trusted
 
 
+@pytest.mark.parametrize("aiding", [("mocap", "mag"), ("gps", "baro", "mag")])
+@pytest.mark.parametrize("n_bad, distrusted", [(1, False), (3, False), (4, True), (20, True)])
+def test_gyro_glitch_against_a_broken_gyro(aiding, n_bad, distrusted):
+    # GIVEN a hover whose gyro reads +-3 rad/s off, alternating, for n_bad samples at 10 s (each refused as a
+    # jump, and so is the jump back), with motion capture or with GPS (no window check: one pass per window
+    # stands in for it, so that the first refusal is not the gyro's only outcome)
+    fl = fly(20.0, np.random.default_rng(15))
+    events = []
+    ekf = ErrorStateEkf(params(), AF, aiding=aiding, initial_position_ned_m=(0, 0, -2),
+                        on_event=lambda s, kind, t, why: events.append((s, kind, t)))
+
+    def faults(k, gyro, accel, mag):
+        return (gyro + 3.0 * (-1) ** k if 1000 <= k < 1000 + n_bad else gyro), accel, None
+
+    replay(ekf, fl, aiding=aiding, faults=faults)
+    lost = [e for e in events if e[0] == "gyro" and e[1] == "distrusted"]
+    # THEN up to 4 refusals in a row (3 bad samples and the jump back) are a glitch (trusted throughout);
+    # the 5th refusal in a row distrusts it at once (GYRO_REFUSALS_DISTRUST): the 4th bad sample's way back,
+    # or the 5th bad sample
+    assert ekf.health["gyro"].refused >= n_bad
+    if distrusted:
+        assert lost and lost[0][2] == int(fl.time_us[1004]), events
+    else:
+        assert lost == [] and ekf.health["gyro"].trusted, events
+
+
 def test_accel_garbage_with_thrust_model_keeps_position():
     """An accelerometer reading garbage in a hover is refused sample by sample against the motor thrusts."""
     fl = fly(20.0, np.random.default_rng(16), motion=0.0)

@@ -193,7 +193,7 @@ def test_gyro_fault_on_the_ekf_lands_in_place(tmp_path, ftype):
     fc_log = (tmp_path / "run" / "fc.log").read_text()
     t_fault = float(re.search(r"fault: gyro \w+ at t=([0-9.]+) s", sitl_log).group(1))
     t_lost = float(re.search(r"failsafe: gyro_lost at t=([0-9.]+) s", fc_log).group(1))
-    # the health bit within 3 s of the fault (measured 0.4 s GARBAGE, 1.0-1.5 s WRONG)
+    # the health bit within 3 s of the fault (measured 0.05 s GARBAGE, 0.8-1.5 s WRONG)
     assert 0.0 < t_lost - t_fault <= 3.0, (t_fault, t_lost)
     assert "attitude failure" not in fc_log and "blind descent" not in fc_log
     log = read_flight_log(tmp_path / "run" / "sitl_log.arrows")

@@ -104,6 +104,11 @@ GYRO_PROBATION_US = 2_000_000
 #: A gyro that made the attitude fail this many times in a row (engaged, probation, engaged again) is
 #: distrusted at once: on this vehicle a turned gyro tips it over within ~0.3 s of flying on it.
 GYRO_FALLBACK_STRIKES = 2
+#: This many gyro samples refused in a row (out of range, NaN, jumps) distrust it at once: a glitch of k
+#: samples is k + 1 refusals (the jump back is one too), a broken gyro refuses every sample (GARBAGE lands
+#: in range and within a step of the last one with probability ~2e-6 per sample). 50 ms at 100 Hz, before
+#: the vehicle, flying the last good sample, has tilted (without motion capture nothing replaces it).
+GYRO_REFUSALS_DISTRUST = 5
 #: Motion-capture poses kept to warm-start the fallback (0.2 s at 100 Hz: its gains settle in ~10).
 FALLBACK_POSE_HISTORY = 20
 _G = GRAVITY_M_S2
@@ -332,6 +337,8 @@ class ErrorStateEkf:
         self._fb_last_fail_us = -1
         self._fb_probation_until_us = -1
         self._pose_hist: deque = deque(maxlen=FALLBACK_POSE_HISTORY)
+        self._gyro_pass_due_us: int | None = None if "mocap" in self.aiding else -1
+        self._gyro_refused_run = 0
         self._act_hist: deque = deque(maxlen=2 * FALLBACK_POSE_HISTORY)
         self.stats["gyro_fallback_ticks"] = 0
         self.stats["gyro_fallback_engaged"] = 0
@@ -612,8 +619,14 @@ class ErrorStateEkf:
             self._imu_refuse("gyro", t_us, "jumps faster than the vehicle can rotate")
             return None
         # (a passing sample is not recorded: the gyro's trust rests on its refusals and on the
-        # window check against the motion capture, which per-sample passes would outvote)
+        # window check against the motion capture, which per-sample passes would outvote; without
+        # motion capture one pass per window stands in for the check, else the first refusal -- one
+        # jump -- would be the gyro's only outcome and distrust it at once)
+        if self._gyro_pass_due_us is not None and t_us >= self._gyro_pass_due_us:
+            self._gyro_pass_due_us = t_us + int(self.params.imu_check_window_s * 1e6)
+            self._event("gyro", self.health["gyro"].record(t_us, True), t_us)
         self._last_gyro = g
+        self._gyro_refused_run = 0
         # a distrusted gyro is still integrated (nothing replaces it; the status says the attitude is
         # not valid) so that the window check can see it agree again
         return g
@@ -1345,7 +1358,12 @@ class ErrorStateEkf:
     def _imu_refuse(self, sensor: str, t_us: int, reason: str) -> None:
         """An IMU sample refused: counted, and the IMU suspect for a while."""
         self._imu_suspect_until_us = max(self._imu_suspect_until_us, t_us + IMU_SUSPECT_US)
-        self._event(sensor, self.health[sensor].refuse(t_us, reason), t_us)
+        h = self.health[sensor]
+        if sensor == "gyro":
+            self._gyro_refused_run += 1
+            if self._gyro_refused_run >= GYRO_REFUSALS_DISTRUST and h.trusted:
+                h.share = 1.0                      # broken, not glitching: no second of evidence needed
+        self._event(sensor, h.refuse(t_us, reason), t_us)
         if sensor == "gyro" and self._fb_enabled:
             self._fallback_engage(t_us)
 
