@@ -43,6 +43,7 @@ streams:
   actuator_output_status_hz: 5.0
   mission_current_hz: 1.0
   home_position_hz: 0.5
+  gps_global_origin_hz: 0.5       # GPS_GLOBAL_ORIGIN: the local frame's origin (with a GPS-aided EKF once it is set)
   battery_status_hz: 1.0          # BATTERY_STATUS (the SITL's battery, once it has reported)
   estimator_status_hz: 2.0        # ESTIMATOR_STATUS (with --estimator ekf only; docs/estimation.md)
   max_stream_rate_hz: 50.0

@@ -635,7 +635,7 @@ def _estimator_summary(onboard) -> dict:
 
 
 def _wire_estimator(fc: "FcProcess", kind: str, aiding: str, airframe, start_position_ned_m, hil_rate_hz: int,
-                    report) -> None:
+                    report, home=None) -> None:
     """``--estimator ekf``: the controller flies on the onboard EKF, fed FcProcess.sensor_frame each tick;
     a sensor it stops trusting gets one STATUSTEXT (``report``) and its SYS_STATUS health bit cleared."""
     if kind != "ekf":
@@ -645,7 +645,8 @@ def _wire_estimator(fc: "FcProcess", kind: str, aiding: str, airframe, start_pos
     def on_text(text: str) -> None:
         report(text)
 
-    onboard = OnboardEstimator.build(airframe, aiding, start_position_ned_m, 1.0 / hil_rate_hz, report=on_text)
+    onboard = OnboardEstimator.build(airframe, aiding, start_position_ned_m, 1.0 / hil_rate_hz, report=on_text,
+                                     home=home)
     health_names = ("gyro", "accel", "mag", "baro", "gps")
     chained = onboard.ekf.on_event
 
@@ -715,7 +716,8 @@ def main(argv: list[str] | None = None) -> int:
             logic, gcs, sim_clock = build_ground_station(ctrl, airframe.formation_names, args)
         fc = FcProcess(ctrl, logic, link.scaling, realtime=args.realtime, report_compute=args.report_compute,
                        tick_us=link.tick_us, gcs=gcs, control_every=control_every, stop=stop)
-        fc.sensor_inbox = SensorInbox(hc.home_from_section(link_root.section("sitl").section("home")))
+        sitl_home = hc.home_from_section(link_root.section("sitl").section("home"))
+        fc.sensor_inbox = SensorInbox(sitl_home)
         if args.scenario is not None:
             kind = args.estimator or scenario.estimator
             aiding = args.aiding or scenario.aiding
@@ -734,7 +736,11 @@ def main(argv: list[str] | None = None) -> int:
             fc.sensor_health = logic.sensor_health
             for sentence in gcs.port_sentences():
                 print(f"foldquad-fc: {sentence}", file=sys.stderr, flush=True)
-        _wire_estimator(fc, kind, aiding, airframe, start, link.hil_rate_hz, report)
+        # the local frame's place on the earth with motion capture (with GPS: the EKF's first good fix)
+        _wire_estimator(fc, kind, aiding, airframe, start, link.hil_rate_hz, report,
+                        home=logic.home if gcs is not None else sitl_home)
+        if gcs is None:
+            logic.attach_estimator(fc.onboard)   # GPS-aided: arms once the EKF has its origin
         if gcs is not None:
             logic.estimator = fc.onboard        # ESTIMATOR_STATUS (firmware_model/mavlink/telemetry_streams.py)
             if fc.onboard is not None:          # the EKF's EKF2_* parameters join the registry

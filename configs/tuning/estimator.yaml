@@ -27,6 +27,12 @@ ekf:
   gps_delay_ms: 110.0
   gps_pos_noise_m: 0.5
   gps_vel_noise_m_s: 0.3
+  # the checks before the EKF sets its origin at a fix (firmware_model/estimation/gps_origin.py): EKF2's
+  # EKF2_REQ_EPH / EPV / NSATS; EKF2_REQ_GPS_H 0.5 s as PX4's SITL start-up sets it (10 s on hardware)
+  gps_req_eph_m: 3.0
+  gps_req_epv_m: 5.0
+  gps_req_nsats: 6
+  gps_req_health_s: 0.5
   delay_max_ms: 200.0
   # output predictor: EKF2's time constants. 0.05 / 0.1 s passed the delayed filter's velocity noise
   # (1-5 Hz) to the controller; 0.25 s smooths it with the IMU (square: setpoint steps 0.23 deg max)

@@ -83,6 +83,17 @@ class EkfParams:
                                      description="GNSS position innovation gate (PX4 5)")
     gps_vel_gate_sd: float = tunable(5.0, unit="SD", min=1.0, max=100.0, param="EKF2_GPS_V_GATE",
                                      description="GNSS velocity innovation gate (PX4 5)")
+    # GPS checks before the origin is set (gps_origin.py; EKF2_GPS_CHECK's fix, satellite and accuracy bits)
+    gps_req_eph_m: float = tunable(3.0, unit="m", min=2.0, max=100.0, param="EKF2_REQ_EPH",
+                                   description="largest receiver-reported horizontal accuracy to set the origin "
+                                               "(PX4 3)")
+    gps_req_epv_m: float = tunable(5.0, unit="m", min=2.0, max=100.0, param="EKF2_REQ_EPV",
+                                   description="largest receiver-reported vertical accuracy to set the origin (PX4 5)")
+    gps_req_nsats: int = tunable(6, unit="", min=4, max=12, param="EKF2_REQ_NSATS",
+                                 description="fewest satellites to set the origin (PX4 6)")
+    gps_req_health_s: float = tunable(10.0, unit="s", min=0.0, max=100.0, param="EKF2_REQ_GPS_H",
+                                      description="the checks must pass this long before the origin is set (PX4 10; "
+                                                  "PX4's SITL start-up sets 0.5)")
     # -- barometer ----------------------------------------------------------------
     baro_delay_ms: float = tunable(0.0, unit="ms", min=0.0, max=300.0, param="EKF2_BARO_DELAY",
                                    description="barometer delay (PX4 0)")

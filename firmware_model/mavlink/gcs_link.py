@@ -346,6 +346,9 @@ class GcsLink:
         self.counters["polls"] += 1
         if self.signing is not None:
             self.signing.advance_clock()   # signing timestamps follow the wall clock (signing.py)
+        # the commander's home moves once, when a GPS-aided EKF sets its origin: the stored mission
+        # is converted again about it (MissionProtocol.follow_home) before any command of this poll
+        self._guarded("poll:follow_home", self.protocol.follow_home, self.commander.home)
         for ep in self.endpoints:
             for _ in range(self.config.max_receives_per_poll):
                 try:

@@ -207,7 +207,7 @@ class MissionProtocol:
         The vehicle's pymavlink ``MAVLink`` instance (its ``srcSystem``/``srcComponent``
         are the vehicle ids, 1/1); used only to build messages.
     home : HomePosition
-        NED origin the uploaded items are converted about.
+        NED origin the uploaded items are converted about (:meth:`follow_home` moves it).
     limits : MissionLimits
         Vehicle limits checked on upload.
     formation_names : sequence of str
@@ -262,7 +262,38 @@ class MissionProtocol:
             "MISSION_SET_CURRENT": self._on_set_current,
         }
 
+    def follow_home(self, home: HomePosition) -> None:
+        """The local frame's origin is now ``home`` (a GPS-aided EKF has set its origin).
+
+        Later uploads are converted about it, and the stored mission's items — global
+        positions — are converted again, so that the local positions flown are where the
+        items are on the map in the estimate's frame. A stored mission that no longer passes
+        the checks about the new home is dropped (cleared, ``last_rejection`` says why).
+        """
+        if home is self._home or home == self._home:
+            return
+        self._home = home
+        m = self._mission
+        if m.count == 0:
+            self._mission = Mission.empty(home)
+            return
+        outcome = validate_mission(m.raw_items, self._limits, home, self._formation_names)
+        if isinstance(outcome, Mission) and self._mission_check is not None:
+            outcome = self._mission_check(outcome) or outcome
+        if isinstance(outcome, Mission):
+            seq = self._current_seq
+            self._install(outcome)
+            self._current_seq = seq
+        else:
+            self.last_rejection = outcome
+            self._install(Mission.empty(home))
+
     # -- public state ---------------------------------------------------------------
+    @property
+    def home(self) -> HomePosition:
+        """The home the items are converted about."""
+        return self._home
+
     @property
     def mission(self) -> Mission:
         """The stored (accepted) mission."""

@@ -3,7 +3,7 @@
 :class:`TelemetryStreams` builds each message the vehicle sends on a clock (HEARTBEAT,
 SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
 GLOBAL_POSITION_INT, VFR_HUD, ACTUATOR_OUTPUT_STATUS, MISSION_CURRENT, HOME_POSITION,
-BATTERY_STATUS) and
+GPS_GLOBAL_ORIGIN, BATTERY_STATUS) and
 AUTOPILOT_VERSION on request, from the commander's state, and keeps one rate per stream
 (:meth:`TelemetryStreams.due` returns what is due at a wall time). It owns no socket:
 :class:`~firmware_model.mavlink.gcs_link.GcsLink` queues and sends what it returns.
@@ -21,6 +21,13 @@ battery fields say "unknown" (UINT16_MAX, -1, -1) and no BATTERY_STATUS is sent.
 HEARTBEAT ``system_status``: CRITICAL while a failsafe is in force (data link lost, a
 failsafe action, a blind descent, battery critical), EMERGENCY at the battery emergency
 level or after a flight termination.
+
+Home and the global position (docs/estimation.md, "The local frame's origin"): HOME_POSITION,
+GPS_GLOBAL_ORIGIN and GLOBAL_POSITION_INT are about the commander's ``home``, the local frame's
+origin — the configured home, or with a GPS-aided EKF the origin it set at its first good fix
+(home = origin: HOME_POSITION's x, y, z are 0). Until that origin is set none of the three is
+sent (PX4 publishes no global position and no home without an EKF origin), nor VFR_HUD's AMSL
+altitude.
 """
 
 from __future__ import annotations
@@ -87,6 +94,7 @@ STREAM_MESSAGE_IDS = {
     "actuator_output_status": mav_.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,
     "mission_current": mav_.MAVLINK_MSG_ID_MISSION_CURRENT,
     "home_position": mav_.MAVLINK_MSG_ID_HOME_POSITION,
+    "gps_global_origin": mav_.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN,
     "battery_status": mav_.MAVLINK_MSG_ID_BATTERY_STATUS,
     "estimator_status": mav_.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
 }
@@ -149,6 +157,11 @@ class TelemetryStreams:
                 out.append(m)
         return out
 
+    def time_usec(self) -> int:
+        """The estimate's time, µs (0 before the first)."""
+        est = self.commander.estimate
+        return 0 if est is None else int(est.time_us)
+
     def time_boot_ms(self) -> int:
         est = self.commander.estimate
         return 0 if est is None else int(est.time_us // 1000) & 0xFFFFFFFF
@@ -172,6 +185,13 @@ class TelemetryStreams:
             return self.mav.extended_sys_state_encode(mav_.MAV_VTOL_STATE_UNDEFINED, int(com.landed_state))
         if key == "mission_current":
             return self.mission_current()
+        if key in ("home_position", "gps_global_origin") and not com.home_known:
+            return None
+        if key == "gps_global_origin":
+            h = com.home
+            return self.mav.gps_global_origin_encode(int(round(h.latitude_deg * 1e7)),
+                                                     int(round(h.longitude_deg * 1e7)),
+                                                     int(round(h.altitude_amsl_m * 1000)), self.time_usec())
         if key == "home_position":
             h = com.home
             return self.mav.home_position_encode(int(round(h.latitude_deg * 1e7)), int(round(h.longitude_deg * 1e7)),
@@ -197,6 +217,8 @@ class TelemetryStreams:
         if key == "local_position_ned":
             return self.mav.local_position_ned_encode(t_ms, float(p[0]), float(p[1]), float(p[2]),
                                                       float(v[0]), float(v[1]), float(v[2]))
+        if key in ("global_position_int", "vfr_hud") and not com.home_known:
+            return None
         _, _, yaw = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         hdg_deg = math.degrees(yaw) % 360.0
         if key == "global_position_int":

@@ -87,7 +87,9 @@ class Commander(CommanderCommands):
     ----------
     controller : FlightController
     home : HomePosition
-        NED origin (reported as HOME_POSITION; RTL returns above it).
+        The configured NED origin (reported as HOME_POSITION; RTL returns above it). With an
+        onboard EKF that sets its origin from GPS (``estimator``), :attr:`home` is that origin
+        once it is set and the configured one is not used.
     config : CommanderConfig
     formation_names : sequence of str
         The formation list in the index order of the formation command (param1).
@@ -109,7 +111,7 @@ class Commander(CommanderCommands):
         #: it (--estimator ekf): ESTIMATOR_STATUS reads it. None: flying on the SITL's estimate.
         self.estimator = None
         self._notices_seen = len(controller.failure_notices)
-        self.home = home
+        self._home = home
         self.config = config
         self.formation_names = tuple(formation_names)
         self._wall = wall_clock
@@ -280,6 +282,21 @@ class Commander(CommanderCommands):
         return np.asarray(self.actuators.motor_thrust_n, dtype=float)
 
     @property
+    def home(self) -> HomePosition:
+        """The local frame's origin on the earth (HOME_POSITION; missions, RTL, the global position are
+        about it): the EKF's origin when it sets one from GPS, else the configured home."""
+        est = self.estimator
+        if est is not None and est.origin_from_gps and est.origin.origin is not None:
+            return est.origin.origin
+        return self._home
+
+    @property
+    def home_known(self) -> bool:
+        """False while a GPS-aided EKF has no origin yet (no HOME_POSITION, no global position, not armable)."""
+        est = self.estimator
+        return est is None or not est.origin_from_gps or est.origin.origin is not None
+
+    @property
     def formation_change_running(self) -> bool:
         return self._formation is not None or self.executor.formation_busy
 
@@ -291,6 +308,10 @@ class Commander(CommanderCommands):
         fields = (est.position_ned_m, est.velocity_ned_m_s, est.quaternion_wxyz, est.angular_velocity_frd_rad_s)
         if not all(np.all(np.isfinite(np.asarray(f, dtype=float))) for f in fields):
             return False, "state estimate is not finite"
+        if self.estimator is not None:
+            why = self.estimator.origin_refusal()   # PX4: "EKF origin not set" / its GPS checks
+            if why:
+                return False, why
         sh = self.sensor_health
         if sh is not None and sh.unhealthy:
             return False, "sensor failure: " + ", ".join(f"{k} {v}" for k, v in sorted(sh.failed.items()))

@@ -77,11 +77,39 @@ class ScenarioDriver:
         self._next_change = 0
         self.segments: list[dict] = [{"name": scenario.initial_formation, "t_start_s": 0.0}]
         self.reached: set[int] = set()
+        #: The onboard EKF (attach_estimator), or None (flying on the SITL's estimate)
+        self.estimator = None
+        #: armed at t = 0, or (GPS-aided EKF) when the EKF has set its origin: the pre-arm check of
+        #: a ground-station run
+        self._waiting_to_arm = False
         controller.armed = True
         self.failsafe.on_armed()
         if scenario.cruise_speed_m_s is not None:
             controller.reference.set_cruise_speed(scenario.cruise_speed_m_s)
         controller.set_waypoints(scenario_waypoints(scenario))
+
+    def attach_estimator(self, onboard) -> None:
+        """The onboard EKF the controller flies on (before the first tick). One that must first set
+        its origin from GPS keeps the vehicle disarmed on the ground until it has (the commander's
+        pre-arm check); then the script arms and starts. Otherwise nothing changes (armed at t = 0)."""
+        self.estimator = onboard
+        if onboard is None or not onboard.origin_refusal():
+            return
+        self.controller.armed = False
+        self.failsafe.on_disarmed()
+        self.controller.set_waypoints([])        # hold where it stands until armed
+        self._waiting_to_arm = True
+
+    def _arm_when_ready(self, t_s: float) -> bool:
+        """Arm once the EKF has its origin; True while still waiting."""
+        if self.estimator.origin_refusal():
+            return True
+        self._waiting_to_arm = False
+        self.controller.armed = True
+        self.failsafe.on_armed()
+        self.controller.set_waypoints(scenario_waypoints(self.scenario))
+        self._log(f"EKF origin set: armed at t={t_s:.2f} s")
+        return False
 
     # -- FlightLogic ---------------------------------------------------------------------
     @property
@@ -114,6 +142,8 @@ class ScenarioDriver:
 
     def before_tick(self, t_s: float) -> None:
         self.failsafe.watch_estimate(t_s, self.estimate)
+        if self._waiting_to_arm and self._arm_when_ready(t_s):
+            return
         if self.mode is not Mode.MISSION:
             return   # a failsafe ended the script
         sched = self.scenario.formation_schedule

@@ -150,8 +150,9 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                               log=lambda line: print(f"foldquad sim: {line}", file=sys.stderr, flush=True))
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation, failure_config=failure_config)
-    logic: FlightLogic = ScenarioDriver(
+    driver = ScenarioDriver(
         scenario, ctrl, failsafe, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
+    logic: FlightLogic = driver
     kind = scenario.estimator if estimator is None else estimator
     onboard = None
     if kind == "ekf":
@@ -161,6 +162,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                                             None if injector is None else injector.sensors)
     elif kind != "truth":
         raise ValueError(f"estimator must be 'truth' or 'ekf', got {kind!r}")
+    if onboard is not None:
+        driver.attach_estimator(onboard.onboard)   # GPS-aided: arms once the EKF has its origin
     n_ticks = int(round(scenario.duration_s * control_rate_hz))
     steps = sim.config.steps_per_tick
     cols = {c: np.empty(n_ticks) for c in _NUMERIC}
@@ -238,11 +241,12 @@ class SimulatedSensorsEstimator:
         from foldquad_sitl.sensor_suite import SensorSuite, load_sensor_suite_config
         from firmware_model.estimation.onboard import OnboardEstimator
 
-        self.onboard = OnboardEstimator.build(
-            airframe, aiding, scenario.start_position_ned_m, 1.0 / control_rate_hz,
-            report=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
         _, root = load_link_config()                   # configs/sitl.yaml: the SITL's sensors and home
         sitl = root.section("sitl")
+        self.onboard = OnboardEstimator.build(
+            airframe, aiding, scenario.start_position_ned_m, 1.0 / control_rate_hz,
+            report=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True),
+            home=hc.home_from_section(sitl.section("home")))
         self.suite = SensorSuite(load_sensor_suite_config(sitl, control_rate_hz),
                                  hc.home_from_section(sitl.section("home")), control_rate_hz, seed,
                                  faults=sensor_faults)
@@ -371,6 +375,9 @@ def estimator_summary(d: dict, settled: np.ndarray, est: dict | None) -> dict:
     if est["kind"] == "ekf":
         out["trusted"] = dict(est.get("trusted", {}))
         out["events"] = list(est.get("events", []))
+        for key in ("origin", "gps_checks"):       # GPS aiding: where and when the EKF set its origin
+            if key in est:
+                out[key] = est[key]
     return out
 
 
