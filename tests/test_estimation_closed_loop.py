@@ -153,7 +153,7 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype):
     """With GPS aiding nothing measures the attitude fast enough to replace the gyro: GARBAGE is refused at
     its first sample and the flight terminated (the vehicle falls where it was); WRONG reads plausible
     rates and is caught only by the attitude failure detector (FD_FAIL_R, 60 deg for 0.3 s) once the
-    vehicle tumbles: it falls 2.0-2.2 m away (seeds 1, 3, 4), the issue's 1.5 m not met."""
+    vehicle tumbles: it falls 2.0-3.1 m away (seeds 1, 3, 4), the issue's 1.5 m not met."""
     import numpy as np
 
     from foldquad_core.faults import fault_from_names
@@ -173,10 +173,10 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype):
     assert first - 12.0 <= 1.0 and abs(d["z_m"][-1]) < 0.01 and d["thrust_cmd_n"][-1] == 0.0, log.failsafe_events
     if ftype == "garbage":
         # terminated on the gyro's loss (measured 12.03 s: 5 samples refused in a row), fell within
-        # 0.3 m of the hold point from 2 m (measured 0.062 m)
+        # 0.3 m of the hold point from 2 m (measured 0.059 m)
         assert ev["gyro_lost"]["action"] == "terminate" and hor.max() < 0.3, (ev, hor.max())
     else:
-        # the attitude failure detector first (measured 12.79 s), the fall ends within 3 m (measured 1.96 m)
+        # the attitude failure detector first (measured 12.79 s), the fall ends within 3 m (measured 1.97 m, seed 1)
         assert ev["attitude_failure"]["action"] == "terminate" and hor.max() < 3.0, (ev, hor.max())
 
 
