@@ -55,7 +55,6 @@ from foldquad_core.hil import codec as hc
 from foldquad_core.airframe import load_airframe
 from firmware_model.mission.commander_settings import GCS_CONFIG_FILE, load_commander_config
 from firmware_model.mission.flight_logic import FlightLogic
-from firmware_model.mission.scenario_driver import ScenarioDriver
 from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, estimator_options,
                                       shared_options, usage_error)
 from foldquad_core.tunables import arg_choices
@@ -71,7 +70,6 @@ from foldquad_core.log_folder import vehicle_log_dir
 from foldquad_core.process_stats import DeadlineMisses, peak_rss_mb
 from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram
-from foldquad_core.scenario import load_scenario
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.controllers import CONTROLLER_NAMES
@@ -697,6 +695,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.scenario is not None and args.gcs_impairment is not None:
             raise ValueError("--gcs-impairment: a --scenario run has no ground-station links")
         if args.scenario is not None:
+            # only a scenario run needs these (start-up: ~10 ms of imports the ground-station run skips)
+            from firmware_model.mission.scenario_driver import ScenarioDriver
+            from foldquad_core.scenario import load_scenario
             scenario = load_scenario(args.scenario, airframe.formation_names)
             if scenario.airframe != "foldquad":
                 airframe = load_airframe(scenario.airframe)

@@ -200,6 +200,13 @@ def _bench(args: argparse.Namespace) -> int:
         from foldquad.bench.rebuild import run_bench as run_rebuild_bench
         run_rebuild_bench(json_output=args.json)
         return EXIT_OK
+    elif args.what == "startup":
+        from foldquad.bench.startup import run_bench as run_startup_bench
+        if not 1 <= args.runs <= 100:
+            print(f"foldquad bench startup: --runs must be in [1, 100], got {args.runs}", file=sys.stderr)
+            return EXIT_USAGE
+        # exit 1 when the median start is over the target (foldquad/bench/startup.py)
+        return EXIT_OK if run_startup_bench(json_output=args.json, runs=args.runs)["met"] else 1
     elif args.what == "stalls":
         from foldquad.bench.machine_stalls import format_summary, run_stall_probe
         if not 0.0 < args.probe_seconds <= 86_400.0:
@@ -330,7 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks that print figures")
     p.add_argument("what", choices=("plant", "mpc", "run", "latency", "gcs-link", "campaign", "hotpaths", "lifetime",
                                     "soak", "stall", "stalls", "rebuild", "tick", "controllers",
-                                    "estimator"))
+                                    "estimator", "startup"))
     p.add_argument("--json", action="store_true")
     p.add_argument("--short", action="store_true",
                    help="tick, controllers: a few seconds of each flight, to show the bench runs (figures not "
@@ -358,6 +365,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stalls-ms", default="150,300,500", help="stall: controller stalls (SIGSTOP), ms of wall time")
     p.add_argument("--stall-repeat", type=int, default=1,
                    help="stall: stalls per run, the controller continued for 5 ms between two (default 1)")
+    p.add_argument("--runs", type=int, default=5,
+                   help="startup: starts of foldquad-fc, one after the other (default 5)")
     p.add_argument("--sim-hours", type=float, default=1.0,
                    help="lifetime: simulated hours of the soak (default 1; at --speed max ~2-3 min per hour)")
     p.set_defaults(func=_bench)

@@ -453,10 +453,11 @@ def test_decode_builds_every_dialect_message_as_its_init_does(truncated):
     # GIVEN one frame of every message of the common dialect with a random payload, full length
     # or with its last quarter zero (MAVLink 2 strips trailing zeros: the framer pads them back)
     from foldquad_core.hil.stream import _SPECS
+    specs = _SPECS.complete()   # every message of the dialect (the table is filled on first use)
     rng = np.random.default_rng(19)
     tx = MavlinkFramer(src_system=3, src_component=9)
     stream, ids = b"", []
-    for msg_id, spec in _SPECS.items():
+    for msg_id, spec in specs.items():
         payload = bytearray(rng.integers(0, 256, spec.size, dtype=np.uint8).tobytes())
         if truncated:
             payload[spec.size - max(1, spec.size // 4):] = bytes(max(1, spec.size // 4))
@@ -471,7 +472,7 @@ def test_decode_builds_every_dialect_message_as_its_init_does(truncated):
     ref = ref_framer.feed(stream)
     # THEN the same messages, attribute for attribute and in the same order (pymavlink's own)
     assert [type(m).id for m in fast] == ids == [type(m).id for m in ref]
-    assert len(ids) == sum(sp.make is not None for sp in _SPECS.values()) > 150
+    assert len(ids) == sum(sp.make is not None for sp in specs.values()) > 150
     for a, b in zip(fast, ref):
         assert type(a) is type(b) and _attributes(a) == _attributes(b), a.get_type()
     # and as pymavlink's own parser decodes them

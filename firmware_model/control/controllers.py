@@ -31,7 +31,6 @@ from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.tunables import read_section, tunable, validate
 from firmware_model.control.control_law import ControlLaw
 from firmware_model.control.mpc_cascade import CascadeParts, MpcCascade
-from firmware_model.control.pid.law import PidLaw
 
 #: The tuning a constructor gets: :class:`firmware_model.control.flight_controller.ControllerTuning`
 #: (not imported: flight_controller imports this module).
@@ -65,6 +64,9 @@ def _make_default(airframe: Airframe, tuning: ControllerTuning, control_rate_hz:
 
 def _make_pid(airframe: Airframe, tuning: ControllerTuning, control_rate_hz: int,
               initial_formation: str) -> ControlLaw:
+    # imported when a PID is built (FQ_CTRL or --controller pid), not at every start of the
+    # cascade-flown controller process (~6 ms of its start-up)
+    from firmware_model.control.pid.law import PidLaw
     return PidLaw(airframe, tuning.pid, control_rate_hz, tuning.position.sample_time_s)
 
 

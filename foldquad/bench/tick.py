@@ -48,6 +48,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from foldquad.bench.startup import FC_READY_TARGET_S, StartupBenchError, fc_start
 from foldquad.bench.tick_parts import (FEATURES, PARTS, ROUND_TRIP, ROUND_TRIP_BUDGET_US, SUM_BUDGET_US, WAIT_TARGET,
                                        TickPart)
 
@@ -299,44 +300,14 @@ def lockstep_flight(duration_s: float, out_dir: Path, config: TickConfig = TickC
 
 
 # -- 5. the controller's start ---------------------------------------------------------------
-#: foldquad-fc is ready to fly within this of its start (issue 19), s.
-FC_READY_TARGET_S = 1.0
-
-
 def fc_ready_s(timeout_s: float = 30.0) -> float:
     """Wall time from starting ``foldquad-fc`` (ground-station mode, as ``make run``) to its HIL
-    connection — everything built (controller, commander, ground-station links, log) — s.
-
-    This process plays the SITL's listening socket; once the controller connects it is closed
-    (the controller then ends: the SITL vanished).
-    """
-    import subprocess
-
-    from foldquad.run.supervisor import find_free_instance
-    from foldquad_core.hil.link_config import load_link_config
-    from foldquad_core.hil.stream import accept, hil_port, listen
-
-    link, _ = load_link_config()
-    instance = find_free_instance(link.bind_address)
-    server = listen(link.bind_address, hil_port(instance))
-    with tempfile.TemporaryDirectory(prefix="foldquad-bench-fc-ready-") as log_dir:
-        t0 = time.monotonic()
-        proc = subprocess.Popen([sys.executable, "-m", "firmware_model.fc_process", "--instance", str(instance),
-                                 "--log-dir", log_dir], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        try:
-            conn = accept(server, timeout_s)
-            ready = time.monotonic() - t0
-            conn.close()
-        except TimeoutError:
-            raise TickBenchError(f"foldquad-fc did not connect within {timeout_s:g} s") from None
-        finally:
-            server.close()
-            try:
-                proc.wait(10.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
-    return ready
+    connection — everything built (controller, commander, ground-station links, log) — s
+    (one start of ``foldquad bench startup``: :func:`foldquad.bench.startup.fc_start`)."""
+    try:
+        return fc_start(timeout_s).wall_s
+    except StartupBenchError as exc:
+        raise TickBenchError(str(exc)) from None
 
 
 # -- the bench -----------------------------------------------------------------------------

@@ -79,55 +79,83 @@ class _MsgSpec:
     make: Callable[[tuple, Any, bytes, bytearray, int], Any] | None
 
 
-def _build_specs() -> MappingProxyType:
+def _build_spec(cls: type) -> _MsgSpec:
     # Like pymavlink, generate one small accessor per message from its field lists: a
     # generic per-field loop costs about 3x more per message (measured, docs/mavlink.md).
-    specs: dict[int, _MsgSpec] = {}
-    for msg_id, cls in mavlink2.mavlink_map.items():
-        start: dict[str, tuple[int, int]] = {}
-        pos = 0
-        for name, length in zip(cls.ordered_fieldnames, cls.lengths):
-            start[name] = (pos, length)
-            pos += length
-        has_char = any(t == "char" for t in cls.fieldtypes)
-        args = []
-        for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
-            k, length = start[name]
-            if ftype == "char":
-                args.append(f"t[{k}].rstrip(b'\\x00')")
-            elif length > 1:
-                args.append(f"list(t[{k}:{k + length}])")
-            else:
-                args.append(f"t[{k}]")
-        to_args = eval(f"lambda t: ({', '.join(args)},)")  # noqa: S307 (names from the dialect)
-        make = None
-        if not has_char:
-            # the generated __init__ of a message without char[] fields only assigns:
-            # MAVLink_message.__init__'s ten attributes, then _fieldnames, _instance_field,
-            # _instance_offset, then the fields in fieldnames order
-            body = "".join(f"    m.{name} = {arg}\n" for name, arg in zip(cls.fieldnames, args))
-            namespace = {"cls": cls, "new": object.__new__}
-            exec(  # noqa: S102 (names from the dialect)
-                "def make(t, header, payload, msgbuf, crc):\n"
-                "    m = new(cls)\n"
-                "    m._header = header\n    m._payload = payload\n    m._msgbuf = msgbuf\n    m._crc = crc\n"
-                "    m._fieldnames = cls.fieldnames\n    m._type = cls.msgname\n    m._signed = False\n"
-                "    m._link_id = None\n    m._instances = None\n    m._instance_field = cls.instance_field\n"
-                "    m._instance_offset = cls.instance_offset\n" + body + "    return m\n", namespace)
-            make = namespace["make"]
-        to_wire = None
-        if not has_char:
-            wire = [f"*m.{n}" if length > 1 else f"m.{n}"
-                    for n, length in zip(cls.ordered_fieldnames, cls.lengths)]
-            to_wire = eval(f"lambda m: ({', '.join(wire)},)")  # noqa: S307
-        specs[msg_id] = _MsgSpec(cls=cls, crc_extra=bytes((cls.crc_extra,)),
-                                 size=cls.unpacker.size, unpacker=cls.unpacker,
-                                 to_args=to_args, to_wire=to_wire, make=make)
-    return MappingProxyType(specs)
+    start: dict[str, tuple[int, int]] = {}
+    pos = 0
+    for name, length in zip(cls.ordered_fieldnames, cls.lengths):
+        start[name] = (pos, length)
+        pos += length
+    has_char = any(t == "char" for t in cls.fieldtypes)
+    args = []
+    for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        k, length = start[name]
+        if ftype == "char":
+            args.append(f"t[{k}].rstrip(b'\\x00')")
+        elif length > 1:
+            args.append(f"list(t[{k}:{k + length}])")
+        else:
+            args.append(f"t[{k}]")
+    to_args = eval(f"lambda t: ({', '.join(args)},)")  # noqa: S307 (names from the dialect)
+    make = None
+    if not has_char:
+        # the generated __init__ of a message without char[] fields only assigns:
+        # MAVLink_message.__init__'s ten attributes, then _fieldnames, _instance_field,
+        # _instance_offset, then the fields in fieldnames order
+        body = "".join(f"    m.{name} = {arg}\n" for name, arg in zip(cls.fieldnames, args))
+        namespace = {"cls": cls, "new": object.__new__}
+        exec(  # noqa: S102 (names from the dialect)
+            "def make(t, header, payload, msgbuf, crc):\n"
+            "    m = new(cls)\n"
+            "    m._header = header\n    m._payload = payload\n    m._msgbuf = msgbuf\n    m._crc = crc\n"
+            "    m._fieldnames = cls.fieldnames\n    m._type = cls.msgname\n    m._signed = False\n"
+            "    m._link_id = None\n    m._instances = None\n    m._instance_field = cls.instance_field\n"
+            "    m._instance_offset = cls.instance_offset\n" + body + "    return m\n", namespace)
+        make = namespace["make"]
+    to_wire = None
+    if not has_char:
+        wire = [f"*m.{n}" if length > 1 else f"m.{n}"
+                for n, length in zip(cls.ordered_fieldnames, cls.lengths)]
+        to_wire = eval(f"lambda m: ({', '.join(wire)},)")  # noqa: S307
+    return _MsgSpec(cls=cls, crc_extra=bytes((cls.crc_extra,)), size=cls.unpacker.size,
+                    unpacker=cls.unpacker, to_args=to_args, to_wire=to_wire, make=make)
 
 
-#: Read-only table msg id → layout for every message of the common dialect.
-_SPECS = _build_specs()
+class _SpecTable(dict):
+    """Message id → :class:`_MsgSpec`, each built on its first use.
+
+    The common dialect has ~210 messages; a vehicle process exchanges about a dozen, and
+    generating every accessor at import cost ~25 ms of each process's start-up (~40 ms at
+    load 4, ``python -X importtime``). Hot paths call ``dict.get`` and fall back to
+    :meth:`lookup` only on a miss (a message not seen yet, or an id that is not in the dialect).
+    """
+
+    def lookup(self, msg_id: Any) -> _MsgSpec | None:
+        """The spec of ``msg_id``, built now if it is a message of the dialect; None if it is not."""
+        spec = dict.get(self, msg_id)
+        if spec is None:
+            cls = mavlink2.mavlink_map.get(msg_id)
+            if cls is None:
+                return None
+            spec = self[msg_id] = _build_spec(cls)
+        return spec
+
+    def __missing__(self, msg_id: Any) -> _MsgSpec:
+        spec = self.lookup(msg_id)
+        if spec is None:
+            raise KeyError(msg_id)
+        return spec
+
+    def complete(self) -> MappingProxyType:
+        """Every message of the dialect, built (tests walk the whole dialect), read-only."""
+        for msg_id in mavlink2.mavlink_map:
+            self.lookup(msg_id)
+        return MappingProxyType(self)
+
+
+#: msg id → layout, for the messages of the common dialect (filled on first use).
+_SPECS = _SpecTable()
 _MAVLINK_HEADER = mavlink2.MAVLink_header
 
 
@@ -205,7 +233,10 @@ class MavlinkFramer:
         payload stripped, as MAVLink 2 allows).
         """
         # type(msg).id, not msg.id: HIL_SENSOR has a payload field called ``id``
-        spec = _SPECS.get(getattr(type(msg), "id", None))
+        msg_id = getattr(type(msg), "id", None)
+        spec = _SPECS.get(msg_id)
+        if spec is None:
+            spec = _SPECS.lookup(msg_id)
         if spec is None or type(msg) is not spec.cls:
             raise TypeError(f"not a message of the common dialect: {msg!r}")
         if spec.to_wire is None:
@@ -268,7 +299,7 @@ class MavlinkFramer:
             return _HEADER_LEN + _CRC_LEN  # too short to judge: treat as plausible
         plen = buf[i + 1]
         incompat = buf[i + 2]
-        spec = _SPECS.get(buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16))
+        spec = _SPECS.lookup(buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16))
         # MAVLink 2 strips trailing zeros but keeps >= 1 byte, and never exceeds the
         # message's full payload: both rule out most random 0xFD bytes at once
         if spec is None or incompat & ~_IFLAG_SIGNED or plen == 0 or plen > spec.size:
@@ -311,6 +342,7 @@ class MavlinkFramer:
         n = len(buf)
         out: list[Any] = []
         specs_get = _SPECS.get
+        specs_lookup = _SPECS.lookup
         crc16 = _crc16
         view = memoryview(buf)
         expected = self.expected_msg_ids
@@ -331,6 +363,8 @@ class MavlinkFramer:
                 incompat = buf[i + 2]
                 msg_id = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16)
                 spec = specs_get(msg_id)
+                if spec is None:
+                    spec = specs_lookup(msg_id)   # first of its id (or not in the dialect)
                 # MAVLink 2 strips trailing zeros but keeps >= 1 byte and never exceeds
                 # the message's full payload: this rules out most random 0xFD bytes
                 if spec is None or incompat & ~_IFLAG_SIGNED or plen == 0 or plen > spec.size:
