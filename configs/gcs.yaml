@@ -93,6 +93,7 @@ failsafe:
   com_low_bat_act: 3              # COM_LOW_BAT_ACT
   sensor_timeout_ms: 200.0        # FQ_SENS_TOUT (no PX4 equivalent): no fresh state estimate -> blind descent, disarm on touchdown
   com_disarm_land_s: 2.0          # COM_DISARM_LAND: disarm this long after landing (0 = off)
+  com_disarm_prflt_s: 10.0        # COM_DISARM_PRFLT: disarm this long after arming without a take-off (<= 0 = off)
 
 commander:
   takeoff_altitude_m: 2.0         # MIS_TAKEOFF_ALT: NAV_TAKEOFF with NaN altitude

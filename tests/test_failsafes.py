@@ -489,6 +489,38 @@ def test_auto_disarm_after_landing_and_disarm_in_flight_needs_force():
     assert v.com.arm(True).ok       # a landed, disarmed vehicle arms again
 
 
+def test_armed_and_never_flown_disarms_after_com_disarm_prflt():
+    # PX4's COM_DISARM_PRFLT (10 s): armed on the ground in hold, no take-off -> disarmed 10 s after
+    # arming, to one 10 ms tick (the arming time is the first check after the ARM command)
+    v = InProcessVehicle(40.0)
+    v.run_until(0.5)
+    assert v.com.arm(True).ok
+    t_arm = v.t
+    v.run_until(t_arm + 12.0, lambda: not v.com.armed)
+    (ev,) = v.events("preflight_disarm")
+    assert not v.com.armed
+    assert ev["t_s"] - t_arm == pytest.approx(10.0, abs=0.011)
+    assert any("no take-off 10 s after arming (COM_DISARM_PRFLT)" in t for t in v.texts)
+    assert not v.events("auto_disarm")          # COM_DISARM_LAND is for after a flight
+    assert v.com.arm(True).ok                   # and the vehicle arms again, with the timer restarted
+    t_arm2 = v.t
+    # a take-off 8 s after arming: airborne before the timeout, so the vehicle stays armed
+    v.run_until(t_arm2 + 8.0)
+    assert v.com.takeoff(2.0).ok
+    v.run_until(t_arm2 + 16.0)
+    assert v.com.armed and abs(v.position[2] + 2.0) < 0.05
+    assert len(v.events("preflight_disarm")) == 1
+
+
+def test_com_disarm_prflt_off_keeps_an_armed_vehicle_on_the_ground():
+    # <= 0 turns it off (PX4: negative); 15 s armed on the ground stay armed
+    v = InProcessVehicle(20.0, failsafe={"com_disarm_prflt_s": -1.0})
+    v.run_until(0.5)
+    assert v.com.arm(True).ok
+    v.run_until(15.5)
+    assert v.com.armed and not v.events("preflight_disarm")
+
+
 def test_formation_hover_thrusts_give_the_endurance_order():
     af = load_airframe()
     c = BatteryConfig()
@@ -509,8 +541,11 @@ def test_failsafe_parameters_over_mavlink_are_validated_as_px4_values():
     reg = build_registry(v.com.ctrl, v.com)
     for name, default in (("NAV_DLL_ACT", 2), ("GF_ACTION", 2), ("GF_MAX_HOR_DIST", 100.0), ("GF_MAX_VER_DIST", 50.0),
                           ("BAT_LOW_THR", 0.15), ("BAT_CRIT_THR", 0.07), ("BAT_EMERGEN_THR", 0.05),
-                          ("COM_LOW_BAT_ACT", 3), ("FQ_SENS_TOUT", 200.0), ("COM_DISARM_LAND", 2.0)):
+                          ("COM_LOW_BAT_ACT", 3), ("FQ_SENS_TOUT", 200.0), ("COM_DISARM_LAND", 2.0),
+                          ("COM_DISARM_PRFLT", 10.0)):
         assert reg.get(name) == pytest.approx(default), name
+    r = reg.set("COM_DISARM_PRFLT", 25.0)       # PX4's range is [-1, 20] s
+    assert not r.accepted and r.value == pytest.approx(10.0)
     assert reg.spec("NAV_DLL_ACT").type == "INT32" and reg.spec("GF_MAX_HOR_DIST").unit == "m"
     r = reg.set("NAV_DLL_ACT", 4)               # inside [0, 6] but not a PX4 value
     assert not r.accepted and r.value == 2 and "must be one of [0, 1, 2, 3, 5, 6]" in r.reason

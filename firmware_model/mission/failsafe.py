@@ -11,7 +11,8 @@ small state machines (no sockets, no clocks of their own; docs/failsafes.md).
   fractions) and ``COM_LOW_BAT_ACT``; the level only ever gets worse (as PX4's warning).
 * **Stale sensors** — no fresh state estimate for ``sensor_timeout_ms`` (simulation time)
   → a blind descent (:mod:`firmware_model.control.blind_descent`).
-* **Auto-disarm** — ``COM_DISARM_LAND`` s after a landing is detected.
+* **Auto-disarm** — ``COM_DISARM_LAND`` s after a landing is detected, and
+  ``COM_DISARM_PRFLT`` s after arming when the vehicle never took off.
 * **Failure detector** — a detected motor failure: ``FD_MOT_ACT`` (warn, land, terminate).
 * **Estimator degraded** — the EKF distrusted a sensor it flies on: held on a fallback (a gyro
   replaced by the motion capture's rates) → land where the vehicle is; nothing to replace it (the
@@ -115,6 +116,9 @@ class FailsafeConfig:
     com_disarm_land_s : float
         [COM_DISARM_LAND] disarm this long after a landing is detected, s; 0 = off
         (PX4 default 2 s).
+    com_disarm_prflt_s : float
+        [COM_DISARM_PRFLT] disarm this long after arming when no take-off was detected
+        since, s; <= 0 = off (PX4: default 10 s, negative off).
     """
 
     nav_dll_act: int = tunable(2, unit="", min=0, max=6, param="NAV_DLL_ACT",
@@ -142,6 +146,9 @@ class FailsafeConfig:
                                                    "touchdown")
     com_disarm_land_s: float = tunable(2.0, unit="s", min=0.0, max=60.0, param="COM_DISARM_LAND",
                                        description="disarm this long after a landing is detected (0 = off)")
+    com_disarm_prflt_s: float = tunable(10.0, unit="s", min=-1.0, max=20.0, param="COM_DISARM_PRFLT",
+                                        description="disarm this long after arming if the vehicle has not taken "
+                                                    "off (<= 0 = off)")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -406,6 +413,7 @@ class FailsafeManager:
         self.datalink_lost = False
         self._airborne_since_arming = False
         self._landed_since_s: float | None = None
+        self._armed_at_s: float | None = None
         self.t_s = 0.0
         #: Every failsafe event: {"event", "t_s", "action", "detail"} (fc_summary.json).
         self.events: list[dict] = []
@@ -458,9 +466,11 @@ class FailsafeManager:
 
     # -- the host's arming -----------------------------------------------------------------
     def on_armed(self) -> None:
-        """The vehicle was armed: COM_DISARM_LAND counts only after this flight's take-off."""
+        """The vehicle was armed: COM_DISARM_LAND counts only after this flight's take-off,
+        COM_DISARM_PRFLT from the next check on (the arming time is that check's)."""
         self._airborne_since_arming = False
         self._landed_since_s = None
+        self._armed_at_s = None
         self._action, self._mode = FailsafeAction.NONE, None
 
     def on_disarmed(self) -> None:
@@ -468,6 +478,7 @@ class FailsafeManager:
         self._action, self._mode = FailsafeAction.NONE, None
         self._airborne_since_arming = False
         self._landed_since_s = None
+        self._armed_at_s = None
         self.blind_descent = False
 
     # -- checks, each tick -------------------------------------------------------------------
@@ -521,15 +532,25 @@ class FailsafeManager:
             self.trigger("geofence_breach", self.config.geofence_action, why, Severity.CRITICAL)
 
     def _check_auto_disarm(self, t_s: float) -> None:
-        """COM_DISARM_LAND: disarm this long after the land detector says landed (after a flight)."""
+        """COM_DISARM_LAND: disarm this long after the land detector says landed (after a flight);
+        COM_DISARM_PRFLT: disarm this long after arming when the vehicle never left the ground."""
         if not self.host.armed:
             return
+        if self._armed_at_s is None:
+            self._armed_at_s = t_s
         if not self.detector.landed:
             self._airborne_since_arming = True
             self._landed_since_s = None
             return
+        if not self._airborne_since_arming:
+            prflt = self.config.com_disarm_prflt_s
+            if prflt > 0.0 and t_s - self._armed_at_s >= prflt - 1e-9:
+                self.trigger("preflight_disarm", FailsafeAction.NONE,
+                             f"no take-off {prflt:g} s after arming (COM_DISARM_PRFLT)", Severity.INFO)
+                self.host.auto_disarm()
+            return
         delay = self.config.com_disarm_land_s
-        if delay <= 0.0 or not self._airborne_since_arming:
+        if delay <= 0.0:
             return
         if self._landed_since_s is None:
             self._landed_since_s = t_s
