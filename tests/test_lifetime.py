@@ -171,6 +171,21 @@ def _wait_for_lockstep(out: Path, run: subprocess.Popen, timeout_s: float = 90.0
     raise AssertionError("the run did not reach lockstep")
 
 
+def _wait_for_sim_time(out: Path, run: subprocess.Popen, sim_s: float, timeout_s: float = 90.0) -> float:
+    """Wait until the SITL's summary checkpoint says at least ``sim_s`` of simulation ran; return it."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        assert run.poll() is None, run.communicate()
+        try:
+            t = float(json.loads((out / "sitl_summary.json").read_text())["sim_time_s"])
+            if t >= sim_s:
+                return t
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        time.sleep(0.1)
+    raise AssertionError(f"the run did not reach {sim_s} s of simulation")
+
+
 @pytest.mark.parametrize("victim", ["sitl", "fc"])
 def test_kill_9_leaves_a_partial_result_up_to_the_crash(tmp_path, victim):
     out = tmp_path / "run"
@@ -179,7 +194,10 @@ def test_kill_9_leaves_a_partial_result_up_to_the_crash(tmp_path, victim):
                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         pids = _wait_for_lockstep(out, run)
-        time.sleep(4.0)    # ~16 s of simulation: even less the 4 s a crash may lose, past settle_time_s (8 s)
+        # 16 s of simulation: even less the 4 s a crash may lose, past settle_time_s (8 s). Read from the
+        # SITL's own checkpoint (sitl_summary.json, every 5 s of wall time), not slept: on a loaded machine
+        # 4 s of wall time at --speed 4 were less than 8 s of simulation and left no statistics
+        _wait_for_sim_time(out, run, 16.0)
         os.kill(pids[victim], signal.SIGKILL)
         _, err = run.communicate(timeout=60)
     finally:
