@@ -517,15 +517,21 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
     plan = MISSIONS_DIR / "hover_formations.plan"
     items = read_mission_file(plan).items
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}", str(plan)],
-                         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-    # the observer watches the same flight on the ground-station link meanwhile
-    t0 = time.monotonic()
-    while p.poll() is None and time.monotonic() - t0 < 200:
-        v.observer.recv(0.2)
-    if p.poll() is None:
-        p.kill()
-    text = p.communicate(timeout=10)[0]
+    # the client's output goes to a file, not a pipe: nothing reads a pipe before the client exits, and
+    # its RESULT line (a position sample every 20 ms) outgrew the 64 KiB pipe buffer when the flight
+    # took longer in wall time (a loaded machine), so the client blocked on print until it was killed
+    out_file = tmp_path / "mavsdk_client.out"
+    with out_file.open("w") as out:
+        p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}", str(plan)],
+                             stdout=out, stderr=subprocess.STDOUT, text=True, env=env)
+        # the observer watches the same flight on the ground-station link meanwhile
+        t0 = time.monotonic()
+        while p.poll() is None and time.monotonic() - t0 < 200:
+            v.observer.recv(0.2)
+        if p.poll() is None:
+            p.kill()
+        p.wait(timeout=10)
+    text = out_file.read_text()
     lines = [ln for ln in text.splitlines() if ln.startswith("RESULT ")]
     assert p.returncode == 0 and lines, text[-4000:]
     res = json.loads(lines[-1][len("RESULT "):])
@@ -724,17 +730,20 @@ def test_mavsdk_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path, s
     with running_vehicle(tmp_path, ["--seed", "4"], api_impairment=LOSSY, speed=speed,
                          duration_s=LOSSY_DURATION_S) as v:
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}",
-                              str(tmp_path / "items.json"), "fly" if fly else "transfer"],
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        t0 = time.monotonic()
-        positions: dict = {}
-        while p.poll() is None and time.monotonic() - t0 < 200:   # the observer follows the flight meanwhile
-            v.observer.recv(0.2)
-            note_reached(v, positions)
-        if p.poll() is None:
-            p.kill()
-        text = p.communicate(timeout=10)[0]
+        out_file = tmp_path / "mavsdk_lossy.out"     # a file, not a pipe that nobody reads until the end
+        with out_file.open("w") as out:
+            p = subprocess.Popen([sys.executable, str(script), f"udpin://127.0.0.1:{v.api_remote_port}",
+                                  str(tmp_path / "items.json"), "fly" if fly else "transfer"],
+                                 stdout=out, stderr=subprocess.STDOUT, text=True, env=env)
+            t0 = time.monotonic()
+            positions: dict = {}
+            while p.poll() is None and time.monotonic() - t0 < 200:   # the observer follows the flight meanwhile
+                v.observer.recv(0.2)
+                note_reached(v, positions)
+            if p.poll() is None:
+                p.kill()
+            p.wait(timeout=10)
+        text = out_file.read_text()
         client_s = time.monotonic() - t0
         lines = [ln for ln in text.splitlines() if ln.startswith("RESULT ")]
         assert lines, text[-4000:]
