@@ -164,3 +164,53 @@ def test_parts_off_in_default_are_the_paper(tmp_path):
     assert sel.parts.position_observer == 1 and sel.parts.torque_observer == 1
     off = dataclasses.replace(sel.parts, position_observer=0, torque_observer=0)
     assert ControllerSelection("default", off).parts.position_observer == 0
+
+
+def _mode_change_sag_m(observer_mode_reset: int, mass_error: float) -> float:
+    """Largest |z + 2| of a hover at 2 m (Commander + SITL in lockstep, the plant ``mass_error``
+    heavier, the controller nominal) over three flight-mode changes 5 s apart, LOITER -> OFFBOARD
+    -> LOITER -> OFFBOARD, with MPC_DOB_RST as given (set over the parameter registry)."""
+    from firmware_model.parameters import build_registry
+    from foldquad_core.px4_vocabulary import Mode
+    from test_failsafes import InProcessVehicle
+    v = InProcessVehicle(45.0, true_airframe=true_airframe(load_airframe(), mass_error))
+    reg = build_registry(v.com.ctrl, v.com)
+    assert reg.set("MPC_DOB_RST", observer_mode_reset).accepted
+    v.take_off(2.0, until_s=20.0)     # the observer has learnt the mass error by then
+    sp = np.array([0.0, 0.0, -2.0])
+    worst = 0.0
+    for k in range(3):
+        if k % 2 == 0:
+            v.com.offboard_setpoint(sp, None)
+            assert v.com.set_mode(Mode.OFFBOARD).ok
+        else:
+            assert v.com.set_mode(Mode.LOITER).ok
+        t1 = v.t
+        while v.t < t1 + 5.0:
+            if v.com.mode is Mode.OFFBOARD:
+                v.com.offboard_setpoint(sp, None)
+            v.step()
+            worst = max(worst, abs(float(v.position[2]) + 2.0))
+    return worst
+
+
+def test_mode_changes_keep_the_disturbance_estimate_unless_mpc_dob_rst():
+    # The estimate describes the vehicle (its mass), not the mode: kept (MPC_DOB_RST 0, default),
+    # a +10 % heavier vehicle holds 2 m through three mode changes within the paper's 0.02 m z
+    # bound (measured 5.1 mm, the same as the nominal vehicle's 5.0); restarted at each change
+    # (MPC_DOB_RST 1, the issue's first wording) it sags while the observer learns again
+    # (measured 98 mm: the position MPC loses the 0.98 m/s^2 it was compensating)
+    kept = _mode_change_sag_m(0, 0.10)
+    restarted = _mode_change_sag_m(1, 0.10)
+    assert kept < 0.02, kept
+    assert restarted > 0.05, restarted
+
+
+def test_mpc_dob_rst_is_a_validated_parameter():
+    from firmware_model.parameters import build_registry
+    from test_failsafes import InProcessVehicle
+    v = InProcessVehicle(1.0)
+    reg = build_registry(v.com.ctrl, v.com)
+    assert reg.get("MPC_DOB_RST") == 0
+    r = reg.set("MPC_DOB_RST", 2)                 # a switch: 0 or 1
+    assert not r.accepted and r.value == 0 and "MPC_DOB_RST" in r.reason

@@ -247,7 +247,8 @@ class InProcessVehicle:
     """SitlServer + FcProcess(Commander) in lockstep without sockets (see the module docstring)."""
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
-                 seed: int = 7, failure_config=None, controller: str | None = None, **sitl_options) -> None:
+                 seed: int = 7, failure_config=None, controller: str | None = None, true_airframe=None,
+                 **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -256,7 +257,9 @@ class InProcessVehicle:
         scenario = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
         self.sitl_log: list[str] = []
         self.fc_log: list[str] = []
-        self.sitl = SitlServer(link, cfg, scenario, af, seed, log=self.sitl_log.append, **sitl_options)
+        # true_airframe: the plant flies it, the SITL's mixer and the controller keep the nominal one
+        self.sitl = SitlServer(link, cfg, scenario, true_airframe or af, seed, log=self.sitl_log.append,
+                               mixer_airframe=af if true_airframe is not None else None, **sitl_options)
         # the emulated bus latencies are told to the controller, as foldquad-fc does with a --target
         # profile (its delay compensation predicts over them: MPC_DELAY_MS)
         sensor = sitl_options.get("sensor_latency")

@@ -24,6 +24,9 @@ presets:
     position_observer_position_noise_m: 0.002 # the estimate's noise (scenario estimate_noise)
     position_observer_velocity_noise_m_s: 0.005
     airborne_height_m: 0.3                    # the observers learn only this far above the arming height
+    observer_mode_reset: 0                    # MPC_DOB_RST: 0 the estimates restart on arming only; 1 on every
+                                              # flight-mode change too (a +10 % mass vehicle then sags at each
+                                              # change while they learn again: docs/control.md)
     # 2. offset-free attitude: a Kalman filter on an external torque per body axis feeding the
     #    attitude MPC's steady-state input (u_ss = -d)
     torque_observer: 1                        # MPC_TOB_EN

@@ -187,8 +187,13 @@ class ControlLaw(Protocol):
         ...
 
     def reset(self) -> None:
-        """Forget loop memory that must not carry over (on arming and on a mode change):
-        integrators, disturbance estimates."""
+        """Forget loop memory that must not carry over a new flight (arming): integrators,
+        disturbance estimates."""
+        ...
+
+    def flight_mode_changed(self) -> None:
+        """The flight logic changed its flight mode (in the air or on the ground): what the law
+        forgets then is its own (``default``: ``MPC_DOB_RST``)."""
         ...
 
     @property

@@ -269,6 +269,11 @@ class FlightController:
         self.formation = name
         self.law.formation_commanded(name)
 
+    def flight_mode_changed(self) -> None:
+        """The flight logic (commander or scenario driver) changed its flight mode; the law
+        decides what that resets (``default``: the observers with ``MPC_DOB_RST`` 1)."""
+        self.law.flight_mode_changed()
+
     @property
     def formation_lead_s(self) -> float:
         """How long after a formation command its servo ramp starts, s: the law's

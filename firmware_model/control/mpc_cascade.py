@@ -58,6 +58,9 @@ class CascadeParts:
                                                         description="position noise of the estimate (observer)")
     position_observer_velocity_noise_m_s: float = tunable(0.005, unit="m/s", min=1e-5, max=10.0,
                                                           description="velocity noise of the estimate (observer)")
+    observer_mode_reset: int = tunable(0, unit="", min=0, max=1, param="MPC_DOB_RST",
+                                       description="the disturbance estimates restart on every flight-mode change "
+                                                   "(1) or on arming only (0)")
     airborne_height_m: float = tunable(0.3, unit="m", min=0.0, max=10.0,
                                        description="the observers learn once this far above the arming height")
     torque_observer: int = tunable(0, unit="", min=0, max=1, param="MPC_TOB_EN",
@@ -216,6 +219,16 @@ class MpcCascade:
             self._pos_hist.clear(np.append(self.position_mpc.applied_input, 0.0))
         self._arm_height_m = None
         self._airborne = False
+
+    def flight_mode_changed(self) -> None:
+        """The flight logic changed its mode: with ``MPC_DOB_RST`` 1 the disturbance estimates
+        restart from zero (and learn again at once, the vehicle being airborne); with 0 (the
+        default) they describe the vehicle, not the mode, and are kept (docs/control.md)."""
+        if not self.parts.observer_mode_reset:
+            return
+        for obs in (self.position_observer, self.torque_observer):
+            if obs is not None:
+                obs.reset()
 
     @property
     def disturbance_m_s2(self) -> np.ndarray:

@@ -118,7 +118,7 @@ class Commander(CommanderCommands):
         self.detector = LandDetector(config.tasks)
         self.executor = MissionExecutor(controller, config.tasks, self.detector,
                                         controller.tuning.reference.cruise_speed_m_s)
-        self.mode = Mode.LOITER
+        self._mode = Mode.LOITER
         self.estimate: StateEstimate | None = None
         self.actuators: ActuatorStatus | None = None
         self.t_s = 0.0
@@ -233,6 +233,19 @@ class Commander(CommanderCommands):
     @property
     def armed(self) -> bool:
         return bool(self.ctrl.armed)
+
+    @property
+    def mode(self) -> Mode:
+        """The flight mode (PX4's). Setting another one tells the controller
+        (:meth:`FlightController.flight_mode_changed`)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: Mode) -> None:
+        changed = mode is not self._mode
+        self._mode = mode
+        if changed:
+            self.ctrl.flight_mode_changed()
 
     @property
     def flight_mode(self) -> str:

@@ -71,7 +71,7 @@ class ScenarioDriver:
         self.detector = LandDetector(tasks)
         # no ground station: nothing to notify beyond the log line
         self.failsafe = FailsafeManager(failsafe, self.detector, self, self._log, lambda text, severity: None)
-        self.mode = Mode.MISSION
+        self._mode = Mode.MISSION
         #: the failsafe's flight task (return, landing), once one took over from the script
         self._task: LandTask | RtlTask | None = None
         self._next_change = 0
@@ -123,6 +123,19 @@ class ScenarioDriver:
     @property
     def waypoints_total(self) -> int:
         return len(self.scenario.waypoints)
+
+    @property
+    def mode(self) -> Mode:
+        """The flight mode (PX4's). Setting another one tells the controller
+        (:meth:`FlightController.flight_mode_changed`)."""
+        return self._mode
+
+    @mode.setter
+    def mode(self, mode: Mode) -> None:
+        changed = mode is not self._mode
+        self._mode = mode
+        if changed:
+            self.controller.flight_mode_changed()
 
     @property
     def flight_mode(self) -> str:

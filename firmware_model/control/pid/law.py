@@ -97,6 +97,10 @@ class PidLaw:
         and cleared while disarmed (:meth:`PidCascade.step`), as PX4 clears them when landed."""
         self.cascade.velocity.reset()
 
+    def flight_mode_changed(self) -> None:
+        """Nothing: every mode of this vehicle is position-controlled, and PX4 keeps the
+        velocity integral across a change between such modes."""
+
     @property
     def model(self) -> str:
         return MODEL_LABEL
