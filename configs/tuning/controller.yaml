@@ -34,6 +34,13 @@ presets:
     torque_observer_limit_nm: 0.08            # MPC_TOB_LIM
     torque_observer_rate_noise_rad_s: 0.005
     torque_observer_alpha_noise_rad_s2: 0.5
+    # What each observer hands its MPC: d through a first-order low-pass of max(tau, k L) (L the
+    # loop delay, delay_ms plus the buses). Handed over as it is (the filter tracks within 2 ticks,
+    # ~20 Hz), d closes a loop around the delay: hover at 50 ms x 52-122 mm, pitch torque chattering
+    # at the 0.1 N m limit; with 0.5 s / 1 s / k 20: 8-12 mm (seeds 1-4, docs/control.md)
+    torque_observer_time_constant_s: 0.5      # MPC_TOB_TAU
+    position_observer_time_constant_s: 1.0    # MPC_DOB_TAU
+    observer_delay_factor: 20.0               # MPC_OBS_DLYK
     # 3. delay compensation: both MPCs start from the state predicted over the loop delay with
     #    the commands already sent (firmware_model/control/delay_predictor.py). foldquad-fc adds
     #    the --target profile's (or foldquad run's) mean sensor + actuator bus latency to delay_ms;

@@ -29,6 +29,21 @@ attitude MPC's model)::
 Both are **bounded** (each component clipped to its limit), **frozen** while the loop they
 feed is saturated (anti-windup: no correction of ``d`` on those ticks), held at zero until the
 vehicle is airborne, and **reset** on arming and on a mode change.
+
+**What the MPC is handed** (the loop's bandwidth). The estimate ``d`` is fed forward into a
+loop that sees its effect a loop delay ``L`` later: the residual disturbance is
+``(1 − F(z) z^−D) d`` with ``F`` the filter's transfer from ``d`` to the estimate. A fast ``F``
+(the torque filter at ``MPC_TOB_Q`` 0.05 tracks within two ticks, −3 dB near 20 Hz) doubles what
+lies where ``z^−D`` turns the phase by 180° (10 Hz at 50 ms) and closes a loop around the delay
+with the MPC. So each observer hands its MPC ``d`` through a first-order low-pass
+(:func:`handover_time_constant_s`)::
+
+    d_out+ = a d_out + (1 − a) d,   a = exp(−Ts / τ),   τ = max(τ_0, k·L)
+
+``τ_0`` its own floor (``MPC_TOB_TAU``, ``MPC_DOB_TAU``), ``k`` the delay factor
+(``MPC_OBS_DLYK``), ``L`` the known loop delay. The filter itself is unchanged (its model is
+driven by the commands actually applied, so it stays consistent whatever the MPC is handed);
+``τ = 0`` hands ``d`` over as it is (the behaviour before the low-pass existed, to the bit).
 """
 
 from __future__ import annotations
@@ -66,6 +81,27 @@ def position_observer_matrices(ts_s: float, sigma_d_m_s2_sqrt_s: float, sigma_a_
     return f, b, steady_state_kalman_gain(f, h, q, r)
 
 
+def handover_time_constant_s(floor_s: float, delay_factor: float, loop_delay_s: float) -> float:
+    """Time constant of the low-pass between an observer and its MPC, ``max(τ_0, k·L)``, s.
+
+    Raises
+    ------
+    ValueError
+        For a negative or non-finite argument (naming it).
+    """
+    for name, v in (("floor_s", floor_s), ("delay_factor", delay_factor), ("loop_delay_s", loop_delay_s)):
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0.0):
+            raise ValueError(f"handover_time_constant_s: {name} = {v!r} must be a finite number >= 0")
+    return max(float(floor_s), float(delay_factor) * float(loop_delay_s))
+
+
+def _lowpass_factor(ts_s: float, time_constant_s: float) -> float:
+    """``exp(−Ts/τ)`` of the exact first-order low-pass (0 for τ = 0: no filter)."""
+    if not (math.isfinite(time_constant_s) and time_constant_s >= 0.0):
+        raise ValueError(f"time_constant_s = {time_constant_s!r} must be a finite number >= 0")
+    return math.exp(-ts_s / time_constant_s) if time_constant_s > 0.0 else 0.0
+
+
 class AccelerationDisturbanceObserver:
     """External acceleration per world NED axis (m/s²), for the position MPC's targets.
 
@@ -83,13 +119,17 @@ class AccelerationDisturbanceObserver:
         The motors' lag: the applied thrust follows the command through it.
     drag_coefficient_1_s : float
         The position MPC's horizontal linear drag (the observer models what the MPC models).
+    handover_time_constant_s : float
+        Time constant of the low-pass the MPC reads the estimate through, s (0: none;
+        :func:`handover_time_constant_s`).
     """
 
     def __init__(self, ts_s: float, sigma_d_m_s2_sqrt_s: float, sigma_a_m_s2: float, sigma_p_m: float,
                  sigma_v_m_s: float, limit_m_s2: float, motor_time_constant_s: float,
-                 drag_coefficient_1_s: float, gravity_m_s2: float) -> None:
+                 drag_coefficient_1_s: float, gravity_m_s2: float, handover_time_constant_s: float = 0.0) -> None:
         self.ts_s = ts_s
         self.limit_m_s2 = limit_m_s2
+        self.set_handover_time_constant(handover_time_constant_s)
         self.f, self.b, self.gain = position_observer_matrices(ts_s, sigma_d_m_s2_sqrt_s, sigma_a_m_s2,
                                                                sigma_p_m, sigma_v_m_s)
         self._thrust_alpha = math.exp(-ts_s / motor_time_constant_s)
@@ -100,26 +140,38 @@ class AccelerationDisturbanceObserver:
     def reset(self) -> None:
         """Forget everything (arming, mode change): the next update starts from the measurement."""
         self.x: np.ndarray | None = None       # (3 axes, [p, v, d])
+        self._out = np.zeros(3)                # what the MPC is handed (low-passed d)
         self._thrust_n = 0.0
         self._accel = np.zeros(3)
         self.frozen_updates = 0
+
+    def set_handover_time_constant(self, time_constant_s: float) -> None:
+        """The low-pass between the estimate and the MPC, s (0: none); the filter keeps its state."""
+        self.handover_time_constant_s = float(time_constant_s)
+        self._out_alpha = _lowpass_factor(self.ts_s, self.handover_time_constant_s)
 
     @property
     def estimate_m_s2(self) -> np.ndarray:
         """The external acceleration, world NED, m/s², shape (3,) (zeros before the first update)."""
         return np.zeros(3) if self.x is None else self.x[:, 2].copy()
 
+    @property
+    def output_m_s2(self) -> np.ndarray:
+        """What the MPC is handed: the estimate through the hand-over low-pass, NED, m/s², shape (3,)."""
+        return self._out.copy() if self._out_alpha else self.estimate_m_s2
+
     def update(self, position_ned_m: np.ndarray, velocity_ned_m_s: np.ndarray, learn: bool) -> np.ndarray:
         """One tick: predict with the acceleration applied since the last tick, correct with the
         measurement; ``learn`` False (saturated, on the ground) corrects p and v but not d.
-        Returns the estimate (m/s², NED). A non-finite measurement is skipped."""
+        Returns what the MPC is handed (:attr:`output_m_s2`, m/s², NED). A non-finite measurement
+        is skipped."""
         p = np.asarray(position_ned_m, dtype=float)
         v = np.asarray(velocity_ned_m_s, dtype=float)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
-            return self.estimate_m_s2
+            return self.output_m_s2
         if self.x is None:
             self.x = np.stack([p, v, np.zeros(3)], axis=1)
-            return self.estimate_m_s2
+            return self.output_m_s2
         x = self.x @ self.f.T + np.outer(self._accel, self.b)      # predict, per axis
         innov = np.stack([p - x[:, 0], v - x[:, 1]], axis=1)       # (3, 2)
         corr = innov @ self.gain.T                                   # (3, 3)
@@ -129,7 +181,10 @@ class AccelerationDisturbanceObserver:
         x = x + corr
         np.clip(x[:, 2], -self.limit_m_s2, self.limit_m_s2, out=x[:, 2])
         self.x = x
-        return self.estimate_m_s2
+        a = self._out_alpha
+        if a:
+            self._out = a * self._out + (1.0 - a) * x[:, 2]
+        return self.output_m_s2
 
     def command(self, thrust_cmd_n: float, mass_kg: float, quaternion_wxyz: np.ndarray,
                 velocity_ned_m_s: np.ndarray) -> None:
@@ -151,13 +206,15 @@ class TorqueDisturbanceObserver:
 
     Per axis the state is ``[ω, d]`` (Euler rate, torque); the model's torque is the attitude
     MPC's own estimate of the applied torque and the inertia the active model's (so the
-    estimate keeps its meaning across a formation switch).
+    estimate keeps its meaning across a formation switch). ``handover_time_constant_s``: the
+    low-pass the MPC reads the estimate through (0: none; :func:`handover_time_constant_s`).
     """
 
     def __init__(self, ts_s: float, sigma_d_nm_sqrt_s: float, sigma_rate_rad_s: float, sigma_alpha_rad_s2: float,
-                 limit_nm: float) -> None:
+                 limit_nm: float, handover_time_constant_s: float = 0.0) -> None:
         t = ts_s
         self.ts_s = ts_s
+        self.set_handover_time_constant(handover_time_constant_s)
         self.limit_nm = limit_nm
         f = np.array([[1.0, t], [0.0, 1.0]])     # in units where d is an angular acceleration
         h = np.array([[1.0, 0.0]])
@@ -170,7 +227,18 @@ class TorqueDisturbanceObserver:
     def reset(self) -> None:
         self.rate: np.ndarray | None = None
         self.d_nm = np.zeros(3)
+        self._out = np.zeros(3)
         self.frozen_updates = 0
+
+    def set_handover_time_constant(self, time_constant_s: float) -> None:
+        """The low-pass between the estimate and the MPC, s (0: none); the filter keeps its state."""
+        self.handover_time_constant_s = float(time_constant_s)
+        self._out_alpha = _lowpass_factor(self.ts_s, self.handover_time_constant_s)
+
+    @property
+    def output_nm(self) -> np.ndarray:
+        """What the MPC is handed: ``d`` through the hand-over low-pass, N·m, body FRD, shape (3,)."""
+        return self._out.copy() if self._out_alpha else self.d_nm.copy()
 
     def _gain(self, inertia: tuple[float, float, float]) -> np.ndarray:
         """Gains (3 axes, [K_ω, K_d in N·m per rad/s]) for these inertias (cached per model)."""
@@ -188,13 +256,13 @@ class TorqueDisturbanceObserver:
     def update(self, euler_rates_rad_s: np.ndarray, torque_applied_nm: np.ndarray,
                inertia_kgm2: tuple[float, float, float], learn: bool) -> np.ndarray:
         """One tick: ``torque_applied_nm`` is the torque acting since the last tick (the MPC's lag
-        estimate at its start); returns the disturbance estimate (N·m, body FRD)."""
+        estimate at its start); returns what the MPC is handed (:attr:`output_nm`, N·m, body FRD)."""
         w = np.asarray(euler_rates_rad_s, dtype=float)
         if not np.all(np.isfinite(w)):
-            return self.d_nm.copy()
+            return self.output_nm
         if self.rate is None:
             self.rate = w.copy()
-            return self.d_nm.copy()
+            return self.output_nm
         inertia = np.asarray(inertia_kgm2, dtype=float)
         pred = self.rate + self.ts_s * (np.asarray(torque_applied_nm, dtype=float) + self.d_nm) / inertia
         innov = w - pred
@@ -204,8 +272,11 @@ class TorqueDisturbanceObserver:
             self.d_nm = np.clip(self.d_nm + k[:, 1] * innov, -self.limit_nm, self.limit_nm)
         else:
             self.frozen_updates += 1
-        return self.d_nm.copy()
+        a = self._out_alpha
+        if a:
+            self._out = a * self._out + (1.0 - a) * self.d_nm
+        return self.output_nm
 
 
-__all__ = ["AccelerationDisturbanceObserver", "TorqueDisturbanceObserver", "position_observer_matrices",
-           "steady_state_kalman_gain"]
+__all__ = ["AccelerationDisturbanceObserver", "TorqueDisturbanceObserver", "handover_time_constant_s",
+           "position_observer_matrices", "steady_state_kalman_gain"]

@@ -25,7 +25,8 @@ from foldquad_core.geometry import GeometryConstants, geometry_snapshot_scalar
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.tunables import tunable, validate
 from firmware_model.control.attitude_mpc import AttitudeMpc
-from firmware_model.control.disturbance_observer import AccelerationDisturbanceObserver, TorqueDisturbanceObserver
+from firmware_model.control.disturbance_observer import (AccelerationDisturbanceObserver, TorqueDisturbanceObserver,
+                                                         handover_time_constant_s)
 from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control import delay_predictor as dp
 from firmware_model.control.morph_preview import MorphPreview
@@ -73,6 +74,18 @@ class CascadeParts:
                                                       description="Euler-rate noise of the estimate (observer)")
     torque_observer_alpha_noise_rad_s2: float = tunable(0.5, unit="rad/s^2", min=1e-6, max=1000.0,
                                                         description="unmodelled angular acceleration (observer)")
+
+    torque_observer_time_constant_s: float = tunable(
+        0.0, unit="s", min=0.0, max=5.0, param="MPC_TOB_TAU",
+        description="low-pass of the external torque handed to the attitude MPC, floor of max(tau, k L) (0 = none)")
+    position_observer_time_constant_s: float = tunable(
+        0.0, unit="s", min=0.0, max=10.0, param="MPC_DOB_TAU",
+        description="low-pass of the external acceleration handed to the position MPC, floor of max(tau, k L) "
+                    "(0 = none)")
+    observer_delay_factor: float = tunable(
+        0.0, unit="", min=0.0, max=100.0, param="MPC_OBS_DLYK",
+        description="observers: the hand-over low-pass is at least this many loop delays (MPC_DELAY_MS plus "
+                    "the buses) long")
 
     delay_compensation: int = tunable(0, unit="", min=0, max=1, param="MPC_DELAY_EN",
                                       description="delay compensation: both MPCs start from the state predicted "
@@ -175,6 +188,8 @@ class MpcCascade:
                     parts.position_observer_position_noise_m, parts.position_observer_velocity_noise_m_s,
                     parts.position_observer_limit_m_s2, self._motor_tc, self._pos_tuning.drag_coefficient_1_s,
                     GRAVITY_M_S2)
+            self.position_observer.set_handover_time_constant(handover_time_constant_s(
+                parts.position_observer_time_constant_s, parts.observer_delay_factor, parts.delay_ms * 1e-3))
         else:
             self.position_observer = None
         if parts.torque_observer:
@@ -182,6 +197,8 @@ class MpcCascade:
                 self.torque_observer = TorqueDisturbanceObserver(
                     self._ts, parts.torque_observer_noise_nm, parts.torque_observer_rate_noise_rad_s,
                     parts.torque_observer_alpha_noise_rad_s2, parts.torque_observer_limit_nm)
+            self.torque_observer.set_handover_time_constant(handover_time_constant_s(
+                parts.torque_observer_time_constant_s, parts.observer_delay_factor, parts.delay_ms * 1e-3))
         else:
             self.torque_observer = None
         if parts.morph_preview:
@@ -344,8 +361,9 @@ class MpcCascade:
 
 
 def _observer_tuning_changed(old: CascadeParts, new: CascadeParts, which: str) -> bool:
+    """A filter parameter changed (the hand-over low-pass is set in place, keeping the estimate)."""
     return any(getattr(old, f) != getattr(new, f) for f in CascadeParts.__dataclass_fields__
-               if f.startswith(which + "_observer_"))
+               if f.startswith(which + "_observer_") and not f.endswith("_time_constant_s"))
 
 
 __all__ = ["CascadeParts", "MpcCascade"]
