@@ -39,7 +39,7 @@ presets:
     # ~20 Hz), d closes a loop around the delay: hover at 50 ms x 52-122 mm, pitch torque chattering
     # at the 0.1 N m limit; with 0.5 s / 1 s / k 20: 8-12 mm (seeds 1-4, docs/control.md)
     torque_observer_time_constant_s: 0.5      # MPC_TOB_TAU
-    position_observer_time_constant_s: 1.0    # MPC_DOB_TAU
+    position_observer_time_constant_s: 0.3    # MPC_DOB_TAU (1 s: +10 % mass, z 35 mm at 8 s, after take-off)
     observer_delay_factor: 20.0               # MPC_OBS_DLYK
     # 3. delay compensation: both MPCs start from the state predicted over the loop delay with
     #    the commands already sent (firmware_model/control/delay_predictor.py). foldquad-fc adds
