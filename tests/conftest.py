@@ -49,3 +49,33 @@ def make_sim(airframe: Airframe):
                          initial_formation=formation)
 
     return _make
+
+
+# ---- the shared vehicle (tests/test_clients.py: SharedVehicle) ---------------------------
+@pytest.fixture(scope="session")
+def _shared_vehicle_holder(request, tmp_path_factory):
+    from test_clients import SharedVehicle
+
+    holder = SharedVehicle(tmp_path_factory.mktemp("shared_vehicle"))
+    request.session.shared_vehicle_holder = holder   # for pytest_runtest_teardown below
+    yield holder
+    holder.stop()
+
+
+@pytest.fixture
+def shared_vehicle(_shared_vehicle_holder):
+    """The running vehicle that read-only checks share (:class:`test_clients.SharedVehicle`);
+    mark the test ``xdist_group("shared_vehicle")``. It must be left as found (checked after it)."""
+    yield _shared_vehicle_holder.get()
+    _shared_vehicle_holder.check_as_found()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_teardown(item, nextitem):
+    # Stop the shared vehicle once the next test does not use it (its two processes run lockstep
+    # at --speed max: idle, they would take a CPU from the tests that follow until the session ends)
+    yield
+    holder = getattr(item.session, "shared_vehicle_holder", None)
+    if (holder is not None and "shared_vehicle" in getattr(item, "fixturenames", ())
+            and (nextitem is None or "shared_vehicle" not in getattr(nextitem, "fixturenames", ()))):
+        holder.stop()

@@ -159,6 +159,81 @@ def vehicle(tmp_path):
         yield v
 
 
+#: The shared vehicle's SITL run length in simulation time: a cap (it is stopped once its last
+#: test is done). ~2-3 min of wall time at --speed max, more than its checks together need.
+SHARED_DURATION_S = 3600.0
+#: X's arm angles, rad (the shared vehicle is found, and must be left, in X).
+X_ARMS_RAD = tuple(math.radians(a) for a in (45.0, 45.0, 45.0, 45.0))
+
+
+class SharedVehicle:
+    """One running vehicle (as :func:`vehicle`: on the ground at home, disarmed, formation X, no
+    mission) for checks that leave it as they found it, across modules (issue 19: each read-only
+    check used to start its own SITL + controller pair).
+
+    The ``shared_vehicle`` fixture (tests/conftest.py) starts it on the first test that asks, gives
+    each test the observer's STATUSTEXT list empty (no earlier test's text can satisfy a wait), and
+    after each test checks that it was left as found — disarmed, arms in X, no mission, every
+    parameter at its value of the vehicle's start; a test that left it changed fails there and the
+    vehicle is replaced. It is stopped after the last test that uses it (tests/conftest.py,
+    ``pytest_runtest_teardown``): those tests share ``xdist_group("shared_vehicle")`` so that they
+    run one after the other on one worker. A test that changes the vehicle restores it itself.
+    """
+
+    def __init__(self, root: Path) -> None:
+        self._root = root
+        self._stack: contextlib.ExitStack | None = None
+        self._starts = 0
+        self.vehicle: Vehicle | None = None
+        self._params: dict[str, float] = {}
+
+    def get(self) -> Vehicle:
+        """The running vehicle (started now if none is running), its STATUSTEXT list emptied."""
+        if self.vehicle is None:
+            self._starts += 1
+            run = self._root / f"vehicle{self._starts}"
+            run.mkdir()
+            stack = contextlib.ExitStack()
+            try:
+                self.vehicle = stack.enter_context(running_vehicle(run, duration_s=SHARED_DURATION_S))
+            except BaseException:
+                stack.close()
+                raise
+            self._stack = stack
+            self._params = self._param_values()
+        self.vehicle.observer.telemetry.statustexts.clear()
+        return self.vehicle
+
+    def _param_values(self) -> dict[str, float]:
+        return {p.name: p.value for p in self.vehicle.observer.param_list()}
+
+    def check_as_found(self) -> None:
+        """Raise AssertionError (and stop the vehicle) unless it is as :meth:`get` found it."""
+        v = self.vehicle
+        try:
+            v.pump(0.3)    # the newest telemetry (1 Hz heartbeats: the arming state is in them)
+            obs = v.observer
+            tel = obs.telemetry
+            assert tel.armed is False, "the shared vehicle was left armed"
+            assert tel.arm_angles_rad is not None and all(
+                abs(a - x) <= math.radians(1.0) for a, x in zip(tel.arm_angles_rad, X_ARMS_RAD)), \
+                f"the shared vehicle was left with arms at {tel.arm_angles_rad} rad, not X"
+            assert obs.download_mission() == [], "the shared vehicle was left with a mission"
+            now = self._param_values()
+            changed = {k: (self._params.get(k), now.get(k)) for k in set(self._params) | set(now)
+                       if self._params.get(k) != now.get(k)}
+            assert not changed, f"the shared vehicle was left with parameters changed (was, now): {changed}"
+        except BaseException:
+            self.stop()
+            raise
+
+    def stop(self) -> None:
+        """Stop the vehicle (SIGTERM to both processes); the next :meth:`get` starts a new one."""
+        stack, self._stack, self.vehicle = self._stack, None, None
+        if stack is not None:
+            stack.close()
+
+
 def item_positions_ne(items) -> dict[int, tuple[float, float, float]]:
     """Expected (north, east, down) of the waypoint / loiter items, m."""
     out = {}

@@ -52,8 +52,9 @@ def take_off(v, alt_m: float = 2.0) -> None:
     wait_text(v, "take-off complete", 60.0)
 
 
-def test_gate_and_refusals(vehicle):
-    v = vehicle
+@pytest.mark.xdist_group("shared_vehicle")
+def test_gate_and_refusals(shared_vehicle):
+    v = shared_vehicle   # shared (tests/conftest.py): SYS_FAILURE_EN goes back to 0 at the end
     obs = v.observer
     # GIVEN SYS_FAILURE_EN = 0 (PX4's default) THEN the command is DENIED with the reason
     r = obs.command(INJECT, [MOTOR, OFF, 1])
@@ -75,6 +76,8 @@ def test_gate_and_refusals(vehicle):
     assert obs.command(INJECT, [LINK, OK, 0]).accepted
     obs.request_message_nowait(mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
     assert obs.wait_for(lambda m: m.get_type() == "AUTOPILOT_VERSION", 3.0) is not None
+    _, now = obs.param_set("SYS_FAILURE_EN", 0)   # the vehicle as found
+    assert now.value == 0.0
 
 
 def test_stuck_servo_fails_the_formation_change_and_the_vehicle_flies_on(vehicle):

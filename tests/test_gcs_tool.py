@@ -634,13 +634,12 @@ def test_console_script_exit_code(port):
 # ======================================================================================
 # The real vehicle (foldquad-sitl + foldquad-fc without a scenario)
 # ======================================================================================
-from test_clients import vehicle  # noqa: E402,F401  (fixture: real vehicle + observer on a free port)
-
-
 @pytest.mark.mavlink
-def test_tool_commands_on_the_real_vehicle(vehicle, capsys):
-    # GIVEN the running vehicle; the tool talks on its API port (what the vehicle sends to)
-    url = f"udpin:127.0.0.1:{vehicle.api_remote_port}"
+@pytest.mark.xdist_group("shared_vehicle")
+def test_tool_commands_on_the_real_vehicle(shared_vehicle, capsys):
+    # GIVEN the running vehicle (shared: tests/conftest.py); the tool talks on its API port (what
+    # the vehicle sends to)
+    url = f"udpin:127.0.0.1:{shared_vehicle.api_remote_port}"
 
     def tool(*argv: str) -> tuple[int, str, str]:
         code = gcs.main(["--url", url, "--heartbeat-timeout", "30", *argv])
@@ -665,6 +664,9 @@ def test_tool_commands_on_the_real_vehicle(vehicle, capsys):
     assert code == gcs.EXIT_REJECTED and "kept 0.1" in err   # above its maximum (1.0): old value echoed
     code, out, _ = tool("start")
     assert code == gcs.EXIT_REJECTED and "MAV_RESULT_DENIED" in out   # no mission uploaded
+    # the vehicle as found (the shared vehicle's check after the test): back in X
+    code, out, _ = tool("formation", "X", "--time-limit", "1")
+    assert code == gcs.EXIT_OK and out.strip().splitlines()[-1] == "formation X: MAV_RESULT_ACCEPTED", out
 
 
 @pytest.mark.mavlink

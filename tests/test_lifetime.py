@@ -73,6 +73,12 @@ def _stop(procs: dict, victim: str, signum: int) -> tuple[dict, dict, float]:
     return codes, outs, time.monotonic() - t0
 
 
+#: How long the by-hand vehicle flies before it is stopped, s of simulation: past the old end once
+#: (the SITL, which used to end there, is the same process in both cases); the stop of the other
+#: process needs no length (each second is ~0.1 s of wall time at --speed max for two processes)
+BY_HAND_FLIGHT_S = {"sitl": OLD_END_S + 5.0, "fc": 5.0}
+
+
 @pytest.mark.parametrize("victim, signum, peer_line", [
     ("sitl", signal.SIGTERM, "foldquad-fc: the SITL left the HIL link at t = "),
     ("fc", signal.SIGINT, "foldquad-sitl: the controller left the HIL link at t = "),
@@ -81,9 +87,11 @@ def test_by_hand_vehicle_runs_until_stopped_and_both_exit_cleanly(tmp_path, vict
     # GIVEN both processes started by hand, no scenario, no duration (lockstep at --speed max)
     instance = find_free_instance()
     procs = _start_by_hand(tmp_path, instance)
+    fly_s = BY_HAND_FLIGHT_S[victim]
     try:
-        # WHEN the vehicle has flown past the old 65 s end (the SITL's checkpoint says so)
-        t_seen = _wait_sim_time(tmp_path, procs, OLD_END_S + 5.0, timeout_s=240.0)
+        # WHEN the vehicle has flown fly_s (the SITL's checkpoint says so): for the SITL's stop past
+        # the old 65 s end
+        t_seen = _wait_sim_time(tmp_path, procs, fly_s, timeout_s=240.0)
         time.sleep(0.3)
         codes, outs, elapsed = _stop(procs, victim, signum)
     finally:
@@ -108,7 +116,9 @@ def test_by_hand_vehicle_runs_until_stopped_and_both_exit_cleanly(tmp_path, vict
     assert sitl_sum["final"] and fc_sum["final"]
     sitl_log, fc_log = read_flight_log(d / "sitl_log.arrows"), read_flight_log(d / "fc_log.arrows")
     assert not sitl_log.truncated and not fc_log.truncated
-    assert sitl_log.rows == sitl_sum["ticks"] and sitl_log.rows * 0.01 > t_seen > OLD_END_S
+    assert sitl_log.rows == sitl_sum["ticks"] and sitl_log.rows * 0.01 >= t_seen >= fly_s
+    if victim == "sitl":
+        assert t_seen > OLD_END_S
     # every tick the SITL logged was answered by the controller and logged by it too
     # (the controller may have answered the one tick the SITL dropped when it stopped mid-tick)
     assert fc_log.rows - sitl_log.rows in (0, 1), (fc_log.rows, sitl_log.rows)

@@ -265,14 +265,15 @@ def test_sweep_arm_angles_records_the_hover_thrust_split(tmp_path):
 
 
 @pytest.mark.mavlink
-def test_sweep_arm_angles_refuses_in_switching_mode_before_arming(tmp_path):
-    with running_vehicle(tmp_path) as v:
-        code, out, err, _ = fly_tool(v, "sweep_arm_angles.py", "--csv", str(tmp_path / "s.csv"))
-        assert code == gcs.EXIT_REJECTED, out + err
-        # the vehicle's own reason is in the one-line error
-        assert "arm angles (LPV check): MAV_RESULT_DENIED (arbitrary arm angles need the LPV" in err, err
-        v.pump(0.5)
-        assert not v.observer.telemetry.armed
+@pytest.mark.xdist_group("shared_vehicle")
+def test_sweep_arm_angles_refuses_in_switching_mode_before_arming(shared_vehicle, tmp_path):
+    v = shared_vehicle   # shared (tests/conftest.py): the refusal changes nothing
+    code, out, err, _ = fly_tool(v, "sweep_arm_angles.py", "--csv", str(tmp_path / "s.csv"))
+    assert code == gcs.EXIT_REJECTED, out + err
+    # the vehicle's own reason is in the one-line error
+    assert "arm angles (LPV check): MAV_RESULT_DENIED (arbitrary arm angles need the LPV" in err, err
+    v.pump(0.5)
+    assert not v.observer.telemetry.armed
 
 
 def test_morph_torque_table_says_the_lag_impulse_is_the_ramps_own():
