@@ -265,3 +265,46 @@ def test_scenario_hover_on_gps_arms_at_the_origin_and_holds_within_the_target():
     # issue 17's target (1.5 m / 1 m): seed 1 measured 0.82 / 0.48 m over 65 s; before the origin 2.01 / 0.48
     assert h.max() < 1.5 and z.max() < 1.0
     assert s["estimator"]["position_error_max_m"][0] < 1.5
+
+
+def test_gcs_link_follows_the_origin_home_position_and_the_stored_mission():
+    """Over a real GcsLink (UDP on localhost, tests/test_gcs_link.py's harness): before the origin no
+    HOME_POSITION (REQUEST_MESSAGE: TEMPORARILY_REJECTED) and an arm refused with the reason; once set,
+    HOME_POSITION / GPS_GLOBAL_ORIGIN carry it and the poll converts the stored mission again about it."""
+    from pymavlink.dialects.v20 import common as mav
+    from test_gcs_link import Harness
+
+    hh = Harness()
+    try:
+        onboard = OnboardEstimator.build(AF, "gps", (0.0, 0.0, 0.0), 0.01)
+        hh.com.estimator = onboard               # from the start, as foldquad-fc wires it
+        assert hh.run_until(lambda m: m.get_type() == "HEARTBEAT", 5.0) is not None
+        hh.client.mav.heartbeat_send(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        cfg_home = hh.com.home
+        m = validate_mission(_raw_mission(cfg_home, 3.0, 2.0), MissionLimits(), cfg_home, AF.formation_names)
+        hh.link.protocol._install(m)
+        for _ in range(150):     # the land detector settles (1 s of sim time)
+            hh.tick()
+        ack = hh.command(mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_HOME_POSITION)
+        assert ack.result == mav.MAV_RESULT_TEMPORARILY_REJECTED
+        ack = hh.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert ack.result == mav.MAV_RESULT_DENIED
+        # (STATUSTEXT splits the text into 50-byte chunks)
+        assert "pre-arm check failed: EKF origin not set: no GPS fix yet" in "".join(hh.statustexts())
+        assert not any(mm.get_type() in ("HOME_POSITION", "GPS_GLOBAL_ORIGIN", "GLOBAL_POSITION_INT")
+                       for _, mm in hh.received)
+        # WHEN the EKF sets its origin 1.1 m north, 2.2 m east of the configured home (as a fix would)
+        lat, lon, _ = ned_to_global(1.1, 2.2, 0.0, cfg_home)
+        onboard.origin.origin = HomePosition(lat, lon, 489.5)
+        hh.tick()
+        # THEN the stored mission is about it: the waypoint 1.1 m / 2.2 m nearer (to 1 mm)
+        assert hh.link.protocol.home is onboard.origin.origin and hh.com.executor.mission.home is onboard.origin.origin
+        wp = hh.com.executor.mission.items[1]
+        assert np.asarray(wp.position_ned_m)[:2] == pytest.approx((3.0 - 1.1, 2.0 - 2.2), abs=1e-3)
+        for msg_id, name in ((mav.MAVLINK_MSG_ID_HOME_POSITION, "HOME_POSITION"),
+                             (mav.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, "GPS_GLOBAL_ORIGIN")):
+            assert hh.command(mav.MAV_CMD_REQUEST_MESSAGE, msg_id).result == mav.MAV_RESULT_ACCEPTED
+            got = hh.seen_or_wait(lambda mm: mm.get_type() == name)
+            assert (got.latitude, got.longitude, got.altitude) == (round(lat * 1e7), round(lon * 1e7), 489500)
+    finally:
+        hh.close()
