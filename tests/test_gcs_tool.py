@@ -59,7 +59,8 @@ class FakeVehicle:
 
     Options: ``drop_commands`` (ignore the first N COMMAND_LONGs, to exercise resends),
     ``silent_commands`` (never ACK), ``formation_fails`` (answer FAILED after progress),
-    ``prearm_ok`` (arming without force allowed), ``silent_after_count`` (stop the
+    ``prearm_ok`` (arming without force allowed), ``prearm_after_s`` (pre-arm checks pass only this
+    long, wall clock, after the start, as SYS_STATUS's PREARM_CHECK then says), ``silent_after_count`` (stop the
     mission protocol after MISSION_COUNT), ``ack_before_count`` (answer MISSION_REQUEST_LIST
     with this MISSION_ACK type first; only ACCEPTED is followed by the COUNT).
     """
@@ -67,7 +68,7 @@ class FakeVehicle:
     def __init__(self, port: int, **options) -> None:
         self.port = port
         self.opt = {"drop_commands": 0, "silent_commands": False, "formation_fails": False,
-                    "prearm_ok": True, "silent_after_count": False, "ack_before_count": None, "step_s": 0.05,
+                    "prearm_ok": True, "prearm_after_s": None, "silent_after_count": False, "ack_before_count": None, "step_s": 0.05,
                     **options}
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1,
                                                dialect="common")
@@ -87,6 +88,7 @@ class FakeVehicle:
         self.mission_versions = 0
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
+        self._t_start = time.monotonic()
 
     # -- lifecycle
     def __enter__(self) -> "FakeVehicle":
@@ -126,6 +128,14 @@ class FakeVehicle:
             0, 0xFF, [thrust] * 4 + [math.radians(a) for a in self.arm_deg] + [0.0] * 24))
         self.send(self.proto.mission_current_message(self.mission_state))
         self.send(self.mav.extended_sys_state_encode(0, 1 if self.landed else 2))
+        if self.opt["prearm_after_s"] is not None:
+            bit = m2.MAV_SYS_STATUS_PREARM_CHECK
+            self.send(self.mav.sys_status_encode(bit, bit, bit if self._armable() else 0, 0, 0, -1, -1,
+                                                 0, 0, 0, 0, 0, 0))
+
+    def _armable(self) -> bool:
+        after = self.opt["prearm_after_s"]
+        return self.opt["prearm_ok"] and (after is None or time.monotonic() - self._t_start >= after)
 
     # -- main loop
     def _run(self) -> None:
@@ -213,7 +223,7 @@ class FakeVehicle:
         c = int(msg.command)
         if c == m2.MAV_CMD_COMPONENT_ARM_DISARM:
             if params[0] == 1.0:
-                if not self.opt["prearm_ok"] and params[1] != 21196.0:
+                if not self._armable() and params[1] != 21196.0:
                     self.statustext("Arming denied: pre-arm check failed (estimate not valid)",
                                     m2.MAV_SEVERITY_CRITICAL)
                     return self.ack(msg, m2.MAV_RESULT_DENIED)
@@ -477,6 +487,22 @@ def test_fly_mission_to_the_end(port, capsys):
         assert f"mission complete: {n} items reached, landed" in out
         assert "arm: MAV_RESULT_ACCEPTED" in out and "mode AUTO.MISSION: MAV_RESULT_ACCEPTED" in out
         assert not v.armed
+
+
+def test_fly_waits_for_the_pre_arm_checks_then_arms(port, capsys):
+    # GIVEN a vehicle whose pre-arm checks pass 1.5 s after it starts (as a GPS-aided EKF sets its origin);
+    # WHEN flown through `fly` at once; THEN the first arm is DENIED, the tool waits for SYS_STATUS's
+    # PREARM_CHECK and arms then (well within ARMABLE_TIMEOUT_S = 10 s), and the mission is flown
+    src = MISSIONS_DIR / "square_4m.txt"
+    n = len(read_mission_file(src).items)
+    with FakeVehicle(port, prearm_after_s=1.5) as v:
+        t0 = time.monotonic()
+        assert run_gcs(port, "fly", str(src), "--timeout", "20") == gcs.EXIT_OK
+        out = capsys.readouterr().out
+        assert "arm: MAV_RESULT_DENIED: waiting up to 10 s for the pre-arm checks" in out
+        assert "arm: MAV_RESULT_ACCEPTED" in out and v.reached == list(range(n))
+        arms = [c for c in v.commands if c[0] == m2.MAV_CMD_COMPONENT_ARM_DISARM and c[2][0] == 1.0]
+        assert len(arms) == 2 and time.monotonic() - t0 >= 1.5
 
 
 def test_start_without_mission_is_denied_with_the_reason(port, capsys):

@@ -80,6 +80,7 @@ importing it, so the very first packet is MAVLink 2.
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
@@ -284,6 +285,24 @@ def connect(url: str = DEFAULT_URL, *, timeout_s: float | None = None, **options
     return link
 
 
+#: Longest wait (wall clock) for the vehicle's pre-arm checks before arming, s.
+ARMABLE_TIMEOUT_S = 10.0
+
+
+def wait_armable(link: VehicleLink, timeout_s: float, stop: Callable[[], bool] | None = None) -> bool | None:
+    """Wait (wall clock) until SYS_STATUS says the pre-arm checks pass; True if so, False at the timeout,
+    None when the vehicle reports no PREARM_CHECK bit at all (nothing to wait for)."""
+    deadline = time.monotonic() + timeout_s
+    tel = link.telemetry
+    while time.monotonic() < deadline and not (stop is not None and stop()):
+        if tel.prearm_ok:
+            return True
+        if tel.sys_status_count and tel.prearm_ok is None:
+            return None          # the vehicle has no PREARM_CHECK bit
+        link.recv(0.05)
+    return True if tel.prearm_ok else (None if tel.prearm_ok is None else False)
+
+
 def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s: float,
                 force_arm: bool = False, log: Callable[[str], None] = print,
                 stop: Callable[[], bool] | None = None) -> MissionFlight:
@@ -303,6 +322,13 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
     if res != MissionResult.ACCEPTED:
         raise GcsError(f"mission upload refused: {mission_result_name(res)}", EXIT_REJECTED)
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
+    if not arm.accepted and not force_arm and arm.result in (mavlink2.MAV_RESULT_DENIED,
+                                                            mavlink2.MAV_RESULT_TEMPORARILY_REJECTED):
+        # the pre-arm checks may still be pending (with GPS the EKF sets its origin first): wait for
+        # SYS_STATUS's PREARM_CHECK, as a ground station waits for "ready to fly", then ask once more
+        log(f"arm: {arm.result_name}: waiting up to {ARMABLE_TIMEOUT_S:g} s for the pre-arm checks")
+        if wait_armable(link, ARMABLE_TIMEOUT_S, stop):
+            arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0])
     link.armed_vehicle_time_s = link.telemetry.vehicle_time_s
     vt = link.armed_vehicle_time_s
     log(f"arm: {arm.result_name}" + (f" (vehicle time {vt:.2f} s)" if vt is not None else ""))

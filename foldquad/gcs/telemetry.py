@@ -42,6 +42,9 @@ class Telemetry:
     home_amsl_m: float | None = None
     home_lat_lon_deg: tuple[float, float] | None = None
     capabilities: int | None = None
+    #: SYS_STATUS's PREARM_CHECK: True when the vehicle's pre-arm checks pass (None: not reported yet).
+    prearm_ok: bool | None = None
+    sys_status_count: int = 0
     statustexts: list[tuple[int, str]] = field(default_factory=list)
     #: Chunks of multi-part STATUSTEXTs (MAVLink 2 ``id`` != 0) still being received.
     _statustext_parts: dict[int, tuple[int, list[str]]] = field(default_factory=dict)
@@ -103,6 +106,11 @@ class Telemetry:
             self.home_lat_lon_deg = (msg.latitude / 1e7, msg.longitude / 1e7)
         elif t == "AUTOPILOT_VERSION":
             self.capabilities = int(msg.capabilities)
+        elif t == "SYS_STATUS":
+            self.sys_status_count += 1
+            bit = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+            if int(msg.onboard_control_sensors_present) & bit:
+                self.prearm_ok = bool(int(msg.onboard_control_sensors_health) & bit)
         elif t == "STATUSTEXT":
             return self._statustext(msg)
         return None
