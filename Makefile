@@ -7,13 +7,14 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test test-fast bench clean
 
+# The install ends by byte-compiling the sources, as a non-editable install would: with
+# PYTHONDONTWRITEBYTECODE set (CI) every process start (hundreds in `make test`) would otherwise
+# compile them again, ~0.1 s of CPU per vehicle process (foldquad bench startup). A .pyc whose
+# source changed is ignored.
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,bench,clients]'
-	# byte-code once, as a non-editable install would: with PYTHONDONTWRITEBYTECODE set (CI) every
-	# process start (hundreds in `make test`) would otherwise compile the sources again, ~0.1 s of
-	# CPU per vehicle process (foldquad bench startup). A .pyc whose source changed is ignored.
 	$(BIN)/python -m compileall -q foldquad foldquad_core foldquad_sitl firmware_model tools
 	touch $(STAMP)
 
