@@ -248,7 +248,7 @@ class InProcessVehicle:
 
     def __init__(self, duration_s: float = 40.0, battery: dict | None = None, failsafe: dict | None = None,
                  seed: int = 7, failure_config=None, controller: str | None = None, true_airframe=None,
-                 **sitl_options) -> None:
+                 wall_clock=None, **sitl_options) -> None:
         link, root = load_link_config()
         cfg = load_sitl_config(root, link)
         if battery:
@@ -272,7 +272,11 @@ class InProcessVehicle:
         cc = CommanderConfig()
         if failsafe:
             cc = dataclasses.replace(cc, failsafe=dataclasses.replace(cc.failsafe, **failsafe))
-        self.com = Commander(ctrl, load_mission_settings().home, cc, af.formation_names, log=self.fc_log.append)
+        # wall_clock: the commander's wall clock (offboard and operator timeouts); a callable of this
+        # vehicle, e.g. ``lambda v: v.t`` for wall time = simulated time
+        wall = time.monotonic if wall_clock is None else (lambda: wall_clock(self))
+        self.com = Commander(ctrl, load_mission_settings().home, cc, af.formation_names, wall_clock=wall,
+                             log=self.fc_log.append)
         self.fc = FcProcess(ctrl, self.com, link.scaling, tick_us=link.tick_us)
         self.k = 0
         self.drop: set[int] = set()
@@ -494,8 +498,9 @@ def test_auto_disarm_after_landing_and_disarm_in_flight_needs_force():
 
 def test_armed_and_never_flown_disarms_after_com_disarm_prflt():
     # PX4's COM_DISARM_PRFLT (10 s): armed on the ground in hold, no take-off -> disarmed 10 s after
-    # arming, to one 10 ms tick (the arming time is the first check after the ARM command)
-    v = InProcessVehicle(40.0)
+    # arming, to one 10 ms tick (the arming time is the first check after the ARM command); the
+    # operator's clock here runs with the simulation (real time)
+    v = InProcessVehicle(40.0, wall_clock=lambda v: v.t)
     v.run_until(0.5)
     assert v.com.arm(True).ok
     t_arm = v.t
@@ -513,6 +518,21 @@ def test_armed_and_never_flown_disarms_after_com_disarm_prflt():
     v.run_until(t_arm2 + 16.0)
     assert v.com.armed and abs(v.position[2] + 2.0) < 0.05
     assert len(v.events("preflight_disarm")) == 1
+
+
+def test_com_disarm_prflt_waits_on_the_operators_clock_too():
+    # a simulation 4x faster than the ground station's clock (--speed 4): COM_DISARM_PRFLT 2 s
+    # disarms after 2 s of the operator's time (8 s simulated), not after 2 simulated seconds (a
+    # script's arm-then-take-off waits for a 1 Hz wall-time heartbeat in between), to one tick
+    v = InProcessVehicle(20.0, failsafe={"com_disarm_prflt_s": 2.0}, wall_clock=lambda v: v.t / 4.0)
+    v.run_until(0.5)
+    assert v.com.arm(True).ok
+    t_arm = v.t
+    v.run_until(t_arm + 4.0)
+    assert v.com.armed                          # 4 simulated s, 1 s of the operator's
+    v.run_until(t_arm + 12.0, lambda: not v.com.armed)
+    (ev,) = v.events("preflight_disarm")
+    assert ev["t_s"] - t_arm == pytest.approx(8.0, abs=0.011 * 4)
 
 
 def test_com_disarm_prflt_off_keeps_an_armed_vehicle_on_the_ground():

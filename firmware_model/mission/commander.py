@@ -136,7 +136,8 @@ class Commander(CommanderCommands):
         #: The failsafes (battery, geofence, data link, stale sensors, auto-disarm, failure
         #: detector), carried out through this commander's modes (FailsafeHost)
         self.failsafe = FailsafeManager(config.failsafe, self.detector, self, self._log,
-                                        lambda text, severity: self._emit(statustext(text, severity)))
+                                        lambda text, severity: self._emit(statustext(text, severity)),
+                                        operator_clock=wall_clock)
         self.segments: list[dict] = [{"name": controller.formation, "t_start_s": 0.0}]
         self.counters = {"commands_accepted": 0, "commands_rejected": 0, "failsafes": 0,
                          "offboard_setpoints": 0, "events_dropped": 0}

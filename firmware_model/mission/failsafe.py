@@ -391,10 +391,17 @@ class FailsafeManager:
         One line per event (``failsafe: <event> at t=… s (detail) -> action``).
     notify : callable
         ``(text, severity)`` for ground stations (STATUSTEXT); a no-op without one.
+    operator_clock : callable, optional
+        The clock of whoever is expected to act (the ground station's: wall time), s. With
+        one, COM_DISARM_PRFLT waits its time on both clocks: at ``--speed`` 20 ten simulated
+        seconds are half a second of the operator's (and a script's arm-then-take-off spans a
+        heartbeat of wall time), in a slowed simulation the vehicle still spins 10 simulated
+        seconds. None (a scenario: no operator): simulation time only.
     """
 
     def __init__(self, config: FailsafeConfig, detector: LandDetector, host: FailsafeHost,
-                 log: Callable[[str], None], notify: Callable[[str, Severity], None]) -> None:
+                 log: Callable[[str], None], notify: Callable[[str, Severity], None],
+                 operator_clock: Callable[[], float] | None = None) -> None:
         self.config = config
         self.detector = detector
         self.host = host
@@ -414,6 +421,8 @@ class FailsafeManager:
         self._airborne_since_arming = False
         self._landed_since_s: float | None = None
         self._armed_at_s: float | None = None
+        self._operator_clock = operator_clock
+        self._armed_at_operator_s: float | None = None
         self.t_s = 0.0
         #: Every failsafe event: {"event", "t_s", "action", "detail"} (fc_summary.json).
         self.events: list[dict] = []
@@ -471,6 +480,7 @@ class FailsafeManager:
         self._airborne_since_arming = False
         self._landed_since_s = None
         self._armed_at_s = None
+        self._armed_at_operator_s = None
         self._action, self._mode = FailsafeAction.NONE, None
 
     def on_disarmed(self) -> None:
@@ -479,6 +489,7 @@ class FailsafeManager:
         self._airborne_since_arming = False
         self._landed_since_s = None
         self._armed_at_s = None
+        self._armed_at_operator_s = None
         self.blind_descent = False
 
     # -- checks, each tick -------------------------------------------------------------------
@@ -538,13 +549,18 @@ class FailsafeManager:
             return
         if self._armed_at_s is None:
             self._armed_at_s = t_s
+            if self._operator_clock is not None:
+                self._armed_at_operator_s = self._operator_clock()
         if not self.detector.landed:
             self._airborne_since_arming = True
             self._landed_since_s = None
             return
         if not self._airborne_since_arming:
             prflt = self.config.com_disarm_prflt_s
-            if prflt > 0.0 and t_s - self._armed_at_s >= prflt - 1e-9:
+            waited = t_s - self._armed_at_s >= prflt - 1e-9 and (
+                self._armed_at_operator_s is None
+                or self._operator_clock() - self._armed_at_operator_s >= prflt - 1e-9)
+            if prflt > 0.0 and waited:
                 self.trigger("preflight_disarm", FailsafeAction.NONE,
                              f"no take-off {prflt:g} s after arming (COM_DISARM_PRFLT)", Severity.INFO)
                 self.host.auto_disarm()
