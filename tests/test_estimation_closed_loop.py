@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from foldquad_core.airframe import load_airframe
@@ -233,3 +234,24 @@ def test_ekf_parameters_over_mavlink_registry():
     assert reg.set("EKF2_EVP_GATE", 3.0).accepted and onboard.ekf.params.ev_pos_gate_sd == 3.0
     r = reg.set("EKF2_GYR_NOISE", 5.0)                                     # max 0.1 rad/s
     assert not r.accepted and onboard.ekf.params.gyro_noise_rad_s == pytest.approx(0.004)
+
+
+def test_square_start_on_ekf_arms_once_the_filter_has_converged():
+    # GIVEN the square's first 3 s on the EKF with motion capture (default controller, seed 2)
+    sc = dataclasses.replace(load_scenario("square", AF.formation_names), duration_s=3.0)
+    log, s = timed_run(sc, AF, ControllerTuning.load(), estimator="ekf", aiding="mocap")
+    d = log.data
+    t = d["t_s"]
+    tq = np.abs(np.stack([d[f"torque_cmd_{a}_nm"] for a in "xyz"], axis=1))
+    # THEN the script arms when FQ_ARM_ATT_SD is met (0.65 s; the covariance does not depend on the
+    # noise draws), and until then nothing is commanded: no thrust, no torque
+    armed = t >= 0.65 - 1e-9
+    assert np.all(d["thrust_cmd_n"][~armed] == 0.0) and np.all(tq[~armed] == 0.0)
+    assert d["thrust_cmd_n"][armed][0] > 9.0
+    # AND the start keeps the square's 0.02 N m. Before (armed at t = 0 on a 10 ms old filter): yaw
+    # 0.0212 N m at 0.01 s (the first pose's 0.29 deg yaw error, passed at once to the yaw loop) and
+    # pitch 0.0222 at 0.5 s (the velocity learnt from the first poses in flight). Measured now: 0.0169 /
+    # 0.0143 / 0.0048; the yaw's bound 0.01 is the steady gyro-noise answer (0.0075 over the whole
+    # square) with margin, far below the 0.0212 of before
+    assert tq[:, 2].max() < 0.01, tq[:, 2].max()
+    assert tq[:, :2].max() < 0.02, tq[:, :2].max(axis=0)

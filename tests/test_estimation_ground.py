@@ -72,3 +72,52 @@ def test_no_at_rest_update_in_a_hover_of_a_lighter_vehicle():
     assert ekf.stats["at_rest_updates"] == 0
     # and the thrust model check passes the samples (0.98 m/s^2 off the model, under its 3 m/s^2)
     assert ekf.health["accel"].refused == 0
+
+
+def _refusals(params, n_ticks: int = 150, seed: int = 3):
+    """A vehicle disarmed on the ground (motors off, accelerometer -g), mocap 10 ms late: per tick
+    the EKF's ``convergence_refusal()`` and its largest angle standard deviation, rad."""
+    rng = np.random.default_rng(seed)
+    ekf = ErrorStateEkf(params, AF, aiding=("mocap",), initial_position_ned_m=(0.0, 0.0, 0.0))
+    delay_us = int(round(params.ev_delay_ms * 1000))
+    out = []
+    for k in range(n_ticks):
+        t = k * DT_US
+        if t >= delay_us:
+            ekf.update_mocap(t, rng.normal(0.0, POS_SD, 3), exp_rotvec(rng.normal(0.0, ATT_SD, 3)))
+        acc = np.array((0.0, 0.0, -G)) + rng.normal(0.0, ACC_SD, 3)
+        ekf.predict(ImuSample(t, acc, rng.normal(0.0, GYRO_SD, 3), 1013.25, 0.0), np.zeros(4), np.zeros(4))
+        out.append((ekf.convergence_refusal(), float(np.sqrt(np.diag(ekf.P)[6:9].max()))))
+    return ekf, out
+
+
+def test_not_armable_before_the_filter_has_aligned_and_converged():
+    # GIVEN the shipped FQ_ARM_ATT_SD 0.0005 rad (0.029 deg) and FQ_ARM_VEL_SD 5 mm/s, disarmed on
+    # the ground
+    p = load_ekf_params()
+    assert p.arm_att_sd_rad == 0.0005 and p.arm_vel_sd_m_s == 0.005
+    ekf, out = _refusals(p)
+    # THEN before the first pose it is not aligned; the first pose alone leaves the sensor's noise
+    # (the filter's 0.002 rad): not converged ...
+    assert out[0][0] == "EKF not aligned: no motion-capture pose yet"
+    assert out[1][0].startswith("EKF not converged: attitude sd") and "FQ_ARM_ATT_SD 0.029 deg" in out[1][0]
+    # ... and it becomes armable once the angles' sd is below 0.0005 rad. The covariance does not
+    # depend on the noise draws: tick 65 (0.65 s) for seeds 0-5, as on the square in process (armed
+    # at t = 0.65 s); +-5 ticks leave room for a changed order of float operations
+    first = next(k for k, (why, _) in enumerate(out) if why == "")
+    assert 60 <= first <= 70, first
+    assert all(why == "" for why, _ in out[first:])
+    assert out[first][1] <= p.arm_att_sd_rad < out[first - 1][1]
+    # the velocity's sd is then far below FQ_ARM_VEL_SD (the at-rest update holds it)
+    assert math.sqrt(np.diag(ekf.P)[3:6].max()) < p.arm_vel_sd_m_s
+
+
+def test_convergence_checks_off_and_gps_aiding():
+    # GIVEN both thresholds 0 THEN armable at the first pose (the check of before: aligned only)
+    import dataclasses
+    p = dataclasses.replace(load_ekf_params(), arm_att_sd_rad=0.0, arm_vel_sd_m_s=0.0)
+    _, out = _refusals(p, n_ticks=3)
+    assert out[0][0] != "" and out[1][0] == ""
+    # GIVEN GPS aiding THEN no convergence check here (the origin's checks come first, gps_origin.py)
+    ekf = ErrorStateEkf(load_ekf_params(), AF, aiding=("gps", "baro", "mag"))
+    assert ekf.convergence_refusal() == ""

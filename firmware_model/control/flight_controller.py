@@ -46,6 +46,8 @@ from firmware_model.control.reference_generator import (ReferenceGenerator, Refe
 TUNING_FILE_ATTITUDE = CONFIGS_DIR / "tuning" / "attitude_mpc.yaml"
 TUNING_FILE_POSITION = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
 TUNING_FILE_FORMATION = CONFIGS_DIR / "tuning" / "formation.yaml"
+#: The torque commanded while disarmed (the motors are off), N·m.
+_NO_TORQUE = np.zeros(3)
 
 @dataclass(frozen=True)
 class FormationManagerTuning:
@@ -435,10 +437,13 @@ class FlightController:
             position_fallback=out.position_fallback,
             newly_reached=newly,
         )
+        # disarmed, the motors are off (PX4's disarmed outputs): no thrust and no torque is commanded
+        # (the law still runs, so its state at arming is what it was; an EKF converging on the ground
+        # before the pre-arm check passes moves the attitude loop's answer, never the vehicle)
         thrust = out.thrust_n if self.armed else 0.0
-        tq = out.torque_nm
+        tq = out.torque_nm if self.armed else _NO_TORQUE
         self._last_wrench = (thrust, (float(tq[0]), float(tq[1]), float(tq[2])))
-        return ActuatorCommand(estimate.time_us, np.asarray(out.torque_nm, dtype=float), thrust,
+        return ActuatorCommand(estimate.time_us, np.asarray(tq, dtype=float), thrust,
                                self.servo_targets_rad.copy(), self.armed)
 
 

@@ -557,6 +557,31 @@ class ErrorStateEkf:
         """An aiding source has set the position (before that the estimate is the prior)."""
         return self._aligned["mocap"] or self._aligned["gps"]
 
+    def convergence_refusal(self) -> str:
+        """Why the vehicle may not arm yet for want of a converged filter ("" when it may).
+
+        With motion capture: until the first pose has aligned the filter, and then until the angle
+        and velocity standard deviations are below ``FQ_ARM_ATT_SD`` / ``FQ_ARM_VEL_SD`` (PX4 does not
+        arm before its EKF has aligned and converged). The first pose alone sets the attitude to within
+        the sensor's noise (0.1 deg per axis; the yaw loop answers 0.3 deg with 0.02 N m), the first
+        poses teach the velocity; on the ground, disarmed, the zero-velocity update and the next poses
+        bring both down within a fraction of a second. GPS aiding: no check here (its origin's checks,
+        :class:`~firmware_model.estimation.gps_origin.GpsOrigin`, come first)."""
+        if "mocap" not in self.aiding:
+            return ""
+        if not self._aligned["mocap"]:
+            return "EKF not aligned: no motion-capture pose yet"
+        p = self.params
+        d = self.P.diagonal()
+        att_sd = math.sqrt(max(d[6], d[7], d[8]))
+        if p.arm_att_sd_rad > 0.0 and att_sd > p.arm_att_sd_rad:
+            return (f"EKF not converged: attitude sd {math.degrees(att_sd):.3f} deg > FQ_ARM_ATT_SD "
+                    f"{math.degrees(p.arm_att_sd_rad):.3f} deg")
+        vel_sd = math.sqrt(max(d[3], d[4], d[5]))
+        if p.arm_vel_sd_m_s > 0.0 and vel_sd > p.arm_vel_sd_m_s:
+            return f"EKF not converged: velocity sd {vel_sd * 1e3:.1f} mm/s > FQ_ARM_VEL_SD {p.arm_vel_sd_m_s * 1e3:.1f} mm/s"
+        return ""
+
     def estimate(self) -> StateEstimate:
         """The present estimate of the geometric centre, as the controller reads it."""
         q = self.out_q

@@ -130,6 +130,12 @@ class OnboardEstimator:
         """Why the vehicle may not arm for want of an origin ("" when it has one or needs none)."""
         return self.origin.refusal() if self.origin_from_gps else ""
 
+    def arming_refusal(self) -> str:
+        """Why the vehicle may not arm for want of an estimate ("" when it may): the origin (GPS), then
+        the filter's alignment and convergence (motion capture,
+        :meth:`~firmware_model.estimation.ekf.ErrorStateEkf.convergence_refusal`)."""
+        return self.origin_refusal() or self.ekf.convergence_refusal()
+
     def healthy(self) -> dict[str, bool]:
         """Per sensor: trusted (its health bit set)."""
         return {s: h.trusted for s, h in self.ekf.health.items()}

@@ -131,6 +131,15 @@ class EkfParams:
                                                    "sensors")
     imu_check_window_s: float = tunable(0.5, unit="s", min=0.05, max=10.0,
                                         description="window of the gyro/accelerometer checks")
+    # -- arming: the filter converged (motion capture; PX4 does not arm before its EKF has) ------------
+    arm_att_sd_rad: float = tunable(
+        0.0005, unit="rad", min=0.0, max=0.5, param="FQ_ARM_ATT_SD",
+        description="with motion capture, not armable until the filter's roll, pitch and yaw standard "
+                    "deviations are below this (0: no check; the first pose alone leaves the sensor's 0.1 deg)")
+    arm_vel_sd_m_s: float = tunable(
+        0.005, unit="m/s", min=0.0, max=5.0, param="FQ_ARM_VEL_SD",
+        description="with motion capture, not armable until the filter's velocity standard deviation is "
+                    "below this (0: no check)")
     # -- the gyro's fallback (motion capture only) --------------------------------
     gyro_fallback: int = tunable(1, unit="", min=0, max=1, param="FQ_GYR_FB",
                                  description="1: with motion capture, a suspect or distrusted gyro is replaced by "

@@ -323,7 +323,7 @@ class Commander(CommanderCommands):
         if not all(np.all(np.isfinite(np.asarray(f, dtype=float))) for f in fields):
             return False, "state estimate is not finite"
         if self.estimator is not None:
-            why = self.estimator.origin_refusal()   # PX4: "EKF origin not set" / its GPS checks
+            why = self.estimator.arming_refusal()   # PX4: "EKF origin not set" / its GPS checks / not converged
             if why:
                 return False, why
         sh = self.sensor_health

@@ -79,8 +79,8 @@ class ScenarioDriver:
         self.reached: set[int] = set()
         #: The onboard EKF (attach_estimator), or None (flying on the SITL's estimate)
         self.estimator = None
-        #: armed at t = 0, or (GPS-aided EKF) when the EKF has set its origin: the pre-arm check of
-        #: a ground-station run
+        #: armed at t = 0, or (onboard EKF) when the EKF may arm: its origin set (GPS) or its filter
+        #: aligned and converged (motion capture): the pre-arm check of a ground-station run
         self._waiting_to_arm = False
         controller.armed = True
         self.failsafe.on_armed()
@@ -90,10 +90,12 @@ class ScenarioDriver:
 
     def attach_estimator(self, onboard) -> None:
         """The onboard EKF the controller flies on (before the first tick). One that must first set
-        its origin from GPS keeps the vehicle disarmed on the ground until it has (the commander's
-        pre-arm check); then the script arms and starts. Otherwise nothing changes (armed at t = 0)."""
+        its origin from GPS, or align and converge on the motion capture, keeps the vehicle disarmed
+        on the ground until it has (the commander's pre-arm check,
+        :meth:`~firmware_model.estimation.onboard.OnboardEstimator.arming_refusal`); then the script
+        arms and starts. Otherwise nothing changes (armed at t = 0)."""
         self.estimator = onboard
-        if onboard is None or not onboard.origin_refusal():
+        if onboard is None or not onboard.arming_refusal():
             return
         self.controller.armed = False
         self.failsafe.on_disarmed()
@@ -101,14 +103,14 @@ class ScenarioDriver:
         self._waiting_to_arm = True
 
     def _arm_when_ready(self, t_s: float) -> bool:
-        """Arm once the EKF has its origin; True while still waiting."""
-        if self.estimator.origin_refusal():
+        """Arm once the EKF may (origin, convergence); True while still waiting."""
+        if self.estimator.arming_refusal():
             return True
         self._waiting_to_arm = False
         self.controller.armed = True
         self.failsafe.on_armed()
         self.controller.set_waypoints(scenario_waypoints(self.scenario))
-        self._log(f"EKF origin set: armed at t={t_s:.2f} s")
+        self._log(f"EKF ready: armed at t={t_s:.2f} s")
         return False
 
     # -- FlightLogic ---------------------------------------------------------------------
