@@ -653,6 +653,12 @@ class AttitudeMpc:
         self._last_gradient = np.zeros(self._nv)
         self._times = np.zeros(4096)
         self._box_shifted = False
+        # the torque disturbance tiled over the control horizon (one broadcast write per tick; its
+        # (Nc, 3) view) and the unshifted box, for the shifted bounds of a disturbance-fed step
+        self._dist_tiled = np.zeros(self._nv)
+        self._dist_rows = self._dist_tiled.reshape(-1, N_INPUTS)
+        self._lower_box = self._lower[:nv]
+        self._upper_box = self._upper[:nv]
         self.reset()
 
     # -- construction helpers -------------------------------------------------------
@@ -904,8 +910,10 @@ class AttitudeMpc:
         nv = self._nv
         if dist is not None:
             z[6:9] = self._torque_est + dist
-            self._lower[:nv] = np.tile(-self._limit + dist, self.tuning.control_horizon_steps)
-            self._upper[:nv] = np.tile(self._limit + dist, self.tuning.control_horizon_steps)
+            # the same values as tile(-limit + d) / tile(limit + d), without three temporaries
+            self._dist_rows[:] = dist
+            np.add(self._plan_lower, self._dist_tiled, out=self._lower_box)
+            np.add(self._plan_upper, self._dist_tiled, out=self._upper_box)
             self._box_shifted = True
         else:
             z[6:9] = self._torque_est
@@ -955,7 +963,7 @@ class AttitudeMpc:
                                   None if offsets is None else offsets[:N_INPUTS])
         # The solver meets the box to its tolerance; clip so it holds exactly.
         if dist is not None:
-            sol = sol - np.tile(dist, self.tuning.control_horizon_steps)   # back to the real input
+            sol = sol - self._dist_tiled   # back to the real input
         plan = np.minimum(np.maximum(sol, self._plan_lower), self._plan_upper)
         plan = plan.reshape(-1, N_INPUTS)
         self._plan = plan
