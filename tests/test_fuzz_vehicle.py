@@ -106,15 +106,18 @@ def test_fuzzing_the_hovering_vehicle(tmp_path):
 
 
 def test_soak_short_version(tmp_path):
-    """30 s of the soak (``foldquad bench soak`` runs 10 min in real time): same flood, measurements and
+    """17 s of the soak (``foldquad bench soak`` runs 10 min in real time): same flood, measurements and
     targets, in lockstep at --speed 1 so that this shared machine's load (load average 10-18 while the
     other engineers run) cannot starve a real-time loop and fail the test for a reason that is not the link's."""
-    r = run_soak(tmp_path / "soak", flood_s=20.0, baseline_s=5.0, rate_hz=1000.0, realtime=False)
+    # a 12 s flood (was 20 s: the suite's longest test at 76 s; 12 000 packets keep the counts' binomial
+    # spread at 0.4 %, far inside the 80 % / 90 % margin below)
+    flood_s = 12.0
+    r = run_soak(tmp_path / "soak", flood_s=flood_s, baseline_s=5.0, rate_hz=1000.0, realtime=False)
     print(format_report(r))
     assert r["processes_ok"], r
     f = r["during_flood"]
     # the flood is sent (a loaded 2-core machine may pace it a little slower than asked)
-    assert r["flood"]["sent"] >= 0.9 * 20.0 * 1000.0 and r["flood"]["achieved_rate_hz"] >= 800.0
+    assert r["flood"]["sent"] >= 0.9 * flood_s * 1000.0 and r["flood"]["achieved_rate_hz"] >= 800.0
     assert f["inside_hover_bounds"], f
     assert r["heartbeat_gap_max_s"]["flood"] <= 1.5
     assert r["fc_rss_mb"]["growth"] <= 20.0
@@ -122,10 +125,10 @@ def test_soak_short_version(tmp_path):
     assert a["mission_intact"] and a["armed"] and a["command_result"] == "MAV_RESULT_ACCEPTED"
     c = r["vehicle_counted"]
     # the unsigned half that crossed the 10 %-loss radio was refused (>= 80 %: 90 % expected, binomial
-    # spread over 10 000 packets is 0.3 %), the signed PARAM_SETs were applied rate-limited
-    # (rebuild_min_interval_s = 0.5 s: <= 2/s over the 20 s flood plus the tail before the run ends)
+    # spread over 6 000 packets is 0.4 %), the signed PARAM_SETs were applied rate-limited
+    # (rebuild_min_interval_s = 0.5 s: <= 2/s over the flood plus the 10 s tail before the run ends)
     assert c["signing"]["unsigned"] >= 0.8 * r["flood"]["unsigned"] and c["handler_errors"] == {}
-    assert 0 < c["deferred_param_sets"] <= 2.0 * (20.0 + 10.0)
+    assert 0 < c["deferred_param_sets"] <= 2.0 * (flood_s + 10.0)
     # deadline misses: the controller's tick work does not include the link's flood handling
     # (polled after the reply); on this shared machine a few misses come from scheduling, so
     # the flood window may not be worse than the baseline by more than 0.5 % of its ticks
