@@ -509,6 +509,7 @@ def test_armed_and_never_flown_disarms_after_com_disarm_prflt():
     assert not v.com.armed
     assert ev["t_s"] - t_arm == pytest.approx(10.0, abs=0.011)
     assert any("no take-off 10 s after arming (COM_DISARM_PRFLT)" in t for t in v.texts)
+    assert "disarmed: no take-off" in v.texts and "landed, disarmed" not in v.texts   # it never flew
     assert not v.events("auto_disarm")          # COM_DISARM_LAND is for after a flight
     assert v.com.arm(True).ok                   # and the vehicle arms again, with the timer restarted
     t_arm2 = v.t
@@ -949,7 +950,7 @@ class _DegradedHost:
     def failsafe_hold(self) -> None: ...
     def failsafe_return(self) -> None: ...
     def failsafe_blind_descent(self) -> None: ...
-    def auto_disarm(self) -> None: ...
+    def auto_disarm(self, text: str = "landed, disarmed") -> None: ...
 
 
 @pytest.mark.parametrize("held, allowed, want, armed", [

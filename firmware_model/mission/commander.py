@@ -537,8 +537,8 @@ class Commander(CommanderCommands):
     def disarm(self, text: str) -> None:
         self._disarm(text)
 
-    def auto_disarm(self) -> None:
-        self._disarm("landed, disarmed")
+    def auto_disarm(self, text: str = "landed, disarmed") -> None:
+        self._disarm(text)
         self.mode = Mode.LOITER
         self._hold_here()
 

@@ -372,8 +372,9 @@ class FailsafeHost(Protocol):
         """Motors off, tasks ended (calls :meth:`FailsafeManager.on_disarmed`); ``text`` says why."""
         ...
 
-    def auto_disarm(self) -> None:
-        """COM_DISARM_LAND: disarm on the ground and hold there (AUTO.LOITER)."""
+    def auto_disarm(self, text: str = "landed, disarmed") -> None:
+        """COM_DISARM_LAND / COM_DISARM_PRFLT: disarm on the ground and hold there (AUTO.LOITER);
+        ``text`` says why (log line and STATUSTEXT)."""
         ...
 
 
@@ -563,7 +564,7 @@ class FailsafeManager:
             if prflt > 0.0 and waited:
                 self.trigger("preflight_disarm", FailsafeAction.NONE,
                              f"no take-off {prflt:g} s after arming (COM_DISARM_PRFLT)", Severity.INFO)
-                self.host.auto_disarm()
+                self.host.auto_disarm("disarmed: no take-off")
             return
         delay = self.config.com_disarm_land_s
         if delay <= 0.0:

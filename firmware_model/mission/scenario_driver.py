@@ -226,8 +226,8 @@ class ScenarioDriver:
         self.failsafe.on_disarmed()
         self._log(f"{text} at t={self.failsafe.t_s:.2f} s")
 
-    def auto_disarm(self) -> None:
-        self.disarm("landed, disarmed")
+    def auto_disarm(self, text: str = "landed, disarmed") -> None:
+        self.disarm(text)
         self.mode = Mode.LOITER
 
     # -- the script ----------------------------------------------------------------------
