@@ -227,10 +227,8 @@ class MpcCascade:
         return self._delay_ticks
 
     def reset(self) -> None:
-        """Forget the disturbance estimates (arming; a mode change): they learn again once airborne."""
-        for obs in (self.position_observer, self.torque_observer):
-            if obs is not None:
-                obs.reset()
+        """Forget the disturbance estimates (arming): they learn again once airborne."""
+        self._reset_observers()
         if self._att_hist is not None and self._pos_hist is not None:
             self._att_hist.clear()
             self._pos_hist.clear(np.append(self.position_mpc.applied_input, 0.0))
@@ -241,8 +239,10 @@ class MpcCascade:
         """The flight logic changed its mode: with ``MPC_DOB_RST`` 1 the disturbance estimates
         restart from zero (and learn again at once, the vehicle being airborne); with 0 (the
         default) they describe the vehicle, not the mode, and are kept (docs/control.md)."""
-        if not self.parts.observer_mode_reset:
-            return
+        if self.parts.observer_mode_reset:
+            self._reset_observers()
+
+    def _reset_observers(self) -> None:
         for obs in (self.position_observer, self.torque_observer):
             if obs is not None:
                 obs.reset()

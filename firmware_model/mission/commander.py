@@ -71,6 +71,7 @@ from firmware_model.mission.executor import (Event, EventKind, FormationTask, Go
                                              TaskStatus, statustext)
 from firmware_model.mission.failsafe import (BatteryLevel, FailsafeAction, FailsafeManager, battery_level,
                                              geofence_violation, mission_geofence_rejection)
+from firmware_model.mission.flight_logic import ModeTellingTheController
 from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Mission, MissionRejection, MissionState,
                                           Takeoff)
 from firmware_model.mission.offboard import OffboardSetpoints
@@ -98,6 +99,9 @@ class Commander(CommanderCommands):
     log : callable
         Where the one-line failsafe and failure records go (default: stderr, ``foldquad-fc: failsafe: …``).
     """
+
+    #: the flight mode; setting another one tells the controller (FlightController.flight_mode_changed)
+    mode = ModeTellingTheController("ctrl")
 
     def __init__(self, controller: FlightController, home: HomePosition,
                  config: CommanderConfig = CommanderConfig(),
@@ -234,19 +238,6 @@ class Commander(CommanderCommands):
     @property
     def armed(self) -> bool:
         return bool(self.ctrl.armed)
-
-    @property
-    def mode(self) -> Mode:
-        """The flight mode (PX4's). Setting another one tells the controller
-        (:meth:`FlightController.flight_mode_changed`)."""
-        return self._mode
-
-    @mode.setter
-    def mode(self, mode: Mode) -> None:
-        changed = mode is not self._mode
-        self._mode = mode
-        if changed:
-            self.ctrl.flight_mode_changed()
 
     @property
     def flight_mode(self) -> str:

@@ -34,6 +34,25 @@ from typing import Protocol, runtime_checkable
 from foldquad_core.messages import ActuatorStatus, BatteryStatus, StateEstimate
 
 
+class ModeTellingTheController:
+    """A flight logic's ``mode`` (PX4's :class:`~foldquad_core.px4_vocabulary.Mode`), kept in
+    ``_mode``: setting another mode than the one in force calls ``flight_mode_changed()`` of the
+    host's :class:`~firmware_model.control.flight_controller.FlightController` (the host's attribute
+    ``controller_attr``). The host sets ``_mode`` itself for its first mode (nothing changed)."""
+
+    def __init__(self, controller_attr: str) -> None:
+        self._controller_attr = controller_attr
+
+    def __get__(self, host, owner=None):
+        return self if host is None else host._mode
+
+    def __set__(self, host, mode) -> None:
+        changed = mode is not host._mode
+        host._mode = mode
+        if changed:
+            getattr(host, self._controller_attr).flight_mode_changed()
+
+
 @runtime_checkable
 class FlightLogic(Protocol):
     """What a control loop calls on the vehicle's flight logic (see the module docstring)."""
@@ -91,4 +110,4 @@ class FlightLogic(Protocol):
         ...
 
 
-__all__ = ["FlightLogic"]
+__all__ = ["FlightLogic", "ModeTellingTheController"]

@@ -27,6 +27,7 @@ from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint
 from firmware_model.mission.executor import FlightTaskConfig, LandDetector, LandTask, RtlTask, TaskStatus
 from firmware_model.mission.failsafe import FailsafeConfig, FailsafeManager
+from firmware_model.mission.flight_logic import ModeTellingTheController
 
 
 def scenario_waypoints(scenario: Scenario) -> list[Waypoint]:
@@ -56,6 +57,9 @@ class ScenarioDriver:
     log : callable, optional
         Where the one-line failsafe and failure records go (default: stderr, ``foldquad-fc: …``).
     """
+
+    #: the flight mode; setting another one tells the controller (FlightController.flight_mode_changed)
+    mode = ModeTellingTheController("controller")
 
     def __init__(self, scenario: Scenario, controller: FlightController,
                  failsafe: FailsafeConfig = FailsafeConfig(), tasks: FlightTaskConfig = FlightTaskConfig(),
@@ -125,19 +129,6 @@ class ScenarioDriver:
     @property
     def waypoints_total(self) -> int:
         return len(self.scenario.waypoints)
-
-    @property
-    def mode(self) -> Mode:
-        """The flight mode (PX4's). Setting another one tells the controller
-        (:meth:`FlightController.flight_mode_changed`)."""
-        return self._mode
-
-    @mode.setter
-    def mode(self, mode: Mode) -> None:
-        changed = mode is not self._mode
-        self._mode = mode
-        if changed:
-            self.controller.flight_mode_changed()
 
     @property
     def flight_mode(self) -> str:
