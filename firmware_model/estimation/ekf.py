@@ -121,6 +121,7 @@ _F_IDX = np.array([15 * r + c for r in (3, 4, 5) for c in (6, 7, 8, 12, 13, 14)]
 #: Flat indices of the R[c]x block (columns 6-8) of the 3x15 H of a GC position.
 _H_IDX = np.array([15 * r + c for r in (0, 1, 2) for c in (6, 7, 8)])
 _UNIT_Q = (1.0, 0.0, 0.0, 0.0)
+_FLOAT64 = np.dtype(np.float64)
 
 
 def _inv_sym(S: list) -> list:
@@ -147,6 +148,8 @@ def _inv_sym(S: list) -> list:
 
 def _floats(value, n: int) -> tuple | None:
     """``value`` as a tuple of ``n`` Python floats, or None when it is not ``n`` numbers."""
+    if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == (n,):
+        return tuple(value.tolist())               # the usual input, without asarray's checks
     try:
         a = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
@@ -269,8 +272,12 @@ class ErrorStateEkf:
         self._unsymmetric = False                   # a fusion since P was last symmetrised
         self._H = np.zeros((3, 15))                 # H of a GC position: [I, 0, R[c]x, 0, 0]
         self._H[:, 0:3] = _I3
+        self._M = np.empty((3, 3))                  # [R^T B]x of the magnetometer's H
+        self._ks = np.empty((4, 3))                 # a 3-axis update's S⁻¹ and S⁻¹ y ...
+        self._ktx = np.empty((4, 15))               # ... times H P: Kᵀ and δx
+        self._earth_field: tuple = (None, None)     # (params, B as floats)
         self._qd_key: tuple | None = None           # (params, dt, gain, arms moving) of the cached Q
-        self._qd = np.zeros(15)
+        self._qd = np.zeros((15, 15))               # Q as a dense diagonal (a 15x15 add costs less than a strided one)
         self.time_us: int | None = None           # the horizon's time (last predicted IMU sample)
         self._cog = _ZERO3                         # c(θ) at the horizon
         self._omega_h = _ZERO3                     # corrected body rate at the horizon
@@ -733,13 +740,15 @@ class ErrorStateEkf:
         qd = self._qd
         if key is None or key[0] is not p or key[1] != dt or key[2] != gain or key[3] != arms_moving:
             acc_noise = max(p.accel_noise_m_s2, p.accel_noise_arms_moving_m_s2) if arms_moving else p.accel_noise_m_s2
-            qd[0:3] = 0.0
-            qd[3:6] = (gain * acc_noise * dt) ** 2
-            qd[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
-            qd[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
-            qd[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
+            d = np.zeros(15)
+            d[0:3] = 0.0
+            d[3:6] = (gain * acc_noise * dt) ** 2
+            d[6:9] = (gain * p.gyro_noise_rad_s * dt) ** 2
+            d[9:12] = (p.gyro_bias_noise_rad_s2 * dt) ** 2
+            d[12:15] = (p.accel_bias_noise_m_s3 * dt) ** 2
+            np.fill_diagonal(qd, d)           # (its off-diagonal zeros add nothing: the same floats)
             self._qd_key = (p, dt, gain, arms_moving)
-        P.flat[::16] += qd
+        np.add(P, qd, out=P)
         self.time_us = t_us
         self._cog = cog
         self._omega_h = (w0, w1, w2)
@@ -864,10 +873,46 @@ class ErrorStateEkf:
         s0, s1, s2 = A * y0 + B * y1 + C * y2, B * y0 + E * y1 + F * y2, C * y0 + F * y1 + I * y2
         self._nis_acc += y0 * s0 + y1 * s1 + y2 * s2
         self._nis_dof += 3
-        KtX = np.dot(((A, B, C), (B, E, F), (C, F, I), (s0, s1, s2)), HP)
+        ks, KtX = self._ks, self._ktx                        # [S⁻¹; (S⁻¹ y)ᵀ] and its product with H P
+        ks[...] = ((A, B, C), (B, E, F), (C, F, I), (s0, s1, s2))
+        np.dot(ks, HP, out=KtX)
         self._inject(KtX[3].tolist())
         P = self.P
-        P -= np.dot(KtX[0:3].T, HP, out=self._tmp2)
+        np.subtract(P, np.dot(KtX[0:3].T, HP, out=self._tmp2), out=P)
+        self._unsymmetric = True
+        self.stats["fusions"] += 1
+        return True, ratio
+
+    def _fuse2(self, y: tuple, HP: np.ndarray, S: np.ndarray, r_var: float, gate_sd: float) -> tuple[bool, float]:
+        """:meth:`_fuse` of a 2-axis measurement written out (the floats of its general path:
+        :func:`_ratio_of`, :func:`_inv_sym`'s 2x2 and S⁻¹ y, without their lists)."""
+        (a, b), (_, d) = S.tolist()
+        a += r_var
+        d += r_var
+        y0, y1 = y
+        if not (a > 0.0 and d > 0.0):
+            return False, math.inf                          # no variance left: nothing can pass
+        t0, t1 = y0 * y0 / a, y1 * y1 / d
+        worst = t0 if t0 > 0.0 else 0.0
+        nan = not t0 <= worst
+        if t1 > worst:
+            worst = t1
+        elif not t1 <= worst:
+            nan = True
+        ratio = math.nan if nan else worst / (gate_sd * gate_sd)
+        if not ratio <= 1.0:
+            return False, ratio
+        det = a * d - b * b
+        if not det > 0.0:
+            return self._fuse_general(y, HP, [[a, b], [b, d]], ratio)
+        A, B, D = d / det, -b / det, a / det
+        s0, s1 = A * y0 + B * y1, B * y0 + D * y1
+        self._nis_acc += y0 * s0 + y1 * s1
+        self._nis_dof += 2
+        KtX = np.dot(((A, B), (B, D), (s0, s1)), HP)
+        self._inject(KtX[2].tolist())
+        P = self.P
+        np.subtract(P, np.dot(KtX[0:2].T, HP, out=self._tmp2), out=P)
         self._unsymmetric = True
         self.stats["fusions"] += 1
         return True, ratio
@@ -972,21 +1017,21 @@ class ErrorStateEkf:
         R = rotation_f(self._q)
         g = self._gc_position(R)
         y_p = (pos[0] - g[0], pos[1] - g[1], pos[2] - g[2])
-        y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
         r_p = p.ev_pos_noise_m ** 2
         r_a = p.ev_att_noise_rad ** 2
         trusted = h.trusted
         HP, S = self._hp_position(R)
         if trusted:
-            ok_p, ratio_p = self._fuse(y_p, HP, S, r_p, p.ev_pos_gate_sd)
+            ok_p, ratio_p = self._fuse3(y_p, HP, S, r_p, p.ev_pos_gate_sd)
+            # the attitude innovation after the position's update (its δθ moved q), or before it
+            y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
+            P = self.P
             if ok_p:
-                y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
-            HP, S = self._hp_block(6)
-            if ok_p:
-                ok_a, ratio_a = self._fuse(y_a, HP, S, r_a, p.ev_att_gate_sd)
+                ok_a, ratio_a = self._fuse3(y_a, P[6:9], P[6:9, 6:9], r_a, p.ev_att_gate_sd)
             else:
-                ok_a, ratio_a = False, self._ratio(y_a, S, r_a, p.ev_att_gate_sd)
+                ok_a, ratio_a = False, self._ratio(y_a, P[6:9, 6:9], r_a, p.ev_att_gate_sd)
         else:
+            y_a = log_quaternion_f(multiply_f(conjugate_f(self._q), qm))
             ratio_p = self._ratio(y_p, S, r_p, p.ev_pos_gate_sd)
             ratio_a = self._ratio(y_a, self.P[6:9, 6:9], r_a, p.ev_att_gate_sd)
             ok_p = ok_a = False
@@ -1038,15 +1083,15 @@ class ErrorStateEkf:
         r_v = p.gps_vel_noise_m_s ** 2
         trusted = h.trusted
         if trusted:
-            HP, S = self._hp_block(3)
-            ok_v, ratio_v = self._fuse(y_v, HP, S, r_v, p.gps_vel_gate_sd)
+            P = self.P
+            ok_v, ratio_v = self._fuse3(y_v, P[3:6], P[3:6, 3:6], r_v, p.gps_vel_gate_sd)
             R = rotation_f(self._q)
             g = self._gc_position(R)
             y_p = (pos[0] - g[0], pos[1] - g[1])
             HP, S = self._hp_position(R, slice(0, 2))
             # horizontal position only: the barometer is the height reference (EKF2_HGT_REF = baro, GPS
             # altitude fusion off): a receiver's vertical drift is the largest of its errors
-            ok_p, ratio_p = self._fuse(y_p, HP, S, r_p, p.gps_pos_gate_sd)
+            ok_p, ratio_p = self._fuse2(y_p, HP, S, r_p, p.gps_pos_gate_sd)
         else:
             g = self._gc_position(R)
             y_p = (pos[0] - g[0], pos[1] - g[1])
@@ -1067,25 +1112,66 @@ class ErrorStateEkf:
         if self._baro_offset_m is None:
             self._baro_offset_m = alt - height
             return
-        y = (alt - self._baro_offset_m - height,)
-        HP, S = self._hp_position(R, slice(2, 3))
-        HP = -HP                                    # height = −(GC down)
+        y = alt - self._baro_offset_m - height
+        # height = −(GC down): H = −[0, 0, 1, 0, 0, 0, (R[c]×)₂, 0 …]; hp = H P and s = H P Hᵀ of the GC's
+        # down (the sign is exact: it is carried by the innovation's gain below, see :meth:`_fuse_scalar`)
+        P = self.P
+        c0, c1, c2 = self._cog
+        if c0 or c1 or c2:
+            H = self._H
+            H[2, 6:9] = (R[7] * c2 - R[8] * c1, R[8] * c0 - R[6] * c2, R[6] * c1 - R[7] * c0)
+            H = H[2:3]
+            hp = np.dot(H, P)
+            s = float(np.dot(hp, H.T)[0, 0])
+        else:
+            hp = P[2:3]
+            s = float(hp[0, 2])
         r = p.baro_noise_m ** 2
         trusted = h.trusted
         ref_recent = (self._last_height_ref_us is not None and t_us - self._last_height_ref_us < 500_000)
         if trusted:
-            ok, ratio = self._fuse(y, HP, S, r, p.baro_gate_sd)
+            ok, ratio = self._fuse_scalar(y, hp, s, r, p.baro_gate_sd, True)
         else:
-            ok, ratio = False, self._ratio(y, S, r, p.baro_gate_sd)
+            ok, ratio = False, _ratio_of((y,), (s + r,), p.baro_gate_sd)
         if ref_recent and ratio <= 1.0:
             # learn the offset against the other height source (EKF2's height bias estimator, first order)
-            self._baro_offset_m += y[0] * min(1.0, self.nominal_dt_s / p.baro_offset_tau_s)
+            self._baro_offset_m += y * min(1.0, self.nominal_dt_s / p.baro_offset_tau_s)
         self._outcome("baro", t_us, ok, ratio, trusted)
+
+    def _fuse_scalar(self, y: float, hp: np.ndarray, s: float, r_var: float, gate_sd: float,
+                     negated: bool) -> tuple[bool, float]:
+        """A 1-axis update behind its gate: ``hp`` = h P (1x15; −h P when ``negated``: the measurement
+        is the negative of the states ``hp`` was formed from), ``s`` = h P hᵀ without the noise.
+
+        The same floats as :meth:`_fuse`'s general path (K = h P / S, δx = K y, P −= Kᵀ h P, each entry
+        one product) without its lists and 2x15 product: P −= (hp / S) ⊗ hp is sign-free, and the
+        sign moves to δx (an exact negation)."""
+        S = s + r_var
+        if not S > 0.0:
+            return False, math.inf                          # no variance left: nothing can pass
+        t = y * y / S
+        ratio = t / (gate_sd * gate_sd) if t >= 0.0 else math.nan
+        if not ratio <= 1.0:
+            return False, ratio
+        k = 1.0 / S
+        ky = k * y
+        self._nis_acc += y * ky
+        self._nis_dof += 1
+        self._inject((hp[0] * (-ky if negated else ky)).tolist())
+        P = self.P
+        tmp = self._tmp2
+        np.multiply((hp * k).T, hp, out=tmp)
+        np.subtract(P, tmp, out=P)
+        self._unsymmetric = True
+        self.stats["fusions"] += 1
+        return True, ratio
 
     def _fuse_mag(self, t_us: int, m: tuple) -> None:
         p = self.params
         h = self.health["mag"]
-        B = tuple(float(x) for x in p.earth_field_ned_gauss)
+        if self._earth_field[0] is not p:
+            self._earth_field = (p, tuple(float(x) for x in p.earth_field_ned_gauss))
+        B = self._earth_field[1]
         if not self._aligned["mag"]:
             self._aligned["mag"] = True
             if not self._aligned["mocap"]:
@@ -1095,13 +1181,14 @@ class ErrorStateEkf:
         pred = _rotate_t(R, *B)
         y = (m[0] - pred[0], m[1] - pred[1], m[2] - pred[2])
         x0, x1, x2 = pred
-        M = np.array(((0.0, -x2, x1), (x2, 0.0, -x0), (-x1, x0, 0.0)))   # H = [0, 0, [R^T B]x, 0, 0]
+        M = self._M
+        M[...] = ((0.0, -x2, x1), (x2, 0.0, -x0), (-x1, x0, 0.0))   # H = [0, 0, [R^T B]x, 0, 0]
         HP = np.dot(M, self.P[6:9])
         S = np.dot(HP[:, 6:9], M.T)
         r = p.mag_noise_gauss ** 2
         trusted = h.trusted
         if trusted:
-            ok, ratio = self._fuse(y, HP, S, r, p.mag_gate_sd)
+            ok, ratio = self._fuse3(y, HP, S, r, p.mag_gate_sd)
         else:
             ok, ratio = False, self._ratio(y, S, r, p.mag_gate_sd)
         if ok and not self._aligned["mocap"]:
