@@ -307,6 +307,7 @@ class ErrorStateEkf:
         self._out_buffer: list[tuple] = []
         self._out_cv = _ZERO3
         self._out_cp = _ZERO3
+        self._out_gains: tuple = (None, None, None)   # (params, horizon µs, dt, the attitude, velocity, position gains)
         self._dang_corr = _ZERO3
         self._vel_err_integ = _ZERO3
         self._pos_err_integ = _ZERO3
@@ -416,7 +417,9 @@ class ErrorStateEkf:
         gyro = self._checked_gyro(t_us, imu.gyro_frd_rad_s)
         thrust_sum = None
         if motor_thrust_n is not None:
-            s = float(np.sum(motor_thrust_n))
+            m = _floats(motor_thrust_n, 4)
+            # four floats summed left to right: np.sum's floats (it adds fewer than 8 in order), without its call
+            s = m[0] + m[1] + m[2] + m[3] if m is not None else float(np.sum(motor_thrust_n))
             thrust_sum = s if math.isfinite(s) else None
         accel = self._checked_accel(t_us, imu.accel_frd_m_s2, thrust_sum)
         if gyro is None or accel is None:
@@ -1441,24 +1444,28 @@ class ErrorStateEkf:
         if Cp is not cp:
             p_o = (p_o[0] + (Cp[0] - cp[0]), p_o[1] + (Cp[1] - cp[1]), p_o[2] + (Cp[2] - cp[2]))
         p = self.params
+        gains = self._out_gains
         dt = self.nominal_dt_s
+        if gains[0] is not p or gains[1] != self.delay_us or gains[2] != dt:     # kept while these hold
+            vel_gain = dt / max(p.tau_vel_s, dt)
+            pos_gain = dt / max(p.tau_pos_s, dt)
+            gains = self._out_gains = (p, self.delay_us, dt, 0.5 * dt / max(self.delay_us * 1e-6, dt),
+                                       vel_gain, vel_gain * vel_gain * 0.1, pos_gain, pos_gain * pos_gain * 0.1)
+        _, _, _, k, vel_gain, vg, pos_gain, pg = gains
         q_err = multiply_f(conjugate_f(self._q), q_o)
         scalar = -2.0 if q_err[0] >= 0.0 else 2.0
-        delay_s = max(self.delay_us * 1e-6, dt)
-        k = 0.5 * dt / delay_s
         self._dang_corr = (scalar * q_err[1] * k, scalar * q_err[2] * k, scalar * q_err[3] * k)
-        vel_gain = dt / max(p.tau_vel_s, dt)
-        pos_gain = dt / max(p.tau_pos_s, dt)
-        vi, vg = self._vel_err_integ, vel_gain * vel_gain * 0.1
-        pi, pg = self._pos_err_integ, pos_gain * pos_gain * 0.1
-        v, pp = self._v, self._p
-        ve = (v[0] - v_o[0], v[1] - v_o[1], v[2] - v_o[2])
-        pe = (pp[0] - p_o[0], pp[1] - p_o[1], pp[2] - p_o[2])
-        vi = (vi[0] + ve[0], vi[1] + ve[1], vi[2] + ve[2])
-        pi = (pi[0] + pe[0], pi[1] + pe[1], pi[2] + pe[2])
-        self._vel_err_integ, self._pos_err_integ = vi, pi
-        c0, c1, c2 = ve[0] * vel_gain + vi[0] * vg, ve[1] * vel_gain + vi[1] * vg, ve[2] * vel_gain + vi[2] * vg
-        e0, e1, e2 = pe[0] * pos_gain + pi[0] * pg, pe[1] * pos_gain + pi[1] * pg, pe[2] * pos_gain + pi[2] * pg
+        (v0, v1, v2), (p0, p1, p2) = self._v, self._p
+        ve0, ve1, ve2 = v0 - v_o[0], v1 - v_o[1], v2 - v_o[2]
+        pe0, pe1, pe2 = p0 - p_o[0], p1 - p_o[1], p2 - p_o[2]
+        vi0, vi1, vi2 = self._vel_err_integ
+        pi0, pi1, pi2 = self._pos_err_integ
+        vi0, vi1, vi2 = vi0 + ve0, vi1 + ve1, vi2 + ve2
+        pi0, pi1, pi2 = pi0 + pe0, pi1 + pe1, pi2 + pe2
+        self._vel_err_integ = (vi0, vi1, vi2)
+        self._pos_err_integ = (pi0, pi1, pi2)
+        c0, c1, c2 = ve0 * vel_gain + vi0 * vg, ve1 * vel_gain + vi1 * vg, ve2 * vel_gain + vi2 * vg
+        e0, e1, e2 = pe0 * pos_gain + pi0 * pg, pe1 * pos_gain + pi1 * pg, pe2 * pos_gain + pi2 * pg
         self._out_cv = (Cv[0] + c0, Cv[1] + c1, Cv[2] + c2)     # the whole buffer corrected at once
         self._out_cp = (Cp[0] + e0, Cp[1] + e1, Cp[2] + e2)
         x = self.out_v
