@@ -3,7 +3,10 @@
 The EKF keeps 3-vectors and quaternions as tuples of floats (``*_f`` helpers, the lever arm's
 ``cog_specific_force_f``) and builds F's changing blocks on floats. Each is compared here with
 the ndarray version of the same formula on random inputs; the tolerances are a few ulps of the
-values (the operations are the same, only numpy's dot may sum in another order).
+values (the operations are the same, only numpy's dot may sum in another order). The written-out
+1-, 2- and 3-axis updates (barometer, GPS horizontal position, the 3-axis sensors) are compared
+with the general vector update they replaced, which stays in the filter as their reference: the
+same floats to the last bit, fused and gated out.
 """
 
 from __future__ import annotations
@@ -97,3 +100,77 @@ def test_bad_arm_angles_and_imu_shapes_are_held_not_crashed():
     assert ekf.health["mocap"].refused == 1
     est = ekf.estimate()
     assert np.all(np.isfinite(est.position_ned_m)) and np.all(np.isfinite(est.quaternion_wxyz))
+
+
+def _two_filters():
+    """Two filters in the same random state (P positive definite, a tilted attitude, biases)."""
+    af, params = load_airframe(), load_ekf_params()
+    out = []
+    A = RNG.standard_normal((15, 15)) * 0.01
+    P = A @ A.T + np.eye(15) * 1e-4
+    q = _unit(RNG.standard_normal(4))
+    for _ in range(2):
+        ekf = ErrorStateEkf(params, af, aiding=("gps", "baro", "mag"), initial_position_ned_m=(1.0, -2.0, -3.0))
+        ekf.P[:] = P
+        ekf.q, ekf.bg, ekf.ba = q, (0.01, -0.02, 0.005), (0.1, 0.05, -0.2)
+        out.append(ekf)
+    return out
+
+
+def _state(ekf):
+    return (ekf.P.copy(), ekf._p, ekf._v, ekf._q, ekf._bg, ekf._ba, ekf._nis_acc, ekf._nis_dof)
+
+
+def _assert_same(a, b):
+    sa, sb = _state(a), _state(b)
+    assert np.array_equal(sa[0], sb[0])
+    assert sa[1:] == sb[1:]
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_scalar_update_gives_the_general_paths_floats(k):
+    """The barometer's 1-axis path (_fuse_scalar: P −= (hP/S) ⊗ hP, the sign of h carried by δx)
+    against the general vector update (_fuse with m = 1) on −hP: the same products, so the same
+    floats to the last bit (each entry of K, δx and Kᵀ h P is one product either way)."""
+    a, b = _two_filters()
+    h = np.zeros((1, 15))
+    h[0, 2] = 1.0
+    h[0, 6:9] = RNG.standard_normal(3) * 0.05                # a lever arm's R[c]x row
+    hp = np.dot(h, a.P)
+    s = float(np.dot(hp, h.T)[0, 0])
+    y = float(RNG.standard_normal()) * (0.05 if k < 6 else 5.0)   # k >= 6: far beyond the gate
+    got = a._fuse_scalar(y, hp, s, 0.01, 5.0, True)
+    ref = b._fuse((y,), -hp, [[s]], 0.01, 5.0)
+    assert got == ref
+    _assert_same(a, b)
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_two_axis_update_gives_the_general_paths_floats(k):
+    """GPS's horizontal position (_fuse2, written out) against the general path (_fuse, m = 2):
+    the same operations in the same order, equal to the last bit."""
+    a, b = _two_filters()
+    h = np.zeros((2, 15))
+    h[:, 0:2] = np.eye(2)
+    h[:, 6:9] = RNG.standard_normal((2, 3)) * 0.05
+    HP = np.dot(h, a.P)
+    S = np.dot(HP, h.T)
+    y = tuple((RNG.standard_normal(2) * (0.02 if k < 6 else 3.0)).tolist())
+    got = a._fuse2(y, HP, S, 0.0025, 5.0)
+    ref = b._fuse(y, HP, S.tolist(), 0.0025, 5.0)
+    assert got == ref
+    _assert_same(a, b)
+
+
+@pytest.mark.parametrize("k", range(8))
+def test_three_axis_update_gives_the_general_paths_floats(k):
+    """The 3-axis update into the kept buffers (_fuse3) against the general path (_fuse with S as
+    lists: _ratio_of, _inv_sym, one product of the stacked [S⁻¹; (S⁻¹ y)ᵀ]): equal to the last bit."""
+    a, b = _two_filters()
+    HP = a.P[6:9].copy()
+    S = a.P[6:9, 6:9].copy()
+    y = tuple((RNG.standard_normal(3) * (0.002 if k < 6 else 1.0)).tolist())
+    got = a._fuse3(y, HP, S, 1e-6, 5.0)
+    ref = b._fuse(y, HP, S.tolist(), 1e-6, 5.0)
+    assert got == ref
+    _assert_same(a, b)
