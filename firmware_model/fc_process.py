@@ -152,6 +152,7 @@ class FcProcess:
         self.end_reason: str | None = None
         self.wall_time_s = 0.0
         self._t_start: float | None = None
+        self._stream: MavlinkStream | None = None   # the HIL link (run), for its counters
         self._last_checkpoint_s = -math.inf
         self.estimate = None
         self.actuators = None
@@ -460,6 +461,7 @@ class FcProcess:
         ``first`` is a batch already received (see :meth:`first_messages`).
         """
         prof = self.profile_s
+        self._stream = stream
         wait_s = IDLE_WAIT_S if self.gcs is None else GCS_POLL_WAIT_S
 
         def send(replies: list) -> None:
@@ -554,6 +556,8 @@ class FcProcess:
             "peak_rss_mb": peak_rss_mb(),
             "gc": self.gc_monitor.summary(),
             "scheduling": self.scheduling,
+            # HIL receive waits whose spin lost the CPU to another process (then slept in select)
+            "hil_spin_yields_lost": None if self._stream is None else self._stream.spin_yields_lost,
             # exceptions counted (not raised) per ground-station message type / poll step
             "handler_errors": {} if self.gcs is None else dict(self.gcs.handler_errors),
             **({} if self.gcs is None else {"gcs_link": self.gcs.summary()}),

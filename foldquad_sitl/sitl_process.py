@@ -357,6 +357,10 @@ class SitlServer:
         self._scratch_row = np.full(len(SITL_COLUMNS), np.nan)
         self._row = self._scratch_row
         self._row_state: tuple | None = None   # the newest tick's state for its log row (_after_send)
+        # t_us of a tick whose battery draw _after_send still owes (a tick without BATTERY_STATUS)
+        self._battery_owed_us: int | None = None
+        # run_lockstep: the answered tick whose log row is committed after the next tick's send
+        self._owed_log: tuple | None = None
         self.ticks_done = 0
         self.jitter_us = LogHistogram()
         #: Realtime: the newest tick a reply arrived for (replies come in tick order).
@@ -421,7 +425,16 @@ class SitlServer:
         st = self.sensors.tick(sim, k, defer=True)
         bat = self.battery
         battery_due = k % self.battery_every == 0
-        self._update_battery(t_us)   # the draw over [t_k, t_k+1): at the plant's thrusts of this tick
+        if self._battery_owed_us is not None:   # a caller that did not run _after_send
+            self._update_battery(self._battery_owed_us)
+            self._battery_owed_us = None
+        # the draw over [t_k, t_k+1): at the plant's thrusts of this tick. Before BATTERY_STATUS when
+        # this tick sends one; else _after_send draws it (while the controller computes), still before
+        # the reply is applied and the physics steps, so the pack sees the same thrusts in the same order
+        if battery_due:
+            self._update_battery(t_us)
+        else:
+            self._battery_owed_us = t_us
         msgs = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
@@ -457,7 +470,8 @@ class SitlServer:
 
     def _after_send(self) -> None:
         """The rest of the tick whose messages :meth:`_tick_messages` built last: the GPS fix and
-        motion-capture pose taken for a later tick, and the log row's state part.
+        motion-capture pose taken for a later tick, the battery's draw over the tick when it sends
+        no BATTERY_STATUS, and the log row's state part.
 
         Called once those messages have been sent (so in lockstep it runs while the controller
         computes, not before it gets its input) and before the reply is applied: the plant's
@@ -465,6 +479,9 @@ class SitlServer:
         the same messages: the next tick measures a deferred reading first, from the truth it was
         taken at.)"""
         t_us, tp, tv, tq, tw, ep, eq = self._row_state
+        if self._battery_owed_us is not None:
+            self._update_battery(self._battery_owed_us)
+            self._battery_owed_us = None
         self.sensors.measure_deferred()
         sim, bat = self.sim, self.battery
         # one row assignment instead of nine slice assignments
@@ -667,32 +684,42 @@ class SitlServer:
         wall0 = time.monotonic()
         period = self.tick_us * 1e-6
         k = 0
-        while self._more_ticks(k):
-            self.tick = k
-            # pace: the speed factor in lockstep, real time while freewheeling
-            factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
-            if math.isfinite(factor):
-                t0 = time.perf_counter()
-                delay = wall0 + k * period / factor - time.monotonic()
-                while delay > 0 and not self._leaving():
-                    time.sleep(min(delay, MAX_WAIT_SLICE_S))
+        try:
+            while self._more_ticks(k):
+                self.tick = k
+                # pace: the speed factor in lockstep, real time while freewheeling
+                factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
+                if math.isfinite(factor):
+                    t0 = time.perf_counter()
                     delay = wall0 + k * period / factor - time.monotonic()
-                self.profile_s["pacing"] += time.perf_counter() - t0
-            tick_wall = time.monotonic() - wall0
-            t0 = time.perf_counter()
-            msgs = self._tick_messages(k)
-            self.profile_s["sensors_encode"] += time.perf_counter() - t0
-            self._send(msgs)
-            self._after_send()   # while the controller computes
-            got = self._wait_reply(k)
-            if self._leaving():
-                break   # tick k's row is not committed: the log ends with the last whole tick
-            self._end_lockstep_tick(k, got, tick_wall)
-            k += 1
+                    while delay > 0 and not self._leaving():
+                        time.sleep(min(delay, MAX_WAIT_SLICE_S))
+                        delay = wall0 + k * period / factor - time.monotonic()
+                    self.profile_s["pacing"] += time.perf_counter() - t0
+                tick_wall = time.monotonic() - wall0
+                t0 = time.perf_counter()
+                msgs = self._tick_messages(k)
+                self.profile_s["sensors_encode"] += time.perf_counter() - t0
+                self._send(msgs)
+                # while the controller computes: the previous tick's log row, then this tick's rest
+                self._commit_owed_log()
+                self._after_send()
+                got = self._wait_reply(k)
+                if self._leaving():
+                    break   # tick k's row is not committed: the log ends with the last whole tick
+                self._end_lockstep_tick(k, got, tick_wall, log_later=True)
+                k += 1
+        finally:
+            self._commit_owed_log()   # the last answered tick's row (also when the link broke)
 
-    def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float) -> None:
+    def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float, log_later: bool = False) -> None:
         """The rest of lockstep tick ``k`` once its reply came (``got``) or the freewheel wait
-        ended: apply (or schedule) the reply, log the tick, advance the physics one tick."""
+        ended: apply (or schedule) the reply, log the tick, advance the physics one tick.
+
+        ``log_later``: the tick's command goes into its log row (and a due flush happens) at the
+        next :meth:`_commit_owed_log` instead of now: ``run_lockstep`` calls it right after the
+        next tick's messages have left, so that it overlaps the controller's turn. The row and
+        the flushes are the same; only the moment they are written moves."""
         period = self.tick_us * 1e-6
         if got:
             if self.lockstep_start_tick is None:
@@ -703,11 +730,25 @@ class SitlServer:
             self.counters["freewheel_ticks"] += 1
         if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor) and math.isfinite(tick_wall):
             self.jitter_us.add((tick_wall - k * period / self.speed_factor) * 1e6)
+        owed = (k, self._reply.command if got else self.command, got, tick_wall)
+        if log_later:
+            self._owed_log = owed
+        else:
+            self._commit_log(owed)
+        self._advance()
+
+    def _commit_log(self, owed: tuple) -> None:
         t0 = time.perf_counter()
-        self._log_command(k, self._reply.command if got else self.command, got, tick_wall)
+        self._log_command(*owed)
         self._flush_log_if_due()
         self.profile_s["logging"] += time.perf_counter() - t0
-        self._advance()
+
+    def _commit_owed_log(self) -> None:
+        """The log row of the tick :meth:`_end_lockstep_tick` left to log later, if any."""
+        owed = self._owed_log
+        if owed is not None:
+            self._owed_log = None
+            self._commit_log(owed)
 
     def lockstep_tick(self, answer: Callable[[list], list]) -> bool:
         """One lockstep tick in process, without the socket: :meth:`run_lockstep`'s tick with
@@ -945,9 +986,11 @@ class SitlServer:
             "faults": list(self.faults.events),
             "tick_jitter_p50_us": _rounded(jitter.percentile(50)) if jitter is not None else None,
             "tick_jitter_p99_us": _rounded(jitter.percentile(99)) if jitter is not None else None,
-            "link": None if st is None else {k: int(getattr(st, k)) for k in (
+            "link": None if st is None else {**{k: int(getattr(st, k)) for k in (
                 "messages_received", "messages_sent", "bytes_received", "bytes_sent", "bytes_skipped",
                 "crc_errors", "truncated", "unexpected_type")},
+                # reply waits whose receive spin lost the CPU to another process (then slept in select)
+                "spin_yields_lost": self.stream.spin_yields_lost},
             "log": None if self.flight_log is None else {
                 "file": SITL_LOG_FILE, "rows_written": self.flight_log.rows_written,
                 "batches_written": self.flight_log.batches_written},

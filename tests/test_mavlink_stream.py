@@ -271,6 +271,27 @@ def test_spinning_receive_gets_data_sent_during_the_spin(tcp_pair):
         MavlinkStream(unused, spin_s=-1.0)
 
 
+def test_a_spin_that_loses_the_cpu_sleeps_in_select_for_the_rest_of_the_wait(tcp_pair, monkeypatch):
+    # GIVEN a machine where every yield of the receive spin hands the CPU to another process for
+    # 2 ms (a time slice's worth; an uncontended turn takes ~2.5 us, the limit is 30 us)
+    import foldquad_core.hil.stream as stream_module
+    yields = []
+    monkeypatch.setattr(stream_module.os, "sched_yield", lambda: yields.append(1) or time.sleep(0.002))
+    a, b = tcp_pair
+    rx = MavlinkStream(b, spin_s=1.0)
+    timer = threading.Timer(0.2, lambda: a.sendall(frames(1)[0]))
+    timer.start()
+    t0 = time.monotonic()
+    # WHEN it waits for a frame that comes 0.2 s later
+    got = rx.recv_messages(2.0)
+    timer.join()
+    # THEN the first lost turn ends the spin (one yield, not the ~90 of 2 ms each that fit in the
+    # 0.2 s), the wait sleeps in select, the frame still returns on arrival, and it is counted
+    assert len(got) == 1 and time.monotonic() - t0 < 1.0
+    assert len(yields) == 1
+    assert rx.spin_yields_lost == 1
+
+
 def test_send_to_closed_peer_raises_link_closed(tcp_pair):
     a, b = tcp_pair
     tx = MavlinkStream(a, send_timeout_s=1.0)

@@ -36,6 +36,10 @@ from foldquad_core.mavlink2 import mavlink2
 
 #: TCP port of instance 0 of the HIL link (PX4 simulator convention: 4560 + instance).
 HIL_BASE_PORT = 4560
+#: A receive spin's turn (yield + poll) that took longer than this, s, lost the CPU to another
+#: process: the wait stops spinning and sleeps in ``select`` (:meth:`MavlinkStream.recv_messages`).
+#: An uncontended turn takes ~2.5 µs here (sched_yield returns at once on an otherwise idle CPU).
+SPIN_YIELD_LOST_S = 30e-6
 
 _STX_V2 = 0xFD
 _HEADER_LEN = 10  # STX len incompat compat seq sysid compid msgid[3]
@@ -453,7 +457,10 @@ class MavlinkStream:
     spin_s : float
         :meth:`recv_messages` busy-polls this long before sleeping in ``select``. 0 (the
         default) never spins. In lockstep a spin longer than the peer's work per tick
-        avoids the cross-CPU wake-up latency at the price of a busy CPU while waiting.
+        avoids the cross-CPU wake-up latency at the price of a busy CPU while waiting. A
+        spin that loses the CPU to another process (one turn longer than
+        :data:`SPIN_YIELD_LOST_S`) sleeps in ``select`` for the rest of that wait
+        (counted in ``spin_yields_lost``).
     name : str
         Used in error messages.
     """
@@ -468,6 +475,8 @@ class MavlinkStream:
             raise ValueError(f"spin_s must be >= 0, got {spin_s!r}")
         self.spin_s = float(spin_s)
         self.framer = MavlinkFramer(src_system, src_component, expected_msg_ids)
+        #: receive waits whose spin lost the CPU to another process and slept in select instead
+        self.spin_yields_lost = 0
         self.closed = False
         self._eof = False
         sock.setblocking(False)
@@ -552,14 +561,24 @@ class MavlinkStream:
             # wake-up stays), but when another process is runnable on this core — the peer,
             # or a third process on a busy machine — it runs instead of being starved by
             # the spin (measured: a pure spin fell to x3-x10 real time under one extra load).
+            # A yield that took longer than SPIN_YIELD_LOST_S means another process had this CPU:
+            # the machine is busy, and the next yield may hand it away for a whole time slice
+            # (ms) just as the reply lands, so the wait sleeps in select from then on instead,
+            # where the reply's arrival wakes it at once (a sleeper is run first when woken).
             spin_end = min(deadline, now + self.spin_s)
-            while time.monotonic() < spin_end:
-                os.sched_yield()
-                out = self._drain()
+            mono, yield_cpu, drain = time.monotonic, os.sched_yield, self._drain
+            t = mono()
+            while t < spin_end:
+                yield_cpu()
+                out = drain()
                 if out:
                     return out
                 if self._eof:
                     raise LinkClosedError(f"{self.name}: connection closed by peer")
+                t_prev, t = t, mono()
+                if t - t_prev > SPIN_YIELD_LOST_S:
+                    self.spin_yields_lost += 1
+                    break
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
