@@ -51,6 +51,10 @@ def strip_wall(summary: dict) -> dict:
     # solve times are wall-clock measurements too; failure counts are not
     s["solver"] = {k: {"failures": v["failures"]} for k, v in s["solver"].items()}
     s["link"] = {k: v for k, v in s["link"].items() if k != "sitl_stream"}
+    # a deadline miss is a compute time over the tick, in wall time: on a loaded machine one run
+    # has one where the other has none (seen at load 6: fc deadline_misses 0 vs 1)
+    s["link"]["fc_counters"] = {k: v for k, v in s["link"]["fc_counters"].items()
+                                if not k.startswith("deadline_misses")}
     return s
 
 
