@@ -39,8 +39,11 @@ samples, the lever arm, the innovations and the output predictor are tuples of P
 (``*_f`` helpers of :mod:`~firmware_model.estimation.quaternion`); ``p``, ``v``, ``q``,
 ``bg``, ``ba`` read as ndarrays. Only the 15-state covariance work stays in numpy: the
 prediction F P Fᵀ as two dense 15x15 products (F's changing blocks written in one
-assignment, its dt blocks only when dt changes, Q cached), each 3-axis update as
-K = S⁻¹ H P from the few non-zero blocks of H, S⁻¹ in closed form on floats.
+assignment, its dt blocks only when dt changes, Q cached as a dense diagonal), each 3-axis update
+as K = S⁻¹ H P from the few non-zero blocks of H, S⁻¹ in closed form on floats, into kept buffers;
+the barometer's 1-axis update as the rank-1 (hP/S) ⊗ hP and GPS's 2-axis one written out, each
+tested equal to the last bit to the general vector update :meth:`ErrorStateEkf._fuse` (their
+reference). numba was measured and not added (docs/estimation.md, "Cost").
 """
 
 from __future__ import annotations
@@ -307,7 +310,7 @@ class ErrorStateEkf:
         self._out_buffer: list[tuple] = []
         self._out_cv = _ZERO3
         self._out_cp = _ZERO3
-        self._out_gains: tuple = (None, None, None)   # (params, horizon µs, dt, the attitude, velocity, position gains)
+        self._out_gains: tuple = (None, None, None)   # (params, horizon µs, dt, then the gains)
         self._dang_corr = _ZERO3
         self._vel_err_integ = _ZERO3
         self._pos_err_integ = _ZERO3
