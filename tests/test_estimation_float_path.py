@@ -22,8 +22,8 @@ from firmware_model.estimation.ekf import ErrorStateEkf
 from firmware_model.estimation.lever_arm import cog_specific_force, cog_specific_force_f
 from firmware_model.estimation.params import load_ekf_params
 from firmware_model.estimation.quaternion import (conjugate, conjugate_f, exp_rotvec, exp_rotvec_f, log_quaternion,
-                                                  log_quaternion_f, multiply, multiply_f, normalized_f, rotation,
-                                                  rotation_f, skew)
+                                                  log_quaternion_f, multiply, multiply_f, normalized_f, rotated_by_f,
+                                                  rotation, rotation_f, skew)
 
 RNG = np.random.default_rng(2026)
 
@@ -43,6 +43,8 @@ def test_float_quaternion_helpers_equal_the_array_ones(k):
     assert np.allclose(log_quaternion_f(tuple(a)), log_quaternion(a), rtol=0, atol=1e-15)
     assert np.allclose(conjugate_f(tuple(a)), conjugate(a), rtol=0, atol=0)
     assert np.allclose(normalized_f(tuple(3.0 * a)), a, rtol=0, atol=1e-15)
+    # the injection's one-call composition: the same operations in the same order, the same floats
+    assert rotated_by_f(tuple(a), *v) == normalized_f(multiply_f(tuple(a), exp_rotvec_f(*v)))
 
 
 @pytest.mark.parametrize("k", range(10))

@@ -62,7 +62,7 @@ from firmware_model.estimation.lever_arm import CogLeverArm
 from firmware_model.estimation.mocap_rates import MocapRateFilter, TorqueModel
 from firmware_model.estimation.params import SENSORS, EkfParams
 from firmware_model.estimation.quaternion import (conjugate_f, exp_rotvec_f, log_quaternion_f, multiply_f,
-                                                  normalized_f, rotation, rotation_f, yaw_quaternion)
+                                                  normalized_f, rotated_by_f, rotation, rotation_f, yaw_quaternion)
 from firmware_model.estimation.sensor_checks import SensorHealth
 
 #: The sensors with health bookkeeping (``innovation_rejections`` in summary.json).
@@ -622,7 +622,7 @@ class ErrorStateEkf:
     def status(self) -> EkfStatus:
         """Validity flags, test ratios and covariance figures."""
         pos_ok, att_ok = self._validity()
-        d = np.diag(self.P)
+        d = self.P.diagonal().tolist()
         return EkfStatus(attitude_valid=bool(att_ok), velocity_valid=bool(pos_ok and att_ok),
                          position_valid=bool(pos_ok and att_ok),
                          test_ratios={s: h.test_ratio for s, h in self.health.items()},
@@ -973,7 +973,7 @@ class ErrorStateEkf:
         self._p = (P0 + dx[0], P1 + dx[1], P2 + dx[2])
         V0, V1, V2 = self._v
         self._v = (V0 + dx[3], V1 + dx[4], V2 + dx[5])
-        self._q = normalized_f(multiply_f(self._q, exp_rotvec_f(dx[6], dx[7], dx[8])))
+        self._q = rotated_by_f(self._q, dx[6], dx[7], dx[8])
         lim = p.gyro_bias_limit_rad_s
         b = self._bg
         b0, b1, b2 = b[0] + dx[9], b[1] + dx[10], b[2] + dx[11]
@@ -1290,7 +1290,7 @@ class ErrorStateEkf:
         n = max(gw[3], 1)
         dt_w = (t_us - gw[1]) * 1e-6
         var = (2.0 * p.ev_att_noise_rad ** 2 + n * (p.gyro_noise_rad_s * self.nominal_dt_s) ** 2
-               + (float(np.sqrt(np.max(np.diag(self.P)[9:12]))) * dt_w) ** 2)
+               + (math.sqrt(max(self.P.item(9, 9), self.P.item(10, 10), self.P.item(11, 11))) * dt_w) ** 2)
         ratio = max((a - b) * (a - b) for a, b in zip(d_gyro, d_ref)) / (p.imu_check_gate_sd ** 2 * var)
         h = self.health["gyro"]
         h.test_ratio = ratio
@@ -1421,8 +1421,7 @@ class ErrorStateEkf:
         t_us, dt, gyro, f_cog, cog = sample[:5]
         bg, ba, dc = self._bg, self._ba, self._dang_corr
         w = (gyro[0] - bg[0], gyro[1] - bg[1], gyro[2] - bg[2])
-        q = normalized_f(multiply_f(self.out_q, exp_rotvec_f(w[0] * dt + dc[0], w[1] * dt + dc[1],
-                                                             w[2] * dt + dc[2])))
+        q = rotated_by_f(self.out_q, w[0] * dt + dc[0], w[1] * dt + dc[1], w[2] * dt + dc[2])
         self.out_q = q
         acc = _rotate(rotation_f(q), f_cog[0] - ba[0], f_cog[1] - ba[1], f_cog[2] - ba[2])
         v0, v1, v2 = self.out_v

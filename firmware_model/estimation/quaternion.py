@@ -129,5 +129,25 @@ def conjugate_f(q) -> tuple:
     return (q[0], -q[1], -q[2], -q[3])
 
 
-__all__ = ["conjugate_f", "exp_rotvec_f", "log_quaternion_f", "multiply_f", "normalized_f", "rotation_f",
+def rotated_by_f(q, x: float, y: float, z: float) -> tuple:
+    """``normalized_f(multiply_f(q, exp_rotvec_f(x, y, z)))`` in one call: the same operations in the
+    same order (the same floats), without two calls and two tuples (the EKF's injection and output
+    predictor run it every tick)."""
+    a = math.sqrt(x * x + y * y + z * z)
+    if a < 1e-9:
+        bw, bx, by, bz = 1.0, 0.5 * x, 0.5 * y, 0.5 * z
+    else:
+        s = math.sin(0.5 * a) / a
+        bw, bx, by, bz = math.cos(0.5 * a), s * x, s * y, s * z
+    aw, ax, ay, az = q
+    w = aw * bw - ax * bx - ay * by - az * bz
+    i = aw * bx + ax * bw + ay * bz - az * by
+    j = aw * by - ax * bz + ay * bw + az * bx
+    k = aw * bz + ax * by - ay * bx + az * bw
+    n = math.sqrt(w * w + i * i + j * j + k * k)
+    return (w / n, i / n, j / n, k / n)
+
+
+__all__ = ["conjugate_f", "exp_rotvec_f", "log_quaternion_f", "multiply_f", "normalized_f", "rotated_by_f",
+           "rotation_f",
            "conjugate", "cross", "exp_rotvec", "log_quaternion", "multiply", "rotation", "skew", "yaw_quaternion"]
