@@ -162,7 +162,8 @@ class FcProcess:
         self.end_seen = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
-                         "skipped_sensor_msgs": 0, "held_ticks": 0, "blind_ticks": 0,
+                         "skipped_sensor_msgs": 0, "backlog_samples_estimated": 0, "held_ticks": 0,
+                         "blind_ticks": 0,
                          # ticks whose compute (batch received -> command ready) exceeded the tick,
                          # and of those the ones in which the OS took the CPU away (involuntary
                          # context switch of this thread) or the thread waited on a page fault
@@ -339,6 +340,24 @@ class FcProcess:
         out.append(hc.encode_actuator_controls(cmd, self.scaling, lockstep=not self.realtime))
         return out
 
+    def _take_sensor_frame(self, imu) -> None:
+        """This HIL_SENSOR's frame from the inbox (with the measurements received before it) and,
+        with the onboard EKF, the estimate it gives."""
+        self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
+        if self.on_sensor_frame is not None:
+            self.on_sensor_frame(self.sensor_frame)
+        if self.onboard is not None:
+            act = self.actuators
+            est = self.onboard.step(self.sensor_frame, None if act is None else act.motor_thrust_n)
+            ekf = self.onboard.ekf
+            # what is still trusted cannot hold an estimate: it is not renewed, and the
+            # stale-estimate failsafe (blind descent and land) takes over
+            if not ekf.ready() or ekf.can_hold_estimate():
+                self.estimate = est
+            degraded = self.onboard.take_degraded()
+            if degraded is not None:
+                self.logic.on_estimator_degraded(*degraded)
+
     def _count_deadline_miss(self, compute_us: float, t_us: int) -> None:
         self.deadlines.count(compute_us, t_us, self.gcs is not None and self.gcs.rebuild_running)
 
@@ -385,20 +404,7 @@ class FcProcess:
                     late_frame = self.sensor_inbox is not None and self.onboard is None \
                         and self.on_sensor_frame is None
                     if self.sensor_inbox is not None and not late_frame:
-                        self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
-                        if self.on_sensor_frame is not None:
-                            self.on_sensor_frame(self.sensor_frame)
-                        if self.onboard is not None:
-                            act = self.actuators
-                            est = self.onboard.step(self.sensor_frame, None if act is None else act.motor_thrust_n)
-                            ekf = self.onboard.ekf
-                            # what is still trusted cannot hold an estimate: it is not renewed, and the
-                            # stale-estimate failsafe (blind descent and land) takes over
-                            if not ekf.ready() or ekf.can_hold_estimate():
-                                self.estimate = est
-                            degraded = self.onboard.take_degraded()
-                            if degraded is not None:
-                                self.logic.on_estimator_degraded(*degraded)
+                        self._take_sensor_frame(imu)
                     decode_s += time.perf_counter() - t0
                     # a sample with a sensor off (injected fault: its fields NaN) still drives
                     # the clock, but the blind descent flies only on complete IMU/baro samples
@@ -414,6 +420,14 @@ class FcProcess:
                     else:
                         self._after_reply(imu, late_frame)
                     t0 = time.perf_counter()
+                elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and self.onboard is not None \
+                        and self.sensor_inbox is not None:
+                    # a sample of the backlog that gets no answer (--realtime after a stall): the
+                    # EKF still takes it, as a flight controller's IMU driver buffers every sample;
+                    # without it the filter would predict over the gap with one sample and the
+                    # gyro's checks would see the rotation it missed as a gyro fault
+                    self._take_sensor_frame(hc.decode_hil_sensor(m))
+                    self.counters["backlog_samples_estimated"] += 1
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
                 if self.counters["decode_errors"] <= 5:
@@ -529,6 +543,9 @@ class FcProcess:
             "formation_segments": segments,
             "waypoints_total": self.logic.waypoints_total,
             "waypoints_reached": len(self.logic.reached),
+            # the scenario driver's own arming (later than 0 while the EKF converges); the
+            # commander's flights are evaluated from the mission's start instead (log_merge)
+            "armed_at_s": float(getattr(self.logic, "armed_at_s", 0.0)),
             "attitude_failures": int(ctrl.law.solver_failures[0]),
             "position_failures": int(ctrl.law.solver_failures[1]),
             "errors": self.errors,

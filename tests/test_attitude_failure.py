@@ -199,6 +199,7 @@ def test_an_injected_motor_failure_trips_it_in_a_scenario_run(capfd):
     # the motors were commanded off from the trip on (thrust 0, unarmed)
     t = log.column("t_s")
     thrust = log.column("thrust_cmd_n")
-    assert np.all(thrust[t > t_trip + 1e-6] == 0.0) and np.all(thrust[t < 10.0] > 1.0)
+    # (flying from 1 s: on the EKF the driver arms once the filter has converged, at 0.65 s)
+    assert np.all(thrust[t > t_trip + 1e-6] == 0.0) and np.all(thrust[(t > 1.0) & (t < 10.0)] > 1.0)
     events = [e for e in log.failsafe_events if e["event"] == "attitude_failure"]
     assert log.fd_attitude_trips == 1 and len(events) == 1 and events[0]["action"] == "terminate"

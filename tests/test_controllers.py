@@ -42,12 +42,13 @@ def _tuning(name: str, parts: CascadeParts | None = None) -> ControllerTuning:
 
 @pytest.mark.slow
 def test_paper_keeps_the_golden_hover_figures():
-    """``foldquad sim --scenario hover`` at its default seed, controller paper: the README's
-    0.019 / 0.005 / 0.003 m, to the printed 6 decimals of summary.json (the arithmetic of the
-    paper's cascade must not change by a bit; 1e-6 m is the rounding of the summary)."""
+    """``foldquad sim --scenario hover --controller paper --estimator truth`` at its default seed (the
+    paper's setup: the truth plus the scenario's noise): the README's 0.019 / 0.005 / 0.003 m, to the
+    printed 6 decimals of summary.json (the arithmetic of the paper's cascade must not change by a
+    bit; 1e-6 m is the rounding of the summary)."""
     af = load_airframe()
     scenario = load_scenario("hover", af.formation_names)
-    _, summary = timed_run(scenario, af, _tuning("paper"))
+    _, summary = timed_run(scenario, af, _tuning("paper"), estimator="truth")
     assert summary["controller"] == "paper"
     e = summary["position_error_max_m"]
     assert e["x"] == pytest.approx(0.019086, abs=1e-6)

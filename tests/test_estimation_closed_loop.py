@@ -248,6 +248,10 @@ def test_square_start_on_ekf_arms_once_the_filter_has_converged():
     armed = t >= 0.65 - 1e-9
     assert np.all(d["thrust_cmd_n"][~armed] == 0.0) and np.all(tq[~armed] == 0.0)
     assert d["thrust_cmd_n"][armed][0] > 9.0
+    # ... and the error statistics start settle_time_s after the arming, not after t = 0 (the
+    # take-off starts at the arming; summary.json says both)
+    assert s["armed_at_s"] == pytest.approx(0.65, abs=1e-9)
+    assert s["settled_after_s"] == pytest.approx(sc.settle_time_s + 0.65, abs=1e-9)
     # AND the start keeps the square's 0.02 N m. Before (armed at t = 0 on a 10 ms old filter): yaw
     # 0.0212 N m at 0.01 s (the first pose's 0.29 deg yaw error, passed at once to the yaw loop) and
     # pitch 0.0222 at 0.5 s (the velocity learnt from the first poses in flight). Measured now: 0.0169 /

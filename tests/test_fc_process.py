@@ -183,3 +183,46 @@ def test_with_send_the_reply_leaves_before_the_ticks_bookkeeping_and_nothing_els
     # the SITL's motion capture (100 Hz, configs/sitl.yaml) reached the late-taken frames: one pose a tick
     # after the first (its 10 ms latency)
     assert sa["measurements"]["mocap_poses"] == ticks - 1
+
+
+def test_realtime_backlog_every_sample_reaches_the_ekf():
+    """--realtime after a stall: a batch carries several ticks' HIL_SENSOR (and poses). Only the
+    newest is answered, but the onboard EKF takes every sample, as an IMU driver buffers them: its
+    state after the batch equals, to the bit, that of a controller fed the same ticks one by one.
+    (Before, the skipped samples never reached the filter: it predicted over the gap with one
+    sample, and after a 2 x 150 ms stall of the real-time hover the gyro's check saw the missed
+    rotation as a gyro fault and landed the vehicle: foldquad bench stall.)"""
+    from firmware_model.fc_process import _wire_estimator
+    link, af, sitl, _ = _rig(duration_s=3.0)
+    cfg = load_sitl_config(load_link_config()[1], link)
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=3.0)
+
+    def controller(realtime: bool) -> FcProcess:
+        ctrl = FlightController(af, ControllerTuning.load(), link.hil_rate_hz, "X")
+        fc = FcProcess(ctrl, ScenarioDriver(sc, ctrl, log=lambda text: None), link.scaling, tick_us=link.tick_us,
+                       realtime=realtime)
+        fc.sensor_inbox = SensorInbox(cfg.home)
+        _wire_estimator(fc, "ekf", "mocap", af, sc.start_position_ned_m, link.hil_rate_hz, lambda text: None,
+                        home=cfg.home)
+        return fc
+
+    one_by_one, realtime = controller(False), controller(True)
+    ticks: list[list] = []
+    for _ in range(120):          # 1.2 s: the EKF has aligned on the poses and the vehicle armed
+        sitl.lockstep_tick(lambda msgs: (ticks.append(list(msgs)), one_by_one.handle(msgs, time.perf_counter()))[1])
+    for msgs in ticks[:100]:
+        realtime.handle(msgs, time.perf_counter())
+    batch = [m for msgs in ticks[100:] for m in msgs]          # 20 ticks in one batch
+    replies = realtime.handle(batch, time.perf_counter())
+    # THEN one answer (the newest tick), 19 samples taken by the EKF only ...
+    newest = [int(m.time_usec) for m in batch if type(m).id == mav.MAVLINK_MSG_ID_HIL_SENSOR][-1]
+    assert [t for t, _, _ in _commands(replies, link.scaling)] == [newest]
+    assert realtime.counters["skipped_sensor_msgs"] == 19 and realtime.counters["backlog_samples_estimated"] == 19
+    # ... and the filter is where the one fed tick by tick is, to the bit
+    a, b = one_by_one.onboard.ekf, realtime.onboard.ekf
+    assert a.stats["predictions"] == b.stats["predictions"]
+    np.testing.assert_array_equal(np.asarray(a.P), np.asarray(b.P))
+    ea, eb = one_by_one.estimate, realtime.estimate
+    assert ea.time_us == eb.time_us
+    np.testing.assert_array_equal(ea.position_ned_m, eb.position_ned_m)
+    np.testing.assert_array_equal(ea.quaternion_wxyz, eb.quaternion_wxyz)

@@ -177,7 +177,8 @@ def test_switch_off_is_todays_default_to_the_bit():
     with 0.5 s changes gives the figures main gave before the part existed, recorded to the last
     digit (sum and max of |τy|, of x, of the thrust over 3200 ticks)."""
     af = load_airframe()
-    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=32.0)
+    # on the truth, as flown then (the EKF became the default estimator later)
+    sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=32.0, estimator="truth")
     # and without the observers' hand-over low-pass (MPC_TOB_TAU, MPC_DOB_TAU, MPC_OBS_DLYK), which came later
     t = _hover_tuning("default", 0.5, morph_preview=0, torque_observer_time_constant_s=0.0,
                       position_observer_time_constant_s=0.0, observer_delay_factor=0.0)

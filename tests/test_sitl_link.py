@@ -36,10 +36,14 @@ mav = hc.mavlink2
 WALL_FIELDS = ("wall_time_s", "real_time_factor", "total_wall_time_s", "timing", "processes")
 
 
-def short_scenario(tmp_path: Path, duration_s: float = 4.0, settle_s: float = 2.0) -> Path:
-    """The hover scenario, shortened, with error statistics from ``settle_s`` on."""
+def short_scenario(tmp_path: Path, duration_s: float = 4.0, settle_s: float = 2.0,
+                   estimator: str | None = None) -> Path:
+    """The hover scenario, shortened, with error statistics from ``settle_s`` on (and the
+    ``estimator`` given, else the scenario's default)."""
     d = yaml.safe_load((CONFIGS_DIR / "scenarios" / "hover.yaml").read_text())
     d.update(duration_s=duration_s, settle_time_s=settle_s, formation_schedule=[{"time_s": 2.0, "formation": "H"}])
+    if estimator is not None:
+        d["estimator"] = estimator
     d["name"] = "hover_short"
     p = tmp_path / "hover_short.yaml"
     p.write_text(yaml.safe_dump(d))
@@ -55,6 +59,9 @@ def strip_wall(summary: dict) -> dict:
     # has one where the other has none (seen at load 6: fc deadline_misses 0 vs 1)
     s["link"]["fc_counters"] = {k: v for k, v in s["link"]["fc_counters"].items()
                                 if not k.startswith("deadline_misses")}
+    # so is the EKF's cost per tick (summary.json's estimator section)
+    if isinstance(s.get("estimator"), dict):
+        s["estimator"] = {k: v for k, v in s["estimator"].items() if not k.endswith("_us")}
     return s
 
 
@@ -122,8 +129,10 @@ def test_lockstep_runs_are_deterministic(tmp_path):
 
 def test_slowdown_delays_commands_and_counts_deadline_misses(tmp_path):
     # GIVEN a lockstep run whose commands take effect after 1000 x the compute time:
-    # compute is >= ~50 us, so the delay is >= 50 ms > the 10 ms tick on every tick
-    scen = short_scenario(tmp_path, duration_s=2.0, settle_s=1.0)
+    # compute is >= ~50 us, so the delay is >= 50 ms > the 10 ms tick on every tick. On the truth:
+    # the vehicle arms at t = 0 and lifts off within the first second (on the EKF it would arm
+    # only at 0.65 s, once the filter has converged, and both runs would still sit on the ground)
+    scen = short_scenario(tmp_path, duration_s=2.0, settle_s=1.0, estimator="truth")
     res = run_mavlink(scen, tmp_path / "slow", slowdown=1000.0)
     assert res.ok, res.message + res.details
     s = res.summary

@@ -86,6 +86,8 @@ class ScenarioDriver:
         #: armed at t = 0, or (onboard EKF) when the EKF may arm: its origin set (GPS) or its filter
         #: aligned and converged (motion capture): the pre-arm check of a ground-station run
         self._waiting_to_arm = False
+        #: when the script armed, s (0 unless the onboard EKF held it on the ground)
+        self.armed_at_s = 0.0
         controller.armed = True
         self.failsafe.on_armed()
         if scenario.cruise_speed_m_s is not None:
@@ -111,6 +113,7 @@ class ScenarioDriver:
         if self.estimator.arming_refusal():
             return True
         self._waiting_to_arm = False
+        self.armed_at_s = float(t_s)
         self.controller.armed = True
         self.failsafe.on_armed()
         self.controller.set_waypoints(scenario_waypoints(self.scenario))

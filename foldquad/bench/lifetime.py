@@ -119,7 +119,7 @@ def bench_lifetime(sim_hours: float = 1.0, *, sample_period_s: float = 2.0, log_
                 if not link.command(mavlink2.MAV_CMD_NAV_TAKEOFF, [0, 0, 0, math.nan, math.nan, math.nan,
                                                                   math.nan]).accepted:
                     raise RuntimeError("the vehicle refused the take-off")
-                if not link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0]).accepted:
+                if not link.arm().accepted:      # once the pre-arm checks pass (the EKF converged)
                     raise RuntimeError("the vehicle refused to arm")
                 deadline = time.monotonic() + TAKEOFF_TIMEOUT_S
                 while not (link.telemetry.position_ned_m and link.telemetry.position_ned_m[2] < -1.5):

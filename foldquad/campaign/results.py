@@ -63,7 +63,6 @@ def metrics_from_summary(summary: dict, scenario: Scenario, acceptance_failures:
     for a in ("roll", "pitch", "yaw"):
         row[f"est_att_rms_{a}_deg"] = (est.get("attitude_error_rms_deg") or {}).get(a)
     row["est_rejections"] = sum((est.get("innovation_rejections") or {}).values())
-    row["est_update_p99_us"] = est.get("update_p99_us")
     row["accepted"] = not acceptance_failures
     row["acceptance_failures"] = "; ".join(acceptance_failures)
     row["bound_ratio"] = bound_ratio(summary, scenario)
@@ -80,6 +79,8 @@ def metrics_from_summary(summary: dict, scenario: Scenario, acceptance_failures:
     att_s = summary["solver"]["attitude"]
     row["timing_att_solve_p50_us"] = att_s.get("p50_us")
     row["timing_att_solve_p99_us"] = att_s.get("p99_us")
+    # the EKF's cost per tick: a timing (machine-dependent), not a result
+    row["timing_est_update_p99_us"] = est.get("update_p99_us")
     return row
 
 

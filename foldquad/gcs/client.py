@@ -157,8 +157,16 @@ class VehicleLink(Transport):
         self.close()
 
     # ------------------------------------------------------------------ actions (actions.py)
-    @_doc_of(Action.arm)
-    def arm(self, *, force: bool = False) -> CommandAck:
+    def arm(self, *, force: bool = False, wait_armable_s: float | None = None) -> CommandAck:
+        """COMPONENT_ARM_DISARM(1), once the vehicle says it may arm: first waits (wall clock, up
+        to ``wait_armable_s``, default :data:`ARMABLE_TIMEOUT_S`; 0: not at all) for SYS_STATUS's
+        PREARM_CHECK bit, as a ground station waits for "ready to fly" — the onboard EKF holds the
+        vehicle on the ground until it has converged (0.65 s of simulation on motion capture) or
+        set its origin (GPS). ``force`` (param2 21196) skips both the wait and the checks. When
+        accepted, waits (3 s) for a heartbeat with the armed bit (:meth:`Action.arm`)."""
+        wait_s = ARMABLE_TIMEOUT_S if wait_armable_s is None else float(wait_armable_s)
+        if not force and wait_s > 0.0:
+            wait_armable(self, wait_s)
         return self.action.arm(force=force)
 
     @_doc_of(Action.disarm)
@@ -321,6 +329,8 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
     log(f"upload: {len(items)} items: {mission_result_name(res)}")
     if res != MissionResult.ACCEPTED:
         raise GcsError(f"mission upload refused: {mission_result_name(res)}", EXIT_REJECTED)
+    if not force_arm:
+        wait_armable(link, ARMABLE_TIMEOUT_S, stop)     # "ready to fly" first, as a ground station
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
     if not arm.accepted and not force_arm and arm.result in (mavlink2.MAV_RESULT_DENIED,
                                                             mavlink2.MAV_RESULT_TEMPORARILY_REJECTED):

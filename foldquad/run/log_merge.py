@@ -147,7 +147,7 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
     waypoints_total = fc_sum.get("waypoints_total", 0 if scenario.mission is not None else len(scenario.waypoints))
     log = RunLog(cols, formation, segments, waypoints_total, fc_sum.get("waypoints_reached", 0),
                  fc_sum.get("attitude_failures", 0), fc_sum.get("position_failures", 0), errors,
-                 estimator=fc_sum.get("estimator"))
+                 estimator=fc_sum.get("estimator"), armed_at_s=float(fc_sum.get("armed_at_s", 0.0)))
     tuning = ControllerTuning.load(model_mode=model_mode, controller=controller)
     stats_log, stats_scenario = log, scenario
     if evaluation_window_s is not None:
@@ -156,7 +156,8 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
         k_end = n if end_s is None else int(np.searchsorted(cols["t_s"], end_s, side="left"))
         stats_log = RunLog({c: v[:k_end] for c, v in cols.items()}, formation[:k_end],
                            clip_formation_segments(segments, end_s), log.waypoints_total, log.waypoints_reached,
-                           log.attitude_failures, log.position_failures, errors, estimator=log.estimator)
+                           log.attitude_failures, log.position_failures, errors, estimator=log.estimator,
+                           armed_at_s=0.0)   # the window's start is absolute simulation time
         stats_scenario = replace(scenario, settle_time_s=float(start_s))
     wall = float(sitl_sum.get("wall_time_s", 0.0))
     summary = summarize(stats_log, stats_scenario, mode="realtime" if realtime else "lockstep",

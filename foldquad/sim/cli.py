@@ -113,7 +113,8 @@ def run_sim_command(args: argparse.Namespace) -> int:
     if args.compare_modes:
         return compare_modes(scenario, seed, out, args.controller)
     tuning = ControllerTuning.load(model_mode=args.mode, controller=args.controller)
-    log, summary = timed_run(scenario, airframe, tuning, seed=seed, estimator=args.estimator, aiding=args.aiding)
+    log, summary = timed_run(scenario, airframe, tuning, seed=seed, estimator=args.estimator, aiding=args.aiding,
+                             log=(lambda text: None) if args.quiet else None)
     write_run(out, log, summary)
     if not args.no_plot:
         from foldquad.plots import plot_run

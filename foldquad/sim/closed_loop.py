@@ -17,6 +17,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
@@ -68,6 +69,9 @@ class RunLog:
     estimator: dict | None = None
     #: Attitude failures (FD_FAIL_R / FD_FAIL_P) the controller's detector tripped.
     fd_attitude_trips: int = 0
+    #: When the script armed, s: 0, or (onboard EKF) once the filter had converged or its origin
+    #: was set. The error statistics start ``settle_time_s`` after it (the take-off starts there).
+    armed_at_s: float = 0.0
 
     def column(self, name: str) -> np.ndarray:
         return self.data[name]
@@ -82,7 +86,8 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
                     apply_faults: bool = False,
                     failsafe: FailsafeConfig = FailsafeConfig(), estimator: str | None = None,
                     aiding: str | None = None,
-                    failure_config: FailureDetectorConfig | None = None) -> RunLog:
+                    failure_config: FailureDetectorConfig | None = None,
+                    log: Callable[[str], None] | None = None) -> RunLog:
     """Fly ``scenario`` in process and return the per-tick log.
 
     Parameters
@@ -120,6 +125,10 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     failure_config : FailureDetectorConfig, optional
         The controller's failure detector (motor, servo, attitude; default: its shipped
         values, ``configs/tuning/failure_detector.yaml``'s).
+    log : callable, optional
+        Where the flight's event lines go (the scenario driver's arming and failsafe lines, the
+        injected faults, the EKF's trust changes; summary.json keeps the events either way).
+        Default: stderr, prefixed ``foldquad sim:``; ``foldquad sim --quiet`` passes one that drops them.
     wall_timeout_s : float, optional
         Stop with :class:`RunTimeout` once the run has taken this much wall time
         (campaigns; the check reads the wall clock every 100 ticks and never feeds
@@ -133,6 +142,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     if controller_latency_ms is not None and not (math.isfinite(controller_latency_ms)
                                                   and controller_latency_ms >= 0.0):
         raise ValueError(f"controller_latency_ms must be finite and >= 0, got {controller_latency_ms!r}")
+    say = log if log is not None else (lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
     latency_us = 0 if not controller_latency_ms else int(math.ceil(controller_latency_ms * 1000.0))
     pending: list[tuple[int, object]] = []
     wall_deadline = None if wall_timeout_s is None else time.perf_counter() + wall_timeout_s
@@ -147,11 +157,11 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         from foldquad_sitl.fault_injection import FaultConfig, SitlFaults
         run_seed = scenario.seed if seed is None else seed
         injector = SitlFaults(sim, FaultConfig(), scenario.faults, np.random.default_rng([run_seed, 3]),
-                              log=lambda line: print(f"foldquad sim: {line}", file=sys.stderr, flush=True))
+                              log=say)
     ctrl = FlightController(nominal_airframe or airframe, tuning, control_rate_hz,
                             scenario.initial_formation, failure_config=failure_config)
     driver = ScenarioDriver(
-        scenario, ctrl, failsafe, log=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True))
+        scenario, ctrl, failsafe, log=say)
     logic: FlightLogic = driver
     kind = scenario.estimator if estimator is None else estimator
     onboard = None
@@ -159,7 +169,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
         onboard = SimulatedSensorsEstimator(scenario, nominal_airframe or airframe, control_rate_hz,
                                             scenario.seed if seed is None else seed,
                                             scenario.aiding if aiding is None else aiding,
-                                            None if injector is None else injector.sensors)
+                                            None if injector is None else injector.sensors, report=say)
     elif kind != "truth":
         raise ValueError(f"estimator must be 'truth' or 'ekf', got {kind!r}")
     if onboard is not None:
@@ -222,7 +232,7 @@ def run_closed_loop(scenario: Scenario, airframe: Airframe, tuning: ControllerTu
     return RunLog(cols, formation, segments, logic.waypoints_total, len(logic.reached),
                   *ctrl.law.solver_failures, errors, ctrl.controller, list(logic.failsafe_events),
                   estimator={"kind": "truth"} if onboard is None else onboard.report(),
-                  fd_attitude_trips=ctrl.attitude_detector.trips)
+                  fd_attitude_trips=ctrl.attitude_detector.trips, armed_at_s=driver.armed_at_s)
 
 
 class SimulatedSensorsEstimator:
@@ -235,7 +245,7 @@ class SimulatedSensorsEstimator:
     """
 
     def __init__(self, scenario: Scenario, airframe: Airframe, control_rate_hz: int, seed: int, aiding: str,
-                 sensor_faults=None) -> None:
+                 sensor_faults=None, report: Callable[[str], None] | None = None) -> None:
         from foldquad_core.hil import codec as hc
         from foldquad_core.hil.link_config import load_link_config
         from foldquad_sitl.sensor_suite import SensorSuite, load_sensor_suite_config
@@ -245,7 +255,7 @@ class SimulatedSensorsEstimator:
         sitl = root.section("sitl")
         self.onboard = OnboardEstimator.build(
             airframe, aiding, scenario.start_position_ned_m, 1.0 / control_rate_hz,
-            report=lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True),
+            report=report or (lambda text: print(f"foldquad sim: {text}", file=sys.stderr, flush=True)),
             home=hc.home_from_section(sitl.section("home")))
         self.suite = SensorSuite(load_sensor_suite_config(sitl, control_rate_hz),
                                  hc.home_from_section(sitl.section("home")), control_rate_hz, seed,
@@ -281,7 +291,10 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
     pos = np.stack([d["x_m"], d["y_m"], d["z_m"]], axis=1)
     ref = np.stack([d["ref_x_m"], d["ref_y_m"], d["ref_z_m"]], axis=1)
     err = pos - ref
-    settled = (t >= scenario.settle_time_s) & np.all(np.isfinite(err), axis=1)
+    # statistics from settle_time_s after arming: a vehicle on the EKF arms once the filter has
+    # converged (0.65 s on motion capture) and takes off only then
+    settle_from_s = scenario.settle_time_s + log.armed_at_s
+    settled = (t >= settle_from_s - 1e-9) & np.all(np.isfinite(err), axis=1)
     es = err[settled]
     torque = np.stack([d["torque_cmd_x_nm"], d["torque_cmd_y_nm"], d["torque_cmd_z_nm"]], axis=1)
     rate = np.diff(torque, axis=0) if torque.shape[0] > 1 else np.zeros((0, 3))
@@ -311,7 +324,8 @@ def summarize(log: RunLog, scenario: Scenario, *, mode: str, model_mode: str, wa
         "sim_time_s": round(sim_time, 6),
         "wall_time_s": round(wall_time_s, 3),
         "real_time_factor": round(sim_time / wall_time_s, 2) if wall_time_s > 0 else None,
-        "settled_after_s": scenario.settle_time_s,
+        "settled_after_s": round(settle_from_s, 6),
+        "armed_at_s": round(log.armed_at_s, 6),
         "position_error_max_m": _axes(es, lambda x: np.max(np.abs(x))),
         "position_error_rms_m": _axes(es, lambda x: np.sqrt(np.mean(x * x))),
         "attitude_tracking_rms_deg": {"roll": round(float(np.degrees(np.sqrt(np.mean(rp_err[:, 0] ** 2)))), 4)
@@ -439,14 +453,15 @@ def write_run(out_dir: Path, log: RunLog, summary: dict) -> None:
 
 
 def timed_run(scenario: Scenario, airframe: Airframe, tuning: ControllerTuning, seed: int | None = None,
-              estimator: str | None = None, aiding: str | None = None):
-    """Run and summarise; returns (log, summary)."""
+              estimator: str | None = None, aiding: str | None = None, log: Callable[[str], None] | None = None):
+    """Run and summarise; returns (log, summary) (``log``: the event lines, as :func:`run_closed_loop`)."""
     s = scenario.seed if seed is None else seed
     t0 = time.perf_counter()
-    log = run_closed_loop(scenario, airframe, tuning, seed=s, apply_faults=True, estimator=estimator, aiding=aiding)
+    run = run_closed_loop(scenario, airframe, tuning, seed=s, apply_faults=True, estimator=estimator, aiding=aiding,
+                          log=log)
     wall = time.perf_counter() - t0
-    summary = summarize(log, scenario, mode="in-process", model_mode=tuning.attitude.model_mode,
+    summary = summarize(run, scenario, mode="in-process", model_mode=tuning.attitude.model_mode,
                         wall_time_s=wall, seed=s,
                         torque_limit_nm=float(max(tuning.attitude.torque_limit_nm)),
                         torque_rate_limit_nm=float(max(tuning.attitude.torque_rate_limit_nm)))
-    return log, summary
+    return run, summary
