@@ -491,18 +491,18 @@ def test_fly_mission_to_the_end(port, capsys):
 
 def test_fly_waits_for_the_pre_arm_checks_then_arms(port, capsys):
     # GIVEN a vehicle whose pre-arm checks pass 1.5 s after it starts (as a GPS-aided EKF sets its origin);
-    # WHEN flown through `fly` at once; THEN the first arm is DENIED, the tool waits for SYS_STATUS's
-    # PREARM_CHECK and arms then (well within ARMABLE_TIMEOUT_S = 10 s), and the mission is flown
+    # WHEN flown through `fly` at once; THEN the tool waits for SYS_STATUS's PREARM_CHECK before it
+    # asks (well within ARMABLE_TIMEOUT_S = 10 s), its one arm is accepted, and the mission is flown
     src = MISSIONS_DIR / "square_4m.txt"
     n = len(read_mission_file(src).items)
     with FakeVehicle(port, prearm_after_s=1.5) as v:
         t0 = time.monotonic()
         assert run_gcs(port, "fly", str(src), "--timeout", "20") == gcs.EXIT_OK
         out = capsys.readouterr().out
-        assert "arm: MAV_RESULT_DENIED: waiting up to 10 s for the pre-arm checks" in out
+        assert "arm: the pre-arm checks passed after" in out and "DENIED" not in out
         assert "arm: MAV_RESULT_ACCEPTED" in out and v.reached == list(range(n))
         arms = [c for c in v.commands if c[0] == m2.MAV_CMD_COMPONENT_ARM_DISARM and c[2][0] == 1.0]
-        assert len(arms) == 2 and time.monotonic() - t0 >= 1.5
+        assert len(arms) == 1 and time.monotonic() - t0 >= 1.5
 
 
 def test_start_without_mission_is_denied_with_the_reason(port, capsys):

@@ -329,8 +329,14 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
     log(f"upload: {len(items)} items: {mission_result_name(res)}")
     if res != MissionResult.ACCEPTED:
         raise GcsError(f"mission upload refused: {mission_result_name(res)}", EXIT_REJECTED)
-    if not force_arm:
-        wait_armable(link, ARMABLE_TIMEOUT_S, stop)     # "ready to fly" first, as a ground station
+    if not force_arm:            # "ready to fly" first, as a ground station waits for it
+        t_wait = time.monotonic()
+        ready = wait_armable(link, ARMABLE_TIMEOUT_S, stop)
+        waited_s = time.monotonic() - t_wait
+        if ready is False:
+            log(f"arm: the pre-arm checks did not pass in {ARMABLE_TIMEOUT_S:g} s; asking anyway")
+        elif ready and waited_s > 0.5:
+            log(f"arm: the pre-arm checks passed after {waited_s:.1f} s")
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
     if not arm.accepted and not force_arm and arm.result in (mavlink2.MAV_RESULT_DENIED,
                                                             mavlink2.MAV_RESULT_TEMPORARILY_REJECTED):
