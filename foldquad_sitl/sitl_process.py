@@ -97,6 +97,9 @@ from foldquad_sitl.sensor_suite import SensorSuite, SensorSuiteConfig, load_sens
 from foldquad_sitl.simulator import Simulator, SimulatorConfig
 
 mav = hc.mavlink2
+_ID_ODOMETRY, _ID_ACTUATOR_STATUS = mav.MAVLINK_MSG_ID_ODOMETRY, mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS
+_ID_GROUND_TRUTH, _ID_HIL_GPS = mav.MAVLINK_MSG_ID_HIL_STATE_QUATERNION, mav.MAVLINK_MSG_ID_HIL_GPS
+_ID_VISION, _ID_HIL_SENSOR = mav.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE, mav.MAVLINK_MSG_ID_HIL_SENSOR
 EXIT_NO_CONTROLLER = 3
 
 #: Columns of ``sitl_log.arrows`` (one row per tick, t_k state before stepping).
@@ -404,7 +407,9 @@ class SitlServer:
         self._last_checkpoint_s = -math.inf
 
     # -- one tick's outgoing messages ------------------------------------------------
-    def _tick_messages(self, k: int) -> list:
+    def _tick_wire(self, k: int) -> list:
+        """Tick ``k``'s outgoing messages as :meth:`MavlinkFramer.encode_many` items: a message,
+        or ``(msg id, constructor arguments)`` for the per-tick ones (no message object built)."""
         # Built from the plant's float tuples (the *_message builders of hil_codec are
         # what the typed encoders call too): no 3-element arrays on the per-tick path.
         sim = self.sim
@@ -435,27 +440,33 @@ class SitlServer:
             self._update_battery(t_us)
         else:
             self._battery_owed_us = t_us
-        msgs = []
+        # (msg id, constructor arguments): the framer packs them without building the messages
+        msgs: list = []
         if k % self.link.hil_rate_hz == 0:
             msgs.append(hc.encode_heartbeat())
-        msgs.append(hc.odometry_message(sample_us, ep, ev, eq, ew, *self._odometry_covariances))
-        msgs.append(hc.actuator_status_message(sample_us, motors, arms))
+        msgs.append((_ID_ODOMETRY, hc.odometry_args(sample_us, ep, ev, eq, ew, *self._odometry_covariances)))
+        msgs.append((_ID_ACTUATOR_STATUS, hc.actuator_status_args(sample_us, motors, arms)))
         if k % self.gt_every == 0:
-            msgs.append(hc.ground_truth_message(t_us, tp, tv, tq, tw, self.sensors.ideal_accel_frd_m_s2,
-                                                self.config.home))
+            msgs.append((_ID_GROUND_TRUTH, hc.ground_truth_args(t_us, tp, tv, tq, tw, self.sensors.ideal_accel_frd_m_s2,
+                                                                self.config.home)))
         if battery_due:
             msgs.append(hc.encode_battery_status(bat.reading(t_us)))
         for g in st.gps:   # each valid sitl.gps.latency_ms ago
-            msgs.append(hc.hil_gps_message(g.time_us, g.lat_deg, g.lon_deg, g.alt_m, g.velocity_ned_m_s, g.eph_m,
-                                           g.epv_m, g.satellites_visible, g.fix_type))
+            msgs.append((_ID_HIL_GPS, hc.hil_gps_args(g.time_us, g.lat_deg, g.lon_deg, g.alt_m, g.velocity_ned_m_s,
+                                                      g.eph_m, g.epv_m, g.satellites_visible, g.fix_type)))
         for m in st.mocap:   # each valid sitl.mocap.latency_ms ago
-            msgs.append(hc.vision_position_message(m.time_us, m.position_ned_m, m.quaternion_wxyz, m.position_std_m,
-                                                   m.attitude_std_rad))
-        msgs.append(hc.hil_sensor_message(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s, st.abs_pressure_hpa,
-                                          st.pressure_alt_m, st.temperature_c, mag_frd_gauss=st.mag_frd_gauss,
-                                          omit=st.omit))
+            msgs.append((_ID_VISION, hc.vision_position_args(m.time_us, m.position_ned_m, m.quaternion_wxyz,
+                                                             m.position_std_m, m.attitude_std_rad)))
+        msgs.append((_ID_HIL_SENSOR, hc.hil_sensor_args(t_us, st.accel_frd_m_s2, st.gyro_frd_rad_s,
+                                                        st.abs_pressure_hpa, st.pressure_alt_m, st.temperature_c,
+                                                        mag_frd_gauss=st.mag_frd_gauss, omit=st.omit)))
         self._row_state = (t_us, tp, tv, tq, tw, ep, eq)
         return msgs
+
+    def _tick_messages(self, k: int) -> list:
+        """Tick ``k``'s outgoing messages (ODOMETRY, ACTUATOR_OUTPUT_STATUS, …, HIL_SENSOR), built:
+        :meth:`_tick_wire`'s items as message objects (the in-process callers; the same frames)."""
+        return [mav.mavlink_map[m[0]](*m[1]) if type(m) is tuple else m for m in self._tick_wire(k)]
 
     def _update_battery(self, t_us: int) -> None:
         """The battery's draw over [t_k, t_k+1) at the plant's thrusts now; at depletion the ESCs
@@ -698,7 +709,7 @@ class SitlServer:
                     self.profile_s["pacing"] += time.perf_counter() - t0
                 tick_wall = time.monotonic() - wall0
                 t0 = time.perf_counter()
-                msgs = self._tick_messages(k)
+                msgs = self._tick_wire(k)
                 self.profile_s["sensors_encode"] += time.perf_counter() - t0
                 self._send(msgs)
                 # while the controller computes: the previous tick's log row, then this tick's rest
@@ -871,7 +882,7 @@ class SitlServer:
             if self.lockstep_start_tick is not None:
                 self.jitter_us.add((now - target) * 1e6)
             t0 = time.perf_counter()
-            out = self._tick_messages(k)
+            out = self._tick_wire(k)
             self.profile_s["sensors_encode"] += time.perf_counter() - t0
             self._send(out)
             self._after_send()

@@ -139,7 +139,11 @@ def test_sitl_tick_messages_are_byte_identical_to_the_typed_encoders():
     fa, fb = MavlinkFramer(1, 25), MavlinkFramer(1, 25)
     for k in range(25):   # past the first GPS fix's 110 ms latency
         # WHEN tick k is built by the float path and by the typed encoders
-        got = fa.encode_many(fast._tick_messages(k))
+        wire = fast._tick_wire(k)
+        got = fa.encode_many(wire)
+        # (and the same items built as messages frame the same bytes: what _tick_messages gives)
+        assert MavlinkFramer(1, 25).encode_many(wire) == MavlinkFramer(1, 25).encode_many(
+            [hc.mavlink2.mavlink_map[m[0]](*m[1]) if type(m) is tuple else m for m in wire]), k
         sim = ref.sim
         est, tru = sim.estimate(), sim.truth()
         ideal_gc = sim.imu_gc_tuple()[1]   # the IMU's place: the geometric centre

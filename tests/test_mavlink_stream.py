@@ -462,6 +462,28 @@ def test_a_message_not_expected_is_counted_but_never_decoded(monkeypatch):
     assert (s.messages_received, s.unexpected_type, s.bytes_skipped) == (7, 6, 0)
 
 
+def test_encode_args_frames_every_dialect_message_as_its_object():
+    # GIVEN the constructor arguments of every message of the dialect, from a random payload
+    # (its last quarter zero in every other one: the frame strips trailing zeros either way)
+    from foldquad_core.hil.stream import _SPECS
+    rng = np.random.default_rng(23)
+    tx_obj, tx_args = MavlinkFramer(src_system=3, src_component=9), MavlinkFramer(src_system=3, src_component=9)
+    n = 0
+    for k, (msg_id, spec) in enumerate(_SPECS.complete().items()):
+        payload = bytearray(rng.integers(0, 256, spec.size, dtype=np.uint8).tobytes())
+        if k % 2:
+            payload[spec.size - max(1, spec.size // 4):] = bytes(max(1, spec.size // 4))
+        args = spec.to_args(spec.unpacker.unpack(bytes(payload)))
+        # WHEN it is framed from the arguments and from the message built of them
+        # THEN the same bytes (char[] messages go through the message: the same path both ways)
+        assert tx_args.encode_args(msg_id, args) == tx_obj.encode(spec.cls(*args)), spec.cls.msgname
+        n += spec.args_to_wire is not None
+    assert n > 150
+    # AND a wrong id is refused by name
+    with pytest.raises(TypeError, match="not a message id"):
+        tx_args.encode_args(999_999, ())
+
+
 def _attributes(msg) -> list:
     """A decoded message's attributes in their order, comparable with NaN inside (repr)."""
     return [(k, vars(v) if isinstance(v, mavlink2.MAVLink_header) else repr(v)) for k, v in vars(msg).items()]

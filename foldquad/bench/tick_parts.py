@@ -95,7 +95,7 @@ _DOB = "firmware_model.control.disturbance_observer"
 _DP = "firmware_model.control.delay_predictor"
 
 #: The calls whose count is a process's number of ticks.
-TICK_MARKERS = {"sitl": f"{_SITL}._tick_messages", "fc": f"{_FC}._tick"}
+TICK_MARKERS = {"sitl": f"{_SITL}._tick_wire", "fc": f"{_FC}._tick"}
 
 #: Timed too, but not a part: the SITL's wait for the controller's reply in the probed flight
 #: (exclusive of the reply's decoding). Minus the controller's parts, it is what the hand-over
@@ -121,13 +121,13 @@ PARTS: tuple[TickPart, ...] = (
     # -- foldquad-sitl ------------------------------------------------------------------
     TickPart("sitl.physics", "sitl", (f"{_SITL}._advance", f"{_SITL}._schedule"), budget_us=300.0,
              what="the command applied, then 10 physics steps of 1 ms (mixer, motors, servos, RK4)"),
-    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_messages", f"{_SITL}._after_send"), budget_us=120.0,
+    TickPart("sitl.sensors", "sitl", (f"{_SITL}._tick_wire", f"{_SITL}._after_send"), budget_us=120.0,
              what="sensor synthesis: estimate noise, IMU (lever arm)/baro/magnetometer, GPS and motion capture "
                   "with their latency queues (SensorSuite.tick), battery, the log row's state"),
     TickPart("sitl.hil_encode", "sitl",
-             (f"{_CODEC}:odometry_message", f"{_CODEC}:actuator_status_message",
-              f"{_CODEC}:ground_truth_message", f"{_CODEC}:encode_battery_status",
-              f"{_CODEC}:hil_sensor_message", f"{_CODEC}:hil_gps_message", f"{_CODEC}:vision_position_message",
+             (f"{_CODEC}:odometry_args", f"{_CODEC}:actuator_status_args",
+              f"{_CODEC}:ground_truth_args", f"{_CODEC}:encode_battery_status",
+              f"{_CODEC}:hil_sensor_args", f"{_CODEC}:hil_gps_args", f"{_CODEC}:vision_position_args",
               f"{_CODEC}:encode_heartbeat", f"{_FRAMER}.encode_many"),
              budget_us=100.0, what="the tick's messages built and framed"),
     TickPart("sitl.hil_decode", "sitl", (f"{_FRAMER}.feed", f"{_SITL}._handle"), budget_us=100.0,

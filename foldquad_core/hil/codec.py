@@ -324,6 +324,19 @@ def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
     ValueError
         A non-finite input value.
     """
+    return mavlink2.MAVLink_hil_sensor_message(*hil_sensor_args(time_us, accel_frd_m_s2, gyro_frd_rad_s,
+        abs_pressure_hpa, pressure_alt_m, temperature_c, sensor_id=sensor_id, mag_frd_gauss=mag_frd_gauss,
+        omit=omit))
+
+
+def hil_sensor_args(time_us: int, accel_frd_m_s2: tuple[float, float, float],
+                    gyro_frd_rad_s: tuple[float, float, float], abs_pressure_hpa: float,
+                    pressure_alt_m: float, temperature_c: float, *, sensor_id: int = 0,
+                    mag_frd_gauss: Sequence[float] | None = None,
+                    omit: int = 0) -> tuple:
+    """The constructor arguments of :func:`hil_sensor_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     a, g = accel_frd_m_s2, gyro_frd_rad_s
     if omit:
         z3 = (0.0, 0.0, 0.0)
@@ -341,7 +354,7 @@ def hil_sensor_message(time_us: int, accel_frd_m_s2: tuple[float, float, float],
         mx, my, mz = (float(mag_frd_gauss[0]), float(mag_frd_gauss[1]), float(mag_frd_gauss[2]))
         _require_finite("mag_frd_gauss", (mx, my, mz))
         fields |= FIELDS_MAG
-    return mavlink2.MAVLink_hil_sensor_message(
+    return (
         time_us, values[0], values[1], values[2], values[3], values[4], values[5],
         mx, my, mz, values[6], 0.0, values[7], values[8], fields, int(sensor_id))
 
@@ -463,11 +476,27 @@ def odometry_message(time_us: int, position_ned_m: tuple[float, float, float],
     ValueError
         Non-finite input or a quaternion far from unit length.
     """
+    return mavlink2.MAVLink_odometry_message(*odometry_args(time_us, position_ned_m, velocity_ned_m_s,
+        quaternion_wxyz, rates_frd_rad_s, pose_covariance, velocity_covariance, reset_counter=reset_counter,
+        quality_percent=quality_percent, estimator_type=estimator_type))
+
+
+def odometry_args(time_us: int, position_ned_m: tuple[float, float, float],
+                  velocity_ned_m_s: tuple[float, float, float],
+                  quaternion_wxyz: tuple[float, float, float, float],
+                  rates_frd_rad_s: tuple[float, float, float], pose_covariance: list[float],
+                  velocity_covariance: list[float], *, reset_counter: int = 0,
+                  quality_percent: int = 100,
+                  estimator_type: int = mavlink2.MAV_ESTIMATOR_TYPE_MOCAP,
+                  ) -> tuple:
+    """The constructor arguments of :func:`odometry_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     pos, vel, rate = position_ned_m, velocity_ned_m_s, rates_frd_rad_s
     _require_finite("StateEstimate", pos + vel + rate)
     q = _unit_quaternion(quaternion_wxyz)
     vb = rotate_world_to_body(q, vel)
-    return mavlink2.MAVLink_odometry_message(
+    return (
         time_us, mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_BODY_FRD,
         pos[0], pos[1], pos[2], list(q), vb[0], vb[1], vb[2], rate[0], rate[1], rate[2],
         pose_covariance, velocity_covariance,
@@ -547,12 +576,21 @@ def actuator_status_message(time_us: int, motor_thrust_n: Sequence[float], arm_a
     ValueError
         Not 4 + 4 values, or a non-finite one.
     """
+    return mavlink2.MAVLink_actuator_output_status_message(*actuator_status_args(time_us, motor_thrust_n,
+        arm_angles_rad))
+
+
+def actuator_status_args(time_us: int, motor_thrust_n: Sequence[float], arm_angles_rad: Sequence[float],
+                         ) -> tuple:
+    """The constructor arguments of :func:`actuator_status_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     values = [*motor_thrust_n, *arm_angles_rad]
     if len(values) != 8:
         raise ValueError(f"ActuatorStatus needs 4 thrusts and 4 angles, got {len(values)} values")
     _require_finite("ActuatorStatus", values)
     values += _ZEROS_24
-    return mavlink2.MAVLink_actuator_output_status_message(time_us, ACTUATOR_STATUS_ACTIVE_MASK, values)
+    return (time_us, ACTUATOR_STATUS_ACTIVE_MASK, values)
 
 
 def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message) -> ActuatorStatus:
@@ -661,13 +699,26 @@ def ground_truth_message(time_us: int, position_ned_m: tuple[float, float, float
                          specific_force_frd_m_s2: tuple[float, float, float], home: HomePosition,
                          ) -> mavlink2.MAVLink_hil_state_quaternion_message:
     """:func:`encode_ground_truth` from plain floats (same message, same errors)."""
+    return mavlink2.MAVLink_hil_state_quaternion_message(*ground_truth_args(time_us, position_ned_m,
+        velocity_ned_m_s, quaternion_wxyz, rates_frd_rad_s, specific_force_frd_m_s2, home))
+
+
+def ground_truth_args(time_us: int, position_ned_m: tuple[float, float, float],
+                      velocity_ned_m_s: tuple[float, float, float],
+                      quaternion_wxyz: tuple[float, float, float, float],
+                      rates_frd_rad_s: tuple[float, float, float],
+                      specific_force_frd_m_s2: tuple[float, float, float], home: HomePosition,
+                      ) -> tuple:
+    """The constructor arguments of :func:`ground_truth_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     pos, vel, rates, force = position_ned_m, velocity_ned_m_s, rates_frd_rad_s, specific_force_frd_m_s2
     _require_finite("GroundTruth", pos + vel + rates + force)
     q = _unit_quaternion(quaternion_wxyz)
     lat, lon, alt = ned_to_global(pos[0], pos[1], pos[2], home)
     speed_cm_s = _clip_int(100.0 * math.sqrt(vel[0] ** 2 + vel[1] ** 2 + vel[2] ** 2), 0, _UINT16_MAX)
     mg = 1000.0 / STANDARD_GRAVITY_M_S2
-    return mavlink2.MAVLink_hil_state_quaternion_message(
+    return (
         time_us, list(q), rates[0], rates[1], rates[2],
         _clip_int(lat * 1e7, _INT32_MIN, _INT32_MAX), _clip_int(lon * 1e7, _INT32_MIN, _INT32_MAX),
         _clip_int(alt * 1000.0, _INT32_MIN, _INT32_MAX),
@@ -739,12 +790,23 @@ def hil_gps_message(time_us: int, lat_deg: float, lon_deg: float, alt_m: float,
     ValueError
         A non-finite input (integers cannot carry NaN).
     """
+    return mavlink2.MAVLink_hil_gps_message(*hil_gps_args(time_us, lat_deg, lon_deg, alt_m, velocity_ned_m_s,
+        eph_m, epv_m, satellites_visible, fix_type))
+
+
+def hil_gps_args(time_us: int, lat_deg: float, lon_deg: float, alt_m: float,
+                 velocity_ned_m_s: tuple[float, float, float], eph_m: float | None, epv_m: float | None,
+                 satellites_visible: int = 255, fix_type: int = GPS_FIX_3D,
+                 ) -> tuple:
+    """The constructor arguments of :func:`hil_gps_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     v = velocity_ned_m_s
     _require_finite("GpsFix", (lat_deg, lon_deg, alt_m, v[0], v[1], v[2]))
     ground_speed = math.hypot(v[0], v[1])
     cog = (_clip_int(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100.0, 0, 35999) if ground_speed >= 0.05
            else _UINT16_MAX)
-    return mavlink2.MAVLink_hil_gps_message(
+    return (
         int(time_us), int(fix_type) & 0xFF,
         _clip_int(lat_deg * 1e7, _INT32_MIN, _INT32_MAX), _clip_int(lon_deg * 1e7, _INT32_MIN, _INT32_MAX),
         _clip_int(alt_m * 1000.0, _INT32_MIN, _INT32_MAX), _accuracy_cm(eph_m), _accuracy_cm(epv_m),
@@ -814,6 +876,17 @@ def vision_position_message(time_us: int, position_ned_m: tuple[float, float, fl
     ValueError
         Non-finite input or a quaternion far from unit length.
     """
+    return mavlink2.MAVLink_vision_position_estimate_message(*vision_position_args(time_us, position_ned_m,
+        quaternion_wxyz, position_std_m, attitude_std_rad, reset_counter))
+
+
+def vision_position_args(time_us: int, position_ned_m: tuple[float, float, float],
+                         quaternion_wxyz: tuple[float, float, float, float], position_std_m: float | None,
+                         attitude_std_rad: float | None, reset_counter: int = 0,
+                         ) -> tuple:
+    """The constructor arguments of :func:`vision_position_message`'s message (every field, in its class's
+    ``fieldnames`` order): ``MavlinkFramer.encode_args`` frames them without building it (the
+    SITL's per-tick path). Same arguments, same errors."""
     p = position_ned_m
     _require_finite("MocapPose", p)
     q = _unit_quaternion(quaternion_wxyz)
@@ -823,7 +896,7 @@ def vision_position_message(time_us: int, position_ned_m: tuple[float, float, fl
     else:
         vp, va = position_std_m * position_std_m, attitude_std_rad * attitude_std_rad
         cov = _covariance((vp, vp, vp, va, va, va))
-    return mavlink2.MAVLink_vision_position_estimate_message(int(time_us), p[0], p[1], p[2], roll, pitch, yaw,
+    return (int(time_us), p[0], p[1], p[2], roll, pitch, yaw,
                                                              cov, int(reset_counter) & 0xFF)
 
 
@@ -970,11 +1043,27 @@ def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message
     value (a caller bug), the last-resort fallback is 0 torque, 0 thrust, ``servo_min_rad``.
     """
     c = msg.controls
-    prev_t = previous.torque_nm
-    prev_a = previous.arm_angle_targets_rad
     tq = scaling.torque_max_nm
     lo = scaling.servo_min_rad
     span = scaling.servo_max_rad - lo
+    u0, u1, u2, u3, u4, u5, u6, u7 = c[0], c[1], c[2], c[CH_THRUST], c[4], c[5], c[6], c[7]
+    if (-1.0 <= u0 <= 1.0 and -1.0 <= u1 <= 1.0 and -1.0 <= u2 <= 1.0 and 0.0 <= u3 <= 1.0
+            and -1.0 <= u4 <= 1.0 and -1.0 <= u5 <= 1.0 and -1.0 <= u6 <= 1.0 and -1.0 <= u7 <= 1.0):
+        # every channel finite and in range (a NaN fails every comparison): the rules below
+        # clamp and reject nothing, so this is their result with the same arithmetic, without the
+        # per-channel checks (the SITL decodes one of these every tick, on the lockstep's path)
+        cmd = ActuatorCommand(
+            time_us=int(msg.time_usec),
+            torque_nm=np.array((u0 * tq[0], u1 * tq[1], u2 * tq[2])),
+            thrust_n=u3 * scaling.thrust_max_n,
+            arm_angle_targets_rad=np.array((lo + 0.5 * (u4 + 1.0) * span, lo + 0.5 * (u5 + 1.0) * span,
+                                            lo + 0.5 * (u6 + 1.0) * span, lo + 0.5 * (u7 + 1.0) * span)),
+            armed=bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+        )
+        return DecodedActuators(command=cmd, clamped=0, rejected=0, clamped_mask=0, rejected_mask=0,
+                                lockstep=bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
+    prev_t = previous.torque_nm
+    prev_a = previous.arm_angle_targets_rad
     clamped_mask = 0
     rejected_mask = 0
 

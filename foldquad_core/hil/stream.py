@@ -46,7 +46,9 @@ _HEADER_LEN = 10  # STX len incompat compat seq sysid compid msgid[3]
 _CRC_LEN = 2
 _SIGNATURE_LEN = 13
 _IFLAG_SIGNED = 0x01
-_HEADER = struct.Struct("<BBBBBBBHB")
+_HEADER_TAIL = struct.Struct("<BBBBBBHB")   # the header after STX: what the CRC covers
+_STX_V2_BYTE = bytes((0xFD,))
+_CRC = struct.Struct("<H")
 _crc16 = fastcrc.crc16.mcrf4xx
 _CRC_INIT = 0xFFFF
 
@@ -81,6 +83,10 @@ class _MsgSpec:
     # checks every message of the dialect against that path)
     # None for messages with char[] fields, whose __init__ also keeps the raw bytes and decodes them
     make: Callable[[tuple, Any, bytes, bytearray, int], Any] | None
+    # the constructor's arguments (all of them, fieldnames order, arrays as sequences) -> flat
+    # wire-order values: what ``to_wire(cls(*args))`` gives, without building the message
+    # (:meth:`MavlinkFramer.encode_args`); None for messages with char[] fields
+    args_to_wire: Callable[[tuple], tuple] | None = None
 
 
 def _build_spec(cls: type) -> _MsgSpec:
@@ -117,13 +123,18 @@ def _build_spec(cls: type) -> _MsgSpec:
             "    m._link_id = None\n    m._instances = None\n    m._instance_field = cls.instance_field\n"
             "    m._instance_offset = cls.instance_offset\n" + body + "    return m\n", namespace)
         make = namespace["make"]
-    to_wire = None
+    to_wire = args_to_wire = None
     if not has_char:
         wire = [f"*m.{n}" if length > 1 else f"m.{n}"
                 for n, length in zip(cls.ordered_fieldnames, cls.lengths)]
         to_wire = eval(f"lambda m: ({', '.join(wire)},)")  # noqa: S307
+        index = {name: k for k, name in enumerate(cls.fieldnames)}
+        wire = [f"*a[{index[n]}]" if length > 1 else f"a[{index[n]}]"
+                for n, length in zip(cls.ordered_fieldnames, cls.lengths)]
+        args_to_wire = eval(f"lambda a: ({', '.join(wire)},)")  # noqa: S307
     return _MsgSpec(cls=cls, crc_extra=bytes((cls.crc_extra,)), size=cls.unpacker.size,
-                    unpacker=cls.unpacker, to_args=to_args, to_wire=to_wire, make=make)
+                    unpacker=cls.unpacker, to_args=to_args, to_wire=to_wire, make=make,
+                    args_to_wire=args_to_wire)
 
 
 class _SpecTable(dict):
@@ -250,20 +261,43 @@ class MavlinkFramer:
             self.messages_sent += 1
             self.bytes_sent += len(frame)
             return frame
-        payload = spec.unpacker.pack(*spec.to_wire(msg)).rstrip(b"\x00") or b"\x00"
+        return self._frame(spec, spec.to_wire(msg))
+
+    def encode_args(self, msg_id: int, args: tuple) -> bytes:
+        """The frame of the message ``cls(*args)`` of id ``msg_id`` without building it.
+
+        ``args``: every constructor argument, in the class's ``fieldnames`` order (arrays as
+        sequences), as the codec's ``*_args`` builders return them; the same bytes as
+        ``encode(cls(*args))`` (tests/test_mavlink_stream.py checks the whole dialect).
+        """
+        spec = _SPECS.get(msg_id)
+        if spec is None:
+            spec = _SPECS.lookup(msg_id)
+            if spec is None:
+                raise TypeError(f"not a message id of the common dialect: {msg_id!r}")
+        if spec.args_to_wire is None or len(args) != len(spec.cls.fieldnames):
+            return self.encode(spec.cls(*args))
+        return self._frame(spec, spec.args_to_wire(args))
+
+    def _frame(self, spec: _MsgSpec, wire: tuple) -> bytes:
+        payload = spec.unpacker.pack(*wire).rstrip(b"\x00") or b"\x00"
         msg_id = spec.cls.id
-        header = _HEADER.pack(_STX_V2, len(payload), 0, 0, self._seq, self.src_system,
-                              self.src_component, msg_id & 0xFFFF, msg_id >> 16)
-        crc = _crc16(spec.crc_extra, _crc16(payload, _crc16(memoryview(header)[1:], _CRC_INIT)))
+        tail = _HEADER_TAIL.pack(len(payload), 0, 0, self._seq, self.src_system, self.src_component,
+                                 msg_id & 0xFFFF, msg_id >> 16)
+        crc = _crc16(spec.crc_extra, _crc16(payload, _crc16(tail, _CRC_INIT)))
         self._seq = (self._seq + 1) & 0xFF
         self.messages_sent += 1
-        frame = header + payload + bytes((crc & 0xFF, crc >> 8))
+        frame = b"".join((_STX_V2_BYTE, tail, payload, _CRC.pack(crc)))
         self.bytes_sent += len(frame)
         return frame
 
     def encode_many(self, msgs: Iterable[Any]) -> bytes:
-        """Concatenated frames of ``msgs`` (for one ``send`` per tick)."""
-        return b"".join([self.encode(m) for m in msgs])
+        """Concatenated frames of ``msgs`` (for one ``send`` per tick).
+
+        An item is a message, or a ``(msg_id, args)`` pair encoded by :meth:`encode_args`.
+        """
+        encode, encode_args = self.encode, self.encode_args
+        return b"".join([encode_args(*m) if type(m) is tuple else encode(m) for m in msgs])
 
     # -- decoding --------------------------------------------------------------------
     def feed(self, data: bytes | bytearray | memoryview) -> list[Any]:
