@@ -176,3 +176,13 @@ def test_three_axis_update_gives_the_general_paths_floats(k):
     ref = b._fuse(y, HP, S.tolist(), 1e-6, 5.0)
     assert got == ref
     _assert_same(a, b)
+
+
+def test_gyro_check_bias_sd_as_numpy_reduction():
+    """The gyro check's gyro-bias spread on floats (_max_nan) is np.max's, NaN included wherever it sits
+    (Python's max alone would drop a NaN that is not first)."""
+    from firmware_model.estimation.ekf import _max_nan
+    for v in ((1e-6, 3e-6, 2e-6), (math.nan, 1.0, 2.0), (1.0, math.nan, 2.0), (1.0, 2.0, math.nan), (4.0, 4.0, 4.0)):
+        ref = float(np.max(np.array(v)))
+        got = _max_nan(*v)
+        assert (math.isnan(ref) and math.isnan(got)) or got == ref

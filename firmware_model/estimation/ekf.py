@@ -170,6 +170,12 @@ def _finite(t: tuple) -> bool:
     return s == 0.0
 
 
+def _max_nan(a: float, b: float, c: float) -> float:
+    """The largest of three floats, NaN if any is (as np.max; Python's max keeps a leading NaN only)."""
+    m = max(a, b, c)
+    return m if a == a and b == b and c == c else math.nan
+
+
 def _rotate(R: tuple, x: float, y: float, z: float) -> tuple:
     """R (9 floats, row-major) times (x, y, z)."""
     return (R[0] * x + R[1] * y + R[2] * z, R[3] * x + R[4] * y + R[5] * z, R[6] * x + R[7] * y + R[8] * z)
@@ -1290,7 +1296,7 @@ class ErrorStateEkf:
         n = max(gw[3], 1)
         dt_w = (t_us - gw[1]) * 1e-6
         var = (2.0 * p.ev_att_noise_rad ** 2 + n * (p.gyro_noise_rad_s * self.nominal_dt_s) ** 2
-               + (math.sqrt(max(self.P.item(9, 9), self.P.item(10, 10), self.P.item(11, 11))) * dt_w) ** 2)
+               + (math.sqrt(_max_nan(self.P.item(9, 9), self.P.item(10, 10), self.P.item(11, 11))) * dt_w) ** 2)
         ratio = max((a - b) * (a - b) for a, b in zip(d_gyro, d_ref)) / (p.imu_check_gate_sd ** 2 * var)
         h = self.health["gyro"]
         h.test_ratio = ratio
