@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad_core.config import Section
-from foldquad_sitl.noise_processes import gauss_markov_coefficients
+from foldquad_sitl.noise_processes import DrawBlock, gauss_markov_coefficients
 
 
 def pressure_altitude_m(pressure_hpa: float) -> float:
@@ -94,10 +94,11 @@ class BaroModel:
         self.drift_hpa = config.drift_hpa * d[1]
         self._phi, self._w = gauss_markov_coefficients(1.0 / rate_hz, config.drift_hpa,
                                                        config.drift_correlation_time_s)
+        self._draws = DrawBlock(rng, 2)   # measure's 2 normals per reading
 
     def measure(self, pressure_hpa: float) -> tuple[float, float, float]:
         """(pressure hPa, pressure altitude m, temperature °C) for the true static pressure."""
-        d = self.rng.standard_normal(2).tolist()
+        d = self._draws.take()
         self.drift_hpa = self._phi * self.drift_hpa + self._w * d[0]
         p = pressure_hpa + self.turn_on_offset_hpa + self.drift_hpa + self.config.noise_hpa * d[1]
         return p, pressure_altitude_m(p), self.config.temperature_c

@@ -28,6 +28,7 @@ import numpy as np
 from foldquad_core.streaming_stats import RunningStats
 
 from foldquad_core.targets import LatencySpec
+from foldquad_sitl.noise_processes import DrawBlock
 
 
 class SensorDelayLine:
@@ -96,6 +97,7 @@ class ActuatorDelay:
         self.rng = rng
         self.compute_time_scale = compute_time_scale
         self.compute_jitter_us = compute_jitter_ms * 1000.0
+        self._draws = DrawBlock(rng, 2, "uniform")   # delay_us's 2 uniforms per command
 
     @property
     def active(self) -> bool:
@@ -103,7 +105,7 @@ class ActuatorDelay:
 
     def delay_us(self, compute_us: float | None) -> tuple[float, float]:
         """(total delay µs, emulated compute time µs) for one command; ``compute_us`` None = not reported."""
-        u_lat, u_cj = self.rng.random(2).tolist()
+        u_lat, u_cj = self._draws.take()
         compute = 0.0
         if self.compute_time_scale > 0.0 and compute_us is not None:
             compute = compute_us * self.compute_time_scale + self.compute_jitter_us * u_cj

@@ -15,6 +15,7 @@ import numpy as np
 
 from foldquad_core.config import Section
 from foldquad_sitl.baro_model import pressure_altitude_m  # noqa: F401 (re-exported: its old home)
+from foldquad_sitl.noise_processes import DrawBlock
 
 
 @dataclass(frozen=True)
@@ -89,6 +90,7 @@ class MagnetometerModel:
         self.config = config
         self.rng = rng
         self.bias_gauss = tuple((config.bias_gauss * rng.standard_normal(3)).tolist())
+        self._draws = DrawBlock(rng, 3)   # measure's 3 normals per reading (none when noise_gauss is 0)
 
     def measure(self, q_wxyz: tuple[float, float, float, float]) -> tuple[float, float, float]:
         """Magnetometer reading for the true attitude ``q_wxyz``, body FRD, gauss."""
@@ -97,7 +99,7 @@ class MagnetometerModel:
         bias = self.bias_gauss
         if s == 0.0:
             return (b[0] + bias[0], b[1] + bias[1], b[2] + bias[2])
-        d = self.rng.standard_normal(3).tolist()
+        d = self._draws.take()
         return (b[0] + bias[0] + s * d[0], b[1] + bias[1] + s * d[1], b[2] + bias[2] + s * d[2])
 
 

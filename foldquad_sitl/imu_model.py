@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from foldquad_core.config import Section
-from foldquad_sitl.noise_processes import (gauss_markov_coefficients, gauss_markov_sigma_for_instability,
+from foldquad_sitl.noise_processes import (DrawBlock, gauss_markov_coefficients, gauss_markov_sigma_for_instability,
                                            white_sigma)
 
 Vec3 = tuple[float, float, float]
@@ -146,6 +146,7 @@ class ImuModel:
         self._phi_a, self._wa = gauss_markov_coefficients(step, sa, c.bias_correlation_time_s)
         self.gyro_white_rad_s = white_sigma(c.gyro_noise_density_rad_s_sqrt_hz, rate_hz)
         self.accel_white_m_s2 = white_sigma(c.accel_noise_density_m_s2_sqrt_hz, rate_hz)
+        self._draws = DrawBlock(rng, 12)   # measure's 12 normals per sample (rng.standard_normal(12))
 
     def gyro_bias_rad_s(self) -> Vec3:
         """The gyro's total bias now (turn-on + drift), FRD, rad/s (the truth an estimator tracks)."""
@@ -159,7 +160,7 @@ class ImuModel:
 
     def measure(self, accel_frd_m_s2: Vec3, gyro_frd_rad_s: Vec3) -> tuple[Vec3, Vec3]:
         """One sample: (accelerometer m/s², gyro rad/s), FRD; the drifts advance one step first."""
-        d = self.rng.standard_normal(12).tolist()
+        d = self._draws.take()
         bg, ba = self.gyro_drift_rad_s, self.accel_drift_m_s2
         pg, wg, pa, wa = self._phi_g, self._wg, self._phi_a, self._wa
         for i in range(3):

@@ -1,7 +1,8 @@
 """The error processes of the simulated sensors: white noise from a noise density, and
 first-order Gauss–Markov drifts (bias instability, GNSS and barometer drift).
 
-Pure functions; the generators are the callers'.
+Pure functions; the generators are the callers'. :class:`DrawBlock` hands a model its per-sample
+draws from a block drawn ahead (the same numbers in the same order as one call per sample).
 
 * White noise of density N (unit/√Hz) sampled at f Hz (each sample the average over its
   1/f interval, as a sensor's digital low-pass and the driver's averaging give) has
@@ -63,5 +64,37 @@ def gauss_markov_sigma_for_instability(bias_instability: float) -> float:
     return bias_instability / GM_ALLAN_PEAK
 
 
-__all__ = ["GM_ALLAN_PEAK", "gauss_markov_allan_variance", "gauss_markov_coefficients",
+class DrawBlock:
+    """A generator's draws ``size`` at a time, taken from blocks of ``size × samples`` drawn ahead.
+
+    ``take()`` returns the list ``rng.standard_normal(size).tolist()`` (``kind="normal"``) or
+    ``rng.random(size).tolist()`` (``kind="uniform"``) would: numpy's Generator fills an array
+    element by element from its bit generator, so a block of n·size values is the next n
+    samples' draws in order (tests/test_sensor_models.py checks it). One numpy call per block
+    instead of per sample: that call's fixed cost (~1–3 µs) dominated a per-tick draw of a few
+    values. The generator must not be drawn from elsewhere while a block is in use.
+    """
+
+    def __init__(self, rng, size: int, kind: str = "normal", samples: int = 64) -> None:
+        if size < 1 or samples < 1:
+            raise ValueError(f"size and samples must be >= 1, got {size}, {samples}")
+        if kind not in ("normal", "uniform"):
+            raise ValueError(f"kind must be 'normal' or 'uniform', got {kind!r}")
+        self._draw = rng.standard_normal if kind == "normal" else rng.random
+        self._size = size
+        self._block = size * samples
+        self._buf: list[float] = []
+        self._i = 0
+
+    def take(self) -> list[float]:
+        """The next sample's ``size`` draws."""
+        i = self._i
+        if i >= len(self._buf):
+            self._buf = self._draw(self._block).tolist()
+            i = 0
+        self._i = j = i + self._size
+        return self._buf[i:j]
+
+
+__all__ = ["DrawBlock", "GM_ALLAN_PEAK", "gauss_markov_allan_variance", "gauss_markov_coefficients",
            "gauss_markov_sigma_for_instability", "white_sigma"]

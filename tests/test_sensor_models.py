@@ -191,3 +191,23 @@ def test_the_shipped_config_loads_and_its_latencies_are_whole_ticks():
     # the old 'sensors' section is gone: a file that still has it is told so, naming the key
     with pytest.raises(ConfigError, match=r"sitl\.sensors"):
         load_sitl_config(Section({"sitl": {**root.data["sitl"], "sensors": {}}}, "x.yaml"), link)
+
+
+@pytest.mark.parametrize("kind,size", [("normal", 12), ("normal", 3), ("uniform", 2)])
+def test_draw_block_gives_the_per_sample_draws_in_order(kind, size):
+    # GIVEN two generators of the same seed, one drawn per sample, one through a block of 5 samples
+    from foldquad_sitl.noise_processes import DrawBlock
+    per_sample, blocked = np.random.default_rng([7, 6]), np.random.default_rng([7, 6])
+    draw = per_sample.standard_normal if kind == "normal" else per_sample.random
+    block = DrawBlock(blocked, size, kind, samples=5)
+    # WHEN 23 samples are taken (four blocks and part of a fifth)
+    # THEN every sample is the same floats, bit for bit (a model's readings do not change)
+    for n in range(23):
+        assert block.take() == draw(size).tolist(), n
+    # AND the blocked generator has drawn exactly the five blocks: 25 samples' worth
+    draw(2 * size)
+    assert blocked.random() == per_sample.random()
+    with pytest.raises(ValueError, match="kind"):
+        DrawBlock(blocked, 2, "gauss")
+    with pytest.raises(ValueError, match="size and samples"):
+        DrawBlock(blocked, 0)
