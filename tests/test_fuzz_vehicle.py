@@ -126,7 +126,8 @@ def test_soak_short_version(tmp_path):
     c = r["vehicle_counted"]
     # the unsigned half that crossed the 10 %-loss radio was refused (>= 80 %: 90 % expected, binomial
     # spread over 6 000 packets is 0.4 %), the signed PARAM_SETs were applied rate-limited
-    # (rebuild_min_interval_s = 0.5 s: <= 2/s over the flood plus the 10 s tail before the run ends)
+    # (rebuild_min_interval_s = 0.5 s: <= 2/s over the flood plus 10 s for the checks after it, before
+    # the run is stopped)
     assert c["signing"]["unsigned"] >= 0.8 * r["flood"]["unsigned"] and c["handler_errors"] == {}
     assert 0 < c["deferred_param_sets"] <= 2.0 * (flood_s + 10.0)
     # deadline misses: the controller's tick work does not include the link's flood handling

@@ -35,6 +35,7 @@ import contextlib
 import json
 import math
 import os
+import signal
 import socket
 import threading
 import time
@@ -434,6 +435,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
 
     baseline_s = min(flood_s, 60.0) if baseline_s is None else baseline_s
     items = list(read_mission_file(MISSIONS_DIR / "square_4m.txt").items)
+    # the SITL's duration, a cap (the run is stopped once the checks after the flood are done):
     # take-off and hold ~15 s, baseline, flood, checks ~5 s, margin for a loaded machine
     duration = 30.0 + baseline_s + flood_s + 20.0
     report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz,
@@ -537,8 +539,12 @@ def _fly_soak(report: dict, out_dir: Path, duration: float, realtime: bool, gcs_
         report["heartbeat_gap_max_s"] = {"baseline": _max_gap(v.heartbeat_wall_s, tb0_wall, tf0_wall),
                                          "flood": _max_gap(v.heartbeat_wall_s, tf0_wall, tf1_wall)}
         report["fc_rss_mb"] = rss_figures(rss_samples + [(tf1_wall - tf0_wall, rss1)])
-        # let the run end normally (the SITL's duration), so both logs are written
-        outcome = v.supervisor.run(timeout_s=duration + 60.0, linger_s=5.0, grace_s=1.0)
+        # end the run normally now that the checks are done: SIGTERM asks the SITL to stop as its
+        # duration would (the tick in progress ends, both logs are flushed, its POWEROFF heartbeat
+        # ends the controller, both exit 0). Waiting out the duration's margin instead cost the
+        # suite's short version ~35 s of an idle hover (issue 19)
+        v.supervisor.signal("sitl", signal.SIGTERM)
+        outcome = v.supervisor.run(timeout_s=60.0, linger_s=5.0, grace_s=1.0)
         report["processes_ok"] = outcome.ok
         if not outcome.ok:
             report["processes_message"] = outcome.message
