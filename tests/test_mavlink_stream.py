@@ -292,6 +292,26 @@ def test_a_spin_that_loses_the_cpu_sleeps_in_select_for_the_rest_of_the_wait(tcp
     assert rx.spin_yields_lost == 1
 
 
+def test_a_burst_larger_than_one_receive_buffer_arrives_whole(tcp_pair):
+    # GIVEN 3000 frames sent at once (~150 kB: more than the stream's 64 KiB receive buffer,
+    # which each read reuses)
+    a, b = tcp_pair
+    sent = frames(3000)
+    rx = MavlinkStream(b)
+    sender = threading.Thread(target=a.sendall, args=(b"".join(sent),))
+    sender.start()
+    # WHEN they are received
+    got = []
+    while len(got) < len(sent):
+        more = rx.recv_messages(2.0)
+        assert more, f"stalled after {len(got)} messages"
+        got.extend(more)
+    sender.join()
+    # THEN every frame came through intact and in order (none torn at a buffer boundary)
+    assert len(got) == 3000 and rx.stats().bytes_skipped == 0 and rx.stats().crc_errors == 0
+    assert [bytes(m.get_msgbuf()) for m in got] == sent
+
+
 def test_send_to_closed_peer_raises_link_closed(tcp_pair):
     a, b = tcp_pair
     tx = MavlinkStream(a, send_timeout_s=1.0)

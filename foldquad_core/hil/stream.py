@@ -36,9 +36,11 @@ from foldquad_core.mavlink2 import mavlink2
 
 #: TCP port of instance 0 of the HIL link (PX4 simulator convention: 4560 + instance).
 HIL_BASE_PORT = 4560
+#: Bytes read per receive call (the framer takes them as they come).
+_RECV_SIZE = 65536
 #: A receive spin's turn (yield + poll) that took longer than this, s, lost the CPU to another
 #: process: the wait stops spinning and sleeps in ``select`` (:meth:`MavlinkStream.recv_messages`).
-#: An uncontended turn takes ~2.5 µs here (sched_yield returns at once on an otherwise idle CPU).
+#: An uncontended turn takes ~1.5–2.5 µs here (sched_yield returns at once on an otherwise idle CPU).
 SPIN_YIELD_LOST_S = 30e-6
 
 _STX_V2 = 0xFD
@@ -511,6 +513,8 @@ class MavlinkStream:
         self.framer = MavlinkFramer(src_system, src_component, expected_msg_ids)
         #: receive waits whose spin lost the CPU to another process and slept in select instead
         self.spin_yields_lost = 0
+        self._rbuf = bytearray(_RECV_SIZE)
+        self._rview = memoryview(self._rbuf)
         self.closed = False
         self._eof = False
         sock.setblocking(False)
@@ -551,19 +555,21 @@ class MavlinkStream:
         out: list[Any] = []
         while not self._eof:
             try:
-                data = self._sock.recv(65536)
+                # into the stream's own buffer: recv() would allocate 64 KiB per call, also for
+                # each empty poll of a spin (~0.9 us a call here; the framer copies what it gets)
+                n = self._sock.recv_into(self._rbuf)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:
                 if exc.errno not in (errno.ECONNRESET, errno.ENOTCONN, errno.EPIPE, errno.EBADF):
                     raise
-                data = b""
-            if not data:
+                n = 0
+            if not n:
                 self._eof = True
                 self.framer.finish()
                 break
-            out.extend(self.framer.feed(data))
-            if len(data) < 65536:
+            out.extend(self.framer.feed(self._rview[:n]))
+            if n < _RECV_SIZE:
                 break  # the kernel buffer is empty: save the EAGAIN round trip
         return out
 
