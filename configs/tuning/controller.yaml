@@ -56,3 +56,12 @@ presets:
     morph_servo_delay_ms: 100.0               # MPC_MORPH_DLY, the servos start a change this late (the
                                               # MPC meets the lag torque ahead; hover 0.25 s seed 3: 52 -> 9 mm)
     morph_schedule_lead_ms: 0.0               # MPC_MORPH_LEAD, LPV: schedule on the previewed arms
+    # 5. what the attitude MPC is handed between position-MPC ticks (docs/control.md): the roll/pitch/yaw
+    #    setpoint ramped from the last to the new one over a position period instead of a step every
+    #    100 ms, and the body rates through a Kalman filter on the MPC's own torque model instead of
+    #    the gyro's 2.4 mrad/s noise as it is. Square on the EKF (mocap), seeds 1-6, max |tau_x|/|tau_y|:
+    #    0.0238 / 0.0274 N m -> 0.0106 / 0.0175 (either alone: 0.0106 / 0.0226 and 0.0219 / 0.0272)
+    attitude_setpoint_ramp_s: 0.1             # MPC_ATT_RAMP, s (0 = a step at each position-MPC tick)
+    rate_filter_noise_rad_s2: 0.05            # MPC_RATE_KF_Q, rad/s^2: the model's unmodelled angular
+                                              # acceleration (0 = the rates as measured); gain 0.19
+    rate_filter_gyro_noise_rad_s: 0.0024      # MPC_RATE_KF_R, rad/s per tick (the BMI088's at 100 Hz)

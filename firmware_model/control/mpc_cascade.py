@@ -31,6 +31,7 @@ from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control import delay_predictor as dp
 from firmware_model.control.morph_preview import MorphPreview
 from firmware_model.control.position_mpc import PositionMpc, continuous_position_model
+from firmware_model.control.rate_filter import RateFilter
 
 #: :class:`firmware_model.control.flight_controller.ControllerTuning` (not imported here:
 #: flight_controller imports the registry, which imports this module).
@@ -106,6 +107,18 @@ class CascadeParts:
         0.0, unit="ms", min=0.0, max=400.0, param="MPC_MORPH_LEAD",
         description="LPV model: schedule the inertia on the previewed arms this far ahead (0 = measured)")
 
+    attitude_setpoint_ramp_s: float = tunable(
+        0.0, unit="s", min=0.0, max=1.0, param="MPC_ATT_RAMP",
+        description="the roll/pitch/yaw setpoint goes from the last to the new one linearly over this time "
+                    "(0 = a step at each position-MPC tick, as the paper)")
+    rate_filter_noise_rad_s2: float = tunable(
+        0.0, unit="rad/s^2", min=0.0, max=1000.0, param="MPC_RATE_KF_Q",
+        description="body-rate filter for the attitude MPC: unmodelled angular acceleration of its torque "
+                    "model (smaller: smoother, slower); 0 = the measured rates as they are")
+    rate_filter_gyro_noise_rad_s: float = tunable(
+        0.0024, unit="rad/s", min=1e-5, max=1.0, param="MPC_RATE_KF_R",
+        description="body-rate filter: the measured rates' noise per tick (the gyro's)")
+
     def __post_init__(self) -> None:
         validate(self)
 
@@ -142,6 +155,11 @@ class MpcCascade:
         self.attitude_mpc = AttitudeMpc(att_tuning, inertias, inertia_fn=lpv_inertia)
         self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
         self._att_ref = np.zeros(3)
+        self._att_ref_from = np.zeros(3)     # the setpoint ramp (MPC_ATT_RAMP): from, to, ticks done, ticks
+        self._att_ref_to = np.zeros(3)
+        self._ramp_done = 0
+        self._ramp_ticks = 0
+        self.rate_filter: RateFilter | None = None
         self._thrust_n = 0.0
         self.mass_kg = airframe.mass_kg
         self.max_thrust_n = airframe.max_total_thrust_n
@@ -208,6 +226,15 @@ class MpcCascade:
                 self.attitude_mpc.prepare_input_offsets()
         else:
             self.morph_preview = None
+        self._ramp_ticks = int(round(parts.attitude_setpoint_ramp_s * self.control_rate_hz))
+        if parts.rate_filter_noise_rad_s2 > 0.0:
+            if self.rate_filter is None or old is None or \
+                    old.rate_filter_noise_rad_s2 != parts.rate_filter_noise_rad_s2 or \
+                    old.rate_filter_gyro_noise_rad_s != parts.rate_filter_gyro_noise_rad_s:
+                self.rate_filter = RateFilter(self._ts, parts.rate_filter_noise_rad_s2,
+                                              parts.rate_filter_gyro_noise_rad_s)
+        else:
+            self.rate_filter = None
         ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0
         if ticks != self._delay_ticks or (ticks and self._att_hist is None):
             self._delay_ticks = ticks
@@ -243,7 +270,7 @@ class MpcCascade:
             self._reset_observers()
 
     def _reset_observers(self) -> None:
-        for obs in (self.position_observer, self.torque_observer):
+        for obs in (self.position_observer, self.torque_observer, self.rate_filter):
             if obs is not None:
                 obs.reset()
 
@@ -277,8 +304,8 @@ class MpcCascade:
         pos_fallback = False
         eul = inp.euler_rad
         est = inp.estimate
-        pos_obs, tq_obs = self.position_observer, self.torque_observer
-        if pos_obs is not None or tq_obs is not None:
+        pos_obs, tq_obs, rate_flt = self.position_observer, self.torque_observer, self.rate_filter
+        if pos_obs is not None or tq_obs is not None or rate_flt is not None:
             self._track_airborne(inp)
         att_hist, pos_hist = self._att_hist, self._pos_hist
         att_sent = None if att_hist is None else att_hist.rows()      # oldest first: [tau_before, u]
@@ -296,7 +323,15 @@ class MpcCascade:
                 state8 = dp.predict_position(a, b, c, state8, float(eul[2]), pos_sent[:, :3], dc)
             out = self.position_mpc.step(state8, win.positions_ned_m, win.velocities_ned_m_s,
                                          yaw_rad=eul[2], yaw_reference_rad=0.0, disturbance_ned_m_s2=d_acc)
-            self._att_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
+            new_ref = np.array([out.roll_rad, out.pitch_rad, out.yaw_rad])
+            if self._ramp_ticks > 1:
+                # MPC_ATT_RAMP: from where the setpoint is now to the new one, linearly
+                self._att_ref_from = self._att_ref.copy()
+                new_ref[2] = self._att_ref[2] + (new_ref[2] - self._att_ref[2] + math.pi) % (2.0 * math.pi) - math.pi
+                self._att_ref_to = new_ref
+                self._ramp_done = 0
+            else:
+                self._att_ref = new_ref
             self._thrust_n = float(out.thrust_n)
             pos_us = out.solve_time_s * 1e6
             pos_fallback = out.fallback
@@ -305,19 +340,31 @@ class MpcCascade:
                 lim = self._pos_tuning.roll_pitch_command_limit_rad - 1e-6
                 self._pos_saturated = (abs(out.roll_rad) >= lim or abs(out.pitch_rad) >= lim
                                        or out.thrust_n <= 1e-6 or out.thrust_n >= self.max_thrust_n - 1e-6)
+        if self._ramp_ticks > 1 and self._ramp_done < self._ramp_ticks:
+            self._ramp_done += 1
+            frac = self._ramp_done / self._ramp_ticks
+            self._att_ref = self._att_ref_from + frac * (self._att_ref_to - self._att_ref_from)
         d_tq = None
-        if tq_obs is not None:
+        att_rates = inp.euler_rates_rad_s
+        if tq_obs is not None or rate_flt is not None:
             mpc = self.attitude_mpc
             # the torque in the plant when the measurement was taken: with delay compensation
             # the estimate of D ticks ago (the rates are that old), else this tick's
             tq_now = mpc.torque_estimate_nm if att_sent is None else att_sent[0, :3].copy()
             applied = 0.5 * (self._prev_torque_est + tq_now)   # mean torque over the last tick
-            limit = np.asarray(mpc.tuning.torque_limit_nm) - 1e-6
-            saturated = bool(np.any(np.abs(tq_now) >= limit))
-            d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, tuple(mpc.active_qp.inertia_kgm2),
-                                 learn=self._airborne and not saturated)
+            inertia = tuple(mpc.active_qp.inertia_kgm2)
+            if tq_obs is not None:
+                limit = np.asarray(mpc.tuning.torque_limit_nm) - 1e-6
+                saturated = bool(np.any(np.abs(tq_now) >= limit))
+                d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, inertia,
+                                     learn=self._airborne and not saturated)
+            if rate_flt is not None:
+                # MPC_RATE_KF_Q: the rates through the MPC's own model: its torque plus the external torque
+                # it is handed (the observer's raw estimate follows the gyro's noise within two ticks)
+                moved_by = applied if d_tq is None else applied + d_tq
+                att_rates = rate_flt.update(att_rates, moved_by, inertia, in_flight=self._airborne)
             self._prev_torque_est = tq_now     # tau_k: the start of the next interval
-        att_eul, att_rates = np.array(eul), inp.euler_rates_rad_s
+        att_eul = np.array(eul)
         if att_sent is not None:
             mpc = self.attitude_mpc
             qp = mpc.active_qp

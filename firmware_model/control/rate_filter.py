@@ -1,0 +1,83 @@
+"""The attitude MPC's body rates: the measured rates through a Kalman filter on the MPC's own torque model.
+
+Per axis (Euler rates, as the attitude MPC's model) the state is the rate ``ω``; over a tick it moves
+by the torque the MPC applied plus the torque observer's external torque::
+
+    ω⁻_k = ω_{k-1} + Ts (τ_applied + d) / I          (prediction, I the active model's inertia)
+    ω_k  = ω⁻_k + K (ω_measured − ω⁻_k)              (correction)
+
+with the steady-state gain of a scalar Kalman filter whose process noise is a white angular
+acceleration ``σ_α`` (what the model leaves out: the lag of the torque estimate, drag, an inertia
+error) and whose measurement noise is the gyro's ``σ_g`` per tick (:func:`steady_state_rate_gain`).
+The measured rates on the onboard EKF carry the BMI088's 2.4 mrad/s white noise, which the attitude
+MPC answers at ~1.2 N·m per rad/s tick to tick (docs/estimation.md); the filter takes most of it
+out without the lag a low-pass has, as the torque that moves the rate is known.
+
+On the ground (until the cascade calls the vehicle airborne) the ground's reaction is a torque the
+model does not know, so the filter passes the measured rates through and starts from them.
+Pure floats, no I/O (``MPC_RATE_KF_Q``, ``MPC_RATE_KF_R``; docs/control.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def steady_state_rate_gain(ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float) -> float:
+    """The steady-state gain K of the scalar filter above (0 < K < 1).
+
+    With ``q = (σ_α Ts)²`` and ``r = σ_g²`` the predicted variance solves ``P² − qP − qr = 0``,
+    ``P = (q + √(q² + 4qr)) / 2``, and ``K = P / (P + r)``.
+    """
+    if not (ts_s > 0.0 and accel_noise_rad_s2 > 0.0 and rate_noise_rad_s > 0.0):
+        raise ValueError(f"steady_state_rate_gain: Ts {ts_s!r}, acceleration noise {accel_noise_rad_s2!r} "
+                         f"and rate noise {rate_noise_rad_s!r} must all be > 0")
+    q = (accel_noise_rad_s2 * ts_s) ** 2
+    r = rate_noise_rad_s ** 2
+    p = 0.5 * (q + math.sqrt(q * q + 4.0 * q * r))
+    return p / (p + r)
+
+
+class RateFilter:
+    """Filtered Euler rates for the attitude MPC (three axes, rad/s).
+
+    Parameters
+    ----------
+    ts_s : float
+        The control period, s.
+    accel_noise_rad_s2 : float
+        σ_α, rad/s² (> 0).
+    rate_noise_rad_s : float
+        σ_g, rad/s (> 0).
+    """
+
+    def __init__(self, ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float) -> None:
+        self.ts_s = ts_s
+        self.gain = steady_state_rate_gain(ts_s, accel_noise_rad_s2, rate_noise_rad_s)
+        self.rate: np.ndarray | None = None
+
+    def reset(self) -> None:
+        """Start again from the next measurement."""
+        self.rate = None
+
+    def update(self, measured_rad_s: np.ndarray, torque_nm: np.ndarray, inertia_kgm2: tuple[float, float, float],
+               in_flight: bool) -> np.ndarray:
+        """One tick: ``torque_nm`` the torque acting since the last tick (applied plus external, N·m, body);
+        returns the rates the MPC flies on (a new array). Not ``in_flight``, or a non-finite measurement:
+        the measurement itself (and the filter starts again from the next one)."""
+        w = np.asarray(measured_rad_s, dtype=float)
+        if not in_flight or not math.isfinite(float(w.dot(w))):
+            self.rate = None
+            return w.copy()
+        if self.rate is None:
+            self.rate = w.copy()
+            return w.copy()
+        accel = np.asarray(torque_nm, dtype=float) / np.asarray(inertia_kgm2, dtype=float)
+        pred = self.rate + self.ts_s * accel
+        self.rate = pred + self.gain * (w - pred)
+        return self.rate.copy()
+
+
+__all__ = ["RateFilter", "steady_state_rate_gain"]
