@@ -118,6 +118,9 @@ class CascadeParts:
     rate_filter_gyro_noise_rad_s: float = tunable(
         0.0024, unit="rad/s", min=1e-5, max=1.0, param="MPC_RATE_KF_R",
         description="body-rate filter: the measured rates' noise per tick (the gyro's)")
+    rate_filter_gate_rad_s: float = tunable(
+        0.1, unit="rad/s", min=0.001, max=10.0, param="MPC_RATE_KF_GATE",
+        description="body-rate filter: an innovation beyond this passes the measured rates and restarts it")
 
     def __post_init__(self) -> None:
         validate(self)
@@ -151,6 +154,9 @@ class MpcCascade:
             inertia = geometry_snapshot_scalar(th.tolist(), geo)[2]
             return np.array((inertia[0], inertia[4], inertia[8]))
 
+        self._inertia_fn = lpv_inertia
+        self._inertia_arms: tuple | None = None       # the rate filter's inertia, at these arms
+        self._inertia_now = (0.0, 0.0, 0.0)
         self.model_mode = tuning.attitude.model_mode
         self.attitude_mpc = AttitudeMpc(att_tuning, inertias, inertia_fn=lpv_inertia)
         self.position_mpc = PositionMpc(tuning.position, airframe.mass_kg, airframe.max_total_thrust_n)
@@ -230,9 +236,10 @@ class MpcCascade:
         if parts.rate_filter_noise_rad_s2 > 0.0:
             if self.rate_filter is None or old is None or \
                     old.rate_filter_noise_rad_s2 != parts.rate_filter_noise_rad_s2 or \
-                    old.rate_filter_gyro_noise_rad_s != parts.rate_filter_gyro_noise_rad_s:
+                    old.rate_filter_gyro_noise_rad_s != parts.rate_filter_gyro_noise_rad_s or \
+                    old.rate_filter_gate_rad_s != parts.rate_filter_gate_rad_s:
                 self.rate_filter = RateFilter(self._ts, parts.rate_filter_noise_rad_s2,
-                                              parts.rate_filter_gyro_noise_rad_s)
+                                              parts.rate_filter_gyro_noise_rad_s, parts.rate_filter_gate_rad_s)
         else:
             self.rate_filter = None
         ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0
@@ -268,6 +275,17 @@ class MpcCascade:
         default) they describe the vehicle, not the mode, and are kept (docs/control.md)."""
         if self.parts.observer_mode_reset:
             self._reset_observers()
+
+    def _inertia_at(self, arm_angles_rad: np.ndarray, otherwise: tuple) -> tuple:
+        """Principal inertias (kg·m²) of the nominal airframe at these arm angles, recomputed only when
+        they move (~7 µs); ``otherwise`` for arms that are not 4 finite angles."""
+        arms = tuple(float(a) for a in arm_angles_rad)
+        if len(arms) != 4 or not math.isfinite(sum(arms)):
+            return otherwise
+        if arms != self._inertia_arms:
+            self._inertia_arms = arms
+            self._inertia_now = tuple(float(v) for v in self._inertia_fn(np.array(arms)))
+        return self._inertia_now
 
     def _reset_observers(self) -> None:
         for obs in (self.position_observer, self.torque_observer, self.rate_filter):
@@ -361,8 +379,12 @@ class MpcCascade:
             if rate_flt is not None:
                 # MPC_RATE_KF_Q: the rates through the MPC's own model: its torque plus the external torque
                 # it is handed (the observer's raw estimate follows the gyro's noise within two ticks)
+                # and the inertia of the airframe at the measured arms: a switched model's is the new
+                # formation's from the command on (X -> H: Iyy 0.0044 -> 0.0018 at once, the arms 3 s
+                # later), which made the filter's rate 2.4x too fast and the pitch oscillate +-6 deg
                 moved_by = applied if d_tq is None else applied + d_tq
-                att_rates = rate_flt.update(att_rates, moved_by, inertia, in_flight=self._airborne)
+                att_rates = rate_flt.update(att_rates, moved_by, self._inertia_at(inp.arm_angles_rad, inertia),
+                                            in_flight=self._airborne)
             self._prev_torque_est = tq_now     # tau_k: the start of the next interval
         att_eul = np.array(eul)
         if att_sent is not None:

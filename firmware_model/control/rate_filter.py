@@ -14,7 +14,9 @@ MPC answers at ~1.2 N·m per rad/s tick to tick (docs/estimation.md); the filter
 out without the lag a low-pass has, as the torque that moves the rate is known.
 
 On the ground (until the cascade calls the vehicle airborne) the ground's reaction is a torque the
-model does not know, so the filter passes the measured rates through and starts from them.
+model does not know, so the filter passes the measured rates through and starts from them; so it does
+on a tick whose innovation is beyond ``gate_rad_s`` (in flight on the EKF at most 0.011 rad/s, on the
+truth with the hover's estimate noise 0.025; a gyro turned by a fault, tens of rad/s).
 Pure floats, no I/O (``MPC_RATE_KF_Q``, ``MPC_RATE_KF_R``; docs/control.md).
 """
 
@@ -51,12 +53,25 @@ class RateFilter:
         σ_α, rad/s² (> 0).
     rate_noise_rad_s : float
         σ_g, rad/s (> 0).
+    gate_rad_s : float
+        An innovation ``|ω_measured − ω⁻|`` beyond this on any axis passes the measurement and restarts
+        the filter from it, rad/s (> 0; default none).
+
+    Attributes
+    ----------
+    gated : int
+        Ticks the gate passed the measurement.
     """
 
-    def __init__(self, ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float) -> None:
+    def __init__(self, ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float,
+                 gate_rad_s: float = math.inf) -> None:
+        if not gate_rad_s > 0.0:
+            raise ValueError(f"RateFilter: gate_rad_s {gate_rad_s!r} must be > 0")
         self.ts_s = ts_s
+        self.gate_rad_s = float(gate_rad_s)
         self.gain = steady_state_rate_gain(ts_s, accel_noise_rad_s2, rate_noise_rad_s)
         self.rate: np.ndarray | None = None
+        self.gated = 0
 
     def reset(self) -> None:
         """Start again from the next measurement."""
@@ -76,6 +91,12 @@ class RateFilter:
             return w.copy()
         accel = np.asarray(torque_nm, dtype=float) / np.asarray(inertia_kgm2, dtype=float)
         pred = self.rate + self.ts_s * accel
+        if float(np.abs(w - pred).max()) > self.gate_rad_s:
+            # the gyro and the model disagree by far more than in any flight (a wrong gyro, a hit): the
+            # measurement as it is, and the filter starts again from it
+            self.rate = w.copy()
+            self.gated += 1
+            return w.copy()
         self.rate = pred + self.gain * (w - pred)
         return self.rate.copy()
 
