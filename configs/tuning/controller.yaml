@@ -65,5 +65,8 @@ presets:
     rate_filter_noise_rad_s2: 0.05            # MPC_RATE_KF_Q, rad/s^2: the model's unmodelled angular
                                               # acceleration (0 = the rates as measured); gain 0.19
     rate_filter_gyro_noise_rad_s: 0.0024      # MPC_RATE_KF_R, rad/s per tick (the BMI088's at 100 Hz)
+    rate_filter_bias_noise_rad_s2_sqrt_s: 0.03  # MPC_RATE_KF_QB, (rad/s^2)/sqrt(s): an angular-acceleration bias
+                                              # beside the rate (what the model gets wrong slowly; without it a
+                                              # +10 % mass hover drifts x 9.4 -> 13.0 mm in the Y -> T change)
     rate_filter_gate_rad_s: 0.1               # MPC_RATE_KF_GATE, rad/s: an innovation beyond it passes the
                                               # measurement (flights: <= 0.025; a gyro WRONG fault: tens)

@@ -118,6 +118,10 @@ class CascadeParts:
     rate_filter_gyro_noise_rad_s: float = tunable(
         0.0024, unit="rad/s", min=1e-5, max=1.0, param="MPC_RATE_KF_R",
         description="body-rate filter: the measured rates' noise per tick (the gyro's)")
+    rate_filter_bias_noise_rad_s2_sqrt_s: float = tunable(
+        0.0, unit="rad/s^2/sqrt(s)", min=0.0, max=1000.0, param="MPC_RATE_KF_QB",
+        description="body-rate filter: random walk of the angular-acceleration bias it estimates beside "
+                    "the rate (0 = no bias state)")
     rate_filter_gate_rad_s: float = tunable(
         0.1, unit="rad/s", min=0.001, max=10.0, param="MPC_RATE_KF_GATE",
         description="body-rate filter: an innovation beyond this passes the measured rates and restarts it")
@@ -237,9 +241,11 @@ class MpcCascade:
             if self.rate_filter is None or old is None or \
                     old.rate_filter_noise_rad_s2 != parts.rate_filter_noise_rad_s2 or \
                     old.rate_filter_gyro_noise_rad_s != parts.rate_filter_gyro_noise_rad_s or \
-                    old.rate_filter_gate_rad_s != parts.rate_filter_gate_rad_s:
+                    old.rate_filter_gate_rad_s != parts.rate_filter_gate_rad_s or \
+                    old.rate_filter_bias_noise_rad_s2_sqrt_s != parts.rate_filter_bias_noise_rad_s2_sqrt_s:
                 self.rate_filter = RateFilter(self._ts, parts.rate_filter_noise_rad_s2,
-                                              parts.rate_filter_gyro_noise_rad_s, parts.rate_filter_gate_rad_s)
+                                              parts.rate_filter_gyro_noise_rad_s, parts.rate_filter_gate_rad_s,
+                                              parts.rate_filter_bias_noise_rad_s2_sqrt_s)
         else:
             self.rate_filter = None
         ticks = dp.delay_ticks(parts.delay_ms, self.control_rate_hz) if parts.delay_compensation else 0

@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from firmware_model.control.disturbance_observer import steady_state_kalman_gain
+
 
 def steady_state_rate_gain(ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float) -> float:
     """The steady-state gain K of the scalar filter above (0 < K < 1).
@@ -53,6 +55,11 @@ class RateFilter:
         σ_α, rad/s² (> 0).
     rate_noise_rad_s : float
         σ_g, rad/s (> 0).
+    bias_noise_rad_s2_sqrt_s : float
+        σ_β, random-walk density of an angular-acceleration bias the filter estimates beside the rate,
+        (rad/s²)/√s (0: no bias state). What the model gets wrong slowly (a heavier vehicle's thrust
+        redistribution, a CoG moving with the arms) would otherwise leave the rate biased by
+        (1 − K) Ts Δα / K (0.043 s × Δα at K 0.19).
     gate_rad_s : float
         An innovation ``|ω_measured − ω⁻|`` beyond this on any axis passes the measurement and restarts
         the filter from it, rad/s (> 0; default none).
@@ -64,18 +71,30 @@ class RateFilter:
     """
 
     def __init__(self, ts_s: float, accel_noise_rad_s2: float, rate_noise_rad_s: float,
-                 gate_rad_s: float = math.inf) -> None:
+                 gate_rad_s: float = math.inf, bias_noise_rad_s2_sqrt_s: float = 0.0) -> None:
         if not gate_rad_s > 0.0:
             raise ValueError(f"RateFilter: gate_rad_s {gate_rad_s!r} must be > 0")
+        if not (bias_noise_rad_s2_sqrt_s >= 0.0 and math.isfinite(bias_noise_rad_s2_sqrt_s)):
+            raise ValueError(f"RateFilter: bias_noise_rad_s2_sqrt_s {bias_noise_rad_s2_sqrt_s!r} must be >= 0")
         self.ts_s = ts_s
         self.gate_rad_s = float(gate_rad_s)
-        self.gain = steady_state_rate_gain(ts_s, accel_noise_rad_s2, rate_noise_rad_s)
+        if bias_noise_rad_s2_sqrt_s > 0.0:
+            steady_state_rate_gain(ts_s, accel_noise_rad_s2, rate_noise_rad_s)     # checks the arguments
+            f = np.array([[1.0, ts_s], [0.0, 1.0]])
+            q = np.diag([(accel_noise_rad_s2 * ts_s) ** 2, bias_noise_rad_s2_sqrt_s ** 2 * ts_s])
+            k = steady_state_kalman_gain(f, np.array([[1.0, 0.0]]), q, np.array([[rate_noise_rad_s ** 2]]))[:, 0]
+            self.gain, self.bias_gain = float(k[0]), float(k[1])
+        else:
+            self.gain = steady_state_rate_gain(ts_s, accel_noise_rad_s2, rate_noise_rad_s)
+            self.bias_gain = 0.0
         self.rate: np.ndarray | None = None
+        self.bias = np.zeros(3)
         self.gated = 0
 
     def reset(self) -> None:
-        """Start again from the next measurement."""
+        """Start again from the next measurement (rate and bias)."""
         self.rate = None
+        self.bias = np.zeros(3)
 
     def update(self, measured_rad_s: np.ndarray, torque_nm: np.ndarray, inertia_kgm2: tuple[float, float, float],
                in_flight: bool) -> np.ndarray:
@@ -84,20 +103,24 @@ class RateFilter:
         the measurement itself (and the filter starts again from the next one)."""
         w = np.asarray(measured_rad_s, dtype=float)
         if not in_flight or not math.isfinite(float(w.dot(w))):
-            self.rate = None
+            self.reset()
             return w.copy()
         if self.rate is None:
             self.rate = w.copy()
             return w.copy()
         accel = np.asarray(torque_nm, dtype=float) / np.asarray(inertia_kgm2, dtype=float)
-        pred = self.rate + self.ts_s * accel
+        pred = self.rate + self.ts_s * (accel + self.bias)
         if float(np.abs(w - pred).max()) > self.gate_rad_s:
             # the gyro and the model disagree by far more than in any flight (a wrong gyro, a hit): the
             # measurement as it is, and the filter starts again from it
             self.rate = w.copy()
+            self.bias = np.zeros(3)
             self.gated += 1
             return w.copy()
-        self.rate = pred + self.gain * (w - pred)
+        innov = w - pred
+        self.rate = pred + self.gain * innov
+        if self.bias_gain:
+            self.bias = self.bias + self.bias_gain * innov
         return self.rate.copy()
 
 
