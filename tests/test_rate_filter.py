@@ -78,6 +78,25 @@ def test_on_a_known_torque_the_noise_falls_to_the_steady_state_theory_without_la
     assert np.all(np.abs(err.mean(axis=0)) < 3 * theory * math.sqrt(2.0 / f.gain) / math.sqrt(err.shape[0]))
 
 
+def test_a_model_that_is_wrong_by_a_constant_biases_the_rate_unless_the_bias_is_estimated():
+    # GIVEN the body accelerating 1 rad/s^2 more than the model's torque says (a heavier vehicle's lag torque,
+    # a CoG that moved), no noise
+    def run(bias_noise):
+        f = RateFilter(TS, 0.05, SIGMA_G, bias_noise_rad_s2_sqrt_s=bias_noise)
+        w = 0.0
+        for _ in range(3000):
+            w += TS * 1.0
+            out = f.update(np.array([w, 0.0, 0.0]), np.zeros(3), INERTIA, in_flight=True)
+        return out[0] - w, f
+    # THEN the rate-only filter lags by (1 - K) Ts da / K = 0.0433 rad/s (K 0.18776, by hand)
+    err, f = run(0.0)
+    assert err == pytest.approx(-(1.0 - f.gain) * TS * 1.0 / f.gain, rel=1e-6) and err == pytest.approx(-0.0433, abs=1e-4)
+    # AND with the preset's bias state (0.03 (rad/s^2)/sqrt(s)) the bias is learnt (1 rad/s^2 within 1e-6) and
+    # the rate has no error left (within 1e-9 rad/s after 30 s)
+    err, f = run(0.03)
+    assert abs(err) < 1e-9 and f.bias[0] == pytest.approx(1.0, abs=1e-6)
+
+
 def test_on_the_ground_and_on_bad_readings_it_passes_the_measurement_and_restarts():
     f = RateFilter(TS, 0.05, SIGMA_G)
     m = np.array([0.01, -0.02, 0.003])
@@ -173,9 +192,12 @@ def test_the_parameters_are_declared_refused_out_of_range_and_act_over_mavlink()
         in_force = reg.get(name)
         r = reg.set(name, value)
         assert not r.accepted and why in r.reason and r.value == in_force, (name, r)
-    # accepted: the gain follows MPC_RATE_KF_Q (0.5 rad/s^2: 0.838), 0 takes the filter out, the ramp its ticks
+    # accepted: the gain follows MPC_RATE_KF_Q (0.5 rad/s^2 beside the preset's bias state: the rate gain of
+    # the two-state filter, 0.839), 0 takes the filter out, the ramp its ticks
     assert reg.set("MPC_RATE_KF_Q", 0.5).accepted
-    assert lp.ctrl.law.rate_filter.gain == pytest.approx(0.838, abs=1e-3)
+    assert lp.ctrl.law.rate_filter.gain == pytest.approx(RateFilter(TS, 0.5, SIGMA_G, 0.1, 0.03).gain, rel=1e-12)
+    assert lp.ctrl.law.rate_filter.gain == pytest.approx(0.839, abs=1e-3)
+    assert reg.set("MPC_RATE_KF_QB", 0.0).accepted and lp.ctrl.law.rate_filter.bias_gain == 0.0
     assert reg.set("MPC_RATE_KF_Q", 0.0).accepted and lp.ctrl.law.rate_filter is None
     assert reg.set("MPC_ATT_RAMP", 0.05).accepted and lp.ctrl.law._ramp_ticks == 5
     assert reg.set("MPC_RATE_KF_Q", 0.05).accepted and reg.set("MPC_RATE_KF_GATE", 0.5).accepted

@@ -108,19 +108,21 @@ class RateFilter:
         if self.rate is None:
             self.rate = w.copy()
             return w.copy()
-        accel = np.asarray(torque_nm, dtype=float) / np.asarray(inertia_kgm2, dtype=float)
-        pred = self.rate + self.ts_s * (accel + self.bias)
-        if float(np.abs(w - pred).max()) > self.gate_rad_s:
+        # three axes in plain floats: a dozen small numpy calls would cost ~20 us a tick
+        ts, k, kb = self.ts_s, self.gain, self.bias_gain
+        wl, rl, bl, tl = w.tolist(), self.rate.tolist(), self.bias.tolist(), np.asarray(torque_nm, dtype=float).tolist()
+        pred = [rl[i] + ts * (tl[i] / inertia_kgm2[i] + bl[i]) for i in range(3)]
+        innov = [wl[i] - pred[i] for i in range(3)]
+        if max(abs(innov[0]), abs(innov[1]), abs(innov[2])) > self.gate_rad_s:
             # the gyro and the model disagree by far more than in any flight (a wrong gyro, a hit): the
             # measurement as it is, and the filter starts again from it
             self.rate = w.copy()
             self.bias = np.zeros(3)
             self.gated += 1
             return w.copy()
-        innov = w - pred
-        self.rate = pred + self.gain * innov
-        if self.bias_gain:
-            self.bias = self.bias + self.bias_gain * innov
+        self.rate = np.array([pred[i] + k * innov[i] for i in range(3)])
+        if kb:
+            self.bias = np.array([bl[i] + kb * innov[i] for i in range(3)])
         return self.rate.copy()
 
 
