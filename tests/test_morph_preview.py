@@ -179,9 +179,11 @@ def test_switch_off_is_todays_default_to_the_bit():
     af = load_airframe()
     # on the truth, as flown then (the EKF became the default estimator later)
     sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=32.0, estimator="truth")
-    # and without the observers' hand-over low-pass (MPC_TOB_TAU, MPC_DOB_TAU, MPC_OBS_DLYK), which came later
+    # and without the observers' hand-over low-pass (MPC_TOB_TAU, MPC_DOB_TAU, MPC_OBS_DLYK), the setpoint
+    # ramp and the rate filter (MPC_ATT_RAMP, MPC_RATE_KF_Q), which came later
     t = _hover_tuning("default", 0.5, morph_preview=0, torque_observer_time_constant_s=0.0,
-                      position_observer_time_constant_s=0.0, observer_delay_factor=0.0)
+                      position_observer_time_constant_s=0.0, observer_delay_factor=0.0,
+                      attitude_setpoint_ramp_s=0.0, rate_filter_noise_rad_s2=0.0)
     log = run_closed_loop(sc, af, t)
     got = {c: (float(np.abs(log.column(c)).sum()), float(np.abs(log.column(c)).max()))
            for c in ("torque_cmd_y_nm", "x_m", "thrust_cmd_n")}

@@ -34,7 +34,9 @@ from firmware_model.control.flight_controller import ControllerTuning, with_bus_
 from firmware_model.control.mpc_cascade import CascadeParts
 
 TS = 0.01
-OFF = dict(torque_observer_time_constant_s=0.0, position_observer_time_constant_s=0.0, observer_delay_factor=0.0)
+# the hand-over as it was before the low-pass; and without the setpoint ramp and the rate filter, which came later
+OFF = dict(torque_observer_time_constant_s=0.0, position_observer_time_constant_s=0.0, observer_delay_factor=0.0,
+           attitude_setpoint_ramp_s=0.0, rate_filter_noise_rad_s2=0.0)
 
 
 def test_the_time_constant_is_the_floor_or_k_loop_delays():
