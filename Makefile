@@ -23,7 +23,9 @@ run: $(STAMP)
 
 # Two worker processes (pytest-xdist), tests handed out one by one except the modules marked
 # xdist_group (their costly module fixtures, e.g. test_scenarios' flights, are built once, on
-# one worker); the 15 slowest tests listed at the end so they stay visible.
+# one worker); the 15 slowest tests listed at the end so they stay visible. tests/conftest.py hands
+# out the modules that fly or start processes (marks mavlink, clients, slow) first, so the run ends on
+# short unit tests and the two workers finish together.
 PYTEST_PARALLEL := -n 2 --dist loadgroup --durations=15
 
 test: $(STAMP)

@@ -79,3 +79,25 @@ def pytest_runtest_teardown(item, nextitem):
     if (holder is not None and "shared_vehicle" in getattr(item, "fixturenames", ())
             and (nextitem is None or "shared_vehicle" not in getattr(nextitem, "fixturenames", ()))):
         holder.stop()
+
+
+# ---- the order the tests are handed out in (make test: -n 2 --dist loadgroup) ------------
+#: The marks of the tests that fly or start vehicle processes (seconds to a minute each).
+_HEAVY_MARKS = ("mavlink", "clients", "slow")
+
+
+def pytest_collection_modifyitems(session, config, items):
+    # Modules with a test that flies or starts processes first, then the modules of unit tests
+    # (each module kept whole and in its own order: module fixtures are built once per run of a
+    # module's tests). xdist hands the tests out in this order (after the xdist_group units), so
+    # the run ends on the many short tests and both workers finish together, instead of one
+    # worker idling while the other flies the last vehicle of the alphabet (issue 19).
+    first_seen: dict[str, int] = {}
+    heavy: set[str] = set()
+    for item in items:
+        module = item.nodeid.split("::", 1)[0]
+        first_seen.setdefault(module, len(first_seen))
+        if any(item.get_closest_marker(m) is not None for m in _HEAVY_MARKS):
+            heavy.add(module)
+    items.sort(key=lambda item: (item.nodeid.split("::", 1)[0] not in heavy,
+                                 first_seen[item.nodeid.split("::", 1)[0]]))
