@@ -545,7 +545,7 @@ class FcProcess:
             "waypoints_reached": len(self.logic.reached),
             # the scenario driver's own arming (later than 0 while the EKF converges); the
             # commander's flights are evaluated from the mission's start instead (log_merge)
-            "armed_at_s": float(getattr(self.logic, "armed_at_s", 0.0)),
+            "armed_at_s": float(self.logic.armed_at_s),
             "attitude_failures": int(ctrl.law.solver_failures[0]),
             "position_failures": int(ctrl.law.solver_failures[1]),
             "errors": self.errors,

@@ -95,6 +95,10 @@ class RecordingLogic:
     def flight_mode(self) -> str:
         return self._inner.flight_mode
 
+    @property
+    def armed_at_s(self) -> float:
+        return self._inner.armed_at_s
+
     def observe(self, estimate, actuators, battery) -> None:
         self.calls.append(("observe", estimate, actuators, battery))
         self._inner.observe(estimate, actuators, battery)

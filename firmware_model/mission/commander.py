@@ -126,6 +126,7 @@ class Commander(CommanderCommands):
         self.estimate: StateEstimate | None = None
         self.actuators: ActuatorStatus | None = None
         self.t_s = 0.0
+        self._armed_at_s: float | None = None   # the first arming's simulation time
         self._task: GotoTask | LandTask | RtlTask | None = None
         self._task_is_takeoff = False
         self._takeoff_down_m = -config.takeoff_altitude_m
@@ -332,6 +333,11 @@ class Commander(CommanderCommands):
         return True, ""
 
     # -- arming ------------------------------------------------------------------------
+    @property
+    def armed_at_s(self) -> float:
+        """Simulation time of the first arming, s (0 before it; FlightLogic)."""
+        return 0.0 if self._armed_at_s is None else self._armed_at_s
+
     def arm(self, arm: bool, force: bool = False) -> CommandResult:
         """MAV_CMD_COMPONENT_ARM_DISARM (param1 = 1 arm / 0 disarm, param2 = 21196 force)."""
         if arm:
@@ -354,6 +360,8 @@ class Commander(CommanderCommands):
                     return self._reject(_denied(f"pre-arm check failed: {why}"))
             self.ctrl.armed = True
             self.failsafe.on_armed()
+            if self._armed_at_s is None:
+                self._armed_at_s = self.t_s
             self._emit(statustext("armed" + (" (forced)" if force else "")))
             self._start_mode_after_arming()
             return self._ok()

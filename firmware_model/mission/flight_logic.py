@@ -78,6 +78,13 @@ class FlightLogic(Protocol):
         ...
 
     @property
+    def armed_at_s(self) -> float:
+        """Simulation time of the flight's first arming, s (0 before it): the scenario driver's
+        statistics start ``settle_time_s`` after it (the EKF holds it on the ground until it has
+        converged); the commander's flights are evaluated from their mission's start instead."""
+        ...
+
+    @property
     def flight_mode(self) -> str:
         """The flight mode now, as the flight log records it: PX4's name (``AUTO.MISSION``, …)
         for the commander, ``scenario`` for a scenario file's script."""

@@ -8,6 +8,7 @@ and returns its final :class:`~foldquad.gcs.transport.CommandAck`.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
@@ -30,6 +31,24 @@ from foldquad_core.mavlink2 import mavlink2
 from foldquad_core.mission_wire import DEFAULT_FORMATION_NAMES
 
 
+#: Longest wait (wall clock) for the vehicle's pre-arm checks before arming, s.
+ARMABLE_TIMEOUT_S = 10.0
+
+
+def wait_armable(link: Transport, timeout_s: float, stop: Callable[[], bool] | None = None) -> bool | None:
+    """Wait (wall clock) until SYS_STATUS says the pre-arm checks pass; True if so, False at the timeout,
+    None when the vehicle reports no PREARM_CHECK bit at all (nothing to wait for)."""
+    deadline = time.monotonic() + timeout_s
+    tel = link.telemetry
+    while time.monotonic() < deadline and not (stop is not None and stop()):
+        if tel.prearm_ok:
+            return True
+        if tel.sys_status_count and tel.prearm_ok is None:
+            return None          # the vehicle has no PREARM_CHECK bit
+        link.recv(0.05)
+    return True if tel.prearm_ok else (None if tel.prearm_ok is None else False)
+
+
 class Action:
     """Commands that make the vehicle do something, on a :class:`Transport`."""
 
@@ -37,9 +56,15 @@ class Action:
         self._link = link
 
     def arm(self, *, force: bool = False) -> CommandAck:
-        """COMPONENT_ARM_DISARM(1) (``force``: param2 21196, skip the pre-arm checks); when
-        accepted, waits (3 s) for a heartbeat with the armed bit, so that
-        :attr:`Telemetry.armed` is true on return."""
+        """COMPONENT_ARM_DISARM(1) (``force``: param2 21196, skip the pre-arm checks), once the
+        vehicle says it may arm: unless forced, first waits (wall clock, up to
+        :data:`ARMABLE_TIMEOUT_S`) for SYS_STATUS's PREARM_CHECK bit, as a ground station waits for
+        "ready to fly" (the onboard EKF keeps the vehicle on the ground until it has converged,
+        0.65 s of simulation on motion capture, or set its origin from GPS); then asks whatever the
+        bit says, so a refusal comes back with the vehicle's reason. When accepted, waits (3 s) for
+        a heartbeat with the armed bit, so that :attr:`Telemetry.armed` is true on return."""
+        if not force:
+            wait_armable(self._link, ARMABLE_TIMEOUT_S)
         res = self._link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force else 0.0])
         if res.accepted:
             self._link.wait_armed(True)
@@ -221,4 +246,4 @@ def airframe_formations(airframe: str | Path = "foldquad") -> dict[str, tuple[fl
     return {n: tuple(float(a) for a in af.formation(n).arm_angles_rad) for n in af.formation_names}
 
 
-__all__ = ["Action", "airframe_formations"]
+__all__ = ["ARMABLE_TIMEOUT_S", "Action", "airframe_formations", "wait_armable"]

@@ -84,7 +84,7 @@ import time
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
-from foldquad.gcs.actions import Action, airframe_formations
+from foldquad.gcs.actions import ARMABLE_TIMEOUT_S, Action, airframe_formations, wait_armable
 from foldquad.gcs.mission_following import MissionFlight, MissionFollower
 from foldquad.gcs.mission_transfer import MissionTransfer
 from foldquad.gcs.params import ParamValue, Params
@@ -157,16 +157,8 @@ class VehicleLink(Transport):
         self.close()
 
     # ------------------------------------------------------------------ actions (actions.py)
-    def arm(self, *, force: bool = False, wait_armable_s: float | None = None) -> CommandAck:
-        """COMPONENT_ARM_DISARM(1), once the vehicle says it may arm: first waits (wall clock, up
-        to ``wait_armable_s``, default :data:`ARMABLE_TIMEOUT_S`; 0: not at all) for SYS_STATUS's
-        PREARM_CHECK bit, as a ground station waits for "ready to fly" — the onboard EKF holds the
-        vehicle on the ground until it has converged (0.65 s of simulation on motion capture) or
-        set its origin (GPS). ``force`` (param2 21196) skips both the wait and the checks. When
-        accepted, waits (3 s) for a heartbeat with the armed bit (:meth:`Action.arm`)."""
-        wait_s = ARMABLE_TIMEOUT_S if wait_armable_s is None else float(wait_armable_s)
-        if not force and wait_s > 0.0:
-            wait_armable(self, wait_s)
+    @_doc_of(Action.arm)
+    def arm(self, *, force: bool = False) -> CommandAck:
         return self.action.arm(force=force)
 
     @_doc_of(Action.disarm)
@@ -293,22 +285,6 @@ def connect(url: str = DEFAULT_URL, *, timeout_s: float | None = None, **options
     return link
 
 
-#: Longest wait (wall clock) for the vehicle's pre-arm checks before arming, s.
-ARMABLE_TIMEOUT_S = 10.0
-
-
-def wait_armable(link: VehicleLink, timeout_s: float, stop: Callable[[], bool] | None = None) -> bool | None:
-    """Wait (wall clock) until SYS_STATUS says the pre-arm checks pass; True if so, False at the timeout,
-    None when the vehicle reports no PREARM_CHECK bit at all (nothing to wait for)."""
-    deadline = time.monotonic() + timeout_s
-    tel = link.telemetry
-    while time.monotonic() < deadline and not (stop is not None and stop()):
-        if tel.prearm_ok:
-            return True
-        if tel.sys_status_count and tel.prearm_ok is None:
-            return None          # the vehicle has no PREARM_CHECK bit
-        link.recv(0.05)
-    return True if tel.prearm_ok else (None if tel.prearm_ok is None else False)
 
 
 def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s: float,
@@ -369,4 +345,4 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
 
 
 __all__ = ["ActuatorSample", "CommandAck", "LinkTiming", "MissionFlight", "ParamValue", "VehicleLink",
-           "airframe_formations", "connect", "fly_mission"]
+           "airframe_formations", "connect", "fly_mission", "wait_armable", "ARMABLE_TIMEOUT_S"]
