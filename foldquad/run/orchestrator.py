@@ -273,7 +273,10 @@ def run_mavlink(scenario_name: str | Path = "hover", out_dir: str | Path | None 
         raise
     gcs_stop.set()
     if gcs_thread is not None:
-        gcs_thread.join(10.0)
+        # a failed run ends within 2 s (a process died: the ground station may be inside a
+        # command's retries, 4 x 1 s, that do not look at the stop): the daemon thread gets the
+        # same short grace as on Ctrl-C; a finished run waits for it to write its outcome
+        gcs_thread.join(10.0 if outcome.ok else 0.5)
     total_wall = time.perf_counter() - t0
     if not outcome.ok:
         # The process that died first is the culprit; its peer then exits with
