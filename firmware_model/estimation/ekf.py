@@ -58,6 +58,7 @@ import numpy as np
 from foldquad_core.airframe import Airframe
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.messages import GPS_FIX_3D, ImuSample, SensorFrame, StateEstimate
+from firmware_model.estimation.gyro_torque_check import GyroTorqueCheck
 from firmware_model.estimation.lever_arm import CogLeverArm
 from firmware_model.estimation.mocap_rates import MocapRateFilter, TorqueModel
 from firmware_model.estimation.params import SENSORS, EkfParams
@@ -359,6 +360,13 @@ class ErrorStateEkf:
         self._act_hist: deque = deque(maxlen=2 * FALLBACK_POSE_HISTORY)
         self.stats["gyro_fallback_ticks"] = 0
         self.stats["gyro_fallback_engaged"] = 0
+        # without motion capture the gyro is checked against the motor torques (issue 17: a WRONG gyro)
+        self._tq_check = None if "mocap" in self.aiding else GyroTorqueCheck(
+            airframe, max(p.gyro_torque_gate_rad_s2, 1e-9), p.gyro_torque_window_s, p.gyro_torque_trigger_s,
+            p.gyro_torque_bias_tau_s, AT_REST_RATE_RAD_S)
+        if self._tq_check is not None:
+            self.stats["gyro_torque_judged"] = 0
+            self.stats["gyro_torque_max_rad_s2"] = 0.0
 
     # -- the nominal state as arrays (kept as floats inside) ---------------------------------
     @property
@@ -443,6 +451,8 @@ class ErrorStateEkf:
         theta = _floats(arm_angles_rad, 4)
         if theta is None or not _finite(theta):
             theta = self.lever._theta if self.lever._theta is not None else (0.0, 0.0, 0.0, 0.0)
+        if self._tq_check is not None and checked_gyro is not None and thrust_sum is not None:
+            self._gyro_torque_check(t_us, checked_gyro, motor_thrust_n, theta)
         if self._fb_enabled:
             self._act_hist.append((t_us, motor_thrust_n, theta))
             if self._fb_mode:
@@ -674,6 +684,28 @@ class ErrorStateEkf:
         # a distrusted gyro is still integrated (nothing replaces it; the status says the attitude is
         # not valid) so that the window check can see it agree again
         return g
+
+    def _gyro_torque_check(self, t_us: int, gyro: tuple, thrusts, theta: tuple) -> None:
+        """The gyro's angular acceleration against the motor torques
+        (:class:`~firmware_model.estimation.gyro_torque_check.GyroTorqueCheck`); failing it distrusts
+        the gyro at once (a wrong gyro tips this vehicle over within half a second)."""
+        p = self.params
+        h = self.health["gyro"]
+        if p.gyro_torque_gate_rad_s2 <= 0.0 or not h.trusted:
+            return
+        c = self._tq_check
+        c.gate_rad_s2 = p.gyro_torque_gate_rad_s2
+        c.trigger_us = int(round(p.gyro_torque_trigger_s * 1e6))
+        failed = c.update(t_us, gyro, thrusts, theta)
+        st = self.stats
+        st["gyro_torque_judged"] = c.judged
+        st["gyro_torque_max_rad_s2"] = round(c.statistic_max, 3)
+        if failed:
+            h.rejected += 1
+            h.share = 1.0                          # broken, not noisy: the window is the evidence
+            self._event("gyro", h.record(t_us, False, (
+                f"angular acceleration {c.statistic:.1f} rad/s^2 off the motor torques' > FQ_GYR_TQ_GATE "
+                f"{p.gyro_torque_gate_rad_s2:g} for {p.gyro_torque_trigger_s:g} s")), t_us)
 
     def _checked_accel(self, t_us: int, a, thrust_sum_n: float | None) -> tuple | None:
         a = _floats(a, 3)

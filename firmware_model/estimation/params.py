@@ -148,6 +148,22 @@ class EkfParams:
         1.0, unit="rad/s^2", min=0.01, max=100.0, param="FQ_GYR_FB_ACC",
         description="angular acceleration the fallback's torque model leaves out (white); sets its gains")
 
+    # -- the gyro against the motor torques (without motion capture) -------------
+    gyro_torque_gate_rad_s2: float = tunable(
+        5.0, unit="rad/s^2", min=0.0, max=100.0, param="FQ_GYR_TQ_GATE",
+        description="without motion capture, the gyro is distrusted when its roll/pitch angular acceleration "
+                    "departs from the motor torques' by more than this (window mean, bias removed; 0: off)")
+    gyro_torque_window_s: float = tunable(
+        0.05, unit="s", min=0.02, max=0.5, param="FQ_GYR_TQ_WIN",
+        description="window of the gyro/torque check's mean (read when the EKF is built)")
+    gyro_torque_trigger_s: float = tunable(
+        0.02, unit="s", min=0.0, max=1.0, param="FQ_GYR_TQ_TTRI",
+        description="time beyond FQ_GYR_TQ_GATE before the gyro is distrusted")
+    gyro_torque_bias_tau_s: float = tunable(
+        1.0, unit="s", min=0.1, max=30.0, param="FQ_GYR_TQ_TAU",
+        description="time constant of the gyro/torque residual's bias (CoG error, drag); the check judges "
+                    "after 3x this of flight (read when the EKF is built)")
+
     def __post_init__(self) -> None:
         validate(self)
 
