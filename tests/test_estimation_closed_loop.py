@@ -149,36 +149,65 @@ def test_gyro_fault_in_a_hover_lands_in_place_on_the_motion_capture_rates(ftype,
     assert log.estimator["stats"]["gyro_fallback_ticks"] > 0
 
 
-@pytest.mark.parametrize("ftype", ["wrong", "garbage"])
-def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype):
-    """With GPS aiding nothing measures the attitude fast enough to replace the gyro: GARBAGE is refused at
-    its first sample and the flight terminated (the vehicle falls where it was); WRONG reads plausible
-    rates and is caught only by the attitude failure detector (FD_FAIL_R, 60 deg for 0.3 s) once the
-    vehicle tumbles: it falls 2.0-3.1 m away (seeds 1, 3, 4), the issue's 1.5 m not met."""
+@pytest.mark.parametrize("ftype, seed", [("wrong", 1), ("wrong", 2), ("wrong", 3), ("wrong", 4), ("wrong", 5),
+                                         ("garbage", 1)])
+def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
+    """Issue 17 with GPS aiding: nothing measures the attitude fast enough to replace the gyro, so a gyro that
+    fails ends the flight where the vehicle is. GARBAGE is refused at its first samples; WRONG (turned 90 deg
+    about z) reads plausible rates, and its angular acceleration departs from the motor torques' within
+    ~0.1 s (FQ_GYR_TQ_GATE): distrusted, the health bit cleared, flight terminated, the vehicle falls within
+    centimetres of the hold point (before the check: the attitude failure detector 0.82-0.89 s after the
+    fault, 2.0-3.1 m away)."""
+    import re
+
     import numpy as np
 
     from foldquad_core.faults import fault_from_names
     from foldquad_core.scenario import ScheduledFault
     from foldquad.sim.closed_loop import run_closed_loop
 
-    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=16.0,
+    # GIVEN the GPS hover at 2 m, the gyro failing at 12 s
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=16.0, seed=seed,
                              faults=(ScheduledFault(12.0, fault_from_names("gyro", ftype, 0)),))
-    log = run_closed_loop(sc, AF, ControllerTuning.load(), apply_faults=True, estimator="ekf", aiding="gps")
+    log = run_closed_loop(sc, AF, ControllerTuning.load(), seed=seed, apply_faults=True, estimator="ekf",
+                          aiding="gps")
     d = log.data
     after = d["t_s"] >= 12.0
     k0 = int(np.argmax(after))
     hor = np.hypot(d["x_m"][after] - d["x_m"][k0], d["y_m"][after] - d["y_m"][k0])   # from the hold point
     ev = {e["event"]: e for e in log.failsafe_events}
-    # the motors are off within 1 s of the fault and the vehicle is on the ground: no flight under power
-    first = min(e["t_s"] for e in log.failsafe_events if e["action"] == "terminate")
-    assert first - 12.0 <= 1.0 and abs(d["z_m"][-1]) < 0.01 and d["thrust_cmd_n"][-1] == 0.0, log.failsafe_events
-    if ftype == "garbage":
-        # terminated on the gyro's loss (measured 12.03 s: 5 samples refused in a row), fell within
-        # 0.3 m of the hold point from 2 m (measured 0.059 m)
-        assert ev["gyro_lost"]["action"] == "terminate" and hor.max() < 0.3, (ev, hor.max())
-    else:
-        # the attitude failure detector first (measured 12.79 s), the fall ends within 3 m (measured 1.97 m, seed 1)
-        assert ev["attitude_failure"]["action"] == "terminate" and hor.max() < 3.0, (ev, hor.max())
+    # THEN the EKF distrusts the gyro (its health bit) within 3 s -- measured 0.04 s GARBAGE (5 refused in a
+    # row), 0.10-0.17 s WRONG (seeds 1-5) -- for the reason that fits the fault ...
+    lost = [e for e in log.estimator["events"] if e["event"] == "distrusted"]
+    assert lost and lost[0]["sensor"] == "gyro" and 12.0 <= lost[0]["t_s"] <= 15.0, log.estimator["events"]
+    want = "motor torques" if ftype == "wrong" else "out of range|jumps"
+    assert re.search(want, lost[0]["reason"]), lost[0]
+    # ... the failsafe terminates on the gyro's loss before the attitude failure detector would have (it took
+    # 0.82-0.89 s), the motors are off and the vehicle is on the ground at the end ...
+    assert ev["gyro_lost"]["action"] == "terminate" and ev["gyro_lost"]["t_s"] - 12.0 <= 0.3, log.failsafe_events
+    assert "attitude_failure" not in ev, log.failsafe_events
+    assert abs(d["z_m"][-1]) < 0.01 and d["thrust_cmd_n"][-1] == 0.0
+    # ... and it fell within 0.3 m of the hold point from 2 m (the issue's bound is 1.5 m; measured 0.030-0.098 m
+    # WRONG, 0.056 m GARBAGE seed 1: 3x the worst)
+    assert hor.max() < 0.3, hor.max()
+
+
+@pytest.mark.parametrize("scenario, seed", [("hover", 2), ("square", 3)])
+def test_the_gyro_torque_check_never_trips_a_healthy_gps_flight(scenario, seed):
+    """The gyro/torque check (FQ_GYR_TQ_GATE 5 rad/s^2) beside healthy GPS flights: the hover with its three
+    formation changes and the square (turns, changes mid-side) judge tens of windows and stay far under the
+    gate (measured over GPS hovers 1-10, squares 1-3: at most 0.50 rad/s^2; every airborne window, judged or
+    not, at most 0.59), and nothing is distrusted."""
+    from foldquad.sim.closed_loop import run_closed_loop
+
+    sc = dataclasses.replace(load_scenario(scenario, AF.formation_names), seed=seed)
+    log = run_closed_loop(sc, AF, ControllerTuning.load(), seed=seed, estimator="ekf", aiding="gps")
+    st = log.estimator["stats"]
+    assert not log.estimator["events"] and not log.failsafe_events, (log.estimator["events"], log.failsafe_events)
+    # judged at all (the take-off's settling and a calm hover's noise-level rates are not) ...
+    assert st["gyro_torque_judged"] >= 20, st
+    # ... and at most a fifth of the gate (measured 0.502 hover seed 2, 0.378 square seed 3)
+    assert st["gyro_torque_max_rad_s2"] < 1.0, st
 
 
 def test_accel_wrong_is_undetectable_in_a_hover_and_harmless(monkeypatch):
