@@ -166,8 +166,10 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
     from foldquad_core.scenario import ScheduledFault
     from foldquad.sim.closed_loop import run_closed_loop
 
-    # GIVEN the GPS hover at 2 m, the gyro failing at 12 s
-    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=16.0, seed=seed,
+    # GIVEN the GPS hover at 2 m, the gyro failing at 12 s (WRONG: 10 s on, past when the pass per window that
+    # stands in for the motion capture's check would have trusted it again, 20.0 s before that was stopped)
+    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=22.0 if ftype == "wrong" else 16.0,
+                             seed=seed,
                              faults=(ScheduledFault(12.0, fault_from_names("gyro", ftype, 0)),))
     log = run_closed_loop(sc, AF, ControllerTuning.load(), seed=seed, apply_faults=True, estimator="ekf",
                           aiding="gps")
@@ -190,6 +192,9 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
     # ... and it fell within 0.3 m of the hold point from 2 m (the bound is 1.5 m; measured 0.030-0.098 m
     # WRONG, 0.056 m GARBAGE seed 1: 3x the worst)
     assert hor.max() < 0.3, hor.max()
+    # ... and a gyro shown wrong stays distrusted on the ground (its health bit stays clear)
+    assert [e["event"] for e in log.estimator["events"] if e["sensor"] == "gyro"] == ["distrusted"]
+    assert log.estimator["trusted"]["gyro"] is False
 
 
 @pytest.mark.parametrize("scenario, seed", [("hover", 2), ("square", 3)])

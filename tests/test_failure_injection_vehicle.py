@@ -210,3 +210,50 @@ def test_gyro_fault_on_the_ekf_lands_in_place(tmp_path, ftype):
     assert abs(z[-1]) < 0.01 and hor[-1] < 0.15, (z[-1], hor[-1])
     print(f"gyro {ftype}: fault t={t_fault:.2f} s, gyro_lost +{t_lost - t_fault:.2f} s, max horizontal "
           f"{hor.max():.3f} m, on the ground {hor[-1]:.3f} m from the hold point")
+
+
+def test_gyro_wrong_with_gps_aiding_terminates_where_it_is(tmp_path):
+    """Issue 17 over MAVLink with GPS aiding: MAV_CMD_INJECT_FAILURE gyro WRONG (turned 90 deg about z) in a
+    hover. Nothing replaces the gyro without motion capture; its angular acceleration departs from the motor
+    torques' (FQ_GYR_TQ_GATE) within ~0.1 s: the health bit is cleared, the flight terminated, and the
+    vehicle falls where it was, long before the attitude failure detector would have seen the tumble."""
+    import numpy as np
+
+    from foldquad_core.flight_log import read_flight_log
+    from test_clients import running_vehicle
+
+    with running_vehicle(tmp_path, ["--estimator", "ekf", "--aiding", "gps"]) as v:
+        obs = v.observer
+        obs.param_set("SYS_FAILURE_EN", 1)
+        # GIVEN a hover at 2 m on the EKF with GPS: home (HOME_POSITION) is known once the EKF has its origin,
+        # asked before arming (asked after, its wall-clock wait let COM_DISARM_LAND disarm at --speed max)
+        wait_text(v, r"EKF: origin set")
+        end = time.monotonic() + 10.0
+        while obs.home_amsl_m() is None:
+            assert time.monotonic() < end, texts(v)[-5:]
+        take_off(v)
+        v.pump(2.0)
+        # WHEN the gyro turns WRONG
+        assert obs.command(INJECT, [GYRO, mav.FAILURE_TYPE_WRONG, 0]).accepted
+        # THEN the EKF names the check, the failsafe terminates, the health bit is cleared
+        wait_text(v, r"EKF: gyro no longer trusted \(angular acceleration")
+        wait_text(v, r"failsafe: gyro lost: .* -> terminate")
+        ss = obs.request_message(mav.MAVLINK_MSG_ID_SYS_STATUS, "SYS_STATUS", timeout_s=3.0)
+        assert ss is not None and not ss.onboard_control_sensors_health & mav.MAV_SYS_STATUS_SENSOR_3D_GYRO
+        v.pump(2.0)
+    sitl_log = (tmp_path / "run" / "sitl.log").read_text()
+    fc_log = (tmp_path / "run" / "fc.log").read_text()
+    t_fault = float(re.search(r"fault: gyro \w+ at t=([0-9.]+) s", sitl_log).group(1))
+    t_lost = float(re.search(r"failsafe: gyro_lost at t=([0-9.]+) s", fc_log).group(1))
+    # the health bit within 3 s of the fault (measured by hand 0.11 s; in process 0.10-0.17 s over seeds 1-5)
+    assert 0.0 < t_lost - t_fault <= 3.0, (t_fault, t_lost)
+    assert "attitude failure" not in fc_log
+    log = read_flight_log(tmp_path / "run" / "sitl_log.arrows")
+    t = log.columns["t_us"] * 1e-6
+    x, y, z = (log.columns[c] for c in ("x_m", "y_m", "z_m"))
+    k0 = int(np.argmax(t >= t_fault))
+    hor = np.hypot(x[k0:] - x[k0], y[k0:] - y[k0])
+    # fell from 2 m within 0.3 m of where it was (the issue's 1.5 m; measured 0.058 m by hand), on the ground
+    assert hor.max() < 0.3 and abs(z[-1]) < 0.01, (hor.max(), z[-1])
+    print(f"gyro WRONG, GPS: fault t={t_fault:.2f} s, gyro_lost +{t_lost - t_fault:.2f} s, max horizontal "
+          f"{hor.max():.3f} m")

@@ -364,6 +364,10 @@ class ErrorStateEkf:
         self._tq_check = None if "mocap" in self.aiding else GyroTorqueCheck(
             airframe, max(p.gyro_torque_gate_rad_s2, 1e-9), p.gyro_torque_window_s, p.gyro_torque_trigger_s,
             p.gyro_torque_bias_tau_s, AT_REST_RATE_RAD_S)
+        # a gyro that failed the torque check has shown it is wrong: the pass per window that stands in for
+        # the motion capture's check no longer counts for it (on the ground, after the termination, a turned
+        # gyro reads what a good one reads and would be trusted again after FQ_EKF_RECOV_T)
+        self._gyro_tq_failed = False
         if self._tq_check is not None:
             self.stats["gyro_torque_judged"] = 0
             self.stats["gyro_torque_max_rad_s2"] = 0.0
@@ -676,7 +680,7 @@ class ErrorStateEkf:
         # window check against the motion capture, which per-sample passes would outvote; without
         # motion capture one pass per window stands in for the check, else the first refusal -- one
         # jump -- would be the gyro's only outcome and distrust it at once)
-        if self._gyro_pass_due_us is not None and t_us >= self._gyro_pass_due_us:
+        if self._gyro_pass_due_us is not None and t_us >= self._gyro_pass_due_us and not self._gyro_tq_failed:
             self._gyro_pass_due_us = t_us + int(self.params.imu_check_window_s * 1e6)
             self._event("gyro", self.health["gyro"].record(t_us, True), t_us)
         self._last_gyro = g
@@ -701,6 +705,7 @@ class ErrorStateEkf:
         st["gyro_torque_judged"] = c.judged
         st["gyro_torque_max_rad_s2"] = round(c.statistic_max, 3)
         if failed:
+            self._gyro_tq_failed = True
             h.rejected += 1
             h.share = 1.0                          # broken, not noisy: the window is the evidence
             self._event("gyro", h.record(t_us, False, (
