@@ -456,7 +456,7 @@ class ErrorStateEkf:
         if theta is None or not _finite(theta):
             theta = self.lever._theta if self.lever._theta is not None else (0.0, 0.0, 0.0, 0.0)
         if self._tq_check is not None and checked_gyro is not None and thrust_sum is not None:
-            self._gyro_torque_check(t_us, checked_gyro, motor_thrust_n, theta)
+            self._gyro_torque_check(t_us, checked_gyro, motor_thrust_n, theta, thrust_sum)
         if self._fb_enabled:
             self._act_hist.append((t_us, motor_thrust_n, theta))
             if self._fb_mode:
@@ -689,7 +689,7 @@ class ErrorStateEkf:
         # not valid) so that the window check can see it agree again
         return g
 
-    def _gyro_torque_check(self, t_us: int, gyro: tuple, thrusts, theta: tuple) -> None:
+    def _gyro_torque_check(self, t_us: int, gyro: tuple, thrusts, theta: tuple, thrust_sum_n: float) -> None:
         """The gyro's angular acceleration against the motor torques
         (:class:`~firmware_model.estimation.gyro_torque_check.GyroTorqueCheck`); failing it distrusts
         the gyro at once (a wrong gyro tips this vehicle over within half a second)."""
@@ -700,7 +700,7 @@ class ErrorStateEkf:
         c = self._tq_check
         c.gate_rad_s2 = p.gyro_torque_gate_rad_s2
         c.trigger_us = int(round(p.gyro_torque_trigger_s * 1e6))
-        failed = c.update(t_us, gyro, thrusts, theta)
+        failed = c.update(t_us, gyro, thrusts, theta, thrust_sum_n)
         st = self.stats
         st["gyro_torque_judged"] = c.judged
         st["gyro_torque_max_rad_s2"] = round(c.statistic_max, 3)

@@ -5,9 +5,11 @@ magnetometer sees two axes, GPS velocity the tilt over seconds), and a gyro that
 plausible but wrong rates (FAILURE_TYPE WRONG: mounted turned 90° about body z) makes the
 attitude loop unstable: the vehicle tumbles within half a second. The physics still checks
 it: the change of the gyro's reading over a short window must be the angular acceleration
-the measured motor thrusts give, α = I⁻¹ (M(θ) f − ω × I ω)
-(:class:`~firmware_model.estimation.mocap_rates.TorqueModel`, the controller's airframe at
-the measured arm angles). A gyro turned about z reads the roll acceleration on the pitch axis
+the measured motor thrusts give, α = I⁻¹ M(θ) f (the allocation matrix's torque rows and the
+inertia of the controller's airframe at the measured arm angles, as the gyro fallback's
+:class:`~firmware_model.estimation.mocap_rates.TorqueModel`, without its gyroscopic term
+I⁻¹ (ω × I ω): at most 0.14 rad/s² in the healthy GPS flights measured, |ω_xy| ≤ 0.76 rad/s,
+|ω_z| ≤ 0.29 rad/s; left out for the cost, a 2x4 product a tick). A gyro turned about z reads the roll acceleration on the pitch axis
 and the pitch acceleration on the roll axis; the residual is √2 |α|.
 
 Per IMU sample k (the mean rate over the tick that ends at t_k, PX4's delta-angle convention)
@@ -45,7 +47,8 @@ from collections import deque
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.constants import GRAVITY_M_S2
-from firmware_model.estimation.mocap_rates import TorqueModel
+from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.small_linalg import inverse_3x3
 
 
 class GyroTorqueCheck:
@@ -85,7 +88,9 @@ class GyroTorqueCheck:
                 and min_rate_rad_s >= 0.0):
             raise ValueError(f"GyroTorqueCheck: trigger_s {trigger_s!r} and min_rate_rad_s {min_rate_rad_s!r} "
                              "must be >= 0")
-        self.model = TorqueModel(airframe)
+        self._constants = GeometryConstants.from_airframe(airframe, formation_residuals_kgm2(airframe))
+        self._theta: tuple | None = None
+        self._j: tuple = ()
         self.gate_rad_s2 = float(gate_rad_s2)
         self.window_us = int(round(window_s * 1e6))
         self.trigger_us = int(round(trigger_s * 1e6))
@@ -97,13 +102,22 @@ class GyroTorqueCheck:
         self._flying_since_us: int | None = None
         self.reset()
 
+    def _refresh(self, theta: tuple) -> None:
+        """J = the roll and pitch rows of I⁻¹ M(θ) (torque rows), 2x4 row-major, at the arm angles θ."""
+        _, alloc, inertia = geometry_snapshot_scalar(theta, self._constants)
+        i = inverse_3x3(inertia)
+        m = alloc[4:16]
+        self._j = tuple(i[3 * r] * m[c] + i[3 * r + 1] * m[4 + c] + i[3 * r + 2] * m[8 + c]
+                        for r in (0, 1) for c in range(4))
+        self._theta = theta
+
     def reset(self) -> None:
         """Forget the history (a gap in the IMU stream, a restart); the bias is kept."""
         self._t: int | None = None
         self._g: tuple | None = None
-        self._alpha: deque = deque(maxlen=3)      # α at the last three sample instants (x, y)
+        self._alpha: tuple | None = None           # α (x, y) at the previous two sample instants, 4 floats
         self._res: deque = deque()                 # (t_us, e_x, e_y, gyro still) in the window
-        self._sum = [0.0, 0.0]
+        self._sx = self._sy = 0.0                  # Σ e over the window
         self._still = 0                            # samples in the window whose |ω_xy| < min_rate
         self._above_since_us: int | None = None
         if not hasattr(self, "bias"):
@@ -112,9 +126,10 @@ class GyroTorqueCheck:
             self.statistic_max = 0.0
             self.judged = 0
 
-    def update(self, t_us: int, gyro: tuple, thrusts_n, theta: tuple) -> bool:
-        """One IMU sample that passed the gyro's own checks, with the measured motor thrusts (4, N)
-        and arm angles (4, rad) at its time. Returns True when the gyro fails the check."""
+    def update(self, t_us: int, gyro: tuple, thrusts_n, theta: tuple, thrust_sum_n: float | None = None) -> bool:
+        """One IMU sample that passed the gyro's own checks, with the measured motor thrusts (4, N; their sum
+        ``thrust_sum_n`` if the caller has it) and arm angles (4, rad) at its time. Returns True when the gyro
+        fails the check."""
         t_prev = self._t
         if t_prev is not None:
             dt_us = t_us - t_prev
@@ -123,18 +138,27 @@ class GyroTorqueCheck:
             if dt_us <= 0 or dt_us > 2 * self._nominal_dt_us:
                 self.reset()                       # a gap: the differences would span it
                 t_prev = None
-        a = self.model.alpha(thrusts_n, theta, gyro)
-        self._alpha.append((a[0], a[1]))
+        th = self._theta
+        if th is None or (theta != th and max(abs(theta[0] - th[0]), abs(theta[1] - th[1]), abs(theta[2] - th[2]),
+                                              abs(theta[3] - th[3])) > 1e-3):
+            self._refresh(theta)
+        f0, f1, f2, f3 = thrusts_n.tolist() if hasattr(thrusts_n, "tolist") else thrusts_n
+        j = self._j
+        ax = j[0] * f0 + j[1] * f1 + j[2] * f2 + j[3] * f3
+        ay = j[4] * f0 + j[5] * f1 + j[6] * f2 + j[7] * f3
+        hist = self._alpha
         g_prev = self._g
         self._t, self._g = t_us, gyro
-        if t_prev is None or len(self._alpha) < 3:
+        self._alpha = (ax, ay) if hist is None else (hist[-2], hist[-1], ax, ay)
+        if t_prev is None or hist is None or len(hist) < 4:
             return False
+        a0x, a0y, a1x, a1y = hist
         dt = (t_us - t_prev) * 1e-6
-        (a0x, a0y), (a1x, a1y), (a2x, a2y) = self._alpha
-        ex = (gyro[0] - g_prev[0]) - dt * (a0x / 6.0 + 2.0 * a1x / 3.0 + a2x / 6.0)
-        ey = (gyro[1] - g_prev[1]) - dt * (a0y / 6.0 + 2.0 * a1y / 3.0 + a2y / 6.0)
-        rate = math.hypot(gyro[0], gyro[1])
-        if float(sum(thrusts_n)) < self._half_weight_n:
+        ex = (gyro[0] - g_prev[0]) - dt * (a0x / 6.0 + 2.0 * a1x / 3.0 + ax / 6.0)
+        ey = (gyro[1] - g_prev[1]) - dt * (a0y / 6.0 + 2.0 * a1y / 3.0 + ay / 6.0)
+        if thrust_sum_n is None:
+            thrust_sum_n = float(sum(thrusts_n))
+        if thrust_sum_n < self._half_weight_n:
             self._flying_since_us = None
         elif self._flying_since_us is None:
             self._flying_since_us = t_us
@@ -148,23 +172,22 @@ class GyroTorqueCheck:
         ex -= bx * dt
         ey -= by * dt
         res = self._res
-        still = rate < self.min_rate_rad_s
+        still = gyro[0] * gyro[0] + gyro[1] * gyro[1] < self.min_rate_rad_s ** 2
         res.append((t_us, ex, ey, still))
-        s = self._sum
-        s[0] += ex
-        s[1] += ey
+        self._sx += ex
+        self._sy += ey
         self._still += still
         while t_us - res[0][0] >= self.window_us:
             _, ox, oy, o_still = res.popleft()
-            s[0] -= ox
-            s[1] -= oy
+            self._sx -= ox
+            self._sy -= oy
             self._still -= o_still
         span_us = t_us - res[0][0] + (t_us - t_prev)
         if (span_us < self.window_us or self._still or self._flying_since_us is None
                 or t_us - self._flying_since_us < self._settle_us):
             self._above_since_us = None
             return False
-        stat = math.hypot(s[0], s[1]) / (span_us * 1e-6)
+        stat = math.hypot(self._sx, self._sy) / (span_us * 1e-6)
         self.statistic = stat
         self.judged += 1
         if stat > self.statistic_max:

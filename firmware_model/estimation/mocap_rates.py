@@ -24,10 +24,9 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
 from foldquad_core.airframe import Airframe
-from foldquad_core.geometry import allocation_matrix, formation_residuals_kgm2, inertia_blended_kgm2
+from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.small_linalg import inverse_3x3
 from firmware_model.estimation.quaternion import conjugate_f, exp_rotvec_f, log_quaternion_f, multiply_f, normalized_f
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -67,33 +66,34 @@ class TorqueModel:
     """Angular acceleration from the measured motor thrusts and arm angles (body FRD, rad/s²).
 
     α = I⁻¹ (M(θ) f − ω × I ω), M the allocation matrix's torque rows and I the inertia about
-    the CoG of the airframe at θ (:mod:`foldquad_core.geometry`), recomputed when θ moves by more
-    than 1 mrad (the numpy work, ~0.1 ms, then; floats otherwise).
+    the CoG of the airframe at θ (:mod:`foldquad_core.geometry`'s scalar snapshot, the same model
+    as :func:`~foldquad_core.geometry.allocation_matrix` and
+    :func:`~foldquad_core.geometry.inertia_blended_kgm2` to a few ulp), recomputed when θ moves by
+    more than 1 mrad (~15 µs of floats then, while the arms move; 1–2 µs otherwise).
     """
 
     def __init__(self, airframe: Airframe) -> None:
         self.airframe = airframe
-        self._residuals = formation_residuals_kgm2(airframe)
+        self._constants = GeometryConstants.from_airframe(airframe, formation_residuals_kgm2(airframe))
         self._theta: tuple | None = None
         self._m: tuple = ()
         self._i: tuple = ()
         self._i_inv: tuple = ()
 
     def _refresh(self, theta: tuple) -> None:
-        th = np.asarray(theta, dtype=float)
-        M = allocation_matrix(th, self.airframe)[1:4]
-        inertia = inertia_blended_kgm2(th, self.airframe, self._residuals)
-        self._m = tuple(M.reshape(12).tolist())
-        self._i = tuple(inertia.reshape(9).tolist())
-        self._i_inv = tuple(np.linalg.inv(inertia).reshape(9).tolist())
+        _, alloc, inertia = geometry_snapshot_scalar(theta, self._constants)
+        self._m = alloc[4:16]
+        self._i = inertia
+        self._i_inv = inverse_3x3(inertia)
         self._theta = theta
 
     def alpha(self, thrusts_n, theta: tuple, omega: tuple) -> tuple:
         """α for motor thrusts ``thrusts_n`` (4, N), arm angles ``theta`` (4, rad), body rate ``omega``."""
         t = self._theta
-        if t is None or max(abs(a - b) for a, b in zip(theta, t)) > 1e-3:
+        if t is None or (theta != t and max(abs(theta[0] - t[0]), abs(theta[1] - t[1]), abs(theta[2] - t[2]),
+                                            abs(theta[3] - t[3])) > 1e-3):
             self._refresh(theta)
-        f0, f1, f2, f3 = (float(x) for x in thrusts_n)
+        f0, f1, f2, f3 = thrusts_n.tolist() if hasattr(thrusts_n, "tolist") else thrusts_n
         m = self._m
         tau = (m[0] * f0 + m[1] * f1 + m[2] * f2 + m[3] * f3, m[4] * f0 + m[5] * f1 + m[6] * f2 + m[7] * f3,
                m[8] * f0 + m[9] * f1 + m[10] * f2 + m[11] * f3)
