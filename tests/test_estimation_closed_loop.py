@@ -156,8 +156,8 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
     fails ends the flight where the vehicle is. GARBAGE is refused at its first samples; WRONG (turned 90 deg
     about z) reads plausible rates, and its angular acceleration departs from the motor torques' within
     ~0.1 s (FQ_GYR_TQ_GATE): distrusted, the health bit cleared, flight terminated, the vehicle falls within
-    centimetres of the hold point (before the check: the attitude failure detector 0.82-0.89 s after the
-    fault, 2.0-3.1 m away)."""
+    centimetres of the hold point (before the check: the attitude failure detector 0.81-0.96 s after the
+    fault, 1.26-2.66 m away, seeds 1-5)."""
     import re
 
     import numpy as np
@@ -179,18 +179,18 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
     hor = np.hypot(d["x_m"][after] - d["x_m"][k0], d["y_m"][after] - d["y_m"][k0])   # from the hold point
     ev = {e["event"]: e for e in log.failsafe_events}
     # THEN the EKF distrusts the gyro (its health bit) within 3 s -- measured 0.04 s GARBAGE (5 refused in a
-    # row), 0.10-0.17 s WRONG (seeds 1-5) -- for the reason that fits the fault ...
+    # row), 0.11-0.18 s WRONG (seeds 1-5) -- for the reason that fits the fault ...
     lost = [e for e in log.estimator["events"] if e["event"] == "distrusted"]
     assert lost and lost[0]["sensor"] == "gyro" and 12.0 <= lost[0]["t_s"] <= 15.0, log.estimator["events"]
     want = "motor torques" if ftype == "wrong" else "out of range|jumps"
     assert re.search(want, lost[0]["reason"]), lost[0]
     # ... the failsafe terminates on the gyro's loss before the attitude failure detector would have (it took
-    # 0.82-0.89 s), the motors are off and the vehicle is on the ground at the end ...
+    # 0.81-0.96 s), the motors are off and the vehicle is on the ground at the end ...
     assert ev["gyro_lost"]["action"] == "terminate" and ev["gyro_lost"]["t_s"] - 12.0 <= 0.3, log.failsafe_events
     assert "attitude_failure" not in ev, log.failsafe_events
     assert abs(d["z_m"][-1]) < 0.01 and d["thrust_cmd_n"][-1] == 0.0
-    # ... and it fell within 0.3 m of the hold point from 2 m (the issue's bound is 1.5 m; measured 0.030-0.098 m
-    # WRONG, 0.056 m GARBAGE seed 1: 3x the worst)
+    # ... and it fell within 0.3 m of the hold point from 2 m (the issue's bound is 1.5 m; measured 0.030-0.107 m
+    # WRONG, 0.055 m GARBAGE seed 1: about 3x the worst)
     assert hor.max() < 0.3, hor.max()
     # ... and a gyro shown wrong stays distrusted on the ground (its health bit stays clear)
     assert [e["event"] for e in log.estimator["events"] if e["sensor"] == "gyro"] == ["distrusted"]
@@ -201,8 +201,8 @@ def test_gyro_fault_with_gps_aiding_is_not_a_fly_away(ftype, seed):
 def test_the_gyro_torque_check_never_trips_a_healthy_gps_flight(scenario, seed):
     """The gyro/torque check (FQ_GYR_TQ_GATE 5 rad/s^2) beside healthy GPS flights: the hover with its three
     formation changes and the square (turns, changes mid-side) judge tens of windows and stay far under the
-    gate (measured over GPS hovers 1-10, squares 1-3: at most 0.50 rad/s^2; every airborne window, judged or
-    not, at most 0.59), and nothing is distrusted."""
+    gate (measured over GPS hovers 1-10, squares 1-3: at most 0.57 rad/s^2; every airborne window, judged or
+    not, at most 0.59 on d3e68e1), and nothing is distrusted."""
     from foldquad.sim.closed_loop import run_closed_loop
 
     sc = dataclasses.replace(load_scenario(scenario, AF.formation_names), seed=seed)
@@ -211,7 +211,7 @@ def test_the_gyro_torque_check_never_trips_a_healthy_gps_flight(scenario, seed):
     assert not log.estimator["events"] and not log.failsafe_events, (log.estimator["events"], log.failsafe_events)
     # judged at all (the take-off's settling and a calm hover's noise-level rates are not) ...
     assert st["gyro_torque_judged"] >= 20, st
-    # ... and at most a fifth of the gate (measured 0.502 hover seed 2, 0.378 square seed 3)
+    # ... and at most a fifth of the gate (measured 0.571 hover seed 2, 0.339 square seed 3)
     assert st["gyro_torque_max_rad_s2"] < 1.0, st
 
 

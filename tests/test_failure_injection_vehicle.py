@@ -245,7 +245,7 @@ def test_gyro_wrong_with_gps_aiding_terminates_where_it_is(tmp_path):
     fc_log = (tmp_path / "run" / "fc.log").read_text()
     t_fault = float(re.search(r"fault: gyro \w+ at t=([0-9.]+) s", sitl_log).group(1))
     t_lost = float(re.search(r"failsafe: gyro_lost at t=([0-9.]+) s", fc_log).group(1))
-    # the health bit within 3 s of the fault (measured by hand 0.11 s; in process 0.10-0.17 s over seeds 1-5)
+    # the health bit within 3 s of the fault (measured by hand 0.15 s; in process 0.11-0.18 s over seeds 1-5)
     assert 0.0 < t_lost - t_fault <= 3.0, (t_fault, t_lost)
     assert "attitude failure" not in fc_log
     log = read_flight_log(tmp_path / "run" / "sitl_log.arrows")
@@ -253,7 +253,7 @@ def test_gyro_wrong_with_gps_aiding_terminates_where_it_is(tmp_path):
     x, y, z = (log.columns[c] for c in ("x_m", "y_m", "z_m"))
     k0 = int(np.argmax(t >= t_fault))
     hor = np.hypot(x[k0:] - x[k0], y[k0:] - y[k0])
-    # fell from 2 m within 0.3 m of where it was (the 1.5 m; measured 0.058 m by hand), on the ground
+    # fell from 2 m within 0.3 m of where it was (the 1.5 m; measured 0.065 m by hand, 0.013 m here), on the ground
     assert hor.max() < 0.3 and abs(z[-1]) < 0.01, (hor.max(), z[-1])
     print(f"gyro WRONG, GPS: fault t={t_fault:.2f} s, gyro_lost +{t_lost - t_fault:.2f} s, max horizontal "
           f"{hor.max():.3f} m")
