@@ -9,8 +9,9 @@ the measured motor thrusts give, α = I⁻¹ M(θ) f (the allocation matrix's to
 inertia of the controller's airframe at the measured arm angles, as the gyro fallback's
 :class:`~firmware_model.estimation.mocap_rates.TorqueModel`, without its gyroscopic term
 I⁻¹ (ω × I ω): at most 0.14 rad/s² in the healthy GPS flights measured, |ω_xy| ≤ 0.76 rad/s,
-|ω_z| ≤ 0.29 rad/s; left out for the cost, a 2x4 product a tick). A gyro turned about z reads the roll acceleration on the pitch axis
-and the pitch acceleration on the roll axis; the residual is √2 |α|.
+|ω_z| ≤ 0.29 rad/s; left out for the cost, a 2x4 product a tick). A gyro turned about z reads
+the roll acceleration on the pitch axis and the pitch acceleration on the roll axis; the
+residual is √2 |α|.
 
 Per IMU sample k (the mean rate over the tick that ends at t_k, PX4's delta-angle convention)
 the difference g_k − g_{k−1} is the integral of α against a triangle centred on t_{k−1};
@@ -31,9 +32,9 @@ while the motors carry at least half the weight, and the statistic is judged onl
 ``3 · bias_tau_s`` of that (what the last of the spin-up on the ground taught the bias, 0.2–0.3 s
 in the SITL, has decayed to 5 %; a CoG error's bias has been learned to 5 %) and only while the
 gyro reads a rotation on every sample of the window (a window that holds the last
-ground samples, or a calm hover whose rates are noise, says nothing; a gyro that reads
-nothing is not the gyro this check is for: a stuck gyro's refusals and the attitude failure
-detector cover it). The gyro fails when the statistic stays above ``gate_rad_s2`` for
+ground samples, or a calm hover whose rates are noise, says nothing; so a gyro that reads
+nothing while the vehicle turns — STUCK near zero — is not caught here, the attitude failure
+detector remains for it). The gyro fails when the statistic stays above ``gate_rad_s2`` for
 ``trigger_s``.
 
 Pure floats, no I/O; :class:`~firmware_model.estimation.ekf.ErrorStateEkf` runs it without
