@@ -505,6 +505,25 @@ def test_fly_waits_for_the_pre_arm_checks_then_arms(port, capsys):
         assert len(arms) == 1 and time.monotonic() - t0 >= 1.5
 
 
+def test_fly_stopped_while_waiting_for_the_pre_arm_checks_ends_at_once_without_arming(port):
+    # GIVEN a vehicle whose pre-arm checks never pass; WHEN `fly_mission`'s stop turns true while
+    # it waits for them (foldquad run: a process died) THEN it ends within half a second of the stop
+    # (the wait polls every 0.05 s), says why, and sends no ARM_DISARM (which would wait seconds
+    # for the ACK of a vehicle that is gone: `foldquad run` then took 4.2 s to exit, not < 2 s)
+    items = read_mission_file(MISSIONS_DIR / "square_4m.txt").items
+    stop_at = [math.inf]
+    with FakeVehicle(port, prearm_after_s=1000.0) as v, \
+            gcs.VehicleLink(f"udpin:127.0.0.1:{port}", log=lambda s: None) as link:
+        link.wait_heartbeat(3.0)
+        stop_at[0] = time.monotonic() + 0.5
+        with pytest.raises(gcs.GcsError, match="stopped before arming") as exc:
+            gcs.fly_mission(link, items, timeout_s=20.0, log=lambda s: None,
+                            stop=lambda: time.monotonic() >= stop_at[0])
+        assert time.monotonic() - stop_at[0] < 0.5
+        assert exc.value.exit_code == gcs.EXIT_NO_ANSWER
+        assert not [c for c in v.commands if c[0] == m2.MAV_CMD_COMPONENT_ARM_DISARM]
+
+
 def test_start_without_mission_is_denied_with_the_reason(port, capsys):
     with FakeVehicle(port):
         assert run_gcs(port, "start") == gcs.EXIT_REJECTED

@@ -88,7 +88,7 @@ from foldquad.gcs.actions import ARMABLE_TIMEOUT_S, Action, airframe_formations,
 from foldquad.gcs.mission_following import MissionFlight, MissionFollower
 from foldquad.gcs.mission_transfer import MissionTransfer
 from foldquad.gcs.params import ParamValue, Params
-from foldquad.gcs.protocol import (DEFAULT_URL, EXIT_REJECTED, FORCE_ARM_MAGIC, PX4_MODE_AUTO_MISSION,
+from foldquad.gcs.protocol import (DEFAULT_URL, EXIT_NO_ANSWER, EXIT_REJECTED, FORCE_ARM_MAGIC, PX4_MODE_AUTO_MISSION,
                                    GcsError, mission_result_name)
 from foldquad.gcs.telemetry_waits import ActuatorSample, TelemetryWaits
 from foldquad.gcs.transport import CommandAck, LinkTiming, Transport
@@ -313,6 +313,10 @@ def fly_mission(link: VehicleLink, items: Sequence[RawMissionItem], *, timeout_s
             log(f"arm: the pre-arm checks did not pass in {ARMABLE_TIMEOUT_S:g} s; asking anyway")
         elif ready and waited_s > 0.5:
             log(f"arm: the pre-arm checks passed after {waited_s:.1f} s")
+    if stop is not None and stop():
+        # asked to stop while waiting (foldquad run: a process died): not an arm that then waits
+        # seconds for the ACK of a vehicle that is gone
+        raise GcsError("stopped before arming", EXIT_NO_ANSWER)
     arm = link.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, [1.0, FORCE_ARM_MAGIC if force_arm else 0.0])
     if not arm.accepted and not force_arm and arm.result in (mavlink2.MAV_RESULT_DENIED,
                                                             mavlink2.MAV_RESULT_TEMPORARILY_REJECTED):
