@@ -746,7 +746,7 @@ def main(argv: list[str] | None = None) -> int:
             start = scenario.start_position_ned_m
             report = lambda text: print(f"foldquad-fc: {text}", file=sys.stderr, flush=True)  # noqa: E731
         else:
-            kind, aiding, start = args.estimator or "truth", args.aiding or "mocap", (0.0, 0.0, 0.0)
+            kind, aiding, start = args.estimator or "ekf", args.aiding or "mocap", (0.0, 0.0, 0.0)
             from foldquad_core.px4_vocabulary import Severity as _Sev
             report = lambda text: logic.report(  # noqa: E731
                 text, _Sev.CRITICAL if "no longer trusted" in text else _Sev.INFO)

@@ -120,9 +120,9 @@ def estimator_options() -> argparse.ArgumentParser:
     from foldquad_core.scenario import AIDINGS, ESTIMATORS
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("--estimator", choices=ESTIMATORS,
-                   help="what the controller flies on: truth (the SITL's truth + the scenario's estimate noise, "
-                        "the paper's setup) or ekf (the onboard EKF on the simulated sensors); default: the "
-                        "scenario's (truth)")
+                   help="what the controller flies on: ekf (the onboard EKF on the simulated sensors) or truth "
+                        "(the SITL's truth + the scenario's estimate noise, the paper's setup); default: the "
+                        "scenario's (ekf)")
     p.add_argument("--aiding", choices=AIDINGS,
                    help="the EKF's position source, with barometer and magnetometer (default: the scenario's, mocap)")
     return p

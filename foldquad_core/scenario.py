@@ -87,7 +87,7 @@ class Scenario:
     acceptance: Acceptance
     mission: str | None = None   # mission file for the MAVLink ground-station step
     faults: tuple[ScheduledFault, ...] = ()   # failure injections by time (the SITL applies them)
-    estimator: str = "truth"     # what the controller flies on: the SITL's noisy truth, or the onboard EKF
+    estimator: str = "ekf"       # what the controller flies on: the onboard EKF, or the SITL's noisy truth
     aiding: str = "mocap"        # the EKF's position source: motion capture or GPS (with baro and mag)
 
 
@@ -198,7 +198,7 @@ def scenario_from_section(root: Section, formation_names: tuple[str, ...]) -> Sc
         acceptance=acceptance,
         mission=root.str("mission") if root.has("mission") else None,
         faults=faults,
-        estimator=root.str("estimator", "truth", choices=ESTIMATORS),
+        estimator=root.str("estimator", "ekf", choices=ESTIMATORS),
         aiding=root.str("aiding", "mocap", choices=AIDINGS),
     )
 

@@ -164,7 +164,8 @@ def test_run_build_applies_every_factor(tmp_path):
     b = build_run(load_campaign(write_campaign(tmp_path, data, "f.yaml")).runs[0].as_task(), "sim")
     assert [(f.time_s, f.fault.describe()) for f in b.scenario.faults] == [(15.0, "servo 2 stuck")]
     assert b.effective["faults"] == "15s servo 2 stuck"
-    assert (b.scenario.estimator, b.effective["estimator"]) == ("truth", "truth")
+    # the default estimator: the onboard EKF on motion capture (issue 17)
+    assert (b.scenario.estimator, b.effective["estimator"], b.scenario.aiding) == ("ekf", "ekf", "mocap")
     data["base"].update(estimator="ekf", aiding="gps")
     b = build_run(load_campaign(write_campaign(tmp_path, data, "e.yaml")).runs[0].as_task(), "sim")
     assert (b.scenario.estimator, b.scenario.aiding) == ("ekf", "gps")
@@ -231,8 +232,9 @@ def test_cog_error_factor_reaches_the_plant(tmp_path):
 def test_in_process_controller_latency_delays_commands_exactly(airframe):
     """Before lift-off the commands hardly depend on the plant (it sits on the ground), so with
     a fixed latency the motor thrusts of the first ticks are the undelayed ones shifted by
-    latency / tick (5 ticks for 50 ms); 0 ms is the default loop bit for bit."""
-    scen = dataclasses.replace(load_scenario("hover", airframe.formation_names), duration_s=0.6)
+    latency / tick (5 ticks for 50 ms); 0 ms is the default loop bit for bit. On the truth: armed
+    at t = 0 (on the EKF the first 0.65 s are spent disarmed, converging)."""
+    scen = dataclasses.replace(load_scenario("hover", airframe.formation_names), duration_s=0.6, estimator="truth")
     tuning = ControllerTuning.load()
     ref = run_closed_loop(scen, airframe, tuning)
     zero = run_closed_loop(scen, airframe, tuning, controller_latency_ms=0.0)

@@ -38,9 +38,11 @@ def test_ekf_with_mocap_holds_the_issue_bounds_in_hover(hover_ekf):
     assert s["position_error_max_m"]["x"] < 0.04 and s["position_error_max_m"]["z"] < 0.02
 
 
-def test_truth_is_the_default_and_reports_its_noise():
-    sc = dataclasses.replace(load_scenario("hover", AF.formation_names), duration_s=10.0)
-    assert sc.estimator == "truth" and sc.aiding == "mocap"
+def test_ekf_on_mocap_is_the_default_and_truth_reports_its_noise():
+    sc = load_scenario("hover", AF.formation_names)
+    # the onboard EKF on motion capture is what every scenario flies unless told otherwise (issue 17)
+    assert sc.estimator == "ekf" and sc.aiding == "mocap"
+    sc = dataclasses.replace(sc, duration_s=10.0, estimator="truth")
     _, s = timed_run(sc, AF, ControllerTuning.load())
     e = s["estimator"]
     assert e["kind"] == "truth" and e["update_p99_us"] is None
