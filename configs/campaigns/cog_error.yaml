@@ -4,6 +4,7 @@
 name: cog_error
 description: hover with the true CoG -20 ... +20 mm along body x (switching MPC)
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   scenario: hover
   controller: paper          # the paper's cascade (docs/results.md); default's in real_airframe.yaml
   model_mode: switching

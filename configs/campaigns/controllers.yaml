@@ -11,6 +11,8 @@ name: controllers
 description: paper vs default vs pid over hover and square, 0.5/3 s formation changes, nominal and +10 % mass
 runner: sim
 timeout_s: 900
+base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
 grid:
   controller: [paper, default, pid]
   scenario: [hover, square]

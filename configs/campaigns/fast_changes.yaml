@@ -7,6 +7,7 @@ description: hover with 0.5 s formation changes, paper vs default, 4 seeds (pair
 runner: sim
 timeout_s: 900
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   scenario: hover
   model_mode: switching
   ramp_time_s: 0.5

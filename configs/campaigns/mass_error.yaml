@@ -4,6 +4,7 @@
 name: mass_error
 description: hover with mass errors of -2 ... +2 % (switching MPC), the altitude bound
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   scenario: hover
   controller: paper          # the paper's cascade (docs/results.md): `default` removes the offset
   model_mode: switching

@@ -11,6 +11,7 @@ description: default with and without the morphing preview, switching and LPV, f
 runner: sim
 timeout_s: 600
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   controller: default
 grid:
   scenario: [hover, square]

@@ -8,6 +8,7 @@ description: the morphing preview with the servos started 0-200 ms after the com
 runner: sim
 timeout_s: 600
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   controller: default
   morph_preview: 1
   model_mode: switching

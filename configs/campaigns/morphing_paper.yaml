@@ -6,6 +6,7 @@ description: paper at fast changes, switching and LPV (the baseline of morphing.
 runner: sim
 timeout_s: 600
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   controller: paper
 grid:
   scenario: [hover, square]

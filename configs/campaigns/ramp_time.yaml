@@ -9,6 +9,7 @@ description: formation ramps 0.2-3 s, switching vs LPV, hover and square
 runner: sim
 timeout_s: 600
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   controller: paper          # the paper's cascade (docs/results.md); default's in morphing.yaml
 grid:
   scenario: [hover, square]

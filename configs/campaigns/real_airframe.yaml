@@ -7,6 +7,7 @@
 name: real_airframe
 description: hover vs mass +-10 %, CoG +-5/10 mm along x, 5 m/s wind, paper vs default
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   scenario: hover
 grid:
   controller: [paper, default]

@@ -11,6 +11,7 @@ description: hover and square vs wind 0-3 m/s, mass +-10 %, inertia +-20 %, pape
 runner: sim
 timeout_s: 600
 base:
+  estimator: truth           # the figures in the docs were flown on the truth (the EKF, the default since issue 17: estimator.yaml)
   model_mode: switching
 grid:
   controller: [paper, default]
