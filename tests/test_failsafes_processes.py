@@ -34,8 +34,9 @@ pytestmark = pytest.mark.mavlink
 def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path):
     sitl_log = tmp_path / "sitl.log"
     with realtime_hover(find_free_instance(first=37), tmp_path, 7.0) as (sitl, fc, t_conn):
-        # the hover scenario arms at t = 0 and climbs to 2 m; stop the controller in the climb
-        time.sleep(max(0.0, t_conn + 3.0 - time.monotonic()))
+        # the hover scenario arms at 0.65 s (the EKF has converged) and climbs to 2 m; stop the
+        # controller in the climb (at 3.65 s: where the climb was at 3 s when it armed at t = 0)
+        time.sleep(max(0.0, t_conn + 3.65 - time.monotonic()))
         os.kill(fc.pid, signal.SIGSTOP)
         time.sleep(1.0)
         os.kill(fc.pid, signal.SIGCONT)   # the controller answers again: the ESCs follow again

@@ -162,8 +162,14 @@ def test_sensor_faults_show_in_sys_status_and_block_arming(vehicle):
         assert obs.command(INJECT, [unit, OK, 0]).accepted
     wait_text(v, r"sensor gyro healthy again")
     wait_text(v, r"sensor baro healthy again")
-    v.pump(1.5)
-    assert health() & (gyro_bit | baro_bit | mag_bit) == gyro_bit | baro_bit | mag_bit
+    # ... and on the onboard EKF (the default) the health bits also wait for the EKF's own verdict:
+    # it trusts a sensor it had left out again once its innovations have passed for
+    # FQ_EKF_RECOV_T (5 s) after its failing share decayed (~3.3 x FQ_EKF_FAULT_T = 3.3 s): ~8.5 s
+    # of simulation at most, 20 s of wall time for a loaded machine
+    end = time.monotonic() + 20
+    while health() & (gyro_bit | baro_bit | mag_bit) != gyro_bit | baro_bit | mag_bit:
+        assert time.monotonic() < end, health()
+        v.pump(0.5)
 
 
 @pytest.mark.parametrize("ftype", [mav.FAILURE_TYPE_WRONG, mav.FAILURE_TYPE_GARBAGE])
