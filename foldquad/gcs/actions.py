@@ -35,16 +35,25 @@ from foldquad_core.mission_wire import DEFAULT_FORMATION_NAMES
 ARMABLE_TIMEOUT_S = 10.0
 
 
+#: A vehicle that has sent no SYS_STATUS for this long (wall clock, s; PX4 sends it at 1 Hz or more)
+#: is taken to report no pre-arm state at all: :func:`wait_armable` stops waiting for one.
+NO_SYS_STATUS_S = 2.5
+
+
 def wait_armable(link: Transport, timeout_s: float, stop: Callable[[], bool] | None = None) -> bool | None:
     """Wait (wall clock) until SYS_STATUS says the pre-arm checks pass; True if so, False at the timeout,
-    None when the vehicle reports no PREARM_CHECK bit at all (nothing to wait for)."""
-    deadline = time.monotonic() + timeout_s
+    None when the vehicle reports no PREARM_CHECK bit at all, or no SYS_STATUS within
+    :data:`NO_SYS_STATUS_S` (nothing to wait for)."""
+    t0 = time.monotonic()
+    deadline = t0 + timeout_s
     tel = link.telemetry
     while time.monotonic() < deadline and not (stop is not None and stop()):
         if tel.prearm_ok:
             return True
         if tel.sys_status_count and tel.prearm_ok is None:
             return None          # the vehicle has no PREARM_CHECK bit
+        if not tel.sys_status_count and time.monotonic() - t0 >= NO_SYS_STATUS_S:
+            return None          # nor any SYS_STATUS
         link.recv(0.05)
     return True if tel.prearm_ok else (None if tel.prearm_ok is None else False)
 
