@@ -109,7 +109,13 @@ commander:
   rtl_altitude_m: 2.0             # RTL returns at max(current altitude, this)
   landed_altitude_m: 0.1          # land detector: below this altitude above home ...
   landed_speed_m_s: 0.15          # ... and slower than this ...
-  landed_time_s: 1.0              # ... for this long = landed
+  landed_time_s: 1.0              # ... for this long = landed (LNDMC_TRIG_TIME; also the ground contact's time)
+  # Land detector, ground contact (PX4's MulticopterLandDetector), whatever the estimated altitude
+  # (the barometer's drift on GPS): in a landing descent, stopped and with low thrust for landed_time_s.
+  landed_z_speed_m_s: 0.25        # LNDMC_Z_VEL_MAX: |vz| below this (must be < land_speed_m_s)
+  landed_xy_speed_m_s: 1.5        # LNDMC_XY_VEL_MAX: horizontal speed below this
+  landed_rotation_deg_s: 20.0     # LNDMC_ROT_MAX: roll/pitch rate below this, deg/s
+  landed_thrust_ratio: 0.85       # FQ_LNDMC_THR: thrust sent below this x hover (the descent's start dips to ~0.97)
   formation_margin_s: 1.0         # a formation change fails this long after its time limit
 
 # Emulated radios on the links (firmware_model/mavlink/impaired_link.py, impairment.py); off

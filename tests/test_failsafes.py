@@ -963,7 +963,7 @@ def test_estimator_degraded_lands_or_terminates(held, allowed, want, armed):
     from firmware_model.mission.executor import FlightTaskConfig, LandDetector
     from firmware_model.mission.failsafe import FailsafeManager
     host, texts = _DegradedHost(), []
-    det = LandDetector(FlightTaskConfig())
+    det = LandDetector(FlightTaskConfig(), hover_thrust_n=9.81)
     det.landed = False
     fm = FailsafeManager(FailsafeConfig(), det, host, log=lambda s: None, notify=lambda t, s: texts.append(t))
     # WHEN the EKF says it lost the gyro (held on a fallback, or not)

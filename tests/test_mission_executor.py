@@ -125,7 +125,7 @@ def test_autocontinue_zero_pauses_until_restarted():
 
 
 def test_land_detector_needs_low_slow_and_time():
-    det = LandDetector(FlightTaskConfig(landed_time_s=1.0))
+    det = LandDetector(FlightTaskConfig(landed_time_s=1.0), hover_thrust_n=9.81)
     z = np.zeros(3)
     q = np.array([1.0, 0, 0, 0])
     air = StateEstimate(0, np.array([0, 0, -1.0]), z, q, z)

@@ -373,6 +373,12 @@ class FlightController:
         return f
 
     @property
+    def thrust_sent_n(self) -> float:
+        """Collective thrust sent to the motors on the last tick, N (0 while disarmed; NaN before
+        the first tick). The land detector's low-thrust test reads it."""
+        return math.nan if self._last_wrench is None else self._last_wrench[0]
+
+    @property
     def failed_motors(self) -> tuple[int, ...]:
         """1-based numbers of the motors detected as failed."""
         return tuple(sorted(self.motor_detector.failed))

@@ -68,7 +68,7 @@ from firmware_model.mission.commander_commands import (ACCEPTED, CMD_DO_SET_ACTU
 from firmware_model.mission.commander_settings import CommanderConfig
 from firmware_model.mission.executor import (Event, EventKind, FormationTask, GotoTask,
                                              LandDetector, LandTask, MissionExecutor, RtlTask, Severity,
-                                             TaskStatus, statustext)
+                                             TaskStatus, landing_descent, statustext)
 from firmware_model.mission.failsafe import (BatteryLevel, FailsafeAction, FailsafeManager, battery_level,
                                              geofence_violation, mission_geofence_rejection)
 from firmware_model.mission.flight_logic import ModeTellingTheController
@@ -119,7 +119,7 @@ class Commander(CommanderCommands):
         self.config = config
         self.formation_names = tuple(formation_names)
         self._wall = wall_clock
-        self.detector = LandDetector(config.tasks)
+        self.detector = LandDetector(config.tasks, controller.airframe.hover_thrust_n)
         self.executor = MissionExecutor(controller, config.tasks, self.detector,
                                         controller.tuning.reference.cruise_speed_m_s)
         self._mode = Mode.LOITER
@@ -173,7 +173,7 @@ class Commander(CommanderCommands):
             return
         if self.blind_descent:
             return   # flown by the blind descent until touchdown (no estimate to act on)
-        self.detector.update(t_s, est)
+        self.detector.update(t_s, est, self.ctrl.thrust_sent_n, landing_descent(self._active_task()))
         self.failsafe.check(t_s, est, self.battery)
         if self.ctrl.formation != self.segments[-1]["name"]:
             self.segments[-1]["t_end_s"] = t_s

@@ -57,6 +57,7 @@ from enum import Enum
 
 import numpy as np
 
+from foldquad_core.config import ConfigError
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Severity
 from foldquad_core.tunables import tunable, validate
@@ -70,6 +71,9 @@ from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 #: A reference that has stopped on its target: speed and distance below these (m/s, m).
 _REF_STOPPED_M_S = 1e-6
 _REF_ON_TARGET_M = 1e-6
+#: Once landed, PX4's MulticopterLandDetector widens its movement limits by this factor (its
+#: velocity estimate is poor on the ground and while the propellers spin up or down).
+_LANDED_WIDENING = 2.5
 #: Hold-time comparisons tolerate this much round-off of tick times, s.
 _EPS_TIME_S = 1e-9
 
@@ -149,7 +153,19 @@ class FlightTaskConfig:
     landed_speed_m_s : float
         Land detector: largest speed of a landed vehicle, m/s.
     landed_time_s : float
-        Land detector: both conditions must hold this long, s.
+        Land detector: the conditions of either verdict must hold this long, s
+        (``LNDMC_TRIG_TIME``).
+    landed_z_speed_m_s : float
+        Land detector, ground contact: largest vertical speed |v_z| of a vehicle that has
+        stopped descending, m/s (``LNDMC_Z_VEL_MAX``; below ``land_speed_m_s``).
+    landed_xy_speed_m_s : float
+        Land detector, ground contact: largest horizontal speed, m/s (``LNDMC_XY_VEL_MAX``).
+    landed_rotation_deg_s : float
+        Land detector, ground contact: largest roll/pitch rate √(p² + q²), deg/s
+        (``LNDMC_ROT_MAX``).
+    landed_thrust_ratio : float
+        Land detector, ground contact: the thrust sent to the motors is below this
+        fraction of the hover thrust (the nominal weight), 1 (``FQ_LNDMC_THR``).
     formation_margin_s : float
         A formation change fails if the arms are not within tolerance this long after
         the end of the transition time, s.
@@ -170,49 +186,146 @@ class FlightTaskConfig:
                                        description="land detector: below this altitude above home")
     landed_speed_m_s: float = tunable(0.15, unit="m/s", min=0.0, min_exclusive=True, max=1000.0,
                                       description="land detector: slower than this")
-    landed_time_s: float = tunable(1.0, unit="s", min=0.0, min_exclusive=True, max=1000.0,
-                                   description="land detector: both for this long")
+    landed_time_s: float = tunable(1.0, unit="s", min=0.0, min_exclusive=True, max=1000.0, param="LNDMC_TRIG_TIME",
+                                   description="land detector: either verdict's conditions for this long")
+    landed_z_speed_m_s: float = tunable(0.25, unit="m/s", min=0.0, min_exclusive=True, max=2.0,
+                                        param="LNDMC_Z_VEL_MAX",
+                                        description="land detector, ground contact: |vz| below this "
+                                                    "(< MPC_LAND_SPEED)")
+    landed_xy_speed_m_s: float = tunable(1.5, unit="m/s", min=0.0, min_exclusive=True, max=10.0,
+                                         param="LNDMC_XY_VEL_MAX",
+                                         description="land detector, ground contact: horizontal speed "
+                                                     "below this")
+    landed_rotation_deg_s: float = tunable(20.0, unit="deg/s", min=0.0, min_exclusive=True, max=360.0,
+                                           param="LNDMC_ROT_MAX",
+                                           description="land detector, ground contact: roll/pitch rate "
+                                                       "below this")
+    landed_thrust_ratio: float = tunable(0.85, unit="", min=0.05, max=0.99, param="FQ_LNDMC_THR",
+                                         description="land detector, ground contact: thrust below this "
+                                                     "fraction of hover")
     formation_margin_s: float = tunable(1.0, unit="s", min=0.0, max=60.0, param="FRM_MARGIN_T",
                                         description="a formation change fails this long after its time limit")
 
     def __post_init__(self) -> None:
         validate(self)
+        if not self.landed_z_speed_m_s < self.land_speed_m_s:
+            # PX4 enforces the same: a vehicle descending at the landing speed must not look stopped
+            raise ConfigError("<FlightTaskConfig>", "landed_z_speed_m_s", self.landed_z_speed_m_s,
+                              f"LNDMC_Z_VEL_MAX must be below MPC_LAND_SPEED ({self.land_speed_m_s:g} m/s)")
 
 
 class LandDetector:
-    """Landed = near the ground (home level, NED z = 0) and slow, for a while.
+    """Landed, by either of two verdicts, each held for ``landed_time_s`` (``LNDMC_TRIG_TIME``).
+
+    * **Near the ground and slow**: less than ``landed_altitude_m`` above home (NED z = 0)
+      and slower than ``landed_speed_m_s``. It ends as soon as either stops holding. It is
+      the only verdict outside a landing descent (on the ground before take-off, an
+      OFFBOARD or reposition descent to the ground then ``COM_DISARM_LAND``).
+    * **Ground contact** (PX4's MulticopterLandDetector, whatever the estimated altitude):
+      a landing descent is commanded (``descending``: a :class:`LandTask` past its approach)
+      and the vehicle has stopped descending — |v_z| < ``landed_z_speed_m_s``, horizontal
+      speed < ``landed_xy_speed_m_s``, roll/pitch rate < ``landed_rotation_deg_s`` — with
+      the thrust sent to the motors below ``landed_thrust_ratio`` × the hover thrust. On
+      the GPS the height is the barometer's, whose drift puts the estimate 0.4–0.5 m above
+      the ground at touchdown, where the first verdict never comes. In flight the descent
+      is at ``land_speed_m_s``; where it starts (from a hover, |v_z| still small) the
+      thrust dips only a few per cent below hover. This verdict is kept, once given, until
+      a take-off starts (:meth:`reset_airborne`) or the motors push (thrust at or above the
+      limit) while the vehicle moves (|v_z| or horizontal speed above 2.5 × its limit, PX4's
+      widening once landed), so a vehicle landed and disarmed on a drifted height stays on
+      the ground (pre-arm check, MAV_LANDED_STATE) whatever the estimate's velocity does
+      there. Not caught: an OFFBOARD climb from such a landing slower than 2.5 ×
+      ``landed_z_speed_m_s`` without a take-off command stays "landed".
 
     Parameters
     ----------
     config : FlightTaskConfig
+    hover_thrust_n : float
+        The collective thrust that holds the vehicle's weight, N (> 0; the nominal
+        airframe's ``hover_thrust_n``, the weight the controller flies with).
     """
 
-    def __init__(self, config: FlightTaskConfig) -> None:
+    def __init__(self, config: FlightTaskConfig, hover_thrust_n: float) -> None:
+        if not (math.isfinite(hover_thrust_n) and hover_thrust_n > 0.0):
+            raise ValueError(f"LandDetector: hover_thrust_n must be a finite thrust > 0 N (got {hover_thrust_n!r})")
         self.config = config
+        self.hover_thrust_n = float(hover_thrust_n)
         self.landed = True   # the vehicle starts on the ground unless the first estimate says not
+        #: True while the landed verdict is the ground contact's (kept until the vehicle moves)
+        self.by_ground_contact = False
         self._since_s: float | None = None
+        self._contact_since_s: float | None = None
 
-    def update(self, t_s: float, estimate: StateEstimate) -> bool:
-        """Feed one estimate at simulation time ``t_s``; return the landed flag."""
+    def update(self, t_s: float, estimate: StateEstimate, thrust_n: float = math.nan,
+               descending: bool = False) -> bool:
+        """Feed one tick and return the landed flag.
+
+        Parameters
+        ----------
+        t_s : float
+            Simulation time, s.
+        estimate : StateEstimate
+        thrust_n : float
+            Collective thrust sent to the motors on this tick, N (0 disarmed; NaN unknown:
+            no ground-contact verdict).
+        descending : bool
+            A landing descent is commanded (see :func:`landing_descent`).
+        """
         p, v = estimate.position_ned_m, estimate.velocity_ned_m_s
+        w = estimate.angular_velocity_frd_rad_s
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
             return self.landed   # no information: keep the last verdict
         c = self.config
+        vz = abs(float(v[2]))
+        vxy = math.hypot(float(v[0]), float(v[1]))
+        still = vz < c.landed_z_speed_m_s and vxy < c.landed_xy_speed_m_s
+        low_thrust = float(thrust_n) < c.landed_thrust_ratio * self.hover_thrust_n   # NaN: False
+        if self.by_ground_contact and self.landed:
+            # Kept until the motors push (thrust at or above the limit) *and* the vehicle moves
+            # beyond PX4's widened limits: the EKF's vertical velocity on the ground swings by up
+            # to 0.5 m/s for a few tenths of a second after touchdown and at the disarm (GPS).
+            moving = (vz >= _LANDED_WIDENING * c.landed_z_speed_m_s
+                      or vxy >= _LANDED_WIDENING * c.landed_xy_speed_m_s)
+            pushing = math.isfinite(thrust_n) and not low_thrust
+            if not (moving and pushing):
+                self._since_s = self._contact_since_s = None
+                return True
+        self.by_ground_contact = False
         low_and_slow = -float(p[2]) < c.landed_altitude_m and float(np.linalg.norm(v)) < c.landed_speed_m_s
-        if not low_and_slow:
-            self._since_s = None
+        rotation = math.hypot(float(w[0]), float(w[1])) if np.all(np.isfinite(w[:2])) else math.inf
+        contact = descending and still and rotation < math.radians(c.landed_rotation_deg_s) and low_thrust
+        self._since_s = _held_since(self._since_s, low_and_slow, t_s)
+        self._contact_since_s = _held_since(self._contact_since_s, contact, t_s)
+        by_altitude = self._since_s is not None and t_s - self._since_s >= c.landed_time_s - _EPS_TIME_S
+        by_contact = (self._contact_since_s is not None
+                      and t_s - self._contact_since_s >= c.landed_time_s - _EPS_TIME_S)
+        if by_altitude or by_contact:
+            self.landed = True
+            self.by_ground_contact = by_contact and not by_altitude
+        elif not (low_and_slow or contact):
             self.landed = False
-        else:
-            if self._since_s is None:
-                self._since_s = t_s
-            if t_s - self._since_s >= c.landed_time_s - _EPS_TIME_S:
-                self.landed = True
         return self.landed
 
     def reset_airborne(self) -> None:
-        """Forget the landed verdict (a take-off is starting)."""
+        """Forget the landed verdict (a take-off or a landing descent is starting)."""
         self.landed = False
+        self.by_ground_contact = False
         self._since_s = None
+        self._contact_since_s = None
+
+
+def _held_since(since_s: float | None, condition: bool, t_s: float) -> float | None:
+    """Start time of a condition that holds now (``t_s`` if it just started), None if it does not."""
+    if not condition:
+        return None
+    return t_s if since_s is None else since_s
+
+
+def landing_descent(task: object) -> bool:
+    """True when ``task`` is flying a landing's descent (what the land detector's ground
+    contact needs): a :class:`LandTask` past its approach leg, or an :class:`RtlTask` in its
+    final landing descent."""
+    return isinstance(task, (LandTask, RtlTask)) and task.descending
 
 
 # --------------------------------------------------------------------------------------
@@ -295,6 +408,11 @@ class LandTask:
                                              speed_m_s=c.land_speed_m_s)])
         self.detector.reset_airborne()
 
+    @property
+    def descending(self) -> bool:
+        """True once the descent has begun (the approach leg, if any, is over)."""
+        return self._goto is None
+
     def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
         if self._goto is not None:
             if self._goto.update(t_s, estimate, actuators) is TaskStatus.DONE:
@@ -342,6 +460,11 @@ class RtlTask:
     def landing(self) -> bool:
         """True once the final descent has begun."""
         return isinstance(self._task, LandTask)
+
+    @property
+    def descending(self) -> bool:
+        """True once the final landing's descent has begun."""
+        return isinstance(self._task, LandTask) and self._task.descending
 
 
 class FormationTask:
@@ -611,4 +734,4 @@ class MissionExecutor:
 
 __all__ = ["Event", "EventKind", "FlightTaskConfig", "FormationTask", "GotoTask", "LandDetector",
            "LandTask", "MissionExecutor", "RtlTask", "Severity", "TaskStatus",
-           "arm_targets_from_normalised", "statustext"]
+           "arm_targets_from_normalised", "landing_descent", "statustext"]

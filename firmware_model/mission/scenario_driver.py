@@ -25,7 +25,8 @@ from foldquad_core.scenario import Scenario
 from firmware_model.control.failure_detector import CBRK_FLIGHTTERM_KEY
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint
-from firmware_model.mission.executor import FlightTaskConfig, LandDetector, LandTask, RtlTask, TaskStatus
+from firmware_model.mission.executor import (FlightTaskConfig, LandDetector, LandTask, RtlTask, TaskStatus,
+                                             landing_descent)
 from firmware_model.mission.failsafe import FailsafeConfig, FailsafeManager
 from firmware_model.mission.flight_logic import ModeTellingTheController
 
@@ -72,7 +73,7 @@ class ScenarioDriver:
         self.estimate: StateEstimate | None = None
         self.actuators: ActuatorStatus | None = None
         self.battery: BatteryStatus | None = None
-        self.detector = LandDetector(tasks)
+        self.detector = LandDetector(tasks, controller.airframe.hover_thrust_n)
         # no ground station: nothing to notify beyond the log line
         self.failsafe = FailsafeManager(failsafe, self.detector, self, self._log, lambda text, severity: None)
         self._mode = Mode.MISSION
@@ -169,7 +170,7 @@ class ScenarioDriver:
                                              self.controller.attitude_detector.failure)
         est, act = self.estimate, self.actuators
         if est is not None and act is not None and not self.blind_descent:
-            self.detector.update(t_s, est)
+            self.detector.update(t_s, est, self.controller.thrust_sent_n, landing_descent(self._task))
             self.failsafe.check(t_s, est, self.battery)
             if self._task is not None and self.controller.armed:
                 if self._task.update(t_s, est, act) is TaskStatus.DONE:   # landed: the task disarmed
