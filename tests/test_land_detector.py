@@ -132,14 +132,19 @@ class _BiasedLoop(Loop):
             self.sim.estimate = est_of
 
 
-def test_landing_on_an_estimate_045_m_high_lands_and_disarms():
-    # GIVEN a vehicle hovering at 1.5 m whose height estimate has drifted 0.45 m up (GPS + baro)
+# bias: the estimate this far above (+) or below (-) the truth; the largest time from touchdown to the
+# disarm: LNDMC_TRIG_TIME 1 s after the thrust fell below 0.85 x hover, which took 0.03 s (high: the
+# MPC wants to go on down through the ground) and 0.16 s (low: the vehicle held in the air until the
+# landing target moved 2 m further down); measured 1.03 / 1.16 s, + 0.5 s for |vz| and the thrust to settle
+@pytest.mark.parametrize("bias_up_m, most_s", [(0.45, 1.5), (-0.45, 1.7)])
+def test_landing_on_a_drifted_height_estimate_lands_on_the_ground_and_disarms(bias_up_m, most_s):
+    # GIVEN a vehicle hovering at 1.5 m whose height estimate has drifted 0.45 m (GPS + baro)
     lp = _BiasedLoop()
     lp.run(1.2)
     assert lp.com.arm(True).result is MavResult.ACCEPTED
     assert lp.com.takeoff(1.5).result is MavResult.ACCEPTED
     lp.run(15.0, until=lambda e: "take-off complete" in e.text)
-    lp.bias_up_m = 0.45
+    lp.bias_up_m = bias_up_m
     lp.run(3.0)
     # WHEN it lands
     assert lp.com.land().result is MavResult.ACCEPTED
@@ -154,16 +159,16 @@ def test_landing_on_an_estimate_045_m_high_lands_and_disarms():
         assert lp.com.armed or touchdown_s is not None, "disarmed in the air"
         if not lp.com.armed:
             break
-    # THEN it is landed and disarmed on the ground, the estimate still 0.45 m up ...
+    # THEN it is landed and disarmed on the ground (never in the air), the estimate still 0.45 m off ...
     assert not lp.com.armed and "landed, disarmed" in lp.texts()
     assert abs(lp.pos[2]) < 0.01
-    assert -lp.com.estimate.position_ned_m[2] == pytest.approx(0.45, abs=0.05)
-    # ... LNDMC_TRIG_TIME (1 s) after touchdown: at 0.5 m/s onto the ground the thrust falls below
-    # 0.85 x hover within 0.03 s (measured: landed 1.03 s after); 0.5 s allows |vz| and the thrust to settle
+    assert -lp.com.estimate.position_ned_m[2] == pytest.approx(bias_up_m, abs=0.05)
+    assert lp.com.detector.by_ground_contact
+    # ... at least LNDMC_TRIG_TIME after touchdown, and within most_s
     landed_after_s = lp.sim.time_s - touchdown_s
-    assert 1.0 <= landed_after_s <= 1.5, landed_after_s
-    # ... while in the air the descent never asked for less than 0.95 x hover (measured 0.978 where it
-    # starts from the hover): FQ_LNDMC_THR 0.85 is well clear of it
+    assert 1.0 <= landed_after_s <= most_s, landed_after_s
+    # ... while in the air the descent never asked for less than 0.95 x hover (measured 0.975-0.978
+    # where it starts from the hover): FQ_LNDMC_THR 0.85 is well clear of it
     assert min(air_ratio) > 0.95, min(air_ratio)
     # ... and it stays on the ground for the pre-arm check and MAV_LANDED_STATE
     lp.run(5.0)

@@ -74,6 +74,11 @@ _REF_ON_TARGET_M = 1e-6
 #: Once landed, PX4's MulticopterLandDetector widens its movement limits by this factor (its
 #: velocity estimate is poor on the ground and while the propellers spin up or down).
 _LANDED_WIDENING = 2.5
+#: A landing's reference has stopped on its target below the ground: within these (m, m/s).
+_LAND_REF_SETTLED_M = 0.01
+_LAND_REF_SETTLED_M_S = 0.01
+#: ... and the target then moves this long at the landing speed further down, s.
+_LAND_EXTEND_S = 4.0
 #: Hold-time comparisons tolerate this much round-off of tick times, s.
 _EPS_TIME_S = 1e-9
 
@@ -190,7 +195,7 @@ class FlightTaskConfig:
                                    description="land detector: either verdict's conditions for this long")
     landed_z_speed_m_s: float = tunable(0.25, unit="m/s", min=0.0, min_exclusive=True, max=2.0,
                                         param="LNDMC_Z_VEL_MAX",
-                                        description="land detector, ground contact: |vz| below this "
+                                        description="land detector, ground contact: vertical speed below this "
                                                     "(< MPC_LAND_SPEED)")
     landed_xy_speed_m_s: float = tunable(1.5, unit="m/s", min=0.0, min_exclusive=True, max=10.0,
                                          param="LNDMC_XY_VEL_MAX",
@@ -220,7 +225,10 @@ class LandDetector:
     * **Near the ground and slow**: less than ``landed_altitude_m`` above home (NED z = 0)
       and slower than ``landed_speed_m_s``. It ends as soon as either stops holding. It is
       the only verdict outside a landing descent (on the ground before take-off, an
-      OFFBOARD or reposition descent to the ground then ``COM_DISARM_LAND``).
+      OFFBOARD or reposition descent to the ground then ``COM_DISARM_LAND``). In a landing
+      descent the estimate must also be less than ``landed_altitude_m`` *below* home: an
+      estimate under the ground is not evidence of being on it (GPS: the vehicle held
+      0.32 m up in the air, its estimate 0.25 m underground, and was disarmed there).
     * **Ground contact** (PX4's MulticopterLandDetector, whatever the estimated altitude):
       a landing descent is commanded (``descending``: a :class:`LandTask` past its approach)
       and the vehicle has stopped descending — |v_z| < ``landed_z_speed_m_s``, horizontal
@@ -291,7 +299,11 @@ class LandDetector:
                 self._since_s = self._contact_since_s = None
                 return True
         self.by_ground_contact = False
-        low_and_slow = -float(p[2]) < c.landed_altitude_m and float(np.linalg.norm(v)) < c.landed_speed_m_s
+        # In a landing descent "near the ground" is within landed_altitude_m of home level on
+        # either side: an estimate below the ground (the barometer's drift, GPS) held a vehicle
+        # 0.32 m up in the air "low and slow" (hover_mission on GPS, seed 3: disarmed there).
+        near = -float(p[2]) < c.landed_altitude_m and (not descending or float(p[2]) < c.landed_altitude_m)
+        low_and_slow = near and float(np.linalg.norm(v)) < c.landed_speed_m_s
         rotation = math.hypot(float(w[0]), float(w[1])) if np.all(np.isfinite(w[:2])) else math.inf
         contact = descending and still and rotation < math.radians(c.landed_rotation_deg_s) and low_thrust
         self._since_s = _held_since(self._since_s, low_and_slow, t_s)
@@ -377,7 +389,11 @@ class GotoTask:
 class LandTask:
     """Optionally fly to a landing point at the current altitude, then descend and land.
 
-    On landing the controller is disarmed (``ctrl.armed = False``).
+    On landing the controller is disarmed (``ctrl.armed = False``). The descent's target is
+    ``land_target_below_ground_m`` below home; when the reference has stopped on it and the
+    vehicle is still not landed (an estimate lower than the truth: it holds in the air), the
+    target moves 4 s at ``land_speed_m_s`` further down, again and again, as PX4 descends at
+    ``MPC_LAND_SPEED`` until its land detector says landed.
     """
 
     def __init__(self, ctrl: FlightController, config: FlightTaskConfig, detector: LandDetector,
@@ -401,12 +417,23 @@ class LandTask:
 
     def _descend(self) -> None:
         self._goto = None
-        c = self.config
+        self._set_target(self.config.land_target_below_ground_m)
+        self.detector.reset_airborne()
+
+    def _set_target(self, down_m: float) -> None:
         # The target is underground on purpose: it is never "reached"; the land detector ends the task.
-        self.ctrl.set_waypoints([RefWaypoint((*self._north_east, c.land_target_below_ground_m),
+        c = self.config
+        self._target_down_m = down_m
+        self.ctrl.set_waypoints([RefWaypoint((*self._north_east, down_m),
                                              acceptance_radius_m=c.default_acceptance_radius_m,
                                              speed_m_s=c.land_speed_m_s)])
-        self.detector.reset_airborne()
+
+    def _reference_settled(self) -> bool:
+        tel = self.ctrl.last
+        if tel is None:
+            return False
+        return (abs(float(tel.reference_position_ned_m[2]) - self._target_down_m) < _LAND_REF_SETTLED_M
+                and float(np.linalg.norm(tel.reference_velocity_ned_m_s)) < _LAND_REF_SETTLED_M_S)
 
     @property
     def descending(self) -> bool:
@@ -421,6 +448,14 @@ class LandTask:
         if self.detector.landed:
             self.ctrl.armed = False
             return TaskStatus.DONE
+        if self._reference_settled():
+            # The reference stopped on its target below the *estimated* ground and the vehicle is
+            # not landed: the estimate is low (the barometer's drift on GPS; the vehicle holds in
+            # the air above the real ground, or sits on it tracking a reference that creeps down
+            # no faster than the estimate drifts). Go on down at MPC_LAND_SPEED, as PX4's landing
+            # does until its land detector says landed: once on the ground the estimate falls
+            # behind the reference and the thrust falls below FQ_LNDMC_THR x hover.
+            self._set_target(self._target_down_m + self.config.land_speed_m_s * _LAND_EXTEND_S)
         return TaskStatus.RUNNING
 
 
