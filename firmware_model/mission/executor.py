@@ -31,8 +31,10 @@ NAV_TAKEOFF            vertical climb from the current horizontal position to th
 NAV_LAND               (optional) fly to the landing point at the current altitude,
                        then descend at ``land_speed_m_s`` towards a point
                        ``land_target_below_ground_m`` below the ground (so the
-                       position MPC keeps pushing down after touch-down); done when
-                       the land detector reports landed: the motors are disarmed
+                       position MPC keeps pushing down after touch-down; once the
+                       reference has stopped there, unlanded, it moves on down at
+                       ``land_speed_m_s``); done when the land detector
+                       (:class:`LandDetector`) reports landed: the motors are disarmed
 NAV_RETURN_TO_LAUNCH   climb to max(current altitude, ``rtl_altitude_m``), fly above
                        home, land as NAV_LAND
 DO_CHANGE_SPEED        cruise speed of the reference generator (None: the tuning's)
