@@ -174,14 +174,15 @@ def test_plotting_is_headless_without_pyplot(tmp_path: Path) -> None:
 
 
 def test_65_s_run_plots_fast(tmp_path: Path) -> None:
-    # GIVEN the longest scenario (65 s square = 6500 rows) WHEN plotted THEN it takes < 5 s;
-    # the bound is doubled because the 2-core test machine is shared with other jobs
+    # GIVEN the longest scenario (65 s square = 6500 rows) WHEN plotted THEN it takes < 10 s of
+    # this process's CPU (~2.5 s measured alone). CPU, not wall time: on the shared 2-core machine
+    # the wall time of the same plots was 12.5 and 15.8 s at load 6-10 (two CI runs failed on it)
     run_dir = write_run(tmp_path / "sq", duration_s=65.0, switch_every_s=15.0, square_m=4.0)
-    t0 = time.perf_counter()
+    t0 = time.process_time()
     written = plot_run(run_dir)
-    elapsed = time.perf_counter() - t0
+    cpu_s = time.process_time() - t0
     assert len(written) == len(FIGURES)
-    assert elapsed < 10.0, elapsed
+    assert cpu_s < 10.0, cpu_s
 
 
 def test_bands_fall_back_to_the_formation_column(tmp_path: Path) -> None:
