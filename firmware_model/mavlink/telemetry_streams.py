@@ -62,9 +62,8 @@ FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255
 #: set is accel, gyro, magnetometer and baro (HIL_SENSOR); MAVSDK reads its
 #: is_magnetometer_calibration_ok from 3D_MAG, so claiming it makes health_all_ok() true on
 #: a vehicle ready to arm (docs/ground-station.md, "MAVSDK health").
-#: GPS stands for the SITL's absolute position source: the controller flies on ODOMETRY (a
-#: noisy estimate of the true state, as a fused GNSS/INS would give); no raw GNSS messages
-#: (HIL_GPS, GPS_RAW_INT) are simulated. Ground stations need the bit to accept missions.
+#: GPS stands for the SITL's HIL_GPS receiver (the EKF fuses it with ``--aiding gps`` and its
+#: verdict then clears the health bit too). Ground stations need the bit to accept missions.
 _SENSORS = (mav_.MAV_SYS_STATUS_SENSOR_3D_GYRO | mav_.MAV_SYS_STATUS_SENSOR_3D_ACCEL
             | mav_.MAV_SYS_STATUS_SENSOR_3D_MAG | mav_.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE | mav_.MAV_SYS_STATUS_SENSOR_GPS
             | mav_.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL | mav_.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
