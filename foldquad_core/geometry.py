@@ -245,6 +245,15 @@ def cog_offset_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants) -> 
     return (cx, cy, cz)
 
 
+def arms_moved(arm_angles_rad: Sequence[float], since: Sequence[float] | None, tol_rad: float = 1e-3) -> bool:
+    """Whether 4 arm angles differ from ``since`` (None: nothing cached yet) by more than ``tol_rad``
+    on any arm: when a cached :func:`geometry_snapshot_scalar` is due again (plain floats)."""
+    if since is None:
+        return True
+    a, b = arm_angles_rad, since
+    return a != b and max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[2] - b[2]), abs(a[3] - b[3])) > tol_rad
+
+
 def geometry_snapshot_scalar(arm_angles_rad: Sequence[float], k: GeometryConstants,
                              ) -> tuple[tuple[float, ...], tuple[float, ...], tuple[float, ...]]:
     """CoG offset, allocation matrix and blended inertia in one pass, in scalar Python floats.

@@ -48,7 +48,7 @@ from collections import deque
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.constants import GRAVITY_M_S2
-from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.geometry import GeometryConstants, arms_moved, formation_residuals_kgm2, geometry_snapshot_scalar
 from foldquad_core.small_linalg import inverse_3x3
 
 
@@ -139,9 +139,7 @@ class GyroTorqueCheck:
             if dt_us <= 0 or dt_us > 2 * self._nominal_dt_us:
                 self.reset()                       # a gap: the differences would span it
                 t_prev = None
-        th = self._theta
-        if th is None or (theta != th and max(abs(theta[0] - th[0]), abs(theta[1] - th[1]), abs(theta[2] - th[2]),
-                                              abs(theta[3] - th[3])) > 1e-3):
+        if arms_moved(theta, self._theta):
             self._refresh(theta)
         f0, f1, f2, f3 = thrusts_n.tolist() if hasattr(thrusts_n, "tolist") else thrusts_n
         j = self._j

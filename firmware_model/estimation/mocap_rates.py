@@ -25,7 +25,7 @@ from __future__ import annotations
 import math
 
 from foldquad_core.airframe import Airframe
-from foldquad_core.geometry import GeometryConstants, formation_residuals_kgm2, geometry_snapshot_scalar
+from foldquad_core.geometry import GeometryConstants, arms_moved, formation_residuals_kgm2, geometry_snapshot_scalar
 from foldquad_core.small_linalg import inverse_3x3
 from firmware_model.estimation.quaternion import conjugate_f, exp_rotvec_f, log_quaternion_f, multiply_f, normalized_f
 
@@ -89,9 +89,7 @@ class TorqueModel:
 
     def alpha(self, thrusts_n, theta: tuple, omega: tuple) -> tuple:
         """α for motor thrusts ``thrusts_n`` (4, N), arm angles ``theta`` (4, rad), body rate ``omega``."""
-        t = self._theta
-        if t is None or (theta != t and max(abs(theta[0] - t[0]), abs(theta[1] - t[1]), abs(theta[2] - t[2]),
-                                            abs(theta[3] - t[3])) > 1e-3):
+        if arms_moved(theta, self._theta):
             self._refresh(theta)
         f0, f1, f2, f3 = thrusts_n.tolist() if hasattr(thrusts_n, "tolist") else thrusts_n
         m = self._m
