@@ -268,7 +268,8 @@ class FcProcess:
 
     def _after_reply(self, imu, late_frame: bool) -> None:
         """What follows a tick's reply: the raw-sensor checks of its HIL_SENSOR, the tick's
-        bookkeeping (:meth:`_finish_tick`) and, when nothing flew on it, its sensor frame.
+        bookkeeping (:meth:`_finish_tick`), when nothing flew on it its sensor frame, and the
+        controller's work ahead for the next tick (:meth:`FlightController.prepare_next_tick`).
 
         The sensor checks are read only by the ground-station side (pre-arm check, SYS_STATUS),
         which runs after the tick, so they need not delay the reply."""
@@ -278,6 +279,8 @@ class FcProcess:
         self._finish_tick()
         if late_frame:
             self.sensor_frame = self.sensor_inbox.take(imu, self.actuators, imu.time_us)
+        # the next step's work that needs only this tick's state, made while the SITL steps
+        self.ctrl.prepare_next_tick()
 
     def _finish_tick(self) -> None:
         """The part of a controlled tick that no reply depends on: the flight logic's

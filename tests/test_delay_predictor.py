@@ -115,6 +115,31 @@ def test_command_history_is_a_ring_of_the_last_rows_oldest_first():
     assert not h.rows().any()
 
 
+def test_command_history_rows_made_ahead_are_the_rows_of_the_buffer_as_it_is():
+    # GIVEN a history whose next rows() are made ahead (foldquad-fc: after its reply)
+    h = dp.CommandHistory(3, 2, np.array([9.0, 9.0]))
+    for i in range(4):
+        h.push(np.array([i, -i]))
+    h.prepare()
+    ready = h._prepared
+    # THEN rows() hands that array out, once, equal to the ring read now
+    out = h.rows()
+    assert out is ready and out.tolist() == [[1, -1], [2, -2], [3, -3]]
+    assert h.rows() is not ready and h.rows().tolist() == out.tolist()
+    # a push or a clear after prepare() drops it: rows() reads the buffer as it is then
+    h.prepare()
+    h.push(np.array([7, -7]))
+    assert h.rows().tolist() == [[2, -2], [3, -3], [7, -7]]
+    h.prepare()
+    h.clear(np.array([5.0, 5.0]))
+    assert h.rows().tolist() == [[5, 5]] * 3
+    # a caller writing into its rows cannot change the history's next answer
+    h.prepare()
+    h.rows()[:] = -1.0
+    assert h.rows().tolist() == [[5, 5]] * 3
+    dp.CommandHistory(0, 2).prepare()   # no depth: nothing to make
+
+
 def test_attitude_prediction_matches_the_plant_over_50_ms():
     """The SITL's plant (rigid body with gyroscopic terms, Euler kinematics, the motors' lag
     through the mixer) hovering in X, driven by torques of up to 0.03 N m changed every tick: the

@@ -76,6 +76,42 @@ def test_acceleration_observer_freezes_while_saturated():
     assert np.ptp([e[1] for e in frozen]) == 0.0 and 0.0 < frozen[0][1] < 0.4
 
 
+def test_acceleration_observer_predict_made_ahead_gives_the_same_bits():
+    """prepare() (foldquad-fc calls it after its reply) makes the next update's predict step
+    ahead: every estimate must be the same to the bit as without it, through skipped (NaN)
+    measurements, frozen ticks, resets and a prepare() before a new command."""
+    rng = np.random.default_rng(3)
+    ahead, plain = _acc_observer(), _acc_observer()
+    p, v = np.array([0.0, 0.0, -2.0]), np.zeros(3)
+    used = 0
+    for k in range(300):
+        meas_p, meas_v = p + rng.normal(0, 0.002, 3), v + rng.normal(0, 0.005, 3)
+        if k % 37 == 5:
+            meas_p = np.array([math.nan, 0.0, 0.0])     # skipped: the state and prediction stay
+        learn = k % 11 != 0
+        if k == 150:
+            ahead.reset(), plain.reset()
+        if ahead._predicted is not None and ahead._predicted[0] is ahead.x:
+            used += 1
+            # the prepared prediction is what this update uses: spoil the model it was made from
+            ahead.f = np.full((3, 3), math.nan)
+        est_a = ahead.update(meas_p, meas_v, learn=learn)
+        ahead.f = plain.f
+        est_p = plain.update(meas_p, meas_v, learn=learn)
+        assert est_a.tobytes() == est_p.tobytes(), k
+        assert ahead.x is None and plain.x is None or ahead.x.tobytes() == plain.x.tobytes(), k
+        if k % 13 == 0:
+            ahead.prepare()                              # before the command: stale, made anew
+        thrust = MASS * GRAVITY_M_S2 * (1.0 + 0.05 * math.sin(0.1 * k))
+        for obs in (ahead, plain):
+            obs.command(thrust, MASS, LEVEL, v)
+        ahead.prepare()
+        a = plain._accel + np.array([0.2, -0.1, 0.3])
+        p, v = p + TS * v + 0.5 * TS * TS * a, v + TS * a
+    # nearly every tick used the prediction made ahead (not the ones after a skip or reset)
+    assert used > 250, used
+
+
 def test_torque_observer_converges_on_a_known_torque():
     inertia = PAPER_FORMATION_INERTIAS_KGM2["T"]
     obs = TorqueDisturbanceObserver(TS, 0.05, 0.005, 0.5, 0.08)

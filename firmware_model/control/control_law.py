@@ -196,6 +196,13 @@ class ControlLaw(Protocol):
         forgets then is its own (``default``: ``MPC_DOB_RST``)."""
         ...
 
+    def prepare_next_tick(self) -> None:
+        """Optional work ahead: what the next :meth:`step` needs from this tick's state alone,
+        computed now (``foldquad-fc`` calls it after its reply has left, while the SITL steps).
+        It must not change any answer: the next step is the same to the bit whether it ran or
+        not (a no-op is a valid implementation)."""
+        ...
+
     @property
     def model(self) -> str:
         """The attitude model in use (a formation name, ``LPV``, or the law's own label)."""

@@ -175,22 +175,37 @@ class CommandHistory:
         self.width = int(width)
         self._buf = np.zeros((max(self.depth, 1), self.width))
         self._next = 0
+        self._prepared: np.ndarray | None = None   # rows() computed ahead by prepare()
         self.clear(initial)
 
     def clear(self, initial: np.ndarray | None = None) -> None:
         self._buf[:] = 0.0 if initial is None else np.asarray(initial, dtype=float)
         self._next = 0
+        self._prepared = None
 
     def push(self, row: np.ndarray) -> None:
         if self.depth == 0:
             return
         self._buf[self._next] = row
         self._next = (self._next + 1) % self.depth
+        self._prepared = None
+
+    def prepare(self) -> None:
+        """Compute the next :meth:`rows` now: the controller process calls it after its reply
+        has left, while the SITL steps, so that the next tick finds the array ready (~10 µs of
+        ``np.roll`` off the lockstep's path). A push or clear before that :meth:`rows` drops it,
+        so :meth:`rows` always answers the buffer as it is."""
+        if self.depth and self._prepared is None:
+            self._prepared = np.roll(self._buf, -self._next, axis=0)
 
     def rows(self) -> np.ndarray:
         """The last ``depth`` rows, oldest first, shape (depth, width) (a copy)."""
         if self.depth == 0:
             return np.zeros((0, self.width))
+        out = self._prepared
+        if out is not None:
+            self._prepared = None   # handed out once: the caller owns it, as a fresh copy
+            return out
         return np.roll(self._buf, -self._next, axis=0)
 
 

@@ -144,6 +144,8 @@ class AccelerationDisturbanceObserver:
         self._thrust_n = 0.0
         self._accel = np.zeros(3)
         self.frozen_updates = 0
+        # (x, accel, the prediction from them): the next update's predict step made ahead (prepare)
+        self._predicted: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
 
     def set_handover_time_constant(self, time_constant_s: float) -> None:
         """The low-pass between the estimate and the MPC, s (0: none); the filter keeps its state."""
@@ -172,7 +174,11 @@ class AccelerationDisturbanceObserver:
         if self.x is None:
             self.x = np.stack([p, v, np.zeros(3)], axis=1)
             return self.output_m_s2
-        x = self.x @ self.f.T + np.outer(self._accel, self.b)      # predict, per axis
+        pred, self._predicted = self._predicted, None
+        if pred is not None and pred[0] is self.x and pred[1] is self._accel:
+            x = pred[2]                                              # made by prepare() from these
+        else:
+            x = self.x @ self.f.T + np.outer(self._accel, self.b)  # predict, per axis
         innov = np.stack([p - x[:, 0], v - x[:, 1]], axis=1)       # (3, 2)
         corr = innov @ self.gain.T                                   # (3, 3)
         if not learn:
@@ -185,6 +191,15 @@ class AccelerationDisturbanceObserver:
         if a:
             self._out = a * self._out + (1.0 - a) * x[:, 2]
         return self.output_m_s2
+
+    def prepare(self) -> None:
+        """Make the next :meth:`update`'s predict step now, from the state and the acceleration
+        :meth:`command` left: the controller process calls it after its reply has left, while
+        the SITL steps. The same arithmetic on the same arrays; an update whose state or
+        acceleration is not the one it was made from (a reset, another command) predicts anew."""
+        pred = self._predicted
+        if self.x is not None and (pred is None or pred[0] is not self.x or pred[1] is not self._accel):
+            self._predicted = (self.x, self._accel, self.x @ self.f.T + np.outer(self._accel, self.b))
 
     def command(self, thrust_cmd_n: float, mass_kg: float, quaternion_wxyz: np.ndarray,
                 velocity_ned_m_s: np.ndarray) -> None:

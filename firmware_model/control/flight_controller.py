@@ -276,6 +276,11 @@ class FlightController:
         decides what that resets (``default``: the observers with ``MPC_DOB_RST`` 1)."""
         self.law.flight_mode_changed()
 
+    def prepare_next_tick(self) -> None:
+        """The law's work ahead for the next :meth:`step` (:meth:`ControlLaw.prepare_next_tick`):
+        called after a tick's reply has left; no answer depends on whether it ran."""
+        self.law.prepare_next_tick()
+
     @property
     def formation_lead_s(self) -> float:
         """How long after a formation command its servo ramp starts, s: the law's

@@ -282,6 +282,20 @@ class MpcCascade:
         if self.parts.observer_mode_reset:
             self._reset_observers()
 
+    def prepare_next_tick(self) -> None:
+        """What the next :meth:`step` would compute first from this tick's state alone, made now:
+        the delay compensation's command histories (:meth:`CommandHistory.prepare`) and the
+        position observer's predict step (:meth:`AccelerationDisturbanceObserver.prepare`).
+        The controller process calls it after its reply has left, while the SITL steps; each is
+        dropped if its inputs change before the next step uses it, so the next step's answer
+        is the same to the bit whether or when this ran."""
+        if self._att_hist is not None:
+            self._att_hist.prepare()
+        if self._pos_hist is not None:
+            self._pos_hist.prepare()
+        if self.position_observer is not None:
+            self.position_observer.prepare()
+
     def _inertia_at(self, arm_angles_rad: np.ndarray, otherwise: tuple) -> tuple:
         """Principal inertias (kg·m²) of the nominal airframe at these arm angles, recomputed only when
         they move (~7 µs); ``otherwise`` for arms that are not 4 finite angles."""

@@ -101,6 +101,9 @@ class PidLaw:
         """Nothing: every mode of this vehicle is position-controlled, and PX4 keeps the
         velocity integral across a change between such modes."""
 
+    def prepare_next_tick(self) -> None:
+        """Nothing: the PID cascade has no work to make ahead."""
+
     @property
     def model(self) -> str:
         return MODEL_LABEL
