@@ -607,7 +607,7 @@ class SitlServer:
             c["rejected_messages"] += 1
         if not dec.lockstep and not self.realtime:
             c["not_lockstep_flagged"] += 1
-        t_us = int(m.time_usec)
+        t_us = dec.command.time_us   # int(time_usec): m may be a WireRecord (no attributes)
         k = t_us // self.tick_us
         compute = self._last_compute_us
         self._last_compute_us = None
@@ -919,6 +919,8 @@ class SitlServer:
                 # no busy-wait under a real-time policy: it would starve the other tasks of this core
                 sock, src_system=1, src_component=25, name="sitl",
                 spin_s=0.0 if realtime_priority_in_force() else self.link.spin_s,
+                # the reply read from its unpacked payload, no message object (codec.RECORD_IDS)
+                records={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS},
                 expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                   mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
             self.scheduling = scheduling_in_force()

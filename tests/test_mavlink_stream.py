@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from foldquad_core.hil import codec as hc
-from foldquad_core.hil.stream import (LinkClosedError, MavlinkFramer, MavlinkStream, accept,
+from foldquad_core.hil.stream import (LinkClosedError, MavlinkFramer, MavlinkStream, WireRecord, accept,
                                      connect_with_retry, hil_port, listen)
 from foldquad_core.geo import HomePosition
 from foldquad_core.messages import ActuatorCommand, ImuSample, StateEstimate
@@ -541,3 +541,110 @@ def test_decode_builds_every_dialect_message_as_its_init_does(truncated):
     # and as pymavlink's own parser decodes them
     theirs = mavlink2.MAVLink(None).parse_buffer(stream)
     assert [bytes(m.get_msgbuf()) for m in fast] == [bytes(m.get_msgbuf()) for m in theirs]
+
+
+def _decoded_same(a, b) -> bool:
+    """Two decoder results (typed payloads with numpy arrays, or errors) equal to the bit."""
+    if isinstance(a, Exception) or isinstance(b, Exception):
+        return type(a) is type(b) and str(a) == str(b)
+    if type(a) is not type(b):
+        return False
+    for field in a.__dataclass_fields__:
+        x, y = getattr(a, field), getattr(b, field)
+        if isinstance(x, np.ndarray) or isinstance(y, np.ndarray):
+            if not (isinstance(x, np.ndarray) and isinstance(y, np.ndarray) and x.dtype == y.dtype
+                    and x.shape == y.shape and x.tobytes() == y.tobytes()):
+                return False
+        elif hasattr(x, "__dataclass_fields__"):
+            if not _decoded_same(x, y):
+                return False
+        elif not (x == y or (x != x and y != y)):   # NaN equals NaN here
+            return False
+    return True
+
+
+def _record_cases() -> list:
+    """(message, decoder) pairs for the record ids: valid ones, ones each check refuses, and
+    payloads whose trailing zeros MAVLink 2 strips (so the framer pads them back)."""
+    nan = float("nan")
+    cov = [0.0] * 21
+    sensor = mavlink2.MAVLink_hil_sensor_message
+    odo = mavlink2.MAVLink_odometry_message
+    status = mavlink2.MAVLink_actuator_output_status_message
+    ctl = mavlink2.MAVLink_hil_actuator_controls_message
+    full, no_mag = 0x1FFF, hc.FIELDS_ACCEL | hc.FIELDS_GYRO | hc.FIELDS_BARO
+    prev = hc.initial_command([0.3, 0.4, 0.5, 0.6], 0)
+
+    def controls(time_us, values, mode=mavlink2.MAV_MODE_FLAG_SAFETY_ARMED, flags=1):
+        return ctl(time_us, list(values) + [0.0] * (16 - len(values)), mode, flags)
+
+    return [
+        (sensor(10_000, 0.1, -0.2, -9.8, 0.01, 0.02, -0.03, 0.2, 0.0, 0.4, 1013.2, 0.0, 2.5, 21.0, full, 0),
+         hc.decode_hil_sensor),
+        (sensor(20_000, 0.1, -0.2, -9.8, 0.01, 0.02, -0.03, nan, nan, nan, 1013.2, 0.0, 2.5, 21.0, no_mag, 0),
+         hc.decode_hil_sensor),
+        (sensor(30_000, nan, -0.2, -9.8, 0.01, 0.02, -0.03, 0.2, 0.0, 0.4, 1013.2, 0.0, 2.5, 21.0, full, 0),
+         hc.decode_hil_sensor),
+        (sensor(40_000, 0.1, -0.2, -9.8, 0.01, 0.02, -0.03, 0.2, 0.0, 0.4, 1013.2, 0.0, 2.5, 21.0, full, 1),
+         hc.decode_hil_sensor),
+        (sensor(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0, 0), hc.decode_hil_sensor),
+        (odo(50_000, 1, 12, 0.1, 0.2, -2.0, [0.99, 0.01, -0.02, 0.1], 0.3, 0.0, -0.1, 0.0, 0.1, 0.0, cov, cov, 0, 0,
+             0), hc.decode_odometry),
+        (odo(60_000, 1, 1, 0.1, 0.2, -2.0, [1.0, 0.0, 0.0, 0.0], 0.3, 0.0, -0.1, 0.0, 0.1, 0.0, cov, cov, 3, 1, 90),
+         hc.decode_odometry),
+        (odo(70_000, 8, 12, 0.1, 0.2, -2.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cov, cov, 0, 0, 0),
+         hc.decode_odometry),
+        (odo(70_000, 1, 8, 0.1, 0.2, -2.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cov, cov, 0, 0, 0),
+         hc.decode_odometry),
+        (odo(80_000, 1, 12, nan, 0.2, -2.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cov, cov, 0, 0, 0),
+         hc.decode_odometry),
+        (odo(90_000, 1, 12, 0.1, 0.2, -2.0, [0.1, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, cov, cov, 0, 0, 0),
+         hc.decode_odometry),
+        (status(100_000, 0xFF, [2.4, 2.5, 2.6, 2.3, 0.78, 0.79, 0.8, 0.77] + [0.0] * 24), hc.decode_actuator_status),
+        (status(110_000, 0x0F, [2.4, 2.5, 2.6, 2.3, 0.78, 0.79, 0.8, 0.77] + [0.0] * 24), hc.decode_actuator_status),
+        (status(120_000, 0xFF, [2.4, 2.5, 2.6, nan, 0.78, 0.79, 0.8, 0.77] + [0.0] * 24), hc.decode_actuator_status),
+        (controls(130_000, [0.1, -0.2, 0.05, 0.4, 0.1, 0.2, -0.3, 0.0]),
+         lambda m: hc.decode_actuator_controls(m, SCALING, prev)),
+        (controls(140_000, [2.0, nan, -0.1, 1.5, nan, -3.0, 0.0, 0.5], mode=0, flags=0),
+         lambda m: hc.decode_actuator_controls(m, SCALING, prev)),
+    ]
+
+
+def test_wire_records_decode_to_the_same_values_and_errors_as_pymavlinks_messages():
+    # GIVEN frames of the per-tick HIL messages: valid, refused by each check, and with payloads
+    # MAVLink 2 truncates (trailing zeros stripped)
+    cases = _record_cases()
+    tx = MavlinkFramer(1, 25)
+    frames = [tx.encode(m) for m, _ in cases]
+    assert any(f[1] < mavlink2.mavlink_map[type(m).id].unpacker.size for f, (m, _) in zip(frames, cases))
+    # WHEN pymavlink's own parser (the reference) and a framer that returns records read them
+    ref = mavlink2.MAVLink(None).parse_buffer(b"".join(frames))
+    records = MavlinkFramer(records=hc.RECORD_IDS).feed(b"".join(frames))
+    assert len(ref) == len(records) == len(cases)
+    n_errors = 0
+    for (msg, decode), r, rec in zip(cases, ref, records):
+        # THEN each record is its message's payload, dispatched by the same type(m).id ...
+        assert isinstance(rec, WireRecord) and type(rec).id == type(msg).id == type(r).id
+        results = []
+        for m in (r, rec):
+            try:
+                results.append(decode(m))
+            except hc.HilDecodeError as exc:
+                results.append(exc)
+        # ... and decodes to the same typed payload, or is refused with the same message
+        assert _decoded_same(*results), (type(msg).__name__, results)
+        n_errors += isinstance(results[0], Exception)
+    assert n_errors == 8   # every refusal above was exercised, through both paths
+
+
+def test_a_record_id_with_string_fields_or_outside_the_dialect_is_refused():
+    with pytest.raises(ValueError, match="char"):
+        MavlinkFramer(records={mavlink2.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
+    with pytest.raises(KeyError):
+        MavlinkFramer(records={999_999})
+    # and the ids not given still decode to pymavlink's message objects
+    framer = MavlinkFramer(records={mavlink2.MAVLINK_MSG_ID_HIL_SENSOR})
+    out = framer.feed(MavlinkFramer().encode_many(sample_messages()))
+    assert [type(m).id for m in out] == [type(m).id for m in sample_messages()]
+    assert [isinstance(m, WireRecord) for m in out] == [type(m).id == mavlink2.MAVLINK_MSG_ID_HIL_SENSOR
+                                                        for m in sample_messages()]

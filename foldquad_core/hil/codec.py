@@ -33,6 +33,11 @@ VISION_POSITION_ESTIMATE 102   :class:`~foldquad_core.messages.MocapPose` (motio
 FC → SITL: HIL_ACTUATOR_CONTROLS (93), :class:`~foldquad_core.messages.ActuatorCommand`
 normalised with :class:`HilLinkScaling`; :func:`decode_actuator_controls` is the single
 saturation point and never produces a non-finite command.
+
+The per-tick decoders (:func:`decode_hil_sensor`, :func:`decode_odometry`,
+:func:`decode_actuator_status`, :func:`decode_actuator_controls`) take the pymavlink message or
+its :class:`~foldquad_core.hil.stream.WireRecord` (the framer's unpacked payload, read by field
+position): the same checks on the same values, the same result or error (:data:`RECORD_IDS`).
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from foldquad_core.messages import (GPS_FIX_3D, ActuatorCommand, ActuatorStatus,
                                     GpsFix, GroundTruth, ImuSample, MocapPose, StateEstimate)
 
 from foldquad_core.mavlink2 import mavlink2
+from foldquad_core.hil.stream import wire_layout, wire_record_class
 
 # --- HIL_SENSOR.fields_updated bits (HIL_SENSOR_UPDATED_FLAGS in common.xml) -------------
 #: xacc | yacc | zacc (bits 0..2).
@@ -82,6 +88,44 @@ _INT32_MIN, _INT32_MAX = -(2**31), 2**31 - 1
 _COV_DIAGONAL_INDEX = (0, 6, 11, 15, 18, 20)
 # ACTUATOR_OUTPUT_STATUS.actuator[8..31] (immutable: concatenated, never changed)
 _ZEROS_24 = (0.0,) * 24
+
+
+#: The messages the vehicle processes receive every tick, decoded from their WireRecord too
+#: (``MavlinkStream(records=RECORD_IDS)``: no message object per message).
+RECORD_IDS = (mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_ODOMETRY,
+              mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_SENSOR_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_HIL_SENSOR)
+_ODOMETRY_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_ODOMETRY)
+_STATUS_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
+_CONTROLS_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
+_W_SENSOR = wire_layout(mavlink2.MAVLink_hil_sensor_message)
+_W_ODOMETRY = wire_layout(mavlink2.MAVLink_odometry_message)
+_W_STATUS = wire_layout(mavlink2.MAVLink_actuator_output_status_message)
+_W_CONTROLS = wire_layout(mavlink2.MAVLink_hil_actuator_controls_message)
+
+
+def _sensor_fields(m) -> tuple:
+    """HIL_SENSOR's (id, fields_updated, time_usec, xacc … zmag, abs_pressure, pressure_alt,
+    temperature) from a message or its record."""
+    if type(m) is _SENSOR_RECORD:
+        w = _W_SENSOR
+        return (m[w["id"]], m[w["fields_updated"]], m[w["time_usec"]], m[w["xacc"]], m[w["yacc"]], m[w["zacc"]],
+                m[w["xgyro"]], m[w["ygyro"]], m[w["zgyro"]], m[w["xmag"]], m[w["ymag"]], m[w["zmag"]],
+                m[w["abs_pressure"]], m[w["pressure_alt"]], m[w["temperature"]])
+    return (m.id, m.fields_updated, m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag, m.ymag,
+            m.zmag, m.abs_pressure, m.pressure_alt, m.temperature)
+
+
+def _odometry_fields(m) -> tuple:
+    """ODOMETRY's (frame_id, child_frame_id, time_usec, x, y, z, vx, vy, vz, rollspeed,
+    pitchspeed, yawspeed, q) from a message or its record."""
+    if type(m) is _ODOMETRY_RECORD:
+        w = _W_ODOMETRY
+        return (m[w["frame_id"]], m[w["child_frame_id"]], m[w["time_usec"]], m[w["x"]], m[w["y"]], m[w["z"]],
+                m[w["vx"]], m[w["vy"]], m[w["vz"]], m[w["rollspeed"]], m[w["pitchspeed"]], m[w["yawspeed"]],
+                m[w["q"]])
+    return (m.frame_id, m.child_frame_id, m.time_usec, m.x, m.y, m.z, m.vx, m.vy, m.vz, m.rollspeed, m.pitchspeed,
+            m.yawspeed, m.q)
 
 
 class HilDecodeError(ValueError):
@@ -360,7 +404,7 @@ def hil_sensor_args(time_us: int, accel_frd_m_s2: tuple[float, float, float],
 
 
 def decode_hil_sensor(msg: mavlink2.MAVLink_hil_sensor_message, *, expected_sensor_id: int = 0) -> ImuSample:
-    """HIL_SENSOR → ImuSample.
+    """HIL_SENSOR (the message or its WireRecord) → ImuSample.
 
     A sensor group whose ``fields_updated`` bits are not all set (accel, gyro, mag, baro)
     is *absent* from the sample: NaN values (``mag_frd_gauss`` None), so that a sensor
@@ -372,21 +416,23 @@ def decode_hil_sensor(msg: mavlink2.MAVLink_hil_sensor_message, *, expected_sens
         Sensor id other than ``expected_sensor_id``, or a non-finite value in a field
         flagged as updated.
     """
-    if msg.id != expected_sensor_id:
-        raise HilDecodeError(f"HIL_SENSOR id {msg.id} (expected {expected_sensor_id})")
-    f = int(msg.fields_updated)
+    (sensor_id, f, time_usec, xacc, yacc, zacc, xgyro, ygyro, zgyro, xmag, ymag, zmag,
+     abs_pressure, pressure_alt, temperature) = _sensor_fields(msg)
+    if sensor_id != expected_sensor_id:
+        raise HilDecodeError(f"HIL_SENSOR id {sensor_id} (expected {expected_sensor_id})")
+    f = int(f)
     nan3 = (math.nan, math.nan, math.nan)
-    acc = (msg.xacc, msg.yacc, msg.zacc) if f & FIELDS_ACCEL == FIELDS_ACCEL else nan3
-    gyr = (msg.xgyro, msg.ygyro, msg.zgyro) if f & FIELDS_GYRO == FIELDS_GYRO else nan3
+    acc = (xacc, yacc, zacc) if f & FIELDS_ACCEL == FIELDS_ACCEL else nan3
+    gyr = (xgyro, ygyro, zgyro) if f & FIELDS_GYRO == FIELDS_GYRO else nan3
     has_baro = f & FIELDS_BARO == FIELDS_BARO
-    baro = (msg.abs_pressure, msg.pressure_alt, msg.temperature) if has_baro else (math.nan,) * 3
-    mag = (msg.xmag, msg.ymag, msg.zmag) if f & FIELDS_MAG == FIELDS_MAG else None
+    baro = (abs_pressure, pressure_alt, temperature) if has_baro else (math.nan,) * 3
+    mag = (xmag, ymag, zmag) if f & FIELDS_MAG == FIELDS_MAG else None
     if ((f & FIELDS_ACCEL == FIELDS_ACCEL and not _finite(*acc))
             or (f & FIELDS_GYRO == FIELDS_GYRO and not _finite(*gyr))
             or (has_baro and not _finite(*baro)) or (mag is not None and not _finite(*mag))):
         raise HilDecodeError("HIL_SENSOR carries a non-finite value in an updated field")
     return ImuSample(
-        time_us=int(msg.time_usec),
+        time_us=int(time_usec),
         accel_frd_m_s2=np.array(acc),
         gyro_frd_rad_s=np.array(gyr),
         abs_pressure_hpa=float(baro[0]),
@@ -504,7 +550,7 @@ def odometry_args(time_us: int, position_ned_m: tuple[float, float, float],
 
 
 def decode_odometry(msg: mavlink2.MAVLink_odometry_message) -> StateEstimate:
-    """ODOMETRY → StateEstimate (velocity back in world NED).
+    """ODOMETRY (the message or its WireRecord) → StateEstimate (velocity back in world NED).
 
     Accepts ``frame_id`` LOCAL_NED with ``child_frame_id`` BODY_FRD (rotated with the
     message quaternion) or LOCAL_NED (taken as is).
@@ -514,27 +560,27 @@ def decode_odometry(msg: mavlink2.MAVLink_odometry_message) -> StateEstimate:
     HilDecodeError
         Other frames, non-finite values, or a quaternion far from unit length.
     """
-    if msg.frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
-        raise HilDecodeError(f"ODOMETRY frame_id {msg.frame_id} (expected MAV_FRAME_LOCAL_NED=1)")
-    if msg.child_frame_id not in (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_LOCAL_NED):
-        raise HilDecodeError(f"ODOMETRY child_frame_id {msg.child_frame_id} "
+    frame_id, child_frame_id, time_usec, x, y, z, vx, vy, vz, p, q_rate, r, q_wire = _odometry_fields(msg)
+    if frame_id != mavlink2.MAV_FRAME_LOCAL_NED:
+        raise HilDecodeError(f"ODOMETRY frame_id {frame_id} (expected MAV_FRAME_LOCAL_NED=1)")
+    if child_frame_id not in (mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_LOCAL_NED):
+        raise HilDecodeError(f"ODOMETRY child_frame_id {child_frame_id} "
                              "(expected MAV_FRAME_BODY_FRD=12 or MAV_FRAME_LOCAL_NED=1)")
-    if not _finite(msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz,
-                   msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+    if not _finite(x, y, z, vx, vy, vz, p, q_rate, r):
         raise HilDecodeError("ODOMETRY carries a non-finite value")
     try:
-        q = _unit_quaternion(msg.q)
+        q = _unit_quaternion(q_wire)
     except ValueError as exc:
         raise HilDecodeError(f"ODOMETRY {exc}") from None
-    vel = (msg.vx, msg.vy, msg.vz)
-    if msg.child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
+    vel = (vx, vy, vz)
+    if child_frame_id == mavlink2.MAV_FRAME_BODY_FRD:
         vel = rotate_body_to_world(q, vel)
     return StateEstimate(
-        time_us=int(msg.time_usec),
-        position_ned_m=np.array((msg.x, msg.y, msg.z)),
+        time_us=int(time_usec),
+        position_ned_m=np.array((x, y, z)),
         velocity_ned_m_s=np.array(vel),
         quaternion_wxyz=np.array(q),
-        angular_velocity_frd_rad_s=np.array((msg.rollspeed, msg.pitchspeed, msg.yawspeed)),
+        angular_velocity_frd_rad_s=np.array((p, q_rate, r)),
     )
 
 
@@ -594,19 +640,23 @@ def actuator_status_args(time_us: int, motor_thrust_n: Sequence[float], arm_angl
 
 
 def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message) -> ActuatorStatus:
-    """ACTUATOR_OUTPUT_STATUS → ActuatorStatus.
+    """ACTUATOR_OUTPUT_STATUS (the message or its WireRecord) → ActuatorStatus.
 
     Raises
     ------
     HilDecodeError
         Outputs 0..7 not all marked active, or a non-finite value among them.
     """
-    if msg.active & ACTUATOR_STATUS_ACTIVE_MASK != ACTUATOR_STATUS_ACTIVE_MASK:
-        raise HilDecodeError(f"ACTUATOR_OUTPUT_STATUS active 0x{msg.active:x} lacks outputs 0..7")
-    a = msg.actuator
+    if type(msg) is _STATUS_RECORD:
+        w = _W_STATUS
+        active, a, time_usec = msg[w["active"]], msg[w["actuator"]], msg[w["time_usec"]]
+    else:
+        active, a, time_usec = msg.active, msg.actuator, msg.time_usec
+    if active & ACTUATOR_STATUS_ACTIVE_MASK != ACTUATOR_STATUS_ACTIVE_MASK:
+        raise HilDecodeError(f"ACTUATOR_OUTPUT_STATUS active 0x{active:x} lacks outputs 0..7")
     if not _finite(*a[:8]):
         raise HilDecodeError("ACTUATOR_OUTPUT_STATUS carries a non-finite value")
-    return ActuatorStatus(time_us=int(msg.time_usec),
+    return ActuatorStatus(time_us=int(time_usec),
                           motor_thrust_n=np.array(a[0:4]),
                           arm_angles_rad=np.array(a[4:8]))
 
@@ -1027,7 +1077,8 @@ def initial_command(arm_angle_targets_rad: Sequence[float], time_us: int = 0) ->
 
 def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message,
                              scaling: HilLinkScaling, previous: ActuatorCommand) -> DecodedActuators:
-    """HIL_ACTUATOR_CONTROLS → finite, saturated ActuatorCommand plus counts.
+    """HIL_ACTUATOR_CONTROLS (the message or its WireRecord) → finite, saturated ActuatorCommand
+    plus counts.
 
     Rules, per channel 0..7:
 
@@ -1042,7 +1093,11 @@ def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message
     The result never contains NaN or inf: should ``previous`` itself hold a non-finite
     value (a caller bug), the last-resort fallback is 0 torque, 0 thrust, ``servo_min_rad``.
     """
-    c = msg.controls
+    if type(msg) is _CONTROLS_RECORD:
+        w = _W_CONTROLS
+        c, time_usec, mode, flags = msg[w["controls"]], msg[w["time_usec"]], msg[w["mode"]], msg[w["flags"]]
+    else:
+        c, time_usec, mode, flags = msg.controls, msg.time_usec, msg.mode, msg.flags
     tq = scaling.torque_max_nm
     lo = scaling.servo_min_rad
     span = scaling.servo_max_rad - lo
@@ -1053,15 +1108,15 @@ def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message
         # clamp and reject nothing, so this is their result with the same arithmetic, without the
         # per-channel checks (the SITL decodes one of these every tick, on the lockstep's path)
         cmd = ActuatorCommand(
-            time_us=int(msg.time_usec),
+            time_us=int(time_usec),
             torque_nm=np.array((u0 * tq[0], u1 * tq[1], u2 * tq[2])),
             thrust_n=u3 * scaling.thrust_max_n,
             arm_angle_targets_rad=np.array((lo + 0.5 * (u4 + 1.0) * span, lo + 0.5 * (u5 + 1.0) * span,
                                             lo + 0.5 * (u6 + 1.0) * span, lo + 0.5 * (u7 + 1.0) * span)),
-            armed=bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+            armed=bool(mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
         )
         return DecodedActuators(command=cmd, clamped=0, rejected=0, clamped_mask=0, rejected_mask=0,
-                                lockstep=bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
+                                lockstep=bool(flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
     prev_t = previous.torque_nm
     prev_a = previous.arm_angle_targets_rad
     clamped_mask = 0
@@ -1107,13 +1162,13 @@ def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message
         servo[i] = lo + 0.5 * (u + 1.0) * span
 
     cmd = ActuatorCommand(
-        time_us=int(msg.time_usec),
+        time_us=int(time_usec),
         torque_nm=np.array(torque),
         thrust_n=thrust,
         arm_angle_targets_rad=np.array(servo),
-        armed=bool(msg.mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
+        armed=bool(mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED),
     )
     return DecodedActuators(command=cmd, clamped=bin(clamped_mask).count("1"),
                             rejected=bin(rejected_mask).count("1"), clamped_mask=clamped_mask,
                             rejected_mask=rejected_mask,
-                            lockstep=bool(msg.flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))
+                            lockstep=bool(flags & mavlink2.HIL_ACTUATOR_CONTROLS_FLAGS_LOCKSTEP))

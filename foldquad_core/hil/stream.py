@@ -9,6 +9,9 @@ Two layers:
   ``MAVLink.send``/``parse_buffer`` at about a third of the cost (measured in
   ``docs/mavlink.md``), and — unlike pymavlink — re-synchronises one byte after a bad
   frame, so a corrupt length byte cannot swallow the good packets behind it.
+  For the few per-tick HIL messages a vehicle process names (``records``), it can skip the
+  message object altogether: a :class:`WireRecord` is the unpacked payload itself, which
+  the codec's decoders read by field position (:func:`wire_layout`).
 * :class:`MavlinkStream` — a framer on a non-blocking TCP socket: ``send(*msgs)`` in one
   ``send`` call, ``recv_messages(timeout_s)`` select-based. Plus the connection helpers
   :func:`listen`, :func:`accept` and :func:`connect_with_retry`.
@@ -139,6 +142,54 @@ def _build_spec(cls: type) -> _MsgSpec:
                     args_to_wire=args_to_wire)
 
 
+class WireRecord(tuple):
+    """A decoded message as its unpacked payload: the values in wire order (pymavlink's
+    ``ordered_fieldnames``, each array flattened in place), a truncated payload's stripped
+    trailing zeros restored. One subclass per message id (:func:`wire_record_class`) carries
+    ``id`` and ``msgname`` as the message classes do, so ``type(m).id`` dispatches both.
+
+    What :class:`MavlinkFramer` returns, instead of the pymavlink message, for the ids it was
+    given as ``records``: for those no message object, header or buffer copies are built
+    (~1 µs a message). The codec's decoders take either (:func:`wire_layout` gives the field
+    positions); tests/test_mavlink_stream.py checks that both give the same values and errors."""
+
+    __slots__ = ()
+    id: int = -1
+    msgname: str = ""
+
+
+def wire_layout(cls: type) -> dict[str, int | slice]:
+    """Field name → its position in the :class:`WireRecord` of message class ``cls``: an index
+    for a scalar, a slice for an array."""
+    out: dict[str, int | slice] = {}
+    pos = 0
+    for name, length in zip(cls.ordered_fieldnames, cls.lengths):
+        out[name] = pos if length == 1 else slice(pos, pos + length)
+        pos += length
+    return out
+
+
+_RECORD_CLASSES: dict[int, type] = {}
+
+
+def wire_record_class(msg_id: int) -> type:
+    """The :class:`WireRecord` subclass of message id ``msg_id`` (one per id, made on first use).
+
+    Raises
+    ------
+    KeyError
+        ``msg_id`` is not a message of the dialect.
+    """
+    cls = _RECORD_CLASSES.get(msg_id)
+    if cls is None:
+        mcls = mavlink2.mavlink_map[msg_id]
+        if any(t == "char" for t in mcls.fieldtypes):
+            raise ValueError(f"{mcls.msgname} has char[] fields: not decoded to a WireRecord")
+        cls = _RECORD_CLASSES[msg_id] = type(f"{mcls.msgname}_record", (WireRecord,),
+                                             {"__slots__": (), "id": mcls.id, "msgname": mcls.msgname})
+    return cls
+
+
 class _SpecTable(dict):
     """Message id → :class:`_MsgSpec`, each built on its first use.
 
@@ -218,15 +269,20 @@ class MavlinkFramer:
     expected_msg_ids : collection of int, optional
         If given, decoded messages of other ids are counted as ``unexpected_type`` and
         dropped.
+    records : collection of int, optional
+        Message ids returned as :class:`WireRecord` (the unpacked payload) instead of
+        pymavlink message objects; none may have char[] fields.
     """
 
     def __init__(self, src_system: int = 1, src_component: int = 1,
-                 expected_msg_ids: Collection[int] | None = None) -> None:
+                 expected_msg_ids: Collection[int] | None = None, records: Collection[int] | None = None) -> None:
         if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
             raise ValueError(f"system/component ids must be 0..255, got {src_system}/{src_component}")
         self.src_system = src_system
         self.src_component = src_component
         self.expected_msg_ids = None if expected_msg_ids is None else frozenset(expected_msg_ids)
+        # id -> its WireRecord class (raises for an id not in the dialect or with char[] fields)
+        self._records: dict[int, type] = {int(i): wire_record_class(int(i)) for i in (records or ())}
         self._seq = 0
         # pymavlink's own packer, only for messages with char[] fields (never on the HIL link)
         self._pymav = mavlink2.MAVLink(None, src_system, src_component)
@@ -386,6 +442,7 @@ class MavlinkFramer:
         crc16 = _crc16
         view = memoryview(buf)
         expected = self.expected_msg_ids
+        records = self._records
         i = 0
         try:
             while i < n:
@@ -438,7 +495,14 @@ class MavlinkFramer:
                     self.unexpected_type += 1   # counted, dropped: not worth decoding
                     i += flen
                     continue
-                out.append(self._decode(buf, i, plen, flen, spec, msg_id))
+                record = records.get(msg_id) if records else None
+                if record is not None:
+                    start = i + _HEADER_LEN
+                    # a full payload unpacks in place; a truncated one (trailing zeros stripped) padded
+                    out.append(record(spec.unpacker.unpack_from(buf, start) if plen == spec.size else
+                                      spec.unpacker.unpack(bytes(buf[start:start + plen]) + bytes(spec.size - plen))))
+                else:
+                    out.append(self._decode(buf, i, plen, flen, spec, msg_id))
                 i += flen
         finally:
             view.release()  # a live export would forbid resizing the bytearray
@@ -499,18 +563,20 @@ class MavlinkStream:
         (counted in ``spin_yields_lost``).
     name : str
         Used in error messages.
+    records : collection of int, optional
+        Message ids received as :class:`WireRecord` (see :class:`MavlinkFramer`).
     """
 
     def __init__(self, sock: socket.socket, *, src_system: int = 1, src_component: int = 1,
                  expected_msg_ids: Collection[int] | None = None, send_timeout_s: float = 10.0,
-                 spin_s: float = 0.0, name: str = "mavlink") -> None:
+                 spin_s: float = 0.0, name: str = "mavlink", records: Collection[int] | None = None) -> None:
         self._sock = sock
         self.name = name
         self.send_timeout_s = float(send_timeout_s)
         if not spin_s >= 0.0:
             raise ValueError(f"spin_s must be >= 0, got {spin_s!r}")
         self.spin_s = float(spin_s)
-        self.framer = MavlinkFramer(src_system, src_component, expected_msg_ids)
+        self.framer = MavlinkFramer(src_system, src_component, expected_msg_ids, records)
         #: receive waits whose spin lost the CPU to another process and slept in select instead
         self.spin_yields_lost = 0
         self._rbuf = bytearray(_RECV_SIZE)
