@@ -12,6 +12,7 @@ simulation, a few seconds of wall time).
 from __future__ import annotations
 
 import csv
+import json
 import math
 import subprocess
 import sys
@@ -29,7 +30,8 @@ from test_clients import Vehicle, free_udp_port, running_vehicle
 REPO = Path(__file__).resolve().parent.parent
 TOOLS = REPO / "tools"
 GCS_SCRIPTS = ("fly_mission.py", "cycle_formations.py", "sweep_arm_angles.py")
-OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py", "morph_torque.py")
+OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py", "morph_torque.py",
+                   "lockstep_critical_path.py")
 FORMATIONS_DEG = {n: tuple(math.degrees(a) for a in v) for n, v in gcs.airframe_formations().items()}
 
 
@@ -98,6 +100,22 @@ def test_bad_input_is_a_usage_error_before_any_flight(name, argv, says):
     r = tool(name, "--url", f"udpin:127.0.0.1:{free_udp_port()}", "--heartbeat-timeout", "0.5", *argv)
     assert r.returncode == gcs.EXIT_USAGE, (r.stdout, r.stderr)
     assert says in r.stderr, r.stderr
+
+
+def test_lockstep_critical_path_refuses_a_flight_shorter_than_its_warm_up():
+    r = tool("lockstep_critical_path.py", "--ticks", "200")
+    assert r.returncode == 2 and "--ticks must exceed 200 (the warm-up), got 200" in r.stderr, r.stderr
+
+
+def test_lockstep_critical_path_measures_both_turns():
+    # 100 ticks after the warm-up: a few seconds; the figures are CPU times of this machine
+    r = tool("lockstep_critical_path.py", "--ticks", "300")
+    assert r.returncode == 0, r.stderr
+    f = json.loads(r.stdout)
+    # the controller's turn holds at least an attitude-MPC solve (> 10 us anywhere), the SITL's ten
+    # physics steps; both sums are what they say to the printed rounding (0.1 us each)
+    assert f["fc_pre"] > 10.0 and f["sitl_crit"] > 10.0 and f["fc_after"] > 0.0, f
+    assert f["crit"] == pytest.approx(f["fc_pre"] + f["sitl_crit"], abs=0.15), f
 
 
 def test_tune_pid_refuses_a_figure_it_cannot_write_before_flying(tmp_path):
