@@ -419,15 +419,17 @@ def test_resume_skips_finished_runs_and_refuses_another_campaign(tmp_path, capsy
 
 
 def test_a_run_over_its_time_limit_is_an_error_row_and_the_campaign_goes_on(tmp_path, capsys):
-    # 3000 s of flight cannot finish in 15 s of wall time; 10 s of flight takes ~0.3 s (x40 real
-    # time when the machine is quiet; the limit leaves room for x50 slower under load)
-    data = {"timeout_s": 15.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
+    # 3000 s of flight cannot finish in 5 s of wall time; 10 s of flight takes ~0.5 s (x21 real
+    # time in process when the machine is quiet, default on the EKF; the limit, which counts the
+    # flight's wall time only (sim wall_timeout_s), leaves room for x10 slower under load). It was
+    # 15 s, 18 s of the suite waiting for the timeout (issue 19)
+    data = {"timeout_s": 5.0, "base": {"scenario": "hover", "formation_sequence": ["H"], "change_times_s": [9.0]},
             "grid": {"duration_s": [10.0, 3000.0, 11.0]}}
     out = tmp_path / "out"
     assert main(["campaign", str(write_campaign(tmp_path, data)), "--out", str(out), "--workers", "1"]) == 1
     rows = read_rows(out / "results.parquet")
     assert [r["status"] for r in rows] == ["ok", "error", "ok"]
-    assert rows[1]["error"].startswith("timed out: run stopped after 15 s") and rows[1]["pos_err_max_x_m"] is None
+    assert rows[1]["error"].startswith("timed out: run stopped after 5 s") and rows[1]["pos_err_max_x_m"] is None
     assert rows[1]["duration_s"] == 3000.0                     # the parameters are in the error row too
     assert "timed out" in capsys.readouterr().err
     html = (out / "report.html").read_text()

@@ -1,6 +1,6 @@
 """Fuzzing the running vehicle (foldquad-sitl + foldquad-fc) while it hovers, and the soak's short version.
 
-Fuzz: 50 000 invalid packets (broken CRC, flipped payload bytes, truncated frames, garbage,
+Fuzz: 20 000 invalid packets (broken CRC, flipped payload bytes, truncated frames, garbage,
 bad headers, commands for other systems; ``foldquad.bench.hostile.invalid_packets``) across
 both UDP ports from four source addresses while the vehicle holds 2 m; then 5 000 valid but
 hostile ones (random commands with NaN/±inf/extreme parameters, PARAM_SETs, setpoints,
@@ -24,7 +24,10 @@ from foldquad_core.mavlink2 import mavlink2 as m2
 
 pytestmark = pytest.mark.mavlink
 
-N_INVALID = 50_000
+#: 20 000 invalid packets (8 s at RATE_HZ; were 50 000, 20 s, issue 19): each of the six kinds of
+#: invalid_packets (broken CRC, flipped payload, truncated, garbage, bad header, other systems) is
+#: drawn ~3 300 times
+N_INVALID = 20_000
 N_HOSTILE = 5_000
 RATE_HZ = 2500.0
 
@@ -106,13 +109,15 @@ def test_fuzzing_the_hovering_vehicle(tmp_path):
 
 
 def test_soak_short_version(tmp_path):
-    """17 s of the soak (``foldquad bench soak`` runs 10 min in real time): same flood, measurements and
+    """9 s of the soak (``foldquad bench soak`` runs 10 min in real time): same flood, measurements and
     targets, in lockstep at --speed 1 so that this shared machine's load (load average 10-18 while the
     other engineers run) cannot starve a real-time loop and fail the test for a reason that is not the link's."""
-    # a 12 s flood (was 20 s: the suite's longest test at 76 s; 12 000 packets keep the counts' binomial
-    # spread at 0.4 %, far inside the 80 % / 90 % margin below)
-    flood_s = 12.0
-    r = run_soak(tmp_path / "soak", flood_s=flood_s, baseline_s=5.0, rate_hz=1000.0, realtime=False)
+    # a 6 s flood after a 3 s baseline (were 12 s and 5 s, 40 s of the suite, issue 19): 6 000 packets
+    # keep the counts' binomial spread at 0.6 % (3 000 unsigned), far inside the 80 % / 90 % margin
+    # below; the memory growth and the heartbeat gaps are checked over 6 000 packets as the soak checks
+    # them over 600 000 (`foldquad bench soak`)
+    flood_s = 6.0
+    r = run_soak(tmp_path / "soak", flood_s=flood_s, baseline_s=3.0, rate_hz=1000.0, realtime=False)
     print(format_report(r))
     assert r["processes_ok"], r
     f = r["during_flood"]

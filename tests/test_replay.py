@@ -298,7 +298,7 @@ def test_mp4_goes_through_ffmpeg_when_it_is_installed(run_dir, tmp_path, monkeyp
 @pytest.mark.slow
 def test_the_65_s_hover_replays_in_650_frames_under_15_mb(tmp_path):
     # the bound: a GIF of the whole X -> H -> Y -> T hover (foldquad sim, default
-    # seed) at the default 10 fps stays under 15 MB (measured: 2.7 MB)
+    # seed) at the default 10 fps stays under 15 MB (measured: 2.2 MB)
     d = tmp_path / "sim"
     assert main(["sim", "--scenario", "hover", "--out", str(d), "--no-plot", "-q"]) == 0
     out = tmp_path / "hover.gif"

@@ -3,7 +3,7 @@
 Pillow's own ``save(save_all=True)`` keeps every frame in memory until it writes the file
 (650 frames of a 65 s hover at 10 fps ≈ 150 MB). Here each frame goes to the file as it
 comes: only the rectangle that changed since the previous frame (disposal 1, "leave in
-place"), quantised to its own 255-colour local palette with the unchanged pixels in it
+place"), quantised (fast octree) to its own 255-colour local palette with the unchanged pixels in it
 transparent, LZW-encoded by Pillow
 (``GifImagePlugin.getdata``). An unchanged frame is one unchanged pixel. The header has no
 global palette and the NETSCAPE2.0 loop extension (loop forever).
@@ -47,7 +47,10 @@ class GifStream:
             y0, y1, x0, x1 = 0, self.height, 0, self.width
             changed = None
         else:
-            changed = np.any(rgb != self._prev, axis=2)
+            # the three channels OR-ed by hand: np.any(..., axis=2) reduces over an axis of 3 at
+            # ~6 ms a 800x440 frame, this takes ~0.6 ms (issue 19: a quarter of a replay's time)
+            diff = rgb != self._prev
+            changed = diff[:, :, 0] | diff[:, :, 1] | diff[:, :, 2]
             rows, cols = np.flatnonzero(changed.any(axis=1)), np.flatnonzero(changed.any(axis=0))
             if rows.size:
                 y0, y1, x0, x1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
@@ -55,8 +58,10 @@ class GifStream:
                 y0, y1, x0, x1 = 0, 1, 0, 1          # nothing changed: one pixel, as it was
         patch = Image.fromarray(np.ascontiguousarray(rgb[y0:y1, x0:x1]), "RGB")
         # 255 colours of the patch; index 255 = transparent: the unchanged pixels inside the
-        # rectangle show the previous frame through it and compress to long runs
-        q = patch.quantize(colors=255, method=Image.Quantize.MEDIANCUT, dither=Image.Dither.NONE)
+        # rectangle show the previous frame through it and compress to long runs. Fast octree:
+        # 2.8 ms a full frame against median cut's 23 ms (which was a quarter of a replay's time),
+        # the same flat plot colours; only the antialiased edges' shades differ
+        q = patch.quantize(colors=255, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
         idx = np.asarray(q, dtype=np.uint8).copy()
         if changed is not None:
             idx[~changed[y0:y1, x0:x1]] = TRANSPARENT
