@@ -10,12 +10,15 @@ STAMP := $(VENV)/.installed
 # The install ends by byte-compiling the sources, as a non-editable install would: with
 # PYTHONDONTWRITEBYTECODE set (CI) every process start (hundreds in `make test`) would otherwise
 # compile them again, ~0.1 s of CPU per vehicle process (foldquad bench startup). A .pyc whose
-# source changed is ignored.
+# source changed is ignored. pip installs without compiling and compileall then compiles the
+# installed packages on every core: pip compiles one file after the other, 22 of the install's
+# 47 s; compileall -j 0 takes 15 s of wall for the same files on this 2-core machine (issue 19).
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,bench,clients]'
-	$(BIN)/python -m compileall -q foldquad foldquad_core foldquad_sitl firmware_model tools
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,bench,clients]'
+	$(BIN)/python -m compileall -q -j 0 foldquad foldquad_core foldquad_sitl firmware_model tools \
+	    "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')"
 	touch $(STAMP)
 
 run: $(STAMP)
