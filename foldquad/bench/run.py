@@ -27,6 +27,8 @@ from pathlib import Path
 #: Flight length of the benchmark, s (the hover scenario, cut to the issue's 60 s).
 BENCH_DURATION_S = 60.0
 RTF_TARGET = 25.0
+#: Lockstep real-time factor over the in-process one of the same invocation (issue 19).
+LOCKSTEP_RATIO_TARGET = 0.7
 RSS_TARGET_MB = 150.0
 
 
@@ -96,6 +98,10 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
         w = time.perf_counter() - t0
         out["in_process_wall_time_s"] = round(w, 3)
         out["in_process_real_time_factor"] = round(duration_s / w, 2)
+        if out["real_time_factor"]:
+            # issue 19's target: the two-process loop at >= 0.7 of the in-process one (a ratio
+            # measured in one invocation: this machine's speed drifts +-50 % from day to day)
+            out["lockstep_over_in_process"] = round(out["real_time_factor"] / out["in_process_real_time_factor"], 3)
     return out
 
 
@@ -115,6 +121,10 @@ def run_bench(json_output: bool = False) -> dict:
     if "in_process_real_time_factor" in r:
         print(f"  in-process foldquad sim of the same flight: {r['in_process_wall_time_s']:.2f} s, "
               f"x{r['in_process_real_time_factor']}")
+    if "lockstep_over_in_process" in r:
+        ratio = r["lockstep_over_in_process"]
+        print(f"  lockstep / in process: {ratio:.2f} (target >= {LOCKSTEP_RATIO_TARGET}: "
+              f"{'met' if ratio >= LOCKSTEP_RATIO_TARGET else 'NOT met'})")
     print(f"  peak RSS: sitl {rss['sitl']} MB, fc {rss['fc']} MB (target <= {RSS_TARGET_MB:.0f} MB: "
           f"{'met' if ok_rss else 'NOT met'})")
     print("  breakdown (s of wall time; the two processes alternate in lockstep):")
