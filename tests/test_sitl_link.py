@@ -163,10 +163,16 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     # all 200 ticks (2 s at 100 Hz) were run: simulated time and the tick accounting are
     # exact whatever the load on the machine. In real time the controller answers only the
     # newest of the HIL_SENSORs that queued up while it was descheduled, so its ticks plus
-    # the skipped ones make 200; at most 5 % skipped (measured 0 idle, 1 at load 7.5)
+    # the skipped ones make 200. The SITL's ticks before the controller's first answer
+    # (lockstep_start_tick: 4-6 here, the controller still starting) queue up and all but
+    # the newest are skipped; after it at most 5 % of the run, 10 ticks (measured, alone at
+    # load 1.2: 3-5 skipped in all with the start at tick 4-6, i.e. none after it; the whole
+    # suite beside it once skipped 12 in all, which the old "ticks >= 190" called a failure)
     assert s["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
     f = s["link"]["fc_counters"]
-    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["ticks"] >= 190, f
+    start = s["link"]["lockstep_start_tick"]
+    assert start is not None and start < 100, start
+    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["skipped_sensor_msgs"] <= start + 10, (f, start)
     c = s["link"]["sitl_counters"]
     # each tick either got its reply or is counted missing (the reply to the last tick
     # arrives after the run ended); nothing is applied out of order
