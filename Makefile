@@ -11,8 +11,8 @@ STAMP := $(VENV)/.installed
 # PYTHONDONTWRITEBYTECODE set (CI) every process start (hundreds in `make test`) would otherwise
 # compile them again, ~0.1 s of CPU per vehicle process (foldquad bench startup). A .pyc whose
 # source changed is ignored. pip installs without compiling and compileall then compiles the
-# installed packages on every core: pip compiles one file after the other, 22 of the install's
-# 47 s; compileall -j 0 takes 15 s of wall for the same files on this 2-core machine (issue 19).
+# installed packages on every core (pip compiles one file after the other): the whole install
+# 60 / 55 s -> 57.5 / 51 s, two alternated pairs on this 2-core machine at load 1-1.5 (issue 19).
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
