@@ -165,14 +165,17 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     # newest of the HIL_SENSORs that queued up while it was descheduled, so its ticks plus
     # the skipped ones make 200. The SITL's ticks before the controller's first answer
     # (lockstep_start_tick: 4-6 here, the controller still starting) queue up and all but
-    # the newest are skipped; after it at most 5 % of the run, 10 ticks (measured, alone at
-    # load 1.2: 3-5 skipped in all with the start at tick 4-6, i.e. none after it; the whole
-    # suite beside it once skipped 12 in all, which the old "ticks >= 190" called a failure)
+    # the newest are skipped. After it a controller that keeps up skips only what a stall of
+    # the machine queues: alone at load 1.2, 3-5 skipped in all with the start at tick 4-6
+    # (none after it); beside three CPU hogs 0-3 after it; in the whole suite at load 2.5 once
+    # 28 after it (the controller held off ~0.3 s once: a real-time run on a shared machine).
+    # 50 (a quarter of the run) allows such a stall and still fails a controller that cannot
+    # answer within the 10 ms period (it would skip every other tick or more: >= 100)
     assert s["sim_time_s"] == pytest.approx(2.0, abs=1e-9)
     f = s["link"]["fc_counters"]
     start = s["link"]["lockstep_start_tick"]
     assert start is not None and start < 100, start
-    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["skipped_sensor_msgs"] <= start + 10, (f, start)
+    assert f["ticks"] + f["skipped_sensor_msgs"] == 200 and f["skipped_sensor_msgs"] <= start + 50, (f, start)
     c = s["link"]["sitl_counters"]
     # each tick either got its reply or is counted missing (the reply to the last tick
     # arrives after the run ended); nothing is applied out of order
