@@ -674,6 +674,26 @@ def test_datalink_loss_action_off_only_reports():
     assert ev["action"] == "" and v.com.mode is mode and v.com.armed and v.position[2] < -1.9
 
 
+def test_a_failsafe_whose_action_is_not_taken_says_so():
+    # a ground station that leaves after the landing: the datalink loss (NAV_DLL_ACT 2, return)
+    # of a disarmed vehicle is reported, but its STATUSTEXT does not say "-> rtl": nothing flies
+    v = InProcessVehicle(5.0)
+    v.run_until(0.5)
+    assert not v.com.armed
+    v.com.on_datalink_lost(10.5)
+    v.run_until(v.t + 0.1)
+    (text,) = [t for t in v.texts if "datalink lost" in t]
+    assert text.endswith("(rtl not taken: disarmed)") and "-> rtl" not in text, text
+    assert v.com.mode is not Mode.RTL
+    # in flight, the same loss returns home and says so
+    w = InProcessVehicle(15.0)
+    w.take_off(2.0)
+    w.com.on_datalink_lost(10.5)
+    w.run_until(w.t + 0.1)
+    (text,) = [t for t in w.texts if "datalink lost" in t]
+    assert text.endswith("-> rtl") and w.com.mode is Mode.RTL, text
+
+
 def test_more_severe_failsafe_replaces_a_running_one_not_the_reverse():
     v = InProcessVehicle(20.0)
     v.take_off(2.0)

@@ -436,13 +436,26 @@ class FailsafeManager:
         """Record a failsafe event (log line, STATUSTEXT, ``events``) and apply its action."""
         t = self.t_s
         act = "" if action is FailsafeAction.NONE else action.name.lower()
+        # an action that will not be taken is named as such: "-> rtl" on a disarmed vehicle
+        # (a ground station gone after the landing) would say it returns when nothing flies
+        skip = self._not_taken(action) if action > FailsafeAction.WARN else ""
+        outcome = "" if not act else (f" -> {act}" if not skip else f" ({act} not taken: {skip})")
         self.events.append({"event": event, "t_s": round(t, 4), "action": act, "detail": detail})
-        self._log(f"failsafe: {event} at t={t:.2f} s" + (f" ({detail})" if detail else "")
-                  + (f" -> {act}" if act else ""))
-        self._notify(f"failsafe: {event.replace('_', ' ')}: {detail}" + (f" -> {act}" if act else ""), severity)
+        self._log(f"failsafe: {event} at t={t:.2f} s" + (f" ({detail})" if detail else "") + outcome)
+        self._notify(f"failsafe: {event.replace('_', ' ')}: {detail}" + outcome, severity)
         if action > FailsafeAction.WARN:
             self.actions_taken += 1
             self._apply(action)
+
+    def _not_taken(self, action: FailsafeAction) -> str:
+        """Why :meth:`_apply` will not take ``action`` now ("" when it will)."""
+        if not self.host.armed:
+            return "disarmed"
+        if action <= self.action:
+            return f"{self.action.name.lower()} already under way"
+        if action in (FailsafeAction.HOLD, FailsafeAction.RTL, FailsafeAction.LAND) and self.detector.landed:
+            return "on the ground"
+        return ""
 
     @property
     def action(self) -> FailsafeAction:
