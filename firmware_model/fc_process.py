@@ -797,9 +797,7 @@ def main(argv: list[str] | None = None) -> int:
         # it, and the framer drops (counts) a message it does not expect without decoding it
         # the per-tick ODOMETRY, ACTUATOR_OUTPUT_STATUS and HIL_SENSOR are read from their unpacked
         # payloads, no message objects (codec.RECORD_IDS; the decoders take either)
-        stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=spin_s, name="fc",
-                               records={mav.MAVLINK_MSG_ID_HIL_SENSOR, mav.MAVLINK_MSG_ID_ODOMETRY,
-                                        mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS},
+        stream = MavlinkStream(sock, src_system=1, src_component=1, spin_s=spin_s, name="fc", records=hc.RECORD_IDS,
                                expected_msg_ids={mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_HIL_SENSOR,
                                                  mav.MAVLINK_MSG_ID_ODOMETRY,
                                                  mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS,

@@ -920,7 +920,7 @@ class SitlServer:
                 sock, src_system=1, src_component=25, name="sitl",
                 spin_s=0.0 if realtime_priority_in_force() else self.link.spin_s,
                 # the reply read from its unpacked payload, no message object (codec.RECORD_IDS)
-                records={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS},
+                records=hc.RECORD_IDS,
                 expected_msg_ids={mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS, mav.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
                                   mav.MAVLINK_MSG_ID_HEARTBEAT, mav.MAVLINK_MSG_ID_COMMAND_LONG})
             self.scheduling = scheduling_in_force()

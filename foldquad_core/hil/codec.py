@@ -43,6 +43,7 @@ position): the same checks on the same values, the same result or error (:data:`
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -94,38 +95,31 @@ _ZEROS_24 = (0.0,) * 24
 #: (``MavlinkStream(records=RECORD_IDS)``: no message object per message).
 RECORD_IDS = (mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, mavlink2.MAVLINK_MSG_ID_ODOMETRY,
               mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
-_SENSOR_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_HIL_SENSOR)
-_ODOMETRY_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_ODOMETRY)
-_STATUS_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS)
-_CONTROLS_RECORD = wire_record_class(mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS)
-_W_SENSOR = wire_layout(mavlink2.MAVLink_hil_sensor_message)
-_W_ODOMETRY = wire_layout(mavlink2.MAVLink_odometry_message)
-_W_STATUS = wire_layout(mavlink2.MAVLink_actuator_output_status_message)
-_W_CONTROLS = wire_layout(mavlink2.MAVLink_hil_actuator_controls_message)
 
 
-def _sensor_fields(m) -> tuple:
-    """HIL_SENSOR's (id, fields_updated, time_usec, xacc … zmag, abs_pressure, pressure_alt,
-    temperature) from a message or its record."""
-    if type(m) is _SENSOR_RECORD:
-        w = _W_SENSOR
-        return (m[w["id"]], m[w["fields_updated"]], m[w["time_usec"]], m[w["xacc"]], m[w["yacc"]], m[w["zacc"]],
-                m[w["xgyro"]], m[w["ygyro"]], m[w["zgyro"]], m[w["xmag"]], m[w["ymag"]], m[w["zmag"]],
-                m[w["abs_pressure"]], m[w["pressure_alt"]], m[w["temperature"]])
-    return (m.id, m.fields_updated, m.time_usec, m.xacc, m.yacc, m.zacc, m.xgyro, m.ygyro, m.zgyro, m.xmag, m.ymag,
-            m.zmag, m.abs_pressure, m.pressure_alt, m.temperature)
+def _field_reader(msg_id: int, names: tuple[str, ...]):
+    """``read(m)``: the fields ``names`` of message ``msg_id``, in that order, from the pymavlink
+    message or its WireRecord (by position, :func:`wire_layout`)."""
+    record = wire_record_class(msg_id)
+    layout = wire_layout(mavlink2.mavlink_map[msg_id])
+    from_record = operator.itemgetter(*(layout[n] for n in names))
+    from_message = operator.attrgetter(*names)
+
+    def read(m) -> tuple:
+        return from_record(m) if type(m) is record else from_message(m)
+
+    return read
 
 
-def _odometry_fields(m) -> tuple:
-    """ODOMETRY's (frame_id, child_frame_id, time_usec, x, y, z, vx, vy, vz, rollspeed,
-    pitchspeed, yawspeed, q) from a message or its record."""
-    if type(m) is _ODOMETRY_RECORD:
-        w = _W_ODOMETRY
-        return (m[w["frame_id"]], m[w["child_frame_id"]], m[w["time_usec"]], m[w["x"]], m[w["y"]], m[w["z"]],
-                m[w["vx"]], m[w["vy"]], m[w["vz"]], m[w["rollspeed"]], m[w["pitchspeed"]], m[w["yawspeed"]],
-                m[w["q"]])
-    return (m.frame_id, m.child_frame_id, m.time_usec, m.x, m.y, m.z, m.vx, m.vy, m.vz, m.rollspeed, m.pitchspeed,
-            m.yawspeed, m.q)
+_sensor_fields = _field_reader(mavlink2.MAVLINK_MSG_ID_HIL_SENSOR, (
+    "id", "fields_updated", "time_usec", "xacc", "yacc", "zacc", "xgyro", "ygyro", "zgyro", "xmag", "ymag", "zmag",
+    "abs_pressure", "pressure_alt", "temperature"))
+_odometry_fields = _field_reader(mavlink2.MAVLINK_MSG_ID_ODOMETRY, (
+    "frame_id", "child_frame_id", "time_usec", "x", "y", "z", "vx", "vy", "vz", "rollspeed", "pitchspeed",
+    "yawspeed", "q"))
+_status_fields = _field_reader(mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS, ("active", "actuator", "time_usec"))
+_controls_fields = _field_reader(mavlink2.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS,
+                                 ("controls", "time_usec", "mode", "flags"))
 
 
 class HilDecodeError(ValueError):
@@ -647,11 +641,7 @@ def decode_actuator_status(msg: mavlink2.MAVLink_actuator_output_status_message)
     HilDecodeError
         Outputs 0..7 not all marked active, or a non-finite value among them.
     """
-    if type(msg) is _STATUS_RECORD:
-        w = _W_STATUS
-        active, a, time_usec = msg[w["active"]], msg[w["actuator"]], msg[w["time_usec"]]
-    else:
-        active, a, time_usec = msg.active, msg.actuator, msg.time_usec
+    active, a, time_usec = _status_fields(msg)
     if active & ACTUATOR_STATUS_ACTIVE_MASK != ACTUATOR_STATUS_ACTIVE_MASK:
         raise HilDecodeError(f"ACTUATOR_OUTPUT_STATUS active 0x{active:x} lacks outputs 0..7")
     if not _finite(*a[:8]):
@@ -1093,11 +1083,7 @@ def decode_actuator_controls(msg: mavlink2.MAVLink_hil_actuator_controls_message
     The result never contains NaN or inf: should ``previous`` itself hold a non-finite
     value (a caller bug), the last-resort fallback is 0 torque, 0 thrust, ``servo_min_rad``.
     """
-    if type(msg) is _CONTROLS_RECORD:
-        w = _W_CONTROLS
-        c, time_usec, mode, flags = msg[w["controls"]], msg[w["time_usec"]], msg[w["mode"]], msg[w["flags"]]
-    else:
-        c, time_usec, mode, flags = msg.controls, msg.time_usec, msg.mode, msg.flags
+    c, time_usec, mode, flags = _controls_fields(msg)
     tq = scaling.torque_max_nm
     lo = scaling.servo_min_rad
     span = scaling.servo_max_rad - lo
