@@ -788,3 +788,31 @@ def test_long_statustext_chunks_are_joined():
     assert out[-1] == (4, text)
     assert tel.observe(m2.MAVLink_statustext_message(6, b"short", 0, 0)) == (6, "short")
     assert tel.statustexts == [(4, text), (6, "short")]
+
+
+def test_a_ground_station_that_stops_reading_for_seconds_loses_nothing_that_fits_its_buffer():
+    # 3 000 STATUSTEXTs (~70 B of payload each: ~3 MB of kernel buffer with the per-datagram
+    # overhead) sent while the ground station does not read, e.g. a script busy between two
+    # waits: Linux's default 212 992-byte receive buffer keeps ~200 of them (the rest, a
+    # COMMAND_ACK or STATUSTEXT among them, were lost before); the 4 MiB asked for keeps all
+    from foldquad.gcs.transport import UDP_RECEIVE_BUFFER_BYTES, Transport
+
+    rmem_max = int(Path("/proc/sys/net/core/rmem_max").read_text())
+    if rmem_max < UDP_RECEIVE_BUFFER_BYTES:
+        pytest.fail(f"net.core.rmem_max {rmem_max} < {UDP_RECEIVE_BUFFER_BYTES}: the test needs the wider buffer")
+    t = Transport("udpin:127.0.0.1:0", log=lambda s: None)
+    try:
+        sock = t.conn.port
+        assert sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF) >= UDP_RECEIVE_BUFFER_BYTES  # Linux doubles it
+        port = sock.getsockname()[1]
+        mav = m2.MAVLink(None, 1, 1)
+        n = 3000
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            for k in range(n):
+                tx.sendto(mav.statustext_encode(6, f"text {k:05d}".encode()).pack(mav), ("127.0.0.1", port))
+        got = []
+        while (m := t.conn.recv_match(type="STATUSTEXT", blocking=True, timeout=0.5)) is not None:
+            got.append(m.text)
+        assert got == [f"text {k:05d}" for k in range(n)], (len(got), got[:3], got[-3:])
+    finally:
+        t.conn.close()

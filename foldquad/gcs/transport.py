@@ -10,6 +10,8 @@ them. The plugins (:mod:`~foldquad.gcs.actions`, :mod:`~foldquad.gcs.telemetry_w
 
 from __future__ import annotations
 
+import socket
+
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -103,6 +105,24 @@ class CommandAck:
         return mav_result_name(self.result)
 
 
+#: Receive buffer asked for a UDP link, bytes. Linux's default (212 992) counts each datagram's
+#: kernel overhead too: ~200 small MAVLink datagrams, one or two seconds of telemetry. A caller
+#: that stops reading that long (a script busy between two waits, a test waiting on another
+#: process) lost whatever came meanwhile, a one-shot COMMAND_ACK or STATUSTEXT included; 4 MiB
+#: holds ~20 s of it. The kernel caps the request at net.core.rmem_max.
+UDP_RECEIVE_BUFFER_BYTES = 4 * 1024 * 1024
+
+
+def _widen_receive_buffer(conn: object) -> None:
+    """Ask for :data:`UDP_RECEIVE_BUFFER_BYTES` on a UDP connection's socket (others untouched)."""
+    sock = getattr(conn, "port", None)
+    if isinstance(sock, socket.socket) and sock.type == socket.SOCK_DGRAM:
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_RECEIVE_BUFFER_BYTES)
+        except OSError:
+            pass   # a platform that refuses keeps its default: reading promptly still works
+
+
 class Transport:
     """The connection to one vehicle and the commands on it (see :class:`~foldquad.gcs.client.VehicleLink`
     for the parameters: it is this class with its plugins)."""
@@ -129,6 +149,7 @@ class Transport:
         except Exception as exc:  # pymavlink raises plain Exceptions for malformed URLs
             raise GcsError(f"cannot open {url}: {exc}", EXIT_USAGE) from None
         self.mav = self.conn.mav
+        _widen_receive_buffer(self.conn)
         if signing is not None:
             # MAVLink 2 signing: everything sent is signed, unsigned / wrongly signed / replayed
             # packets from the vehicle are dropped (foldquad_core/signing.py)
