@@ -33,6 +33,12 @@ sitl:
   # built, so it normally answers tick 0 well inside this and lockstep starts at t = 0
   # (which keeps a run identical to `foldquad sim`).
   freewheel_reply_wait_s: 0.5
+  # Lockstep with an actuator delay of at least one tick (--latency-ms minus its jitter >= the
+  # tick, e.g. the laggy_bus target): step the physics t_k -> t_k+1 and build tick k+1's messages
+  # while the controller computes its reply to tick k, not after it (both cores at work; the same
+  # flight, byte for byte; a failure the controller forwards applies one tick later). false: one
+  # after the other always (docs/mavlink.md, "Pipelined lockstep").
+  lockstep_pipeline: true
   home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}
   # The sensors (foldquad_sitl/sensor_suite.py; figures and sources in docs/estimation.md,
   # "Sensor models"). IMU, barometer and magnetometer go in every HIL_SENSOR (one reading

@@ -103,6 +103,12 @@ class ActuatorDelay:
     def active(self) -> bool:
         return self.latency.active or self.compute_time_scale > 0.0
 
+    @property
+    def min_delay_us(self) -> float:
+        """The shortest delay any command can get, µs: the bus latency's ``mean − jitter``
+        (the emulated compute time adds to it, ≥ 0)."""
+        return self.latency.delay_us(0.0)
+
     def delay_us(self, compute_us: float | None) -> tuple[float, float]:
         """(total delay µs, emulated compute time µs) for one command; ``compute_us`` None = not reported."""
         u_lat, u_cj = self._draws.take()

@@ -155,6 +155,12 @@ class SitlConfig:
         for the lost wall time, instead of catching up in a burst of ticks that the controller,
         held off with it, could not answer: the pacing clock and the ESC timer move on by it.
         Counted as ``clock_pauses`` / ``paused_s`` in the summary.
+    lockstep_pipeline : bool
+        Lockstep with an actuator delay of at least one tick (``--latency-ms`` − jitter ≥ the
+        tick; no command of tick k can act before t_k+1): step the physics t_k → t_k+1 and
+        build tick k+1's messages while the controller computes its reply to tick k, instead
+        of after it (:meth:`SitlServer.run_lockstep`). The flight is the same; a failure the
+        controller forwards with its reply applies one tick later. False: one after the other.
     """
 
     physics_rate_hz: int
@@ -169,6 +175,7 @@ class SitlConfig:
     lockstep_timeout_s: float = 10.0
     battery: BatteryConfig = BatteryConfig()
     realtime_max_lag_ms: float = 20.0
+    lockstep_pipeline: bool = True
 
     @property
     def magnetometer(self) -> MagnetometerConfig:
@@ -195,7 +202,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
     sec.check_known(("physics_rate_hz", "ground_truth_rate_hz", "speed_factor", "silence_warning_s",
                      "freewheel_reply_wait_s", "home", "imu", "baro", "magnetometer", "gps", "mocap", "faults",
                      "esc_timeout_ms",
-                     "lockstep_timeout_s", "battery", "realtime_max_lag_ms"))
+                     "lockstep_timeout_s", "battery", "realtime_max_lag_ms", "lockstep_pipeline"))
     phys = sec.int("physics_rate_hz", 1000, min=1, max=100_000)
     if phys % link.hil_rate_hz:
         raise sec.error("physics_rate_hz", phys, f"must be an integer multiple of link.hil_rate_hz "
@@ -227,6 +234,7 @@ def load_sitl_config(root: Section, link: LinkConfig) -> SitlConfig:
         home=hc.home_from_section(sec.section("home")),
         sensors=load_sensor_suite_config(sec, link.hil_rate_hz),
         faults=_fault_config(sec.section("faults", {})),
+        lockstep_pipeline=sec.bool("lockstep_pipeline", True),
     )
 
 
@@ -631,7 +639,12 @@ class SitlServer:
         self._reply_compute_us = compute
 
     # -- physics with the (possibly delayed) command ----------------------------------
-    def _schedule(self, t_us: int, cmd: ActuatorCommand, compute_us: float | None) -> None:
+    def _schedule(self, t_us: int, cmd: ActuatorCommand, compute_us: float | None,
+                  not_before_us: int | None = None) -> None:
+        """Apply ``cmd`` (tick time ``t_us``) now or queue it for its delayed time.
+
+        ``not_before_us``: the physics has already stepped to this time (pipelined lockstep), so
+        the command must not be due earlier; :attr:`SitlServer.pipelines` guarantees it."""
         delay_us = 0.0
         if self.slowdown is not None and compute_us is None:
             self.counters["missing_compute_reports"] += 1
@@ -648,6 +661,9 @@ class SitlServer:
             self._apply(cmd)
             return
         at = t_us + int(math.ceil(delay_us))
+        if not_before_us is not None and at < not_before_us:
+            raise RuntimeError(f"pipelined lockstep: the command of t = {t_us} us falls due at {at} us, "
+                               f"before the physics time {not_before_us} us it already reached")
         if self._pending and at < self._pending[-1][0]:
             at = self._pending[-1][0]   # commands take effect in the order they were computed
         self._pending.append((at, cmd))
@@ -691,41 +707,77 @@ class SitlServer:
         due = self.flight_log.seconds_until_due() if self.flight_log is not None else math.inf
         return max(0.0, min(remaining, MAX_WAIT_SLICE_S, due))
 
+    @property
+    def pipelines(self) -> bool:
+        """Whether lockstep ticks overlap the controller's turn with the physics (once lockstep
+        has started): ``sitl.lockstep_pipeline`` and an actuator delay that never lets a
+        command act before the next tick (:attr:`ActuatorDelay.min_delay_us` ≥ the tick)."""
+        return (self.config.lockstep_pipeline and not self.realtime
+                and self.actuator_delay.min_delay_us >= self.tick_us)
+
+    def _pace(self, k: int, wall0: float, period: float) -> float:
+        """Wait for tick ``k``'s wall time (the speed factor in lockstep, real time while
+        freewheeling); return the tick's wall time since ``wall0``."""
+        factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
+        if math.isfinite(factor):
+            t0 = time.perf_counter()
+            delay = wall0 + k * period / factor - time.monotonic()
+            while delay > 0 and not self._leaving():
+                time.sleep(min(delay, MAX_WAIT_SLICE_S))
+                delay = wall0 + k * period / factor - time.monotonic()
+            self.profile_s["pacing"] += time.perf_counter() - t0
+        return time.monotonic() - wall0
+
+    def _build_wire(self, k: int) -> list:
+        t0 = time.perf_counter()
+        msgs = self._tick_wire(k)
+        self.profile_s["sensors_encode"] += time.perf_counter() - t0
+        return msgs
+
     def run_lockstep(self) -> None:
+        """Tick after tick: send tick k's messages, wait for the reply to tick k, step t_k → t_k+1.
+
+        Pipelined (:attr:`pipelines`, from the first reply on) the SITL steps t_k → t_k+1 and
+        builds tick k+1's messages *while* the controller computes its reply to tick k, then
+        waits for that reply, schedules its command and sends tick k+1: the two processes work
+        at the same time instead of one after the other. The physics and the messages are the
+        same, because no command of tick k acts before t_k+1 (the actuator delay is at least a
+        tick) and nothing else the reply carries reaches them, except a forwarded failure
+        (MAV_CMD_INJECT_FAILURE), which then applies from tick k+1's physics on instead of tick k's.
+        """
         wall0 = time.monotonic()
         period = self.tick_us * 1e-6
+        pipelines = self.pipelines
         k = 0
+        ahead: list | None = None   # tick k's messages, built during the previous tick (pipelined)
         try:
             while self._more_ticks(k):
                 self.tick = k
-                # pace: the speed factor in lockstep, real time while freewheeling
-                factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
-                if math.isfinite(factor):
-                    t0 = time.perf_counter()
-                    delay = wall0 + k * period / factor - time.monotonic()
-                    while delay > 0 and not self._leaving():
-                        time.sleep(min(delay, MAX_WAIT_SLICE_S))
-                        delay = wall0 + k * period / factor - time.monotonic()
-                    self.profile_s["pacing"] += time.perf_counter() - t0
-                tick_wall = time.monotonic() - wall0
-                t0 = time.perf_counter()
-                msgs = self._tick_wire(k)
-                self.profile_s["sensors_encode"] += time.perf_counter() - t0
+                tick_wall = self._pace(k, wall0, period)
+                msgs = ahead if ahead is not None else self._build_wire(k)
+                ahead = None
                 self._send(msgs)
                 # while the controller computes: the previous tick's log row, then this tick's rest
                 self._commit_owed_log()
                 self._after_send()
+                stepped = pipelines and self.lockstep_start_tick is not None
+                if stepped:
+                    self._advance()   # t_k -> t_k+1: the commands in force, none of tick k's (see above)
+                    if self._more_ticks(k + 1):
+                        ahead = self._build_wire(k + 1)
                 got = self._wait_reply(k)
                 if self._leaving():
                     break   # tick k's row is not committed: the log ends with the last whole tick
-                self._end_lockstep_tick(k, got, tick_wall, log_later=True)
+                self._end_lockstep_tick(k, got, tick_wall, log_later=True, stepped=stepped)
                 k += 1
         finally:
             self._commit_owed_log()   # the last answered tick's row (also when the link broke)
 
-    def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float, log_later: bool = False) -> None:
+    def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float, log_later: bool = False,
+                           stepped: bool = False) -> None:
         """The rest of lockstep tick ``k`` once its reply came (``got``) or the freewheel wait
-        ended: apply (or schedule) the reply, log the tick, advance the physics one tick.
+        ended: apply (or schedule) the reply, log the tick, advance the physics one tick
+        (unless ``stepped``: the pipelined loop stepped it already, see :meth:`run_lockstep`).
 
         ``log_later``: the tick's command goes into its log row (and a due flush happens) at the
         next :meth:`_commit_owed_log` instead of now: ``run_lockstep`` calls it right after the
@@ -735,8 +787,11 @@ class SitlServer:
         if got:
             if self.lockstep_start_tick is None:
                 self.lockstep_start_tick = k
-                self.log(f"lockstep from tick {k} (t = {k * period:.2f} s)")
-            self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us)
+                self.log(f"lockstep from tick {k} (t = {k * period:.2f} s)"
+                         + ("; pipelined: the physics steps while the controller computes (actuator delay "
+                            ">= one tick)" if self.pipelines else ""))
+            self._schedule(k * self.tick_us, self._reply.command, self._reply_compute_us,
+                           not_before_us=(k + 1) * self.tick_us if stepped else None)
         else:
             self.counters["freewheel_ticks"] += 1
         if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor) and math.isfinite(tick_wall):
@@ -746,7 +801,8 @@ class SitlServer:
             self._owed_log = owed
         else:
             self._commit_log(owed)
-        self._advance()
+        if not stepped:
+            self._advance()
 
     def _commit_log(self, owed: tuple) -> None:
         t0 = time.perf_counter()
@@ -985,6 +1041,8 @@ class SitlServer:
             "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
             "hil_latency": self._latency_summary(),
             "lockstep_start_tick": self.lockstep_start_tick,
+            # lockstep ticks stepped while the controller computed (sitl.lockstep_pipeline, run_lockstep)
+            "lockstep_pipelined": self.pipelines and self.lockstep_start_tick is not None,
             "wall_time_s": round(wall, 4),
             "real_time_factor": round(sim_time / wall, 2) if wall > 0 else None,
             "counters": counters,

@@ -58,6 +58,9 @@ SHORT_FLIGHT_S = 3.0
 #: Simulation time of the probed mission in ``--short`` (the full bench flies the whole mission).
 SHORT_MISSION_S = 8.0
 ROUND_TRIPS = 3000
+#: The SITL's parts a pipelined lockstep tick runs while the controller computes (the physics
+#: step and the next tick's sensors: docs/mavlink.md, "Pipelined lockstep").
+PIPELINED_PARTS = ("sitl.physics", "sitl.sensors")
 SHORT_ROUND_TRIPS = 200
 PARTS_SCENARIO = "hover_mission"
 FLIGHT_SCENARIO = "hover"
@@ -336,6 +339,7 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None,
         parts = part_costs_us(probes, flown)
         w = probes["sitl"]["targets"][WAIT_TARGET]
         wait_us = w["median_ns"] * 1e-3 * w["calls"] / max(1, probes["sitl"]["ticks"]) if w["calls"] else 0.0
+        pipelined = bool((mission.get("link") or {}).get("lockstep_pipelined"))
         parts[ROUND_TRIP] = rt_us
         flight_s = SHORT_FLIGHT_S if short else FLIGHT_S
         rtf_in = inprocess_rtf(flight_s, config)
@@ -373,7 +377,12 @@ def run_tick_bench(*, short: bool = False, out_dir: str | Path | None = None,
         # the SITL's wait for the reply in the probed flight, and what of it the controller's
         # parts do not explain: the hand-over between the processes
         "sitl_wait_us": round(wait_us, 2),
-        "handover_us": round(wait_us - sum(v for n, v in parts.items() if n.startswith("fc.")), 2),
+        # pipelined (a 10 ms bus latency: docs/mavlink.md, "Pipelined lockstep") the SITL steps
+        # and builds the next tick while the controller computes, so that work is not waited for
+        "pipelined": pipelined,
+        "handover_us": round(wait_us - (sum(v for n, v in parts.items() if n.startswith("fc."))
+                                        - (sum(parts[n] for n in PIPELINED_PARTS if n in parts) if pipelined else 0.0)),
+                             2),
     }
 
 
@@ -393,8 +402,10 @@ def format_report(r: dict) -> str:
         lines.append(f"  (not called in this configuration: {', '.join(r['not_flown'])})")
     lines.append(f"  {'sum':32s} {r['sum_us']:6.1f} us {r['sum_budget_us']:5.0f} us"
                  f"{'  OVER' if 'sum' in r['over_budget'] else ''}")
+    overlap = (f" minus the SITL's {' + '.join(PIPELINED_PARTS)} (pipelined lockstep: they run while the "
+               f"controller computes)" if r.get("pipelined") else "")
     lines.append(f"in the probed flight the SITL waited {r['sitl_wait_us']:.1f} us per tick for the reply, "
-                 f"{r['handover_us']:.1f} us more than the controller's parts: the hand-over between the "
+                 f"{r['handover_us']:.1f} us more than the controller's parts{overlap}: the hand-over between the "
                  f"processes (wake-ups, scheduling, their loops)")
     cl, ip, ls = r["compute_limit_rtf"], r["inprocess_rtf"], r["lockstep_rtf"]
     lines.append(f"compute limit (10 ms / sum): x{cl}")

@@ -188,7 +188,8 @@ def merge_run(out: Path, scenario, seed: int, link: LinkConfig, *, realtime: boo
     summary["gcs_impairment"] = fc_sum.get("gcs_impairment")
     summary["link"] = {"sitl_counters": c, "sitl_stream": sitl_sum.get("link"),
                        "fc_counters": fc_sum.get("counters"),
-                       "lockstep_start_tick": sitl_sum.get("lockstep_start_tick")}
+                       "lockstep_start_tick": sitl_sum.get("lockstep_start_tick"),
+                       "lockstep_pipelined": sitl_sum.get("lockstep_pipelined")}
     # the ground-station link (runs without --scenario): per-sender counts, signing rejections,
     # and the exceptions its catch-all counted per message type (0 in a clean run)
     gcs_link = fc_sum.get("gcs_link")
