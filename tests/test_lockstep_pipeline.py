@@ -40,8 +40,9 @@ class ScriptedController:
     that changes every tick (so a command applied a tick early or late changes the plant), and
     records the framed batches and the plant's time whenever the SITL waits for a reply."""
 
-    def __init__(self, sitl: SitlServer) -> None:
+    def __init__(self, sitl: SitlServer, leave_at_tick: int | None = None) -> None:
         self.sitl = sitl
+        self.leave_at_tick = leave_at_tick
         self.framer = MavlinkFramer(1, 25)
         self.batches: list[bytes] = []
         self.waits: list[tuple[int, int]] = []   # (tick answered, plant time µs when the SITL asked)
@@ -53,6 +54,9 @@ class ScriptedController:
             if type(m) is tuple and m[0] == mav.MAVLINK_MSG_ID_HIL_SENSOR:
                 t_us = int(m[1][0])
                 k = t_us // self.sitl.tick_us
+                if k == self.leave_at_tick:   # the controller's goodbye instead of the reply
+                    self._due.append(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))
+                    continue
                 cmd = ActuatorCommand(t_us, np.array([0.02 * math.sin(k / 7), -0.015 * math.cos(k / 5), 0.004]),
                                       11.0 + 2.0 * math.sin(k / 3), np.array([0.3, 0.5, 0.7, 0.9]), True)
                 self._due.append(hc.encode_actuator_controls(cmd, self.sitl.link.scaling))
@@ -60,13 +64,14 @@ class ScriptedController:
     def recv_messages(self, timeout_s: float) -> list:
         if self._due:
             m = self._due.pop(0)
-            self.waits.append((m.time_usec // self.sitl.tick_us, self.sitl.sim.time_us))
+            if type(m).id == mav.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS:
+                self.waits.append((m.time_usec // self.sitl.tick_us, self.sitl.sim.time_us))
             return [m]
         return []
 
 
-def _fly(sitl: SitlServer) -> ScriptedController:
-    ctl = ScriptedController(sitl)
+def _fly(sitl: SitlServer, leave_at_tick: int | None = None) -> ScriptedController:
+    ctl = ScriptedController(sitl, leave_at_tick)
     sitl.stream = ctl
     sitl.run_lockstep()
     return ctl
@@ -114,6 +119,18 @@ def test_pipelined_with_jitter_and_sensor_latency_flies_the_same_bytes():
     # THEN the same batches and the same delays drawn
     assert plain.batches == piped.batches
     assert plain.sitl.actuator_delays_us.mean == piped.sitl.actuator_delays_us.mean >= 10_000.0
+
+
+def test_the_controller_leaving_ends_both_loops_after_the_same_whole_ticks():
+    # GIVEN the controller says goodbye (HEARTBEAT MAV_STATE_POWEROFF) instead of answering tick 60
+    plain = _fly(_server(False, latency_ms=10.0), leave_at_tick=60)
+    piped = _fly(_server(True, latency_ms=10.0), leave_at_tick=60)
+    # THEN both stop there: ticks 0-59 logged, tick 60's batch the last sent (the pipelined loop
+    # had stepped to t_61 and built tick 61's batch, which is dropped, not sent)
+    for ctl in (plain, piped):
+        assert ctl.sitl.peer_left and ctl.sitl.ticks_done == 60
+        assert len(ctl.batches) == 61
+    assert plain.batches == piped.batches
 
 
 def test_lockstep_pipeline_must_be_a_boolean():
