@@ -116,6 +116,11 @@ def test_lockstep_critical_path_measures_both_turns():
     # physics steps; both sums are what they say to the printed rounding (0.1 us each)
     assert f["fc_pre"] > 10.0 and f["sitl_crit"] > 10.0 and f["fc_after"] > 0.0, f
     assert f["crit"] == pytest.approx(f["fc_pre"] + f["sitl_crit"], abs=0.15), f
+    # what a pipelined tick overlaps (the ten physics steps, the next batch built) is inside the
+    # SITL's turn, so the pipelined critical path is shorter but still holds the controller's turn
+    assert 0.0 < f["sitl_ahead"] < f["sitl_crit"], f
+    assert f["crit_pipelined"] == pytest.approx(f["crit"] - f["sitl_ahead"], abs=0.25), f
+    assert f["fc_pre"] < f["crit_pipelined"] < f["crit"], f
 
 
 def test_tune_pid_refuses_a_figure_it_cannot_write_before_flying(tmp_path):

@@ -12,7 +12,11 @@ processes do not count), it prints the medians (µs) of
 * ``fc_pre``: batch parsed → reply framed (what the SITL waits for in lockstep),
 * ``fc_after``: the controller's work after its reply (overlaps the SITL's turn),
 * ``sitl_crit``: reply parsed → next batch framed (what the controller waits for),
-* ``crit``: ``fc_pre + sitl_crit``, the tick's critical path without the two hand-overs.
+* ``crit``: ``fc_pre + sitl_crit``, the tick's critical path without the two hand-overs,
+* ``sitl_ahead``: the part of ``sitl_crit`` a pipelined lockstep runs while the controller
+  computes (the physics step and the next tick's messages: docs/mavlink.md, "Pipelined lockstep"),
+* ``crit_pipelined``: ``crit - sitl_ahead``, the critical path when pipelined (this flight's
+  10 ms bus latency makes it so in ``foldquad-sitl``).
 
 Run it for two trees alternately (``PYTHONPATH=<tree>``) to compare them at the same load; on a
 tree without ``MavlinkFramer(records=)`` it uses plain framers.
@@ -69,7 +73,7 @@ def measure(ticks: int) -> dict[str, float]:
                                 mav.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS})
     fc_tx = _framer(1)
     clock = time.thread_time_ns
-    seg: dict[str, list[int]] = {"fc_pre": [], "fc_after": [], "sitl_crit": []}
+    seg: dict[str, list[int]] = {"fc_pre": [], "fc_after": [], "sitl_crit": [], "sitl_ahead": []}
     batch = sitl_tx.encode_many(sitl._tick_wire(0))
     for k in range(ticks):
         sitl.tick = k
@@ -89,11 +93,20 @@ def measure(ticks: int) -> dict[str, float]:
         sitl._handle(sitl_rx.feed(reply), k)
         if sitl._reply is None or sitl._reply_tick != k:
             raise SystemExit(f"tick {k}: no reply decoded")
-        sitl._end_lockstep_tick(k, True, math.nan)
-        batch = sitl_tx.encode_many(sitl._tick_wire(k + 1))
-        seg["sitl_crit"].append(clock() - t2)
+        # the reply's command queued (due at t_k+1: the 10 ms bus), then the step and the next
+        # tick's messages: the same physics as queueing after the step (tests/test_lockstep_pipeline.py)
+        sitl._end_lockstep_tick(k, True, math.nan, stepped=True)
+        t3 = clock()
+        sitl._advance()
+        wire = sitl._tick_wire(k + 1)
+        t4 = clock()
+        batch = sitl_tx.encode_many(wire)
+        t5 = clock()
+        seg["sitl_crit"].append(t5 - t2)
+        seg["sitl_ahead"].append(t4 - t3)
     out = {name: statistics.median(v[WARM_UP_TICKS:]) * 1e-3 for name, v in seg.items()}
     out["crit"] = out["fc_pre"] + out["sitl_crit"]
+    out["crit_pipelined"] = out["fc_pre"] + out["sitl_crit"] - out["sitl_ahead"]
     return {name: round(v, 1) for name, v in out.items()}
 
 
