@@ -358,15 +358,20 @@ def test_same_rows_through_a_real_scheduler_and_two_workers(smoke_local, tmp_pat
         assert identity(rows) == identity(local.rows)
         assert len({r["timing_worker"] for r in rows}) == 2      # both workers flew runs
     finally:
-        for p in procs[::-1]:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGTERM)
-        for p in procs:
-            try:
-                p.wait(10)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
+        # the workers first, the scheduler once they are gone: a worker told to stop after its
+        # scheduler has left keeps trying to reach it and ignores SIGTERM until the SIGKILL 10 s
+        # later (stopped all at once: 10-20 s lost in 4 of 5 runs of a script of this test's steps,
+        # 1 of 6 of the test alone; in this order 0 of 9; issue 19)
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                if p.poll() is None:
+                    os.killpg(p.pid, signal.SIGTERM)
+            for p in group:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    os.killpg(p.pid, signal.SIGKILL)
+                    p.wait(5)
         for log in logs:
             log.close()
     assert all(p.poll() is not None for p in procs)
