@@ -129,7 +129,10 @@ class ControllerTelemetry:
 def euler_rates(euler_rad: tuple[float, float, float], rates_frd: np.ndarray) -> np.ndarray:
     """ZYX Euler-angle rates from body rates: η̇ = W(η)⁻¹·ω, rad/s, shape (3,)."""
     phi, theta, _ = euler_rad
-    p, q, r = float(rates_frd[0]), float(rates_frd[1]), float(rates_frd[2])
+    if isinstance(rates_frd, np.ndarray) and rates_frd.shape == (3,):
+        p, q, r = rates_frd.tolist()       # the same floats as float() of each element, in one call
+    else:
+        p, q, r = float(rates_frd[0]), float(rates_frd[1]), float(rates_frd[2])
     sp, cp = math.sin(phi), math.cos(phi)
     ct = math.cos(theta)
     ct = ct if abs(ct) > 1e-6 else math.copysign(1e-6, ct)
@@ -418,7 +421,10 @@ class FlightController:
         arms = np.asarray(actuators.arm_angles_rad, dtype=float)
         self._check_arms(t_s, arms)
         q = estimate.quaternion_wxyz
-        eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+        if isinstance(q, np.ndarray) and q.shape == (4,):
+            eul = quaternion_to_euler(*q.tolist())
+        else:
+            eul = quaternion_to_euler(float(q[0]), float(q[1]), float(q[2]), float(q[3]))
         self._check_attitude(t_s, eul[0], eul[1])
         newly: tuple[int, ...] = ()
         new_reference = self.tick % self.position_ratio == 0
@@ -452,10 +458,9 @@ class FlightController:
         # (the law still runs, so its state at arming is what it was; an EKF converging on the ground
         # before the pre-arm check passes moves the attitude loop's answer, never the vehicle)
         thrust = out.thrust_n if self.armed else 0.0
-        tq = out.torque_nm if self.armed else _NO_TORQUE
-        self._last_wrench = (thrust, (float(tq[0]), float(tq[1]), float(tq[2])))
-        return ActuatorCommand(estimate.time_us, np.asarray(tq, dtype=float), thrust,
-                               self.servo_targets_rad.copy(), self.armed)
+        tq = np.asarray(out.torque_nm if self.armed else _NO_TORQUE, dtype=float)
+        self._last_wrench = (thrust, tuple(tq.tolist()))
+        return ActuatorCommand(estimate.time_us, tq, thrust, self.servo_targets_rad.copy(), self.armed)
 
 
 def with_bus_delay(tuning: ControllerTuning, bus_latency_ms: float) -> ControllerTuning:

@@ -184,6 +184,11 @@ class MpcCascade:
         self._airborne = False
         self._pos_saturated = False
         self._prev_torque_est = np.zeros(3)
+        # the torque observer's anti-windup bound (the attitude MPC's box less 1e-6), per axis as floats,
+        # made again only when the MPC's tuning object changes (a new or swapped attitude MPC)
+        self._tq_limit_of: object = None
+        self._tq_limit: tuple[float, float, float] = (0.0, 0.0, 0.0)
+        self._morph_lead_ticks = 0
         self._delay_ticks = 0
         self._att_hist: dp.CommandHistory | None = None
         self._pos_hist: dp.CommandHistory | None = None
@@ -236,6 +241,7 @@ class MpcCascade:
                 self.attitude_mpc.prepare_input_offsets()
         else:
             self.morph_preview = None
+        self._morph_lead_ticks = int(round(parts.morph_schedule_lead_ms * 1e-3 * self.control_rate_hz))
         self._ramp_ticks = int(round(parts.attitude_setpoint_ramp_s * self.control_rate_hz))
         if parts.rate_filter_noise_rad_s2 > 0.0:
             if self.rate_filter is None or old is None or \
@@ -299,7 +305,10 @@ class MpcCascade:
     def _inertia_at(self, arm_angles_rad: np.ndarray, otherwise: tuple) -> tuple:
         """Principal inertias (kg·m²) of the nominal airframe at these arm angles, recomputed only when
         they move (~7 µs); ``otherwise`` for arms that are not 4 finite angles."""
-        arms = tuple(float(a) for a in arm_angles_rad)
+        if isinstance(arm_angles_rad, np.ndarray) and arm_angles_rad.ndim == 1:
+            arms = tuple(arm_angles_rad.tolist())      # the same floats, ~1 us less than float() of each
+        else:
+            arms = tuple(float(a) for a in arm_angles_rad)
         if len(arms) != 4 or not math.isfinite(sum(arms)):
             return otherwise
         if arms != self._inertia_arms:
@@ -381,7 +390,10 @@ class MpcCascade:
         if self._ramp_ticks > 1 and self._ramp_done < self._ramp_ticks:
             self._ramp_done += 1
             frac = self._ramp_done / self._ramp_ticks
-            self._att_ref = self._att_ref_from + frac * (self._att_ref_to - self._att_ref_from)
+            # per axis in floats: the same operations as from + frac * (to - from) on the arrays
+            r0, r1 = self._att_ref_from.tolist(), self._att_ref_to.tolist()
+            self._att_ref = np.array([r0[0] + frac * (r1[0] - r0[0]), r0[1] + frac * (r1[1] - r0[1]),
+                                      r0[2] + frac * (r1[2] - r0[2])])
         d_tq = None
         att_rates = inp.euler_rates_rad_s
         if tq_obs is not None or rate_flt is not None:
@@ -390,10 +402,16 @@ class MpcCascade:
             # the estimate of D ticks ago (the rates are that old), else this tick's
             tq_now = mpc.torque_estimate_nm if att_sent is None else att_sent[0, :3].copy()
             applied = 0.5 * (self._prev_torque_est + tq_now)   # mean torque over the last tick
-            inertia = tuple(mpc.active_qp.inertia_kgm2)
+            inertia = tuple(mpc.active_qp.inertia_kgm2.tolist())
             if tq_obs is not None:
-                limit = np.asarray(mpc.tuning.torque_limit_nm) - 1e-6
-                saturated = bool(np.any(np.abs(tq_now) >= limit))
+                if mpc.tuning is not self._tq_limit_of:
+                    self._tq_limit_of = mpc.tuning
+                    self._tq_limit = tuple(np.broadcast_to(
+                        np.asarray(mpc.tuning.torque_limit_nm, dtype=float) - 1e-6, (3,)).tolist())
+                lim = self._tq_limit
+                t0, t1, t2 = tq_now.tolist()
+                # a Python comparison per axis: np.any(np.abs(tq) >= limit) cost ~6 us a tick
+                saturated = abs(t0) >= lim[0] or abs(t1) >= lim[1] or abs(t2) >= lim[2]
                 d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, inertia,
                                      learn=self._airborne and not saturated)
             if rate_flt is not None:
@@ -423,7 +441,7 @@ class MpcCascade:
             if k is not None:
                 offsets = preview.offsets(k, self._thrust_n if inp.armed else 0.0,
                                           self.attitude_mpc.torque_estimate_nm, self.parts.morph_preview_gain)
-                lead = int(round(self.parts.morph_schedule_lead_ms * 1e-3 * self.control_rate_hz))
+                lead = self._morph_lead_ticks
                 if lead:
                     arms = preview.arms_at(k, lead)
             preview_us = (time.perf_counter() - t0) * 1e6
@@ -432,8 +450,10 @@ class MpcCascade:
         if att_hist is not None and pos_hist is not None:
             # the input acting on the torque: the demand plus the preview's offset (the estimate's model)
             applied = att.torque_nm if offsets is None else att.torque_nm + offsets[0]
-            att_hist.push(np.concatenate([tau_before, applied]))
-            pos_hist.push(np.append(self.position_mpc.applied_input, self._thrust_n if inp.armed else 0.0))
+            # rows as lists of floats (the buffer's row takes the same values; np.concatenate / np.append
+            # of a 3-vector and a float cost ~4 us a tick)
+            att_hist.push(tau_before.tolist() + applied.tolist())
+            pos_hist.push(self.position_mpc.applied_input.tolist() + [self._thrust_n if inp.armed else 0.0])
         if pos_obs is not None:
             # the thrust acting until the next estimate's time: with delay compensation the one sent
             # D ticks ago (the estimates are D ticks old), else this tick's

@@ -108,21 +108,28 @@ class RateFilter:
         if self.rate is None:
             self.rate = w.copy()
             return w.copy()
-        # three axes in plain floats: a dozen small numpy calls would cost ~20 us a tick
+        # three axes in plain floats, unrolled (list comprehensions and numpy calls on 3-vectors cost
+        # ~10 us a tick); the same operations in the same order as the per-axis formulas above
         ts, k, kb = self.ts_s, self.gain, self.bias_gain
-        wl, rl, bl, tl = w.tolist(), self.rate.tolist(), self.bias.tolist(), np.asarray(torque_nm, dtype=float).tolist()
-        pred = [rl[i] + ts * (tl[i] / inertia_kgm2[i] + bl[i]) for i in range(3)]
-        innov = [wl[i] - pred[i] for i in range(3)]
-        if max(abs(innov[0]), abs(innov[1]), abs(innov[2])) > self.gate_rad_s:
+        w0, w1, w2 = w.tolist()
+        r0, r1, r2 = self.rate.tolist()
+        b0, b1, b2 = self.bias.tolist()
+        t0, t1, t2 = np.asarray(torque_nm, dtype=float).tolist()
+        j0, j1, j2 = inertia_kgm2
+        p0 = r0 + ts * (t0 / j0 + b0)
+        p1 = r1 + ts * (t1 / j1 + b1)
+        p2 = r2 + ts * (t2 / j2 + b2)
+        i0, i1, i2 = w0 - p0, w1 - p1, w2 - p2
+        if max(abs(i0), abs(i1), abs(i2)) > self.gate_rad_s:
             # the gyro and the model disagree by far more than in any flight (a wrong gyro, a hit): the
             # measurement as it is, and the filter starts again from it
             self.rate = w.copy()
             self.bias = np.zeros(3)
             self.gated += 1
             return w.copy()
-        self.rate = np.array([pred[i] + k * innov[i] for i in range(3)])
+        self.rate = np.array([p0 + k * i0, p1 + k * i1, p2 + k * i2])
         if kb:
-            self.bias = np.array([bl[i] + kb * innov[i] for i in range(3)])
+            self.bias = np.array([b0 + kb * i0, b1 + kb * i1, b2 + kb * i2])
         return self.rate.copy()
 
 
