@@ -331,6 +331,11 @@ class AttitudeFailureDetector:
             return None
         c = self.config
         beyond = attitude_beyond_limits(roll_rad, pitch_rad, c.fail_roll_deg, c.fail_pitch_deg)
+        if not (beyond[0] or beyond[1]):
+            # the tick of (almost) every flight: both timers stop, nothing trips (the loop below would
+            # do the same in ~2 us)
+            self._since[0] = self._since[1] = None
+            return None
         for i, (axis, angle, limit, trigger) in enumerate(
                 (("roll", roll_rad, c.fail_roll_deg, c.fail_roll_trigger_s),
                  ("pitch", pitch_rad, c.fail_pitch_deg, c.fail_pitch_trigger_s))):

@@ -247,17 +247,20 @@ def profile_preview(distance_m: float, speed_m_s: float, length_m: float,
     -------
     distances_m, speeds_m_s : ndarray, shape (n_samples,)
     """
-    ds = np.empty(n_samples)
-    vs = np.empty(n_samples)
+    # collected in lists, one array each at the end (item stores into numpy cost ~4 us a window)
+    ds: list[float] = []
+    vs: list[float] = []
     s, v = float(distance_m), float(speed_m_s)
     for k in range(n_samples):
-        ds[k], vs[k] = s, v
         if s >= length_m - _EPS_M:
-            ds[k:], vs[k:] = length_m, 0.0
+            ds += [float(length_m)] * (n_samples - k)
+            vs += [0.0] * (n_samples - k)
             break
+        ds.append(s)
+        vs.append(v)
         s, v = advance_profile(s, v, length_m, max_speed_m_s, max_acceleration_m_s2,
                                sample_time_s)
-    return ds, vs
+    return np.array(ds, dtype=float), np.array(vs, dtype=float)
 
 
 # ---------------------------------------------------------------------------------------
@@ -404,7 +407,8 @@ class ReferenceGenerator:
             Measured position, world NED, m.
         """
         pos = np.asarray(position_ned_m, dtype=float).reshape(3)
-        pos_ok = bool(np.all(np.isfinite(pos)))
+        p0, p1, p2 = pos.tolist()
+        pos_ok = math.isfinite(p0) and math.isfinite(p1) and math.isfinite(p2)
         if self._last_time is None or not math.isfinite(time_s):
             dt = 0.0
         else:
