@@ -332,8 +332,8 @@ class AttitudeFailureDetector:
         c = self.config
         beyond = attitude_beyond_limits(roll_rad, pitch_rad, c.fail_roll_deg, c.fail_pitch_deg)
         if not (beyond[0] or beyond[1]):
-            # the tick of (almost) every flight: both timers stop, nothing trips (the loop below would
-            # do the same in ~2 us)
+            # the tick of (almost) every flight: both timers stop, nothing trips (what the loop below
+            # does then, without building its two tuples)
             self._since[0] = self._since[1] = None
             return None
         for i, (axis, angle, limit, trigger) in enumerate(

@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -408,10 +409,7 @@ class MpcCascade:
                     self._tq_limit_of = mpc.tuning
                     self._tq_limit = tuple(np.broadcast_to(
                         np.asarray(mpc.tuning.torque_limit_nm, dtype=float) - 1e-6, (3,)).tolist())
-                lim = self._tq_limit
-                t0, t1, t2 = tq_now.tolist()
-                # a Python comparison per axis: np.any(np.abs(tq) >= limit) cost ~6 us a tick
-                saturated = abs(t0) >= lim[0] or abs(t1) >= lim[1] or abs(t2) >= lim[2]
+                saturated = torque_at_bound(tq_now.tolist(), self._tq_limit)
                 d_tq = tq_obs.update(inp.euler_rates_rad_s, applied, inertia,
                                      learn=self._airborne and not saturated)
             if rate_flt is not None:
@@ -450,8 +448,8 @@ class MpcCascade:
         if att_hist is not None and pos_hist is not None:
             # the input acting on the torque: the demand plus the preview's offset (the estimate's model)
             applied = att.torque_nm if offsets is None else att.torque_nm + offsets[0]
-            # rows as lists of floats (the buffer's row takes the same values; np.concatenate / np.append
-            # of a 3-vector and a float cost ~4 us a tick)
+            # rows as lists of floats (the buffer's row takes the same values; np.concatenate and np.append
+            # with the row store cost 2.5 us, the lists 1.0)
             att_hist.push(tau_before.tolist() + applied.tolist())
             pos_hist.push(self.position_mpc.applied_input.tolist() + [self._thrust_n if inp.armed else 0.0])
         if pos_obs is not None:
@@ -469,10 +467,18 @@ class MpcCascade:
                              att.solve_time_s * 1e6, math.nan, att.fallback, False)
 
 
+def torque_at_bound(torque_nm: Sequence[float], bound_nm: tuple[float, float, float]) -> bool:
+    """Whether any axis has ``|torque_nm[i]| >= bound_nm[i]`` (N·m; NaN is not at its bound, as numpy's
+    comparison): the torque observer's anti-windup test, three Python comparisons instead of
+    ``np.any(np.abs(tau) >= bound)`` (3.7 µs alone, ~6 µs a tick in the flight, for a 3-vector)."""
+    t0, t1, t2 = torque_nm
+    return abs(t0) >= bound_nm[0] or abs(t1) >= bound_nm[1] or abs(t2) >= bound_nm[2]
+
+
 def _observer_tuning_changed(old: CascadeParts, new: CascadeParts, which: str) -> bool:
     """A filter parameter changed (the hand-over low-pass is set in place, keeping the estimate)."""
     return any(getattr(old, f) != getattr(new, f) for f in CascadeParts.__dataclass_fields__
                if f.startswith(which + "_observer_") and not f.endswith("_time_constant_s"))
 
 
-__all__ = ["CascadeParts", "MpcCascade"]
+__all__ = ["CascadeParts", "MpcCascade", "torque_at_bound"]

@@ -247,20 +247,17 @@ def profile_preview(distance_m: float, speed_m_s: float, length_m: float,
     -------
     distances_m, speeds_m_s : ndarray, shape (n_samples,)
     """
-    # collected in lists, one array each at the end (item stores into numpy cost ~4 us a window)
-    ds: list[float] = []
-    vs: list[float] = []
+    ds = np.empty(n_samples)
+    vs = np.empty(n_samples)
     s, v = float(distance_m), float(speed_m_s)
     for k in range(n_samples):
+        ds[k], vs[k] = s, v
         if s >= length_m - _EPS_M:
-            ds += [float(length_m)] * (n_samples - k)
-            vs += [0.0] * (n_samples - k)
+            ds[k:], vs[k:] = length_m, 0.0
             break
-        ds.append(s)
-        vs.append(v)
         s, v = advance_profile(s, v, length_m, max_speed_m_s, max_acceleration_m_s2,
                                sample_time_s)
-    return np.array(ds, dtype=float), np.array(vs, dtype=float)
+    return ds, vs
 
 
 # ---------------------------------------------------------------------------------------
