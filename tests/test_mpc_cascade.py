@@ -1,18 +1,22 @@
 """firmware_model/control/mpc_cascade.py: the torque observer's anti-windup test in plain floats
-(``torque_at_bound``) and the bound it is given, which follows the attitude MPC's tuning."""
+(``torque_at_bound``) and the bound it is given, which follows the attitude MPC's tuning; the
+per-tick messages between the controller and its law, whose ``__init__`` is written by hand."""
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import itertools
 import math
 
 import numpy as np
+import pytest
 
 from foldquad_core.airframe import load_airframe
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.messages import ActuatorStatus, StateEstimate
-from firmware_model.control.flight_controller import ControllerTuning, FlightController
+from firmware_model.control.control_law import ControlInput, ControlOutput
+from firmware_model.control.flight_controller import ControllerTelemetry, ControllerTuning, FlightController
 from firmware_model.control.mpc_cascade import MpcCascade, torque_at_bound
 
 TICK_US = 10_000
@@ -78,3 +82,23 @@ def test_the_torque_observer_freezes_at_the_bound_of_the_attitude_mpc_in_place()
     roll_torque = abs(float(new.torque_estimate_nm[0]))
     assert roll_torque >= 0.005 - 1e-6, roll_torque
     assert law.torque_observer.frozen_updates >= 50, law.torque_observer.frozen_updates
+
+
+@pytest.mark.parametrize("cls", [ControlInput, ControlOutput, ControllerTelemetry])
+def test_the_hand_written_init_of_a_per_tick_message_is_the_dataclass_one(cls):
+    # GIVEN the message's dataclass fields (names, order, defaults)
+    fields = dataclasses.fields(cls)
+    params = list(inspect.signature(cls.__init__).parameters.values())[1:]
+    # THEN its __init__ takes exactly them, in order, with the same defaults (a field added to the class
+    # but not to the hand-written __init__ fails here)
+    assert [p.name for p in params] == [f.name for f in fields]
+    assert [p.default for p in params] == [inspect.Parameter.empty if f.default is dataclasses.MISSING
+                                           else f.default for f in fields]
+    # WHEN one is built by position and another through dataclasses.replace
+    values = [object() for _ in fields]
+    msg = cls(*values)
+    # THEN each field holds its argument, the instance stays frozen, and replace builds an equal one
+    assert all(getattr(msg, f.name) is v for f, v in zip(fields, values))
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        setattr(msg, fields[0].name, 1.0)
+    assert dataclasses.replace(msg) == msg and dataclasses.replace(msg, **{fields[0].name: 2.0}) != msg
