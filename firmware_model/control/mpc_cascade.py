@@ -159,7 +159,11 @@ class MpcCascade:
             inertia = geometry_snapshot_scalar(th.tolist(), geo)[2]
             return np.array((inertia[0], inertia[4], inertia[8]))
 
-        self._inertia_fn = lpv_inertia
+        def principal_inertia(arms: tuple[float, float, float, float]) -> tuple[float, float, float]:
+            inertia = geometry_snapshot_scalar(arms, geo)[2]     # the floats lpv_inertia puts in its array
+            return inertia[0], inertia[4], inertia[8]
+
+        self._principal_inertia = principal_inertia
         self._inertia_arms: tuple | None = None       # the rate filter's inertia, at these arms
         self._inertia_now = (0.0, 0.0, 0.0)
         self.model_mode = tuning.attitude.model_mode
@@ -314,7 +318,7 @@ class MpcCascade:
             return otherwise
         if arms != self._inertia_arms:
             self._inertia_arms = arms
-            self._inertia_now = tuple(float(v) for v in self._inertia_fn(np.array(arms)))
+            self._inertia_now = self._principal_inertia(arms)
         return self._inertia_now
 
     def _reset_observers(self) -> None:
