@@ -426,13 +426,15 @@ class MpcCascade:
                 att_rates = rate_flt.update(att_rates, moved_by, self._inertia_at(inp.arm_angles_rad, inertia),
                                             in_flight=self._airborne)
             self._prev_torque_est = tq_now     # tau_k: the start of the next interval
-        att_eul = np.array(eul)
         if att_sent is not None:
             mpc = self.attitude_mpc
             qp = mpc.active_qp
-            att_eul, att_rates = dp.predict_attitude(qp.a, qp.b, att_eul, att_rates, att_sent[0, :3],
+            # predict_attitude reads the angles into a new state vector: no copy of them needed here
+            att_eul, att_rates = dp.predict_attitude(qp.a, qp.b, eul, att_rates, att_sent[0, :3],
                                                      att_sent[:, 3:], d_tq)
             tau_before = mpc.torque_estimate_nm
+        else:
+            att_eul = np.array(eul)
         offsets, arms, preview_us = None, inp.arm_angles_rad, 0.0
         preview = self.morph_preview
         if preview is not None:
