@@ -306,3 +306,34 @@ def test_the_65_s_hover_replays_in_650_frames_under_15_mb(tmp_path):
     with Image.open(out) as im:
         assert abs(im.n_frames - 650) <= 1
     assert out.stat().st_size < 15e6
+
+
+def test_a_frame_whose_text_kept_all_but_its_time_is_the_whole_lines_pixels():
+    # GIVEN a replay figure that drew a frame, WHEN only the time of its text changes THEN the next
+    # frame (the rest of the line kept as pixels, the time drawn alone) is pixel for pixel the one
+    # a fresh figure draws with the whole line; a changed rest is drawn whole again
+    from foldquad.replay.render import VehicleFigure
+    from foldquad.replay.scene import status_text
+
+    limits = (((-1.0, 1.0), (-1.0, 1.0)), ((-1.0, 1.0), (-0.5, 2.5)))
+    arms = np.asarray(formation_angles(AF, "X"), dtype=float)
+    pose = (np.array([0.1, -0.2, -2.0]), np.array([0.02, -0.01, 0.3]), arms, np.full(4, 2.45),
+            np.array([[0.0, 0.0, -1.0], [0.1, -0.2, -2.0]]), np.array([0.0, 0.0, -2.0]))
+
+    def frame(fig, t_s: float, error_m: float) -> np.ndarray:
+        fig.update(*pose, status_text(t_s, "X", "AUTO.LOITER", 1.0, arms, error_m))
+        return fig.frame_rgb()
+
+    kept = VehicleFigure(AF, 0.0635, "test", limits)
+    restores = []     # the canvas's restore_region calls: the background each frame, the kept rest
+    restore = kept.canvas.restore_region
+    kept.canvas.restore_region = lambda region, *a: (restores.append(region), restore(region, *a))
+    frame(kept, 9.9, 0.002)
+    for t_s, error_m, rest_kept in ((10.0, 0.002, True), (10.1, 0.004, False), (10.2, 0.004, True),
+                                    (123.4, 0.004, True), (1000.0, 0.004, False)):
+        n = len(restores)
+        got = frame(kept, t_s, error_m)
+        assert np.array_equal(got, frame(VehicleFigure(AF, 0.0635, "test", limits), t_s, error_m)), (t_s, error_m)
+        # kept while the rest is that of the frame before; drawn whole for another distance and
+        # when the time gets a character longer (1000.00: the rest moves right)
+        assert len(restores) - n == (2 if rest_kept else 1), t_s

@@ -38,6 +38,10 @@ WIDTH_PX, HEIGHT_PX, DPI = 800, 440, 80
 VIEW_PAD_M, VIEW_MIN_SPAN_M = 0.35, 1.2
 #: Trail points drawn at most (the trail is decimated evenly beyond this).
 TRAIL_POINTS = 2000
+#: What separates the text line's time from the rest of it, and how the time ends
+#: (foldquad.replay.scene.status_text: "t = {t:6.2f} s   formation ...").
+_TEXT_PARTS_SEP = "   "
+_TIME_END = " s" + _TEXT_PARTS_SEP
 
 
 @dataclass(frozen=True)
@@ -122,6 +126,11 @@ class VehicleFigure:
         fig.colorbar(cm.ScalarMappable(norm=self.norm, cmap=self.cmap), cax=cax, label="rotor thrust (N)")
         fig.text(0.01, 0.965, title, fontsize=9, va="top", color="0.35")
         self.text = fig.text(0.01, 0.915, "", fontsize=10, va="top", family="monospace")
+        # the line's time alone, drawn where the whole line puts it (see _draw_text); empty
+        # but while it is drawn, so that a full draw of the figure (the live view) never shows it
+        self._time_text = fig.text(0.01, 0.915, "", fontsize=10, va="baseline", family="monospace")
+        self._line_rest: tuple | None = None    # (time's length, rest of the line, its pixels, baseline y)
+        self._char_px: float | None = None
         self.artists = {}
         for ax, proj, name, xl, yl in ((self.ax_top, top, "top view", "east (m)", "north (m)"),
                                        (self.ax_side, side, "side view, from the east", "north (m)",
@@ -162,6 +171,7 @@ class VehicleFigure:
             ax.set_xlim(*xlim)
             ax.set_ylim(*ylim)
         self.background = None       # the still part is drawn again on the next frame
+        self._line_rest = None
 
     def update(self, position_ned_m, euler_rad, arm_angles_rad, motor_thrust_n, trail_ned_m: np.ndarray,
                reference_point_ned_m, text: str) -> None:
@@ -205,9 +215,57 @@ class VehicleFigure:
             for a in self.moving:
                 a.set_visible(True)
         self.canvas.restore_region(self.background)
-        for a in self.moving:
+        self._draw_text()
+        for a in self.moving[1:]:     # [0] is the text
             a.axes.draw_artist(a) if a.axes is not None else self.fig.draw_artist(a)
         return np.asarray(self.canvas.buffer_rgba())[:, :, :3].copy()
+
+    def _draw_text(self) -> None:
+        """Draw the text line. Its time changes every frame, the rest of it (formation, mode,
+        arms, distance) far less often (158 times in the hover's 650 frames), and matplotlib
+        draws text glyph by glyph (~9 ms a line here, half of a frame's drawing). So the rest
+        is kept as the pixels it was last drawn as, and when it has not changed only the time
+        is drawn, with the line's font on the line's baseline: its glyphs land where the whole
+        line puts them, the frame is the same pixels (tests/test_replay.py)."""
+        line = self.text.get_text()
+        cut = line.find(_TIME_END)
+        head, rest = (line[:cut + len(_TIME_END) - len(_TEXT_PARTS_SEP)], line[cut + len(_TIME_END):]) \
+            if cut >= 0 else (line, None)
+        cached = self._line_rest
+        if rest is not None and self.text.get_visible() and cached is not None and cached[:2] == (len(head), rest):
+            self.canvas.restore_region(cached[2])
+            self._time_text.set_text(head)
+            self._time_text.set_y(cached[3])
+            self.fig.draw_artist(self._time_text)
+            self._time_text.set_text("")
+            return
+        self.fig.draw_artist(self.text)
+        self._line_rest = None
+        if rest is not None and self.text.get_visible():
+            try:
+                self._line_rest = (len(head), rest, *self._rest_pixels(len(head)))
+            except (AttributeError, TypeError, ValueError):   # another matplotlib's private layout:
+                self._line_rest = None                         # the whole line every frame
+
+    def _rest_pixels(self, head_chars: int):
+        """(the pixels of the line right of its first ``head_chars`` characters, from the middle
+        of the separator's spaces — monospace: each character one advance — to the right edge;
+        the figure y of the line's baseline). matplotlib puts the baseline the line's ascent
+        below the top, and the ascent is the tallest glyph's ("formation"'s f: 9 px, the time's
+        digits alone: 8.4), hence the time alone is drawn on the baseline, not from the top."""
+        from matplotlib.transforms import Bbox
+
+        renderer = self.canvas.get_renderer()
+        if self._char_px is None:
+            w, _, _ = renderer.get_text_width_height_descent("0" * 40, self.text.get_fontproperties(), ismath=False)
+            self._char_px = w / 40.0
+        box = self.text.get_window_extent(renderer)
+        _, info, _ = self.text._get_layout(renderer)     # [(line, (width, ascent, descent), (x, y))]
+        (_, (_, ascent, _), _), = info
+        baseline_px = self.text.get_transform().transform(self.text.get_position())[1] - ascent
+        x = box.x0 + self._char_px * (head_chars + 0.5 * len(_TEXT_PARTS_SEP))
+        pixels = self.canvas.copy_from_bbox(Bbox.from_extents(x, box.y0 - 1.0, self.fig.bbox.x1, box.y1 + 1.0))
+        return pixels, self.fig.transFigure.inverted().transform((0.0, baseline_px))[1]
 
 
 class ReplayFigure:
