@@ -79,9 +79,10 @@ def test_the_default_configuration_is_the_fullest_and_every_part_is_flown():
     # out of the table)
     assert TickConfig().features() == frozenset(FEATURES)
     assert flown_parts(TickConfig().features()) == PARTS
-    added = {"fc.estimator", "fc.disturbance_observers", "fc.delay_predictor", "fc.morph_preview"}
+    added = {"fc.estimator", "fc.disturbance_observers", "fc.delay_predictor", "fc.morph_preview", "fc.rate_filter"}
     assert added <= {p.name for p in PARTS}
-    # the paper's setup (truth, no observers, no compensation, no preview) leaves exactly those four out
+    # the paper's setup (truth, no observers, no compensation, no preview, no rate filter) leaves
+    # exactly those five out
     paper = flown_parts(TickConfig(controller="paper", estimator="truth").features())
     assert {p.name for p in PARTS} - {p.name for p in paper} == added
     # no bus latency: the delay compensation predicts over 0 ticks, i.e. is never called

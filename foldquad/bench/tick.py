@@ -114,6 +114,8 @@ class TickConfig:
             have.add("observers")
         if parts.morph_preview:
             have.add("morph_preview")
+        if parts.rate_filter_noise_rad_s2 > 0.0:
+            have.add("rate_filter")
         if parts.delay_compensation and delay_ticks(parts.delay_ms, load_link_config()[0].hil_rate_hz) > 0:
             have.add("delay_compensation")
         return frozenset(have)

@@ -41,8 +41,9 @@ PROCESSES = ("sitl", "fc")
 
 #: What a part may require of the flown configuration: ``ekf`` (``--estimator ekf``), ``observers``
 #: (the ``default`` controller's MPC_DOB_EN / MPC_TOB_EN), ``delay_compensation`` (its MPC_DELAY_EN
-#: with a loop delay of at least one tick: with none the prediction is the identity and not called).
-FEATURES = ("ekf", "observers", "delay_compensation", "morph_preview")
+#: with a loop delay of at least one tick: with none the prediction is the identity and not called),
+#: ``morph_preview`` (MPC_MORPH_EN), ``rate_filter`` (MPC_RATE_KF_Q > 0).
+FEATURES = ("ekf", "observers", "delay_compensation", "morph_preview", "rate_filter")
 
 
 @dataclass(frozen=True)
@@ -159,7 +160,11 @@ PARTS: tuple[TickPart, ...] = (
     TickPart("fc.controller_other", "fc", ("firmware_model.control.flight_controller:FlightController.step",
                                            "firmware_model.control.flight_controller:FlightController.prepare_next_tick",
                                            "firmware_model.control.mpc_cascade:MpcCascade.prepare_next_tick"),
-             budget_us=60.0, what="the cascade around the MPCs: references, prefilter, formation ramp"),
+             # 60 us was 2.5x the 23.8 us of 2026-12-19; the part then took the default preset's
+             # cascade work around its observers (48 us at 11:25 on 2026-12-24) and its setpoint ramp
+             # (64-92 us in the evening); after 7712580-8d64981 (-25 %) 48-66 us in 7 runs at load
+             # 1.1-2.5 (the rate filter included, now fc.rate_filter): about twice that, as for every part
+             budget_us=100.0, what="the cascade around the MPCs: references, prefilter, setpoint and formation ramps"),
     # the fullest configuration's additions (issues H and I): budgets twice the medians of 2026-12-24
     # (130 / 51 / 38 us at load average 7 on 2 CPUs, docs/benchmarks.md)
     TickPart("fc.estimator", "fc", ("firmware_model.estimation.onboard:OnboardEstimator.step",), budget_us=260.0,
@@ -185,6 +190,13 @@ PARTS: tuple[TickPart, ...] = (
                   "over the attitude horizon (averaged over the flight: it works during changes; 1.4 us median "
                   "per tick at load 1.4 on 2026-12-24, budget about 3x for the machine's drift)",
              requires=("morph_preview",)),
+    TickPart("fc.rate_filter", "fc",
+             ("firmware_model.control.rate_filter:RateFilter.update",
+              "firmware_model.control.mpc_cascade:MpcCascade._inertia_at"), budget_us=12.0,
+             what="the default controller's rate filter (MPC_RATE_KF_Q): the Euler rates through the MPC's model, "
+                  "with the inertia at the measured arms (4.0 us median at load 1.8 on 2026-12-24 21:26; budget "
+                  "about 2x that at the machine's slower speed)",
+             requires=("rate_filter",)),
     TickPart("fc.log_row_and_statistics", "fc",
              (f"{_LOG}.append", f"{_LOG}.flush", f"{_FC}._flush_log_if_due", _HIST), budget_us=20.0,
              what="the log row, flushed once a second; compute-time histogram"),
