@@ -11,13 +11,21 @@ STAMP := $(VENV)/.installed
 # PYTHONDONTWRITEBYTECODE set (CI) every process start (hundreds in `make test`) would otherwise
 # compile them again, ~0.1 s of CPU per vehicle process (foldquad bench startup). A .pyc whose
 # source changed is ignored. pip installs without compiling and compileall then compiles the
-# installed packages on every core (pip compiles one file after the other): the whole install
-# 60 / 55 s -> 57.5 / 51 s, two alternated pairs on this 2-core machine at load 1-1.5 (issue 19).
+# installed packages on every core (pip compiles one file after the other), except what no
+# process imports: the libraries' own tests, pymavlink's dialects but the ones pymavlink and
+# MAVProxy load (common, all, ardupilotmega and what they include), pip and setuptools
+# (16.5 / 15.7 s -> 9.8 / 8.1 s, alternated, issue 19). MAVProxy is installed without its
+# dependencies: its wheel asks for vtk, opencv-python and quantized-mesh-tile (~770 MB, ~9 s)
+# for GUI and terrain modules the scripted tests never load; the `clients` extra has the ones
+# it imports (pyproject.toml). Install 26.6 s -> 17.2 s.
+MAVPROXY := MAVProxy==1.8.75
+COMPILE_SKIP := /site-packages/.*/tests?/|/pymavlink/dialects/v[12]0/(?!(common|all|ardupilotmega|minimal|standard|__init__)\.py)|/pip/|/setuptools/|/_distutils_hack/|/pkg_resources/
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,bench,clients]'
-	$(BIN)/python -m compileall -q -j 0 foldquad foldquad_core foldquad_sitl firmware_model tools \
+	$(BIN)/python -m pip install --quiet --no-compile --no-deps '$(MAVPROXY)'
+	$(BIN)/python -m compileall -q -j 0 -x '$(COMPILE_SKIP)' foldquad foldquad_core foldquad_sitl firmware_model tools \
 	    "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_path("purelib"))')"
 	touch $(STAMP)
 

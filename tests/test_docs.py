@@ -98,10 +98,13 @@ def test_mission_scenarios_and_client_tests_are_documented():
     assert "foldquad run --scenario square_mission" in sec
     tests = _section(text, "## Tests with real ground stations")
     assert "pytest -q -m clients" in tests
+    # the versions the doc names are the pinned ones: MAVSDK in the clients extra, MAVProxy in the
+    # Makefile (installed without its GUI dependencies)
     pyproject = (DOC.parents[1] / "pyproject.toml").read_text()
-    for pin in ("mavsdk==", "MAVProxy=="):        # the versions the doc names are the pinned ones
-        version = pyproject.split(pin, 1)[1].split('"', 1)[0]
-        assert version in tests, (pin, version)
+    makefile = (DOC.parents[1] / "Makefile").read_text()
+    for source, pin, end in ((pyproject, '"mavsdk==', '"'), (makefile, "MAVPROXY := MAVProxy==", "\n")):
+        version = source.split(pin, 1)[1].split(end, 1)[0].strip()
+        assert version and version in tests, (pin, version)
 
 
 # -- docs/architecture.md's Layout table and data flow match the tree -----------------------
