@@ -311,15 +311,13 @@ def run_mavproxy(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name
 
 
 def run_mavproxy_repeating(v: Vehicle, cwd: Path, cmds: str, until, timeout_s: float, name: str,
-                           attempts: int, stalled=None, new_stalled=None) -> tuple[int, str]:
+                           attempts: int, stalled=None) -> tuple[int, str]:
     """``cmds`` in a fresh MAVProxy until ``until()`` holds, at most ``attempts`` times: what a user
     does when MAVProxy 1.8.75 sends a one-shot request that the radio lost (it sends
     MISSION_COUNT, MISSION_REQUEST_LIST and COMMAND_LONG once and never again; docs/reliability.md,
-    "Third-party clients through the radio"). Returns (attempts used, output of the last one).
-    ``new_stalled()``: makes each attempt's ``stalled`` (one that keeps state), instead of ``stalled``."""
+    "Third-party clients through the radio"). Returns (attempts used, output of the last one)."""
     for k in range(1, attempts + 1):
-        out = run_mavproxy(v, cwd, cmds, until, timeout_s, f"{name}{k}", must=k == attempts,
-                           stalled=stalled if new_stalled is None else new_stalled())
+        out = run_mavproxy(v, cwd, cmds, until, timeout_s, f"{name}{k}", must=k == attempts, stalled=stalled)
         if not out.endswith("\nTIMEOUT"):
             return k, out
     raise AssertionError("unreachable")  # the last attempt asserts
@@ -415,44 +413,6 @@ def mission_traffic(v: Vehicle) -> str:
                  "MISSION_REQUEST_LIST"):
             c[("vehicle" if m.get_srcSystem() == 1 else "client") + " " + t] += 1
     return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
-
-
-def packets_heard(v: Vehicle, msg_type: str, src_system: int = 254) -> int:
-    """``msg_type`` packets from ``src_system`` (254: MAVProxy's --source-system) that the vehicle
-    heard so far: its gcs.tlog logs every packet that crossed the radio, flushed at least once per
-    wall second (a packet may still be in its buffer for that long)."""
-    path = v.run_dir / "gcs.tlog"
-    if not path.exists():
-        return 0
-    log = mavutil.mavlink_connection(str(path))
-    n = 0
-    while (m := log.recv_match(type=msg_type)) is not None:
-        n += m.get_srcSystem() == src_system
-    log.close()
-    return n
-
-
-class CountNotHeard:
-    """A ``wp load`` attempt's ``stalled``: True once MAVProxy printed that it loaded the file (it
-    sends its one MISSION_COUNT right after the line) ``after_s`` ago and the vehicle's tlog holds
-    no MISSION_COUNT from it since the attempt began: the radio lost the count, and the vehicle,
-    which never heard of the upload, will not ask for an item (so MAVProxy prints nothing more)."""
-
-    def __init__(self, v: Vehicle, loaded_line: str, after_s: float) -> None:
-        self.v, self.loaded_line, self.after_s = v, loaded_line, after_s
-        self.heard_before = packets_heard(v, "MISSION_COUNT")
-        self.t_loaded: float | None = None
-        self.heard = False
-
-    def __call__(self, elapsed_s: float, output: str) -> bool:
-        if self.heard or self.loaded_line not in output:
-            return False
-        if self.t_loaded is None:
-            self.t_loaded = elapsed_s
-        if elapsed_s - self.t_loaded < self.after_s:
-            return False
-        self.heard = packets_heard(self.v, "MISSION_COUNT") > self.heard_before
-        return not self.heard
 
 
 def fc_summary(v: Vehicle) -> dict:
@@ -702,15 +662,10 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
         # 1. `wp load`: done when the vehicle reports the new mission's size (MISSION_CURRENT.total,
         # seen on the perfect observer link). MAVProxy sends MISSION_COUNT once: lost (10 %), the
         # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
-        # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5).
-        # An attempt whose count the vehicle's tlog does not show 3 s after MAVProxy sent it (1 s
-        # of tlog buffering, 2 s of margin; the whole upload took ~1.7 s) is given up then, not
-        # after the 8 s an upload under way gets (it was 8 s for the lost one too, issue 19)
+        # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5)
         t0 = time.monotonic()
-        up_tries, out = run_mavproxy_repeating(
-            v, tmp_path, "wp load m.txt", name="upload", timeout_s=8.0, attempts=4,
-            until=lambda: v.observer.telemetry.mission_total == len(items),
-            new_stalled=lambda: CountNotHeard(v, f"Loaded {len(items)} waypoints from m.txt", after_s=3.0))
+        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=8.0, attempts=4,
+                                               until=lambda: v.observer.telemetry.mission_total == len(items))
         up_s = time.monotonic() - t0
         assert f"Loaded {len(items)} waypoints in" in out and f"Sent all {len(items)} waypoints" in out
         # the first `wp load` was lost (seed 44): MAVProxy printed its "Loaded 20 waypoints from m.txt"
