@@ -13,7 +13,8 @@ Modes (docs/mavlink.md, "Lockstep and real time"):
 * **lockstep** (default): physics steps t_k → t_k+1 only after the reply to tick k.
   Freewheeling start until the first reply; a warning (once, naming the tick) after
   ``silence_warning_s`` without a reply, then it keeps waiting. ``--speed`` paces it
-  (1 = real time, N, ``max``). Hardware-like timing: ``--slowdown F`` makes each command
+  (1 = real time, N, ``max``); while it runs, SIGUSR1 switches it to real time and SIGUSR2 to
+  ``max`` (e.g. a take-off fast-forwarded, then real time). Hardware-like timing: ``--slowdown F`` makes each command
   take effect ``F ×`` the controller's reported compute time after t_k (the physics steps
   inside that delay keep the previous command); ``--latency-ms`` ± ``--actuator-jitter-ms`` adds a
   controller-to-actuator latency, ``--sensor-latency-ms`` ± ``--sensor-jitter-ms`` sends the
@@ -57,6 +58,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import signal
 import sys
 import time
 from collections.abc import Callable
@@ -403,6 +405,12 @@ class SitlServer:
         self.paused_s = 0.0
         self.max_pause_s = 0.0
         self.lockstep_start_tick: int | None = None
+        #: lockstep pacing: tick k is due (anchor wall s since the loop's start) + (k - anchor tick)
+        #: x period / speed_factor; moved by a speed change while running (request_speed)
+        self._pace_anchor: tuple[float, int] = (0.0, 0)
+        self._speed_request: tuple[float, str] | None = None   # (factor, by whom), for the next tick
+        #: speed changes while running: {"t_s": simulation time, "speed": factor or "max", "by": ...}
+        self.speed_changes: list[dict] = []
         #: The collector's pauses while running (foldquad_core.gc_pauses).
         self.gc_monitor = GcPauseMonitor()
         #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
@@ -715,16 +723,44 @@ class SitlServer:
         return (self.config.lockstep_pipeline and not self.realtime
                 and self.actuator_delay.min_delay_us >= self.tick_us)
 
+    def request_speed(self, factor: float, by: str = "") -> None:
+        """Lockstep: pace at ``factor`` (1 = real time, ``math.inf`` = as fast as possible) from the
+        next tick on. Safe to call from a signal handler (one assignment; the loop applies it).
+        ``foldquad-sitl`` calls it on SIGUSR1 (real time) and SIGUSR2 (max)."""
+        self._speed_request = (float(factor), by)
+
+    def _apply_speed_request(self, k: int, wall0: float, period: float) -> None:
+        req, self._speed_request = self._speed_request, None
+        factor, by = req
+        if self.realtime:
+            self.log(f"speed change {by} ignored: --realtime runs at the wall clock's speed")
+            return
+        if factor == self.speed_factor:
+            return
+        self.speed_factor = factor
+        self._pace_anchor = (time.monotonic() - wall0, k)   # tick k is due now, the next ones at the new speed
+        label = "max" if math.isinf(factor) else f"{factor:g}"
+        self.speed_changes.append({"t_s": round(k * period, 4), "speed": label, "by": by})
+        self.log(f"lockstep speed {label} from t = {k * period:.2f} s" + (f" ({by})" if by else ""))
+
+    def _due_s(self, k: int, factor: float, period: float) -> float:
+        """Wall time (s since the loop's start) at which tick ``k`` is due at ``factor``."""
+        anchor_s, anchor_k = self._pace_anchor
+        return anchor_s + (k - anchor_k) * period / factor
+
     def _pace(self, k: int, wall0: float, period: float) -> float:
         """Wait for tick ``k``'s wall time (the speed factor in lockstep, real time while
         freewheeling); return the tick's wall time since ``wall0``."""
+        if self._speed_request is not None:
+            self._apply_speed_request(k, wall0, period)
         factor = 1.0 if self.lockstep_start_tick is None else self.speed_factor
         if math.isfinite(factor):
             t0 = time.perf_counter()
-            delay = wall0 + k * period / factor - time.monotonic()
+            due = wall0 + self._due_s(k, factor, period)
+            delay = due - time.monotonic()
             while delay > 0 and not self._leaving():
                 time.sleep(min(delay, MAX_WAIT_SLICE_S))
-                delay = wall0 + k * period / factor - time.monotonic()
+                delay = due - time.monotonic()
             self.profile_s["pacing"] += time.perf_counter() - t0
         return time.monotonic() - wall0
 
@@ -795,7 +831,7 @@ class SitlServer:
         else:
             self.counters["freewheel_ticks"] += 1
         if self.lockstep_start_tick is not None and math.isfinite(self.speed_factor) and math.isfinite(tick_wall):
-            self.jitter_us.add((tick_wall - k * period / self.speed_factor) * 1e6)
+            self.jitter_us.add((tick_wall - self._due_s(k, self.speed_factor, period)) * 1e6)
         owed = (k, self._reply.command if got else self.command, got, tick_wall)
         if log_later:
             self._owed_log = owed
@@ -1037,6 +1073,7 @@ class SitlServer:
             "physics_rate_hz": self.config.physics_rate_hz,
             "duration_s": None if self.n_ticks is None else self.n_ticks * self.tick_us * 1e-6,
             "speed_factor": None if not math.isfinite(self.speed_factor) else self.speed_factor,
+            "speed_changes": list(self.speed_changes),
             "slowdown": self.slowdown,
             "latency_ms": None if self.latency_us is None else self.latency_us / 1000.0,
             "hil_latency": self._latency_summary(),
@@ -1133,6 +1170,9 @@ def main(argv: list[str] | None = None) -> int:
     start_unix_s = time.time()
     args = build_parser().parse_args(argv)
     stop = StopSignals().install()
+    sitl_ref: list = []   # the server, once built: SIGUSR1 / SIGUSR2 change its lockstep speed
+    signal.signal(signal.SIGUSR1, lambda signum, frame: sitl_ref and sitl_ref[0].request_speed(1.0, "SIGUSR1"))
+    signal.signal(signal.SIGUSR2, lambda signum, frame: sitl_ref and sitl_ref[0].request_speed(math.inf, "SIGUSR2"))
     limit_blas_threads(1)   # small matrices: a second BLAS thread only costs (process_priority.py)
     apply_priority_options(args, "foldquad-sitl")
     try:
@@ -1167,6 +1207,7 @@ def main(argv: list[str] | None = None) -> int:
                                 compute_jitter_ms=timing.compute_jitter_ms, sensor_latency=timing.sensor_latency,
                                 target=timing.target, duration_s=duration_s, stop=stop,
                                 mixer_airframe=configured)
+        sitl_ref.append(sitl)
         log_dir = Path(args.log_dir) if args.log_dir else vehicle_log_dir(start_unix_s, args.instance)
         warm_up_flight_log()   # pyarrow's first-use costs now, not in the first ticks
         server = listen(link.bind_address, hil_port(args.instance))

@@ -139,3 +139,36 @@ def test_lockstep_pipeline_must_be_a_boolean():
     raw["sitl"] = {**raw["sitl"], "lockstep_pipeline": "sometimes"}
     with pytest.raises(ConfigError, match=r"sitl\.lockstep_pipeline.*sometimes"):
         load_sitl_config(Section(raw, root.file), link)
+
+
+def test_a_speed_change_while_running_paces_the_next_ticks_from_that_moment():
+    # GIVEN a SITL flying at --speed max whose controller asks for real time while answering tick 40
+    # (as SIGUSR1 does: foldquad-sitl's handler calls request_speed)
+    import time
+    sitl = _server(True, duration_s=0.8, latency_ms=10.0)
+    ctl = ScriptedController(sitl)
+    sent_at: list[float] = []
+    plain_send = ctl.send
+
+    def send(*msgs):
+        sent_at.append(time.monotonic())
+        if len(sent_at) == 41:
+            sitl.request_speed(1.0, "test")
+        plain_send(*msgs)
+    ctl.send = send
+    sitl.stream = ctl
+    sitl.run_lockstep()
+    # THEN ticks 0-40 went as fast as they could (40 ticks in far less than their 0.4 s of simulation)
+    assert sent_at[40] - sent_at[0] < 0.3, sent_at[40] - sent_at[0]
+    # and from tick 41 on each tick was due 10 ms after the one before, counted from tick 41: pacing
+    # never sends early, so the 38 intervals to tick 79 take at least 0.38 s (less 1 ms of rounding)
+    assert len(sent_at) == 80
+    assert sent_at[79] - sent_at[41] >= 0.38 - 0.001, sent_at[79] - sent_at[41]
+    # tick 41 itself is due at the change, not 0.41 s after the start (pacing from t = 0 at the
+    # new speed would hold the flight ~0.35 s there, then race to catch up)
+    assert sent_at[41] - sent_at[40] < 0.1, sent_at[41] - sent_at[40]
+    assert sitl.speed_factor == 1.0
+    assert sitl.speed_changes == [{"t_s": 0.41, "speed": "1", "by": "test"}]
+    # and the flight is the one of a run at max all along (lockstep: pacing only spaces the ticks)
+    same = _fly(_server(True, duration_s=0.8, latency_ms=10.0))
+    assert ctl.batches == same.batches
