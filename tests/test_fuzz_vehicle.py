@@ -4,8 +4,9 @@ Fuzz: 20 000 invalid packets (broken CRC, flipped payload bytes, truncated frame
 bad headers, commands for other systems; ``foldquad.bench.hostile.invalid_packets``) across
 both UDP ports from four source addresses while the vehicle holds 2 m; then 5 000 valid but
 hostile ones (random commands with NaN/±inf/extreme parameters, PARAM_SETs, setpoints,
-mission messages). Lockstep at ``--speed 1``: the simulation waits for the controller, so
-what is measured is the link's effect, not this shared machine's scheduling.
+mission messages). Lockstep at ``--speed 1`` (the take-off at ``max``, then SIGUSR1): the
+simulation waits for the controller, so what is measured is the link's effect, not this shared
+machine's scheduling.
 """
 
 from __future__ import annotations
@@ -18,7 +19,8 @@ import numpy as np
 import pytest
 
 from foldquad.bench.hostile import hostile_packets, invalid_packets
-from foldquad.bench.soak import HOVER_BOUNDS_M, format_report, run_soak, running_vehicle, take_off_and_hold
+from foldquad.bench.soak import (HOVER_BOUNDS_M, format_report, real_time_from_now, run_soak, running_vehicle,
+                                 take_off_and_hold)
 from foldquad.gcs.mission_files import MISSIONS_DIR, read_mission_file
 from foldquad_core.mavlink2 import mavlink2 as m2
 
@@ -55,8 +57,11 @@ def test_fuzzing_the_hovering_vehicle(tmp_path):
     items = list(read_mission_file(MISSIONS_DIR / "square_4m.txt").items)
     invalid = invalid_packets(N_INVALID, seed=11)
     hostile = hostile_packets(N_HOSTILE, seed=12)
-    with running_vehicle(tmp_path / "run", duration_s=600.0, realtime=False, signed=False, speed="1") as v:
+    # the take-off at --speed max (13.6 s of simulation; ~14 s of the test at --speed 1, issue 19),
+    # then real time for the fuzzing (SIGUSR1 to the SITL)
+    with running_vehicle(tmp_path / "run", duration_s=900.0, realtime=False, signed=False, speed="max") as v:
         take_off_and_hold(v, items)
+        real_time_from_now(v)
         link = v.link
         v.pump(2.0)
         # --- invalid packets while it hovers ---------------------------------------------

@@ -220,6 +220,23 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         first = instance + 1
 
 
+#: The SITL's line when a lockstep speed change took effect (foldquad_sitl.sitl_process).
+SPEED_CHANGE_LINE = "lockstep speed 1 from t = "
+
+
+def real_time_from_now(v: RunningVehicle, timeout_s: float = 10.0) -> None:
+    """Switch a lockstep vehicle started at ``--speed max`` to real time (SIGUSR1 to its SITL) and
+    wait for the SITL's line saying it did: what follows is paced at the wall clock's speed, as a
+    by-hand vehicle at ``--speed 1`` (a take-off fast-forwarded, then the real-time part)."""
+    log = v.run_dir / "sitl.log"
+    os.kill(v.pids["sitl"], signal.SIGUSR1)
+    t_end = time.monotonic() + timeout_s
+    while SPEED_CHANGE_LINE not in (log.read_text(errors="replace") if log.exists() else ""):
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"the SITL did not switch to real time within {timeout_s:g} s (sitl.log)")
+        v.pump(0.05)
+
+
 def take_off_and_hold(v: RunningVehicle, mission_items: Sequence, timeout_s: float = 40.0) -> None:
     """Upload ``mission_items`` (not flown: kept to check it stays intact), arm, take off to 2 m, hold.
 
@@ -414,6 +431,10 @@ def _max_gap(times: list[float], t0: float, t1: float) -> float:
     return round(max(b - a for a, b in zip(edges, edges[1:])), 3)
 
 
+#: Lockstep soak: simulated seconds added to the SITL's duration cap for a take-off at --speed max.
+FAST_TAKE_OFF_CAP_S = 300.0
+
+
 def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None = None, rate_hz: float = 1000.0,
              seed: int = 0, realtime: bool = True, gcs_impairment: str | None = "loss=0.1,latency_ms=50",
              stall_probe: bool | None = None) -> dict:
@@ -425,7 +446,9 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
 
     ``realtime`` False: lockstep at ``--speed 1`` instead (the simulation waits for the
     controller): what is left is the link's effect, without this machine's scheduling —
-    the in-suite short version, on 2 cores shared by several engineers.
+    the in-suite short version, on 2 cores shared by several engineers. Its take-off runs at
+    ``--speed max`` and the SITL is switched to real time once the vehicle holds
+    (:func:`real_time_from_now`).
     ``gcs_impairment``: ``foldquad-fc --gcs-impairment`` (both directions of both links: the
     flood and the legitimate ground station cross the same radio); None = perfect links.
     The ground station asks for HEARTBEAT at 4 Hz (SET_MESSAGE_INTERVAL): at PX4's 1 Hz, 10 %
@@ -439,7 +462,7 @@ def run_soak(out_dir: Path, *, flood_s: float = 600.0, baseline_s: float | None 
     # take-off and hold ~15 s, baseline, flood, checks ~5 s, margin for a loaded machine
     duration = 30.0 + baseline_s + flood_s + 20.0
     report: dict = {"flood_s": flood_s, "baseline_s": baseline_s, "rate_hz": rate_hz,
-                    "mode": "realtime" if realtime else "lockstep --speed 1",
+                    "mode": "realtime" if realtime else "lockstep --speed 1 (the take-off at max)",
                     "impairment": gcs_impairment or "none"}
     # the unsigned half of the flood, made before the vehicle starts (on 2 shared cores, CPU
     # taken from a hovering real-time vehicle shows up as a stall): cycled during the flood
@@ -477,13 +500,19 @@ def _attribute_misses(report: dict, out_dir: Path, probes: list[dict]) -> None:
 def _fly_soak(report: dict, out_dir: Path, duration: float, realtime: bool, gcs_impairment: str | None,
               items: list, baseline_s: float, flood_s: float, rate_hz: float, unsigned: list, seed: int) -> None:
     """The soak's flight, filling ``report`` (see :func:`run_soak`)."""
-    with running_vehicle(out_dir, duration_s=duration, realtime=realtime, gcs_impairment=gcs_impairment) as v:
+    # lockstep: the take-off at --speed max (13.6 s of simulation in ~1-2 s), then real time
+    # (SIGUSR1): the duration cap gets the simulated time the ground station's wall-clock steps
+    # (upload, arming) take at max
+    with running_vehicle(out_dir, duration_s=duration if realtime else duration + FAST_TAKE_OFF_CAP_S,
+                         realtime=realtime, gcs_impairment=gcs_impairment, speed="max") as v:
         if gcs_impairment is not None:
             v.link.set_message_interval(m2.MAVLINK_MSG_ID_HEARTBEAT, 4.0)
         # the vehicle's processes are started: from here this process's threads (the
         # ground station and, started below, the flood) yield the CPU to them
         lower_own_priority(SENDER_NICE)
         take_off_and_hold(v, items)
+        if not realtime:
+            real_time_from_now(v)
         link = v.link
         att_q_roll = link.param_get("MPC_ATT_Q_ROLL").value
         key = key_from_passphrase(read_passphrase_file(v.passphrase_file))
