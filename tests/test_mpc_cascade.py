@@ -85,12 +85,11 @@ def test_the_torque_observer_freezes_at_the_bound_of_the_attitude_mpc_in_place()
 
 
 @pytest.mark.parametrize("cls", [ControlInput, ControlOutput, ControllerTelemetry])
-def test_the_hand_written_init_of_a_per_tick_message_is_the_dataclass_one(cls):
+def test_the_fast_init_of_a_per_tick_message_is_the_dataclass_one(cls):
     # GIVEN the message's dataclass fields (names, order, defaults)
     fields = dataclasses.fields(cls)
     params = list(inspect.signature(cls.__init__).parameters.values())[1:]
-    # THEN its __init__ takes exactly them, in order, with the same defaults (a field added to the class
-    # but not to the hand-written __init__ fails here)
+    # THEN its __init__ (foldquad_core.dict_init) takes exactly them, in order, with the same defaults
     assert [p.name for p in params] == [f.name for f in fields]
     assert [p.default for p in params] == [inspect.Parameter.empty if f.default is dataclasses.MISSING
                                            else f.default for f in fields]
@@ -102,3 +101,23 @@ def test_the_hand_written_init_of_a_per_tick_message_is_the_dataclass_one(cls):
     with pytest.raises(dataclasses.FrozenInstanceError):
         setattr(msg, fields[0].name, 1.0)
     assert dataclasses.replace(msg) == msg and dataclasses.replace(msg, **{fields[0].name: 2.0}) != msg
+
+
+def test_dict_init_refuses_what_it_does_not_handle():
+    import dataclasses as dc
+    from foldquad_core.dict_init import dict_init
+
+    class Plain:
+        pass
+
+    @dc.dataclass(frozen=True)          # has the dataclass's own __init__
+    class WithInit:
+        a: int
+
+    @dc.dataclass(frozen=True, init=False)
+    class WithFactory:
+        a: list = dc.field(default_factory=list)
+
+    for cls, word in ((Plain, "not a dataclass"), (WithInit, "own __init__"), (WithFactory, "default_factory")):
+        with pytest.raises(TypeError, match=word):
+            dict_init(cls)

@@ -35,6 +35,7 @@ from typing import Protocol
 
 import numpy as np
 
+from foldquad_core.dict_init import dict_init
 from foldquad_core.messages import StateEstimate
 from firmware_model.control.reference_generator import ReferenceWindow
 
@@ -89,6 +90,7 @@ class ArmTrajectory:
         return self.duration_s <= 0.0 or (t_s - self.t_start_s) >= self.duration_s
 
 
+@dict_init
 @dataclass(frozen=True, init=False)
 class ControlInput:
     """Everything a control law may use on one tick.
@@ -129,29 +131,8 @@ class ControlInput:
     formation: str
     armed: bool
 
-    def __init__(self, time_s: float, estimate: StateEstimate, euler_rad: np.ndarray,
-                 euler_rates_rad_s: np.ndarray, reference: ReferenceWindow | None, new_reference: bool,
-                 arm_angles_rad: np.ndarray, servo_targets_rad: np.ndarray, arm_trajectory: ArmTrajectory | None,
-                 formation: str, armed: bool) -> None:
-        # built every tick: the fields go straight into the instance's dict instead of one
-        # object.__setattr__ call each, as the frozen dataclass's own __init__ does
-        # (0.35 us for the 11, 1.07 with the frozen dataclass's);
-        # still frozen (an assignment raises), with the dataclass's fields, eq, repr and replace
-        # (tests/test_mpc_cascade.py checks this signature against fields())
-        d = self.__dict__
-        d["time_s"] = time_s
-        d["estimate"] = estimate
-        d["euler_rad"] = euler_rad
-        d["euler_rates_rad_s"] = euler_rates_rad_s
-        d["reference"] = reference
-        d["new_reference"] = new_reference
-        d["arm_angles_rad"] = arm_angles_rad
-        d["servo_targets_rad"] = servo_targets_rad
-        d["arm_trajectory"] = arm_trajectory
-        d["formation"] = formation
-        d["armed"] = armed
 
-
+@dict_init
 @dataclass(frozen=True, init=False)
 class ControlOutput:
     """What a control law commands on one tick.
@@ -180,24 +161,6 @@ class ControlOutput:
     position_solve_us: float = math.nan
     attitude_fallback: bool = False
     position_fallback: bool = False
-
-    def __init__(self, thrust_n: float, torque_nm: np.ndarray, reference_euler_rad: np.ndarray, model: str,
-                 attitude_solve_us: float, position_solve_us: float = math.nan, attitude_fallback: bool = False,
-                 position_fallback: bool = False) -> None:
-        # built every tick: the fields go straight into the instance's dict instead of one
-        # object.__setattr__ call each, as the frozen dataclass's own __init__ does
-        # (0.30 us for the 8, 0.85 with the frozen dataclass's);
-        # still frozen (an assignment raises), with the dataclass's fields, eq, repr and replace
-        # (tests/test_mpc_cascade.py checks this signature against fields())
-        d = self.__dict__
-        d["thrust_n"] = thrust_n
-        d["torque_nm"] = torque_nm
-        d["reference_euler_rad"] = reference_euler_rad
-        d["model"] = model
-        d["attitude_solve_us"] = attitude_solve_us
-        d["position_solve_us"] = position_solve_us
-        d["attitude_fallback"] = attitude_fallback
-        d["position_fallback"] = position_fallback
 
 
 class ControlLaw(Protocol):

@@ -25,6 +25,7 @@ import numpy as np
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.airframe import Airframe, UnknownFormationError, formation_angles
 from foldquad_core.config import CONFIGS_DIR, load_yaml
+from foldquad_core.dict_init import dict_init
 from foldquad_core.tunables import read_section, tunable, validate
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
@@ -108,6 +109,7 @@ class ControllerTuning:
                                 load_pid_tuning(pid_path))
 
 
+@dict_init
 @dataclass(frozen=True, init=False)
 class ControllerTelemetry:
     """What the controller did on one tick (for logs, plots and the ground station)."""
@@ -124,29 +126,6 @@ class ControllerTelemetry:
     attitude_fallback: bool
     position_fallback: bool
     newly_reached: tuple[int, ...]
-
-    def __init__(self, time_us: int, reference_position_ned_m: np.ndarray,
-                 reference_velocity_ned_m_s: np.ndarray, reference_euler_rad: np.ndarray, thrust_cmd_n: float,
-                 torque_cmd_nm: np.ndarray, model: str, attitude_solve_us: float, position_solve_us: float,
-                 attitude_fallback: bool, position_fallback: bool, newly_reached: tuple[int, ...]) -> None:
-        # built every tick: the fields go straight into the instance's dict instead of one
-        # object.__setattr__ call each, as the frozen dataclass's own __init__ does
-        # (0.75 us for the 12 by keyword, 1.5 with the frozen dataclass's);
-        # still frozen (an assignment raises), with the dataclass's fields, eq, repr and replace
-        # (tests/test_mpc_cascade.py checks this signature against fields())
-        d = self.__dict__
-        d["time_us"] = time_us
-        d["reference_position_ned_m"] = reference_position_ned_m
-        d["reference_velocity_ned_m_s"] = reference_velocity_ned_m_s
-        d["reference_euler_rad"] = reference_euler_rad
-        d["thrust_cmd_n"] = thrust_cmd_n
-        d["torque_cmd_nm"] = torque_cmd_nm
-        d["model"] = model
-        d["attitude_solve_us"] = attitude_solve_us
-        d["position_solve_us"] = position_solve_us
-        d["attitude_fallback"] = attitude_fallback
-        d["position_fallback"] = position_fallback
-        d["newly_reached"] = newly_reached
 
 
 def euler_rates(euler_rad: tuple[float, float, float], rates_frd: np.ndarray) -> np.ndarray:
