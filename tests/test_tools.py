@@ -31,7 +31,7 @@ REPO = Path(__file__).resolve().parent.parent
 TOOLS = REPO / "tools"
 GCS_SCRIPTS = ("fly_mission.py", "cycle_formations.py", "sweep_arm_angles.py")
 OFFLINE_SCRIPTS = ("identify_attitude.py", "fit_airframe.py", "tune_pid.py", "morph_torque.py",
-                   "lockstep_critical_path.py")
+                   "lockstep_critical_path.py", "controller_parts_cpu.py", "lockstep_pipeline_ab.py")
 FORMATIONS_DEG = {n: tuple(math.degrees(a) for a in v) for n, v in gcs.airframe_formations().items()}
 
 
@@ -121,6 +121,35 @@ def test_lockstep_critical_path_measures_both_turns():
     assert 0.0 < f["sitl_ahead"] < f["sitl_crit"], f
     assert f["crit_pipelined"] == pytest.approx(f["crit"] - f["sitl_ahead"], abs=0.25), f
     assert f["fc_pre"] < f["crit_pipelined"] < f["crit"], f
+
+
+def test_controller_parts_cpu_times_the_controllers_parts_per_tick():
+    r = tool("controller_parts_cpu.py", "--duration-s", "2", "--json")
+    assert r.returncode == 0, r.stderr
+    f = json.loads(r.stdout)
+    assert f["ticks"] == 200                     # 2 s at the 100 Hz tick
+    parts = f["parts"]
+    # the parts every configuration calls are there, with some CPU time each; the median x calls
+    # figure cannot exceed the mean by more than the spread of one part's calls allows
+    for name in ("fc.attitude_mpc", "fc.controller_other", "fc.failure_detector"):
+        assert parts[name]["mean_us"] > 0.0 and parts[name]["bench_us"] > 0.0, (name, parts[name])
+    assert "fc.hil_decode" not in parts          # the controller process's own parts are not in this loop
+    r = tool("controller_parts_cpu.py", "--duration-s", "0")
+    assert r.returncode == 2 and "--duration-s must be > 0, got 0.0" in r.stderr, r.stderr
+
+
+@pytest.mark.mavlink
+def test_lockstep_pipeline_ab_flies_plain_pipelined_and_in_process():
+    r = tool("lockstep_pipeline_ab.py", "--duration-s", "2", "--rounds", "1", "--estimator", "truth", "--json")
+    assert r.returncode == 0, r.stderr
+    f = json.loads(r.stdout)
+    # one flight of each (the tool itself checks the summary says pipelined or not), each a factor
+    assert all(len(v) == 1 and v[0] > 0.0 for v in f["rtf"].values()), f
+    med = f["median_rtf"]
+    assert f["pipelined_over_plain"] == pytest.approx(med["pipelined"] / med["plain"], abs=1e-3)
+    assert f["plain_over_in_process"] == pytest.approx(med["plain"] / med["in_process"], abs=1e-3)
+    r = tool("lockstep_pipeline_ab.py", "--rounds", "0")
+    assert r.returncode == 2 and "--rounds must be >= 1, got 0" in r.stderr, r.stderr
 
 
 def test_tune_pid_refuses_a_figure_it_cannot_write_before_flying(tmp_path):
