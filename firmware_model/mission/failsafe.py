@@ -464,10 +464,10 @@ class FailsafeManager:
 
     def _apply(self, action: FailsafeAction) -> None:
         host = self.host
-        if not host.armed or action <= self.action:
-            return   # nothing flies, or something at least as severe is already under way
-        if action in (FailsafeAction.HOLD, FailsafeAction.RTL, FailsafeAction.LAND) and self.detector.landed:
-            return   # on the ground: auto-disarm takes care of it
+        if self._not_taken(action):
+            # nothing flies, something at least as severe is already under way, or on the ground
+            # (auto-disarm takes care of it): _record named the reason
+            return
         if action is FailsafeAction.HOLD:
             host.failsafe_hold()
         elif action is FailsafeAction.RTL:
