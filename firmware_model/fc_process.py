@@ -38,6 +38,8 @@ per wall second), ``fc_summary.json`` (rewritten atomically every 5 s of wall ti
 
 from __future__ import annotations
 
+import foldquad_core.one_blas_thread  # noqa: F401  (first, before numpy loads: it starts one BLAS thread)
+
 import argparse
 import dataclasses
 import math

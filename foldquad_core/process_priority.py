@@ -26,7 +26,10 @@ splits larger products across it. For the small matrices of a solver rebuild tha
 costs: on a 2-core machine a position-MPC rebuild took p50 8–12 ms with two BLAS threads
 and 1.65 ms with one (``foldquad bench rebuild``), and the second thread spins on the core
 the other vehicle process needs. :func:`limit_blas_threads` sets one
-(threadpoolctl, which knows every BLAS that numpy and scipy may load).
+(threadpoolctl, which knows every BLAS that numpy and scipy may load). OpenBLAS starts its
+pool when it loads, so a process that only limits it afterwards has already paid for the
+threads: ~0.1 s of CPU at each start of a vehicle process on this 2-core machine.
+:mod:`foldquad_core.one_blas_thread`, imported before numpy, makes it load with one.
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ import sys
 NICE_MIN, NICE_MAX = -20, 19
 #: The range of a Linux SCHED_FIFO priority.
 RT_PRIORITY_MIN, RT_PRIORITY_MAX = 1, 99
+#: The environment variables a BLAS reads its thread count from when it loads.
+BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
 def check_nice(value: str) -> int:
@@ -114,7 +119,7 @@ def limit_blas_threads(n: int = 1) -> int:
     """
     from threadpoolctl import threadpool_info, threadpool_limits  # lazy: only the vehicle processes need it
 
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    for var in BLAS_THREAD_VARS:
         os.environ[var] = str(int(n))
     threadpool_limits(limits=int(n), user_api="blas")
     return sum(1 for lib in threadpool_info() if lib.get("user_api") == "blas" and lib.get("num_threads") == n)

@@ -56,6 +56,8 @@ controller closed the link without the goodbye heartbeat; 5
 
 from __future__ import annotations
 
+import foldquad_core.one_blas_thread  # noqa: F401  (first, before numpy loads: it starts one BLAS thread)
+
 import argparse
 import math
 import signal

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+# first: numpy's BLAS loads with one thread in the test processes and the processes they start, as
+# in the vehicle processes and the foldquad command (~0.1 s of CPU less per process start, issue 19)
+import foldquad_core.one_blas_thread  # noqa: F401
+
 from pathlib import Path
 
 import numpy as np

@@ -91,6 +91,27 @@ def test_blas_is_limited_to_one_thread_in_a_fresh_process():
     assert n == len(threads) >= 1 and set(threads) == {1} and env == "1"
 
 
+def _blas_threads_at_load(module: str) -> list[int]:
+    # a fresh process asked for two BLAS threads (as on a 2-core machine by default) imports
+    # ``module`` and reports its BLAS pools' sizes, before anything limits them at run time
+    code = (f"import json, {module}, numpy, threadpoolctl; "
+            "print(json.dumps([l['num_threads'] for l in threadpoolctl.threadpool_info() if l['user_api'] == 'blas']))")
+    env = dict(os.environ, OPENBLAS_NUM_THREADS="2", OMP_NUM_THREADS="2")
+    return json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                                     env=env, timeout=60).stdout)
+
+
+@pytest.mark.parametrize("module", ["foldquad_sitl.sitl_process", "firmware_model.fc_process", "foldquad.cli"])
+def test_the_entry_modules_load_blas_with_one_thread(module):
+    # the control: numpy alone starts the pool asked for (2, or 1 on a machine of one core, where
+    # OpenBLAS caps it); each entry module imports foldquad_core.one_blas_thread before numpy, so
+    # numpy's OpenBLAS loads with one thread whatever the environment asked (issue 19: the pool's
+    # start cost ~0.1 s of CPU per vehicle process)
+    control = _blas_threads_at_load("json")
+    assert control == [min(2, os.cpu_count() or 1)]
+    assert _blas_threads_at_load(module) == [1]
+
+
 @pytest.mark.parametrize("prog", ["foldquad_sitl.sitl_process", "firmware_model.fc_process"])
 def test_a_bad_rt_priority_is_a_usage_error_naming_it(prog):
     r = subprocess.run([sys.executable, "-m", prog, "--rt-priority", "0"], capture_output=True, text=True, timeout=60)

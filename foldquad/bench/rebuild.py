@@ -12,12 +12,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
 
 import numpy as np
+
+from foldquad_core.process_priority import BLAS_THREAD_VARS
 
 #: Builds timed per MPC and setting (the first, which warms caches, is left out).
 DEFAULT_BUILDS = 40
@@ -68,9 +71,13 @@ def _child(blas_threads: int, builds: int) -> dict:
 def run_bench(builds: int = DEFAULT_BUILDS, json_output: bool = False) -> dict:
     """Both settings, each in a child process; prints the table (or JSON) and returns it."""
     res = {}
+    # the default pool's child without the BLAS thread variables: the foldquad command sets them to
+    # 1 before numpy loads (foldquad_core/one_blas_thread.py), and its children inherit them
+    default_env = {k: v for k, v in os.environ.items() if k not in BLAS_THREAD_VARS}
     for label, n in (("default_pool", 0), ("one_thread", 1)):
         cp = subprocess.run([sys.executable, "-m", "foldquad.bench.rebuild", "--child", str(n), "--builds",
-                             str(builds)], capture_output=True, text=True, check=True, timeout=600)
+                             str(builds)], capture_output=True, text=True, check=True, timeout=600,
+                            env=default_env)
         res[label] = json.loads(cp.stdout)
     if json_output:
         print(json.dumps(res, indent=2))
