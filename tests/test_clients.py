@@ -47,6 +47,7 @@ import yaml
 from foldquad import gcs
 from foldquad_core.mavlink2 import mavlink2, mavutil
 from foldquad.gcs.mission_files import MISSIONS_DIR, format_wpl, load_mission_home, read_mission_file
+from foldquad.bench.soak import lockstep_speed_from_now
 from foldquad.run.supervisor import Supervisor, find_free_instance
 from foldquad.run.orchestrator import child_argv
 from foldquad_core.geo import global_to_ne, ned_to_global
@@ -71,10 +72,11 @@ def free_udp_port() -> int:
 class Vehicle:
     """Handles of a running vehicle: instance, observer link, run folder."""
 
-    def __init__(self, instance: int, observer: gcs.VehicleLink, run_dir: Path) -> None:
+    def __init__(self, instance: int, observer: gcs.VehicleLink, run_dir: Path, sitl_pid: int) -> None:
         self.instance = instance
         self.observer = observer
         self.run_dir = run_dir
+        self.sitl_pid = sitl_pid
 
     @property
     def api_local_port(self) -> int:
@@ -89,6 +91,11 @@ class Vehicle:
         end = time.monotonic() + seconds
         while time.monotonic() < end:
             self.observer.recv(end - time.monotonic())
+
+    def lockstep_speed_from_now(self, speed: str, timeout_s: float = 10.0) -> None:
+        """Pace the lockstep SITL at real time (``"1"``) or as fast as it goes (``"max"``) from its
+        next tick (:func:`foldquad.bench.soak.lockstep_speed_from_now`)."""
+        lockstep_speed_from_now(self.sitl_pid, self.run_dir / "sitl.log", speed, self.pump, timeout_s)
 
 
 def _came_up(obs: gcs.VehicleLink, sup: Supervisor, timeout_s: float) -> bool:
@@ -143,7 +150,7 @@ def running_vehicle(tmp_path: Path, fc_args: Sequence[str] = (), *, api_impairme
             sup.start("fc", child_argv("fc", [*common, "--gcs-config", str(gcs_yaml), *fc_args]))
             with gcs.VehicleLink(f"udpin:127.0.0.1:{gcs_port}", log=lambda s: None, signing=observer_signing) as obs:
                 if _came_up(obs, sup, 60.0):
-                    yield Vehicle(instance, obs, run_dir)
+                    yield Vehicle(instance, obs, run_dir, sup.pid("sitl"))
                     return
                 exits = sup.exits
                 if attempt < 2 and any("Address already in use" in e.log_tail for e in exits):
@@ -160,8 +167,14 @@ def vehicle(tmp_path):
 
 
 #: The shared vehicle's SITL run length in simulation time: a cap (it is stopped once its last
-#: test is done). ~2-3 min of wall time at --speed max, more than its checks together need.
+#: test is done). 15 min of wall time at its speed, more than its checks together need.
 SHARED_DURATION_S = 3600.0
+#: The shared vehicle's lockstep speed. Its checks wait on the wall clock (a tool's connection
+#: waits for the 1 Hz heartbeat, the test_tool_commands_on_the_real_vehicle's eight take ~10 s),
+#: and at --speed max the two processes burn ~1.6 CPUs all the while, taken from the other test
+#: worker. At 4x its 1 s formation changes take 0.25 s: the three tests took 17.2 s of wall time,
+#: as at max (17.8), and 22.5 s of CPU instead of 31 (issue 19).
+SHARED_SPEED = "4"
 #: X's arm angles, rad (the shared vehicle is found, and must be left, in X).
 X_ARMS_RAD = tuple(math.radians(a) for a in (45.0, 45.0, 45.0, 45.0))
 
@@ -195,7 +208,7 @@ class SharedVehicle:
             run.mkdir()
             stack = contextlib.ExitStack()
             try:
-                self.vehicle = stack.enter_context(running_vehicle(run, duration_s=SHARED_DURATION_S))
+                self.vehicle = stack.enter_context(running_vehicle(run, duration_s=SHARED_DURATION_S, speed=SHARED_SPEED))
             except BaseException:
                 stack.close()
                 raise
@@ -641,9 +654,10 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
 # simulation time in lockstep (configs/gcs.yaml, impairment), so at --speed max (~20x) the
 # 50 ms is ~2.5 ms of the client's wall clock (the loss is 10 % whatever the speed). MAVSDK's
 # "--speed 1" case runs the vehicle in real time, so that its 0.5 s transfer timers see the
-# 50 ms too, and stops after the transfer (the flight would take ~2 min of wall time). MAVProxy
-# has no such case: its only transfer timer is the download's 2 s re-request (the upload is
-# paced by the vehicle's 0.25 s re-requests, tested in real time in tests/test_gcs_impairment.py).
+# 50 ms too, and stops after the transfer (the flight would take ~2 min of wall time). MAVProxy's
+# transfers run in real time too (the vehicle's 0.25 s re-requests and the radio's 50 ms are then
+# MAVProxy's, and the vehicle idles at the wall clock's pace instead of burning two CPUs through
+# the ~25 s that MAVProxy's wall-time timers take: issue 19), then the flight at --speed max.
 #: Simulation-time cap of these runs: at ~20x the transfers alone can take 100-300 s of simulation
 #: (MAVProxy's 2 s re-request timer is wall time), a repeated one more; the flight ~150 s.
 LOSSY_DURATION_S = 1800.0
@@ -658,13 +672,18 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
     # direction 1 = from the client])), and with 44 the first datagram from the client is lost: it is
     # MAVProxy's MISSION_COUNT (`--cmd` runs before its first heartbeat), so every run meets the
     # lost one-shot request (the next loss from the client is its 34th datagram)
-    with running_vehicle(tmp_path, ["--seed", "44"], api_impairment=LOSSY, duration_s=LOSSY_DURATION_S) as v:
+    # the transfers in real time (--speed 1), the flight at --speed max (SIGUSR2 before the arming)
+    with running_vehicle(tmp_path, ["--seed", "44"], api_impairment=LOSSY, speed="1",
+                         duration_s=LOSSY_DURATION_S) as v:
         # 1. `wp load`: done when the vehicle reports the new mission's size (MISSION_CURRENT.total,
         # seen on the perfect observer link). MAVProxy sends MISSION_COUNT once: lost (10 %), the
         # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
-        # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5)
+        # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5).
+        # 14 s an attempt: a heard upload took 5.2 s in real time, alone (MAVProxy's start, 20 round
+        # trips of 100 ms, ~4 lost ones at 0.25 s each); a lost one costs the whole 14 s of a vehicle
+        # idling at the wall clock's pace
         t0 = time.monotonic()
-        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=8.0, attempts=4,
+        up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=14.0, attempts=4,
                                                until=lambda: v.observer.telemetry.mission_total == len(items))
         up_s = time.monotonic() - t0
         assert f"Loaded {len(items)} waypoints in" in out and f"Sent all {len(items)} waypoints" in out
@@ -704,6 +723,7 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
             note_reached(v, positions)
             return 0 in v.observer.telemetry.reached
 
+        v.lockstep_speed_from_now("max")
         t0 = time.monotonic()
         start_tries, _ = run_mavproxy_repeating(v, tmp_path, "arm throttle; long MISSION_START", name="start",
                                                 timeout_s=6.0, attempts=4, until=started)
@@ -714,7 +734,7 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
     assert summary["waypoints_reached"] == summary["waypoints_total"] == len(items)
     traffic = mission_traffic(v)
     assert "client MISSION_COUNT 1," in traffic, traffic   # one COUNT of the up_tries reached the vehicle
-    print(f"\nMAVProxy through loss=0.1,latency_ms=50 at --speed max: upload {up_s:.1f} s ({up_tries} x wp load), download "
+    print(f"\nMAVProxy through loss=0.1,latency_ms=50, transfers at --speed 1, flight at max: upload {up_s:.1f} s ({up_tries} x wp load), download "
           f"{down_s:.1f} s ({down_tries} x wp list), start+flight {fly_s:.1f} s ({start_tries} x arm+start), "
           f"test {time.monotonic() - t_start:.1f} s; to client {api['to_gcs']['dropped_loss']}/"
           f"{api['to_gcs']['offered']} lost, from client {api['from_gcs']['dropped_loss']}/"

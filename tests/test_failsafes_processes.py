@@ -126,7 +126,10 @@ def test_realtime_controller_stalls_that_trip_the_esc_timeout_are_no_motor_failu
     # tick between the stalls, the old detector's persistence timer ran across the second stall
     # and it terminated — once in the two runs of this pattern on the old code; the exact
     # sequence is tests/test_failure_detector.py::test_a_controller_stall_that_trips_...)
-    r = run_stall(150.0, tmp_path, repeat=2, between_ms=5.0, first_instance=45)
+    # stalled at 8.5 s (the climb to 2 m is within 1 cm by 8 s: foldquad sim --scenario hover), the
+    # run ended 5.5 s later (back within 5 cm 3.0-3.8 s after such a stall, docs/failsafes.md): the
+    # bench's 11 s and 18 s leave more margin to a slower machine, the test 4.5 s less real time
+    r = run_stall(150.0, tmp_path, repeat=2, between_ms=5.0, first_instance=45, stall_at_s=8.5, duration_s=14.0)
     print(f"stall 2 x 150 ms: reply gap {r['reply_gap_ms']} ms, {r['esc_signal_losses']} ESC signal loss(es), "
           f"motors cut {r['motors_cut_ms']} ms, altitude dip {r['altitude_dip_m']:.3f} m, "
           f"back within 5 cm after {r['recovered_after_s']} s, detector {r['motor_detector']}")

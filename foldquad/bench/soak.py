@@ -39,7 +39,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -220,21 +220,43 @@ def running_vehicle(run_dir: Path, *, duration_s: float, realtime: bool = True, 
         first = instance + 1
 
 
-#: The SITL's line when a lockstep speed change took effect (foldquad_sitl.sitl_process).
-SPEED_CHANGE_LINE = "lockstep speed 1 from t = "
+#: The SITL's line when a lockstep speed change took effect (foldquad_sitl.sitl_process), ``{speed}``
+#: being ``1`` or ``max``.
+SPEED_CHANGE_LINE = "lockstep speed {speed} from t = "
+#: The signal that asks a lockstep foldquad-sitl for each speed.
+SPEED_SIGNALS = {"1": signal.SIGUSR1, "max": signal.SIGUSR2}
+
+
+def lockstep_speed_from_now(sitl_pid: int, sitl_log: Path, speed: str, pump: Callable[[float], None],
+                            timeout_s: float = 10.0) -> None:
+    """Ask the lockstep SITL ``sitl_pid`` to pace at real time (``"1"``: SIGUSR1) or as fast as it
+    goes (``"max"``: SIGUSR2) from its next tick, and wait for its line saying so in ``sitl_log``,
+    calling ``pump(seconds)`` meanwhile (a ground-station link's receive, say).
+
+    Raises
+    ------
+    RuntimeError
+        The line did not come within ``timeout_s``.
+    """
+    line = SPEED_CHANGE_LINE.format(speed=speed)
+
+    def seen() -> int:
+        return sitl_log.read_text(errors="replace").count(line) if sitl_log.exists() else 0
+
+    before = seen()
+    os.kill(sitl_pid, SPEED_SIGNALS[speed])
+    t_end = time.monotonic() + timeout_s
+    while seen() <= before:
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"the SITL did not switch to speed {speed} within {timeout_s:g} s ({sitl_log.name})")
+        pump(0.05)
 
 
 def real_time_from_now(v: RunningVehicle, timeout_s: float = 10.0) -> None:
     """Switch a lockstep vehicle started at ``--speed max`` to real time (SIGUSR1 to its SITL) and
     wait for the SITL's line saying it did: what follows is paced at the wall clock's speed, as a
     by-hand vehicle at ``--speed 1`` (a take-off fast-forwarded, then the real-time part)."""
-    log = v.run_dir / "sitl.log"
-    os.kill(v.pids["sitl"], signal.SIGUSR1)
-    t_end = time.monotonic() + timeout_s
-    while SPEED_CHANGE_LINE not in (log.read_text(errors="replace") if log.exists() else ""):
-        if time.monotonic() > t_end:
-            raise RuntimeError(f"the SITL did not switch to real time within {timeout_s:g} s (sitl.log)")
-        v.pump(0.05)
+    lockstep_speed_from_now(v.pids["sitl"], v.run_dir / "sitl.log", "1", v.pump, timeout_s)
 
 
 def take_off_and_hold(v: RunningVehicle, mission_items: Sequence, timeout_s: float = 40.0) -> None:
