@@ -204,7 +204,26 @@ def test_realtime_short_run_reports_jitter(tmp_path):
     assert s["mission"] == {"items_total": 1, "items_reached": 0}
     e = s["position_error_max_m"]
     assert e["x"] < 0.04 and e["y"] < 0.04 and e["z"] < 0.05, e
-    assert s["constraint_violations"] == 0
+    # AND the attitude MPC kept its constraints: every command it sent within |tau| <= 0.1 N m and
+    # within 0.03 N m of its previous one (its own log, 1e-9 for float rounding)
+    fc_log = read_flight_log(tmp_path / "rt" / "fc_log.arrows")
+    sent = np.stack([np.asarray(fc_log.columns[f"torque_cmd_{a}_nm"]) for a in "xyz"], axis=1)
+    assert len(sent) == f["ticks"] and np.abs(sent).max() <= 0.1 + 1e-9
+    assert np.abs(np.diff(sent, axis=0)).max() <= 0.03 + 1e-9
+    # the run's series (its answer where the controller answered the tick, else what the SITL
+    # applied) holds the rate limit between any two ticks the controller answered (its consecutive
+    # commands); next to a tick without a reply it may step further: the SITL held the last command
+    # while the controller was held off, and its next answer went on from its own last one (the
+    # clean-clone suite once had one such step, 0.06 N m after 4 unanswered ticks, load 2.2)
+    sitl_log = read_flight_log(tmp_path / "rt" / "sitl_log.arrows")
+    answered = np.asarray(sitl_log.columns["reply_received"]) == 1.0
+    rows = list(csv.DictReader((tmp_path / "rt" / "timeseries.csv").open()))
+    flown = np.array([[float(r[f"torque_cmd_{a}_nm"]) for a in "xyz"] for r in rows])
+    steps = np.abs(np.diff(flown, axis=0)).max(axis=1) > 0.03 + 1e-9
+    assert len(flown) == len(answered) == 200
+    both = answered[:-1] & answered[1:]
+    assert not np.any(steps & both), np.flatnonzero(steps & both)
+    assert s["constraint_violations"] == int(np.count_nonzero(steps))   # what the summary counted
 
 
 # -- a live SITL driven by the test as its controller ------------------------------------
