@@ -20,10 +20,9 @@ import argparse
 import json
 import sys
 import time
-from array import array
 
 from foldquad.bench.tick_parts import parts_of
-from foldquad.bench.tick_probe import TargetNotFound, resolve
+from foldquad.bench.tick_probe import PartTimer, TargetNotFound, resolve
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -37,32 +36,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.duration_s is not None and not args.duration_s > 0.0:
         ap.error(f"--duration-s must be > 0, got {args.duration_s}")
 
-    samples: dict[str, array] = {}
-    stack: list[int] = []
-    clock = time.thread_time_ns
-
-    def wrap(target: str, fn):
-        s = samples.setdefault(target, array("q"))
-
-        def timed(*a, **k):
-            stack.append(0)
-            t0 = clock()
-            try:
-                return fn(*a, **k)
-            finally:
-                dt = clock() - t0
-                s.append(dt - stack.pop())
-                if stack:
-                    stack[-1] += dt
-        return timed
-
+    timer = PartTimer(clock=time.thread_time_ns)
+    samples = timer.samples
     for target in [t for p in parts_of("fc") for t in p.targets]:
         try:
-            owner, attr, stored = resolve(target)
+            _, _, stored = resolve(target)
         except TargetNotFound:
             continue                      # a target of the controller process only
         if callable(stored) and not isinstance(stored, (staticmethod, classmethod)):
-            setattr(owner, attr, wrap(target, stored))
+            timer.install(target)
 
     from foldquad.bench.tick import TickConfig
     from foldquad_core.airframe import load_airframe

@@ -51,17 +51,21 @@ def resolve(target: str) -> tuple[object, str, object]:
 
 
 class PartTimer:
-    """Times calls of wrapped callables, each exclusive of the wrapped calls nested in it."""
+    """Times calls of wrapped callables, each exclusive of the wrapped calls nested in it.
 
-    def __init__(self) -> None:
+    ``clock``: a nanosecond clock, the wall's by default (``time.thread_time_ns``: this thread's CPU,
+    as tools/controller_parts_cpu.py counts)."""
+
+    def __init__(self, clock: Callable[[], int] = time.perf_counter_ns) -> None:
         self.samples: dict[str, array] = {}
+        self._clock = clock
         self._stack: list[int] = []   # per open call: ns spent in wrapped calls nested in it
         self._thread = threading.get_ident()
 
     def wrap(self, target: str, fn: Callable) -> Callable:
         samples = self.samples.setdefault(target, array("q"))
         stack = self._stack
-        clock = time.perf_counter_ns
+        clock = self._clock
         main_thread = self._thread
         get_ident = threading.get_ident
 
