@@ -10,6 +10,8 @@ code 2 — never a traceback.
 
 from __future__ import annotations
 
+import foldquad_core.one_blas_thread  # noqa: F401  (first, before numpy loads: it starts one BLAS thread)
+
 import argparse
 import json
 import math
@@ -218,6 +220,11 @@ def _bench(args: argparse.Namespace) -> int:
         return EXIT_OK
     else:
         from foldquad.bench.run import run_bench
+        if not 1 <= args.pairs <= 20:
+            print(f"foldquad bench run: --pairs must be in [1, 20], got {args.pairs}", file=sys.stderr)
+            return EXIT_USAGE
+        run_bench(json_output=args.json, pairs=args.pairs)
+        return EXIT_OK
     run_bench(json_output=args.json)
     return EXIT_OK
 
@@ -367,6 +374,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stall: stalls per run, the controller continued for 5 ms between two (default 1)")
     p.add_argument("--runs", type=int, default=5,
                    help="startup: starts of foldquad-fc, one after the other (default 5)")
+    p.add_argument("--pairs", type=int, default=3,
+                   help="run: lockstep + in-process pairs flown one after the other, the median ratio's "
+                        "reported (default 3)")
     p.add_argument("--sim-hours", type=float, default=1.0,
                    help="lifetime: simulated hours of the soak (default 1; at --speed max ~2-3 min per hour)")
     p.set_defaults(func=_bench)

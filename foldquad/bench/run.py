@@ -1,8 +1,9 @@
 """``foldquad bench run``: the 60 s hover in lockstep over loopback, two processes.
 
-Prints the real-time factor (target ≥ 25 on the 2-core VM), the peak RSS of each process
-(VmHWM from /proc, reported by each process itself at exit; target ≤ 150 MB) and where
-the wall time went, from the counters both processes keep while they run:
+Prints the real-time factor (issue 19 aims at ×50 on a quiet machine; an aim, reported, not
+judged), the lockstep / in-process ratio of the same invocation (target ≥ 0.7), the peak RSS of
+each process (VmHWM from /proc, reported by each process itself at exit; target ≤ 60 MB) and
+where the wall time went, from the counters both processes keep while they run:
 
 * physics — the SITL's RK4/mixer/servo steps;
 * sensors + encode — building the tick's payloads (estimate, IMU, truth) and encoding them;
@@ -13,7 +14,9 @@ the wall time went, from the counters both processes keep while they run:
 * waiting — the SITL waiting for replies (= controller work + link latency; the SITL's
   reply decoding also runs inside this window).
 
-The in-process ``foldquad sim`` of the same flight is timed too, as the reference.
+The in-process ``foldquad sim`` of the same flight is timed too, as the reference, right after
+each lockstep flight; ``--pairs N`` (default 3) flies N such pairs one after the other and reports
+the pair of the median ratio (this machine's speed moves between two invocations minutes apart).
 """
 
 from __future__ import annotations
@@ -26,10 +29,13 @@ from pathlib import Path
 
 #: Flight length of the benchmark, s (the hover scenario, cut to the issue's 60 s).
 BENCH_DURATION_S = 60.0
-RTF_TARGET = 25.0
+#: The lockstep real-time factor issue 19 aims at on a quiet machine (the first controller's
+#: target was 25; the EKF, the disturbance observers and the delay prediction came since).
+RTF_AIM = 50.0
 #: Lockstep real-time factor over the in-process one of the same invocation (issue 19).
 LOCKSTEP_RATIO_TARGET = 0.7
-RSS_TARGET_MB = 150.0
+#: Peak RSS per vehicle process, MB (issue 19).
+RSS_TARGET_MB = 60.0
 
 
 def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None = None,
@@ -75,7 +81,7 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
         "wall_time_s": wall,
         "total_wall_time_s": s["total_wall_time_s"],
         "real_time_factor": s["real_time_factor"],
-        "real_time_factor_target": RTF_TARGET,
+        "real_time_factor_aim": RTF_AIM,
         "us_per_tick": round(wall / max(1, ticks) * 1e6, 1),
         "peak_rss_mb": {"sitl": s["processes"]["sitl"]["peak_rss_mb"], "fc": s["processes"]["fc"]["peak_rss_mb"]},
         "peak_rss_target_mb": RSS_TARGET_MB,
@@ -105,26 +111,55 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
     return out
 
 
-def run_bench(json_output: bool = False) -> dict:
+#: Lockstep / in-process pairs flown by default, one after the other (issue 19: one pair's ratio
+#: ranged 0.57-0.76 in five invocations within 15 minutes on this 2-core machine).
+DEFAULT_PAIRS = 3
+
+
+def bench_pairs(pairs: int = DEFAULT_PAIRS, duration_s: float = BENCH_DURATION_S) -> dict:
+    """``pairs`` runs of :func:`bench_run` (each the lockstep flight, then the in-process one), one
+    after the other; returns the figures of the run whose lockstep / in-process ratio is the
+    median (for an even count the lower middle one), with every run's ratio in
+    ``lockstep_over_in_process_pairs`` (in flight order).
+
+    Raises
+    ------
+    ValueError
+        ``pairs`` outside [1, 20].
+    """
+    if not 1 <= pairs <= 20:
+        raise ValueError(f"pairs must be in [1, 20], got {pairs!r}")
+    runs = [bench_run(duration_s) for _ in range(pairs)]
+    ratios = [r.get("lockstep_over_in_process") for r in runs]
+    if any(x is None for x in ratios):
+        raise RuntimeError(f"a pair has no lockstep / in-process ratio: {ratios}")
+    order = sorted(range(pairs), key=lambda i: ratios[i])
+    median = runs[order[(pairs - 1) // 2]]
+    return median | {"pairs": pairs, "lockstep_over_in_process_pairs": ratios}
+
+
+def run_bench(json_output: bool = False, pairs: int = DEFAULT_PAIRS) -> dict:
     """Entry point of ``foldquad bench run``: print the figures (text or one JSON object)."""
-    r = bench_run()
+    r = bench_pairs(pairs)
     if json_output:
         print(json.dumps(r, indent=2))
         return r
-    ok_rtf = r["real_time_factor"] is not None and r["real_time_factor"] >= RTF_TARGET
+    ok_rtf = r["real_time_factor"] is not None and r["real_time_factor"] >= RTF_AIM
     rss = r["peak_rss_mb"]
     ok_rss = all(v is not None and v <= RSS_TARGET_MB for v in rss.values())
     print(f"foldquad bench run: {r['duration_s']:.0f} s hover, lockstep, two processes over loopback TCP")
     print(f"  wall {r['wall_time_s']:.2f} s (+ start-up: {r['total_wall_time_s']:.2f} s in all), "
           f"{r['us_per_tick']:.0f} us/tick, real-time factor x{r['real_time_factor']} "
-          f"(target >= {RTF_TARGET:.0f}: {'met' if ok_rtf else 'NOT met'})")
+          f"(aim x{RTF_AIM:.0f} on a quiet machine: {'reached' if ok_rtf else 'not reached'})")
     if "in_process_real_time_factor" in r:
         print(f"  in-process foldquad sim of the same flight: {r['in_process_wall_time_s']:.2f} s, "
               f"x{r['in_process_real_time_factor']}")
     if "lockstep_over_in_process" in r:
         ratio = r["lockstep_over_in_process"]
-        print(f"  lockstep / in process: {ratio:.2f} (target >= {LOCKSTEP_RATIO_TARGET}: "
-              f"{'met' if ratio >= LOCKSTEP_RATIO_TARGET else 'NOT met'})")
+        every = ", ".join(f"{x:.3f}" for x in r["lockstep_over_in_process_pairs"])
+        print(f"  lockstep / in process: {ratio:.3f}, the median of {r['pairs']} pair(s) flown one after "
+              f"the other ({every}; the figures above and below are that pair's) "
+              f"(target >= {LOCKSTEP_RATIO_TARGET}: {'met' if ratio >= LOCKSTEP_RATIO_TARGET else 'NOT met'})")
     print(f"  peak RSS: sitl {rss['sitl']} MB, fc {rss['fc']} MB (target <= {RSS_TARGET_MB:.0f} MB: "
           f"{'met' if ok_rss else 'NOT met'})")
     print("  breakdown (s of wall time; the two processes alternate in lockstep):")
