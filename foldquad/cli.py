@@ -180,7 +180,9 @@ def _bench(args: argparse.Namespace) -> int:
         rows = run_stall_bench(stalls, json_output=args.json, repeat=args.stall_repeat)
         return EXIT_OK if all(r["sitl_exit"] == 0 and r["fc_exit"] == 0 for r in rows) else 1
     elif args.what == "campaign":
-        from foldquad.bench.campaign import run_bench
+        from foldquad.bench.campaign import run_bench as run_campaign_bench
+        run_campaign_bench(json_output=args.json)
+        return EXIT_OK
     elif args.what == "soak":
         from foldquad.bench.soak import format_report, run_soak, soak_verdict
         if not (args.soak_minutes > 0 and args.soak_rate > 0):
@@ -194,6 +196,7 @@ def _bench(args: argparse.Namespace) -> int:
     elif args.what == "controllers":
         from foldquad.bench.controllers import run_bench as run_controllers_bench
         run_controllers_bench(json_output=args.json, duration_s=5.0 if args.short else 20.0)
+        return EXIT_OK
     elif args.what == "estimator":
         from foldquad.bench.estimator import run_bench as run_estimator_bench
         run_estimator_bench(json_output=args.json)
@@ -225,8 +228,6 @@ def _bench(args: argparse.Namespace) -> int:
             return EXIT_USAGE
         run_bench(json_output=args.json, pairs=args.pairs)
         return EXIT_OK
-    run_bench(json_output=args.json)
-    return EXIT_OK
 
 
 def _sim(args: argparse.Namespace) -> int:

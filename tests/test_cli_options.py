@@ -120,3 +120,22 @@ def test_quiet_sim_prints_only_the_acceptance_line(tmp_path, capsys):
     assert out == "" and code == 1
     assert len(err.strip().splitlines()) == 1 and err.startswith("acceptance FAILED")
     assert (tmp_path / "out" / "summary.json").is_file()
+
+
+@pytest.mark.parametrize("what, module", [("controllers", "foldquad.bench.controllers"),
+                                          ("campaign", "foldquad.bench.campaign"),
+                                          ("estimator", "foldquad.bench.estimator"),
+                                          ("rebuild", "foldquad.bench.rebuild"),
+                                          ("gcs-link", "foldquad.bench.gcs_link")])
+def test_a_bench_that_ran_exits_0_having_run_once(monkeypatch, what, module):
+    # `foldquad bench controllers` used to fall through to the end of the dispatch, where `run_bench`
+    # was a local never bound on its branch: an UnboundLocalError after the table was printed. The
+    # bench itself is replaced (its figures are tested in its own module): the dispatch calls it
+    # exactly once, with --json passed on, and exits 0
+    import importlib
+
+    from foldquad.cli import main
+    calls = []
+    monkeypatch.setattr(importlib.import_module(module), "run_bench", lambda **kw: calls.append(kw) or {})
+    assert main(["bench", what, "--json"]) == 0
+    assert len(calls) == 1 and calls[0]["json_output"] is True
