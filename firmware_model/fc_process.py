@@ -73,6 +73,7 @@ from foldquad_core.process_stats import DeadlineMisses, peak_rss_mb
 from foldquad_core.stop_signals import StopRequested, StopSignals
 from foldquad_core.streaming_stats import LogHistogram
 from foldquad_core.targets import TARGETS_FILE, check_loop_rate, select_target
+from foldquad_core.finite import all_finite
 from firmware_model.control.attitude_mpc import AttitudeMpcTuning
 from firmware_model.control.controllers import CONTROLLER_NAMES
 from firmware_model.control.degraded_flight import DegradedFlight
@@ -298,7 +299,7 @@ class FcProcess:
         t0 = time.perf_counter()
         # the compute time is the command's: receipt of the batch -> the reply ready (t_batch -> _tick's end)
         compute_us = (self._reply_ready_s - t_batch) * 1e6
-        if not (np.all(np.isfinite(cmd.torque_nm)) and math.isfinite(cmd.thrust_n)):
+        if not (all_finite(cmd.torque_nm) and math.isfinite(cmd.thrust_n)):
             self.errors.append(f"t={t_s:.2f}s: non-finite command from the controller")
         self.logic.after_tick(t_s)
         tel = self.ctrl.last

@@ -36,6 +36,7 @@ from foldquad_sitl.lever_arm import backward_derivatives, gc_specific_force
 from foldquad_core.mixer import MixerResult, mix, mix_unsaturated
 from foldquad_sitl.rigid_body import RigidBodyParams, rk4_step, rotation_matrix
 from foldquad_core.small_linalg import inverse_3x3, inverse_4x4
+from foldquad_core.finite import all_finite
 
 #: Arm-angle change (rad) since the last geometry refresh that triggers a new one. 0.5 mrad
 #: moves a motor by at most 0.075 mm (a torque error below 0.3 mN·m at hover thrust,
@@ -233,8 +234,8 @@ class Simulator:
         """
         wrench = np.array([command.thrust_n, *command.torque_nm], dtype=float)
         arms = np.asarray(command.arm_angle_targets_rad, dtype=float)
-        if wrench.shape != (4,) or arms.shape != (4,) or not (np.all(np.isfinite(wrench))
-                                                              and np.all(np.isfinite(arms))):
+        if wrench.shape != (4,) or arms.shape != (4,) or not (all_finite(wrench)
+                                                              and all_finite(arms)):
             self.rejected_commands += 1
             return
         self.armed = bool(command.armed)

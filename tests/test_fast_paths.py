@@ -175,9 +175,23 @@ def test_hotpaths_bench_short_version_checks_agreement_and_reports_ratios(airfra
     r = run_bench(calls=20, rounds=1, airframe=airframe, quiet=True)
     names = [c["name"] for c in r["cases"]]
     assert names == ["rigid-body RK4 step", "3x3 inverse (inertia)", "4x4 inverse (allocation)", "motor-detector expected thrusts",
-                     "MAVLink 2 encode (per message)", "MAVLink 2 parse (per message)"]
+                     "finite check (3-vector)", "MAVLink 2 encode (per message)", "MAVLink 2 parse (per message)"]
     for c in r["cases"]:
         assert c["hand_us"] > 0 and c["library_us"] > 0
         assert c["ratio"] == pytest.approx(c["library_us"] / c["hand_us"], rel=1e-12)
     assert r["all_faster"] == all(c["ratio"] > 1 for c in r["cases"])
     assert "library/hand" in format_report(r)
+
+
+@pytest.mark.parametrize("values", [
+    np.array([0.1, -2.0, 3.0]), np.array([0.1, np.nan, 3.0]), np.array([np.inf, 0.0]), np.array([-np.inf]),
+    np.array([]), np.zeros((3, 4)), np.array([[1.0, 2.0], [np.nan, 0.0]]), np.array(5.0), np.array(np.nan),
+    np.array([1e308, 1e308, -1e308]),                  # finite, though their sum overflows
+    np.array([0.0, 0.0, 0.0, 1.0], dtype=np.float32), np.array([1, 2, 3]),
+    (0.5, 1.0, math.nan), [1.0, 2.0], (), [math.inf, -1.0],
+])
+def test_all_finite_says_what_numpy_all_isfinite_says(values):
+    # the tick's finite checks (estimates, commands, arms, MPC solutions: foldquad_core/finite.py) give
+    # numpy's answer for every shape and kind they are handed, NaN and both infinities included
+    from foldquad_core.finite import all_finite
+    assert all_finite(values) is bool(np.all(np.isfinite(values)))

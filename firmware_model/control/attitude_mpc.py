@@ -90,6 +90,7 @@ from firmware_model.control.qp_backends import (
 )
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
 from foldquad_core.tunables import Param, read_section, tunable, validate
+from foldquad_core.finite import all_finite
 
 #: Default tuning file.
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "attitude_mpc.yaml"
@@ -882,7 +883,7 @@ class AttitudeMpc:
         t0 = self._clock()
         if self._lpv and arm_angles_rad is not None:
             arms = np.asarray(arm_angles_rad, dtype=float)
-            if arms.shape == (4,) and np.all(np.isfinite(arms)):
+            if arms.shape == (4,) and all_finite(arms):
                 self._schedule(arms)
             else:
                 self.lpv_rejects += 1

@@ -21,6 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
+from foldquad_core.finite import all_finite
 from firmware_model.control.blind_descent import BlindDescent, GyroBiasLearner, propagate_quaternion
 from firmware_model.control.flight_controller import FlightController, euler_rates
 
@@ -64,7 +65,7 @@ class DegradedFlight:
         gyro = np.array(self.gyro_bias.corrected(imu.gyro_frd_rad_s))
         q = propagate_quaternion(q, gyro, (t_us - t_prev) * 1e-6)
         self._coast = (q, t_us)
-        if not np.all(np.isfinite(gyro)):
+        if not all_finite(gyro):
             gyro = np.asarray(est.angular_velocity_frd_rad_s, dtype=float)   # no gyro: keep the last rates
         return dataclasses.replace(est, time_us=t_us, quaternion_wxyz=np.array(q), angular_velocity_frd_rad_s=gyro)
 

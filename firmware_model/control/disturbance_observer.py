@@ -52,6 +52,7 @@ import math
 
 import numpy as np
 
+from foldquad_core.finite import all_finite
 from firmware_model.control.matrix_functions import solve_discrete_are
 
 
@@ -169,7 +170,7 @@ class AccelerationDisturbanceObserver:
         is skipped."""
         p = np.asarray(position_ned_m, dtype=float)
         v = np.asarray(velocity_ned_m_s, dtype=float)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not (all_finite(p) and all_finite(v)):
             return self.output_m_s2
         if self.x is None:
             self.x = np.stack([p, v, np.zeros(3)], axis=1)
@@ -273,7 +274,7 @@ class TorqueDisturbanceObserver:
         """One tick: ``torque_applied_nm`` is the torque acting since the last tick (the MPC's lag
         estimate at its start); returns what the MPC is handed (:attr:`output_nm`, N·m, body FRD)."""
         w = np.asarray(euler_rates_rad_s, dtype=float)
-        if not np.all(np.isfinite(w)):
+        if not all_finite(w):
             return self.output_nm
         if self.rate is None:
             self.rate = w.copy()

@@ -28,6 +28,7 @@ from foldquad_core.config import CONFIGS_DIR, load_yaml
 from foldquad_core.dict_init import dict_init
 from foldquad_core.tunables import read_section, tunable, validate
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, StateEstimate
+from foldquad_core.finite import all_finite
 from firmware_model.control.attitude_mpc import AttitudeMpc, AttitudeMpcTuning, load_attitude_mpc_tuning
 from firmware_model.control.control_law import (RAMP_PROFILES, ArmTrajectory, ControlInput, ControlLaw,
                                                 ramp_fraction)
@@ -309,7 +310,7 @@ class FlightController:
     def command_arm_angles(self, angles_rad: np.ndarray) -> None:
         """Command an arbitrary morphology (flown with the LPV model)."""
         a = np.asarray(angles_rad, dtype=float)
-        if a.shape != (4,) or not np.all(np.isfinite(a)):
+        if a.shape != (4,) or not all_finite(a):
             raise ValueError(f"arm angles must be 4 finite values, got {angles_rad!r}")
         lo, hi = self.airframe.servo_min_rad, self.airframe.servo_max_rad
         if np.any(a < lo) or np.any(a > hi):

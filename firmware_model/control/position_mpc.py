@@ -94,6 +94,7 @@ from firmware_model.control.qp_backends import DaqpBackend, QpBackend, QpResult
 from foldquad_core.config import CONFIGS_DIR, ConfigError, Section, load_yaml
 from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.tunables import Param, read_section, tunable, validate
+from foldquad_core.finite import all_finite
 
 #: Default tuning file.
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
@@ -641,8 +642,8 @@ class PositionMpc:
                              f"{state.shape}, {rp.shape}, {rv.shape}")
         yaw_out = float(yaw_reference_rad) if math.isfinite(yaw_reference_rad) else 0.0
         t0 = self._clock()
-        if not (np.all(np.isfinite(state)) and np.all(np.isfinite(rp))
-                and np.all(np.isfinite(rv)) and math.isfinite(yaw_rad)):
+        if not (all_finite(state) and all_finite(rp)
+                and all_finite(rv) and math.isfinite(yaw_rad)):
             return self._fallback(state, yaw_out, "non_finite_input", t0, None)
 
         # Heading frame: rotate horizontal vectors by -yaw.
@@ -660,7 +661,7 @@ class PositionMpc:
         shift = None
         if disturbance_ned_m_s2 is not None:
             d = np.asarray(disturbance_ned_m_s2, dtype=float)
-            if d.shape == (3,) and np.all(np.isfinite(d)):
+            if d.shape == (3,) and all_finite(d):
                 g = self.gravity_m_s2
                 dn, de = c * d[0] + s * d[1], -s * d[0] + c * d[1]
                 x0[6] += de / g
@@ -697,7 +698,7 @@ class PositionMpc:
             self.failures += 1
             return self._fallback(state, yaw_out, f"solver:{res.status}", t0, res.iterations)
         sol = res.solution
-        if sol is None or sol.shape != (self._n_var,) or not np.all(np.isfinite(sol)):
+        if sol is None or sol.shape != (self._n_var,) or not all_finite(sol):
             self.failures += 1
             return self._fallback(state, yaw_out, "non_finite_solution", t0, res.iterations)
         # DAQP meets bounds to its primal tolerance (1e-6); clip so they hold exactly.

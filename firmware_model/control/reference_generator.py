@@ -36,6 +36,7 @@ import numpy as np
 
 from foldquad_core.config import CONFIGS_DIR, ConfigError, load_yaml
 from foldquad_core.tunables import read_section, tunable, validate
+from foldquad_core.finite import all_finite
 
 #: Default tuning file (section ``reference_generator``).
 DEFAULT_TUNING_PATH = CONFIGS_DIR / "tuning" / "position_mpc.yaml"
@@ -377,7 +378,7 @@ class ReferenceGenerator:
                     0.5 * v / self.max_acceleration_m_s2)
         else:
             p = np.asarray(position_ned_m, dtype=float).reshape(3)
-            if not np.all(np.isfinite(p)):
+            if not all_finite(p):
                 raise ValueError(f"hold position must be finite, got {p!r}")
             self._hold_target = p.copy()
         self._start_segment()

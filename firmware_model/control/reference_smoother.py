@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from foldquad_core.finite import all_finite
 from firmware_model.control.matrix_functions import expm   # built once per smoother (numpy; no scipy in the process)
 
 
@@ -74,7 +75,7 @@ class ReferenceSmoother:
         if self.time_constant_s <= 0.0:
             return positions, velocities
         raw_p = np.asarray(positions, dtype=float)
-        if not np.all(np.isfinite(raw_p)):
+        if not all_finite(raw_p):
             return positions, velocities
         if self._state is None:
             self._state = (raw_p[0].copy(), np.asarray(velocities, dtype=float)[0].copy())

@@ -56,6 +56,7 @@ from typing import Any
 import numpy as np
 
 from foldquad_core.signing import CheckedMAVLink, SigningState
+from foldquad_core.finite import all_finite
 from firmware_model.mission.commander import Commander
 from firmware_model.mavlink.command_dispatch import CommandDispatcher
 from firmware_model.mavlink.gcs_link_config import GcsLinkConfig, UdpLinkConfig, load_gcs_link_config
@@ -106,7 +107,7 @@ def setpoint_violation(pos: np.ndarray | None, vel: np.ndarray | None, limits: M
     horizontally or higher than ``max_altitude_m`` above home, a speed above ``max_speed_m_s``.
     """
     if pos is not None:
-        if not np.all(np.isfinite(pos)):
+        if not all_finite(pos):
             return f"position {pos.tolist()} is not finite"
         if math.hypot(pos[0], pos[1]) > limits.max_distance_from_home_m:
             return (f"position {math.hypot(pos[0], pos[1]):.1f} m from home is farther than "
@@ -114,7 +115,7 @@ def setpoint_violation(pos: np.ndarray | None, vel: np.ndarray | None, limits: M
         if -pos[2] > limits.max_altitude_m:
             return f"altitude {-pos[2]:.1f} m above home is higher than {limits.max_altitude_m} m"
     if vel is not None:
-        if not np.all(np.isfinite(vel)):
+        if not all_finite(vel):
             return f"velocity {vel.tolist()} is not finite"
         if float(np.linalg.norm(vel)) > limits.max_speed_m_s:
             return f"speed {float(np.linalg.norm(vel)):.1f} m/s is above {limits.max_speed_m_s} m/s"

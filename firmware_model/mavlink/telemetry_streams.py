@@ -44,6 +44,7 @@ from foldquad_core.hil.codec import encode_battery_status
 from firmware_model.mission.failsafe import BatteryLevel, FailsafeAction
 from firmware_model.mission.commander import Commander
 from foldquad_core.px4_vocabulary import Mode
+from foldquad_core.finite import all_finite
 from firmware_model.mavlink.mission_protocol import MissionProtocol, mavlink2
 from firmware_model.mission.items import MissionState
 
@@ -202,7 +203,7 @@ class TelemetryStreams:
             values[4:8] = [float(v) for v in com.arm_angles_rad]
             t_us = 0 if est is None else int(est.time_us)
             return self.mav.actuator_output_status_encode(t_us, 8, values)
-        if est is None or not (np.all(np.isfinite(est.position_ned_m)) and np.all(np.isfinite(est.quaternion_wxyz))):
+        if est is None or not (all_finite(est.position_ned_m) and all_finite(est.quaternion_wxyz)):
             return None
         t_ms = self.time_boot_ms()
         q = est.quaternion_wxyz

@@ -76,6 +76,7 @@ from firmware_model.mission.items import (DEFAULT_FORMATION_NAMES, Mission, Miss
                                           Takeoff)
 from firmware_model.mission.offboard import OffboardSetpoints
 from foldquad_core.messages import BatteryStatus
+from foldquad_core.finite import all_finite
 
 # --------------------------------------------------------------------------------------
 # The commander
@@ -477,14 +478,14 @@ class Commander(CommanderCommands):
         self._hold_here()
 
     def _estimate_or_home(self) -> StateEstimate:
-        if self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+        if self.estimate is not None and all_finite(self.estimate.position_ned_m):
             return self.estimate
         z = np.zeros(3)
         return StateEstimate(0, z, z, np.array([1.0, 0.0, 0.0, 0.0]), z)
 
     def _hold_here(self) -> None:
         """Hold: brake to a stop in the air; on the ground keep the thrust below the weight."""
-        if self.detector.landed and self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+        if self.detector.landed and self.estimate is not None and all_finite(self.estimate.position_ned_m):
             p = self.estimate.position_ned_m
             self.ctrl.hold_at(np.array([p[0], p[1], self.config.tasks.land_target_below_ground_m]))
         else:

@@ -63,6 +63,7 @@ from foldquad_core.config import ConfigError
 from foldquad_core.messages import ActuatorStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Severity
 from foldquad_core.tunables import tunable, validate
+from foldquad_core.finite import all_finite
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.mission.items import (ChangeFormation, ChangeSpeed, Jump, Land, LoiterTime,
                                           Mission, MissionItem, MissionState, ReturnToLaunch,
@@ -283,7 +284,7 @@ class LandDetector:
         """
         p, v = estimate.position_ned_m, estimate.velocity_ned_m_s
         w = estimate.angular_velocity_frd_rad_s
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not (all_finite(p) and all_finite(v)):
             return self.landed   # no information: keep the last verdict
         c = self.config
         vz = abs(float(v[2]))
@@ -306,7 +307,7 @@ class LandDetector:
         # 0.32 m up in the air "low and slow" (hover_mission on GPS, seed 3: disarmed there).
         near = -float(p[2]) < c.landed_altitude_m and (not descending or float(p[2]) < c.landed_altitude_m)
         low_and_slow = near and float(np.linalg.norm(v)) < c.landed_speed_m_s
-        rotation = math.hypot(float(w[0]), float(w[1])) if np.all(np.isfinite(w[:2])) else math.inf
+        rotation = math.hypot(float(w[0]), float(w[1])) if all_finite(w[:2]) else math.inf
         contact = descending and still and rotation < math.radians(c.landed_rotation_deg_s) and low_thrust
         self._since_s = _held_since(self._since_s, low_and_slow, t_s)
         self._contact_since_s = _held_since(self._contact_since_s, contact, t_s)
@@ -404,7 +405,7 @@ class LandTask:
         self.config = config
         self.detector = detector
         p = np.asarray(estimate.position_ned_m, dtype=float)
-        if not np.all(np.isfinite(p)):
+        if not all_finite(p):
             p = np.zeros(3)
         self._north_east = (float(p[0]), float(p[1])) if horizontal_ned_m is None else \
             (float(horizontal_ned_m[0]), float(horizontal_ned_m[1]))
@@ -468,7 +469,7 @@ class RtlTask:
                  estimate: StateEstimate) -> None:
         self.ctrl, self.config, self.detector = ctrl, config, detector
         p = np.asarray(estimate.position_ned_m, dtype=float)
-        if not np.all(np.isfinite(p)):
+        if not all_finite(p):
             p = np.zeros(3)
         self._down = min(float(p[2]), -config.rtl_altitude_m)
         self._legs = [(float(p[0]), float(p[1]), self._down), (0.0, 0.0, self._down)]
@@ -554,7 +555,7 @@ class FormationTask:
     def update(self, t_s: float, estimate: StateEstimate, actuators: ActuatorStatus) -> TaskStatus:
         measured = np.asarray(actuators.arm_angles_rad, dtype=float)
         span = float(np.max(np.abs(self.target_rad - self.start_rad)))
-        err = float(np.max(np.abs(self.target_rad - measured))) if np.all(np.isfinite(measured)) else math.inf
+        err = float(np.max(np.abs(self.target_rad - measured))) if all_finite(measured) else math.inf
         self.progress = 100 if span <= 0.0 else int(np.clip(100.0 * (1.0 - err / span), 0.0, 99.0))
         # a law flying per-formation models must have switched to the commanded one; a law
         # without them (pid: its model label is no formation) has nothing to switch

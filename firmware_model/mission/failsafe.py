@@ -46,6 +46,7 @@ from foldquad_core.config import ConfigError
 from foldquad_core.messages import BatteryStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Mode, Severity
 from foldquad_core.tunables import tunable, validate
+from foldquad_core.finite import all_finite
 from firmware_model.control.failure_detector import (ATTITUDE_ACTION_LOCKDOWN, ATTITUDE_ACTION_TERMINATE,
                                                      MOTOR_ACTION_LAND, MOTOR_ACTION_TERMINATE, AttitudeFailure)
 from firmware_model.mission.executor import LandDetector
@@ -511,8 +512,8 @@ class FailsafeManager:
         """Before the controller runs: the stale-sensor watchdog (FQ_SENS_TOUT)."""
         self.t_s = t_s
         est = estimate
-        finite = est is not None and bool(np.all(np.isfinite(est.position_ned_m))
-                                          and np.all(np.isfinite(est.quaternion_wxyz)))
+        finite = est is not None and bool(all_finite(est.position_ned_m)
+                                          and all_finite(est.quaternion_wxyz))
         # a new estimate is a new object (each decoded ODOMETRY is one; a stale one is handed on again)
         new = est is not None and est is not self._watched_estimate
         self._watched_estimate = est

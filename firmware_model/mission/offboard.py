@@ -10,6 +10,7 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from foldquad_core.finite import all_finite
 
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint as RefWaypoint
@@ -45,9 +46,9 @@ class OffboardSetpoints:
         """
         pos = None if position_ned_m is None else np.asarray(position_ned_m, dtype=float)
         vel = None if velocity_ned_m_s is None else np.asarray(velocity_ned_m_s, dtype=float)
-        if pos is not None and not np.all(np.isfinite(pos)):
+        if pos is not None and not all_finite(pos):
             pos = None
-        if vel is not None and not np.all(np.isfinite(vel)):
+        if vel is not None and not all_finite(vel):
             vel = None
         if pos is None and vel is None:
             return False

@@ -22,6 +22,7 @@ import numpy as np
 from foldquad_core.messages import ActuatorStatus, BatteryStatus, StateEstimate
 from foldquad_core.px4_vocabulary import Mode
 from foldquad_core.scenario import Scenario
+from foldquad_core.finite import all_finite
 from firmware_model.control.failure_detector import CBRK_FLIGHTTERM_KEY
 from firmware_model.control.flight_controller import FlightController
 from firmware_model.control.reference_generator import Waypoint
@@ -234,7 +235,7 @@ class ScenarioDriver:
         self.segments.append({"name": name, "t_start_s": t_s})
 
     def _estimate_or_home(self) -> StateEstimate:
-        if self.estimate is not None and np.all(np.isfinite(self.estimate.position_ned_m)):
+        if self.estimate is not None and all_finite(self.estimate.position_ned_m):
             return self.estimate
         z = np.zeros(3)
         return StateEstimate(0, z, z, np.array([1.0, 0.0, 0.0, 0.0]), z)

@@ -42,6 +42,7 @@ from foldquad_core.hil.stream import MavlinkFramer
 from foldquad_core.mavlink2 import mavlink2
 from foldquad_core.messages import ActuatorCommand, ActuatorStatus, ImuSample, StateEstimate
 from foldquad.bench.plant import rk4_steps
+from foldquad_core.finite import all_finite
 from foldquad_core.small_linalg import inverse_3x3, inverse_4x4
 
 
@@ -157,6 +158,15 @@ def run_bench(json_output: bool = False, *, calls: int = 2000, rounds: int = 7,
     cases.append(_case("motor-detector expected thrusts", "failure_detector.expected_motor_thrusts_mixed",
                        "numpy.clip(inv @ w)", scalar_expected, numpy_expected,
                        f"max |thrust difference| {exp_err:.1e} N", calls, rounds))
+
+    # -- finite checks (an estimate's position, as the failsafes, observers and MPCs check it) --
+    position = np.array([0.12, -0.03, -2.01])
+    samples = (position, np.array([0.1, np.nan, 2.0]), np.array([np.inf, 0.0, 1.0]), np.zeros((2, 3)))
+    agree = [all_finite(v) == bool(np.all(np.isfinite(v))) for v in samples]
+    assert all(agree), f"all_finite and numpy.all(numpy.isfinite) disagree: {agree}"
+    cases.append(_case("finite check (3-vector)", "foldquad_core.finite.all_finite", "numpy.all(numpy.isfinite(v))",
+                       lambda: all_finite(position), lambda: bool(np.all(np.isfinite(position))),
+                       f"same answer on {len(samples)} vectors (NaN, inf, 2-D)", calls, rounds))
 
     # -- MAVLink framer (per message, one tick's worth per call) --------------------------
     msgs = _hil_tick_messages()

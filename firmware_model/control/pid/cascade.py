@@ -28,6 +28,7 @@ from foldquad_core.constants import GRAVITY_M_S2
 from foldquad_core.geometry import allocation_matrix
 from foldquad_core.mixer import mix, mix_unsaturated
 from foldquad_core.messages import StateEstimate
+from foldquad_core.finite import all_finite
 from firmware_model.control.pid.attitude import attitude_rate_setpoint
 from firmware_model.control.pid.position import VelocityPid, position_p
 from firmware_model.control.pid.rate import RatePid
@@ -187,7 +188,7 @@ class PidCascade:
         rate_sp = attitude_rate_setpoint(quaternion_wxyz, quaternion_sp_wxyz, self.tuning.attitude)
         torque = self.rate.step(rates_frd_rad_s, rate_sp, saturated_positive=self._sat_pos,
                                 saturated_negative=self._sat_neg) * self.torque_scale_nm
-        if not np.all(np.isfinite(torque)):
+        if not all_finite(torque):
             self.rate.reset()
             return np.zeros(3)
         return torque

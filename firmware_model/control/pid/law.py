@@ -15,6 +15,7 @@ import numpy as np
 
 from foldquad_core.airframe import Airframe
 from foldquad_core.attitude import euler_to_quaternion
+from foldquad_core.finite import all_finite
 from firmware_model.control.control_law import ControlInput, ControlOutput
 from firmware_model.control.pid.cascade import PidCascade, reference_at
 
@@ -67,7 +68,7 @@ class PidLaw:
             self._window_t_s = inp.time_s
         if win is None or not win.valid or win.positions_ned_m.shape[0] < 2:
             # no reference yet: hold where the vehicle is (a finite one) at zero velocity
-            if self._hold is None and np.all(np.isfinite(est.position_ned_m)):
+            if self._hold is None and all_finite(est.position_ned_m):
                 self._hold = np.asarray(est.position_ned_m, dtype=float).copy()
             p = self._hold if self._hold is not None else np.zeros(3)
             v = a = np.zeros(3)
