@@ -428,6 +428,19 @@ def mission_traffic(v: Vehicle) -> str:
     return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
 
 
+def vehicle_sent(v: Vehicle, msg_type: str) -> int:
+    """Packets of ``msg_type`` the vehicle has sent on its ground-station links so far (its gcs.tlog,
+    flushed at least once per wall second)."""
+    log = mavutil.mavlink_connection(str(v.run_dir / "gcs.tlog"))
+    n = 0
+    try:
+        while (m := log.recv_match(type=msg_type)) is not None:
+            n += m.get_srcSystem() == 1
+    finally:
+        log.close()
+    return n
+
+
 def fc_summary(v: Vehicle) -> dict:
     """The controller's summary.json (written when running_vehicle stopped it)."""
     return json.loads((v.run_dir / "fc_summary.json").read_text())
@@ -680,11 +693,14 @@ def test_mavproxy_twenty_items_through_a_lossy_radio_up_down_and_flown(tmp_path)
         # vehicle never hears of the upload, so the user repeats `wp load` (at most 4 times here:
         # P(4 lost counts) = 1e-4); the items themselves are re-requested by the vehicle (0.25 s x 5).
         # 14 s an attempt: a heard upload took 5.2 s in real time, alone (MAVProxy's start, 20 round
-        # trips of 100 ms, ~4 lost ones at 0.25 s each); a lost one costs the whole 14 s of a vehicle
-        # idling at the wall clock's pace
+        # trips of 100 ms, ~4 lost ones at 0.25 s each). A lost one is given up after 6 s when the
+        # vehicle has sent no MISSION_REQUEST_INT (its gcs.tlog, flushed every wall second): MAVProxy
+        # sends the COUNT as it starts (~1.5 s) and a vehicle that heard it asks for item 0 at once,
+        # so 6 s leaves ~3 s for a slow start (the whole 14 s were waited before: issue 19)
         t0 = time.monotonic()
         up_tries, out = run_mavproxy_repeating(v, tmp_path, "wp load m.txt", name="upload", timeout_s=14.0, attempts=4,
-                                               until=lambda: v.observer.telemetry.mission_total == len(items))
+                                               until=lambda: v.observer.telemetry.mission_total == len(items),
+                                               stalled=lambda t, log: t > 6.0 and vehicle_sent(v, "MISSION_REQUEST_INT") == 0)
         up_s = time.monotonic() - t0
         assert f"Loaded {len(items)} waypoints in" in out and f"Sent all {len(items)} waypoints" in out
         # the first `wp load` was lost (seed 44): MAVProxy printed its "Loaded 20 waypoints from m.txt"
