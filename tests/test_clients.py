@@ -348,8 +348,8 @@ DEG_E7_TOL = 1.5e-7
 def twenty_item_mission() -> list[RawMissionItem]:
     """20 items, GLOBAL_RELATIVE_ALT about home: take-off to 2 m, 1.5 m/s, then 8 waypoints on a
     1.2 m circle each followed by a formation change (H, Y, T, X, twice), back home, land.
-    ~150 s of simulation (each waypoint ~11 s: the reference stops on every point; each formation
-    change ~3 s), 8-20 s of wall time at --speed max. Coordinates on the degE7 grid (what
+    ~100 s of simulation (a waypoint and its formation change ~10.4 s: the reference stops on every
+    point, each formation change ~3 s), 6-15 s of wall time at --speed max. Coordinates on the degE7 grid (what
     MISSION_ITEM_INT carries); waypoint yaw NaN (keep the heading)."""
     items: list[RawMissionItem] = []
 
@@ -667,12 +667,12 @@ def test_mavsdk_flies_a_qgc_plan_mission(vehicle, tmp_path):
 # simulation time in lockstep (configs/gcs.yaml, impairment), so at --speed max (~20x) the
 # 50 ms is ~2.5 ms of the client's wall clock (the loss is 10 % whatever the speed). MAVSDK's
 # "--speed 1" case runs the vehicle in real time, so that its 0.5 s transfer timers see the
-# 50 ms too, and stops after the transfer (the flight would take ~2 min of wall time). MAVProxy's
+# 50 ms too, and stops after the transfer (the flight would take ~100 s of wall time). MAVProxy's
 # transfers run in real time too (the vehicle's 0.25 s re-requests and the radio's 50 ms are then
 # MAVProxy's, and the vehicle idles at the wall clock's pace instead of burning two CPUs through
 # the ~25 s that MAVProxy's wall-time timers take: issue 19), then the flight at --speed max.
-#: Simulation-time cap of these runs: at ~20x the transfers alone can take 100-300 s of simulation
-#: (MAVProxy's 2 s re-request timer is wall time), a repeated one more; the flight ~150 s.
+#: Simulation-time cap of these runs: MAVSDK's transfers at --speed max can take 100-300 s of
+#: simulation, a repeated one more; MAVProxy's at --speed 1 their ~30 s of wall time; the flight ~100 s.
 LOSSY_DURATION_S = 1800.0
 MAVSDK_LOSSY_CASES = [pytest.param("max", True, id="speed_max-flown"), pytest.param("1", False, id="speed_1-transfer")]
 

@@ -25,6 +25,7 @@ NAV_WAYPOINT           reference generator to the point (item speed = cruise spe
                        reached when within the acceptance radius (item or
                        ``default_acceptance_radius_m``); done once the hold time has
                        elapsed *and* the reference has stopped on the point
+                       (within 1 mm and 1 mm/s)
 NAV_LOITER_TIME        as a waypoint whose hold time is the loiter time
 NAV_TAKEOFF            vertical climb from the current horizontal position to the
                        item's altitude at ``takeoff_speed_m_s``
@@ -71,9 +72,14 @@ from firmware_model.mission.items import (ChangeFormation, ChangeSpeed, Jump, La
                                           normalised_to_arm_angle_rad)
 from firmware_model.control.reference_generator import Waypoint as RefWaypoint
 
-#: A reference that has stopped on its target: speed and distance below these (m/s, m).
-_REF_STOPPED_M_S = 1e-6
-_REF_ON_TARGET_M = 1e-6
+#: A reference that has stopped on its target: speed and distance below these (m/s, m). The
+#: reference leaves the generator through the 0.5 s smoother (configs/tuning/position_mpc.yaml),
+#: whose tail decays exponentially: 1e-6 m/s took ~3.8 s after 1e-3 m/s, at every waypoint of a
+#: mission (the 20-item mission of tests/test_clients.py: 14.2 s a waypoint and formation change,
+#: 10.4 s now). The next leg starts from the reference's point and speed, so what is left is at most
+#: a 1 mm/s step, 4 ms of the 0.25 m/s² acceleration bound (issue 19).
+_REF_STOPPED_M_S = 1e-3
+_REF_ON_TARGET_M = 1e-3
 #: Once landed, PX4's MulticopterLandDetector widens its movement limits by this factor (its
 #: velocity estimate is poor on the ground and while the propellers spin up or down).
 _LANDED_WIDENING = 2.5
@@ -475,8 +481,8 @@ class RtlTask:
         self._legs = [(float(p[0]), float(p[1]), self._down), (0.0, 0.0, self._down)]
         if float(p[2]) <= self._down + config.default_acceptance_radius_m:
             # Already at the return altitude (within the acceptance radius): no climb leg.
-            # Holding the current point first would wait ~7 s for the reference to settle
-            # on it (GotoTask: 1e-6 m), time a low-battery return cannot spare; the home leg
+            # Holding the current point first would wait ~3-4 s for the reference to settle
+            # on it (GotoTask: 1e-3 m), time a low-battery return cannot spare; the home leg
             # flies at the return altitude anyway.
             self._legs.pop(0)
         self._task: GotoTask | LandTask = GotoTask(ctrl, self._legs.pop(0),
