@@ -185,8 +185,12 @@ class FcProcess:
         self.gc_monitor = GcPauseMonitor()
         #: the loop thread's scheduling (policy, priorities, BLAS threads), set by main()
         self.scheduling: dict | None = None
-        self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "control": 0.0, "attitude_mpc": 0.0,
-                          "position_mpc": 0.0, "encode_send": 0.0}
+        #: wall time by phase, s: "decode" is the batch's MAVLink decoding and dispatch alone; the
+        #: onboard estimator on each sensor frame is "estimator", the work after each reply (sensor
+        #: checks, the tick's bookkeeping, the next tick's preparation: it overlaps the SITL's step)
+        #: "after_reply" (foldquad bench run's breakdown)
+        self.profile_s = {"wait_and_receive": 0.0, "decode": 0.0, "estimator": 0.0, "control": 0.0,
+                          "attitude_mpc": 0.0, "position_mpc": 0.0, "encode_send": 0.0, "after_reply": 0.0}
         self.last_t_us: int | None = None
         #: MAV_CMD_INJECT_FAILURE handler of the ground-station link (None with --scenario).
         self.failure_injector = None
@@ -382,7 +386,8 @@ class FcProcess:
         answer = set(sensors[-1:]) if self.realtime else set(sensors)
         last_answered = sensors[-1] if sensors else -1
         self.counters["skipped_sensor_msgs"] += len(sensors) - len(answer)
-        decode_s = 0.0
+        decode_s = estimator_s = after_s = 0.0
+        perf = time.perf_counter
         for i, m in enumerate(msgs):
             mid = type(m).id   # not m.id: HIL_SENSOR has a field called id
             try:
@@ -410,8 +415,10 @@ class FcProcess:
                     late_frame = self.sensor_inbox is not None and self.onboard is None \
                         and self.on_sensor_frame is None
                     if self.sensor_inbox is not None and not late_frame:
+                        t_e = perf()
                         self._take_sensor_frame(imu)
-                    decode_s += time.perf_counter() - t0
+                        estimator_s += perf() - t_e
+                    decode_s += perf() - t0
                     # a sample with a sensor off (injected fault: its fields NaN) still drives
                     # the clock, but the blind descent flies only on complete IMU/baro samples
                     complete = (imu.fields_updated is None or imu.fields_updated & _IMU_BARO_FIELDS
@@ -422,23 +429,33 @@ class FcProcess:
                         try:
                             send(out)   # the reply leaves before this tick's bookkeeping
                         finally:
+                            t_a = perf()
                             self._after_reply(imu, late_frame)
+                            after_s += perf() - t_a
                     else:
+                        t_a = perf()
                         self._after_reply(imu, late_frame)
-                    t0 = time.perf_counter()
+                        after_s += perf() - t_a
+                    t0 = perf()
                 elif mid == mav.MAVLINK_MSG_ID_HIL_SENSOR and self.onboard is not None \
                         and self.sensor_inbox is not None:
                     # a sample of the backlog that gets no answer (--realtime after a stall): the
                     # EKF still takes it, as a flight controller's IMU driver buffers every sample;
                     # without it the filter would predict over the gap with one sample and the
                     # gyro's checks would see the rotation it missed as a gyro fault
-                    self._take_sensor_frame(hc.decode_hil_sensor(m))
+                    backlog_imu = hc.decode_hil_sensor(m)
+                    t_e = perf()
+                    self._take_sensor_frame(backlog_imu)
+                    estimator_s += perf() - t_e
                     self.counters["backlog_samples_estimated"] += 1
             except hc.HilDecodeError as exc:
                 self.counters["decode_errors"] += 1
                 if self.counters["decode_errors"] <= 5:
                     print(f"foldquad-fc: dropped a message: {exc}", file=sys.stderr)
-        self.profile_s["decode"] += decode_s + time.perf_counter() - t0
+        prof = self.profile_s
+        prof["decode"] += decode_s + perf() - t0 - estimator_s
+        prof["estimator"] += estimator_s
+        prof["after_reply"] += after_s
         return replies
 
     def open_log(self, log_dir: Path) -> None:

@@ -23,6 +23,12 @@ def test_two_pairs_report_the_lower_middle_pair_with_every_ratio():
     assert r["lockstep_over_in_process"] == round(r["real_time_factor"] / r["in_process_real_time_factor"], 3)
     assert r["duration_s"] == 3.0 and r["real_time_factor_aim"] == 50.0 and r["peak_rss_target_mb"] == RSS_TARGET_MB
     assert LOCKSTEP_RATIO_TARGET == 0.7
+    # AND the breakdown keeps the controller's EKF and its work after the reply out of its MAVLink
+    # figure (until 2026-12-25 both were in it: 1.25 of a 4.6 s flight looked like decoding): each is
+    # its own row, every row a non-negative time within the flight's wall time
+    b = r["breakdown_s"]
+    assert b["estimator_s"] > 0.0 and b["fc_after_reply_s"] > 0.0 and b["mavlink_fc_decode_encode_send_s"] > 0.0
+    assert all(0.0 <= v <= r["total_wall_time_s"] for v in b.values()), b
 
 
 @pytest.mark.parametrize("pairs", [0, 21])

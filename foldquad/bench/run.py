@@ -9,8 +9,12 @@ where the wall time went, from the counters both processes keep while they run:
 * sensors + encode — building the tick's payloads (estimate, IMU, truth) and encoding them;
 * MAVLink — framing/sending (SITL), decoding replies (SITL), decoding inputs and encoding/
   sending the reply (controller);
+* estimator — the controller's onboard EKF on each sensor frame (until 2026-12-25 counted in
+  the controller's MAVLink figure, with the work after the reply);
 * MPCs — attitude and position solves (the controllers' own solve timers);
 * controller other — the rest of the controller tick (scenario driver, references, Euler);
+* controller after the reply — sensor checks, the tick's bookkeeping and log row, the next
+  tick's preparation: it runs while the SITL steps (not in the SITL's wait);
 * waiting — the SITL waiting for replies (= controller work + link latency; the SITL's
   reply decoding also runs inside this window).
 
@@ -64,8 +68,10 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
         "sensors_and_encode_s": sp["sensors_encode"],
         "mavlink_sitl_send_decode_s": round(sp["send"] + sp["decode"], 4),
         "mavlink_fc_decode_encode_send_s": round(fp["decode"] + fp["encode_send"], 4),
+        "estimator_s": fp["estimator"],
         "mpcs_s": round(mpc, 4),
         "controller_other_s": round(fp["control"] - mpc, 4),
+        "fc_after_reply_s": fp["after_reply"],
         "sitl_waiting_s": sp["wait_and_receive"],
         "fc_waiting_s": fp["wait_and_receive"],
         "sitl_logging_pacing_s": round(sp["logging"] + sp["pacing"], 4),
@@ -74,8 +80,10 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
     # What the round trip costs beyond the controller's own work: the link latency. The
     # SITL's reply decoding (sp["decode"]) runs inside its wait window, so it is taken out
     # here; both ends' framer parsing (~20 us/tick at the controller, ~4 at the SITL) runs
-    # inside recv and stays in this figure.
-    latency = sp["wait_and_receive"] - sp["decode"] - (fp["control"] + fp["decode"] + fp["encode_send"])
+    # inside recv and stays in this figure. The controller's work after its reply
+    # (fc_after_reply_s) runs while the SITL steps, outside that window.
+    latency = sp["wait_and_receive"] - sp["decode"] - (fp["control"] + fp["decode"] + fp["estimator"]
+                                                       + fp["encode_send"])
     out = {
         "duration_s": duration_s,
         "wall_time_s": wall,
