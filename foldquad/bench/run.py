@@ -108,7 +108,7 @@ def bench_run(duration_s: float = BENCH_DURATION_S, out_dir: str | Path | None =
         sc = dataclasses.replace(load_scenario("hover", af.formation_names), duration_s=duration_s)
         tuning = ControllerTuning.load()
         t0 = time.perf_counter()
-        run_closed_loop(sc, af, tuning)
+        run_closed_loop(sc, af, tuning, log=lambda text: None)   # its event lines are not the bench's
         w = time.perf_counter() - t0
         out["in_process_wall_time_s"] = round(w, 3)
         out["in_process_real_time_factor"] = round(duration_s / w, 2)

@@ -288,8 +288,9 @@ def inprocess_rtf(duration_s: float, config: TickConfig = TickConfig()) -> float
     sc = dataclasses.replace(load_scenario(FLIGHT_SCENARIO, af.formation_names), duration_s=duration_s)
     tuning = config.tuning()
     t0 = time.perf_counter()
+    # its event lines (``EKF ready: armed at …``) are not the bench's: they would land in its table
     run_closed_loop(sc, af, tuning, apply_faults=True, controller_latency_ms=config.bus_latency_ms or None,
-                    estimator=config.estimator, aiding=config.aiding)
+                    estimator=config.estimator, aiding=config.aiding, log=lambda text: None)
     return duration_s / (time.perf_counter() - t0)
 
 
