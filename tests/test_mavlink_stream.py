@@ -8,6 +8,7 @@ pymavlink's pack/parse is a benchmark (``foldquad bench hotpaths``), not a timed
 
 from __future__ import annotations
 
+import os
 import socket
 import threading
 import time
@@ -273,7 +274,7 @@ def test_spinning_receive_gets_data_sent_during_the_spin(tcp_pair):
 
 def test_a_spin_that_loses_the_cpu_sleeps_in_select_for_the_rest_of_the_wait(tcp_pair, monkeypatch):
     # GIVEN a machine where every yield of the receive spin hands the CPU to another process for
-    # 2 ms (a time slice's worth; an uncontended turn takes ~2.5 us, the limit is 30 us)
+    # 2 ms (a time slice's worth; an uncontended turn takes ~2.5 us, the limit is 100 us)
     import foldquad_core.hil.stream as stream_module
     yields = []
     monkeypatch.setattr(stream_module.os, "sched_yield", lambda: yields.append(1) or time.sleep(0.002))
@@ -290,6 +291,35 @@ def test_a_spin_that_loses_the_cpu_sleeps_in_select_for_the_rest_of_the_wait(tcp
     assert len(got) == 1 and time.monotonic() - t0 < 1.0
     assert len(yields) == 1
     assert rx.spin_yields_lost == 1
+
+
+def test_a_turn_of_a_vm_hiccup_keeps_the_spin(tcp_pair, monkeypatch):
+    # GIVEN a clock on which every turn of the receive spin takes 50 us: longer than an uncontended
+    # turn (~2.5 us), far shorter than a time slice lost to another process (ms), what this VM's own
+    # hiccups cost (10-20 % of a quiet flight's waits had such a turn)
+    import types
+
+    import foldquad_core.hil.stream as stream_module
+    fake = {"t": 1000.0}
+
+    def monotonic() -> float:
+        fake["t"] += 50e-6          # one reading a turn (and one before the spin)
+        return fake["t"]
+    monkeypatch.setattr(stream_module, "time", types.SimpleNamespace(monotonic=monotonic,
+                                                                     perf_counter=time.perf_counter))
+    yields = []
+    real_yield = os.sched_yield
+    monkeypatch.setattr(stream_module.os, "sched_yield", lambda: yields.append(1) or real_yield())
+    a, b = tcp_pair
+    rx = MavlinkStream(b, spin_s=1.0)
+    timer = threading.Timer(0.05, lambda: a.sendall(frames(1)[0]))
+    timer.start()
+    # WHEN it waits for a frame that comes 50 ms later (real time)
+    got = rx.recv_messages(30.0)
+    timer.join()
+    # THEN it kept spinning through those turns (with the 30 us limit of before the first one
+    # ended the spin: one yield) and nothing was counted as lost
+    assert len(got) == 1 and len(yields) > 10 and rx.spin_yields_lost == 0
 
 
 def test_a_burst_larger_than_one_receive_buffer_arrives_whole(tcp_pair):
