@@ -414,31 +414,33 @@ def parse_wp_list(output: str) -> list[RawMissionItem]:
     return items
 
 
-def mission_traffic(v: Vehicle) -> str:
-    """Mission-protocol packets in the vehicle's gcs.tlog (every packet in and out of its links; "in"
-    after the radio's loss), by sender: the retries of both sides."""
-    from collections import Counter
+#: The mission protocol's packets, as mission_traffic counts them.
+MISSION_PACKETS = ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ITEM_INT", "MISSION_ACK",
+                   "MISSION_REQUEST_LIST")
+
+
+def tlog_packets(v: Vehicle, types: Sequence[str]) -> Iterator[tuple[str, str]]:
+    """(sender "vehicle" | "client", message type) of each packet of ``types`` in the vehicle's gcs.tlog
+    so far (every packet in and out of its links, "in" after the radio's loss; flushed at least once
+    per wall second)."""
     log = mavutil.mavlink_connection(str(v.run_dir / "gcs.tlog"))
-    c: Counter = Counter()
-    while (m := log.recv_match()) is not None:
-        t = m.get_type()
-        if t in ("MISSION_COUNT", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ITEM_INT", "MISSION_ACK",
-                 "MISSION_REQUEST_LIST"):
-            c[("vehicle" if m.get_srcSystem() == 1 else "client") + " " + t] += 1
+    try:
+        while (m := log.recv_match(type=list(types))) is not None:
+            yield ("vehicle" if m.get_srcSystem() == 1 else "client"), m.get_type()
+    finally:
+        log.close()
+
+
+def mission_traffic(v: Vehicle) -> str:
+    """Mission-protocol packets in the vehicle's gcs.tlog, by sender: the retries of both sides."""
+    from collections import Counter
+    c = Counter(f"{sender} {t}" for sender, t in tlog_packets(v, MISSION_PACKETS))
     return ", ".join(f"{k} {n}" for k, n in sorted(c.items()))
 
 
 def vehicle_sent(v: Vehicle, msg_type: str) -> int:
-    """Packets of ``msg_type`` the vehicle has sent on its ground-station links so far (its gcs.tlog,
-    flushed at least once per wall second)."""
-    log = mavutil.mavlink_connection(str(v.run_dir / "gcs.tlog"))
-    n = 0
-    try:
-        while (m := log.recv_match(type=msg_type)) is not None:
-            n += m.get_srcSystem() == 1
-    finally:
-        log.close()
-    return n
+    """Packets of ``msg_type`` the vehicle has sent on its ground-station links so far."""
+    return sum(sender == "vehicle" for sender, _ in tlog_packets(v, (msg_type,)))
 
 
 def fc_summary(v: Vehicle) -> dict:

@@ -45,11 +45,11 @@ _RECV_SIZE = 65536
 #: process: the wait stops spinning and sleeps in ``select`` (:meth:`MavlinkStream.recv_messages`).
 #: An uncontended turn takes ~1.5–2.5 µs here (sched_yield returns at once on an otherwise idle CPU);
 #: a time slice handed to another process is milliseconds. It was 30 µs: on this quiet VM 540-1400
-#: of a 60 s hover's 6 000 SITL waits then had a turn of 30-100 µs (the hypervisor's, not another
-#: process's: at 100 µs 4-13 did) and slept in select, whose wake-up costs ~100 µs. Ten alternated
-#: 60 s lockstep hovers (issue 19, 2026-12-25): median x13.8 at 30 µs, x14.8 at 300 µs (slowest
-#: x9.8 / x12.9); six: x18.1 at 30, x18.9 at 100 µs (slowest x11.2 / x15.5); with two CPU burners
-#: beside, x5.0 / x5.7 (the fallback still taken: 240-1140 waits).
+#: of a 60 s hover's 6 000 SITL waits then had a longer turn and slept in select, whose wake-up
+#: costs ~100 µs; at 100 µs 4-13 do (``link.spin_yields_lost`` in ``sitl_summary.json`` of
+#: ``foldquad run --scenario hover --duration-s 60 --speed max``). ``foldquad bench run --pairs 3``,
+#: fresh clones of the code before and after, alternated (2026-12-25 03:16-03:17, issue 19):
+#: lockstep / in process 0.68, 0.72 before, 0.75, 0.77 after.
 SPIN_YIELD_LOST_S = 100e-6
 
 _STX_V2 = 0xFD
