@@ -669,11 +669,7 @@ def _estimator_summary(onboard) -> dict:
     """fc_summary.json's ``estimator``: kind, aiding, rejections, trust, events and the EKF's cost per tick."""
     if onboard is None:
         return {"kind": "truth"}
-    r = onboard.report()
-    us = np.asarray(r.pop("update_us"))[10:]
-    r["update_p50_us"] = round(float(np.percentile(us, 50)), 1) if us.size else None
-    r["update_p99_us"] = round(float(np.percentile(us, 99)), 1) if us.size else None
-    return r
+    return onboard.report()
 
 
 def _wire_estimator(fc: "FcProcess", kind: str, aiding: str, airframe, start_position_ned_m, hil_rate_hz: int,

@@ -2,8 +2,8 @@
 
 :class:`OnboardEstimator` holds the :class:`~firmware_model.estimation.ekf.ErrorStateEkf`,
 turns its sensor events into one line each (the controller process sends them as
-STATUSTEXT, ``foldquad sim`` prints them), times every tick's update and reports what
-``summary.json``'s ``estimator`` section needs. The controller process and the in-process
+STATUSTEXT, ``foldquad sim`` prints them), times every tick's update (in constant memory: the
+vehicle runs until it is stopped) and reports what ``summary.json``'s ``estimator`` section needs. The controller process and the in-process
 loop build it the same way (:meth:`OnboardEstimator.build`), so both fly the same code.
 """
 
@@ -18,6 +18,7 @@ import numpy as np
 from foldquad_core.airframe import Airframe
 from foldquad_core.geo import HomePosition
 from foldquad_core.messages import GPS_FIX_3D, SensorFrame, StateEstimate
+from foldquad_core.streaming_stats import LogHistogram
 from firmware_model.estimation.ekf import ErrorStateEkf
 from firmware_model.estimation.gps_origin import GpsOrigin
 from firmware_model.estimation.params import EkfParams, load_ekf_params
@@ -27,6 +28,8 @@ AIDING_SENSORS = {"mocap": ("mocap", "baro", "mag"), "gps": ("gps", "baro", "mag
 #: Names the ground station sees for the EKF's sensors (STATUSTEXT).
 SENSOR_LABELS = {"gyro": "gyro", "accel": "accelerometer", "mocap": "motion capture", "gps": "GPS",
                  "baro": "barometer", "mag": "magnetometer"}
+#: The first updates are left out of the cost figures: they warm caches and allocate.
+WARM_UP_UPDATES = 10
 
 
 class OnboardEstimator:
@@ -48,6 +51,9 @@ class OnboardEstimator:
     ----------
     origin : GpsOrigin
         The local frame's origin (``origin.origin`` None until it is known).
+    update_us : LogHistogram
+        Wall time of each tick's update after the first ``WARM_UP_UPDATES``, µs: percentiles to
+        ±0.5 % in a fixed ~20 kB (a list of them grew by 32 bytes a tick, 11.5 MB an hour at 100 Hz).
     """
 
     def __init__(self, ekf: ErrorStateEkf, aiding: str, report: Callable[[str], None] | None = None,
@@ -56,7 +62,8 @@ class OnboardEstimator:
         self.aiding = aiding
         self._report = report or (lambda text: None)
         self.events: list[dict] = []
-        self.update_us: list[float] = []
+        self.update_us = LogHistogram()
+        self._updates = 0
         self._degraded_told = False
         ekf.on_event = self._on_event
         #: gps: fixes are fused about an origin set from the fixes themselves
@@ -91,7 +98,9 @@ class OnboardEstimator:
             frame = self._about_origin(frame)
         self.ekf.update_frame(frame, motor_thrust_n)
         est = self.ekf.estimate()
-        self.update_us.append((time.perf_counter() - t0) * 1e6)
+        self._updates += 1
+        if self._updates > WARM_UP_UPDATES:
+            self.update_us.add((time.perf_counter() - t0) * 1e6)
         return est
 
     def take_degraded(self) -> tuple[str, str, bool] | None:
@@ -141,8 +150,14 @@ class OnboardEstimator:
         return {s: h.trusted for s, h in self.ekf.health.items()}
 
     def report(self) -> dict:
-        """What ``summary.json``'s ``estimator`` section takes from the EKF."""
-        return {"kind": "ekf", "aiding": self.aiding, "update_us": np.array(self.update_us),
+        """What ``summary.json``'s ``estimator`` section takes from the EKF: ``update_p50_us`` /
+        ``update_p99_us`` the median and 99th percentile of an update's cost, µs (None before the
+        first ``WARM_UP_UPDATES`` have passed)."""
+        h = self.update_us
+        p50, p99 = h.percentile(50), h.percentile(99)
+        return {"kind": "ekf", "aiding": self.aiding,
+                "update_p50_us": None if p50 is None else round(p50, 1),
+                "update_p99_us": None if p99 is None else round(p99, 1),
                 "innovation_rejections": self.ekf.rejections(), "trusted": self.healthy(),
                 "events": list(self.events), "stats": dict(self.ekf.stats), **self._origin_report()}
 

@@ -379,13 +379,8 @@ def estimator_summary(d: dict, settled: np.ndarray, est: dict | None) -> dict:
         "update_p50_us": None,
         "update_p99_us": None,
     }
-    us = est.get("update_us")
-    if "update_p99_us" in est:                      # summarised already (the controller process's fc_summary)
+    if "update_p99_us" in est:                      # the EKF's (OnboardEstimator.report), in both loops
         out["update_p50_us"], out["update_p99_us"] = est.get("update_p50_us"), est["update_p99_us"]
-    elif us is not None and len(us) > 10:
-        us = np.asarray(us)[10:]                    # the first ticks warm caches
-        out["update_p50_us"] = round(float(np.percentile(us, 50)), 1)
-        out["update_p99_us"] = round(float(np.percentile(us, 99)), 1)
     if est["kind"] == "ekf":
         out["trusted"] = dict(est.get("trusted", {}))
         out["events"] = list(est.get("events", []))
