@@ -698,6 +698,19 @@ class SitlServer:
         self.stream.send(*msgs)
         self.profile_s["send"] += time.perf_counter() - t0
 
+    def _prepare(self, msgs: list):
+        """``msgs`` framed now, sent later (:meth:`MavlinkStream.prepare`); the framing counts
+        as sending in the profile, as in :meth:`_send`."""
+        t0 = time.perf_counter()
+        prepared = self.stream.prepare(*msgs)
+        self.profile_s["send"] += time.perf_counter() - t0
+        return prepared
+
+    def _send_prepared(self, prepared) -> None:
+        t0 = time.perf_counter()
+        self.stream.send_prepared(prepared)
+        self.profile_s["send"] += time.perf_counter() - t0
+
     # -- the loops -------------------------------------------------------------------
     def _leaving(self) -> bool:
         """A stop signal arrived or the controller said goodbye."""
@@ -782,19 +795,24 @@ class SitlServer:
         same, because no command of tick k acts before t_k+1 (the actuator delay is at least a
         tick) and nothing else the reply carries reaches them, except a forwarded failure
         (MAV_CMD_INJECT_FAILURE), which then applies from tick k+1's physics on instead of tick k's.
+        Tick k+1's messages are framed then too (:meth:`MavlinkStream.prepare`), so that once the
+        reply has come only their write is left before the controller has its next input; a
+        batch made but not sent (the loop ends) gives its sequence numbers back.
         """
         wall0 = time.monotonic()
         period = self.tick_us * 1e-6
         pipelines = self.pipelines
         k = 0
-        ahead: list | None = None   # tick k's messages, built during the previous tick (pipelined)
+        ahead = None   # tick k's frames, made during the previous tick (pipelined)
         try:
             while self._more_ticks(k):
                 self.tick = k
                 tick_wall = self._pace(k, wall0, period)
-                msgs = ahead if ahead is not None else self._build_wire(k)
-                ahead = None
-                self._send(msgs)
+                if ahead is not None:
+                    prepared, ahead = ahead, None
+                    self._send_prepared(prepared)
+                else:
+                    self._send(self._build_wire(k))
                 # while the controller computes: the previous tick's log row, then this tick's rest
                 self._commit_owed_log()
                 self._after_send()
@@ -802,13 +820,15 @@ class SitlServer:
                 if stepped:
                     self._advance()   # t_k -> t_k+1: the commands in force, none of tick k's (see above)
                     if self._more_ticks(k + 1):
-                        ahead = self._build_wire(k + 1)
+                        ahead = self._prepare(self._build_wire(k + 1))
                 got = self._wait_reply(k)
                 if self._leaving():
                     break   # tick k's row is not committed: the log ends with the last whole tick
                 self._end_lockstep_tick(k, got, tick_wall, log_later=True, stepped=stepped)
                 k += 1
         finally:
+            if ahead is not None:
+                self.stream.discard_prepared(ahead)   # the goodbye's sequence number follows the last sent
             self._commit_owed_log()   # the last answered tick's row (also when the link broke)
 
     def _end_lockstep_tick(self, k: int, got: bool, tick_wall: float, log_later: bool = False,

@@ -46,10 +46,28 @@ class ScriptedController:
         self.framer = MavlinkFramer(1, 25)
         self.batches: list[bytes] = []
         self.waits: list[tuple[int, int]] = []   # (tick answered, plant time µs when the SITL asked)
+        self.discarded = 0                         # prepared batches given back unsent
         self._due: list = []
 
     def send(self, *msgs) -> None:
-        self.batches.append(self.framer.encode_many(list(msgs)))
+        self._answer(self.framer.encode_many(list(msgs)), msgs)
+
+    # MavlinkStream's prepared sends, on this framer: the frames (and their sequence numbers) are
+    # made when the SITL prepares them, so a batch framed at the wrong moment changes the bytes
+    def prepare(self, *msgs) -> tuple:
+        return self.framer.encode_many(list(msgs)), msgs, self.framer._seq
+
+    def send_prepared(self, prepared: tuple) -> None:
+        data, msgs, seq_after = prepared
+        assert self.framer._seq == seq_after, "something was framed between prepare and send"
+        self._answer(data, msgs)
+
+    def discard_prepared(self, prepared: tuple) -> None:
+        self.framer._seq = (self.framer._seq - len(prepared[1])) & 0xFF
+        self.discarded += 1
+
+    def _answer(self, data: bytes, msgs) -> None:
+        self.batches.append(data)
         for m in msgs:
             if type(m) is tuple and m[0] == mav.MAVLINK_MSG_ID_HIL_SENSOR:
                 t_us = int(m[1][0])
@@ -131,6 +149,10 @@ def test_the_controller_leaving_ends_both_loops_after_the_same_whole_ticks():
         assert ctl.sitl.peer_left and ctl.sitl.ticks_done == 60
         assert len(ctl.batches) == 61
     assert plain.batches == piped.batches
+    # the dropped batch 61 had been framed: its sequence numbers were given back, so the SITL's
+    # next frame (its goodbye, on a real link) follows batch 60's as in the plain loop
+    assert (piped.discarded, plain.discarded) == (1, 0)
+    assert piped.framer._seq == plain.framer._seq
 
 
 def test_lockstep_pipeline_must_be_a_boolean():
@@ -148,14 +170,14 @@ def test_a_speed_change_while_running_paces_the_next_ticks_from_that_moment():
     sitl = _server(True, duration_s=0.8, latency_ms=10.0)
     ctl = ScriptedController(sitl)
     sent_at: list[float] = []
-    plain_send = ctl.send
+    answer = ctl._answer   # every batch sent, framed when sent or prepared before
 
-    def send(*msgs):
+    def timed_answer(data, msgs):
         sent_at.append(time.monotonic())
         if len(sent_at) == 41:
             sitl.request_speed(1.0, "test")
-        plain_send(*msgs)
-    ctl.send = send
+        answer(data, msgs)
+    ctl._answer = timed_answer
     sitl.stream = ctl
     sitl.run_lockstep()
     # THEN ticks 0-40 went as fast as they could (40 ticks in far less than their 0.4 s of simulation)

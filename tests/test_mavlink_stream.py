@@ -249,6 +249,46 @@ def test_one_send_call_per_tick_and_nodelay(tcp_pair):
     assert tx.stats().messages_sent == 5 and tx.stats().bytes_sent == n_bytes
 
 
+def test_prepared_frames_go_out_as_a_send_would_and_a_discard_gives_their_numbers_back(tcp_pair):
+    # GIVEN a stream that sends one batch, prepares the next (the SITL frames tick k+1 while the
+    # controller computes), sends it, then prepares one more that is never sent
+    a, b = tcp_pair
+    counting = CountingSocket(a)
+    tx = MavlinkStream(counting)
+    msgs = sample_messages()[:5]
+    tx.send(*msgs)
+    prepared = tx.prepare(*msgs)
+    assert counting.send_calls == 1                      # framing writes nothing
+    n = tx.send_prepared(prepared)
+    assert counting.send_calls == 2 and n == len(prepared.data)
+    dropped = tx.prepare(*msgs[:3])
+    tx.discard_prepared(dropped)
+    tx.send(msgs[0])
+    # THEN the wire carries 11 frames numbered 0..10: the prepared batch in its place, and the
+    # frame after the discarded batch numbered as if it had never been made
+    got = collect(MavlinkStream(b), 11)
+    assert [m.get_seq() for m in got] == list(range(11))
+    assert [m.get_type() for m in got] == [m.get_type() for m in msgs + msgs + msgs[:1]]
+    # the prepared batch is byte for byte what a plain send of it would have been (sequence numbers
+    # 5..9), and the counters hold what went out, not the discarded frames
+    ref = MavlinkFramer()
+    ref.encode_many(msgs)
+    assert prepared.data == ref.encode_many(msgs)
+    st = tx.stats()
+    assert (st.messages_sent, st.bytes_sent) == (11, 2 * len(prepared.data) + len(ref.encode(msgs[0])))
+
+
+def test_prepared_frames_refuse_to_go_out_after_something_else_was_framed(tcp_pair):
+    # their sequence numbers would no longer follow on: an error, not a silent out-of-order stream
+    tx = MavlinkStream(tcp_pair[0], name="sitl")
+    prepared = tx.prepare(*sample_messages()[:2])
+    tx.send(hc.encode_heartbeat())
+    with pytest.raises(RuntimeError, match=r"sitl: cannot send prepared frames: 1 message\(s\) were framed after them"):
+        tx.send_prepared(prepared)
+    with pytest.raises(RuntimeError, match="cannot discard prepared frames"):
+        tx.discard_prepared(prepared)
+
+
 def test_recv_timeout_returns_empty_list_after_timeout(tcp_pair):
     _, b = tcp_pair
     rx = MavlinkStream(b)

@@ -14,7 +14,8 @@ processes do not count), it prints the medians (µs) of
 * ``sitl_crit``: reply parsed → next batch framed (what the controller waits for),
 * ``crit``: ``fc_pre + sitl_crit``, the tick's critical path without the two hand-overs,
 * ``sitl_ahead``: the part of ``sitl_crit`` a pipelined lockstep runs while the controller
-  computes (the physics step and the next tick's messages: docs/mavlink.md, "Pipelined lockstep"),
+  computes (the physics step and the next tick's messages, built and, since the SITL prepares
+  them, framed: docs/mavlink.md, "Pipelined lockstep"),
 * ``crit_pipelined``: ``crit - sitl_ahead``, the critical path when pipelined (this flight's
   10 ms bus latency makes it so in ``foldquad-sitl``).
 
@@ -75,6 +76,7 @@ def measure(ticks: int) -> dict[str, float]:
     clock = time.thread_time_ns
     seg: dict[str, list[int]] = {"fc_pre": [], "fc_after": [], "sitl_crit": [], "sitl_ahead": []}
     batch = sitl_tx.encode_many(sitl._tick_wire(0))
+    frames_ahead = hasattr(sitl, "_prepare")
     for k in range(ticks):
         sitl.tick = k
         sitl._after_send()
@@ -103,7 +105,8 @@ def measure(ticks: int) -> dict[str, float]:
         batch = sitl_tx.encode_many(wire)
         t5 = clock()
         seg["sitl_crit"].append(t5 - t2)
-        seg["sitl_ahead"].append(t4 - t3)
+        # a SITL that frames the next batch ahead too (SitlServer._prepare) leaves only its write
+        seg["sitl_ahead"].append((t5 if frames_ahead else t4) - t3)
     out = {name: statistics.median(v[WARM_UP_TICKS:]) * 1e-3 for name, v in seg.items()}
     out["crit"] = out["fc_pre"] + out["sitl_crit"]
     out["crit_pipelined"] = out["fc_pre"] + out["sitl_crit"] - out["sitl_ahead"]

@@ -546,6 +546,25 @@ class MavlinkFramer:
         return msg
 
 
+@dataclass(frozen=True)
+class PreparedFrames:
+    """Frames made by :meth:`MavlinkStream.prepare` and not written yet.
+
+    Attributes
+    ----------
+    data : bytes
+        The frames, concatenated.
+    messages : int
+        How many frames (sequence numbers) they hold.
+    sent_after : int
+        The framer's ``messages_sent`` right after them (nothing may be framed in between).
+    """
+
+    data: bytes
+    messages: int
+    sent_after: int
+
+
 class MavlinkStream:
     """A :class:`MavlinkFramer` on a connected TCP socket (made non-blocking).
 
@@ -602,7 +621,41 @@ class MavlinkStream:
         LinkClosedError
             The peer is gone, or did not read for ``send_timeout_s``.
         """
-        data = memoryview(self.framer.encode_many(msgs))
+        return self._write(self.framer.encode_many(msgs))
+
+    def prepare(self, *msgs: Any) -> PreparedFrames:
+        """The frames of ``msgs`` (as :meth:`send` would write them), framed now and written
+        later by :meth:`send_prepared`: the SITL frames a tick's batch while the controller
+        computes, so that only the write is left once the reply has come.
+
+        The frames take their sequence numbers now, so the next thing this stream sends must be
+        them (:meth:`send_prepared`), or they must be given back (:meth:`discard_prepared`):
+        anything sent in between raises there (its sequence numbers would not follow on)."""
+        framer = self.framer
+        data = framer.encode_many(msgs)
+        return PreparedFrames(data, len(msgs), framer.messages_sent)
+
+    def send_prepared(self, prepared: PreparedFrames) -> int:
+        """Write frames made by :meth:`prepare`, as :meth:`send` writes (raises the same). Returns bytes."""
+        self._check_last(prepared, "send")
+        return self._write(prepared.data)
+
+    def discard_prepared(self, prepared: PreparedFrames) -> None:
+        """Give back the sequence numbers (and the sent counters) of frames that will not be
+        sent, so the stream's next frame follows on from the last one written."""
+        self._check_last(prepared, "discard")
+        f = self.framer
+        f._seq = (f._seq - prepared.messages) & 0xFF
+        f.messages_sent -= prepared.messages
+        f.bytes_sent -= len(prepared.data)
+
+    def _check_last(self, prepared: PreparedFrames, what: str) -> None:
+        if self.framer.messages_sent != prepared.sent_after:
+            raise RuntimeError(f"{self.name}: cannot {what} prepared frames: "
+                               f"{self.framer.messages_sent - prepared.sent_after} message(s) were framed after them")
+
+    def _write(self, frames: bytes) -> int:
+        data = memoryview(frames)
         total = len(data)
         deadline: float | None = None
         while data:
