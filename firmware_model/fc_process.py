@@ -60,7 +60,7 @@ from firmware_model.mission.flight_logic import FlightLogic
 from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, SEED, OneLineParser, estimator_options,
                                       shared_options, usage_error)
 from foldquad_core.tunables import arg_choices
-from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, connect_with_retry, hil_port
+from foldquad_core.hil.stream import GOODBYE_DRAIN_S, LinkClosedError, MavlinkStream, connect_with_retry, hil_port
 from foldquad_core.attitude import quaternion_to_euler
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_PEER_LOST
@@ -163,6 +163,8 @@ class FcProcess:
         #: the coast on the gyro and the blind descent (firmware_model.control.degraded_flight)
         self.degraded = DegradedFlight()
         self.end_seen = False
+        #: This end sent its goodbye (a stop signal); with ``end_seen`` the link is closed gracefully.
+        self.said_goodbye = False
         self.errors: list[str] = []
         self.counters = {"ticks": 0, "decode_errors": 0, "stale_inputs": 0, "no_input_ticks": 0,
                          "skipped_sensor_msgs": 0, "backlog_samples_estimated": 0, "held_ticks": 0,
@@ -535,6 +537,7 @@ class FcProcess:
             self.end_reason = f"stopped by {self.stop.signal_name}"
             try:
                 stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))   # goodbye
+                self.said_goodbye = True
             except LinkClosedError:
                 pass
         except LinkClosedError:
@@ -840,7 +843,9 @@ def main(argv: list[str] | None = None) -> int:
             stop.hold()   # a second Ctrl-C while the logs close must not cut them short
             if gcs is not None:
                 gcs.close()
-            stream.close()
+            # after a goodbye either way, until the SITL's EOF (MavlinkStream.close): closing on its
+            # unread batches (real time) would reset the link and could discard our goodbye
+            stream.close(GOODBYE_DRAIN_S if (fc.said_goodbye or fc.end_seen) else 0.0)
             fc.close()
     t = "-" if fc.last_t_s is None else f"{fc.last_t_s:.2f} s"
     if stop.requested and fc.end_reason and fc.end_reason.startswith("stopped"):

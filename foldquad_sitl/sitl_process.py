@@ -79,7 +79,7 @@ from foldquad_core.cli_options import (BAD_VALUE_ERRORS, DURATION_S, OneLinePars
                                       timing_from_args, timing_options, usage_error)
 from foldquad_core.config import Section
 from foldquad_core.geo import HomePosition
-from foldquad_core.hil.stream import LinkClosedError, MavlinkStream, accept, hil_port, listen
+from foldquad_core.hil.stream import GOODBYE_DRAIN_S, LinkClosedError, MavlinkStream, accept, hil_port, listen
 from foldquad_core.messages import ActuatorCommand
 from foldquad_core.hil.exit_codes import EXIT_LOCKSTEP_TIMEOUT, EXIT_PEER_LOST
 from foldquad_core.hil.link_config import SITL_CONFIG_FILE, LinkConfig, check_scaling_against, load_link_config
@@ -1043,6 +1043,7 @@ class SitlServer:
             freeze_startup_heap()   # start-up's objects out of the collector's walks (gc_pauses.py)
             self.gc_monitor.install()
             t0 = self._t0 = time.perf_counter()
+            said_goodbye = False
             try:
                 start_us = int((time.time() if start_unix_s is None else start_unix_s) * 1e6)
                 self.stream.send(mav.MAVLink_system_time_message(start_us, 0))
@@ -1057,9 +1058,11 @@ class SitlServer:
                     self.end_reason = f"stopped by {self.stop.signal_name}"
                 else:
                     self.end_reason = "duration"
+                said_goodbye = self.peer_left
                 if not self.peer_left:
                     try:
                         self.stream.send(hc.encode_heartbeat(system_status=mav.MAV_STATE_POWEROFF))
+                        said_goodbye = True
                     except LinkClosedError:
                         pass   # the controller is gone already; nothing to tell
             except LinkClosedError:
@@ -1067,7 +1070,9 @@ class SitlServer:
                 raise
             finally:
                 self.wall_time_s = self.wall_time_s or (time.perf_counter() - t0)
-                self.stream.close()
+                # after a goodbye, until the controller's EOF: closing on its unread replies would
+                # reset the link and could discard the goodbye before it has read it (real time)
+                self.stream.close(GOODBYE_DRAIN_S if said_goodbye else 0.0)
 
     # -- results ---------------------------------------------------------------------
     @property

@@ -289,6 +289,43 @@ def test_prepared_frames_refuse_to_go_out_after_something_else_was_framed(tcp_pa
         tx.discard_prepared(prepared)
 
 
+@pytest.mark.parametrize("drain_s, goodbye_arrives", [(1.0, True), (0.0, False)])
+def test_a_goodbye_survives_a_close_with_unread_data_only_when_the_close_drains(tcp_pair, drain_s, goodbye_arrives):
+    # GIVEN real time: the controller's replies sit unread at the SITL, and the controller is 200 kB
+    # (a few hundred ticks) behind reading the SITL's batches when the SITL says goodbye and closes
+    sitl_sock, fc_sock = tcp_pair
+    fc_sock.sendall(b"\x00" * 1000)
+    sitl = MavlinkStream(sitl_sock, name="sitl")
+    backlog = b"\x00" * 200_000    # not frames: the framer skips them (counted), the goodbye follows
+
+    def say_goodbye():
+        sitl._write(backlog)
+        sitl.send(hc.encode_heartbeat(system_status=mavlink2.MAV_STATE_POWEROFF))
+        sitl.close(drain_s)
+    t = threading.Thread(target=say_goodbye)
+    t.start()
+    time.sleep(0.2)                 # the controller is late: the SITL has closed (or is draining)
+    # WHEN the controller reads everything it is sent
+    fc = MavlinkStream(fc_sock, name="fc")
+    got, closed_by = [], None
+    try:
+        while True:
+            got += fc.recv_messages(2.0)
+    except LinkClosedError as exc:
+        closed_by = str(exc)
+    fc.close()
+    t.join(5.0)
+    goodbyes = [m for m in got if m.get_type() == "HEARTBEAT" and m.system_status == mavlink2.MAV_STATE_POWEROFF]
+    # THEN a draining close lets the goodbye arrive, then EOF; a plain close answers the unread
+    # replies with a reset (Linux), which drops the part of the backlog still in flight and the
+    # goodbye behind it: what made a controller behind in real time exit 4
+    assert (len(goodbyes) == 1) is goodbye_arrives, (len(got), fc.stats().bytes_skipped, closed_by)
+    assert closed_by is not None and "closed by peer" in closed_by
+    if goodbye_arrives:
+        assert fc.stats().bytes_skipped == len(backlog)   # every byte arrived
+        assert not t.is_alive()                           # the drain ended at the controller's EOF
+
+
 def test_recv_timeout_returns_empty_list_after_timeout(tcp_pair):
     _, b = tcp_pair
     rx = MavlinkStream(b)

@@ -41,6 +41,10 @@ from foldquad_core.mavlink2 import mavlink2
 HIL_BASE_PORT = 4560
 #: Bytes read per receive call (the framer takes them as they come).
 _RECV_SIZE = 65536
+#: How long an end that has said goodbye (or heard the peer's) waits, closing, for the peer's
+#: EOF (:meth:`MavlinkStream.close`), s: both vehicle processes close within ms when both are
+#: there; the bound is for a peer that is stopped or hung.
+GOODBYE_DRAIN_S = 1.0
 #: A receive spin's turn (yield + poll) that took longer than this, s, lost the CPU to another
 #: process: the wait stops spinning and sleeps in ``select`` (:meth:`MavlinkStream.recv_messages`).
 #: An uncontended turn takes ~1.5–2.5 µs here (sched_yield returns at once on an otherwise idle CPU);
@@ -765,9 +769,36 @@ class MavlinkStream:
     def fileno(self) -> int:
         return self._sock.fileno()
 
-    def close(self) -> None:
-        if not self.closed:
-            self.closed = True
+    def close(self, drain_s: float = 0.0) -> None:
+        """Close the connection (again: nothing).
+
+        With ``drain_s`` > 0 (after a goodbye) it closes the way TCP needs when the peer may
+        still be sending: the write side first (the peer gets everything sent, then EOF), then
+        what the peer still sends is read and dropped until its EOF, for at most ``drain_s``.
+        A socket closed with unread data in it is answered by the kernel with a reset, and a
+        reset discards whatever the peer has not read yet: in real time, where neither end
+        waits for the other, a controller a few ticks behind lost the SITL's goodbye that way
+        (and exited 4, "closed the HIL link without the end-of-run heartbeat") while its
+        replies sat unread at the SITL (tests/test_mavlink_stream.py shows the reset)."""
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if drain_s > 0.0 and not self._eof:
+                self._sock.shutdown(socket.SHUT_WR)
+                deadline = time.monotonic() + drain_s
+                while (remaining := deadline - time.monotonic()) > 0.0:
+                    readable, _, _ = select.select([self._sock], [], [], remaining)
+                    if not readable:
+                        break
+                    try:
+                        if not self._sock.recv_into(self._rbuf):
+                            break   # the peer's EOF: nothing unread is left, the close is clean
+                    except (BlockingIOError, InterruptedError):
+                        continue
+        except OSError:
+            pass   # reset or gone already: nothing left to protect
+        finally:
             try:
                 self._sock.close()
             except OSError:
