@@ -35,8 +35,11 @@ def test_realtime_esc_timeout_stops_the_motors_of_a_stopped_controller(tmp_path)
     sitl_log = tmp_path / "sitl.log"
     with realtime_hover(find_free_instance(first=37), tmp_path, 7.0) as (sitl, fc, t_conn):
         # the hover scenario arms at 0.65 s (the EKF has converged) and climbs to 2 m; stop the
-        # controller in the climb (at 3.65 s: where the climb was at 3 s when it armed at t = 0)
-        time.sleep(max(0.0, t_conn + 3.65 - time.monotonic()))
+        # controller 3 s into the climb. Counted from the arming the controller reports, not from
+        # its connection: on a loaded machine its first ticks came late and the vehicle had
+        # climbed only 0.2 m 3.65 s after it connected (the suite at 04:58 on 2026-12-25)
+        t_armed = _wait_line(tmp_path / "fc.log", "armed at t=", 30.0)
+        time.sleep(max(0.0, t_armed + 3.0 - time.monotonic()))
         os.kill(fc.pid, signal.SIGSTOP)
         time.sleep(1.0)
         os.kill(fc.pid, signal.SIGCONT)   # the controller answers again: the ESCs follow again
@@ -88,7 +91,10 @@ def test_a_held_off_realtime_sitl_pauses_the_world_instead_of_cutting_the_motors
     # 31 cm lost in the 10-minute soak
     sitl_log = tmp_path / "sitl.log"
     with realtime_hover(find_free_instance(first=41), tmp_path, 9.0) as (sitl, fc, t_conn):
-        time.sleep(max(0.0, t_conn + 5.0 - time.monotonic()))   # in the climb to 2 m by then
+        # in the climb to 2 m by then: 4.35 s after the arming the controller reports (0.65 s
+        # after it connects on a quiet machine, later on a loaded one)
+        t_armed = _wait_line(tmp_path / "fc.log", "armed at t=", 30.0)
+        time.sleep(max(0.0, t_armed + 4.35 - time.monotonic()))
         os.kill(sitl.pid, signal.SIGSTOP)
         time.sleep(0.3)
         os.kill(sitl.pid, signal.SIGCONT)
