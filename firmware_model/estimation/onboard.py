@@ -3,8 +3,9 @@
 :class:`OnboardEstimator` holds the :class:`~firmware_model.estimation.ekf.ErrorStateEkf`,
 turns its sensor events into one line each (the controller process sends them as
 STATUSTEXT, ``foldquad sim`` prints them), times every tick's update (in constant memory: the
-vehicle runs until it is stopped) and reports what ``summary.json``'s ``estimator`` section needs. The controller process and the in-process
-loop build it the same way (:meth:`OnboardEstimator.build`), so both fly the same code.
+vehicle runs until it is stopped) and reports what ``summary.json``'s ``estimator`` section
+needs. The controller process and the in-process loop build it the same way
+(:meth:`OnboardEstimator.build`), so both fly the same code.
 """
 
 from __future__ import annotations
