@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import socket
+import signal
 import subprocess
 import sys
 import time
@@ -344,8 +345,12 @@ def test_foldquad_fc_without_scenario_flies_a_mission_from_pymavlink(tmp_path):
     from foldquad.run.supervisor import find_free_instance
     instance = find_free_instance()               # leased: parallel tests (xdist workers) never share one
     bindir = Path(sys.executable).parent
+    # 120 s of simulation at --speed 4 is a bound, not the flight: the SITL is stopped (SIGTERM) once
+    # the checks are done. With 40 s, a loaded machine's slow start, upload and arming (wall time, while
+    # the simulation ran at 4x) left too little for the ~25 s mission: only item 0 was reached
+    # (2026-12-25 05:38, host steal ~30 % of a CPU)
     sitl = subprocess.Popen([str(bindir / "foldquad-sitl"), "--instance", str(instance), "--scenario", "hover",
-                             "--speed", "4", "--duration-s", "40", "--out", str(tmp_path)],
+                             "--speed", "4", "--duration-s", "120", "--out", str(tmp_path)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     fc = subprocess.Popen([str(bindir / "foldquad-fc"), "--instance", str(instance), "--out", str(tmp_path)],
                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -388,6 +393,8 @@ def test_foldquad_fc_without_scenario_flies_a_mission_from_pymavlink(tmp_path):
         assert act.actuator[4:8] == pytest.approx([0, math.pi / 2, math.pi / 2, 0], abs=0.02)   # arms in T
     finally:
         c.close()
+        if sitl.poll() is None:
+            sitl.send_signal(signal.SIGTERM)   # its goodbye ends the controller too (exit 0)
         for p in (fc, sitl):
             try:
                 p.wait(timeout=30)
