@@ -1,7 +1,7 @@
 """The onboard EKF's cost figures take constant memory (issue 19: the vehicle runs until stopped).
 
-``OnboardEstimator`` kept every tick's update time in a list: 32 bytes a tick, 11.5 MB an hour
-at 100 Hz in a controller process that runs until it is stopped. It now counts them in a
+``OnboardEstimator`` kept every tick's update time in a list: ~35 bytes a tick (173 kB over the
+5000 ticks below), ~12.6 MB an hour at 100 Hz in a controller process that runs until it is stopped. It now counts them in a
 ``LogHistogram`` (fixed size, percentiles to ±0.5 %).
 """
 
@@ -37,8 +37,8 @@ def test_update_cost_figures_do_not_grow_with_the_flight():
         onboard.step(f)
     grown = tracemalloc.get_traced_memory()[0] - before
     tracemalloc.stop()
-    # 5000 ticks: a list of the times grew 5000 x 32 B = 160 kB; what may grow now is the EKF's
-    # small buffers' jitter (a few kB). 20 kB separates the two by 8x.
+    # 5000 ticks: a list of the times grew 173 kB (measured on the old code); what may grow now is
+    # the EKF's small buffers' jitter (160 B measured). 20 kB separates the two by 8x.
     assert grown < 20_000, f"the estimator grew by {grown} B over 5000 ticks"
     r = onboard.report()
     assert onboard.update_us.count == 6000 - WARM_UP_UPDATES

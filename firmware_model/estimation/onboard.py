@@ -54,7 +54,7 @@ class OnboardEstimator:
         The local frame's origin (``origin.origin`` None until it is known).
     update_us : LogHistogram
         Wall time of each tick's update after the first ``WARM_UP_UPDATES``, µs: percentiles to
-        ±0.5 % in a fixed ~20 kB (a list of them grew by 32 bytes a tick, 11.5 MB an hour at 100 Hz).
+        ±0.5 % in a fixed ~20 kB (a list of them grew by ~35 bytes a tick, ~12.6 MB an hour at 100 Hz).
     """
 
     def __init__(self, ekf: ErrorStateEkf, aiding: str, report: Callable[[str], None] | None = None,
